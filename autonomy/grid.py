@@ -1,0 +1,109 @@
+"""Grid and UAV kinematics of §2.2.
+
+Frames and conventions used everywhere in the project:
+
+* A grid has ``shape = (nx, ny)`` cells; arrays over it are indexed
+  ``a[ix, iy]`` with ``ix`` growing **east** and ``iy`` growing **north**.
+  Cell ``(0, 0)`` is the south-west corner; the bottom edge is ``iy == 0``.
+* Headings are the paper's 8 orientations, clockwise from north:
+  0 N, 1 NE, 2 E, 3 SE, 4 S, 5 SW, 6 W, 7 NW.
+* A move is ``-1`` (turn left, 45° anticlockwise), ``0`` (straight) or ``+1``
+  (turn right); the UAV turns first and then advances one cell along its new
+  heading, so ``o(k+1) in {o(k)-1, o(k), o(k)+1} mod 8``.
+
+A UAV must never leave the area. Not every in-area state is safe: a UAV in
+an edge cell heading straight out has no legal move. :func:`viable_states`
+computes the *viability kernel* (the states from which an infinite in-area
+path exists); the planner restricts every plan to it, which is the paper's
+terminal constraint ``x_i(k+N|k) in Xi_if`` of eq. (40).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+N_HEADINGS = 8
+#: heading -> (dx, dy) in cells, x east, y north. Shape (8, 2).
+DIRS: NDArray[np.int64] = np.array(
+    [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)], dtype=np.int64
+)
+#: the three admissible moves: left, straight, right
+MOVES: NDArray[np.int64] = np.array([-1, 0, 1], dtype=np.int64)
+MOVE_NAMES = {-1: "left", 0: "straight", 1: "right"}
+
+
+def heading_rad(h: int | NDArray[np.int64]) -> NDArray[np.float64]:
+    """Heading index -> course angle in radians, clockwise from north."""
+    return np.asarray(h) * (np.pi / 4.0)
+
+
+def step(
+    ix: NDArray[np.int64] | int,
+    iy: NDArray[np.int64] | int,
+    h: NDArray[np.int64] | int,
+    move: NDArray[np.int64] | int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Apply ``move`` to state ``(ix, iy, h)``; broadcasts over arrays.
+
+    Returns the new ``(ix, iy, h)``. It does not check the area.
+    """
+    h2 = (np.asarray(h) + np.asarray(move)) % N_HEADINGS
+    d = DIRS[h2]
+    return np.asarray(ix) + d[..., 0], np.asarray(iy) + d[..., 1], h2
+
+
+def in_area(ix: NDArray[np.int64], iy: NDArray[np.int64], shape: tuple[int, int]) -> NDArray:
+    """True where cell ``(ix, iy)`` lies inside a grid of ``shape``."""
+    ix = np.asarray(ix)
+    iy = np.asarray(iy)
+    return (ix >= 0) & (ix < shape[0]) & (iy >= 0) & (iy < shape[1])
+
+
+@lru_cache(maxsize=16)
+def _viable(shape: tuple[int, int]) -> NDArray[np.bool_]:
+    nx, ny = shape
+    ok = np.ones((nx, ny, N_HEADINGS), dtype=bool)
+    ixs, iys = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    # succ[m, h] -> successor cell arrays for each state
+    succ = []
+    for h in range(N_HEADINGS):
+        row = []
+        for m in MOVES:
+            x2, y2, h2 = step(ixs, iys, h, m)
+            inside = in_area(x2, y2, shape)
+            row.append((inside, np.clip(x2, 0, nx - 1), np.clip(y2, 0, ny - 1), int(h2)))
+        succ.append(row)
+    while True:
+        new = np.zeros_like(ok)
+        for h in range(N_HEADINGS):
+            acc = np.zeros((nx, ny), dtype=bool)
+            for inside, x2, y2, h2 in succ[h]:
+                acc |= inside & ok[x2, y2, h2]
+            new[:, :, h] = ok[:, :, h] & acc
+        if np.array_equal(new, ok):
+            break
+        ok = new
+    ok.setflags(write=False)
+    return ok
+
+
+def viable_states(shape: tuple[int, int]) -> NDArray[np.bool_]:
+    """Viability kernel, shape ``(nx, ny, 8)``: True where an infinite legal path exists.
+
+    Cached per grid shape and read-only.
+    """
+    return _viable((int(shape[0]), int(shape[1])))
+
+
+def legal_moves(ix: int, iy: int, h: int, shape: tuple[int, int]) -> list[int]:
+    """The moves from ``(ix, iy, h)`` that stay inside the viability kernel."""
+    v = viable_states(shape)
+    out = []
+    for m in MOVES:
+        x2, y2, h2 = step(ix, iy, h, m)
+        if in_area(x2, y2, shape) and v[int(x2), int(y2), int(h2)]:
+            out.append(int(m))
+    return out
