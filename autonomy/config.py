@@ -1,0 +1,261 @@
+"""Every coefficient of the search method (§3-§4) in one frozen config object.
+
+:class:`SearchConfig` holds the coefficients the paper names but leaves open
+(and the few that an implementation must add: probability clamp, confirmation
+threshold, pruning beam). Scenario values -- grid shape, cell size, step
+duration, number of targets, report error, report age -- are *not* here; they
+are arguments of the functions that need them. One decision step lasts
+``step_s = cell_m / uav_speed_mps`` (1000 m / 40 m/s = 25 s by default).
+
+Each field carries ``protocol.config.doc(meaning, unit, lo, hi)`` metadata, and
+the comment above it says why the default was chosen. Load it with
+``protocol.config.load(SearchConfig, toml, overrides)``.
+
+Scales of the index terms at the defaults (useful when retuning the lambdas,
+eq. 34): the expected entropy reduction ``J_e`` (eqs. 26-27) is about 0.0005 bit
+on a background cell (p = 1e-4), 0.013 bit inside the predicted prior ring
+(p ~ 4e-3) and 0.3 bit after one detection (p ~ 0.07); ``J_t`` (eq. 28) is
+``p_f + (p_d - p_f) p``, i.e. 0.05 plus 0.0034 in the ring; ``J_c1`` (eq. 29) is
+about +0.9 on a never-visited cell and about -0.7 just after a look; ``J_c2``
+(eq. 32) lies in ``[1, exp(gamma_0 k)]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from protocol.config import ConfigError, doc
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Coefficients of the CIM (§3), the index (§4.1-4.2) and the DMPC planner (§4.3)."""
+
+    # --- sensor model (eq. 7) -------------------------------------------------------------
+    # The benchmark's sensor (issue 2): belief = truth.
+    p_d: float = field(
+        default=0.9, metadata=doc("detection probability p_d (eq. 7)", "", lo=0.0, hi=1.0)
+    )
+    p_f: float = field(
+        default=0.05, metadata=doc("false-alarm probability p_f (eq. 7)", "", lo=0.0, hi=1.0)
+    )
+    # §2.1: the field of view is one grid cell.
+    footprint_radius_cells: int = field(
+        default=0,
+        metadata=doc(
+            "sensor footprint half-width; 0 = only the cell under the UAV (§2.1)",
+            "cells",
+            lo=0,
+            hi=10,
+        ),
+    )
+
+    # --- moving-target prediction (§3.3, eqs. 19-24) -----------------------------------------
+    use_prediction: bool = field(
+        default=True,
+        metadata=doc("predict target motion (False = the 'dmpc-nopred' method)", ""),
+    )
+    # Mean of the benchmark's 3-5 m/s target speeds.
+    target_speed_mps: float = field(
+        default=4.0,
+        metadata=doc("estimated target speed v-hat (eqs. 20-21)", "m/s", lo=0.0),
+    )
+    # 250 s = m * dt with the paper's m = 10 sub-steps of one decision step (25 s): the ring
+    # radius v-hat * 250 s = 1 cell, so the ring is resolvable on the grid; predicting every
+    # step would make the ring a sub-cell blur and cost 10x the convolutions.
+    prediction_interval_s: float = field(
+        default=250.0,
+        metadata=doc(
+            "time between two predictions (Delta-T = m dt of §3.3.2); the CIM rounds it to "
+            "a whole number of decision steps (>= 1)",
+            "s",
+            lo=0.0,
+            lo_open=True,
+        ),
+    )
+    # The paper's m = 10.
+    prediction_substeps: int = field(
+        default=10,
+        metadata=doc("m of eq. 19: sub-steps of white acceleration noise per interval", "",
+                     lo=1, hi=1000),
+    )
+    # Chosen so that repeated predictions spread a target like the benchmark's targets
+    # (3-5 m/s, heading re-drawn at Poisson times of mean 600 s): their per-axis displacement
+    # variance grows as v^2 tau (t - tau (1 - exp(-t/tau))), 28.8 km^2 after one hour, i.e.
+    # 2.0 km^2 per 250 s interval = ring (radius 1 km: 0.5 km^2) + cell integration
+    # (1/12 km^2) + the eq. 19 blur delta^2 = 1.42 km^2. prediction.matched_accel_noise(4.0,
+    # 600, 250, 10, cell_m=1000) = 0.0109.
+    accel_noise_var: float = field(
+        default=0.0109,
+        metadata=doc("variance xi of the target's white acceleration noise (eq. 19)",
+                     "m^2/s^4", lo=0.0),
+    )
+    # 72 headings (5 degrees) make the ring's cell integral smooth to < 1e-3.
+    ring_headings: int = field(
+        default=72,
+        metadata=doc("headings averaged over for the ring-shaped kernel (Fig. 2b)", "",
+                     lo=1, hi=3600),
+    )
+
+    # --- probability map (eq. 7) -------------------------------------------------------------
+    # Prior floor: the report may be incomplete; 1e-4 x 6400 cells = 0.64 targets of mass,
+    # small beside the 10 reported ones.
+    prior_background_p: float = field(
+        default=1e-4,
+        metadata=doc("prior existence probability added everywhere", "", lo=0.0, hi=0.5),
+    )
+    # Clamp: probabilities never reach exactly 0 or 1, so a later detection/miss can always
+    # move them (no lock-in) and the entropy of eq. 26 stays finite.
+    p_min: float = field(
+        default=1e-6, metadata=doc("lower probability clamp", "", lo=0.0, hi=0.5, lo_open=True)
+    )
+    p_max: float = field(
+        default=0.999, metadata=doc("upper probability clamp", "", lo=0.5, hi=1.0, hi_open=True)
+    )
+    # Two detections in the same cell within one prediction interval give 0.56 from the ring
+    # prior (4e-3) and 0.93 from a first detection (0.067); one false alarm (0.067) never
+    # confirms, so confirmation needs a second look.
+    confirm_p: float = field(
+        default=0.5,
+        metadata=doc("posterior at a detection above which the target is confirmed and "
+                     "handed over", "", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+    )
+    # After hand-over the cell's mass is removed: back to the background level.
+    handover_p: float = field(
+        default=1e-4,
+        metadata=doc("probability left in a cell whose target was confirmed and handed over",
+                     "", lo=0.0, hi=0.5),
+    )
+
+    # --- uncertainty map (eq. 1) -------------------------------------------------------------
+    # Halving per look: 3 looks leave 1/8 of the initial uncertainty.
+    mu: float = field(
+        default=0.5, metadata=doc("uncertainty descent factor mu (eq. 1)", "", lo=0.0, hi=1.0)
+    )
+
+    # --- pheromones (eqs. 2-6) ---------------------------------------------------------------
+    # Attractant: an unvisited interior cell settles at s_a = (1-E_a) d_a / E_a = 0.9.
+    attract_release: float = field(
+        default=0.1,
+        metadata=doc("attractant released per step by a cell not visited for T_0 (d_a)", "",
+                     lo=0.0),
+    )
+    attract_propagation: float = field(
+        default=0.2,
+        metadata=doc("attractant share spread to the 8 neighbours per step (G_a)", "",
+                     lo=0.0, hi=1.0),
+    )
+    attract_evaporation: float = field(
+        default=0.1,
+        metadata=doc("attractant share evaporated per step (E_a)", "", lo=0.0, hi=1.0,
+                     hi_open=True),
+    )
+    # Repulsion: one look releases 1.0; with E_r = 0.05 it halves in ~14 steps (350 s), so
+    # a fresh trail repels a peer flying alongside.
+    repulse_release: float = field(
+        default=1.0,
+        metadata=doc("repulsion released per look (d_r, times n_xy of eq. 5)", "", lo=0.0),
+    )
+    repulse_propagation: float = field(
+        default=0.2,
+        metadata=doc("repulsion share spread to the 8 neighbours per step (G_r)", "",
+                     lo=0.0, hi=1.0),
+    )
+    repulse_evaporation: float = field(
+        default=0.05,
+        metadata=doc("repulsion share evaporated per step (E_r)", "", lo=0.0, hi=1.0,
+                     hi_open=True),
+    )
+    # 200 steps = 83 min: by then a target's position has spread by ~7 km per axis, so a
+    # visited cell is worth visiting again.
+    revisit_steps: int = field(
+        default=200,
+        metadata=doc("T_0: steps after a visit before a cell releases attractant again", "steps",
+                     lo=0),
+    )
+
+    # --- performance index (eqs. 26-34) ------------------------------------------------------
+    # Starting weights put the three terms on comparable scales (see the module docstring):
+    # 10 x 0.013 bit + 20 x 0.0034 in the prior ring ~ 0.2, against 0.5 x 0.9 for an
+    # unvisited cell's attractant. To be tuned with `swarm bench --sweep-lambda`.
+    lambda_entropy: float = field(
+        default=10.0, metadata=doc("lambda_1: weight of J_e (eq. 34)", "1/bit", lo=0.0)
+    )
+    lambda_target: float = field(
+        default=20.0, metadata=doc("lambda_2: weight of J_t (eq. 34)", "", lo=0.0)
+    )
+    lambda_coop: float = field(
+        default=1.0, metadata=doc("lambda_3: weight of J_c (eq. 34)", "", lo=0.0)
+    )
+    alpha_coop: float = field(
+        default=0.5,
+        metadata=doc("alpha of eq. 33: J_c = alpha J_c1 + (1 - alpha) J_c2", "", lo=0.0, hi=1.0),
+    )
+    # The paper sums the horizon undiscounted (eq. 38).
+    discount: float = field(
+        default=1.0,
+        metadata=doc("weight factor per plan step (1 = eq. 38's plain sum)", "", lo=0.0, hi=1.0,
+                     lo_open=True),
+    )
+
+    # --- artificial potential field (eqs. 30-32) ---------------------------------------------
+    apf_k: float = field(
+        default=1.0, metadata=doc("k of eq. 30: competition force scale", "", lo=0.0)
+    )
+    # "if rho = 0 the constant k is changed to a larger number"
+    apf_k_collision: float = field(
+        default=3.0, metadata=doc("k of eq. 30 when rho = 0 (same cell)", "", lo=0.0)
+    )
+    # e-folding distance 2 km: the force matters within a couple of cells.
+    apf_decay_per_m: float = field(
+        default=5e-4, metadata=doc("alpha of eq. 30: force decay with distance", "1/m", lo=0.0)
+    )
+    apf_range_m: float = field(
+        default=5000.0,
+        metadata=doc("R of condition 1: maximum distance of a competing UAV", "m", lo=0.0),
+    )
+    apf_sector_deg: float = field(
+        default=60.0,
+        metadata=doc("theta of condition 1: half-angle of the forward sector", "deg",
+                     lo=0.0, hi=180.0),
+    )
+    apf_heading_deg: float = field(
+        default=45.0,
+        metadata=doc("alpha_th of condition 2: maximum heading difference", "deg",
+                     lo=0.0, hi=180.0),
+    )
+    apf_gamma0: float = field(
+        default=1.0, metadata=doc("gamma_0 of eq. 32", "", lo=0.0)
+    )
+
+    # --- DMPC planner (§4.3) -----------------------------------------------------------------
+    # Chosen by measurement (see planner module docstring).
+    horizon: int = field(
+        default=6, metadata=doc("MPC horizon N (eq. 38)", "steps", lo=1, hi=30)
+    )
+    # 3^8 = 6561 sequences are enumerated in full (~2 ms); longer horizons use a beam.
+    exhaustive_max_horizon: int = field(
+        default=8,
+        metadata=doc("largest horizon enumerated in full; longer ones use beam search", "steps",
+                     lo=1, hi=10),
+    )
+    beam_width: int = field(
+        default=729,
+        metadata=doc("partial plans kept per depth by the beam search", "", lo=1, hi=100000),
+    )
+
+    def check(self) -> None:
+        """Cross-field checks (called by :func:`protocol.config.load`)."""
+        if not self.p_d > self.p_f:
+            raise ConfigError(f"p_d: {self.p_d} must exceed p_f ({self.p_f})")
+        if not self.p_min < self.p_max:
+            raise ConfigError(f"p_min: {self.p_min} must be below p_max ({self.p_max})")
+        if not self.p_min <= self.confirm_p <= self.p_max:
+            raise ConfigError(f"confirm_p: {self.confirm_p} must lie in [p_min, p_max]")
+        if not math.isfinite(self.apf_k_collision):
+            raise ConfigError("apf_k_collision: must be finite")
+
+    def __post_init__(self) -> None:
+        # Direct construction validates too (load() also calls check()).
+        self.check()
