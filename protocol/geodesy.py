@@ -283,9 +283,7 @@ def _enu_rotation(lat0_deg: float, lon0_deg: float) -> NDArray[np.float64]:
     )
 
 
-def geodetic_to_ecef(
-    lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike
-) -> NDArray[np.float64]:
+def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike) -> NDArray[np.float64]:
     """Exact WGS-84 geodetic -> ECEF, metres. Output shape ``(..., 3)``."""
     lat = np.radians(np.asarray(lat_deg, dtype=np.float64))
     lon = np.radians(np.asarray(lon_deg, dtype=np.float64))
