@@ -1,0 +1,209 @@
+"""One whole search, in-process and deterministic from a seed, for any method.
+
+No processes, no network, no clock: the loop below *is* the time. Per decision step
+``k = 0 .. steps-1``:
+
+1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.sensor.Sensor`);
+   targets truly detected are marked found (a target counts once, the first time);
+2. the readings are folded into the team's CIM (``cim.observe``, stamped ``cim.step == k``);
+3. every UAV plans from its state, given its peers' plans broadcast at step ``k-1``
+   and shifted by one step (``Plan.shifted()``) -- Jacobi-style, as real distributed
+   agents that plan at the same time would; the planner time of each decision is
+   measured with ``time.perf_counter`` (a measurement, not simulation time);
+4. each UAV executes its plan's first move;
+5. ``cim.advance()`` (pheromones, prediction, ``step += 1``) and the targets move ``step_s``.
+
+One team CIM stands in for the per-UAV CIMs: under the paper's hypothesis (2) of
+lossless, delay-free communication every UAV folds the same observations in the same
+order, so all per-UAV maps are identical to this one.
+
+Before step 0 the world is set up as §3.3.1 describes: targets are drawn at ``t0``,
+the intelligence report is taken at ``t0`` (position + Gaussian error), and the
+targets keep moving for ``report_age_s`` before the UAVs enter from the bottom edge
+(:func:`sitl_sim.scenario.entry_cells`, heading north).
+
+Randomness: ``SeedSequence(seed).spawn(3)`` gives independent streams for the
+targets (placement and motion), the report and the sensor, so every method sees the
+same targets, report and target motion for the same seed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonomy.baselines import make_method
+from autonomy.cim import CIM, Confirmation
+from autonomy.config import SearchConfig
+from autonomy.planner import Plan, UavState
+from sitl_sim.scenario import ScenarioConfig, entry_cells
+from sitl_sim.sensor import Sensor
+from sitl_sim.targets import Targets, intelligence_report
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything one run produced (all arrays numpy; picklable for process pools).
+
+    ``targets_found`` (steps,): distinct targets truly detected up to and including step k.
+    ``coverage`` (steps,): fraction of all cells observed at least once up to step k.
+    ``decision_s`` (steps * n_uavs,): planner wall time of each UAV decision, seconds.
+    ``trajectories`` (n_uavs, steps + 1, 2): each UAV's cell before each step and at the end.
+    ``headings`` (n_uavs, steps + 1): matching headings.
+    ``target_tracks_m`` (steps + 1, n_targets, 2): target positions at each step, metres.
+    ``report_xy_m`` (n_targets, 2): the intelligence report at t0.
+    ``found_step`` (n_targets,): first step each target was truly detected, -1 if never.
+    ``final_p`` (nx, ny): the team CIM's probability map after the last step.
+    ``confirmations``: the CIM's confirmed detections, in order.
+    """
+
+    method: str
+    seed: int
+    targets_found: NDArray[np.int64]
+    coverage: NDArray[np.float64]
+    decision_s: NDArray[np.float64]
+    trajectories: NDArray[np.int64]
+    headings: NDArray[np.int64]
+    target_tracks_m: NDArray[np.float64]
+    report_xy_m: NDArray[np.float64]
+    found_step: NDArray[np.int64]
+    final_p: NDArray[np.float64]
+    confirmations: list[Confirmation] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def search_config_for(scenario: ScenarioConfig, search: SearchConfig) -> SearchConfig:
+    """``search`` with the sensor model fields the scenario fixes (p_d, p_f, footprint)."""
+    import dataclasses
+
+    return dataclasses.replace(search, **scenario.search_overrides())
+
+
+def make_world(
+    scenario: ScenarioConfig, seed: int
+) -> tuple[Targets, NDArray[np.float64], np.random.Generator, np.random.Generator]:
+    """Targets at the UAVs' entry, the t0 report, and the targets' and sensor's rngs."""
+    ss_targets, ss_report, ss_sensor = np.random.SeedSequence(seed).spawn(3)
+    rng_t = np.random.default_rng(ss_targets)
+    rng_r = np.random.default_rng(ss_report)
+    rng_s = np.random.default_rng(ss_sensor)
+    targets = Targets.random(
+        scenario.n_targets,
+        scenario.area_m,
+        rng_t,
+        speed_mps=(scenario.target_speed_min_mps, scenario.target_speed_max_mps),
+        heading_change_mean_s=scenario.heading_change_mean_s,
+        heading_change_max_deg=scenario.heading_change_max_deg,
+    )
+    report = intelligence_report(targets, scenario.report_sigma_m, rng_r)
+    targets.advance(scenario.report_age_s, rng_t)
+    return targets, report, rng_t, rng_s
+
+
+def run(
+    method: str,
+    scenario: ScenarioConfig,
+    search: SearchConfig,
+    seed: int,
+    *,
+    horizon: int | None = None,
+) -> RunResult:
+    """Run one search with ``method`` (see :data:`autonomy.baselines.METHODS`).
+
+    ``search`` is used as given (call :func:`search_config_for` first to tie its sensor
+    model to the scenario's). ``horizon`` overrides the planner horizon (not greedy's).
+    """
+    t_wall = time.perf_counter()
+    shape = scenario.shape
+    nx, ny = shape
+    n_u, n_t, steps = scenario.n_uavs, scenario.n_targets, scenario.steps
+    m = make_method(method, search, horizon=horizon)
+    targets, report, rng_t, rng_s = make_world(scenario, seed)
+    prior = m.prior(shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
+    cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s, prior_p=prior)
+    sensor = Sensor(shape, scenario.p_d, scenario.p_f, scenario.footprint_radius_cells)
+
+    entry = entry_cells(scenario)
+    states = [UavState(int(c[0]), int(c[1]), 0) for c in entry]
+    m.reset(shape, states, steps)
+
+    traj = np.zeros((n_u, steps + 1, 2), dtype=np.int64)
+    head = np.zeros((n_u, steps + 1), dtype=np.int64)
+    tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
+    found_curve = np.zeros(steps, dtype=np.int64)
+    cov_curve = np.zeros(steps, dtype=np.float64)
+    decision_s = np.zeros(steps * n_u, dtype=np.float64)
+    found_step = np.full(n_t, -1, dtype=np.int64)
+    covered = np.zeros(shape, dtype=bool)
+    n_covered = 0
+    confirmations: list[Confirmation] = []
+    plans: dict[int, Plan] = {}
+    uav_cells = np.zeros((n_u, 2), dtype=np.int64)
+    n_cells = nx * ny
+    n_found = 0
+
+    for k in range(steps):
+        for i, s in enumerate(states):
+            uav_cells[i, 0] = s.ix
+            uav_cells[i, 1] = s.iy
+            head[i, k] = s.heading
+        traj[:, k] = uav_cells
+        tracks[k] = targets.pos_m
+        # 1. sense
+        reading = sensor.sense(k, uav_cells, targets.cells(scenario.cell_m, shape), rng_s)
+        det = reading.true_detections
+        if det.size:
+            new = det[found_step[det] < 0]
+            if new.size:
+                found_step[new] = k
+                n_found += int(new.size)
+        seen = reading.obs
+        was = covered[seen.ix, seen.iy]
+        if not was.all():
+            covered[seen.ix, seen.iy] = True
+            n_covered = int(covered.sum())
+        found_curve[k] = n_found
+        cov_curve[k] = n_covered / n_cells
+        # 2. fuse into the team map
+        confirmations.extend(cim.observe(seen))
+        # 3. plan, Jacobi-style against the peers' previous plans shifted to step k
+        peers_all = {j: p.shifted() for j, p in plans.items()}
+        new_plans: dict[int, Plan] = {}
+        for i, s in enumerate(states):
+            peers = {j: p for j, p in peers_all.items() if j != i}
+            t0 = time.perf_counter()
+            p = m.decide(cim, i, s, peers)
+            decision_s[k * n_u + i] = time.perf_counter() - t0
+            new_plans[i] = p
+        plans = new_plans
+        # 4. execute the first move
+        states = [
+            UavState(int(p.cells[0][0]), int(p.cells[0][1]), int(p.headings[0]))
+            for p in (plans[i] for i in range(n_u))
+        ]
+        # 5. the world moves on
+        cim.advance()
+        targets.advance(scenario.step_s, rng_t)
+
+    for i, s in enumerate(states):
+        traj[i, steps] = (s.ix, s.iy)
+        head[i, steps] = s.heading
+    tracks[steps] = targets.pos_m
+    return RunResult(
+        method=method,
+        seed=int(seed),
+        targets_found=found_curve,
+        coverage=cov_curve,
+        decision_s=decision_s,
+        trajectories=traj,
+        headings=head,
+        target_tracks_m=tracks,
+        report_xy_m=report,
+        found_step=found_step,
+        final_p=np.array(cim.p, dtype=np.float64, copy=True),
+        confirmations=confirmations,
+        wall_s=time.perf_counter() - t_wall,
+    )

@@ -1,0 +1,94 @@
+"""``swarm bench`` end to end on tiny scenarios, and the bench's reductions."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autonomy import bench
+from autonomy.cli import main
+from sitl_sim.scenario import load_scenario
+
+
+def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "b"
+    rc = main([
+        "bench", "--scenario", "small", "--steps", "25", "--seeds", "2", "--grid", "16x14",
+        "--targets", "4", "--uavs", "2", "--horizon", "3", "--workers", "1",
+        "--set", "lambda_coop=1.5", "--out", str(out), "--no-progress",
+    ])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["methods"]) == {"dmpc", "dmpc-nopred", "lawnmower", "greedy"}
+    for m in s["methods"].values():
+        assert 0 <= m["targets_found"]["mean"] <= 4 and m["targets_found"]["std"] >= 0
+        assert 0 < m["coverage"]["mean"] <= 2 * 25 / (16 * 14)
+        assert 0 <= m["decision_ms"]["p50"] <= m["decision_ms"]["p99"]
+        assert m["n_runs"] == 2
+    assert s["wall_s"] > 0
+    assert s["scenario"]["grid"] == [16, 14] and s["scenario"]["steps"] == 25
+    assert s["search"]["horizon"] == 3 and s["search"]["lambda_coop"] == 1.5
+    assert s["search"]["p_d"] == s["scenario"]["p_d"]
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert len(rows) == 4 * 25
+    assert {r["method"] for r in rows} == set(s["methods"])
+    for name in ("targets_found.png", "coverage.png", "trajectories_dmpc.png"):
+        assert (out / name).stat().st_size > 1000
+    text = capsys.readouterr().out
+    assert "dmpc vs lawnmower" in text and "coverage" in text
+
+
+def test_cli_sweep_lambda(tmp_path: Path) -> None:
+    rc = main([
+        "bench", "--scenario", "small", "--steps", "15", "--seeds", "1", "--grid", "12",
+        "--methods", "dmpc,lawnmower", "--workers", "1", "--sweep-lambda",
+        "--out", str(tmp_path), "--no-progress",
+    ])
+    assert rc == 0
+    sw = json.loads((tmp_path / "sweep.json").read_text())
+    assert len(sw["points"]) == len(bench.SWEEP_MULTIPLIERS)
+    assert set(sw["methods"]) == {"dmpc", "lawnmower"}
+    assert (tmp_path / "sweep.png").stat().st_size > 1000
+    assert len(list(csv.reader((tmp_path / "sweep.csv").open()))) == 1 + len(sw["points"])
+
+
+@pytest.mark.parametrize("argv", [
+    ["--methods", "dmpc,spiral"],
+    ["--set", "p_d=7"],
+    ["--grid", "axb"],
+    ["--scenario", "no-such-scenario"],
+    ["--seeds", "0"],
+])
+def test_cli_rejects_bad_input(argv: list[str], tmp_path: Path,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--out", str(tmp_path), "--no-progress", *argv]) == 2
+    assert "swarm bench:" in capsys.readouterr().err
+
+
+def test_parallel_equals_serial() -> None:
+    sc = dataclasses.replace(load_scenario("small"), steps=20, grid=(12, 12))
+    cfg = bench.resolve_search(sc, overrides={"horizon": 3})
+    a = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=1)
+    b = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=2)
+    for m in a:
+        for ra, rb in zip(a[m], b[m], strict=True):
+            assert ra.seed == rb.seed
+            np.testing.assert_array_equal(ra.trajectories, rb.trajectories)
+            np.testing.assert_array_equal(ra.targets_found, rb.targets_found)
+
+
+def test_summary_statistics() -> None:
+    sc = dataclasses.replace(load_scenario("small"), steps=10, grid=(10, 10))
+    cfg = bench.resolve_search(sc, overrides={"horizon": 2})
+    res = bench.run_bench(sc, cfg, ["lawnmower"], range(3), workers=1)
+    s = bench.summarize(res, scenario=sc, search=cfg, wall_s=1.0, workers=1)
+    found = [r.targets_found[-1] for r in res["lawnmower"]]
+    m = s["methods"]["lawnmower"]
+    assert m["targets_found"]["mean"] == pytest.approx(np.mean(found))
+    assert m["targets_found"]["std"] == pytest.approx(np.std(found, ddof=1))
+    assert m["decision_ms"]["n"] == 3 * 10 * sc.n_uavs
