@@ -1,0 +1,473 @@
+"""The pure core of one UAV agent: order-independent CIM merge and DMPC decisions.
+
+No sockets, no clock reads: every entry point takes ``now_s`` (simulated seconds on the
+swarm's shared clock). The process around it (:mod:`autonomy.agent_cli`) reads MAVLink
+and Zenoh, calls these methods and publishes what they return.
+
+Global steps
+------------
+Step ``g = floor(now_s / step_s)`` on the shared clock. Every observation, own (from the
+world's sensor on ``sensor/<uav>``) or a peer's (its CIM delta), carries the step it was
+made in. UAVs reach their decision points at different times (diagonal cells take
+``sqrt(2)`` longer), so the map is **not** advanced per decision but per global step.
+
+The merge (:class:`MergedCIM`)
+------------------------------
+The agent keeps
+
+* a **finalized** CIM at step ``F``: every observation of steps ``< F`` folded in, and the
+  map advanced (prediction, pheromone evolution) ``F`` times from the prior;
+* an **observation log** for steps ``>= F``: ``step -> {(uav, ix, iy): detected}``.
+
+Step ``j`` is finalized when the clock passes ``(j + 1 + window_steps) * step_s``: its
+logged observations are folded in canonical order (:meth:`Observations.canonical`) with
+``CIM.observe`` and the map is advanced. Because folding happens only at finalization, in
+a fixed order, from a set (not a sequence) of observations, **every agent that received
+the same observations within the window has a bit-identical finalized map** whatever the
+arrival order, and whatever the times at which it decided.
+
+The **working** map used to plan at a decision in step ``g`` is a copy of the finalized
+map with the logged steps ``F..g-1`` replayed onto it (observe, advance) and step ``g``'s
+observations folded, so it sits at ``cim.step == g`` -- the point at which the fast
+simulation plans (observe step ``k``, plan, advance). Peers' plans are passed as they
+are: the planner reads a plan made at step ``s`` at absolute steps (``Plan.state_at``).
+
+* **Duplicates** (same ``uav, step, ix, iy``) are dropped and counted, so re-sent deltas
+  are harmless; the keys of recently finalized steps are remembered for that too. Two
+  copies that disagree on ``detected`` are a *conflict*: counted, and resolved as
+  "detected" (a union, so the result does not depend on which copy came first).
+* **Late** observations (for a step already finalized, and not a duplicate) are counted
+  and kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) but **not folded**:
+  re-opening a finalized step would need every agent to agree on which late
+  observations made it, which is the very problem the window solves. Size
+  ``window_steps`` above the worst link delay plus the spread of decision times; any
+  nonzero ``late`` count is visible in the agent's counters and its map digest may then
+  differ from its peers'.
+* **Validation** happens before anything is logged: a batch with an out-of-area cell, a
+  foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
+  the clock is rejected whole (counted per reason), so the map never depends on a
+  message that failed validation.
+
+Checkpoints: whenever ``F`` reaches a multiple of ``checkpoint_steps`` the finalized
+``p`` map is copied into :attr:`MergedCIM.checkpoints` (last ``keep_checkpoints``) with its
+digest; the process publishes the digest and writes the checkpoints to
+``agent<I>_cim.npz`` so the launcher can compare agents at a common step.
+
+Decisions (:class:`AgentCore`)
+------------------------------
+The decision point is the vehicle reaching the centre of its target cell. The core then
+finalizes what the clock allows, builds the working map, drops peers that are not alive or
+whose latest plan is older than ``peer_plan_max_age_steps``, plans with
+:func:`autonomy.planner.plan` and returns the next cell (the first move of the plan, always
+a legal move of §2.2: it is checked) for the process to send as the guided setpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonomy import grid
+from autonomy.agent_config import AgentConfig
+from autonomy.cim import CIM, Observations
+from autonomy.errors import AgentError
+from autonomy.planner import Plan, UavState, plan
+from protocol.messages import map_digest
+
+#: reasons an observation batch is rejected (keys of the ``rejected`` counters)
+REJECT_REASONS = ("shape", "uav", "step_negative", "step_future", "cell", "foreign_uav")
+
+_Key = tuple[int, int, int]  # (uav, ix, iy)
+
+
+def global_step(now_s: float, step_s: float) -> int:
+    """The shared decision step of sim time ``now_s``: ``floor(now_s / step_s)``."""
+    return int(math.floor(now_s / step_s + 1e-9))
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """The finalized map at ``step`` (all observations of steps < step folded)."""
+
+    step: int
+    p: NDArray[np.float64]  # shape (nx, ny), read-only copy
+    digest: str  # CIM.digest(): SHA-256 hex of every array of the map
+    wire_digest: bytes  # protocol.messages.map_digest(p): the 16 bytes published
+
+
+@dataclass
+class AddResult:
+    """What one :meth:`MergedCIM.add` did with a batch."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    conflicts: int = 0
+    late: int = 0
+    rejected: str | None = None  # reason, when the whole batch was rejected
+
+
+@dataclass
+class MergeCounters:
+    """Running totals of :class:`MergedCIM` (for the agent's report)."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    conflicts: int = 0
+    late: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REJECT_REASONS})
+
+
+def _obs_arrays(obs: Observations) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    return (
+        np.asarray(obs.step),
+        np.asarray(obs.uav),
+        np.asarray(obs.ix),
+        np.asarray(obs.iy),
+        np.asarray(obs.detected),
+    )
+
+
+class MergedCIM:
+    """Finalized CIM + observation log; see the module docstring for the rules.
+
+    ``base`` is the CIM at its start step (usually 0, holding the prior); it is owned by
+    this object from now on.
+    """
+
+    def __init__(
+        self,
+        base: CIM,
+        *,
+        step_s: float,
+        n_uavs: int,
+        cfg: AgentConfig,
+        late_log_max: int = 1000,
+    ) -> None:
+        if not step_s > 0:
+            raise AgentError(f"step_s must be > 0, got {step_s}")
+        self._final = base
+        self.step_s = float(step_s)
+        self.n_uavs = int(n_uavs)
+        self.cfg = cfg
+        self.shape: tuple[int, int] = (int(base.p.shape[0]), int(base.p.shape[1]))
+        self._log: dict[int, dict[_Key, bool]] = {}
+        # keys of recently finalized steps, so a re-sent delta is a duplicate, not late
+        self._done_keys: dict[int, dict[_Key, bool]] = {}
+        self._done_keep = max(8, 2 * cfg.window_steps + cfg.future_steps + 2)
+        self.counters = MergeCounters()
+        self.late_log: deque[tuple[int, int, int, int, bool]] = deque(maxlen=late_log_max)
+        self.checkpoints: deque[Checkpoint] = deque(maxlen=cfg.keep_checkpoints)
+        #: confirmations (found targets) returned by the finalized map's observe calls
+        self.confirmations: list[object] = []
+        if self._final.step % cfg.checkpoint_steps == 0:
+            self._checkpoint()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def finalized_step(self) -> int:
+        """``F``: observations of steps < F are folded into the finalized map."""
+        return int(self._final.step)
+
+    @property
+    def finalized(self) -> CIM:
+        """The finalized map (do not modify; :meth:`CIM.copy` it)."""
+        return self._final
+
+    def has(self, step: int, uav: int, ix: int, iy: int) -> bool:
+        """Whether the observation ``(step, uav, ix, iy)`` has been received."""
+        key = (int(uav), int(ix), int(iy))
+        return key in self._log.get(int(step), {}) or key in self._done_keys.get(int(step), {})
+
+    def logged(self, steps: range | None = None, uav: int | None = None) -> Observations:
+        """The logged (not yet finalized) observations, optionally of one UAV / step range."""
+        parts = []
+        for s in sorted(self._log):
+            if steps is not None and s not in steps:
+                continue
+            parts.append(self._observations(s, self._log[s], uav))
+        return Observations.concat(parts).canonical() if parts else Observations.empty()
+
+    def recent(self, steps: range, uav: int) -> Observations:
+        """``uav``'s observations of ``steps``, finalized or not (for re-sending deltas)."""
+        parts = []
+        for s in steps:
+            for src in (self._done_keys.get(s), self._log.get(s)):
+                if src:
+                    parts.append(self._observations(s, src, uav))
+        return Observations.concat(parts).canonical() if parts else Observations.empty()
+
+    @staticmethod
+    def _observations(step: int, entries: Mapping[_Key, bool], uav: int | None) -> Observations:
+        keys = [k for k in entries if uav is None or k[0] == uav]
+        n = len(keys)
+        if n == 0:
+            return Observations.empty()
+        arr = np.asarray(keys, dtype=np.int64).reshape(n, 3)
+        return Observations(
+            step=np.full(n, step, dtype=np.int64),
+            uav=arr[:, 0],
+            ix=arr[:, 1],
+            iy=arr[:, 2],
+            detected=np.asarray([entries[k] for k in keys], dtype=bool),
+        )
+
+    # ------------------------------------------------------------------ input
+    def validate(self, obs: Observations, now_s: float, *, sender: int | None = None) -> str | None:
+        """The rejection reason for a batch, or None when every element is valid."""
+        try:
+            step, uav, ix, iy, det = _obs_arrays(obs)
+        except (AttributeError, TypeError, ValueError):
+            return "shape"
+        n = step.shape[0] if step.ndim == 1 else -1
+        if n < 0 or any(a.ndim != 1 or a.shape[0] != n for a in (uav, ix, iy, det)):
+            return "shape"
+        if n == 0:
+            return None
+        for a in (step, uav, ix, iy):
+            if not np.issubdtype(a.dtype, np.integer):
+                return "shape"
+        if np.any(uav < 0) or np.any(uav >= self.n_uavs):
+            return "uav"
+        if sender is not None and np.any(uav != sender):
+            return "foreign_uav"
+        if np.any(step < 0):
+            return "step_negative"
+        if np.any(step > global_step(now_s, self.step_s) + self.cfg.future_steps):
+            return "step_future"
+        if np.any(ix < 0) or np.any(ix >= self.shape[0]) or np.any(iy < 0) or np.any(
+            iy >= self.shape[1]
+        ):
+            return "cell"
+        return None
+
+    def add(self, obs: Observations, now_s: float, *, sender: int | None = None) -> AddResult:
+        """Validate and log a batch of observations (any steps, any order).
+
+        ``sender``: when given, every observation must be that UAV's own (a peer only
+        publishes its own observations; the world only ``sensor/<uav>`` for that UAV).
+        """
+        res = AddResult()
+        reason = self.validate(obs, now_s, sender=sender)
+        if reason is not None:
+            res.rejected = reason
+            self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
+            return res
+        step, uav, ix, iy, det = _obs_arrays(obs)
+        F = self.finalized_step
+        for s, u, x, y, d in zip(
+            step.tolist(), uav.tolist(), ix.tolist(), iy.tolist(), det.tolist(), strict=True
+        ):
+            key = (u, x, y)
+            d = bool(d)
+            if s < F:
+                done = self._done_keys.get(s)
+                if done is not None and key in done:
+                    if done[key] == d:
+                        res.duplicates += 1
+                    else:
+                        res.conflicts += 1  # too late to change a folded step
+                    continue
+                res.late += 1
+                self.late_log.append((s, u, x, y, d))
+                continue
+            entries = self._log.setdefault(s, {})
+            old = entries.get(key)
+            if old is None:
+                entries[key] = d
+                res.accepted += 1
+            elif old == d:
+                res.duplicates += 1
+            else:
+                entries[key] = True  # union: independent of arrival order
+                res.conflicts += 1
+        c = self.counters
+        c.accepted += res.accepted
+        c.duplicates += res.duplicates
+        c.conflicts += res.conflicts
+        c.late += res.late
+        return res
+
+    # ------------------------------------------------------------------ time
+    def finalizable_step(self, now_s: float) -> int:
+        """The F the clock allows: steps j with ``(j + 1 + window) * step_s <= now_s``."""
+        return global_step(now_s, self.step_s) - self.cfg.window_steps
+
+    def finalize(self, now_s: float) -> list[Checkpoint]:
+        """Fold and advance every step whose window has closed; new checkpoints."""
+        target = self.finalizable_step(now_s)
+        out: list[Checkpoint] = []
+        while self._final.step < target:
+            s = int(self._final.step)
+            entries = self._log.pop(s, {})
+            if entries:
+                found = self._final.observe(self._observations(s, entries, None).canonical())
+                if found:
+                    self.confirmations.extend(found)
+            self._final.advance()
+            self._done_keys[s] = entries
+            self._done_keys.pop(s - self._done_keep, None)
+            if self._final.step % self.cfg.checkpoint_steps == 0:
+                out.append(self._checkpoint())
+        return out
+
+    def _checkpoint(self) -> Checkpoint:
+        p = np.array(self._final.p, dtype=np.float64, copy=True)
+        p.setflags(write=False)
+        cp = Checkpoint(
+            step=int(self._final.step), p=p, digest=self._final.digest(), wire_digest=map_digest(p)
+        )
+        self.checkpoints.append(cp)
+        return cp
+
+    def working(self, step: int) -> CIM:
+        """The map to plan with at a decision in ``step``, at ``cim.step == step``.
+
+        A copy of the finalized map; logged steps ``F..step-1`` are replayed (observe,
+        advance) and then step ``step``'s observations are folded without advancing --
+        the same point in the step at which the fast simulation plans
+        (:mod:`sitl_sim.fastsim`: observe step k, plan, advance). When ``step < F``
+        (a clock far behind) the finalized map itself is copied.
+        """
+        cim = self._final.copy()
+        for s in range(int(self._final.step), int(step) + 1):
+            entries = self._log.get(s)
+            if entries:
+                cim.observe(self._observations(s, entries, None).canonical())
+            if s < step:
+                cim.advance()
+        return cim
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What a decision produced: the plan and the next cell to fly to."""
+
+    step: int  # global step of the decision
+    plan: Plan
+    state: UavState  # the state the plan starts from (the reached cell)
+    target: UavState  # the next cell and the heading flown into it
+    peers_used: tuple[int, ...]
+
+
+class AgentCore:
+    """One UAV's agent logic: merge, peers, decisions. Pure; see the module docstring.
+
+    ``start`` is the state of the first target cell (the UAV's entry cell and heading);
+    the process flies there first, and the first decision happens on reaching it.
+    """
+
+    def __init__(
+        self,
+        uav: int,
+        n_uavs: int,
+        base: CIM,
+        search_cfg: object,
+        cfg: AgentConfig,
+        *,
+        step_s: float,
+        start: UavState,
+        horizon: int | None = None,
+    ) -> None:
+        if not 0 <= uav < n_uavs:
+            raise AgentError(f"uav {uav} is not in [0, {n_uavs})")
+        self.uav = int(uav)
+        self.n_uavs = int(n_uavs)
+        self.cfg = cfg
+        self.search_cfg = search_cfg
+        self.horizon = horizon
+        self.merge = MergedCIM(base, step_s=step_s, n_uavs=n_uavs, cfg=cfg)
+        self.shape = self.merge.shape
+        if not grid.viable_states(self.shape)[start.ix, start.iy, start.heading]:
+            raise AgentError(f"start state {start} is not in the viability kernel")
+        self.step_s = float(step_s)
+        #: the cell the vehicle is flying to (its state on arrival)
+        self.target: UavState = start
+        self.peer_plans: dict[int, Plan] = {}
+        self.alive: set[int] = set()
+        self.decisions = 0
+        self.last_plan: Plan | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def on_own_observations(self, obs: Observations, now_s: float) -> AddResult:
+        """The world's sensor observations of this UAV."""
+        return self.merge.add(obs, now_s, sender=self.uav)
+
+    def on_peer_observations(self, peer: int, obs: Observations, now_s: float) -> AddResult:
+        """A peer's CIM delta (its own observations)."""
+        if peer == self.uav or not 0 <= peer < self.n_uavs:
+            r = AddResult(rejected="uav")
+            self.merge.counters.rejected["uav"] += 1
+            return r
+        return self.merge.add(obs, now_s, sender=peer)
+
+    def on_peer_plan(self, p: Plan, now_s: float) -> str | None:
+        """Store a peer's latest plan; returns a rejection reason or None."""
+        u = int(p.uav)
+        if u == self.uav or not 0 <= u < self.n_uavs:
+            return "uav"
+        cells = np.asarray(p.cells)
+        if cells.ndim != 2 or cells.shape[1] != 2:
+            return "shape"
+        if not np.all(grid.in_area(cells[:, 0], cells[:, 1], self.shape)):
+            return "cell"
+        g = global_step(now_s, self.step_s)
+        if p.step < 0 or p.step > g + self.cfg.future_steps:
+            return "step"
+        old = self.peer_plans.get(u)
+        if old is None or p.step >= old.step:
+            self.peer_plans[u] = p
+        return None
+
+    def on_peer_alive(self, peer: int, alive: bool) -> None:
+        """Liveliness token ``alive/<peer>`` appeared (True) or vanished (False)."""
+        if peer == self.uav:
+            return
+        if alive:
+            self.alive.add(int(peer))
+        else:
+            self.alive.discard(int(peer))
+            self.peer_plans.pop(int(peer), None)
+
+    def tick(self, now_s: float) -> list[Checkpoint]:
+        """Advance the finalized map as far as the clock allows (call often)."""
+        return self.merge.finalize(now_s)
+
+    # ------------------------------------------------------------------ decisions
+    def usable_peers(self, g: int) -> dict[int, Plan]:
+        """Peers' plans that count: alive and not older than the max age."""
+        max_age = self.cfg.peer_plan_max_age_steps
+        return {
+            u: p
+            for u, p in sorted(self.peer_plans.items())
+            if u in self.alive and g - int(p.step) <= max_age
+        }
+
+    def decide(self, now_s: float) -> Decision:
+        """The vehicle reached :attr:`target`: plan from there and pick the next cell."""
+        g = global_step(now_s, self.step_s)
+        self.merge.finalize(now_s)
+        state = self.target
+        cim = self.merge.working(g)
+        peers = self.usable_peers(g)
+        pl = plan(cim, self.uav, state, peers, self.search_cfg, horizon=self.horizon)
+        nxt = UavState(
+            int(np.asarray(pl.cells)[0][0]), int(np.asarray(pl.cells)[0][1]),
+            int(np.asarray(pl.headings)[0]),
+        )
+        self._check_move(state, nxt)
+        self.target = nxt
+        self.decisions += 1
+        self.last_plan = pl
+        return Decision(step=g, plan=pl, state=state, target=nxt, peers_used=tuple(peers))
+
+    def _check_move(self, a: UavState, b: UavState) -> None:
+        for m in grid.legal_moves(a.ix, a.iy, a.heading, self.shape):
+            x2, y2, h2 = grid.step(a.ix, a.iy, a.heading, m)
+            if (int(x2), int(y2), int(h2)) == (b.ix, b.iy, b.heading):
+                return
+        raise AgentError(f"planner returned an illegal move {a} -> {b}")
