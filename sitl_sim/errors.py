@@ -10,3 +10,14 @@ class SimError(Exception):
 class ScenarioError(SimError):
     """A scenario cannot be found or does not describe a valid world."""
 
+
+class SitlError(SimError):
+    """The multi-process SITL swarm (``swarm sitl``) cannot start or run."""
+
+
+class PortInUseError(SitlError):
+    """A TCP/UDP port the swarm needs is already taken."""
+
+
+class PreflightError(SitlError):
+    """A vehicle did not connect, arm, take off or enter GUIDED within its timeout."""

@@ -1,0 +1,329 @@
+"""The swarm launcher's supervisor with real child processes (``python -c`` dummies)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_sim.errors import PortInUseError, SitlError
+from sitl_sim.sitl import (
+    ProcSpec,
+    Supervisor,
+    check_ports_free,
+    load_checkpoints,
+    max_cim_divergence,
+    percentiles,
+    port_free,
+    tail_lines,
+    wait_tcp_listening,
+)
+
+PY = sys.executable
+
+# A child that says it is ready, then blocks until signalled.
+SLEEPER = "import sys, time; print('ready', flush=True); time.sleep(60)"
+# A child that ignores SIGTERM (needs SIGKILL).
+STUBBORN = (
+    "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+    "print('ready', flush=True); time.sleep(60)"
+)
+
+
+def _spec(name: str, code: str, **kw: object) -> ProcSpec:
+    return ProcSpec(name, (PY, "-c", code), **kw)  # type: ignore[arg-type]
+
+
+def _wait_log(sup: Supervisor, name: str, text: str, timeout_s: float = 10.0) -> None:
+    """Wait (on the child's log file, polled with an Event timeout) for ``text``."""
+    import threading
+
+    ev = threading.Event()
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if text in sup.log_path(name).read_text(errors="replace"):
+            return
+        ev.wait(0.02)
+    raise AssertionError(f"{name} never logged {text!r}: {sup.log_path(name).read_text()}")
+
+
+def _pid_gone(pid: int) -> bool:
+    """True if ``pid`` no longer exists (not even as a zombie)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            state = fh.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state == "X"
+
+
+def _zombie_children() -> list[int]:
+    """Zombie processes whose parent is this test process."""
+    me = os.getpid()
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                rest = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if rest[0] == "Z" and int(rest[1]) == me:
+            out.append(int(d))
+    return out
+
+
+def test_start_log_and_clean_exit(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs") as sup:
+        code = "import sys; print('out line'); print('err line', file=sys.stderr)"
+        sup.start(_spec("hello", code))
+        ex = sup.wait("hello", timeout_s=20)
+        assert ex is not None
+        assert ex.returncode == 0 and not ex.crashed
+        log = (tmp_path / "logs" / "hello.log").read_text()
+        assert "out line" in log and "err line" in log
+        assert ex.log_tail[-2:] in (("out line", "err line"), ("err line", "out line"))
+        assert sup.running() == []
+    assert _zombie_children() == []
+
+
+def test_crash_is_reported_with_code_and_last_lines(tmp_path: Path) -> None:
+    code = textwrap.dedent(
+        """
+        import sys
+        for i in range(30):
+            print(f"line {i}", file=sys.stderr)
+        raise SystemExit(3)
+        """
+    )
+    with Supervisor(tmp_path / "logs", tail_n=5) as sup:
+        sup.start(_spec("agent0", code, role="agent", critical=False))
+        sup.start(_spec("world", SLEEPER, role="world"))
+        _wait_log(sup, "world", "ready")
+        ex = sup.wait("agent0", timeout_s=20)
+        assert ex is not None and ex.crashed
+        assert ex.returncode == 3 and ex.role == "agent"
+        assert ex.log_tail == tuple(f"line {i}" for i in range(25, 30))
+        assert "agent0" in ex.describe() and "rc 3" in ex.describe()
+        # a crash does not touch the others
+        assert sup.running() == ["world"]
+        assert [e.name for e in sup.crashes()] == ["agent0"]
+        # poll returns each exit once
+        assert [e.name for e in sup.poll()] == ["agent0"]
+        assert sup.poll() == []
+    assert _zombie_children() == []
+
+
+def test_signal_from_outside_counts_as_crash(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs") as sup:
+        sup.start(_spec("agent1", SLEEPER, role="agent", critical=False))
+        _wait_log(sup, "agent1", "ready")
+        sup.signal("agent1", signal.SIGKILL)
+        ex = sup.wait("agent1", timeout_s=10)
+        assert ex is not None and ex.crashed and ex.returncode == -signal.SIGKILL
+        assert "SIGKILL" in ex.describe()
+
+
+def test_stop_all_sigterm_then_sigkill_no_zombies(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs", term_timeout_s=1.0) as sup:
+        sup.start(_spec("a", SLEEPER, role="agent"))
+        sup.start(_spec("b", STUBBORN, role="vehicle"))
+        sup.start(_spec("c", SLEEPER, role="world"))
+        for n in "abc":
+            _wait_log(sup, n, "ready")
+        pids = [sup.pid(n) for n in "abc"]
+        exits = {e.name: e for e in sup.stop_all()}
+        assert set(exits) == {"a", "b", "c"}
+        assert exits["a"].returncode == -signal.SIGTERM and not exits["a"].killed
+        assert exits["b"].returncode == -signal.SIGKILL and exits["b"].killed
+        assert not any(e.crashed for e in exits.values())
+        # stop order: agents, vehicles, world
+        assert [e.name for e in sup.exits()] == ["a", "b", "c"]
+    assert all(_pid_gone(p) for p in pids)
+    assert _zombie_children() == []
+
+
+def test_grandchildren_are_stopped_with_their_parent(tmp_path: Path) -> None:
+    code = textwrap.dedent(
+        f"""
+        import subprocess, sys, time
+        p = subprocess.Popen([{PY!r}, "-c", "import time; time.sleep(60)"])
+        print("grandchild", p.pid, flush=True)
+        time.sleep(60)
+        """
+    )
+    with Supervisor(tmp_path / "logs") as sup:
+        sup.start(_spec("parent", code))
+        _wait_log(sup, "parent", "grandchild")
+        gpid = int(sup.log_path("parent").read_text().split("grandchild")[1].split()[0])
+        sup.stop("parent", timeout_s=5)
+    # the grandchild was in the child's process group: it got the signal too; it is
+    # reparented (to init or a subreaper), so wait for it through /proc
+    import threading
+    import time
+
+    deadline = time.monotonic() + 10
+    while not _pid_gone(gpid) and time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{gpid}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    break  # dead, waiting for its new parent to reap it
+        except FileNotFoundError:
+            break
+        threading.Event().wait(0.02)
+    else:
+        if not _pid_gone(gpid):
+            raise AssertionError("grandchild still running")
+
+
+def test_expected_exit_is_not_a_crash(tmp_path: Path) -> None:
+    with Supervisor(tmp_path / "logs") as sup:
+        sup.start(_spec("agent2", "raise SystemExit(0)", role="agent"))
+        sup.expect_exit("agent2")
+        ex = sup.wait("agent2", timeout_s=20)
+        assert ex is not None and ex.expected and not ex.crashed
+
+
+def test_bad_specs_and_bad_executable(tmp_path: Path) -> None:
+    with pytest.raises(SitlError):
+        ProcSpec("a/b", (PY,))
+    with pytest.raises(SitlError):
+        ProcSpec("x", ())
+    with pytest.raises(SitlError):
+        ProcSpec("x", (PY,), role="pilot")
+    with Supervisor(tmp_path / "logs") as sup:
+        with pytest.raises(SitlError, match="cannot start"):
+            sup.start(ProcSpec("nope", (str(tmp_path / "does-not-exist"),)))
+        sup.start(_spec("dup", "pass"))
+        with pytest.raises(SitlError, match="already"):
+            sup.start(_spec("dup", "pass"))
+        with pytest.raises(SitlError, match="no child"):
+            sup.stop("ghost")
+
+
+def test_launcher_sigterm_cleans_up_children(tmp_path: Path) -> None:
+    """A launcher process using the Supervisor, SIGTERMed, stops its children first."""
+    code = textwrap.dedent(
+        f"""
+        import signal, sys, time
+        from sitl_sim.sitl import ProcSpec, Supervisor
+
+        def on_term(signum, frame):
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, on_term)
+        sup = Supervisor({str(tmp_path / "logs")!r})
+        try:
+            for i in range(3):
+                pid = sup.start(ProcSpec(f"c{{i}}", ({PY!r}, "-c", {SLEEPER!r})))
+                print("child", pid, flush=True)
+            print("launched", flush=True)
+            time.sleep(60)
+        except KeyboardInterrupt:
+            exits = sup.stop_all(timeout_s=5)
+            print("stopped", sorted(e.name for e in exits), flush=True)
+        """
+    )
+    proc = subprocess.Popen(
+        [PY, "-c", code], stdout=subprocess.PIPE, text=True, start_new_session=True,
+        cwd=str(Path(__file__).resolve().parents[2]),
+    )
+    assert proc.stdout is not None
+    pids = []
+    for line in proc.stdout:
+        if line.startswith("child"):
+            pids.append(int(line.split()[1]))
+        if line.startswith("launched"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=20)
+    assert "stopped ['c0', 'c1', 'c2']" in out
+    assert proc.returncode == 0
+    assert len(pids) == 3 and all(_pid_gone(p) for p in pids)
+
+
+def test_launcher_sigkill_takes_children_along(tmp_path: Path) -> None:
+    """Even a SIGKILLed launcher leaves no child running (PR_SET_PDEATHSIG)."""
+    code = textwrap.dedent(
+        f"""
+        import time
+        from sitl_sim.sitl import ProcSpec, Supervisor
+        sup = Supervisor({str(tmp_path / "logs")!r})
+        pid = sup.start(ProcSpec("orphan", ({PY!r}, "-c", {SLEEPER!r})))
+        print("child", pid, flush=True)
+        time.sleep(60)
+        """
+    )
+    proc = subprocess.Popen(
+        [PY, "-c", code], stdout=subprocess.PIPE, text=True,
+        cwd=str(Path(__file__).resolve().parents[2]),
+    )
+    assert proc.stdout is not None
+    pid = int(proc.stdout.readline().split()[1])
+    proc.kill()
+    proc.wait(timeout=10)
+    import threading
+    import time
+
+    deadline = time.monotonic() + 10
+    while not _pid_gone(pid) and time.monotonic() < deadline:
+        threading.Event().wait(0.02)
+    assert _pid_gone(pid)
+
+
+def test_ports(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert not port_free(port)
+        assert wait_tcp_listening(port, timeout_s=2)
+        with pytest.raises(PortInUseError, match=f"vehicle0 gcs \\(tcp 127.0.0.1:{port}\\)"):
+            check_ports_free({"vehicle0 gcs": port})
+    assert port_free(port)
+    check_ports_free({"vehicle0 gcs": port})
+    with pytest.raises(PortInUseError, match="twice"):
+        check_ports_free({"a": port, "b": port})
+    assert not wait_tcp_listening(port, timeout_s=0.2)
+
+
+def test_tail_lines(tmp_path: Path) -> None:
+    p = tmp_path / "x.log"
+    assert tail_lines(p) == ()
+    p.write_bytes(b"a\n\nb\n\xff\xfe c\n")
+    assert tail_lines(p, 2) == ("b", "\ufffd\ufffd c")
+
+
+def test_divergence_and_checkpoints(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    base = {k: rng.random((4, 5)) for k in (10, 20, 30)}
+    a = dict(base)
+    b = {10: base[10], 20: base[20] + 1e-9}
+    c = {10: base[10], 20: base[20].copy()}
+    c[20][1, 2] += 0.25
+    d = max_cim_divergence({0: a, 1: b, 2: c})
+    assert d.step == 20 and d.worst_pair in ((0, 2), (1, 2))
+    assert d.value == pytest.approx(0.25, abs=1e-8)
+    assert max_cim_divergence({0: a}).value is None
+    assert max_cim_divergence({0: {1: base[10]}, 1: {2: base[10]}}).value is None
+    np.savez(tmp_path / "x.npz", steps=np.array([10, 20]), p=np.stack([base[10], base[20]]))
+    got = load_checkpoints(tmp_path / "x.npz")
+    assert sorted(got) == [10, 20] and np.array_equal(got[20], base[20])
+    np.savez(tmp_path / "y.npz", p_30=base[30])
+    assert sorted(load_checkpoints(tmp_path / "y.npz")) == [30]
+    np.savez(tmp_path / "z.npz", other=base[30])
+    with pytest.raises(SitlError):
+        load_checkpoints(tmp_path / "z.npz")
+    pc = percentiles([1.0, 2.0, 3.0, float("nan")])
+    assert pc["p50"] == 2.0 and pc["n"] == 3
+    assert percentiles([])["p99"] is None
