@@ -234,14 +234,15 @@ class SearchConfig:
     horizon: int = field(
         default=6, metadata=doc("MPC horizon N (eq. 38)", "steps", lo=1, hi=30)
     )
-    # 3^8 = 6561 sequences are enumerated in full (~2 ms); longer horizons use a beam.
+    # 3^8 = 6561 sequences are enumerated in full (~3 ms); longer horizons use a beam.
     exhaustive_max_horizon: int = field(
         default=8,
         metadata=doc("largest horizon enumerated in full; longer ones use beam search", "steps",
                      lo=1, hi=10),
     )
+    # 243: N = 10 in ~4 ms on this machine (729: ~8 ms, same plans on most maps).
     beam_width: int = field(
-        default=729,
+        default=243,
         metadata=doc("partial plans kept per depth by the beam search", "", lo=1, hi=100000),
     )
 
