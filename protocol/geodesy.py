@@ -37,7 +37,9 @@ to < 1e-8 m. The origin must be within +-85 deg latitude and the area at most 10
 on a side; it may straddle the antimeridian. Longitudes are returned in [-180, 180].
 
 Every conversion broadcasts over numpy arrays; a scalar input gives a numpy scalar.
-Bad input (NaN, a point outside the area where a cell is asked for) raises
+Points within :data:`EDGE_TOL_M` (1 um) outside an edge count as inside, so a
+corner survives a lat/lon round trip. Bad input (NaN, a point outside the area
+where a cell is asked for) raises
 :class:`~protocol.errors.GeodesyError` / :class:`~protocol.errors.OutOfAreaError`.
 """
 
@@ -61,6 +63,9 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 
 #: largest |latitude| of an origin, degrees (the model degenerates at the poles)
 MAX_ORIGIN_LAT_DEG = 85.0
+#: a point this close outside the area's edge counts as inside (absorbs the rounding of
+#: a lat/lon round trip, ~1e-9 m), metres
+EDGE_TOL_M = 1e-6
 #: largest side of a search area, metres
 MAX_AREA_M = 1_000_000.0
 
@@ -150,7 +155,8 @@ class AreaFrame:
         n = np.asarray(north_m, dtype=np.float64)
         e = np.asarray(east_m, dtype=np.float64)
         w, h = self.size_m
-        return ((e >= 0.0) & (e < w) & (n >= 0.0) & (n < h))[()]
+        t = EDGE_TOL_M
+        return ((e >= -t) & (e < w + t) & (n >= -t) & (n < h + t))[()]
 
     def contains_latlon(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Any:
         """True where ``(lat_deg, lon_deg)`` lies inside the area (False for NaN)."""
@@ -193,9 +199,9 @@ class AreaFrame:
             )
         ix = np.floor(e / self.cell_m).astype(np.int64)
         iy = np.floor(n / self.cell_m).astype(np.int64)
-        # guard the float edge case e = w - tiny -> floor = nx
-        ix = np.minimum(ix, self.shape[0] - 1)
-        iy = np.minimum(iy, self.shape[1] - 1)
+        # points within EDGE_TOL_M outside an edge belong to the edge cell
+        ix = np.clip(ix, 0, self.shape[0] - 1)
+        iy = np.clip(iy, 0, self.shape[1] - 1)
         return ix[()], iy[()]
 
     # --- NED <-> lat/lon/alt ---------------------------------------------------------------

@@ -853,6 +853,14 @@ class _Reader:
         self.pos += size
         return a
 
+    def expect(self, size: int, what: str) -> None:
+        """The rest of the payload must be exactly ``size`` bytes for ``what``."""
+        left = self.end - self.pos
+        if left != size:
+            raise MalformedMessageError(
+                f"{self.what}: {what} need {size} more payload bytes, found {left}"
+            )
+
     def done(self) -> None:
         if self.pos != self.end:
             raise MalformedMessageError(
@@ -887,6 +895,7 @@ def _decode_payload(t: MsgType, buf: Any) -> Message:
         _known_flags(t.name, flags, _SO_HAS_TARGETS)
         if not flags & _SO_HAS_TARGETS and m:
             raise MalformedMessageError(f"{t.name}: {m} target ids but the flag is clear")
+        r.expect(5 * n + 4 * m, f"{n} cells and {m} target ids")
         cells = _cells(r, n)
         det = _flags01(r, n, "detected")
         ids = r.array("<u4", m, "target_ids")
@@ -895,6 +904,7 @@ def _decode_payload(t: MsgType, buf: Any) -> Message:
         return SensorObservation(uav, step, tus, cells, det, tids)
     if t is MsgType.CIM_DELTA:
         uav, step, tus, n = r.fixed(_CD)
+        r.expect(9 * n, f"{n} observations")
         steps = r.array("<u4", n, "obs_steps").astype(np.int64)
         steps.flags.writeable = False
         cells = _cells(r, n)
@@ -903,6 +913,7 @@ def _decode_payload(t: MsgType, buf: Any) -> Message:
         return CimDelta(uav, step, tus, steps, cells, det)
     if t is MsgType.PLAN:
         uav, step, ix, iy, h, n = r.fixed(_PL)
+        r.expect(5 * n, f"{n} moves")
         moves = r.array("i1", n, "moves").astype(np.int64)
         moves.flags.writeable = False
         cells = _cells(r, n)
@@ -957,6 +968,7 @@ def _decode_payload(t: MsgType, buf: Any) -> Message:
         uav, step, dig, bx, by = r.fixed(_MD)
         if (bx == 0) != (by == 0):
             raise MalformedMessageError(f"{t.name}: coarse shape ({bx}, {by}) is half empty")
+        r.expect(4 * bx * by, f"{bx}x{by} coarse values")
         coarse = None
         if bx:
             coarse = r.array("<f4", bx * by, "coarse values").reshape(bx, by)

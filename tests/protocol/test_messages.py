@@ -1,0 +1,541 @@
+"""Codec tests: golden bytes, round trips, every rejection, and fuzzing."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocol import errors as E
+from protocol.messages import (
+    HEADER_BYTES,
+    MAX_MESSAGE_BYTES,
+    AgentState,
+    AgentStatus,
+    CimDelta,
+    ClockHold,
+    ClockTick,
+    HoldReason,
+    MapDigest,
+    MsgType,
+    PlanMsg,
+    SensorObservation,
+    VehicleTruth,
+    coarse_map,
+    decode,
+    decode_header,
+    encode,
+    map_digest,
+    plan_cells,
+)
+
+# One message of each type and its exact bytes. If a golden string changes, the wire
+# format changed: bump SCHEMA_VERSION and update the module docstring, do not just
+# paste the new hex.
+GOLDEN = [
+    (
+        SensorObservation(
+            uav=2,
+            step=7,
+            sim_time_us=175_000_000,
+            cells=[[3, 4], [4, 4]],
+            detected=[False, True],
+            target_ids=(11,),
+        ),
+        "535701012500000091a8671e020007000000c0496e0a00000000010200000001000000"
+        "030004000400040000010b000000",
+    ),
+    (
+        SensorObservation(
+            uav=0, step=0, sim_time_us=0, cells=np.zeros((0, 2), int), detected=[], target_ids=None
+        ),
+        "5357010117000000888a5ba80000000000000000000000000000000000000000000000",
+    ),
+    (
+        CimDelta(
+            uav=1,
+            step=9,
+            sim_time_us=225_000_000,
+            obs_steps=[8, 9],
+            cells=[[5, 6], [6, 6]],
+            detected=[True, False],
+        ),
+        "5357010224000000feb85638010009000000403a690d0000000002000000080000000900000005000600"
+        "060006000100",
+    ),
+    (
+        PlanMsg(uav=3, step=4, start=(5, 5, 2), moves=[0, 1, -1], cells=[[6, 5], [7, 4], [8, 4]]),
+        "535701031c0000001d93f703030004000000050005000203000001ff060005000700040008000400",
+    ),
+    (
+        AgentState(
+            uav=1,
+            step=12,
+            sim_time_us=300_000_000,
+            lat_e7=-353_632_610,
+            lon_e7=1_491_652_300,
+            alt_m=584.25,
+            cell=(7, 8),
+            heading=6,
+            status=AgentStatus.SEARCHING,
+            armed=True,
+            guided=True,
+            flight_mode=15,
+            targets_confirmed=2,
+            decisions=12,
+            setpoints_sent=240,
+            msgs_sent=50,
+            msgs_received=99,
+            msgs_rejected=1,
+            digest=bytes(range(16)),
+        ),
+        "535701044b000000e743778301000c00000000a3e111000000009efeebeacccee85800101244070008000602"
+        "030f00000002000c000000f0000000320000006300000001000000000102030405060708090a0b0c0d0e0f",
+    ),
+    (
+        MapDigest(
+            uav=2, step=5, digest=bytes(range(16, 32)), coarse=np.array([[0.25, 0.5]], np.float32)
+        ),
+        "53570105200000000ed73b4d020005000000101112131415161718191a1b1c1d1e1f01020000803e0000003f",
+    ),
+    (
+        ClockTick(seq=42, sim_time_us=1_000_000, speedup=20.0, lockstep=True, paused=False),
+        "5357010619000000c3c23e3d2a0000000000000040420f0000000000000000000000344001",
+    ),
+    (
+        ClockHold(uav=4, hold=True, sim_time_us=2_500_000, reason=HoldReason.DECISION),
+        "535701070c000000d01a486b040001a02526000000000001",
+    ),
+    (
+        VehicleTruth(
+            uav=0,
+            sim_time_us=123_456_789,
+            lat_e7=-353_632_610,
+            lon_e7=1_491_652_300,
+            alt_m=600.5,
+            heading_deg=90.0,
+            course_deg=92.5,
+            groundspeed_mps=40.0,
+            armed=True,
+            flight_mode=15,
+        ),
+        "5357010827000000ae0b26f5000015cd5b07000000009efeebeacccee858002016440000b4420000b942"
+        "00002042010f000000",
+    ),
+]
+MSGS = [m for m, _ in GOLDEN]
+
+
+def _frame(mtype: int, payload: bytes, version: int = 1, magic: bytes = b"SW") -> bytes:
+    """Build a frame by hand from the documented header layout (with a valid CRC)."""
+    head8 = struct.pack("<2sBBI", magic, version, mtype, len(payload))
+    return head8 + struct.pack("<I", zlib.crc32(head8 + payload)) + payload
+
+
+def _payload(msg) -> bytes:
+    return encode(msg)[HEADER_BYTES:]
+
+
+# --- golden bytes and round trips -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("msg,hexstr", GOLDEN, ids=lambda x: type(x).__name__)
+def test_golden_bytes(msg, hexstr):
+    assert encode(msg).hex() == hexstr
+    assert decode(bytes.fromhex(hexstr)) == msg
+
+
+def test_every_type_has_a_golden_message():
+    assert {m.TYPE for m in MSGS} == set(MsgType)
+
+
+def test_documented_layout_matches_encoder():
+    # SensorObservation built field by field from the docstring's table.
+    payload = (
+        struct.pack("<HIQBII", 2, 7, 175_000_000, 1, 2, 1)
+        + struct.pack("<4H", 3, 4, 4, 4)
+        + bytes([0, 1])
+        + struct.pack("<I", 11)
+    )
+    assert _frame(1, payload) == encode(MSGS[0])
+    tick = struct.pack("<QQdB", 42, 1_000_000, 20.0, 1)
+    assert _frame(6, tick) == encode(MSGS[6])
+
+
+@pytest.mark.parametrize("msg", MSGS, ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    data = encode(msg)
+    back = decode(data, area_shape=(20, 20))
+    assert back == msg and type(back) is type(msg)
+    # bytearray, memoryview and zenoh.ZBytes are accepted too
+    assert decode(bytearray(data)) == msg
+    assert decode(memoryview(data)) == msg
+    import zenoh
+
+    assert decode(zenoh.ZBytes(data)) == msg
+
+
+def test_decoded_arrays_are_read_only_and_typed():
+    m = decode(encode(MSGS[2]))
+    assert m.cells.dtype == np.int64 and m.cells.shape == (2, 2)
+    assert m.detected.dtype == np.bool_ and m.obs_steps.dtype == np.int64
+    for a in (m.cells, m.detected, m.obs_steps):
+        with pytest.raises(ValueError):
+            a[0] = 0
+
+
+def test_constructor_copies_callers_arrays():
+    cells = np.array([[1, 1]], dtype=np.int64)
+    m = SensorObservation(0, 0, 0, cells, [True])
+    cells[0, 0] = 9
+    assert m.cells[0, 0] == 1
+
+
+def test_float32_fields_are_rounded_so_round_trip_is_exact():
+    m = VehicleTruth(0, 0, 0, 0, 100.1, 1.1, 2.2, 39.9, False, 0)
+    assert decode(encode(m)) == m
+    assert m.alt_m == float(np.float32(100.1))
+
+
+def test_large_cim_window_round_trip():
+    rng = np.random.default_rng(1)
+    n = 50_000
+    m = CimDelta(
+        uav=65535,
+        step=2**32 - 1,
+        sim_time_us=2**64 - 1,
+        obs_steps=np.sort(rng.integers(0, 2**32 - 1, n)),
+        cells=rng.integers(0, 65536, (n, 2)),
+        detected=rng.random(n) < 0.5,
+    )
+    assert decode(encode(m)) == m
+
+
+def test_plan_cells_follow_grid_kinematics():
+    from autonomy.grid import step  # the convention the agent plans with
+
+    rng = np.random.default_rng(3)
+    moves = rng.integers(-1, 2, 20)
+    x, y, h = 30, 30, 5
+    expect = []
+    for mv in moves:
+        x, y, h = (int(v) for v in step(x, y, h, int(mv)))
+        expect.append((x, y))
+    assert plan_cells((30, 30, 5), moves).tolist() == [list(c) for c in expect]
+
+
+def test_empty_plan():
+    m = PlanMsg(0, 0, (0, 0, 0), [], np.zeros((0, 2), int))
+    assert decode(encode(m)) == m
+
+
+# --- construction-time validation -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: SensorObservation(-1, 0, 0, [[0, 0]], [True]),
+        lambda: SensorObservation(65536, 0, 0, [[0, 0]], [True]),
+        lambda: SensorObservation(0, 2**32, 0, [[0, 0]], [True]),
+        lambda: SensorObservation(0, 0, -5, [[0, 0]], [True]),
+        lambda: SensorObservation(0, 0, 0, [[0, 0]], [True, False]),
+        lambda: SensorObservation(0, 0, 0, [[0.5, 0]], [True]),
+        lambda: SensorObservation(0, 0, 0, [[0, 0, 0]], [True]),
+        lambda: SensorObservation(0, 0, 0, [[-1, 0]], [True]),
+        lambda: SensorObservation(0, 0, 0, [[0, 0]], [2]),
+        lambda: SensorObservation(0, 0, 0, [[0, 0]], [True], target_ids=(-1,)),
+        lambda: SensorObservation(True, 0, 0, [[0, 0]], [True]),
+        lambda: CimDelta(0, 5, 0, [6], [[0, 0]], [True]),
+        lambda: CimDelta(0, 5, 0, [1, 2], [[0, 0]], [True]),
+        lambda: PlanMsg(0, 0, (0, 0, 8), [], np.zeros((0, 2), int)),
+        lambda: PlanMsg(0, 0, (5, 5, 0), [2], [[5, 6]]),
+        lambda: PlanMsg(0, 0, (5, 5, 0), [0], [[5, 7]]),
+        lambda: PlanMsg(0, 0, (5, 5), [0], [[5, 6]]),
+        lambda: AgentState(0, 0, 0, 0, 0, float("nan"), (0, 0), 0, 2, True, True, 0),
+        lambda: AgentState(0, 0, 0, 900_000_001, 0, 0.0, (0, 0), 0, 2, True, True, 0),
+        lambda: AgentState(0, 0, 0, 0, 0, 0.0, (0, 0), 8, 2, True, True, 0),
+        lambda: AgentState(0, 0, 0, 0, 0, 0.0, (0, 0), 0, 99, True, True, 0),
+        lambda: AgentState(0, 0, 0, 0, 0, 0.0, (0, 0), 0, 2, True, True, 0, digest=b"x"),
+        lambda: AgentState(0, 0, 0, 0, 0, 1e39, (0, 0), 0, 2, True, True, 0),
+        lambda: MapDigest(0, 0, bytes(16), np.full((2, 2), np.nan)),
+        lambda: MapDigest(0, 0, bytes(16), np.zeros((256, 1))),
+        lambda: ClockTick(0, 0, float("nan")),
+        lambda: ClockTick(0, 0, 0.0),
+        lambda: ClockHold(0, 1, 0),
+        lambda: ClockHold(0, True, 0, reason=77),
+        lambda: VehicleTruth(0, 0, 0, 0, 0.0, 360.0, 0.0, 0.0, False, 0),
+        lambda: VehicleTruth(0, 0, 0, 0, 0.0, 0.0, 0.0, -1.0, False, 0),
+        lambda: VehicleTruth(0, 0, 0, 0, 0.0, 0.0, float("inf"), 0.0, False, 0),
+    ],
+)
+def test_invalid_fields_rejected_at_construction(make):
+    with pytest.raises(E.InvalidFieldError):
+        make()
+
+
+def test_oversized_message_cannot_be_encoded():
+    n = MAX_MESSAGE_BYTES // 9 + 1
+    m = CimDelta(0, 0, 0, np.zeros(n, int), np.zeros((n, 2), int), np.zeros(n, bool))
+    with pytest.raises(E.OversizedMessageError):
+        encode(m)
+
+
+def test_encode_rejects_foreign_objects():
+    with pytest.raises(E.MessageError):
+        encode(object())  # type: ignore[arg-type]
+
+
+# --- decode rejections ------------------------------------------------------------------------
+
+
+def _expect(exc_type, data, **kw):
+    with pytest.raises(exc_type) as ei:
+        decode(data, **kw)
+    assert ei.value.__cause__ is None  # a checked rejection, not the safety net
+    assert str(ei.value)
+    return ei.value
+
+
+def test_rejects_truncated():
+    data = encode(MSGS[0])
+    _expect(E.TruncatedMessageError, b"")
+    _expect(E.TruncatedMessageError, data[:5])
+    for cut in (HEADER_BYTES, len(data) - 1):
+        _expect(E.TruncatedMessageError, data[:cut])
+
+
+def test_rejects_trailing_bytes():
+    _expect(E.MalformedMessageError, encode(MSGS[6]) + b"\x00")
+
+
+def test_rejects_oversized():
+    _expect(E.OversizedMessageError, b"SW" + bytes(MAX_MESSAGE_BYTES))
+    head = struct.pack("<2sBBII", b"SW", 1, 1, MAX_MESSAGE_BYTES, 0)
+    _expect(E.OversizedMessageError, head)
+
+
+def test_rejects_bad_magic_version_type():
+    data = bytearray(encode(MSGS[6]))
+    _expect(E.BadMagicError, b"XX" + bytes(data[2:]))
+    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=2))
+    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=0))
+    _expect(E.UnknownMessageTypeError, _frame(0, _payload(MSGS[6])))
+    _expect(E.UnknownMessageTypeError, _frame(200, _payload(MSGS[6])))
+
+
+def test_rejects_bad_crc():
+    data = bytearray(encode(MSGS[4]))
+    data[-1] ^= 0x01
+    _expect(E.ChecksumError, bytes(data))
+    data = bytearray(encode(MSGS[4]))
+    data[9] ^= 0x80  # the CRC itself
+    _expect(E.ChecksumError, bytes(data))
+
+
+def test_rejects_payload_of_wrong_length_for_type():
+    # a ClockHold payload under a ClockTick type code, with a valid CRC
+    _expect(E.TruncatedMessageError, _frame(6, _payload(MSGS[7])))
+    _expect(E.MalformedMessageError, _frame(7, _payload(MSGS[7]) + b"\x00"))
+
+
+def test_rejects_counts_that_do_not_match_payload():
+    p = bytearray(_payload(MSGS[0]))
+    struct.pack_into("<I", p, 15, 1000)  # n_cells
+    _expect(E.MalformedMessageError, _frame(1, bytes(p)))
+    p = bytearray(_payload(MSGS[2]))
+    struct.pack_into("<I", p, 14, 1)  # n smaller than sent -> trailing bytes
+    _expect(E.MalformedMessageError, _frame(2, bytes(p)))
+
+
+def test_rejects_unknown_flags_and_non_boolean_bytes():
+    p = bytearray(_payload(MSGS[0]))
+    p[14] = 0x03  # SensorObservation flags
+    _expect(E.InvalidFieldError, _frame(1, bytes(p)))
+    p = bytearray(_payload(MSGS[0]))
+    p[14] = 0x00  # flag clear but a target id present
+    _expect(E.MalformedMessageError, _frame(1, bytes(p)))
+    p = bytearray(_payload(MSGS[0]))
+    p[23 + 8] = 2  # detected byte of the first cell
+    _expect(E.InvalidFieldError, _frame(1, bytes(p)))
+    p = bytearray(_payload(MSGS[6]))
+    p[24] = 0x04  # ClockTick flags
+    _expect(E.InvalidFieldError, _frame(6, bytes(p)))
+    p = bytearray(_payload(MSGS[7]))
+    p[2] = 2  # ClockHold hold byte
+    _expect(E.InvalidFieldError, _frame(7, bytes(p)))
+    p = bytearray(_payload(MSGS[8]))
+    p[34] = 5  # VehicleTruth armed byte
+    _expect(E.InvalidFieldError, _frame(8, bytes(p)))
+    p = bytearray(_payload(MSGS[4]))
+    p[32] = 0x80  # AgentState flags
+    _expect(E.InvalidFieldError, _frame(4, bytes(p)))
+
+
+def test_rejects_out_of_range_fields_on_the_wire():
+    p = bytearray(_payload(MSGS[3]))
+    p[10] = 8  # plan start heading
+    _expect(E.InvalidFieldError, _frame(3, bytes(p)))
+    p = bytearray(_payload(MSGS[3]))
+    p[13] = 2  # first move
+    _expect(E.InvalidFieldError, _frame(3, bytes(p)))
+    p = bytearray(_payload(MSGS[3]))
+    p[16] = 9  # a cell that does not follow the moves
+    _expect(E.InvalidFieldError, _frame(3, bytes(p)))
+    p = bytearray(_payload(MSGS[4]))
+    struct.pack_into("<f", p, 22, float("nan"))  # AgentState alt_m
+    _expect(E.InvalidFieldError, _frame(4, bytes(p)))
+    p = bytearray(_payload(MSGS[4]))
+    p[31] = 77  # AgentState status
+    _expect(E.InvalidFieldError, _frame(4, bytes(p)))
+    p = bytearray(_payload(MSGS[4]))
+    struct.pack_into("<i", p, 14, 2**31 - 1)  # lat_e7 beyond 90 deg
+    _expect(E.InvalidFieldError, _frame(4, bytes(p)))
+    p = bytearray(_payload(MSGS[2]))
+    struct.pack_into("<I", p, 18, 10)  # obs step after the message step
+    _expect(E.InvalidFieldError, _frame(2, bytes(p)))
+    p = bytearray(_payload(MSGS[5]))
+    struct.pack_into("<f", p, 24, float("inf"))  # coarse value
+    _expect(E.InvalidFieldError, _frame(5, bytes(p)))
+    p = bytearray(_payload(MSGS[5]))
+    p[23] = 0  # by = 0 with bx = 1
+    _expect(E.MalformedMessageError, _frame(5, bytes(p)))
+    p = bytearray(_payload(MSGS[6]))
+    struct.pack_into("<d", p, 16, -1.0)  # speedup
+    _expect(E.InvalidFieldError, _frame(6, bytes(p)))
+    p = bytearray(_payload(MSGS[7]))
+    p[11] = 99  # hold reason
+    _expect(E.InvalidFieldError, _frame(7, bytes(p)))
+    p = bytearray(_payload(MSGS[8]))
+    struct.pack_into("<f", p, 22, 400.0)  # heading_deg
+    _expect(E.InvalidFieldError, _frame(8, bytes(p)))
+
+
+def test_rejects_out_of_area_cells():
+    for m in (MSGS[0], MSGS[2], MSGS[3], MSGS[4]):
+        data = encode(m)
+        decode(data, area_shape=(9, 9))
+        _expect(E.OutOfAreaCellError, data, area_shape=(4, 4))
+    # the plan's start state is checked as well as its cells
+    p = PlanMsg(0, 0, (10, 1, 6), [0], [[9, 1]])
+    _expect(E.OutOfAreaCellError, encode(p), area_shape=(10, 10))
+    # messages without cells ignore area_shape
+    decode(encode(MSGS[6]), area_shape=(1, 1))
+    _expect(E.InvalidFieldError, encode(MSGS[0]), area_shape="bad")
+
+
+def test_rejects_non_bytes():
+    for bad in (None, 12, "SW", 3.0, [1, 2]):
+        with pytest.raises(E.MessageError):
+            decode(bad)
+
+
+def test_decode_header():
+    h = decode_header(encode(MSGS[3]))
+    assert h.type is MsgType.PLAN and h.version == 1 and h.payload_len == 28
+
+
+# --- fuzzing: nothing but MessageError, ever --------------------------------------------------
+
+
+def _decode_or_error(data: bytes, **kw) -> None:
+    try:
+        decode(data, **kw)
+    except E.MessageError as exc:
+        assert exc.__cause__ is None, f"safety net used: {exc!r}"
+
+
+_FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@_FUZZ
+@given(st.binary(max_size=200))
+def test_fuzz_random_bytes(data):
+    _decode_or_error(data)
+    _decode_or_error(b"SW\x01" + data)
+
+
+@_FUZZ
+@given(st.sampled_from(range(len(MSGS))), st.data())
+def test_fuzz_mutated_valid_messages(i, data):
+    buf = bytearray(encode(MSGS[i]))
+    for _ in range(data.draw(st.integers(1, 4))):
+        pos = data.draw(st.integers(0, len(buf) - 1))
+        buf[pos] = data.draw(st.integers(0, 255))
+    _decode_or_error(bytes(buf), area_shape=(10, 10))
+
+
+@_FUZZ
+@given(st.sampled_from(range(len(MSGS))), st.data())
+def test_fuzz_mutated_payload_with_valid_crc(i, data):
+    # Fix the CRC after mutating, so the payload validation itself is exercised.
+    m = MSGS[i]
+    p = bytearray(_payload(m))
+    for _ in range(data.draw(st.integers(1, 4))):
+        pos = data.draw(st.integers(0, len(p) - 1))
+        p[pos] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(0, 3))
+    extra = data.draw(st.binary(max_size=3))
+    body = bytes(p[: len(p) - cut]) + extra
+    mtype = data.draw(st.sampled_from([int(m.TYPE)] * 3 + list(range(1, 9))))
+    _decode_or_error(_frame(mtype, body), area_shape=(10, 10))
+
+
+@_FUZZ
+@given(
+    st.integers(0, 65535),
+    st.integers(0, 2**32 - 1),
+    st.integers(0, 2**64 - 1),
+    st.lists(st.tuples(st.integers(0, 65535), st.integers(0, 65535), st.booleans()), max_size=30),
+    st.none() | st.lists(st.integers(0, 2**32 - 1), max_size=5).map(tuple),
+)
+def test_property_sensor_round_trip(uav, step, t, obs, ids):
+    cells = np.array([(x, y) for x, y, _ in obs], dtype=np.int64).reshape(-1, 2)
+    det = np.array([d for *_, d in obs], dtype=bool)
+    m = SensorObservation(uav, step, t, cells, det, ids)
+    assert decode(encode(m)) == m
+
+
+@_FUZZ
+@given(
+    st.integers(0, 40),
+    st.integers(0, 40),
+    st.integers(0, 7),
+    st.lists(st.integers(-1, 1), max_size=12),
+)
+def test_property_plan_round_trip(x, y, h, moves):
+    cells = plan_cells((x + 20, y + 20, h), moves)
+    m = PlanMsg(1, 2, (x + 20, y + 20, h), moves, cells)
+    assert decode(encode(m)) == m
+
+
+# --- map helpers ------------------------------------------------------------------------------
+
+
+def test_map_digest():
+    rng = np.random.default_rng(0)
+    p = rng.random((12, 10))
+    d = map_digest(p)
+    assert len(d) == 16 and map_digest(p.copy()) == d
+    q = p.copy()
+    q[3, 4] = np.nextafter(q[3, 4], 2.0)
+    assert map_digest(q) != d
+    assert map_digest(q, decimals=9) == map_digest(p, decimals=9)
+    assert map_digest(p.reshape(10, 12)) != d  # shape is part of the digest
+    assert map_digest(np.asfortranarray(p)) == d
+
+
+def test_coarse_map():
+    p = np.arange(12.0).reshape(4, 3)
+    c = coarse_map(p, (2, 1))
+    assert c.dtype == np.float32 and c.shape == (2, 1)
+    assert c[0, 0] == pytest.approx(p[:2].mean()) and c[1, 0] == pytest.approx(p[2:].mean())
+    assert coarse_map(p, (4, 3)).tolist() == p.astype(np.float32).tolist()
+    with pytest.raises(E.InvalidFieldError):
+        coarse_map(p, (5, 1))
+    m = MapDigest(0, 1, map_digest(p), coarse_map(p, (2, 3)))
+    assert decode(encode(m)) == m
