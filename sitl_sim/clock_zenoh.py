@@ -329,6 +329,7 @@ class ClockFollower:
                 self._frozen_at = None  # same bound as the master's
                 self.local_hold_timeouts += 1
                 log.warning("local clock hold by %s timed out", sorted(self._holders))
+                self._holders.clear()
             else:
                 return self._last
         if t is None:
@@ -366,6 +367,13 @@ class ClockFollower:
         """True while the master reports itself held or this follower holds."""
         with self._cv:
             return self._frozen_at is not None or (self._tick is not None and self._tick.paused)
+
+    @property
+    def held(self) -> bool:
+        """True while a local hold is in effect (False once it timed out), like ScaledClock."""
+        with self._cv:
+            self._now_locked()  # applies the hold timeout
+            return self._frozen_at is not None
 
     def wait_started(self, timeout_wall_s: float) -> bool:
         """Wait for the first tick; False on timeout."""

@@ -154,6 +154,7 @@ def test_hold_times_out_and_is_counted(sessions) -> None:
     master, follower = _pair(sessions, 50.0, lockstep=True, max_hold_wall_s=0.3)
     try:
         follower.hold("decision")
+        assert follower.held
         assert _wait(lambda: master.clock.held, 2.0)
         t_held = time.monotonic()
         # nobody releases: the master drops the hold after max_hold_wall_s and counts it
@@ -167,6 +168,7 @@ def test_hold_times_out_and_is_counted(sessions) -> None:
         f0 = follower.now_s()
         assert _wait(lambda: follower.now_s() > f0 + 1.0, 2.0)
         assert follower.local_hold_timeouts == 1
+        assert not follower.held  # what a vehicle checks to report its own timeout
         follower.release("decision")  # a late release is harmless
         n0 = follower.ticks
         assert _wait(lambda: follower.ticks >= n0 + 3, 2.0)

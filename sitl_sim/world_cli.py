@@ -1,0 +1,325 @@
+"""``swarm world``: the world process -- the swarm's clock master, ground truth and sensors.
+
+A thin loop around :class:`sitl_sim.world.WorldModel`:
+
+* it is the **clock master** (:class:`sitl_sim.clock_zenoh.ClockMaster`): ``ClockTick`` on
+  ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*`` (``--lockstep``);
+* it subscribes to ``truth/*`` (``VehicleTruth`` from the vehicle simulators), feeds every
+  valid sample to the model with the shared sim time, and publishes each triggered
+  reading as a ``SensorObservation`` on ``sensor/<uav>``;
+* bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of area) are
+  dropped, counted and logged (rate-limited), never fatal;
+* on SIGTERM / SIGINT, or when ``--steps`` steps have passed, it writes ``DIR/world.json``
+  and closes its Zenoh session.
+
+On start it prints one JSON line, ``{"ready": true, ...}``, to stdout; on stop a summary
+line ``{"stopped": true, ...}``. Exit codes: 0 ok, 1 runtime failure, 2 bad configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol.config import ConfigError, describe, load, parse_overrides, read_toml, to_dict
+from protocol.errors import KeyExprError, MessageError, ProtocolError
+from protocol.keys import KeySpace, Kind
+from protocol.messages import SensorObservation, VehicleTruth, decode, encode
+from protocol.zenoh_cfg import ZenohConfig, open_session
+from sitl_sim.clock import ScaledClock
+from sitl_sim.clock_zenoh import ClockMaster
+from sitl_sim.errors import SimError
+from sitl_sim.scenario import load_scenario
+from sitl_sim.world import SensingEvent, WorldConfig, WorldModel
+
+HELP = "run the world process: shared clock master, ground-truth targets, sensor observations"
+log = logging.getLogger(__name__)
+
+#: truth samples buffered between Zenoh's callback thread and the main loop
+QUEUE_MAX = 10_000
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="paper", help="paper | small | FILE.toml")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (same as swarm bench)")
+    parser.add_argument("--uavs", type=int, help="number of UAVs (ids 0..N-1); default: scenario")
+    parser.add_argument("--speedup", type=float, default=None,
+                        help="sim time runs this many times wall time (default 1)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="honour vehicles' clock holds at decision points (bounded)")
+    parser.add_argument("--max-hold-s", type=float, default=None,
+                        help="lockstep: longest wall-clock hold (world.max_hold_wall_s)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="stop after this many decision steps (default: until signalled)")
+    parser.add_argument("--out", default="world-out", help="output directory for world.json")
+    parser.add_argument("--mission", default="default", help="mission name (key namespace)")
+    parser.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint to connect to (repeatable)")
+    parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default=None)
+    parser.add_argument("--zenoh-config", default="", help="zenoh JSON5 config file (base)")
+    parser.add_argument("--no-multicast", action="store_true",
+                        help="disable zenoh multicast scouting")
+    parser.add_argument("--config", help="TOML file with a [world] table")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a WorldConfig field (see --list-config)")
+    parser.add_argument("--list-config", action="store_true", help="print the config fields")
+
+
+def build_configs(args: argparse.Namespace) -> tuple[WorldConfig, ZenohConfig]:
+    over: dict[str, Any] = parse_overrides(args.set)
+    if args.max_hold_s is not None:
+        over["max_hold_wall_s"] = args.max_hold_s
+    base = read_toml(args.config).get("world", {}) if args.config else None
+    wcfg = load(WorldConfig, base, over)
+    zcfg = load(
+        ZenohConfig,
+        None,
+        {
+            k: v
+            for k, v in {
+                "mode": args.zenoh_mode,
+                "listen": tuple(args.zenoh_listen) or None,
+                "connect": tuple(args.zenoh_connect) or None,
+                "config_file": args.zenoh_config or None,
+                "multicast_scouting": False if args.no_multicast else None,
+            }.items()
+            if v is not None
+        },
+    )
+    return wcfg, zcfg
+
+
+class _Limiter:
+    """Log the first few of each kind of rejection, then every 100th."""
+
+    def __init__(self) -> None:
+        self.n: Counter[str] = Counter()
+
+    def __call__(self, reason: str, msg: str, *a: object) -> None:
+        self.n[reason] += 1
+        k = self.n[reason]
+        if k <= 5 or k % 100 == 0:
+            log.warning("rejected (%s, #%d): " + msg, reason, k, *a)
+
+
+class WorldProcess:
+    """The world's I/O around a :class:`WorldModel` (one per process; used by tests too)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        model: WorldModel,
+        clock: ScaledClock,
+        *,
+        lockstep: bool,
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.model = model
+        self.queue: queue.Queue[tuple[str, bytes, float]] = queue.Queue(QUEUE_MAX)
+        self.limiter = _Limiter()
+        self.published = 0
+        self.publish_errors = 0
+        self.master = ClockMaster(session, keys, clock, lockstep=lockstep,
+                                  tick_hz=model.cfg.tick_hz)
+        self._pubs = {
+            u: session.declare_publisher(
+                keys.sensor(u), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            for u in model.uav_ids
+        }
+        self._sub = session.declare_subscriber(keys.wildcard(Kind.TRUTH), self._on_truth)
+        self.t_wall0 = time.monotonic()
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:  # zenoh's thread: just enqueue
+        try:
+            self.queue.put_nowait((str(sample.key_expr), sample.payload.to_bytes(),
+                                   time.monotonic()))
+        except queue.Full:
+            self.model.reject("overflow")  # Counter += is atomic enough under the GIL
+
+    def handle(self, key: str, payload: bytes) -> SensingEvent | None:
+        """Decode, validate and fold one truth message; publish its reading if any."""
+        m = self.model
+        try:
+            key_uav = self.keys.parse(key).uav
+            msg = decode(payload)
+        except (KeyExprError, MessageError) as exc:
+            m.reject("decode")
+            self.limiter("decode", "%s on %s", exc, key)
+            return None
+        if not isinstance(msg, VehicleTruth):
+            m.reject("wrong_type")
+            self.limiter("wrong_type", "%s on %s", type(msg).__name__, key)
+            return None
+        if msg.uav != key_uav:
+            m.reject("key_mismatch")
+            self.limiter("key_mismatch", "uav %s on %s", msg.uav, key)
+            return None
+        before = Counter(m.rejected)
+        now = self.master.now_s()
+        ev = m.on_truth(
+            msg.uav, msg.sim_time_us / 1e6, msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.alt_m,
+            armed=msg.armed, now_s=now, course_deg=msg.course_deg,
+            groundspeed_mps=msg.groundspeed_mps,
+        )
+        for reason in m.rejected - before:
+            self.limiter(reason, "uav %d sample at %.7f,%.7f alt %.1f m",
+                         msg.uav, msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.alt_m)
+        if ev is not None:
+            self.publish(ev)
+        return ev
+
+    def publish(self, ev: SensingEvent) -> None:
+        obs = SensorObservation(
+            uav=ev.uav, step=max(ev.step, 0), sim_time_us=int(round(ev.sim_time_s * 1e6)),
+            cells=ev.cells, detected=ev.detected,
+            target_ids=tuple(int(t) for t in ev.true_target_ids),
+        )
+        try:
+            self._pubs[ev.uav].put(encode(obs))
+            self.published += 1
+        except Exception as exc:  # zenoh.ZError: keep running, count it
+            self.publish_errors += 1
+            log.error("could not publish sensor/%d: %s", ev.uav, exc)
+
+    def run(self, stop: threading.Event, steps: int | None = None,
+            progress_every_s: float = 10.0) -> str:
+        """Serve until ``stop`` is set or ``steps`` steps have passed; returns why it ended."""
+        self.master.start()
+        next_log = time.monotonic() + progress_every_s
+        while not stop.is_set():
+            try:
+                key, payload, _ = self.queue.get(timeout=0.02)
+            except queue.Empty:
+                pass
+            else:
+                self.handle(key, payload)
+            self.model.advance(self.master.now_s())
+            if steps is not None and self.model.step >= steps:
+                return "steps"
+            if time.monotonic() >= next_log:
+                next_log += progress_every_s
+                log.info("step %d sim %.0f s: %d/%d targets, coverage %.3f, %d readings",
+                         self.model.step, self.model.t_s, self.model.targets_found,
+                         len(self.model.targets), self.model.coverage, self.model.readings)
+        return "signal"
+
+    def result(self, why: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """``world.json``: the model's report + clock + I/O counters."""
+        out = self.model.report()
+        out["clock"] = self.master.stats()
+        out["published_observations"] = self.published
+        out["publish_errors"] = self.publish_errors
+        out["wall_s"] = round(time.monotonic() - self.t_wall0, 3)
+        out["ended_by"] = why
+        out["final"] = {
+            "targets_found": out["targets_found"],
+            "n_targets": out["n_targets"],
+            "coverage": out["coverage"],
+            "steps": out["steps"],
+            "sim_s": out["sim_s"],
+            "wall_s": out["wall_s"],
+            "min_separation_m": out["min_separation_m"],
+            "clock_holds": out["clock"]["remote_holds"],
+            "clock_hold_timeouts": out["clock"]["hold_timeouts"],
+            "rejected_total": out["rejected_total"] + sum(out["clock"]["rejected"].values()),
+        }
+        if extra:
+            out.update(extra)
+        return out
+
+    def close(self) -> None:
+        self.master.close()
+        for ent in (self._sub, *self._pubs.values()):
+            try:
+                ent.undeclare()
+            except Exception:  # the session may already be closing
+                pass
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` atomically (tmp file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list_config:
+        for name, default, unit, meaning in describe(WorldConfig):
+            print(f"{name:22s} {default!s:14s} {unit:10s} {meaning}")
+        return 0
+    try:
+        wcfg, zcfg = build_configs(args)
+        over = {"n_uavs": args.uavs} if args.uavs is not None else None
+        scenario = load_scenario(args.scenario, over)
+        speedup = 1.0 if args.speedup is None else float(args.speedup)
+        if not speedup > 0:
+            raise ConfigError(f"--speedup: {speedup} must be > 0")
+        if args.steps is not None and args.steps < 1:
+            raise ConfigError(f"--steps: {args.steps} must be >= 1")
+        keys = KeySpace(args.mission)
+        model = WorldModel(scenario, args.seed, wcfg)
+    except (ConfigError, SimError, ProtocolError) as exc:
+        print(f"swarm world: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    out_dir = Path(args.out)
+    stop = threading.Event()
+
+    def _stop(_sig: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        session = open_session(zcfg)
+    except ProtocolError as exc:
+        print(f"swarm world: {exc}", file=sys.stderr)
+        return 1
+    proc: WorldProcess | None = None
+    rc = 0
+    try:
+        clock = ScaledClock(speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
+        proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep)
+        print(json.dumps({"ready": True, "mission": args.mission, "uavs": list(model.uav_ids),
+                          "speedup": speedup, "lockstep": bool(args.lockstep),
+                          "step_s": model.step_s, "listen": list(zcfg.listen),
+                          "connect": list(zcfg.connect)}), flush=True)
+        why = proc.run(stop, args.steps)
+    except Exception as exc:  # report, still write what we have and close the session
+        log.exception("world failed")
+        print(f"swarm world: {exc}", file=sys.stderr)
+        why, rc = f"error: {exc}", 1
+    finally:
+        if proc is not None:
+            proc.close()
+            extra = {"scenario": to_dict(scenario), "scenario_name": str(args.scenario),
+                     "world_config": to_dict(wcfg), "mission": args.mission,
+                     "speedup": speedup}
+            result = proc.result(why, extra)
+            try:
+                write_json(out_dir / "world.json", result)
+            except OSError as exc:
+                print(f"swarm world: cannot write {out_dir / 'world.json'}: {exc}",
+                      file=sys.stderr)
+                rc = 1
+            print(json.dumps({"stopped": True, "ended_by": why, **result["final"]}), flush=True)
+        session.close()
+    return rc
