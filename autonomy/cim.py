@@ -52,8 +52,11 @@ then peers' as they arrive): the map after the calls is always the map obtained
 from the step's start state and the canonical union of all of the step's
 observations, bit for bit, because each call recomputes the step from a snapshot.
 So agents that share every observation hold bit-identical maps
-(:meth:`CIM.digest`). A confirmation already returned by an earlier call of the
-same step is not returned again.
+(:meth:`CIM.digest`), and ``cim.confirmations`` is the same list. A confirmation
+already returned by an earlier call of the same step is not returned again. (Corner
+case: if later looks of the same step at the same cell contradict it, a confirmation
+returned early is dropped from ``cim.confirmations``, whose contents are what one
+call with all the looks would have produced; the caller already holds the early one.)
 """
 
 from __future__ import annotations
