@@ -773,7 +773,8 @@ def _as_bytes(data: Any) -> bytes | bytearray | memoryview:
     if isinstance(data, (bytes, bytearray)):
         return data
     if isinstance(data, memoryview):
-        return data.cast("B") if data.format != "B" or data.ndim != 1 else data
+        ok = data.format == "B" and data.ndim == 1 and data.c_contiguous
+        return data if ok else data.tobytes()
     to_bytes = getattr(data, "to_bytes", None)  # zenoh.ZBytes
     if to_bytes is not None and not isinstance(data, (int, bool)):
         try:

@@ -174,6 +174,9 @@ def test_round_trip(msg):
     # bytearray, memoryview and zenoh.ZBytes are accepted too
     assert decode(bytearray(data)) == msg
     assert decode(memoryview(data)) == msg
+    assert decode(memoryview(data).cast("B", (1, len(data)))) == msg
+    strided = np.repeat(np.frombuffer(data, np.uint8), 2)[::2]  # non-contiguous view
+    assert decode(memoryview(strided)) == msg
     import zenoh
 
     assert decode(zenoh.ZBytes(data)) == msg
