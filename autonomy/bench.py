@@ -37,8 +37,10 @@ from sitl_sim.scenario import ScenarioConfig
 _COST_ORDER = {"dmpc": 0, "dmpc-nopred": 1, "greedy": 2, "lawnmower": 3}
 
 #: default lambda weightings of ``--sweep-lambda``, as multipliers of the configured
-#: (lambda_entropy, lambda_target, lambda_coop): the cooperation weight from 0 to 8x,
-#: and the information terms (entropy + target) halved and doubled.
+#: (lambda_entropy, lambda_target, lambda_coop). Only the ratios matter (the planner's
+#: argmax is invariant to scaling all three), so the grid moves two ratios: the
+#: cooperation weight against the information terms (0 to 8x), and the balance
+#: between entropy reduction and target discovery (each alone, and 4:1 either way).
 SWEEP_MULTIPLIERS: tuple[tuple[float, float, float], ...] = (
     (1.0, 1.0, 0.0),
     (1.0, 1.0, 0.25),
@@ -47,9 +49,10 @@ SWEEP_MULTIPLIERS: tuple[tuple[float, float, float], ...] = (
     (1.0, 1.0, 2.0),
     (1.0, 1.0, 4.0),
     (1.0, 1.0, 8.0),
-    (0.5, 0.5, 1.0),
-    (2.0, 2.0, 1.0),
-    (4.0, 4.0, 1.0),
+    (0.0, 1.0, 1.0),
+    (1.0, 0.0, 1.0),
+    (4.0, 1.0, 1.0),
+    (1.0, 4.0, 1.0),
 )
 
 

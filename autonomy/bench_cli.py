@@ -136,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
         main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
     )
     summary["seeds"] = seeds
+    if weightings:
+        # the pool also ran the sweep: wall_s is not the plain comparison's
+        summary["wall_includes_sweep_runs"] = len(tasks) - len(methods) * len(seeds)
+        summary.get("bar", {})["wall_lt_120s"] = None
     summary["scenario_source"] = str(args.scenario)
     paths = bench.write_outputs(args.out, main, summary, scenario)
     if weightings:
