@@ -1,0 +1,858 @@
+"""``swarm agent``: one UAV agent process (the companion computer of one vehicle).
+
+A thin loop around :class:`autonomy.agent.AgentCore`:
+
+* **MAVLink** (:class:`protocol.mavlink.MavConnection`, MAVProxy-style URL, default the
+  vehicle's companion port ``tcp:127.0.0.1:5762+10*I``): reads HEARTBEAT (armed, mode,
+  vehicle type), GLOBAL_POSITION_INT and STATUSTEXT; sends a 1 Hz companion HEARTBEAT
+  (``MAV_TYPE_ONBOARD_CONTROLLER`` from component 191), guided setpoints
+  (``SET_POSITION_TARGET_GLOBAL_INT``, plus ``MAV_CMD_DO_REPOSITION`` with
+  ``use_reposition``) and STATUSTEXT saying what it does.
+* **Companion convention**: it commands the vehicle only while a *fresh* HEARTBEAT (one
+  received after the current link came up) says armed and GUIDED. Any other mode (a
+  pilot or GCS taking over) stops the setpoints at once; GUIDED resumes them towards the
+  same target cell. No HEARTBEAT for ``link_timeout_wall_s`` = link lost: it closes the
+  link, reconnects with exponential back-off (``reconnect_min/max_wall_s``), never exits
+  and never sends a command before a fresh HEARTBEAT shows armed + GUIDED again.
+* **Decision point**: a GLOBAL_POSITION_INT within ``acceptance_radius_m`` of the target
+  cell's centre while commanding. The agent then waits at most ``obs_wait_wall_s`` for the
+  world's observation of that cell (``sensor/<I>``), calls :meth:`AgentCore.decide`, sends
+  the next cell's centre as the setpoint and publishes its CIM delta (own observations
+  of the last ``window_steps + 1`` steps, so one lost message is repaired), plan and
+  state. ``decision_to_setpoint_ms`` is the wall time from the trigger (the position
+  message's receipt, or the observation's when it came later) to the setpoint written
+  to the socket. Setpoints are re-sent at ``setpoint_rate_hz`` sim time (capped at
+  ``setpoint_max_rate_wall_hz`` wall, at least 1 Hz wall) so GUID_TIMEOUT stays quiet.
+* **Zenoh** (:mod:`protocol.zenoh_cfg`; keys from :mod:`protocol.keys`): subscribes to
+  ``sensor/<I>``, ``obs/*``, ``plan/*``, ``clock`` and the liveliness of ``alive/*``;
+  declares the token ``alive/<I>``; publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>``,
+  ``digest/<I>`` (at every checkpoint). Callbacks only queue raw bytes (and wake the loop
+  through a pipe); everything is decoded, validated (:func:`protocol.messages.decode`
+  with the area shape, then the core's checks) and counted in the main thread. A bad
+  message is dropped and counted per reason in ``rejected``.
+* **Clock** (``--clock``): ``tick`` follows the world's ``ClockTick`` (extrapolated at the
+  tick's speedup for at most 1 s wall); ``vehicle`` uses the vehicle's ``time_boot_ms``
+  (a standalone vehicle and agent, as in the process test). The agent's time never goes
+  backwards.
+
+On SIGTERM/SIGINT, or after ``--steps`` decisions, it says so by STATUSTEXT, closes the
+Zenoh session and writes ``--out DIR/agent<I>.json`` (counters, latencies) and
+``agent<I>_cim.npz`` (``steps`` (K,), ``p`` (K, nx, ny): the finalized map checkpoints).
+
+Intelligence file (``--intel``, JSON written by ``swarm world``): ``report_xy_m``
+(T, 2) reported positions (m, x east / y north from the SW corner), ``sigma_m``,
+``age_s`` (report age at the UAVs' entry), optional ``origin`` ``{lat0_deg, lon0_deg,
+alt0_m}`` (the area's SW corner; else ``--origin``). Without ``--intel`` the prior is
+the uniform background.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import os
+import queue
+import select
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autonomy.agent import AgentCore, Checkpoint, Decision, global_step
+from autonomy.agent_config import AgentConfig
+from autonomy.cim import CIM, Observations
+from autonomy.config import SearchConfig
+from autonomy.errors import AutonomyError
+from autonomy.planner import Plan, UavState
+from autonomy.prediction import prior_from_report
+from protocol import mavlink as pm
+from protocol.config import ConfigError, load, parse_overrides, to_dict
+from protocol.errors import KeyExprError, MessageError, ProtocolError
+from protocol.geodesy import AreaFrame
+from protocol.keys import KeySpace, Kind
+from protocol.mavlink import MavlinkError, mavlink2
+from protocol.messages import (
+    AgentState,
+    AgentStatus,
+    CimDelta,
+    ClockTick,
+    MapDigest,
+    PlanMsg,
+    SensorObservation,
+    decode,
+    encode,
+)
+from protocol.zenoh_cfg import ZenohConfig, open_session
+
+log = logging.getLogger("swarm.agent")
+
+HELP = "run one UAV agent (companion computer): CIM merge + DMPC, MAVLink + Zenoh"
+
+#: default area origin: ArduPilot SITL's CMAC field (same default as ``swarm world``)
+DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--instance", "-I", type=int, required=True, help="vehicle instance I (UAV id I, sysid I+1)")
+    a("--mavlink", help="vehicle connection (MAVProxy style; default tcp:127.0.0.1:<5762+10I>)")
+    a("--scenario", default="paper", help="paper | small | FILE.toml")
+    a("--intel", help="intelligence report JSON written by swarm world")
+    a("--seed", type=int, default=0, help="recorded in the report (the agent draws nothing)")
+    a("--out", help="directory for agent<I>.json and agent<I>_cim.npz")
+    a("--steps", type=int, default=0, help="exit after N decisions (0: run until SIGTERM)")
+    a("--set", action="append", default=[], metavar="KEY=VALUE", help="SearchConfig override")
+    a("--agent-config", help="TOML file with an [agent] table (AgentConfig)")
+    a("--agent-set", action="append", default=[], metavar="KEY=VALUE",
+      help="AgentConfig override")
+    a("--mission", default="default", help="Zenoh key namespace swarm/<mission>")
+    a("--origin", help="area SW corner LAT,LON,ALT (default: the intel file's, else CMAC)")
+    a("--clock", choices=("tick", "vehicle"), default="tick",
+      help="shared sim time from the world's ClockTick (tick) or the vehicle's time_boot_ms")
+    a("--signing-key", help="MAVLink 2 signing key file")
+    a("--zenoh-mode", choices=("peer", "client", "router"))
+    a("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    a("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    a("--zenoh-multicast", action=argparse.BooleanOptionalAction, default=None,
+      help="multicast scouting (default: zenoh's)")
+    a("--zenoh-config", help="zenoh JSON5 config file (passed through; flags override it)")
+    a("--zenoh-lease-ms", type=int, help="zenoh link lease (peer loss detection)")
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+class SimClock:
+    """Shared sim time as the agent sees it; monotone. Not thread-safe (main loop only)."""
+
+    def __init__(self, source: str, max_extrapolate_wall_s: float = 1.0) -> None:
+        self.source = source
+        self.max_extrapolate_wall_s = max_extrapolate_wall_s
+        self._base_sim: float | None = None
+        self._base_wall = 0.0
+        self._speedup = 0.0
+        self._last = 0.0
+        self._boot_offset_s = 0.0
+        self.ticks = 0
+        self.reboots = 0
+
+    def on_tick(self, tick: ClockTick, wall: float) -> None:
+        self.ticks += 1
+        self._base_sim = tick.sim_time_us / 1e6
+        self._base_wall = wall
+        sp = tick.speedup
+        self._speedup = 0.0 if (tick.paused or not math.isfinite(sp)) else sp
+
+    def on_vehicle_ms(self, time_boot_ms: int, wall: float) -> None:
+        t = time_boot_ms / 1000.0 + self._boot_offset_s
+        if t < self._last - 1.0:
+            # the vehicle rebooted (time_boot_ms restarted): continue from where we were
+            self._boot_offset_s += self._last - t
+            self.reboots += 1
+            t = self._last
+        self._base_sim = t
+        self._base_wall = wall
+        self._speedup = 0.0
+
+    def now_s(self, wall: float) -> float:
+        if self._base_sim is None:
+            return self._last
+        dt = min(max(wall - self._base_wall, 0.0), self.max_extrapolate_wall_s)
+        self._last = max(self._last, self._base_sim + dt * self._speedup)
+        return self._last
+
+
+def percentiles(samples: list[float]) -> dict[str, float | int | None]:
+    if not samples:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    a = np.asarray(samples, dtype=np.float64)
+    return {
+        "n": int(a.size),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+def _origin(args: argparse.Namespace, intel: dict[str, Any]) -> tuple[float, float, float]:
+    if args.origin:
+        try:
+            lat, lon, alt = (float(v) for v in args.origin.split(","))
+        except ValueError:
+            raise ConfigError(f"--origin {args.origin!r}: expected LAT,LON,ALT") from None
+        return lat, lon, alt
+    o = intel.get("origin")
+    if isinstance(o, dict):
+        try:
+            return float(o["lat0_deg"]), float(o["lon0_deg"]), float(o["alt0_m"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(f"intel file: bad origin {o!r}") from None
+    return DEFAULT_ORIGIN
+
+
+def _read_intel(path: str | None) -> dict[str, Any]:
+    if not path:
+        return {}
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"intel file {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"intel file {path}: expected a JSON object")
+    return data
+
+
+def _prior(intel: dict[str, Any], shape: tuple[int, int], cell_m: float,
+           cfg: SearchConfig) -> np.ndarray | None:
+    if not intel:
+        return None
+    try:
+        xy = np.asarray(intel["report_xy_m"], dtype=np.float64).reshape(-1, 2)
+        sigma = float(intel["sigma_m"])
+        age = float(intel["age_s"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"intel file: needs report_xy_m, sigma_m, age_s ({exc})") from None
+    return prior_from_report(shape, cell_m, xy, sigma, age, cfg)
+
+
+def _plan_msg(p: Plan) -> PlanMsg:
+    return PlanMsg(
+        uav=p.uav, step=p.step, start=(p.start.ix, p.start.iy, p.start.heading),
+        moves=np.asarray(p.moves, dtype=np.int64), cells=np.asarray(p.cells, dtype=np.int64),
+    )
+
+
+def _plan_of(m: PlanMsg) -> Plan:
+    heads = (m.start[2] + np.cumsum(np.asarray(m.moves, dtype=np.int64))) % 8
+    return Plan(
+        uav=m.uav, step=m.step, start=UavState(*m.start),
+        moves=np.asarray(m.moves, dtype=np.int64), cells=np.asarray(m.cells, dtype=np.int64),
+        headings=heads.astype(np.int64),
+    )
+
+
+# ------------------------------------------------------------------------------ the process
+
+
+class AgentProcess:
+    """State and loop of one ``swarm agent`` process (see the module docstring)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from sitl_sim.scenario import entry_cells, load_scenario_file
+
+        self.args = args
+        self.uav = int(args.instance)
+        if not 0 <= self.uav <= 250:
+            raise ConfigError(f"--instance {self.uav} is not in 0..250")
+        self.sysid = self.uav + 1
+        scenario, search_tab = load_scenario_file(args.scenario)
+        self.scenario = scenario
+        over = {**scenario.search_overrides(), **search_tab, **parse_overrides(args.set)}
+        self.search = load(SearchConfig, None, over)
+        self.cfg = load(AgentConfig, args.agent_config, parse_overrides(args.agent_set),
+                        section="agent" if args.agent_config else None)
+        if self.uav >= scenario.n_uavs:
+            raise ConfigError(f"--instance {self.uav}: the scenario has {scenario.n_uavs} UAVs")
+        self.shape = scenario.shape
+        self.step_s = scenario.step_s
+        intel = _read_intel(args.intel)
+        lat0, lon0, alt0 = _origin(args, intel)
+        self.frame = AreaFrame(lat0, lon0, alt0, scenario.cell_m, self.shape)
+        prior = _prior(intel, self.shape, scenario.cell_m, self.search)
+        base = CIM(self.shape, self.search, cell_m=scenario.cell_m, step_s=self.step_s,
+                   prior_p=prior)
+        e = entry_cells(scenario)[self.uav]
+        self.core = AgentCore(self.uav, scenario.n_uavs, base, self.search, self.cfg,
+                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
+        self.keys = KeySpace(args.mission)
+        self.zcfg = load(ZenohConfig, None, {
+            k: v for k, v in {
+                "mode": args.zenoh_mode,
+                "listen": tuple(args.zenoh_listen) or None,
+                "connect": tuple(args.zenoh_connect) or None,
+                "multicast_scouting": args.zenoh_multicast,
+                "config_file": args.zenoh_config,
+                "lease_ms": args.zenoh_lease_ms,
+            }.items() if v is not None
+        })
+        self.url = args.mavlink or f"tcp:127.0.0.1:{5762 + 10 * self.uav}"
+        self.signing_key = pm.load_signing_key(args.signing_key) if args.signing_key else None
+        self.clock = SimClock(args.clock)
+        self.stop = threading.Event()
+        self.q: queue.SimpleQueue[tuple[str, str, bytes, float]] = queue.SimpleQueue()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        # vehicle link state
+        self.conn: pm.MavConnection | None = None
+        self.backoff_s = self.cfg.reconnect_min_wall_s
+        self.next_connect_wall = 0.0
+        self.link_up_wall = 0.0
+        self.last_hb_wall = 0.0
+        self.fresh_hb = False  # a HEARTBEAT since the current link came up
+        self.armed = False
+        self.mode = 0
+        self.kind = "plane"
+        self.commanding = False
+        self.status = AgentStatus.STARTING
+        self.pos: tuple[float, float, float] | None = None  # lat, lon, rel alt
+        self.pos_wall = 0.0
+        # decision state
+        self.pending: float | None = None  # wall time of the trigger, while waiting for obs
+        self.reached_target: UavState | None = None  # the target a decision was taken at
+        self.sp_latlon = self._centre(self.core.target)
+        self.last_sp_wall = -math.inf
+        self.last_sp_sim = -math.inf
+        self.own_obs_wall: dict[tuple[int, int, int], float] = {}  # (step, ix, iy) -> arrival
+        # counters
+        self.c: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.latency_ms: list[float] = []
+        self.obs_wait_ms: list[float] = []
+        self.decide_ms: list[float] = []
+        self.confirmed: set[tuple[int, int, int]] = set()
+        self.last_hb_sent = -math.inf
+        self.last_state_sent = -math.inf
+        self.session: Any = None
+        self.t_start_wall = time.monotonic()
+
+    # ---------------------------------------------------------------- geometry
+    def _centre(self, s: UavState) -> tuple[float, float]:
+        lat, lon = self.frame.cell_to_latlon(np.int64(s.ix), np.int64(s.iy))
+        return float(lat), float(lon)
+
+    def _dist_to_target_m(self, lat: float, lon: float) -> float:
+        n, e = self.frame.latlon_to_ned(lat, lon)[:2]
+        cn, ce = self.frame.cell_to_ned(np.int64(self.core.target.ix),
+                                        np.int64(self.core.target.iy))
+        return float(math.hypot(float(n) - float(cn), float(e) - float(ce)))
+
+    # ---------------------------------------------------------------- zenoh
+    def _enqueue(self, what: str, key: str, payload: bytes) -> None:
+        self.q.put((what, key, payload, time.monotonic()))
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"x")
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            self._enqueue("data", str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:  # never raise into zenoh's thread
+            self._enqueue("data", "?", b"")
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        what = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self._enqueue(what, str(sample.key_expr), b"")
+
+    def open_zenoh(self) -> None:
+        self.session = open_session(self.zcfg)
+        s = self.session
+        k = self.keys
+        self.pub = {
+            Kind.OBS: s.declare_publisher(k.obs(self.uav)),
+            Kind.PLAN: s.declare_publisher(k.plan(self.uav)),
+            Kind.STATE: s.declare_publisher(k.state(self.uav)),
+            Kind.DIGEST: s.declare_publisher(k.digest(self.uav)),
+        }
+        self.subs = [
+            s.declare_subscriber(k.sensor(self.uav), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
+        ]
+        if self.clock.source == "tick":
+            self.subs.append(s.declare_subscriber(k.clock(), self._on_sample))
+        self.token = s.liveliness().declare_token(k.alive(self.uav))
+        self.subs.append(
+            s.liveliness().declare_subscriber(k.wildcard(Kind.ALIVE), self._on_alive,
+                                              history=True)
+        )
+
+    def close_zenoh(self) -> None:
+        if self.session is None:
+            return
+        with contextlib.suppress(Exception):
+            self.token.undeclare()
+        for sub in getattr(self, "subs", []):
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+        with contextlib.suppress(Exception):
+            self.session.close()
+        self.session = None
+
+    def _put(self, kind: Kind, msg: Any) -> None:
+        try:
+            self.pub[kind].put(encode(msg))
+            self.c["msgs_sent"] += 1
+        except Exception as exc:  # a publish failure must not stop the agent
+            self.c["publish_errors"] += 1
+            log.warning("publish %s failed: %s", kind.value, exc)
+
+    def _reject(self, reason: str, detail: str = "") -> None:
+        self.rejected[reason] += 1
+        log.info("rejected message (%s) %s", reason, detail)
+
+    def handle_queued(self) -> None:
+        while True:
+            try:
+                what, key, payload, wall = self.q.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                pk = self.keys.parse(key)
+            except KeyExprError as exc:
+                self._reject("key", str(exc))
+                continue
+            if what in ("alive", "gone"):
+                if pk.kind is Kind.ALIVE and pk.uav is not None and pk.uav != self.uav:
+                    if pk.uav >= self.scenario.n_uavs:
+                        self._reject("uav", f"liveliness of unknown UAV {pk.uav}")
+                        continue
+                    self.core.on_peer_alive(pk.uav, what == "alive")
+                    log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
+                    self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
+                continue
+            if pk.kind in (Kind.OBS, Kind.PLAN) and pk.uav == self.uav:
+                continue  # our own publication echoed back
+            self.c["msgs_received"] += 1
+            try:
+                msg = decode(payload, area_shape=self.shape)
+            except MessageError as exc:
+                self._reject(type(exc).__name__, str(exc))
+                continue
+            self._dispatch(pk.kind, pk.uav, msg, wall)
+
+    def _dispatch(self, kind: Kind, uav: int | None, msg: Any, wall: float) -> None:
+        now = self.clock.now_s(time.monotonic())
+        if kind is Kind.CLOCK:
+            if not isinstance(msg, ClockTick):
+                self._reject("type", f"{type(msg).__name__} on clock")
+                return
+            self.clock.on_tick(msg, wall)
+            return
+        if getattr(msg, "uav", None) != uav:
+            got = getattr(msg, "uav", None)
+            self._reject("uav_mismatch", f"key uav {uav} != message uav {got}")
+            return
+        if kind is Kind.SENSOR:
+            if not isinstance(msg, SensorObservation):
+                self._reject("type", f"{type(msg).__name__} on sensor")
+                return
+            n = len(msg.cells)
+            obs = Observations(np.full(n, msg.step, dtype=np.int64), np.full(n, msg.uav),
+                               msg.cells[:, 0], msg.cells[:, 1], msg.detected)
+            res = self.core.on_own_observations(obs, max(now, msg.step * self.step_s))
+            if res.rejected:
+                self._reject("obs_" + res.rejected)
+                return
+            self.c["own_obs"] += res.accepted
+            for ix, iy in msg.cells.tolist():
+                self.own_obs_wall.setdefault((msg.step, ix, iy), wall)
+            if len(self.own_obs_wall) > 256:
+                for k in sorted(self.own_obs_wall)[:128]:
+                    del self.own_obs_wall[k]
+        elif kind is Kind.OBS:
+            if not isinstance(msg, CimDelta):
+                self._reject("type", f"{type(msg).__name__} on obs")
+                return
+            n = len(msg.cells)
+            obs = Observations(msg.obs_steps, np.full(n, msg.uav), msg.cells[:, 0],
+                               msg.cells[:, 1], msg.detected)
+            res = self.core.on_peer_observations(msg.uav, obs, max(now, msg.step * self.step_s))
+            if res.rejected:
+                self._reject("obs_" + res.rejected)
+                return
+            self.c["peer_obs"] += res.accepted
+        elif kind is Kind.PLAN:
+            if not isinstance(msg, PlanMsg):
+                self._reject("type", f"{type(msg).__name__} on plan")
+                return
+            why = self.core.on_peer_plan(_plan_of(msg), max(now, msg.step * self.step_s))
+            if why:
+                self._reject("plan_" + why)
+            else:
+                self.c["peer_plans"] += 1
+
+    # ---------------------------------------------------------------- MAVLink
+    def _status_text(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO) -> None:
+        level = logging.WARNING if severity <= mavlink2.MAV_SEVERITY_WARNING else logging.INFO
+        log.log(level, "agent %d: %s", self.uav, text)
+        if self.conn is None:
+            return
+        msg = mavlink2.MAVLink_statustext_message(
+            severity, f"agent{self.uav}: {text}"[:50].encode("ascii", "replace"), 0, 0)
+        if self.conn.send(msg):
+            self.c["statustext"] += 1
+
+    def _connect(self, wall: float) -> None:
+        if self.conn is not None or wall < self.next_connect_wall:
+            return
+        link = pm.MavLink(self.sysid, pm.COMPANION_COMPONENT, name=f"agent{self.uav}",
+                          signing_key=self.signing_key, signing_unix_s=time.time())
+        try:
+            self.conn = pm.MavConnection(self.url, link)
+        except MavlinkError as exc:
+            self.c["connect_failures"] += 1
+            self.next_connect_wall = wall + self.backoff_s
+            log.info("vehicle link %s: %s; retry in %.2f s", self.url, exc, self.backoff_s)
+            self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
+            return
+        self.c["connects"] += 1
+        self.link_up_wall = wall
+        self.last_hb_wall = wall
+        self.fresh_hb = False
+        log.info("vehicle link %s open", self.url)
+
+    def _drop_link(self, wall: float, why: str) -> None:
+        if self.conn is not None:
+            with contextlib.suppress(Exception):
+                self.conn.close()
+        self.conn = None
+        self.fresh_hb = False
+        self._set_commanding(False, f"link lost ({why})", wall)
+        self.status = AgentStatus.NO_LINK
+        self.c["link_losses"] += 1
+        self.next_connect_wall = wall + self.backoff_s
+        self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
+        log.warning("agent %d: vehicle link lost (%s); reconnecting", self.uav, why)
+
+    def _guided(self) -> int:
+        return pm.mode_number("GUIDED", self.kind)
+
+    def _set_commanding(self, on: bool, why: str, wall: float) -> None:
+        if on == self.commanding:
+            return
+        self.commanding = on
+        if on:
+            self.status = AgentStatus.SEARCHING
+            self.c["resumes"] += 1
+            self._status_text(f"searching ({why})")
+            self.last_sp_wall = -math.inf  # send the current target at once
+        else:
+            self.pending = None
+            self.c["pauses"] += 1
+            if self.conn is not None:
+                fresh_armed = self.fresh_hb and self.armed
+                self.status = AgentStatus.PAUSED if fresh_armed else AgentStatus.WAITING
+                self._status_text(f"paused, not commanding ({why})",
+                                  mavlink2.MAV_SEVERITY_NOTICE)
+
+    def handle_mavlink(self, msgs: list[Any], wall: float) -> None:
+        for m in msgs:
+            t = m.get_type()
+            if t == "HEARTBEAT":
+                if m.get_srcComponent() != pm.AUTOPILOT_COMPONENT or \
+                        m.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+                    continue
+                if m.get_srcSystem() != self.sysid:
+                    continue
+                self.last_hb_wall = wall
+                self.backoff_s = self.cfg.reconnect_min_wall_s
+                self.kind = pm.vehicle_kind(m.type)
+                self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.mode = int(m.custom_mode)
+                if not self.fresh_hb:
+                    self.fresh_hb = True
+                    self.status = AgentStatus.WAITING
+                    self._status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
+                ok = self.armed and self.mode == self._guided()
+                if ok:
+                    self._set_commanding(True, "armed, GUIDED", wall)
+                else:
+                    why = "disarmed" if not self.armed else \
+                        f"mode {pm.mode_name(self.mode, self.kind)}"
+                    self._set_commanding(False, why, wall)
+                    # PAUSED: armed but taken out of GUIDED; WAITING: not armed yet
+                    self.status = AgentStatus.PAUSED if self.armed else AgentStatus.WAITING
+            elif t == "GLOBAL_POSITION_INT":
+                if m.get_srcSystem() != self.sysid:
+                    continue
+                if self.clock.source == "vehicle":
+                    self.clock.on_vehicle_ms(int(m.time_boot_ms), wall)
+                lat, lon = m.lat / 1e7, m.lon / 1e7
+                self.pos = (lat, lon, m.relative_alt / 1000.0)
+                self.pos_wall = wall
+                if self.commanding and self.pending is None and \
+                        self.reached_target != self.core.target:
+                    try:
+                        d = self._dist_to_target_m(lat, lon)
+                    except ProtocolError:
+                        continue
+                    if d <= self.cfg.acceptance_radius_m:
+                        self.pending = wall
+            elif t == "STATUSTEXT":
+                log.info("vehicle: %s", pm.text_of(m.text))
+
+    def _send_setpoint(self, wall: float, now: float, *, new: bool = False) -> bool:
+        if self.conn is None or not self.commanding:
+            return False
+        lat, lon = self.sp_latlon
+        try:
+            msg = pm.position_target_global_int(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
+                                                self.cfg.alt_m)
+        except MavlinkError as exc:
+            log.error("bad setpoint: %s", exc)
+            return False
+        ok = self.conn.send(msg)
+        if ok:
+            self.c["setpoints"] += 1
+            self.last_sp_wall = wall
+            self.last_sp_sim = now
+        if new and ok and self.cfg.use_reposition:
+            with contextlib.suppress(MavlinkError):
+                self.conn.send(pm.do_reposition(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
+                                                self.cfg.alt_m))
+        return ok
+
+    def _maybe_resend(self, wall: float, now: float) -> None:
+        if not self.commanding:
+            return
+        min_wall = 1.0 / self.cfg.setpoint_max_rate_wall_hz
+        due_sim = now - self.last_sp_sim >= 1.0 / self.cfg.setpoint_rate_hz
+        due_wall = wall - self.last_sp_wall >= 1.0
+        if wall - self.last_sp_wall >= min_wall and (due_sim or due_wall):
+            self._send_setpoint(wall, now)
+
+    # ---------------------------------------------------------------- decisions
+    def _own_obs_arrival(self, g: int) -> tuple[int, float] | None:
+        t = self.core.target
+        for s in range(max(0, g - 1), g + self.cfg.future_steps + 1):
+            w = self.own_obs_wall.get((s, t.ix, t.iy))
+            if w is not None:
+                return s, w
+        return None
+
+    def _maybe_decide(self, wall: float) -> None:
+        if self.pending is None or not self.commanding:
+            return
+        now = self.clock.now_s(wall)
+        g = global_step(now, self.step_s)
+        got = self._own_obs_arrival(g)
+        if got is None and wall - self.pending < self.cfg.obs_wait_wall_s:
+            return  # keep waiting (bounded) for the world's reading of the reached cell
+        trigger = self.pending
+        if got is None:
+            self.c["obs_wait_timeouts"] += 1
+            step = g
+        else:
+            step = max(g, got[0])
+            trigger = max(trigger, got[1])
+        self.obs_wait_ms.append((trigger - self.pending) * 1e3)
+        self.pending = None
+        t0 = time.perf_counter()
+        reached = self.core.target
+        try:
+            d = self.core.decide(max(now, step * self.step_s))
+        except AutonomyError as exc:
+            self.c["decision_errors"] += 1
+            self._status_text(f"decision failed: {exc}", mavlink2.MAV_SEVERITY_ERROR)
+            self.reached_target = reached
+            return
+        self.decide_ms.append((time.perf_counter() - t0) * 1e3)
+        self.reached_target = reached
+        self.sp_latlon = self._centre(d.target)
+        sent = self._send_setpoint(time.monotonic(), now, new=True)
+        if sent:
+            # wall from the triggering message (perf_counter and monotonic share no epoch)
+            self.latency_ms.append((time.monotonic() - trigger) * 1e3)
+        self.c["decisions"] += 1
+        self._publish_decision(d, now)
+
+    def _publish_decision(self, d: Decision, now: float) -> None:
+        w = self.cfg.window_steps + 1
+        own = self.core.merge.recent(range(max(0, d.step - w), d.step + 1), self.uav)
+        if len(own):
+            self._put(Kind.OBS, CimDelta(
+                uav=self.uav, step=d.step, sim_time_us=int(max(now, 0) * 1e6),
+                obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
+                detected=own.detected))
+        self._put(Kind.PLAN, _plan_msg(d.plan))
+        self._publish_state(now)
+
+    def _publish_state(self, now: float) -> None:
+        lat, lon, alt = self.pos if self.pos is not None else (self.frame.lat0_deg,
+                                                               self.frame.lon0_deg, 0.0)
+        cps = self.core.merge.checkpoints
+        digest = cps[-1].wire_digest if cps else bytes(16)
+        t = self.core.target
+        try:
+            msg = AgentState(
+                uav=self.uav, step=max(0, global_step(now, self.step_s)),
+                sim_time_us=int(max(now, 0) * 1e6), lat_e7=int(round(lat * 1e7)),
+                lon_e7=int(round(lon * 1e7)), alt_m=float(self.frame.alt0_m + alt),
+                cell=(t.ix, t.iy), heading=t.heading, status=self.status, armed=self.armed,
+                guided=self.mode == self._guided(), flight_mode=self.mode,
+                targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
+                decisions=self.c["decisions"], setpoints_sent=self.c["setpoints"],
+                msgs_sent=self.c["msgs_sent"], msgs_received=self.c["msgs_received"],
+                msgs_rejected=sum(self.rejected.values()), digest=digest)
+        except MessageError as exc:
+            log.error("cannot build AgentState: %s", exc)
+            return
+        self._put(Kind.STATE, msg)
+
+    def _publish_checkpoint(self, cp: Checkpoint) -> None:
+        self._put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest))
+
+    # ---------------------------------------------------------------- loop
+    def loop(self) -> None:
+        while not self.stop.is_set():
+            wall = time.monotonic()
+            self._connect(wall)
+            fds = [self._wake_r]
+            if self.conn is not None and self.conn.fileno() >= 0:
+                fds.append(self.conn.fileno())
+            timeout = 0.002 if self.pending is not None else 0.02
+            try:
+                ready, _, _ = select.select(fds, [], [], timeout)
+            except (OSError, ValueError):
+                ready = []
+            if self._wake_r in ready:
+                with contextlib.suppress(BlockingIOError, OSError):
+                    os.read(self._wake_r, 65536)
+            wall = time.monotonic()
+            if self.conn is not None:
+                msgs = self.conn.recv(0.0)
+                self.handle_mavlink(msgs, wall)
+                if self.conn is not None and not self.conn.connected:
+                    self._drop_link(wall, "socket closed")
+                elif self.conn is not None and wall - self.last_hb_wall > \
+                        self.cfg.link_timeout_wall_s:
+                    self._drop_link(wall, "no HEARTBEAT")
+            self.handle_queued()
+            wall = time.monotonic()
+            self._maybe_decide(wall)
+            now = self.clock.now_s(wall)
+            for cp in self.core.tick(now):
+                self._publish_checkpoint(cp)
+            self._maybe_resend(wall, now)
+            if self.conn is not None and wall - self.last_hb_sent >= 1.0 / self.cfg.heartbeat_hz:
+                if self.conn.send(pm.companion_heartbeat()):
+                    self.c["heartbeats"] += 1
+                self.last_hb_sent = wall
+            if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
+                self._publish_state(now)
+                self.last_state_sent = wall
+            if self.args.steps and self.c["decisions"] >= self.args.steps:
+                self.status = AgentStatus.DONE
+                self._status_text(f"done after {self.c['decisions']} decisions")
+                self.commanding = False
+                self._publish_state(now)
+                break
+
+    # ---------------------------------------------------------------- results
+    def report(self) -> dict[str, Any]:
+        m = self.core.merge
+        return {
+            "uav": self.uav,
+            "sysid": self.sysid,
+            "seed": self.args.seed,
+            "scenario": self.args.scenario,
+            "wall_s": time.monotonic() - self.t_start_wall,
+            "sim_s": self.clock.now_s(time.monotonic()),
+            "finalized_step": m.finalized_step,
+            "decisions": self.c["decisions"],
+            "setpoints": self.c["setpoints"],
+            "messages_sent": self.c["msgs_sent"],
+            "messages_received": self.c["msgs_received"],
+            "messages_rejected": int(sum(self.rejected.values())),
+            "rejected": dict(self.rejected),
+            "merge": {
+                "accepted": m.counters.accepted,
+                "duplicates": m.counters.duplicates,
+                "conflicts": m.counters.conflicts,
+                "late": m.counters.late,
+                "rejected": {k: v for k, v in m.counters.rejected.items() if v},
+            },
+            "late_observations": m.counters.late,
+            "targets_confirmed": [
+                {"step": c.step, "ix": c.ix, "iy": c.iy} for c in m.confirmations  # type: ignore[attr-defined]
+            ],
+            "counters": dict(self.c),
+            "decision_to_setpoint_ms": {**percentiles(self.latency_ms),
+                                        "samples": [round(x, 3) for x in self.latency_ms]},
+            "decide_ms": percentiles(self.decide_ms),
+            "obs_wait_ms": percentiles(self.obs_wait_ms),
+            "checkpoints": [{"step": c.step, "digest": c.wire_digest.hex()}
+                            for c in m.checkpoints],
+            "agent_config": to_dict(self.cfg),
+            "search_config": to_dict(self.search),
+        }
+
+    def write_outputs(self) -> None:
+        out = self.args.out
+        if not out:
+            return
+        d = Path(out)
+        d.mkdir(parents=True, exist_ok=True)
+        cps = list(self.core.merge.checkpoints)
+        nx, ny = self.shape
+        np.savez_compressed(
+            d / f"agent{self.uav}_cim.npz",
+            steps=np.array([c.step for c in cps], dtype=np.int64),
+            p=np.stack([c.p for c in cps]) if cps else np.zeros((0, nx, ny)),
+        )
+        tmp = d / f".agent{self.uav}.json.tmp"
+        tmp.write_text(json.dumps(self.report(), indent=1, default=str), encoding="utf-8")
+        tmp.replace(d / f"agent{self.uav}.json")
+
+    def close(self) -> None:
+        if self.conn is not None:
+            with contextlib.suppress(Exception):
+                self.conn.close()
+            self.conn = None
+        self.close_zenoh()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        proc = AgentProcess(args)
+    except (ConfigError, ProtocolError, AutonomyError) as exc:
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # scenario errors etc.
+        print(f"swarm agent: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+    def _stop(_sig: int, _frame: Any) -> None:
+        proc.stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        proc.open_zenoh()
+    except ProtocolError as exc:
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        proc.close()
+        return 2
+    print(json.dumps({"ready": True, "uav": proc.uav, "mavlink": proc.url,
+                      "start": [proc.core.target.ix, proc.core.target.iy]}), flush=True)
+    rc = 0
+    try:
+        proc.loop()
+    except Exception:
+        log.exception("agent %d failed", proc.uav)
+        rc = 1
+    finally:
+        proc.close_zenoh()
+        try:
+            proc.write_outputs()
+        except OSError as exc:
+            print(f"swarm agent: cannot write results: {exc}", file=sys.stderr)
+            rc = rc or 1
+        proc.close()
+    print(json.dumps({"stopped": True, "decisions": proc.c["decisions"],
+                      "setpoints": proc.c["setpoints"],
+                      "decision_to_setpoint_ms": percentiles(proc.latency_ms)}), flush=True)
+    return rc
