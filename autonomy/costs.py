@@ -18,7 +18,9 @@
   keeps the stated magnitude ``k exp(-alpha rho)``). At ``rho = 0`` (same cell) ``k`` is
   replaced by ``apf_k_collision`` and the direction is taken along the difference of
   the two heading vectors (they separate along it), or, if the headings are equal
-  too, to ``i``'s right (a fixed keep-right rule, so both UAVs break the tie apart).
+  too, to ``i``'s right if ``i``'s id is the lower of the pair and to its left
+  otherwise (``side`` = +1 / -1): two UAVs in the same state with the same map would
+  otherwise make the same choice forever and never separate.
   ``rho`` is measured between cell centres in metres. ``F_i = sum_j F_ij`` (eq. 31).
 * **Competition value, eq. 32.** ``J_c2 = exp(gamma_0 |F_i| cos(beta / 2))``, ``beta``
   in ``[0, pi]`` the angle between ``F_i`` and the direction of the candidate move;
@@ -107,12 +109,14 @@ def competition_force(
     pos_j_m: NDArray,
     heading_j: NDArray,
     cfg: SearchConfig,
+    side: NDArray | float = 1.0,
 ) -> NDArray[np.float64]:
     """Eqs. 30-31: resultant competition force on UAV ``i`` from peers ``j``.
 
     ``pos_i_m`` (..., 2) metres and ``heading_i`` (...) of UAV ``i``; ``pos_j_m``
     (P, ..., 2) and ``heading_j`` (P, ...) of the ``P`` peers (broadcasting against
-    ``i``'s arrays). Returns ``F_i`` (..., 2), dimensionless.
+    ``i``'s arrays); ``side`` (P, ...) +1 (i yields to its right) or -1 (to its left)
+    for the same-state case. Returns ``F_i`` (..., 2), dimensionless.
     """
     pos_i = np.asarray(pos_i_m, dtype=np.float64)
     pos_j = np.asarray(pos_j_m, dtype=np.float64)
@@ -137,7 +141,8 @@ def competition_force(
         u = rel / rho[..., None]
     sep = ui[None, ...] - uj
     sep_n = np.hypot(sep[..., 0], sep[..., 1])
-    right = np.broadcast_to(UNIT_DIRS[(hi + 2) % 8][None, ...], sep.shape)
+    sgn = np.asarray(side, dtype=np.float64)[..., None]
+    right = np.broadcast_to(UNIT_DIRS[(hi + 2) % 8][None, ...] * sgn, sep.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         u0 = np.where(sep_n[..., None] > 1e-9, sep / sep_n[..., None], right)
     u = np.where((rho > 0)[..., None], u, u0)

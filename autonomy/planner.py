@@ -229,7 +229,7 @@ class _Context:
         peer_plans = [peers[k] for k in sorted(peers) if k != uav]
         self.claimed_seen = np.zeros(nx * ny, dtype=bool)
         self.claimed_center = np.zeros(nx * ny, dtype=bool)
-        xy, hh = [], []
+        xy, hh, side = [], [], []
         # A peer can only exert force if it may come within R of us during the horizon.
         near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
         for pp in peer_plans:
@@ -247,8 +247,10 @@ class _Context:
             if d0 <= near:
                 xy.append([(st.ix * cim.cell_m, st.iy * cim.cell_m) for st in states[:n_h]])
                 hh.append([st.heading for st in states[:n_h]])
+                side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
         self.peer_xy = np.array(xy, dtype=np.float64).reshape(len(xy), n_h, 2)
         self.peer_h = np.array(hh, dtype=np.int64).reshape(len(hh), n_h)
+        self.peer_side = np.array(side, dtype=np.float64).reshape(len(side), 1)
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
@@ -256,7 +258,8 @@ class _Context:
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
             return np.full(x.shape, self.w_comp)
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
-        force = competition_force(pos, h, self.peer_xy[:, n], self.peer_h[:, n], self.cfg)
+        force = competition_force(pos, h, self.peer_xy[:, n], self.peer_h[:, n], self.cfg,
+                                  self.peer_side)
         return self.w_comp * competition_value(force, h2, self.cfg)
 
 

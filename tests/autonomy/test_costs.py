@@ -81,8 +81,12 @@ def test_competition_force_at_rho_zero_uses_larger_k() -> None:
     assert np.hypot(*f) == pytest.approx(3.0)
     d = costs.UNIT_DIRS[0] - costs.UNIT_DIRS[1]
     assert f == pytest.approx(3.0 * d / np.linalg.norm(d))
-    # same cell, same heading: keep right (east for a north-bound UAV)
+    # same cell, same heading: the lower id yields right (east for a north-bound UAV),
+    # the higher id left, so the pair separates
     assert _force((0, 0), 0, (0, 0), 0, cfg) == pytest.approx(np.array([3.0, 0.0]))
+    left = costs.competition_force(np.zeros(2), np.array(0), np.zeros((1, 2)), np.array([0]),
+                                   cfg, np.array([-1.0]))
+    assert left == pytest.approx(np.array([-3.0, 0.0]))
 
 
 def test_resultant_force_eq31_is_the_sum() -> None:

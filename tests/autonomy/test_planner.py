@@ -61,7 +61,7 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
     info, coop, rep = cell_gain_maps(cim.p, cim.s_a, cim.s_r, cfg)
     claimed_c: set[tuple[int, int]] = set()
     claimed_s: set[tuple[int, int]] = set()
-    pxy, ph = [], []
+    pxy, ph, sides = [], [], []
     for k in sorted(peers):
         if k == uav:
             continue
@@ -71,6 +71,7 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
                 q = pp.state_at(t)
                 claimed_c.add((q.ix, q.iy))
                 claimed_s.update(footprint(q.ix, q.iy, r, shape))
+        sides.append(1.0 if uav < pp.uav else -1.0)
         sts = [pp.state_at(cim.step + n) for n in range(n_h)]
         pxy.append([(q.ix * cim.cell_m, q.iy * cim.cell_m) for q in sts])
         ph.append([q.heading for q in sts])
@@ -89,7 +90,7 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
                 break
             if len(pxy):
                 f = competition_force(np.array([x, y], float) * cim.cell_m, np.array(h),
-                                      pxy_a[:, n], ph_a[:, n], cfg)
+                                      pxy_a[:, n], ph_a[:, n], cfg, np.array(sides))
             else:
                 f = np.zeros(2)
             x2, y2, h2 = (int(a) for a in grid.step(x, y, h, m))
@@ -279,3 +280,15 @@ def test_plan_shift_and_state_at() -> None:
     assert q.state_at(12) == p.state_at(12)
     with pytest.raises(PlanningError):
         q.shifted().shifted().shifted()
+
+
+def test_two_uavs_in_the_same_state_separate() -> None:
+    # Same map, same state, each other's plans: without an id tie-break both would
+    # choose the same moves forever.
+    cim = uniform_cim()
+    s = UavState(10, 5, 0)
+    p0 = plan(cim, 0, s, {}, CFG, horizon=4)
+    p1 = plan(cim, 1, s, {}, CFG, horizon=4)
+    a = plan(cim, 0, s, {1: p1}, CFG, horizon=4)
+    b = plan(cim, 1, s, {0: p0}, CFG, horizon=4)
+    assert a.cells[0].tolist() != b.cells[0].tolist()
