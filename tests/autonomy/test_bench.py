@@ -12,7 +12,10 @@ import pytest
 
 from autonomy import bench
 from autonomy.cli import main
-from sitl_sim.scenario import load_scenario
+from sitl_sim.scenario import load_scenario, load_scenario_file
+
+#: seeds of the small-scenario comparison (sized to run in ~15 s on 2 cores)
+SMALL_SEEDS = 12
 
 
 def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -92,3 +95,14 @@ def test_summary_statistics() -> None:
     assert m["targets_found"]["mean"] == pytest.approx(np.mean(found))
     assert m["targets_found"]["std"] == pytest.approx(np.std(found, ddof=1))
     assert m["decision_ms"]["n"] == 3 * 10 * sc.n_uavs
+
+
+def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
+    """Issue 2's small-scenario check, at the core's default coefficients."""
+    sc, file_search = load_scenario_file("small")
+    cfg = bench.resolve_search(sc, file_search)
+    seeds = range(SMALL_SEEDS)
+    res = bench.run_bench(sc, cfg, ["dmpc", "greedy", "lawnmower"], seeds, workers=2)
+    mean = {m: np.mean([r.targets_found[-1] for r in rs]) for m, rs in res.items()}
+    assert mean["dmpc"] > mean["greedy"], mean
+    assert mean["dmpc"] > mean["lawnmower"], mean
