@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import math
 import os
 import signal
 import socket
@@ -34,6 +35,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from protocol.config import ConfigError, doc, load
 from sitl_sim.errors import PortInUseError, SitlError
 
 #: roles of the swarm's children
@@ -70,6 +72,14 @@ class ProcSpec:
 def swarm_argv(*args: str) -> tuple[str, ...]:
     """``python -m autonomy.cli <args>`` with this interpreter."""
     return (sys.executable, "-m", "autonomy.cli", *args)
+
+
+def child_env() -> dict[str, str]:
+    """Environment for ``swarm`` children: this checkout first on ``PYTHONPATH`` so they
+    run the same code as the launcher even when the package is not installed."""
+    root = str(Path(__file__).resolve().parents[1])
+    old = os.environ.get("PYTHONPATH", "")
+    return {"PYTHONPATH": root + (os.pathsep + old if old else "")}
 
 
 @dataclass(frozen=True)
@@ -187,7 +197,7 @@ class Supervisor:
             if spec.name in self._children:
                 raise SitlError(f"a child named {spec.name!r} was already started")
             log_path = self.log_dir / f"{spec.name}.log"
-            log = log_path.open("ab", buffering=0)
+            log = log_path.open("wb", buffering=0)  # one run per log file
             env = dict(os.environ)
             env.setdefault("PYTHONUNBUFFERED", "1")
             if spec.env:
@@ -528,3 +538,833 @@ def percentiles(values: Iterable[float], qs: Sequence[float] = (50, 99)) -> dict
     out["max"] = float(v.max()) if v.size else None
     out["n"] = int(v.size)
     return out
+
+
+# ----------------------------------------------------------------------------- the swarm
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """One ``swarm sitl`` run (flags of :mod:`sitl_sim.sitl_cli`)."""
+
+    uavs: int | None = field(
+        default=3, metadata=doc("number of UAVs (None: the scenario's)", "", lo=1, hi=64)
+    )
+    scenario: str = field(default="paper", metadata=doc("bundled scenario name or TOML file"))
+    speedup: float = field(
+        default=100.0, metadata=doc("sim time / wall time of the shared clock", "", lo=0.1,
+                                    hi=10000.0)
+    )
+    lockstep: bool = field(
+        default=False,
+        metadata=doc("deterministic lockstep clock: it waits at each decision point for the "
+                     "next setpoint (bounded)"),
+    )
+    steps: int | None = field(
+        default=None, metadata=doc("decisions per agent (None: the scenario's)", "", lo=1)
+    )
+    seed: int = field(default=0, metadata=doc("world seed (targets, report, sensor)", "", lo=0))
+    out_dir: str = field(default="sitl-out", metadata=doc("output directory"))
+    base_port: int = field(
+        default=5760,
+        metadata=doc("vehicle I serves its GCS on TCP base+10I, the companion on base+10I+2",
+                     "", lo=1024, hi=65000),
+    )
+    zenoh_port: int = field(
+        default=7447, metadata=doc("the launcher's Zenoh router listens on tcp/127.0.0.1:P",
+                                   "", lo=1024, hi=65535)
+    )
+    gcs_udp: str = field(
+        default="127.0.0.1:14550",
+        metadata=doc("vehicles also stream MAVLink to this UDP HOST:PORT ('' = none)"),
+    )
+    preflight: bool = field(
+        default=True,
+        metadata=doc("arm, take off and enter GUIDED with MAVSDK before the agents start"),
+    )
+    frame: str = field(default="plane", metadata=doc("vehicle type", choices=("plane", "copter")))
+    mission: str = field(default="sitl", metadata=doc("Zenoh key namespace (swarm/<mission>)"))
+    takeoff_alt_m: float = field(
+        default=120.0, metadata=doc("take-off altitude above home (= the agents' alt_m)", "m",
+                                    lo=10.0, hi=2000.0)
+    )
+    start_timeout_s: float = field(
+        default=30.0, metadata=doc("a child must be up (ports open) within", "s (wall)", lo=1.0)
+    )
+    preflight_timeout_s: float = field(
+        default=60.0, metadata=doc("connect+arm+takeoff per vehicle within", "s (wall)", lo=1.0)
+    )
+    stop_timeout_s: float = field(
+        default=10.0, metadata=doc("SIGTERM -> SIGKILL after", "s (wall)", lo=0.1)
+    )
+    max_wall_s: float = field(
+        default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
+                                  lo=0.0)
+    )
+    compare_fastsim: bool = field(
+        default=True,
+        metadata=doc("also run fastsim dmpc on the same scenario and seed for the report"),
+    )
+    agent_set: tuple[str, ...] = field(
+        default=(), metadata=doc("extra --set KEY=VALUE passed to every agent")
+    )
+    vehicle_set: tuple[str, ...] = field(
+        default=(), metadata=doc("extra --set KEY=VALUE passed to every vehicle")
+    )
+    world_set: tuple[str, ...] = field(
+        default=(), metadata=doc("extra --set KEY=VALUE passed to the world")
+    )
+
+    def check(self) -> None:
+        if self.gcs_udp:
+            host, _, port = self.gcs_udp.rpartition(":")
+            if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise ConfigError(f"gcs_udp: {self.gcs_udp!r} is not HOST:PORT")
+
+
+def scenario_toml(scenario: Any, search: Mapping[str, Any]) -> str:
+    """A scenario file (``[scenario]`` + ``[search]``) holding exactly ``scenario``."""
+    import dataclasses
+    import json
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a valid TOML basic string
+        if isinstance(v, (tuple, list)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        raise SitlError(f"cannot write {v!r} to TOML")
+
+    lines = ["# written by swarm sitl: the resolved scenario every process of the run loads",
+             "[scenario]"]
+    lines += [f"{f.name} = {val(getattr(scenario, f.name))}" for f in dataclasses.fields(scenario)]
+    lines += ["", "[search]"]
+    lines += [f"{k} = {val(v)}" for k, v in search.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_intel(scenario: Any, seed: int, path: str | Path) -> dict[str, Any]:
+    """Write the prior intelligence report the agents start from, as JSON.
+
+    It is :func:`sitl_sim.fastsim.make_world`'s report for ``seed`` -- the same seed
+    streams as the fast simulation and the world process -- taken ``report_age_s``
+    before the UAVs enter.
+    """
+    import json
+
+    from sitl_sim.fastsim import make_world
+
+    _targets, report, _rt, _rs = make_world(scenario, int(seed))
+    doc_ = {
+        "seed": int(seed),
+        "report_xy_m": np.asarray(report, dtype=np.float64).round(3).tolist(),
+        "sigma_m": float(scenario.report_sigma_m),
+        "age_s": float(scenario.report_age_s),
+        "cell_m": float(scenario.cell_m),
+        "grid": list(scenario.shape),
+    }
+    Path(path).write_text(json.dumps(doc_, indent=1) + "\n")
+    return doc_
+
+
+@dataclass(frozen=True)
+class UavPorts:
+    """Where UAV ``uav``'s vehicle serves MAVLink (ArduPilot SITL layout)."""
+
+    uav: int
+    gcs_tcp: int  # SERIAL0: ground stations, MAVSDK preflight
+    companion_tcp: int  # SERIAL1: the agent
+
+    @property
+    def sysid(self) -> int:
+        return self.uav + 1
+
+
+def uav_ports(base_port: int, n_uavs: int) -> list[UavPorts]:
+    """Ports of each vehicle: GCS on ``base + 10 I``, companion on ``base + 10 I + 2``."""
+    return [UavPorts(i, base_port + 10 * i, base_port + 10 * i + 2) for i in range(n_uavs)]
+
+
+def entry_homes(scenario: Any, world_cfg: Any = None) -> list[tuple[float, float, float, float]]:
+    """Home ``(lat, lon, alt_m, heading_deg)`` of each UAV: its entry cell's centre on the
+    bottom edge (:func:`sitl_sim.scenario.entry_cells`), facing north, at the area origin's
+    altitude."""
+    from sitl_sim.scenario import entry_cells
+    from sitl_sim.world import WorldConfig, area_frame
+
+    wc = world_cfg or WorldConfig()
+    frame = area_frame(scenario, wc)
+    out = []
+    for ix, iy in entry_cells(scenario):
+        lat, lon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
+        out.append((float(lat), float(lon), float(wc.alt0_m), 0.0))
+    return out
+
+
+@dataclass
+class Progress:
+    """What the launcher knows of each agent from its ``AgentState`` messages."""
+
+    states: dict[int, Any] = field(default_factory=dict)  # uav -> latest AgentState
+    received: int = 0
+    rejected: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    changed: threading.Condition = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.changed = threading.Condition(self.lock)
+
+    def decisions(self) -> dict[int, int]:
+        with self.lock:
+            return {u: int(s.decisions) for u, s in self.states.items()}
+
+    def wait_for(self, pred: Any, timeout_s: float) -> bool:
+        """Wait until ``pred(decisions dict)`` is true (True) or ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        with self.changed:
+            while True:
+                if pred({u: int(s.decisions) for u, s in self.states.items()}):
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.changed.wait(min(left, 0.5))
+
+
+class ZenohHub:
+    """The launcher's Zenoh router: every child connects to it, so killing a child never
+    partitions the others; it also listens to the agents' ``state/*`` for progress."""
+
+    def __init__(self, port: int, mission: str, shape: tuple[int, int]) -> None:
+        from protocol.keys import KeySpace, Kind
+        from protocol.zenoh_cfg import ZenohConfig, loopback_endpoint, open_session
+
+        self.endpoint = loopback_endpoint(port)
+        self.keys = KeySpace(mission)
+        self.shape = shape
+        self.progress = Progress()
+        self._session = open_session(
+            ZenohConfig(mode="router", listen=(self.endpoint,), multicast_scouting=False)
+        )
+        try:
+            self._sub = self._session.declare_subscriber(
+                self.keys.wildcard(Kind.STATE), self._on_state
+            )
+        except Exception:
+            self._session.close()
+            raise
+
+    def _on_state(self, sample: Any) -> None:
+        from protocol.errors import MessageError
+        from protocol.messages import AgentState, decode
+
+        pr = self.progress
+        try:
+            msg = decode(bytes(sample.payload.to_bytes()), area_shape=self.shape)
+            if not isinstance(msg, AgentState):
+                raise MessageError(f"{type(msg).__name__} on a state key")
+        except Exception:  # a bad message must never kill the hub's callback thread
+            with pr.lock:
+                pr.rejected += 1
+            return
+        with pr.changed:
+            pr.received += 1
+            prev = pr.states.get(msg.uav)
+            if prev is None or msg.decisions >= prev.decisions:
+                pr.states[msg.uav] = msg
+            pr.changed.notify_all()
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:  # noqa: BLE001 - closing anyway
+            pass
+        self._session.close()
+
+
+# ----------------------------------------------------------------------------- preflight
+
+
+@dataclass(frozen=True)
+class PreflightResult:
+    uav: int
+    ok: bool
+    wall_s: float
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"uav": self.uav, "ok": self.ok, "wall_s": round(self.wall_s, 3),
+                "detail": self.detail}
+
+
+async def _preflight_one(p: UavPorts, alt_m: float, timeout_s: float) -> PreflightResult:
+    import asyncio
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    t0 = time.monotonic()
+    stage = "connect"
+
+    async def flow() -> str:
+        nonlocal stage
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"tcpout://127.0.0.1:{p.gcs_tcp}")
+            drone = await sdk.first_autopilot(timeout_s=max(1.0, timeout_s / 2))
+            if drone is None:
+                raise SitlError(f"no autopilot heartbeat on tcp 127.0.0.1:{p.gcs_tcp}")
+            tel, act = TelemetryAsync(drone), ActionAsync(drone)
+            stage = "position/home"
+            while True:
+                h = await tel.health()
+                if h.is_global_position_ok and h.is_home_position_ok:
+                    break
+                await asyncio.sleep(0.05)
+            stage = "arm"
+            await act.set_takeoff_altitude(float(alt_m))
+            await act.arm()
+            stage = "takeoff"
+            await act.takeoff()  # MAVSDK 4.x on ArduPilot: DO_SET_MODE GUIDED + NAV_TAKEOFF
+            stage = "climb"
+            while True:
+                pos = await tel.position()
+                if pos.relative_altitude_m >= 0.8 * alt_m:
+                    break
+                await asyncio.sleep(0.05)
+            return f"at {pos.relative_altitude_m:.0f} m"
+
+    try:
+        detail = await asyncio.wait_for(flow(), timeout_s)
+    except TimeoutError:
+        return PreflightResult(p.uav, False, time.monotonic() - t0,
+                               f"timed out after {timeout_s:.0f} s at stage {stage!r}")
+    except Exception as exc:  # MAVSDK's ActionError etc.: report, do not crash the launcher
+        return PreflightResult(p.uav, False, time.monotonic() - t0,
+                               f"failed at stage {stage!r}: {type(exc).__name__}: {exc}")
+    return PreflightResult(p.uav, True, time.monotonic() - t0, detail)
+
+
+def preflight(ports: Sequence[UavPorts], alt_m: float, timeout_s: float) -> list[PreflightResult]:
+    """Arm, take off and leave in GUIDED every vehicle, like a ground station (MAVSDK 4.x).
+
+    All vehicles in parallel; each bounded by ``timeout_s``. Returns one result per
+    vehicle (never raises for a vehicle's failure: the caller decides).
+    """
+    import asyncio
+
+    import mavsdk
+
+    mavsdk.log_subscribe(lambda *_a: True)  # True = swallowed; MAVSDK's debug would flood
+
+    async def all_() -> list[PreflightResult]:
+        return list(await asyncio.gather(*(_preflight_one(p, alt_m, timeout_s) for p in ports)))
+
+    return asyncio.run(all_())
+
+
+def check_guided(port: int, sysid: int, mode_guided: int, timeout_s: float = 5.0) -> bool:
+    """True if vehicle ``sysid`` on TCP ``port`` reports armed + ``mode_guided`` (pymavlink)."""
+    from protocol import mavlink as pm
+
+    link = pm.MavLink(255, 190, name="preflight-check")
+    deadline = time.monotonic() + timeout_s
+    with pm.MavConnection(f"tcp:127.0.0.1:{port}", link) as conn:
+        while time.monotonic() < deadline:
+            for msg in conn.recv(0.2):
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == sysid:
+                    armed = bool(msg.base_mode & pm.mav.MAV_MODE_FLAG_SAFETY_ARMED)
+                    if armed and int(msg.custom_mode) == mode_guided:
+                        return True
+    return False
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+def wait_log_line(path: Path, prefix: str, timeout_s: float, alive: Any = None) -> str | None:
+    """Wait for a line starting with ``prefix`` in a child's log file; the line or None.
+
+    ``alive``: optional callable; returning False ends the wait early (child died).
+    """
+    deadline = time.monotonic() + timeout_s
+    ev = threading.Event()
+    while True:
+        try:
+            text = path.read_text(errors="replace")
+        except OSError:
+            text = ""
+        for line in text.splitlines():
+            if line.startswith(prefix):
+                return line
+        if (alive is not None and not alive()) or time.monotonic() >= deadline:
+            return None
+        ev.wait(0.05)
+
+
+READY = '{"ready": true'
+#: plane loiter radius and bank limit the launcher gives its vehicles (see vehicle_spec)
+PLANE_LOITER_RADIUS_M = 100.0
+PLANE_MAX_BANK_DEG = 60.0
+
+
+class SitlRun:
+    """One multi-process SITL swarm run: world + one vehicle and one agent per UAV.
+
+    ``start()`` checks ports, writes ``scenario.toml`` and ``intel.json``, opens the Zenoh
+    router, starts the world and the vehicles, runs the MAVSDK preflight and starts the
+    agents; ``supervise()`` waits until every agent has finished (or a world/vehicle
+    crashed, ``stop`` was set or ``max_wall_s`` passed); ``finish()`` stops every child and
+    writes ``report.json`` and the plots. Use as a context manager: leaving it always
+    stops the children and closes the router.
+    """
+
+    def __init__(self, cfg: SitlConfig, *, on_event: Any = None) -> None:
+        from protocol.config import parse_overrides
+        from sitl_sim.scenario import load_scenario_file
+        from sitl_sim.world import WorldConfig
+
+        self.cfg = cfg
+        self.on_event = on_event or (lambda _msg: None)
+        over: dict[str, Any] = {}
+        if cfg.uavs is not None:
+            over["n_uavs"] = int(cfg.uavs)
+        if cfg.steps is not None:
+            over["steps"] = int(cfg.steps)
+        self.scenario, self.search_table = load_scenario_file(cfg.scenario, over)
+        self.world_cfg = load(WorldConfig, None, parse_overrides(list(cfg.world_set)))
+        self.n = self.scenario.n_uavs
+        self.steps = self.scenario.steps
+        self.out = Path(cfg.out_dir)
+        self.ports = uav_ports(cfg.base_port, self.n)
+        self.homes = entry_homes(self.scenario, self.world_cfg)
+        self.sup: Supervisor | None = None
+        self.hub: ZenohHub | None = None
+        self.preflight_results: list[PreflightResult] = []
+        self.t0_wall = time.monotonic()
+        self.t_started: float | None = None
+        self.ended_by = "not started"
+        self.events: list[str] = []
+        self.report: dict[str, Any] | None = None
+
+    # -- helpers
+    def _event(self, msg: str) -> None:
+        self.events.append(msg)
+        self.on_event(msg)
+
+    def port_map(self) -> dict[str, int]:
+        ports = {"zenoh router": self.cfg.zenoh_port}
+        for p in self.ports:
+            ports[f"vehicle{p.uav} gcs"] = p.gcs_tcp
+            ports[f"vehicle{p.uav} companion"] = p.companion_tcp
+        return ports
+
+    @property
+    def scenario_path(self) -> Path:
+        return self.out / "scenario.toml"
+
+    @property
+    def intel_path(self) -> Path:
+        return self.out / "intel.json"
+
+    def _zenoh_flags(self, multicast_flag: str) -> list[str]:
+        assert self.hub is not None
+        return ["--mission", self.cfg.mission, "--zenoh-mode", "client",
+                "--zenoh-connect", self.hub.endpoint, multicast_flag]
+
+    def world_spec(self) -> ProcSpec:
+        c = self.cfg
+        args = ["world", "--scenario", str(self.scenario_path), "--seed", str(c.seed),
+                "--uavs", str(self.n), "--speedup", str(c.speedup), "--out", str(self.out),
+                *self._zenoh_flags("--no-multicast")]
+        if c.lockstep:
+            args.append("--lockstep")
+        for s in c.world_set:
+            args += ["--set", s]
+        return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env())
+
+    def vehicle_spec(self, i: int) -> ProcSpec:
+        c = self.cfg
+        lat, lon, alt, hdg = self.homes[i]
+        w_m, h_m = self.scenario.area_m
+        fence = 1.2 * math.hypot(w_m, h_m) + 1000.0
+        args = ["vehicle", "--instance", str(i), "--frame", c.frame,
+                f"--home={lat:.8f},{lon:.8f},{alt:.2f},{hdg:.1f}",  # '=': lat may be < 0
+                "--speedup", str(c.speedup), "--base-port", str(c.base_port),
+                "--set", f"fence_radius_m={fence:.0f}"]
+        if c.frame == "plane":
+            # A plane circles its guided target at WP_LOITER_RAD; at or above the agents'
+            # and the world's acceptance radius (150 m) it would never reach a cell centre.
+            # 100 m needs a turn radius <= 100 m: 60 deg bank at 40 m/s gives 94 m.
+            args += ["--set", f"loiter_radius_m={PLANE_LOITER_RADIUS_M:g}",
+                     "--set", f"max_bank_deg={PLANE_MAX_BANK_DEG:g}"]
+        args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
+        if c.lockstep:
+            args.append("--lockstep")
+        for s in c.vehicle_set:
+            args += ["--set", s]
+        return ProcSpec(f"vehicle{i}", swarm_argv(*args), role="vehicle", critical=True,
+                        env=child_env())
+
+    def agent_spec(self, i: int) -> ProcSpec:
+        c = self.cfg
+        args = ["agent", "--instance", str(i),
+                "--mavlink", f"tcp:127.0.0.1:{self.ports[i].companion_tcp}",
+                "--scenario", str(self.scenario_path), "--intel", str(self.intel_path),
+                "--seed", str(c.seed), "--out", str(self.out), "--steps", str(self.steps),
+                "--clock", "tick", *self._zenoh_flags("--no-zenoh-multicast"),
+                "--agent-set", f"alt_m={c.takeoff_alt_m}"]
+        for s in c.agent_set:
+            args += ["--agent-set", s]
+        return ProcSpec(f"agent{i}", swarm_argv(*args), role="agent", critical=False,
+                        env=child_env())
+
+    def _start_ready(self, spec: ProcSpec) -> None:
+        assert self.sup is not None
+        self.sup.start(spec)
+        line = wait_log_line(self.sup.log_path(spec.name), READY, self.cfg.start_timeout_s,
+                             alive=lambda: self.sup is not None
+                             and self.sup.is_running(spec.name))
+        if line is None:
+            ex = self.sup.poll()
+            tail = "\n  ".join(tail_lines(self.sup.log_path(spec.name), 15))
+            why = (f"exited ({ex[-1].describe()})" if ex else
+                   f"not ready within {self.cfg.start_timeout_s:.0f} s")
+            raise SitlError(f"{spec.name} {why}; its log ({self.sup.log_path(spec.name)}):"
+                            f"\n  {tail}")
+
+    # -- phases
+    def start(self) -> None:
+        """Bring the swarm up; raises :class:`SitlError` (children are left to
+        :meth:`close`)."""
+        import json
+
+        c = self.cfg
+        check_ports_free(self.port_map())
+        self.out.mkdir(parents=True, exist_ok=True)
+        for old in [*self.out.glob("agent*.json"), *self.out.glob("agent*_cim.npz"),
+                    self.out / "world.json", self.out / "report.json"]:
+            old.unlink(missing_ok=True)
+        self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table))
+        intel = write_intel(self.scenario, c.seed, self.intel_path)
+        intel["origin"] = {"lat0_deg": self.world_cfg.lat0_deg,
+                           "lon0_deg": self.world_cfg.lon0_deg,
+                           "alt0_m": self.world_cfg.alt0_m}
+        self.intel_path.write_text(json.dumps(intel, indent=1) + "\n")
+        self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
+        self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape)
+        self._event(f"zenoh router on {self.hub.endpoint}")
+        self._start_ready(self.world_spec())
+        self._event("world up (clock master)")
+        for i in range(self.n):
+            self.sup.start(self.vehicle_spec(i))
+        for i in range(self.n):
+            line = wait_log_line(self.sup.log_path(f"vehicle{i}"), READY, c.start_timeout_s,
+                                 alive=lambda i=i: self.sup is not None
+                                 and self.sup.is_running(f"vehicle{i}"))
+            if line is None:
+                tail = "\n  ".join(tail_lines(self.sup.log_path(f"vehicle{i}"), 15))
+                raise SitlError(f"vehicle{i} did not come up; its log:\n  {tail}")
+        self._event(f"{self.n} vehicles up (GCS tcp {self.ports[0].gcs_tcp}"
+                    f"..{self.ports[-1].gcs_tcp})")
+        if c.preflight:
+            self.preflight_results = preflight(self.ports, c.takeoff_alt_m,
+                                               c.preflight_timeout_s)
+            bad = [r for r in self.preflight_results if not r.ok]
+            if bad:
+                raise SitlError("preflight failed: " + "; ".join(
+                    f"vehicle{r.uav}: {r.detail}" for r in bad))
+            self._event("preflight done: " + ", ".join(
+                f"vehicle{r.uav} {r.detail} in {r.wall_s:.1f} s"
+                for r in self.preflight_results))
+        for i in range(self.n):
+            self._start_ready(self.agent_spec(i))
+        self.t_started = time.monotonic()
+        self._event(f"{self.n} agents up; searching for {self.steps} decisions each")
+
+    def supervise(self, stop: threading.Event | None = None, on_progress: Any = None) -> str:
+        """Wait for the end of the run; returns why it ended."""
+        assert self.sup is not None and self.hub is not None
+        stop = stop or threading.Event()
+        c = self.cfg
+        while True:
+            for ex in self.sup.poll():
+                if ex.crashed:
+                    self._event(f"CRASH: {ex.describe()}; last lines: "
+                                + " | ".join(ex.log_tail[-5:]))
+                    if ex.role != "agent":
+                        self.ended_by = f"{ex.name} crashed"
+                        return self.ended_by
+                else:
+                    self._event(f"{ex.name} finished (rc {ex.returncode})")
+            if on_progress is not None:
+                on_progress(self.hub.progress.decisions())
+            if not self.sup.running("agent"):
+                self.ended_by = "agents finished"
+                return self.ended_by
+            if stop.is_set():
+                self.ended_by = "interrupted"
+                return self.ended_by
+            if c.max_wall_s and time.monotonic() - self.t0_wall > c.max_wall_s:
+                self.ended_by = f"wall-time limit {c.max_wall_s:.0f} s"
+                return self.ended_by
+            stop.wait(0.1)
+
+    def stop_children(self) -> list[ChildExit]:
+        if self.sup is None:
+            return []
+        # agents first (nobody commands a vanishing vehicle), then the world (it writes
+        # world.json with the whole search in it), then the vehicles
+        return self.sup.stop_all(order=("agent", "world", "vehicle", "other"))
+
+    def finish(self) -> dict[str, Any]:
+        """Stop everything, then write ``report.json`` and the plots; returns the report."""
+        import json
+
+        self.close()
+        exits = self.sup.exits() if self.sup is not None else []
+        extra: dict[str, Any] = {
+            "seed": self.cfg.seed,
+            "scenario": self.cfg.scenario,
+            "uavs": self.n,
+            "steps_requested": self.steps,
+            "speedup": self.cfg.speedup,
+            "lockstep": self.cfg.lockstep,
+            "preflight": [r.to_dict() for r in self.preflight_results],
+            "search_wall_s": (round(time.monotonic() - self.t_started, 3)
+                              if self.t_started else None),
+            "events": self.events,
+        }
+        fast = None
+        if self.cfg.compare_fastsim and self.t_started is not None:
+            t = time.monotonic()
+            fast = fastsim_reference(self.scenario, self.search_table, self.cfg.seed)
+            extra["fastsim_dmpc"] = {
+                "targets_found": int(fast.targets_found[-1]),
+                "coverage": float(fast.coverage[-1]),
+                "steps": int(len(fast.coverage)),
+                "wall_s": round(time.monotonic() - t, 3),
+            }
+        rep = build_report(self.out, n_uavs=self.n, exits=exits,
+                           wall_s=time.monotonic() - self.t0_wall, ended_by=self.ended_by,
+                           extra=extra)
+        try:
+            rep["plots"] = [str(p) for p in write_plots(self.out, self.scenario,
+                                                        self.cfg.seed, fast)]
+        except Exception as exc:  # noqa: BLE001 - a plot failure must not lose the report
+            rep["plots"] = []
+            rep["problems"].append(f"plots failed: {type(exc).__name__}: {exc}")
+        (self.out / "report.json").write_text(json.dumps(rep, indent=1, default=str) + "\n")
+        self.report = rep
+        return rep
+
+    def close(self) -> None:
+        """Stop every child and the Zenoh router (idempotent)."""
+        try:
+            self.stop_children()
+        finally:
+            if self.hub is not None:
+                self.hub.close()
+                self.hub = None
+
+    def __enter__(self) -> SitlRun:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def build_report(
+    out_dir: str | Path,
+    *,
+    n_uavs: int,
+    exits: Sequence[ChildExit],
+    wall_s: float,
+    ended_by: str,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``report.json`` from the children's files in ``out_dir`` (see module docstring).
+
+    Missing files are reported as such (``None`` figures), never invented.
+    """
+    out = Path(out_dir)
+    world = _read_json(out / "world.json")
+    by_name = {e.name: e for e in exits}
+    agents: list[dict[str, Any]] = []
+    lat: list[float] = []
+    maps: dict[int, dict[int, np.ndarray]] = {}
+    problems: list[str] = []
+    for i in range(n_uavs):
+        a = _read_json(out / f"agent{i}.json")
+        ex = by_name.get(f"agent{i}")
+        entry: dict[str, Any] = {"uav": i, "exit": ex.to_dict() if ex else None,
+                                 "report_file": a is not None}
+        if a is None:
+            problems.append(f"agent{i}.json missing")
+        else:
+            d2s = a.get("decision_to_setpoint_ms") or {}
+            lat.extend(float(x) for x in d2s.get("samples", []))
+            entry.update({
+                "decisions": a.get("decisions"),
+                "setpoints": a.get("setpoints"),
+                "messages_sent": a.get("messages_sent"),
+                "messages_received": a.get("messages_received"),
+                "messages_rejected": a.get("messages_rejected"),
+                "rejected": a.get("rejected"),
+                "late_observations": a.get("late_observations"),
+                "finalized_step": a.get("finalized_step"),
+                "decision_to_setpoint_ms": {k: d2s.get(k) for k in ("p50", "p99", "max", "n")},
+                "sim_s": a.get("sim_s"),
+            })
+        npz = out / f"agent{i}_cim.npz"
+        if npz.exists():
+            try:
+                maps[i] = load_checkpoints(npz)
+            except (SitlError, OSError, ValueError) as exc:
+                problems.append(f"{npz.name}: {exc}")
+        else:
+            problems.append(f"{npz.name} missing")
+        agents.append(entry)
+    div = max_cim_divergence(maps)
+    crashes = [e.to_dict() for e in exits if e.crashed]
+    decisions = [a["decisions"] for a in agents if isinstance(a.get("decisions"), int)]
+    rep: dict[str, Any] = {
+        "ended_by": ended_by,
+        "targets_found": world.get("targets_found") if world else None,
+        "n_targets": world.get("n_targets") if world else None,
+        "coverage": world.get("coverage") if world else None,
+        "steps": max(decisions) if decisions else None,
+        "steps_min": min(decisions) if decisions else None,
+        "world_steps": world.get("steps") if world else None,
+        "sim_s": world.get("sim_s") if world else None,
+        "wall_s": round(float(wall_s), 3),
+        "max_cim_divergence": div.value,
+        "cim_divergence": div.to_dict(),
+        "min_separation_m": world.get("min_separation_m") if world else None,
+        "decision_to_setpoint_ms": percentiles(lat),
+        "agents": agents,
+        "crashes": crashes,
+        "children": [e.to_dict() for e in exits],
+        "clock_hold_timeouts": ((world.get("clock") or {}).get("hold_timeouts")
+                                if world else None),
+        "world_rejected": world.get("rejected_total") if world else None,
+        "world_readings": world.get("readings") if world else None,
+        "problems": problems if world else ["world.json missing", *problems],
+    }
+    if extra:
+        rep.update(extra)
+    return rep
+
+
+@dataclass(frozen=True)
+class _PlotRun:
+    """Duck-typed stand-in for :class:`sitl_sim.fastsim.RunResult` for the bench plots."""
+
+    method: str
+    seed: int
+    trajectories: np.ndarray  # (n_uavs, T, 2) cells (float)
+    target_tracks_m: np.ndarray  # (T, n_targets, 2)
+    report_xy_m: np.ndarray
+    found_step: np.ndarray
+    final_p: np.ndarray
+    coverage: np.ndarray
+
+
+def _world_curves(world: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    c = world.get("curves") or {}
+    return {"targets_found": np.asarray(c.get("targets_found", []), dtype=np.float64),
+            "coverage": np.asarray(c.get("coverage", []), dtype=np.float64)}
+
+
+def write_plots(
+    out_dir: str | Path,
+    scenario: Any,
+    seed: int,
+    fast: Any = None,
+) -> list[Path]:
+    """The bench's plots for this run: targets found and coverage vs step (with the fast
+    simulation's dmpc curve for the same seed when given) and the trajectories over the
+    final map. Needs ``world.json``; the map is the agent with the latest checkpoint's."""
+    from autonomy import plots
+
+    out = Path(out_dir)
+    world = _read_json(out / "world.json")
+    if world is None:
+        return []
+    wc = _world_curves(world)
+    cv: dict[str, dict[str, np.ndarray]] = {}
+    if wc["coverage"].size:
+        z = np.zeros_like(wc["coverage"])
+        cv["sitl"] = {"targets_found_mean": wc["targets_found"], "targets_found_std": z,
+                      "coverage_mean": wc["coverage"], "coverage_std": z}
+    if fast is not None:
+        f = np.asarray(fast.targets_found, dtype=np.float64)
+        cv["dmpc"] = {"targets_found_mean": f, "targets_found_std": np.zeros_like(f),
+                      "coverage_mean": np.asarray(fast.coverage),
+                      "coverage_std": np.zeros_like(f)}
+    paths: list[Path] = []
+    if cv:
+        paths.append(plots.plot_targets_found(cv, out / "targets_found.png", scenario.n_targets))
+        paths.append(plots.plot_coverage(cv, out / "coverage.png"))
+    # final map: the agent whose last checkpoint is the latest
+    best: tuple[int, np.ndarray] | None = None
+    for npz in sorted(out.glob("agent*_cim.npz")):
+        try:
+            cps = load_checkpoints(npz)
+        except (SitlError, OSError, ValueError):
+            continue
+        k = max(cps)
+        if best is None or k > best[0]:
+            best = (k, cps[k])
+    final_p = best[1] if best else np.full(scenario.shape, 1e-6)
+    cell = float(scenario.cell_m)
+    trajs = []
+    for u in range(scenario.n_uavs):
+        tr = ((world.get("trajectories") or {}).get(str(u)) or {}).get("track_t_n_e_alt") or []
+        a = np.asarray(tr, dtype=np.float64).reshape(-1, 4)
+        trajs.append(np.stack([a[:, 2] / cell - 0.5, a[:, 1] / cell - 0.5], axis=1))
+    t_max = max((len(t) for t in trajs), default=0)
+    if t_max == 0:
+        return paths
+    traj = np.full((len(trajs), t_max, 2), np.nan)
+    for u, t in enumerate(trajs):
+        if len(t):
+            traj[u, : len(t)] = t
+            traj[u, len(t):] = t[-1]
+    tt = world.get("target_tracks") or {}
+    tracks = np.asarray(tt.get("xy_m", []), dtype=np.float64)
+    if tracks.ndim != 3:
+        tracks = np.zeros((1, 0, 2))
+    run = _PlotRun(
+        method="sitl", seed=int(seed), trajectories=traj, target_tracks_m=tracks,
+        report_xy_m=np.asarray(world.get("report_xy_m", []), dtype=np.float64).reshape(-1, 2),
+        found_step=np.asarray(world.get("found_step", []), dtype=np.int64),
+        final_p=final_p, coverage=np.asarray([float(world.get("coverage") or 0.0)]),
+    )
+    paths.append(plots.plot_trajectories(run, scenario, out / "trajectories_sitl.png"))  # type: ignore[arg-type]
+    return paths
+
+
+def fastsim_reference(scenario: Any, search_table: Mapping[str, Any], seed: int) -> Any:
+    """``fastsim.run('dmpc', ...)`` on the same scenario, search config and seed."""
+    from autonomy.bench import resolve_search
+    from sitl_sim import fastsim
+
+    search = resolve_search(scenario, search_table)
+    return fastsim.run("dmpc", scenario, search, int(seed))
