@@ -22,7 +22,8 @@ transport written for this; it is what the agent uses.
 
 Signing keys (:func:`load_signing_key`): a key file holds either
 
-* exactly 32 bytes -- the raw key;
+* exactly 32 bytes that are not all printable text -- the raw key (a random key is
+  practically never all printable, and a 32-character passphrase stays a passphrase);
 * 64 hexadecimal characters (surrounding whitespace ignored) -- the key in hex;
 * anything else -- a passphrase; the key is ``sha256(passphrase.strip())``, which is what
   MAVProxy's ``signing setup <passphrase>`` and Mission Planner use.
@@ -135,6 +136,8 @@ POSITION_IGNORE_BITS = (
 )
 COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+_STX_V1 = mavlink2.PROTOCOL_MARKER_V1
+_STX_V2 = mavlink2.PROTOCOL_MARKER_V2
 
 
 def _deg_e7(deg: float, what: str, limit: float) -> int:
@@ -231,7 +234,7 @@ def load_signing_key(path: str | Path) -> bytes:
         data = p.read_bytes()
     except OSError as exc:
         raise MavlinkError(f"cannot read signing key file {p}: {exc}") from None
-    if len(data) == 32:
+    if len(data) == 32 and not _is_text(data):
         return data
     text = data.decode("utf-8", "replace").strip()
     if not text:
@@ -239,6 +242,10 @@ def load_signing_key(path: str | Path) -> bytes:
     if len(text) == 64 and all(c in string.hexdigits for c in text):
         return bytes.fromhex(text)
     return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def _is_text(data: bytes) -> bool:
+    return all(32 <= b < 127 or b in (9, 10, 13) for b in data)
 
 
 def signing_timestamp(unix_s: float) -> int:
@@ -314,46 +321,54 @@ class MavLink:
         return self.mav.signing.secret_key is not None
 
     def feed(self, data: bytes) -> list[MAVLinkMessage]:
-        """Parse received bytes; return the good messages in order."""
+        """Parse received bytes; return the good messages in order.
+
+        After a frame that fails (bad CRC, bad flags, unknown id) the parser resumes at the
+        byte after that frame's start marker, so one corrupted or fake length byte does not
+        swallow the good frames behind it (pymavlink alone skips the whole claimed length).
+        """
         out: list[MAVLinkMessage] = []
+        mv = self.mav
         try:
-            msgs = self.mav.parse_buffer(data)
+            m = mv.parse_char(data)
+            if m is None and self._bad_v2_header():
+                m = mv.parse_char(b"")
+            while m is not None:
+                if m.get_type() == "BAD_DATA":
+                    reason = str(getattr(m, "reason", ""))
+                    bad = bytes(getattr(m, "data", b""))
+                    if "signature" in reason.lower():
+                        self.rx_bad_signature += 1
+                    elif len(bad) > 1 and bad[0] in (_STX_V1, _STX_V2):
+                        # resync: re-scan from the byte after the failed frame's marker
+                        mv.buf = bytearray(bad[1:]) + mv.buf[mv.buf_index :]
+                        mv.buf_index = 0
+                        mv.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                    self._bad(reason)
+                else:
+                    self.rx_msgs += 1
+                    out.append(m)
+                m = mv.parse_char(b"")
+                if m is None and self._bad_v2_header():
+                    m = mv.parse_char(b"")
         except Exception as exc:  # pymavlink raises MAVError, struct.error, IndexError, ...
-            self._bad(str(exc))
+            self._bad(f"{type(exc).__name__}: {exc}")
             self._reset_parser()
-            return out
-        if not msgs:
-            return out
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                reason = str(getattr(m, "reason", ""))
-                if "signature" in reason.lower():
-                    self.rx_bad_signature += 1
-                self._bad(reason)
-                continue
-            self.rx_msgs += 1
-            out.append(m)
-        # keep draining: parse_buffer stops at the first None even if more bytes are buffered
-        while self.mav.buf_len() >= self.mav.expected_length and self.mav.buf_len() > 0:
-            before = self.mav.buf_len()
-            try:
-                more = self.mav.parse_buffer(b"")
-            except Exception as exc:
-                self._bad(str(exc))
-                self._reset_parser()
-                break
-            if more:
-                for m in more:
-                    if m.get_type() == "BAD_DATA":
-                        if "signature" in str(getattr(m, "reason", "")).lower():
-                            self.rx_bad_signature += 1
-                        self._bad(str(getattr(m, "reason", "")))
-                    else:
-                        self.rx_msgs += 1
-                        out.append(m)
-            if self.mav.buf_len() >= before:
-                break
         return out
+
+    def _bad_v2_header(self) -> bool:
+        """Drop a MAVLink 2 start marker whose incompat flags are invalid (as the C parser does
+        at the header), instead of waiting for the bogus length's worth of bytes."""
+        mv = self.mav
+        i = mv.buf_index
+        while len(mv.buf) - i >= 3 and mv.buf[i] == _STX_V2 and mv.buf[i + 2] & ~0x01:
+            i += 1
+        if i == mv.buf_index:
+            return False
+        self._bad("invalid incompat_flags in header")
+        mv.buf_index = i
+        mv.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        return True
 
     def _bad(self, reason: str) -> None:
         self.rx_errors += 1

@@ -713,8 +713,11 @@ class Vehicle:
         if mid == _SYS_STATUS:
             sensors = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | m.MAV_SYS_STATUS_SENSOR_3D_MAG | m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                       | m.MAV_SYS_STATUS_SENSOR_GPS | m.MAV_SYS_STATUS_SENSOR_BATTERY)
-            health = sensors if self.gps_ok else sensors & ~m.MAV_SYS_STATUS_SENSOR_GPS
+                       | m.MAV_SYS_STATUS_SENSOR_GPS | m.MAV_SYS_STATUS_SENSOR_BATTERY
+                       | m.MAV_SYS_STATUS_GEOFENCE)
+            sensors |= m.MAV_SYS_STATUS_PREARM_CHECK
+            health = sensors if self.gps_ok else sensors & ~(
+                m.MAV_SYS_STATUS_SENSOR_GPS | m.MAV_SYS_STATUS_PREARM_CHECK)
             return m.MAVLink_sys_status_message(
                 sensors, sensors, health, 200, 12600, 1000 if self.armed else 50, 100,
                 0, 0, 0, 0, 0, 0, 0, 0, 0,
