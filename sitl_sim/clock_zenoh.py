@@ -37,7 +37,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -260,6 +260,7 @@ class _Tick:
     paused: bool
     lockstep: bool
     wall: float  # local wall time of receipt
+    offset: float  # filtered sim - wall * speedup of the current running segment
 
 
 class ClockFollower:
@@ -278,9 +279,14 @@ class ClockFollower:
         uav: int | None = None,
         max_extrapolate_wall_s: float = 1.0,
         max_hold_wall_s: float = 2.0,
+        filter_wall_s: float = 0.5,
+        jump_wall_s: float = 0.05,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         self.keys = keys
+        self.filter_wall_s = float(filter_wall_s)
+        self.jump_wall_s = float(jump_wall_s)
+        self._offsets: deque[tuple[float, float]] = deque()  # (wall, sim - wall * speedup)
         self.uav = uav
         self.max_extrapolate_wall_s = float(max_extrapolate_wall_s)
         self.max_hold_wall_s = float(max_hold_wall_s)
@@ -317,10 +323,37 @@ class ClockFollower:
                 if msg.seq != 1 and msg.seq > self._tick.seq - 1000:
                     self.rejected["reordered"] += 1
                     return
-            self._tick = _Tick(msg.seq, msg.sim_time_us / US, float(msg.speedup),
-                               bool(msg.paused), bool(msg.lockstep), w)
+            sim_s, sp, paused = msg.sim_time_us / US, float(msg.speedup), bool(msg.paused)
+            self._tick = _Tick(msg.seq, sim_s, sp, paused, bool(msg.lockstep), w,
+                               self._filter(sim_s, sp, paused, w))
             self.ticks += 1
             self._cv.notify_all()
+
+    def _filter(self, sim_s: float, speedup: float, paused: bool, w: float) -> float:
+        """Least-delay filter of the tick line (lock held).
+
+        While the master runs at a constant speedup every tick lies on one line
+        ``sim = offset + wall * speedup``; receipt delays only push a tick's offset down.
+        The best estimate is the largest offset of the recent ticks (NTP's minimum-delay
+        rule). A pause, a speedup change or an offset drop larger than ``jump_wall_s``
+        (a hold/release that fell between two ticks) starts a new line.
+        """
+        prev = self._tick
+        if paused or math.isinf(speedup):
+            self._offsets.clear()
+            return math.nan
+        off = sim_s - w * speedup
+        if (
+            prev is None
+            or prev.paused
+            or prev.speedup != speedup
+            or (self._offsets and off < prev.offset - self.jump_wall_s * speedup)
+        ):
+            self._offsets.clear()
+        while self._offsets and w - self._offsets[0][0] > self.filter_wall_s:
+            self._offsets.popleft()
+        self._offsets.append((w, off))
+        return max(o for _, o in self._offsets)
 
     def _now_locked(self) -> float:
         t = self._tick
@@ -337,8 +370,9 @@ class ClockFollower:
         if t.paused or math.isinf(t.speedup):
             v = t.sim_s
         else:
-            dt = min(max(self._wall() - t.wall, 0.0), self.max_extrapolate_wall_s)
-            v = t.sim_s + dt * t.speedup
+            # on the filtered line, but no further than max_extrapolate past the last tick
+            w = min(self._wall(), t.wall + self.max_extrapolate_wall_s)
+            v = max(t.offset + w * t.speedup, t.sim_s)
         if v > self._last:
             self._last = v
         return self._last
