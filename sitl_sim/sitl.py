@@ -916,6 +916,8 @@ READY = '{"ready": true'
 #: plane loiter radius and bank limit the launcher gives its vehicles (see vehicle_spec)
 PLANE_LOITER_RADIUS_M = 100.0
 PLANE_MAX_BANK_DEG = 60.0
+#: wall-clock jitter the agents' merge window is sized to absorb (see SitlRun.window_steps)
+WINDOW_JITTER_WALL_S = 1.0
 
 
 class SitlRun:
@@ -1017,6 +1019,15 @@ class SitlRun:
         return ProcSpec(f"vehicle{i}", swarm_argv(*args), role="vehicle", critical=True,
                         env=child_env())
 
+    @property
+    def window_steps(self) -> int:
+        """The agents' late-observation window: 2 steps plus one wall second of scheduling
+        jitter at this speedup (2 shared cores can stall a process that long), so a
+        peer's delta is not late just because the machine was busy."""
+        if self.cfg.lockstep:
+            return 2
+        return 2 + math.ceil(self.cfg.speedup * WINDOW_JITTER_WALL_S / self.scenario.step_s)
+
     def agent_spec(self, i: int) -> ProcSpec:
         c = self.cfg
         args = ["agent", "--instance", str(i),
@@ -1024,25 +1035,12 @@ class SitlRun:
                 "--scenario", str(self.scenario_path), "--intel", str(self.intel_path),
                 "--seed", str(c.seed), "--out", str(self.out), "--steps", str(self.steps),
                 "--clock", "tick", *self._zenoh_flags("--no-zenoh-multicast"),
-                "--agent-set", f"alt_m={c.takeoff_alt_m}"]
+                "--agent-set", f"alt_m={c.takeoff_alt_m}",
+                "--agent-set", f"window_steps={self.window_steps}"]
         for s in c.agent_set:
             args += ["--agent-set", s]
         return ProcSpec(f"agent{i}", swarm_argv(*args), role="agent", critical=False,
                         env=child_env())
-
-    def _start_ready(self, spec: ProcSpec) -> None:
-        assert self.sup is not None
-        self.sup.start(spec)
-        line = wait_log_line(self.sup.log_path(spec.name), READY, self.cfg.start_timeout_s,
-                             alive=lambda: self.sup is not None
-                             and self.sup.is_running(spec.name))
-        if line is None:
-            ex = self.sup.poll()
-            tail = "\n  ".join(tail_lines(self.sup.log_path(spec.name), 15))
-            why = (f"exited ({ex[-1].describe()})" if ex else
-                   f"not ready within {self.cfg.start_timeout_s:.0f} s")
-            raise SitlError(f"{spec.name} {why}; its log ({self.sup.log_path(spec.name)}):"
-                            f"\n  {tail}")
 
     # -- phases
     def start(self) -> None:
@@ -1065,22 +1063,21 @@ class SitlRun:
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape)
         self._event(f"zenoh router on {self.hub.endpoint}")
-        self._start_ready(self.world_spec())
+        self._start_all_ready([self.world_spec()])
         self._event("world up (clock master)")
-        for i in range(self.n):
-            self.sup.start(self.vehicle_spec(i))
-        for i in range(self.n):
-            line = wait_log_line(self.sup.log_path(f"vehicle{i}"), READY, c.start_timeout_s,
-                                 alive=lambda i=i: self.sup is not None
-                                 and self.sup.is_running(f"vehicle{i}"))
-            if line is None:
-                tail = "\n  ".join(tail_lines(self.sup.log_path(f"vehicle{i}"), 15))
-                raise SitlError(f"vehicle{i} did not come up; its log:\n  {tail}")
+        # Vehicles and agents all start before the preflight, in parallel: an agent that
+        # came up later than its peers would have missed their first observations (and
+        # its own), and its map would differ from theirs for the whole run. Agents only
+        # command once their vehicle is armed and in GUIDED, i.e. after the preflight.
+        vehicles = [self.vehicle_spec(i) for i in range(self.n)]
+        self._start_all_ready(vehicles)
         self._event(f"{self.n} vehicles up (GCS tcp {self.ports[0].gcs_tcp}"
                     f"..{self.ports[-1].gcs_tcp})")
         if c.truth_bridge:
             self.bridge = TruthBridge(self.hub.session, self.hub.keys, self.ports)
             self._event("vehicle truth tap: MAVLink GCS ports -> truth/<uav>")
+        self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
+        self._event(f"{self.n} agents up, waiting for armed + GUIDED")
         if c.preflight:
             self.preflight_results = preflight(self.ports, c.takeoff_alt_m,
                                                c.preflight_timeout_s)
@@ -1091,10 +1088,24 @@ class SitlRun:
             self._event("preflight done: " + ", ".join(
                 f"vehicle{r.uav} {r.detail} in {r.wall_s:.1f} s"
                 for r in self.preflight_results))
-        for i in range(self.n):
-            self._start_ready(self.agent_spec(i))
         self.t_started = time.monotonic()
-        self._event(f"{self.n} agents up; searching for {self.steps} decisions each")
+        self._event(f"searching: {self.steps} decisions per agent")
+
+    def _start_all_ready(self, specs: Sequence[ProcSpec]) -> None:
+        assert self.sup is not None
+        sup = self.sup
+        for sp in specs:
+            sup.start(sp)
+        for sp in specs:
+            line = wait_log_line(sup.log_path(sp.name), READY, self.cfg.start_timeout_s,
+                                 alive=lambda n=sp.name: sup.is_running(n))
+            if line is None:
+                ex = [e for e in sup.exits() if e.name == sp.name]
+                why = (f"exited ({ex[0].describe()})" if ex else
+                       f"not ready within {self.cfg.start_timeout_s:.0f} s")
+                tail = "\n  ".join(tail_lines(sup.log_path(sp.name), 15))
+                raise SitlError(f"{sp.name} {why}; its log ({sup.log_path(sp.name)}):"
+                                f"\n  {tail}")
 
     def supervise(self, stop: threading.Event | None = None, on_progress: Any = None) -> str:
         """Wait for the end of the run; returns why it ended."""
