@@ -868,7 +868,7 @@ class Vehicle:
             if mid in lk.interval or mid == _HB:
                 iv = 1.0 if mid == _HB else lk.interval[mid]
                 result = m.MAV_RESULT_ACCEPTED
-                after = m.MAVLink_message_interval_message(mid, int(iv * 1e6) if iv > 0 else -1)
+                after = m.MAVLink_message_interval_message(mid, round(iv * 1e6) if iv > 0 else -1)
         elif cmd == m.MAV_CMD_REQUEST_MESSAGE:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             if mid in REQUESTABLE:
@@ -1085,7 +1085,7 @@ class Vehicle:
         if not self._for_us(msg.target_system, msg.target_component):
             return
         self._send_to(lk, mavlink2.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type, 0))
+            msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
 
     def _h_timesync(self, lk: _Link, msg: Any) -> None:
         if msg.tc1 == 0:
