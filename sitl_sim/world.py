@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.config import ConfigError, doc
-from protocol.errors import GeodesyError
+from protocol.errors import GeodesyError, OutOfAreaError
 from protocol.geodesy import AreaFrame
 from sitl_sim.errors import SimError
 from sitl_sim.scenario import ScenarioConfig
@@ -145,8 +145,8 @@ class SensingEvent:
 class _UavTrack:
     last_t_s: float = -math.inf
     latched: tuple[int, int] | None = None
-    pos_ned: NDArray[np.float64] | None = None  # (3,) north, east, down at last_t_s
-    vel_ne: NDArray[np.float64] | None = None  # (2,) north, east m/s
+    pos_ned: tuple[float, float, float] | None = None  # north, east, down at last_t_s
+    vel_ne: tuple[float, float] | None = None  # north, east m/s
     track: list[list[float]] = field(default_factory=list)  # [t_s, north, east, alt]
     last_track_t_s: float = -math.inf
     visits: list[list[float]] = field(default_factory=list)  # [t_s, step, ix, iy, n_det]
@@ -213,6 +213,7 @@ class WorldModel:
         self.min_separation_pair: tuple[int, int] | None = None
         self.min_separation_t_s: float | None = None
         self.rejected: Counter[str] = Counter()
+        self._centres: dict[tuple[int, int], tuple[float, float]] = {}
         self.readings = 0
         self.samples = 0
 
@@ -304,16 +305,18 @@ class WorldModel:
         except GeodesyError:
             self.reject("invalid")
             return None
-        if not self.frame.contains_ned(north, east):
+        try:
+            cell = tuple(int(v) for v in self.frame.ned_to_cell(north, east))
+        except OutOfAreaError:
             self.reject("out_of_area")
             st.latched = None
             return None
         self.advance(now_s)
         self.samples += 1
         st.samples += 1
-        pos = np.array([north, east, down])
+        pos = (north, east, down)
         crs = math.radians(course_deg)
-        vel = np.array([groundspeed_mps * math.cos(crs), groundspeed_mps * math.sin(crs)])
+        vel = (groundspeed_mps * math.cos(crs), groundspeed_mps * math.sin(crs))
         self._separation(uav, sample_time_s, pos)
         st.last_t_s = sample_time_s
         st.pos_ned = pos
@@ -322,32 +325,39 @@ class WorldModel:
             st.track.append([round(sample_time_s, 3), round(north, 1), round(east, 1),
                              round(alt_m, 1)])
             st.last_track_t_s = sample_time_s
-        return self._trigger(uav, st, north, east, alt_m, armed, now_s)
+        return self._trigger(uav, st, cell, north, east, alt_m, armed, now_s)
 
-    def _separation(self, uav: int, t_s: float, pos: NDArray[np.float64]) -> None:
+    def _centre(self, cell: tuple[int, int]) -> tuple[float, float]:
+        c = self._centres.get(cell)
+        if c is None:
+            n, e = self.frame.cell_to_ned(cell[0], cell[1])
+            c = self._centres[cell] = (float(n), float(e))
+        return c
+
+    def _separation(self, uav: int, t_s: float, pos: tuple[float, float, float]) -> None:
         for other, ot in self._uav.items():
             if other == uav or ot.pos_ned is None or ot.vel_ne is None:
                 continue
             dt = t_s - ot.last_t_s
             if abs(dt) > self.cfg.sep_max_dt_s:
                 continue
-            op = ot.pos_ned.copy()
-            op[:2] += ot.vel_ne * dt
-            d = float(np.linalg.norm(pos - op))
+            on, oe, od = ot.pos_ned
+            d = math.sqrt((pos[0] - on - ot.vel_ne[0] * dt) ** 2
+                          + (pos[1] - oe - ot.vel_ne[1] * dt) ** 2 + (pos[2] - od) ** 2)
             if d < self.min_separation_m:
                 self.min_separation_m = d
                 self.min_separation_pair = (min(uav, other), max(uav, other))
                 self.min_separation_t_s = t_s
 
     def _trigger(
-        self, uav: int, st: _UavTrack, north: float, east: float, alt_m: float, armed: bool,
-        now_s: float,
+        self, uav: int, st: _UavTrack, cell: tuple[int, int], north: float, east: float,
+        alt_m: float, armed: bool, now_s: float,
     ) -> SensingEvent | None:
-        ix, iy = (int(v) for v in self.frame.ned_to_cell(north, east))
-        cn, ce = (float(v) for v in self.frame.cell_to_ned(ix, iy))
+        ix, iy = cell
+        cn, ce = self._centre(cell)
         d = math.hypot(north - cn, east - ce)
         if st.latched is not None:
-            ln, le = (float(v) for v in self.frame.cell_to_ned(*st.latched))
+            ln, le = self._centre(st.latched)
             if math.hypot(north - ln, east - le) > self.cfg.acceptance_radius_m:
                 st.latched = None  # left the latched cell's disk: re-arm
         airborne = bool(armed) and (alt_m - self.cfg.alt0_m) >= self.cfg.min_sense_alt_m
