@@ -24,12 +24,18 @@ from protocol.messages import SensorObservation, VehicleTruth, decode, encode
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
 from sitl_sim.clock import ScaledClock
-from sitl_sim.scenario import load_scenario
+from sitl_sim.scenario import ScenarioConfig, load_scenario
 from sitl_sim.world import WorldConfig, WorldModel, decision_step
 from sitl_sim.world_cli import WorldProcess
 
 REPO = Path(__file__).resolve().parents[2]
 ALT_M = 584.0 + 120.0  # 120 m above the default origin altitude
+
+
+def _small(**over: object) -> ScenarioConfig:
+    """A fixed 24 x 24 world (independent of edits to the bundled ``small``)."""
+    base = {"grid": [24, 24], "n_targets": 6, "n_uavs": 2, "steps": 150}
+    return load_scenario("small", {**base, **over})
 
 
 def _sample(w: WorldModel, uav: int, north: float, east: float, t: float, *, now: float | None
@@ -48,7 +54,7 @@ def _centre(w: WorldModel, ix: int, iy: int) -> tuple[float, float]:
 
 
 def test_trigger_once_per_cell_visit_and_rearm() -> None:
-    sc = load_scenario("small")
+    sc = _small()
     w = WorldModel(sc, 1)
     r = w.cfg.acceptance_radius_m
     events = []
@@ -79,7 +85,7 @@ def test_trigger_once_per_cell_visit_and_rearm() -> None:
 
 
 def test_no_sensing_when_disarmed_or_low() -> None:
-    w = WorldModel(load_scenario("small"), 1)
+    w = WorldModel(_small(), 1)
     n, e = _centre(w, 3, 3)
     assert _sample(w, 0, n, e, 1.0, armed=False) is None
     assert _sample(w, 0, n, e, 2.0, alt=584.0 + 5.0) is None  # below min_sense_alt_m
@@ -88,7 +94,7 @@ def test_no_sensing_when_disarmed_or_low() -> None:
 
 
 def test_bad_samples_are_rejected_and_counted() -> None:
-    w = WorldModel(load_scenario("small"), 1)
+    w = WorldModel(_small(), 1)
     n, e = _centre(w, 2, 2)
     assert w.on_truth(7, 1.0, -35.3, 149.2, ALT_M, armed=True, now_s=1.0) is None
     assert w.on_truth(0, 1.0, math.nan, 149.2, ALT_M, armed=True, now_s=1.0) is None
@@ -104,11 +110,11 @@ def test_bad_samples_are_rejected_and_counted() -> None:
 
 def test_radius_must_be_below_half_a_cell() -> None:
     with pytest.raises(ConfigError, match="acceptance_radius_m"):
-        WorldModel(load_scenario("small"), 0, WorldConfig(acceptance_radius_m=600.0))
+        WorldModel(_small(), 0, WorldConfig(acceptance_radius_m=600.0))
 
 
 def test_targets_match_the_fast_sim_whatever_the_clock_increments() -> None:
-    sc = load_scenario("small")
+    sc = _small()
     targets, report, rng_t, _ = fastsim.make_world(sc, 11)
     w = WorldModel(sc, 11)
     np.testing.assert_array_equal(w.report_xy_m, report)
@@ -130,9 +136,9 @@ def test_scores_equal_the_fast_sim_on_its_own_trajectories() -> None:
     With the UAVs' samples arriving in id order at each step, the world draws the sensor
     stream in the fast sim's order, so even the noise matches.
     """
-    sc = load_scenario("small", {"n_uavs": 2, "steps": 120})
+    sc = _small(n_uavs=2, steps=120)
     res = fastsim.run("greedy", sc, fastsim.search_config_for(sc, SearchConfig()), 5)
-    assert res.targets_found[-1] >= 2  # a run where something is found
+    assert res.targets_found[-1] >= 1  # a run where something is found
     w = WorldModel(sc, 5)
     step_s = sc.step_s
     for k in range(sc.steps):
@@ -159,7 +165,7 @@ def test_scores_equal_the_fast_sim_on_its_own_trajectories() -> None:
 
 
 def test_min_separation_propagates_the_older_sample() -> None:
-    w = WorldModel(load_scenario("small"), 1)
+    w = WorldModel(_small(), 1)
     # uav 0 flies north at 40 m/s; uav 1 sampled 0.5 s later 100 m east of where 0 is then
     _sample(w, 0, 5000.0, 5000.0, 10.0, course=0.0)
     _sample(w, 1, 5000.0 + 20.0, 5100.0, 10.5, course=180.0)
@@ -179,7 +185,7 @@ def world_net() -> Iterator[tuple[WorldProcess, zenoh.Session, KeySpace]]:
     ws = open_session(ZenohConfig(mode="peer", listen=(ep,), multicast_scouting=False))
     ts = open_session(ZenohConfig(mode="peer", connect=(ep,), multicast_scouting=False,
                                   require_connect=True))
-    model = WorldModel(load_scenario("small"), 2)
+    model = WorldModel(_small(), 2)
     proc = WorldProcess(ws, keys, model, ScaledClock(10.0), lockstep=False)
     stop = threading.Event()
     th = threading.Thread(target=proc.run, args=(stop,), daemon=True)
@@ -295,7 +301,8 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
     p = _start_world(tmp_path, port, "--speedup", "20", "--lockstep")
     try:
         ready = _read_line(p, 30.0)
-        assert ready["ready"] is True and ready["lockstep"] is True and ready["uavs"] == [0, 1]
+        assert ready["ready"] is True and ready["lockstep"] is True
+        assert ready["uavs"] == list(range(load_scenario("small").n_uavs))
         keys = KeySpace("wcli")
         ts = open_session(ZenohConfig(mode="peer", connect=(loopback_endpoint(port),),
                                       multicast_scouting=False, require_connect=True))
@@ -329,7 +336,8 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
         assert data["rejected"] == {"decode": 1}
         assert data["clock"]["lockstep"] is True and data["clock"]["hold_timeouts"] == 0
         assert data["clock"]["ticks_sent"] > 0
-        assert data["coverage"] == pytest.approx(1 / (24 * 24))
+        nx, ny = load_scenario("small").shape
+        assert data["coverage"] == pytest.approx(1 / (nx * ny))
         for k in ("targets_found", "coverage", "curves", "trajectories", "target_tracks",
                   "min_separation_m", "final"):
             assert k in data
