@@ -223,8 +223,8 @@ def _wrap_pi(a: float) -> float:
 class _Link:
     """One MAVLink peer: a TCP client or the UDP GCS stream, with its own rates."""
 
-    __slots__ = ("link", "sock", "addr", "outbuf", "interval", "next_due", "name", "dropped",
-                 "writing", "udp")
+    __slots__ = ("link", "sock", "addr", "outq", "queued", "interval", "next_due", "name",
+                 "dropped", "writing", "udp")
 
     def __init__(self, link: pm.MavLink, sock: socket.socket, addr: Any, name: str,
                  interval: dict[int, float], udp: bool = False) -> None:
@@ -232,7 +232,8 @@ class _Link:
         self.sock = sock
         self.addr = addr
         self.name = name
-        self.outbuf = bytearray()
+        self.outq: list[bytes] = []
+        self.queued = 0
         self.interval = dict(interval)  # msgid -> sim seconds (0 = off)
         self.next_due: dict[int, float] = {}
         self.dropped = 0
@@ -486,6 +487,7 @@ class Vehicle:
         t = now - self._t_boot
         self._supervise(t)
         next_due = self._send_due(t)
+        self._flush_all()
         sp = self.clock.speedup
         if math.isinf(sp):
             timeout = 0.005
@@ -505,6 +507,7 @@ class Vehicle:
                     self._read_udp(obj)
             except Exception:  # a peer's bad input must never end the vehicle
                 log.exception("vehicle %d: error handling %s input", self.sysid, kind)
+        self._flush_all()
 
     def _accept(self, ls: socket.socket, name: str) -> None:
         while True:
@@ -561,42 +564,59 @@ class Vehicle:
 
     # ------------------------------------------------------------------ output
     def _send_to(self, lk: _Link, msg: Any) -> None:
+        """Queue ``msg`` for ``lk``; :meth:`_flush_all` writes each link's queue at once."""
         buf = lk.link.encode(msg)
+        if lk.queued + len(buf) > MAX_OUTBUF_BYTES:
+            lk.dropped += 1  # a peer that does not read loses messages, not the vehicle
+            return
+        lk.outq.append(buf)
+        lk.queued += len(buf)
+
+    def _flush_all(self) -> None:
+        for lk in list(self._links):
+            if lk.outq and not lk.writing:
+                self._flush(lk)
+
+    def _flush(self, lk: _Link) -> None:
         if lk.udp:
-            with contextlib.suppress(OSError):
-                lk.sock.sendto(buf, lk.addr)
+            # several frames per datagram, as ArduPilot does; every MAVLink parser copes
+            dgram: list[bytes] = []
+            size = 0
+            for b in lk.outq:
+                if size + len(b) > 1400 and dgram:
+                    self._sendto(lk, b"".join(dgram))
+                    dgram, size = [], 0
+                dgram.append(b)
+                size += len(b)
+            if dgram:
+                self._sendto(lk, b"".join(dgram))
+            lk.outq.clear()
+            lk.queued = 0
             return
-        if lk.outbuf:
-            if len(lk.outbuf) + len(buf) > MAX_OUTBUF_BYTES:
-                lk.dropped += 1
-                return
-            lk.outbuf += buf
-            return
+        data = b"".join(lk.outq)
+        lk.outq.clear()
         try:
-            n = lk.sock.send(buf)
+            n = lk.sock.send(data)
         except (BlockingIOError, InterruptedError):
             n = 0
         except OSError as exc:
             self._drop(lk, str(exc))
             return
-        if n < len(buf):
-            lk.outbuf += buf[n:]
+        if n < len(data):
+            lk.outq.append(data[n:])
+            lk.queued = len(data) - n
             if not lk.writing:
                 lk.writing = True
                 self._sel.modify(lk.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, ("tcp", lk))
+        else:
+            lk.queued = 0
+            if lk.writing:
+                lk.writing = False
+                self._sel.modify(lk.sock, selectors.EVENT_READ, ("tcp", lk))
 
-    def _flush(self, lk: _Link) -> None:
-        try:
-            n = lk.sock.send(lk.outbuf)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError as exc:
-            self._drop(lk, str(exc))
-            return
-        del lk.outbuf[:n]
-        if not lk.outbuf and lk.writing:
-            lk.writing = False
-            self._sel.modify(lk.sock, selectors.EVENT_READ, ("tcp", lk))
+    def _sendto(self, lk: _Link, data: bytes) -> None:
+        with contextlib.suppress(OSError):  # no GCS listening: ICMP errors are expected
+            lk.sock.sendto(data, lk.addr)
 
     def _broadcast(self, msg: Any) -> None:
         for lk in list(self._links):

@@ -1,0 +1,116 @@
+"""Bar (b): one vehicle at speedup 100 and default telemetry rates uses < 15 % of one core.
+
+Starts ``swarm vehicle`` as a subprocess (default rates, UDP GCS stream on), connects one
+pymavlink client on SERIAL0 that reads and parses everything, flies the vehicle (arm,
+takeoff, a guided setpoint it circles), then measures the vehicle process's CPU time
+(``/proc/PID/stat`` utime+stime) over ``--duration`` wall seconds. Prints JSON.
+
+    python benchmarks/vehicle_cpu.py --speedup 100 --duration 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import selectors
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from protocol import mavlink as pm  # noqa: E402
+from protocol.mavlink import MavConnection, MavLink, mavlink2  # noqa: E402
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_for(conn: MavConnection, pred, timeout_s: float = 20.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for m in conn.recv(0.05):
+            if pred(m):
+                return m
+    raise SystemExit("benchmark: vehicle did not answer in time")
+
+
+def command(conn: MavConnection, cmd: int, *p: float) -> int:
+    conn.send(pm.command_long(1, 1, cmd, *p))
+    return wait_for(conn, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--speedup", type=float, default=100.0)
+    ap.add_argument("--duration", type=float, default=30.0, help="wall seconds measured")
+    ap.add_argument("--frame", default="plane", choices=("plane", "copter"))
+    ap.add_argument("--no-gcs", action="store_true", help="without the UDP GCS stream")
+    ap.add_argument("--out", help="write the JSON here too")
+    a = ap.parse_args()
+    cmd = [sys.executable, "-m", "autonomy.cli", "vehicle", "--base-port", "0",
+           "--speedup", str(a.speedup), "--frame", a.frame]
+    if a.no_gcs:
+        cmd.append("--no-gcs")
+    p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        with selectors.DefaultSelector() as sel:
+            sel.register(p.stdout, selectors.EVENT_READ)
+            if not sel.select(15):
+                raise SystemExit("vehicle did not start")
+        ports = json.loads(p.stdout.readline())["ports"]
+        conn = MavConnection(f"tcp:127.0.0.1:{ports['serial0']}", MavLink(255, 190))
+        wait_for(conn, lambda m: m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3)
+        guided = pm.mode_number("GUIDED", a.frame)
+        assert command(conn, mavlink2.MAV_CMD_DO_SET_MODE, 1, guided) == 0
+        assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert command(conn, mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 80) == 0
+        hb = wait_for(conn, lambda m: m.get_type() == "HOME_POSITION")
+        lat, lon = hb.latitude * 1e-7 + 0.02, hb.longitude * 1e-7 + 0.02
+        sp = pm.position_target_global_int(1, 1, lat, lon, 100.0)
+        counts: dict[str, int] = {}
+        t_boot: list[int] = []
+        c0, w0 = cpu_s(p.pid), time.monotonic()
+        next_sp = w0
+        while (now := time.monotonic()) - w0 < a.duration:
+            if now >= next_sp:  # the companion's 1 Hz (sim) setpoint stream
+                conn.send(sp)
+                next_sp = now + 1.0 / a.speedup
+            for m in conn.recv(0.002):
+                t = m.get_type()
+                counts[t] = counts.get(t, 0) + 1
+                if t == "GLOBAL_POSITION_INT":
+                    t_boot.append(m.time_boot_ms)
+        c1, w1 = cpu_s(p.pid), time.monotonic()
+        conn.close()
+        wall = w1 - w0
+        sim = (t_boot[-1] - t_boot[0]) / 1000.0 if len(t_boot) > 1 else 0.0
+        res = {
+            "speedup_requested": a.speedup, "frame": a.frame, "gcs_udp": not a.no_gcs,
+            "wall_s": round(wall, 2), "vehicle_cpu_s": round(c1 - c0, 3),
+            "cpu_fraction_of_one_core": round((c1 - c0) / wall, 4),
+            "sim_s_seen": round(sim, 1), "achieved_speedup": round(sim / wall, 1),
+            "msgs_per_wall_s": round(sum(counts.values()) / wall, 1),
+            "gpi_rate_hz_sim": round((len(t_boot) - 1) / sim, 2) if sim else 0.0,
+            "counts": counts, "bar": "< 0.15 of one core",
+        }
+        res["pass"] = bool(
+            res["cpu_fraction_of_one_core"] < 0.15 and res["achieved_speedup"] > 0.95 * a.speedup
+        )
+        text = json.dumps(res, indent=2)
+        print(text)
+        if a.out:
+            Path(a.out).write_text(text + "\n")
+        return 0 if res["pass"] else 1
+    finally:
+        p.terminate()
+        p.wait(10)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
