@@ -716,7 +716,7 @@ class Progress:
     states: dict[int, Any] = field(default_factory=dict)  # uav -> latest AgentState
     received: int = 0
     rejected: int = 0
-    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     changed: threading.Condition = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
