@@ -1,0 +1,107 @@
+"""Run the small SITL end-to-end scenario N times in a row; print pass count and timings.
+
+Each repetition is one clean ``swarm sitl`` launch (3 vehicles + 3 agents + world) on the
+``small`` scenario with the e2e test's settings, judged by the same criteria as
+``tests/sitl_sim/test_sitl_e2e.py::test_clean_run_searches_agrees_and_matches_fastsim``.
+
+    python benchmarks/sitl_repeat.py --runs 20 [--steps 70] [--speedup 100] [--seed 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sitl_sim.sitl import SitlConfig, SitlRun, port_free  # noqa: E402
+
+
+def free_block(n: int) -> tuple[int, int]:
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + 10 * n + 2 > 65000:
+            continue
+        if all(port_free(base + 10 * i + k) for i in range(n) for k in (0, 2)):
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                return base, s.getsockname()[1]
+    raise RuntimeError("no free port block")
+
+
+def judge(rep: dict, steps: int) -> list[str]:
+    """The e2e test's criteria; the list of failures (empty = pass)."""
+    bad = []
+    fast = rep.get("fastsim_dmpc") or {}
+    if rep.get("ended_by") != "agents finished":
+        bad.append(f"ended_by {rep.get('ended_by')}")
+    if rep.get("crashes"):
+        bad.append(f"crashes {[c['name'] for c in rep['crashes']]}")
+    if any(a.get("decisions") != steps for a in rep.get("agents", [])):
+        bad.append("decisions " + str([a.get("decisions") for a in rep.get("agents", [])]))
+    if not (rep.get("targets_found") or 0) >= 1:
+        bad.append("no target found")
+    div = rep.get("max_cim_divergence")
+    if div is None or div >= 1e-6:
+        bad.append(f"max_cim_divergence {div}")
+    cov, fc = rep.get("coverage"), fast.get("coverage")
+    if cov is None or fc is None or abs(cov - fc) > 0.20 * fc:
+        bad.append(f"coverage {cov} vs fastsim {fc}")
+    tf, ft = rep.get("targets_found"), fast.get("targets_found")
+    if tf is None or ft is None or abs(tf - ft) > 2:
+        bad.append(f"targets {tf} vs fastsim {ft}")
+    return bad
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=70)
+    ap.add_argument("--speedup", type=float, default=100.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default="", help="keep each run's output under this directory")
+    a = ap.parse_args()
+    root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="sitl-repeat-"))
+    passed, rows = 0, []
+    for k in range(a.runs):
+        base, zport = free_block(3)
+        cfg = SitlConfig(uavs=3, scenario="small", speedup=a.speedup, steps=a.steps,
+                         seed=a.seed, out_dir=str(root / f"run{k:02d}"), base_port=base,
+                         zenoh_port=zport, gcs_udp="", max_wall_s=180.0)
+        t0 = time.monotonic()
+        try:
+            with SitlRun(cfg) as run:
+                run.start()
+                run.supervise()
+                rep = run.finish()
+            bad = judge(rep, a.steps)
+        except Exception as exc:  # noqa: BLE001 - a failed launch is a failed run
+            rep, bad = {}, [f"{type(exc).__name__}: {exc}"]
+        wall = time.monotonic() - t0
+        ok = not bad
+        passed += ok
+        d2s = rep.get("decision_to_setpoint_ms") or {}
+        rows.append({"run": k, "ok": ok, "wall_s": round(wall, 1), "bad": bad,
+                     "coverage": rep.get("coverage"), "targets": rep.get("targets_found"),
+                     "div": rep.get("max_cim_divergence"), "d2s_p99": d2s.get("p99")})
+        print(f"run {k:2d}: {'PASS' if ok else 'FAIL'} wall {wall:5.1f} s coverage "
+              f"{rep.get('coverage')} targets {rep.get('targets_found')} div "
+              f"{rep.get('max_cim_divergence')} d2s p99 {d2s.get('p99')} {bad or ''}",
+              flush=True)
+    walls = [r["wall_s"] for r in rows]
+    print(f"passed {passed}/{a.runs}; wall per run min {min(walls):.1f} s, "
+          f"median {sorted(walls)[len(walls) // 2]:.1f} s, max {max(walls):.1f} s")
+    (root / "sitl_repeat.json").write_text(json.dumps(rows, indent=1) + "\n")
+    print(f"details: {root / 'sitl_repeat.json'}")
+    return 0 if passed == a.runs else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
