@@ -54,15 +54,15 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from protocol.config import ConfigError, doc
-from protocol.errors import GeodesyError, OutOfAreaError
+from protocol.errors import GeodesyError
 from protocol.geodesy import AreaFrame
 from sitl_sim.errors import SimError
 from sitl_sim.scenario import ScenarioConfig
@@ -118,6 +118,12 @@ class WorldConfig:
         metadata=doc("pair two vehicles' samples for min separation only if this close in "
                      "time", "s (sim)", lo=0.0, hi=60.0),
     )
+    batch_wall_s: float = field(
+        default=0.005,
+        metadata=doc("the process folds the truth samples that arrive within this long as "
+                     "one batch (cheaper; delays a reading's stamp by at most this)",
+                     "s (wall)", lo=0.0, hi=0.1),
+    )
     max_speed_mps: float = field(
         default=500.0,
         metadata=doc("ground speeds above this are rejected as invalid", "m/s", lo=1.0),
@@ -139,6 +145,19 @@ class SensingEvent:
     cells: NDArray[np.int64]
     detected: NDArray[np.bool_]
     true_target_ids: NDArray[np.int64]
+
+
+class TruthSample(NamedTuple):
+    """One vehicle truth sample, as decoded from ``VehicleTruth`` (degrees, metres, s)."""
+
+    uav: int
+    t_s: float  # the vehicle's sim time of the sample
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # above the WGS-84 ellipsoid
+    armed: bool
+    course_deg: float = 0.0
+    groundspeed_mps: float = 0.0
 
 
 @dataclass
@@ -285,47 +304,87 @@ class WorldModel:
         above the WGS-84 ellipsoid, like the area origin's ``alt0_m``. Invalid samples
         are rejected (counted) and return None.
         """
-        if uav not in self._uav:
-            self.reject("unknown_uav")
-            return None
-        vals = (sample_time_s, lat_deg, lon_deg, alt_m, course_deg, groundspeed_mps, now_s)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
-            self.reject("invalid")
-            return None
-        if not (0.0 <= groundspeed_mps <= self.cfg.max_speed_mps) or sample_time_s < 0:
-            self.reject("invalid")
-            return None
-        st = self._uav[uav]
-        if sample_time_s < st.last_t_s:
-            self.reject("stale")
-            return None
+        s = TruthSample(uav, sample_time_s, lat_deg, lon_deg, alt_m, armed, course_deg,
+                        groundspeed_mps)
+        return self.on_truths([s], now_s)[0]
+
+    def on_truths(self, samples: Sequence[TruthSample], now_s: float) -> list[SensingEvent | None]:
+        """:meth:`on_truth` for a batch received by ``now_s``, in order (one result each).
+
+        The geodetic conversions are done for the whole batch at once (the costly part);
+        everything else is applied sample by sample, so the result is the same as calling
+        :meth:`on_truth` for each.
+        """
+        out: list[SensingEvent | None] = [None] * len(samples)
+        if not math.isfinite(now_s):
+            raise SimError(f"now_s must be finite, got {now_s}")
+        ok: list[int] = []
+        for i, s in enumerate(samples):
+            if s.uav not in self._uav:
+                self.reject("unknown_uav")
+            elif not (
+                all(isinstance(v, (int, float)) and math.isfinite(v)
+                    for v in (s.t_s, s.lat_deg, s.lon_deg, s.alt_m, s.course_deg,
+                              s.groundspeed_mps))
+                and 0.0 <= s.groundspeed_mps <= self.cfg.max_speed_mps
+                and s.t_s >= 0.0
+                and -90.0 <= s.lat_deg <= 90.0
+                and -180.0 <= s.lon_deg <= 180.0
+            ):
+                self.reject("invalid")
+            else:
+                ok.append(i)
+        if not ok:
+            return out
+        lat = np.array([samples[i].lat_deg for i in ok], dtype=np.float64)
+        lon = np.array([samples[i].lon_deg for i in ok], dtype=np.float64)
+        alt = np.array([samples[i].alt_m for i in ok], dtype=np.float64)
         try:
-            north, east, down = (float(v) for v in self.frame.latlon_to_ned(lat_deg, lon_deg,
-                                                                            alt_m))
-        except GeodesyError:
-            self.reject("invalid")
-            return None
-        try:
-            cell = tuple(int(v) for v in self.frame.ned_to_cell(north, east))
-        except OutOfAreaError:
-            self.reject("out_of_area")
-            st.latched = None
-            return None
+            n_a, e_a, d_a = (np.atleast_1d(v) for v in self.frame.latlon_to_ned(lat, lon, alt))
+        except GeodesyError:  # not expected after the checks above; drop the batch whole
+            for _ in ok:
+                self.reject("invalid")
+            return out
+        inside = np.atleast_1d(self.frame.contains_ned(n_a, e_a))
+        ix_a = np.zeros(len(ok), dtype=np.int64)
+        iy_a = np.zeros(len(ok), dtype=np.int64)
+        if inside.any():
+            cx, cy = self.frame.ned_to_cell(n_a[inside], e_a[inside])
+            ix_a[inside] = cx
+            iy_a[inside] = cy
         self.advance(now_s)
+        for j, i in enumerate(ok):
+            s = samples[i]
+            st = self._uav[s.uav]
+            if s.t_s < st.last_t_s:
+                self.reject("stale")
+                continue
+            if not inside[j]:
+                self.reject("out_of_area")
+                st.latched = None
+                continue
+            north, east, down = float(n_a[j]), float(e_a[j]), float(d_a[j])
+            out[i] = self._fold(s, st, (int(ix_a[j]), int(iy_a[j])), north, east, down, now_s)
+        return out
+
+    def _fold(
+        self, s: TruthSample, st: _UavTrack, cell: tuple[int, int], north: float, east: float,
+        down: float, now_s: float,
+    ) -> SensingEvent | None:
         self.samples += 1
         st.samples += 1
         pos = (north, east, down)
-        crs = math.radians(course_deg)
-        vel = (groundspeed_mps * math.cos(crs), groundspeed_mps * math.sin(crs))
-        self._separation(uav, sample_time_s, pos)
-        st.last_t_s = sample_time_s
+        crs = math.radians(s.course_deg)
+        vel = (s.groundspeed_mps * math.cos(crs), s.groundspeed_mps * math.sin(crs))
+        self._separation(s.uav, s.t_s, pos)
+        st.last_t_s = s.t_s
         st.pos_ned = pos
         st.vel_ne = vel
-        if sample_time_s - st.last_track_t_s >= self.cfg.track_period_s:
-            st.track.append([round(sample_time_s, 3), round(north, 1), round(east, 1),
-                             round(alt_m, 1)])
-            st.last_track_t_s = sample_time_s
-        return self._trigger(uav, st, cell, north, east, alt_m, armed, now_s)
+        if s.t_s - st.last_track_t_s >= self.cfg.track_period_s:
+            st.track.append([round(s.t_s, 3), round(north, 1), round(east, 1),
+                             round(s.alt_m, 1)])
+            st.last_track_t_s = s.t_s
+        return self._trigger(s.uav, st, cell, north, east, s.alt_m, s.armed, now_s)
 
     def _centre(self, cell: tuple[int, int]) -> tuple[float, float]:
         c = self._centres.get(cell)

@@ -42,13 +42,15 @@ from sitl_sim.clock import ScaledClock
 from sitl_sim.clock_zenoh import ClockMaster
 from sitl_sim.errors import SimError
 from sitl_sim.scenario import load_scenario
-from sitl_sim.world import SensingEvent, WorldConfig, WorldModel
+from sitl_sim.world import SensingEvent, TruthSample, WorldConfig, WorldModel
 
 HELP = "run the world process: shared clock master, ground-truth targets, sensor observations"
 log = logging.getLogger(__name__)
 
 #: truth samples buffered between Zenoh's callback thread and the main loop
 QUEUE_MAX = 10_000
+#: at most this many queued samples are folded per batch (one geodetic conversion each)
+BATCH_MAX = 256
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -153,8 +155,7 @@ class WorldProcess:
         except queue.Full:
             self.model.reject("overflow")  # Counter += is atomic enough under the GIL
 
-    def handle(self, key: str, payload: bytes) -> SensingEvent | None:
-        """Decode, validate and fold one truth message; publish its reading if any."""
+    def _decode(self, key: str, payload: bytes) -> TruthSample | None:
         m = self.model
         try:
             key_uav = self.keys.parse(key).uav
@@ -171,19 +172,30 @@ class WorldProcess:
             m.reject("key_mismatch")
             self.limiter("key_mismatch", "uav %s on %s", msg.uav, key)
             return None
+        return TruthSample(msg.uav, msg.sim_time_us / 1e6, msg.lat_e7 / 1e7, msg.lon_e7 / 1e7,
+                           float(msg.alt_m), bool(msg.armed), float(msg.course_deg),
+                           float(msg.groundspeed_mps))
+
+    def handle_batch(self, items: list[tuple[str, bytes]]) -> list[SensingEvent]:
+        """Decode, validate and fold truth messages in order; publish their readings."""
+        m = self.model
+        samples = [s for s in (self._decode(k, p) for k, p in items) if s is not None]
+        if not samples:
+            return []
         before = Counter(m.rejected)
-        now = self.master.now_s()
-        ev = m.on_truth(
-            msg.uav, msg.sim_time_us / 1e6, msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.alt_m,
-            armed=msg.armed, now_s=now, course_deg=msg.course_deg,
-            groundspeed_mps=msg.groundspeed_mps,
-        )
+        events = [ev for ev in m.on_truths(samples, self.master.now_s()) if ev is not None]
         for reason in m.rejected - before:
-            self.limiter(reason, "uav %d sample at %.7f,%.7f alt %.1f m",
-                         msg.uav, msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.alt_m)
-        if ev is not None:
+            s = samples[-1]
+            self.limiter(reason, "%d sample(s) in a batch (last: uav %d at %.7f,%.7f alt %.1f m)",
+                         (m.rejected - before)[reason], s.uav, s.lat_deg, s.lon_deg, s.alt_m)
+        for ev in events:
             self.publish(ev)
-        return ev
+        return events
+
+    def handle(self, key: str, payload: bytes) -> SensingEvent | None:
+        """One truth message (:meth:`handle_batch` of one)."""
+        evs = self.handle_batch([(key, payload)])
+        return evs[0] if evs else None
 
     def publish(self, ev: SensingEvent) -> None:
         obs = SensorObservation(
@@ -209,7 +221,18 @@ class WorldProcess:
             except queue.Empty:
                 pass
             else:
-                self.handle(key, payload)
+                # gather what arrives within batch_wall_s: one geodetic conversion per batch
+                batch = [(key, payload)]
+                deadline = time.monotonic() + self.model.cfg.batch_wall_s
+                while len(batch) < BATCH_MAX:
+                    left = deadline - time.monotonic()
+                    try:
+                        key, payload, _ = (self.queue.get(timeout=left) if left > 0
+                                           else self.queue.get_nowait())
+                    except queue.Empty:
+                        break
+                    batch.append((key, payload))
+                self.handle_batch(batch)
             self.model.advance(self.master.now_s())
             if steps is not None and self.model.step >= steps:
                 return "steps"

@@ -25,7 +25,7 @@ from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, op
 from sitl_sim import fastsim
 from sitl_sim.clock import ScaledClock
 from sitl_sim.scenario import ScenarioConfig, load_scenario
-from sitl_sim.world import WorldConfig, WorldModel, decision_step
+from sitl_sim.world import TruthSample, WorldConfig, WorldModel, decision_step
 from sitl_sim.world_cli import WorldProcess
 
 REPO = Path(__file__).resolve().parents[2]
@@ -106,6 +106,33 @@ def test_bad_samples_are_rejected_and_counted() -> None:
     assert dict(w.rejected) == {"unknown_uav": 1, "invalid": 2, "out_of_area": 1, "stale": 1}
     assert w.samples == 1 and w.readings == 1
     assert w.report()["rejected_total"] == 5
+
+
+def test_batch_equals_one_by_one() -> None:
+    sc = _small()
+    a, b = WorldModel(sc, 3), WorldModel(sc, 3)  # uav ids 0, 1
+    rng = np.random.default_rng(1)
+    samples = []
+    for i in range(400):
+        u = int(rng.integers(0, 3))  # uav 2 is unknown
+        n, e = rng.uniform(-300, 24_300, size=2)  # some outside the area
+        lat, lon, _ = a.frame.ned_to_latlon(n, e)
+        t = i * 0.5 - (3.0 if i % 37 == 0 else 0.0)  # a few stale ones
+        samples.append(TruthSample(u, t, float(lat), float(lon), ALT_M, bool(i % 11), 90.0,
+                                   40.0 if i % 53 else math.nan))
+    one = [a.on_truth(*s[:5], armed=s.armed, now_s=s.t_s + 0.1, course_deg=s.course_deg,
+                      groundspeed_mps=s.groundspeed_mps) for s in samples]
+    assert set(a.rejected) == {"unknown_uav", "out_of_area", "stale", "invalid"}
+    assert a.readings > 10
+    # batches of 64 with one now_s each: the same visits and rejections (stamps may
+    # differ since a batch shares one now_s)
+    batch: list = []
+    for k in range(0, len(samples), 64):
+        chunk = samples[k : k + 64]
+        batch += b.on_truths(chunk, chunk[-1].t_s + 0.1)
+    assert [e and e.cell for e in batch] == [e and e.cell for e in one]
+    assert b.rejected == a.rejected and b.readings == a.readings
+    assert b.min_separation_m == pytest.approx(a.min_separation_m)
 
 
 def test_radius_must_be_below_half_a_cell() -> None:
