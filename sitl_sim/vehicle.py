@@ -329,6 +329,7 @@ class Vehicle:
         self._t_phys = self._t_boot
         self._last_hb_wall = 0.0
         self._cache_hb_t = -1.0
+        self._rx_errors_closed = 0
         self._cache: dict[int, Any] = {}
         self._open_sockets()
 
@@ -449,6 +450,7 @@ class Vehicle:
                 self._sel.unregister(ls)
             ls.close()
         for lk in self._links:
+            self._rx_errors_closed += lk.link.rx_errors
             with contextlib.suppress(Exception):
                 self._sel.unregister(lk.sock)
             lk.sock.close()
@@ -464,7 +466,8 @@ class Vehicle:
 
     @property
     def rx_errors(self) -> int:
-        return sum(lk.link.rx_errors for lk in self._links)
+        """Bad MAVLink input dropped so far, over every link (closed ones included)."""
+        return self._rx_errors_closed + sum(lk.link.rx_errors for lk in self._links)
 
     def now_s(self) -> float:
         """Sim seconds since this vehicle booted."""
@@ -530,6 +533,7 @@ class Vehicle:
 
     def _drop(self, lk: _Link, why: str) -> None:
         log.info("vehicle %d: client %s gone (%s)", self.sysid, lk.name, why)
+        self._rx_errors_closed += lk.link.rx_errors
         with contextlib.suppress(Exception):
             self._sel.unregister(lk.sock)
         with contextlib.suppress(OSError):
@@ -1000,7 +1004,7 @@ class Vehicle:
         value = speed if self.kind == "plane" else speed * 100
         why = self.params.set(name, value)
         if why:
-            self.statustext(f"Speed refused: {why}", m.MAV_SEVERITY_WARNING)
+            self.statustext(f"Speed refused: {why}", m.MAV_SEVERITY_WARNING, key="speed")
             return m.MAV_RESULT_DENIED
         return m.MAV_RESULT_ACCEPTED
 
@@ -1073,7 +1077,8 @@ class Vehicle:
             return
         why = self.params.set(name, float(msg.param_value))
         if why:
-            self.statustext(f"Param refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
+            self.statustext(f"Param refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING,
+                            key=f"param-{name}")
         else:
             p = self.params.get(name)
             if p is not None and p.reboot:
@@ -1160,7 +1165,8 @@ class Vehicle:
             lat, lon = p[4] * 1e-7, p[5] * 1e-7
             r = self._rel_alt(float(p[6]), frame)
             if r is None:
-                self.statustext(f"Reposition refused: frame {frame}", m.MAV_SEVERITY_WARNING)
+                self.statustext(f"Reposition refused: frame {frame}", m.MAV_SEVERITY_WARNING,
+                                key="repo-frame")
                 self.setpoints_refused += 1
                 return m.MAV_RESULT_DENIED
             rel = r
@@ -1174,7 +1180,8 @@ class Vehicle:
         why = self._check_target(lat, lon, rel)
         if why:
             self.setpoints_refused += 1
-            self.statustext(f"Reposition refused: {why}"[:50], m.MAV_SEVERITY_WARNING)
+            self.statustext(f"Reposition refused: {why}"[:50], m.MAV_SEVERITY_WARNING,
+                            key=f"repo-{why.split()[0]}")
             return m.MAV_RESULT_DENIED
         if self.mode_name != "GUIDED":
             self._set_mode(self.modes["GUIDED"])
@@ -1204,7 +1211,7 @@ class Vehicle:
         if why:
             self.setpoints_refused += 1
             self.statustext(f"Setpoint refused: {why}"[:50], m.MAV_SEVERITY_WARNING,
-                            key=f"sp-{why[:12]}", min_gap_s=2.0)
+                            key=f"sp-{why.split()[0]}", min_gap_s=2.0)
             return
         assert rel is not None
         self.last_setpoint_s = self.now_s()
