@@ -459,6 +459,23 @@ class WorldModel:
 
     # --- results ------------------------------------------------------------------------
 
+    def intel(self) -> dict[str, Any]:
+        """The prior intelligence report the agents start from (``intel.json``).
+
+        The fast sim's report for this seed (taken ``report_age_s`` before the UAVs enter)
+        plus the area origin; the format ``swarm agent --intel`` reads.
+        """
+        return {
+            "seed": self.seed,
+            "report_xy_m": np.asarray(self.report_xy_m, dtype=np.float64).round(3).tolist(),
+            "sigma_m": float(self.scenario.report_sigma_m),
+            "age_s": float(self.scenario.report_age_s),
+            "cell_m": float(self.scenario.cell_m),
+            "grid": list(self.shape),
+            "origin": {"lat0_deg": self.cfg.lat0_deg, "lon0_deg": self.cfg.lon0_deg,
+                       "alt0_m": self.cfg.alt0_m},
+        }
+
     def report(self) -> dict[str, Any]:
         """The world's results as plain JSON-able data (``world.json``'s core).
 

@@ -9,6 +9,8 @@ A thin loop around :class:`sitl_sim.world.WorldModel`:
   reading as a ``SensorObservation`` on ``sensor/<uav>``;
 * bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of area) are
   dropped, counted and logged (rate-limited), never fatal;
+* at start it writes ``DIR/intel.json``, the prior intelligence report (the fast sim's for
+  the seed, with the area origin) in the format ``swarm agent --intel`` reads;
 * on SIGTERM / SIGINT, or when ``--steps`` steps have passed, it writes ``DIR/world.json``
   and closes its Zenoh session.
 
@@ -319,11 +321,13 @@ def run(args: argparse.Namespace) -> int:
     proc: WorldProcess | None = None
     rc = 0
     try:
+        write_json(out_dir / "intel.json", model.intel())
         clock = ScaledClock(speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
         proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep)
         print(json.dumps({"ready": True, "mission": args.mission, "uavs": list(model.uav_ids),
                           "speedup": speedup, "lockstep": bool(args.lockstep),
-                          "step_s": model.step_s, "listen": list(zcfg.listen),
+                          "step_s": model.step_s, "intel": str(out_dir / "intel.json"),
+                          "listen": list(zcfg.listen),
                           "connect": list(zcfg.connect)}), flush=True)
         why = proc.run(stop, args.steps)
     except Exception as exc:  # report, still write what we have and close the session

@@ -365,6 +365,12 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
         assert data["clock"]["ticks_sent"] > 0
         nx, ny = load_scenario("small").shape
         assert data["coverage"] == pytest.approx(1 / (nx * ny))
+        # the agents' prior: the fast sim's report for the seed, with the origin
+        intel = json.loads((tmp_path / "intel.json").read_text())
+        _, report, _, _ = fastsim.make_world(load_scenario("small"), 4)
+        np.testing.assert_allclose(intel["report_xy_m"], report, atol=1e-3)
+        assert intel["origin"]["lat0_deg"] == WorldConfig().lat0_deg
+        assert ready["intel"] == str(tmp_path / "intel.json")
         for k in ("targets_found", "coverage", "curves", "trajectories", "target_tracks",
                   "min_separation_m", "final"):
             assert k in data
