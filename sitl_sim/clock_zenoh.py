@@ -38,7 +38,7 @@ import math
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,8 +63,9 @@ class ClockMaster:
     """The swarm's clock master: a ScaledClock published over Zenoh.
 
     It implements the :class:`~sitl_sim.clock.Clock` protocol itself (the world reads
-    time from it). Call :meth:`start` to begin ticking and :meth:`close` to stop (it
-    does not close ``session``).
+    time from it). ``uav_ids``: if given, holds from other UAVs are rejected (counted).
+    Call :meth:`start` to begin ticking and :meth:`close` to stop (it does not close
+    ``session``).
     """
 
     def __init__(
@@ -75,12 +76,14 @@ class ClockMaster:
         *,
         lockstep: bool = False,
         tick_hz: float = 50.0,
+        uav_ids: Iterable[int] | None = None,
     ) -> None:
         if not tick_hz > 0:
             raise ValueError(f"tick_hz must be > 0, got {tick_hz}")
         self.clock = clock
         self.keys = keys
         self.lockstep = bool(lockstep)
+        self.uav_ids = None if uav_ids is None else frozenset(int(u) for u in uav_ids)
         self.tick_period_wall_s = 1.0 / float(tick_hz)
         self._session = session
         self._lock = threading.Lock()
@@ -147,6 +150,10 @@ class ClockMaster:
         if msg.uav != key_uav:
             self.rejected["key_mismatch"] += 1
             log.warning("dropped a clock hold of uav %s on %s", msg.uav, sample.key_expr)
+            return
+        if self.uav_ids is not None and msg.uav not in self.uav_ids:
+            self.rejected["unknown_uav"] += 1
+            log.warning("dropped a clock hold from unknown uav %d", msg.uav)
             return
         if not self.lockstep:
             if msg.hold:

@@ -140,7 +140,7 @@ class WorldProcess:
         self.published = 0
         self.publish_errors = 0
         self.master = ClockMaster(session, keys, clock, lockstep=lockstep,
-                                  tick_hz=model.cfg.tick_hz)
+                                  tick_hz=model.cfg.tick_hz, uav_ids=model.uav_ids)
         self._pubs = {
             u: session.declare_publisher(
                 keys.sensor(u), congestion_control=zenoh.CongestionControl.BLOCK

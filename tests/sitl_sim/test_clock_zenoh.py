@@ -192,7 +192,7 @@ def test_holds_ignored_without_lockstep(sessions) -> None:
 
 def test_bad_hold_messages_are_counted_and_survived(sessions) -> None:
     a, b = sessions
-    master = ClockMaster(a, KEYS, ScaledClock(20.0), lockstep=True).start()
+    master = ClockMaster(a, KEYS, ScaledClock(20.0), lockstep=True, uav_ids=[2, 5]).start()
     ticks: queue.Queue[ClockTick] = queue.Queue()
     sub = b.declare_subscriber(
         KEYS.clock(), lambda s: ticks.put(decode(s.payload.to_bytes()))  # type: ignore[arg-type]
@@ -203,8 +203,11 @@ def test_bad_hold_messages_are_counted_and_survived(sessions) -> None:
         b.put(KEYS.clock_hold(2), encode(ClockTick(seq=1, sim_time_us=0, speedup=1.0)))
         b.put(KEYS.clock_hold(2), encode(ClockHold(uav=5, hold=True, sim_time_us=0,
                                                     reason=HoldReason.DECISION)))
-        assert _wait(lambda: sum(master.rejected.values()) == 3, 2.0), master.rejected
-        assert master.rejected == {"decode": 1, "wrong_type": 1, "key_mismatch": 1}
+        b.put(KEYS.clock_hold(9), encode(ClockHold(uav=9, hold=True, sim_time_us=0,
+                                                    reason=HoldReason.DECISION)))
+        assert _wait(lambda: sum(master.rejected.values()) == 4, 2.0), master.rejected
+        assert master.rejected == {"decode": 1, "wrong_type": 1, "key_mismatch": 1,
+                                   "unknown_uav": 1}
         assert not master.clock.held
         # still ticking
         while not ticks.empty():
