@@ -199,6 +199,7 @@ class CIM:
                 self.cell_m, cfg.target_speed_mps, self.pred_every_steps * self.step_s, cfg
             )
         self._pending: list[Observations] = []
+        self._smooth_cache: dict[float, tuple[str, NDArray[np.float64]]] = {}
         self._base: tuple[NDArray, ...] | None = None
         self._returned: set[tuple[int, int]] = set()
         self._n_conf_base = 0
@@ -311,6 +312,26 @@ class CIM:
         inflow = ndimage.convolve(s, _NEIGHBOURS8, mode="constant", cval=0.0)
         return (1.0 - e) * ((1.0 - g) * s + g * inflow)
 
+    # -- derived maps -----------------------------------------------------------------------
+
+    def relative_mass(self, sigma_cells: float) -> NDArray[np.float64]:
+        """``p`` smoothed with a Gaussian of ``sigma_cells`` (reflecting edges), divided by
+        the map's mean: > 1 where more target mass than average lies within ~sigma.
+
+        The planner's terminal value (see :mod:`autonomy.planner`). Cached until ``p``
+        changes; read-only.
+        """
+        key = float(sigma_cells)
+        tag = hashlib.sha1(self.p.tobytes()).hexdigest()
+        hit = self._smooth_cache.get(key)
+        if hit is not None and hit[0] == tag:
+            return hit[1]
+        mean = float(self.p.mean())
+        sm = ndimage.gaussian_filter(self.p, key, mode="reflect", truncate=3.0) / mean
+        sm.setflags(write=False)
+        self._smooth_cache = {key: (tag, sm)}
+        return sm
+
     # -- snapshots --------------------------------------------------------------------------
 
     def copy(self) -> CIM:
@@ -323,6 +344,7 @@ class CIM:
         out._pending = list(self._pending)
         out._base = None if self._base is None else tuple(a.copy() for a in self._base)
         out._returned = set(self._returned)
+        out._smooth_cache = dict(self._smooth_cache)
         return out
 
     def digest(self) -> str:

@@ -16,7 +16,8 @@ eq. 34): the expected entropy reduction ``J_e`` (eqs. 26-27) is about 0.0005 bit
 on a background cell (p = 1e-4), 0.013 bit inside the predicted prior ring
 (p ~ 4e-3) and 0.3 bit after one detection (p ~ 0.07); ``J_t`` (eq. 28) is
 ``p_f + (p_d - p_f) p``, i.e. 0.05 plus 0.0034 in the ring; ``J_c1`` (eq. 29) is
-about +0.9 on a never-visited cell and about -0.7 just after a look; ``J_c2``
+about +0.9 on a never-visited cell, -0.16 one step after a look and near 0 until
+``T_0`` steps later; ``J_c2``
 (eq. 32) lies in ``[1, exp(gamma_0 k)]``.
 """
 
@@ -141,8 +142,9 @@ class SearchConfig:
         metadata=doc("attractant released per step by a cell not visited for T_0 (d_a)", "",
                      lo=0.0),
     )
+    # Small: attractant spread into a visited cell would make it attractive again at once.
     attract_propagation: float = field(
-        default=0.2,
+        default=0.02,
         metadata=doc("attractant share spread to the 8 neighbours per step (G_a)", "",
                      lo=0.0, hi=1.0),
     )
@@ -151,19 +153,24 @@ class SearchConfig:
         metadata=doc("attractant share evaporated per step (E_a)", "", lo=0.0, hi=1.0,
                      hi_open=True),
     )
-    # Repulsion: one look releases 1.0; with E_r = 0.05 it halves in ~14 steps (350 s), so
-    # a fresh trail repels a peer flying alongside.
+    # Repulsion: one look releases 1.0; with E_r = 0.005 it halves in ~140 steps (~1 h, the
+    # time over which the targets refill a searched track), so own and peers' tracks are
+    # avoided that long. Measured (swarm bench, 8 seeds, dmpc): E_r = 0.05, G_r = G_a = 0.2,
+    # lambda_3 = 1 gave coverage 0.32-0.33; these values 0.37-0.39 at the same targets found
+    # (within noise).
     repulse_release: float = field(
         default=1.0,
         metadata=doc("repulsion released per look (d_r, times n_xy of eq. 5)", "", lo=0.0),
     )
+    # Small: repulsion spread to the neighbours would push tracks apart, while adjacent
+    # tracks are what a one-cell footprint needs for coverage.
     repulse_propagation: float = field(
-        default=0.2,
+        default=0.02,
         metadata=doc("repulsion share spread to the 8 neighbours per step (G_r)", "",
                      lo=0.0, hi=1.0),
     )
     repulse_evaporation: float = field(
-        default=0.05,
+        default=0.005,
         metadata=doc("repulsion share evaporated per step (E_r)", "", lo=0.0, hi=1.0,
                      hi_open=True),
     )
@@ -177,8 +184,10 @@ class SearchConfig:
 
     # --- performance index (eqs. 26-34) ------------------------------------------------------
     # Starting weights put the three terms on comparable scales (see the module docstring):
-    # 10 x 0.013 bit + 20 x 0.0034 in the prior ring ~ 0.2, against 0.5 x 0.9 for an
-    # unvisited cell's attractant. To be tuned with `swarm bench --sweep-lambda`.
+    # 10 x 0.013 bit + 20 x 0.0034 in the prior ring ~ 0.2, against 2 x 0.5 x 0.9 for an
+    # unvisited cell's attractant and about 2 x 0.5 x 0 for a searched one. To be
+    # tuned with `swarm bench --sweep-lambda`; larger lambda_1/lambda_2 lowered coverage
+    # without finding more targets in a first 8-seed check.
     lambda_entropy: float = field(
         default=10.0, metadata=doc("lambda_1: weight of J_e (eq. 34)", "1/bit", lo=0.0)
     )
@@ -186,7 +195,7 @@ class SearchConfig:
         default=20.0, metadata=doc("lambda_2: weight of J_t (eq. 34)", "", lo=0.0)
     )
     lambda_coop: float = field(
-        default=1.0, metadata=doc("lambda_3: weight of J_c (eq. 34)", "", lo=0.0)
+        default=2.0, metadata=doc("lambda_3: weight of J_c (eq. 34)", "", lo=0.0)
     )
     alpha_coop: float = field(
         default=0.5,
@@ -197,6 +206,20 @@ class SearchConfig:
         default=1.0,
         metadata=doc("weight factor per plan step (1 = eq. 38's plain sum)", "", lo=0.0, hi=1.0,
                      lo_open=True),
+    )
+
+    # Extension (not in the paper): a terminal value for the MPC, the target mass around
+    # the plan's end cell relative to the map's mean (CIM.relative_mass), so that prior
+    # mass beyond the horizon guides the search. 0 = the paper's index exactly.
+    terminal_weight: float = field(
+        default=0.0,
+        metadata=doc("weight of the terminal value (relative target mass near the plan's "
+                     "end)", "", lo=0.0),
+    )
+    terminal_sigma_cells: float = field(
+        default=10.0,
+        metadata=doc("radius (Gaussian sigma) of the terminal value's target mass", "cells",
+                     lo=0.5, hi=200.0),
     )
 
     # --- artificial potential field (eqs. 30-32) ---------------------------------------------

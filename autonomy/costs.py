@@ -25,6 +25,14 @@
 * **Competition value, eq. 32.** ``J_c2 = exp(gamma_0 |F_i| cos(beta / 2))``, ``beta``
   in ``[0, pi]`` the angle between ``F_i`` and the direction of the candidate move;
   ``J_c2 = 1`` when no force acts, up to ``exp(gamma_0 |F_i|)`` for a move along it.
+* **Competition term used by the planner.** Eq. 32 is >= 1 whenever a force acts, so in
+  a *maximised* index it rewards staying inside a peer's field: two UAVs flying in
+  the same cell collect ``exp(gamma_0 k cos(pi/4))`` per step by staying together, more
+  than after separating (measured: co-located UAVs circled together for hundreds of
+  steps). :func:`competition_penalty` shifts eq. 32 by its largest value at the same
+  state, ``J_c2 - exp(gamma_0 |F_i|)`` in ``[1 - exp(gamma_0 |F_i|), 0]``: the same
+  ranking of the moves at a state (a move along the force is best), but 0 without a
+  force, so being near a peer is never rewarded.
 * **Weighted sum, eqs. 33-34.** ``J = lambda_1 J_e + lambda_2 J_t + lambda_3 (alpha J_c1 +
   (1 - alpha) J_c2)``. :func:`cell_gain_maps` precomputes the cell terms for the planner.
 """
@@ -164,6 +172,13 @@ def competition_value(force: NDArray, move_heading: NDArray, cfg: SearchConfig) 
         cos_b = np.sum(f * d, axis=-1) / mag
     cos_half = np.sqrt(np.clip((1.0 + cos_b) * 0.5, 0.0, 1.0))
     return np.exp(cfg.apf_gamma0 * mag * np.where(mag > 0, cos_half, 0.0))
+
+
+def competition_penalty(force: NDArray, move_heading: NDArray, cfg: SearchConfig) -> NDArray:
+    """Eq. 32 shifted by its maximum at the state: ``J_c2 - exp(gamma_0 |F|)`` (<= 0)."""
+    f = np.asarray(force, dtype=np.float64)
+    mag = np.hypot(f[..., 0], f[..., 1])
+    return competition_value(f, move_heading, cfg) - np.exp(cfg.apf_gamma0 * mag)
 
 
 def coop_value(j_c1: NDArray | float, j_c2: NDArray | float, alpha: float) -> NDArray:

@@ -26,7 +26,8 @@ Step value of move ``n`` (eq. 34; weights in :class:`~autonomy.config.SearchConf
   plan or a peer already passes over only its negative (repulsive) part counts;
 * the competition term ``lambda_3 (1 - alpha) J_c2`` (eqs. 30-32): the force from the
   peers' planned positions at the same time on the UAV's position before the move,
-  valued along the move's direction;
+  valued along the move's direction, with eq. 32 shifted to be <= 0
+  (:func:`autonomy.costs.competition_penalty`: raw eq. 32 rewards staying near a peer);
 
 weighted by ``cfg.discount ** n`` (1 = eq. 38's plain sum). The planner scores the
 map of the current step: within a horizon of a few steps (150 s at N = 6) targets
@@ -58,7 +59,7 @@ from numpy.typing import NDArray
 from autonomy import grid
 from autonomy.cim import CIM
 from autonomy.config import SearchConfig
-from autonomy.costs import cell_gain_maps, competition_force, competition_value
+from autonomy.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.errors import PlanningError
 
 #: order in which a node's children are enumerated (ties go to the first)
@@ -226,6 +227,10 @@ class _Context:
             a.ravel() for a in (self.info, self.coop, self.coop_rep)
         )
         self.w_comp = (1.0 - cfg.alpha_coop) * cfg.lambda_coop
+        self.terminal: NDArray[np.float64] | None = None
+        if cfg.terminal_weight > 0:
+            self.terminal = cfg.terminal_weight * cim.relative_mass(
+                cfg.terminal_sigma_cells).ravel()
         peer_plans = [peers[k] for k in sorted(peers) if k != uav]
         self.claimed_seen = np.zeros(nx * ny, dtype=bool)
         self.claimed_center = np.zeros(nx * ny, dtype=bool)
@@ -255,12 +260,21 @@ class _Context:
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
         depths ``n`` (all arrays (C,))."""
+        out = np.zeros(x.shape)
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
-            return np.full(x.shape, self.w_comp)
+            return out
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
-        force = competition_force(pos, h, self.peer_xy[:, n], self.peer_h[:, n], self.cfg,
-                                  self.peer_side)
-        return self.w_comp * competition_value(force, h2, self.cfg)
+        # Only states within R of some peer can feel a force (condition 1).
+        d = pos[None, :, :] - self.peer_xy[:, n]
+        near = np.any(d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2, axis=0)
+        if not near.any():
+            return out
+        i = np.flatnonzero(near)
+        ni = n[i]
+        force = competition_force(pos[i], h[i], self.peer_xy[:, ni], self.peer_h[:, ni],
+                                  self.cfg, self.peer_side)
+        out[i] = self.w_comp * competition_penalty(force, h2[i], self.cfg)
+        return out
 
 
 def plan(
@@ -333,6 +347,8 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     v += comp_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
+    if ctx.terminal is not None:
+        score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
     b = int(np.argmax(score))
     i = int(idx[b])
     return (t.moves[i].copy(), x[b].copy(), y[b].copy(), t.heads[i].copy(), float(score[b]))
@@ -384,6 +400,8 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
                 a[keep] for a in (score, hist_c, hist_s, px, py, ph)
             )
         trail.append((par, mv, x2, y2, h2))
+    if ctx.terminal is not None:
+        score = score + weight * ctx.terminal[px * ny + py]
     b = int(np.argmax(score))
     out = np.zeros((4, n_h), dtype=np.int64)
     for n in range(n_h - 1, -1, -1):

@@ -110,6 +110,16 @@ def test_competition_value_eq32_hand_values() -> None:
     assert costs.competition_value(np.zeros(2), np.array(3), CFG) == pytest.approx(1.0)
 
 
+def test_competition_penalty_is_eq32_shifted_to_its_maximum() -> None:
+    f = np.array([0.0, -math.exp(-1.0)])
+    top = math.exp(math.exp(-1.0))  # exp(gamma0 |F|) = 1.444668
+    assert costs.competition_penalty(f, np.array(4), CFG) == pytest.approx(0.0)
+    assert costs.competition_penalty(f, np.array(0), CFG) == pytest.approx(1.0 - top)
+    assert costs.competition_penalty(f, np.array(1), CFG) == pytest.approx(1.1511729363578795
+                                                                           - top)
+    assert costs.competition_penalty(np.zeros(2), np.array(3), CFG) == pytest.approx(0.0)
+
+
 def test_weighted_sums_eq33_eq34() -> None:
     cfg = dataclasses.replace(CFG, lambda_entropy=2.0, lambda_target=3.0, lambda_coop=5.0)
     jc = costs.coop_value(0.4, 1.5, 0.25)  # 0.25*0.4 + 0.75*1.5 = 1.225

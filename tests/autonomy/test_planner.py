@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from autonomy import grid
 from autonomy.cim import CIM
 from autonomy.config import SearchConfig
-from autonomy.costs import cell_gain_maps, competition_force, competition_value
+from autonomy.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.errors import PlanningError
 from autonomy.planner import MOVE_ORDER, Plan, UavState, plan
 
@@ -101,9 +101,12 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
                 seen.add(c)
             v += rep[x2, y2] if ((x2, y2) in centres or (x2, y2) in claimed_c) else coop[x2, y2]
             centres.add((x2, y2))
-            v += w_comp * float(competition_value(f, np.array(h2), cfg))
+            v += w_comp * float(competition_penalty(f, np.array(h2), cfg))
             total += cfg.discount**n * v
             x, y, h = x2, y2, h2
+        if ok and cfg.terminal_weight > 0:
+            rel = cim.relative_mass(cfg.terminal_sigma_cells)
+            total += cfg.discount**n_h * cfg.terminal_weight * rel[x, y]
         if ok and total > best_v:
             best, best_v = seq, total
     assert best is not None
@@ -118,14 +121,17 @@ CASES = [
     ((9, 9), 4, 1, 1.0, 1),
     ((12, 10), 5, 0, 0.8, 1),
     ((6, 6), 5, 0, 1.0, 2),
+    ((14, 12), 4, 0, 0.9, 1, 2.0),  # with the terminal value
 ]
 
 
-@pytest.mark.parametrize("shape,n_h,radius,discount,n_peers", CASES)
+@pytest.mark.parametrize("shape,n_h,radius,discount,n_peers,terminal",
+                         [c if len(c) == 6 else (*c, 0.0) for c in CASES])
 def test_vectorised_planner_equals_reference_enumeration(shape, n_h, radius, discount,
-                                                         n_peers) -> None:
+                                                         n_peers, terminal) -> None:
     cfg = dataclasses.replace(CFG, footprint_radius_cells=radius, discount=discount,
-                              apf_range_m=6000.0)
+                              apf_range_m=6000.0, terminal_weight=terminal,
+                              terminal_sigma_cells=2.0)
     rng = np.random.default_rng(hash((shape, n_h, radius, discount, n_peers)) % 2**32)
     for trial in range(5):
         cim = random_cim(rng, shape, cfg, step=int(rng.integers(0, 50)))
@@ -145,8 +151,8 @@ def test_vectorised_planner_equals_reference_enumeration(shape, n_h, radius, dis
 def test_beam_with_full_width_equals_exhaustive() -> None:
     rng = np.random.default_rng(5)
     shape = (30, 30)
-    full = dataclasses.replace(CFG, exhaustive_max_horizon=8)
-    beam = dataclasses.replace(CFG, exhaustive_max_horizon=1, beam_width=3**7)
+    full = dataclasses.replace(CFG, exhaustive_max_horizon=8, terminal_weight=1.0)
+    beam = dataclasses.replace(full, exhaustive_max_horizon=1, beam_width=3**7)
     for _ in range(4):
         cim = random_cim(rng, shape)
         s = random_state(rng, shape)
@@ -292,3 +298,14 @@ def test_two_uavs_in_the_same_state_separate() -> None:
     a = plan(cim, 0, s, {1: p1}, CFG, horizon=4)
     b = plan(cim, 1, s, {0: p0}, CFG, horizon=4)
     assert a.cells[0].tolist() != b.cells[0].tolist()
+
+
+def test_terminal_value_pulls_towards_mass_beyond_the_horizon() -> None:
+    cim = uniform_cim((40, 40))
+    cim.p[5:9, 20:24] = 0.05  # west, far beyond a 3-step horizon
+    s = UavState(20, 20, 0)
+    assert plan(cim, 0, s, {}, CFG, horizon=3).moves[0] == 0  # paper's index: no pull
+    cfg = dataclasses.replace(CFG, terminal_weight=2.0, terminal_sigma_cells=8.0)
+    assert plan(cim, 0, s, {}, cfg, horizon=3).moves[0] == -1  # turns west
+    rel = cim.relative_mass(8.0)
+    assert rel.mean() == pytest.approx(1.0, rel=1e-6) and rel[6, 21] > rel[30, 21]
