@@ -247,3 +247,72 @@ def test_follower_stops_when_master_goes_silent(sessions) -> None:
     finally:
         follower.close()
         master.close()
+
+
+_FOLLOWER_CHILD = r"""
+import sys
+from protocol.keys import KeySpace
+from protocol.zenoh_cfg import ZenohConfig, open_session
+from sitl_sim.clock_zenoh import ClockFollower
+
+s = open_session(ZenohConfig(mode="peer", connect=(sys.argv[1],), multicast_scouting=False,
+                             require_connect=True))
+f = ClockFollower(s, KeySpace(sys.argv[2]), uav=0)
+ok = f.wait_started(10.0)
+qq = s.declare_queryable(sys.argv[2] + "/now", lambda q: q.reply(q.key_expr,
+                                                                   repr(f.now_s()).encode()))
+print("ready" if ok else "no tick", flush=True)
+sys.stdin.readline()
+qq.undeclare()
+f.close()
+s.close()
+"""
+
+
+@pytest.mark.parametrize("speedup", [20.0, 100.0])
+def test_follower_in_another_process_tracks_master(speedup: float) -> None:
+    """Ask a follower in a child process for its time; compare with the master's."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ep = loopback_endpoint(free_tcp_port())
+    s = open_session(ZenohConfig(mode="peer", listen=(ep,), multicast_scouting=False))
+    master = ClockMaster(s, KEYS, ScaledClock(speedup)).start()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    p = subprocess.Popen([sys.executable, "-c", _FOLLOWER_CHILD, ep, KEYS.mission],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=lambda: lines.put(p.stdout.readline()), daemon=True).start()  # type: ignore[union-attr]
+        assert lines.get(timeout=30.0).strip() == "ready"
+        errs: list[float] = []
+        t_end = time.monotonic() + 3.0
+        while time.monotonic() < t_end and len(errs) < 400:
+            a = master.now_s()
+            w0 = time.monotonic()
+            replies = s.get(KEYS.mission + "/now", timeout=1.0)
+            vals = [float(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+            rtt = time.monotonic() - w0
+            b = master.now_s()
+            if vals and rtt < 0.002:  # keep the samples whose own timing is sharp
+                errs.append(vals[0] - 0.5 * (a + b))
+        assert len(errs) > 50
+        ae = sorted(abs(e) for e in errs)
+        p50, p99 = ae[len(ae) // 2], ae[int(0.99 * (len(ae) - 1))]
+        print(f"speedup {speedup}: cross-process |error| p50 {p50:.4f} s, p99 {p99:.4f} s, "
+              f"max {ae[-1]:.4f} s sim (n={len(ae)})")
+        # measured here: p50 2.4 ms (20x) / 17 ms (100x), i.e. ~0.15 ms of wall latency
+        assert p50 < 2e-3 * speedup, (p50, p99)
+    finally:
+        if p.poll() is None:
+            p.stdin.write("\n")  # type: ignore[union-attr]
+            p.stdin.flush()  # type: ignore[union-attr]
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+        master.close()
+        s.close()
