@@ -601,3 +601,83 @@ def _dist(v: Vehicle, m: Any, lat: float, lon: float) -> float:
     dn = math.radians(m.lat * 1e-7 - lat) * 6371000.0
     de = math.radians(m.lon * 1e-7 - lon) * 6371000.0 * math.cos(math.radians(lat))
     return math.hypot(dn, de)
+
+
+# ------------------------------------------------------------------------ handler fuzzing
+
+_FUZZ_IDS = [
+    M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
+    M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_PARAM_SET,
+    M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM,
+    M.MAVLINK_MSG_ID_SET_MODE, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_TIMESYNC,
+]
+
+
+def _crc_valid_frame(msgid: int, payload: bytes) -> bytes:
+    import struct
+
+    from pymavlink.generator.mavcrc import x25crc
+
+    hdr = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 255, 190, msgid & 0xFFFF,
+                      msgid >> 16)
+    crc = x25crc(hdr[1:] + payload)
+    crc.accumulate(bytes([M.mavlink_map[msgid].crc_extra]))
+    return hdr + payload + struct.pack("<H", crc.crc)
+
+
+@pytest.fixture(scope="module")
+def airborne_vehicle() -> Iterator[Vehicle]:
+    """A vehicle that is not running its loop: handlers and physics are driven by hand."""
+    from sitl_sim.clock import ManualClock
+
+    cfg = load(VehicleConfig, None, {"base_port": 0, "gcs_udp": "", "gps_warmup_s": 0.0})
+    v = Vehicle(cfg, ManualClock())
+    v._supervise(0.0)
+    v.armed, v.mode = True, pm.mode_number("GUIDED", "plane")
+    v._start_takeoff(50.0)
+    yield v
+    v._close_all()
+
+
+def test_no_message_content_breaks_a_handler(airborne_vehicle: Vehicle, caplog) -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from sitl_sim.vehicle import _Link
+
+    v = airborne_vehicle
+    a, b = socket.socketpair()
+    lk = _Link(MavLink(1, 1), a, None, "fuzz", v._default_intervals())
+    parser = MavLink(1, 1)
+
+    @settings(max_examples=250, deadline=None)
+    @given(st.sampled_from(_FUZZ_IDS), st.binary(min_size=1, max_size=80))
+    def one(msgid: int, payload: bytes) -> None:
+        for msg in parser.feed(_crc_valid_frame(msgid, payload)):
+            v._handle(lk, msg)
+        lk.outq.clear()
+        lk.queued = 0
+        for _ in range(3):
+            v._step(0.1)
+        state = (v.n_m, v.e_m, v.alt_rel_m, v.vn, v.ve, v.yaw, v.roll, v.pitch)
+        assert all(math.isfinite(x) for x in state), state
+        for iv in lk.interval.values():
+            assert iv == 0.0 or iv >= 1.0 / 50.0
+
+    try:
+        with caplog.at_level("ERROR", logger="sitl_sim.vehicle"):
+            one()
+        assert not [r for r in caplog.records if r.levelname == "ERROR"]
+    finally:
+        a.close()
+        b.close()
+
+
+def test_cli_config_errors_and_listing(capsys) -> None:
+    from autonomy.cli import main
+
+    assert main(["vehicle", "--set", "frame=boat"]) == 2
+    assert "frame" in capsys.readouterr().err
+    assert main(["vehicle", "--list-config"]) == 0
+    assert "guided_timeout_s" in capsys.readouterr().out
