@@ -2,6 +2,11 @@
 
 On start it prints one JSON line to stdout, ``{"ready": true, "sysid": .., "ports": {..}}``,
 so a launcher (or a test) learns the ports when ``--base-port 0`` picked free ones.
+
+Clock: ``--clock local`` (default) runs its own :class:`~sitl_sim.clock.ScaledClock` at
+``--speedup``; ``--clock zenoh`` follows the swarm's shared clock (the world's
+``ClockMaster``) through a :class:`~sitl_sim.clock_zenoh.ClockFollower`, so lockstep holds
+freeze the whole swarm. The vehicle core stays Zenoh-free: only this shell imports Zenoh.
 """
 
 from __future__ import annotations
@@ -36,6 +41,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="hold the clock at each reached guided target until the next setpoint")
     parser.add_argument("--max-hold-s", type=float, default=2.0,
                         help="lockstep: longest wall-clock hold before the clock moves on")
+    parser.add_argument("--clock", choices=("local", "zenoh"), default="local",
+                        help="own ScaledClock (local) or the swarm's shared clock over Zenoh")
+    parser.add_argument("--mission", default="sitl", help="zenoh mission name (--clock zenoh)")
+    parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--zenoh-multicast", action=argparse.BooleanOptionalAction,
+                        default=None, help="multicast scouting (default: zenoh's)")
+    parser.add_argument("--clock-wait-s", type=float, default=30.0,
+                        help="--clock zenoh: how long to wait for the first clock tick")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file (raw/hex/passphrase)")
     parser.add_argument("--config", help="TOML file with a [vehicle] table")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -67,11 +82,24 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"swarm vehicle: bad configuration: {exc}", file=sys.stderr)
         return 2
-    clock = ScaledClock(cfg.speedup, max_hold_wall_s=args.max_hold_s)
+    session: Any = None
+    follower: Any = None
+    if args.clock == "zenoh":
+        try:
+            session, follower = _open_shared_clock(args, cfg)
+        except Exception as exc:  # zenoh set-up errors, no first tick
+            print(f"swarm vehicle: shared clock: {exc}", file=sys.stderr)
+            if session is not None:
+                session.close()
+            return 1
+        clock: Any = follower
+    else:
+        clock = ScaledClock(cfg.speedup, max_hold_wall_s=args.max_hold_s)
     try:
         vehicle = Vehicle(cfg, clock)
     except VehicleError as exc:
         print(f"swarm vehicle: {exc}", file=sys.stderr)
+        _close(follower, session)
         return 1
     stop = threading.Event()
 
@@ -81,9 +109,48 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(json.dumps({"ready": True, "sysid": cfg.sysid, "frame": cfg.frame,
-                      "ports": vehicle.ports, "speedup": cfg.speedup}), flush=True)
-    vehicle.run(stop)
+                      "ports": vehicle.ports, "speedup": clock.speedup, "clock": args.clock}),
+          flush=True)
+    try:
+        vehicle.run(stop)
+    finally:
+        _close(follower, session)
     print(json.dumps({"stopped": True, "sim_s": round(vehicle.now_s(), 3),
                       "rx_errors": vehicle.rx_errors, "messages_in": vehicle.messages_in}),
           flush=True)
     return 0
+
+
+def _open_shared_clock(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[Any, Any]:
+    from protocol.keys import KeySpace
+    from protocol.zenoh_cfg import ZenohConfig, open_session
+    from sitl_sim.clock_zenoh import ClockFollower
+
+    zcfg = load(ZenohConfig, None, {
+        k: v for k, v in {
+            "mode": args.zenoh_mode,
+            "listen": tuple(args.zenoh_listen) or None,
+            "connect": tuple(args.zenoh_connect) or None,
+            "multicast_scouting": args.zenoh_multicast,
+        }.items() if v is not None
+    })
+    session = open_session(zcfg)
+    try:
+        follower = ClockFollower(session, KeySpace(args.mission), uav=cfg.instance,
+                                 max_hold_wall_s=args.max_hold_s)
+    except Exception:
+        session.close()
+        raise
+    if not follower.wait_started(args.clock_wait_s):
+        follower.close()
+        session.close()
+        raise VehicleError(f"no clock tick on mission {args.mission!r} "
+                           f"within {args.clock_wait_s} s")
+    return session, follower
+
+
+def _close(follower: Any, session: Any) -> None:
+    if follower is not None:
+        follower.close()
+    if session is not None:
+        session.close()
