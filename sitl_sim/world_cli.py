@@ -139,6 +139,8 @@ class WorldProcess:
         self.limiter = _Limiter()
         self.published = 0
         self.publish_errors = 0
+        self.overflow = 0
+        self.internal_errors = 0
         self.master = ClockMaster(session, keys, clock, lockstep=lockstep,
                                   tick_hz=model.cfg.tick_hz, uav_ids=model.uav_ids)
         self._pubs = {
@@ -155,7 +157,7 @@ class WorldProcess:
             self.queue.put_nowait((str(sample.key_expr), sample.payload.to_bytes(),
                                    time.monotonic()))
         except queue.Full:
-            self.model.reject("overflow")  # Counter += is atomic enough under the GIL
+            self.overflow += 1  # only this thread writes it
 
     def _decode(self, key: str, payload: bytes) -> TruthSample | None:
         m = self.model
@@ -234,7 +236,11 @@ class WorldProcess:
                     except queue.Empty:
                         break
                     batch.append((key, payload))
-                self.handle_batch(batch)
+                try:
+                    self.handle_batch(batch)
+                except Exception:  # a bug must not take the swarm's clock down with it
+                    self.internal_errors += 1
+                    log.exception("dropped a batch of %d truth samples", len(batch))
             self.model.advance(self.master.now_s())
             if steps is not None and self.model.step >= steps:
                 return "steps"
@@ -249,6 +255,10 @@ class WorldProcess:
         """``world.json``: the model's report + clock + I/O counters."""
         out = self.model.report()
         out["clock"] = self.master.stats()
+        if self.overflow:
+            out["rejected"]["overflow"] = self.overflow
+            out["rejected_total"] += self.overflow
+        out["internal_errors"] = self.internal_errors
         out["published_observations"] = self.published
         out["publish_errors"] = self.publish_errors
         out["wall_s"] = round(time.monotonic() - self.t_wall0, 3)
