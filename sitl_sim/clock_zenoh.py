@@ -9,15 +9,22 @@
 
 Follower semantics
 ------------------
-Between ticks the follower extrapolates ``sim = tick.sim + (wall - wall_at_receipt) *
-tick.speedup``; a tick flagged *paused* (the master is held) freezes it at the tick's
-time. Extrapolation is capped at ``max_extrapolate_wall_s`` past the last tick, so a
-follower whose master died stops instead of running on alone. Its time never goes
-backwards: a tick that lands behind what the follower already returned (receipt
-latency times speedup) is absorbed by holding the returned value until the tick's
-line catches up. Before the first tick ``now_s()`` is 0 and ``sleep_until`` waits.
-The error against the master is about the one-way latency times the speedup
-(``tests/sitl_sim/test_clock_zenoh.py`` measures it on loopback).
+Between ticks the follower extrapolates along the tick line ``sim = offset + wall *
+speedup``, where ``offset`` is the largest ``tick.sim - wall_at_receipt * speedup`` of
+the ticks of the last ``filter_wall_s`` (receipt delays only ever lower a tick's offset,
+so the least-delayed tick is the best estimate); a tick flagged *paused* (the master is
+held) freezes it at the tick's time. Extrapolation is capped at
+``max_extrapolate_wall_s`` past the last tick, so a follower whose master died stops
+instead of running on alone. Its time never goes backwards: a tick that lands behind
+what the follower already returned is absorbed by holding the returned value until the
+tick's line catches up. Before the first tick ``now_s()`` is 0 and ``sleep_until`` waits.
+The error against the master is about the smallest one-way latency times the
+speedup. Measured on loopback on this 2-core machine (under a load average of 4-6) by
+``tests/sitl_sim/test_clock_zenoh.py`` (``-s`` prints the figures): two sessions in one
+process, max |error| 4-7 ms sim at speedup 20 and 17-28 ms at speedup 100; follower in
+another process, |error| p50 4 ms / p99 20 ms at speedup 20 and p50 17 ms / p99 36 ms
+at speedup 100 (max 0.19 s: a scheduling stall), i.e. a fraction of a millisecond of
+wall time -- against a 25 s decision step.
 
 Lockstep
 --------
