@@ -36,6 +36,9 @@ tick, sent immediately). Every hold is bounded: the master's ScaledClock drops a
 older than ``max_hold_wall_s`` and counts it (:attr:`ClockMaster.hold_timeouts`, per UAV
 in :meth:`ClockMaster.stats`, logged as a warning); a follower's local freeze has the
 same bound. A master not in lockstep mode ignores remote holds and counts them.
+Between decision points the clock still runs on wall time at ``speedup``, so lockstep
+removes the dependence of *decisions* on agent latency, not every timing effect: a hold
+reaches the master about one latency (x speedup) after the vehicle froze its own clock.
 """
 
 from __future__ import annotations
