@@ -323,8 +323,9 @@ class MavLink:
     def feed(self, data: bytes) -> list[MAVLinkMessage]:
         """Parse received bytes; return the good messages in order.
 
-        After a frame that fails (bad CRC, bad flags, unknown id) the parser resumes at the
-        byte after that frame's start marker, so one corrupted or fake length byte does not
+        After a frame that fails (bad CRC, bad flags, unknown id -- unknown ids are dropped and
+        counted, their CRC cannot be checked) the parser resumes at the byte after that
+        frame's start marker, so one corrupted or fake length byte does not
         swallow the good frames behind it (pymavlink alone skips the whole claimed length).
         """
         out: list[MAVLinkMessage] = []
@@ -334,9 +335,16 @@ class MavLink:
             if m is None and self._bad_v2_header():
                 m = mv.parse_char(b"")
             while m is not None:
-                if m.get_type() == "BAD_DATA":
-                    reason = str(getattr(m, "reason", ""))
-                    bad = bytes(getattr(m, "data", b""))
+                unknown = isinstance(m, mavlink2.MAVLink_unknown)
+                if unknown or m.get_type() == "BAD_DATA":
+                    # an unknown id has no CRC_EXTRA, so pymavlink cannot check its CRC:
+                    # it is as likely a fake frame as a foreign one; treat it as bad bytes
+                    if unknown:
+                        reason = f"unknown message id {m.get_msgId()}"
+                        bad = bytes(m.get_msgbuf())
+                    else:
+                        reason = str(getattr(m, "reason", ""))
+                        bad = bytes(getattr(m, "data", b""))
                     if "signature" in reason.lower():
                         self.rx_bad_signature += 1
                     elif len(bad) > 1 and bad[0] in (_STX_V1, _STX_V2):

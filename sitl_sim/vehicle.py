@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
 import selectors
 import socket
 import struct
@@ -1181,7 +1182,7 @@ class Vehicle:
         if why:
             self.setpoints_refused += 1
             self.statustext(f"Reposition refused: {why}"[:50], m.MAV_SEVERITY_WARNING,
-                            key=f"repo-{why.split()[0]}")
+                            key="repo-" + _shape(why))
             return m.MAV_RESULT_DENIED
         if self.mode_name != "GUIDED":
             self._set_mode(self.modes["GUIDED"])
@@ -1211,7 +1212,7 @@ class Vehicle:
         if why:
             self.setpoints_refused += 1
             self.statustext(f"Setpoint refused: {why}"[:50], m.MAV_SEVERITY_WARNING,
-                            key=f"sp-{why.split()[0]}", min_gap_s=2.0)
+                            key="sp-" + _shape(why), min_gap_s=2.0)
             return
         assert rel is not None
         self.last_setpoint_s = self.now_s()
@@ -1388,6 +1389,14 @@ class Vehicle:
         self.alt_rel_m = 0.0
         self.statustext("Landed", key="landed", min_gap_s=0.0)
         self._disarm("landed")
+
+
+def _shape(reason: str) -> str:
+    """A refusal reason without its numbers: the STATUSTEXT rate-limit key."""
+    return _NUMBERS.sub("#", reason)
+
+
+_NUMBERS = re.compile(r"[-+]?\d[\d.,eE+-]*")
 
 
 def _i16(x: float) -> int:
