@@ -29,7 +29,10 @@ Step value of move ``n`` (eq. 34; weights in :class:`~autonomy.config.SearchConf
   valued along the move's direction, with eq. 32 shifted to be <= 0
   (:func:`autonomy.costs.competition_penalty`: raw eq. 32 rewards staying near a peer);
 
-weighted by ``cfg.discount ** n`` (1 = eq. 38's plain sum). The planner scores the
+weighted by ``cfg.discount ** n`` (1 = eq. 38's plain sum). Optionally (extension,
+``cfg.terminal_weight > 0``, off by default) a terminal value
+``terminal_weight * CIM.relative_mass(terminal_sigma_cells)`` at the plan's last cell
+lets target mass beyond the horizon guide the search. The planner scores the
 map of the current step: within a horizon of a few steps (150 s at N = 6) targets
 move ~0.6 cell, and the next prediction is applied by the CIM when it is due.
 
@@ -41,10 +44,17 @@ Peers' plans. A peer's plan made at step ``s`` gives its position at step ``t`` 
 assumed to stay at its last planned state. Plans of the UAV itself in ``peers`` are
 ignored.
 
-Horizon (default ``cfg.horizon = 6``): measured decision times on this machine
-(2 cores, 80x80 map, two peers, footprint 1 cell) are in the module's benchmark
-report in the final engineering note; N = 6 keeps p99 well under the 5 ms budget
-while N = 8 (6561 sequences) is ~3x slower; longer horizons use the beam.
+Horizon (default ``cfg.horizon = 6``), chosen by measurement on this machine (2 cores):
+
+* decision time over 300 decisions (each timed 3 times) captured from a ``dmpc`` run of the
+  paper's scenario (80x80, 3 UAVs; CPU time per call, which is what wall time is when
+  the machine is not shared; under the load of several concurrent jobs wall time was
+  3-4x larger): N = 1: p50 0.36 / p99 0.72 ms; 4: 0.47 / 0.96; **6: 0.68 / 1.50**;
+  7: 1.17 / 2.43; 8 (6561 sequences): 3.5 / 6.4; beam (width 243) 10: 3.3 / 7.0;
+  12: 4.4 / 7.8 ms. N = 8 misses the 5 ms p99 budget, N = 6 keeps 3x headroom.
+* search result (``swarm bench``, 8 seeds, dmpc, same defaults): N = 3: 4.38 targets,
+  coverage 0.390; 4: 4.00, 0.382; 6: 5.00, 0.384; 8: 4.75, 0.382 -- differences within
+  one standard error (~0.5-0.7); N = 6 measured best and fits the time budget.
 """
 
 from __future__ import annotations
