@@ -289,3 +289,23 @@ def test_copy_is_independent_and_digest_tracks_state() -> None:
     c.advance()
     assert m.step == 0 and c.step == 1
     assert m.max_divergence(c) > 0
+
+
+def test_search_config_is_documented_and_validated() -> None:
+    from protocol.config import ConfigError, describe, load
+
+    for name, _default, _unit, meaning in describe(SearchConfig):
+        assert meaning, f"{name} has no documented meaning"
+    cfg = load(SearchConfig, {"horizon": 4}, {"lambda_coop": "3.5", "use_prediction": "false"})
+    assert cfg.horizon == 4 and cfg.lambda_coop == 3.5 and cfg.use_prediction is False
+    with pytest.raises(ConfigError, match="p_d"):
+        load(SearchConfig, None, {"p_d": "1.5"})
+    with pytest.raises(ConfigError, match="p_d"):
+        load(SearchConfig, None, {"p_d": "0.04"})  # must exceed p_f
+    with pytest.raises(ConfigError, match="horizon"):
+        load(SearchConfig, None, {"horizon": "0"})
+    with pytest.raises(ConfigError, match="unknown"):
+        load(SearchConfig, None, {"no_such_field": "1"})
+    with pytest.raises(ConfigError, match="p_min"):
+        dataclasses.replace(CFG, p_min=0.6, p_max=0.55)
+
