@@ -918,6 +918,10 @@ PLANE_LOITER_RADIUS_M = 100.0
 PLANE_MAX_BANK_DEG = 60.0
 #: wall-clock jitter the agents' merge window is sized to absorb (see SitlRun.window_steps)
 WINDOW_JITTER_WALL_S = 1.0
+#: the vehicles' guided-setpoint failsafe, in wall seconds (see SitlRun.vehicle_spec)
+GUIDED_TIMEOUT_WALL_S = 3.0
+#: no agent decision for this long (wall) ends the run as stalled
+STALL_WALL_S = 60.0
 
 
 class SitlRun:
@@ -1011,6 +1015,11 @@ class SitlRun:
             # 100 m needs a turn radius <= 100 m: 60 deg bank at 40 m/s gives 94 m.
             args += ["--set", f"loiter_radius_m={PLANE_LOITER_RADIUS_M:g}",
                      "--set", f"max_bank_deg={PLANE_MAX_BANK_DEG:g}"]
+        # GUID_TIMEOUT is sim time: 10 s at speedup 100 is 0.1 s of wall time, less than a
+        # scheduling stall on a loaded machine, and the failsafe (LOITER) would pause the
+        # agent for good. Size it to GUIDED_TIMEOUT_WALL_S of wall time.
+        gto = max(10.0, GUIDED_TIMEOUT_WALL_S * (1.0 if c.lockstep else c.speedup))
+        args += ["--set", f"guided_timeout_s={gto:g}"]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
         if c.lockstep:
             args.append("--lockstep")
@@ -1112,6 +1121,7 @@ class SitlRun:
         assert self.sup is not None and self.hub is not None
         stop = stop or threading.Event()
         c = self.cfg
+        last_total, last_change = -1, time.monotonic()
         while True:
             for ex in self.sup.poll():
                 if ex.crashed:
@@ -1122,8 +1132,16 @@ class SitlRun:
                         return self.ended_by
                 else:
                     self._event(f"{ex.name} finished (rc {ex.returncode})")
+            dec = self.hub.progress.decisions()
             if on_progress is not None:
-                on_progress(self.hub.progress.decisions())
+                on_progress(dec)
+            total = sum(dec.values())
+            if total != last_total:
+                last_total, last_change = total, time.monotonic()
+            elif time.monotonic() - last_change > STALL_WALL_S:
+                self.ended_by = f"stalled: no decision for {STALL_WALL_S:.0f} s wall"
+                self._event(self.ended_by)
+                return self.ended_by
             if not self.sup.running("agent"):
                 self.ended_by = "agents finished"
                 return self.ended_by
