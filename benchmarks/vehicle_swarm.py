@@ -4,7 +4,8 @@ Starts three ``swarm vehicle`` processes (instances 0, 1, 2 of one SITL port blo
 ``--speedup``), starts MAVProxy non-interactively against their SERIAL0 ports, then, over
 their SERIAL1 ports, one MAVSDK 4.x instance per vehicle connects, reads its position, arms,
 takes off and flies ``goto_location`` to a point ~1.4 km away until within ``--reach-m``.
-Prints JSON (per-vehicle wall and sim times, what MAVProxy printed per vehicle).
+Prints JSON (per-vehicle wall and sim times; per vehicle, whether MAVProxy detected it and
+the position MAVProxy shows for it, cycling its console target with ``vehicle N``).
 
     python benchmarks/vehicle_swarm.py --speedup 20
 """
@@ -153,7 +154,13 @@ def main() -> int:
         if not exe:
             raise SystemExit("MAVProxy missing: pip install --no-deps 'MAVProxy==1.8.75'")
         state = tempfile.mkdtemp(prefix="mavproxy-swarm-")
-        mp_cmd = [sys.executable, exe, "--non-interactive", f"--state-basedir={state}"]
+        # MAVProxy's console follows one target vehicle; cycle it over the three and print
+        # each one's GLOBAL_POSITION_INT as MAVProxy holds it
+        cycle = ";".join(f"repeat add {0.9 + 0.1 * k} vehicle {k};"
+                         f"repeat add {0.95 + 0.1 * k} status GLOBAL_POSITION_INT"
+                         for k in (1, 2, 3))
+        mp_cmd = [sys.executable, exe, "--non-interactive", f"--state-basedir={state}",
+                  f"--cmd={cycle}"]
         mp_cmd += [f"--master=tcp:127.0.0.1:{r['ports']['serial0']}" for r in readies]
         mp = subprocess.Popen(mp_cmd, cwd=state, stdin=subprocess.DEVNULL,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -166,26 +173,37 @@ def main() -> int:
 
         flights = asyncio.run(fly_all())
         wall = time.monotonic() - t0
-        mp_out.drain(time.monotonic() + 2.0)
+        mp_out.drain(time.monotonic() + 6.0)
         text = "\n".join(mp_out.lines)
-        mp_seen = {
-            f"sysid{k}": {
+        mp_pos: dict[int, tuple[float, float]] = {}
+        current = 0
+        for line in mp_out.lines:
+            if line.startswith("Set vehicle "):
+                current = int(line.split()[2])
+            elif "GLOBAL_POSITION_INT {" in line and current:
+                f = dict(kv.split(" : ") for kv in line.split("{", 1)[1].rstrip("}").split(", "))
+                mp_pos[current] = (int(f["lat"]) * 1e-7, int(f["lon"]) * 1e-7)
+        mp_seen = {}
+        for k in (1, 2, 3):
+            pos = mp_pos.get(k)
+            reached = flights[k - 1].get("reached")
+            mp_seen[f"sysid{k}"] = {
                 "detected": f"Detected vehicle {k}:1" in text,
-                "online": f"online system {k}" in text,
+                "position": pos,
+                # what MAVProxy shows vs where MAVSDK saw it arrive (it circles there)
+                "m_from_mavsdk_fix": round(dist_m(pos[0], pos[1], reached[0], reached[1]))
+                if pos and reached else None,
             }
-            for k in (1, 2, 3)
-        }
         res = {
             "speedup": a.speedup, "frame": a.frame, "base_port": base,
             "ports": [r["ports"] for r in readies], "flights": flights,
             "all_reached": all("reached" in f for f in flights),
             "wall_s_all_three": round(wall, 2), "mavproxy": mp_seen,
-            "mavproxy_output": mp_out.lines[:80],
+            "mavproxy_output": mp_out.lines[:40],
         }
-        # MAVProxy announces every vehicle it detects ("Detected vehicle N:1 on link k"); its
-        # console (mode, "online system", status) follows the current target, vehicle 1
-        res["pass"] = bool(res["all_reached"] and mp_seen["sysid1"]["online"] and all(
-            v["detected"] for v in mp_seen.values()))
+        res["pass"] = bool(res["all_reached"] and all(
+            v["detected"] and v["m_from_mavsdk_fix"] is not None
+            and v["m_from_mavsdk_fix"] < 1000 for v in mp_seen.values()))
         out = json.dumps(res, indent=2)
         print(out)
         if a.out:
