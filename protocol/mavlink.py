@@ -281,6 +281,36 @@ def setup_signing(
 # a link: parser + encoder
 
 
+class _SignedMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink with one fix to incoming signature checks.
+
+    pymavlink records a stream's timestamp *before* it verifies the signature, so one forged
+    frame with a large timestamp makes every later genuine frame of that stream look
+    replayed (a denial of service by anyone on the link). Here a timestamp is recorded only
+    once the signature matched.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        sg = self.signing
+        assert sg.secret_key is not None
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (msgbuf[-13], srcSystem, srcComponent)
+        last = sg.stream_timestamps.get(stream_key)
+        if last is not None and timestamp <= last:
+            return False  # replayed or reordered
+        if last is None and timestamp + 6000 * 1000 < sg.timestamp:
+            return False  # a new stream more than a minute behind us
+        h = hashlib.sha256()
+        h.update(sg.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        sg.stream_timestamps[stream_key] = timestamp
+        sg.timestamp = max(sg.timestamp, timestamp)
+        return True
+
+
 class _NullFile:
     def write(self, _b: bytes) -> None:  # pragma: no cover - never used, we pack ourselves
         pass
@@ -305,7 +335,7 @@ class MavLink:
         link_id: int = 0,
     ) -> None:
         self.name = name
-        self.mav = mavlink2.MAVLink(_NullFile(), src_system, src_component)
+        self.mav = _SignedMAVLink(_NullFile(), src_system, src_component)
         self.mav.robust_parsing = True
         if signing_key is not None:
             setup_signing(self.mav, signing_key, unix_s=signing_unix_s, link_id=link_id)

@@ -112,14 +112,16 @@ def test_signed_link_rejects_unsigned_and_wrong_key() -> None:
     wrong = MavLink(2, 191, signing_key=b"\x01" * 32, signing_unix_s=now)
     assert rx.feed(wrong.encode(hb)) == []
     assert rx.rx_bad_signature == 2
-    # (pymavlink records a stream's timestamp before checking the signature, so the good
-    # sender must be later than the forged frame)
-    good = MavLink(2, 191, signing_key=key, signing_unix_s=now + 1.0)
+    good = MavLink(2, 191, signing_key=key, signing_unix_s=now)
     assert [m.get_type() for m in rx.feed(good.encode(hb))] == ["HEARTBEAT"]
     # the timestamp must advance: a replayed frame is refused
     frame = good.encode(hb)
     assert len(rx.feed(frame)) == 1
     assert rx.feed(frame) == []
+    # a forged frame far in the future does not lock the genuine sender out
+    forger = MavLink(2, 191, signing_key=b"\x02" * 32, signing_unix_s=now + 3600)
+    assert rx.feed(forger.encode(hb)) == []
+    assert len(rx.feed(good.encode(hb))) == 1
 
 
 def test_feed_survives_garbage_truncation_and_bad_crc() -> None:
