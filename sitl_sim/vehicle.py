@@ -45,6 +45,8 @@ from typing import Any, NamedTuple
 
 from protocol import mavlink as pm
 from protocol.config import ConfigError, doc
+from protocol.errors import GeodesyError
+from protocol.geodesy import AreaFrame
 from protocol.mavlink import mavlink2
 from sitl_sim.clock import Clock
 from sitl_sim.errors import SimError
@@ -53,9 +55,9 @@ from sitl_sim.params import FLOAT, INT16, Param, ParamTable
 log = logging.getLogger(__name__)
 
 G_MPS2 = 9.80665
-#: WGS-84
-_A_M = 6378137.0
-_E2 = 6.69437999014e-3
+#: the local-linear lat/lon step is re-anchored (exactly) when the vehicle is this far from
+#: its anchor; the second-order error it neglects is < 1 mm at this distance
+GEO_ANCHOR_M = 50.0
 
 # ArduPlane/ArduCopter flight_sw_version 4.5.7 official
 FW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | mavlink2.FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -128,9 +130,19 @@ class VehicleConfig:
         "optional allowed area: SW corner lat, lon, east size, north size (0 size: off)",
         "deg,deg,m,m",
     )
-    wp_radius_m: float = _cfg(5.0, "guided target counts as reached within this horizontal "
-                              "distance (plane: also at the loiter circle)", "m", lo=0.1,
-                              hi=5000)
+    wp_radius_m: float = _cfg(5.0, "guided target counts as reached (the decision point: "
+                              "lockstep holds here) within this horizontal distance; plane "
+                              "WP_RADIUS, copter WPNAV_RADIUS", "m", lo=0.1, hi=5000)
+    frame_origin: tuple[float, float, float] = _cfg(
+        (0.0, 0.0, 0.0),
+        "origin lat, lon, alt of the tangent plane the vehicle navigates on: the search "
+        "area's SW corner (then vehicle, world and agents share one plane); 0,0,0 = home",
+        "deg,deg,m",
+    )
+    guided_timeout_min_wall_s: float = _cfg(
+        1.5, "the GUIDED failsafe also needs this much wall time without a setpoint, so a "
+        "CPU stall at high speedup does not trip it (GUID_TIMEOUT stays sim time)",
+        "s (wall)", lo=0, hi=3600)
     physics_dt_s: float = _cfg(0.1, "physics integration step", "s (sim)", lo=0.001, hi=1.0)
     rate_position_hz: float = _cfg(4.0, "default GLOBAL_POSITION_INT rate", "Hz (sim)", lo=0,
                                    hi=MAX_RATE_HZ)
@@ -152,10 +164,21 @@ class VehicleConfig:
     def sysid(self) -> int:
         return self.instance + 1
 
+    @property
+    def origin(self) -> tuple[float, float, float] | None:
+        """The tangent-plane origin, or None for home (``frame_origin`` all zero)."""
+        o = tuple(float(v) for v in self.frame_origin)
+        return None if o == (0.0, 0.0, 0.0) else (o[0], o[1], o[2])
+
     def check(self) -> None:
         lat, lon, _alt, hdg = self.home
         if not (-85 <= lat <= 85 and -180 <= lon <= 180 and 0 <= hdg <= 360):
             raise ConfigError(f"home: {self.home} is not a valid lat, lon, alt, heading")
+        if self.origin is not None:
+            olat, olon, oalt = self.origin
+            if not (-85 <= olat <= 85 and -180 <= olon <= 180 and -1000 <= oalt <= 100000):
+                raise ConfigError(f"frame_origin: {self.frame_origin} is not a valid lat, lon, "
+                                  "alt")
         r_min = self.airspeed_mps**2 / (G_MPS2 * math.tan(math.radians(self.max_bank_deg)))
         if self.frame == "plane" and self.loiter_radius_m < r_min:
             raise ConfigError(
@@ -191,6 +214,74 @@ class VehiclePose(NamedTuple):
     armed: bool
     airborne: bool
     mode: str
+    clock_s: float = 0.0  # the clock's own time (the swarm's shared time line)
+    custom_mode: int = 0  # HEARTBEAT custom_mode
+    reached: bool = False  # this step reached the guided target (a decision point)
+
+
+class LocalFrame:
+    """The vehicle's horizontal frame: north/east metres from home on an exact tangent plane.
+
+    The plane is :class:`protocol.geodesy.AreaFrame`'s (WGS-84, exact ECEF -> ENU) at
+    ``origin`` = ``(lat, lon, alt)``: the search area's south-west corner when the swarm
+    passes it (``VehicleConfig.frame_origin``), so the vehicle, the world and the agents
+    place cell centres on one plane and agree on distances to well under a centimetre;
+    home otherwise. ``to_ne`` (setpoints: rare) is exact. ``to_latlon`` (telemetry and truth,
+    up to thousands a second at speedup 100) is exact at an anchor point, re-anchored
+    whenever the vehicle is more than :data:`GEO_ANCHOR_M` from it, and first order around
+    it (Jacobian from two exact 1 m offsets): < 1 mm off the exact inverse within 50 m
+    (``tests/sitl_sim/test_vehicle.py`` checks it), for ~1 % of the exact cost.
+    """
+
+    def __init__(self, home_lat: float, home_lon: float, home_alt_m: float,
+                 origin: tuple[float, float, float] | None = None) -> None:
+        try:
+            o = origin if origin is not None else (home_lat, home_lon, home_alt_m)
+            self.frame = AreaFrame(float(o[0]), float(o[1]), float(o[2]), 1.0, (1, 1))
+            hn, he, _ = self.frame.latlon_to_ned(home_lat, home_lon)
+        except GeodesyError as exc:
+            raise VehicleError(f"geodetic frame: {exc}") from None
+        self.home_ne = (float(hn), float(he))  # home in the frame
+        self._anchor: tuple[float, float, float, float, float, float, float, float] | None = None
+        self.reanchors = 0
+
+    def to_ne(self, lat: float, lon: float) -> tuple[float, float]:
+        """Lat/lon (deg) -> north/east metres from home (exact)."""
+        n, e, _ = self.frame.latlon_to_ned(lat, lon)
+        return float(n) - self.home_ne[0], float(e) - self.home_ne[1]
+
+    def exact_latlon(self, n_m: float, e_m: float) -> tuple[float, float]:
+        """North/east metres from home -> lat/lon (deg), exact (the slow path)."""
+        lat, lon, _ = self.frame.ned_to_latlon(n_m + self.home_ne[0], e_m + self.home_ne[1])
+        return float(lat), float(lon)
+
+    def to_latlon(self, n_m: float, e_m: float) -> tuple[float, float]:
+        """North/east metres from home -> lat/lon (deg), < 1 mm from :meth:`exact_latlon`."""
+        a = self._anchor
+        if a is None or abs(n_m - a[0]) > GEO_ANCHOR_M or abs(e_m - a[1]) > GEO_ANCHOR_M:
+            a = self._reanchor(n_m, e_m)
+        dn, de = n_m - a[0], e_m - a[1]
+        lat = a[2] + a[4] * dn + a[5] * de
+        lon = a[3] + a[6] * dn + a[7] * de
+        return lat, (lon + 180.0) % 360.0 - 180.0
+
+    def _reanchor(self, n_m: float, e_m: float) -> tuple[float, ...]:
+        import numpy as np
+
+        hn, he = self.home_ne
+        lat, lon, _ = self.frame.ned_to_latlon(np.array([n_m, n_m + 1.0, n_m]) + hn,
+                                               np.array([e_m, e_m, e_m + 1.0]) + he)
+        la, lo = (float(v) for v in lat), (float(v) for v in lon)
+        lat0, lat_n, lat_e = la
+        lon0, lon_n, lon_e = lo
+
+        def dlon(x: float) -> float:
+            return (x - lon0 + 180.0) % 360.0 - 180.0
+
+        self._anchor = (n_m, e_m, lat0, lon0, lat_n - lat0, lat_e - lat0, dlon(lon_n),
+                        dlon(lon_e))
+        self.reanchors += 1
+        return self._anchor
 
 
 # message ids of the streams
@@ -213,6 +304,8 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink2.MAV_DATA_STREAM_EXTRA2: (_VFR,),
     mavlink2.MAV_DATA_STREAM_EXTRA3: (_SYSTEM_TIME,),
 }
+#: target sources a plane flies to before it loiters (the others it circles at once)
+_FLY_TO = ("setpoint", "reposition", "rtl")
 STREAMED = (_SYS_STATUS, _GPS_RAW, _ESS, _GPI, _ATTITUDE, _VFR, _SYSTEM_TIME, _HOME)
 REQUESTABLE = (_HB, *STREAMED, _AV)
 
@@ -278,10 +371,9 @@ class Vehicle:
 
         lat0, lon0, alt0, hdg0 = cfg.home
         self.home_lat, self.home_lon, self.home_alt_m = float(lat0), float(lon0), float(alt0)
-        s = math.sin(math.radians(lat0))
-        w = math.sqrt(1.0 - _E2 * s * s)
-        self._rn_m = _A_M * (1.0 - _E2) / (w**3) + alt0  # meridional radius
-        self._re_m = (_A_M / w + alt0) * math.cos(math.radians(lat0))  # parallel radius
+        self.geo = LocalFrame(self.home_lat, self.home_lon, self.home_alt_m, cfg.origin)
+        self._ll_key: tuple[float, float] | None = None
+        self._ll = (self.home_lat, self.home_lon)
 
         # --- state (NED metres from home; altitude above home)
         self.n_m = 0.0
@@ -302,7 +394,12 @@ class Vehicle:
         self.target: tuple[float, float, float] | None = None
         self.target_source = ""  # setpoint | reposition | takeoff | loiter | rtl
         self.target_reached = False
+        self._leg_from = (0.0, 0.0)  # where the plane was when the target was set
+        self._reached_now = False  # the current physics step reached the target
         self.last_setpoint_s = -1.0
+        self._last_setpoint_wall = -math.inf
+        self.failsafes_deferred = 0  # sim timeouts not acted on (yet) for lack of wall time
+        self._fs_deferred = False
         # counters (tests and benchmarks read them)
         self.setpoints_accepted = 0
         self.setpoints_refused = 0
@@ -687,14 +784,14 @@ class Vehicle:
         return int(self.now_s() * 1000.0) & 0xFFFFFFFF
 
     def _latlon(self) -> tuple[float, float]:
-        lat = self.home_lat + math.degrees(self.n_m / self._rn_m)
-        lon = self.home_lon + math.degrees(self.e_m / self._re_m)
-        lon = (lon + 180.0) % 360.0 - 180.0
-        return lat, lon
+        key = (self.n_m, self.e_m)
+        if key != self._ll_key:  # once per physics step at most
+            self._ll_key = key
+            self._ll = self.geo.to_latlon(self.n_m, self.e_m)
+        return self._ll
 
     def _ne_of(self, lat: float, lon: float) -> tuple[float, float]:
-        dlon = (lon - self.home_lon + 180.0) % 360.0 - 180.0
-        return math.radians(lat - self.home_lat) * self._rn_m, math.radians(dlon) * self._re_m
+        return self.geo.to_ne(lat, lon)
 
     def _heartbeat(self) -> Any:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -824,6 +921,7 @@ class Vehicle:
         elif name == "RTL":
             self.target = (0.0, 0.0, max(alt, self.params["RTL_ALTITUDE"]))
             self.target_source = "rtl"
+            self._leg_from = (self.n_m, self.e_m)
         elif name == "LAND":
             self.target = (self.n_m, self.e_m, 0.0)
             self.target_source = "land"
@@ -1153,6 +1251,7 @@ class Vehicle:
         self.target = (n, e, rel_alt)
         self.target_source = source
         self.target_reached = False
+        self._leg_from = (self.n_m, self.e_m)
         self._release_hold()
         if self.phase == "air" or self.kind == "copter":
             if self.phase == "takeoff" and self.kind == "copter":
@@ -1216,6 +1315,7 @@ class Vehicle:
             return
         assert rel is not None
         self.last_setpoint_s = self.now_s()
+        self._last_setpoint_wall = self._wall()
         self.setpoints_accepted += 1
         tgt_n, tgt_e = self._ne_of(lat, lon)
         if (self.target is not None and self.target_source == "setpoint"
@@ -1234,14 +1334,24 @@ class Vehicle:
             self.statustext("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
             self._broadcast(self._build(_HOME))
         # guided failsafe: companion setpoints stopped
+        # (GUID_TIMEOUT is sim seconds, as on ArduPilot; the wall-time minimum keeps a CPU
+        # stall -- 0.1 s wall is 10 s sim at speedup 100 -- from looking like a lost link)
         to = self.params["GUID_TIMEOUT"]
         if (to > 0 and self.mode_name == "GUIDED" and self.airborne
                 and self.target_source == "setpoint" and t - self.last_setpoint_s > to):
-            self.failsafes += 1
-            self._set_mode(self.modes["LOITER"])
-            self.statustext(
-                f"Failsafe: no guided setpoint for {t - self.last_setpoint_s:.1f}s, LOITER",
-                mavlink2.MAV_SEVERITY_CRITICAL, key="failsafe", min_gap_s=0.0)
+            gap_wall = self._wall() - self._last_setpoint_wall
+            if gap_wall > self.cfg.guided_timeout_min_wall_s:
+                self.failsafes += 1
+                self._set_mode(self.modes["LOITER"])
+                self.statustext(
+                    f"Failsafe LOITER: no setpoint for {t - self.last_setpoint_s:.1f}s "
+                    f"({gap_wall:.1f}s wall)"[:50],
+                    mavlink2.MAV_SEVERITY_CRITICAL, key="failsafe", min_gap_s=0.0)
+            elif not self._fs_deferred:
+                self._fs_deferred = True
+                self.failsafes_deferred += 1
+        else:
+            self._fs_deferred = False
         # lockstep: a hold that the clock expired
         if self._holding and not getattr(self.clock, "held", True):
             self._holding = False
@@ -1256,11 +1366,15 @@ class Vehicle:
 
     def _on_reached(self) -> None:
         self.target_reached = True
+        self._reached_now = True
         if (self.cfg.lockstep and self.mode_name == "GUIDED"
                 and self.target_source in ("setpoint", "reposition")):
             self._holding = True
             self.lockstep_holds += 1
             self.clock.hold(self._holder)
+            # sim time stops, and with it the streams: tell every link where the decision
+            # point is now, or a companion waiting for it would wait out the hold
+            self._broadcast(self._build(_GPI))
 
     # ------------------------------------------------------------------ physics
     def _advance(self, now: float) -> None:
@@ -1279,6 +1393,7 @@ class Vehicle:
                 self._step_plane(dt)
             else:
                 self._step_copter(dt)
+        reached, self._reached_now = self._reached_now, False
         if self.pose_hook is not None:
             lat, lon = self._latlon()
             try:
@@ -1286,7 +1401,7 @@ class Vehicle:
                     self.sysid, self._t_phys + dt - self._t_boot, lat, lon,
                     self.home_alt_m + self.alt_rel_m, self.alt_rel_m, self.n_m, self.e_m,
                     self.vn, self.ve, -self.vz_up, self.yaw, self.roll, self.pitch, self.armed,
-                    self.airborne, self.mode_name))
+                    self.airborne, self.mode_name, self._t_phys + dt, self.mode, reached))
             except Exception:
                 log.exception("vehicle %d: pose hook failed", self.sysid)
 
@@ -1310,13 +1425,16 @@ class Vehicle:
             cn, ce, alt_des = self.target
             dn, de = self.n_m - cn, self.e_m - ce
             d = math.hypot(dn, de)
-            if d > 1e-3:
-                beta = math.atan2(de, dn)  # bearing from the centre to the plane
-                # clockwise circle of radius R: tangent course beta + 90 deg, bent towards
-                # the centre when outside (d > R), outwards when inside
-                course_des = beta + math.pi / 2 + math.atan(1.5 * (d - r_loiter) / r_loiter)
-            if not self.target_reached and (d <= max(self.params["WP_RADIUS"], 1.05 * r_loiter)):
-                self._on_reached()
+            if not self.target_reached and self.target_source in _FLY_TO:
+                # ArduPlane GUIDED/RTL: fly *to* the point (waypoint navigation); reached
+                # is checked after the move (below), then it loiters around the point
+                course_des = self._pursuit_course(-dn, -de, v / w_max)
+            else:
+                if d > 1e-3:
+                    beta = math.atan2(de, dn)  # bearing from the centre to the plane
+                    # clockwise circle of radius R: tangent course beta + 90 deg, bent
+                    # towards the centre when outside (d > R), outwards when inside
+                    course_des = beta + math.pi / 2 + math.atan(1.5 * (d - r_loiter) / r_loiter)
         err = _wrap_pi(course_des - self.yaw)
         turn = max(-w_max * dt, min(w_max * dt, err))
         self.yaw_rate = turn / dt
@@ -1334,8 +1452,28 @@ class Vehicle:
         self.n_m += self.vn * dt
         self.e_m += self.ve * dt
         self.alt_rel_m += climb * dt
+        if (not self.target_reached and self.target is not None and self.phase == "air"
+                and self.target_source in _FLY_TO and self.mode_name != "MANUAL"):
+            # reached within WP_RADIUS, or past the finish line through the point
+            # (perpendicular to the leg), as ArduPlane's verify_nav_wp counts a waypoint
+            cn, ce, _ = self.target
+            dn, de = self.n_m - cn, self.e_m - ce
+            sn, se = self._leg_from
+            passed = (dn * (cn - sn) + de * (ce - se)) > 0.0
+            if math.hypot(dn, de) <= self.params["WP_RADIUS"] or passed:
+                self._on_reached()
         if self.alt_rel_m <= 0.0 and self.phase == "landing":
             self._touchdown()
+
+    def _pursuit_course(self, to_n: float, to_e: float, r_turn_m: float) -> float:
+        """Course towards a point ``(to_n, to_e)`` metres away; straight on while the point
+        is inside the turn circle on its side (turning at once would circle it for ever)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        along = to_n * c + to_e * s
+        cross = -to_n * s + to_e * c  # > 0: the point is to the right
+        if math.hypot(along, abs(cross) - 1.05 * r_turn_m) < 1.05 * r_turn_m:
+            return self.yaw
+        return math.atan2(to_e, to_n)
 
     def _step_copter(self, dt: float) -> None:
         vmax = self.params["WPNAV_SPEED"] / 100.0
@@ -1379,7 +1517,8 @@ class Vehicle:
         if self.phase == "takeoff" and self.alt_rel_m >= self.takeoff_alt_m - 0.2:
             self.phase = "air"
             self.statustext("Takeoff complete", key="tkdone", min_gap_s=0.0)
-        if (not self.target_reached and self.target is not None and d < self.cfg.wp_radius_m
+        if (not self.target_reached and self.target is not None
+                and d <= self.params["WPNAV_RADIUS"] / 100.0
                 and abs(talt - self.alt_rel_m) < 1.0 and self.phase == "air"):
             self._on_reached()
         if self.alt_rel_m <= 0.0 and self.phase == "landing":

@@ -14,13 +14,15 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import numpy as np
 import pytest
 
 from protocol import mavlink as pm
 from protocol.config import ConfigError, load
+from protocol.geodesy import AreaFrame
 from protocol.mavlink import MavConnection, MavLink, mavlink2
-from sitl_sim.clock import ScaledClock
-from sitl_sim.vehicle import Vehicle, VehicleConfig, VehiclePose
+from sitl_sim.clock import ManualClock, ScaledClock
+from sitl_sim.vehicle import LocalFrame, Vehicle, VehicleConfig, VehiclePose
 
 M = mavlink2
 SPEEDUP = 50.0
@@ -275,31 +277,71 @@ def test_arming_refused_during_warmup_then_accepted() -> None:
         v.stop()
 
 
-def test_plane_takeoff_guided_setpoint_and_loiter_circle(client: Client, vehicle: Vehicle) -> None:
-    fly(client, vehicle, 60.0)
-    assert vehicle.phase == "air"
-    lat, lon = offset(vehicle, 2000.0, 1000.0)
-    sp = pm.position_target_global_int(1, 1, lat, lon, 120.0)
-    # about 55 s sim to get there; a companion streams its setpoint (GUID_TIMEOUT)
-    deadline = time.monotonic() + 6
-    while True:
-        client.send(sp)
-        m = client.wait("GLOBAL_POSITION_INT")
-        if _dist(vehicle, m, lat, lon) < 300 and abs(m.relative_alt - 120000) < 2000:
-            break
-        assert time.monotonic() < deadline, "plane did not reach its setpoint"
-    # constant airspeed, bank-limited; keeps circling the target at the loiter radius
-    radii, banks = [], []
-    for _ in range(40):
-        client.send(sp)
-        m = client.wait("GLOBAL_POSITION_INT")
-        radii.append(_dist(vehicle, m, lat, lon))
-        banks.append(abs(client.wait("ATTITUDE").roll))
-        assert abs(math.hypot(m.vx, m.vy) / 100 - 40.0) < 1.0
-    assert max(banks) <= math.radians(45.0) + 1e-3
-    r = vehicle.cfg.loiter_radius_m
-    assert r * 0.8 < sorted(radii)[len(radii) // 2] < r * 1.3
-    assert vehicle.mode_name == "GUIDED"
+def _geo_dist_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Exact horizontal distance on the tangent plane at point 1 (protocol.geodesy)."""
+    n, e, _ = AreaFrame(lat1, lon1, 0.0, 1.0, (1, 1)).latlon_to_ned(lat2, lon2)
+    return math.hypot(float(n), float(e))
+
+
+def test_plane_guided_flies_over_its_target_then_loiters() -> None:
+    """ArduPlane GUIDED: fly to the point, pass within WP_RADIUS of it, then circle it."""
+    poses: list[VehiclePose] = []
+    v, _ = make_vehicle(pose_hook=poses.append, wp_radius_m=5.0)
+    client = Client(v.ports["serial0"])
+    try:
+        fly(client, v, 60.0)
+        assert v.phase == "air"
+        # behind and to the side of the plane (it climbs out northbound): it must turn back
+        lat, lon = offset(v, -1500.0, 900.0)
+        sp = pm.position_target_global_int(1, 1, lat, lon, 120.0)
+        n0 = len(poses)
+        deadline = time.monotonic() + 8
+        while not v.target_reached:  # ~60 s sim; a companion streams its setpoint
+            client.send(sp)
+            client.wait("GLOBAL_POSITION_INT")
+            assert time.monotonic() < deadline, "plane did not reach its setpoint"
+        hit = next(p for p in poses[n0:] if p.reached)
+        # reached by WP_RADIUS (it flew over the point), not by the finish line
+        assert _geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg) <= 5.0
+        assert hit.mode == "GUIDED"
+        # then it keeps circling the target at the loiter radius, constant airspeed
+        client.wait("GLOBAL_POSITION_INT", lambda m: _dist(v, m, lat, lon) > 200.0)
+        radii, banks = [], []
+        for _ in range(40):
+            client.send(sp)
+            m = client.wait("GLOBAL_POSITION_INT")
+            radii.append(_dist(v, m, lat, lon))
+            banks.append(abs(client.wait("ATTITUDE").roll))
+            assert abs(math.hypot(m.vx, m.vy) / 100 - 40.0) < 1.0
+        assert max(banks) <= math.radians(45.0) + 1e-3
+        r = v.cfg.loiter_radius_m
+        assert r * 0.8 < sorted(radii)[len(radii) // 2] < r * 1.3
+        assert v.mode_name == "GUIDED" and sum(p.reached for p in poses) == 1
+    finally:
+        client.close()
+        v.stop()
+
+
+def test_plane_decision_radius_reaches_at_the_radius() -> None:
+    """With wp_radius_m = the agents' acceptance radius the decision point is at 150 m."""
+    poses: list[VehiclePose] = []
+    v, _ = make_vehicle(pose_hook=poses.append, wp_radius_m=150.0)
+    client = Client(v.ports["serial0"])
+    try:
+        fly(client, v, 60.0)
+        lat, lon = offset(v, 1500.0, 300.0)
+        sp = pm.position_target_global_int(1, 1, lat, lon, 60.0)
+        deadline = time.monotonic() + 8
+        while not v.target_reached:
+            client.send(sp)
+            client.wait("GLOBAL_POSITION_INT")
+            assert time.monotonic() < deadline, "plane did not reach its setpoint"
+        hit = next(p for p in poses if p.reached)
+        d = _geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg)
+        assert 150.0 - 40.0 * 0.1 - 0.01 <= d <= 150.0  # first physics step inside
+    finally:
+        client.close()
+        v.stop()
 
 
 def test_copter_limits_speed_and_reaches_target() -> None:
@@ -399,6 +441,88 @@ def test_guided_timeout_failsafe_to_loiter(client: Client, vehicle: Vehicle) -> 
     assert vehicle.failsafes == 1 and vehicle.airborne
     gpi = client.wait("GLOBAL_POSITION_INT")
     assert gpi.time_boot_ms - t_last > 4000
+
+
+class _Wall:
+    """An injected wall clock that moves only when told to."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _manual_vehicle(**over: Any) -> tuple[Vehicle, ManualClock, _Wall, Client]:
+    clock, wall = ManualClock(), _Wall()
+    cfg = load(VehicleConfig, None, {"base_port": 0, "gcs_udp": "", "gps_warmup_s": 1.0,
+                                     **over})
+    v = Vehicle(cfg, clock, wall=wall).start()
+    assert v.ready.wait(5)
+    return v, clock, wall, Client(v.ports["serial1"], compid=191)
+
+
+def _advance(c: Client, clock: ManualClock, sim_s: float, step_s: float = 0.5) -> None:
+    """Move sim time on and wait until the vehicle has streamed a position at that time."""
+    end = clock.now_s() + sim_s
+    while clock.now_s() < end - 1e-9:
+        t = clock.advance(min(step_s, end - clock.now_s()))
+        c.wait("GLOBAL_POSITION_INT", lambda m, t=t: m.time_boot_ms >= int(t * 1000) - 250)
+
+
+@pytest.mark.parametrize("min_wall_s", [1.5, 0.0])
+def test_guided_timeout_needs_sim_and_wall_time(min_wall_s: float) -> None:
+    """GUID_TIMEOUT is sim time; a sim-time gap with no wall-time gap (a stall at high
+    speedup) defers the failsafe until guided_timeout_min_wall_s of wall time has passed."""
+    v, clock, wall, c = _manual_vehicle(guided_timeout_s=10.0,
+                                        guided_timeout_min_wall_s=min_wall_s)
+    try:
+        _advance(c, clock, 1.5)
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, pm.mode_number("GUIDED", "plane")) == 0
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20.0) == 0
+        _advance(c, clock, 12.0)
+        assert v.phase == "air"
+        lat, lon = offset(v, 3000.0, 0.0)
+        c.send(pm.position_target_global_int(1, 1, lat, lon, 30.0))
+        # an acked command behind it on the same link: the setpoint has been handled
+        assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
+        _advance(c, clock, 1.0)
+        assert v.setpoints_accepted == 1 and v.target_source == "setpoint"
+        wall.t += 0.5
+        _advance(c, clock, 30.0, step_s=1.0)  # 30 s sim in 0.5 s wall: a CPU stall
+        if min_wall_s > 0:
+            assert v.mode_name == "GUIDED" and v.failsafes == 0 and v.failsafes_deferred == 1
+            wall.t += min_wall_s  # now the wall-time gap is there too
+            _advance(c, clock, 0.5)
+        assert "LOITER" in c.text("Failsafe")
+        assert v.mode_name == "LOITER" and v.failsafes == 1
+    finally:
+        c.close()
+        v.stop()
+    assert v.error is None
+
+
+def test_local_frame_is_exact_geodesy() -> None:
+    """The vehicle's fast lat/lon is within 1 mm of protocol.geodesy's exact inverse, and
+    with frame_origin = the area's SW corner its north/east are the area frame's."""
+    home = (-35.0, 149.0, 584.0)
+    origin = (-35.2, 148.9, 584.0)
+    area = AreaFrame(*origin, 1000.0, (80, 80))
+    geo = LocalFrame(*home, origin)
+    hn, he, _ = area.latlon_to_ned(home[0], home[1])
+    worst = 0.0
+    for k in range(4000):  # a 40 km track with turns: many re-anchors
+        n = 40_000.0 * k / 4000 * math.cos(k / 300.0)
+        e = 30_000.0 * math.sin(k / 500.0) + k * 3.7
+        lat, lon = geo.to_latlon(n, e)
+        n2, e2, _ = area.latlon_to_ned(lat, lon)
+        worst = max(worst, math.hypot(float(n2) - hn - n, float(e2) - he - e))
+    assert worst < 1e-3 and geo.reanchors > 100
+    # a cell centre: the vehicle's idea of it is the area frame's, to 1e-6 m
+    clat, clon = area.cell_to_latlon(np.int64(7), np.int64(41))
+    cn, ce = geo.to_ne(float(clat), float(clon))
+    assert abs(cn + hn - 41.5 * 1000.0) < 1e-6 and abs(ce + he - 7.5 * 1000.0) < 1e-6
 
 
 def test_rtl_and_modes_via_set_mode(client: Client, vehicle: Vehicle) -> None:
