@@ -164,6 +164,13 @@ class MergedCIM:
         self.checkpoints: deque[Checkpoint] = deque(maxlen=cfg.keep_checkpoints)
         #: confirmations (found targets) returned by the finalized map's observe calls
         self.confirmations: list[object] = []
+        # Replay chain (precomputation, see :meth:`prepare`): step s -> (the map at
+        # ``cim.step == s`` with logged steps F..s-1 folded and advanced, the
+        # confirmations of step s-1's fold). An entry is dropped as soon as an
+        # observation of a step < s is logged, so it always equals a fresh replay.
+        self._chain: dict[int, tuple[CIM, list[object]]] = {}
+        self.chain_hits = 0
+        self.chain_misses = 0
         if self._final.step % cfg.checkpoint_steps == 0:
             self._checkpoint()
 
@@ -259,6 +266,7 @@ class MergedCIM:
             return res
         step, uav, ix, iy, det = _obs_arrays(obs)
         F = self.finalized_step
+        changed = math.inf  # smallest step whose logged set changed
         for s, u, x, y, d in zip(
             step.tolist(), uav.tolist(), ix.tolist(), iy.tolist(), det.tolist(), strict=True
         ):
@@ -280,11 +288,16 @@ class MergedCIM:
             if old is None:
                 entries[key] = d
                 res.accepted += 1
+                changed = min(changed, s)
             elif old == d:
                 res.duplicates += 1
             else:
+                if not old:
+                    changed = min(changed, s)
                 entries[key] = True  # union: independent of arrival order
                 res.conflicts += 1
+        if changed != math.inf:
+            self._invalidate(int(changed))
         c = self.counters
         c.accepted += res.accepted
         c.duplicates += res.duplicates
@@ -297,18 +310,64 @@ class MergedCIM:
         """The F the clock allows: steps j with ``(j + 1 + window) * step_s <= now_s``."""
         return global_step(now_s, self.step_s) - self.cfg.window_steps
 
+    def _invalidate(self, step: int) -> None:
+        """Observations of ``step`` changed: replays past it are stale."""
+        for k in [k for k in self._chain if k > step]:
+            del self._chain[k]
+
+    def _replay_one(self, cim: CIM, s: int) -> list[object]:
+        """Fold step ``s``'s logged observations into ``cim`` (at step s) and advance it.
+
+        The one implementation of a step's fold, shared by finalization and the working
+        map, so a precomputed replay is bit-identical to finalizing the same log."""
+        entries = self._log.get(s)
+        found: list[object] = []
+        if entries:
+            found = list(cim.observe(self._observations(s, entries, None).canonical()))
+        cim.advance()
+        return found
+
+    def _replayed(self, step: int) -> CIM:
+        """The map at ``cim.step == step`` (logged steps F..step-1 replayed), from the
+        chain, extending it as needed. Do not modify the result (copy it)."""
+        F = int(self._final.step)
+        if step <= F:
+            return self._final
+        if step in self._chain:
+            self.chain_hits += 1
+            return self._chain[step][0]
+        self.chain_misses += 1
+        s = max((k for k in self._chain if k < step), default=F)
+        cur = self._final if s == F else self._chain[s][0]
+        while s < step:
+            nxt = cur.copy()
+            found = self._replay_one(nxt, s)
+            s += 1
+            self._chain[s] = (nxt, found)
+            cur = nxt
+        return cur
+
+    def prepare(self, step: int) -> None:
+        """Precompute the replay up to ``step`` (the agent calls it between decisions, so
+        that a decision in ``step`` only folds that step's observations and plans)."""
+        self._replayed(int(step))
+
     def finalize(self, now_s: float) -> list[Checkpoint]:
         """Fold and advance every step whose window has closed; new checkpoints."""
         target = self.finalizable_step(now_s)
         out: list[Checkpoint] = []
         while self._final.step < target:
             s = int(self._final.step)
+            pre = self._chain.pop(s + 1, None)
+            if pre is not None:
+                # the chain's replay of step s from this very map and log (still valid:
+                # any change to step s's log would have dropped it)
+                self._final, found = pre
+            else:
+                found = self._replay_one(self._final, s)
+            if found:
+                self.confirmations.extend(found)
             entries = self._log.pop(s, {})
-            if entries:
-                found = self._final.observe(self._observations(s, entries, None).canonical())
-                if found:
-                    self.confirmations.extend(found)
-            self._final.advance()
             self._done_keys[s] = entries
             self._done_keys.pop(s - self._done_keep, None)
             if self._final.step % self.cfg.checkpoint_steps == 0:
@@ -333,13 +392,11 @@ class MergedCIM:
         (:mod:`sitl_sim.fastsim`: observe step k, plan, advance). When ``step < F``
         (a clock far behind) the finalized map itself is copied.
         """
-        cim = self._final.copy()
-        for s in range(int(self._final.step), int(step) + 1):
-            entries = self._log.get(s)
+        cim = self._replayed(int(step)).copy()
+        if int(step) >= int(self._final.step):
+            entries = self._log.get(int(step))
             if entries:
-                cim.observe(self._observations(s, entries, None).canonical())
-            if s < step:
-                cim.advance()
+                cim.observe(self._observations(int(step), entries, None).canonical())
         return cim
 
 

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -76,14 +77,12 @@ from autonomy.prediction import prior_from_report
 from protocol import mavlink as pm
 from protocol.config import ConfigError, load, parse_overrides, to_dict
 from protocol.errors import KeyExprError, MessageError, ProtocolError
-from protocol.geodesy import AreaFrame
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import MavlinkError, mavlink2
 from protocol.messages import (
     AgentState,
     AgentStatus,
     CimDelta,
-    ClockTick,
     MapDigest,
     PlanMsg,
     SensorObservation,
@@ -95,10 +94,6 @@ from protocol.zenoh_cfg import ZenohConfig, open_session
 log = logging.getLogger("swarm.agent")
 
 HELP = "run one UAV agent (companion computer): CIM merge + DMPC, MAVLink + Zenoh"
-
-#: default area origin: ArduPilot SITL's CMAC field (same default as ``swarm world``)
-DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
@@ -114,9 +109,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--agent-set", action="append", default=[], metavar="KEY=VALUE",
       help="AgentConfig override")
     a("--mission", default="default", help="Zenoh key namespace swarm/<mission>")
-    a("--origin", help="area SW corner LAT,LON,ALT (default: the intel file's, else CMAC)")
-    a("--clock", choices=("tick", "vehicle"), default="tick",
-      help="shared sim time from the world's ClockTick (tick) or the vehicle's time_boot_ms")
+    a("--clock", choices=("zenoh", "tick", "vehicle"), default="zenoh",
+      help="sim time: the swarm's shared clock over Zenoh (zenoh; 'tick' is an alias) or the "
+           "vehicle's time_boot_ms (vehicle: a standalone vehicle and agent)")
+    a("--keep-merging", action="store_true",
+      help="after --steps decisions stop commanding but keep merging (and sharing) "
+           "observations until SIGTERM, so every agent finalizes the same steps (swarm sitl)")
     a("--signing-key", help="MAVLink 2 signing key file")
     a("--zenoh-mode", choices=("peer", "client", "router"))
     a("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
@@ -130,26 +128,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # ------------------------------------------------------------------------------ helpers
 
 
-class SimClock:
-    """Shared sim time as the agent sees it; monotone. Not thread-safe (main loop only)."""
+class VehicleClock:
+    """Sim time from the vehicle's ``time_boot_ms`` (``--clock vehicle``); monotone.
 
-    def __init__(self, source: str, max_extrapolate_wall_s: float = 1.0) -> None:
-        self.source = source
-        self.max_extrapolate_wall_s = max_extrapolate_wall_s
+    Not thread-safe (main loop only). Used for a standalone vehicle + agent pair; a swarm
+    uses the shared clock (:class:`SharedClock`).
+    """
+
+    source = "vehicle"
+
+    def __init__(self) -> None:
         self._base_sim: float | None = None
         self._base_wall = 0.0
         self._speedup = 0.0
         self._last = 0.0
         self._boot_offset_s = 0.0
-        self.ticks = 0
+        self.max_extrapolate_wall_s = 1.0
         self.reboots = 0
-
-    def on_tick(self, tick: ClockTick, wall: float) -> None:
-        self.ticks += 1
-        self._base_sim = tick.sim_time_us / 1e6
-        self._base_wall = wall
-        sp = tick.speedup
-        self._speedup = 0.0 if (tick.paused or not math.isfinite(sp)) else sp
 
     def on_vehicle_ms(self, time_boot_ms: int, wall: float) -> None:
         t = time_boot_ms / 1000.0 + self._boot_offset_s
@@ -169,6 +164,43 @@ class SimClock:
         self._last = max(self._last, self._base_sim + dt * self._speedup)
         return self._last
 
+    def stats(self) -> dict[str, Any]:
+        return {"source": self.source, "reboots": self.reboots}
+
+
+class SharedClock:
+    """The swarm's shared clock (``--clock zenoh``): the world's ``ClockMaster`` seen
+    through a :class:`sitl_sim.clock_zenoh.ClockFollower` (least-delay filter of the tick
+    line, monotone, frozen while the master reports a hold, extrapolation capped at 1 s
+    wall). Every process of a swarm -- world, vehicles, agents -- reads this one time line,
+    so the agents finalize the same steps at the same sim time. Before the first tick
+    (or before :meth:`attach`) the time is 0.
+    """
+
+    source = "zenoh"
+
+    def __init__(self) -> None:
+        self.follower: Any = None
+
+    def attach(self, session: Any, keys: KeySpace) -> None:
+        # sitl_sim.clock_zenoh is the one implementation of the follower; it needs only
+        # zenoh and protocol (imported lazily: autonomy/ does not depend on sitl_sim).
+        from sitl_sim.clock_zenoh import ClockFollower
+
+        self.follower = ClockFollower(session, keys)
+
+    def now_s(self, wall: float) -> float:  # noqa: ARG002 - same call as VehicleClock
+        return 0.0 if self.follower is None else float(self.follower.now_s())
+
+    def close(self) -> None:
+        if self.follower is not None:
+            self.follower.close()
+
+    def stats(self) -> dict[str, Any]:
+        f = self.follower
+        return {"source": self.source, "ticks": f.ticks if f else 0,
+                "rejected": dict(f.rejected) if f else {}}
+
 
 def percentiles(samples: list[float]) -> dict[str, float | int | None]:
     if not samples:
@@ -182,20 +214,19 @@ def percentiles(samples: list[float]) -> dict[str, float | int | None]:
     }
 
 
-def _origin(args: argparse.Namespace, intel: dict[str, Any]) -> tuple[float, float, float]:
-    if args.origin:
-        try:
-            lat, lon, alt = (float(v) for v in args.origin.split(","))
-        except ValueError:
-            raise ConfigError(f"--origin {args.origin!r}: expected LAT,LON,ALT") from None
-        return lat, lon, alt
+def _check_intel_origin(intel: dict[str, Any], origin: tuple[float, float, float]) -> None:
+    """The area origin is the scenario's; an intel file that names another one was made
+    for another area, and its report would be placed wrongly."""
     o = intel.get("origin")
-    if isinstance(o, dict):
-        try:
-            return float(o["lat0_deg"]), float(o["lon0_deg"]), float(o["alt0_m"])
-        except (KeyError, TypeError, ValueError):
-            raise ConfigError(f"intel file: bad origin {o!r}") from None
-    return DEFAULT_ORIGIN
+    if o is None:
+        return
+    try:
+        got = (float(o["lat0_deg"]), float(o["lon0_deg"]), float(o["alt0_m"]))
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(f"intel file: bad origin {o!r}") from None
+    if any(abs(a - b) > 1e-9 for a, b in zip(got, origin, strict=True)):
+        raise ConfigError(f"intel file: origin {got} differs from the scenario's "
+                          f"origin_lat_deg/origin_lon_deg/origin_alt_m {origin}")
 
 
 def _read_intel(path: str | None) -> dict[str, Any]:
@@ -264,8 +295,8 @@ class AgentProcess:
         self.shape = scenario.shape
         self.step_s = scenario.step_s
         intel = _read_intel(args.intel)
-        lat0, lon0, alt0 = _origin(args, intel)
-        self.frame = AreaFrame(lat0, lon0, alt0, scenario.cell_m, self.shape)
+        _check_intel_origin(intel, scenario.origin)
+        self.frame = scenario.area_frame()
         prior = _prior(intel, self.shape, scenario.cell_m, self.search)
         base = CIM(self.shape, self.search, cell_m=scenario.cell_m, step_s=self.step_s,
                    prior_p=prior)
@@ -285,7 +316,8 @@ class AgentProcess:
         })
         self.url = args.mavlink or f"tcp:127.0.0.1:{5762 + 10 * self.uav}"
         self.signing_key = pm.load_signing_key(args.signing_key) if args.signing_key else None
-        self.clock = SimClock(args.clock)
+        self.clock: VehicleClock | SharedClock = (
+            VehicleClock() if args.clock == "vehicle" else SharedClock())
         self.stop = threading.Event()
         self.q: queue.SimpleQueue[tuple[str, str, bytes, float]] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -312,6 +344,8 @@ class AgentProcess:
         self.last_sp_wall = -math.inf
         self.last_sp_sim = -math.inf
         self.own_obs_wall: dict[tuple[int, int, int], float] = {}  # (step, ix, iy) -> arrival
+        self.own_dirty = False  # own observations accepted since the last publication
+        self.done = False  # --steps decisions made: no more commanding
         # counters
         self.c: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
@@ -368,8 +402,8 @@ class AgentProcess:
             s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
         ]
-        if self.clock.source == "tick":
-            self.subs.append(s.declare_subscriber(k.clock(), self._on_sample))
+        if isinstance(self.clock, SharedClock):
+            self.clock.attach(s, k)
         self.token = s.liveliness().declare_token(k.alive(self.uav))
         self.subs.append(
             s.liveliness().declare_subscriber(k.wildcard(Kind.ALIVE), self._on_alive,
@@ -381,6 +415,8 @@ class AgentProcess:
             return
         with contextlib.suppress(Exception):
             self.token.undeclare()
+        if isinstance(self.clock, SharedClock):
+            self.clock.close()
         for sub in getattr(self, "subs", []):
             with contextlib.suppress(Exception):
                 sub.undeclare()
@@ -432,12 +468,6 @@ class AgentProcess:
 
     def _dispatch(self, kind: Kind, uav: int | None, msg: Any, wall: float) -> None:
         now = self.clock.now_s(time.monotonic())
-        if kind is Kind.CLOCK:
-            if not isinstance(msg, ClockTick):
-                self._reject("type", f"{type(msg).__name__} on clock")
-                return
-            self.clock.on_tick(msg, wall)
-            return
         if getattr(msg, "uav", None) != uav:
             got = getattr(msg, "uav", None)
             self._reject("uav_mismatch", f"key uav {uav} != message uav {got}")
@@ -454,6 +484,8 @@ class AgentProcess:
                 self._reject("obs_" + res.rejected)
                 return
             self.c["own_obs"] += res.accepted
+            if res.accepted:
+                self.own_dirty = True
             for ix, iy in msg.cells.tolist():
                 self.own_obs_wall.setdefault((msg.step, ix, iy), wall)
             if len(self.own_obs_wall) > 256:
@@ -528,7 +560,7 @@ class AgentProcess:
         return pm.mode_number("GUIDED", self.kind)
 
     def _set_commanding(self, on: bool, why: str, wall: float) -> None:
-        if on == self.commanding:
+        if on == self.commanding or (on and self.done):
             return
         self.commanding = on
         if on:
@@ -575,7 +607,7 @@ class AgentProcess:
             elif t == "GLOBAL_POSITION_INT":
                 if m.get_srcSystem() != self.sysid:
                     continue
-                if self.clock.source == "vehicle":
+                if isinstance(self.clock, VehicleClock):
                     self.clock.on_vehicle_ms(int(m.time_boot_ms), wall)
                 lat, lon = m.lat / 1e7, m.lon / 1e7
                 self.pos = (lat, lon, m.relative_alt / 1000.0)
@@ -631,21 +663,30 @@ class AgentProcess:
         return None
 
     def _maybe_decide(self, wall: float) -> None:
-        if self.pending is None or not self.commanding:
+        """Decide once the agent has what it needs (see the module docstring, *Latency*).
+
+        ``pending`` is the receipt of the position message that reached the acceptance
+        radius. The decision is *ready* at the later of that and the arrival of the
+        world's observation of the reached cell, or when the bounded wait
+        (``obs_wait_wall_s``) expires; it is taken in the loop pass in which the second of
+        the two arrives (both wake the loop: MAVLink socket, Zenoh callback pipe).
+        """
+        if self.pending is None or not self.commanding or self.done:
             return
         now = self.clock.now_s(wall)
         g = global_step(now, self.step_s)
         got = self._own_obs_arrival(g)
-        if got is None and wall - self.pending < self.cfg.obs_wait_wall_s:
+        deadline = self.pending + self.cfg.obs_wait_wall_s
+        if got is None and wall < deadline:
             return  # keep waiting (bounded) for the world's reading of the reached cell
-        trigger = self.pending
         if got is None:
             self.c["obs_wait_timeouts"] += 1
             step = g
+            ready = deadline
         else:
             step = max(g, got[0])
-            trigger = max(trigger, got[1])
-        self.obs_wait_ms.append((trigger - self.pending) * 1e3)
+            ready = max(self.pending, got[1])
+        self.obs_wait_ms.append((ready - self.pending) * 1e3)
         self.pending = None
         t0 = time.perf_counter()
         reached = self.core.target
@@ -661,21 +702,27 @@ class AgentProcess:
         self.sp_latlon = self._centre(d.target)
         sent = self._send_setpoint(time.monotonic(), now, new=True)
         if sent:
-            # wall from the triggering message (perf_counter and monotonic share no epoch)
-            self.latency_ms.append((time.monotonic() - trigger) * 1e3)
+            # wall (monotonic, like the arrival stamps) from "ready" to the socket write
+            self.latency_ms.append((time.monotonic() - ready) * 1e3)
         self.c["decisions"] += 1
         self._publish_decision(d, now)
 
     def _publish_decision(self, d: Decision, now: float) -> None:
-        w = self.cfg.window_steps + 1
-        own = self.core.merge.recent(range(max(0, d.step - w), d.step + 1), self.uav)
-        if len(own):
-            self._put(Kind.OBS, CimDelta(
-                uav=self.uav, step=d.step, sim_time_us=int(max(now, 0) * 1e6),
-                obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
-                detected=own.detected))
+        self._publish_own(d.step, now)
         self._put(Kind.PLAN, _plan_msg(d.plan))
         self._publish_state(now)
+
+    def _publish_own(self, step: int, now: float) -> None:
+        """Publish own observations of the last ``window_steps + 1`` steps (a re-send
+        repairs one lost message; peers drop the duplicates)."""
+        self.own_dirty = False
+        w = self.cfg.window_steps + 1
+        own = self.core.merge.recent(range(max(0, step - w), step + 1), self.uav)
+        if len(own):
+            self._put(Kind.OBS, CimDelta(
+                uav=self.uav, step=step, sim_time_us=int(max(now, 0) * 1e6),
+                obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
+                detected=own.detected))
 
     def _publish_state(self, now: float) -> None:
         lat, lon, alt = self.pos if self.pos is not None else (self.frame.lat0_deg,
@@ -688,7 +735,8 @@ class AgentProcess:
                 uav=self.uav, step=max(0, global_step(now, self.step_s)),
                 sim_time_us=int(max(now, 0) * 1e6), lat_e7=int(round(lat * 1e7)),
                 lon_e7=int(round(lon * 1e7)), alt_m=float(self.frame.alt0_m + alt),
-                cell=(t.ix, t.iy), heading=t.heading, status=self.status, armed=self.armed,
+                cell=(t.ix, t.iy), heading=t.heading,
+                status=AgentStatus.DONE if self.done else self.status, armed=self.armed,
                 guided=self.mode == self._guided(), flight_mode=self.mode,
                 targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
                 decisions=self.c["decisions"], setpoints_sent=self.c["setpoints"],
@@ -710,7 +758,10 @@ class AgentProcess:
             fds = [self._wake_r]
             if self.conn is not None and self.conn.fileno() >= 0:
                 fds.append(self.conn.fileno())
-            timeout = 0.002 if self.pending is not None else 0.02
+            timeout = 0.02
+            if self.pending is not None:  # wake exactly when the bounded wait expires
+                timeout = min(timeout, max(0.0, self.pending + self.cfg.obs_wait_wall_s
+                                           - wall))
             try:
                 ready, _, _ = select.select(fds, [], [], timeout)
             except (OSError, ValueError):
@@ -731,8 +782,15 @@ class AgentProcess:
             wall = time.monotonic()
             self._maybe_decide(wall)
             now = self.clock.now_s(wall)
+            if self.own_dirty and self.pending is None:
+                # an own observation no decision has shared yet (it came after the wait,
+                # or after the last decision): share it now, not a step later
+                self._publish_own(max(0, global_step(now, self.step_s)), now)
             for cp in self.core.tick(now):
                 self._publish_checkpoint(cp)
+            if self.pending is None and not self.done:
+                # precompute the replay to this step between decisions (see Latency)
+                self.core.merge.prepare(max(0, global_step(now, self.step_s)))
             self._maybe_resend(wall, now)
             if self.conn is not None and wall - self.last_hb_sent >= 1.0 / self.cfg.heartbeat_hz:
                 if self.conn.send(pm.companion_heartbeat()):
@@ -741,12 +799,16 @@ class AgentProcess:
             if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
                 self._publish_state(now)
                 self.last_state_sent = wall
-            if self.args.steps and self.c["decisions"] >= self.args.steps:
+            if self.args.steps and self.c["decisions"] >= self.args.steps and not self.done:
+                self.done = True
+                self.commanding = False
+                self.pending = None
                 self.status = AgentStatus.DONE
                 self._status_text(f"done after {self.c['decisions']} decisions")
-                self.commanding = False
                 self._publish_state(now)
-                break
+                self.last_state_sent = wall
+                if not self.args.keep_merging:
+                    break
 
     # ---------------------------------------------------------------- results
     def report(self) -> dict[str, Any]:
@@ -781,6 +843,8 @@ class AgentProcess:
                                         "samples": [round(x, 3) for x in self.latency_ms]},
             "decide_ms": percentiles(self.decide_ms),
             "obs_wait_ms": percentiles(self.obs_wait_ms),
+            "clock": self.clock.stats(),
+            "done": self.done,
             "checkpoints": [{"step": c.step, "digest": c.wire_digest.hex()}
                             for c in m.checkpoints],
             "agent_config": to_dict(self.cfg),
@@ -836,6 +900,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"swarm agent: {exc}", file=sys.stderr)
         proc.close()
         return 2
+    # the set-up's objects (map, planner tables, zenoh) are long-lived: keep the cyclic
+    # collector from walking them during decisions (a gen-2 pass is a latency spike)
+    gc.collect()
+    gc.freeze()
     print(json.dumps({"ready": True, "uav": proc.uav, "mavlink": proc.url,
                       "start": [proc.core.target.ix, proc.core.target.iy]}), flush=True)
     rc = 0

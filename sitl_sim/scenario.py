@@ -17,6 +17,11 @@ UAV entry (the paper: "enter the bottom edge of the search area"): the area is s
 into ``n_uavs`` equal vertical strips of columns, ``[floor(i nx / n), floor((i+1) nx / n))``
 for UAV ``i``; UAV ``i`` enters at the bottom edge (``iy = 0``) in the middle column of its
 strip, heading north (see :func:`entry_cells`). The same strips are the lawnmower's.
+
+Geodetic anchor: ``origin_lat_deg``, ``origin_lon_deg``, ``origin_alt_m`` place the south-west
+corner of cell ``(0, 0)`` (:meth:`ScenarioConfig.area_frame`). It is the one place the
+origin is defined: the world, the vehicles' homes (the launcher) and the agents all read it
+from the scenario file every process of a run loads.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.config import ConfigError, doc, load, read_toml
+from protocol.geodesy import AreaFrame
 from sitl_sim.errors import ScenarioError
 
 
@@ -83,6 +89,23 @@ class ScenarioConfig:
         default=0,
         metadata=doc("sensor footprint half-width; 0 = one cell (§2.1)", "cells", lo=0, hi=10),
     )
+    # The area's geodetic anchor: every process (world, vehicles' homes, agents) places
+    # cell (0, 0)'s south-west corner here. Default: ArduPilot SITL's CMAC field.
+    origin_lat_deg: float = field(
+        default=-35.3632621,
+        metadata=doc("latitude of the area's south-west corner (WGS-84)", "deg", lo=-85.0,
+                     hi=85.0),
+    )
+    origin_lon_deg: float = field(
+        default=149.1652374,
+        metadata=doc("longitude of the area's south-west corner (WGS-84)", "deg", lo=-180.0,
+                     hi=180.0),
+    )
+    origin_alt_m: float = field(
+        default=584.0,
+        metadata=doc("altitude of the area origin (and the vehicles' homes) above the WGS-84 "
+                     "ellipsoid", "m", lo=-1000.0, hi=100000.0),
+    )
 
     def check(self) -> None:
         """Cross-field checks (called by :func:`protocol.config.load`)."""
@@ -111,6 +134,16 @@ class ScenarioConfig:
     def area_m(self) -> tuple[float, float]:
         """Area extent (width east, height north) in metres."""
         return (self.shape[0] * self.cell_m, self.shape[1] * self.cell_m)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        """``(lat_deg, lon_deg, alt_m)`` of the area's south-west corner."""
+        return (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+
+    def area_frame(self) -> AreaFrame:
+        """The scenario's :class:`protocol.geodesy.AreaFrame` anchored at its origin."""
+        return AreaFrame(self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m,
+                         self.cell_m, self.shape)
 
     def search_overrides(self) -> dict[str, Any]:
         """The SearchConfig fields fixed by the scenario's sensor (belief = truth)."""

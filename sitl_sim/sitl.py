@@ -693,20 +693,32 @@ def uav_ports(base_port: int, n_uavs: int) -> list[UavPorts]:
     return [UavPorts(i, base_port + 10 * i, base_port + 10 * i + 2) for i in range(n_uavs)]
 
 
-def entry_homes(scenario: Any, world_cfg: Any = None) -> list[tuple[float, float, float, float]]:
+def entry_homes(scenario: Any) -> list[tuple[float, float, float, float]]:
     """Home ``(lat, lon, alt_m, heading_deg)`` of each UAV: its entry cell's centre on the
-    bottom edge (:func:`sitl_sim.scenario.entry_cells`), facing north, at the area origin's
-    altitude."""
+    bottom edge (:func:`sitl_sim.scenario.entry_cells`), facing north, at the altitude of
+    the scenario's area origin (``origin_*``)."""
     from sitl_sim.scenario import entry_cells
-    from sitl_sim.world import WorldConfig, area_frame
 
-    wc = world_cfg or WorldConfig()
-    frame = area_frame(scenario, wc)
+    frame = scenario.area_frame()
     out = []
     for ix, iy in entry_cells(scenario):
         lat, lon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
-        out.append((float(lat), float(lon), float(wc.alt0_m), 0.0))
+        out.append((float(lat), float(lon), float(scenario.origin_alt_m), 0.0))
     return out
+
+
+def world_origin_overrides(scenario: Any) -> list[str]:
+    """``--set`` items giving the world the scenario's origin, while ``WorldConfig`` still
+    has its own copy of it (``lat0_deg``/``lon0_deg``/``alt0_m``); empty once the world
+    reads the origin from the scenario itself."""
+    import dataclasses
+
+    from sitl_sim.world import WorldConfig
+
+    names = {f.name for f in dataclasses.fields(WorldConfig)}
+    pairs = (("lat0_deg", scenario.origin_lat_deg), ("lon0_deg", scenario.origin_lon_deg),
+             ("alt0_m", scenario.origin_alt_m))
+    return [f"{k}={v!r}" for k, v in pairs if k in names]
 
 
 @dataclass
@@ -725,6 +737,13 @@ class Progress:
     def decisions(self) -> dict[int, int]:
         with self.lock:
             return {u: int(s.decisions) for u, s in self.states.items()}
+
+    def done(self) -> set[int]:
+        """UAVs whose agent reported DONE (its ``--steps`` decisions made)."""
+        from protocol.messages import AgentStatus
+
+        with self.lock:
+            return {u for u, s in self.states.items() if s.status == AgentStatus.DONE}
 
     def wait_for(self, pred: Any, timeout_s: float) -> bool:
         """Wait until ``pred(decisions dict)`` is true (True) or ``timeout_s`` passes."""
@@ -756,9 +775,13 @@ class ZenohHub:
         )
         self.session = self._session
         try:
+            from sitl_sim.clock_zenoh import ClockFollower
+
             self._sub = self._session.declare_subscriber(
                 self.keys.wildcard(Kind.STATE), self._on_state
             )
+            #: the swarm's shared clock as the launcher sees it (for the final drain)
+            self.clock = ClockFollower(self._session, self.keys)
         except Exception:
             self._session.close()
             raise
@@ -784,6 +807,7 @@ class ZenohHub:
             pr.changed.notify_all()
 
     def close(self) -> None:
+        self.clock.close()
         try:
             self._sub.undeclare()
         except Exception:  # noqa: BLE001 - closing anyway
@@ -924,6 +948,16 @@ GUIDED_TIMEOUT_WALL_S = 3.0
 STALL_WALL_S = 60.0
 
 
+class _DeadlineStop:
+    """``threading.Event``-like: set when ``stop`` is set or the wall ``deadline`` passed."""
+
+    def __init__(self, stop: threading.Event, deadline: float) -> None:
+        self._stop, self._deadline = stop, deadline
+
+    def is_set(self) -> bool:
+        return self._stop.is_set() or time.monotonic() > self._deadline
+
+
 class SitlRun:
     """One multi-process SITL swarm run: world + one vehicle and one agent per UAV.
 
@@ -953,7 +987,12 @@ class SitlRun:
         self.steps = self.scenario.steps
         self.out = Path(cfg.out_dir)
         self.ports = uav_ports(cfg.base_port, self.n)
-        self.homes = entry_homes(self.scenario, self.world_cfg)
+        self.homes = entry_homes(self.scenario)
+        from autonomy.agent_config import AgentConfig
+        from protocol.config import parse_overrides as _po
+
+        #: the agents' resolved config (the launcher needs their checkpoint period)
+        self.agent_cfg = load(AgentConfig, None, _po(list(cfg.agent_set)))
         self.sup: Supervisor | None = None
         self.hub: ZenohHub | None = None
         self.bridge: TruthBridge | None = None
@@ -996,7 +1035,7 @@ class SitlRun:
                 *self._zenoh_flags("--no-multicast")]
         if c.lockstep:
             args.append("--lockstep")
-        for s in c.world_set:
+        for s in [*world_origin_overrides(self.scenario), *c.world_set]:
             args += ["--set", s]
         return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env())
 
@@ -1021,6 +1060,8 @@ class SitlRun:
         gto = max(10.0, GUIDED_TIMEOUT_WALL_S * (1.0 if c.lockstep else c.speedup))
         args += ["--set", f"guided_timeout_s={gto:g}"]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
+        # one time line for the whole swarm: the vehicles follow the world's ClockMaster
+        args += ["--clock", "zenoh", *self._zenoh_flags("--no-zenoh-multicast")]
         if c.lockstep:
             args.append("--lockstep")
         for s in c.vehicle_set:
@@ -1043,7 +1084,8 @@ class SitlRun:
                 "--mavlink", f"tcp:127.0.0.1:{self.ports[i].companion_tcp}",
                 "--scenario", str(self.scenario_path), "--intel", str(self.intel_path),
                 "--seed", str(c.seed), "--out", str(self.out), "--steps", str(self.steps),
-                "--clock", "tick", *self._zenoh_flags("--no-zenoh-multicast"),
+                "--clock", "zenoh", "--keep-merging",
+                *self._zenoh_flags("--no-zenoh-multicast"),
                 "--agent-set", f"alt_m={c.takeoff_alt_m}",
                 "--agent-set", f"window_steps={self.window_steps}"]
         for s in c.agent_set:
@@ -1065,9 +1107,9 @@ class SitlRun:
             old.unlink(missing_ok=True)
         self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table))
         intel = write_intel(self.scenario, c.seed, self.intel_path)
-        intel["origin"] = {"lat0_deg": self.world_cfg.lat0_deg,
-                           "lon0_deg": self.world_cfg.lon0_deg,
-                           "alt0_m": self.world_cfg.alt0_m}
+        intel["origin"] = {"lat0_deg": self.scenario.origin_lat_deg,
+                           "lon0_deg": self.scenario.origin_lon_deg,
+                           "alt0_m": self.scenario.origin_alt_m}
         self.intel_path.write_text(json.dumps(intel, indent=1) + "\n")
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape)
@@ -1142,8 +1184,13 @@ class SitlRun:
                 self.ended_by = f"stalled: no decision for {STALL_WALL_S:.0f} s wall"
                 self._event(self.ended_by)
                 return self.ended_by
-            if not self.sup.running("agent"):
+            running = self.sup.running("agent")
+            if not running:
                 self.ended_by = "agents finished"
+                return self.ended_by
+            done = self.hub.progress.done()
+            if all(int(n.removeprefix("agent")) in done for n in running):
+                self.ended_by = self._drain(stop)
                 return self.ended_by
             if stop.is_set():
                 self.ended_by = "interrupted"
@@ -1152,6 +1199,44 @@ class SitlRun:
                 self.ended_by = f"wall-time limit {c.max_wall_s:.0f} s"
                 return self.ended_by
             stop.wait(0.1)
+
+    def drain_target_s(self, now_s: float) -> float:
+        """Sim time at which every agent has finalized a common checkpoint holding every
+        observation made up to ``now_s`` (all agents done).
+
+        Observations of steps up to ``g = floor(now_s / step_s)`` exist; the first
+        checkpoint after them is ``K = ceil((g + 1) / checkpoint_steps) * checkpoint_steps``
+        (all steps < K folded), finalized once the clock passes
+        ``(K + 1 + window_steps) * step_s``; one more step of margin for the agents' and
+        the launcher's clock-follower differences.
+        """
+        step_s = self.scenario.step_s
+        cp = self.agent_cfg.checkpoint_steps
+        g = math.floor(now_s / step_s + 1e-9)
+        k = -(-(g + 1) // cp) * cp
+        return (k + 2 + self.window_steps) * step_s
+
+    def _drain(self, stop: threading.Event) -> str:
+        """All agents are done: they keep merging (``--keep-merging``) until the shared
+        clock reaches :meth:`drain_target_s`, so their last common checkpoint holds every
+        observation of the run. Bounded in wall time."""
+        assert self.hub is not None and self.sup is not None
+        clock = self.hub.clock
+        target = self.drain_target_s(clock.now_s())
+        self._event(f"all agents done; draining observations until sim "
+                    f"{target:.0f} s (now {clock.now_s():.0f} s)")
+        speed = max(self.cfg.speedup, 1e-3) if not self.cfg.lockstep else 1.0
+        limit = time.monotonic() + 10.0 + 3.0 * (target - clock.now_s()) / speed
+        while clock.now_s() < target:
+            if stop.is_set():
+                return "interrupted"
+            if time.monotonic() > limit:
+                self._event("drain timed out (the shared clock did not reach the target)")
+                return "agents finished (drain timed out)"
+            if not self.sup.running("agent"):
+                break
+            clock.sleep_until(target, _DeadlineStop(stop, limit))
+        return "agents finished"
 
     def stop_children(self) -> list[ChildExit]:
         if self.sup is None:

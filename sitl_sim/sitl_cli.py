@@ -173,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
                                         refresh=False)
 
                 why = sitl.supervise(stop, on_progress)
-                if why != "agents finished" and why != "interrupted" and "limit" not in why:
+                if not why.startswith("agents finished") and why != "interrupted" \
+                        and "limit" not in why:
                     rc = 1
         except (SimError, ProtocolError, ConfigError) as exc:
             print(f"swarm sitl: {exc}", file=sys.stderr)

@@ -140,6 +140,38 @@ def test_working_map_replays_the_log_to_the_decision_step() -> None:
     assert m.finalized_step == 9 - cfg.window_steps
 
 
+def test_precomputed_replays_equal_fresh_ones_bit_for_bit() -> None:
+    """``prepare``/``working`` between arrivals (the agent's precomputation) changes
+    nothing: the finalized map, the checkpoints and every working map equal those of an
+    agent that never precomputes, whatever the order the observations arrive in."""
+    rng = np.random.default_rng(7)
+    steps = 24
+    cfg = _cfg(window_steps=3, checkpoint_steps=4, keep_checkpoints=10)
+    batches = _random_obs(rng, steps)
+    ref = _reference(batches, steps)
+    for trial in range(4):
+        lazy = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
+        eager = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
+        order = rng.permutation(len(batches))
+        t_rng = np.random.default_rng(200 + trial)
+        arrivals = sorted(
+            ((int(batches[i].step[0]) + t_rng.uniform(0.0, cfg.window_steps)) * STEP_S, i)
+            for i in order)
+        for t, i in arrivals:
+            g = global_step(t, STEP_S)
+            for m in (lazy, eager):
+                m.finalize(t)
+                assert m.add(batches[i], t).late == 0
+            eager.prepare(g + 1)  # ahead of the clock, then invalidated by arrivals
+            assert eager.working(g).digest() == lazy.working(g).digest()
+            eager.prepare(g)
+        for m in (lazy, eager):
+            m.finalize((steps + cfg.window_steps) * STEP_S)
+        assert eager.chain_hits > 0
+        assert eager.finalized.digest() == lazy.finalized.digest() == ref.digest()
+        assert [c.digest for c in eager.checkpoints] == [c.digest for c in lazy.checkpoints]
+
+
 def test_late_observations_are_counted_and_not_folded() -> None:
     cfg = _cfg(window_steps=1)
     m = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)

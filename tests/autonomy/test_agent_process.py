@@ -67,7 +67,7 @@ def _swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
 
 def _start_vehicle(base: int) -> subprocess.Popen[str]:
     p = _swarm("vehicle", "--instance", "0", "--base-port", str(base), "--speedup", SPEEDUP,
-               "--no-gcs")
+               "--no-gcs", "--set", "fence_radius_m=80000")  # small is 40 x 40 km
     assert p.stdout is not None
     line = p.stdout.readline()  # the vehicle prints its ready line once its ports are open
     assert json.loads(line)["ready"], line
@@ -231,8 +231,8 @@ def test_malformed_zenoh_messages_are_counted_and_survived(rig: dict[str, Any]) 
     bus = rig["bus"]
     before = bus.wait_state(lambda s: True, 10)
     bus.put(Kind.OBS, 1, b"not a swarm message")
-    bus.put(Kind.OBS, 1, encode(CimDelta(  # valid bytes, but a cell outside the 24x24 area
-        uav=1, step=1, sim_time_us=0, obs_steps=np.array([1]), cells=np.array([[30, 2]]),
+    bus.put(Kind.OBS, 1, encode(CimDelta(  # valid bytes, but a cell outside the 40x40 area
+        uav=1, step=1, sim_time_us=0, obs_steps=np.array([1]), cells=np.array([[45, 2]]),
         detected=np.array([True]))))
     bus.put(Kind.OBS, 1, encode(CimDelta(  # UAV 1 claiming UAV 1's key with UAV 0's id
         uav=0, step=1, sim_time_us=0, obs_steps=np.array([1]), cells=np.array([[3, 2]]),
@@ -275,4 +275,4 @@ def test_sigterm_writes_results(rig: dict[str, Any]) -> None:
     assert rep["counters"]["connects"] >= 2 and rep["counters"]["link_losses"] >= 1
     assert rep["decision_to_setpoint_ms"]["n"] == len(rep["decision_to_setpoint_ms"]["samples"])
     with np.load(rig["out"] / "agent0_cim.npz") as z:
-        assert z["p"].shape[1:] == (24, 24) and z["p"].shape[0] == z["steps"].shape[0] >= 1
+        assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1
