@@ -17,6 +17,7 @@ Nothing here prints or exits; progress goes through callbacks.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import math
@@ -59,6 +60,8 @@ class ProcSpec:
     critical: bool = True
     env: Mapping[str, str] | None = None
     cwd: str | None = None
+    #: niceness increment of the child (``os.nice``): > 0 yields the CPU to others
+    nice: int = 0
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name.startswith("."):
@@ -147,6 +150,20 @@ def _set_pdeathsig() -> None:  # pragma: no cover - runs in the child before exe
         pass
 
 
+def _preexec(die_with_parent: bool, nice: int) -> Any:
+    if not die_with_parent and not nice:
+        return None
+
+    def fn() -> None:  # pragma: no cover - runs in the child before exec
+        if die_with_parent:
+            _set_pdeathsig()
+        if nice:
+            with contextlib.suppress(OSError):
+                os.nice(nice)
+
+    return fn
+
+
 def tail_lines(path: str | Path, n: int = 20, *, max_bytes: int = 64 * 1024) -> tuple[str, ...]:
     """The last ``n`` non-empty lines of a text file (decoded leniently), ``()`` if absent."""
     p = Path(path)
@@ -211,7 +228,7 @@ class Supervisor:
                     env=env,
                     cwd=spec.cwd,
                     start_new_session=True,
-                    preexec_fn=_set_pdeathsig if self.die_with_parent else None,
+                    preexec_fn=_preexec(self.die_with_parent, spec.nice),
                 )
             except OSError as exc:
                 log.close()
@@ -937,13 +954,15 @@ def wait_log_line(path: Path, prefix: str, timeout_s: float, alive: Any = None) 
 
 
 READY = '{"ready": true'
-#: plane loiter radius and bank limit the launcher gives its vehicles (see vehicle_spec)
-PLANE_LOITER_RADIUS_M = 100.0
-PLANE_MAX_BANK_DEG = 60.0
 #: wall-clock jitter the agents' merge window is sized to absorb (see SitlRun.window_steps)
 WINDOW_JITTER_WALL_S = 1.0
-#: the vehicles' guided-setpoint failsafe, in wall seconds (see SitlRun.vehicle_spec)
-GUIDED_TIMEOUT_WALL_S = 3.0
+#: niceness of the simulation's processes (world, vehicles). On real aircraft the agent runs
+#: on its own companion computer; here 2 cores are shared by 7 processes at 100x, and an
+#: agent preempted between "ready" and the setpoint write is a latency spike that real
+#: hardware would not have. The simulators tolerate being second: they integrate on the
+#: shared clock (the physics catches up), and their only deadline is the guided failsafe
+#: (which has a wall-time minimum).
+SIM_NICE = 5
 #: no agent decision for this long (wall) ends the run as stalled
 STALL_WALL_S = 60.0
 
@@ -993,6 +1012,9 @@ class SitlRun:
 
         #: the agents' resolved config (the launcher needs their checkpoint period)
         self.agent_cfg = load(AgentConfig, None, _po(list(cfg.agent_set)))
+        if any(s.split("=", 1)[0].strip() == "acceptance_radius_m" for s in cfg.world_set):
+            raise ConfigError("world_set: acceptance_radius_m follows the agents' (set it "
+                              "with agent_set) -- agent, world and vehicle share one radius")
         self.sup: Supervisor | None = None
         self.hub: ZenohHub | None = None
         self.bridge: TruthBridge | None = None
@@ -1035,9 +1057,11 @@ class SitlRun:
                 *self._zenoh_flags("--no-multicast")]
         if c.lockstep:
             args.append("--lockstep")
-        for s in [*world_origin_overrides(self.scenario), *c.world_set]:
+        radius = f"acceptance_radius_m={self.agent_cfg.acceptance_radius_m!r}"
+        for s in [*world_origin_overrides(self.scenario), radius, *c.world_set]:
             args += ["--set", s]
-        return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env())
+        return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env(),
+                        nice=SIM_NICE)
 
     def vehicle_spec(self, i: int) -> ProcSpec:
         c = self.cfg
@@ -1048,17 +1072,13 @@ class SitlRun:
                 f"--home={lat:.8f},{lon:.8f},{alt:.2f},{hdg:.1f}",  # '=': lat may be < 0
                 "--speedup", str(c.speedup), "--base-port", str(c.base_port),
                 "--set", f"fence_radius_m={fence:.0f}"]
-        if c.frame == "plane":
-            # A plane circles its guided target at WP_LOITER_RAD; at or above the agents'
-            # and the world's acceptance radius (150 m) it would never reach a cell centre.
-            # 100 m needs a turn radius <= 100 m: 60 deg bank at 40 m/s gives 94 m.
-            args += ["--set", f"loiter_radius_m={PLANE_LOITER_RADIUS_M:g}",
-                     "--set", f"max_bank_deg={PLANE_MAX_BANK_DEG:g}"]
-        # GUID_TIMEOUT is sim time: 10 s at speedup 100 is 0.1 s of wall time, less than a
-        # scheduling stall on a loaded machine, and the failsafe (LOITER) would pause the
-        # agent for good. Size it to GUIDED_TIMEOUT_WALL_S of wall time.
-        gto = max(10.0, GUIDED_TIMEOUT_WALL_S * (1.0 if c.lockstep else c.speedup))
-        args += ["--set", f"guided_timeout_s={gto:g}"]
+        # One decision radius for the swarm: the vehicle's guided target counts as reached
+        # (lockstep holds there) where the agent decides and the world senses. Plane and
+        # copter otherwise keep their ArduPilot-like defaults (the plane flies to the point,
+        # then loiters; GUID_TIMEOUT 10 s sim with a wall-time minimum in the vehicle).
+        lat0, lon0, alt0 = self.scenario.origin
+        args += ["--set", f"wp_radius_m={self.agent_cfg.acceptance_radius_m:g}",
+                 "--set", f"frame_origin={lat0!r},{lon0!r},{alt0!r}"]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
         # one time line for the whole swarm: the vehicles follow the world's ClockMaster
         args += ["--clock", "zenoh", *self._zenoh_flags("--no-zenoh-multicast")]
@@ -1067,7 +1087,7 @@ class SitlRun:
         for s in c.vehicle_set:
             args += ["--set", s]
         return ProcSpec(f"vehicle{i}", swarm_argv(*args), role="vehicle", critical=True,
-                        env=child_env())
+                        env=child_env(), nice=SIM_NICE)
 
     @property
     def window_steps(self) -> int:
