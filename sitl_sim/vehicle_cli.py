@@ -7,6 +7,20 @@ Clock: ``--clock local`` (default) runs its own :class:`~sitl_sim.clock.ScaledCl
 ``--speedup``; ``--clock zenoh`` follows the swarm's shared clock (the world's
 ``ClockMaster``) through a :class:`~sitl_sim.clock_zenoh.ClockFollower`, so lockstep holds
 freeze the whole swarm. The vehicle core stays Zenoh-free: only this shell imports Zenoh.
+
+Truth: attached to the swarm (``--clock zenoh``), the vehicle publishes its true pose as
+``VehicleTruth`` on ``truth/<instance>`` over the same Zenoh session (the world senses from
+it): from the pose hook, at ``--truth-hz`` of *sim* time (default 2 Hz: a sample every 20 m
+at 40 m/s, so a pass through a 150 m sensing disk gives several samples), plus at once on
+every decision point (guided target reached: the lockstep hold's position), arming and
+mode change. Stamped with the shared clock's time. ``--truth-hz 0`` turns it off.
+
+Decision point: ``--decision-radius-m R`` sets ``wp_radius_m`` (plane WP_RADIUS, copter
+WPNAV_RADIUS); in lockstep the vehicle holds the shared clock there. Set it a few cm inside
+the agents' ``acceptance_radius_m`` (e.g. 149.9 for 150: GLOBAL_POSITION_INT is quantised
+to 1e-7 deg ~ 1 cm), so the position sent at the hold is inside the agent's radius.
+``--frame-origin LAT,LON,ALT`` (the area's SW corner) puts the vehicle on the world's and
+the agents' tangent plane.
 """
 
 from __future__ import annotations
@@ -14,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -21,10 +36,77 @@ from typing import Any
 
 from protocol.config import ConfigError, describe, load, parse_overrides
 from sitl_sim.clock import ScaledClock
-from sitl_sim.vehicle import Vehicle, VehicleConfig, VehicleError
+from sitl_sim.vehicle import Vehicle, VehicleConfig, VehicleError, VehiclePose
 
 HELP = "run one simulated MAVLink vehicle (ArduPilot SITL port layout)"
 log = logging.getLogger(__name__)
+
+#: default VehicleTruth rate, sim Hz (see the module docstring)
+DEFAULT_TRUTH_HZ = 2.0
+
+
+class TruthPublisher:
+    """The vehicle's pose hook when attached to the swarm: ``VehicleTruth`` over Zenoh.
+
+    Publishes on ``keys.truth(uav)`` every ``1/rate_hz`` s of sim time and at once on a
+    decision point (``pose.reached``), an arming change or a mode change. Runs in the
+    vehicle's thread; a failed put is counted and logged, never raised.
+    """
+
+    def __init__(self, session: Any, keys: Any, uav: int, rate_hz: float) -> None:
+        import zenoh
+
+        if not rate_hz > 0:
+            raise ConfigError(f"--truth-hz: {rate_hz} must be > 0")
+        self.uav = int(uav)
+        self.period_s = 1.0 / float(rate_hz)
+        self.key = keys.truth(self.uav)
+        self._pub = session.declare_publisher(
+            self.key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._next_t = -math.inf
+        self._last_state: tuple[bool, int] | None = None
+        self.published = 0
+        self.errors = 0
+
+    def __call__(self, pose: VehiclePose) -> None:
+        from protocol.messages import VehicleTruth, encode
+
+        state = (pose.armed, pose.custom_mode)
+        due = pose.clock_s >= self._next_t - 1e-9
+        if not (due or pose.reached or state != self._last_state) or pose.clock_s < 0:
+            return
+        gs = math.hypot(pose.vn_mps, pose.ve_mps)
+        try:
+            msg = VehicleTruth(
+                uav=self.uav, sim_time_us=int(round(pose.clock_s * 1e6)),
+                lat_e7=int(round(pose.lat_deg * 1e7)), lon_e7=int(round(pose.lon_deg * 1e7)),
+                alt_m=pose.alt_m, heading_deg=_deg360(math.degrees(pose.yaw_rad)),
+                course_deg=_deg360(math.degrees(math.atan2(pose.ve_mps, pose.vn_mps))
+                                   if gs > 0.01 else math.degrees(pose.yaw_rad)),
+                groundspeed_mps=gs, armed=pose.armed, flight_mode=pose.custom_mode)
+            self._pub.put(encode(msg))
+        except Exception as exc:  # a codec range error or zenoh.ZError: count, keep flying
+            self.errors += 1
+            if self.errors <= 5 or self.errors % 100 == 0:
+                log.warning("truth publish failed (#%d): %s", self.errors, exc)
+            return
+        self.published += 1
+        self._last_state = state
+        if due:  # on the rate's own grid (no drift from the physics step), no bursts
+            nxt = self._next_t + self.period_s
+            self._next_t = nxt if nxt > pose.clock_s else pose.clock_s + self.period_s
+
+    def close(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # the session may already be closed
+            pass
+
+
+def _deg360(d: float) -> float:
+    """``d`` in [0, 360) *after* the codec's float32 rounding (359.99999 rounds to 360)."""
+    v = d % 360.0
+    return 0.0 if v >= 359.99997 else v
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +133,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=None, help="multicast scouting (default: zenoh's)")
     parser.add_argument("--clock-wait-s", type=float, default=30.0,
                         help="--clock zenoh: how long to wait for the first clock tick")
+    parser.add_argument("--truth-hz", type=float, default=DEFAULT_TRUTH_HZ,
+                        help="--clock zenoh: VehicleTruth rate in sim Hz, plus one at each "
+                        "decision point / arming / mode change (0: no truth)")
+    parser.add_argument("--decision-radius-m", type=float,
+                        help="guided target reached (lockstep hold) within this distance "
+                        "(sets wp_radius_m)")
+    parser.add_argument("--frame-origin", help="LAT,LON,ALT of the tangent plane to navigate "
+                        "on: the area's SW corner (default: home)")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file (raw/hex/passphrase)")
     parser.add_argument("--config", help="TOML file with a [vehicle] table")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -65,6 +155,7 @@ def build_config(args: argparse.Namespace) -> VehicleConfig:
         "speedup": args.speedup, "base_port": args.base_port, "bind_host": args.bind,
         "gcs_udp": "" if args.no_gcs else args.gcs, "signing_key_file": args.signing_key,
         "lockstep": True if args.lockstep else None,
+        "wp_radius_m": args.decision_radius_m, "frame_origin": args.frame_origin,
     }  # fmt: skip
     for k, v in flags.items():
         if v is not None:
@@ -89,17 +180,21 @@ def run(args: argparse.Namespace) -> int:
             session, follower = _open_shared_clock(args, cfg)
         except Exception as exc:  # zenoh set-up errors, no first tick
             print(f"swarm vehicle: shared clock: {exc}", file=sys.stderr)
-            if session is not None:
-                session.close()
+            _close(None, None, session)
             return 1
         clock: Any = follower
     else:
         clock = ScaledClock(cfg.speedup, max_hold_wall_s=args.max_hold_s)
+    truth: TruthPublisher | None = None
     try:
-        vehicle = Vehicle(cfg, clock)
-    except VehicleError as exc:
+        if session is not None and args.truth_hz > 0:
+            from protocol.keys import KeySpace
+
+            truth = TruthPublisher(session, KeySpace(args.mission), cfg.instance, args.truth_hz)
+        vehicle = Vehicle(cfg, clock, pose_hook=truth)
+    except (VehicleError, ConfigError) as exc:
         print(f"swarm vehicle: {exc}", file=sys.stderr)
-        _close(follower, session)
+        _close(truth, follower, session)
         return 1
     stop = threading.Event()
 
@@ -109,14 +204,19 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(json.dumps({"ready": True, "sysid": cfg.sysid, "frame": cfg.frame,
-                      "ports": vehicle.ports, "speedup": clock.speedup, "clock": args.clock}),
+                      "ports": vehicle.ports, "speedup": clock.speedup, "clock": args.clock,
+                      "truth": ({"key": truth.key, "hz": args.truth_hz} if truth else None)}),
           flush=True)
     try:
         vehicle.run(stop)
     finally:
-        _close(follower, session)
+        _close(truth, follower, session)
     print(json.dumps({"stopped": True, "sim_s": round(vehicle.now_s(), 3),
-                      "rx_errors": vehicle.rx_errors, "messages_in": vehicle.messages_in}),
+                      "rx_errors": vehicle.rx_errors, "messages_in": vehicle.messages_in,
+                      "failsafes": vehicle.failsafes, "lockstep_holds": vehicle.lockstep_holds,
+                      "lockstep_timeouts": vehicle.lockstep_timeouts,
+                      "truth_published": truth.published if truth else 0,
+                      "truth_errors": truth.errors if truth else 0}),
           flush=True)
     return 0
 
@@ -149,7 +249,9 @@ def _open_shared_clock(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[An
     return session, follower
 
 
-def _close(follower: Any, session: Any) -> None:
+def _close(truth: Any, follower: Any, session: Any) -> None:
+    if truth is not None:
+        truth.close()
     if follower is not None:
         follower.close()
     if session is not None:
