@@ -15,14 +15,26 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
   link, reconnects with exponential back-off (``reconnect_min/max_wall_s``), never exits
   and never sends a command before a fresh HEARTBEAT shows armed + GUIDED again.
 * **Decision point**: a GLOBAL_POSITION_INT within ``acceptance_radius_m`` of the target
-  cell's centre while commanding. The agent then waits at most ``obs_wait_wall_s`` for the
-  world's observation of that cell (``sensor/<I>``), calls :meth:`AgentCore.decide`, sends
-  the next cell's centre as the setpoint and publishes its CIM delta (own observations
-  of the last ``window_steps + 1`` steps, so one lost message is repaired), plan and
-  state. ``decision_to_setpoint_ms`` is the wall time from the trigger (the position
-  message's receipt, or the observation's when it came later) to the setpoint written
-  to the socket. Setpoints are re-sent at ``setpoint_rate_hz`` sim time (capped at
+  cell's centre while commanding (the same radius as the world's sensing trigger and the
+  vehicle's WP_RADIUS, where a lockstep vehicle holds the clock). The agent then waits at
+  most ``obs_wait_wall_s`` for the world's observation of that cell (``sensor/<I>``),
+  calls :meth:`AgentCore.decide`, sends the next cell's centre as the setpoint and
+  publishes its CIM delta (own observations of the last ``window_steps + 1`` steps, so
+  one lost message is repaired), plan and state. An own observation that no decision has
+  published yet (it came after the wait, or after the last decision) is published at
+  once. Setpoints are re-sent at ``setpoint_rate_hz`` sim time (capped at
   ``setpoint_max_rate_wall_hz`` wall, at least 1 Hz wall) so GUID_TIMEOUT stays quiet.
+* **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
+  moment the agent has what it needs to decide -- the later of the receipt of the
+  position message that reached the acceptance radius and the arrival (Zenoh callback)
+  of its own observation of that cell, or the expiry of the bounded wait when the
+  observation did not come -- to the setpoint written to the socket. The wait itself is
+  reported separately (``obs_wait_ms``: from the position message to "ready"), as is the
+  core's share (``decide_ms``). The decision is taken in the loop pass in which the
+  second input arrives (both wake the loop's ``select``; no polling), and between
+  decisions the loop precomputes the map replay to the current step
+  (:meth:`autonomy.agent.MergedCIM.prepare`), so a decision only folds its own step and
+  plans.
 * **Zenoh** (:mod:`protocol.zenoh_cfg`; keys from :mod:`protocol.keys`): subscribes to
   ``sensor/<I>``, ``obs/*``, ``plan/*``, ``clock`` and the liveliness of ``alive/*``;
   declares the token ``alive/<I>``; publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>``,
@@ -30,20 +42,29 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
   through a pipe); everything is decoded, validated (:func:`protocol.messages.decode`
   with the area shape, then the core's checks) and counted in the main thread. A bad
   message is dropped and counted per reason in ``rejected``.
-* **Clock** (``--clock``): ``tick`` follows the world's ``ClockTick`` (extrapolated at the
-  tick's speedup for at most 1 s wall); ``vehicle`` uses the vehicle's ``time_boot_ms``
-  (a standalone vehicle and agent, as in the process test). The agent's time never goes
-  backwards.
+* **Clock** (``--clock``): ``zenoh`` (default; ``tick`` is an alias) is the swarm's one
+  shared clock, the world's ``ClockMaster`` followed by a
+  :class:`sitl_sim.clock_zenoh.ClockFollower` (least-delay filter, monotone, frozen while
+  the master is held) -- the same time line the vehicles (``swarm vehicle --clock zenoh``)
+  and the world run on; ``vehicle`` uses the vehicle's ``time_boot_ms`` (a standalone
+  vehicle and agent, as in the process test). The agent's time never goes backwards.
 
-On SIGTERM/SIGINT, or after ``--steps`` decisions, it says so by STATUSTEXT, closes the
-Zenoh session and writes ``--out DIR/agent<I>.json`` (counters, latencies) and
+After ``--steps`` decisions it says so by STATUSTEXT and stops commanding; without
+``--keep-merging`` it then exits, with it it keeps merging (and publishing its own late
+observations) until SIGTERM, so that every agent of a swarm finalizes the same steps from
+the same observations (``swarm sitl`` stops the agents once the shared clock has passed a
+common checkpoint, see :meth:`sitl_sim.sitl.SitlRun.drain_target_s`). On SIGTERM/SIGINT it
+closes the Zenoh session and writes ``--out DIR/agent<I>.json`` (counters, latencies) and
 ``agent<I>_cim.npz`` (``steps`` (K,), ``p`` (K, nx, ny): the finalized map checkpoints).
+
+Area origin: the scenario's ``origin_lat_deg``/``origin_lon_deg``/``origin_alt_m``
+(:class:`sitl_sim.scenario.ScenarioConfig`), the one definition every process reads.
 
 Intelligence file (``--intel``, JSON written by ``swarm world``): ``report_xy_m``
 (T, 2) reported positions (m, x east / y north from the SW corner), ``sigma_m``,
 ``age_s`` (report age at the UAVs' entry), optional ``origin`` ``{lat0_deg, lon0_deg,
-alt0_m}`` (the area's SW corner; else ``--origin``). Without ``--intel`` the prior is
-the uniform background.
+alt0_m}`` (must equal the scenario's, else a configuration error). Without ``--intel``
+the prior is the uniform background.
 """
 
 from __future__ import annotations

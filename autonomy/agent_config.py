@@ -55,7 +55,8 @@ class AgentConfig:
         default=150.0,
         metadata=doc(
             "a cell is reached when the vehicle is this close to its centre (horizontal); "
-            "must equal the world's sensing trigger radius",
+            "must equal the world's sensing trigger radius and the vehicle's WP_RADIUS "
+            "(swarm sitl passes this value to both)",
             "m",
             lo=1.0,
         ),

@@ -618,11 +618,6 @@ class SitlConfig:
         default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
                                   lo=0.0)
     )
-    truth_bridge: bool = field(
-        default=True,
-        metadata=doc("publish each vehicle's true pose for the world from its MAVLink "
-                     "telemetry (until swarm vehicle publishes VehicleTruth itself)"),
-    )
     compare_fastsim: bool = field(
         default=True,
         metadata=doc("also run fastsim dmpc on the same scenario and seed for the report"),
@@ -1017,7 +1012,6 @@ class SitlRun:
                               "with agent_set) -- agent, world and vehicle share one radius")
         self.sup: Supervisor | None = None
         self.hub: ZenohHub | None = None
-        self.bridge: TruthBridge | None = None
         self.preflight_results: list[PreflightResult] = []
         self.t0_wall = time.monotonic()
         self.t_started: float | None = None
@@ -1076,9 +1070,12 @@ class SitlRun:
         # (lockstep holds there) where the agent decides and the world senses. Plane and
         # copter otherwise keep their ArduPilot-like defaults (the plane flies to the point,
         # then loiters; GUID_TIMEOUT 10 s sim with a wall-time minimum in the vehicle).
+        # The vehicle's radius sits 0.1 m inside the agents' so that the position it sends
+        # at a lockstep hold (GLOBAL_POSITION_INT: 1e-7 deg, ~1 cm) is inside theirs.
+        # It navigates on the area's tangent plane (the world's and the agents').
         lat0, lon0, alt0 = self.scenario.origin
-        args += ["--set", f"wp_radius_m={self.agent_cfg.acceptance_radius_m:g}",
-                 "--set", f"frame_origin={lat0!r},{lon0!r},{alt0!r}"]
+        args += ["--decision-radius-m", f"{self.agent_cfg.acceptance_radius_m - 0.1!r}",
+                 f"--frame-origin={lat0!r},{lon0!r},{alt0!r}"]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
         # one time line for the whole swarm: the vehicles follow the world's ClockMaster
         args += ["--clock", "zenoh", *self._zenoh_flags("--no-zenoh-multicast")]
@@ -1144,9 +1141,6 @@ class SitlRun:
         self._start_all_ready(vehicles)
         self._event(f"{self.n} vehicles up (GCS tcp {self.ports[0].gcs_tcp}"
                     f"..{self.ports[-1].gcs_tcp})")
-        if c.truth_bridge:
-            self.bridge = TruthBridge(self.hub.session, self.hub.keys, self.ports)
-            self._event("vehicle truth tap: MAVLink GCS ports -> truth/<uav>")
         self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
         self._event(f"{self.n} agents up, waiting for armed + GUIDED")
         if c.preflight:
@@ -1311,9 +1305,6 @@ class SitlRun:
         try:
             self.stop_children()
         finally:
-            if self.bridge is not None:
-                self.bridge.close()
-                self.bridge = None
             if self.hub is not None:
                 self.hub.close()
                 self.hub = None
@@ -1515,101 +1506,3 @@ def fastsim_reference(scenario: Any, search_table: Mapping[str, Any], seed: int)
 
     search = resolve_search(scenario, search_table)
     return fastsim.run("dmpc", scenario, search, int(seed))
-
-
-# ----------------------------------------------------------------------------- truth tap
-
-
-def _deg360(a: float) -> float:
-    """``a`` in [0, 360), safe against float32 rounding up to 360."""
-    a = a % 360.0
-    return 0.0 if a >= 359.999 else a
-
-
-class TruthBridge:
-    """Publishes each vehicle's true pose (``VehicleTruth`` on ``truth/<uav>``) for the world,
-    read from the vehicle simulator's own MAVLink telemetry on its GCS port.
-
-    The bundled simulator's GLOBAL_POSITION_INT *is* its true pose (no sensor noise), so
-    this is ground truth quantised to 1e-7 deg and 1 mm. It stands in until
-    ``swarm vehicle`` publishes its pose hook over Zenoh itself. Samples are stamped with
-    the swarm clock (a :class:`~sitl_sim.clock_zenoh.ClockFollower` of the world's ticks),
-    so every vehicle's samples are on the same time line. One thread per vehicle;
-    :meth:`close` stops them.
-    """
-
-    #: telemetry this link does not need (ATTITUDE, VFR_HUD, SYS_STATUS, GPS_RAW_INT,
-    #: SYSTEM_TIME, EXTENDED_SYS_STATE): switched off on this link only
-    _UNNEEDED = (30, 74, 1, 24, 2, 245)
-
-    def __init__(self, session: Any, keys: Any, ports: Sequence[UavPorts],
-                 position_hz: float = 4.0) -> None:
-        from sitl_sim.clock_zenoh import ClockFollower
-
-        self.keys = keys
-        self.clock = ClockFollower(session, keys)
-        self._session = session
-        self._stop = threading.Event()
-        self.published = {p.uav: 0 for p in ports}
-        self.errors = {p.uav: 0 for p in ports}
-        self.position_hz = float(position_hz)
-        self._pubs = {p.uav: session.declare_publisher(keys.truth(p.uav)) for p in ports}
-        self._threads = [threading.Thread(target=self._run, args=(p,), daemon=True,
-                                          name=f"truth{p.uav}") for p in ports]
-        for t in self._threads:
-            t.start()
-
-    def _run(self, p: UavPorts) -> None:
-        from protocol import mavlink as pm
-        from protocol.messages import VehicleTruth, encode
-
-        link = pm.MavLink(255, 191, name=f"truth{p.uav}")
-        m = pm.mav
-        armed, mode = False, 0
-        configured = False
-        with pm.MavConnection(f"tcp:127.0.0.1:{p.gcs_tcp}", link) as conn:
-            while not self._stop.is_set():
-                for msg in conn.recv(0.2):
-                    if msg.get_srcSystem() != p.sysid:
-                        continue
-                    t = msg.get_type()
-                    if t == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                        armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
-                        mode = int(msg.custom_mode)
-                        if not configured:
-                            for mid in self._UNNEEDED:
-                                conn.send(pm.command_long(p.sysid, 1,
-                                                          m.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                          mid, -1))
-                            conn.send(pm.command_long(p.sysid, 1, m.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                      33, 1e6 / self.position_hz))
-                            configured = True
-                    elif t == "GLOBAL_POSITION_INT":
-                        now = self.clock.now_s()
-                        if now <= 0.0:
-                            continue  # no clock tick yet
-                        vn, ve = msg.vx / 100.0, msg.vy / 100.0
-                        try:
-                            vt = VehicleTruth(
-                                uav=p.uav, sim_time_us=int(now * 1e6), lat_e7=int(msg.lat),
-                                lon_e7=int(msg.lon), alt_m=msg.alt / 1000.0,
-                                heading_deg=_deg360(msg.hdg / 100.0 if msg.hdg != 65535
-                                                    else 0.0),
-                                course_deg=_deg360(math.degrees(math.atan2(ve, vn))),
-                                groundspeed_mps=math.hypot(vn, ve), armed=armed,
-                                flight_mode=mode)
-                            self._pubs[p.uav].put(encode(vt))
-                            self.published[p.uav] += 1
-                        except Exception:  # noqa: BLE001 - count, keep the tap alive
-                            self.errors[p.uav] += 1
-
-    def close(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join(timeout=2.0)
-        for pub in self._pubs.values():
-            try:
-                pub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-        self.clock.close()

@@ -13,6 +13,15 @@ stations on TCP ``base+10I`` (MAVProxy: ``mavproxy.py --master=tcp:127.0.0.1:576
 its agent on ``base+10I+2``; every vehicle also streams to ``--gcs-udp`` (QGroundControl's
 default 127.0.0.1:14550). Children's output: ``DIR/logs/<name>.log``.
 
+Steps: ``--steps N`` is N decisions per agent, i.e. N cell moves per UAV -- the fast
+simulation's N steps, so the report's ``targets_found``/``coverage`` compare with
+``swarm bench``'s for the same N and seed (``fastsim_dmpc`` in the report). The shared
+clock's step index ``floor(t / step_s)`` (``world_steps``) runs ahead of it: a diagonal
+cell takes sqrt(2) steps of time and turns take longer, so the targets move for more sim
+time than in the fast simulation. After the last decision the agents stop commanding and
+keep merging until the clock has passed a checkpoint every agent finalized with every
+observation of the run (the CIM divergence is measured there), then everything stops.
+
 Exit codes: 0 the run finished (even if an agent died: see the report), 1 the swarm could
 not start or the world/a vehicle crashed, 2 bad configuration, 130 interrupted.
 """
