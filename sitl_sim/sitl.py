@@ -1018,6 +1018,8 @@ class SitlRun:
         self.ended_by = "not started"
         self.events: list[str] = []
         self.report: dict[str, Any] | None = None
+        #: shared-clock time at which the last agent finished its decisions
+        self.search_end_sim_s: float | None = None
 
     # -- helpers
     def _event(self, msg: str) -> None:
@@ -1236,7 +1238,8 @@ class SitlRun:
         observation of the run. Bounded in wall time."""
         assert self.hub is not None and self.sup is not None
         clock = self.hub.clock
-        target = self.drain_target_s(clock.now_s())
+        self.search_end_sim_s = clock.now_s()
+        target = self.drain_target_s(self.search_end_sim_s)
         self._event(f"all agents done; draining observations until sim "
                     f"{target:.0f} s (now {clock.now_s():.0f} s)")
         speed = max(self.cfg.speedup, 1e-3) if not self.cfg.lockstep else 1.0
@@ -1275,6 +1278,7 @@ class SitlRun:
             "preflight": [r.to_dict() for r in self.preflight_results],
             "search_wall_s": (round(time.monotonic() - self.t_started, 3)
                               if self.t_started else None),
+            "search_end_sim_s": self.search_end_sim_s,
             "events": self.events,
         }
         fast = None
@@ -1328,6 +1332,24 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         return None
 
 
+def score_at(world: Mapping[str, Any], sim_s: float | None) -> dict[str, Any] | None:
+    """``targets_found`` and ``coverage`` from the world's per-step curves at the step of
+    sim time ``sim_s`` (the end of the search: the last agent's last decision), so that
+    what the vehicles see while the agents drain (loitering over their last cell) does not
+    count. None when the world wrote no curves or ``sim_s`` is None."""
+    c = world.get("curves") or {}
+    steps, found, cov = c.get("step") or [], c.get("targets_found") or [], c.get("coverage") or []
+    if sim_s is None or not steps or not (len(steps) == len(found) == len(cov)):
+        return None
+    step_s = float(world.get("step_s") or 0.0)
+    if not step_s > 0:
+        return None
+    k = math.floor(float(sim_s) / step_s + 1e-9)
+    i = next((j for j, s in enumerate(steps) if int(s) >= k), len(steps) - 1)
+    return {"step": int(steps[i]), "sim_s": float(sim_s), "targets_found": int(found[i]),
+            "coverage": float(cov[i])}
+
+
 def build_report(
     out_dir: str | Path,
     *,
@@ -1343,6 +1365,8 @@ def build_report(
     """
     out = Path(out_dir)
     world = _read_json(out / "world.json")
+    extra = dict(extra or {})
+    search_end = score_at(world, extra.get("search_end_sim_s")) if world else None
     by_name = {e.name: e for e in exits}
     agents: list[dict[str, Any]] = []
     lat: list[float] = []
@@ -1382,11 +1406,18 @@ def build_report(
     div = max_cim_divergence(maps)
     crashes = [e.to_dict() for e in exits if e.crashed]
     decisions = [a["decisions"] for a in agents if isinstance(a.get("decisions"), int)]
+    final = {"targets_found": world.get("targets_found") if world else None,
+             "coverage": world.get("coverage") if world else None}
+    scored = search_end or final
     rep: dict[str, Any] = {
         "ended_by": ended_by,
-        "targets_found": world.get("targets_found") if world else None,
+        # at the end of the search (the last agent's last decision) when known, else the
+        # world's final figures; both are kept
+        "targets_found": scored["targets_found"],
         "n_targets": world.get("n_targets") if world else None,
-        "coverage": world.get("coverage") if world else None,
+        "coverage": scored["coverage"],
+        "score_at": search_end,
+        "world_final": final,
         "steps": max(decisions) if decisions else None,
         "steps_min": min(decisions) if decisions else None,
         "world_steps": world.get("steps") if world else None,
