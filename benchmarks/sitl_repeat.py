@@ -51,11 +51,14 @@ def judge(rep: dict, steps: int) -> list[str]:
     div = rep.get("max_cim_divergence")
     if div is None or div >= 1e-6:
         bad.append(f"max_cim_divergence {div}")
+    if any(a.get("late_observations") for a in rep.get("agents", [])):
+        bad.append("late observations " + str([a.get("late_observations")
+                                               for a in rep.get("agents", [])]))
     cov, fc = rep.get("coverage"), fast.get("coverage")
     if cov is None or fc is None or abs(cov - fc) > 0.20 * fc:
         bad.append(f"coverage {cov} vs fastsim {fc}")
     tf, ft = rep.get("targets_found"), fast.get("targets_found")
-    if tf is None or ft is None or abs(tf - ft) > 2:
+    if tf is None or ft is None or abs(tf - ft) > 3:
         bad.append(f"targets {tf} vs fastsim {ft}")
     return bad
 
@@ -98,6 +101,11 @@ def main() -> int:
     walls = [r["wall_s"] for r in rows]
     print(f"passed {passed}/{a.runs}; wall per run min {min(walls):.1f} s, "
           f"median {sorted(walls)[len(walls) // 2]:.1f} s, max {max(walls):.1f} s")
+    p99s = [r["d2s_p99"] for r in rows if r["d2s_p99"] is not None]
+    divs = [r["div"] for r in rows if r["div"] is not None]
+    if p99s:
+        print(f"decision_to_setpoint p99 per run: median {sorted(p99s)[len(p99s) // 2]:.1f} ms,"
+              f" max {max(p99s):.1f} ms; max CIM divergence {max(divs, default=None)}")
     (root / "sitl_repeat.json").write_text(json.dumps(rows, indent=1) + "\n")
     print(f"details: {root / 'sitl_repeat.json'}")
     return 0 if passed == a.runs else 1

@@ -8,9 +8,15 @@ through the launcher's router, real MAVLink on loopback, MAVSDK preflight. Two l
   back to GUIDED, then one agent is SIGKILLed mid-run.
 
 Tolerance against ``fastsim.run('dmpc', ...)`` on the same scenario, steps and seed: the
-SITL world's sensor noise is drawn in the order truth samples arrive and its targets move
-during the extra sim time of turns and take-off, so individual readings differ; we require
-coverage within 20 % (relative) and targets found within 2.
+SITL world's sensor noise is drawn in the order its readings happen and its targets move
+during the extra sim time of diagonals, turns and take-off, so the SITL run is another
+sensor-noise draw of the same world. The fast simulation itself, on this scenario and
+seed with 20 different sensor-noise streams (same targets, report and motion), finds
+1..4 targets (mean 2.1, std 0.97) and covers 0.124 +- 0.005 (3.9 % relative std). We
+require coverage within 20 % (relative) and targets found within 3 of the fast
+simulation's figure -- about the fast simulation's own spread between noise draws. The
+scores are taken at the end of the search (the last agent's last decision), not after
+the agents' final drain, in which vehicles loiter over their last cell.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ SEED = 1
 STEPS = 70
 SPEEDUP = 100.0
 COVERAGE_REL_TOL = 0.20
-TARGETS_ABS_TOL = 2
+TARGETS_ABS_TOL = 3
 
 pytestmark = pytest.mark.timeout(240)
 
