@@ -22,6 +22,7 @@ from sitl_sim.sitl import (
     max_cim_divergence,
     percentiles,
     port_free,
+    score_at,
     tail_lines,
     wait_tcp_listening,
 )
@@ -327,3 +328,53 @@ def test_divergence_and_checkpoints(tmp_path: Path) -> None:
     pc = percentiles([1.0, 2.0, 3.0, float("nan")])
     assert pc["p50"] == 2.0 and pc["n"] == 3
     assert percentiles([])["p99"] is None
+
+
+def test_score_at_the_end_of_the_search() -> None:
+    world = {"step_s": 25.0, "curves": {"step": [0, 1, 2, 3], "targets_found": [0, 1, 1, 2],
+                                        "coverage": [0.1, 0.2, 0.3, 0.4]}}
+    # the step of sim time 60 s is 2: the curves' values at the end of step 2
+    assert score_at(world, 60.0) == {"step": 2, "sim_s": 60.0, "targets_found": 1,
+                                     "coverage": 0.3}
+    assert score_at(world, 1e6)["step"] == 3  # past the curves: the last value
+    assert score_at(world, None) is None
+    assert score_at({"step_s": 25.0, "curves": {}}, 10.0) is None
+
+
+def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
+    """One origin (the scenario's) and one decision radius for vehicles, world and agents;
+    the drain ends past a checkpoint every agent finalizes after the last observation."""
+    from protocol.config import ConfigError
+    from sitl_sim.sitl import SitlConfig, SitlRun
+    from sitl_sim.world import WorldConfig
+
+    run = SitlRun(SitlConfig(scenario="small", uavs=3, out_dir=str(tmp_path), speedup=100.0,
+                             agent_set=("acceptance_radius_m=120",)))
+    sc = run.scenario
+    frame = sc.area_frame()
+    from sitl_sim.scenario import entry_cells
+
+    for (lat, lon, alt, _hdg), (ix, iy) in zip(run.homes, entry_cells(sc), strict=True):
+        clat, clon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
+        assert (lat, lon, alt) == (pytest.approx(float(clat)), pytest.approx(float(clon)),
+                                   sc.origin_alt_m)
+    run.hub = type("Hub", (), {"endpoint": "tcp/127.0.0.1:1"})()  # only for the flags
+    v = run.vehicle_spec(0).argv
+    assert "--frame-origin=" + ",".join(repr(x) for x in sc.origin) in v
+    assert v[v.index("--decision-radius-m") + 1] == repr(120.0 - 0.1)
+    assert v[v.index("--clock") + 1] == "zenoh"
+    w = run.world_spec().argv
+    assert "acceptance_radius_m=120.0" in w
+    if "lat0_deg" in {f.name for f in __import__("dataclasses").fields(WorldConfig)}:
+        assert f"lat0_deg={sc.origin_lat_deg!r}" in w
+    a = run.agent_spec(0).argv
+    assert "--keep-merging" in a and a[a.index("--clock") + 1] == "zenoh"
+    # window 2 + 1 wall s at 100x (4 steps of 25 s) = 6; checkpoints every 10 steps:
+    # last observation in step 93 -> checkpoint 100 -> finalized at (100 + 1 + 6) steps
+    assert run.window_steps == 6
+    assert run.drain_target_s(93.5 * 25.0) == (100 + 2 + 6) * 25.0
+    assert run.drain_target_s(99.0 * 25.0) == (100 + 2 + 6) * 25.0
+    assert run.drain_target_s(100.0 * 25.0) == (110 + 2 + 6) * 25.0
+    with pytest.raises(ConfigError, match="acceptance_radius_m"):
+        SitlRun(SitlConfig(scenario="small", out_dir=str(tmp_path),
+                           world_set=("acceptance_radius_m=100",)))
