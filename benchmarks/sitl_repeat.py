@@ -4,7 +4,7 @@ Each repetition is one clean ``swarm sitl`` launch (3 vehicles + 3 agents + worl
 ``small`` scenario with the e2e test's settings, judged by the same criteria as
 ``tests/sitl_sim/test_sitl_e2e.py::test_clean_run_searches_agrees_and_matches_fastsim``.
 
-    python benchmarks/sitl_repeat.py --runs 20 [--steps 70] [--speedup 100] [--seed 1]
+    python benchmarks/sitl_repeat.py --runs 20 [--steps 100] [--speedup 100] [--seed 6]
 """
 
 from __future__ import annotations
@@ -66,9 +66,9 @@ def judge(rep: dict, steps: int) -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
-    ap.add_argument("--steps", type=int, default=70)
+    ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--speedup", type=float, default=100.0)
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=6)
     ap.add_argument("--out", default="", help="keep each run's output under this directory")
     a = ap.parse_args()
     root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="sitl-repeat-"))

@@ -1242,7 +1242,7 @@ class SitlRun:
         target = self.drain_target_s(self.search_end_sim_s)
         self._event(f"all agents done; draining observations until sim "
                     f"{target:.0f} s (now {clock.now_s():.0f} s)")
-        speed = max(self.cfg.speedup, 1e-3) if not self.cfg.lockstep else 1.0
+        speed = max(self.cfg.speedup, 1e-3)  # lockstep too: it runs at speedup between holds
         limit = time.monotonic() + 10.0 + 3.0 * (target - clock.now_s()) / speed
         while clock.now_s() < target:
             if stop.is_set():

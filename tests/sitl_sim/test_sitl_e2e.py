@@ -10,13 +10,17 @@ through the launcher's router, real MAVLink on loopback, MAVSDK preflight. Two l
 Tolerance against ``fastsim.run('dmpc', ...)`` on the same scenario, steps and seed: the
 SITL world's sensor noise is drawn in the order its readings happen and its targets move
 during the extra sim time of diagonals, turns and take-off, so the SITL run is another
-sensor-noise draw of the same world. The fast simulation itself, on this scenario and
-seed with 20 different sensor-noise streams (same targets, report and motion), finds
-1..4 targets (mean 2.1, std 0.97) and covers 0.124 +- 0.005 (3.9 % relative std). We
+sensor-noise draw of the same world. The fast simulation itself, on this scenario, steps
+and seed with 30 different sensor-noise streams (same targets, report and motion), finds
+2..5 targets (mean 3.4, std 0.93) and covers 0.177 +- 0.004 (2.1 % relative std). We
 require coverage within 20 % (relative) and targets found within 3 of the fast
 simulation's figure -- about the fast simulation's own spread between noise draws. The
 scores are taken at the end of the search (the last agent's last decision), not after
 the agents' final drain, in which vehicles loiter over their last cell.
+
+Seed and steps: "targets are found" must be a property of the search, not a coin flip.
+On seed 1 with 70 steps the fast simulation finds no target in 1 of 40 noise draws (and a
+SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in all 30.
 """
 
 from __future__ import annotations
@@ -32,8 +36,8 @@ import pytest
 from protocol import mavlink as pm
 from sitl_sim.sitl import SitlConfig, SitlRun, port_free
 
-SEED = 1
-STEPS = 70
+SEED = 6
+STEPS = 100
 SPEEDUP = 100.0
 COVERAGE_REL_TOL = 0.20
 TARGETS_ABS_TOL = 3
