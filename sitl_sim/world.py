@@ -31,7 +31,8 @@ latches ``c``; the trigger re-arms only when the vehicle is again farther than t
 radius from the latched centre. So a vehicle flying centre-to-centre produces exactly
 one reading per cell, like the fast sim's one reading per UAV per step, and a vehicle
 loitering over a centre produces no repeats. Samples taken while disarmed or below
-``min_sense_alt_m`` above the area origin neither trigger nor latch. The reading is
+``min_sense_alt_m`` above the area origin (the scenario's ``origin_*``) neither trigger
+nor latch. The reading is
 stamped with the world's sim time and the decision step ``floor(now_s / step_s)``.
 The radius must be below half a cell so that disks of neighbouring centres never
 overlap.
@@ -81,19 +82,6 @@ class WorldConfig:
             "m",
             lo=1.0,
         ),
-    )
-    lat0_deg: float = field(
-        default=-35.3632621,
-        metadata=doc("latitude of the area's south-west corner (WGS-84)", "deg", lo=-85, hi=85),
-    )
-    lon0_deg: float = field(
-        default=149.1652374,
-        metadata=doc("longitude of the area's south-west corner", "deg", lo=-180, hi=180),
-    )
-    alt0_m: float = field(
-        default=584.0,
-        metadata=doc("altitude of the area origin above the WGS-84 ellipsoid", "m",
-                     lo=-1000, hi=100000),
     )
     min_sense_alt_m: float = field(
         default=10.0,
@@ -173,9 +161,10 @@ class _UavTrack:
     readings: int = 0
 
 
-def area_frame(scenario: ScenarioConfig, cfg: WorldConfig) -> AreaFrame:
-    """The scenario's :class:`AreaFrame` anchored at the world config's origin."""
-    return AreaFrame(cfg.lat0_deg, cfg.lon0_deg, cfg.alt0_m, scenario.cell_m, scenario.shape)
+def area_frame(scenario: ScenarioConfig, cfg: WorldConfig | None = None) -> AreaFrame:
+    """The scenario's :class:`AreaFrame`, anchored at the scenario's origin (``origin_*``:
+    the one place the origin is defined; ``swarm world --origin`` overrides it there)."""
+    return scenario.area_frame()
 
 
 def decision_step(sim_time_s: float, step_s: float) -> int:
@@ -419,7 +408,7 @@ class WorldModel:
             ln, le = self._centre(st.latched)
             if math.hypot(north - ln, east - le) > self.cfg.acceptance_radius_m:
                 st.latched = None  # left the latched cell's disk: re-arm
-        airborne = bool(armed) and (alt_m - self.cfg.alt0_m) >= self.cfg.min_sense_alt_m
+        airborne = bool(armed) and (alt_m - self.frame.alt0_m) >= self.cfg.min_sense_alt_m
         if not airborne or d > self.cfg.acceptance_radius_m or st.latched == (ix, iy):
             return None
         st.latched = (ix, iy)
@@ -472,8 +461,8 @@ class WorldModel:
             "age_s": float(self.scenario.report_age_s),
             "cell_m": float(self.scenario.cell_m),
             "grid": list(self.shape),
-            "origin": {"lat0_deg": self.cfg.lat0_deg, "lon0_deg": self.cfg.lon0_deg,
-                       "alt0_m": self.cfg.alt0_m},
+            "origin": {"lat0_deg": self.frame.lat0_deg, "lon0_deg": self.frame.lon0_deg,
+                       "alt0_m": self.frame.alt0_m},
         }
 
     def report(self) -> dict[str, Any]:

@@ -11,6 +11,8 @@ A thin loop around :class:`sitl_sim.world.WorldModel`:
   dropped, counted and logged (rate-limited), never fatal;
 * at start it writes ``DIR/intel.json``, the prior intelligence report (the fast sim's for
   the seed, with the area origin) in the format ``swarm agent --intel`` reads;
+* the area origin is the scenario's (``origin_lat_deg``/``origin_lon_deg``/``origin_alt_m``,
+  the one definition every process of a run reads); ``--origin LAT,LON,ALT`` overrides it;
 * on SIGTERM / SIGINT, or when ``--steps`` steps have passed, it writes ``DIR/world.json``
   and closes its Zenoh session.
 
@@ -59,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper", help="paper | small | FILE.toml")
     parser.add_argument("--seed", type=int, default=0, help="run seed (same as swarm bench)")
     parser.add_argument("--uavs", type=int, help="number of UAVs (ids 0..N-1); default: scenario")
+    parser.add_argument("--origin", help="area SW corner LAT,LON,ALT (deg, deg, m above WGS-84); "
+                        "default: the scenario's origin_*")
     parser.add_argument("--speedup", type=float, default=None,
                         help="sim time runs this many times wall time (default 1)")
     parser.add_argument("--lockstep", action="store_true",
@@ -105,6 +109,17 @@ def build_configs(args: argparse.Namespace) -> tuple[WorldConfig, ZenohConfig]:
         },
     )
     return wcfg, zcfg
+
+
+def origin_overrides(text: str | None) -> dict[str, float]:
+    """``--origin LAT,LON,ALT`` -> the scenario's ``origin_*`` overrides ({} for None)."""
+    if not text:
+        return {}
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--origin {text!r}: expected LAT,LON,ALT") from None
+    return {"origin_lat_deg": lat, "origin_lon_deg": lon, "origin_alt_m": alt}
 
 
 class _Limiter:
@@ -303,8 +318,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     try:
         wcfg, zcfg = build_configs(args)
-        over = {"n_uavs": args.uavs} if args.uavs is not None else None
-        scenario = load_scenario(args.scenario, over)
+        over: dict[str, Any] = {} if args.uavs is None else {"n_uavs": args.uavs}
+        over.update(origin_overrides(args.origin))
+        scenario = load_scenario(args.scenario, over or None)
         speedup = 1.0 if args.speedup is None else float(args.speedup)
         if not speedup > 0:
             raise ConfigError(f"--speedup: {speedup} must be > 0")

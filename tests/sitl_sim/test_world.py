@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +134,19 @@ def test_batch_equals_one_by_one() -> None:
     assert [e and e.cell for e in batch] == [e and e.cell for e in one]
     assert b.rejected == a.rejected and b.readings == a.readings
     assert b.min_separation_m == pytest.approx(a.min_separation_m)
+
+
+def test_the_area_origin_is_the_scenarios() -> None:
+    """One origin: the world's frame is the scenario's (no copy of its own)."""
+    sc = _small(origin_lat_deg=47.5, origin_lon_deg=8.25, origin_alt_m=410.0)
+    w = WorldModel(sc, 3)
+    assert (w.frame.lat0_deg, w.frame.lon0_deg, w.frame.alt0_m) == sc.origin
+    assert w.intel()["origin"] == {"lat0_deg": 47.5, "lon0_deg": 8.25, "alt0_m": 410.0}
+    assert not {"lat0_deg", "lon0_deg", "alt0_m"} & {f.name for f in fields(WorldConfig)}
+    n, e = _centre(w, 3, 4)
+    # min_sense_alt_m is above the scenario's origin altitude: 120 m above 410 m senses
+    assert _sample(w, 0, n, e, 1.0, alt=410.0 + 120.0) is not None
+    assert _sample(w, 1, n, e, 1.0, alt=410.0 + 5.0) is None
 
 
 def test_radius_must_be_below_half_a_cell() -> None:
@@ -369,7 +383,9 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
         intel = json.loads((tmp_path / "intel.json").read_text())
         _, report, _, _ = fastsim.make_world(load_scenario("small"), 4)
         np.testing.assert_allclose(intel["report_xy_m"], report, atol=1e-3)
-        assert intel["origin"]["lat0_deg"] == WorldConfig().lat0_deg
+        sc = load_scenario("small")
+        assert intel["origin"] == {"lat0_deg": sc.origin_lat_deg, "lon0_deg": sc.origin_lon_deg,
+                                   "alt0_m": sc.origin_alt_m}
         assert ready["intel"] == str(tmp_path / "intel.json")
         for k in ("targets_found", "coverage", "curves", "trajectories", "target_tracks",
                   "min_separation_m", "final"):
@@ -381,11 +397,16 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
 
 
 def test_swarm_world_ends_by_itself_after_steps(tmp_path: Path) -> None:
-    p = _start_world(tmp_path, free_tcp_port(), "--speedup", "1000", "--steps", "4")
+    p = _start_world(tmp_path, free_tcp_port(), "--speedup", "1000", "--steps", "4",
+                     "--origin", "47.5,8.25,410.5")
     try:
         rc = p.wait(timeout=30.0)
         assert rc == 0, p.stderr.read()  # type: ignore[union-attr]
         data = json.loads((tmp_path / "world.json").read_text())
+        # --origin overrides the scenario's origin (and is what the agents are told)
+        intel = json.loads((tmp_path / "intel.json").read_text())
+        assert intel["origin"] == {"lat0_deg": 47.5, "lon0_deg": 8.25, "alt0_m": 410.5}
+        assert data["scenario"]["origin_lat_deg"] == 47.5
         assert data["ended_by"] == "steps"
         assert data["curves"]["step"][:4] == [0, 1, 2, 3]
         assert data["sim_s"] >= 4 * 25.0
