@@ -47,7 +47,11 @@ def _available() -> dict[str, str]:
 
 
 def build_parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, dict[str, str]]:
-    parser = argparse.ArgumentParser(prog="swarm", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="swarm",
+        description="swarm-search: cooperative UAV search for moving targets (DMPC over a "
+        "cognitive information map), MAVLink vehicles and Zenoh agents.",
+    )
     parser.add_argument(
         "-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)"
     )
