@@ -117,6 +117,10 @@ class Greedy(Dmpc):
     def __init__(self, cfg: SearchConfig, *, horizon: int | None = None) -> None:
         super().__init__(cfg, horizon=1)
 
+    def configure(self, cfg: SearchConfig) -> SearchConfig:
+        # One-step maximisation of the index (eq. 34): no MPC terminal value.
+        return dataclasses.replace(cfg, terminal_weight=0.0)
+
 
 class Lawnmower(Method):
     """Scanning beam: boustrophedon over one strip of columns per UAV; ignores the map."""

@@ -34,18 +34,27 @@ Probabilities are clamped to ``[p_min, p_max]`` after every update, so they stay
 ``(0, 1)`` and never lock at exactly 0 or 1.
 
 Found targets and false alarms. With ``p_f = 0.05`` most detections are false alarms
-(a UAV looks at ~1/6400 of the area per step, targets fill 10/6400 of it). A single
-detection raises a ring-prior cell from ~4e-3 to ~0.07: the index then favours a
-second look (high ``J_e`` and ``J_t``), and a miss at that look drops it to ~8e-3,
-so a false alarm attracts for at most one look and cannot trap the planner (the
-next prediction spreads it out further). A detection is **confirmed** when the
-posterior of its cell reaches ``cfg.confirm_p`` (0.5: two detections within one
-prediction interval, or one detection on an already likely cell). A confirmed
-target is reported as a :class:`Confirmation` and **handed over**: its cell's
-probability is set to ``cfg.handover_p`` (the background), i.e. the found target's
-mass is removed from the map, so it stops attracting the search; the
-confirmation is kept in ``cim.confirmations``. (Tracking a handed-over target is
-outside this method; the target may be found again later as a new detection.)
+(a UAV looks at ~1/6400 of the area per step, targets fill 10/6400 of it: ~150 false
+alarms against ~5 true detections in a 1000-step, 3-UAV run). A single detection
+raises a ring-prior cell from ~4e-3 to ~0.07. A detection is **confirmed** when the
+posterior of its cell (eq. 7) reaches ``cfg.confirm_p`` (0.5: two detections in one
+step, or one detection on an already likely cell, p >= ~0.05). A confirmed target is
+reported as a :class:`Confirmation`, kept in ``cim.confirmations``.
+
+**Hand-over** (``cfg.handover_on_detection``, default on): after *every* detection the
+cell's probability is lowered to ``cfg.handover_p`` (the background), whether it was
+confirmed or not. Reason: the search's goal is distinct targets, and under the sensor
+model a detection in a cell that holds a target finds it, so after a detection the
+cell holds no *unfound* target either way -- if the detection was true the target is
+found, if it was false there was none. Leaving the posterior (~0.07) in place makes a
+horizon planner fly ~8-step loops back to re-look, 95% of the time at a false alarm
+(measured: dmpc 4.60 targets / coverage 0.390 without, 4.95 / 0.405 with; the
+one-step greedy search, which cannot plan such loops, 5.15 / 0.380 and 5.20 / 0.398).
+So a false alarm never traps the planner; it costs the cell's small prior mass.
+With hand-over off (the earlier rule) only confirmed detections are handed over, and
+a false alarm attracts for one re-look: a miss then drops the cell to ~8e-3.
+(Tracking a handed-over target is outside this method; the target may be found again
+later as a new detection.)
 
 Determinism. :meth:`observe` may be called several times in one step (own looks,
 then peers' as they arrive): the map after the calls is always the map obtained
@@ -286,6 +295,12 @@ class CIM:
             confs.append(Confirmation(self.step, int(ix), int(iy), float(self.p[ix, iy])))
         if confs:
             self.p[hit] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
+        if cfg.handover_on_detection:
+            # A detection in a cell that holds a target finds it (the sensor model), so
+            # whether true or false the cell holds no *unfound* target afterwards.
+            det = n_det > 0
+            self.p[det] = np.clip(np.minimum(self.p[det], cfg.handover_p), cfg.p_min,
+                                  cfg.p_max)
         return confs
 
     # -- time -------------------------------------------------------------------------------

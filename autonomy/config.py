@@ -122,6 +122,15 @@ class SearchConfig:
         metadata=doc("posterior at a detection above which the target is confirmed and "
                      "handed over", "", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     )
+    # Measured (swarm bench, paper scenario, 20 seeds, defaults otherwise): True gave dmpc
+    # 4.95 +- 0.43 targets and coverage 0.405 against 4.60 +- 0.34 and 0.390 with False (the
+    # horizon planner no longer flies ~8-step loops back to the ~150 detections per run, 95%
+    # of them false alarms); greedy, which cannot plan such loops, 5.20 against 5.15.
+    handover_on_detection: bool = field(
+        default=True,
+        metadata=doc("hand over every detected cell (its probability of an unfound target is "
+                     "~0 after a detection); False = only confirmed ones", ""),
+    )
     # After hand-over the cell's mass is removed: back to the background level.
     handover_p: float = field(
         default=1e-4,

@@ -17,7 +17,9 @@ from autonomy.errors import MapError, ObservationError
 
 CFG = SearchConfig()
 #: no hand-over in the pure equation tests
-NOCONF = dataclasses.replace(CFG, confirm_p=0.99)
+NOCONF = dataclasses.replace(CFG, confirm_p=0.99, handover_on_detection=False)
+#: the confirmation rule alone (hand-over of confirmed detections only)
+CONF_ONLY = dataclasses.replace(CFG, handover_on_detection=False)
 
 
 def obs(step: int, looks: list[tuple[int, int, int, bool]]) -> Observations:
@@ -236,7 +238,7 @@ def test_bad_observations_are_rejected_and_nothing_changes() -> None:
 
 def test_confirmation_by_second_look_and_hand_over() -> None:
     ring_p = 4e-3
-    m = make((6, 6), p=ring_p)
+    m = make((6, 6), cfg=CONF_ONLY, p=ring_p)
     # one detection (a possible false alarm) does not confirm
     assert m.observe(obs(0, [(0, 2, 3, True)])) == []
     p1 = m.p[2, 3]
@@ -256,7 +258,7 @@ def test_confirmation_by_second_look_and_hand_over() -> None:
 
 def test_false_alarm_does_not_trap() -> None:
     ring_p = 4e-3
-    m = make((6, 6), p=ring_p)
+    m = make((6, 6), cfg=CONF_ONLY, p=ring_p)
     m.observe(obs(0, [(0, 2, 3, True)]))  # false alarm
     m.advance()
     after_alarm = float(m.p[2, 3])
@@ -277,6 +279,31 @@ def test_false_alarm_does_not_trap() -> None:
     m.observe(obs(2, [(0, 2, 3, False)]))  # a further miss: below the prior
     assert m.p[2, 3] < ring_p
     assert m.confirmations == []
+
+
+def test_hand_over_on_detection() -> None:
+    """Default rule: every detected cell drops to the background (no unfound target left);
+    only a posterior >= confirm_p is reported as a confirmation."""
+    ring_p = 4e-3
+    m = make((6, 6), p=ring_p)
+    assert CFG.handover_on_detection
+    # a single detection on a ring cell: handed over, not confirmed (posterior 0.067)
+    assert m.observe(obs(0, [(0, 2, 3, True), (1, 4, 4, False)])) == []
+    assert m.p[2, 3] == pytest.approx(CFG.handover_p)
+    miss = 0.1 * ring_p / (0.1 * ring_p + 0.95 * (1 - ring_p))
+    assert m.p[4, 4] == pytest.approx(miss)  # misses follow eq. 7
+    assert m.confirmations == []
+    m.advance()
+    # a detection on a cell already below the background is not raised to it
+    m.p[1, 1] = 2e-6
+    m.observe(obs(1, [(0, 1, 1, True)]))
+    assert m.p[1, 1] == pytest.approx(1.8e-6 / (1.8e-6 + 0.05 * (1 - 2e-6)))
+    assert m.p[1, 1] < CFG.handover_p
+    m.advance()
+    # two detections of one cell in one step: posterior 0.56 -> confirmed and handed over
+    confs = m.observe(obs(2, [(0, 0, 0, True), (1, 0, 0, True)]))
+    assert [(c.ix, c.iy) for c in confs] == [(0, 0)] and confs[0].p > CFG.confirm_p
+    assert m.p[0, 0] == pytest.approx(CFG.handover_p)
 
 
 def test_copy_is_independent_and_digest_tracks_state() -> None:
