@@ -719,20 +719,6 @@ def entry_homes(scenario: Any) -> list[tuple[float, float, float, float]]:
     return out
 
 
-def world_origin_overrides(scenario: Any) -> list[str]:
-    """``--set`` items giving the world the scenario's origin, while ``WorldConfig`` still
-    has its own copy of it (``lat0_deg``/``lon0_deg``/``alt0_m``); empty once the world
-    reads the origin from the scenario itself."""
-    import dataclasses
-
-    from sitl_sim.world import WorldConfig
-
-    names = {f.name for f in dataclasses.fields(WorldConfig)}
-    pairs = (("lat0_deg", scenario.origin_lat_deg), ("lon0_deg", scenario.origin_lon_deg),
-             ("alt0_m", scenario.origin_alt_m))
-    return [f"{k}={v!r}" for k, v in pairs if k in names]
-
-
 @dataclass
 class Progress:
     """What the launcher knows of each agent from its ``AgentState`` messages."""
@@ -1054,7 +1040,7 @@ class SitlRun:
         if c.lockstep:
             args.append("--lockstep")
         radius = f"acceptance_radius_m={self.agent_cfg.acceptance_radius_m!r}"
-        for s in [*world_origin_overrides(self.scenario), radius, *c.world_set]:
+        for s in [radius, *c.world_set]:  # the origin: the world reads the scenario's
             args += ["--set", s]
         return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env(),
                         nice=SIM_NICE)

@@ -346,7 +346,6 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
     the drain ends past a checkpoint every agent finalizes after the last observation."""
     from protocol.config import ConfigError
     from sitl_sim.sitl import SitlConfig, SitlRun
-    from sitl_sim.world import WorldConfig
 
     run = SitlRun(SitlConfig(scenario="small", uavs=3, out_dir=str(tmp_path), speedup=100.0,
                              agent_set=("acceptance_radius_m=120",)))
@@ -365,8 +364,7 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
     assert v[v.index("--clock") + 1] == "zenoh"
     w = run.world_spec().argv
     assert "acceptance_radius_m=120.0" in w
-    if "lat0_deg" in {f.name for f in __import__("dataclasses").fields(WorldConfig)}:
-        assert f"lat0_deg={sc.origin_lat_deg!r}" in w
+    assert not any("lat0" in x or "--origin" in x for x in w)  # the world reads the scenario's
     a = run.agent_spec(0).argv
     assert "--keep-merging" in a and a[a.index("--clock") + 1] == "zenoh"
     # window 2 + 1 wall s at 100x (4 steps of 25 s) = 6; checkpoints every 10 steps:
