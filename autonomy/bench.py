@@ -175,22 +175,35 @@ def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
 
 
 def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, Any]:
-    """``ref`` against each other method: margin in targets found and its standard error.
+    """``ref`` against each other method: margin in targets found and its standard errors.
 
     ``se`` is the unpaired standard error of the difference of means,
-    ``sqrt(sem_ref^2 + sem_other^2)``; ``beats`` = margin > se.
+    ``sqrt(sem_ref^2 + sem_other^2)``; ``beats`` = margin > se. When both methods ran on
+    the same seeds (the same targets, report and target motion), ``se_paired`` is the
+    standard error of the mean per-seed difference and ``beats_paired`` = margin >
+    se_paired; ``wins``/``ties``/``losses`` count the seeds. Otherwise those are None.
     """
     out: dict[str, Any] = {}
     if ref not in summary_methods:
         return out
     a = summary_methods[ref]["targets_found"]
+    seeds_a = summary_methods[ref].get("seeds")
     for name, s in summary_methods.items():
         if name == ref:
             continue
         b = s["targets_found"]
         margin = a["mean"] - b["mean"]
         se = math.hypot(a["sem"], b["sem"])
-        out[name] = {"margin": margin, "se": se, "beats": bool(margin > se)}
+        row: dict[str, Any] = {"margin": margin, "se": se, "beats": bool(margin > se),
+                               "se_paired": None, "beats_paired": None,
+                               "wins": None, "ties": None, "losses": None}
+        if seeds_a is not None and seeds_a == s.get("seeds") and len(seeds_a) > 1:
+            d = np.asarray(a["per_seed"]) - np.asarray(b["per_seed"])
+            se_p = float(d.std(ddof=1) / math.sqrt(d.size))
+            row.update(se_paired=se_p, beats_paired=bool(margin > se_p),
+                       wins=int((d > 0).sum()), ties=int((d == 0).sum()),
+                       losses=int((d < 0).sum()))
+        out[name] = row
     return out
 
 
@@ -216,6 +229,8 @@ def summarize(
         d = methods["dmpc"]
         doc["bar"] = {
             "dmpc_beats_each_by_1_se": all(v["beats"] for v in doc["dmpc_vs"].values()),
+            "dmpc_beats_each_by_1_paired_se": all(
+                bool(v["beats_paired"]) for v in doc["dmpc_vs"].values()),
             "dmpc_coverage_ge_0.40": d["coverage"]["mean"] >= 0.40,
             "dmpc_p99_decision_lt_5ms": d["decision_ms"]["p99"] < 5.0,
             "wall_lt_120s": wall_s < 120.0,

@@ -73,10 +73,13 @@ def _table(summary: dict[str, Any]) -> str:
                        enumerate(zip(r, widths, strict=True))) for r in rows]
     lines.insert(1, "-" * len(lines[0]))
     for name, v in summary.get("dmpc_vs", {}).items():
-        lines.append(
-            f"dmpc vs {name}: margin {v['margin']:+.2f} targets, s.e. {v['se']:.2f} "
-            f"-> {'beats' if v['beats'] else 'does NOT beat'}"
-        )
+        line = (f"dmpc vs {name}: margin {v['margin']:+.2f} targets, unpaired s.e. "
+                f"{v['se']:.2f} -> {'beats' if v['beats'] else 'does NOT beat'}")
+        if v.get("se_paired") is not None:
+            line += (f"; paired s.e. {v['se_paired']:.2f} -> "
+                     f"{'beats' if v['beats_paired'] else 'does NOT beat'} "
+                     f"(seeds won/tied/lost {v['wins']}/{v['ties']}/{v['losses']})")
+        lines.append(line)
     lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
     return "\n".join(lines)
 

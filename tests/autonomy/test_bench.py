@@ -106,3 +106,23 @@ def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
     mean = {m: np.mean([r.targets_found[-1] for r in rs]) for m, rs in res.items()}
     assert mean["dmpc"] > mean["greedy"], mean
     assert mean["dmpc"] > mean["lawnmower"], mean
+
+
+def test_compare_paired_and_unpaired_standard_errors() -> None:
+    def m(vals: list[float], seeds: list[int]) -> dict:
+        v = np.asarray(vals)
+        sd = float(v.std(ddof=1))
+        return {"seeds": seeds, "targets_found": {
+            "mean": float(v.mean()), "sem": sd / np.sqrt(v.size), "per_seed": vals}}
+
+    s = {"dmpc": m([3.0, 5.0, 7.0], [0, 1, 2]), "greedy": m([2.0, 4.0, 7.0], [0, 1, 2]),
+         "other": m([1.0, 2.0], [5, 6])}
+    c = bench.compare(s)
+    g = c["greedy"]
+    assert g["margin"] == pytest.approx(2.0 / 3.0)
+    assert g["se"] == pytest.approx(np.hypot(2.0 / np.sqrt(3), np.sqrt(19.0) / 3.0))
+    # per-seed differences 1, 1, 0: sd 0.577, s.e. 0.333
+    assert g["se_paired"] == pytest.approx(np.std([1, 1, 0], ddof=1) / np.sqrt(3))
+    assert g["beats_paired"] and not g["beats"]
+    assert (g["wins"], g["ties"], g["losses"]) == (2, 1, 0)
+    assert c["other"]["se_paired"] is None  # different seeds: no pairing
