@@ -55,6 +55,21 @@ Horizon (default ``cfg.horizon = 6``), chosen by measurement on this machine (2 
 * search result (``swarm bench``, 8 seeds, dmpc, same defaults): N = 3: 4.38 targets,
   coverage 0.390; 4: 4.00, 0.382; 6: 5.00, 0.384; 8: 4.75, 0.382 -- differences within
   one standard error (~0.5-0.7); N = 6 measured best and fits the time budget.
+  Re-measured after hand-over on detection (CIM), 20 seeds: N = 4: 4.90 +- 0.30 targets,
+  coverage 0.400; N = 6: 4.95 +- 0.43, 0.405; greedy (N = 1) 5.20 +- 0.42, 0.398 -- the
+  horizon does not buy targets found within the noise (paired s.e. ~0.4); bench p99
+  at N = 6: 2.75 ms (20 seeds, under the heavy-run lock).
+
+What a longer horizon was expected to gain and what was measured (issue 2's bar):
+greedy searches a partially searched prior blob more thoroughly (it only compares the
+next three cells, where the prior's gradient decides), while an N-step plan sums N
+cells whose pheromone swing (about 1.9 between fresh and searched cells) outweighs the
+blob's info gain (~0.2 per cell), so it leaves the blob for fresh cells sooner (targets
+found after 500 steps: greedy 3.50, dmpc 2.80 before hand-over on detection). Tried and
+measured worse or within noise (20 seeds each): a terminal value from the smoothed
+first-look index (prototype, not kept; 3 weights x 2 radii: 3.80-4.55), the relative-mass terminal value
+(weight 1: 5.15 but coverage 0.32; 3: 4.35), discount 0.8, lambda_1 x 2 / x 3 / x 6 /
+x 10, lambda_2 x 2 / x 4, lambda_1 = 0.
 """
 
 from __future__ import annotations
