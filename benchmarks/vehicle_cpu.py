@@ -5,6 +5,11 @@ pymavlink client on SERIAL0 that reads and parses everything, flies the vehicle 
 takeoff, a guided setpoint it circles), then measures the vehicle process's CPU time
 (``/proc/PID/stat`` utime+stime) over ``--duration`` wall seconds. Prints JSON.
 
+``--clock zenoh`` (the default: how ``swarm sitl`` runs vehicles) runs a ClockMaster in
+this process on a loopback Zenoh endpoint; the vehicle follows it and publishes its
+VehicleTruth (default ``--truth-hz``), which this process subscribes to and counts.
+``--clock local`` measures the vehicle on its own ScaledClock, no Zenoh.
+
     python benchmarks/vehicle_cpu.py --speedup 100 --duration 30
 """
 
@@ -51,12 +56,36 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="wall seconds measured")
     ap.add_argument("--frame", default="plane", choices=("plane", "copter"))
     ap.add_argument("--no-gcs", action="store_true", help="without the UDP GCS stream")
+    ap.add_argument("--clock", default="zenoh", choices=("zenoh", "local"),
+                    help="shared clock + truth publishing (zenoh) or the vehicle's own clock")
+    ap.add_argument("--truth-hz", type=float, default=None, help="vehicle --truth-hz")
     ap.add_argument("--out", help="write the JSON here too")
     a = ap.parse_args()
     cmd = [sys.executable, "-m", "autonomy.cli", "vehicle", "--base-port", "0",
            "--speedup", str(a.speedup), "--frame", a.frame]
     if a.no_gcs:
         cmd.append("--no-gcs")
+    session = master = None
+    truths = [0]
+    if a.clock == "zenoh":
+        from protocol.keys import KeySpace
+        from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
+        from sitl_sim.clock import ScaledClock
+        from sitl_sim.clock_zenoh import ClockMaster
+
+        ep = loopback_endpoint(free_tcp_port())
+        session = open_session(ZenohConfig(mode="peer", listen=(ep,), multicast_scouting=False))
+        keys = KeySpace("vcpu")
+        master = ClockMaster(session, keys, ScaledClock(a.speedup), uav_ids=[0]).start()
+
+        def _count(_sample) -> None:
+            truths[0] += 1
+
+        sub = session.declare_subscriber(keys.truth(0), _count)
+        cmd += ["--clock", "zenoh", "--mission", "vcpu", "--zenoh-mode", "peer",
+                "--zenoh-connect", ep, "--no-zenoh-multicast"]
+        if a.truth_hz is not None:
+            cmd += ["--truth-hz", str(a.truth_hz)]
     p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
         with selectors.DefaultSelector() as sel:
@@ -75,7 +104,7 @@ def main() -> int:
         sp = pm.position_target_global_int(1, 1, lat, lon, 100.0)
         counts: dict[str, int] = {}
         t_boot: list[int] = []
-        c0, w0 = cpu_s(p.pid), time.monotonic()
+        c0, w0, n0 = cpu_s(p.pid), time.monotonic(), truths[0]
         next_sp = w0
         while (now := time.monotonic()) - w0 < a.duration:
             if now >= next_sp:  # the companion's 1 Hz (sim) setpoint stream
@@ -86,7 +115,7 @@ def main() -> int:
                 counts[t] = counts.get(t, 0) + 1
                 if t == "GLOBAL_POSITION_INT":
                     t_boot.append(m.time_boot_ms)
-        c1, w1 = cpu_s(p.pid), time.monotonic()
+        c1, w1, n1 = cpu_s(p.pid), time.monotonic(), truths[0]
         conn.close()
         wall = w1 - w0
         sim = (t_boot[-1] - t_boot[0]) / 1000.0 if len(t_boot) > 1 else 0.0
@@ -97,6 +126,8 @@ def main() -> int:
             "sim_s_seen": round(sim, 1), "achieved_speedup": round(sim / wall, 1),
             "msgs_per_wall_s": round(sum(counts.values()) / wall, 1),
             "gpi_rate_hz_sim": round((len(t_boot) - 1) / sim, 2) if sim else 0.0,
+            "clock": a.clock, "truth_msgs_per_wall_s": round((n1 - n0) / wall, 1),
+            "truth_rate_hz_sim": round((n1 - n0) / sim, 2) if sim else 0.0,
             "counts": counts, "bar": "< 0.15 of one core",
         }
         res["pass"] = bool(
@@ -110,6 +141,10 @@ def main() -> int:
     finally:
         p.terminate()
         p.wait(10)
+        if session is not None:
+            sub.undeclare()
+            master.close()
+            session.close()
 
 
 if __name__ == "__main__":

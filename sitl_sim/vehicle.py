@@ -10,22 +10,43 @@ One :class:`Vehicle` is one simulated autopilot (``swarm vehicle --instance I``)
 * **Time** is read only from the :class:`~sitl_sim.clock.Clock` passed in: physics, telemetry
   rates, timeouts, ``time_boot_ms`` and SYSTEM_TIME are all simulated time. The only wall
   time used is the selector timeout, a >= 1 Hz *wall* HEARTBEAT keep-alive (so a client does
-  not drop the link while a lockstep hold freezes sim time), and the MAVLink 2 signing
-  timestamp (injected ``wall_unix``).
-* **Flight**: fixed-wing (constant airspeed, turn rate ``g tan(bank)/V``, circles its target
-  at the loiter radius) or copter (speed/acceleration limited point mass). Modes GUIDED,
-  LOITER, RTL (+ TAKEOFF/MANUAL/CIRCLE on Plane, STABILIZE/LAND/BRAKE on Copter).
+  not drop the link while a lockstep hold freezes sim time), the guided failsafe's wall
+  minimum, and the MAVLink 2 signing timestamp (injected ``wall_unix``).
+* **Flight**: fixed-wing (constant airspeed, turn rate ``g tan(bank)/V``) or copter (speed/
+  acceleration limited point mass). Modes GUIDED, LOITER, RTL (+ TAKEOFF/MANUAL/CIRCLE on
+  Plane, STABILIZE/LAND/BRAKE on Copter). A plane in GUIDED (and RTL) flies *to* its target
+  like ArduPlane (waypoint navigation: it turns onto the bearing of the point, flying
+  straight on first while the point is inside its turn circle), counts it reached within
+  ``WP_RADIUS`` or once past the finish line through the point (ArduPlane's
+  ``verify_nav_wp`` rule), then circles it at ``WP_LOITER_RAD``. A companion that sends the
+  next point on reaching this one therefore flies the plane through the points.
+* **Decision point**: "reached" is ``wp_radius_m`` (plane ``WP_RADIUS``, copter
+  ``WPNAV_RADIUS``); ``swarm vehicle --decision-radius-m`` sets it to the agents' acceptance
+  radius. :class:`VehiclePose` ``reached`` flags the physics step that reached it.
+* **Geodesy**: north/east metres on the exact WGS-84 tangent plane of
+  :class:`protocol.geodesy.AreaFrame` at ``frame_origin`` (the area's SW corner: the world's
+  and the agents' plane) or at home; see :class:`LocalFrame`.
 * **Failsafe**: in GUIDED, if companion setpoints (SET_POSITION_TARGET_GLOBAL_INT) were
-  flowing and stop for longer than ``GUID_TIMEOUT``, it switches to LOITER with a STATUSTEXT.
-  A one-shot DO_REPOSITION (a GCS "fly here") does not arm that timer.
+  flowing and stop for longer than ``GUID_TIMEOUT`` (sim seconds, as on ArduPilot) *and*
+  for at least ``guided_timeout_min_wall_s`` of wall time (default 1.5 s: at speedup 100 the
+  10 s GUID_TIMEOUT is 0.1 s of wall time, shorter than a CPU stall on a loaded machine),
+  it switches to LOITER with a STATUSTEXT. A sim-time timeout still waiting for its wall
+  minimum is counted in ``failsafes_deferred``. A one-shot DO_REPOSITION (a GCS "fly here")
+  does not arm that timer.
 * **Lockstep**: with ``lockstep=True``, on reaching its guided target the vehicle calls
-  ``clock.hold("vehicle<sysid>")`` and releases when the next accepted setpoint arrives; the
-  clock bounds the wait, and a hold that timed out is reported by STATUSTEXT and counted.
+  ``clock.hold("vehicle<sysid>")`` (on a ClockFollower: the whole swarm's clock) and
+  releases when the next accepted (different) setpoint arrives; the clock bounds the
+  wait, and a hold that timed out is reported by STATUSTEXT and counted. At the hold it
+  sends GLOBAL_POSITION_INT on every link at once (sim time, and so the streams, stop).
+  The wall-clock HEARTBEAT keeps links alive while held.
 * **Pose hook**: ``pose_hook(VehiclePose)`` is called after every physics step with the true
-  pose (the world process forwards it over Zenoh; this module knows nothing of Zenoh).
+  pose (``swarm vehicle --clock zenoh`` publishes it as VehicleTruth; this module knows
+  nothing of Zenoh).
 
 Physics advances in fixed sim-time steps (``physics_dt_s``) from the socket loop; sockets are
 event-driven (:mod:`selectors`); messages are built once per loop pass and encoded per link.
+Streams are due on one grid of sim time (multiples of each interval), so what is due
+together leaves in one pass and one send per link.
 """
 
 from __future__ import annotations
@@ -242,13 +263,22 @@ class LocalFrame:
         except GeodesyError as exc:
             raise VehicleError(f"geodetic frame: {exc}") from None
         self.home_ne = (float(hn), float(he))  # home in the frame
+        self._ne_cache: dict[tuple[float, float], tuple[float, float]] = {}
         self._anchor: tuple[float, float, float, float, float, float, float, float] | None = None
         self.reanchors = 0
 
     def to_ne(self, lat: float, lon: float) -> tuple[float, float]:
-        """Lat/lon (deg) -> north/east metres from home (exact)."""
-        n, e, _ = self.frame.latlon_to_ned(lat, lon)
-        return float(n) - self.home_ne[0], float(e) - self.home_ne[1]
+        """Lat/lon (deg) -> north/east metres from home (exact; the last few are cached, as
+        a companion re-sends the same setpoint many times a second at high speedup)."""
+        key = (lat, lon)
+        hit = self._ne_cache.get(key)
+        if hit is None:
+            n, e, _ = self.frame.latlon_to_ned(lat, lon)
+            hit = (float(n) - self.home_ne[0], float(e) - self.home_ne[1])
+            if len(self._ne_cache) >= 64:
+                self._ne_cache.clear()
+            self._ne_cache[key] = hit
+        return hit
 
     def exact_latlon(self, n_m: float, e_m: float) -> tuple[float, float]:
         """North/east metres from home -> lat/lon (deg), exact (the slow path)."""
@@ -426,7 +456,7 @@ class Vehicle:
         self._t_boot = self.clock.now_s()
         self._t_phys = self._t_boot
         self._last_hb_wall = 0.0
-        self._cache_hb_t = -1.0
+        self._cache_hb_t = 0.0  # next sim-time HEARTBEAT slot
         self._rx_errors_closed = 0
         self._cache: dict[int, Any] = {}
         self._open_sockets()
@@ -748,11 +778,11 @@ class Vehicle:
             self._last_hb_wall = w
             return nxt
         # HEARTBEAT: 1 Hz sim, and at least every wall second (lockstep holds freeze sim time)
-        if t - self._cache_hb_t >= 1.0 or w - self._last_hb_wall >= 1.0:
-            self._cache_hb_t = t
+        if t >= self._cache_hb_t or w - self._last_hb_wall >= 1.0:
+            self._cache_hb_t = _next_slot(t, 1.0)
             self._last_hb_wall = w
             self._broadcast(self._heartbeat())
-        nxt = min(nxt, self._cache_hb_t + 1.0)
+        nxt = min(nxt, self._cache_hb_t)
         for lk in list(self._links):
             nd = lk.next_due
             for mid, iv in lk.interval.items():
@@ -765,9 +795,10 @@ class Vehicle:
                     msg = self._message(mid)
                     if msg is not None:
                         self._send_to(lk, msg)
-                    # no catch-up bursts after a stall: next slot from now
-                    due = due + iv if due + iv > t else t + iv
-                    nd[mid] = due
+                    # every stream on one grid of sim time (multiples of its interval):
+                    # what is due together goes out in one pass and one send per link;
+                    # no catch-up bursts after a stall
+                    due = nd[mid] = _next_slot(t, iv)
                 if due < nxt:
                     nxt = due
         return nxt
@@ -1528,6 +1559,12 @@ class Vehicle:
         self.alt_rel_m = 0.0
         self.statustext("Landed", key="landed", min_gap_s=0.0)
         self._disarm("landed")
+
+
+def _next_slot(t: float, iv: float) -> float:
+    """The first multiple of ``iv`` after ``t`` (sim seconds)."""
+    k = math.floor(t / iv + 1e-9) + 1.0
+    return k * iv
 
 
 def _shape(reason: str) -> str:
