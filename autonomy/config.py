@@ -192,11 +192,17 @@ class SearchConfig:
     )
 
     # --- performance index (eqs. 26-34) ------------------------------------------------------
-    # Starting weights put the three terms on comparable scales (see the module docstring):
-    # 10 x 0.013 bit + 20 x 0.0034 in the prior ring ~ 0.2, against 2 x 0.5 x 0.9 for an
-    # unvisited cell's attractant and about 2 x 0.5 x 0 for a searched one. To be
-    # tuned with `swarm bench --sweep-lambda`; larger lambda_1/lambda_2 lowered coverage
-    # without finding more targets in a first 8-seed check.
+    # Scales (see the module docstring): 10 x 0.013 bit + 20 x 0.0034 in the prior ring
+    # ~ 0.2, against 2 x 0.5 x 0.9 for an unvisited cell's attractant and about -1 for a
+    # searched one. Chosen from `swarm bench --seeds 10 --sweep-lambda` (targets found vs
+    # coverage, paper scenario, hand-over on detection): lambda_3 moves along a trade-off
+    # -- lambda_3 = 0: 5.5 targets at coverage 0.29; 0.5: 5.8 (s.e. 0.8) at 0.379; 1: 5.4 at
+    # 0.393; **2: 5.3 at 0.404**; 4: 4.1 at 0.407; 8: 4.8 at 0.409; 16: 3.8 at 0.421 --
+    # and dropping either info term costs targets at the same coverage (lambda_1 = 0: 3.8 at
+    # 0.413; lambda_2 = 0: 4.1 at 0.405), as does lambda_1 x 4 (4.9 at 0.385) or lambda_2 x 4
+    # (4.8 at 0.395). (10, 20, 2) is the weighting with the most targets among those that
+    # meet the coverage bar of 0.40 (issue 2); smaller lambda_3 finds more only within one
+    # standard error and below 0.40 coverage.
     lambda_entropy: float = field(
         default=10.0, metadata=doc("lambda_1: weight of J_e (eq. 34)", "1/bit", lo=0.0)
     )
