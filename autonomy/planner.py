@@ -67,9 +67,11 @@ cells whose pheromone swing (about 1.9 between fresh and searched cells) outweig
 blob's info gain (~0.2 per cell), so it leaves the blob for fresh cells sooner (targets
 found after 500 steps: greedy 3.50, dmpc 2.80 before hand-over on detection). Tried and
 measured worse or within noise (20 seeds each): a terminal value from the smoothed
-first-look index (prototype, not kept; 3 weights x 2 radii: 3.80-4.55), the relative-mass terminal value
-(weight 1: 5.15 but coverage 0.32; 3: 4.35), discount 0.8, lambda_1 x 2 / x 3 / x 6 /
-x 10, lambda_2 x 2 / x 4, lambda_1 = 0.
+first-look index (prototype, not kept; 3 weights x 2 radii: 3.80-4.55 targets), the
+relative-mass terminal value (weight 1: 5.15 but coverage 0.32; 3: 4.35), discount 0.8
+(4.80), N = 4 (4.90), lambda_1 x 2 / x 3 / x 6 / x 10 (4.70-5.35, coverage < 0.40 from
+x 3), lambda_2 x 2 / x 4, lambda_1 = 0. Greedy gains from the same retuning (lambda_1 x 3:
+5.60 +- 0.47), so none of them closes the gap.
 """
 
 from __future__ import annotations
