@@ -1258,7 +1258,10 @@ class Vehicle:
             return f"lat/lon {lat:.5f},{lon:.5f} invalid"
         if not (self.cfg.fence_alt_min_m <= rel_alt <= self.params["FENCE_ALT_MAX"]):
             return f"altitude {rel_alt:.0f} m outside fence"
-        n, e = self._ne_of(lat, lon)
+        try:
+            n, e = self._ne_of(lat, lon)
+        except GeodesyError:  # the far side of the globe: no tangent-plane position
+            return "too far from home"
         if math.hypot(n, e) > self.params["FENCE_RADIUS"]:
             return f"{math.hypot(n, e) / 1000:.1f} km from home > fence"
         alat, alon, aw, ah = self.cfg.area

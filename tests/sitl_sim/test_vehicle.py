@@ -389,6 +389,9 @@ def test_out_of_range_setpoints_refused_and_keeps_flying(client: Client, vehicle
     assert "fence" in client.text("km from home")
     client.send(pm.position_target_global_int(1, 1, lat, lon, 5000.0))
     client.text("Setpoint refused: altitude")
+    # the antipode has no tangent-plane position: refused, not an internal error
+    client.send(pm.position_target_global_int(1, 1, -lat, lon - 180.0, 100.0))
+    assert "too far" in client.text("Setpoint refused")
     bad_rep = pm.do_reposition(1, 1, far_lat, far_lon, 100.0)
     assert client.command_int(bad_rep) == M.MAV_RESULT_DENIED
     assert vehicle.target == good and vehicle.setpoints_accepted == accepted
