@@ -27,9 +27,12 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
 * **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
   moment the agent has what it needs to decide -- the later of the receipt of the
   position message that reached the acceptance radius and the arrival (Zenoh callback)
-  of its own observation of that cell, or the expiry of the bounded wait when the
-  observation did not come -- to the setpoint written to the socket. The wait itself is
-  reported separately (``obs_wait_ms``: from the position message to "ready"), as is the
+  of its own observation of that cell, or the expiry of the bounded wait (from the first
+  of the two) when the second did not come -- to the setpoint written to the socket.
+  Either input starts a decision: the world's reading of the target cell proves a visit
+  within the same radius even when a grazing pass put no position sample inside it. The
+  wait itself is reported separately (``obs_wait_ms``: from the first input to "ready"),
+  as is the
   core's share (``decide_ms``). The decision is taken in the loop pass in which the
   second input arrives (both wake the loop's ``select``; no polling), and between
   decisions the loop precomputes the map replay to the current step
@@ -359,7 +362,8 @@ class AgentProcess:
         self.pos: tuple[float, float, float] | None = None  # lat, lon, rel alt
         self.pos_wall = 0.0
         # decision state
-        self.pending: float | None = None  # wall time of the trigger, while waiting for obs
+        self.pending: float | None = None  # wall time of the first input of a decision
+        self.pos_reached_wall: float | None = None  # position inside the radius (this one)
         self.reached_target: UavState | None = None  # the target a decision was taken at
         self.sp_latlon = self._centre(self.core.target)
         self.last_sp_wall = -math.inf
@@ -509,6 +513,13 @@ class AgentProcess:
                 self.own_dirty = True
             for ix, iy in msg.cells.tolist():
                 self.own_obs_wall.setdefault((msg.step, ix, iy), wall)
+            t = self.core.target
+            if self.commanding and not self.done and self.pending is None and \
+                    self.reached_target != t and [t.ix, t.iy] in msg.cells.tolist():
+                # The world sensed the target cell: the vehicle visited it (<= the same
+                # radius), even if no position message of ours fell inside the radius (a
+                # grazing pass between two samples). Wait (bounded) for the position too.
+                self.pending = wall
             if len(self.own_obs_wall) > 256:
                 for k in sorted(self.own_obs_wall)[:128]:
                     del self.own_obs_wall[k]
@@ -591,6 +602,7 @@ class AgentProcess:
             self.last_sp_wall = -math.inf  # send the current target at once
         else:
             self.pending = None
+            self.pos_reached_wall = None
             self.c["pauses"] += 1
             if self.conn is not None:
                 fresh_armed = self.fresh_hb and self.armed
@@ -641,6 +653,15 @@ class AgentProcess:
                         continue
                     if d <= self.cfg.acceptance_radius_m:
                         self.pending = wall
+                        self.pos_reached_wall = wall
+                elif self.pending is not None and self.pos_reached_wall is None:
+                    # the world's reading came first: is the position inside the radius now?
+                    try:
+                        d = self._dist_to_target_m(lat, lon)
+                    except ProtocolError:
+                        continue
+                    if d <= self.cfg.acceptance_radius_m:
+                        self.pos_reached_wall = wall
             elif t == "STATUSTEXT":
                 log.info("vehicle: %s", pm.text_of(m.text))
 
@@ -697,18 +718,19 @@ class AgentProcess:
         now = self.clock.now_s(wall)
         g = global_step(now, self.step_s)
         got = self._own_obs_arrival(g)
+        pos = self.pos_reached_wall
         deadline = self.pending + self.cfg.obs_wait_wall_s
-        if got is None and wall < deadline:
-            return  # keep waiting (bounded) for the world's reading of the reached cell
+        if (got is None or pos is None) and wall < deadline:
+            return  # keep waiting (bounded) for the second of the two inputs
         if got is None:
             self.c["obs_wait_timeouts"] += 1
-            step = g
-            ready = deadline
-        else:
-            step = max(g, got[0])
-            ready = max(self.pending, got[1])
+        if pos is None:
+            self.c["position_wait_timeouts"] += 1
+        step = g if got is None else max(g, got[0])
+        ready = deadline if (got is None or pos is None) else max(pos, got[1])
         self.obs_wait_ms.append((ready - self.pending) * 1e3)
         self.pending = None
+        self.pos_reached_wall = None
         t0 = time.perf_counter()
         reached = self.core.target
         try:
