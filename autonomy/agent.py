@@ -32,6 +32,12 @@ observations folded, so it sits at ``cim.step == g`` -- the point at which the f
 simulation plans (observe step ``k``, plan, advance). Peers' plans are passed as they
 are: the planner reads a plan made at step ``s`` at absolute steps (``Plan.state_at``).
 
+Precomputation: the replays ``F..s-1`` are kept as a chain of maps (:meth:`MergedCIM.prepare`,
+called by the process between decisions); an entry is dropped as soon as an observation of
+an earlier step is logged, and finalizing step ``F`` adopts the chain's replay of it, so
+results are bit-identical to replaying afresh (tested) while a decision only folds its own
+step and plans.
+
 * **Duplicates** (same ``uav, step, ix, iy``) are dropped and counted, so re-sent deltas
   are harmless; the keys of recently finalized steps are remembered for that too. Two
   copies that disagree on ``detected`` are a *conflict*: counted, and resolved as
