@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
 import tempfile
 import time
@@ -19,21 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_sim.sitl import SitlConfig, SitlRun, port_free  # noqa: E402
-
-
-def free_block(n: int) -> tuple[int, int]:
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + 10 * n + 2 > 65000:
-            continue
-        if all(port_free(base + 10 * i + k) for i in range(n) for k in (0, 2)):
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", 0))
-                return base, s.getsockname()[1]
-    raise RuntimeError("no free port block")
+from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block  # noqa: E402
 
 
 def judge(rep: dict, steps: int) -> list[str]:
@@ -74,7 +59,7 @@ def main() -> int:
     root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="sitl-repeat-"))
     passed, rows = 0, []
     for k in range(a.runs):
-        base, zport = free_block(3)
+        base, zport = free_port_block(3)
         cfg = SitlConfig(uavs=3, scenario="small", speedup=a.speedup, steps=a.steps,
                          seed=a.seed, out_dir=str(root / f"run{k:02d}"), base_port=base,
                          zenoh_port=zport, gcs_udp="", max_wall_s=180.0)

@@ -421,6 +421,24 @@ def port_free(port: int, host: str = "127.0.0.1", *, udp: bool = False) -> bool:
     return True
 
 
+def free_port_block(n_uavs: int) -> tuple[int, int]:
+    """A base port whose whole SITL block (``base+10I`` and ``base+10I+2``) is free right now,
+    and a free Zenoh port outside it. For tests and benchmarks running beside other swarms."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        block = {base + 10 * i + k for i in range(n_uavs) for k in (0, 2)}
+        if max(block) > 65000 or not all(port_free(p) for p in block):
+            continue
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            zport = s.getsockname()[1]
+        if zport not in block:
+            return base, zport
+    raise SitlError("no free port block")
+
+
 def check_ports_free(ports: Mapping[str, int], host: str = "127.0.0.1") -> None:
     """Raise :class:`PortInUseError` listing every TCP port of ``ports`` (what -> port)
     that is taken, with a hint to move them."""

@@ -26,7 +26,6 @@ SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in 
 from __future__ import annotations
 
 import signal
-import socket
 import threading
 from pathlib import Path
 
@@ -34,7 +33,7 @@ import numpy as np
 import pytest
 
 from protocol import mavlink as pm
-from sitl_sim.sitl import SitlConfig, SitlRun, port_free
+from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block
 
 SEED = 6
 STEPS = 100
@@ -45,25 +44,8 @@ TARGETS_ABS_TOL = 3
 pytestmark = pytest.mark.timeout(240)
 
 
-def _free_block(n_uavs: int) -> tuple[int, int]:
-    """A base port whose whole SITL block is free, and a free Zenoh port."""
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + 10 * n_uavs + 2 > 65000:
-            continue
-        if all(port_free(base + 10 * i + k) for i in range(n_uavs) for k in (0, 2)):
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", 0))
-                zport = s.getsockname()[1]
-            if zport not in {base + 10 * i + k for i in range(n_uavs) for k in (0, 2)}:
-                return base, zport
-    raise RuntimeError("no free port block")
-
-
 def _cfg(tmp: Path, **kw: object) -> SitlConfig:
-    base, zport = _free_block(3)
+    base, zport = free_port_block(3)
     args: dict[str, object] = dict(
         uavs=3, scenario="small", speedup=SPEEDUP, steps=STEPS, seed=SEED,
         out_dir=str(tmp / "out"), base_port=base, zenoh_port=zport, gcs_udp="",
