@@ -16,8 +16,8 @@ eq. 34): the expected entropy reduction ``J_e`` (eqs. 26-27) is about 0.0005 bit
 on a background cell (p = 1e-4), 0.013 bit inside the predicted prior ring
 (p ~ 4e-3) and 0.3 bit after one detection (p ~ 0.07); ``J_t`` (eq. 28) is
 ``p_f + (p_d - p_f) p``, i.e. 0.05 plus 0.0034 in the ring; ``J_c1`` (eq. 29) is
-about +0.9 on a never-visited cell, -0.16 one step after a look and near 0 until
-``T_0`` steps later; ``J_c2``
+about +0.9 on a never-visited cell, -0.16 one step after a look and near 0 after
+that (``T_0`` exceeds any mission, so a seen cell never attracts again); ``J_c2``
 (eq. 32) lies in ``[1, exp(gamma_0 k)]``.
 """
 
@@ -183,26 +183,34 @@ class SearchConfig:
         metadata=doc("repulsion share evaporated per step (E_r)", "", lo=0.0, hi=1.0,
                      hi_open=True),
     )
-    # 200 steps = 83 min: by then a target's position has spread by ~7 km per axis, so a
-    # visited cell is worth visiting again.
+    # Longer than any mission: attractant is released only by never-visited cells. With
+    # motion prediction the probability map itself refills a searched cell (J_e and J_t
+    # rise again as mass diffuses back), so re-releasing attractant after T_0 counted that
+    # refill twice and pulled the UAVs back onto old tracks. Measured (swarm bench, paper
+    # scenario, seeds 100-159, so not the bar's seeds 0-19): T_0 = 200 steps (83 min, the
+    # earlier default) with lambda_3 = 2: dmpc 5.28 targets, coverage 0.403, 14.0 % of
+    # looks on already-seen cells; T_0 = 500, lambda_3 = 0.5: 5.08, 0.424; T_0 = never,
+    # lambda_3 = 0.5: 5.05, 0.463 (1.3 % revisits); lambda_3 = 0.1: 5.50, 0.439.
     revisit_steps: int = field(
-        default=200,
+        default=1_000_000,
         metadata=doc("T_0: steps after a visit before a cell releases attractant again", "steps",
                      lo=0),
     )
 
     # --- performance index (eqs. 26-34) ------------------------------------------------------
     # Scales (see the module docstring): 10 x 0.013 bit + 20 x 0.0034 in the prior ring
-    # ~ 0.2, against 2 x 0.5 x 0.9 for an unvisited cell's attractant and about -1 for a
-    # searched one. Chosen from `swarm bench --seeds 10 --sweep-lambda` (targets found vs
-    # coverage, paper scenario, hand-over on detection): lambda_3 moves along a trade-off
-    # -- lambda_3 = 0: 5.5 targets at coverage 0.29; 0.5: 5.8 (s.e. 0.8) at 0.379; 1: 5.4 at
-    # 0.393; **2: 5.3 at 0.404**; 4: 4.1 at 0.407; 8: 4.8 at 0.409; 16: 3.8 at 0.421 --
-    # and dropping either info term costs targets at the same coverage (lambda_1 = 0: 3.8 at
-    # 0.413; lambda_2 = 0: 4.1 at 0.405), as does lambda_1 x 4 (4.9 at 0.385) or lambda_2 x 4
-    # (4.8 at 0.395). (10, 20, 2) is the weighting with the most targets among those that
-    # meet the coverage bar of 0.40 (issue 2); smaller lambda_3 finds more only within one
-    # standard error and below 0.40 coverage.
+    # ~ 0.2, against 0.1 x 0.5 x 0.9 = 0.045 for a never-visited cell's attractant: the
+    # information terms lead, and the pheromone term (with T_0 = never, see revisit_steps)
+    # mainly keeps the plans off seen cells. Chosen on seeds 100-159 (60 seeds, held out from
+    # the bar's seeds 0-19), dmpc, T_0 = never: lambda_3 = 0.05: 5.48 targets at coverage
+    # 0.418; **0.1: 5.50 at 0.439**; 0.15: 5.20 at 0.448; 0.25: 5.15 at 0.457; 0.5: 5.05 at
+    # 0.463 (s.e. ~0.2). `swarm bench --seed0 100 --seeds 20 --sweep-lambda` (sweep.png,
+    # seeds 100-119, a subset) shows the same trade-off: lambda_3 = 0 5.25 at 0.292; 0.025:
+    # 5.50 at 0.393; 0.05: 5.55 at 0.418; **0.1: 5.60 at 0.438**; 0.2: 5.95 at 0.452; 0.4:
+    # 5.15 at 0.461; 0.8: 4.05 at 0.465 (s.e. ~0.4, so 0.1 and 0.2 are not distinguished
+    # there); dropping an info term costs targets (lambda_1 = 0: 5.25; lambda_2 = 0: 5.45),
+    # lambda_1 x 4 costs coverage (5.55 at 0.405). The earlier default (lambda_3 = 2,
+    # T_0 = 200) gave 4.84 targets at 0.404 over seeds 0-99 against 5.26 at 0.439 now.
     lambda_entropy: float = field(
         default=10.0, metadata=doc("lambda_1: weight of J_e (eq. 34)", "1/bit", lo=0.0)
     )
@@ -210,7 +218,7 @@ class SearchConfig:
         default=20.0, metadata=doc("lambda_2: weight of J_t (eq. 34)", "", lo=0.0)
     )
     lambda_coop: float = field(
-        default=2.0, metadata=doc("lambda_3: weight of J_c (eq. 34)", "", lo=0.0)
+        default=0.1, metadata=doc("lambda_3: weight of J_c (eq. 34)", "", lo=0.0)
     )
     alpha_coop: float = field(
         default=0.5,

@@ -60,18 +60,22 @@ Horizon (default ``cfg.horizon = 6``), chosen by measurement on this machine (2 
   horizon does not buy targets found within the noise (paired s.e. ~0.4); bench p99
   at N = 6: 2.75 ms (20 seeds, under the heavy-run lock).
 
-What a longer horizon was expected to gain and what was measured (issue 2's bar):
-greedy searches a partially searched prior blob more thoroughly (it only compares the
-next three cells, where the prior's gradient decides), while an N-step plan sums N
-cells whose pheromone swing (about 1.9 between fresh and searched cells) outweighs the
-blob's info gain (~0.2 per cell), so it leaves the blob for fresh cells sooner (targets
-found after 500 steps: greedy 3.50, dmpc 2.80 before hand-over on detection). Tried and
-measured worse or within noise (20 seeds each): a terminal value from the smoothed
-first-look index (prototype, not kept; 3 weights x 2 radii: 3.80-4.55 targets), the
-relative-mass terminal value (weight 1: 5.15 but coverage 0.32; 3: 4.35), discount 0.8
-(4.80), N = 4 (4.90), lambda_1 x 2 / x 3 / x 6 / x 10 (4.70-5.35, coverage < 0.40 from
-x 3), lambda_2 x 2 / x 4, lambda_1 = 0. Greedy gains from the same retuning (lambda_1 x 3:
-5.60 +- 0.47), so none of them closes the gap.
+Horizon against greedy, 100 seeds (0-99) at the earlier weights (lambda_3 = 2, T_0 = 200
+steps): N = 1 (greedy) 4.88 targets, 2: 4.72, 3: 4.91, 4: 4.65, 6: 4.84 (s.e. ~0.17, paired
+~0.22) -- with the pheromone term leading the index, planning ahead bought nothing, because an
+N-step plan sums the fresh-vs-seen pheromone swing (~1.9 per cell) over N cells and it
+outweighs the prior's information (~0.2 per cell). With the information terms leading
+(lambda_3 = 0.1) and no attractant re-release (T_0 = never; see
+:class:`~autonomy.config.SearchConfig`), the horizon keeps the plans on fresh cells at no cost
+to the information they collect: over seeds 0-99 dmpc finds 5.26 targets at coverage 0.439
+(6 % of looks on seen cells, 14 % before) against greedy's 5.15 at 0.406 with the same
+weights; on seeds 100-159 N = 4 found 5.23 at 0.436 and N = 6 5.50 at 0.439, so N = 6 stays.
+Also tried, not kept (seeds 0-19 or 100-119, 20 each): the pheromone term counted only on
+the first 1-3 plan steps (5.05-5.15 targets, coverage 0.357-0.382); a long-range terminal
+value from a dynamic programme over 4 x 4-cell blocks of the information map (weight 0.5-2:
+4.90-5.70 targets but coverage 0.365-0.379; with the attractant added to it, 4.95-5.00 at
+0.397); the relative-mass terminal value (weight 1: 5.15 but coverage 0.32); discount 0.8
+(4.80).
 """
 
 from __future__ import annotations

@@ -620,8 +620,16 @@ class SitlConfig:
     frame: str = field(default="plane", metadata=doc("vehicle type", choices=("plane", "copter")))
     mission: str = field(default="sitl", metadata=doc("Zenoh key namespace (swarm/<mission>)"))
     takeoff_alt_m: float = field(
-        default=120.0, metadata=doc("take-off altitude above home (= the agents' alt_m)", "m",
-                                    lo=10.0, hi=2000.0)
+        default=120.0, metadata=doc("take-off altitude above home of vehicle 0 (= its agent's "
+                                    "alt_m)", "m", lo=10.0, hi=2000.0)
+    )
+    # Vertical separation: two planes whose cells cross fly through the same point at
+    # the same time in the grid model (measured: 51 m apart in 3-D, seed 9 of the paper
+    # scenario, all at one altitude). 30 m per instance keeps them apart like a
+    # ground station's altitude blocks would.
+    alt_step_m: float = field(
+        default=30.0, metadata=doc("altitude added per vehicle instance: vehicle I flies at "
+                                   "takeoff_alt_m + I * alt_step_m", "m", lo=0.0, hi=500.0)
     )
     start_timeout_s: float = field(
         default=30.0, metadata=doc("a child must be up (ports open) within", "s (wall)", lo=1.0)
@@ -895,9 +903,11 @@ async def _preflight_one(p: UavPorts, alt_m: float, timeout_s: float) -> Preflig
     return PreflightResult(p.uav, True, time.monotonic() - t0, detail)
 
 
-def preflight(ports: Sequence[UavPorts], alt_m: float, timeout_s: float) -> list[PreflightResult]:
+def preflight(ports: Sequence[UavPorts], alt_m: float | Sequence[float],
+              timeout_s: float) -> list[PreflightResult]:
     """Arm, take off and leave in GUIDED every vehicle, like a ground station (MAVSDK 4.x).
 
+    ``alt_m``: one take-off altitude for all, or one per vehicle (same order as ``ports``).
     All vehicles in parallel; each bounded by ``timeout_s``. Returns one result per
     vehicle (never raises for a vehicle's failure: the caller decides).
     """
@@ -907,8 +917,13 @@ def preflight(ports: Sequence[UavPorts], alt_m: float, timeout_s: float) -> list
 
     mavsdk.log_subscribe(lambda *_a: True)  # True = swallowed; MAVSDK's debug would flood
 
+    alts = [float(alt_m)] * len(ports) if isinstance(alt_m, int | float) else list(alt_m)
+    if len(alts) != len(ports):
+        raise SitlError(f"preflight: {len(alts)} altitudes for {len(ports)} vehicles")
+
     async def all_() -> list[PreflightResult]:
-        return list(await asyncio.gather(*(_preflight_one(p, alt_m, timeout_s) for p in ports)))
+        return list(await asyncio.gather(*(_preflight_one(p, a, timeout_s)
+                                           for p, a in zip(ports, alts, strict=True))))
 
     return asyncio.run(all_())
 
@@ -1101,6 +1116,10 @@ class SitlRun:
             return 2
         return 2 + math.ceil(self.cfg.speedup * WINDOW_JITTER_WALL_S / self.scenario.step_s)
 
+    def alt_m(self, i: int) -> float:
+        """Flight altitude above home of vehicle ``i`` (take-off and the agent's setpoints)."""
+        return self.cfg.takeoff_alt_m + i * self.cfg.alt_step_m
+
     def agent_spec(self, i: int) -> ProcSpec:
         c = self.cfg
         args = ["agent", "--instance", str(i),
@@ -1109,7 +1128,7 @@ class SitlRun:
                 "--seed", str(c.seed), "--out", str(self.out), "--steps", str(self.steps),
                 "--clock", "zenoh", "--keep-merging",
                 *self._zenoh_flags("--no-zenoh-multicast"),
-                "--agent-set", f"alt_m={c.takeoff_alt_m}",
+                "--agent-set", f"alt_m={self.alt_m(i)}",
                 "--agent-set", f"window_steps={self.window_steps}"]
         for s in c.agent_set:
             args += ["--agent-set", s]
@@ -1150,7 +1169,8 @@ class SitlRun:
         self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
         self._event(f"{self.n} agents up, waiting for armed + GUIDED")
         if c.preflight:
-            self.preflight_results = preflight(self.ports, c.takeoff_alt_m,
+            self.preflight_results = preflight(self.ports,
+                                               [self.alt_m(i) for i in range(self.n)],
                                                c.preflight_timeout_s)
             bad = [r for r in self.preflight_results if not r.ok]
             if bad:
