@@ -394,6 +394,14 @@ class AgentProcess:
                                         np.int64(self.core.target.iy))
         return float(math.hypot(float(n) - float(cn), float(e) - float(ce)))
 
+    def _at_target(self, lat: float, lon: float) -> bool:
+        """Within the acceptance radius of the current target (False if the position is
+        outside the area frame's domain)."""
+        try:
+            return self._dist_to_target_m(lat, lon) <= self.cfg.acceptance_radius_m
+        except ProtocolError:
+            return False
+
     # ---------------------------------------------------------------- zenoh
     def _enqueue(self, what: str, key: str, payload: bytes) -> None:
         self.q.put((what, key, payload, time.monotonic()))
@@ -647,20 +655,12 @@ class AgentProcess:
                 self.pos_wall = wall
                 if self.commanding and self.pending is None and \
                         self.reached_target != self.core.target:
-                    try:
-                        d = self._dist_to_target_m(lat, lon)
-                    except ProtocolError:
-                        continue
-                    if d <= self.cfg.acceptance_radius_m:
+                    if self._at_target(lat, lon):
                         self.pending = wall
                         self.pos_reached_wall = wall
                 elif self.pending is not None and self.pos_reached_wall is None:
                     # the world's reading came first: is the position inside the radius now?
-                    try:
-                        d = self._dist_to_target_m(lat, lon)
-                    except ProtocolError:
-                        continue
-                    if d <= self.cfg.acceptance_radius_m:
+                    if self._at_target(lat, lon):
                         self.pos_reached_wall = wall
             elif t == "STATUSTEXT":
                 log.info("vehicle: %s", pm.text_of(m.text))
