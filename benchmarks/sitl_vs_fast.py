@@ -34,6 +34,8 @@ FIELDS = ("seed", "targets_sitl", "targets_fast", "coverage_sitl", "coverage_fas
 
 def row_of(rep: dict) -> dict:
     """One table row from a ``report.json``."""
+    if not isinstance(rep, dict):
+        raise ValueError(f"report is a JSON {type(rep).__name__}, not an object")
     fast = rep.get("fastsim_dmpc") or {}
     d2s = rep.get("decision_to_setpoint_ms") or {}
     return {"seed": rep["seed"], "targets_sitl": rep["targets_found"],
@@ -111,8 +113,17 @@ def main() -> int:
                 tqdm.write(f"seed {s}: swarm sitl exited {rc}; see {out / f's{s}.log'}")
                 continue
             reports.append(run_dir / "report.json")
-    rows = sorted((row_of(json.loads(p.read_text())) for p in reports),
-                  key=lambda r: r["seed"])
+    rows = []
+    for p in reports:
+        try:
+            r = row_of(json.loads(p.read_text()))
+            if None in (r["targets_fast"], r["coverage_fast"]):
+                raise KeyError("fastsim_dmpc (run without --no-compare)")
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"skipping {p}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            continue
+        rows.append(r)
+    rows.sort(key=lambda r: r["seed"])
     if not rows:
         print("no reports", file=sys.stderr)
         return 1

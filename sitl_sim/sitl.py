@@ -911,15 +911,14 @@ def preflight(ports: Sequence[UavPorts], alt_m: float | Sequence[float],
     All vehicles in parallel; each bounded by ``timeout_s``. Returns one result per
     vehicle (never raises for a vehicle's failure: the caller decides).
     """
+    alts = [float(alt_m)] * len(ports) if isinstance(alt_m, int | float) else list(alt_m)
+    if len(alts) != len(ports):
+        raise SitlError(f"preflight: {len(alts)} altitudes for {len(ports)} vehicles")
     import asyncio
 
     import mavsdk
 
     mavsdk.log_subscribe(lambda *_a: True)  # True = swallowed; MAVSDK's debug would flood
-
-    alts = [float(alt_m)] * len(ports) if isinstance(alt_m, int | float) else list(alt_m)
-    if len(alts) != len(ports):
-        raise SitlError(f"preflight: {len(alts)} altitudes for {len(ports)} vehicles")
 
     async def all_() -> list[PreflightResult]:
         return list(await asyncio.gather(*(_preflight_one(p, a, timeout_s)

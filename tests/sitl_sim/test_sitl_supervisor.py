@@ -376,3 +376,23 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="acceptance_radius_m"):
         SitlRun(SitlConfig(scenario="small", out_dir=str(tmp_path),
                            world_set=("acceptance_radius_m=100",)))
+
+
+def test_altitude_blocks_and_bad_altitude_input(tmp_path: Path) -> None:
+    """Vehicle I flies at takeoff_alt_m + I * alt_step_m; bad values fail naming the field."""
+    from protocol.config import ConfigError, load
+    from sitl_sim.sitl import SitlConfig, SitlRun, preflight
+
+    cfg = load(SitlConfig, None, {"scenario": "small", "uavs": "3", "out_dir": str(tmp_path),
+                                  "takeoff_alt_m": "100", "alt_step_m": "25"})
+    run = SitlRun(cfg)
+    run.hub = type("Hub", (), {"endpoint": "tcp/127.0.0.1:1"})()  # only for the flags
+    for i, want in enumerate((100.0, 125.0, 150.0)):
+        a = run.agent_spec(i).argv
+        sets = [a[k + 1] for k, x in enumerate(a) if x == "--agent-set"]
+        assert f"alt_m={want}" in sets
+    for bad, why in (("-5", "out of range"), ("abc", "expected a number")):
+        with pytest.raises(ConfigError, match=f"alt_step_m: .*{why}"):
+            load(SitlConfig, None, {"alt_step_m": bad})
+    with pytest.raises(SitlError, match="2 altitudes for 3 vehicles"):
+        preflight(run.ports, [100.0, 125.0], timeout_s=1.0)
