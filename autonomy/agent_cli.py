@@ -7,7 +7,9 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
   vehicle type), GLOBAL_POSITION_INT and STATUSTEXT; sends a 1 Hz companion HEARTBEAT
   (``MAV_TYPE_ONBOARD_CONTROLLER`` from component 191), guided setpoints
   (``SET_POSITION_TARGET_GLOBAL_INT``, plus ``MAV_CMD_DO_REPOSITION`` with
-  ``use_reposition``) and STATUSTEXT saying what it does.
+  ``use_reposition``) and STATUSTEXT saying what it does. On each new link it turns off
+  the streams it does not read (``quiet_streams``: MAV_CMD_SET_MESSAGE_INTERVAL -1 for
+  ATTITUDE, VFR_HUD, SYS_STATUS, ...), which at speedup 100 is most of the link's traffic.
 * **Companion convention**: it commands the vehicle only while a *fresh* HEARTBEAT (one
   received after the current link came up) says armed and GUIDED. Any other mode (a
   pilot or GCS taking over) stops the setpoints at once; GUIDED resumes them towards the
@@ -24,6 +26,16 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
   published yet (it came after the wait, or after the last decision) is published at
   once. Setpoints are re-sent at ``setpoint_rate_hz`` sim time (capped at
   ``setpoint_max_rate_wall_hz`` wall, at least 1 Hz wall) so GUID_TIMEOUT stays quiet.
+* **Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
+  simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
+  constant speed needs ``sqrt(2)`` steps for a diagonal leg, so the targets would move and
+  the map would be predicted ~20 % longer per cell searched (measured: SITL found fewer
+  targets than the fast simulation). With each new target the agent therefore commands
+  ``MAV_CMD_DO_CHANGE_SPEED`` to ``leg_m / step_s`` (40 m/s straight and 56.6 m/s
+  diagonal on the paper's 1 km cells and 25 s steps; the paper's UAVs fly 30-50 m/s),
+  capped at ``pace_speed_max_mps``, sent when the speed changes and again after a resume
+  or a reconnect. A refused command (``COMMAND_ACK`` not accepted) is counted in
+  ``speed_refused`` and said by STATUSTEXT once; the vehicle then flies its own speed.
 * **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
   moment the agent has what it needs to decide -- the later of the receipt of the
   position message that reached the acceptance radius and the arrival (Zenoh callback)
@@ -33,7 +45,9 @@ A thin loop around :class:`autonomy.agent.AgentCore`:
   within the same radius even when a grazing pass put no position sample inside it. The
   wait itself is reported separately (``obs_wait_ms``: from the first input to "ready"),
   as is the
-  core's share (``decide_ms``). The decision is taken in the loop pass in which the
+  core's share (``decide_ms``, and its thread CPU time ``decide_cpu_ms``: where the
+  two differ the process was waiting for a core). The decision is taken in the loop pass
+  in which the
   second input arrives (both wake the loop's ``select``; no polling), and between
   decisions the loop precomputes the map replay to the current step
   (:meth:`autonomy.agent.MergedCIM.prepare`), so a decision only folds its own step and
@@ -101,6 +115,7 @@ from autonomy.prediction import prior_from_report
 from protocol import mavlink as pm
 from protocol.config import ConfigError, load, parse_overrides, to_dict
 from protocol.errors import KeyExprError, MessageError, ProtocolError
+from protocol.geodesy import LocalLinear
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import MavlinkError, mavlink2
 from protocol.messages import (
@@ -297,6 +312,19 @@ def _plan_of(m: PlanMsg) -> Plan:
 # ------------------------------------------------------------------------------ the process
 
 
+#: a full garbage collection every this many decisions (young generations after each one)
+GC_FULL_EVERY = 25
+#: ... and one after this long without a decision (a paused or waiting agent)
+GC_IDLE_WALL_S = 5.0
+#: telemetry the agent never reads; ``quiet_streams`` turns it off on the companion link
+_UNREAD_STREAMS = (
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+)
+
+
 class AgentProcess:
     """State and loop of one ``swarm agent`` process (see the module docstring)."""
 
@@ -365,9 +393,13 @@ class AgentProcess:
         self.pending: float | None = None  # wall time of the first input of a decision
         self.pos_reached_wall: float | None = None  # position inside the radius (this one)
         self.reached_target: UavState | None = None  # the target a decision was taken at
+        self.prev_target_d: tuple[UavState, float] | None = None  # (target, m), last sample
+        self._target_geo: tuple[UavState, LocalLinear] | None = None  # _dist_to_target_m
         self.sp_latlon = self._centre(self.core.target)
         self.last_sp_wall = -math.inf
         self.last_sp_sim = -math.inf
+        self.speed_sent_mps: float | None = None  # last paced speed sent on this link/resume
+        self.leg_speed_mps = scenario.cell_m / self.step_s  # the current leg's paced speed
         self.own_obs_wall: dict[tuple[int, int, int], float] = {}  # (step, ix, iy) -> arrival
         self.own_dirty = False  # own observations accepted since the last publication
         self.done = False  # --steps decisions made: no more commanding
@@ -377,11 +409,38 @@ class AgentProcess:
         self.latency_ms: list[float] = []
         self.obs_wait_ms: list[float] = []
         self.decide_ms: list[float] = []
+        self.decide_cpu_ms: list[float] = []  # thread CPU time of the same calls
+        self.gc_ms: list[float] = []  # garbage-collector pauses of generation 2
+        self._gc_t0 = 0.0
+        self._gc_decisions = 0
+        self._gc_wall = time.monotonic()
+        gc.callbacks.append(self._on_gc)
         self.confirmed: set[tuple[int, int, int]] = set()
         self.last_hb_sent = -math.inf
         self.last_state_sent = -math.inf
         self.session: Any = None
         self.t_start_wall = time.monotonic()
+
+    def _collect_garbage(self, wall: float) -> None:
+        """The cyclic collector, run by the loop (automatic collection is off, see run()):
+        the young generations after every decision, all of them every ``GC_FULL_EVERY``
+        decisions, and both on a wall-clock period when no decisions come (paused)."""
+        d = self.c["decisions"]
+        if d != self._gc_decisions:
+            self._gc_decisions = d
+            gc.collect(2 if d % GC_FULL_EVERY == 0 else 1)
+            self._gc_wall = wall
+        elif wall - self._gc_wall >= GC_IDLE_WALL_S:
+            gc.collect(2)
+            self._gc_wall = wall
+
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if info.get("generation") != 2:
+            return
+        if phase == "start":
+            self._gc_t0 = time.perf_counter()
+        elif self._gc_t0:
+            self.gc_ms.append((time.perf_counter() - self._gc_t0) * 1e3)
 
     # ---------------------------------------------------------------- geometry
     def _centre(self, s: UavState) -> tuple[float, float]:
@@ -389,18 +448,39 @@ class AgentProcess:
         return float(lat), float(lon)
 
     def _dist_to_target_m(self, lat: float, lon: float) -> float:
-        n, e = self.frame.latlon_to_ned(lat, lon)[:2]
-        cn, ce = self.frame.cell_to_ned(np.int64(self.core.target.ix),
-                                        np.int64(self.core.target.iy))
-        return float(math.hypot(float(n) - float(cn), float(e) - float(ce)))
+        """Horizontal distance (m, area frame) from ``lat, lon`` to the target's centre.
 
-    def _at_target(self, lat: float, lon: float) -> bool:
-        """Within the acceptance radius of the current target (False if the position is
-        outside the area frame's domain)."""
+        Called for every position sample, so the exact frame is linearised once per target
+        (:class:`protocol.geodesy.LocalLinear`, < 0.3 m error within 1.5 km, far below the
+        150 m radius): the exact conversion cost ~0.3 ms a sample, most of the agent's CPU
+        at speedup 100."""
+        t = self.core.target
+        if self._target_geo is None or self._target_geo[0] != t:
+            self._target_geo = (t, LocalLinear.at(self.frame, *self._centre(t)))
+        return self._target_geo[1].distance_m(lat, lon)
+
+    def _at_target(self, lat: float, lon: float) -> str | None:
+        """The vehicle reached the current target: within the acceptance radius, or it
+        passed it closer than the pass radius and is now moving away (a near miss, e.g. a
+        fast plane whose turn circle is wider than the radius; the vehicle then circles the
+        point outside the radius, so without this rule the agent would wait for ever):
+        ``"radius"`` / ``"pass"``, else None (also when the position is outside the area
+        frame's domain). Call once per position sample (it keeps the previous distance).
+        The world takes no reading on a pass: the decision is taken after the bounded
+        observation wait, without an own reading of the cell (``pass_reached`` counts)."""
         try:
-            return self._dist_to_target_m(lat, lon) <= self.cfg.acceptance_radius_m
+            d = self._dist_to_target_m(lat, lon)
         except ProtocolError:
-            return False
+            self.prev_target_d = None
+            return None
+        prev, self.prev_target_d = self.prev_target_d, (self.core.target, d)
+        if d <= self.cfg.acceptance_radius_m:
+            return "radius"
+        pass_m = self.cfg.pass_radius_cells * self.scenario.cell_m
+        if prev is not None and prev[0] == self.core.target and prev[1] <= pass_m and \
+                d > prev[1]:
+            return "pass"
+        return None
 
     # ---------------------------------------------------------------- zenoh
     def _enqueue(self, what: str, key: str, payload: bytes) -> None:
@@ -608,6 +688,7 @@ class AgentProcess:
             self.c["resumes"] += 1
             self._status_text(f"searching ({why})")
             self.last_sp_wall = -math.inf  # send the current target at once
+            self.speed_sent_mps = None  # and its paced speed (a GCS may have changed it)
         else:
             self.pending = None
             self.pos_reached_wall = None
@@ -636,6 +717,8 @@ class AgentProcess:
                     self.fresh_hb = True
                     self.status = AgentStatus.WAITING
                     self._status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
+                    if self.cfg.quiet_streams:
+                        self._quiet_streams()
                 ok = self.armed and self.mode == self._guided()
                 if ok:
                     self._set_commanding(True, "armed, GUIDED", wall)
@@ -653,15 +736,26 @@ class AgentProcess:
                 lat, lon = m.lat / 1e7, m.lon / 1e7
                 self.pos = (lat, lon, m.relative_alt / 1000.0)
                 self.pos_wall = wall
+                at = self._at_target(lat, lon)  # every sample: it keeps the last distance
                 if self.commanding and self.pending is None and \
                         self.reached_target != self.core.target:
-                    if self._at_target(lat, lon):
+                    if at:
                         self.pending = wall
                         self.pos_reached_wall = wall
-                elif self.pending is not None and self.pos_reached_wall is None:
-                    # the world's reading came first: is the position inside the radius now?
-                    if self._at_target(lat, lon):
-                        self.pos_reached_wall = wall
+                        if at == "pass":
+                            self.c["pass_reached"] += 1
+                elif self.pending is not None and self.pos_reached_wall is None and at:
+                    # the world's reading came first: the position reached it now
+                    self.pos_reached_wall = wall
+            elif t == "COMMAND_ACK":
+                if m.get_srcSystem() == self.sysid and \
+                        m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED and \
+                        m.result != mavlink2.MAV_RESULT_ACCEPTED:
+                    self.c["speed_refused"] += 1
+                    if self.c["speed_refused"] == 1:
+                        self._status_text(f"paced speed refused (result {m.result}); "
+                                          "flying the vehicle's own speed",
+                                          mavlink2.MAV_SEVERITY_WARNING)
             elif t == "STATUSTEXT":
                 log.info("vehicle: %s", pm.text_of(m.text))
 
@@ -684,7 +778,36 @@ class AgentProcess:
             with contextlib.suppress(MavlinkError):
                 self.conn.send(pm.do_reposition(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
                                                 self.cfg.alt_m))
+        if ok and self.cfg.pace_legs and self.speed_sent_mps != self.leg_speed_mps:
+            self._send_speed(self.leg_speed_mps)
         return ok
+
+    def _quiet_streams(self) -> None:
+        """Stop the streams the agent does not read on this link: less to encode, send and
+        parse (a companion link is often a slow serial line; here it is CPU on 2 cores)."""
+        if self.conn is None:
+            return
+        for mid in _UNREAD_STREAMS:
+            msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
+                                  mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
+            if self.conn.send(msg):
+                self.c["streams_quieted"] += 1
+
+    def _send_speed(self, speed_mps: float) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED: air speed for a plane, ground speed for a copter."""
+        if self.conn is None:
+            return
+        speed_type = 0.0 if self.kind == "plane" else 1.0
+        msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
+                              mavlink2.MAV_CMD_DO_CHANGE_SPEED, speed_type, speed_mps, -1.0)
+        if self.conn.send(msg):
+            self.speed_sent_mps = speed_mps
+            self.c["speed_commands"] += 1
+
+    def _leg_speed_mps(self, a: UavState, b: UavState) -> float:
+        """Speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
+        leg_m = math.hypot(b.ix - a.ix, b.iy - a.iy) * self.scenario.cell_m
+        return min(leg_m / self.step_s, self.cfg.pace_speed_max_mps)
 
     def _maybe_resend(self, wall: float, now: float) -> None:
         if not self.commanding:
@@ -731,7 +854,7 @@ class AgentProcess:
         self.obs_wait_ms.append((ready - self.pending) * 1e3)
         self.pending = None
         self.pos_reached_wall = None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         reached = self.core.target
         try:
             d = self.core.decide(max(now, step * self.step_s))
@@ -741,8 +864,10 @@ class AgentProcess:
             self.reached_target = reached
             return
         self.decide_ms.append((time.perf_counter() - t0) * 1e3)
+        self.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.reached_target = reached
         self.sp_latlon = self._centre(d.target)
+        self.leg_speed_mps = self._leg_speed_mps(d.state, d.target)
         sent = self._send_setpoint(time.monotonic(), now, new=True)
         if sent:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write
@@ -824,6 +949,7 @@ class AgentProcess:
             self.handle_queued()
             wall = time.monotonic()
             self._maybe_decide(wall)
+            self._collect_garbage(wall)
             now = self.clock.now_s(wall)
             if self.own_dirty and self.pending is None:
                 # an own observation no decision has shared yet (it came after the wait,
@@ -885,6 +1011,9 @@ class AgentProcess:
             "decision_to_setpoint_ms": {**percentiles(self.latency_ms),
                                         "samples": [round(x, 3) for x in self.latency_ms]},
             "decide_ms": percentiles(self.decide_ms),
+            # wall >> CPU: the process waited for a core (the machine is oversubscribed)
+            "decide_cpu_ms": percentiles(self.decide_cpu_ms),
+            "gc_gen2_ms": percentiles(self.gc_ms),
             "obs_wait_ms": percentiles(self.obs_wait_ms),
             "clock": self.clock.stats(),
             "done": self.done,
@@ -947,6 +1076,11 @@ def run(args: argparse.Namespace) -> int:
     # collector from walking them during decisions (a gen-2 pass is a latency spike)
     gc.collect()
     gc.freeze()
+    # ... and run the collector in the loop's idle slot (just after a decision) instead of
+    # whenever an allocation count trips it: measured, automatic generation-2 passes took
+    # 50-140 ms on this 2-core machine at speedup 100, often between "ready" and the
+    # setpoint (see AgentProcess._collect_garbage)
+    gc.disable()
     print(json.dumps({"ready": True, "uav": proc.uav, "mavlink": proc.url,
                       "start": [proc.core.target.ix, proc.core.target.iy]}), flush=True)
     rc = 0

@@ -61,6 +61,14 @@ class AgentConfig:
             lo=1.0,
         ),
     )
+    pass_radius_cells: float = field(
+        default=0.45,
+        metadata=doc("a vehicle that passes the target centre closer than this without "
+                     "entering the acceptance radius reaches it at its closest approach (a "
+                     "near miss is a decision, not a vehicle circling its target for ever; "
+                     "the world takes no reading then, so the agent decides without one)",
+                     "cells", lo=0.0, hi=0.5),
+    )
     obs_wait_wall_s: float = field(
         default=0.05,
         metadata=doc("at a decision, wait at most this long for the world's observation "
@@ -89,6 +97,26 @@ class AgentConfig:
         default=False,
         metadata=doc("also send MAV_CMD_DO_REPOSITION with each new target (Plane); "
                      "automatic when the vehicle reports a fixed-wing type", ""),
+    )
+    pace_legs: bool = field(
+        default=True,
+        metadata=doc("command the vehicle's speed (MAV_CMD_DO_CHANGE_SPEED) so that every "
+                     "leg, straight (1 cell) or diagonal (sqrt 2 cells), takes one decision "
+                     "step, as in the paper's model and the fast simulation; false: fly every "
+                     "leg at the vehicle's own cruise speed (diagonals take sqrt 2 steps)", ""),
+    )
+    pace_speed_max_mps: float = field(
+        default=60.0,
+        metadata=doc("fastest paced leg speed; a leg that would need more is flown at this "
+                     "speed and takes longer than a step", "m/s", lo=1.0, hi=100.0),
+    )
+    quiet_streams: bool = field(
+        default=True,
+        metadata=doc("on each new link, ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL, -1) to "
+                     "stop the telemetry streams the agent does not read (ATTITUDE, VFR_HUD, "
+                     "SYS_STATUS, GPS_RAW_INT, SYSTEM_TIME, EXTENDED_SYS_STATE, "
+                     "HOME_POSITION) on the companion link; HEARTBEAT and "
+                     "GLOBAL_POSITION_INT stay", ""),
     )
     # --- link and processes
     heartbeat_hz: float = field(

@@ -279,6 +279,48 @@ class AreaFrame:
 _INVERSE_ITERATIONS = 3
 
 
+@dataclass(frozen=True)
+class LocalLinear:
+    """The frame's lat/lon -> north/east map linearised at one point (a cell centre, say):
+    scalar, allocation-free, for code that converts many samples near one point.
+
+    Built by :meth:`at` from the exact conversion (finite differences of ``1e-4`` deg);
+    the neglected second-order term is ~d^2 / R: measured 0.27 m at most within 1.5 km.
+    """
+
+    lat0_deg: float
+    lon0_deg: float
+    north0_m: float
+    east0_m: float
+    n_per_lat: float
+    n_per_lon: float
+    e_per_lat: float
+    e_per_lon: float
+
+    @classmethod
+    def at(cls, frame: AreaFrame, lat_deg: float, lon_deg: float) -> LocalLinear:
+        h = 1e-4
+        n0, e0, _ = frame.latlon_to_ned(lat_deg, lon_deg)
+        n1, e1, _ = frame.latlon_to_ned(lat_deg + h, lon_deg)
+        n2, e2, _ = frame.latlon_to_ned(lat_deg, lon_deg + h)
+        n0, e0, n1, e1, n2, e2 = (float(v) for v in (n0, e0, n1, e1, n2, e2))
+        return cls(float(lat_deg), float(lon_deg), n0, e0, (n1 - n0) / h, (n2 - n0) / h,
+                   (e1 - e0) / h, (e2 - e0) / h)
+
+    def offset_m(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """North/east metres of ``lat, lon`` from the linearisation point."""
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
+            raise GeodesyError(f"lat/lon {lat_deg}, {lon_deg} is not finite")
+        dlat = lat_deg - self.lat0_deg
+        dlon = (lon_deg - self.lon0_deg + 180.0) % 360.0 - 180.0
+        return (self.n_per_lat * dlat + self.n_per_lon * dlon,
+                self.e_per_lat * dlat + self.e_per_lon * dlon)
+
+    def distance_m(self, lat_deg: float, lon_deg: float) -> float:
+        """Horizontal distance (m) of ``lat, lon`` from the linearisation point."""
+        return math.hypot(*self.offset_m(lat_deg, lon_deg))
+
+
 def _enu_rotation(lat0_deg: float, lon0_deg: float) -> NDArray[np.float64]:
     """Rows are the east, north, up unit vectors of the origin, in ECEF."""
     la = math.radians(lat0_deg)

@@ -975,7 +975,7 @@ WINDOW_JITTER_WALL_S = 1.0
 #: hardware would not have. The simulators tolerate being second: they integrate on the
 #: shared clock (the physics catches up), and their only deadline is the guided failsafe
 #: (which has a wall-time minimum).
-SIM_NICE = 5
+SIM_NICE = 15
 #: no agent decision for this long (wall) ends the run as stalled
 STALL_WALL_S = 60.0
 
@@ -1416,6 +1416,9 @@ def build_report(
                 "finalized_step": a.get("finalized_step"),
                 "decision_to_setpoint_ms": {k: d2s.get(k) for k in ("p50", "p99", "max", "n")},
                 "sim_s": a.get("sim_s"),
+                # leg pacing and near-miss decisions (see autonomy.agent_cli)
+                **{k: (a.get("counters") or {}).get(k, 0)
+                   for k in ("speed_commands", "speed_refused", "pass_reached")},
             })
         npz = out / f"agent{i}_cim.npz"
         if npz.exists():

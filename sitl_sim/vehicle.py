@@ -77,8 +77,10 @@ log = logging.getLogger(__name__)
 
 G_MPS2 = 9.80665
 #: the local-linear lat/lon step is re-anchored (exactly) when the vehicle is this far from
-#: its anchor; the second-order error it neglects is < 1 mm at this distance
-GEO_ANCHOR_M = 50.0
+#: its anchor; the second-order error it neglects is < 5 mm at this distance (measured: 4.6
+#: mm worst on a 40 km track), half of MAVLink's lat/lon resolution (1e-7 deg, ~1.1 cm).
+#: (50 m gave 0.3 mm at 4x the re-anchors, ~5 % of a core per vehicle at speedup 100.)
+GEO_ANCHOR_M = 200.0
 
 # ArduPlane/ArduCopter flight_sw_version 4.5.7 official
 FW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | mavlink2.FIRMWARE_VERSION_TYPE_OFFICIAL

@@ -273,6 +273,9 @@ def test_sigterm_writes_results(rig: dict[str, Any]) -> None:
     assert rep["decisions"] >= 3 and rep["setpoints"] > 0
     assert rep["messages_rejected"] >= 3
     assert rep["counters"]["connects"] >= 2 and rep["counters"]["link_losses"] >= 1
+    # leg pacing: the speed is commanded on each link (again after the reconnect) and taken
+    assert rep["counters"]["speed_commands"] >= 2
+    assert rep["counters"].get("speed_refused", 0) == 0
     assert rep["decision_to_setpoint_ms"]["n"] == len(rep["decision_to_setpoint_ms"]["samples"])
     with np.load(rig["out"] / "agent0_cim.npz") as z:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1

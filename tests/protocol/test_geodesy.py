@@ -254,3 +254,27 @@ def test_property_round_trip(lat0, lon0, n, e, d):
         # a point within rounding of a cell edge may land on either side
         min(n % 1000, e % 1000, 1000 - n % 1000, 1000 - e % 1000) < 1e-5
     )
+
+
+def test_local_linear_matches_the_exact_frame_near_its_point() -> None:
+    """LocalLinear (the agent's per-sample distance) is within 0.5 m of the exact
+    conversion within 1.5 km of its point, and rejects non-finite input."""
+    import math
+
+    from protocol.errors import GeodesyError
+    from protocol.geodesy import AreaFrame, LocalLinear
+
+    frame = AreaFrame(-35.3632621, 149.1652374, 584.0, 1000.0, (80, 80))
+    cn, ce = (float(v) for v in frame.cell_to_ned(np.int64(70), np.int64(75)))
+    clat, clon, _ = frame.ned_to_latlon(cn, ce)
+    lin = LocalLinear.at(frame, float(clat), float(clon))
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for dn, de in rng.uniform(-1500.0, 1500.0, (500, 2)):
+        lat, lon, _ = frame.ned_to_latlon(cn + dn, ce + de)
+        n, e = lin.offset_m(float(lat), float(lon))
+        worst = max(worst, math.hypot(n - dn, e - de))
+    assert worst < 0.5  # ~d^2 / R: 0.35 m at 1.5 km
+    assert lin.distance_m(float(clat), float(clon)) < 1e-6
+    with pytest.raises(GeodesyError):
+        lin.distance_m(math.nan, 149.0)

@@ -95,6 +95,16 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
         rep["coverage"], fast)
     assert abs(rep["targets_found"] - fast["targets_found"]) <= TARGETS_ABS_TOL, (
         rep["targets_found"], fast)
+    # paced legs: a cell per step on straight and diagonal legs alike (a constant-speed
+    # plane needs ~1.2 steps per move here), and the vehicles took every speed command
+    step_s = world["step_s"]
+    for u, a in enumerate(rep["agents"]):
+        t = np.array([v[0] for v in world["trajectories"][str(u)]["visits_t_step_ix_iy_ndet"]])
+        legs = np.diff(t[1:])  # from the first leg flown at altitude
+        legs = legs[legs < 1.8 * step_s]  # not across a near-miss decision (no reading)
+        assert len(legs) > STEPS // 2
+        assert 0.9 * step_s <= legs.mean() <= 1.1 * step_s, (u, legs.mean())
+        assert a["speed_commands"] > 0 and a["speed_refused"] == 0
     # report contents
     assert rep["decision_to_setpoint_ms"]["n"] == 3 * STEPS
     assert rep["min_separation_m"] is not None and rep["min_separation_m"] > 0

@@ -507,7 +507,8 @@ def test_guided_timeout_needs_sim_and_wall_time(min_wall_s: float) -> None:
 
 
 def test_local_frame_is_exact_geodesy() -> None:
-    """The vehicle's fast lat/lon is within 1 mm of protocol.geodesy's exact inverse, and
+    """The vehicle's fast lat/lon is within 5 mm (half of MAVLink's 1e-7 deg resolution)
+    of protocol.geodesy's exact inverse, and
     with frame_origin = the area's SW corner its north/east are the area frame's."""
     home = (-35.0, 149.0, 584.0)
     origin = (-35.2, 148.9, 584.0)
@@ -521,7 +522,7 @@ def test_local_frame_is_exact_geodesy() -> None:
         lat, lon = geo.to_latlon(n, e)
         n2, e2, _ = area.latlon_to_ned(lat, lon)
         worst = max(worst, math.hypot(float(n2) - hn - n, float(e2) - he - e))
-    assert worst < 1e-3 and geo.reanchors > 100
+    assert worst < 5e-3 and geo.reanchors > 100
     # a cell centre: the vehicle's idea of it is the area frame's, to 1e-6 m
     clat, clon = area.cell_to_latlon(np.int64(7), np.int64(41))
     cn, ce = geo.to_ne(float(clat), float(clon))
