@@ -21,9 +21,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block  # noqa: E402
 
 
-def judge(rep: dict, steps: int) -> list[str]:
+def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:
     """The e2e test's criteria; the list of failures (empty = pass)."""
     bad = []
+    if world is not None:  # paced legs: mean leg (between readings) within 10 % of a step
+        step_s = world["step_s"]
+        for u, tr in world["trajectories"].items():
+            t = [v[0] for v in tr["visits_t_step_ix_iy_ndet"]][1:]
+            legs = [b - a for a, b in zip(t[:-1], t[1:], strict=True) if b - a < 1.8 * step_s]
+            mean = sum(legs) / len(legs) if legs else float("nan")
+            if not (len(legs) > steps // 2 and 0.9 * step_s <= mean <= 1.1 * step_s):
+                bad.append(f"uav {u}: {len(legs)} legs of {mean:.1f} s mean")
+    for a in rep.get("agents", []):
+        if not a.get("speed_commands") or a.get("speed_refused"):
+            bad.append(f"uav {a.get('uav')}: speed commands {a.get('speed_commands')}, "
+                       f"refused {a.get('speed_refused')}")
     fast = rep.get("fastsim_dmpc") or {}
     if rep.get("ended_by") != "agents finished":
         bad.append(f"ended_by {rep.get('ended_by')}")
@@ -69,7 +81,9 @@ def main() -> int:
                 run.start()
                 run.supervise()
                 rep = run.finish()
-            bad = judge(rep, a.steps)
+            wpath = Path(cfg.out_dir) / "world.json"
+            world = json.loads(wpath.read_text()) if wpath.exists() else None
+            bad = judge(rep, a.steps, world)
         except Exception as exc:  # noqa: BLE001 - a failed launch is a failed run
             rep, bad = {}, [f"{type(exc).__name__}: {exc}"]
         wall = time.monotonic() - t0

@@ -976,6 +976,11 @@ WINDOW_JITTER_WALL_S = 1.0
 #: shared clock (the physics catches up), and their only deadline is the guided failsafe
 #: (which has a wall-time minimum).
 SIM_NICE = 15
+#: the world's clock speedup while the processes start (until all agents are up). At the
+#: run's speedup the start-up itself (8 s wall on a slow 2-core machine: 800 s of sim time
+#: at 100x) delayed the UAVs' entry by ~32 steps against the fast simulation's t = 0, so the
+#: targets had spread from the report for 44 % longer than the paper's 30 min
+START_SPEEDUP = 1.0
 #: no agent decision for this long (wall) ends the run as stalled
 STALL_WALL_S = 60.0
 
@@ -1071,6 +1076,8 @@ class SitlRun:
                 *self._zenoh_flags("--no-multicast")]
         if c.lockstep:
             args.append("--lockstep")
+        if START_SPEEDUP < c.speedup:
+            args += ["--start-speedup", str(START_SPEEDUP)]
         radius = f"acceptance_radius_m={self.agent_cfg.acceptance_radius_m!r}"
         for s in [radius, *c.world_set]:  # the origin: the world reads the scenario's
             args += ["--set", s]
@@ -1167,6 +1174,8 @@ class SitlRun:
                     f"..{self.ports[-1].gcs_tcp})")
         self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
         self._event(f"{self.n} agents up, waiting for armed + GUIDED")
+        # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup
+        self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
             self.preflight_results = preflight(self.ports,
                                                [self.alt_m(i) for i in range(self.n)],

@@ -65,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "default: the scenario's origin_*")
     parser.add_argument("--speedup", type=float, default=None,
                         help="sim time runs this many times wall time (default 1)")
+    parser.add_argument("--start-speedup", type=float, default=None,
+                        help="run the clock at this speedup until SIGUSR1, then at --speedup "
+                        "(the launcher: process start-up must not eat the mission's sim time)")
     parser.add_argument("--lockstep", action="store_true",
                         help="honour vehicles' clock holds at decision points (bounded)")
     parser.add_argument("--max-hold-s", type=float, default=None,
@@ -324,6 +327,9 @@ def run(args: argparse.Namespace) -> int:
         speedup = 1.0 if args.speedup is None else float(args.speedup)
         if not speedup > 0:
             raise ConfigError(f"--speedup: {speedup} must be > 0")
+        start_speedup = speedup if args.start_speedup is None else float(args.start_speedup)
+        if not start_speedup > 0:
+            raise ConfigError(f"--start-speedup: {start_speedup} must be > 0")
         if args.steps is not None and args.steps < 1:
             raise ConfigError(f"--steps: {args.steps} must be >= 1")
         keys = KeySpace(args.mission)
@@ -339,6 +345,8 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    go = threading.Event()  # SIGUSR1: start-up is over, run at --speedup
+    signal.signal(signal.SIGUSR1, lambda _s, _f: go.set())
     try:
         session = open_session(zcfg)
     except ProtocolError as exc:
@@ -348,7 +356,18 @@ def run(args: argparse.Namespace) -> int:
     rc = 0
     try:
         write_json(out_dir / "intel.json", model.intel())
-        clock = ScaledClock(speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
+        clock = ScaledClock(start_speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
+        if start_speedup != speedup:
+            # set the speedup from a thread, not the handler (the clock's lock may be held)
+            def _go() -> None:
+                while not stop.is_set():
+                    if go.wait(0.2):
+                        log.info("start-up over at sim %.1f s: speedup %g", clock.now_s(),
+                                 speedup)
+                        clock.set_speedup(speedup)
+                        return
+
+            threading.Thread(target=_go, name="world-go", daemon=True).start()
         proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep)
         print(json.dumps({"ready": True, "mission": args.mission, "uavs": list(model.uav_ids),
                           "speedup": speedup, "lockstep": bool(args.lockstep),

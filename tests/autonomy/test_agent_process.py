@@ -276,6 +276,8 @@ def test_sigterm_writes_results(rig: dict[str, Any]) -> None:
     # leg pacing: the speed is commanded on each link (again after the reconnect) and taken
     assert rep["counters"]["speed_commands"] >= 2
     assert rep["counters"].get("speed_refused", 0) == 0
+    # it turned off the 7 streams it does not read, on each link
+    assert rep["counters"]["streams_quieted"] >= 2 * 7
     assert rep["decision_to_setpoint_ms"]["n"] == len(rep["decision_to_setpoint_ms"]["samples"])
     with np.load(rig["out"] / "agent0_cim.npz") as z:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1

@@ -9,10 +9,11 @@ through the launcher's router, real MAVLink on loopback, MAVSDK preflight. Two l
 
 Tolerance against ``fastsim.run('dmpc', ...)`` on the same scenario, steps and seed: the
 SITL world's sensor noise is drawn in the order its readings happen and its targets move
-during the extra sim time of diagonals, turns and take-off, so the SITL run is another
-sensor-noise draw of the same world. The fast simulation itself, on this scenario, steps
-and seed with 30 different sensor-noise streams (same targets, report and motion), finds
-2..5 targets (mean 3.4, std 0.93) and covers 0.177 +- 0.004 (2.1 % relative std). We
+during the extra sim time of turns and take-off (legs are paced to a step each), so the SITL
+run is another sensor-noise draw of the same world. The fast simulation itself, on this
+scenario, steps and seed with 30 different sensor-noise streams (same targets, report and
+motion), finds 2..5 targets (mean 3.4, std 0.93) and covers 0.177 +- 0.004 (2.1 % relative
+std). We
 require coverage within 20 % (relative) and targets found within 3 of the fast
 simulation's figure -- about the fast simulation's own spread between noise draws. The
 scores are taken at the end of the search (the last agent's last decision), not after

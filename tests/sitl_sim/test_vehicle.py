@@ -344,6 +344,26 @@ def test_plane_decision_radius_reaches_at_the_radius() -> None:
         v.stop()
 
 
+def test_plane_change_speed_flies_the_new_speed_and_refuses_out_of_range() -> None:
+    """MAV_CMD_DO_CHANGE_SPEED (the agents' leg pacing): the plane flies the commanded speed
+    from the next physics step; a speed outside AIRSPEED_CRUISE's range is DENIED, said by
+    STATUSTEXT, and changes nothing."""
+    v, _ = make_vehicle()
+    c = Client(v.ports["serial0"])
+    try:
+        fly(c, v, 60.0)
+        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 56.57, -1) == M.MAV_RESULT_ACCEPTED
+        m = c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 59_000)
+        m = c.wait("GLOBAL_POSITION_INT")
+        assert abs(math.hypot(m.vx, m.vy) / 100 - 56.57) < 0.5
+        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 500.0, -1) == M.MAV_RESULT_DENIED
+        assert "Speed refused" in c.text("Speed refused")
+        assert abs(v.params["AIRSPEED_CRUISE"] - 56.57) < 1e-3
+    finally:
+        c.close()
+        v.stop()
+
+
 def test_copter_limits_speed_and_reaches_target() -> None:
     v, _ = make_vehicle(frame="copter", copter_speed_mps=8.0)
     c = Client(v.ports["serial0"])
