@@ -420,3 +420,39 @@ def test_swarm_world_rejects_bad_configuration(tmp_path: Path) -> None:
     p = _start_world(tmp_path, free_tcp_port(), "--set", "acceptance_radius_m=-3")
     assert p.wait(timeout=30.0) == 2
     assert "acceptance_radius_m" in p.stderr.read()  # type: ignore[union-attr]
+
+
+def test_swarm_world_start_speedup_until_sigusr1(tmp_path: Path) -> None:
+    """The launcher's start-up clock: ticks at --start-speedup until SIGUSR1, then at
+    --speedup; a bad value fails naming the flag."""
+    from protocol.messages import ClockTick
+
+    port = free_tcp_port()
+    p = _start_world(tmp_path, port, "--speedup", "50", "--start-speedup", "1")
+    try:
+        assert _read_line(p, 30.0)["ready"] is True
+        keys = KeySpace("wcli")
+        ts = open_session(ZenohConfig(mode="peer", connect=(loopback_endpoint(port),),
+                                      multicast_scouting=False, require_connect=True))
+        try:
+            ticks: queue.Queue[ClockTick] = queue.Queue()
+            sub = ts.declare_subscriber(keys.clock(),
+                                        lambda s: ticks.put(decode(s.payload.to_bytes())))
+            first = ticks.get(timeout=5.0)
+            assert first.speedup == 1.0
+            p.send_signal(signal.SIGUSR1)
+            while (t := ticks.get(timeout=5.0)).speedup != 50.0:
+                assert t.speedup == 1.0
+            assert t.sim_time_us >= first.sim_time_us
+            sub.undeclare()
+        finally:
+            ts.close()
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=15.0) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5.0)
+    bad = _start_world(tmp_path, free_tcp_port(), "--start-speedup", "0")
+    assert bad.wait(timeout=30.0) == 2
+    assert "--start-speedup" in bad.stderr.read()  # type: ignore[union-attr]
