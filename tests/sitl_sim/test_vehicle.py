@@ -301,8 +301,10 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
             client.wait("GLOBAL_POSITION_INT")
             assert time.monotonic() < deadline, "plane did not reach its setpoint"
         hit = next(p for p in poses[n0:] if p.reached)
-        # reached by WP_RADIUS (it flew over the point), not by the finish line
-        assert _geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg) <= 5.0
+        # reached by WP_RADIUS (it flew over the point), not by the finish line; the vehicle
+        # checks 5 m in its own frame, this check sees the setpoint through MAVLink's 1e-7 deg
+        # (~1.1 cm) and the pose through the vehicle's < 5 mm lat/lon linearisation
+        assert _geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg) <= 5.0 + 0.02
         assert hit.mode == "GUIDED"
         # then it keeps circling the target at the loiter radius, constant airspeed
         client.wait("GLOBAL_POSITION_INT", lambda m: _dist(v, m, lat, lon) > 200.0)
