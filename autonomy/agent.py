@@ -81,8 +81,9 @@ from numpy.typing import NDArray
 from autonomy import grid
 from autonomy.agent_config import AgentConfig
 from autonomy.cim import CIM, Observations
+from autonomy.config import SearchConfig
 from autonomy.errors import AgentError
-from autonomy.planner import Plan, UavState, plan
+from autonomy.planner import Plan, UavState, plan, warm_up
 from protocol.messages import map_digest
 
 #: reasons an observation batch is rejected (keys of the ``rejected`` counters)
@@ -429,7 +430,7 @@ class AgentCore:
         uav: int,
         n_uavs: int,
         base: CIM,
-        search_cfg: object,
+        search_cfg: SearchConfig,
         cfg: AgentConfig,
         *,
         step_s: float,
@@ -454,6 +455,7 @@ class AgentCore:
         self.alive: set[int] = set()
         self.decisions = 0
         self.last_plan: Plan | None = None
+        warm_up(self.shape, search_cfg, horizon=horizon)
 
     # ------------------------------------------------------------------ inputs
     def on_own_observations(self, obs: Observations, now_s: float) -> AddResult:

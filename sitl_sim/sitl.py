@@ -227,7 +227,13 @@ class Supervisor:
                     stderr=subprocess.STDOUT,
                     env=env,
                     cwd=spec.cwd,
-                    start_new_session=True,
+                    # its own process group (killpg, and a terminal's Ctrl-C reaches only
+                    # the launcher), but the launcher's session: with the kernel's
+                    # autogroup scheduling (on by default) every session is one group,
+                    # and niceness (ProcSpec.nice) only weighs within a group -- a child
+                    # in a new session (start_new_session) was as heavy as an agent
+                    # whatever its nice (measured: decision->setpoint p99 84 -> 27 ms)
+                    process_group=0,
                     preexec_fn=_preexec(self.die_with_parent, spec.nice),
                 )
             except OSError as exc:

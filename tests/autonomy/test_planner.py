@@ -15,7 +15,7 @@ from autonomy.cim import CIM
 from autonomy.config import SearchConfig
 from autonomy.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.errors import PlanningError
-from autonomy.planner import MOVE_ORDER, Plan, UavState, plan
+from autonomy.planner import MOVE_ORDER, Plan, UavState, _tables, plan, warm_up
 
 CFG = SearchConfig()
 
@@ -225,6 +225,17 @@ def test_non_viable_state_is_a_clear_error() -> None:
         plan(cim, 0, UavState(10, 0, 0), {}, CFG)
     with pytest.raises(PlanningError):
         plan(cim, 0, UavState(5, 5, 0), {}, CFG, horizon=0)
+
+
+def test_warm_up_builds_every_heading_table_before_the_first_plan() -> None:
+    """An agent warms the planner at start (a table build is ~10x a planning call)."""
+    _tables.cache_clear()
+    warm_up((30, 30), CFG)
+    assert _tables.cache_info().currsize == 8
+    plan(uniform_cim((30, 30)), 0, UavState(15, 15, 3), {}, CFG)
+    assert _tables.cache_info().misses == 8  # the plan found its table built
+    with pytest.raises(PlanningError, match="horizon"):
+        warm_up((30, 30), CFG, horizon=0)
 
 
 def uniform_cim(shape=(20, 20), cfg=CFG) -> CIM:

@@ -98,6 +98,23 @@ def test_start_log_and_clean_exit(tmp_path: Path) -> None:
     assert _zombie_children() == []
 
 
+def test_nice_child_shares_the_launchers_session(tmp_path: Path) -> None:
+    """A child gets its own process group but stays in the launcher's session, so the
+    kernel's autogroup scheduling (one group per session) lets its niceness weigh against
+    the other children: in a new session a nice-15 vehicle was as heavy as an agent."""
+    sup = Supervisor(tmp_path / "logs")
+    try:
+        pid = sup.start(_spec("sim", SLEEPER, nice=15))
+        _wait_log(sup, "sim", "ready")
+        assert os.getpgid(pid) == pid != os.getpgid(0)
+        assert os.getsid(pid) == os.getsid(0)
+        with open(f"/proc/{pid}/stat") as fh:
+            nice = int(fh.read().rsplit(")", 1)[1].split()[16])
+        assert nice == min(19, os.nice(0) + 15)
+    finally:
+        sup.stop_all(timeout_s=5)
+
+
 def test_crash_is_reported_with_code_and_last_lines(tmp_path: Path) -> None:
     code = textwrap.dedent(
         """
