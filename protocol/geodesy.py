@@ -290,8 +290,6 @@ class LocalLinear:
 
     lat0_deg: float
     lon0_deg: float
-    north0_m: float
-    east0_m: float
     n_per_lat: float
     n_per_lon: float
     e_per_lat: float
@@ -304,7 +302,7 @@ class LocalLinear:
         n1, e1, _ = frame.latlon_to_ned(lat_deg + h, lon_deg)
         n2, e2, _ = frame.latlon_to_ned(lat_deg, lon_deg + h)
         n0, e0, n1, e1, n2, e2 = (float(v) for v in (n0, e0, n1, e1, n2, e2))
-        return cls(float(lat_deg), float(lon_deg), n0, e0, (n1 - n0) / h, (n2 - n0) / h,
+        return cls(float(lat_deg), float(lon_deg), (n1 - n0) / h, (n2 - n0) / h,
                    (e1 - e0) / h, (e2 - e0) / h)
 
     def offset_m(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:

@@ -65,9 +65,9 @@ def _swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, env=env, cwd=ROOT, **kw)
 
 
-def _start_vehicle(base: int) -> subprocess.Popen[str]:
+def _start_vehicle(base: int, *extra: str) -> subprocess.Popen[str]:
     p = _swarm("vehicle", "--instance", "0", "--base-port", str(base), "--speedup", SPEEDUP,
-               "--no-gcs", "--set", "fence_radius_m=80000")  # small is 40 x 40 km
+               "--no-gcs", "--set", "fence_radius_m=80000", *extra)  # small is 40 x 40 km
     assert p.stdout is not None
     line = p.stdout.readline()  # the vehicle prints its ready line once its ports are open
     assert json.loads(line)["ready"], line
@@ -77,7 +77,8 @@ def _start_vehicle(base: int) -> subprocess.Popen[str]:
 class Gcs:
     """A minimal pymavlink ground station on the vehicle's SERIAL0 port."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, kind: str = "plane") -> None:
+        self.kind = kind
         self.conn = pm.MavConnection(url, pm.MavLink(255, 190, name="gcs"))
         self.hb: Any = None
         self.acks: list[tuple[int, int]] = []
@@ -109,7 +110,7 @@ class Gcs:
         return False
 
     def mode(self, name: str) -> bool:
-        return self.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, pm.mode_number(name, "plane"))
+        return self.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, pm.mode_number(name, self.kind))
 
     def launch(self) -> None:
         assert self.wait(lambda: self.hb is not None, 10), "no vehicle heartbeat"
@@ -281,3 +282,45 @@ def test_sigterm_writes_results(rig: dict[str, Any]) -> None:
     assert rep["decision_to_setpoint_ms"]["n"] == len(rep["decision_to_setpoint_ms"]["samples"])
     with np.load(rig["out"] / "agent0_cim.npz") as z:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1
+
+
+def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(tmp_path: Path) -> None:
+    """Leg pacing against a vehicle that refuses the speed: a copter's WPNAV_SPEED tops out
+    at 50 m/s, so the 56.6 m/s of a diagonal leg on 1 km cells is DENIED; the agent counts
+    it (``speed_refused``), warns once, and keeps searching at the vehicle's own speed."""
+    base = _free_base_port()
+    bus = Bus()
+    vehicle = _start_vehicle(base, "--frame", "copter")
+    log = open(tmp_path / "agent.log", "w")  # noqa: SIM115
+    agent = _swarm(
+        "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
+        "--scenario", "small", "--clock", "vehicle", "--out", str(tmp_path),
+        "--mission", MISSION, "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}",
+        "--no-zenoh-multicast", stderr=log,
+    )
+    gcs = Gcs(f"tcp:127.0.0.1:{base}", kind="copter")
+    try:
+        assert agent.stdout is not None
+        assert json.loads(agent.stdout.readline())["ready"]
+        bus.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
+        gcs.launch()
+        # a 45-degree turn from the entry heading (north) makes the next leg diagonal
+        diag = bus.wait_state(lambda s: s.heading % 2 == 1, 60)
+        bus.wait_state(lambda s: s.decisions > diag.decisions, 30)  # it flew that leg
+        agent.send_signal(signal.SIGTERM)
+        agent.communicate(timeout=20)
+        assert agent.returncode == 0
+        rep = json.loads((tmp_path / "agent0.json").read_text())
+        assert rep["counters"]["speed_refused"] >= 1
+        assert rep["counters"]["speed_commands"] > rep["counters"]["speed_refused"]  # 40 m/s ok
+        log.flush()
+        said = (tmp_path / "agent.log").read_text()
+        assert said.count("paced speed refused") == 1, said[-2000:]  # said once, not per leg
+    finally:
+        for p in (agent, vehicle):
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+        gcs.close()
+        bus.close()
+        log.close()
