@@ -311,7 +311,7 @@ class _Context:
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:
     """Build the planner's cached tables (the viability kernel of ``shape`` and the
     3^N-sequence geometry of every start heading) now rather than at the first decision
-    with each heading: one build takes ~20 ms (measured on a 2-core machine, against a
+    with each heading: one build takes 20-30 ms (measured on a 2-core machine, against a
     planning call of ~2 ms), which an agent would otherwise pay inside eight of its
     decision-to-setpoint latencies."""
     n_h = cfg.horizon if horizon is None else int(horizon)
