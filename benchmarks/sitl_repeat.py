@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block  # noqa: E402
+from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block, leg_times_s  # noqa: E402
 
 
 def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:
@@ -26,10 +26,9 @@ def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:
     bad = []
     if world is not None:  # paced legs: mean leg (between readings) within 10 % of a step
         step_s = world["step_s"]
-        for u, tr in world["trajectories"].items():
-            t = [v[0] for v in tr["visits_t_step_ix_iy_ndet"]][1:]
-            legs = [b - a for a, b in zip(t[:-1], t[1:], strict=True) if b - a < 1.8 * step_s]
-            mean = sum(legs) / len(legs) if legs else float("nan")
+        for u in world["trajectories"]:
+            legs = leg_times_s(world, int(u))
+            mean = float(legs.mean()) if len(legs) else float("nan")
             if not (len(legs) > steps // 2 and 0.9 * step_s <= mean <= 1.1 * step_s):
                 bad.append(f"uav {u}: {len(legs)} legs of {mean:.1f} s mean")
     for a in rep.get("agents", []):

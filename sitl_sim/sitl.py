@@ -1371,6 +1371,21 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         return None
 
 
+#: a gap between two readings of this many steps or more spans a near-miss decision (the
+#: world takes no reading on a pass), not one leg
+LEG_GAP_STEPS = 1.8
+
+
+def leg_times_s(world: Mapping[str, Any], uav: int) -> np.ndarray:
+    """Sim seconds between UAV ``uav``'s consecutive readings in ``world.json``, shape (L,):
+    from the first leg flown at altitude (the leg to the entry reading is the climb),
+    without the gaps that span a near-miss decision (``LEG_GAP_STEPS``). With leg pacing
+    each is about one ``step_s``."""
+    visits = world["trajectories"][str(uav)]["visits_t_step_ix_iy_ndet"]
+    legs = np.diff(np.array([v[0] for v in visits], dtype=np.float64)[1:])
+    return legs[legs < LEG_GAP_STEPS * float(world["step_s"])]
+
+
 def score_at(world: Mapping[str, Any], sim_s: float | None) -> dict[str, Any] | None:
     """``targets_found`` and ``coverage`` from the world's per-step curves at the step of
     sim time ``sim_s`` (the end of the search: the last agent's last decision), so that

@@ -24,7 +24,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import pytest
@@ -71,6 +71,20 @@ def _start_vehicle(base: int, *extra: str) -> subprocess.Popen[str]:
     assert p.stdout is not None
     line = p.stdout.readline()  # the vehicle prints its ready line once its ports are open
     assert json.loads(line)["ready"], line
+    return p
+
+
+def _start_agent(base: int, bus: Bus, out: Path, log: IO[str], *extra: str
+                 ) -> subprocess.Popen[str]:
+    """``swarm agent`` for vehicle 0 on the ``small`` scenario, on the test's Zenoh hub."""
+    p = _swarm(
+        "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
+        "--scenario", "small", "--clock", "vehicle", "--out", str(out), "--mission", MISSION,
+        "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}", "--no-zenoh-multicast", *extra,
+        stderr=log,
+    )
+    assert p.stdout is not None
+    assert json.loads(p.stdout.readline())["ready"]
     return p
 
 
@@ -179,14 +193,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     bus = Bus()
     vehicle = _start_vehicle(base)
     log = open(out / "agent.log", "w")  # noqa: SIM115
-    agent = _swarm(
-        "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
-        "--scenario", "small", "--clock", "vehicle", "--out", str(out), "--mission", MISSION,
-        "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}", "--no-zenoh-multicast",
-        "--agent-set", "acceptance_radius_m=300", stderr=log,
-    )
-    assert agent.stdout is not None
-    assert json.loads(agent.stdout.readline())["ready"]
+    agent = _start_agent(base, bus, out, log, "--agent-set", "acceptance_radius_m=300")
     gcs = Gcs(f"tcp:127.0.0.1:{base}")
     rig = {"bus": bus, "vehicle": vehicle, "agent": agent, "gcs": gcs, "base": base,
            "out": out}
@@ -292,16 +299,11 @@ def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(tmp_path: Path) -
     bus = Bus()
     vehicle = _start_vehicle(base, "--frame", "copter")
     log = open(tmp_path / "agent.log", "w")  # noqa: SIM115
-    agent = _swarm(
-        "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
-        "--scenario", "small", "--clock", "vehicle", "--out", str(tmp_path),
-        "--mission", MISSION, "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}",
-        "--no-zenoh-multicast", stderr=log,
-    )
     gcs = Gcs(f"tcp:127.0.0.1:{base}", kind="copter")
+    procs = [vehicle]
     try:
-        assert agent.stdout is not None
-        assert json.loads(agent.stdout.readline())["ready"]
+        agent = _start_agent(base, bus, tmp_path, log)
+        procs.append(agent)
         bus.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
         gcs.launch()
         # a 45-degree turn from the entry heading (north) makes the next leg diagonal
@@ -317,7 +319,7 @@ def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(tmp_path: Path) -
         said = (tmp_path / "agent.log").read_text()
         assert said.count("paced speed refused") == 1, said[-2000:]  # said once, not per leg
     finally:
-        for p in (agent, vehicle):
+        for p in procs:
             if p.poll() is None:
                 p.kill()
             p.wait(10)

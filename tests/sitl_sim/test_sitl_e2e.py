@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 from protocol import mavlink as pm
-from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block
+from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block, leg_times_s
 
 SEED = 6
 STEPS = 100
@@ -100,9 +100,7 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
     # plane needs ~1.2 steps per move here), and the vehicles took every speed command
     step_s = world["step_s"]
     for u, a in enumerate(rep["agents"]):
-        t = np.array([v[0] for v in world["trajectories"][str(u)]["visits_t_step_ix_iy_ndet"]])
-        legs = np.diff(t[1:])  # from the first leg flown at altitude
-        legs = legs[legs < 1.8 * step_s]  # not across a near-miss decision (no reading)
+        legs = leg_times_s(world, u)  # at altitude, not across a near-miss decision
         assert len(legs) > STEPS // 2
         assert 0.9 * step_s <= legs.mean() <= 1.1 * step_s, (u, legs.mean())
         assert a["speed_commands"] > 0 and a["speed_refused"] == 0

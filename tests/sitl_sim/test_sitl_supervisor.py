@@ -18,6 +18,7 @@ from sitl_sim.sitl import (
     ProcSpec,
     Supervisor,
     check_ports_free,
+    leg_times_s,
     load_checkpoints,
     max_cim_divergence,
     percentiles,
@@ -413,3 +414,15 @@ def test_altitude_blocks_and_bad_altitude_input(tmp_path: Path) -> None:
             load(SitlConfig, None, {"alt_step_m": bad})
     with pytest.raises(SitlError, match="2 altitudes for 3 vehicles"):
         preflight(run.ports, [100.0, 125.0], timeout_s=1.0)
+
+
+def test_leg_times_skip_the_climb_and_near_miss_gaps() -> None:
+    """Legs between readings (world.json): the climb to the entry reading and a gap across
+    a near-miss decision (no reading) are not legs."""
+    t = [0.0, 40.0, 65.5, 91.0, 150.0, 175.0]  # climb, 2 legs, a 59 s gap, 1 leg
+    world = {"step_s": 25.0, "trajectories": {"0": {"visits_t_step_ix_iy_ndet": [
+        [x, 0, 0, 0, 0] for x in t]}, "1": {"visits_t_step_ix_iy_ndet": []}}}
+    assert leg_times_s(world, 0).tolist() == [25.5, 25.5, 25.0]
+    assert leg_times_s(world, 1).shape == (0,)
+    with pytest.raises(KeyError):
+        leg_times_s(world, 2)
