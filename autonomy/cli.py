@@ -21,11 +21,11 @@ from collections.abc import Sequence
 
 #: subcommand name -> module implementing it
 SUBCOMMANDS: dict[str, str] = {
-    "bench": "autonomy.bench_cli",
-    "vehicle": "sitl_sim.vehicle_cli",
-    "world": "sitl_sim.world_cli",
-    "agent": "autonomy.agent_cli",
-    "sitl": "sitl_sim.sitl_cli",
+    "bench": "sitl_sim.bench.cli",
+    "vehicle": "sitl_sim.vehicle.cli",
+    "world": "sitl_sim.world.cli",
+    "agent": "autonomy.agent.cli",
+    "sitl": "sitl_sim.launch.cli",
 }
 
 #: short help shown before a module is imported

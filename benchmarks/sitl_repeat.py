@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_sim.sitl import SitlConfig, SitlRun, free_port_block, leg_times_s  # noqa: E402
+from sitl_sim.launch.run import SitlConfig, SitlRun, free_port_block, leg_times_s  # noqa: E402
 
 
 def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:

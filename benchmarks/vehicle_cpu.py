@@ -68,10 +68,10 @@ def main() -> int:
     session = master = None
     truths = [0]
     if a.clock == "zenoh":
+        from protocol.clock import ScaledClock
         from protocol.keys import KeySpace
+        from protocol.shared_clock import ClockMaster
         from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
-        from sitl_sim.clock import ScaledClock
-        from sitl_sim.clock_zenoh import ClockMaster
 
         ep = loopback_endpoint(free_tcp_port())
         session = open_session(ZenohConfig(mode="peer", listen=(ep,), multicast_scouting=False))

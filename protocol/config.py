@@ -9,10 +9,12 @@ unit and valid range in ``dataclasses.field(metadata=...)``::
 
 :func:`load` builds an instance from a TOML table (or file) plus ``key=value``
 overrides and fails fast with :class:`ConfigError` naming the offending field.
+:func:`add_set_argument` gives every command the same ``--<component>-set`` flags.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import tomllib
@@ -21,11 +23,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+from protocol.errors import ConfigError
+
+__all__ = ["SET_FLAGS", "ConfigError", "add_set_argument", "describe", "doc", "from_dict", "load",
+           "parse_overrides", "read_toml", "set_overrides", "to_dict", "validate"]
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
 def doc(
@@ -249,3 +252,29 @@ def describe(cls: type) -> list[tuple[str, Any, str, str]]:
 def to_dict(obj: Any) -> dict[str, Any]:
     """The resolved configuration as plain data (for JSON reports)."""
     return dataclasses.asdict(obj)
+
+
+# --- command-line flags --------------------------------------------------------------------
+
+#: the ``--<component>-set KEY=VALUE`` flags and the config each one overrides; a flag of
+#: this table means the same on every command that has it
+SET_FLAGS: dict[str, str] = {
+    "search": "SearchConfig (the search method's coefficients)",
+    "scenario": "ScenarioConfig (the mission: area, targets, UAVs)",
+    "agent": "AgentConfig (the agent process)",
+    "vehicle": "VehicleConfig (the vehicle simulator)",
+    "world": "WorldConfig (the world process)",
+}
+
+
+def add_set_argument(parser: argparse.ArgumentParser, component: str) -> None:
+    """Add ``--<component>-set KEY=VALUE`` (repeatable) for one of :data:`SET_FLAGS`."""
+    if component not in SET_FLAGS:
+        raise ConfigError(f"no --{component}-set flag; known: {sorted(SET_FLAGS)}")
+    parser.add_argument(f"--{component}-set", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"override a field of {SET_FLAGS[component]} (repeatable)")
+
+
+def set_overrides(args: argparse.Namespace, component: str) -> dict[str, Any]:
+    """The parsed ``--<component>-set`` overrides of ``args`` (``{}`` when absent)."""
+    return parse_overrides(getattr(args, f"{component}_set", None))

@@ -12,6 +12,24 @@ class ProtocolError(Exception):
     """Base class of every error raised by the protocol package."""
 
 
+# --- configuration and the mission definition --------------------------------------------
+
+
+class ConfigError(ProtocolError, ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+class ScenarioError(ConfigError):
+    """A scenario (mission definition) cannot be found or does not describe a valid world."""
+
+
+# --- clocks --------------------------------------------------------------------------------
+
+
+class ClockError(ProtocolError):
+    """A clock was used in a way it does not support (e.g. a hold without a UAV id)."""
+
+
 # --- geodesy -----------------------------------------------------------------------------
 
 

@@ -109,7 +109,7 @@ _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
 _I32_MIN, _I32_MAX = -(2**31), 2**31 - 1
 
-#: heading -> (dx, dy), same table as autonomy.grid.DIRS (protocol may not import it)
+#: heading -> (dx, dy), same table as autonomy.core.grid.DIRS (protocol may not import it)
 _DIRS = np.array(
     [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)], dtype=np.int64
 )

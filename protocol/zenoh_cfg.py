@@ -3,6 +3,8 @@
 :class:`ZenohConfig` is the component config (load it with ``protocol.config.load``);
 :func:`build_config` turns it into a ``zenoh.Config`` and :func:`open_session` opens
 a session, raising :class:`~protocol.errors.ZenohSetupError` on any failure.
+:func:`add_zenoh_arguments` and :func:`zenoh_config_from_args` are the one definition of
+the Zenoh flags every command shares.
 
 Layering: an optional zenoh JSON5 file (``config_file``, zenoh's own format, passed
 through untouched) is the base; every field below that is set (not None / not empty)
@@ -26,6 +28,7 @@ session with subscribers can hang the interpreter at exit.
 
 from __future__ import annotations
 
+import argparse
 import importlib.metadata
 import json
 import re
@@ -36,7 +39,7 @@ from typing import Any
 
 import zenoh
 
-from protocol.config import ConfigError, doc
+from protocol.config import ConfigError, doc, load
 from protocol.errors import ZenohSetupError
 
 MODES = ("peer", "client", "router")
@@ -159,3 +162,44 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
+
+
+# --- command-line flags (the same on every command that joins the swarm) --------------------
+
+#: the mission namespace a command joins when ``--mission`` is not given
+DEFAULT_MISSION = "default"
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the swarm's Zenoh flags: ``--mission``, ``--zenoh-mode``, ``--zenoh-listen``,
+    ``--zenoh-connect``, ``--[no-]zenoh-multicast``, ``--zenoh-config``, ``--zenoh-lease-ms``."""
+    g = parser.add_argument_group("zenoh (the swarm's network)")
+    g.add_argument("--mission", default=DEFAULT_MISSION,
+                   help="mission name: the Zenoh key namespace swarm/<mission> [%(default)s]")
+    g.add_argument("--zenoh-mode", choices=MODES, default=None,
+                   help="zenoh session mode [zenoh's default: peer]")
+    g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable)")
+    g.add_argument("--zenoh-multicast", action=argparse.BooleanOptionalAction, default=None,
+                   help="multicast scouting for peers [zenoh's default: on]")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="zenoh JSON5 config file used as the base (the flags override it)")
+    g.add_argument("--zenoh-lease-ms", type=int, default=None,
+                   help="link lease: a silent peer is dropped after this many ms")
+
+
+def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
+    """The :class:`ZenohConfig` of :func:`add_zenoh_arguments`' flags (unset flags keep the
+    file's or zenoh's defaults). Raises :class:`~protocol.errors.ConfigError` naming the
+    field of a bad value."""
+    flags = {
+        "mode": args.zenoh_mode,
+        "listen": tuple(args.zenoh_listen) or None,
+        "connect": tuple(args.zenoh_connect) or None,
+        "multicast_scouting": args.zenoh_multicast,
+        "config_file": args.zenoh_config or None,
+        "lease_ms": args.zenoh_lease_ms,
+    }
+    return load(ZenohConfig, None, {k: v for k, v in flags.items() if v is not None})

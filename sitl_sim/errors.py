@@ -7,10 +7,6 @@ class SimError(Exception):
     """Base class of the simulator's errors."""
 
 
-class ScenarioError(SimError):
-    """A scenario cannot be found or does not describe a valid world."""
-
-
 class SitlError(SimError):
     """The multi-process SITL swarm (``swarm sitl``) cannot start or run."""
 

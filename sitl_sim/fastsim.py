@@ -3,7 +3,7 @@
 No processes, no network, no clock: the loop below *is* the time. Per decision step
 ``k = 0 .. steps-1``:
 
-1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.sensor.Sensor`);
+1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.truth.sensor.Sensor`);
    targets truly detected are marked found (a target counts once, the first time);
 2. the readings are folded into the team's CIM (``cim.observe``, stamped ``cim.step == k``);
 3. every UAV plans from its state, given its peers' plans broadcast at step ``k-1``
@@ -20,7 +20,7 @@ order, so all per-UAV maps are identical to this one.
 Before step 0 the world is set up as §3.3.1 describes: targets are drawn at ``t0``,
 the intelligence report is taken at ``t0`` (position + Gaussian error), and the
 targets keep moving for ``report_age_s`` before the UAVs enter from the bottom edge
-(:func:`sitl_sim.scenario.entry_cells`, heading north).
+(:func:`protocol.mission.entry_cells`, heading north).
 
 Randomness: ``SeedSequence(seed).spawn(3)`` gives independent streams for the
 targets (placement and motion), the report and the sensor, so every method sees the
@@ -35,13 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.baselines import make_method
-from autonomy.cim import CIM, Confirmation
-from autonomy.config import SearchConfig
-from autonomy.planner import Plan, UavState
-from sitl_sim.scenario import ScenarioConfig, entry_cells
-from sitl_sim.sensor import Sensor
-from sitl_sim.targets import Targets, intelligence_report
+from autonomy.core.baselines import make_method
+from autonomy.core.cim import CIM, Confirmation
+from autonomy.core.config import SearchConfig
+from autonomy.core.planner import Plan, UavState
+from protocol.mission import ScenarioConfig, entry_cells
+from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.sensor import Sensor
 
 
 @dataclass(frozen=True)
@@ -75,34 +75,6 @@ class RunResult:
     wall_s: float = 0.0
 
 
-def search_config_for(scenario: ScenarioConfig, search: SearchConfig) -> SearchConfig:
-    """``search`` with the sensor model fields the scenario fixes (p_d, p_f, footprint)."""
-    import dataclasses
-
-    return dataclasses.replace(search, **scenario.search_overrides())
-
-
-def make_world(
-    scenario: ScenarioConfig, seed: int
-) -> tuple[Targets, NDArray[np.float64], np.random.Generator, np.random.Generator]:
-    """Targets at the UAVs' entry, the t0 report, and the targets' and sensor's rngs."""
-    ss_targets, ss_report, ss_sensor = np.random.SeedSequence(seed).spawn(3)
-    rng_t = np.random.default_rng(ss_targets)
-    rng_r = np.random.default_rng(ss_report)
-    rng_s = np.random.default_rng(ss_sensor)
-    targets = Targets.random(
-        scenario.n_targets,
-        scenario.area_m,
-        rng_t,
-        speed_mps=(scenario.target_speed_min_mps, scenario.target_speed_max_mps),
-        heading_change_mean_s=scenario.heading_change_mean_s,
-        heading_change_max_deg=scenario.heading_change_max_deg,
-    )
-    report = intelligence_report(targets, scenario.report_sigma_m, rng_r)
-    targets.advance(scenario.report_age_s, rng_t)
-    return targets, report, rng_t, rng_s
-
-
 def run(
     method: str,
     scenario: ScenarioConfig,
@@ -111,10 +83,11 @@ def run(
     *,
     horizon: int | None = None,
 ) -> RunResult:
-    """Run one search with ``method`` (see :data:`autonomy.baselines.METHODS`).
+    """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
-    ``search`` is used as given (call :func:`search_config_for` first to tie its sensor
-    model to the scenario's). ``horizon`` overrides the planner horizon (not greedy's).
+    ``search`` is used as given (build it with
+    :func:`autonomy.core.config.resolve_search` to tie its sensor model to the scenario's).
+    ``horizon`` overrides the planner horizon (not greedy's).
     """
     t_wall = time.perf_counter()
     shape = scenario.shape

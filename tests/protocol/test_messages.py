@@ -219,7 +219,7 @@ def test_large_cim_window_round_trip():
 
 
 def test_plan_cells_follow_grid_kinematics():
-    from autonomy.grid import step  # the convention the agent plans with
+    from autonomy.core.grid import step  # the convention the agent plans with
 
     rng = np.random.default_rng(3)
     moves = rng.integers(-1, 2, 20)

@@ -7,10 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from autonomy import grid
-from autonomy.bench import resolve_search
-from sitl_sim.fastsim import RunResult, make_world, run
-from sitl_sim.scenario import entry_cells, load_scenario
+from autonomy.core import grid
+from autonomy.core.config import resolve_search
+from protocol.mission import entry_cells, load_scenario
+from sitl_sim.fastsim import RunResult, run
+from sitl_sim.truth.draw import make_world
 
 SC = dataclasses.replace(load_scenario("small"), steps=60)
 CFG = resolve_search(SC)

@@ -1,0 +1,1 @@
+"""One UAV agent (the companion computer of one vehicle): its pure core and its process."""

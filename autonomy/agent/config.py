@@ -1,0 +1,146 @@
+"""Configuration of one UAV agent (``swarm agent``): merge window, decisions, link, Zenoh.
+
+One frozen dataclass, :class:`AgentConfig`, loaded with :func:`protocol.config.load`
+(``--agent-config FILE`` TOML table ``[agent]`` plus ``--agent-set key=value``). The
+search coefficients themselves live in :class:`autonomy.core.config.SearchConfig`.
+
+Times are **sim seconds** unless the name says ``wall``: the merge window, the
+checkpoint period and the setpoint rate follow the shared simulated clock, so they
+mean the same at any ``--speedup``; waits for I/O (reconnect back-off, the short wait
+for the world's observation of a reached cell) are wall time because they bound how
+long a real process blocks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from protocol.config import ConfigError, doc
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Knobs of the agent core (:mod:`autonomy.agent.core`) and its process (``agent_cli``)."""
+
+    # --- CIM merge (autonomy.agent.core.MergedCIM)
+    window_steps: int = field(
+        default=2,
+        metadata=doc(
+            "late-observation window: step j is finalized once the clock passes "
+            "(j + 1 + window_steps) * step_s",
+            "steps",
+            lo=0,
+            hi=100,
+        ),
+    )
+    checkpoint_steps: int = field(
+        default=10,
+        metadata=doc("keep (and publish the digest of) the finalized map every this many steps",
+                     "steps", lo=1),
+    )
+    keep_checkpoints: int = field(
+        default=4, metadata=doc("finalized-map checkpoints kept in memory", "", lo=1, hi=1000)
+    )
+    future_steps: int = field(
+        default=2,
+        metadata=doc(
+            "observations stamped more than this many steps ahead of the agent's clock "
+            "are rejected (step range check)",
+            "steps",
+            lo=0,
+        ),
+    )
+    # --- decisions
+    acceptance_radius_m: float = field(
+        default=150.0,
+        metadata=doc(
+            "a cell is reached when the vehicle is this close to its centre (horizontal); "
+            "must equal the world's sensing trigger radius and the vehicle's WP_RADIUS "
+            "(swarm sitl passes this value to both)",
+            "m",
+            lo=1.0,
+        ),
+    )
+    pass_radius_cells: float = field(
+        default=0.45,
+        metadata=doc("a vehicle that passes the target centre closer than this without "
+                     "entering the acceptance radius reaches it at its closest approach (a "
+                     "near miss is a decision, not a vehicle circling its target for ever; "
+                     "the world takes no reading then, so the agent decides without one)",
+                     "cells", lo=0.0, hi=0.5),
+    )
+    obs_wait_wall_s: float = field(
+        default=0.05,
+        metadata=doc("at a decision, wait at most this long for the world's observation "
+                     "of the reached cell", "s (wall)", lo=0.0, hi=5.0),
+    )
+    peer_plan_max_age_steps: int = field(
+        default=3,
+        metadata=doc("a peer plan older than this many steps no longer counts", "steps", lo=0),
+    )
+    alt_m: float = field(
+        default=120.0,
+        metadata=doc("setpoint altitude above home (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)", "m",
+                     lo=5.0, hi=10000.0),
+    )
+    setpoint_rate_hz: float = field(
+        default=4.0,
+        metadata=doc("guided setpoint re-send rate in sim time (keeps the guided-timeout "
+                     "failsafe quiet)", "Hz (sim)", lo=0.1, hi=50.0),
+    )
+    setpoint_max_rate_wall_hz: float = field(
+        default=50.0,
+        metadata=doc("cap on the re-send rate in wall time (high speedups)", "Hz (wall)",
+                     lo=1.0, hi=1000.0),
+    )
+    use_reposition: bool = field(
+        default=False,
+        metadata=doc("also send MAV_CMD_DO_REPOSITION with each new target (Plane); "
+                     "automatic when the vehicle reports a fixed-wing type", ""),
+    )
+    pace_legs: bool = field(
+        default=True,
+        metadata=doc("command the vehicle's speed (MAV_CMD_DO_CHANGE_SPEED) so that every "
+                     "leg, straight (1 cell) or diagonal (sqrt 2 cells), takes one decision "
+                     "step, as in the paper's model and the fast simulation; false: fly every "
+                     "leg at the vehicle's own cruise speed (diagonals take sqrt 2 steps)", ""),
+    )
+    pace_speed_max_mps: float = field(
+        default=60.0,
+        metadata=doc("fastest paced leg speed; a leg that would need more is flown at this "
+                     "speed and takes longer than a step", "m/s", lo=1.0, hi=100.0),
+    )
+    quiet_streams: bool = field(
+        default=True,
+        metadata=doc("on each new link, ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL, -1) to "
+                     "stop the telemetry streams the agent does not read (ATTITUDE, VFR_HUD, "
+                     "SYS_STATUS, GPS_RAW_INT, SYSTEM_TIME, EXTENDED_SYS_STATE, "
+                     "HOME_POSITION) on the companion link; HEARTBEAT and "
+                     "GLOBAL_POSITION_INT stay", ""),
+    )
+    # --- link and processes
+    heartbeat_hz: float = field(
+        default=1.0, metadata=doc("companion HEARTBEAT rate", "Hz (wall)", lo=0.1, hi=10.0)
+    )
+    state_hz: float = field(
+        default=2.0, metadata=doc("AgentState publish rate", "Hz (wall)", lo=0.1, hi=50.0)
+    )
+    reconnect_min_wall_s: float = field(
+        default=0.2, metadata=doc("first vehicle-link reconnect back-off", "s (wall)", lo=0.01)
+    )
+    reconnect_max_wall_s: float = field(
+        default=2.0, metadata=doc("longest vehicle-link reconnect back-off", "s (wall)", lo=0.01)
+    )
+    link_timeout_wall_s: float = field(
+        default=3.0,
+        metadata=doc("no HEARTBEAT from the vehicle for this long = link lost", "s (wall)",
+                     lo=0.1),
+    )
+
+    def check(self) -> None:
+        """Cross-field checks (called by :func:`protocol.config.load`)."""
+        if self.reconnect_max_wall_s < self.reconnect_min_wall_s:
+            raise ConfigError(
+                f"reconnect_max_wall_s: {self.reconnect_max_wall_s} < reconnect_min_wall_s "
+                f"({self.reconnect_min_wall_s})"
+            )

@@ -1,0 +1,162 @@
+"""The pure core of one UAV agent: peers, plans and DMPC decisions over a merged CIM.
+
+No sockets, no clock reads: every entry point takes ``now_s`` (simulated seconds on the
+swarm's shared clock). The process around it (:mod:`autonomy.agent.process`) reads MAVLink
+and Zenoh, calls these methods and publishes what they return. The map itself is a
+:class:`autonomy.core.merge.MergedCIM` (the order-independent merge of every UAV's
+observations); global steps are :func:`protocol.mission.decision_step` of the shared clock.
+
+Decisions (:class:`AgentCore`)
+------------------------------
+The decision point is the vehicle reaching the centre of its target cell. The core then
+finalizes what the clock allows, builds the working map, drops peers that are not alive or
+whose latest plan is older than ``peer_plan_max_age_steps``, plans with
+:func:`autonomy.core.planner.plan` and returns the next cell (the first move of the plan, always
+a legal move of §2.2: it is checked) for the process to send as the guided setpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autonomy.agent.config import AgentConfig
+from autonomy.core import grid
+from autonomy.core.cim import CIM, Observations
+from autonomy.core.config import SearchConfig
+from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
+from autonomy.core.planner import Plan, UavState, plan, warm_up
+from autonomy.errors import AgentError
+from protocol.mission import decision_step
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What a decision produced: the plan and the next cell to fly to."""
+
+    step: int  # global step of the decision
+    plan: Plan
+    state: UavState  # the state the plan starts from (the reached cell)
+    target: UavState  # the next cell and the heading flown into it
+    peers_used: tuple[int, ...]
+
+
+class AgentCore:
+    """One UAV's agent logic: merge, peers, decisions. Pure; see the module docstring.
+
+    ``start`` is the state of the first target cell (the UAV's entry cell and heading);
+    the process flies there first, and the first decision happens on reaching it.
+    """
+
+    def __init__(
+        self,
+        uav: int,
+        n_uavs: int,
+        base: CIM,
+        search_cfg: SearchConfig,
+        cfg: AgentConfig,
+        *,
+        step_s: float,
+        start: UavState,
+        horizon: int | None = None,
+    ) -> None:
+        if not 0 <= uav < n_uavs:
+            raise AgentError(f"uav {uav} is not in [0, {n_uavs})")
+        self.uav = int(uav)
+        self.n_uavs = int(n_uavs)
+        self.cfg = cfg
+        self.search_cfg = search_cfg
+        self.horizon = horizon
+        self.merge = MergedCIM(base, step_s=step_s, n_uavs=n_uavs, cfg=cfg)
+        self.shape = self.merge.shape
+        if not grid.viable_states(self.shape)[start.ix, start.iy, start.heading]:
+            raise AgentError(f"start state {start} is not in the viability kernel")
+        self.step_s = float(step_s)
+        #: the cell the vehicle is flying to (its state on arrival)
+        self.target: UavState = start
+        self.peer_plans: dict[int, Plan] = {}
+        self.alive: set[int] = set()
+        self.decisions = 0
+        self.last_plan: Plan | None = None
+        warm_up(self.shape, search_cfg, horizon=horizon)
+
+    # ------------------------------------------------------------------ inputs
+    def on_own_observations(self, obs: Observations, now_s: float) -> AddResult:
+        """The world's sensor observations of this UAV."""
+        return self.merge.add(obs, now_s, sender=self.uav)
+
+    def on_peer_observations(self, peer: int, obs: Observations, now_s: float) -> AddResult:
+        """A peer's CIM delta (its own observations)."""
+        if peer == self.uav or not 0 <= peer < self.n_uavs:
+            r = AddResult(rejected="uav")
+            self.merge.counters.rejected["uav"] += 1
+            return r
+        return self.merge.add(obs, now_s, sender=peer)
+
+    def on_peer_plan(self, p: Plan, now_s: float) -> str | None:
+        """Store a peer's latest plan; returns a rejection reason or None."""
+        u = int(p.uav)
+        if u == self.uav or not 0 <= u < self.n_uavs:
+            return "uav"
+        cells = np.asarray(p.cells)
+        if cells.ndim != 2 or cells.shape[1] != 2:
+            return "shape"
+        if not np.all(grid.in_area(cells[:, 0], cells[:, 1], self.shape)):
+            return "cell"
+        g = decision_step(now_s, self.step_s)
+        if p.step < 0 or p.step > g + self.cfg.future_steps:
+            return "step"
+        old = self.peer_plans.get(u)
+        if old is None or p.step >= old.step:
+            self.peer_plans[u] = p
+        return None
+
+    def on_peer_alive(self, peer: int, alive: bool) -> None:
+        """Liveliness token ``alive/<peer>`` appeared (True) or vanished (False)."""
+        if peer == self.uav:
+            return
+        if alive:
+            self.alive.add(int(peer))
+        else:
+            self.alive.discard(int(peer))
+            self.peer_plans.pop(int(peer), None)
+
+    def tick(self, now_s: float) -> list[Checkpoint]:
+        """Advance the finalized map as far as the clock allows (call often)."""
+        return self.merge.finalize(now_s)
+
+    # ------------------------------------------------------------------ decisions
+    def usable_peers(self, g: int) -> dict[int, Plan]:
+        """Peers' plans that count: alive and not older than the max age."""
+        max_age = self.cfg.peer_plan_max_age_steps
+        return {
+            u: p
+            for u, p in sorted(self.peer_plans.items())
+            if u in self.alive and g - int(p.step) <= max_age
+        }
+
+    def decide(self, now_s: float) -> Decision:
+        """The vehicle reached :attr:`target`: plan from there and pick the next cell."""
+        g = decision_step(now_s, self.step_s)
+        self.merge.finalize(now_s)
+        state = self.target
+        cim = self.merge.working(g)
+        peers = self.usable_peers(g)
+        pl = plan(cim, self.uav, state, peers, self.search_cfg, horizon=self.horizon)
+        nxt = UavState(
+            int(np.asarray(pl.cells)[0][0]), int(np.asarray(pl.cells)[0][1]),
+            int(np.asarray(pl.headings)[0]),
+        )
+        self._check_move(state, nxt)
+        self.target = nxt
+        self.decisions += 1
+        self.last_plan = pl
+        return Decision(step=g, plan=pl, state=state, target=nxt, peers_used=tuple(peers))
+
+    def _check_move(self, a: UavState, b: UavState) -> None:
+        for m in grid.legal_moves(a.ix, a.iy, a.heading, self.shape):
+            x2, y2, h2 = grid.step(a.ix, a.iy, a.heading, m)
+            if (int(x2), int(y2), int(h2)) == (b.ix, b.iy, b.heading):
+                return
+        raise AgentError(f"planner returned an illegal move {a} -> {b}")

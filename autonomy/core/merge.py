@@ -1,0 +1,408 @@
+"""The order-independent CIM merge: a finalized map, an observation log and a replay window.
+
+Pure: no sockets, no clock reads; every entry point takes ``now_s`` (simulated seconds on
+the swarm's shared clock). The agent (:mod:`autonomy.agent.core`) owns one
+:class:`MergedCIM` and feeds it its own and its peers' observations.
+
+Global steps
+------------
+Step ``g = floor(now_s / step_s)`` on the shared clock. Every observation, own (from the
+world's sensor on ``sensor/<uav>``) or a peer's (its CIM delta), carries the step it was
+made in. UAVs reach their decision points at different times (diagonal cells take
+``sqrt(2)`` longer), so the map is **not** advanced per decision but per global step.
+
+The merge (:class:`MergedCIM`)
+------------------------------
+The agent keeps
+
+* a **finalized** CIM at step ``F``: every observation of steps ``< F`` folded in, and the
+  map advanced (prediction, pheromone evolution) ``F`` times from the prior;
+* an **observation log** for steps ``>= F``: ``step -> {(uav, ix, iy): detected}``.
+
+Step ``j`` is finalized when the clock passes ``(j + 1 + window_steps) * step_s``: its
+logged observations are folded in canonical order (:meth:`Observations.canonical`) with
+``CIM.observe`` and the map is advanced. Because folding happens only at finalization, in
+a fixed order, from a set (not a sequence) of observations, **every agent that received
+the same observations within the window has a bit-identical finalized map** whatever the
+arrival order, and whatever the times at which it decided.
+
+The **working** map used to plan at a decision in step ``g`` is a copy of the finalized
+map with the logged steps ``F..g-1`` replayed onto it (observe, advance) and step ``g``'s
+observations folded, so it sits at ``cim.step == g`` -- the point at which the fast
+simulation plans (observe step ``k``, plan, advance). Peers' plans are passed as they
+are: the planner reads a plan made at step ``s`` at absolute steps (``Plan.state_at``).
+
+Precomputation: the replays ``F..s-1`` are kept as a chain of maps (:meth:`MergedCIM.prepare`,
+called by the process between decisions); an entry is dropped as soon as an observation of
+an earlier step is logged, and finalizing step ``F`` adopts the chain's replay of it, so
+results are bit-identical to replaying afresh (tested) while a decision only folds its own
+step and plans.
+
+* **Duplicates** (same ``uav, step, ix, iy``) are dropped and counted, so re-sent deltas
+  are harmless; the keys of recently finalized steps are remembered for that too. Two
+  copies that disagree on ``detected`` are a *conflict*: counted, and resolved as
+  "detected" (a union, so the result does not depend on which copy came first).
+* **Late** observations (for a step already finalized, and not a duplicate) are counted
+  and kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) but **not folded**:
+  re-opening a finalized step would need every agent to agree on which late
+  observations made it, which is the very problem the window solves. Size
+  ``window_steps`` above the worst link delay plus the spread of decision times; any
+  nonzero ``late`` count is visible in the agent's counters and its map digest may then
+  differ from its peers'.
+* **Validation** happens before anything is logged: a batch with an out-of-area cell, a
+  foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
+  the clock is rejected whole (counted per reason), so the map never depends on a
+  message that failed validation.
+
+Checkpoints: whenever ``F`` reaches a multiple of ``checkpoint_steps`` the finalized
+``p`` map is copied into :attr:`MergedCIM.checkpoints` (last ``keep_checkpoints``) with its
+digest; the process publishes the digest and writes the checkpoints to
+``agent<I>_cim.npz`` so the launcher can compare agents at a common step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonomy.core.cim import CIM, Observations
+from autonomy.errors import MapError
+from protocol.messages import map_digest
+from protocol.mission import decision_step
+
+#: reasons an observation batch is rejected (keys of the ``rejected`` counters)
+REJECT_REASONS = ("shape", "uav", "step_negative", "step_future", "cell", "foreign_uav")
+
+_Key = tuple[int, int, int]  # (uav, ix, iy)
+
+
+class MergeSettings(Protocol):
+    """The merge's knobs (``autonomy.agent.config.AgentConfig`` has them; see its docs)."""
+
+    @property
+    def window_steps(self) -> int: ...
+
+    @property
+    def future_steps(self) -> int: ...
+
+    @property
+    def checkpoint_steps(self) -> int: ...
+
+    @property
+    def keep_checkpoints(self) -> int: ...
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """The finalized map at ``step`` (all observations of steps < step folded)."""
+
+    step: int
+    p: NDArray[np.float64]  # shape (nx, ny), read-only copy
+    digest: str  # CIM.digest(): SHA-256 hex of every array of the map
+    wire_digest: bytes  # protocol.messages.map_digest(p): the 16 bytes published
+
+
+@dataclass
+class AddResult:
+    """What one :meth:`MergedCIM.add` did with a batch."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    conflicts: int = 0
+    late: int = 0
+    rejected: str | None = None  # reason, when the whole batch was rejected
+
+
+@dataclass
+class MergeCounters:
+    """Running totals of :class:`MergedCIM` (for the agent's report)."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    conflicts: int = 0
+    late: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REJECT_REASONS})
+
+
+def _obs_arrays(obs: Observations) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    return (
+        np.asarray(obs.step),
+        np.asarray(obs.uav),
+        np.asarray(obs.ix),
+        np.asarray(obs.iy),
+        np.asarray(obs.detected),
+    )
+
+
+class MergedCIM:
+    """Finalized CIM + observation log; see the module docstring for the rules.
+
+    ``base`` is the CIM at its start step (usually 0, holding the prior); it is owned by
+    this object from now on.
+    """
+
+    def __init__(
+        self,
+        base: CIM,
+        *,
+        step_s: float,
+        n_uavs: int,
+        cfg: MergeSettings,
+        late_log_max: int = 1000,
+    ) -> None:
+        if not step_s > 0:
+            raise MapError(f"step_s must be > 0, got {step_s}")
+        self._final = base
+        self.step_s = float(step_s)
+        self.n_uavs = int(n_uavs)
+        self.cfg = cfg
+        self.shape: tuple[int, int] = (int(base.p.shape[0]), int(base.p.shape[1]))
+        self._log: dict[int, dict[_Key, bool]] = {}
+        # keys of recently finalized steps, so a re-sent delta is a duplicate, not late
+        self._done_keys: dict[int, dict[_Key, bool]] = {}
+        self._done_keep = max(8, 2 * cfg.window_steps + cfg.future_steps + 2)
+        self.counters = MergeCounters()
+        self.late_log: deque[tuple[int, int, int, int, bool]] = deque(maxlen=late_log_max)
+        self.checkpoints: deque[Checkpoint] = deque(maxlen=cfg.keep_checkpoints)
+        #: confirmations (found targets) returned by the finalized map's observe calls
+        self.confirmations: list[object] = []
+        # Replay chain (precomputation, see :meth:`prepare`): step s -> (the map at
+        # ``cim.step == s`` with logged steps F..s-1 folded and advanced, the
+        # confirmations of step s-1's fold). An entry is dropped as soon as an
+        # observation of a step < s is logged, so it always equals a fresh replay.
+        self._chain: dict[int, tuple[CIM, list[object]]] = {}
+        self.chain_hits = 0
+        self.chain_misses = 0
+        if self._final.step % cfg.checkpoint_steps == 0:
+            self._checkpoint()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def finalized_step(self) -> int:
+        """``F``: observations of steps < F are folded into the finalized map."""
+        return int(self._final.step)
+
+    @property
+    def finalized(self) -> CIM:
+        """The finalized map (do not modify; :meth:`CIM.copy` it)."""
+        return self._final
+
+    def has(self, step: int, uav: int, ix: int, iy: int) -> bool:
+        """Whether the observation ``(step, uav, ix, iy)`` has been received."""
+        key = (int(uav), int(ix), int(iy))
+        return key in self._log.get(int(step), {}) or key in self._done_keys.get(int(step), {})
+
+    def logged(self, steps: range | None = None, uav: int | None = None) -> Observations:
+        """The logged (not yet finalized) observations, optionally of one UAV / step range."""
+        parts = []
+        for s in sorted(self._log):
+            if steps is not None and s not in steps:
+                continue
+            parts.append(self._observations(s, self._log[s], uav))
+        return Observations.concat(parts).canonical() if parts else Observations.empty()
+
+    def recent(self, steps: range, uav: int) -> Observations:
+        """``uav``'s observations of ``steps``, finalized or not (for re-sending deltas)."""
+        parts = []
+        for s in steps:
+            for src in (self._done_keys.get(s), self._log.get(s)):
+                if src:
+                    parts.append(self._observations(s, src, uav))
+        return Observations.concat(parts).canonical() if parts else Observations.empty()
+
+    @staticmethod
+    def _observations(step: int, entries: Mapping[_Key, bool], uav: int | None) -> Observations:
+        keys = [k for k in entries if uav is None or k[0] == uav]
+        n = len(keys)
+        if n == 0:
+            return Observations.empty()
+        arr = np.asarray(keys, dtype=np.int64).reshape(n, 3)
+        return Observations(
+            step=np.full(n, step, dtype=np.int64),
+            uav=arr[:, 0],
+            ix=arr[:, 1],
+            iy=arr[:, 2],
+            detected=np.asarray([entries[k] for k in keys], dtype=bool),
+        )
+
+    # ------------------------------------------------------------------ input
+    def validate(self, obs: Observations, now_s: float, *, sender: int | None = None) -> str | None:
+        """The rejection reason for a batch, or None when every element is valid."""
+        try:
+            step, uav, ix, iy, det = _obs_arrays(obs)
+        except (AttributeError, TypeError, ValueError):
+            return "shape"
+        n = step.shape[0] if step.ndim == 1 else -1
+        if n < 0 or any(a.ndim != 1 or a.shape[0] != n for a in (uav, ix, iy, det)):
+            return "shape"
+        if n == 0:
+            return None
+        for a in (step, uav, ix, iy):
+            if not np.issubdtype(a.dtype, np.integer):
+                return "shape"
+        if np.any(uav < 0) or np.any(uav >= self.n_uavs):
+            return "uav"
+        if sender is not None and np.any(uav != sender):
+            return "foreign_uav"
+        if np.any(step < 0):
+            return "step_negative"
+        if np.any(step > decision_step(now_s, self.step_s) + self.cfg.future_steps):
+            return "step_future"
+        if np.any(ix < 0) or np.any(ix >= self.shape[0]) or np.any(iy < 0) or np.any(
+            iy >= self.shape[1]
+        ):
+            return "cell"
+        return None
+
+    def add(self, obs: Observations, now_s: float, *, sender: int | None = None) -> AddResult:
+        """Validate and log a batch of observations (any steps, any order).
+
+        ``sender``: when given, every observation must be that UAV's own (a peer only
+        publishes its own observations; the world only ``sensor/<uav>`` for that UAV).
+        """
+        res = AddResult()
+        reason = self.validate(obs, now_s, sender=sender)
+        if reason is not None:
+            res.rejected = reason
+            self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
+            return res
+        step, uav, ix, iy, det = _obs_arrays(obs)
+        F = self.finalized_step
+        changed = math.inf  # smallest step whose logged set changed
+        for s, u, x, y, d in zip(
+            step.tolist(), uav.tolist(), ix.tolist(), iy.tolist(), det.tolist(), strict=True
+        ):
+            key = (u, x, y)
+            d = bool(d)
+            if s < F:
+                done = self._done_keys.get(s)
+                if done is not None and key in done:
+                    if done[key] == d:
+                        res.duplicates += 1
+                    else:
+                        res.conflicts += 1  # too late to change a folded step
+                    continue
+                res.late += 1
+                self.late_log.append((s, u, x, y, d))
+                continue
+            entries = self._log.setdefault(s, {})
+            old = entries.get(key)
+            if old is None:
+                entries[key] = d
+                res.accepted += 1
+                changed = min(changed, s)
+            elif old == d:
+                res.duplicates += 1
+            else:
+                if not old:
+                    changed = min(changed, s)
+                entries[key] = True  # union: independent of arrival order
+                res.conflicts += 1
+        if changed != math.inf:
+            self._invalidate(int(changed))
+        c = self.counters
+        c.accepted += res.accepted
+        c.duplicates += res.duplicates
+        c.conflicts += res.conflicts
+        c.late += res.late
+        return res
+
+    # ------------------------------------------------------------------ time
+    def finalizable_step(self, now_s: float) -> int:
+        """The F the clock allows: steps j with ``(j + 1 + window) * step_s <= now_s``."""
+        return decision_step(now_s, self.step_s) - self.cfg.window_steps
+
+    def _invalidate(self, step: int) -> None:
+        """Observations of ``step`` changed: replays past it are stale."""
+        for k in [k for k in self._chain if k > step]:
+            del self._chain[k]
+
+    def _replay_one(self, cim: CIM, s: int) -> list[object]:
+        """Fold step ``s``'s logged observations into ``cim`` (at step s) and advance it.
+
+        The one implementation of a step's fold, shared by finalization and the working
+        map, so a precomputed replay is bit-identical to finalizing the same log."""
+        entries = self._log.get(s)
+        found: list[object] = []
+        if entries:
+            found = list(cim.observe(self._observations(s, entries, None).canonical()))
+        cim.advance()
+        return found
+
+    def _replayed(self, step: int) -> CIM:
+        """The map at ``cim.step == step`` (logged steps F..step-1 replayed), from the
+        chain, extending it as needed. Do not modify the result (copy it)."""
+        F = int(self._final.step)
+        if step <= F:
+            return self._final
+        if step in self._chain:
+            self.chain_hits += 1
+            return self._chain[step][0]
+        self.chain_misses += 1
+        s = max((k for k in self._chain if k < step), default=F)
+        cur = self._final if s == F else self._chain[s][0]
+        while s < step:
+            nxt = cur.copy()
+            found = self._replay_one(nxt, s)
+            s += 1
+            self._chain[s] = (nxt, found)
+            cur = nxt
+        return cur
+
+    def prepare(self, step: int) -> None:
+        """Precompute the replay up to ``step`` (the agent calls it between decisions, so
+        that a decision in ``step`` only folds that step's observations and plans)."""
+        self._replayed(int(step))
+
+    def finalize(self, now_s: float) -> list[Checkpoint]:
+        """Fold and advance every step whose window has closed; new checkpoints."""
+        target = self.finalizable_step(now_s)
+        out: list[Checkpoint] = []
+        while self._final.step < target:
+            s = int(self._final.step)
+            pre = self._chain.pop(s + 1, None)
+            if pre is not None:
+                # the chain's replay of step s from this very map and log (still valid:
+                # any change to step s's log would have dropped it)
+                self._final, found = pre
+            else:
+                found = self._replay_one(self._final, s)
+            if found:
+                self.confirmations.extend(found)
+            entries = self._log.pop(s, {})
+            self._done_keys[s] = entries
+            self._done_keys.pop(s - self._done_keep, None)
+            if self._final.step % self.cfg.checkpoint_steps == 0:
+                out.append(self._checkpoint())
+        return out
+
+    def _checkpoint(self) -> Checkpoint:
+        p = np.array(self._final.p, dtype=np.float64, copy=True)
+        p.setflags(write=False)
+        cp = Checkpoint(
+            step=int(self._final.step), p=p, digest=self._final.digest(), wire_digest=map_digest(p)
+        )
+        self.checkpoints.append(cp)
+        return cp
+
+    def working(self, step: int) -> CIM:
+        """The map to plan with at a decision in ``step``, at ``cim.step == step``.
+
+        A copy of the finalized map; logged steps ``F..step-1`` are replayed (observe,
+        advance) and then step ``step``'s observations are folded without advancing --
+        the same point in the step at which the fast simulation plans
+        (:mod:`sitl_sim.fastsim`: observe step k, plan, advance). When ``step < F``
+        (a clock far behind) the finalized map itself is copied.
+        """
+        cim = self._replayed(int(step)).copy()
+        if int(step) >= int(self._final.step):
+            entries = self._log.get(int(step))
+            if entries:
+                cim.observe(self._observations(int(step), entries, None).canonical())
+        return cim

@@ -1,0 +1,220 @@
+"""Moving-target prediction of §3.3: ring-shaped Gaussian transition (eqs. 19-24).
+
+Model (§3.3.2-3.3.3). Over one prediction interval ``dt`` a target at ``(x0, y0)``
+moves to a point whose coordinates are Gaussian with variance ``delta^2`` (eq. 19,
+white acceleration noise of variance ``xi`` over ``m`` sub-steps of ``dt / m``)::
+
+    delta^2 = (dt/m)^4 m (4 m^2 - 1) xi / 12                                  (19)
+
+around a mean on the circle of radius ``v_hat dt`` (eqs. 20-21). The target's
+heading is unknown, so the mean's angle is uniform: the transition density is the
+ring of Fig. 2b, the average of eq. 22 over ``cfg.ring_headings`` equally spaced
+headings. Eq. 23 integrates that density over each destination cell exactly with
+``erf`` (the Gaussian is separable in x and y), which gives the kernel
+``T(i, j, dt)`` as a ``(2r+1, 2r+1)`` array of cell offsets. The source is taken at
+the cell centre, as in eq. 23.
+
+Eq. 24 sums ``T(i, j) p_i`` over sources: for a shift-invariant kernel that is one
+2-D convolution of the whole map (``scipy.ndimage.convolve``), not a loop over
+cells.
+
+Edge behaviour: **reflecting**. The benchmark's targets reflect specularly at the
+area's edges, so probability mass that the kernel carries across an edge is
+mirrored back inside (``mode="reflect"``: the mirror axis is the cell boundary).
+The kernel is made exactly symmetric in ``dx`` and in ``dy``, which makes the
+reflected convolution conserve total mass (up to rounding) everywhere, not only
+away from the edges; nothing leaks out and nothing piles up at the border.
+
+How often to predict and how wide the ring is. A ring is the right shape only
+while the target keeps its heading. The benchmark's targets (3-5 m/s, heading
+re-drawn at Poisson times of mean tau = 600 s) are ballistic for minutes and
+diffusive over hours: the per-axis displacement variance is
+``v^2 tau (t - tau (1 - exp(-t/tau)))`` (Monte Carlo checked: 0.45 km^2 at 250 s,
+12 km^2 at 30 min, 29 km^2 at 1 h). A Markov kernel applied every interval
+grows the variance linearly, so it cannot match both regimes. The defaults
+predict every 250 s (m = 10 steps of 25 s, the paper's m = 10), whose ring has
+radius 1 cell, and pick ``xi`` (:func:`matched_accel_noise`) so that the variance
+matches the truth at a one-hour horizon -- the time scale on which a lost target
+must be re-found. It over-spreads short horizons (2 km^2 vs 0.45 km^2 per
+interval), which only matters within one or two intervals of a sighting.
+
+The prior report (§3.3.1) is predicted forward over the report's age by the same
+kernel applied ``floor(age / interval)`` times plus one kernel for the remainder,
+so the prior and the in-flight prediction are one model. Over 30 min the result is
+a broad, flat-topped blob of about 4 km per-axis spread, not a thin ring: that is
+what the targets actually do (the Monte Carlo radial density is highest at the
+centre at 30 min), and a literal 7.2 km ring would put the mass in the wrong place.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.special import erf
+
+from autonomy.core.config import SearchConfig
+from autonomy.errors import MapError
+
+_SQRT2 = math.sqrt(2.0)
+
+
+def blur_variance_m2(dt_s: float, substeps: int, accel_noise_var: float) -> float:
+    """Eq. 19: per-axis variance ``delta^2`` after ``dt_s`` split into ``m`` sub-steps."""
+    m = int(substeps)
+    sub = dt_s / m
+    return sub**4 * m * (4 * m * m - 1) * accel_noise_var / 12.0
+
+
+def displacement_variance_m2(speed_mps: float, turn_mean_s: float, t_s: float) -> float:
+    """Per-axis displacement variance of a constant-speed target whose heading is re-drawn
+    uniformly at Poisson times of mean ``turn_mean_s`` (velocity correlation ``exp(-t/tau)``)."""
+    tau = float(turn_mean_s)
+    return speed_mps**2 * tau * (t_s - tau * (1.0 - math.exp(-t_s / tau)))
+
+
+def matched_accel_noise(
+    speed_mps: float,
+    turn_mean_s: float,
+    interval_s: float,
+    substeps: int,
+    match_s: float = 3600.0,
+    cell_m: float = 0.0,
+) -> float:
+    """The ``xi`` (m^2/s^4) for which predicting every ``interval_s`` reproduces the true
+    per-axis displacement variance of the targets after ``match_s``.
+
+    Each interval's kernel adds ``(v dt)^2 / 2`` (ring) ``+ delta^2`` (eq. 19) per axis.
+    Integrating over cells (eq. 23) adds ``cell_m^2 / 12`` per axis per application; pass
+    ``cell_m`` to discount it. Returns 0 if the ring alone already exceeds the target.
+    """
+    per_interval = displacement_variance_m2(speed_mps, turn_mean_s, match_s) * (
+        interval_s / match_s
+    )
+    ring = 0.5 * (speed_mps * interval_s) ** 2 + cell_m**2 / 12.0
+    unit = blur_variance_m2(interval_s, substeps, 1.0)
+    return max(0.0, (per_interval - ring) / unit)
+
+
+def _cell_integrals(edges_lo: NDArray, edges_hi: NDArray, mean: NDArray, sd: float) -> NDArray:
+    """Gaussian mass in ``[lo, hi]`` for each mean: shape (len(mean), len(lo))."""
+    mu = mean[:, None]
+    if sd <= 0.0:
+        return ((edges_lo[None, :] <= mu) & (mu < edges_hi[None, :])).astype(np.float64)
+    s = _SQRT2 * sd
+    return 0.5 * (erf((edges_hi[None, :] - mu) / s) - erf((edges_lo[None, :] - mu) / s))
+
+
+def transition_kernel(
+    cell_m: float, speed_mps: float, dt_s: float, cfg: SearchConfig
+) -> NDArray[np.float64]:
+    """Cell-integrated ring transition ``T(i, j, dt)`` of eqs. 19-23.
+
+    Returns a ``(2r+1, 2r+1)`` array indexed ``[dx + r, dy + r]`` (dx east, dy north,
+    in cells); it sums to 1 and is exactly symmetric under ``dx -> -dx`` and
+    ``dy -> -dy``. ``r`` covers the ring plus 5 standard deviations.
+    """
+    if not (cell_m > 0 and speed_mps >= 0 and dt_s >= 0):
+        raise MapError(f"bad kernel arguments cell_m={cell_m} speed={speed_mps} dt={dt_s}")
+    radius_m = speed_mps * dt_s  # eqs. 20-21: |mu - x0| = m dt v_hat
+    delta_m = math.sqrt(blur_variance_m2(dt_s, cfg.prediction_substeps, cfg.accel_noise_var))
+    r = int(math.ceil((radius_m + 5.0 * delta_m) / cell_m - 0.5))
+    r = max(r, 0)
+    offs = np.arange(-r, r + 1, dtype=np.float64) * cell_m
+    lo, hi = offs - 0.5 * cell_m, offs + 0.5 * cell_m
+    k_head = int(cfg.ring_headings)
+    if radius_m == 0.0:
+        k_head = 1
+    ang = 2.0 * np.pi * np.arange(k_head) / k_head  # angle from the x axis (eq. 20)
+    gx = _cell_integrals(lo, hi, radius_m * np.cos(ang), delta_m)  # (K, 2r+1)
+    gy = _cell_integrals(lo, hi, radius_m * np.sin(ang), delta_m)
+    kern = gx.T @ gy / k_head  # eq. 22 averaged over the ring, eq. 23 per cell
+    # Exact mirror symmetry (two-operand sums are commutative), then unit mass.
+    kern = 0.5 * (kern + kern[::-1, :])
+    kern = 0.5 * (kern + kern[:, ::-1])
+    total = kern.sum()
+    if not total > 0:
+        raise MapError("transition kernel has no mass")
+    kern = kern / total
+    kern.setflags(write=False)
+    return kern
+
+
+def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Eq. 24 for the whole ``(nx, ny)`` map: ``p_hat = sum_i T(i, j) p_i`` as one convolution.
+
+    Edges reflect (mass crossing an edge is mirrored back at the cell boundary), so with
+    the symmetric kernels of :func:`transition_kernel` total mass is conserved. The result
+    is not clamped; the CIM clamps it to ``[p_min, p_max]``.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    if p.ndim != 2 or kernel.ndim != 2:
+        raise MapError(f"predict needs 2-D arrays, got {p.shape} and {kernel.shape}")
+    return ndimage.convolve(p, kernel, mode="reflect")
+
+
+def predict_over(
+    p: NDArray[np.float64], cell_m: float, elapsed_s: float, cfg: SearchConfig
+) -> NDArray[np.float64]:
+    """Predict ``p`` forward by ``elapsed_s``: the interval kernel ``floor(elapsed /
+    interval)`` times, then one kernel for the remainder (no clamping)."""
+    if elapsed_s < 0:
+        raise MapError(f"elapsed_s must be >= 0, got {elapsed_s}")
+    interval = cfg.prediction_interval_s
+    n_full = int(math.floor(elapsed_s / interval + 1e-9))
+    rest = elapsed_s - n_full * interval
+    out = np.asarray(p, dtype=np.float64)
+    if n_full:
+        k = transition_kernel(cell_m, cfg.target_speed_mps, interval, cfg)
+        for _ in range(n_full):
+            out = predict(out, k)
+    if rest > 1e-6:
+        out = predict(out, transition_kernel(cell_m, cfg.target_speed_mps, rest, cfg))
+    return out
+
+
+def prior_from_report(
+    shape: tuple[int, int],
+    cell_m: float,
+    report_xy_m: NDArray,
+    sigma_m: float,
+    elapsed_s: float,
+    cfg: SearchConfig,
+) -> NDArray[np.float64]:
+    """Prior existence map ``(nx, ny)`` from the intelligence report of §3.3.1.
+
+    ``report_xy_m``: (T, 2) reported target positions at t0, metres, x east / y north from
+    the area's south-west corner (cell ``ix = floor(x / cell_m)``), each with a Gaussian
+    error ``sigma_m``. Each target contributes its Gaussian integrated over the cells
+    (``erf``), truncated to the area and renormalised to one target (it is known to be
+    inside). With ``cfg.use_prediction`` the map is then predicted forward over
+    ``elapsed_s`` (the UAVs enter ``elapsed_s`` after t0); without it the stale report is
+    used as is. ``cfg.prior_background_p`` is added everywhere and the result clamped to
+    ``[p_min, p_max]``.
+    """
+    nx, ny = int(shape[0]), int(shape[1])
+    xy = np.asarray(report_xy_m, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(xy)):
+        raise MapError("report positions must be finite")
+    if sigma_m < 0 or cell_m <= 0 or nx < 1 or ny < 1:
+        raise MapError(f"bad prior arguments shape={shape} cell_m={cell_m} sigma={sigma_m}")
+    ex = np.arange(nx, dtype=np.float64) * cell_m
+    ey = np.arange(ny, dtype=np.float64) * cell_m
+    gx = _cell_integrals(ex, ex + cell_m, xy[:, 0], sigma_m)  # (T, nx)
+    gy = _cell_integrals(ey, ey + cell_m, xy[:, 1], sigma_m)  # (T, ny)
+    # Reports so far outside that no mass is inside go to the nearest edge cell.
+    for g, e, col in ((gx, ex, 0), (gy, ey, 1)):
+        empty = g.sum(axis=1) <= 1e-300
+        if np.any(empty):
+            idx = np.clip(np.floor(xy[empty, col] / cell_m), 0, len(e) - 1).astype(np.int64)
+            g[empty] = 0.0
+            g[np.flatnonzero(empty), idx] = 1.0
+    gx = gx / gx.sum(axis=1, keepdims=True)
+    gy = gy / gy.sum(axis=1, keepdims=True)
+    p = gx.T @ gy  # sum over targets of the separable per-target masses
+    if cfg.use_prediction and elapsed_s > 0:
+        p = predict_over(p, cell_m, elapsed_s, cfg)
+    p = p + cfg.prior_background_p
+    return np.clip(p, cfg.p_min, cfg.p_max)

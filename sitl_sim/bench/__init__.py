@@ -1,0 +1,1 @@
+"""``swarm bench``: the paper's comparison of the search methods in the fast simulation."""

@@ -1,0 +1,154 @@
+"""``swarm bench``: the paper's comparison of dmpc, dmpc-nopred, lawnmower and greedy."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from autonomy.core.baselines import METHODS
+from protocol.config import ConfigError, parse_overrides
+
+HELP = (
+    "Run the §5 comparison in the fast simulation (defaults: the paper's scenario, "
+    "80x80 cells of 1 km, 10 targets, 3 UAVs, 1000 steps, 20 seeds, all four methods) "
+    "and write DIR/summary.json, DIR/curves.csv and PNG plots."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="paper",
+                        help="bundled scenario name (paper, small) or a TOML file [paper]")
+    parser.add_argument("--seeds", type=int, default=20, help="number of seeds 0..N-1 [20]")
+    parser.add_argument("--seed0", type=int, default=0, help="first seed [0]")
+    parser.add_argument("--steps", type=int, help="decision steps per run [scenario: 1000]")
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help=f"comma-separated subset of {','.join(METHODS)} [all]")
+    parser.add_argument("--uavs", type=int, help="number of UAVs [scenario: 3]")
+    parser.add_argument("--grid", help="grid NXxNY or N [scenario: 80x80]")
+    parser.add_argument("--targets", type=int, help="number of targets [scenario: 10]")
+    parser.add_argument("--horizon", type=int, help="DMPC horizon N [SearchConfig default]")
+    parser.add_argument("--out", default="bench-out", help="output directory [bench-out]")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="SearchConfig override, repeatable (e.g. --set lambda_coop=2)")
+    parser.add_argument("--scenario-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="ScenarioConfig override, repeatable (e.g. report_sigma_m=1000)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="worker processes over (method, seed) runs; 1 = in-process [2]")
+    parser.add_argument("--sweep-lambda", action="store_true",
+                        help="also run dmpc over a grid of lambda weightings; write "
+                             "sweep.json/csv and sweep.png (targets found vs coverage)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _grid(text: str) -> list[int]:
+    parts = text.lower().replace(",", "x").split("x")
+    try:
+        vals = [int(p) for p in parts if p.strip()]
+    except ValueError:
+        raise ConfigError(f"grid: {text!r} is not NXxNY or N") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2:
+        raise ConfigError(f"grid: {text!r} is not NXxNY or N")
+    return vals
+
+
+def _table(summary: dict[str, Any]) -> str:
+    rows = [("method", "found mean", "std", "coverage", "std", "p50 ms", "p99 ms")]
+    for name, s in summary["methods"].items():
+        rows.append(
+            (
+                name,
+                f"{s['targets_found']['mean']:.2f}",
+                f"{s['targets_found']['std']:.2f}",
+                f"{s['coverage']['mean']:.3f}",
+                f"{s['coverage']['std']:.3f}",
+                f"{s['decision_ms']['p50']:.2f}",
+                f"{s['decision_ms']['p99']:.2f}",
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in
+                       enumerate(zip(r, widths, strict=True))) for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    for name, v in summary.get("dmpc_vs", {}).items():
+        line = (f"dmpc vs {name}: margin {v['margin']:+.2f} targets, unpaired s.e. "
+                f"{v['se']:.2f} -> {'beats' if v['beats'] else 'does NOT beat'}")
+        if v.get("se_paired") is not None:
+            line += (f"; paired s.e. {v['se_paired']:.2f} -> "
+                     f"{'beats' if v['beats_paired'] else 'does NOT beat'} "
+                     f"(seeds won/tied/lost {v['wins']}/{v['ties']}/{v['losses']})")
+        lines.append(line)
+    lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from autonomy.core.config import resolve_search
+    from protocol.mission import load_scenario_file
+    from sitl_sim.bench import runner as bench
+    from sitl_sim.errors import SimError
+
+    try:
+        sc_over: dict[str, Any] = parse_overrides(args.scenario_set)
+        if args.steps is not None:
+            sc_over["steps"] = args.steps
+        if args.uavs is not None:
+            sc_over["n_uavs"] = args.uavs
+        if args.targets is not None:
+            sc_over["n_targets"] = args.targets
+        if args.grid is not None:
+            sc_over["grid"] = _grid(args.grid)
+        scenario, file_search = load_scenario_file(args.scenario, sc_over)
+        se_over = parse_overrides(args.set)
+        if args.horizon is not None:
+            se_over["horizon"] = args.horizon
+        search = resolve_search(scenario, file_search, se_over)
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        if args.seeds < 1:
+            raise ConfigError(f"seeds: {args.seeds} must be >= 1")
+        if args.workers < 1:
+            raise ConfigError(f"workers: {args.workers} must be >= 1")
+        seeds = list(range(args.seed0, args.seed0 + args.seeds))
+        tasks = [bench.Task(m, s, scenario, search) for m in methods for s in seeds]
+        bad = [m for m in methods if m not in METHODS]
+        if bad:
+            raise ConfigError(f"methods: unknown {bad}; known: {list(METHODS)}")
+        weightings = bench.sweep_weightings(search) if args.sweep_lambda else []
+        tasks += bench.sweep_tasks(scenario, search, weightings, seeds)
+    except (ConfigError, SimError) as exc:
+        print(f"swarm bench: {exc}", file=sys.stderr)
+        return 2
+
+    watch = bench.Stopwatch()
+    bar = tqdm(total=len(tasks), unit="run", disable=args.no_progress, file=sys.stderr)
+
+    def on_result(key: str, r: Any) -> None:
+        bar.set_postfix_str(f"{key} seed {r.seed}: {int(r.targets_found[-1])} found")
+        bar.update(1)
+
+    try:
+        results = bench.run_tasks(tasks, workers=args.workers, on_result=on_result)
+    finally:
+        bar.close()
+    wall_s = watch.elapsed_s()
+    main = {m: results[m] for m in methods}
+    summary = bench.summarize(
+        main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
+    )
+    summary["seeds"] = seeds
+    if weightings:
+        # the pool also ran the sweep: wall_s is not the plain comparison's
+        summary["wall_includes_sweep_runs"] = len(tasks) - len(methods) * len(seeds)
+        summary.get("bar", {})["wall_lt_120s"] = None
+    summary["scenario_source"] = str(args.scenario)
+    paths = bench.write_outputs(args.out, main, summary, scenario)
+    if weightings:
+        sweep = bench.summarize_sweep(results, weightings, summary["methods"])
+        paths += bench.write_sweep(args.out, sweep)
+    print(_table(summary))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0

@@ -1,0 +1,1 @@
+"""``swarm sitl``: the launcher of a multi-process SITL swarm, its supervision and report."""

@@ -1,0 +1,206 @@
+"""``swarm sitl``: a whole multi-process SITL swarm from one command.
+
+With no options it is the project's main job: the ``paper`` scenario, 3 UAVs, speedup
+100 (1000 decisions of 25 s sim each in a few minutes of wall time). It starts the world
+(clock master, ground truth), one simulated vehicle and one agent per UAV, each its own
+OS process wired to the launcher's Zenoh router, takes the vehicles through arm, takeoff
+and GUIDED with MAVSDK, shows a progress bar of the agents' decisions, then writes
+``DIR/report.json`` (+ the bench's plots) and prints a summary. Ctrl-C or SIGTERM stops
+every child cleanly (SIGTERM, then SIGKILL) and still writes the report.
+
+Ports (ArduPilot SITL layout, moved with ``--base-port``): vehicle I serves ground
+stations on TCP ``base+10I`` (MAVProxy: ``mavproxy.py --master=tcp:127.0.0.1:5760``) and
+its agent on ``base+10I+2``; every vehicle also streams to ``--gcs-udp`` (QGroundControl's
+default 127.0.0.1:14550). Children's output: ``DIR/logs/<name>.log``.
+
+Steps: ``--steps N`` is N decisions per agent, i.e. N cell moves per UAV -- the fast
+simulation's N steps, so the report's ``targets_found``/``coverage`` compare with
+``swarm bench``'s for the same N and seed (``fastsim_dmpc`` in the report). The shared
+clock's step index ``floor(t / step_s)`` (``world_steps``) runs ahead of it: a diagonal
+cell takes sqrt(2) steps of time and turns take longer, so the targets move for more sim
+time than in the fast simulation. After the last decision the agents stop commanding and
+keep merging until the clock has passed a checkpoint every agent finalized with every
+observation of the run (the CIM divergence is measured there), then everything stops.
+
+Exit codes: 0 the run finished (even if an agent died: see the report), 1 the swarm could
+not start or the world/a vehicle crashed, 2 bad configuration, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Any
+
+from protocol.config import ConfigError, load
+from protocol.errors import ProtocolError
+from sitl_sim.errors import SimError
+from sitl_sim.launch.run import SitlConfig, SitlRun
+
+HELP = (
+    "launch a whole multi-process SITL swarm (world + a vehicle and an agent per UAV), "
+    "preflight it with MAVSDK, supervise it and write DIR/report.json; with no options: "
+    "the paper scenario, 3 UAVs, speedup 100"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = SitlConfig()
+    a = parser.add_argument
+    a("--uavs", type=int, default=None, help=f"number of UAVs [{d.uavs}]")
+    a("--scenario", default=d.scenario, help="paper | small | FILE.toml [%(default)s]")
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--speedup", type=float, default=None,
+                   help=f"sim time / wall time [{d.speedup:g}]")
+    g.add_argument("--lockstep", action="store_true",
+                   help="deterministic lockstep clock (waits at decision points, bounded)")
+    a("--steps", type=int, default=None, help="decisions per agent [scenario's]")
+    a("--seed", type=int, default=d.seed, help="world seed, as swarm bench [%(default)s]")
+    a("--out", default=d.out_dir, help="output directory [%(default)s]")
+    a("--base-port", type=int, default=d.base_port,
+      help="vehicle I: GCS TCP base+10I, companion base+10I+2 [%(default)s]")
+    a("--zenoh-port", type=int, default=d.zenoh_port,
+      help="launcher's Zenoh router tcp/127.0.0.1:P [%(default)s]")
+    a("--gcs-udp", default=d.gcs_udp,
+      help="vehicles stream MAVLink to this UDP HOST:PORT, '' for none [%(default)s]")
+    a("--frame", choices=("plane", "copter"), default=d.frame, help="vehicle type [plane]")
+    a("--no-preflight", action="store_true",
+      help="do not arm/take off (a ground station does it; agents wait for armed+GUIDED)")
+    a("--no-compare", action="store_true",
+      help="skip the fast-simulation dmpc reference run in the report")
+    a("--max-wall-s", type=float, default=0.0, help="stop after this long (0: no limit)")
+    a("--mission", default=d.mission, help="Zenoh key namespace swarm/<mission>")
+    a("--agent-set", action="append", default=[], metavar="KEY=VALUE",
+      help="AgentConfig override for every agent (repeatable)")
+    a("--vehicle-set", action="append", default=[], metavar="KEY=VALUE",
+      help="VehicleConfig override for every vehicle (repeatable)")
+    a("--world-set", action="append", default=[], metavar="KEY=VALUE",
+      help="WorldConfig override (repeatable)")
+    a("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_config(args: argparse.Namespace) -> SitlConfig:
+    over: dict[str, Any] = {
+        "scenario": args.scenario, "seed": args.seed, "out_dir": args.out,
+        "base_port": args.base_port, "zenoh_port": args.zenoh_port, "gcs_udp": args.gcs_udp,
+        "frame": args.frame, "preflight": not args.no_preflight,
+        "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,
+        "mission": args.mission, "lockstep": bool(args.lockstep),
+        "agent_set": tuple(args.agent_set), "vehicle_set": tuple(args.vehicle_set),
+        "world_set": tuple(args.world_set),
+    }  # fmt: skip
+    if args.uavs is not None:
+        over["uavs"] = args.uavs
+    if args.steps is not None:
+        over["steps"] = args.steps
+    if args.speedup is not None:
+        over["speedup"] = args.speedup
+    return load(SitlConfig, None, over)
+
+
+def _fmt(v: Any, spec: str = "") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def summary(rep: dict[str, Any]) -> str:
+    """The human summary printed at the end of a run."""
+    d2s = rep.get("decision_to_setpoint_ms") or {}
+    lines = [
+        f"swarm sitl: {rep.get('ended_by')} -- scenario {rep.get('scenario')}, seed "
+        f"{rep.get('seed')}, {rep.get('uavs')} UAVs",
+        f"  targets found   {_fmt(rep.get('targets_found'))} of {_fmt(rep.get('n_targets'))}",
+        f"  coverage        {_fmt(rep.get('coverage'), '.3f')}",
+        f"  decisions       {_fmt(rep.get('steps_min'))}..{_fmt(rep.get('steps'))} per agent "
+        f"(world steps {_fmt(rep.get('world_steps'))}, sim {_fmt(rep.get('sim_s'), '.0f')} s, "
+        f"wall {_fmt(rep.get('wall_s'), '.1f')} s)",
+        f"  CIM divergence  {_fmt(rep.get('max_cim_divergence'), '.3g')} (at step "
+        f"{_fmt((rep.get('cim_divergence') or {}).get('step'))})",
+        f"  min separation  {_fmt(rep.get('min_separation_m'), '.0f')} m",
+        f"  decision->setpoint p50 {_fmt(d2s.get('p50'), '.2f')} ms, p99 "
+        f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
+        f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",
+    ]
+    fast = rep.get("fastsim_dmpc")
+    if fast:
+        lines.append(f"  fastsim dmpc    targets {fast['targets_found']}, coverage "
+                     f"{fast['coverage']:.3f} ({fast['steps']} steps, same seed)")
+    for a in rep.get("agents", []):
+        ex = a.get("exit") or {}
+        lines.append(
+            f"  agent{a['uav']}: decisions {_fmt(a.get('decisions'))}, setpoints "
+            f"{_fmt(a.get('setpoints'))}, msgs sent/recv/rejected {_fmt(a.get('messages_sent'))}"
+            f"/{_fmt(a.get('messages_received'))}/{_fmt(a.get('messages_rejected'))}, exit "
+            f"{_fmt(ex.get('returncode'))}{' CRASHED' if ex.get('crashed') else ''}")
+    for c in rep.get("crashes", []):
+        lines.append(f"  CRASH {c['name']} rc {c['returncode']}: "
+                     + " | ".join(c.get("log_tail", [])[-3:]))
+    for p in rep.get("problems", []):
+        lines.append(f"  problem: {p}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = build_config(args)
+        sitl = SitlRun(cfg, on_event=lambda m: print(f"swarm sitl: {m}", file=sys.stderr,
+                                                     flush=True))
+    except (ConfigError, SimError, ProtocolError) as exc:
+        print(f"swarm sitl: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    interrupted = False
+
+    def _on_signal(_sig: int, _frame: Any) -> None:
+        nonlocal interrupted
+        interrupted = True
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    bar = None
+    rc = 0
+    try:
+        try:
+            sitl.start()
+            if stop.is_set():
+                sitl.ended_by = "interrupted"
+            else:
+                if not args.no_progress:
+                    from tqdm import tqdm
+
+                    bar = tqdm(total=sitl.steps, desc="decisions (slowest agent)", unit="step",
+                               dynamic_ncols=True, file=sys.stderr)
+
+                def on_progress(dec: dict[int, int]) -> None:
+                    if bar is None or not dec:
+                        return
+                    lo = min(dec.values())
+                    if lo > bar.n:
+                        bar.update(lo - bar.n)
+                    bar.set_postfix_str(" ".join(f"{u}:{n}" for u, n in sorted(dec.items())),
+                                        refresh=False)
+
+                why = sitl.supervise(stop, on_progress)
+                if not why.startswith("agents finished") and why != "interrupted" \
+                        and "limit" not in why:
+                    rc = 1
+        except (SimError, ProtocolError, ConfigError) as exc:
+            print(f"swarm sitl: {exc}", file=sys.stderr)
+            sitl.ended_by = f"failed to start: {exc}"
+            rc = 1
+        finally:
+            if bar is not None:
+                bar.close()
+            # a second Ctrl-C while cleaning up must not leave children behind
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            rep = sitl.finish()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(summary(rep))
+    print(f"swarm sitl: report in {sitl.out / 'report.json'}", file=sys.stderr)
+    if interrupted:
+        return 130
+    return rc

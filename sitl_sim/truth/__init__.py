@@ -1,0 +1,1 @@
+"""Ground truth of a simulated run: moving targets, the prior report, the sensor model."""

@@ -1,0 +1,1 @@
+"""The bundled MAVLink vehicle simulator (an ArduPilot stand-in): physics, services, server."""

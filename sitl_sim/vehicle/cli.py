@@ -1,0 +1,258 @@
+"""``swarm vehicle``: run one simulated MAVLink vehicle (ArduPilot SITL port layout).
+
+On start it prints one JSON line to stdout, ``{"ready": true, "sysid": .., "ports": {..}}``,
+so a launcher (or a test) learns the ports when ``--base-port 0`` picked free ones.
+
+Clock: ``--clock local`` (default) runs its own :class:`~protocol.clock.ScaledClock` at
+``--speedup``; ``--clock zenoh`` follows the swarm's shared clock (the world's
+``ClockMaster``) through a :class:`~protocol.shared_clock.ClockFollower`, so lockstep holds
+freeze the whole swarm. The vehicle core stays Zenoh-free: only this shell imports Zenoh.
+
+Truth: attached to the swarm (``--clock zenoh``), the vehicle publishes its true pose as
+``VehicleTruth`` on ``truth/<instance>`` over the same Zenoh session (the world senses from
+it): from the pose hook, at ``--truth-hz`` of *sim* time (default 2 Hz: a sample every 20 m
+at 40 m/s, so a pass through a 150 m sensing disk gives several samples), plus at once on
+every decision point (guided target reached: the lockstep hold's position), arming and
+mode change. Stamped with the shared clock's time. ``--truth-hz 0`` turns it off.
+
+Decision point: ``--decision-radius-m R`` sets ``wp_radius_m`` (plane WP_RADIUS, copter
+WPNAV_RADIUS); in lockstep the vehicle holds the shared clock there. Set it a few cm inside
+the agents' ``acceptance_radius_m`` (e.g. 149.9 for 150: GLOBAL_POSITION_INT is quantised
+to 1e-7 deg ~ 1 cm), so the position sent at the hold is inside the agent's radius.
+``--frame-origin LAT,LON,ALT`` (the area's SW corner) puts the vehicle on the world's and
+the agents' tangent plane.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+from protocol.clock import ScaledClock
+from protocol.config import ConfigError, describe, load, parse_overrides
+from sitl_sim.vehicle.server import Vehicle, VehicleConfig, VehicleError, VehiclePose
+
+HELP = "run one simulated MAVLink vehicle (ArduPilot SITL port layout)"
+log = logging.getLogger(__name__)
+
+#: default VehicleTruth rate, sim Hz (see the module docstring)
+DEFAULT_TRUTH_HZ = 2.0
+
+
+class TruthPublisher:
+    """The vehicle's pose hook when attached to the swarm: ``VehicleTruth`` over Zenoh.
+
+    Publishes on ``keys.truth(uav)`` every ``1/rate_hz`` s of sim time and at once on a
+    decision point (``pose.reached``), an arming change or a mode change. Runs in the
+    vehicle's thread; a failed put is counted and logged, never raised.
+    """
+
+    def __init__(self, session: Any, keys: Any, uav: int, rate_hz: float) -> None:
+        import zenoh
+
+        if not rate_hz > 0:
+            raise ConfigError(f"--truth-hz: {rate_hz} must be > 0")
+        self.uav = int(uav)
+        self.period_s = 1.0 / float(rate_hz)
+        self.key = keys.truth(self.uav)
+        self._pub = session.declare_publisher(
+            self.key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._next_t = -math.inf
+        self._last_state: tuple[bool, int] | None = None
+        self.published = 0
+        self.errors = 0
+
+    def __call__(self, pose: VehiclePose) -> None:
+        from protocol.messages import VehicleTruth, encode
+
+        state = (pose.armed, pose.custom_mode)
+        due = pose.clock_s >= self._next_t - 1e-9
+        if not (due or pose.reached or state != self._last_state) or pose.clock_s < 0:
+            return
+        gs = math.hypot(pose.vn_mps, pose.ve_mps)
+        try:
+            msg = VehicleTruth(
+                uav=self.uav, sim_time_us=int(round(pose.clock_s * 1e6)),
+                lat_e7=int(round(pose.lat_deg * 1e7)), lon_e7=int(round(pose.lon_deg * 1e7)),
+                alt_m=pose.alt_m, heading_deg=_deg360(math.degrees(pose.yaw_rad)),
+                course_deg=_deg360(math.degrees(math.atan2(pose.ve_mps, pose.vn_mps))
+                                   if gs > 0.01 else math.degrees(pose.yaw_rad)),
+                groundspeed_mps=gs, armed=pose.armed, flight_mode=pose.custom_mode)
+            self._pub.put(encode(msg))
+        except Exception as exc:  # a codec range error or zenoh.ZError: count, keep flying
+            self.errors += 1
+            if self.errors <= 5 or self.errors % 100 == 0:
+                log.warning("truth publish failed (#%d): %s", self.errors, exc)
+            return
+        self.published += 1
+        self._last_state = state
+        if due:  # on the rate's own grid (no drift from the physics step), no bursts
+            nxt = self._next_t + self.period_s
+            self._next_t = nxt if nxt > pose.clock_s else pose.clock_s + self.period_s
+
+    def close(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # the session may already be closed
+            pass
+
+
+def _deg360(d: float) -> float:
+    """``d`` in [0, 360) *after* the codec's float32 rounding (359.99999 rounds to 360)."""
+    v = d % 360.0
+    return 0.0 if v >= 359.99997 else v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--instance", "-I", type=int, help="SITL instance I (sysid I+1)")
+    parser.add_argument("--frame", choices=("plane", "copter"), help="vehicle type")
+    parser.add_argument("--home", help="home LAT,LON,ALT,HEADING (deg, deg, m AMSL, deg)")
+    parser.add_argument("--speedup", type=float, help="sim time runs this many times wall time")
+    parser.add_argument("--base-port", type=int, help="SERIAL0 TCP port of instance 0 "
+                        "(default 5760; 0 = free ports)")
+    parser.add_argument("--bind", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--gcs", help="UDP ground station HOST:PORT (default 127.0.0.1:14550)")
+    parser.add_argument("--no-gcs", action="store_true", help="no UDP ground-station stream")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="hold the clock at each reached guided target until the next setpoint")
+    parser.add_argument("--max-hold-s", type=float, default=2.0,
+                        help="lockstep: longest wall-clock hold before the clock moves on")
+    parser.add_argument("--clock", choices=("local", "zenoh"), default="local",
+                        help="own ScaledClock (local) or the swarm's shared clock over Zenoh")
+    parser.add_argument("--mission", default="sitl", help="zenoh mission name (--clock zenoh)")
+    parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--zenoh-multicast", action=argparse.BooleanOptionalAction,
+                        default=None, help="multicast scouting (default: zenoh's)")
+    parser.add_argument("--clock-wait-s", type=float, default=30.0,
+                        help="--clock zenoh: how long to wait for the first clock tick")
+    parser.add_argument("--truth-hz", type=float, default=DEFAULT_TRUTH_HZ,
+                        help="--clock zenoh: VehicleTruth rate in sim Hz, plus one at each "
+                        "decision point / arming / mode change (0: no truth)")
+    parser.add_argument("--decision-radius-m", type=float,
+                        help="guided target reached (lockstep hold) within this distance "
+                        "(sets wp_radius_m)")
+    parser.add_argument("--frame-origin", help="LAT,LON,ALT of the tangent plane to navigate "
+                        "on: the area's SW corner (default: home)")
+    parser.add_argument("--signing-key", help="MAVLink 2 signing key file (raw/hex/passphrase)")
+    parser.add_argument("--config", help="TOML file with a [vehicle] table")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override any VehicleConfig field (see --list-config)")
+    parser.add_argument("--list-config", action="store_true", help="print the config fields")
+
+
+def build_config(args: argparse.Namespace) -> VehicleConfig:
+    over: dict[str, Any] = parse_overrides(args.set)
+    flags = {
+        "instance": args.instance, "frame": args.frame, "home": args.home,
+        "speedup": args.speedup, "base_port": args.base_port, "bind_host": args.bind,
+        "gcs_udp": "" if args.no_gcs else args.gcs, "signing_key_file": args.signing_key,
+        "lockstep": True if args.lockstep else None,
+        "wp_radius_m": args.decision_radius_m, "frame_origin": args.frame_origin,
+    }  # fmt: skip
+    for k, v in flags.items():
+        if v is not None:
+            over[k] = v
+    return load(VehicleConfig, args.config, over, section="vehicle" if args.config else None)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list_config:
+        for name, default, unit, meaning in describe(VehicleConfig):
+            print(f"{name:22s} {default!s:28s} {unit:10s} {meaning}")
+        return 0
+    try:
+        cfg = build_config(args)
+    except ConfigError as exc:
+        print(f"swarm vehicle: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    session: Any = None
+    follower: Any = None
+    if args.clock == "zenoh":
+        try:
+            session, follower = _open_shared_clock(args, cfg)
+        except Exception as exc:  # zenoh set-up errors, no first tick
+            print(f"swarm vehicle: shared clock: {exc}", file=sys.stderr)
+            _close(None, None, session)
+            return 1
+        clock: Any = follower
+    else:
+        clock = ScaledClock(cfg.speedup, max_hold_wall_s=args.max_hold_s)
+    truth: TruthPublisher | None = None
+    try:
+        if session is not None and args.truth_hz > 0:
+            from protocol.keys import KeySpace
+
+            truth = TruthPublisher(session, KeySpace(args.mission), cfg.instance, args.truth_hz)
+        vehicle = Vehicle(cfg, clock, pose_hook=truth)
+    except (VehicleError, ConfigError) as exc:
+        print(f"swarm vehicle: {exc}", file=sys.stderr)
+        _close(truth, follower, session)
+        return 1
+    stop = threading.Event()
+
+    def _stop(_sig: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(json.dumps({"ready": True, "sysid": cfg.sysid, "frame": cfg.frame,
+                      "ports": vehicle.ports, "speedup": clock.speedup, "clock": args.clock,
+                      "truth": ({"key": truth.key, "hz": args.truth_hz} if truth else None)}),
+          flush=True)
+    try:
+        vehicle.run(stop)
+    finally:
+        _close(truth, follower, session)
+    print(json.dumps({"stopped": True, "sim_s": round(vehicle.now_s(), 3),
+                      "rx_errors": vehicle.rx_errors, "messages_in": vehicle.messages_in,
+                      "failsafes": vehicle.failsafes, "lockstep_holds": vehicle.lockstep_holds,
+                      "lockstep_timeouts": vehicle.lockstep_timeouts,
+                      "truth_published": truth.published if truth else 0,
+                      "truth_errors": truth.errors if truth else 0}),
+          flush=True)
+    return 0
+
+
+def _open_shared_clock(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[Any, Any]:
+    from protocol.keys import KeySpace
+    from protocol.shared_clock import ClockFollower
+    from protocol.zenoh_cfg import ZenohConfig, open_session
+
+    zcfg = load(ZenohConfig, None, {
+        k: v for k, v in {
+            "mode": args.zenoh_mode,
+            "listen": tuple(args.zenoh_listen) or None,
+            "connect": tuple(args.zenoh_connect) or None,
+            "multicast_scouting": args.zenoh_multicast,
+        }.items() if v is not None
+    })
+    session = open_session(zcfg)
+    try:
+        follower = ClockFollower(session, KeySpace(args.mission), uav=cfg.instance,
+                                 max_hold_wall_s=args.max_hold_s)
+    except Exception:
+        session.close()
+        raise
+    if not follower.wait_started(args.clock_wait_s):
+        follower.close()
+        session.close()
+        raise VehicleError(f"no clock tick on mission {args.mission!r} "
+                           f"within {args.clock_wait_s} s")
+    return session, follower
+
+
+def _close(truth: Any, follower: Any, session: Any) -> None:
+    if truth is not None:
+        truth.close()
+    if follower is not None:
+        follower.close()
+    if session is not None:
+        session.close()

@@ -1,0 +1,499 @@
+"""The world's pure core: ground-truth targets, the sensing trigger and the scoring.
+
+No Zenoh, no clock reads: :class:`WorldModel` is driven by vehicle truth samples and
+the shared simulated time ``now_s`` passed in; :mod:`sitl_sim.world.cli` is the thin
+process around it (decode ``truth/<uav>``, call :meth:`WorldModel.on_truth`, publish the
+returned :class:`SensingEvent` on ``sensor/<uav>``).
+
+Ground truth
+------------
+The targets, the prior report and the target motion come from
+:func:`sitl_sim.truth.draw.make_world` with the same seed, so a SITL run and a fast run on
+the same scenario and seed have the same targets, the same report and the same target
+motion. Sim time ``t`` on the shared clock is the fast sim's ``t = k * step_s`` (the
+clock's epoch is the UAVs' entry; take-off happens in the first steps). The targets are
+advanced **in whole steps**, ``step_s`` at each boundary ``k * step_s`` exactly as the fast
+sim does, and a reading stamped with step ``k`` sees them where they are at
+``k * step_s`` -- the fast sim's model. (Advancing in arbitrary clock increments would
+move them along the same lines but draw their heading changes from the shared rng in a
+different order when several fall in one call, so the runs would diverge.) Sensor noise
+is drawn from the fast sim's sensor stream in the order the readings happen; with the
+UAVs' readings of a step arriving in id order it is the fast sim's noise too.
+
+Sensing trigger (what makes one SITL decision step one fast-sim step)
+---------------------------------------------------------------------
+A real onboard detector takes a reading of its footprint as the vehicle passes over a
+cell. Here: a vehicle *visits* cell ``c`` when its horizontal distance to the centre of
+``c`` becomes ``<= acceptance_radius_m`` (the same radius at which the agent counts the
+cell as reached and takes its decision). At that moment the world takes **one**
+reading of the footprint around ``c`` (:class:`sitl_sim.truth.sensor.Sensor`, p_d / p_f) and
+latches ``c``; the trigger re-arms only when the vehicle is again farther than the
+radius from the latched centre. So a vehicle flying centre-to-centre produces exactly
+one reading per cell, like the fast sim's one reading per UAV per step, and a vehicle
+loitering over a centre produces no repeats. Samples taken while disarmed or below
+``min_sense_alt_m`` above the area origin (the scenario's ``origin_*``) neither trigger
+nor latch. The reading is
+stamped with the world's sim time and the decision step ``floor(now_s / step_s)``.
+The radius must be below half a cell so that disks of neighbouring centres never
+overlap.
+
+Scoring (as :func:`sitl_sim.fastsim.run`)
+-----------------------------------------
+``targets_found`` counts distinct targets truly detected at least once;
+``coverage`` is the fraction of cells observed at least once. Per-step curves hold the
+values at the end of each step ``k`` (the clock passing ``(k + 1) * step_s``).
+``min_separation_m`` is the smallest 3-D distance between two vehicles, from samples
+less than ``sep_max_dt_s`` apart with the older one propagated to the newer one's time
+along its course and ground speed.
+
+Bad input (unknown UAV, non-finite or impossible fields, positions outside the area,
+samples older than the UAV's previous one) is rejected, counted per reason in
+:attr:`WorldModel.rejected` and never changes the scores.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from protocol.config import ConfigError, doc
+from protocol.errors import GeodesyError
+from protocol.geodesy import AreaFrame
+from protocol.mission import ScenarioConfig, decision_step
+from sitl_sim.errors import SimError
+from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.sensor import Sensor
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Knobs of the world process (``swarm world``); TOML table ``[world]``."""
+
+    acceptance_radius_m: float = field(
+        default=150.0,
+        metadata=doc(
+            "sensing trigger: a cell is visited when the vehicle is this close to its "
+            "centre (horizontal); must equal the agents' acceptance_radius_m",
+            "m",
+            lo=1.0,
+        ),
+    )
+    min_sense_alt_m: float = field(
+        default=10.0,
+        metadata=doc("a vehicle lower than this above alt0_m (or disarmed) does not sense",
+                     "m", lo=-1000.0),
+    )
+    tick_hz: float = field(
+        default=50.0, metadata=doc("clock tick publish rate", "Hz (wall)", lo=1.0, hi=1000.0)
+    )
+    max_hold_wall_s: float = field(
+        default=2.0,
+        metadata=doc("lockstep: a clock hold is dropped (and counted) after this long",
+                     "s (wall)", lo=0.01, hi=600.0),
+    )
+    track_period_s: float = field(
+        default=5.0,
+        metadata=doc("record a vehicle's trajectory point at most this often", "s (sim)",
+                     lo=0.0),
+    )
+    sep_max_dt_s: float = field(
+        default=1.0,
+        metadata=doc("pair two vehicles' samples for min separation only if this close in "
+                     "time", "s (sim)", lo=0.0, hi=60.0),
+    )
+    batch_wall_s: float = field(
+        default=0.005,
+        metadata=doc("the process folds the truth samples that arrive within this long as "
+                     "one batch (cheaper; delays a reading's stamp by at most this)",
+                     "s (wall)", lo=0.0, hi=0.1),
+    )
+    max_speed_mps: float = field(
+        default=500.0,
+        metadata=doc("ground speeds above this are rejected as invalid", "m/s", lo=1.0),
+    )
+
+
+@dataclass(frozen=True)
+class SensingEvent:
+    """One reading of one vehicle's footprint at one cell visit.
+
+    ``cells`` (K, 2) int64 looked-at cells ``(ix, iy)``; ``detected`` (K,) bool;
+    ``true_target_ids`` (D,) int64 sorted ids of the targets this reading truly detected.
+    """
+
+    uav: int
+    step: int
+    sim_time_s: float
+    cell: tuple[int, int]
+    cells: NDArray[np.int64]
+    detected: NDArray[np.bool_]
+    true_target_ids: NDArray[np.int64]
+
+
+class TruthSample(NamedTuple):
+    """One vehicle truth sample, as decoded from ``VehicleTruth`` (degrees, metres, s)."""
+
+    uav: int
+    t_s: float  # the vehicle's sim time of the sample
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # above the WGS-84 ellipsoid
+    armed: bool
+    course_deg: float = 0.0
+    groundspeed_mps: float = 0.0
+
+
+@dataclass
+class _UavTrack:
+    last_t_s: float = -math.inf
+    latched: tuple[int, int] | None = None
+    pos_ned: tuple[float, float, float] | None = None  # north, east, down at last_t_s
+    vel_ne: tuple[float, float] | None = None  # north, east m/s
+    track: list[list[float]] = field(default_factory=list)  # [t_s, north, east, alt]
+    last_track_t_s: float = -math.inf
+    visits: list[list[float]] = field(default_factory=list)  # [t_s, step, ix, iy, n_det]
+    samples: int = 0
+    readings: int = 0
+
+
+def area_frame(scenario: ScenarioConfig, cfg: WorldConfig | None = None) -> AreaFrame:
+    """The scenario's :class:`AreaFrame`, anchored at the scenario's origin (``origin_*``:
+    the one place the origin is defined; ``swarm world --origin`` overrides it there)."""
+    return scenario.area_frame()
+
+
+class WorldModel:
+    """Ground truth + sensing trigger + scoring for one run. Not thread-safe: one caller.
+
+    ``uav_ids``: the UAVs allowed to report truth (default ``0 .. n_uavs-1``).
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        seed: int,
+        cfg: WorldConfig | None = None,
+        *,
+        uav_ids: Iterable[int] | None = None,
+    ) -> None:
+        self.cfg = cfg or WorldConfig()
+        self.scenario = scenario
+        self.seed = int(seed)
+        if not self.cfg.acceptance_radius_m < scenario.cell_m / 2.0:
+            raise ConfigError(
+                f"acceptance_radius_m: {self.cfg.acceptance_radius_m} m must be below half a "
+                f"cell ({scenario.cell_m / 2.0} m)"
+            )
+        self.frame = area_frame(scenario, self.cfg)
+        self.shape = scenario.shape
+        self.step_s = scenario.step_s
+        self.targets, self.report_xy_m, self._rng_t, self._rng_s = make_world(scenario, seed)
+        self.sensor = Sensor(self.shape, scenario.p_d, scenario.p_f,
+                             scenario.footprint_radius_cells)
+        ids = range(scenario.n_uavs) if uav_ids is None else uav_ids
+        self.uav_ids = tuple(sorted({int(u) for u in ids}))
+        self._uav = {u: _UavTrack() for u in self.uav_ids}
+        self.t_s = 0.0
+        self._step = 0
+        self.covered = np.zeros(self.shape, dtype=bool)
+        self.n_covered = 0
+        self.found_step = np.full(len(self.targets), -1, dtype=np.int64)
+        self.found_time_s = np.full(len(self.targets), math.nan)
+        self.found_by = np.full(len(self.targets), -1, dtype=np.int64)
+        self.curve_steps: list[int] = []
+        self.curve_found: list[int] = []
+        self.curve_coverage: list[float] = []
+        self.target_tracks: list[list[list[float]]] = [self._target_snapshot()]
+        self.target_track_t_s: list[float] = [0.0]
+        self.min_separation_m = math.inf
+        self.min_separation_pair: tuple[int, int] | None = None
+        self.min_separation_t_s: float | None = None
+        self.rejected: Counter[str] = Counter()
+        self._centres: dict[tuple[int, int], tuple[float, float]] = {}
+        self.readings = 0
+        self.samples = 0
+
+    # --- time ---------------------------------------------------------------------------
+
+    def _target_snapshot(self) -> list[list[float]]:
+        return [[round(float(x), 2), round(float(y), 2)] for x, y in self.targets.pos_m]
+
+    def advance(self, now_s: float) -> None:
+        """Move the world to sim time ``now_s``; close every step boundary passed.
+
+        At each boundary ``(k + 1) * step_s`` the curves get step ``k``'s values, the
+        targets move one step and their positions are recorded. Times before the current
+        one are ignored.
+        """
+        if not math.isfinite(now_s):
+            raise SimError(f"now_s must be finite, got {now_s}")
+        while (self._step + 1) * self.step_s <= now_s:
+            boundary = (self._step + 1) * self.step_s
+            self._close_step(self._step)
+            self.targets.advance(self.step_s, self._rng_t)
+            self._step += 1
+            self.target_tracks.append(self._target_snapshot())
+            self.target_track_t_s.append(boundary)
+        if now_s > self.t_s:
+            self.t_s = now_s
+
+    def _close_step(self, k: int) -> None:
+        self.curve_steps.append(k)
+        self.curve_found.append(self.targets_found)
+        self.curve_coverage.append(self.coverage)
+
+    @property
+    def step(self) -> int:
+        """The decision step the world's time is in."""
+        return self._step
+
+    @property
+    def targets_found(self) -> int:
+        return int(np.count_nonzero(self.found_step >= 0))
+
+    @property
+    def coverage(self) -> float:
+        return self.n_covered / float(self.shape[0] * self.shape[1])
+
+    # --- truth --------------------------------------------------------------------------
+
+    def reject(self, reason: str) -> None:
+        """Count a rejected input (also used by the process for decode errors)."""
+        self.rejected[reason] += 1
+
+    def on_truth(
+        self,
+        uav: int,
+        sample_time_s: float,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        *,
+        armed: bool,
+        now_s: float,
+        course_deg: float = 0.0,
+        groundspeed_mps: float = 0.0,
+    ) -> SensingEvent | None:
+        """Fold one vehicle truth sample in; return the reading it triggered, if any.
+
+        ``sample_time_s`` is the vehicle's sim time of the sample (for trajectories and
+        separation); ``now_s`` the world's time (for targets and the stamp). ``alt_m`` is
+        above the WGS-84 ellipsoid, like the area origin's ``alt0_m``. Invalid samples
+        are rejected (counted) and return None.
+        """
+        s = TruthSample(uav, sample_time_s, lat_deg, lon_deg, alt_m, armed, course_deg,
+                        groundspeed_mps)
+        return self.on_truths([s], now_s)[0]
+
+    def on_truths(self, samples: Sequence[TruthSample], now_s: float) -> list[SensingEvent | None]:
+        """:meth:`on_truth` for a batch received by ``now_s``, in order (one result each).
+
+        The geodetic conversions are done for the whole batch at once (the costly part);
+        everything else is applied sample by sample, so the result is the same as calling
+        :meth:`on_truth` for each.
+        """
+        out: list[SensingEvent | None] = [None] * len(samples)
+        if not math.isfinite(now_s):
+            raise SimError(f"now_s must be finite, got {now_s}")
+        ok: list[int] = []
+        for i, s in enumerate(samples):
+            if s.uav not in self._uav:
+                self.reject("unknown_uav")
+            elif not (
+                all(isinstance(v, (int, float)) and math.isfinite(v)
+                    for v in (s.t_s, s.lat_deg, s.lon_deg, s.alt_m, s.course_deg,
+                              s.groundspeed_mps))
+                and 0.0 <= s.groundspeed_mps <= self.cfg.max_speed_mps
+                and s.t_s >= 0.0
+                and -90.0 <= s.lat_deg <= 90.0
+                and -180.0 <= s.lon_deg <= 180.0
+            ):
+                self.reject("invalid")
+            else:
+                ok.append(i)
+        if not ok:
+            return out
+        lat = np.array([samples[i].lat_deg for i in ok], dtype=np.float64)
+        lon = np.array([samples[i].lon_deg for i in ok], dtype=np.float64)
+        alt = np.array([samples[i].alt_m for i in ok], dtype=np.float64)
+        try:
+            n_a, e_a, d_a = (np.atleast_1d(v) for v in self.frame.latlon_to_ned(lat, lon, alt))
+        except GeodesyError:  # not expected after the checks above; drop the batch whole
+            for _ in ok:
+                self.reject("invalid")
+            return out
+        inside = np.atleast_1d(self.frame.contains_ned(n_a, e_a))
+        ix_a = np.zeros(len(ok), dtype=np.int64)
+        iy_a = np.zeros(len(ok), dtype=np.int64)
+        if inside.any():
+            cx, cy = self.frame.ned_to_cell(n_a[inside], e_a[inside])
+            ix_a[inside] = cx
+            iy_a[inside] = cy
+        self.advance(now_s)
+        for j, i in enumerate(ok):
+            s = samples[i]
+            st = self._uav[s.uav]
+            if s.t_s < st.last_t_s:
+                self.reject("stale")
+                continue
+            if not inside[j]:
+                self.reject("out_of_area")
+                st.latched = None
+                continue
+            north, east, down = float(n_a[j]), float(e_a[j]), float(d_a[j])
+            out[i] = self._fold(s, st, (int(ix_a[j]), int(iy_a[j])), north, east, down, now_s)
+        return out
+
+    def _fold(
+        self, s: TruthSample, st: _UavTrack, cell: tuple[int, int], north: float, east: float,
+        down: float, now_s: float,
+    ) -> SensingEvent | None:
+        self.samples += 1
+        st.samples += 1
+        pos = (north, east, down)
+        crs = math.radians(s.course_deg)
+        vel = (s.groundspeed_mps * math.cos(crs), s.groundspeed_mps * math.sin(crs))
+        self._separation(s.uav, s.t_s, pos)
+        st.last_t_s = s.t_s
+        st.pos_ned = pos
+        st.vel_ne = vel
+        if s.t_s - st.last_track_t_s >= self.cfg.track_period_s:
+            st.track.append([round(s.t_s, 3), round(north, 1), round(east, 1),
+                             round(s.alt_m, 1)])
+            st.last_track_t_s = s.t_s
+        return self._trigger(s.uav, st, cell, north, east, s.alt_m, s.armed, now_s)
+
+    def _centre(self, cell: tuple[int, int]) -> tuple[float, float]:
+        c = self._centres.get(cell)
+        if c is None:
+            n, e = self.frame.cell_to_ned(cell[0], cell[1])
+            c = self._centres[cell] = (float(n), float(e))
+        return c
+
+    def _separation(self, uav: int, t_s: float, pos: tuple[float, float, float]) -> None:
+        for other, ot in self._uav.items():
+            if other == uav or ot.pos_ned is None or ot.vel_ne is None:
+                continue
+            dt = t_s - ot.last_t_s
+            if abs(dt) > self.cfg.sep_max_dt_s:
+                continue
+            on, oe, od = ot.pos_ned
+            d = math.sqrt((pos[0] - on - ot.vel_ne[0] * dt) ** 2
+                          + (pos[1] - oe - ot.vel_ne[1] * dt) ** 2 + (pos[2] - od) ** 2)
+            if d < self.min_separation_m:
+                self.min_separation_m = d
+                self.min_separation_pair = (min(uav, other), max(uav, other))
+                self.min_separation_t_s = t_s
+
+    def _trigger(
+        self, uav: int, st: _UavTrack, cell: tuple[int, int], north: float, east: float,
+        alt_m: float, armed: bool, now_s: float,
+    ) -> SensingEvent | None:
+        ix, iy = cell
+        cn, ce = self._centre(cell)
+        d = math.hypot(north - cn, east - ce)
+        if st.latched is not None:
+            ln, le = self._centre(st.latched)
+            if math.hypot(north - ln, east - le) > self.cfg.acceptance_radius_m:
+                st.latched = None  # left the latched cell's disk: re-arm
+        airborne = bool(armed) and (alt_m - self.frame.alt0_m) >= self.cfg.min_sense_alt_m
+        if not airborne or d > self.cfg.acceptance_radius_m or st.latched == (ix, iy):
+            return None
+        st.latched = (ix, iy)
+        return self._sense(uav, st, ix, iy, now_s)
+
+    def _sense(self, uav: int, st: _UavTrack, ix: int, iy: int, now_s: float) -> SensingEvent:
+        step = decision_step(now_s, self.step_s)
+        tc = self.targets.cells(self.scenario.cell_m, self.shape)
+        reading = self.sensor.sense(
+            step, np.array([[ix, iy]], dtype=np.int64), tc, self._rng_s,
+            uav_ids=np.array([uav], dtype=np.int64),
+        )
+        obs = reading.obs
+        cells = np.stack([obs.ix, obs.iy], axis=1).astype(np.int64)
+        new_cov = ~self.covered[obs.ix, obs.iy]
+        if new_cov.any():
+            self.covered[obs.ix, obs.iy] = True
+            self.n_covered = int(self.covered.sum())
+        det = reading.true_detections
+        new = det[self.found_step[det] < 0] if det.size else det
+        if new.size:
+            self.found_step[new] = step
+            self.found_time_s[new] = now_s
+            self.found_by[new] = uav
+        self.readings += 1
+        st.readings += 1
+        st.visits.append([round(now_s, 3), step, ix, iy, int(np.count_nonzero(obs.detected))])
+        return SensingEvent(
+            uav=uav,
+            step=step,
+            sim_time_s=float(now_s),
+            cell=(ix, iy),
+            cells=cells,
+            detected=np.asarray(obs.detected, dtype=bool),
+            true_target_ids=np.asarray(det, dtype=np.int64),
+        )
+
+    # --- results ------------------------------------------------------------------------
+
+    def intel(self) -> dict[str, Any]:
+        """The prior intelligence report the agents start from (``intel.json``).
+
+        The fast sim's report for this seed (taken ``report_age_s`` before the UAVs enter)
+        plus the area origin; the format ``swarm agent --intel`` reads.
+        """
+        return {
+            "seed": self.seed,
+            "report_xy_m": np.asarray(self.report_xy_m, dtype=np.float64).round(3).tolist(),
+            "sigma_m": float(self.scenario.report_sigma_m),
+            "age_s": float(self.scenario.report_age_s),
+            "cell_m": float(self.scenario.cell_m),
+            "grid": list(self.shape),
+            "origin": {"lat0_deg": self.frame.lat0_deg, "lon0_deg": self.frame.lon0_deg,
+                       "alt0_m": self.frame.alt0_m},
+        }
+
+    def report(self) -> dict[str, Any]:
+        """The world's results as plain JSON-able data (``world.json``'s core).
+
+        The curves cover the closed steps plus the step in progress.
+        """
+        steps = [*self.curve_steps, self._step]
+        found = [*self.curve_found, self.targets_found]
+        cov = [*self.curve_coverage, self.coverage]
+        sep = self.min_separation_m if math.isfinite(self.min_separation_m) else None
+        return {
+            "seed": self.seed,
+            "sim_s": round(self.t_s, 3),
+            "step_s": self.step_s,
+            "steps": self._step + 1,
+            "targets_found": self.targets_found,
+            "n_targets": len(self.targets),
+            "coverage": self.coverage,
+            "curves": {"step": steps, "targets_found": found, "coverage": cov},
+            "found_step": self.found_step.tolist(),
+            "found_time_s": [None if math.isnan(v) else round(float(v), 3)
+                             for v in self.found_time_s],
+            "found_by": self.found_by.tolist(),
+            "min_separation_m": sep,
+            "min_separation_pair": (list(self.min_separation_pair)
+                                    if self.min_separation_pair else None),
+            "min_separation_t_s": self.min_separation_t_s,
+            "readings": self.readings,
+            "truth_samples": self.samples,
+            "rejected": dict(self.rejected),
+            "rejected_total": int(sum(self.rejected.values())),
+            "trajectories": {
+                str(u): {"track_t_n_e_alt": st.track, "visits_t_step_ix_iy_ndet": st.visits,
+                         "samples": st.samples, "readings": st.readings}
+                for u, st in self._uav.items()
+            },
+            "target_tracks": {"t_s": self.target_track_t_s, "xy_m": self.target_tracks},
+            "report_xy_m": np.round(self.report_xy_m, 2).tolist(),
+        }

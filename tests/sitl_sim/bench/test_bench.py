@@ -1,0 +1,129 @@
+"""``swarm bench`` end to end on tiny scenarios, and the bench's reductions."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autonomy.cli import main
+from autonomy.core.config import resolve_search
+from protocol.mission import load_scenario, load_scenario_file
+from sitl_sim.bench import runner as bench
+
+#: seeds of the small-scenario comparison (sized to run in ~15 s on 2 cores)
+SMALL_SEEDS = 12
+
+
+def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "b"
+    rc = main([
+        "bench", "--scenario", "small", "--steps", "25", "--seeds", "2", "--grid", "16x14",
+        "--targets", "4", "--uavs", "2", "--horizon", "3", "--workers", "1",
+        "--set", "lambda_coop=1.5", "--out", str(out), "--no-progress",
+    ])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["methods"]) == {"dmpc", "dmpc-nopred", "lawnmower", "greedy"}
+    for m in s["methods"].values():
+        assert 0 <= m["targets_found"]["mean"] <= 4 and m["targets_found"]["std"] >= 0
+        assert 0 < m["coverage"]["mean"] <= 2 * 25 / (16 * 14)
+        assert 0 <= m["decision_ms"]["p50"] <= m["decision_ms"]["p99"]
+        assert m["n_runs"] == 2
+    assert s["wall_s"] > 0
+    assert s["scenario"]["grid"] == [16, 14] and s["scenario"]["steps"] == 25
+    assert s["search"]["horizon"] == 3 and s["search"]["lambda_coop"] == 1.5
+    assert s["search"]["p_d"] == s["scenario"]["p_d"]
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert len(rows) == 4 * 25
+    assert {r["method"] for r in rows} == set(s["methods"])
+    for name in ("targets_found.png", "coverage.png", "trajectories_dmpc.png"):
+        assert (out / name).stat().st_size > 1000
+    text = capsys.readouterr().out
+    assert "dmpc vs lawnmower" in text and "coverage" in text
+
+
+def test_cli_sweep_lambda(tmp_path: Path) -> None:
+    rc = main([
+        "bench", "--scenario", "small", "--steps", "15", "--seeds", "1", "--grid", "12",
+        "--methods", "dmpc,lawnmower", "--workers", "1", "--sweep-lambda",
+        "--out", str(tmp_path), "--no-progress",
+    ])
+    assert rc == 0
+    sw = json.loads((tmp_path / "sweep.json").read_text())
+    assert len(sw["points"]) == len(bench.SWEEP_MULTIPLIERS)
+    assert set(sw["methods"]) == {"dmpc", "lawnmower"}
+    assert (tmp_path / "sweep.png").stat().st_size > 1000
+    assert len(list(csv.reader((tmp_path / "sweep.csv").open()))) == 1 + len(sw["points"])
+
+
+@pytest.mark.parametrize("argv", [
+    ["--methods", "dmpc,spiral"],
+    ["--set", "p_d=7"],
+    ["--grid", "axb"],
+    ["--scenario", "no-such-scenario"],
+    ["--seeds", "0"],
+])
+def test_cli_rejects_bad_input(argv: list[str], tmp_path: Path,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--out", str(tmp_path), "--no-progress", *argv]) == 2
+    assert "swarm bench:" in capsys.readouterr().err
+
+
+def test_parallel_equals_serial() -> None:
+    sc = dataclasses.replace(load_scenario("small"), steps=20, grid=(12, 12))
+    cfg = resolve_search(sc, overrides={"horizon": 3})
+    a = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=1)
+    b = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=2)
+    for m in a:
+        for ra, rb in zip(a[m], b[m], strict=True):
+            assert ra.seed == rb.seed
+            np.testing.assert_array_equal(ra.trajectories, rb.trajectories)
+            np.testing.assert_array_equal(ra.targets_found, rb.targets_found)
+
+
+def test_summary_statistics() -> None:
+    sc = dataclasses.replace(load_scenario("small"), steps=10, grid=(10, 10))
+    cfg = resolve_search(sc, overrides={"horizon": 2})
+    res = bench.run_bench(sc, cfg, ["lawnmower"], range(3), workers=1)
+    s = bench.summarize(res, scenario=sc, search=cfg, wall_s=1.0, workers=1)
+    found = [r.targets_found[-1] for r in res["lawnmower"]]
+    m = s["methods"]["lawnmower"]
+    assert m["targets_found"]["mean"] == pytest.approx(np.mean(found))
+    assert m["targets_found"]["std"] == pytest.approx(np.std(found, ddof=1))
+    assert m["decision_ms"]["n"] == 3 * 10 * sc.n_uavs
+
+
+def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
+    """Issue 2's small-scenario check, at the core's default coefficients."""
+    sc, file_search = load_scenario_file("small")
+    cfg = resolve_search(sc, file_search)
+    seeds = range(SMALL_SEEDS)
+    res = bench.run_bench(sc, cfg, ["dmpc", "greedy", "lawnmower"], seeds, workers=2)
+    mean = {m: np.mean([r.targets_found[-1] for r in rs]) for m, rs in res.items()}
+    assert mean["dmpc"] > mean["greedy"], mean
+    assert mean["dmpc"] > mean["lawnmower"], mean
+
+
+def test_compare_paired_and_unpaired_standard_errors() -> None:
+    def m(vals: list[float], seeds: list[int]) -> dict:
+        v = np.asarray(vals)
+        sd = float(v.std(ddof=1))
+        return {"seeds": seeds, "targets_found": {
+            "mean": float(v.mean()), "sem": sd / np.sqrt(v.size), "per_seed": vals}}
+
+    s = {"dmpc": m([3.0, 5.0, 7.0], [0, 1, 2]), "greedy": m([2.0, 4.0, 7.0], [0, 1, 2]),
+         "other": m([1.0, 2.0], [5, 6])}
+    c = bench.compare(s)
+    g = c["greedy"]
+    assert g["margin"] == pytest.approx(2.0 / 3.0)
+    assert g["se"] == pytest.approx(np.hypot(2.0 / np.sqrt(3), np.sqrt(19.0) / 3.0))
+    # per-seed differences 1, 1, 0: sd 0.577, s.e. 0.333
+    assert g["se_paired"] == pytest.approx(np.std([1, 1, 0], ddof=1) / np.sqrt(3))
+    assert g["beats_paired"] and not g["beats"]
+    assert (g["wins"], g["ties"], g["losses"]) == (2, 1, 0)
+    assert c["other"]["se_paired"] is None  # different seeds: no pairing

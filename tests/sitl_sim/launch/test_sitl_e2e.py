@@ -1,0 +1,176 @@
+"""The multi-process SITL swarm end to end on the ``small`` scenario (no mocks).
+
+Three ``swarm vehicle`` + three ``swarm agent`` processes + ``swarm world``, real Zenoh
+through the launcher's router, real MAVLink on loopback, MAVSDK preflight. Two launches:
+
+* a clean run (compared with the fast simulation, so nothing is injected into it);
+* a fault run: a ground-station client (pymavlink) switches one vehicle to LOITER and
+  back to GUIDED, then one agent is SIGKILLed mid-run.
+
+Tolerance against ``fastsim.run('dmpc', ...)`` on the same scenario, steps and seed: the
+SITL world's sensor noise is drawn in the order its readings happen and its targets move
+during the extra sim time of turns and take-off (legs are paced to a step each), so the SITL
+run is another sensor-noise draw of the same world. The fast simulation itself, on this
+scenario, steps and seed with 30 different sensor-noise streams (same targets, report and
+motion), finds 2..5 targets (mean 3.4, std 0.93) and covers 0.177 +- 0.004 (2.1 % relative
+std). We
+require coverage within 20 % (relative) and targets found within 3 of the fast
+simulation's figure -- about the fast simulation's own spread between noise draws. The
+scores are taken at the end of the search (the last agent's last decision), not after
+the agents' final drain, in which vehicles loiter over their last cell.
+
+Seed and steps: "targets are found" must be a property of the search, not a coin flip.
+On seed 1 with 70 steps the fast simulation finds no target in 1 of 40 noise draws (and a
+SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in all 30.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocol import mavlink as pm
+from sitl_sim.launch.run import SitlConfig, SitlRun, free_port_block, leg_times_s
+
+SEED = 6
+STEPS = 100
+SPEEDUP = 100.0
+COVERAGE_REL_TOL = 0.20
+TARGETS_ABS_TOL = 3
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _cfg(tmp: Path, **kw: object) -> SitlConfig:
+    base, zport = free_port_block(3)
+    args: dict[str, object] = dict(
+        uavs=3, scenario="small", speedup=SPEEDUP, steps=STEPS, seed=SEED,
+        out_dir=str(tmp / "out"), base_port=base, zenoh_port=zport, gcs_udp="",
+        start_timeout_s=30.0, preflight_timeout_s=30.0, max_wall_s=180.0,
+    )
+    args.update(kw)
+    return SitlConfig(**args)  # type: ignore[arg-type]
+
+
+def _state(run: SitlRun, uav: int):  # noqa: ANN202 - AgentState
+    assert run.hub is not None
+    with run.hub.progress.lock:
+        return run.hub.progress.states.get(uav)
+
+
+def _wait(pred, timeout_s: float, what: str, run: SitlRun) -> None:  # noqa: ANN001
+    assert run.hub is not None
+    ok = run.hub.progress.wait_for(lambda _d: pred(), timeout_s)
+    assert ok, f"timed out waiting for {what}; events: {run.events[-5:]}"
+
+
+def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path)
+    with SitlRun(cfg) as run:
+        run.start()
+        why = run.supervise()
+        rep = run.finish()
+    assert why == "agents finished", rep["events"]
+    assert rep["crashes"] == []
+    assert all(a["decisions"] == STEPS for a in rep["agents"])
+    # the search proceeds: coverage grows over the run and targets are found
+    import json
+
+    world = json.loads((Path(cfg.out_dir) / "world.json").read_text())
+    cov = np.asarray(world["curves"]["coverage"])
+    assert cov[-1] > 0.05 and cov[len(cov) // 3] < cov[-1]
+    assert np.all(np.diff(cov) >= 0)
+    assert rep["targets_found"] >= 1
+    # the agents' maps agree (lossless links on loopback)
+    assert rep["cim_divergence"]["step"] is not None
+    assert rep["max_cim_divergence"] < 1e-6, rep["cim_divergence"]
+    assert all(a["late_observations"] == 0 for a in rep["agents"])
+    # within the stated tolerance of the fast simulation, same scenario/steps/seed
+    fast = rep["fastsim_dmpc"]
+    assert fast["steps"] == STEPS
+    assert abs(rep["coverage"] - fast["coverage"]) <= COVERAGE_REL_TOL * fast["coverage"], (
+        rep["coverage"], fast)
+    assert abs(rep["targets_found"] - fast["targets_found"]) <= TARGETS_ABS_TOL, (
+        rep["targets_found"], fast)
+    # paced legs: a cell per step on straight and diagonal legs alike (a constant-speed
+    # plane needs ~1.2 steps per move here), and the vehicles took every speed command
+    step_s = world["step_s"]
+    for u, a in enumerate(rep["agents"]):
+        legs = leg_times_s(world, u)  # at altitude, not across a near-miss decision
+        assert len(legs) > STEPS // 2
+        assert 0.9 * step_s <= legs.mean() <= 1.1 * step_s, (u, legs.mean())
+        assert a["speed_commands"] > 0 and a["speed_refused"] == 0
+    # report contents
+    assert rep["decision_to_setpoint_ms"]["n"] == 3 * STEPS
+    assert rep["min_separation_m"] is not None and rep["min_separation_m"] > 0
+    for name in ("report.json", "targets_found.png", "coverage.png", "trajectories_sitl.png"):
+        assert (Path(cfg.out_dir) / name).stat().st_size > 0
+
+
+def test_gcs_mode_switch_pauses_and_kill_leaves_others_searching(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=60)
+    loiter = pm.mode_number("LOITER", "plane")
+    guided = pm.mode_number("GUIDED", "plane")
+    with SitlRun(cfg) as run:
+        run.start()
+        _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 3
+                          for u in range(3)), 60, "3 decisions each", run)
+        # --- a ground station takes vehicle 0 (pymavlink on its GCS port) -------------
+        link = pm.MavLink(255, 190, name="test-gcs")
+        with pm.MavConnection(f"tcp:127.0.0.1:{run.ports[0].gcs_tcp}", link) as gcs:
+
+            def set_mode(mode: int) -> None:
+                gcs.send(pm.mav.MAVLink_set_mode_message(
+                    1, pm.mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
+
+            set_mode(loiter)
+            _wait(lambda: (s := _state(run, 0)) is not None and not s.guided
+                  and s.flight_mode == loiter, 10, "agent0 to see LOITER", run)
+            paused = _state(run, 0)
+            others0 = {u: _state(run, u).decisions for u in (1, 2)}
+            # while the others make 3 more decisions, agent 0 sends nothing
+            _wait(lambda: all(_state(run, u).decisions >= others0[u] + 3 for u in (1, 2)),
+                  60, "others to keep deciding", run)
+            now = _state(run, 0)
+            assert now.setpoints_sent == paused.setpoints_sent
+            assert now.decisions == paused.decisions
+            set_mode(guided)
+            _wait(lambda: (s := _state(run, 0)) is not None and s.guided
+                  and s.setpoints_sent > paused.setpoints_sent, 10, "setpoints to resume",
+                  run)
+        # --- kill agent 1 mid-run: the other two keep searching ----------------------
+        run.sup.signal("agent1", signal.SIGKILL)
+        ex = run.sup.wait("agent1", timeout_s=10)
+        assert ex is not None and ex.crashed and ex.returncode == -signal.SIGKILL
+        after = {u: _state(run, u).decisions for u in (0, 2)}
+        _wait(lambda: all(_state(run, u).decisions >= after[u] + 5 for u in (0, 2)), 60,
+              "agents 0 and 2 to keep deciding", run)
+        why = run.supervise(threading.Event())
+        rep = run.finish()
+    assert why == "agents finished"
+    crashes = {c["name"]: c for c in rep["crashes"]}
+    assert set(crashes) == {"agent1"} and crashes["agent1"]["returncode"] == -signal.SIGKILL
+    by = {a["uav"]: a for a in rep["agents"]}
+    assert by[0]["decisions"] == 60 and by[2]["decisions"] == 60
+    assert by[0]["exit"]["returncode"] == 0 and by[2]["exit"]["returncode"] == 0
+    assert not by[1]["report_file"]  # SIGKILL: it had no chance to write one
+    # the two survivors still agree on their maps
+    assert rep["cim_divergence"]["agents"] == [0, 2]
+    assert rep["max_cim_divergence"] < 1e-6, rep["cim_divergence"]
+    # no child left behind
+    for e in rep["children"]:
+        assert not Path(f"/proc/{e['pid']}").exists() or _zombie_free(e["pid"])
+    assert rep["coverage"] > 0.0
+
+
+def _zombie_free(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return True
+
