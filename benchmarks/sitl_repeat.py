@@ -18,7 +18,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_sim.launch.run import SitlConfig, SitlRun, free_port_block, leg_times_s  # noqa: E402
+from sitl_sim.launch.config import SitlConfig
+from sitl_sim.launch.ports import free_port_block
+from sitl_sim.launch.report import leg_times_s
+from sitl_sim.launch.run import SitlRun  # noqa: E402
 
 
 def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:

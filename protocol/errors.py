@@ -91,6 +91,13 @@ class OutOfAreaCellError(InvalidFieldError):
     """A cell index lies outside the grid given as ``area_shape``."""
 
 
+# --- MAVLink ------------------------------------------------------------------------------
+
+
+class MavlinkError(ProtocolError):
+    """Bad MAVLink helper input: unknown mode, invalid setpoint, unreadable key, bad URL."""
+
+
 # --- zenoh set-up ------------------------------------------------------------------------
 
 

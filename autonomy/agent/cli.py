@@ -59,11 +59,11 @@ A thin loop around :class:`autonomy.agent.core.AgentCore`:
   through a pipe); everything is decoded, validated (:func:`protocol.messages.decode`
   with the area shape, then the core's checks) and counted in the main thread. A bad
   message is dropped and counted per reason in ``rejected``.
-* **Clock** (``--clock``): ``zenoh`` (default; ``tick`` is an alias) is the swarm's one
+* **Clock** (``--clock``): ``zenoh`` (default) is the swarm's one
   shared clock, the world's ``ClockMaster`` followed by a
   :class:`protocol.shared_clock.ClockFollower` (least-delay filter, monotone, frozen while
   the master is held) -- the same time line the vehicles (``swarm vehicle --clock zenoh``)
-  and the world run on; ``vehicle`` uses the vehicle's ``time_boot_ms`` (a standalone
+  and the world run on; ``local`` uses the vehicle's ``time_boot_ms`` (a standalone
   vehicle and agent, as in the process test). The agent's time never goes backwards.
 
 After ``--steps`` decisions it says so by STATUSTEXT and stops commanding; without
@@ -104,6 +104,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
@@ -114,7 +115,8 @@ from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import prior_from_report
 from autonomy.errors import AutonomyError
 from protocol import mavlink as pm
-from protocol.config import ConfigError, load, parse_overrides, to_dict
+from protocol.clock import add_clock_argument
+from protocol.config import ConfigError, add_set_argument, load, set_overrides, to_dict
 from protocol.errors import KeyExprError, MessageError, ProtocolError
 from protocol.geodesy import LocalLinear
 from protocol.keys import KeySpace, Kind
@@ -129,8 +131,9 @@ from protocol.messages import (
     decode,
     encode,
 )
-from protocol.mission import decision_step
-from protocol.zenoh_cfg import ZenohConfig, open_session
+from protocol.mission import decision_step, entry_cells, load_scenario_file
+from protocol.shared_clock import ClockFollower
+from protocol.zenoh_cfg import add_zenoh_arguments, open_session, zenoh_config_from_args
 
 log = logging.getLogger("swarm.agent")
 
@@ -145,25 +148,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--seed", type=int, default=0, help="recorded in the report (the agent draws nothing)")
     a("--out", help="directory for agent<I>.json and agent<I>_cim.npz")
     a("--steps", type=int, default=0, help="exit after N decisions (0: run until SIGTERM)")
-    a("--set", action="append", default=[], metavar="KEY=VALUE", help="SearchConfig override")
-    a("--agent-config", help="TOML file with an [agent] table (AgentConfig)")
-    a("--agent-set", action="append", default=[], metavar="KEY=VALUE",
-      help="AgentConfig override")
-    a("--mission", default="default", help="Zenoh key namespace swarm/<mission>")
-    a("--clock", choices=("zenoh", "tick", "vehicle"), default="zenoh",
-      help="sim time: the swarm's shared clock over Zenoh (zenoh; 'tick' is an alias) or the "
-           "vehicle's time_boot_ms (vehicle: a standalone vehicle and agent)")
+    add_set_argument(parser, "search")
+    a("--config", help="TOML file with an [agent] table (AgentConfig)")
+    add_set_argument(parser, "agent")
+    add_clock_argument(parser, default="zenoh", local="the vehicle's time_boot_ms (a "
+                       "standalone vehicle and agent)")
     a("--keep-merging", action="store_true",
       help="after --steps decisions stop commanding but keep merging (and sharing) "
            "observations until SIGTERM, so every agent finalizes the same steps (swarm sitl)")
     a("--signing-key", help="MAVLink 2 signing key file")
-    a("--zenoh-mode", choices=("peer", "client", "router"))
-    a("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
-    a("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
-    a("--zenoh-multicast", action=argparse.BooleanOptionalAction, default=None,
-      help="multicast scouting (default: zenoh's)")
-    a("--zenoh-config", help="zenoh JSON5 config file (passed through; flags override it)")
-    a("--zenoh-lease-ms", type=int, help="zenoh link lease (peer loss detection)")
+    add_zenoh_arguments(parser)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -224,10 +218,6 @@ class SharedClock:
         self.follower: Any = None
 
     def attach(self, session: Any, keys: KeySpace) -> None:
-        # protocol.shared_clock is the one implementation of the follower; it needs only
-        # zenoh and protocol (imported lazily: autonomy/ does not depend on sitl_sim).
-        from protocol.shared_clock import ClockFollower
-
         self.follower = ClockFollower(session, keys)
 
     def now_s(self, wall: float) -> float:  # noqa: ARG002 - same call as VehicleClock
@@ -331,8 +321,6 @@ class AgentProcess:
     """State and loop of one ``swarm agent`` process (see the module docstring)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
-        from protocol.mission import entry_cells, load_scenario_file
-
         self.args = args
         self.uav = int(args.instance)
         if not 0 <= self.uav <= 250:
@@ -340,10 +328,10 @@ class AgentProcess:
         self.sysid = self.uav + 1
         scenario, search_tab = load_scenario_file(args.scenario)
         self.scenario = scenario
-        over = {**scenario.search_overrides(), **search_tab, **parse_overrides(args.set)}
+        over = {**scenario.search_overrides(), **search_tab, **set_overrides(args, "search")}
         self.search = load(SearchConfig, None, over)
-        self.cfg = load(AgentConfig, args.agent_config, parse_overrides(args.agent_set),
-                        section="agent" if args.agent_config else None)
+        self.cfg = load(AgentConfig, args.config, set_overrides(args, "agent"),
+                        section="agent" if args.config else None)
         if self.uav >= scenario.n_uavs:
             raise ConfigError(f"--instance {self.uav}: the scenario has {scenario.n_uavs} UAVs")
         self.shape = scenario.shape
@@ -358,20 +346,11 @@ class AgentProcess:
         self.core = AgentCore(self.uav, scenario.n_uavs, base, self.search, self.cfg,
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
         self.keys = KeySpace(args.mission)
-        self.zcfg = load(ZenohConfig, None, {
-            k: v for k, v in {
-                "mode": args.zenoh_mode,
-                "listen": tuple(args.zenoh_listen) or None,
-                "connect": tuple(args.zenoh_connect) or None,
-                "multicast_scouting": args.zenoh_multicast,
-                "config_file": args.zenoh_config,
-                "lease_ms": args.zenoh_lease_ms,
-            }.items() if v is not None
-        })
+        self.zcfg = zenoh_config_from_args(args)
         self.url = args.mavlink or f"tcp:127.0.0.1:{5762 + 10 * self.uav}"
         self.signing_key = pm.load_signing_key(args.signing_key) if args.signing_key else None
         self.clock: VehicleClock | SharedClock = (
-            VehicleClock() if args.clock == "vehicle" else SharedClock())
+            VehicleClock() if args.clock == "local" else SharedClock())
         self.stop = threading.Event()
         self.q: queue.SimpleQueue[tuple[str, str, bytes, float]] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -497,8 +476,6 @@ class AgentProcess:
             self._enqueue("data", "?", b"")
 
     def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
         what = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
         self._enqueue(what, str(sample.key_expr), b"")
 

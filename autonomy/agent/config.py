@@ -1,7 +1,7 @@
 """Configuration of one UAV agent (``swarm agent``): merge window, decisions, link, Zenoh.
 
 One frozen dataclass, :class:`AgentConfig`, loaded with :func:`protocol.config.load`
-(``--agent-config FILE`` TOML table ``[agent]`` plus ``--agent-set key=value``). The
+(``--config FILE`` TOML table ``[agent]`` plus ``--agent-set key=value``). The
 search coefficients themselves live in :class:`autonomy.core.config.SearchConfig`.
 
 Times are **sim seconds** unless the name says ``wall``: the merge window, the

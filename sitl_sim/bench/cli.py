@@ -6,8 +6,14 @@ import argparse
 import sys
 from typing import Any
 
+from tqdm import tqdm
+
 from autonomy.core.baselines import METHODS
-from protocol.config import ConfigError, parse_overrides
+from autonomy.core.config import resolve_search
+from protocol.config import ConfigError, add_set_argument, set_overrides
+from protocol.mission import load_scenario_file
+from sitl_sim.bench import runner as bench
+from sitl_sim.errors import SimError
 
 HELP = (
     "Run the §5 comparison in the fast simulation (defaults: the paper's scenario, "
@@ -29,10 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--targets", type=int, help="number of targets [scenario: 10]")
     parser.add_argument("--horizon", type=int, help="DMPC horizon N [SearchConfig default]")
     parser.add_argument("--out", default="bench-out", help="output directory [bench-out]")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="SearchConfig override, repeatable (e.g. --set lambda_coop=2)")
-    parser.add_argument("--scenario-set", action="append", default=[], metavar="KEY=VALUE",
-                        help="ScenarioConfig override, repeatable (e.g. report_sigma_m=1000)")
+    add_set_argument(parser, "search")
+    add_set_argument(parser, "scenario")
     parser.add_argument("--workers", type=int, default=2,
                         help="worker processes over (method, seed) runs; 1 = in-process [2]")
     parser.add_argument("--sweep-lambda", action="store_true",
@@ -85,15 +89,8 @@ def _table(summary: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from autonomy.core.config import resolve_search
-    from protocol.mission import load_scenario_file
-    from sitl_sim.bench import runner as bench
-    from sitl_sim.errors import SimError
-
     try:
-        sc_over: dict[str, Any] = parse_overrides(args.scenario_set)
+        sc_over: dict[str, Any] = set_overrides(args, "scenario")
         if args.steps is not None:
             sc_over["steps"] = args.steps
         if args.uavs is not None:
@@ -103,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         if args.grid is not None:
             sc_over["grid"] = _grid(args.grid)
         scenario, file_search = load_scenario_file(args.scenario, sc_over)
-        se_over = parse_overrides(args.set)
+        se_over = set_overrides(args, "search")
         if args.horizon is not None:
             se_over["horizon"] = args.horizon
         search = resolve_search(scenario, file_search, se_over)

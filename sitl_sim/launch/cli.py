@@ -34,10 +34,13 @@ import sys
 import threading
 from typing import Any
 
-from protocol.config import ConfigError, load
+from tqdm import tqdm
+
+from protocol.config import ConfigError, add_set_argument, load
 from protocol.errors import ProtocolError
 from sitl_sim.errors import SimError
-from sitl_sim.launch.run import SitlConfig, SitlRun
+from sitl_sim.launch.config import SitlConfig
+from sitl_sim.launch.run import SitlRun
 
 HELP = (
     "launch a whole multi-process SITL swarm (world + a vehicle and an agent per UAV), "
@@ -72,12 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="skip the fast-simulation dmpc reference run in the report")
     a("--max-wall-s", type=float, default=0.0, help="stop after this long (0: no limit)")
     a("--mission", default=d.mission, help="Zenoh key namespace swarm/<mission>")
-    a("--agent-set", action="append", default=[], metavar="KEY=VALUE",
-      help="AgentConfig override for every agent (repeatable)")
-    a("--vehicle-set", action="append", default=[], metavar="KEY=VALUE",
-      help="VehicleConfig override for every vehicle (repeatable)")
-    a("--world-set", action="append", default=[], metavar="KEY=VALUE",
-      help="WorldConfig override (repeatable)")
+    for component in ("search", "agent", "vehicle", "world"):
+        add_set_argument(parser, component)
     a("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -88,8 +87,8 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         "frame": args.frame, "preflight": not args.no_preflight,
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,
         "mission": args.mission, "lockstep": bool(args.lockstep),
-        "agent_set": tuple(args.agent_set), "vehicle_set": tuple(args.vehicle_set),
-        "world_set": tuple(args.world_set),
+        "search_set": tuple(args.search_set), "agent_set": tuple(args.agent_set),
+        "vehicle_set": tuple(args.vehicle_set), "world_set": tuple(args.world_set),
     }  # fmt: skip
     if args.uavs is not None:
         over["uavs"] = args.uavs
@@ -167,8 +166,6 @@ def run(args: argparse.Namespace) -> int:
                 sitl.ended_by = "interrupted"
             else:
                 if not args.no_progress:
-                    from tqdm import tqdm
-
                     bar = tqdm(total=sitl.steps, desc="decisions (slowest agent)", unit="step",
                                dynamic_ncols=True, file=sys.stderr)
 

@@ -34,8 +34,14 @@ import sys
 import threading
 from typing import Any
 
-from protocol.clock import ScaledClock
-from protocol.config import ConfigError, describe, load, parse_overrides
+import zenoh
+
+from protocol.clock import ScaledClock, add_clock_argument
+from protocol.config import ConfigError, add_set_argument, describe, load, set_overrides
+from protocol.keys import KeySpace
+from protocol.messages import VehicleTruth, encode
+from protocol.shared_clock import ClockFollower
+from protocol.zenoh_cfg import add_zenoh_arguments, open_session, zenoh_config_from_args
 from sitl_sim.vehicle.server import Vehicle, VehicleConfig, VehicleError, VehiclePose
 
 HELP = "run one simulated MAVLink vehicle (ArduPilot SITL port layout)"
@@ -54,8 +60,6 @@ class TruthPublisher:
     """
 
     def __init__(self, session: Any, keys: Any, uav: int, rate_hz: float) -> None:
-        import zenoh
-
         if not rate_hz > 0:
             raise ConfigError(f"--truth-hz: {rate_hz} must be > 0")
         self.uav = int(uav)
@@ -69,8 +73,6 @@ class TruthPublisher:
         self.errors = 0
 
     def __call__(self, pose: VehiclePose) -> None:
-        from protocol.messages import VehicleTruth, encode
-
         state = (pose.armed, pose.custom_mode)
         due = pose.clock_s >= self._next_t - 1e-9
         if not (due or pose.reached or state != self._last_state) or pose.clock_s < 0:
@@ -123,14 +125,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="hold the clock at each reached guided target until the next setpoint")
     parser.add_argument("--max-hold-s", type=float, default=2.0,
                         help="lockstep: longest wall-clock hold before the clock moves on")
-    parser.add_argument("--clock", choices=("local", "zenoh"), default="local",
-                        help="own ScaledClock (local) or the swarm's shared clock over Zenoh")
-    parser.add_argument("--mission", default="sitl", help="zenoh mission name (--clock zenoh)")
-    parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
-    parser.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
-    parser.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
-    parser.add_argument("--zenoh-multicast", action=argparse.BooleanOptionalAction,
-                        default=None, help="multicast scouting (default: zenoh's)")
+    add_clock_argument(parser, default="local", local="its own clock at --speedup")
+    add_zenoh_arguments(parser)
     parser.add_argument("--clock-wait-s", type=float, default=30.0,
                         help="--clock zenoh: how long to wait for the first clock tick")
     parser.add_argument("--truth-hz", type=float, default=DEFAULT_TRUTH_HZ,
@@ -143,13 +139,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "on: the area's SW corner (default: home)")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file (raw/hex/passphrase)")
     parser.add_argument("--config", help="TOML file with a [vehicle] table")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override any VehicleConfig field (see --list-config)")
+    add_set_argument(parser, "vehicle")
     parser.add_argument("--list-config", action="store_true", help="print the config fields")
 
 
 def build_config(args: argparse.Namespace) -> VehicleConfig:
-    over: dict[str, Any] = parse_overrides(args.set)
+    over: dict[str, Any] = set_overrides(args, "vehicle")
     flags = {
         "instance": args.instance, "frame": args.frame, "home": args.home,
         "speedup": args.speedup, "base_port": args.base_port, "bind_host": args.bind,
@@ -188,8 +183,6 @@ def run(args: argparse.Namespace) -> int:
     truth: TruthPublisher | None = None
     try:
         if session is not None and args.truth_hz > 0:
-            from protocol.keys import KeySpace
-
             truth = TruthPublisher(session, KeySpace(args.mission), cfg.instance, args.truth_hz)
         vehicle = Vehicle(cfg, clock, pose_hook=truth)
     except (VehicleError, ConfigError) as exc:
@@ -222,18 +215,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _open_shared_clock(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[Any, Any]:
-    from protocol.keys import KeySpace
-    from protocol.shared_clock import ClockFollower
-    from protocol.zenoh_cfg import ZenohConfig, open_session
-
-    zcfg = load(ZenohConfig, None, {
-        k: v for k, v in {
-            "mode": args.zenoh_mode,
-            "listen": tuple(args.zenoh_listen) or None,
-            "connect": tuple(args.zenoh_connect) or None,
-            "multicast_scouting": args.zenoh_multicast,
-        }.items() if v is not None
-    })
+    zcfg = zenoh_config_from_args(args)
     session = open_session(zcfg)
     try:
         follower = ClockFollower(session, KeySpace(args.mission), uav=cfg.instance,

@@ -67,7 +67,7 @@ def _swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
 
 def _start_vehicle(base: int, *extra: str) -> subprocess.Popen[str]:
     p = _swarm("vehicle", "--instance", "0", "--base-port", str(base), "--speedup", SPEEDUP,
-               "--no-gcs", "--set", "fence_radius_m=80000", *extra)  # small is 40 x 40 km
+               "--no-gcs", "--vehicle-set", "fence_radius_m=80000", *extra)  # small is 40 x 40 km
     assert p.stdout is not None
     line = p.stdout.readline()  # the vehicle prints its ready line once its ports are open
     assert json.loads(line)["ready"], line
@@ -79,7 +79,7 @@ def _start_agent(base: int, bus: Bus, out: Path, log: IO[str], *extra: str
     """``swarm agent`` for vehicle 0 on the ``small`` scenario, on the test's Zenoh hub."""
     p = _swarm(
         "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
-        "--scenario", "small", "--clock", "vehicle", "--out", str(out), "--mission", MISSION,
+        "--scenario", "small", "--clock", "local", "--out", str(out), "--mission", MISSION,
         "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}", "--no-zenoh-multicast", *extra,
         stderr=log,
     )

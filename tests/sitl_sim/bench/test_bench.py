@@ -24,7 +24,7 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     rc = main([
         "bench", "--scenario", "small", "--steps", "25", "--seeds", "2", "--grid", "16x14",
         "--targets", "4", "--uavs", "2", "--horizon", "3", "--workers", "1",
-        "--set", "lambda_coop=1.5", "--out", str(out), "--no-progress",
+        "--search-set", "lambda_coop=1.5", "--out", str(out), "--no-progress",
     ])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
@@ -63,7 +63,7 @@ def test_cli_sweep_lambda(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("argv", [
     ["--methods", "dmpc,spiral"],
-    ["--set", "p_d=7"],
+    ["--search-set", "p_d=7"],
     ["--grid", "axb"],
     ["--scenario", "no-such-scenario"],
     ["--seeds", "0"],

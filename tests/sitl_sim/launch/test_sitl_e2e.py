@@ -34,7 +34,10 @@ import numpy as np
 import pytest
 
 from protocol import mavlink as pm
-from sitl_sim.launch.run import SitlConfig, SitlRun, free_port_block, leg_times_s
+from sitl_sim.launch.config import SitlConfig
+from sitl_sim.launch.ports import free_port_block
+from sitl_sim.launch.report import leg_times_s
+from sitl_sim.launch.run import SitlRun
 
 SEED = 6
 STEPS = 100

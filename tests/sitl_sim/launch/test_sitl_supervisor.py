@@ -13,20 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autonomy.core.stats import percentiles
 from sitl_sim.errors import PortInUseError, SitlError
-from sitl_sim.launch.run import (
-    ProcSpec,
-    Supervisor,
-    check_ports_free,
-    leg_times_s,
-    load_checkpoints,
-    max_cim_divergence,
-    percentiles,
-    port_free,
-    score_at,
-    tail_lines,
-    wait_tcp_listening,
-)
+from sitl_sim.launch.config import SitlConfig
+from sitl_sim.launch.ports import check_ports_free, port_free, wait_tcp_listening
+from sitl_sim.launch.preflight import preflight
+from sitl_sim.launch.report import leg_times_s, load_checkpoints, max_cim_divergence, score_at
+from sitl_sim.launch.run import SitlRun
+from sitl_sim.launch.supervisor import ProcSpec, Supervisor, tail_lines
 
 PY = sys.executable
 
@@ -235,7 +229,7 @@ def test_launcher_sigterm_cleans_up_children(tmp_path: Path) -> None:
     code = textwrap.dedent(
         f"""
         import signal, sys, time
-        from sitl_sim.launch.run import ProcSpec, Supervisor
+        from sitl_sim.launch.supervisor import ProcSpec, Supervisor
 
         def on_term(signum, frame):
             raise KeyboardInterrupt
@@ -276,7 +270,7 @@ def test_launcher_sigkill_takes_children_along(tmp_path: Path) -> None:
     code = textwrap.dedent(
         f"""
         import time
-        from sitl_sim.launch.run import ProcSpec, Supervisor
+        from sitl_sim.launch.supervisor import ProcSpec, Supervisor
         sup = Supervisor({str(tmp_path / "logs")!r})
         pid = sup.start(ProcSpec("orphan", ({PY!r}, "-c", {SLEEPER!r})))
         print("child", pid, flush=True)
@@ -363,7 +357,6 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
     """One origin (the scenario's) and one decision radius for vehicles, world and agents;
     the drain ends past a checkpoint every agent finalizes after the last observation."""
     from protocol.config import ConfigError
-    from sitl_sim.launch.run import SitlConfig, SitlRun
 
     run = SitlRun(SitlConfig(scenario="small", uavs=3, out_dir=str(tmp_path), speedup=100.0,
                              agent_set=("acceptance_radius_m=120",)))
@@ -399,7 +392,6 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
 def test_altitude_blocks_and_bad_altitude_input(tmp_path: Path) -> None:
     """Vehicle I flies at takeoff_alt_m + I * alt_step_m; bad values fail naming the field."""
     from protocol.config import ConfigError, load
-    from sitl_sim.launch.run import SitlConfig, SitlRun, preflight
 
     cfg = load(SitlConfig, None, {"scenario": "small", "uavs": "3", "out_dir": str(tmp_path),
                                   "takeoff_alt_m": "100", "alt_step_m": "25"})

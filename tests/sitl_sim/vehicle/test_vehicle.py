@@ -827,7 +827,7 @@ def test_no_message_content_breaks_a_handler(airborne_vehicle: Vehicle, caplog) 
 def test_cli_config_errors_and_listing(capsys) -> None:
     from autonomy.cli import main
 
-    assert main(["vehicle", "--set", "frame=boat"]) == 2
+    assert main(["vehicle", "--vehicle-set", "frame=boat"]) == 2
     assert "frame" in capsys.readouterr().err
     assert main(["vehicle", "--list-config"]) == 0
     assert "guided_timeout_s" in capsys.readouterr().out

@@ -52,7 +52,7 @@ def test_vehicle_follows_and_holds_the_shared_clock() -> None:
         [sys.executable, "-m", "autonomy.cli", "vehicle", "--base-port", "0", "--no-gcs",
          "--frame", "copter", "--lockstep", "--clock", "zenoh", "--mission", "vtest",
          "--zenoh-mode", "peer", "--zenoh-connect", ep, "--no-zenoh-multicast",
-         "--max-hold-s", "20", "--set", "gps_warmup_s=1"],
+         "--max-hold-s", "20", "--vehicle-set", "gps_warmup_s=1"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     conn = None
     try:
@@ -108,7 +108,7 @@ class _VehicleProc:
             [sys.executable, "-m", "autonomy.cli", "vehicle", "--instance", str(instance),
              "--base-port", "0", "--no-gcs", "--clock", "zenoh", "--mission", mission,
              "--zenoh-mode", "peer", "--zenoh-connect", ep, "--no-zenoh-multicast",
-             "--set", "gps_warmup_s=1", *extra],
+             "--vehicle-set", "gps_warmup_s=1", *extra],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         self.conn: MavConnection | None = None
         self.sysid = instance + 1

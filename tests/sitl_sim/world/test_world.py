@@ -27,8 +27,8 @@ from protocol.mission import ScenarioConfig, decision_step, load_scenario
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
 from sitl_sim.truth.draw import make_world
-from sitl_sim.world.cli import WorldProcess
 from sitl_sim.world.model import TruthSample, WorldConfig, WorldModel
+from sitl_sim.world.process import WorldProcess
 
 REPO = Path(__file__).resolve().parents[3]
 ALT_M = 584.0 + 120.0  # 120 m above the default origin altitude
@@ -332,7 +332,7 @@ def _start_world(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
         [sys.executable, "-m", "autonomy.cli", "world", "--scenario", "small", "--seed", "4",
-         "--zenoh-listen", loopback_endpoint(port), "--no-multicast", "--mission", "wcli",
+         "--zenoh-listen", loopback_endpoint(port), "--no-zenoh-multicast", "--mission", "wcli",
          "--out", str(tmp_path), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=str(REPO), env=env,
     )
@@ -418,7 +418,7 @@ def test_swarm_world_ends_by_itself_after_steps(tmp_path: Path) -> None:
 
 
 def test_swarm_world_rejects_bad_configuration(tmp_path: Path) -> None:
-    p = _start_world(tmp_path, free_tcp_port(), "--set", "acceptance_radius_m=-3")
+    p = _start_world(tmp_path, free_tcp_port(), "--world-set", "acceptance_radius_m=-3")
     assert p.wait(timeout=30.0) == 2
     assert "acceptance_radius_m" in p.stderr.read()  # type: ignore[union-attr]
 

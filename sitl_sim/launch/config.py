@@ -1,0 +1,98 @@
+"""``SitlConfig``: one ``swarm sitl`` run's configuration (the flags of ``swarm sitl``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from protocol.config import ConfigError, doc
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """One ``swarm sitl`` run (flags of :mod:`sitl_sim.launch.cli`)."""
+
+    uavs: int | None = field(
+        default=3, metadata=doc("number of UAVs (None: the scenario's)", "", lo=1, hi=64)
+    )
+    scenario: str = field(default="paper", metadata=doc("bundled scenario name or TOML file"))
+    speedup: float = field(
+        default=100.0, metadata=doc("sim time / wall time of the shared clock", "", lo=0.1,
+                                    hi=10000.0)
+    )
+    lockstep: bool = field(
+        default=False,
+        metadata=doc("deterministic lockstep clock: it waits at each decision point for the "
+                     "next setpoint (bounded)"),
+    )
+    steps: int | None = field(
+        default=None, metadata=doc("decisions per agent (None: the scenario's)", "", lo=1)
+    )
+    seed: int = field(default=0, metadata=doc("world seed (targets, report, sensor)", "", lo=0))
+    out_dir: str = field(default="sitl-out", metadata=doc("output directory"))
+    base_port: int = field(
+        default=5760,
+        metadata=doc("vehicle I serves its GCS on TCP base+10I, the companion on base+10I+2",
+                     "", lo=1024, hi=65000),
+    )
+    zenoh_port: int = field(
+        default=7447, metadata=doc("the launcher's Zenoh router listens on tcp/127.0.0.1:P",
+                                   "", lo=1024, hi=65535)
+    )
+    gcs_udp: str = field(
+        default="127.0.0.1:14550",
+        metadata=doc("vehicles also stream MAVLink to this UDP HOST:PORT ('' = none)"),
+    )
+    preflight: bool = field(
+        default=True,
+        metadata=doc("arm, take off and enter GUIDED with MAVSDK before the agents start"),
+    )
+    frame: str = field(default="plane", metadata=doc("vehicle type", choices=("plane", "copter")))
+    mission: str = field(default="sitl", metadata=doc("Zenoh key namespace (swarm/<mission>)"))
+    takeoff_alt_m: float = field(
+        default=120.0, metadata=doc("take-off altitude above home of vehicle 0 (= its agent's "
+                                    "alt_m)", "m", lo=10.0, hi=2000.0)
+    )
+    # Vertical separation: two planes whose cells cross fly through the same point at
+    # the same time in the grid model (measured: 51 m apart in 3-D, seed 9 of the paper
+    # scenario, all at one altitude). 30 m per instance keeps them apart like a
+    # ground station's altitude blocks would.
+    alt_step_m: float = field(
+        default=30.0, metadata=doc("altitude added per vehicle instance: vehicle I flies at "
+                                   "takeoff_alt_m + I * alt_step_m", "m", lo=0.0, hi=500.0)
+    )
+    start_timeout_s: float = field(
+        default=30.0, metadata=doc("a child must be up (ports open) within", "s (wall)", lo=1.0)
+    )
+    preflight_timeout_s: float = field(
+        default=60.0, metadata=doc("connect+arm+takeoff per vehicle within", "s (wall)", lo=1.0)
+    )
+    stop_timeout_s: float = field(
+        default=10.0, metadata=doc("SIGTERM -> SIGKILL after", "s (wall)", lo=0.1)
+    )
+    max_wall_s: float = field(
+        default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
+                                  lo=0.0)
+    )
+    compare_fastsim: bool = field(
+        default=True,
+        metadata=doc("also run fastsim dmpc on the same scenario and seed for the report"),
+    )
+    search_set: tuple[str, ...] = field(
+        default=(), metadata=doc("SearchConfig overrides KEY=VALUE for the agents and the fast "
+                                 "reference run (written to the run's scenario.toml)")
+    )
+    agent_set: tuple[str, ...] = field(
+        default=(), metadata=doc("AgentConfig overrides KEY=VALUE passed to every agent")
+    )
+    vehicle_set: tuple[str, ...] = field(
+        default=(), metadata=doc("VehicleConfig overrides KEY=VALUE passed to every vehicle")
+    )
+    world_set: tuple[str, ...] = field(
+        default=(), metadata=doc("WorldConfig overrides KEY=VALUE passed to the world")
+    )
+
+    def check(self) -> None:
+        if self.gcs_udp:
+            host, _, port = self.gcs_udp.rpartition(":")
+            if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise ConfigError(f"gcs_udp: {self.gcs_udp!r} is not HOST:PORT")

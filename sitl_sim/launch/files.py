@@ -1,0 +1,75 @@
+"""The files a run's processes share: the resolved scenario, the intelligence report, homes.
+
+Every process of a run loads the same ``scenario.toml`` (:func:`scenario_toml`, the resolved
+scenario and search tables) and the agents the same ``intel.json`` (:func:`write_intel`, the
+fast simulation's prior report for the seed). :func:`entry_homes` places each vehicle's home
+at its entry cell.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.jsonfile import write_json
+from protocol.mission import entry_cells
+from sitl_sim.errors import SitlError
+from sitl_sim.truth.draw import make_world
+
+
+def scenario_toml(scenario: Any, search: Mapping[str, Any]) -> str:
+    """A scenario file (``[scenario]`` + ``[search]``) holding exactly ``scenario``."""
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a valid TOML basic string
+        if isinstance(v, (tuple, list)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        raise SitlError(f"cannot write {v!r} to TOML")
+
+    lines = ["# written by swarm sitl: the resolved scenario every process of the run loads",
+             "[scenario]"]
+    lines += [f"{f.name} = {val(getattr(scenario, f.name))}" for f in dataclasses.fields(scenario)]
+    lines += ["", "[search]"]
+    lines += [f"{k} = {val(v)}" for k, v in search.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_intel(scenario: Any, seed: int, path: str | Path) -> dict[str, Any]:
+    """Write the prior intelligence report the agents start from, as JSON.
+
+    It is :func:`sitl_sim.truth.draw.make_world`'s report for ``seed`` -- the same seed
+    streams as the fast simulation and the world process -- taken ``report_age_s``
+    before the UAVs enter.
+    """
+    _targets, report, _rt, _rs = make_world(scenario, int(seed))
+    doc_ = {
+        "seed": int(seed),
+        "report_xy_m": np.asarray(report, dtype=np.float64).round(3).tolist(),
+        "sigma_m": float(scenario.report_sigma_m),
+        "age_s": float(scenario.report_age_s),
+        "cell_m": float(scenario.cell_m),
+        "grid": list(scenario.shape),
+    }
+    write_json(path, doc_)
+    return doc_
+
+
+def entry_homes(scenario: Any) -> list[tuple[float, float, float, float]]:
+    """Home ``(lat, lon, alt_m, heading_deg)`` of each UAV: its entry cell's centre on the
+    bottom edge (:func:`protocol.mission.entry_cells`), facing north, at the altitude of
+    the scenario's area origin (``origin_*``)."""
+    frame = scenario.area_frame()
+    out = []
+    for ix, iy in entry_cells(scenario):
+        lat, lon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
+        out.append((float(lat), float(lon), float(scenario.origin_alt_m), 0.0))
+    return out

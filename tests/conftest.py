@@ -1,0 +1,122 @@
+"""Helpers every test shares: the repository root, free ports, ``swarm`` child processes,
+a scripted ground station and a Zenoh hub that records what the swarm publishes.
+
+Import them in a test module with ``from conftest import ...`` (pytest puts ``tests/`` on
+``sys.path``). Every wait here is bounded; none is a bare sleep.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol.keys import KeySpace, Kind
+from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
+from protocol.messages import AgentState, decode
+from protocol.zenoh_cfg import free_tcp_port
+
+__all__ = [
+    "REPO", "GroundStation", "GroundStationTimeout", "ZenohHub", "free_base_port",
+    "start_vehicle", "swarm",
+]
+
+#: the repository root (the tests run the checkout's code, installed or not)
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_base_port() -> int:
+    """A TCP port ``P`` with ``P`` and ``P + 2`` free: one vehicle's SERIAL0 and SERIAL1."""
+    for _ in range(50):
+        base = free_tcp_port()
+        if base + 2 > 65535:
+            continue
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", base + 2))
+        except OSError:
+            continue
+        return base
+    raise RuntimeError("no free port pair")
+
+
+def swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
+    """``python -m autonomy.cli ARGV`` as a child process running this checkout's code
+    (text mode, stdout piped)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.Popen([sys.executable, "-m", "autonomy.cli", *argv], text=True,
+                            stdout=subprocess.PIPE, env=env, cwd=REPO, **kw)
+
+
+def start_vehicle(base: int, *extra: str, speedup: str = "50") -> subprocess.Popen[str]:
+    """``swarm vehicle`` instance 0 on ``base`` / ``base + 2``, without a UDP GCS stream;
+    returns once it printed its ready line (its ports are open)."""
+    p = swarm("vehicle", "--instance", "0", "--base-port", str(base), "--speedup", speedup,
+              "--no-gcs", *extra)
+    assert p.stdout is not None
+    line = p.stdout.readline()
+    assert line and json.loads(line)["ready"], line
+    return p
+
+
+class ZenohHub:
+    """A Zenoh session the processes under test connect to (it listens on a free loopback
+    port), recording every message of ``mission``: a count per key kind and every
+    ``AgentState`` in a queue."""
+
+    def __init__(self, mission: str) -> None:
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        cfg = zenoh.Config()
+        cfg.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("scouting/delay", "0")
+        self.session = zenoh.open(cfg)
+        self.keys = KeySpace(mission)
+        self.states: queue.Queue[AgentState] = queue.Queue()
+        self.kinds: dict[str, int] = {}
+        self.sub = self.session.declare_subscriber(self.keys.everything(), self._on)
+
+    def _on(self, sample: Any) -> None:
+        try:
+            pk = self.keys.parse(str(sample.key_expr))
+            msg = decode(sample.payload.to_bytes())
+        except Exception:  # noqa: BLE001 - a recorder ignores what it cannot read
+            return
+        self.kinds[pk.kind.value] = self.kinds.get(pk.kind.value, 0) + 1
+        if isinstance(msg, AgentState):
+            self.states.put(msg)
+
+    def wait_state(self, pred: Callable[[AgentState], bool], timeout: float) -> AgentState:
+        """The next ``AgentState`` for which ``pred`` holds; AssertionError after ``timeout``."""
+        end = time.monotonic() + timeout
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                raise AssertionError("timed out waiting for an agent state")
+            try:
+                st = self.states.get(timeout=left)
+            except queue.Empty:
+                continue
+            if pred(st):
+                return st
+
+    def states_for(self, n: int, timeout: float) -> list[AgentState]:
+        """The next ``n`` states (an agent publishes at 2 Hz wall: about n/2 s of its life)."""
+        return [self.wait_state(lambda s: True, timeout) for _ in range(n)]
+
+    def put(self, kind: Kind, uav: int, payload: bytes) -> None:
+        self.session.put(self.keys.key(kind, uav), payload)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
