@@ -19,12 +19,9 @@ instead of running on alone. Its time never goes backwards: a tick that lands be
 what the follower already returned is absorbed by holding the returned value until the
 tick's line catches up. Before the first tick ``now_s()`` is 0 and ``sleep_until`` waits.
 The error against the master is about the smallest one-way latency times the
-speedup. Measured on loopback on this 2-core machine (under a load average of 4-6) by
-``tests/protocol/test_shared_clock.py`` (``-s`` prints the figures): two sessions in one
-process, max |error| 4-7 ms sim at speedup 20 and 17-28 ms at speedup 100; follower in
-another process, |error| p50 4 ms / p99 20 ms at speedup 20 and p50 17 ms / p99 36 ms
-at speedup 100 (max 0.19 s: a scheduling stall), i.e. a fraction of a millisecond of
-wall time -- against a 25 s decision step.
+speedup: a fraction of a millisecond of wall time against a 25 s decision step
+(``tests/protocol/test_shared_clock.py`` measures it; ``-s`` prints the figures, and
+``docs/results/README.md`` keeps them).
 
 Lockstep
 --------
@@ -493,30 +490,3 @@ class ClockFollower:
             self._sub.undeclare()
         except Exception:  # already undeclared or the session is closed
             pass
-
-
-def measure_tracking(
-    master: ClockMaster, follower: ClockFollower, duration_wall_s: float, period_wall_s: float
-) -> dict[str, float]:
-    """Sample ``follower.now_s() - master.now_s()`` for ``duration_wall_s``.
-
-    Returns ``{"n", "mean_s", "max_abs_s", "p99_abs_s"}`` in sim seconds. Both clocks
-    must be in this process (a loopback measurement across two Zenoh sessions).
-    """
-    errs: list[float] = []
-    stop = threading.Event()
-    t_end = time.monotonic() + duration_wall_s
-    while time.monotonic() < t_end:
-        m = master.now_s()
-        f = follower.now_s()
-        m2 = master.now_s()
-        errs.append(f - 0.5 * (m + m2))
-        stop.wait(period_wall_s)
-    errs_abs = sorted(abs(e) for e in errs)
-    n = len(errs)
-    return {
-        "n": float(n),
-        "mean_s": sum(errs) / n if n else math.nan,
-        "max_abs_s": errs_abs[-1] if n else math.nan,
-        "p99_abs_s": errs_abs[min(n - 1, int(0.99 * n))] if n else math.nan,
-    }

@@ -48,9 +48,8 @@ model a detection in a cell that holds a target finds it, so after a detection t
 cell holds no *unfound* target either way -- if the detection was true the target is
 found, if it was false there was none. Leaving the posterior (~0.07) in place makes a
 horizon planner fly ~8-step loops back to re-look, 95% of the time at a false alarm
-(measured: dmpc 4.60 targets / coverage 0.390 without, 4.95 / 0.405 with; the
-one-step greedy search, which cannot plan such loops, 5.15 / 0.380 and 5.20 / 0.398).
-So a false alarm never traps the planner; it costs the cell's small prior mass.
+(measured in ``docs/results/README.md``, *Search defaults*). So a false alarm never traps
+the planner; it costs the cell's small prior mass.
 With hand-over off (the earlier rule) only confirmed detections are handed over, and
 a false alarm attracts for one re-look: a miss then drops the cell to ~8e-3.
 (Tracking a handed-over target is outside this method; the target may be found again

@@ -8,8 +8,9 @@ are arguments of the functions that need them. One decision step lasts
 ``step_s = cell_m / uav_speed_mps`` (1000 m / 40 m/s = 25 s by default).
 
 Each field carries ``protocol.config.doc(meaning, unit, lo, hi)`` metadata, and
-the comment above it says why the default was chosen. Load it with
-``protocol.config.load(SearchConfig, toml, overrides)``.
+the comment above it says why the default was chosen (the measurements behind the
+defaults are in ``docs/results/README.md``). :func:`resolve_search` builds the config of a
+scenario: its sensor model, its file's ``[search]`` table, then ``--search-set`` overrides.
 
 Scales of the index terms at the defaults (useful when retuning the lambdas,
 eq. 34): the expected entropy reduction ``J_e`` (eqs. 26-27) is about 0.0005 bit
@@ -84,12 +85,9 @@ class SearchConfig:
         metadata=doc("m of eq. 19: sub-steps of white acceleration noise per interval", "",
                      lo=1, hi=1000),
     )
-    # Chosen so that repeated predictions spread a target like the benchmark's targets
-    # (3-5 m/s, heading re-drawn at Poisson times of mean 600 s): their per-axis displacement
-    # variance grows as v^2 tau (t - tau (1 - exp(-t/tau))), 28.8 km^2 after one hour, i.e.
-    # 2.0 km^2 per 250 s interval = ring (radius 1 km: 0.5 km^2) + cell integration
-    # (1/12 km^2) + the eq. 19 blur delta^2 = 1.42 km^2. prediction.matched_accel_noise(4.0,
-    # 600, 250, 10, cell_m=1000) = 0.0109.
+    # prediction.matched_accel_noise(4.0, 600, 250, 10, cell_m=1000): repeated predictions
+    # spread a target as the benchmark's targets spread at a one-hour horizon (derivation in
+    # autonomy.core.prediction).
     accel_noise_var: float = field(
         default=0.0109,
         metadata=doc("variance xi of the target's white acceleration noise (eq. 19)",
@@ -125,10 +123,8 @@ class SearchConfig:
         metadata=doc("posterior at a detection above which the target is confirmed and "
                      "handed over", "", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     )
-    # Measured (swarm bench, paper scenario, 20 seeds, defaults otherwise): True gave dmpc
-    # 4.95 +- 0.43 targets and coverage 0.405 against 4.60 +- 0.34 and 0.390 with False (the
-    # horizon planner no longer flies ~8-step loops back to the ~150 detections per run, 95%
-    # of them false alarms); greedy, which cannot plan such loops, 5.20 against 5.15.
+    # On: the horizon planner no longer flies loops back to false alarms (~95 % of the
+    # detections); measured in docs/results/README.md.
     handover_on_detection: bool = field(
         default=True,
         metadata=doc("hand over every detected cell (its probability of an unfound target is "
@@ -167,9 +163,7 @@ class SearchConfig:
     )
     # Repulsion: one look releases 1.0; with E_r = 0.005 it halves in ~140 steps (~1 h, the
     # time over which the targets refill a searched track), so own and peers' tracks are
-    # avoided that long. Measured (swarm bench, 8 seeds, dmpc): E_r = 0.05, G_r = G_a = 0.2,
-    # lambda_3 = 1 gave coverage 0.32-0.33; these values 0.37-0.39 at the same targets found
-    # (within noise).
+    # avoided that long (docs/results/README.md).
     repulse_release: float = field(
         default=1.0,
         metadata=doc("repulsion released per look (d_r, times n_xy of eq. 5)", "", lo=0.0),
@@ -186,14 +180,9 @@ class SearchConfig:
         metadata=doc("repulsion share evaporated per step (E_r)", "", lo=0.0, hi=1.0,
                      hi_open=True),
     )
-    # Longer than any mission: attractant is released only by never-visited cells. With
-    # motion prediction the probability map itself refills a searched cell (J_e and J_t
-    # rise again as mass diffuses back), so re-releasing attractant after T_0 counted that
-    # refill twice and pulled the UAVs back onto old tracks. Measured (swarm bench, paper
-    # scenario, seeds 100-159, so not the bar's seeds 0-19): T_0 = 200 steps (83 min, the
-    # earlier default) with lambda_3 = 2: dmpc 5.28 targets, coverage 0.403, 14.0 % of
-    # looks on already-seen cells; T_0 = 500, lambda_3 = 0.5: 5.08, 0.424; T_0 = never,
-    # lambda_3 = 0.5: 5.05, 0.463 (1.3 % revisits); lambda_3 = 0.1: 5.50, 0.439.
+    # Longer than any mission: only never-visited cells release attractant. With prediction
+    # the probability map itself refills a searched cell; re-releasing attractant counted
+    # that refill twice and pulled the UAVs back onto old tracks (docs/results/README.md).
     revisit_steps: int = field(
         default=1_000_000,
         metadata=doc("T_0: steps after a visit before a cell releases attractant again", "steps",
@@ -201,19 +190,9 @@ class SearchConfig:
     )
 
     # --- performance index (eqs. 26-34) ------------------------------------------------------
-    # Scales (see the module docstring): 10 x 0.013 bit + 20 x 0.0034 in the prior ring
-    # ~ 0.2, against 0.1 x 0.5 x 0.9 = 0.045 for a never-visited cell's attractant: the
-    # information terms lead, and the pheromone term (with T_0 = never, see revisit_steps)
-    # mainly keeps the plans off seen cells. Chosen on seeds 100-159 (60 seeds, held out from
-    # the bar's seeds 0-19), dmpc, T_0 = never: lambda_3 = 0.05: 5.48 targets at coverage
-    # 0.418; **0.1: 5.50 at 0.439**; 0.15: 5.20 at 0.448; 0.25: 5.15 at 0.457; 0.5: 5.05 at
-    # 0.463 (s.e. ~0.2). `swarm bench --seed0 100 --seeds 20 --sweep-lambda` (sweep.png,
-    # seeds 100-119, a subset) shows the same trade-off: lambda_3 = 0 5.25 at 0.292; 0.025:
-    # 5.50 at 0.393; 0.05: 5.55 at 0.418; **0.1: 5.60 at 0.438**; 0.2: 5.95 at 0.452; 0.4:
-    # 5.15 at 0.461; 0.8: 4.05 at 0.465 (s.e. ~0.4, so 0.1 and 0.2 are not distinguished
-    # there); dropping an info term costs targets (lambda_1 = 0: 5.25; lambda_2 = 0: 5.45),
-    # lambda_1 x 4 costs coverage (5.55 at 0.405). The earlier default (lambda_3 = 2,
-    # T_0 = 200) gave 4.84 targets at 0.404 over seeds 0-99 against 5.26 at 0.439 now.
+    # The information terms lead (~0.2 per prior-ring cell against 0.045 for a fresh cell's
+    # attractant, see the module docstring); the pheromone term mainly keeps plans off seen
+    # cells. lambda_3 chosen on held-out seeds 100-159 (docs/results/README.md).
     lambda_entropy: float = field(
         default=10.0, metadata=doc("lambda_1: weight of J_e (eq. 34)", "1/bit", lo=0.0)
     )
@@ -279,17 +258,17 @@ class SearchConfig:
     )
 
     # --- DMPC planner (§4.3) -----------------------------------------------------------------
-    # Chosen by measurement (see planner module docstring).
+    # Most targets within the 5 ms p99 decision budget (docs/results/README.md).
     horizon: int = field(
         default=6, metadata=doc("MPC horizon N (eq. 38)", "steps", lo=1, hi=30)
     )
-    # 3^8 = 6561 sequences are enumerated in full (~3 ms); longer horizons use a beam.
+    # 3^8 = 6561 sequences are enumerated in full; longer horizons use a beam.
     exhaustive_max_horizon: int = field(
         default=8,
         metadata=doc("largest horizon enumerated in full; longer ones use beam search", "steps",
                      lo=1, hi=10),
     )
-    # 243: N = 10 in ~4 ms on this machine (729: ~8 ms, same plans on most maps).
+    # 243 keeps N = 10 near the decision budget with the same plans as 729 on most maps.
     beam_width: int = field(
         default=243,
         metadata=doc("partial plans kept per depth by the beam search", "", lo=1, hi=100000),

@@ -44,38 +44,10 @@ Peers' plans. A peer's plan made at step ``s`` gives its position at step ``t`` 
 assumed to stay at its last planned state. Plans of the UAV itself in ``peers`` are
 ignored.
 
-Horizon (default ``cfg.horizon = 6``), chosen by measurement on this machine (2 cores):
-
-* decision time over 300 decisions (each timed 3 times) captured from a ``dmpc`` run of the
-  paper's scenario (80x80, 3 UAVs; CPU time per call, which is what wall time is when
-  the machine is not shared; under the load of several concurrent jobs wall time was
-  3-4x larger): N = 1: p50 0.36 / p99 0.72 ms; 4: 0.47 / 0.96; **6: 0.68 / 1.50**;
-  7: 1.17 / 2.43; 8 (6561 sequences): 3.5 / 6.4; beam (width 243) 10: 3.3 / 7.0;
-  12: 4.4 / 7.8 ms. N = 8 misses the 5 ms p99 budget, N = 6 keeps 3x headroom.
-* search result (``swarm bench``, 8 seeds, dmpc, same defaults): N = 3: 4.38 targets,
-  coverage 0.390; 4: 4.00, 0.382; 6: 5.00, 0.384; 8: 4.75, 0.382 -- differences within
-  one standard error (~0.5-0.7); N = 6 measured best and fits the time budget.
-  Re-measured after hand-over on detection (CIM), 20 seeds: N = 4: 4.90 +- 0.30 targets,
-  coverage 0.400; N = 6: 4.95 +- 0.43, 0.405; greedy (N = 1) 5.20 +- 0.42, 0.398 -- the
-  horizon does not buy targets found within the noise (paired s.e. ~0.4); bench p99
-  at N = 6: 2.75 ms (20 seeds, under the heavy-run lock).
-
-Horizon against greedy, 100 seeds (0-99) at the earlier weights (lambda_3 = 2, T_0 = 200
-steps): N = 1 (greedy) 4.88 targets, 2: 4.72, 3: 4.91, 4: 4.65, 6: 4.84 (s.e. ~0.17, paired
-~0.22) -- with the pheromone term leading the index, planning ahead bought nothing, because an
-N-step plan sums the fresh-vs-seen pheromone swing (~1.9 per cell) over N cells and it
-outweighs the prior's information (~0.2 per cell). With the information terms leading
-(lambda_3 = 0.1) and no attractant re-release (T_0 = never; see
-:class:`~autonomy.core.config.SearchConfig`), the horizon keeps the plans on fresh cells at no cost
-to the information they collect: over seeds 0-99 dmpc finds 5.26 targets at coverage 0.439
-(6 % of looks on seen cells, 14 % before) against greedy's 5.15 at 0.406 with the same
-weights; on seeds 100-159 N = 4 found 5.23 at 0.436 and N = 6 5.50 at 0.439, so N = 6 stays.
-Also tried, not kept (seeds 0-19 or 100-119, 20 each): the pheromone term counted only on
-the first 1-3 plan steps (5.05-5.15 targets, coverage 0.357-0.382); a long-range terminal
-value from a dynamic programme over 4 x 4-cell blocks of the information map (weight 0.5-2:
-4.90-5.70 targets but coverage 0.365-0.379; with the attractant added to it, 4.95-5.00 at
-0.397); the relative-mass terminal value (weight 1: 5.15 but coverage 0.32); discount 0.8
-(4.80).
+Horizon: ``cfg.horizon = 6`` by default, the longest exhaustive horizon that keeps a
+decision well inside the 5 ms p99 budget; with the information terms leading the index it
+keeps the plans on fresh cells (the measurements, and the variants tried and not kept, are in
+``docs/results/README.md``, *Search defaults*).
 """
 
 from __future__ import annotations

@@ -12,7 +12,9 @@ from autonomy.core.baselines import METHODS
 from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, add_set_argument, set_overrides
 from protocol.mission import load_scenario_file
-from sitl_sim.bench import runner as bench
+from sitl_sim.bench.runner import Stopwatch, Task, run_tasks
+from sitl_sim.bench.summary import summarize, write_outputs
+from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep
 from sitl_sim.errors import SimError
 
 HELP = (
@@ -110,17 +112,17 @@ def run(args: argparse.Namespace) -> int:
         if args.workers < 1:
             raise ConfigError(f"workers: {args.workers} must be >= 1")
         seeds = list(range(args.seed0, args.seed0 + args.seeds))
-        tasks = [bench.Task(m, s, scenario, search) for m in methods for s in seeds]
+        tasks = [Task(m, s, scenario, search) for m in methods for s in seeds]
         bad = [m for m in methods if m not in METHODS]
         if bad:
             raise ConfigError(f"methods: unknown {bad}; known: {list(METHODS)}")
-        weightings = bench.sweep_weightings(search) if args.sweep_lambda else []
-        tasks += bench.sweep_tasks(scenario, search, weightings, seeds)
+        weightings = sweep_weightings(search) if args.sweep_lambda else []
+        tasks += sweep_tasks(scenario, search, weightings, seeds)
     except (ConfigError, SimError) as exc:
         print(f"swarm bench: {exc}", file=sys.stderr)
         return 2
 
-    watch = bench.Stopwatch()
+    watch = Stopwatch()
     bar = tqdm(total=len(tasks), unit="run", disable=args.no_progress, file=sys.stderr)
 
     def on_result(key: str, r: Any) -> None:
@@ -128,12 +130,12 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        results = bench.run_tasks(tasks, workers=args.workers, on_result=on_result)
+        results = run_tasks(tasks, workers=args.workers, on_result=on_result)
     finally:
         bar.close()
     wall_s = watch.elapsed_s()
     main = {m: results[m] for m in methods}
-    summary = bench.summarize(
+    summary = summarize(
         main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
     )
     summary["seeds"] = seeds
@@ -142,10 +144,10 @@ def run(args: argparse.Namespace) -> int:
         summary["wall_includes_sweep_runs"] = len(tasks) - len(methods) * len(seeds)
         summary.get("bar", {})["wall_lt_120s"] = None
     summary["scenario_source"] = str(args.scenario)
-    paths = bench.write_outputs(args.out, main, summary, scenario)
+    paths = write_outputs(args.out, main, summary, scenario)
     if weightings:
-        sweep = bench.summarize_sweep(results, weightings, summary["methods"])
-        paths += bench.write_sweep(args.out, sweep)
+        sweep = summarize_sweep(results, weightings, summary["methods"])
+        paths += write_sweep(args.out, sweep)
     print(_table(summary))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -14,10 +15,38 @@ from protocol.clock import ScaledClock
 from protocol.errors import ClockError
 from protocol.keys import KeySpace
 from protocol.messages import ClockHold, ClockTick, HoldReason, decode, encode
-from protocol.shared_clock import ClockFollower, ClockMaster, measure_tracking
+from protocol.shared_clock import ClockFollower, ClockMaster
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 
 KEYS = KeySpace("clocktest")
+
+
+def measure_tracking(
+    master: ClockMaster, follower: ClockFollower, duration_wall_s: float, period_wall_s: float
+) -> dict[str, float]:
+    """Sample ``follower.now_s() - master.now_s()`` for ``duration_wall_s``.
+
+    Returns ``{"n", "mean_s", "max_abs_s", "p99_abs_s"}`` in sim seconds. Both clocks
+    must be in this process (a loopback measurement across two Zenoh sessions).
+    """
+    errs: list[float] = []
+    stop = threading.Event()
+    t_end = time.monotonic() + duration_wall_s
+    while time.monotonic() < t_end:
+        m = master.now_s()
+        f = follower.now_s()
+        m2 = master.now_s()
+        errs.append(f - 0.5 * (m + m2))
+        stop.wait(period_wall_s)
+    errs_abs = sorted(abs(e) for e in errs)
+    n = len(errs)
+    return {
+        "n": float(n),
+        "mean_s": sum(errs) / n if n else math.nan,
+        "max_abs_s": errs_abs[-1] if n else math.nan,
+        "p99_abs_s": errs_abs[min(n - 1, int(0.99 * n))] if n else math.nan,
+    }
+
 
 
 @pytest.fixture()
@@ -251,7 +280,6 @@ def test_follower_stops_when_master_goes_silent(sessions) -> None:
 
 _FOLLOWER_CHILD = r"""
 import sys
-from protocol.errors import ClockError
 from protocol.keys import KeySpace
 from protocol.zenoh_cfg import ZenohConfig, open_session
 from protocol.shared_clock import ClockFollower

@@ -74,12 +74,15 @@ def test_result_shapes_and_invariants(runs: dict[str, RunResult]) -> None:
 
 
 def test_found_targets_were_under_a_uav(runs: dict[str, RunResult]) -> None:
+    checked = 0
     for r in runs.values():
         for t in np.flatnonzero(r.found_step >= 0):
+            checked += 1
             k = r.found_step[t]
             cell = np.floor(r.target_tracks_m[k, t] / SC.cell_m).astype(int)
             cell = np.minimum(cell, np.array(SC.shape) - 1)
             assert any(np.array_equal(cell, r.trajectories[i, k]) for i in range(SC.n_uavs))
+    assert checked >= 2, "too few targets found for the check to mean anything"
 
 
 def test_unknown_method() -> None:

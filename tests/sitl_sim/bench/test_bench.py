@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 from autonomy.cli import main
-from autonomy.core.config import resolve_search
-from protocol.mission import load_scenario, load_scenario_file
-from sitl_sim.bench import runner as bench
+from autonomy.core.config import SearchConfig, resolve_search
+from protocol.config import from_dict
+from protocol.mission import ScenarioConfig, load_scenario, load_scenario_file
+from sitl_sim import fastsim
+from sitl_sim.bench import runner, summary, sweep
 
 #: seeds of the small-scenario comparison (sized to run in ~15 s on 2 cores)
 SMALL_SEEDS = 12
@@ -45,6 +47,16 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
         assert (out / name).stat().st_size > 1000
     text = capsys.readouterr().out
     assert "dmpc vs lawnmower" in text and "coverage" in text
+    # the figures are the fast simulation's own, seed by seed (it is deterministic)
+    sc = from_dict(ScenarioConfig, s["scenario"])
+    cfg = from_dict(SearchConfig, s["search"])
+    for name, m in s["methods"].items():
+        direct = [fastsim.run(name, sc, cfg, seed) for seed in m["seeds"]]
+        assert m["targets_found"]["per_seed"] == [float(r.targets_found[-1]) for r in direct]
+        assert m["coverage"]["per_seed"] == [float(r.coverage[-1]) for r in direct]
+        mean_cov = np.mean([r.coverage for r in direct], axis=0)
+        got = [float(r["coverage_mean"]) for r in rows if r["method"] == name]
+        np.testing.assert_allclose(got, mean_cov, rtol=1e-5)
 
 
 def test_cli_sweep_lambda(tmp_path: Path) -> None:
@@ -55,7 +67,7 @@ def test_cli_sweep_lambda(tmp_path: Path) -> None:
     ])
     assert rc == 0
     sw = json.loads((tmp_path / "sweep.json").read_text())
-    assert len(sw["points"]) == len(bench.SWEEP_MULTIPLIERS)
+    assert len(sw["points"]) == len(sweep.SWEEP_MULTIPLIERS)
     assert set(sw["methods"]) == {"dmpc", "lawnmower"}
     assert (tmp_path / "sweep.png").stat().st_size > 1000
     assert len(list(csv.reader((tmp_path / "sweep.csv").open()))) == 1 + len(sw["points"])
@@ -77,8 +89,8 @@ def test_cli_rejects_bad_input(argv: list[str], tmp_path: Path,
 def test_parallel_equals_serial() -> None:
     sc = dataclasses.replace(load_scenario("small"), steps=20, grid=(12, 12))
     cfg = resolve_search(sc, overrides={"horizon": 3})
-    a = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=1)
-    b = bench.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=2)
+    a = runner.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=1)
+    b = runner.run_bench(sc, cfg, ["dmpc", "lawnmower"], range(2), workers=2)
     for m in a:
         for ra, rb in zip(a[m], b[m], strict=True):
             assert ra.seed == rb.seed
@@ -89,8 +101,8 @@ def test_parallel_equals_serial() -> None:
 def test_summary_statistics() -> None:
     sc = dataclasses.replace(load_scenario("small"), steps=10, grid=(10, 10))
     cfg = resolve_search(sc, overrides={"horizon": 2})
-    res = bench.run_bench(sc, cfg, ["lawnmower"], range(3), workers=1)
-    s = bench.summarize(res, scenario=sc, search=cfg, wall_s=1.0, workers=1)
+    res = runner.run_bench(sc, cfg, ["lawnmower"], range(3), workers=1)
+    s = summary.summarize(res, scenario=sc, search=cfg, wall_s=1.0, workers=1)
     found = [r.targets_found[-1] for r in res["lawnmower"]]
     m = s["methods"]["lawnmower"]
     assert m["targets_found"]["mean"] == pytest.approx(np.mean(found))
@@ -103,7 +115,7 @@ def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
     sc, file_search = load_scenario_file("small")
     cfg = resolve_search(sc, file_search)
     seeds = range(SMALL_SEEDS)
-    res = bench.run_bench(sc, cfg, ["dmpc", "greedy", "lawnmower"], seeds, workers=2)
+    res = runner.run_bench(sc, cfg, ["dmpc", "greedy", "lawnmower"], seeds, workers=2)
     mean = {m: np.mean([r.targets_found[-1] for r in rs]) for m, rs in res.items()}
     assert mean["dmpc"] > mean["greedy"], mean
     assert mean["dmpc"] > mean["lawnmower"], mean
@@ -118,7 +130,7 @@ def test_compare_paired_and_unpaired_standard_errors() -> None:
 
     s = {"dmpc": m([3.0, 5.0, 7.0], [0, 1, 2]), "greedy": m([2.0, 4.0, 7.0], [0, 1, 2]),
          "other": m([1.0, 2.0], [5, 6])}
-    c = bench.compare(s)
+    c = summary.compare(s)
     g = c["greedy"]
     assert g["margin"] == pytest.approx(2.0 / 3.0)
     assert g["se"] == pytest.approx(np.hypot(2.0 / np.sqrt(3), np.sqrt(19.0) / 3.0))

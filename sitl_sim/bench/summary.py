@@ -1,0 +1,166 @@
+"""The bench's figures: per-method statistics, paired comparisons, curves and output files.
+
+:func:`summarize` reduces the runs to ``summary.json`` (targets found and coverage with
+their standard errors, decision times, dmpc's margin over each method with the paired
+standard error of the per-seed difference), :func:`curves` to the mean curves of Figs. 8-9,
+and :func:`write_outputs` writes ``summary.json``, ``curves.csv`` and the PNG plots.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autonomy.core.config import SearchConfig
+from autonomy.core.stats import percentiles
+from protocol.config import to_dict
+from protocol.jsonfile import write_json
+from protocol.mission import ScenarioConfig
+from sitl_sim import plots
+from sitl_sim.fastsim import RunResult
+
+
+def _stats(values: np.ndarray) -> dict[str, Any]:
+    v = np.asarray(values, dtype=np.float64)
+    n = v.size
+    std = float(v.std(ddof=1)) if n > 1 else 0.0
+    return {
+        "mean": float(v.mean()) if n else math.nan,
+        "std": std,
+        "sem": std / math.sqrt(n) if n > 1 else 0.0,
+        "per_seed": [float(x) for x in v],
+    }
+
+
+def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
+    """Figures of one method over its runs (final step; decision times over all runs)."""
+    found = np.array([r.targets_found[-1] for r in results], dtype=np.float64)
+    cov = np.array([r.coverage[-1] for r in results], dtype=np.float64)
+    dec_ms = np.concatenate([r.decision_s for r in results]) * 1e3
+    return {
+        "n_runs": len(results),
+        "seeds": [r.seed for r in results],
+        "targets_found": _stats(found),
+        "coverage": _stats(cov),
+        "decision_ms": {**percentiles(dec_ms), "mean": float(dec_ms.mean())},
+        "run_wall_s": _stats(np.array([r.wall_s for r in results])),
+    }
+
+
+def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, Any]:
+    """``ref`` against each other method: margin in targets found and its standard errors.
+
+    ``se`` is the unpaired standard error of the difference of means,
+    ``sqrt(sem_ref^2 + sem_other^2)``; ``beats`` = margin > se. When both methods ran on
+    the same seeds (the same targets, report and target motion), ``se_paired`` is the
+    standard error of the mean per-seed difference and ``beats_paired`` = margin >
+    se_paired; ``wins``/``ties``/``losses`` count the seeds. Otherwise those are None.
+    """
+    out: dict[str, Any] = {}
+    if ref not in summary_methods:
+        return out
+    a = summary_methods[ref]["targets_found"]
+    seeds_a = summary_methods[ref].get("seeds")
+    for name, s in summary_methods.items():
+        if name == ref:
+            continue
+        b = s["targets_found"]
+        margin = a["mean"] - b["mean"]
+        se = math.hypot(a["sem"], b["sem"])
+        row: dict[str, Any] = {"margin": margin, "se": se, "beats": bool(margin > se),
+                               "se_paired": None, "beats_paired": None,
+                               "wins": None, "ties": None, "losses": None}
+        if seeds_a is not None and seeds_a == s.get("seeds") and len(seeds_a) > 1:
+            d = np.asarray(a["per_seed"]) - np.asarray(b["per_seed"])
+            se_p = float(d.std(ddof=1) / math.sqrt(d.size))
+            row.update(se_paired=se_p, beats_paired=bool(margin > se_p),
+                       wins=int((d > 0).sum()), ties=int((d == 0).sum()),
+                       losses=int((d < 0).sum()))
+        out[name] = row
+    return out
+
+
+def summarize(
+    results: Mapping[str, Sequence[RunResult]],
+    *,
+    scenario: ScenarioConfig,
+    search: SearchConfig,
+    wall_s: float,
+    workers: int,
+) -> dict[str, Any]:
+    """The ``summary.json`` document."""
+    methods = {name: summarize_method(rs) for name, rs in results.items()}
+    doc: dict[str, Any] = {
+        "methods": methods,
+        "dmpc_vs": compare(methods),
+        "wall_s": float(wall_s),
+        "workers": int(workers),
+        "scenario": to_dict(scenario),
+        "search": to_dict(search),
+    }
+    if "dmpc" in methods:
+        d = methods["dmpc"]
+        doc["bar"] = {
+            "dmpc_beats_each_by_1_se": all(v["beats"] for v in doc["dmpc_vs"].values()),
+            "dmpc_beats_each_by_1_paired_se": all(
+                bool(v["beats_paired"]) for v in doc["dmpc_vs"].values()),
+            "dmpc_coverage_ge_0.40": d["coverage"]["mean"] >= 0.40,
+            "dmpc_p99_decision_lt_5ms": d["decision_ms"]["p99"] < 5.0,
+            "wall_lt_120s": wall_s < 120.0,
+        }
+    return doc
+
+
+def curves(results: Mapping[str, Sequence[RunResult]]) -> dict[str, dict[str, np.ndarray]]:
+    """Per method, per step means/stds over seeds: ``targets_found_*`` and ``coverage_*``."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, rs in results.items():
+        f = np.stack([r.targets_found for r in rs]).astype(np.float64)
+        c = np.stack([r.coverage for r in rs])
+        out[name] = {
+            "targets_found_mean": f.mean(axis=0),
+            "targets_found_std": f.std(axis=0),
+            "coverage_mean": c.mean(axis=0),
+            "coverage_std": c.std(axis=0),
+        }
+    return out
+
+
+def write_curves_csv(path: Path, cv: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+    """Long format: ``method, step, targets_found_mean, targets_found_std, coverage_*``."""
+    cols = ["targets_found_mean", "targets_found_std", "coverage_mean", "coverage_std"]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["method", "step", *cols])
+        for name, d in cv.items():
+            for k in range(len(d["coverage_mean"])):
+                w.writerow([name, k, *(f"{float(d[c][k]):.6g}" for c in cols)])
+
+
+def write_outputs(
+    out_dir: str | Path,
+    results: Mapping[str, Sequence[RunResult]],
+    summary: Mapping[str, Any],
+    scenario: ScenarioConfig,
+) -> list[Path]:
+    """Write summary.json, curves.csv and the plots into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cv = curves(results)
+    paths = [out / "summary.json", out / "curves.csv"]
+    write_json(paths[0], summary, indent=2)
+    write_curves_csv(paths[1], cv)
+    paths.append(plots.plot_targets_found(cv, out / "targets_found.png", scenario.n_targets))
+    paths.append(plots.plot_coverage(cv, out / "coverage.png"))
+    name = "dmpc" if "dmpc" in results else next(iter(results))
+    paths.append(
+        plots.plot_trajectories(results[name][0], scenario, out / f"trajectories_{name}.png")
+    )
+    return paths
+
+
