@@ -20,7 +20,8 @@ from protocol.config import ConfigError, doc
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """Knobs of the agent core (:mod:`autonomy.agent.core`) and its process (``agent_cli``)."""
+    """Knobs of the agent core (:mod:`autonomy.agent.core`) and its process
+    (:mod:`autonomy.agent.process`, :mod:`autonomy.agent.link`, :mod:`autonomy.agent.trigger`)."""
 
     # --- CIM merge (autonomy.agent.core.MergedCIM)
     window_steps: int = field(

@@ -171,7 +171,7 @@ def build_report(
                 "finalized_step": a.get("finalized_step"),
                 "decision_to_setpoint_ms": {k: d2s.get(k) for k in ("p50", "p99", "max", "n")},
                 "sim_s": a.get("sim_s"),
-                # leg pacing and near-miss decisions (see autonomy.agent.cli)
+                # leg pacing (agent.process) and near-miss decisions (agent.trigger)
                 **{k: (a.get("counters") or {}).get(k, 0)
                    for k in ("speed_commands", "speed_refused", "pass_reached")},
             })

@@ -1,328 +1,328 @@
 """``swarm agent`` as a real process: a real ``swarm vehicle``, real MAVLink, real Zenoh.
 
-One scenario, run in steps (module fixture), on the ``small`` scenario at speedup 50:
+Each test gets a rig -- vehicle, agent, ground station and Zenoh hub, on the ``small``
+scenario at speedup 50 -- in the state it starts from: ``new_rig`` a fresh one (the agent
+linked and waiting), ``searching`` one whose agent commands its vehicle. A rig that is
+still searching after its test serves the next ``searching`` test (:class:`RigPool`: that
+saves start-ups, nothing else), so every test holds alone and in any order:
 
-1. a pymavlink ground station arms the vehicle, sets GUIDED and takes off; the agent
-   (which waited) starts sending setpoints and publishes plans, CIM deltas and state;
-2. the GCS switches to LOITER: the agent's setpoints stop; GUIDED resumes them;
-3. malformed Zenoh messages are counted in ``rejected`` and the agent lives on;
-4. the vehicle is killed and restarted on the same ports: the agent reconnects, sends
-   nothing while the new vehicle is disarmed, and resumes once it is armed + GUIDED;
-5. SIGTERM: the agent exits 0 and writes ``agent0.json`` and ``agent0_cim.npz``.
+* waiting, then searching once a ground station arms, sets GUIDED and takes off;
+* a switch to LOITER pauses the setpoints, GUIDED resumes them;
+* malformed Zenoh messages are counted in ``rejected`` and the agent lives on;
+* the vehicle is killed and restarted on the same ports: the agent reconnects, sends
+  nothing while the new vehicle is disarmed, resumes once it is armed + GUIDED, and its
+  report counts both links;
+* SIGTERM: the agent exits 0 and writes ``agent0.json`` and ``agent0_cim.npz``;
+* a copter refuses a paced diagonal speed, and the agent says so once.
 
 Waits are bounded waits on queues/conditions, never bare sleeps.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
 import queue
 import signal
 import subprocess
-import sys
-import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 import pytest
-import zenoh
+from conftest import GroundStation, ZenohHub, free_base_port, start_vehicle, swarm
 
-from protocol import mavlink as pm
-from protocol.keys import KeySpace, Kind
-from protocol.mavlink import mavlink2
-from protocol.messages import AgentState, AgentStatus, CimDelta, decode, encode
-from protocol.zenoh_cfg import free_tcp_port
+from protocol.keys import Kind
+from protocol.messages import AgentState, AgentStatus, CimDelta, encode
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
 
 MISSION = "agenttest"
-SPEEDUP = "50"
-ROOT = Path(__file__).resolve().parents[3]
+#: the vehicle's flags besides its ports (the small scenario is 40 x 40 km)
+VEHICLE_FLAGS = ("--vehicle-set", "fence_radius_m=80000")
+#: the plane tests' agent flags
+PLANE_AGENT_FLAGS = ("--agent-set", "acceptance_radius_m=300")
 
 
-def _free_base_port() -> int:
-    import socket
+@dataclass
+class Rig:
+    """One vehicle, its agent, a ground station on the vehicle's SERIAL0 and the hub."""
 
-    for _ in range(50):
-        base = free_tcp_port()
-        if base + 2 > 65535:
-            continue
-        try:
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", base + 2))
-        except OSError:
-            continue
-        return base
-    raise RuntimeError("no free port pair")
+    base: int
+    hub: ZenohHub
+    out: Path
+    log: IO[str]
+    kind: str
+    vehicle_flags: tuple[str, ...]
+    reusable: bool = False  # a standard plane rig: it may serve the next test
+    vehicle: subprocess.Popen[str] | None = None
+    agent: subprocess.Popen[str] | None = None
+    gcs: GroundStation | None = None
+    procs: list[subprocess.Popen[str]] = field(default_factory=list)
 
+    def start_vehicle(self) -> None:
+        self.vehicle = start_vehicle(self.base, *self.vehicle_flags)
+        self.procs.append(self.vehicle)
+        self.gcs = GroundStation(f"tcp:127.0.0.1:{self.base}", kind=self.kind)
 
-def _swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.Popen([sys.executable, "-m", "autonomy.cli", *argv], text=True,
-                            stdout=subprocess.PIPE, env=env, cwd=ROOT, **kw)
-
-
-def _start_vehicle(base: int, *extra: str) -> subprocess.Popen[str]:
-    p = _swarm("vehicle", "--instance", "0", "--base-port", str(base), "--speedup", SPEEDUP,
-               "--no-gcs", "--vehicle-set", "fence_radius_m=80000", *extra)  # small is 40 x 40 km
-    assert p.stdout is not None
-    line = p.stdout.readline()  # the vehicle prints its ready line once its ports are open
-    assert json.loads(line)["ready"], line
-    return p
-
-
-def _start_agent(base: int, bus: Bus, out: Path, log: IO[str], *extra: str
-                 ) -> subprocess.Popen[str]:
-    """``swarm agent`` for vehicle 0 on the ``small`` scenario, on the test's Zenoh hub."""
-    p = _swarm(
-        "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
-        "--scenario", "small", "--clock", "local", "--out", str(out), "--mission", MISSION,
-        "--zenoh-connect", f"tcp/127.0.0.1:{bus.port}", "--no-zenoh-multicast", *extra,
-        stderr=log,
-    )
-    assert p.stdout is not None
-    assert json.loads(p.stdout.readline())["ready"]
-    return p
-
-
-class Gcs:
-    """A minimal pymavlink ground station on the vehicle's SERIAL0 port."""
-
-    def __init__(self, url: str, kind: str = "plane") -> None:
-        self.kind = kind
-        self.conn = pm.MavConnection(url, pm.MavLink(255, 190, name="gcs"))
-        self.hb: Any = None
-        self.acks: list[tuple[int, int]] = []
-
-    def pump(self, timeout: float = 0.05) -> None:
-        for msg in self.conn.recv(timeout):
-            t = msg.get_type()
-            if t == "HEARTBEAT" and msg.get_srcComponent() == pm.AUTOPILOT_COMPONENT:
-                self.hb = msg
-            elif t == "COMMAND_ACK":
-                self.acks.append((msg.command, msg.result))
-
-    def wait(self, pred: Callable[[], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.pump(0.05)
-            if pred():
-                return True
-        return False
-
-    def command(self, cmd: int, *params: float, timeout: float = 10.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.acks.clear()
-            self.conn.send(pm.command_long(1, 1, cmd, *params))
-            if self.wait(lambda: any(c == cmd for c, _ in self.acks), 0.5):
-                if [r for c, r in self.acks if c == cmd][-1] == mavlink2.MAV_RESULT_ACCEPTED:
-                    return True
-        return False
-
-    def mode(self, name: str) -> bool:
-        return self.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, pm.mode_number(name, self.kind))
+    def kill_vehicle(self) -> None:
+        assert self.vehicle is not None and self.gcs is not None
+        self.vehicle.send_signal(signal.SIGKILL)
+        self.vehicle.wait(10)
+        self.gcs.close()
+        self.gcs = None
 
     def launch(self) -> None:
-        assert self.wait(lambda: self.hb is not None, 10), "no vehicle heartbeat"
-        assert self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1), "arming failed"
-        assert self.mode("GUIDED")
-        assert self.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 100)
+        """Arm, GUIDED, take off; returns once the agent commands the vehicle."""
+        assert self.gcs is not None
+        self.gcs.launch()
+        self.hub.wait_state(lambda s: s.status == AgentStatus.SEARCHING
+                            and s.setpoints_sent > 0, 15)
+
+    def decisions_past(self, n: int, timeout_s: float = 30) -> AgentState:
+        return self.hub.wait_state(lambda s: s.decisions > n, timeout_s)
+
+    def stop_agent(self) -> dict[str, Any]:
+        """SIGTERM: the agent exits 0 with its stopped line; its ``agent0.json``."""
+        assert self.agent is not None
+        self.agent.send_signal(signal.SIGTERM)
+        out_text, _ = self.agent.communicate(timeout=20)
+        assert self.agent.returncode == 0
+        assert json.loads(out_text.strip().splitlines()[-1])["stopped"]
+        return json.loads((self.out / "agent0.json").read_text())
+
+    def said(self) -> str:
+        """What the agent logged so far."""
+        self.log.flush()
+        return (self.out / "agent.log").read_text()
+
+    def latest_state(self, timeout_s: float = 5) -> AgentState:
+        """The next state published from now on (older ones are dropped)."""
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self.hub.states.get_nowait()
+        return self.hub.wait_state(lambda s: True, timeout_s)
 
     def close(self) -> None:
-        self.conn.close()
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+        if self.gcs is not None:
+            self.gcs.close()
+            self.gcs = None
+        self.hub.close()
+        self.log.close()
 
 
-class Bus:
-    """The test's Zenoh session: the hub the agent connects to, and a recorder."""
+def _healthy(r: Rig) -> bool:
+    """Agent and vehicle alive, the agent commanding it (what a searching test needs)."""
+    if r.agent is None or r.agent.poll() is not None or r.vehicle is None or \
+            r.vehicle.poll() is not None or r.gcs is None:
+        return False
+    try:
+        st = r.latest_state()
+    except AssertionError:
+        return False
+    return st.status == AgentStatus.SEARCHING
 
-    def __init__(self) -> None:
-        self.port = free_tcp_port()
-        cfg = zenoh.Config()
-        cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{self.port}"]))
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        cfg.insert_json5("scouting/delay", "0")
-        self.session = zenoh.open(cfg)
-        self.keys = KeySpace(MISSION)
-        self.states: queue.Queue[AgentState] = queue.Queue()
-        self.kinds: dict[str, int] = {}
-        self.sub = self.session.declare_subscriber(self.keys.everything(), self._on)
 
-    def _on(self, sample: Any) -> None:
+class RigPool:
+    """Makes rigs, and keeps one healthy searching plane rig for the next test that needs
+    one (a test that leaves its rig stopped or out of GUIDED makes the next one build
+    anew). Each test gets what it needs in any order; the pool only saves start-ups."""
+
+    def __init__(self, tmp: pytest.TempPathFactory) -> None:
+        self.tmp = tmp
+        self.spare: Rig | None = None
+
+    def new(self, *agent_flags: str, frame: str | None = None) -> Rig:
+        """A vehicle (``--frame frame``) and its agent, up; the agent is linked (WAITING)
+        and has sent nothing when it returns."""
+        out = self.tmp.mktemp("agent")
+        frame_flags = ("--frame", frame) if frame else ()
+        r = Rig(base=free_base_port(), hub=ZenohHub(MISSION), out=out,
+                log=open(out / "agent.log", "w"),  # noqa: SIM115
+                kind=frame or "plane", vehicle_flags=(*VEHICLE_FLAGS, *frame_flags),
+                reusable=agent_flags == PLANE_AGENT_FLAGS and frame is None)
         try:
-            pk = self.keys.parse(str(sample.key_expr))
-            msg = decode(sample.payload.to_bytes())
-        except Exception:
-            return
-        self.kinds[pk.kind.value] = self.kinds.get(pk.kind.value, 0) + 1
-        if isinstance(msg, AgentState):
-            self.states.put(msg)
+            # the agent first: its start-up (imports, planner tables) overlaps the
+            # vehicle's, and it retries the link until the vehicle listens
+            r.agent = swarm(
+                "-v", "agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{r.base + 2}",
+                "--scenario", "small", "--clock", "local", "--out", str(out),
+                "--mission", MISSION, "--zenoh-connect", r.hub.endpoint,
+                "--no-zenoh-multicast", *agent_flags, stderr=r.log)
+            r.procs.append(r.agent)
+            r.start_vehicle()
+            assert r.agent.stdout is not None
+            line = r.agent.stdout.readline()
+            assert line and json.loads(line)["ready"], r.said()[-2000:]
+            st = r.hub.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
+            assert st.setpoints_sent == 0  # linked, but not armed + GUIDED: no commands
+        except BaseException:
+            r.close()
+            raise
+        return r
 
-    def wait_state(self, pred: Callable[[AgentState], bool], timeout: float) -> AgentState:
-        end = time.monotonic() + timeout
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                raise AssertionError("timed out waiting for an agent state")
-            try:
-                st = self.states.get(timeout=left)
-            except queue.Empty:
-                continue
-            if pred(st):
-                return st
+    def searching(self) -> Rig:
+        """A plane rig whose agent commands its vehicle: the spare if healthy, else new."""
+        r, self.spare = self.spare, None
+        if r is not None and _healthy(r):
+            return r
+        if r is not None:
+            r.close()
+        r = self.new(*PLANE_AGENT_FLAGS)
+        r.launch()
+        return r
 
-    def states_for(self, n: int, timeout: float) -> list[AgentState]:
-        """The next ``n`` states (2 Hz wall), i.e. about n/2 s of the agent's life."""
-        return [self.wait_state(lambda s: True, timeout) for _ in range(n)]
-
-    def put(self, kind: Kind, uav: int, payload: bytes) -> None:
-        self.session.put(self.keys.key(kind, uav), payload)
+    def settle(self, r: Rig) -> None:
+        """After a test: keep ``r`` as the spare if it can serve another, else stop it."""
+        if r.reusable and self.spare is None and _healthy(r):
+            self.spare = r
+        else:
+            r.close()
 
     def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
+        if self.spare is not None:
+            self.spare.close()
+            self.spare = None
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    out = tmp_path_factory.mktemp("agent")
-    base = _free_base_port()
-    bus = Bus()
-    vehicle = _start_vehicle(base)
-    log = open(out / "agent.log", "w")  # noqa: SIM115
-    agent = _start_agent(base, bus, out, log, "--agent-set", "acceptance_radius_m=300")
-    gcs = Gcs(f"tcp:127.0.0.1:{base}")
-    rig = {"bus": bus, "vehicle": vehicle, "agent": agent, "gcs": gcs, "base": base,
-           "out": out}
+def pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigPool]:
+    p = RigPool(tmp_path_factory)
     try:
-        yield rig
+        yield p
     finally:
-        for p in (rig["agent"], rig["vehicle"]):
-            if p.poll() is None:
-                p.kill()
-            p.wait(10)
-        rig["gcs"].close()
-        bus.close()
-        log.close()
+        p.close()
 
 
-def test_waits_then_searches_in_guided(rig: dict[str, Any]) -> None:
-    bus, gcs = rig["bus"], rig["gcs"]
-    st = bus.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
-    assert st.setpoints_sent == 0  # linked, but not armed + GUIDED: no commands
-    gcs.launch()
-    bus.wait_state(lambda s: s.status == AgentStatus.SEARCHING and s.setpoints_sent > 0, 15)
+@pytest.fixture
+def new_rig(pool: RigPool) -> Iterator[Callable[..., Rig]]:
+    """``new_rig(*agent_flags, frame=None)``: a rig of its own, linked and waiting."""
+    made: list[Rig] = []
+
+    def make(*agent_flags: str, frame: str | None = None) -> Rig:
+        made.append(pool.new(*agent_flags, frame=frame))
+        return made[-1]
+
+    yield make
+    for r in made:
+        pool.settle(r)
+
+
+@pytest.fixture
+def searching(pool: RigPool) -> Iterator[Rig]:
+    """A plane rig whose agent is searching (armed, GUIDED, setpoints sent)."""
+    r = pool.searching()
+    yield r
+    pool.settle(r)
+
+
+def test_waits_then_searches_in_guided(new_rig: Callable[..., Rig]) -> None:
+    r = new_rig(*PLANE_AGENT_FLAGS)  # linked and waiting, nothing sent yet
+    r.launch()
     # it flies to its entry cell, then decides cell after cell
-    st = bus.wait_state(lambda s: s.decisions >= 3, 30)
+    st = r.hub.wait_state(lambda s: s.decisions >= 3, 30)
     assert st.guided and st.armed
-    assert bus.kinds.get("plan", 0) >= 3 and bus.kinds.get("state", 0) > 0
+    assert r.hub.kinds.get("plan", 0) >= 3 and r.hub.kinds.get("state", 0) > 0
 
 
-def test_mode_switch_pauses_and_guided_resumes(rig: dict[str, Any]) -> None:
-    bus, gcs = rig["bus"], rig["gcs"]
-    assert gcs.mode("LOITER")
-    paused = bus.wait_state(lambda s: s.status == AgentStatus.PAUSED, 10)
-    later = bus.states_for(4, 10)  # ~2 s wall = ~100 s sim: many re-send periods
+def test_mode_switch_pauses_and_guided_resumes(searching: Rig) -> None:
+    r = searching
+    assert r.gcs is not None and r.gcs.mode("LOITER")
+    paused = r.hub.wait_state(lambda s: s.status == AgentStatus.PAUSED, 10)
+    later = r.hub.states_for(4, 10)  # ~2 s wall = ~100 s sim: many re-send periods
     assert all(s.setpoints_sent == paused.setpoints_sent for s in later)
     assert all(s.status == AgentStatus.PAUSED for s in later)
-    assert gcs.mode("GUIDED")
-    bus.wait_state(lambda s: s.status == AgentStatus.SEARCHING
-                   and s.setpoints_sent > paused.setpoints_sent, 10)
-    d0 = paused.decisions
-    bus.wait_state(lambda s: s.decisions > d0, 30)
+    assert r.gcs.mode("GUIDED")
+    r.hub.wait_state(lambda s: s.status == AgentStatus.SEARCHING
+                     and s.setpoints_sent > paused.setpoints_sent, 10)
+    r.decisions_past(paused.decisions)
 
 
-def test_malformed_zenoh_messages_are_counted_and_survived(rig: dict[str, Any]) -> None:
-    bus = rig["bus"]
-    before = bus.wait_state(lambda s: True, 10)
-    bus.put(Kind.OBS, 1, b"not a swarm message")
-    bus.put(Kind.OBS, 1, encode(CimDelta(  # valid bytes, but a cell outside the 40x40 area
+def _put_malformed(hub: ZenohHub) -> None:
+    """Three bad messages on UAV 1's obs key, each rejected for another reason."""
+    hub.put(Kind.OBS, 1, b"not a swarm message")
+    hub.put(Kind.OBS, 1, encode(CimDelta(  # valid bytes, but a cell outside the 40x40 area
         uav=1, step=1, sim_time_us=0, obs_steps=np.array([1]), cells=np.array([[45, 2]]),
         detected=np.array([True]))))
-    bus.put(Kind.OBS, 1, encode(CimDelta(  # UAV 1 claiming UAV 1's key with UAV 0's id
+    hub.put(Kind.OBS, 1, encode(CimDelta(  # UAV 1 claiming UAV 1's key with UAV 0's id
         uav=0, step=1, sim_time_us=0, obs_steps=np.array([1]), cells=np.array([[3, 2]]),
         detected=np.array([True]))))
-    st = bus.wait_state(lambda s: s.msgs_rejected >= before.msgs_rejected + 3, 10)
-    assert rig["agent"].poll() is None
-    d = st.decisions
-    bus.wait_state(lambda s: s.decisions > d, 30)  # still deciding
 
 
-def test_vehicle_restart_reconnects_without_stale_commands(rig: dict[str, Any]) -> None:
-    bus = rig["bus"]
-    rig["vehicle"].send_signal(signal.SIGKILL)
-    rig["vehicle"].wait(10)
-    rig["gcs"].close()
-    lost = bus.wait_state(lambda s: s.status == AgentStatus.NO_LINK, 15)
-    rig["vehicle"] = _start_vehicle(rig["base"])
-    waiting = bus.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
+def test_malformed_zenoh_messages_are_counted_and_survived(searching: Rig) -> None:
+    r = searching
+    before = r.latest_state()
+    _put_malformed(r.hub)
+    st = r.hub.wait_state(lambda s: s.msgs_rejected >= before.msgs_rejected + 3, 10)
+    assert r.agent is not None and r.agent.poll() is None
+    r.decisions_past(st.decisions)  # still deciding
+
+
+def test_vehicle_restart_reconnects_without_stale_commands(searching: Rig) -> None:
+    r = searching
+    r.kill_vehicle()
+    lost = r.hub.wait_state(lambda s: s.status == AgentStatus.NO_LINK, 15)
+    r.start_vehicle()
+    waiting = r.hub.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
     assert waiting.setpoints_sent == lost.setpoints_sent  # nothing sent to a disarmed vehicle
-    later = bus.states_for(3, 10)
+    later = r.hub.states_for(3, 10)
     assert all(s.setpoints_sent == lost.setpoints_sent for s in later)
-    assert rig["agent"].poll() is None
-    rig["gcs"] = Gcs(f"tcp:127.0.0.1:{rig['base']}")
-    rig["gcs"].launch()
-    bus.wait_state(lambda s: s.status == AgentStatus.SEARCHING
-                   and s.setpoints_sent > lost.setpoints_sent, 15)
-    d = lost.decisions
-    bus.wait_state(lambda s: s.decisions > d, 40)
+    assert r.agent is not None and r.agent.poll() is None
+    assert r.gcs is not None
+    r.gcs.launch()
+    r.hub.wait_state(lambda s: s.status == AgentStatus.SEARCHING
+                     and s.setpoints_sent > lost.setpoints_sent, 15)
+    r.decisions_past(lost.decisions, 40)
+    c = r.stop_agent()["counters"]
+    assert c["connects"] >= 2 and c["link_losses"] >= 1
+    # leg pacing: the speed is commanded on each link (again after the reconnect) and taken
+    assert c["speed_commands"] >= 2
+    assert c.get("speed_refused", 0) == 0
+    # it turned off the 7 streams it does not read, on each link
+    assert c["streams_quieted"] >= 2 * 7
 
 
-def test_sigterm_writes_results(rig: dict[str, Any]) -> None:
-    agent = rig["agent"]
-    agent.send_signal(signal.SIGTERM)
-    out_text, _ = agent.communicate(timeout=20)
-    assert agent.returncode == 0
-    assert json.loads(out_text.strip().splitlines()[-1])["stopped"]
-    rep = json.loads((rig["out"] / "agent0.json").read_text())
+def test_sigterm_writes_results(searching: Rig) -> None:
+    r = searching
+    r.hub.wait_state(lambda s: s.decisions >= 3, 30)
+    before = r.latest_state()
+    _put_malformed(r.hub)
+    r.hub.wait_state(lambda s: s.msgs_rejected >= before.msgs_rejected + 3, 10)
+    rep = r.stop_agent()
     assert rep["decisions"] >= 3 and rep["setpoints"] > 0
     assert rep["messages_rejected"] >= 3
-    assert rep["counters"]["connects"] >= 2 and rep["counters"]["link_losses"] >= 1
-    # leg pacing: the speed is commanded on each link (again after the reconnect) and taken
-    assert rep["counters"]["speed_commands"] >= 2
-    assert rep["counters"].get("speed_refused", 0) == 0
-    # it turned off the 7 streams it does not read, on each link
-    assert rep["counters"]["streams_quieted"] >= 2 * 7
-    assert rep["decision_to_setpoint_ms"]["n"] == len(rep["decision_to_setpoint_ms"]["samples"])
-    with np.load(rig["out"] / "agent0_cim.npz") as z:
+    assert sum(rep["rejected"].values()) == rep["messages_rejected"]
+    c = rep["counters"]
+    assert c["connects"] >= 1 and c["speed_commands"] >= 1
+    assert c.get("speed_refused", 0) == 0
+    assert c["streams_quieted"] >= 7
+    d2s = rep["decision_to_setpoint_ms"]
+    assert d2s["n"] == len(d2s["samples"]) >= 1
+    for key in ("decide_ms", "decide_cpu_ms", "obs_wait_ms", "gc_gen2_ms"):
+        assert set(rep[key]) == {"n", "p50", "p99", "max"}, key
+    with np.load(r.out / "agent0_cim.npz") as z:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1
 
 
-def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(tmp_path: Path) -> None:
+def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(
+        new_rig: Callable[..., Rig]) -> None:
     """Leg pacing against a vehicle that refuses the speed: a copter's WPNAV_SPEED tops out
     at 50 m/s, so the 56.6 m/s of a diagonal leg on 1 km cells is DENIED; the agent counts
     it (``speed_refused``), warns once, and keeps searching at the vehicle's own speed."""
-    base = _free_base_port()
-    bus = Bus()
-    vehicle = _start_vehicle(base, "--frame", "copter")
-    log = open(tmp_path / "agent.log", "w")  # noqa: SIM115
-    gcs = Gcs(f"tcp:127.0.0.1:{base}", kind="copter")
-    procs = [vehicle]
-    try:
-        agent = _start_agent(base, bus, tmp_path, log)
-        procs.append(agent)
-        bus.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
-        gcs.launch()
-        # a 45-degree turn from the entry heading (north) makes the next leg diagonal
-        diag = bus.wait_state(lambda s: s.heading % 2 == 1, 60)
-        bus.wait_state(lambda s: s.decisions > diag.decisions, 30)  # it flew that leg
-        agent.send_signal(signal.SIGTERM)
-        agent.communicate(timeout=20)
-        assert agent.returncode == 0
-        rep = json.loads((tmp_path / "agent0.json").read_text())
-        assert rep["counters"]["speed_refused"] >= 1
-        assert rep["counters"]["speed_commands"] > rep["counters"]["speed_refused"]  # 40 m/s ok
-        log.flush()
-        said = (tmp_path / "agent.log").read_text()
-        assert said.count("paced speed refused") == 1, said[-2000:]  # said once, not per leg
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-            p.wait(10)
-        gcs.close()
-        bus.close()
-        log.close()
+    r = new_rig(frame="copter")
+    assert r.gcs is not None
+    r.gcs.launch()
+    # a 45-degree turn from the entry heading (north) makes the next leg diagonal
+    diag = r.hub.wait_state(lambda s: s.heading % 2 == 1, 60)
+    r.decisions_past(diag.decisions)  # it flew that leg
+    rep = r.stop_agent()
+    assert rep["counters"]["speed_refused"] >= 1
+    assert rep["counters"]["speed_commands"] > rep["counters"]["speed_refused"]  # 40 m/s ok
+    said = r.said()
+    assert said.count("paced speed refused") == 1, said[-2000:]  # said once, not per leg

@@ -110,6 +110,7 @@ def test_summary_statistics() -> None:
     assert m["decision_ms"]["n"] == 3 * 10 * sc.n_uavs
 
 
+@pytest.mark.slow
 def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
     """Issue 2's small-scenario check, at the core's default coefficients."""
     sc, file_search = load_scenario_file("small")

@@ -45,7 +45,7 @@ SPEEDUP = 100.0
 COVERAGE_REL_TOL = 0.20
 TARGETS_ABS_TOL = 3
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 
 def _cfg(tmp: Path, **kw: object) -> SitlConfig:

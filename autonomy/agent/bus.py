@@ -1,0 +1,264 @@
+"""The agent's Zenoh side: session, publishers, subscribers, liveliness, and the intake.
+
+:class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``sensor/<I>``,
+``obs/*``, ``plan/*`` and the liveliness of ``alive/*``; declares the token ``alive/<I>``;
+publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>`` and ``digest/<I>``. Zenoh's callbacks
+only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
+:meth:`AgentBus.intake` decodes and validates everything in the main thread
+(:func:`protocol.messages.decode` with the area shape, the key's UAV against the
+message's, the message type against the key) and turns it into the core's types. A bad
+message is dropped and counted per reason in :attr:`AgentBus.rejected`; the agent's core
+may reject more (:meth:`AgentBus.reject`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import time
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from autonomy.core.cim import Observations
+from autonomy.core.merge import Checkpoint
+from autonomy.core.planner import Plan, UavState
+from protocol.errors import KeyExprError, MessageError
+from protocol.keys import KeySpace, Kind
+from protocol.messages import CimDelta, MapDigest, PlanMsg, SensorObservation, decode, encode
+from protocol.zenoh_cfg import ZenohConfig, open_session
+
+log = logging.getLogger("swarm.agent")
+
+
+def plan_msg(p: Plan) -> PlanMsg:
+    """A core plan as its wire message."""
+    return PlanMsg(
+        uav=p.uav, step=p.step, start=(p.start.ix, p.start.iy, p.start.heading),
+        moves=np.asarray(p.moves, dtype=np.int64), cells=np.asarray(p.cells, dtype=np.int64),
+    )
+
+
+def plan_of(m: PlanMsg) -> Plan:
+    """A wire plan as the core's plan (headings rebuilt from the moves)."""
+    heads = (m.start[2] + np.cumsum(np.asarray(m.moves, dtype=np.int64))) % 8
+    return Plan(
+        uav=m.uav, step=m.step, start=UavState(*m.start),
+        moves=np.asarray(m.moves, dtype=np.int64), cells=np.asarray(m.cells, dtype=np.int64),
+        headings=heads.astype(np.int64),
+    )
+
+
+@dataclass(frozen=True)
+class PeerAlive:
+    """Peer ``uav``'s liveliness token appeared (``alive``) or vanished."""
+
+    uav: int
+    alive: bool
+
+
+@dataclass(frozen=True)
+class OwnReading:
+    """The world's sensor reading of this UAV at ``step`` (``cells`` as ``[ix, iy]``)."""
+
+    step: int
+    obs: Observations
+    cells: list[list[int]]
+    wall: float  # arrival (Zenoh callback, monotonic)
+
+
+@dataclass(frozen=True)
+class PeerObs:
+    """A peer's CIM delta (its own observations), sent at its ``step``."""
+
+    uav: int
+    step: int
+    obs: Observations
+
+
+@dataclass(frozen=True)
+class PeerPlan:
+    """A peer's plan."""
+
+    plan: Plan
+
+
+Intake = PeerAlive | OwnReading | PeerObs | PeerPlan
+
+
+class AgentBus:
+    """UAV ``uav``'s Zenoh session (see the module docstring). ``counters`` is the agent's
+    tally (``msgs_sent``, ``msgs_received``, ``peers_joined``, ...)."""
+
+    def __init__(self, keys: KeySpace, zcfg: ZenohConfig, *, uav: int, n_uavs: int,
+                 shape: tuple[int, int], counters: Counter[str]) -> None:
+        self.keys = keys
+        self.zcfg = zcfg
+        self.uav = uav
+        self.n_uavs = n_uavs
+        self.shape = shape
+        self.c = counters
+        self.rejected: Counter[str] = Counter()
+        self.q: queue.SimpleQueue[tuple[str, str, bytes, float]] = queue.SimpleQueue()
+        self.wake_fd, self._wake_w = os.pipe()
+        os.set_blocking(self.wake_fd, False)
+        os.set_blocking(self._wake_w, False)
+        self.session: Any = None
+        self.pub: dict[Kind, Any] = {}
+        self.subs: list[Any] = []
+        self.token: Any = None
+
+    # ---------------------------------------------------------------- zenoh's threads
+    def _enqueue(self, what: str, key: str, payload: bytes) -> None:
+        self.q.put((what, key, payload, time.monotonic()))
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"x")
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            self._enqueue("data", str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:  # never raise into zenoh's thread
+            self._enqueue("data", "?", b"")
+
+    def _on_alive(self, sample: Any) -> None:
+        what = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self._enqueue(what, str(sample.key_expr), b"")
+
+    # ---------------------------------------------------------------- session
+    def open(self) -> None:
+        """Open the session and declare everything (raises ``ProtocolError``)."""
+        self.session = open_session(self.zcfg)
+        s = self.session
+        k = self.keys
+        self.pub = {
+            Kind.OBS: s.declare_publisher(k.obs(self.uav)),
+            Kind.PLAN: s.declare_publisher(k.plan(self.uav)),
+            Kind.STATE: s.declare_publisher(k.state(self.uav)),
+            Kind.DIGEST: s.declare_publisher(k.digest(self.uav)),
+        }
+        self.subs = [
+            s.declare_subscriber(k.sensor(self.uav), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
+        ]
+        self.token = s.liveliness().declare_token(k.alive(self.uav))
+        self.subs.append(
+            s.liveliness().declare_subscriber(k.wildcard(Kind.ALIVE), self._on_alive,
+                                              history=True)
+        )
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (a live one hangs the exit)."""
+        if self.session is None:
+            return
+        with contextlib.suppress(Exception):
+            self.token.undeclare()
+        for sub in self.subs:
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+        with contextlib.suppress(Exception):
+            self.session.close()
+        self.session = None
+
+    def close_pipe(self) -> None:
+        for fd in (self.wake_fd, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def drain_wake(self) -> None:
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.read(self.wake_fd, 65536)
+
+    # ---------------------------------------------------------------- publishing
+    def put(self, kind: Kind, msg: Any) -> None:
+        try:
+            self.pub[kind].put(encode(msg))
+            self.c["msgs_sent"] += 1
+        except Exception as exc:  # a publish failure must not stop the agent
+            self.c["publish_errors"] += 1
+            log.warning("publish %s failed: %s", kind.value, exc)
+
+    def publish_plan(self, p: Plan) -> None:
+        self.put(Kind.PLAN, plan_msg(p))
+
+    def publish_own(self, step: int, now_s: float, own: Observations) -> None:
+        """Own observations (``own``, possibly several steps) as a CIM delta."""
+        self.put(Kind.OBS, CimDelta(
+            uav=self.uav, step=step, sim_time_us=int(max(now_s, 0) * 1e6),
+            obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
+            detected=own.detected))
+
+    def publish_digest(self, cp: Checkpoint) -> None:
+        self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest))
+
+    # ---------------------------------------------------------------- intake
+    def reject(self, reason: str, detail: str = "") -> None:
+        self.rejected[reason] += 1
+        log.info("rejected message (%s) %s", reason, detail)
+
+    def intake(self) -> Iterator[Intake]:
+        """What the callbacks queued, decoded and checked, in order of arrival."""
+        while True:
+            try:
+                what, key, payload, wall = self.q.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                pk = self.keys.parse(key)
+            except KeyExprError as exc:
+                self.reject("key", str(exc))
+                continue
+            if what in ("alive", "gone"):
+                if pk.kind is Kind.ALIVE and pk.uav is not None and pk.uav != self.uav:
+                    if pk.uav >= self.n_uavs:
+                        self.reject("uav", f"liveliness of unknown UAV {pk.uav}")
+                        continue
+                    yield PeerAlive(pk.uav, what == "alive")
+                    log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
+                    self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
+                continue
+            if pk.kind in (Kind.OBS, Kind.PLAN) and pk.uav == self.uav:
+                continue  # our own publication echoed back
+            self.c["msgs_received"] += 1
+            try:
+                msg = decode(payload, area_shape=self.shape)
+            except MessageError as exc:
+                self.reject(type(exc).__name__, str(exc))
+                continue
+            item = self._checked(pk.kind, pk.uav, msg, wall)
+            if item is not None:
+                yield item
+
+    def _checked(self, kind: Kind, uav: int | None, msg: Any, wall: float) -> Intake | None:
+        got = getattr(msg, "uav", None)
+        if got != uav:
+            self.reject("uav_mismatch", f"key uav {uav} != message uav {got}")
+            return None
+        if kind is Kind.SENSOR:
+            if not isinstance(msg, SensorObservation):
+                self.reject("type", f"{type(msg).__name__} on sensor")
+                return None
+            n = len(msg.cells)
+            obs = Observations(np.full(n, msg.step, dtype=np.int64), np.full(n, msg.uav),
+                               msg.cells[:, 0], msg.cells[:, 1], msg.detected)
+            return OwnReading(msg.step, obs, msg.cells.tolist(), wall)
+        if kind is Kind.OBS:
+            if not isinstance(msg, CimDelta):
+                self.reject("type", f"{type(msg).__name__} on obs")
+                return None
+            n = len(msg.cells)
+            obs = Observations(msg.obs_steps, np.full(n, msg.uav), msg.cells[:, 0],
+                               msg.cells[:, 1], msg.detected)
+            return PeerObs(msg.uav, msg.step, obs)
+        if kind is Kind.PLAN:
+            if not isinstance(msg, PlanMsg):
+                self.reject("type", f"{type(msg).__name__} on plan")
+                return None
+            return PeerPlan(plan_of(msg))
+        return None

@@ -1,0 +1,345 @@
+"""The agent process's loop: vehicle link and Zenoh in, decisions, setpoints and shares out.
+
+:class:`AgentProcess` wires one :class:`autonomy.agent.core.AgentCore` to its vehicle
+(:class:`autonomy.agent.link.VehicleLink`), the swarm (:class:`autonomy.agent.bus.AgentBus`)
+and the clock (:mod:`autonomy.agent.clock`); :meth:`AgentProcess.loop` is a thin pass:
+read inputs, step, publish.
+
+* **Decision point** (:class:`autonomy.agent.trigger.DecisionTrigger`): the vehicle reached
+  the target cell (acceptance radius or near-miss pass) or the world read that cell; the
+  agent then waits at most ``obs_wait_wall_s`` for the other input, calls
+  :meth:`AgentCore.decide`, sends the next cell's centre as the setpoint and publishes its
+  CIM delta (own observations of the last ``window_steps + 1`` steps, so one lost message
+  is repaired), plan and state. An own observation that no decision has published yet (it
+  came after the wait, or after the last decision) is published at once.
+* **Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
+  simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
+  constant speed needs ``sqrt(2)`` steps for a diagonal leg, so the targets would move and
+  the map would be predicted ~20 % longer per cell searched (measured: SITL found fewer
+  targets than the fast simulation). With each new target the agent therefore commands
+  ``MAV_CMD_DO_CHANGE_SPEED`` to ``leg_m / step_s`` (40 m/s straight and 56.6 m/s
+  diagonal on the paper's 1 km cells and 25 s steps; the paper's UAVs fly 30-50 m/s),
+  capped at ``pace_speed_max_mps``, sent when the speed changes and again after a resume
+  or a reconnect. A refused command (``COMMAND_ACK`` not accepted) is counted in
+  ``speed_refused`` and said by STATUSTEXT once; the vehicle then flies its own speed.
+* **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
+  moment the agent has what it needs to decide -- the later of the receipt of the
+  position message that reached the acceptance radius and the arrival (Zenoh callback)
+  of its own observation of that cell, or the expiry of the bounded wait (from the first
+  of the two) when the second did not come -- to the setpoint written to the socket.
+  The wait itself is reported separately (``obs_wait_ms``: from the first input to
+  "ready"), as is the core's share (``decide_ms``, and its thread CPU time
+  ``decide_cpu_ms``: where the two differ the process was waiting for a core). The
+  decision is taken in the loop pass in which the second input arrives (both wake the
+  loop's ``select``; no polling), and between decisions the loop precomputes the map
+  replay to the current step (:meth:`autonomy.core.merge.MergedCIM.prepare`), so a
+  decision only folds its own step and plans. The collector runs right after decisions
+  (:mod:`autonomy.agent.gc_policy`).
+
+After ``steps`` decisions it says so by STATUSTEXT and stops commanding; without
+``keep_merging`` the loop then ends, with it it keeps merging (and publishing its own
+late observations) until :attr:`AgentProcess.stop` is set.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, PeerObs, PeerPlan
+from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
+from autonomy.agent.config import AgentConfig
+from autonomy.agent.core import AgentCore, Decision
+from autonomy.agent.gc_policy import CollectorPolicy
+from autonomy.agent.link import Position, VehicleLink
+from autonomy.agent.options import AgentOptions
+from autonomy.agent.report import Latencies, agent_report, write_outputs
+from autonomy.agent.trigger import DecisionTrigger, cell_centre
+from autonomy.core.cim import CIM
+from autonomy.core.config import SearchConfig
+from autonomy.core.planner import UavState
+from autonomy.errors import AutonomyError
+from protocol.config import ConfigError
+from protocol.errors import MessageError
+from protocol.keys import KeySpace, Kind
+from protocol.mavlink import mavlink2
+from protocol.messages import AgentState, AgentStatus
+from protocol.mission import ScenarioConfig, decision_step, entry_cells
+
+log = logging.getLogger("swarm.agent")
+
+#: the loop's longest wait for input (it also paces the state and heartbeat timers)
+LOOP_WAIT_WALL_S = 0.02
+
+
+class AgentProcess:
+    """State and loop of one ``swarm agent`` process (see the module docstring).
+
+    ``prior`` is the intelligence prior (None: uniform); ``signing_key`` the MAVLink 2
+    key (None: unsigned). Raises ``ConfigError`` / ``ProtocolError`` / ``AutonomyError``
+    for a configuration that cannot run.
+    """
+
+    def __init__(self, opts: AgentOptions, scenario: ScenarioConfig, search: SearchConfig,
+                 cfg: AgentConfig, *, prior: np.ndarray | None = None,
+                 signing_key: bytes | None = None) -> None:
+        self.opts = opts
+        self.uav = opts.instance
+        self.sysid = opts.sysid
+        if self.uav >= scenario.n_uavs:
+            raise ConfigError(f"--instance {self.uav}: the scenario has {scenario.n_uavs} UAVs")
+        self.scenario = scenario
+        self.search = search
+        self.cfg = cfg
+        self.shape = scenario.shape
+        self.step_s = scenario.step_s
+        self.frame = scenario.area_frame()
+        base = CIM(self.shape, search, cell_m=scenario.cell_m, step_s=self.step_s,
+                   prior_p=prior)
+        e = entry_cells(scenario)[self.uav]
+        self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
+                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
+        self.keys = KeySpace(opts.mission)
+        self.clock: AgentClock = make_clock(opts.clock)
+        self.stop = threading.Event()
+        self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
+        self.latencies = Latencies()
+        self.trigger = DecisionTrigger(self.frame, cfg)
+        self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
+                                counters=self.c, on_position=self._on_position,
+                                on_pause=self.trigger.cancel, signing_key=signing_key)
+        self.link.action.set_target(cell_centre(self.frame, self.core.target),
+                                    scenario.cell_m / self.step_s)
+        self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
+                            shape=self.shape, counters=self.c)
+        self.own_dirty = False  # own observations accepted since the last publication
+        self.done = False  # ``steps`` decisions made: no more commanding
+        self.last_state_sent = -math.inf
+        self.t_start_wall = time.monotonic()
+        self.collector = CollectorPolicy(self.t_start_wall)
+
+    # ---------------------------------------------------------------- zenoh
+    def open_zenoh(self) -> None:
+        """Join the swarm (raises ``ProtocolError``); the shared clock follows its ticks."""
+        self.bus.open()
+        if isinstance(self.clock, SharedClock):
+            self.clock.attach(self.bus.session, self.keys)
+
+    def close_zenoh(self) -> None:
+        if self.bus.session is None:
+            return
+        if isinstance(self.clock, SharedClock):
+            self.clock.close()
+        self.bus.close()
+
+    # ---------------------------------------------------------------- inputs
+    def _on_position(self, pos: Position) -> None:
+        if isinstance(self.clock, VehicleClock):
+            self.clock.on_vehicle_ms(pos.time_boot_ms, pos.wall)
+        at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
+                                      commanding=self.link.commanding)
+        if at == "pass":
+            self.c["pass_reached"] += 1
+
+    def handle_intake(self) -> None:
+        """Feed what Zenoh brought to the core (and own readings to the trigger)."""
+        for item in self.bus.intake():
+            if isinstance(item, PeerAlive):
+                self.core.on_peer_alive(item.uav, item.alive)
+                continue
+            now = self.clock.now_s(time.monotonic())
+            if isinstance(item, OwnReading):
+                res = self.core.on_own_observations(item.obs, max(now, item.step * self.step_s))
+                if res.rejected:
+                    self.bus.reject("obs_" + res.rejected)
+                    continue
+                self.c["own_obs"] += res.accepted
+                if res.accepted:
+                    self.own_dirty = True
+                self.trigger.on_own_obs(self.core.target, item.step, item.cells, item.wall,
+                                        commanding=self.link.commanding and not self.done)
+            elif isinstance(item, PeerObs):
+                res = self.core.on_peer_observations(item.uav, item.obs,
+                                                     max(now, item.step * self.step_s))
+                if res.rejected:
+                    self.bus.reject("obs_" + res.rejected)
+                    continue
+                self.c["peer_obs"] += res.accepted
+            elif isinstance(item, PeerPlan):
+                why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
+                if why:
+                    self.bus.reject("plan_" + why)
+                else:
+                    self.c["peer_plans"] += 1
+
+    # ---------------------------------------------------------------- decisions
+    def _leg_speed_mps(self, a: UavState, b: UavState) -> float:
+        """Speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
+        leg_m = math.hypot(b.ix - a.ix, b.iy - a.iy) * self.scenario.cell_m
+        return min(leg_m / self.step_s, self.cfg.pace_speed_max_mps)
+
+    def _maybe_decide(self, wall: float) -> None:
+        """Decide once the trigger says the decision is ready (module docstring, *Latency*);
+        it is taken in the loop pass in which the second input arrives."""
+        if self.trigger.pending is None or not self.link.commanding or self.done:
+            return
+        now = self.clock.now_s(wall)
+        r = self.trigger.ready(self.core.target, decision_step(now, self.step_s), wall)
+        if r is None:
+            return
+        if r.obs_timed_out:
+            self.c["obs_wait_timeouts"] += 1
+        if r.position_timed_out:
+            self.c["position_wait_timeouts"] += 1
+        lat = self.latencies
+        lat.obs_wait_ms.append(r.wait_ms)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        reached = self.core.target
+        try:
+            d = self.core.decide(max(now, r.step * self.step_s))
+        except AutonomyError as exc:
+            self.c["decision_errors"] += 1
+            self.link.action.status_text(f"decision failed: {exc}", mavlink2.MAV_SEVERITY_ERROR)
+            self.trigger.decided(reached)
+            return
+        lat.decide_ms.append((time.perf_counter() - t0) * 1e3)
+        lat.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
+        self.trigger.decided(reached)
+        action = self.link.action
+        action.set_target(cell_centre(self.frame, d.target),
+                          self._leg_speed_mps(d.state, d.target))
+        sent = action.send_setpoint(time.monotonic(), now, new=True)
+        if sent:
+            # wall (monotonic, like the arrival stamps) from "ready" to the socket write
+            lat.decision_to_setpoint_ms.append((time.monotonic() - r.ready_wall) * 1e3)
+        self.c["decisions"] += 1
+        self._publish_decision(d, now)
+
+    def _finish(self, wall: float, now: float) -> None:
+        """``steps`` decisions made: stop commanding, say so."""
+        self.done = True
+        self.link.finish()
+        self.trigger.cancel()
+        self.link.action.status_text(f"done after {self.c['decisions']} decisions")
+        self._publish_state(now)
+        self.last_state_sent = wall
+
+    # ---------------------------------------------------------------- publishing
+    def _publish_decision(self, d: Decision, now: float) -> None:
+        self._publish_own(d.step, now)
+        self.bus.publish_plan(d.plan)
+        self._publish_state(now)
+
+    def _publish_own(self, step: int, now: float) -> None:
+        """Publish own observations of the last ``window_steps + 1`` steps (a re-send
+        repairs one lost message; peers drop the duplicates)."""
+        self.own_dirty = False
+        w = self.cfg.window_steps + 1
+        own = self.core.merge.recent(range(max(0, step - w), step + 1), self.uav)
+        if len(own):
+            self.bus.publish_own(step, now, own)
+
+    def _publish_state(self, now: float) -> None:
+        tel = self.link.telemetry
+        lat, lon, alt = tel.pos if tel.pos is not None else (self.frame.lat0_deg,
+                                                             self.frame.lon0_deg, 0.0)
+        cps = self.core.merge.checkpoints
+        digest = cps[-1].wire_digest if cps else bytes(16)
+        t = self.core.target
+        try:
+            msg = AgentState(
+                uav=self.uav, step=max(0, decision_step(now, self.step_s)),
+                sim_time_us=int(max(now, 0) * 1e6), lat_e7=int(round(lat * 1e7)),
+                lon_e7=int(round(lon * 1e7)), alt_m=float(self.frame.alt0_m + alt),
+                cell=(t.ix, t.iy), heading=t.heading,
+                status=AgentStatus.DONE if self.done else self.link.status, armed=tel.armed,
+                guided=tel.guided, flight_mode=tel.mode,
+                targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
+                decisions=self.c["decisions"], setpoints_sent=self.c["setpoints"],
+                msgs_sent=self.c["msgs_sent"], msgs_received=self.c["msgs_received"],
+                msgs_rejected=sum(self.bus.rejected.values()), digest=digest)
+        except MessageError as exc:
+            log.error("cannot build AgentState: %s", exc)
+            return
+        self.bus.put(Kind.STATE, msg)
+
+    # ---------------------------------------------------------------- loop
+    def _wait_for_input(self, wall: float) -> None:
+        """Block until the vehicle or Zenoh has something, the bounded wait of a decision
+        expires, or ``LOOP_WAIT_WALL_S`` passes."""
+        fds = [self.bus.wake_fd]
+        fd = self.link.fileno()
+        if fd is not None:
+            fds.append(fd)
+        timeout = LOOP_WAIT_WALL_S
+        left = self.trigger.wait_left_s(wall)
+        if left is not None:  # wake exactly when the bounded wait expires
+            timeout = min(timeout, left)
+        try:
+            ready, _, _ = select.select(fds, [], [], timeout)
+        except (OSError, ValueError):
+            ready = []
+        if self.bus.wake_fd in ready:
+            self.bus.drain_wake()
+
+    def loop(self) -> None:
+        while not self.stop.is_set():
+            wall = time.monotonic()
+            self.link.connect(wall)
+            self._wait_for_input(wall)
+            self.link.poll(time.monotonic())
+            self.handle_intake()
+            wall = time.monotonic()
+            self._maybe_decide(wall)
+            self.collector.after_pass(self.c["decisions"], wall)
+            now = self.clock.now_s(wall)
+            step = max(0, decision_step(now, self.step_s))
+            if self.own_dirty and self.trigger.pending is None:
+                # an own observation no decision has shared yet (it came after the wait,
+                # or after the last decision): share it now, not a step later
+                self._publish_own(step, now)
+            for cp in self.core.tick(now):
+                self.bus.publish_digest(cp)
+            if self.trigger.pending is None and not self.done:
+                # precompute the replay to this step between decisions (see Latency)
+                self.core.merge.prepare(step)
+            self.link.action.maybe_resend(wall, now)
+            self.link.action.heartbeat(wall)
+            if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
+                self._publish_state(now)
+                self.last_state_sent = wall
+            if self.opts.steps and self.c["decisions"] >= self.opts.steps and not self.done:
+                self._finish(wall, now)
+                if not self.opts.keep_merging:
+                    break
+
+    # ---------------------------------------------------------------- results
+    def report(self) -> dict[str, Any]:
+        return agent_report(
+            uav=self.uav, sysid=self.sysid, seed=self.opts.seed, scenario=self.opts.scenario,
+            wall_s=time.monotonic() - self.t_start_wall,
+            sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
+            counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
+            gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
+            cfg=self.cfg, search=self.search)
+
+    def write_outputs(self) -> None:
+        """``agent<I>.json`` and ``agent<I>_cim.npz`` into ``out_dir`` (if any)."""
+        if self.opts.out_dir is None:
+            return
+        write_outputs(self.opts.out_dir, self.uav, self.report(),
+                      self.core.merge.checkpoints, self.shape)
+
+    def close(self) -> None:
+        self.link.close()
+        self.close_zenoh()
+        self.bus.close_pipe()
+        self.collector.close()
+

@@ -1,0 +1,104 @@
+"""The agent's result files: ``agent<I>.json`` (counters, latencies) and ``agent<I>_cim.npz``.
+
+:func:`agent_report` builds the JSON object the launcher's report and the tests read;
+:func:`write_outputs` writes both files into ``--out DIR`` (the JSON atomically,
+:func:`protocol.jsonfile.write_json`). The ``.npz`` holds ``steps`` (K,) and ``p``
+(K, nx, ny): the finalized map checkpoints.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autonomy.agent.config import AgentConfig
+from autonomy.core.config import SearchConfig
+from autonomy.core.merge import Checkpoint, MergedCIM
+from autonomy.core.stats import percentiles
+from protocol.config import to_dict
+from protocol.jsonfile import write_json
+
+
+@dataclass
+class Latencies:
+    """The agent's measured samples (ms, wall); see :mod:`autonomy.agent.process`."""
+
+    #: from "ready" (both inputs in, or the wait over) to the setpoint written
+    decision_to_setpoint_ms: list[float] = field(default_factory=list)
+    #: from the first input of a decision to "ready"
+    obs_wait_ms: list[float] = field(default_factory=list)
+    #: the core's decision, wall time ...
+    decide_ms: list[float] = field(default_factory=list)
+    #: ... and its thread CPU time (wall >> CPU: the process waited for a core)
+    decide_cpu_ms: list[float] = field(default_factory=list)
+
+
+def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: float,
+                 sim_s: float, merge: MergedCIM, counters: Counter[str],
+                 rejected: Counter[str], latencies: Latencies, gc_gen2_ms: Sequence[float],
+                 clock: dict[str, Any], done: bool, cfg: AgentConfig,
+                 search: SearchConfig) -> dict[str, Any]:
+    """The content of ``agent<I>.json``."""
+    m = merge
+    lat = latencies
+    return {
+        "uav": uav,
+        "sysid": sysid,
+        "seed": seed,
+        "scenario": scenario,
+        "wall_s": wall_s,
+        "sim_s": sim_s,
+        "finalized_step": m.finalized_step,
+        "decisions": counters["decisions"],
+        "setpoints": counters["setpoints"],
+        "messages_sent": counters["msgs_sent"],
+        "messages_received": counters["msgs_received"],
+        "messages_rejected": int(sum(rejected.values())),
+        "rejected": dict(rejected),
+        "merge": {
+            "accepted": m.counters.accepted,
+            "duplicates": m.counters.duplicates,
+            "conflicts": m.counters.conflicts,
+            "late": m.counters.late,
+            "rejected": {k: v for k, v in m.counters.rejected.items() if v},
+        },
+        "late_observations": m.counters.late,
+        "targets_confirmed": [
+            {"step": c.step, "ix": c.ix, "iy": c.iy} for c in m.confirmations  # type: ignore[attr-defined]
+        ],
+        "counters": dict(counters),
+        "decision_to_setpoint_ms": {**percentiles(lat.decision_to_setpoint_ms),
+                                    "samples": [round(x, 3) for x in
+                                                lat.decision_to_setpoint_ms]},
+        "decide_ms": percentiles(lat.decide_ms),
+        # wall >> CPU: the process waited for a core (the machine is oversubscribed)
+        "decide_cpu_ms": percentiles(lat.decide_cpu_ms),
+        "gc_gen2_ms": percentiles(gc_gen2_ms),
+        "obs_wait_ms": percentiles(lat.obs_wait_ms),
+        "clock": clock,
+        "done": done,
+        "checkpoints": [{"step": c.step, "digest": c.wire_digest.hex()}
+                        for c in m.checkpoints],
+        "agent_config": to_dict(cfg),
+        "search_config": to_dict(search),
+    }
+
+
+def write_outputs(out_dir: Path, uav: int, report: dict[str, Any],
+                  checkpoints: Sequence[Checkpoint], shape: tuple[int, int]) -> None:
+    """Write ``agent<uav>_cim.npz`` and ``agent<uav>.json`` into ``out_dir`` (created);
+    raises ``OSError``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cps = list(checkpoints)
+    nx, ny = shape
+    np.savez_compressed(
+        out_dir / f"agent{uav}_cim.npz",
+        steps=np.array([c.step for c in cps], dtype=np.int64),
+        p=np.stack([c.p for c in cps]) if cps else np.zeros((0, nx, ny)),
+    )
+    write_json(out_dir / f"agent{uav}.json", report)

@@ -1,0 +1,419 @@
+"""The agent process's pure parts, without processes or sockets: the decision trigger, the
+vehicle clock, the options built from the flags, the collector policy, the intel file,
+the plan conversion and the vehicle link's companion convention (over a loopback TCP
+link to a scripted vehicle side)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import select
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from autonomy.agent import gc_policy
+from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, plan_msg, plan_of
+from autonomy.agent.cli import add_arguments, load_configs, options_from_args
+from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
+from autonomy.agent.config import AgentConfig
+from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
+from autonomy.agent.link import UNREAD_STREAMS, Position, VehicleLink
+from autonomy.agent.trigger import DecisionTrigger, cell_centre
+from autonomy.core import grid
+from autonomy.core.config import SearchConfig
+from autonomy.core.planner import Plan, UavState
+from protocol import mavlink as pm
+from protocol.config import ConfigError
+from protocol.geodesy import AreaFrame
+from protocol.keys import KeySpace
+from protocol.mavlink import mavlink2
+from protocol.messages import AgentStatus, CimDelta, SensorObservation, encode
+from protocol.zenoh_cfg import ZenohConfig, free_tcp_port
+
+FRAME = AreaFrame(-35.3632621, 149.1652374, 584.0, 1000.0, (40, 40))
+T = UavState(5, 5, 0)
+T2 = UavState(5, 6, 0)
+
+
+def _near(t: UavState, north_m: float, east_m: float = 0.0) -> tuple[float, float]:
+    """Lat/lon ``north_m``/``east_m`` from ``t``'s cell centre."""
+    n, e = FRAME.cell_to_ned(t.ix, t.iy)
+    lat, lon, _ = FRAME.ned_to_latlon(float(n) + north_m, float(e) + east_m)
+    return float(lat), float(lon)
+
+
+def _trigger(**kw: Any) -> DecisionTrigger:
+    return DecisionTrigger(FRAME, AgentConfig(**kw))
+
+
+# ------------------------------------------------------------------------------ trigger
+
+
+def test_radius_and_near_miss_pass() -> None:
+    tr = _trigger()  # 150 m radius, pass within 0.45 cells = 450 m
+    assert tr.at_target(T, *_near(T, 100.0)) == "radius"
+    assert tr.at_target(T, *_near(T, 0.0, -149.0)) == "radius"
+    tr = _trigger()
+    assert tr.at_target(T, *_near(T, 400.0)) is None  # closing in
+    assert tr.at_target(T, *_near(T, 200.0, 100.0)) is None  # still closing in
+    assert tr.at_target(T, *_near(T, -100.0, 210.0)) == "pass"  # closest was < 450 m, now away
+    # moving away from a point it never came within the pass radius of is no pass
+    tr = _trigger()
+    assert tr.at_target(T, *_near(T, 600.0)) is None
+    assert tr.at_target(T, *_near(T, 700.0)) is None
+    # the previous sample counts only for the same target
+    tr = _trigger()
+    assert tr.at_target(T2, *_near(T, 300.0)) is None
+    assert tr.at_target(T, *_near(T, 310.0)) is None
+    # outside the frame's domain: no decision, and no previous distance kept
+    assert tr.at_target(T, float("nan"), 0.0) is None
+    assert tr.at_target(T, *_near(T, 320.0)) is None
+
+
+def test_position_then_reading_is_ready_at_the_reading() -> None:
+    tr = _trigger(obs_wait_wall_s=0.05)
+    assert tr.on_position(T, *_near(T, 50.0), 10.0, commanding=False) is None
+    assert tr.pending is None  # not commanding: no decision starts
+    assert tr.on_position(T, *_near(T, 50.0), 10.0, commanding=True) == "radius"
+    assert tr.pending == 10.0 and tr.wait_left_s(10.01) == pytest.approx(0.04)
+    assert tr.ready(T, 0, 10.01) is None  # waiting (bounded) for the world's reading
+    tr.on_own_obs(T, 1, [[T.ix, T.iy], [9, 9]], 10.02, commanding=True)
+    r = tr.ready(T, 0, 10.025)
+    assert r is not None and r.step == 1 and r.ready_wall == 10.02
+    assert r.wait_ms == pytest.approx(20.0) and not r.obs_timed_out
+    assert not r.position_timed_out
+    assert tr.pending is None and tr.wait_left_s(10.03) is None
+    tr.decided(T)
+    assert tr.on_position(T, *_near(T, 20.0), 10.1, commanding=True) is None  # decided
+    assert tr.pending is None
+
+
+def test_reading_then_position_and_the_bounded_wait() -> None:
+    tr = _trigger(obs_wait_wall_s=0.05)
+    tr.on_own_obs(T, 0, [[T.ix, T.iy]], 5.0, commanding=True)  # a grazing pass
+    assert tr.pending == 5.0
+    assert tr.ready(T, 0, 5.01) is None  # the position has not reached the radius yet
+    tr.on_position(T, *_near(T, 80.0), 5.02, commanding=True)
+    r = tr.ready(T, 0, 5.02)
+    assert r is not None and r.ready_wall == 5.02 and r.step == 0
+    # a position alone: ready when the wait expires, without the reading
+    tr.on_position(T2, *_near(T2, 600.0), 6.0, commanding=True)
+    assert tr.on_position(T2, *_near(T2, 10.0), 6.0, commanding=True) == "radius"
+    assert tr.ready(T2, 3, 6.049) is None
+    r = tr.ready(T2, 3, 6.06)
+    assert r is not None and r.obs_timed_out and not r.position_timed_out
+    assert r.ready_wall == pytest.approx(6.05) and r.step == 3
+    # a pass starts a decision too
+    tr.decided(T2)
+    tr.on_position(T, *_near(T, 300.0), 7.0, commanding=True)
+    assert tr.on_position(T, *_near(T, -310.0), 7.1, commanding=True) == "pass"
+    tr.cancel()
+    assert tr.pending is None and tr.pos_reached_wall is None
+
+
+def test_own_reading_stamps_are_bounded() -> None:
+    tr = _trigger()
+    for s in range(300):
+        tr.on_own_obs(T, s, [[1, 1]], float(s), commanding=False)
+    assert len(tr.own_obs_wall) <= 256 and (299, 1, 1) in tr.own_obs_wall
+    assert tr.pending is None
+
+
+def test_cell_centre_is_the_cells_middle() -> None:
+    lat, lon = cell_centre(FRAME, T)
+    assert FRAME.latlon_to_cell(lat, lon) == (T.ix, T.iy)
+
+
+# ------------------------------------------------------------------------------ clocks
+
+
+def test_vehicle_clock_is_monotone_across_a_reboot() -> None:
+    c = VehicleClock()
+    assert c.now_s(0.0) == 0.0  # no message yet
+    c.on_vehicle_ms(100_000, 1.0)
+    assert c.now_s(1.5) == 100.0
+    c.on_vehicle_ms(99_500, 2.0)  # a little jitter backwards is no reboot
+    assert c.now_s(2.0) == 100.0 and c.reboots == 0
+    c.on_vehicle_ms(2_000, 3.0)  # time_boot_ms restarted: the vehicle rebooted
+    assert c.reboots == 1 and c.now_s(3.0) == 100.0
+    c.on_vehicle_ms(3_000, 4.0)  # ... and the time goes on from where it was
+    assert c.now_s(4.0) == pytest.approx(101.0)
+    assert c.stats() == {"source": "vehicle", "reboots": 1}
+
+
+def test_clock_of_the_flag() -> None:
+    assert isinstance(make_clock("local"), VehicleClock)
+    shared = make_clock("zenoh")
+    assert isinstance(shared, SharedClock) and shared.now_s(5.0) == 0.0  # not attached
+    assert shared.stats() == {"source": "zenoh", "ticks": 0, "rejected": {}}
+
+
+# ------------------------------------------------------------------------------ options
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def test_options_from_flags() -> None:
+    o = options_from_args(_args("--instance", "2", "--steps", "5", "--clock", "local",
+                                "--agent-set", "alt_m=150", "--out", "d", "--keep-merging"))
+    assert o.instance == 2 and o.sysid == 3 and o.mavlink_url == "tcp:127.0.0.1:5782"
+    assert o.steps == 5 and o.clock == "local" and o.keep_merging
+    assert dict(o.agent_set) == {"alt_m": "150"} and o.out_dir is not None
+    assert o.intel_path is None and o.signing_key_path is None and o.mission == "default"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        o.steps = 1  # type: ignore[misc]
+    u = options_from_args(_args("-I", "0", "--mavlink", "udpin:0.0.0.0:14550"))
+    assert u.mavlink_url == "udpin:0.0.0.0:14550"
+
+
+@pytest.mark.parametrize(("argv", "field_name"), [
+    (("--instance", "251"), "instance"),
+    (("--instance", "-1"), "instance"),
+    (("--instance", "0", "--steps", "-2"), "steps"),
+    (("--instance", "0", "--mavlink", " "), "mavlink_url"),
+    (("--instance", "0", "--zenoh-connect", "nonsense"), "zenoh endpoint"),
+    (("--instance", "0", "--agent-set", "alt_m"), "key=value"),
+])
+def test_options_reject_bad_flags_by_name(argv: tuple[str, ...], field_name: str) -> None:
+    with pytest.raises(ConfigError, match=field_name):
+        options_from_args(_args(*argv))
+
+
+@pytest.mark.parametrize(("argv", "field_name"), [
+    (("--agent-set", "acceptance_radius_m=0"), "acceptance_radius_m"),
+    (("--agent-set", "bogus=1"), "bogus"),
+    (("--search-set", "bogus_too=1"), "bogus_too"),
+])
+def test_configs_reject_bad_overrides_by_name(argv: tuple[str, ...], field_name: str) -> None:
+    opts = options_from_args(_args("--instance", "0", "--scenario", "small", *argv))
+    with pytest.raises(ConfigError, match=field_name):
+        load_configs(opts)
+
+
+def test_configs_of_the_scenario() -> None:
+    opts = options_from_args(_args("--instance", "1", "--scenario", "small",
+                                   "--agent-set", "window_steps=4"))
+    scenario, search, cfg = load_configs(opts)
+    assert scenario.shape == (40, 40) and cfg.window_steps == 4
+    assert search.p_d == scenario.p_d  # the scenario's sensor is the search's belief
+
+
+# ------------------------------------------------------------------------------ collector
+
+
+def test_collector_runs_after_decisions_and_when_idle(monkeypatch: pytest.MonkeyPatch) -> None:
+    runs: list[int] = []
+    monkeypatch.setattr(gc_policy.gc, "collect", lambda gen=2: runs.append(gen) or 0)
+    pol = gc_policy.CollectorPolicy(0.0)
+    try:
+        pol.after_pass(0, 1.0)
+        assert runs == []
+        pol.after_pass(1, 1.1)
+        assert runs == [1]  # the young generations after a decision
+        pol.after_pass(1, 1.2)
+        assert runs == [1]
+        pol.after_pass(gc_policy.GC_FULL_EVERY, 1.3)
+        assert runs == [1, 2]  # all of them every GC_FULL_EVERY decisions
+        pol.after_pass(gc_policy.GC_FULL_EVERY, 1.3 + gc_policy.GC_IDLE_WALL_S)
+        assert runs == [1, 2, 2]  # and after a quiet spell
+    finally:
+        pol.close()
+    assert pol._on_gc not in gc_policy.gc.callbacks
+
+
+# ------------------------------------------------------------------------------ intel, plans
+
+
+def test_intel_file_checks(tmp_path: Any) -> None:
+    origin = (FRAME.lat0_deg, FRAME.lon0_deg, FRAME.alt0_m)
+    check_intel_origin({}, origin)
+    check_intel_origin({"origin": {"lat0_deg": origin[0], "lon0_deg": origin[1],
+                                   "alt0_m": origin[2]}}, origin)
+    with pytest.raises(ConfigError, match="differs"):
+        check_intel_origin({"origin": {"lat0_deg": 0.0, "lon0_deg": origin[1],
+                                       "alt0_m": origin[2]}}, origin)
+    with pytest.raises(ConfigError, match="bad origin"):
+        check_intel_origin({"origin": {"lat0_deg": 1.0}}, origin)
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="JSON object"):
+        read_intel(tmp_path / "list.json")
+    assert read_intel(None) == {}
+    assert prior_of({}, (40, 40), 1000.0, SearchConfig()) is None
+    with pytest.raises(ConfigError, match="report_xy_m"):
+        prior_of({"sigma_m": 1.0}, (40, 40), 1000.0, SearchConfig())
+
+
+def test_plan_survives_the_wire_conversion() -> None:
+    start = UavState(5, 5, 0)
+    moves = np.array([0, 1, -1], dtype=np.int64)
+    cells, heads = [], []
+    x, y, h = start.ix, start.iy, start.heading
+    for m in moves:
+        x, y, h = (int(v) for v in grid.step(x, y, h, int(m)))
+        cells.append((x, y))
+        heads.append(h)
+    p = Plan(uav=1, step=7, start=start, moves=moves, cells=np.array(cells, dtype=np.int64),
+             headings=np.array(heads, dtype=np.int64))
+    q = plan_of(plan_msg(p))
+    assert (q.uav, q.step, q.start) == (1, 7, start)
+    for a, b in ((q.moves, p.moves), (q.cells, p.cells), (q.headings, p.headings)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bus_intake_decodes_checks_and_counts() -> None:
+    keys = KeySpace("parts")
+    c: Counter[str] = Counter()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=c)
+    try:
+        reading = SensorObservation(uav=0, step=2, sim_time_us=0, cells=np.array([[3, 4]]),
+                                    detected=np.array([True]))
+        delta = CimDelta(uav=1, step=2, sim_time_us=0, obs_steps=np.array([2]),
+                         cells=np.array([[5, 6]]), detected=np.array([False]))
+        own_delta = CimDelta(uav=0, step=2, sim_time_us=0, obs_steps=np.array([2]),
+                             cells=np.array([[5, 6]]), detected=np.array([False]))
+        moves = np.array([0], dtype=np.int64)
+        x, y, _ = grid.step(5, 5, 0, 0)
+        plan = Plan(uav=2, step=2, start=UavState(5, 5, 0), moves=moves,
+                    cells=np.array([[int(x), int(y)]], dtype=np.int64),
+                    headings=np.array([0], dtype=np.int64))
+        for what, key, payload in [
+            ("data", "not/a/key", b""),                       # key
+            ("data", keys.obs(0), encode(delta)),             # our own echo: skipped
+            ("data", keys.obs(1), b"junk"),                   # undecodable
+            ("data", keys.obs(2), encode(delta)),             # uav_mismatch
+            ("data", keys.sensor(0), encode(own_delta)),      # type
+            ("data", keys.sensor(0), encode(reading)),
+            ("data", keys.obs(1), encode(delta)),
+            ("data", keys.plan(2), encode(plan_msg(plan))),
+            ("alive", keys.alive(7), b""),                    # uav: not in the scenario
+            ("alive", keys.alive(2), b""),
+            ("gone", keys.alive(2), b""),
+            ("alive", keys.alive(0), b""),                    # our own token: ignored
+        ]:
+            bus._enqueue(what, key, payload)
+        got = list(bus.intake())
+        assert [type(g).__name__ for g in got] == ["OwnReading", "PeerObs", "PeerPlan",
+                                                   "PeerAlive", "PeerAlive"]
+        own = got[0]
+        assert isinstance(own, OwnReading) and own.step == 2 and own.cells == [[3, 4]]
+        assert got[3] == PeerAlive(2, True) and got[4] == PeerAlive(2, False)
+        assert bus.rejected == {"key": 1, "TruncatedMessageError": 1, "uav_mismatch": 1,
+                                "type": 1, "uav": 1}
+        assert c["msgs_received"] == 6 and c["peers_joined"] == 1 and c["peers_lost"] == 1
+    finally:
+        bus.close_pipe()
+
+
+# ------------------------------------------------------------------------------ vehicle link
+
+
+class _Vehicle:
+    """The vehicle's side of a real loopback TCP link (sysid 1, the autopilot component)."""
+
+    def __init__(self) -> None:
+        self.port = free_tcp_port()
+        self.conn = pm.MavConnection(f"tcpin:127.0.0.1:{self.port}",
+                                     pm.MavLink(1, pm.AUTOPILOT_COMPONENT, name="vehicle"))
+        self.last: list[Any] = []  # what heard() read last
+
+    def say(self, link: VehicleLink, wall: float, until: Callable[[], bool], *msgs: Any) -> None:
+        """Send ``msgs``; ``link`` reads (its poll at ``wall``) until ``until()`` holds."""
+        deadline = time.monotonic() + 5.0
+        while not self.conn.send(msgs[0]):  # the link's connection is accepted on demand
+            assert time.monotonic() < deadline, "the link did not connect"
+            self.conn.recv(0.01)
+        for m in msgs[1:]:
+            assert self.conn.send(m)
+        while not until():
+            assert time.monotonic() < deadline, "the link did not act on the messages"
+            fd = link.fileno()
+            if fd is not None:
+                select.select([fd], [], [], 0.01)
+            link.poll(wall)
+
+    def heard(self, n: int) -> list[str]:
+        """The types of the next ``n`` messages from the link (waits up to 5 s)."""
+        out: list[Any] = []
+        deadline = time.monotonic() + 5.0
+        while len(out) < n and time.monotonic() < deadline:
+            out += self.conn.recv(0.02)
+        assert len(out) >= n, [m.get_type() for m in out]
+        self.last = out
+        return [m.get_type() for m in out]
+
+    def quiet(self) -> bool:
+        """Nothing more from the link within 0.1 s."""
+        return not self.conn.recv(0.1)
+
+
+def _hb(armed: bool, mode: int) -> Any:
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+        mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode,
+        mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> None:
+    c: Counter[str] = Counter()
+    positions: list[Position] = []
+    pauses: list[bool] = []
+    veh = _Vehicle()
+    link = VehicleLink(f"tcp:127.0.0.1:{veh.port}", AgentConfig(), uav=0, sysid=1, counters=c,
+                       on_position=positions.append, on_pause=lambda: pauses.append(True))
+    try:
+        link.connect(0.0)
+        assert link.conn is not None and c["connects"] == 1
+        act = link.action
+        act.set_target((-35.3, 149.2), 40.0)
+        veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))  # linked, disarmed
+        assert link.status == AgentStatus.WAITING and not link.commanding
+        n = 1 + len(UNREAD_STREAMS)  # "linked ..." and the streams it does not read
+        assert veh.heard(n) == ["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
+        assert c["streams_quieted"] == len(UNREAD_STREAMS)
+        assert not act.send_setpoint(0.1, 1.0)  # disarmed: nothing
+        act.maybe_resend(5.0, 50.0)
+        assert veh.quiet()
+        veh.say(link, 0.2, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
+        assert link.commanding and link.status == AgentStatus.SEARCHING and c["resumes"] == 1
+        assert veh.heard(1) == ["STATUSTEXT"]
+        assert act.send_setpoint(0.2, 2.0, new=True)
+        assert veh.heard(2) == ["SET_POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG"]
+        speed = veh.last[1]
+        assert speed.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED and speed.param2 == 40.0
+        act.maybe_resend(0.21, 2.01)  # too soon in sim time and in wall time
+        assert veh.quiet()
+        act.maybe_resend(0.5, 2.5)  # 4 Hz sim: due; the paced speed is not sent again
+        assert veh.heard(1) == ["SET_POSITION_TARGET_GLOBAL_INT"] and c["setpoints"] == 2
+        assert veh.quiet()
+        deny = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_CHANGE_SPEED,
+                                                    mavlink2.MAV_RESULT_DENIED, 0, 0, 1, 191)
+        veh.say(link, 0.6, lambda: c["speed_refused"] == 2, deny, deny)
+        assert c["speed_refused"] == 2 and veh.heard(1) == ["STATUSTEXT"]  # said once
+        assert veh.quiet()
+        veh.say(link, 0.7, lambda: bool(positions), mavlink2.MAVLink_global_position_int_message(
+            5000, -353000000, 1492000000, 704_000, 120_000, 0, 0, 0, 0))
+        assert [(p.lat_deg, p.rel_alt_m, p.time_boot_ms) for p in positions] == [
+            (-35.3, 120.0, 5000)]
+        veh.say(link, 0.8, lambda: not link.commanding, _hb(True, 12))  # LOITER: a pilot took over
+        assert not link.commanding and link.status == AgentStatus.PAUSED and pauses == [True]
+        assert veh.heard(1) == ["STATUSTEXT"]
+        assert not act.send_setpoint(0.9, 9.0)
+        act.maybe_resend(5.0, 50.0)
+        assert veh.quiet()
+        link.poll(0.8 + AgentConfig().link_timeout_wall_s + 0.1)  # no HEARTBEAT: link lost
+        assert link.conn is None and link.status == AgentStatus.NO_LINK
+        assert c["link_losses"] == 1 and not link.telemetry.fresh and pauses == [True]
+        assert link.next_connect_wall > 0.8
+    finally:
+        link.close()
+        veh.conn.close()
