@@ -1,9 +1,10 @@
 """Bar (b): one vehicle at speedup 100 and default telemetry rates uses < 15 % of one core.
 
 Starts ``swarm vehicle`` as a subprocess (default rates, UDP GCS stream on), connects one
-pymavlink client on SERIAL0 that reads and parses everything, flies the vehicle (arm,
-takeoff, a guided setpoint it circles), then measures the vehicle process's CPU time
-(``/proc/PID/stat`` utime+stime) over ``--duration`` wall seconds. Prints JSON.
+ground station (:class:`~protocol.mavlink.gcs.GroundStation`) on SERIAL0 that reads and
+parses everything, flies the vehicle (arm, takeoff, a guided setpoint it circles), then
+measures the vehicle process's CPU time (``/proc/PID/stat`` utime+stime) over ``--duration``
+wall seconds. Prints JSON.
 
 ``--clock zenoh`` (the default: how ``swarm sitl`` runs vehicles) runs a ClockMaster in
 this process on a loopback Zenoh endpoint; the vehicle follows it and publishes its
@@ -23,31 +24,38 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # a checkout, installed or not
+
+from protocol import mavlink as pm
+from protocol.clock import ScaledClock
+from protocol.jsonfile import write_json
+from protocol.keys import KeySpace
+from protocol.mavlink import mavlink2
+from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
+from protocol.shared_clock import ClockMaster
+from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from protocol import mavlink as pm  # noqa: E402
-from protocol.mavlink import MavConnection, MavLink, mavlink2  # noqa: E402
 
 
 def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` has used so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def wait_for(conn: MavConnection, pred, timeout_s: float = 20.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for m in conn.recv(0.05):
-            if pred(m):
-                return m
-    raise SystemExit("benchmark: vehicle did not answer in time")
-
-
-def command(conn: MavConnection, cmd: int, *p: float) -> int:
-    conn.send(pm.command_long(1, 1, cmd, *p))
-    return wait_for(conn, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
+def fly(gs: GroundStation, frame: str) -> Any:
+    """GUIDED, arm, take off to 80 m; the vehicle's HOME_POSITION."""
+    gs.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3, 20.0)
+    for cmd, params in ((mavlink2.MAV_CMD_DO_SET_MODE, (1, pm.mode_number("GUIDED", frame))),
+                        (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
+                        (mavlink2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 80))):
+        result = gs.command(cmd, *params, timeout_s=20.0)
+        if result != mavlink2.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"command {cmd} refused (MAV_RESULT {result})")
+    return gs.wait("HOME_POSITION", timeout_s=20.0)
 
 
 def main() -> int:
@@ -68,11 +76,6 @@ def main() -> int:
     session = master = None
     truths = [0]
     if a.clock == "zenoh":
-        from protocol.clock import ScaledClock
-        from protocol.keys import KeySpace
-        from protocol.shared_clock import ClockMaster
-        from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
-
         ep = loopback_endpoint(free_tcp_port())
         session = open_session(ZenohConfig(mode="peer", listen=(ep,), multicast_scouting=False))
         keys = KeySpace("vcpu")
@@ -87,20 +90,21 @@ def main() -> int:
         if a.truth_hz is not None:
             cmd += ["--truth-hz", str(a.truth_hz)]
     p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    gs: GroundStation | None = None
     try:
         with selectors.DefaultSelector() as sel:
             sel.register(p.stdout, selectors.EVENT_READ)
             if not sel.select(15):
-                raise SystemExit("vehicle did not start")
+                print("benchmark: vehicle did not start", file=sys.stderr)
+                return 2
         ports = json.loads(p.stdout.readline())["ports"]
-        conn = MavConnection(f"tcp:127.0.0.1:{ports['serial0']}", MavLink(255, 190))
-        wait_for(conn, lambda m: m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3)
-        guided = pm.mode_number("GUIDED", a.frame)
-        assert command(conn, mavlink2.MAV_CMD_DO_SET_MODE, 1, guided) == 0
-        assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert command(conn, mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 80) == 0
-        hb = wait_for(conn, lambda m: m.get_type() == "HOME_POSITION")
-        lat, lon = hb.latitude * 1e-7 + 0.02, hb.longitude * 1e-7 + 0.02
+        gs = GroundStation(f"tcp:127.0.0.1:{ports['serial0']}", kind=a.frame)
+        try:
+            home = fly(gs, a.frame)
+        except (GroundStationTimeout, RuntimeError) as exc:
+            print(f"benchmark: the vehicle did not fly: {exc}", file=sys.stderr)
+            return 2
+        lat, lon = home.latitude * 1e-7 + 0.02, home.longitude * 1e-7 + 0.02
         sp = pm.position_target_global_int(1, 1, lat, lon, 100.0)
         counts: dict[str, int] = {}
         t_boot: list[int] = []
@@ -108,15 +112,14 @@ def main() -> int:
         next_sp = w0
         while (now := time.monotonic()) - w0 < a.duration:
             if now >= next_sp:  # the companion's 1 Hz (sim) setpoint stream
-                conn.send(sp)
+                gs.send(sp)
                 next_sp = now + 1.0 / a.speedup
-            for m in conn.recv(0.002):
+            for m in gs.pump(0.002):
                 t = m.get_type()
                 counts[t] = counts.get(t, 0) + 1
                 if t == "GLOBAL_POSITION_INT":
                     t_boot.append(m.time_boot_ms)
         c1, w1, n1 = cpu_s(p.pid), time.monotonic(), truths[0]
-        conn.close()
         wall = w1 - w0
         sim = (t_boot[-1] - t_boot[0]) / 1000.0 if len(t_boot) > 1 else 0.0
         res = {
@@ -133,12 +136,13 @@ def main() -> int:
         res["pass"] = bool(
             res["cpu_fraction_of_one_core"] < 0.15 and res["achieved_speedup"] > 0.95 * a.speedup
         )
-        text = json.dumps(res, indent=2)
-        print(text)
+        print(json.dumps(res, indent=2))
         if a.out:
-            Path(a.out).write_text(text + "\n")
+            write_json(a.out, res, indent=2)
         return 0 if res["pass"] else 1
     finally:
+        if gs is not None:
+            gs.close()
         p.terminate()
         p.wait(10)
         if session is not None:

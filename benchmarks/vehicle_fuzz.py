@@ -10,7 +10,7 @@ circles, and for ``--duration`` wall seconds throws at SERIAL0, SERIAL1 and its 
   PARAM_SET, REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, SET_POSITION_TARGET_GLOBAL_INT;
 * connection churn: fuzz connections are closed and reopened every couple of seconds.
 
-Meanwhile a monitor client checks every second that the vehicle is alive, armed, airborne
+Meanwhile a monitor ground station checks every second that the vehicle is alive, armed, airborne
 and answers MAV_CMD_REQUEST_MESSAGE. Prints JSON; exit 0 if every check passed.
 
     python benchmarks/vehicle_fuzz.py --duration 60
@@ -30,13 +30,16 @@ import threading
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # a checkout, installed or not
+
+from pymavlink.generator.mavcrc import x25crc
+
+from protocol import mavlink as pm
+from protocol.jsonfile import write_json
+from protocol.mavlink import MavLink, mavlink2
+from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from pymavlink.generator.mavcrc import x25crc  # noqa: E402
-
-from protocol import mavlink as pm  # noqa: E402
-from protocol.mavlink import MavConnection, MavLink, mavlink2  # noqa: E402
 
 MSG_IDS = sorted(mavlink2.mavlink_map)
 _M = mavlink2
@@ -158,14 +161,14 @@ class Fuzzer(threading.Thread):
             sock.close()
 
 
-def check(mon: MavConnection, speedup: float) -> dict:
+def check(mon: GroundStation) -> dict:
     """Is it alive, armed, flying, answering? Waits up to 2 s wall."""
     mon.send(pm.command_long(1, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE,
                              mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
     got: dict = {}
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline and not {"ack", "av", "hb", "gpi"} <= set(got):
-        for m in mon.recv(0.02):
+        for m in mon.pump(0.02):
             t = m.get_type()
             if t == "COMMAND_ACK" and m.command == mavlink2.MAV_CMD_REQUEST_MESSAGE:
                 got["ack"] = m.result
@@ -197,33 +200,33 @@ def main() -> int:
     p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=log_f, text=True)
     stop = threading.Event()
     fuzzers: list[Fuzzer] = []
+    mon: GroundStation | None = None
     try:
         with selectors.DefaultSelector() as sel:
             sel.register(p.stdout, selectors.EVENT_READ)
             if not sel.select(15):
-                raise SystemExit("vehicle did not start")
+                print("benchmark: vehicle did not start", file=sys.stderr)
+                return 2
         ports = json.loads(p.stdout.readline())["ports"]
-        mon = MavConnection(f"tcp:127.0.0.1:{ports['serial0']}", MavLink(255, 190))
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if any(m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3 for m in mon.recv(0.05)):
-                break
-        for c, prm in ((mavlink2.MAV_CMD_DO_SET_MODE, (1, 15)),
-                       (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
-                       (mavlink2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 80))):
-            mon.send(pm.command_long(1, 1, c, *prm))
-            mon.recv(0.2)
+        mon = GroundStation(f"tcp:127.0.0.1:{ports['serial0']}")
+        try:  # arm, GUIDED, take off (each re-sent until accepted), then fly to a point
+            mon.launch(80.0)
+        except GroundStationTimeout as exc:
+            print(f"benchmark: the vehicle did not take off: {exc}", file=sys.stderr)
+            return 2
         home = (-35.363262, 149.165237)
+        repo = pm.do_reposition(1, 1, home[0] + 0.01, home[1] + 0.01, 100.0)
         deadline = time.monotonic() + 10
         flying = False
         while time.monotonic() < deadline and not flying:
-            mon.send(pm.do_reposition(1, 1, home[0] + 0.01, home[1] + 0.01, 100.0))
-            flying = any(m.get_type() == "COMMAND_ACK" and m.command == 192 and m.result == 0
-                         for m in mon.recv(0.2))
+            try:
+                flying = mon.command_int(repo, timeout_s=0.5) == mavlink2.MAV_RESULT_ACCEPTED
+            except GroundStationTimeout:
+                continue
         deadline = time.monotonic() + 20
-        before = check(mon, a.speedup)
+        before = check(mon)
         while before.get("gpi", (0,))[0] < 60.0 and time.monotonic() < deadline:
-            before = check(mon, a.speedup)  # climbing out
+            before = check(mon)  # climbing out
         for i, (kind, port) in enumerate((("tcp", ports["serial0"]), ("tcp", ports["serial1"]),
                                           ("udp", ports["udp_local"]), ("tcp", ports["serial0"]))):
             f = Fuzzer(kind, port, a.seed * 100 + i, stop, a.rate_kbps * 1000)
@@ -232,7 +235,7 @@ def main() -> int:
         checks, failures = 0, []
         t0 = time.monotonic()
         while time.monotonic() - t0 < a.duration:
-            got = check(mon, a.speedup)
+            got = check(mon)
             checks += 1
             ok = (p.poll() is None and got.get("ack") == 0 and got.get("av")
                   and got.get("hb", (False,))[0] and got.get("gpi", (0,))[0] > 30.0)
@@ -243,8 +246,7 @@ def main() -> int:
         stop.set()
         for f in fuzzers:
             f.join(5)
-        after = check(mon, a.speedup)
-        mon.close()
+        after = check(mon)
         alive = p.poll() is None
         p.terminate()
         tail = p.communicate(timeout=10)[0].strip().splitlines()
@@ -264,13 +266,14 @@ def main() -> int:
         }
         res["pass"] = bool(alive and not failures and after.get("ack") == 0
                            and after.get("gpi", (0,))[0] > 30.0)
-        text = json.dumps(res, indent=2, default=str)
-        print(text)
+        print(json.dumps(res, indent=2, default=str))
         if a.out:
-            Path(a.out).write_text(text + "\n")
+            write_json(a.out, res, indent=2)
         return 0 if res["pass"] else 1
     finally:
         stop.set()
+        if mon is not None:
+            mon.close()
         if p.poll() is None:
             p.terminate()
             p.wait(10)

@@ -18,10 +18,8 @@ import json
 import math
 import os
 import queue
-import random
 import selectors
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,28 +27,21 @@ import threading
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # a checkout, installed or not
+
+import mavsdk
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from protocol.jsonfile import write_json
+from sitl_sim.launch.ports import free_port_block
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def free_block(n: int) -> int:
-    """A base port whose ports base+10*i and base+10*i+2 (i < n) are all free."""
-    for _ in range(50):
-        base = random.randrange(20000, 60000, 10)
-        socks = []
-        try:
-            for i in range(n):
-                for off in (0, 2):
-                    s = socket.socket()
-                    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + 10 * i + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise SystemExit("no free port block")
+class SetupError(Exception):
+    """A vehicle or MAVProxy did not start."""
 
 
 def start_vehicle(i: int, base: int, speedup: float, frame: str) -> tuple[subprocess.Popen, dict]:
@@ -62,7 +53,8 @@ def start_vehicle(i: int, base: int, speedup: float, frame: str) -> tuple[subpro
     with selectors.DefaultSelector() as sel:
         sel.register(p.stdout, selectors.EVENT_READ)
         if not sel.select(15):
-            raise SystemExit(f"vehicle {i} did not start")
+            p.terminate()
+            raise SetupError(f"vehicle {i} did not start")
     return p, json.loads(p.stdout.readline())
 
 
@@ -73,10 +65,7 @@ def dist_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
 
 
 async def fly_one(port: int, speedup: float, reach_m: float) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.action import ActionAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
+    """MAVSDK on ``port``: connect, read the position, arm, take off, goto; the timings."""
     r: dict = {"port": port}
     t0 = time.monotonic()
     conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -139,11 +128,10 @@ def main() -> int:
     ap.add_argument("--reach-m", type=float, default=300.0)
     ap.add_argument("--out")
     a = ap.parse_args()
-    import mavsdk
-
     mavsdk.log_subscribe(lambda *args: True)
-    base = free_block(3)
-    procs, readies = [], []
+    base, _ = free_port_block(3)
+    procs: list[subprocess.Popen] = []
+    readies: list[dict] = []
     mp = None
     try:
         for i in range(3):
@@ -152,7 +140,7 @@ def main() -> int:
             readies.append(ready)
         exe = shutil.which("mavproxy.py")
         if not exe:
-            raise SystemExit("MAVProxy missing: pip install --no-deps 'MAVProxy==1.8.75'")
+            raise SetupError("MAVProxy missing: pip install --no-deps 'MAVProxy==1.8.75'")
         state = tempfile.mkdtemp(prefix="mavproxy-swarm-")
         # MAVProxy's console follows one target vehicle; cycle it over the three and print
         # each one's GLOBAL_POSITION_INT as MAVProxy holds it
@@ -167,6 +155,7 @@ def main() -> int:
                               env={**os.environ, "MAVLINK20": "1"})
         mp_out = Lines(mp.stdout)
         t0 = time.monotonic()
+
         async def fly_all() -> list[dict]:
             return await asyncio.wait_for(asyncio.gather(
                 *(fly_one(r["ports"]["serial1"], a.speedup, a.reach_m) for r in readies)), 120)
@@ -204,11 +193,13 @@ def main() -> int:
         res["pass"] = bool(res["all_reached"] and all(
             v["detected"] and v["m_from_mavsdk_fix"] is not None
             and v["m_from_mavsdk_fix"] < 1000 for v in mp_seen.values()))
-        out = json.dumps(res, indent=2)
-        print(out)
+        print(json.dumps(res, indent=2))
         if a.out:
-            Path(a.out).write_text(out + "\n")
+            write_json(a.out, res, indent=2)
         return 0 if res["pass"] else 1
+    except SetupError as exc:
+        print(f"benchmark: {exc}", file=sys.stderr)
+        return 2
     finally:
         if mp is not None:
             mp.terminate()

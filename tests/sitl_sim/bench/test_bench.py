@@ -59,6 +59,7 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
         np.testing.assert_allclose(got, mean_cov, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_cli_sweep_lambda(tmp_path: Path) -> None:
     rc = main([
         "bench", "--scenario", "small", "--steps", "15", "--seeds", "1", "--grid", "12",

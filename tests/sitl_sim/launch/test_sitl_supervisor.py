@@ -224,6 +224,7 @@ def test_bad_specs_and_bad_executable(tmp_path: Path) -> None:
             sup.stop("ghost")
 
 
+@pytest.mark.slow
 def test_launcher_sigterm_cleans_up_children(tmp_path: Path) -> None:
     """A launcher process using the Supervisor, SIGTERMed, stops its children first."""
     code = textwrap.dedent(
@@ -265,6 +266,7 @@ def test_launcher_sigterm_cleans_up_children(tmp_path: Path) -> None:
     assert len(pids) == 3 and all(_pid_gone(p) for p in pids)
 
 
+@pytest.mark.slow
 def test_launcher_sigkill_takes_children_along(tmp_path: Path) -> None:
     """Even a SIGKILLed launcher leaves no child running (PR_SET_PDEATHSIG)."""
     code = textwrap.dedent(

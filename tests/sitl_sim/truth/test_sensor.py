@@ -28,18 +28,20 @@ def test_square_footprint_clipped_to_area() -> None:
 def test_detection_and_false_alarm_rates() -> None:
     rng = np.random.default_rng(1)
     s = Sensor((20, 20), 0.9, 0.05)
-    n = 20_000
-    uavs = np.array([[2, 2], [10, 10]])  # UAV 0 over a target, UAV 1 over an empty cell
-    targets = np.array([[2, 2]])
+    calls, per = 2_000, 10
+    n = calls * per  # looks at a target, and looks at an empty cell
+    over = np.stack([np.arange(per), np.zeros(per, dtype=int)], axis=1)  # cells (i, 0)
+    empty = over + [0, 10]  # cells (i, 10): no target
+    uavs = np.concatenate([over, empty])
+    targets = over.copy()  # target i in cell (i, 0)
     hits = np.zeros(2)
     truly = 0
-    for k in range(n):
+    for k in range(calls):
         r = s.sense(k, uavs, targets, rng)
-        hits += r.obs.detected
+        hits += [r.obs.detected[:per].sum(), r.obs.detected[per:].sum()]
         truly += int(r.true_detections.size)
-        if r.true_detections.size:
-            assert r.obs.detected[0]
-            np.testing.assert_array_equal(r.true_detections, [0])
+        # a true detection is exactly a detection over a target's cell
+        np.testing.assert_array_equal(r.true_detections, np.flatnonzero(r.obs.detected[:per]))
     # binomial s.e.: 0.0021 (p_d) and 0.0015 (p_f); allow ~4 s.e.
     assert hits[0] / n == pytest.approx(0.9, abs=0.009)
     assert hits[1] / n == pytest.approx(0.05, abs=0.006)

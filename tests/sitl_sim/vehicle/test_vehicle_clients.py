@@ -1,6 +1,7 @@
 """The vehicle simulator against clients nobody here wrote: MAVSDK-Python 4.x and MAVProxy.
 
-Each vehicle is a real ``python -m autonomy.cli vehicle`` process on free ports.
+Each vehicle is a real ``python -m autonomy.cli vehicle`` process on free ports. Slow (each
+third-party client takes seconds to connect): ``pytest -m 'not slow'`` leaves them out.
 """
 
 from __future__ import annotations
@@ -21,11 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import REPO, GroundStation
 
-from protocol import mavlink as pm
-from protocol.mavlink import MavConnection, MavLink, mavlink2
+from protocol.mavlink import mavlink2
 
-REPO = Path(__file__).resolve().parents[3]
+pytestmark = pytest.mark.slow
 
 
 class VehicleProc:
@@ -210,8 +211,9 @@ def test_mavproxy_sees_mode_position_and_params(plane: VehicleProc, tmp_path: Pa
         line = out.wait_for("GLOBAL_POSITION_INT {", 10)
         assert "lat : -353632620" in line and "lon : 1491652370" in line
         # a mode change made by another client (the companion port) shows up in MAVProxy
-        companion = MavConnection(f"tcp:127.0.0.1:{plane.ports['serial1']}", MavLink(1, 191))
-        companion.send(pm.command_long(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 1, 12))
+        companion = GroundStation(f"tcp:127.0.0.1:{plane.ports['serial1']}", sysid=1,
+                                  compid=191)
+        assert companion.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 12) == 0
         out.wait_for("LOITER", 10)
     finally:
         if companion is not None:

@@ -14,34 +14,22 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
+
+import pytest
+from conftest import REPO, GroundStation
 
 from protocol import mavlink as pm
 from protocol.clock import ScaledClock
 from protocol.errors import MessageError
 from protocol.keys import KeySpace, Kind
-from protocol.mavlink import MavConnection, MavLink, mavlink2
+from protocol.mavlink import mavlink2
 from protocol.messages import VehicleTruth, decode
 from protocol.shared_clock import ClockMaster
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 
-REPO = Path(__file__).resolve().parents[3]
+pytestmark = pytest.mark.slow
+
 M = mavlink2
-
-
-def _wait(conn: MavConnection, pred, timeout_s: float = 10.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for m in conn.recv(0.05):
-            if pred(m):
-                return m
-    raise AssertionError("timed out waiting for the vehicle")
-
-
-def _cmd(conn: MavConnection, cmd: int, *p: float) -> int:
-    conn.send(pm.command_long(1, 1, cmd, *p))
-    return _wait(conn, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
-
 
 def test_vehicle_follows_and_holds_the_shared_clock() -> None:
     ep = loopback_endpoint(free_tcp_port())
@@ -61,30 +49,27 @@ def test_vehicle_follows_and_holds_the_shared_clock() -> None:
             assert sel.select(20), "vehicle did not start"
         ready = json.loads(p.stdout.readline())
         assert ready["clock"] == "zenoh" and ready["speedup"] == 20.0
-        conn = MavConnection(f"tcp:127.0.0.1:{ready['ports']['serial1']}", MavLink(1, 191))
-        _wait(conn, lambda m: m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3)
-        assert _cmd(conn, M.MAV_CMD_DO_SET_MODE, 1, 4) == 0
-        assert _cmd(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert _cmd(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
-        home = _wait(conn, lambda m: m.get_type() == "HOME_POSITION")
-        _wait(conn, lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 9500)
+        conn = GroundStation(f"tcp:127.0.0.1:{ready['ports']['serial1']}", kind="copter",
+                             sysid=1, compid=191)
+        conn.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3, 10)
+        assert conn.command(M.MAV_CMD_DO_SET_MODE, 1, 4, timeout_s=10.0) == 0
+        assert conn.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=10.0) == 0
+        assert conn.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10, timeout_s=10.0) == 0
+        home = conn.wait("HOME_POSITION", timeout_s=10)
+        conn.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 9500, 10)
         lat, lon = home.latitude * 1e-7 + 0.0002, home.longitude * 1e-7
         conn.send(pm.position_target_global_int(1, 1, lat, lon, 10.0))
         # the vehicle reaches its target and holds: the master's clock stops
-        deadline = time.monotonic() + 10
-        while not master.clock.held and time.monotonic() < deadline:
-            conn.recv(0.05)
+        conn.wait_until(lambda: master.clock.held, 10)
         assert master.clock.held and master.remote_holds == 1
         t_frozen = master.now_s()
-        _wait(conn, lambda m: m.get_type() == "HEARTBEAT")  # wall keep-alive while frozen
+        conn.wait("HEARTBEAT", timeout_s=10)  # wall keep-alive while frozen
         assert master.now_s() == t_frozen
         # the next setpoint releases the whole swarm's clock
         conn.send(pm.position_target_global_int(1, 1, lat - 0.0002, lon, 10.0))
-        deadline = time.monotonic() + 5
-        while master.clock.held and time.monotonic() < deadline:
-            conn.recv(0.05)
+        conn.wait_until(lambda: not master.clock.held, 5)
         assert not master.clock.held and master.remote_releases >= 1
-        gpi = _wait(conn, lambda m: m.get_type() == "GLOBAL_POSITION_INT")
+        gpi = conn.wait("GLOBAL_POSITION_INT", timeout_s=10)
         # time_boot_ms is the shared clock's time since the vehicle booted (< master's)
         assert 0 < gpi.time_boot_ms / 1000.0 <= master.now_s() + 1.0
         assert master.stats()["hold_timeouts"] == 0
@@ -101,7 +86,7 @@ def test_vehicle_follows_and_holds_the_shared_clock() -> None:
 
 
 class _VehicleProc:
-    """A ``swarm vehicle --clock zenoh`` subprocess and a pymavlink link to its SERIAL1."""
+    """A ``swarm vehicle --clock zenoh`` subprocess and a ground station on its SERIAL1."""
 
     def __init__(self, ep: str, mission: str, instance: int, *extra: str) -> None:
         self.p = subprocess.Popen(
@@ -110,7 +95,7 @@ class _VehicleProc:
              "--zenoh-mode", "peer", "--zenoh-connect", ep, "--no-zenoh-multicast",
              "--vehicle-set", "gps_warmup_s=1", *extra],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        self.conn: MavConnection | None = None
+        self.gcs: GroundStation | None = None
         self.sysid = instance + 1
 
     def connect(self) -> dict:
@@ -118,30 +103,35 @@ class _VehicleProc:
             sel.register(self.p.stdout, selectors.EVENT_READ)
             assert sel.select(20), "vehicle did not start"
         ready = json.loads(self.p.stdout.readline())
-        self.conn = MavConnection(f"tcp:127.0.0.1:{ready['ports']['serial1']}",
-                                  MavLink(self.sysid, 191))
+        self.gcs = GroundStation(f"tcp:127.0.0.1:{ready['ports']['serial1']}",
+                                 target_system=self.sysid, sysid=self.sysid, compid=191)
         return ready
 
-    def wait(self, pred, timeout_s: float = 10.0):
-        return _wait(self.conn, lambda m: m.get_srcSystem() == self.sysid and pred(m), timeout_s)
+    @property
+    def conn(self) -> GroundStation:
+        assert self.gcs is not None, "not connected"
+        return self.gcs
+
+    def wait(self, mtype: str, pred=lambda m: True, timeout_s: float = 10.0):
+        """The next ``mtype`` from this vehicle for which ``pred`` holds."""
+        return self.conn.wait(mtype, lambda m: m.get_srcSystem() == self.sysid and pred(m),
+                              timeout_s)
 
     def cmd(self, cmd: int, *p: float) -> int:
-        self.conn.send(pm.command_long(self.sysid, 1, cmd, *p))
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
+        return self.conn.command(cmd, *p, timeout_s=10.0)
 
     def take_off(self, guided: int, alt_m: float) -> tuple[float, float]:
-        self.wait(lambda m: m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3)
+        self.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3)
         assert self.cmd(M.MAV_CMD_DO_SET_MODE, 1, guided) == 0
         assert self.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert self.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == 0
-        home = self.wait(lambda m: m.get_type() == "HOME_POSITION")
-        self.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
-                  and m.relative_alt > (alt_m - 0.5) * 1000, 20)
+        home = self.wait("HOME_POSITION")
+        self.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > (alt_m - 0.5) * 1000, 20)
         return home.latitude * 1e-7, home.longitude * 1e-7
 
     def stop(self) -> dict:
-        if self.conn is not None:
-            self.conn.close()
+        if self.gcs is not None:
+            self.gcs.close()
         self.p.terminate()
         out, _ = self.p.communicate(timeout=15)
         assert self.p.returncode == 0
@@ -201,8 +191,7 @@ def test_vehicle_publishes_truth_on_the_shared_clock() -> None:
         assert first.uav == 2 and not first.armed
         v.take_off(pm.mode_number("GUIDED", "plane"), 30.0)
         armed = truths.wait(lambda m: m.armed)
-        gpi = v.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
-                     and m.relative_alt > 29_000)
+        gpi = v.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 29_000)
         t_gpi = master.now_s()
         truths.wait(lambda m: m.sim_time_us / 1e6 > t_gpi + 1.0)
 
@@ -250,8 +239,8 @@ def test_lockstep_hold_freezes_the_whole_swarm() -> None:
         a.conn.send(pm.position_target_global_int(1, 1, lat + 0.0003, lon, 10.0))
         deadline = time.monotonic() + 15
         while not master.clock.held and time.monotonic() < deadline:
-            a.conn.recv(0.05)
-            b.conn.recv(0.05)
+            a.conn.pump(0.05)
+            b.conn.pump(0.05)
         assert master.clock.held and master.remote_holds == 1
         t_frozen = master.now_s()
         # the held vehicle re-sent its position at the decision point: within 2 m
@@ -259,10 +248,7 @@ def test_lockstep_hold_freezes_the_whole_swarm() -> None:
                                  and abs(m.lat_e7 - round((lat + 0.0003) * 1e7)) < 200)
         # the other vehicle: its clock and physics stand still while the link stays alive
         def collect(wall_s: float) -> list:
-            out, end = [], time.monotonic() + wall_s
-            while time.monotonic() < end:
-                out += [m for m in b.conn.recv(0.05) if m.get_srcSystem() == b.sysid]
-            return out
+            return [m for m in b.conn.collect(wall_s) if m.get_srcSystem() == b.sysid]
 
         def boot_ms(msgs: list) -> list[int]:
             return [m.time_boot_ms for m in msgs
@@ -276,14 +262,14 @@ def test_lockstep_hold_freezes_the_whole_swarm() -> None:
         assert all(t <= ref_ms for t in boot_ms(frozen))
         assert len(truths.of(1)) == n_truth
         assert master.now_s() == t_frozen
-        g0 = max((m for m in settle + frozen if m.get_type() == "GLOBAL_POSITION_INT"),
-                 key=lambda m: m.time_boot_ms, default=None)
-        ref = g0.time_boot_ms if g0 is not None else ref_ms
+        # where the other vehicle stands still: asked for, as no stream sends it while frozen
+        assert b.cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == 0
+        g0 = b.wait("GLOBAL_POSITION_INT")
+        assert g0.time_boot_ms >= ref_ms and master.now_s() == t_frozen
         # the next setpoint releases the whole swarm
         a.conn.send(pm.position_target_global_int(1, 1, lat, lon, 10.0))
-        g1 = b.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
-                    and m.time_boot_ms > ref + 2000)
-        assert g0 is None or (g1.lat, g1.lon) != (g0.lat, g0.lon)
+        g1 = b.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > g0.time_boot_ms + 2000)
+        assert (g1.lat, g1.lon) != (g0.lat, g0.lon)
         assert master.now_s() > t_frozen and master.remote_releases >= 1
         assert hold_truth.sim_time_us / 1e6 <= t_frozen + 0.5
     finally:

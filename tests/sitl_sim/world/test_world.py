@@ -338,6 +338,7 @@ def _start_world(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Path) -> None:
     port = free_tcp_port()
     p = _start_world(tmp_path, port, "--speedup", "20", "--lockstep")
@@ -397,6 +398,7 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
             p.wait(5.0)
 
 
+@pytest.mark.slow
 def test_swarm_world_ends_by_itself_after_steps(tmp_path: Path) -> None:
     p = _start_world(tmp_path, free_tcp_port(), "--speedup", "1000", "--steps", "4",
                      "--origin", "47.5,8.25,410.5")
@@ -417,12 +419,14 @@ def test_swarm_world_ends_by_itself_after_steps(tmp_path: Path) -> None:
             p.wait(5.0)
 
 
+@pytest.mark.slow
 def test_swarm_world_rejects_bad_configuration(tmp_path: Path) -> None:
     p = _start_world(tmp_path, free_tcp_port(), "--world-set", "acceptance_radius_m=-3")
     assert p.wait(timeout=30.0) == 2
     assert "acceptance_radius_m" in p.stderr.read()  # type: ignore[union-attr]
 
 
+@pytest.mark.slow
 def test_swarm_world_start_speedup_until_sigusr1(tmp_path: Path) -> None:
     """The launcher's start-up clock: ticks at --start-speedup until SIGUSR1, then at
     --speedup; a bad value fails naming the flag."""

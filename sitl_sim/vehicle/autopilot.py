@@ -1,0 +1,455 @@
+"""The simulated autopilot's flight core: modes, arming, takeoff/land, guided targets, failsafe.
+
+:class:`Autopilot` is plain logic, stepped with explicit time and free of sockets and
+clocks: the server passes sim time (``t_s``, seconds since boot) and wall time (``wall_s``)
+in, calls :meth:`Autopilot.step` with ``dt_s`` once per physics step, and acts on what each
+call returns (:data:`~sitl_sim.vehicle.events.Events`: status texts, "target reached",
+lockstep hold/release requests, "home set"). Commands return ``(MAV_RESULT, events)``.
+The rules, as on ArduPilot:
+
+* a plane in GUIDED (and RTL) flies *to* its target (waypoint navigation), counts it
+  reached within ``WP_RADIUS`` or once past the finish line through the point (perpendicular
+  to the leg, ArduPlane's ``verify_nav_wp``), then circles it at ``WP_LOITER_RAD``; a copter
+  reaches it within ``WPNAV_RADIUS`` (and 1 m of altitude);
+* the guided failsafe: in GUIDED, companion setpoints that were flowing and stopped for
+  longer than ``GUID_TIMEOUT`` sim seconds *and* ``guided_timeout_min_wall_s`` wall seconds
+  switch to LOITER; a sim-time timeout still waiting for its wall minimum is counted once in
+  :attr:`Autopilot.failsafes_deferred`. A one-shot DO_REPOSITION does not arm that timer.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from protocol import mavlink as pm
+from protocol.mavlink import mavlink2
+from sitl_sim.vehicle.config import G_MPS2, VehicleConfig
+from sitl_sim.vehicle.events import NONE, Event, Events, Outcome, Signal, Text
+from sitl_sim.vehicle.fence import Fence
+from sitl_sim.vehicle.frame import LocalFrame
+from sitl_sim.vehicle.params import ParamTable
+from sitl_sim.vehicle.physics import (
+    FlightState,
+    copter_move,
+    loiter_course,
+    plane_move,
+    pursuit_course,
+)
+
+M = mavlink2
+FORCE_ARM_MAGIC = 21196
+#: target sources a plane flies to before it loiters (the others it circles at once)
+FLY_TO = ("setpoint", "reposition", "rtl")
+_PLANE_MODES = frozenset({"MANUAL", "GUIDED", "LOITER", "RTL", "TAKEOFF", "CIRCLE"})
+_COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "POSHOLD"})
+_HOLD_HERE = ("LOITER", "CIRCLE", "BRAKE", "POSHOLD", "STABILIZE", "MANUAL")
+_NUMBERS = re.compile(r"[-+]?\d[\d.,eE+-]*")
+
+
+def _shape(reason: str) -> str:
+    """A refusal reason without its numbers: the STATUSTEXT rate-limit key."""
+    return _NUMBERS.sub("#", reason)
+
+
+class Autopilot:
+    """One vehicle's flight state and the rules that change it (see the module docstring).
+
+    ``state`` is the motion (:class:`~sitl_sim.vehicle.physics.FlightState`); ``target``
+    is ``(north_m, east_m, alt_rel_m)`` from home, or None, and ``target_source`` says where
+    it came from (setpoint | reposition | takeoff | loiter | guided-hold | rtl | land).
+    """
+
+    def __init__(self, cfg: VehicleConfig, params: ParamTable, geo: LocalFrame) -> None:
+        self.cfg = cfg
+        self.params = params
+        self.geo = geo
+        self.fence = Fence(cfg, params, geo)
+        self.kind = cfg.frame
+        self._plane = self.kind == "plane"
+        self.modes = pm.mode_table(self.kind)
+        lat0, lon0, alt0, hdg0 = cfg.home
+        self.home_lat, self.home_lon, self.home_alt_m = float(lat0), float(lon0), float(alt0)
+        self.state = FlightState(math.radians(hdg0))
+        self.armed = False
+        self.airborne = False
+        self.phase = "ground"  # ground | takeoff | air | landing
+        self.mode = self.modes["MANUAL" if self._plane else "STABILIZE"]
+        self.home_set = False
+        self.gps_ok = False
+        self.takeoff_alt_m = 0.0
+        self.target: tuple[float, float, float] | None = None
+        self.target_source = ""
+        self.target_reached = False
+        self._leg_from = (0.0, 0.0)  # where the plane was when the target was set
+        self.last_setpoint_s = -1.0
+        self._last_setpoint_wall_s = -math.inf
+        self.setpoints_accepted = 0
+        self.setpoints_refused = 0
+        self.failsafes = 0
+        self.failsafes_deferred = 0  # sim timeouts not acted on (yet) for lack of wall time
+        self._fs_deferred = False
+        self._out: list[Event] = []
+
+    # ------------------------------------------------------------------ mode, events
+    @property
+    def mode(self) -> int:
+        """The HEARTBEAT custom_mode."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, number: int) -> None:
+        self._mode = number
+        self._mode_name = pm.mode_name(number, self.kind)
+
+    @property
+    def mode_name(self) -> str:
+        return self._mode_name
+
+    def _text(self, text: str, severity: int = M.MAV_SEVERITY_INFO, key: str | None = None,
+              min_gap_s: float = 1.0) -> None:
+        self._out.append(Text(text, severity, key, min_gap_s))
+
+    def _take(self) -> Events:
+        if not self._out:
+            return NONE
+        out = tuple(self._out)
+        self._out.clear()
+        return out
+
+    # ------------------------------------------------------------------ modes
+    def set_mode(self, number: int) -> Outcome:
+        """Switch to custom mode ``number``; an unsupported mode is FAILED, with a text."""
+        result, why = self._set_mode(number)
+        if why:
+            self._text(why, M.MAV_SEVERITY_WARNING)
+        return result, self._take()
+
+    def _set_mode(self, number: int) -> tuple[int, str]:
+        name = pm.mode_name(number, self.kind)
+        if name not in (_PLANE_MODES if self._plane else _COPTER_MODES):
+            return M.MAV_RESULT_FAILED, f"Mode {name} not supported by simulator"
+        if number == self.mode:
+            return M.MAV_RESULT_ACCEPTED, ""
+        self._out.append(Signal.RELEASE)
+        self.mode = number
+        self._enter_mode(name)
+        self._text(f"Mode {name}", key=f"mode{name}", min_gap_s=0.0)
+        return M.MAV_RESULT_ACCEPTED, ""
+
+    def _enter_mode(self, name: str) -> None:
+        s = self.state
+        alt = max(s.alt_rel_m, 0.0)
+        if name in _HOLD_HERE:
+            self.target = (s.n_m, s.e_m, alt) if self.airborne else None
+            self.target_source = "loiter"
+        elif name == "GUIDED":  # hold here until told otherwise
+            self.target = (s.n_m, s.e_m, alt) if self.airborne else None
+            self.target_source = "guided-hold"
+        elif name == "RTL":
+            self.target = (0.0, 0.0, max(alt, self.params["RTL_ALTITUDE"]))
+            self.target_source = "rtl"
+            self._leg_from = (s.n_m, s.e_m)
+        elif name == "LAND":
+            self.target = (s.n_m, s.e_m, 0.0)
+            self.target_source = "land"
+            if self.airborne:
+                self.phase = "landing"
+        elif name == "TAKEOFF" and self.armed and not self.airborne:
+            self._start_takeoff(self.params["TKOFF_ALT"])
+        self.target_reached = False
+
+    # ------------------------------------------------------------------ arming, takeoff, land
+    def arm(self, p1: float, p2: float) -> Outcome:
+        """MAV_CMD_COMPONENT_ARM_DISARM: ``p1`` 1 arm / 0 disarm, ``p2`` 21196 forces."""
+        return self._arm(p1, p2), self._take()
+
+    def _arm(self, p1: float, p2: float) -> int:
+        force = p2 == FORCE_ARM_MAGIC
+        if p1 == 1.0:
+            if self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            reason = ""
+            if self.params["ARMING_CHECK"] and not force:
+                if not self.gps_ok:
+                    reason = "PreArm: GPS: waiting for 3D fix"
+                elif not self.home_set:
+                    reason = "PreArm: waiting for home"
+                elif self.mode_name in ("RTL", "LAND"):
+                    reason = f"Arm: Mode {self.mode_name} not armable"
+            if reason:
+                self._text(reason, M.MAV_SEVERITY_CRITICAL)
+                return M.MAV_RESULT_FAILED
+            self.armed = True
+            self._text("Arming motors", key="arm", min_gap_s=0.0)
+            return M.MAV_RESULT_ACCEPTED
+        if p1 == 0.0:
+            if not self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if self.airborne and not force:
+                self._text("Disarm refused: flying", M.MAV_SEVERITY_WARNING)
+                return M.MAV_RESULT_FAILED
+            self._disarm("commanded")
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_DENIED
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self._out.append(Signal.RELEASE)
+        if self.airborne:  # forced disarm in the air: it falls
+            self.state.alt_rel_m = 0.0
+        self.airborne = False
+        self.phase = "ground"
+        self.state.stop()
+        self.target = None
+        self._text(f"Disarming motors ({why})", key="disarm", min_gap_s=0.0)
+
+    def _start_takeoff(self, alt_m: float) -> None:
+        self.takeoff_alt_m = alt_m
+        self.phase = "takeoff"
+        self.airborne = True
+        if self._plane:
+            self.target = None  # fly straight out along the runway heading while climbing
+        else:
+            self.target = (self.state.n_m, self.state.e_m, alt_m)
+        self.target_source = "takeoff"
+        self.target_reached = False
+        self._text(f"Takeoff to {alt_m:.0f} m", key="takeoff", min_gap_s=0.0)
+
+    def takeoff(self, alt_m: float) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home (TKOFF_ALT if not positive)."""
+        return self._takeoff(alt_m), self._take()
+
+    def _takeoff(self, alt: float) -> int:
+        if not math.isfinite(alt) or alt <= 0:
+            alt = self.params["TKOFF_ALT"]
+        why, result = "", M.MAV_RESULT_FAILED
+        if not self.armed:
+            why = "Takeoff refused: not armed"
+        elif self.phase == "takeoff":
+            return M.MAV_RESULT_ACCEPTED  # a repeat
+        elif self.airborne:
+            why = "Takeoff refused: already flying"
+        elif self.mode_name not in ("GUIDED", "TAKEOFF"):
+            why = f"Takeoff refused in {self.mode_name}"
+        elif alt > self.params["FENCE_ALT_MAX"]:
+            why, result = "Takeoff refused: above FENCE_ALT_MAX", M.MAV_RESULT_DENIED
+        if why:
+            self._text(why, M.MAV_SEVERITY_WARNING)
+            return result
+        self._start_takeoff(float(alt))
+        return M.MAV_RESULT_ACCEPTED
+
+    def land(self) -> Outcome:
+        """MAV_CMD_NAV_LAND: a copter switches to LAND; a plane circles down where it is."""
+        if not self._plane:
+            result, _ = self._set_mode(self.modes["LAND"])
+            return result, self._take()
+        if not self.airborne:
+            return M.MAV_RESULT_FAILED, self._take()
+        s = self.state
+        self.target = (s.n_m, s.e_m, 0.0)
+        self.target_source = "land"
+        self.phase = "landing"
+        self._text("Landing", key="land", min_gap_s=0.0)
+        return M.MAV_RESULT_ACCEPTED, self._take()
+
+    def change_speed(self, speed_mps: float) -> Outcome:
+        """MAV_CMD_DO_CHANGE_SPEED: AIRSPEED_CRUISE (plane) or WPNAV_SPEED (copter)."""
+        name = "AIRSPEED_CRUISE" if self._plane else "WPNAV_SPEED"
+        if not math.isfinite(speed_mps) or speed_mps <= 0:
+            return M.MAV_RESULT_ACCEPTED, self._take()  # -1 / 0: no change, as ArduPilot
+        why = self.params.set(name, speed_mps if self._plane else speed_mps * 100)
+        if why:
+            self._text(f"Speed refused: {why}", M.MAV_SEVERITY_WARNING, key="speed")
+            return M.MAV_RESULT_DENIED, self._take()
+        return M.MAV_RESULT_ACCEPTED, self._take()
+
+    # ------------------------------------------------------------------ guided targets
+    def _new_target(self, lat: float, lon: float, rel_alt_m: float, source: str) -> None:
+        n, e = self.geo.to_ne(lat, lon)
+        self.target = (n, e, rel_alt_m)
+        self.target_source = source
+        self.target_reached = False
+        self._leg_from = (self.state.n_m, self.state.e_m)
+        self._out.append(Signal.RELEASE)
+        if self.phase == "takeoff" and not self._plane:
+            self.phase = "air"
+
+    def reposition(self, p: tuple[float, ...], frame: int | None) -> Outcome:
+        """MAV_CMD_DO_REPOSITION (``p``: its 7 params; ``frame`` None for COMMAND_LONG,
+        where params 5/6 are degrees and 7 AMSL)."""
+        return self._reposition(p, frame), self._take()
+
+    def _reposition(self, p: tuple[float, ...], frame: int | None) -> int:
+        if frame is None:
+            lat, lon, rel = p[4], p[5], p[6] - self.home_alt_m
+        else:
+            lat, lon = p[4] * 1e-7, p[5] * 1e-7
+            r = self.fence.rel_alt(float(p[6]), frame)
+            if r is None:
+                self._text(f"Reposition refused: frame {frame}", M.MAV_SEVERITY_WARNING,
+                           key="repo-frame")
+                self.setpoints_refused += 1
+                return M.MAV_RESULT_DENIED
+            rel = r
+        if not self.airborne:
+            self._text("Reposition refused: not flying", M.MAV_SEVERITY_WARNING)
+            return M.MAV_RESULT_FAILED
+        change_mode = math.isfinite(p[1]) and int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if self.mode_name != "GUIDED" and not change_mode:
+            self._text("Reposition refused: not in GUIDED", M.MAV_SEVERITY_WARNING)
+            return M.MAV_RESULT_FAILED
+        why = self.fence.check(lat, lon, rel)
+        if why:
+            self.setpoints_refused += 1
+            self._text(f"Reposition refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
+                       key="repo-" + _shape(why))
+            return M.MAV_RESULT_DENIED
+        if self.mode_name != "GUIDED":
+            self._set_mode(self.modes["GUIDED"])
+        self._new_target(lat, lon, rel, "reposition")
+        self.setpoints_accepted += 1
+        return M.MAV_RESULT_ACCEPTED
+
+    def setpoint(self, lat: float, lon: float, alt: float, frame: int, type_mask: int,
+                 t_s: float, wall_s: float) -> Events:
+        """A companion's SET_POSITION_TARGET_GLOBAL_INT (``lat``/``lon`` in degrees, ``alt``
+        in ``frame``) received at sim ``t_s`` / wall ``wall_s``; the same point again only
+        keeps the guided failsafe quiet."""
+        if self.mode_name != "GUIDED":
+            self.setpoints_refused += 1
+            self._text("Setpoint ignored: not in GUIDED", M.MAV_SEVERITY_WARNING,
+                       key="sp-mode", min_gap_s=5.0)
+            return self._take()
+        if type_mask & pm.POSITION_IGNORE_BITS:
+            self.setpoints_refused += 1
+            self._text("Setpoint refused: position-only supported", M.MAV_SEVERITY_WARNING,
+                       key="sp-mask", min_gap_s=5.0)
+            return self._take()
+        rel = self.fence.rel_alt(alt, frame)
+        why = "frame not supported" if rel is None else self.fence.check(lat, lon, rel)
+        if not why and not self.airborne:
+            why = "not flying"
+        if why or rel is None:
+            self.setpoints_refused += 1
+            self._text(f"Setpoint refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
+                       key="sp-" + _shape(why), min_gap_s=2.0)
+            return self._take()
+        self.last_setpoint_s = t_s
+        self._last_setpoint_wall_s = wall_s
+        self.setpoints_accepted += 1
+        tgt_n, tgt_e = self.geo.to_ne(lat, lon)
+        tg = self.target
+        if (tg is not None and self.target_source == "setpoint" and abs(tg[0] - tgt_n) < 0.05
+                and abs(tg[1] - tgt_e) < 0.05 and abs(tg[2] - rel) < 0.05):
+            return self._take()  # the same setpoint again: keep-alive only
+        self._new_target(lat, lon, rel, "setpoint")
+        return self._take()
+
+    # ------------------------------------------------------------------ supervision
+    def supervise(self, t_s: float, wall_s: float) -> Events:
+        """GPS fix and home after the warm-up; the guided failsafe (module docstring)."""
+        if not self.gps_ok and t_s >= self.cfg.gps_warmup_s:
+            self.gps_ok = True
+            self.home_set = True
+            self._text("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
+            self._out.append(Signal.HOME_SET)
+        # GUID_TIMEOUT is sim seconds, as on ArduPilot; the wall-time minimum keeps a CPU
+        # stall (0.1 s wall is 10 s sim at speedup 100) from looking like a lost link
+        to = self.params["GUID_TIMEOUT"]
+        if (to > 0 and self._mode_name == "GUIDED" and self.airborne
+                and self.target_source == "setpoint" and t_s - self.last_setpoint_s > to):
+            gap_wall = wall_s - self._last_setpoint_wall_s
+            if gap_wall > self.cfg.guided_timeout_min_wall_s:
+                self.failsafes += 1
+                self._set_mode(self.modes["LOITER"])
+                self._text(f"Failsafe LOITER: no setpoint for {t_s - self.last_setpoint_s:.1f}s "
+                           f"({gap_wall:.1f}s wall)"[:50], M.MAV_SEVERITY_CRITICAL,
+                           key="failsafe", min_gap_s=0.0)
+            elif not self._fs_deferred:
+                self._fs_deferred = True
+                self.failsafes_deferred += 1
+        else:
+            self._fs_deferred = False
+        return self._take()
+
+    def _on_reached(self) -> None:
+        self.target_reached = True
+        self._out.append(Signal.REACHED)
+        if (self.cfg.lockstep and self._mode_name == "GUIDED"
+                and self.target_source in ("setpoint", "reposition")):
+            self._out.append(Signal.HOLD)
+
+    # ------------------------------------------------------------------ physics step
+    def step(self, dt_s: float) -> Events:
+        """Fly ``dt_s`` sim seconds (nothing moves on the ground)."""
+        if self.airborne:
+            if self._plane:
+                self._step_plane(dt_s)
+            else:
+                self._step_copter(dt_s)
+        return self._take()
+
+    def _step_plane(self, dt_s: float) -> None:
+        s, p = self.state, self.params
+        v = p["AIRSPEED_CRUISE"]
+        w_max = G_MPS2 * math.tan(math.radians(p["ROLL_LIMIT_DEG"])) / v
+        r_loiter = p["WP_LOITER_RAD"]
+        course_des, alt_des = s.yaw_rad, s.alt_rel_m
+        if self.phase == "takeoff":
+            alt_des = self.takeoff_alt_m
+            if s.alt_rel_m >= self.takeoff_alt_m - 0.5:
+                self.phase = "air"
+                if self.target is None:  # then circle a point ahead
+                    self.target = (s.n_m + r_loiter * math.cos(s.yaw_rad),
+                                   s.e_m + r_loiter * math.sin(s.yaw_rad), self.takeoff_alt_m)
+                    self.target_source = "takeoff"
+                self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+        elif self.target is not None and self._mode_name != "MANUAL":
+            cn, ce, alt_des = self.target
+            dn, de = s.n_m - cn, s.e_m - ce
+            if not self.target_reached and self.target_source in FLY_TO:
+                # ArduPlane GUIDED/RTL: fly *to* the point; reached is checked after the
+                # move (below), then it loiters around the point
+                course_des = pursuit_course(s, -dn, -de, v / w_max)
+            else:
+                course_des = loiter_course(s, dn, de, r_loiter)
+        plane_move(s, course_des, alt_des, self.phase == "landing", v, w_max,
+                   self.cfg.climb_rate_mps, self.cfg.sink_rate_mps, dt_s)
+        tg = self.target
+        if (not self.target_reached and tg is not None and self.phase == "air"
+                and self.target_source in FLY_TO and self._mode_name != "MANUAL"):
+            # reached within WP_RADIUS, or past the finish line through the point
+            cn, ce, _ = tg
+            dn, de = s.n_m - cn, s.e_m - ce
+            sn, se = self._leg_from
+            passed = (dn * (cn - sn) + de * (ce - se)) > 0.0
+            if math.hypot(dn, de) <= p["WP_RADIUS"] or passed:
+                self._on_reached()
+        if s.alt_rel_m <= 0.0 and self.phase == "landing":
+            self._touchdown()
+
+    def _step_copter(self, dt_s: float) -> None:
+        s, p = self.state, self.params
+        tn, te, talt = self.target if self.target is not None else (s.n_m, s.e_m, s.alt_rel_m)
+        if self._mode_name == "RTL" and self.target_reached:
+            talt = 0.0
+            self.phase = "landing"
+        d = copter_move(s, tn, te, talt, self.phase == "landing", p["WPNAV_SPEED"] / 100.0,
+                        p["WPNAV_ACCEL"] / 100.0, self.cfg.copter_climb_mps,
+                        self.cfg.copter_descent_mps, dt_s)
+        if self.phase == "takeoff" and s.alt_rel_m >= self.takeoff_alt_m - 0.2:
+            self.phase = "air"
+            self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+        if (not self.target_reached and self.target is not None
+                and d <= p["WPNAV_RADIUS"] / 100.0
+                and abs(talt - s.alt_rel_m) < 1.0 and self.phase == "air"):
+            self._on_reached()
+        if s.alt_rel_m <= 0.0 and self.phase == "landing":
+            self._touchdown()
+
+    def _touchdown(self) -> None:
+        self.state.alt_rel_m = 0.0
+        self._text("Landed", key="landed", min_gap_s=0.0)
+        self._disarm("landed")
