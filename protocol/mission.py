@@ -1,4 +1,6 @@
-"""The benchmark scenario of §5 as one typed config: area, targets, prior report, UAVs.
+"""The mission every process shares: the scenario (area, targets, report, UAVs), its step.
+
+The benchmark scenario of §5 is one typed config, :class:`ScenarioConfig`.
 
 A scenario file is TOML with a ``[scenario]`` table (fields of :class:`ScenarioConfig`)
 and an optional ``[search]`` table of :class:`autonomy.core.config.SearchConfig` overrides::

@@ -25,9 +25,8 @@ def hand_over() -> None:
     gc.collect()
     gc.freeze()
     # ... and run the collector in the loop's idle slot (just after a decision) instead of
-    # whenever an allocation count trips it: measured, automatic generation-2 passes took
-    # 50-140 ms on this 2-core machine at speedup 100, often between "ready" and the
-    # setpoint (see CollectorPolicy.after_pass)
+    # whenever an allocation count trips it: automatic generation-2 passes often fell
+    # between "ready" and the setpoint (docs/results/README.md; CollectorPolicy.after_pass)
     gc.disable()
 
 

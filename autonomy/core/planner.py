@@ -283,9 +283,8 @@ class _Context:
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:
     """Build the planner's cached tables (the viability kernel of ``shape`` and the
     3^N-sequence geometry of every start heading) now rather than at the first decision
-    with each heading: one build takes 20-30 ms (measured on a 2-core machine, against a
-    planning call of ~2 ms), which an agent would otherwise pay inside eight of its
-    decision-to-setpoint latencies."""
+    with each heading: a build costs about ten planning calls, which an agent would
+    otherwise pay inside eight of its decision-to-setpoint latencies."""
     n_h = cfg.horizon if horizon is None else int(horizon)
     if n_h < 1:
         raise PlanningError(f"horizon must be >= 1, got {n_h}")

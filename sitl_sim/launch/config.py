@@ -52,10 +52,9 @@ class SitlConfig:
         default=120.0, metadata=doc("take-off altitude above home of vehicle 0 (= its agent's "
                                     "alt_m)", "m", lo=10.0, hi=2000.0)
     )
-    # Vertical separation: two planes whose cells cross fly through the same point at
-    # the same time in the grid model (measured: 51 m apart in 3-D, seed 9 of the paper
-    # scenario, all at one altitude). 30 m per instance keeps them apart like a
-    # ground station's altitude blocks would.
+    # Vertical separation: two planes whose cells cross fly through the same point at the
+    # same time in the grid model; 30 m per instance keeps them apart like a ground
+    # station's altitude blocks would (docs/results/README.md: closest approaches).
     alt_step_m: float = field(
         default=30.0, metadata=doc("altitude added per vehicle instance: vehicle I flies at "
                                    "takeoff_alt_m + I * alt_step_m", "m", lo=0.0, hi=500.0)

@@ -216,7 +216,7 @@ class Supervisor:
                     # autogroup scheduling (on by default) every session is one group,
                     # and niceness (ProcSpec.nice) only weighs within a group -- a child
                     # in a new session (start_new_session) was as heavy as an agent
-                    # whatever its nice (measured: decision->setpoint p99 84 -> 27 ms)
+                    # whatever its nice (docs/results/README.md, the latency fix)
                     process_group=0,
                     preexec_fn=_preexec(self.die_with_parent, spec.nice),
                 )

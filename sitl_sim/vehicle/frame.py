@@ -14,9 +14,8 @@ from protocol.geodesy import AreaFrame
 from sitl_sim.vehicle.config import VehicleError
 
 #: the local-linear lat/lon step is re-anchored (exactly) when the vehicle is this far from
-#: its anchor; the second-order error it neglects is < 5 mm at this distance (measured: 4.6
-#: mm worst on a 40 km track), half of MAVLink's lat/lon resolution (1e-7 deg, ~1.1 cm).
-#: (50 m gave 0.3 mm at 4x the re-anchors, ~5 % of a core per vehicle at speedup 100.)
+#: its anchor: the second-order error it neglects stays under half of MAVLink's lat/lon
+#: resolution (1e-7 deg, ~1.1 cm); a shorter distance costs re-anchors for nothing visible
 GEO_ANCHOR_M = 200.0
 
 
