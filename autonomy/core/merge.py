@@ -6,10 +6,11 @@ the swarm's shared clock). The agent (:mod:`autonomy.agent.core`) owns one
 
 Global steps
 ------------
-Step ``g = floor(now_s / step_s)`` on the shared clock. Every observation, own (from the
-world's sensor on ``sensor/<uav>``) or a peer's (its CIM delta), carries the step it was
-made in. UAVs reach their decision points at different times (diagonal cells take
-``sqrt(2)`` longer), so the map is **not** advanced per decision but per global step.
+Step ``g = decision_step(now_s, step_s)`` (:mod:`protocol.mission`) on the shared clock.
+Every observation, own (from the world's sensor on ``sensor/<uav>``) or a peer's (its CIM
+delta), carries the step it was made in. UAVs reach their decision points at different
+times (diagonal cells take ``sqrt(2)`` longer), so the map is **not** advanced per
+decision but per global step.
 
 The merge (:class:`MergedCIM`)
 ------------------------------

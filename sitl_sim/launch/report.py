@@ -8,7 +8,6 @@ curves and visits. Missing files are reported as such (None figures), never inve
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 
 from autonomy.core.stats import percentiles
 from protocol.jsonfile import read_json
+from protocol.mission import decision_step
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.supervisor import ChildExit
 
@@ -122,7 +122,7 @@ def score_at(world: Mapping[str, Any], sim_s: float | None) -> dict[str, Any] | 
     step_s = float(world.get("step_s") or 0.0)
     if not step_s > 0:
         return None
-    k = math.floor(float(sim_s) / step_s + 1e-9)
+    k = decision_step(float(sim_s), step_s)
     i = next((j for j, s in enumerate(steps) if int(s) >= k), len(steps) - 1)
     return {"step": int(steps[i]), "sim_s": float(sim_s), "targets_found": int(found[i]),
             "coverage": float(cov[i])}

@@ -21,7 +21,7 @@ from autonomy.agent.config import AgentConfig
 from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
-from protocol.mission import load_scenario_file
+from protocol.mission import decision_step, load_scenario_file
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
@@ -348,7 +348,7 @@ class SitlRun:
         """Sim time at which every agent has finalized a common checkpoint holding every
         observation made up to ``now_s`` (all agents done).
 
-        Observations of steps up to ``g = floor(now_s / step_s)`` exist; the first
+        Observations of steps up to ``g = decision_step(now_s, step_s)`` exist; the first
         checkpoint after them is ``K = ceil((g + 1) / checkpoint_steps) * checkpoint_steps``
         (all steps < K folded), finalized once the clock passes
         ``(K + 1 + window_steps) * step_s``; one more step of margin for the agents' and
@@ -356,7 +356,7 @@ class SitlRun:
         """
         step_s = self.scenario.step_s
         cp = self.agent_cfg.checkpoint_steps
-        g = math.floor(now_s / step_s + 1e-9)
+        g = decision_step(now_s, step_s)
         k = -(-(g + 1) // cp) * cp
         return (k + 2 + self.window_steps) * step_s
 

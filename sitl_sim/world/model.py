@@ -33,7 +33,7 @@ one reading per cell, like the fast sim's one reading per UAV per step, and a ve
 loitering over a centre produces no repeats. Samples taken while disarmed or below
 ``min_sense_alt_m`` above the area origin (the scenario's ``origin_*``) neither trigger
 nor latch. The reading is
-stamped with the world's sim time and the decision step ``floor(now_s / step_s)``.
+stamped with the world's sim time and the decision step ``decision_step(now_s, step_s)``.
 The radius must be below half a cell so that disks of neighbouring centres never
 overlap.
 
