@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import importlib.resources
 import math
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -196,7 +197,6 @@ def _scenario_text_path(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
             if r.name.endswith(".toml")
         )
         raise ScenarioError(f"unknown scenario {name!r}; bundled: {known} (or give a .toml path)")
-    import tomllib
 
     try:
         return tomllib.loads(res.read_text(encoding="utf-8")), f"protocol/scenarios/{name}.toml"

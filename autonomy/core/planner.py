@@ -52,6 +52,7 @@ keeps the plans on fresh cells (the measurements, and the variants tried and not
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
@@ -175,8 +176,6 @@ def _first_mask(ids: NDArray[np.int64], n_prefix: int) -> NDArray[np.bool_]:
 
 @lru_cache(maxsize=64)
 def _tables(n_h: int, h0: int, radius: int) -> _Tables:
-    import itertools
-
     moves = np.array(list(itertools.product(MOVE_ORDER, repeat=n_h)), dtype=np.int64)
     moves = moves.reshape(-1, n_h)
     heads = (h0 + np.cumsum(moves, axis=1)) % 8
