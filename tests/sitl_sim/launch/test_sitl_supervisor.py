@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autonomy.cli import main
 from autonomy.core.stats import percentiles
 from sitl_sim.errors import PortInUseError, SitlError
 from sitl_sim.launch.config import SitlConfig
@@ -420,3 +421,17 @@ def test_leg_times_skip_the_climb_and_near_miss_gaps() -> None:
     assert leg_times_s(world, 1).shape == (0,)
     with pytest.raises(KeyError):
         leg_times_s(world, 2)
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--search-set", "p_d=7"], "p_d"),
+    (["--search-set", "no_such_field=1"], "no_such_field"),
+    (["--agent-set", "window_steps=-1"], "window_steps"),
+    (["--world-set", "tick_hz=0"], "tick_hz"),
+])
+def test_sitl_rejects_bad_overrides_before_starting_anything(
+        argv: list[str], field: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sitl", "--out", str(tmp_path), "--no-progress", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "bad configuration" in err and field in err
+    assert not (tmp_path / "logs").exists()  # nothing was started
