@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import socket
 import subprocess
 import sys
 import time
@@ -24,9 +23,10 @@ from protocol.keys import KeySpace, Kind
 from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
 from protocol.messages import AgentState, decode
 from protocol.zenoh_cfg import free_tcp_port
+from sitl_sim.launch.ports import free_port_block
 
 __all__ = [
-    "REPO", "GroundStation", "GroundStationTimeout", "ZenohHub", "free_base_port",
+    "REPO", "GroundStation", "GroundStationTimeout", "ZenohRecorder", "free_base_port",
     "start_vehicle", "swarm",
 ]
 
@@ -36,17 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def free_base_port() -> int:
     """A TCP port ``P`` with ``P`` and ``P + 2`` free: one vehicle's SERIAL0 and SERIAL1."""
-    for _ in range(50):
-        base = free_tcp_port()
-        if base + 2 > 65535:
-            continue
-        try:
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", base + 2))
-        except OSError:
-            continue
-        return base
-    raise RuntimeError("no free port pair")
+    return free_port_block(1)[0]
 
 
 def swarm(*argv: str, **kw: Any) -> subprocess.Popen[str]:
@@ -68,7 +58,7 @@ def start_vehicle(base: int, *extra: str, speedup: str = "50") -> subprocess.Pop
     return p
 
 
-class ZenohHub:
+class ZenohRecorder:
     """A Zenoh session the processes under test connect to (it listens on a free loopback
     port), recording every message of ``mission``: a count per key kind and every
     ``AgentState`` in a queue."""

@@ -32,7 +32,7 @@ from typing import IO, Any
 
 import numpy as np
 import pytest
-from conftest import GroundStation, ZenohHub, free_base_port, start_vehicle, swarm
+from conftest import GroundStation, ZenohRecorder, free_base_port, start_vehicle, swarm
 
 from protocol.keys import Kind
 from protocol.messages import AgentState, AgentStatus, CimDelta, encode
@@ -51,7 +51,7 @@ class Rig:
     """One vehicle, its agent, a ground station on the vehicle's SERIAL0 and the hub."""
 
     base: int
-    hub: ZenohHub
+    hub: ZenohRecorder
     out: Path
     log: IO[str]
     kind: str
@@ -143,7 +143,7 @@ class RigPool:
         and has sent nothing when it returns."""
         out = self.tmp.mktemp("agent")
         frame_flags = ("--frame", frame) if frame else ()
-        r = Rig(base=free_base_port(), hub=ZenohHub(MISSION), out=out,
+        r = Rig(base=free_base_port(), hub=ZenohRecorder(MISSION), out=out,
                 log=open(out / "agent.log", "w"),  # noqa: SIM115
                 kind=frame or "plane", vehicle_flags=(*VEHICLE_FLAGS, *frame_flags),
                 reusable=agent_flags == PLANE_AGENT_FLAGS and frame is None)
@@ -244,7 +244,7 @@ def test_mode_switch_pauses_and_guided_resumes(searching: Rig) -> None:
     r.decisions_past(paused.decisions)
 
 
-def _put_malformed(hub: ZenohHub) -> None:
+def _put_malformed(hub: ZenohRecorder) -> None:
     """Three bad messages on UAV 1's obs key, each rejected for another reason."""
     hub.put(Kind.OBS, 1, b"not a swarm message")
     hub.put(Kind.OBS, 1, encode(CimDelta(  # valid bytes, but a cell outside the 40x40 area
