@@ -7,14 +7,22 @@ call returns (:data:`~sitl_sim.vehicle.events.Events`: status texts, "target rea
 lockstep hold/release requests, "home set"). Commands return ``(MAV_RESULT, events)``.
 The rules, as on ArduPilot:
 
-* a plane in GUIDED (and RTL) flies *to* its target (waypoint navigation), counts it
+* a plane in GUIDED (and RTL) flies *to* its guided point (waypoint navigation), counts it
   reached within ``WP_RADIUS`` or once past the finish line through the point (perpendicular
-  to the leg, ArduPlane's ``verify_nav_wp``), then circles it at ``WP_LOITER_RAD``; a copter
-  reaches it within ``WPNAV_RADIUS`` (and 1 m of altitude);
-* the guided failsafe: in GUIDED, companion setpoints that were flowing and stopped for
-  longer than ``GUID_TIMEOUT`` sim seconds *and* ``guided_timeout_min_wall_s`` wall seconds
-  switch to LOITER; a sim-time timeout still waiting for its wall minimum is counted once in
-  :attr:`Autopilot.failsafes_deferred`. A one-shot DO_REPOSITION does not arm that timer.
+  to the leg, ArduPlane's ``verify_nav_wp``), then circles it at the radius DO_REPOSITION's
+  param3 gave, else ``WP_LOITER_RAD``; a copter reaches it within ``WPNAV_RADIUS`` (and
+  1 m of altitude) and holds there;
+* a plane takes its guided point only from ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT) or a
+  MISSION_ITEM_INT with ``current = 2``: SET_POSITION_TARGET_GLOBAL_INT changes only its
+  altitude (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``); a copter flies
+  to the position of either;
+* no timeout changes the mode: a plane keeps circling its guided point, a copter keeps
+  holding (ArduCopter's GUID_TIMEOUT stops velocity/acceleration targets only, and this
+  simulator takes position targets only);
+* ``MAV_CMD_DO_CHANGE_SPEED`` as ArduPilot answers it: a plane (GUIDED) takes an airspeed
+  within ``AIRSPEED_MIN``..``AIRSPEED_MAX`` (inclusive; -2 = back to ``AIRSPEED_CRUISE``),
+  anything else is FAILED; a copter takes any positive speed (DENIED otherwise) in GUIDED
+  and RTL, FAILED in other modes; the speed holds until the mode changes.
 """
 
 from __future__ import annotations
@@ -83,12 +91,11 @@ class Autopilot:
         self.target_reached = False
         self._leg_from = (0.0, 0.0)  # where the plane was when the target was set
         self.last_setpoint_s = -1.0
-        self._last_setpoint_wall_s = -math.inf
         self.setpoints_accepted = 0
         self.setpoints_refused = 0
-        self.failsafes = 0
-        self.failsafes_deferred = 0  # sim timeouts not acted on (yet) for lack of wall time
-        self._fs_deferred = False
+        self.altitude_only_setpoints = 0  # a plane's global setpoints: altitude taken only
+        self.speed_mps: float | None = None  # DO_CHANGE_SPEED's speed (None: the parameter)
+        self.loiter_radius_m = 0.0  # DO_REPOSITION's param3 (0: WP_LOITER_RAD)
         self._out: list[Event] = []
 
     # ------------------------------------------------------------------ mode, events
@@ -133,6 +140,8 @@ class Autopilot:
             return M.MAV_RESULT_ACCEPTED, ""
         self._out.append(Signal.RELEASE)
         self.mode = number
+        self.speed_mps = None  # a commanded speed lasts until the mode changes
+        self.loiter_radius_m = 0.0  # entering GUIDED: WP_LOITER_RAD again (ArduPlane)
         self._enter_mode(name)
         self._text(f"Mode {name}", key=f"mode{name}", min_gap_s=0.0)
         return M.MAV_RESULT_ACCEPTED, ""
@@ -254,16 +263,47 @@ class Autopilot:
         self._text("Landing", key="land", min_gap_s=0.0)
         return M.MAV_RESULT_ACCEPTED, self._take()
 
-    def change_speed(self, speed_mps: float) -> Outcome:
-        """MAV_CMD_DO_CHANGE_SPEED: AIRSPEED_CRUISE (plane) or WPNAV_SPEED (copter)."""
-        name = "AIRSPEED_CRUISE" if self._plane else "WPNAV_SPEED"
-        if not math.isfinite(speed_mps) or speed_mps <= 0:
-            return M.MAV_RESULT_ACCEPTED, self._take()  # -1 / 0: no change, as ArduPilot
-        why = self.params.set(name, speed_mps if self._plane else speed_mps * 100)
-        if why:
-            self._text(f"Speed refused: {why}", M.MAV_SEVERITY_WARNING, key="speed")
-            return M.MAV_RESULT_DENIED, self._take()
-        return M.MAV_RESULT_ACCEPTED, self._take()
+    def change_speed(self, speed_type: float, speed_mps: float, throttle_pct: float) -> Outcome:
+        """MAV_CMD_DO_CHANGE_SPEED (params 1-3), answered as ArduPilot does (module docstring;
+        ``Plane::do_change_speed``, ArduCopter's ``handle_MAV_CMD_DO_CHANGE_SPEED``)."""
+        return self._change_speed(speed_type, speed_mps, throttle_pct), self._take()
+
+    def _change_speed(self, speed_type: float, v: float, throttle_pct: float) -> int:
+        kind = int(speed_type) if math.isfinite(speed_type) else -1
+        if self._plane:
+            if self.mode_name != "GUIDED":
+                return M.MAV_RESULT_FAILED
+            lo, hi = self.params["AIRSPEED_MIN"], self.params["AIRSPEED_MAX"]
+            if kind == M.SPEED_TYPE_AIRSPEED:
+                if v == -2.0:
+                    self.speed_mps = None
+                    return M.MAV_RESULT_ACCEPTED
+                if math.isfinite(v) and lo <= v <= hi:
+                    self.speed_mps = float(v)
+                    return M.MAV_RESULT_ACCEPTED
+            elif kind == M.SPEED_TYPE_GROUNDSPEED:
+                return M.MAV_RESULT_ACCEPTED  # a minimum ground speed: no wind here
+            if math.isfinite(throttle_pct) and 0 < throttle_pct <= 100:
+                return M.MAV_RESULT_ACCEPTED  # cruise throttle: no throttle model here
+            self._text(f"Speed {v:g} refused: AIRSPEED_MIN..MAX {lo:g}..{hi:g}",
+                       M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
+            return M.MAV_RESULT_FAILED
+        if not (math.isfinite(v) and v > 0) or kind not in (0, 1, 2, 3):
+            return M.MAV_RESULT_DENIED
+        if self.mode_name not in ("GUIDED", "RTL"):
+            return M.MAV_RESULT_FAILED
+        if kind in (M.SPEED_TYPE_AIRSPEED, M.SPEED_TYPE_GROUNDSPEED):
+            self.speed_mps = float(v)
+        return M.MAV_RESULT_ACCEPTED
+
+    def airspeed_mps(self) -> float:
+        """The plane's airspeed now: the commanded one, else AIRSPEED_CRUISE."""
+        return self.speed_mps if self.speed_mps is not None else self.params["AIRSPEED_CRUISE"]
+
+    def copter_speed_mps(self) -> float:
+        """The copter's horizontal speed limit now: the commanded one, else WPNAV_SPEED."""
+        return self.speed_mps if self.speed_mps is not None else \
+            self.params["WPNAV_SPEED"] / 100.0
 
     # ------------------------------------------------------------------ guided targets
     def _new_target(self, lat: float, lon: float, rel_alt_m: float, source: str) -> None:
@@ -276,23 +316,21 @@ class Autopilot:
         if self.phase == "takeoff" and not self._plane:
             self.phase = "air"
 
-    def reposition(self, p: tuple[float, ...], frame: int | None) -> Outcome:
-        """MAV_CMD_DO_REPOSITION (``p``: its 7 params; ``frame`` None for COMMAND_LONG,
-        where params 5/6 are degrees and 7 AMSL)."""
+    def reposition(self, p: tuple[float, ...], frame: int) -> Outcome:
+        """MAV_CMD_DO_REPOSITION by COMMAND_INT (``p``: params 1-4, x, y, z; x/y are
+        degE7, z in ``frame``), as ArduPlane's ``handle_command_int_do_reposition``: a bad
+        frame DENIED, not GUIDED without the CHANGE_MODE flag or outside the fence FAILED;
+        param3 > 0 sets a plane's loiter radius."""
         return self._reposition(p, frame), self._take()
 
-    def _reposition(self, p: tuple[float, ...], frame: int | None) -> int:
-        if frame is None:
-            lat, lon, rel = p[4], p[5], p[6] - self.home_alt_m
-        else:
-            lat, lon = p[4] * 1e-7, p[5] * 1e-7
-            r = self.fence.rel_alt(float(p[6]), frame)
-            if r is None:
-                self._text(f"Reposition refused: frame {frame}", M.MAV_SEVERITY_WARNING,
-                           key="repo-frame")
-                self.setpoints_refused += 1
-                return M.MAV_RESULT_DENIED
-            rel = r
+    def _reposition(self, p: tuple[float, ...], frame: int) -> int:
+        lat, lon = p[4] * 1e-7, p[5] * 1e-7
+        rel = self.fence.rel_alt(float(p[6]), frame)
+        if rel is None:
+            self._text(f"Reposition refused: frame {frame}", M.MAV_SEVERITY_WARNING,
+                       key="repo-frame")
+            self.setpoints_refused += 1
+            return M.MAV_RESULT_DENIED
         if not self.airborne:
             self._text("Reposition refused: not flying", M.MAV_SEVERITY_WARNING)
             return M.MAV_RESULT_FAILED
@@ -305,23 +343,40 @@ class Autopilot:
             self.setpoints_refused += 1
             self._text(f"Reposition refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
                        key="repo-" + _shape(why))
-            return M.MAV_RESULT_DENIED
+            return M.MAV_RESULT_FAILED
         if self.mode_name != "GUIDED":
             self._set_mode(self.modes["GUIDED"])
         self._new_target(lat, lon, rel, "reposition")
+        if self._plane and math.isfinite(p[2]) and p[2] > 0:
+            self.loiter_radius_m = float(p[2])
         self.setpoints_accepted += 1
         return M.MAV_RESULT_ACCEPTED
 
+    def guided_item(self, lat: float, lon: float, alt: float, frame: int) -> tuple[int, Events]:
+        """A MISSION_ITEM_INT with ``current = 2`` ("fly to here"): a guided point in GUIDED
+        only; returns the MAV_MISSION_RESULT for its MISSION_ACK (GCS_MAVLINK's
+        ``handle_mission_item`` -> ``handle_guided_request``)."""
+        rel = self.fence.rel_alt(alt, frame)
+        if rel is None:
+            return M.MAV_MISSION_UNSUPPORTED_FRAME, self._take()
+        if self.mode_name != "GUIDED" or not self.airborne or self.fence.check(lat, lon, rel):
+            self.setpoints_refused += 1
+            return M.MAV_MISSION_ERROR, self._take()
+        self._new_target(lat, lon, rel, "reposition")
+        self.setpoints_accepted += 1
+        return M.MAV_MISSION_ACCEPTED, self._take()
+
     def setpoint(self, lat: float, lon: float, alt: float, frame: int, type_mask: int,
-                 t_s: float, wall_s: float) -> Events:
+                 t_s: float) -> Events:
         """A companion's SET_POSITION_TARGET_GLOBAL_INT (``lat``/``lon`` in degrees, ``alt``
-        in ``frame``) received at sim ``t_s`` / wall ``wall_s``; the same point again only
-        keeps the guided failsafe quiet."""
+        in ``frame``) received at sim ``t_s``. Outside GUIDED it is ignored (silently, as on
+        ArduPilot: it is a message, not a command). A plane takes only its altitude; a
+        copter flies to the point (the same point again changes nothing)."""
         if self.mode_name != "GUIDED":
             self.setpoints_refused += 1
-            self._text("Setpoint ignored: not in GUIDED", M.MAV_SEVERITY_WARNING,
-                       key="sp-mode", min_gap_s=5.0)
             return self._take()
+        if self._plane:
+            return self._plane_altitude(alt, frame, type_mask)
         if type_mask & pm.POSITION_IGNORE_BITS:
             self.setpoints_refused += 1
             self._text("Setpoint refused: position-only supported", M.MAV_SEVERITY_WARNING,
@@ -337,41 +392,42 @@ class Autopilot:
                        key="sp-" + _shape(why), min_gap_s=2.0)
             return self._take()
         self.last_setpoint_s = t_s
-        self._last_setpoint_wall_s = wall_s
         self.setpoints_accepted += 1
         tgt_n, tgt_e = self.geo.to_ne(lat, lon)
         tg = self.target
         if (tg is not None and self.target_source == "setpoint" and abs(tg[0] - tgt_n) < 0.05
                 and abs(tg[1] - tgt_e) < 0.05 and abs(tg[2] - rel) < 0.05):
-            return self._take()  # the same setpoint again: keep-alive only
+            return self._take()  # the same setpoint again
         self._new_target(lat, lon, rel, "setpoint")
         return self._take()
 
+    def _plane_altitude(self, alt: float, frame: int, type_mask: int) -> Events:
+        """ArduPlane's global setpoint: latitude and longitude ignored, the altitude taken
+        unless the Z bit is masked (``handle_change_alt_request``)."""
+        self.altitude_only_setpoints += 1
+        if type_mask & M.POSITION_TARGET_TYPEMASK_Z_IGNORE or not self.airborne:
+            return self._take()
+        rel = self.fence.rel_alt(alt, frame)
+        if rel is None:
+            self._text(f"Setpoint: bad frame {frame}", M.MAV_SEVERITY_WARNING,
+                       key="sp-frame", min_gap_s=5.0)
+            return self._take()
+        if self.fence.check_alt(rel):
+            self.setpoints_refused += 1
+            return self._take()
+        if self.target is not None:
+            n, e, _ = self.target
+            self.target = (n, e, rel)
+        return self._take()
+
     # ------------------------------------------------------------------ supervision
-    def supervise(self, t_s: float, wall_s: float) -> Events:
-        """GPS fix and home after the warm-up; the guided failsafe (module docstring)."""
+    def supervise(self, t_s: float) -> Events:
+        """GPS fix and home after the warm-up (sim ``t_s`` since boot)."""
         if not self.gps_ok and t_s >= self.cfg.gps_warmup_s:
             self.gps_ok = True
             self.home_set = True
             self._text("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
             self._out.append(Signal.HOME_SET)
-        # GUID_TIMEOUT is sim seconds, as on ArduPilot; the wall-time minimum keeps a CPU
-        # stall (0.1 s wall is 10 s sim at speedup 100) from looking like a lost link
-        to = self.params["GUID_TIMEOUT"]
-        if (to > 0 and self._mode_name == "GUIDED" and self.airborne
-                and self.target_source == "setpoint" and t_s - self.last_setpoint_s > to):
-            gap_wall = wall_s - self._last_setpoint_wall_s
-            if gap_wall > self.cfg.guided_timeout_min_wall_s:
-                self.failsafes += 1
-                self._set_mode(self.modes["LOITER"])
-                self._text(f"Failsafe LOITER: no setpoint for {t_s - self.last_setpoint_s:.1f}s "
-                           f"({gap_wall:.1f}s wall)"[:50], M.MAV_SEVERITY_CRITICAL,
-                           key="failsafe", min_gap_s=0.0)
-            elif not self._fs_deferred:
-                self._fs_deferred = True
-                self.failsafes_deferred += 1
-        else:
-            self._fs_deferred = False
         return self._take()
 
     def _on_reached(self) -> None:
@@ -393,9 +449,9 @@ class Autopilot:
 
     def _step_plane(self, dt_s: float) -> None:
         s, p = self.state, self.params
-        v = p["AIRSPEED_CRUISE"]
+        v = self.airspeed_mps()
         w_max = G_MPS2 * math.tan(math.radians(p["ROLL_LIMIT_DEG"])) / v
-        r_loiter = p["WP_LOITER_RAD"]
+        r_loiter = self.loiter_radius_m or p["WP_LOITER_RAD"]
         course_des, alt_des = s.yaw_rad, s.alt_rel_m
         if self.phase == "takeoff":
             alt_des = self.takeoff_alt_m
@@ -436,7 +492,7 @@ class Autopilot:
         if self._mode_name == "RTL" and self.target_reached:
             talt = 0.0
             self.phase = "landing"
-        d = copter_move(s, tn, te, talt, self.phase == "landing", p["WPNAV_SPEED"] / 100.0,
+        d = copter_move(s, tn, te, talt, self.phase == "landing", self.copter_speed_mps(),
                         p["WPNAV_ACCEL"] / 100.0, self.cfg.copter_climb_mps,
                         self.cfg.copter_descent_mps, dt_s)
         if self.phase == "takeoff" and s.alt_rel_m >= self.takeoff_alt_m - 0.2:

@@ -3,12 +3,11 @@
 Every field is a ``swarm vehicle --vehicle-set name=value`` (and a ``[vehicle]`` TOML key);
 its metadata (meaning, unit, bounds) is what ``--list-config`` prints and what
 :func:`protocol.config.load` checks. :meth:`VehicleConfig.check` adds the checks that
-involve several fields (a loiter circle the plane can fly, ports that exist).
+involve several fields (a cruise speed within the limits, ports that exist).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,8 +45,12 @@ class VehicleConfig:
                           hi=10000)
     airspeed_mps: float = _cfg(40.0, "plane cruise airspeed (AIRSPEED_CRUISE)", "m/s", lo=5,
                                hi=100)
+    airspeed_min_mps: float = _cfg(20.0, "plane's lowest commanded airspeed (AIRSPEED_MIN)",
+                                   "m/s", lo=5, hi=100)
+    airspeed_max_mps: float = _cfg(50.0, "plane's highest commanded airspeed (AIRSPEED_MAX)",
+                                   "m/s", lo=5, hi=100)
     max_bank_deg: float = _cfg(45.0, "plane bank limit (ROLL_LIMIT_DEG)", "deg", lo=5, hi=80)
-    loiter_radius_m: float = _cfg(250.0, "plane loiter radius (WP_LOITER_RAD)", "m", lo=10,
+    loiter_radius_m: float = _cfg(250.0, "plane loiter radius (WP_LOITER_RAD)", "m", lo=1,
                                   hi=5000)
     climb_rate_mps: float = _cfg(5.0, "max climb rate", "m/s", lo=0.1, hi=50)
     sink_rate_mps: float = _cfg(4.0, "max sink rate", "m/s", lo=0.1, hi=50)
@@ -60,8 +63,6 @@ class VehicleConfig:
     takeoff_alt_m: float = _cfg(50.0, "takeoff altitude when NAV_TAKEOFF gives none (TKOFF_ALT)",
                                 "m", lo=1, hi=2000)
     rtl_alt_m: float = _cfg(100.0, "RTL altitude above home (RTL_ALTITUDE)", "m", lo=5, hi=2000)
-    guided_timeout_s: float = _cfg(10.0, "companion setpoint timeout in GUIDED, 0 off "
-                                   "(GUID_TIMEOUT)", "s (sim)", lo=0, hi=3600)
     gps_warmup_s: float = _cfg(2.0, "time after boot before GPS fix and home (arming refused "
                                "until then)", "s (sim)", lo=0, hi=600)
     fence_radius_m: float = _cfg(30000.0, "setpoints farther from home are refused "
@@ -84,10 +85,6 @@ class VehicleConfig:
         "area's SW corner (then vehicle, world and agents share one plane); 0,0,0 = home",
         "deg,deg,m",
     )
-    guided_timeout_min_wall_s: float = _cfg(
-        1.5, "the GUIDED failsafe also needs this much wall time without a setpoint, so a "
-        "CPU stall at high speedup does not trip it (GUID_TIMEOUT stays sim time)",
-        "s (wall)", lo=0, hi=3600)
     physics_dt_s: float = _cfg(0.1, "physics integration step", "s (sim)", lo=0.001, hi=1.0)
     rate_position_hz: float = _cfg(4.0, "default GLOBAL_POSITION_INT rate", "Hz (sim)", lo=0,
                                    hi=MAX_RATE_HZ)
@@ -124,13 +121,10 @@ class VehicleConfig:
             if not (-85 <= olat <= 85 and -180 <= olon <= 180 and -1000 <= oalt <= 100000):
                 raise ConfigError(f"frame_origin: {self.frame_origin} is not a valid lat, lon, "
                                   "alt")
-        r_min = self.airspeed_mps**2 / (G_MPS2 * math.tan(math.radians(self.max_bank_deg)))
-        if self.frame == "plane" and self.loiter_radius_m < r_min:
+        if not self.airspeed_min_mps <= self.airspeed_mps <= self.airspeed_max_mps:
             raise ConfigError(
-                f"loiter_radius_m: {self.loiter_radius_m} m is tighter than the plane can "
-                f"turn at {self.airspeed_mps} m/s and {self.max_bank_deg} deg bank "
-                f"({r_min:.0f} m)"
-            )
+                f"airspeed_mps: {self.airspeed_mps} m/s is outside airspeed_min_mps.."
+                f"airspeed_max_mps ({self.airspeed_min_mps}..{self.airspeed_max_mps})")
         if self.gcs_udp:
             host, _, port = self.gcs_udp.rpartition(":")
             if not host or not port.isdigit():

@@ -39,8 +39,9 @@ class Fence:
             return "altitude is NaN"
         if abs(lat) > 90 or abs(lon) > 180:
             return f"lat/lon {lat:.5f},{lon:.5f} invalid"
-        if not (self.cfg.fence_alt_min_m <= rel_alt_m <= self.params["FENCE_ALT_MAX"]):
-            return f"altitude {rel_alt_m:.0f} m outside fence"
+        why = self.check_alt(rel_alt_m)
+        if why:
+            return why
         try:
             n, e = self.geo.to_ne(lat, lon)
         except GeodesyError:  # the far side of the globe: no tangent-plane position
@@ -52,6 +53,14 @@ class Fence:
             an, ae = self.geo.to_ne(alat, alon)
             if not (an <= n <= an + ah and ae <= e <= ae + aw):
                 return "outside the allowed area"
+        return ""
+
+    def check_alt(self, rel_alt_m: float) -> str:
+        """"" if ``rel_alt_m`` above home is inside the altitude fence, else why."""
+        if not math.isfinite(rel_alt_m):
+            return "altitude is NaN"
+        if not (self.cfg.fence_alt_min_m <= rel_alt_m <= self.params["FENCE_ALT_MAX"]):
+            return f"altitude {rel_alt_m:.0f} m outside fence"
         return ""
 
     def rel_alt(self, z: float, frame: int | None) -> float | None:

@@ -4,9 +4,10 @@
 UNSUPPORTED), SET_MODE, REQUEST_DATA_STREAM and SET/GET_MESSAGE_INTERVAL (per-link rates),
 REQUEST_MESSAGE, the parameter protocol, MAVFTP (NAKed: no files, so MAVProxy falls back to
 PARAM_REQUEST_LIST at once), MISSION_REQUEST_LIST (no mission), TIMESYNC and companion
-setpoints (SET_POSITION_TARGET_GLOBAL_INT). Messages addressed to another system are
-ignored. Flight decisions are the autopilot's; what it returns is passed to
-:meth:`Host.act` before the reply goes out, so a STATUSTEXT precedes its COMMAND_ACK.
+setpoints (SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM_INT with ``current = 2``).
+Messages addressed to another system are ignored (routing forwards them first).
+Flight decisions are the autopilot's; what it returns is passed to :meth:`Host.act`
+before the reply goes out, so a STATUSTEXT precedes its COMMAND_ACK.
 """
 
 from __future__ import annotations
@@ -47,8 +48,6 @@ class Host(Protocol):
 
     def now_s(self) -> float: ...
 
-    def wall_s(self) -> float: ...
-
     def build(self, mid: int) -> Any: ...
 
     def default_intervals(self) -> dict[int, float]: ...
@@ -74,6 +73,7 @@ class Services:
             M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._mission_request_list,
             M.MAVLINK_MSG_ID_TIMESYNC: self._timesync,
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._setpoint,
+            M.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._mission_item_int,
         }
 
     def handle(self, lk: Link, msg: Any) -> None:
@@ -111,8 +111,8 @@ class Services:
             result, events = ap.set_mode(int(p[1]) if math.isfinite(p[1]) else -1)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             result, events = ap.takeoff(p[6])
-        elif cmd == M.MAV_CMD_DO_REPOSITION:
-            result, events = ap.reposition(p, frame)
+        elif cmd == M.MAV_CMD_DO_REPOSITION and frame is not None:
+            result, events = ap.reposition(p, frame)  # COMMAND_LONG: UNSUPPORTED, as 4.5+
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result, events = ap.set_mode(ap.modes["RTL"])
         elif cmd == M.MAV_CMD_NAV_LAND:
@@ -120,7 +120,7 @@ class Services:
         elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             result, events = ap.set_mode(ap.modes["LOITER"])
         elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
-            result, events = ap.change_speed(p[1])
+            result, events = ap.change_speed(p[0], p[1], p[2])
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(lk, p[0], p[1])
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
@@ -250,6 +250,22 @@ class Services:
         self.host.send_to(lk, M.MAVLink_mission_count_message(
             msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
 
+    def _mission_item_int(self, lk: Link, msg: Any) -> None:
+        """``current = 2``: a guided point (MISSION_ACK); an upload item otherwise, which
+        this simulator has no mission for (MISSION_ACK ERROR)."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        host = self.host
+        if msg.current == 2 and msg.mission_type == M.MAV_MISSION_TYPE_MISSION:
+            result, events = self.ap.guided_item(msg.x * 1e-7, msg.y * 1e-7, float(msg.z),
+                                                 msg.frame)
+            if events:
+                host.act(events)
+        else:
+            result = M.MAV_MISSION_ERROR
+        host.send_to(lk, M.MAVLink_mission_ack_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+
     def _timesync(self, lk: Link, msg: Any) -> None:
         if msg.tc1 == 0:
             self.host.send_to(lk, M.MAVLink_timesync_message(
@@ -261,7 +277,6 @@ class Services:
             return
         host = self.host
         events = self.ap.setpoint(msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt),
-                                  msg.coordinate_frame, msg.type_mask, host.now_s(),
-                                  host.wall_s())
+                                  msg.coordinate_frame, msg.type_mask, host.now_s())
         if events:
             host.act(events)

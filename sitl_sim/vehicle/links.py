@@ -59,6 +59,14 @@ class Link:
         self.outq.append(buf)
         self.queued += len(buf)
 
+    def queue_raw(self, buf: bytes) -> None:
+        """Queue a frame as received elsewhere (routing forwards bytes unchanged)."""
+        if self.queued + len(buf) > MAX_OUTBUF_BYTES:
+            self.dropped += 1
+            return
+        self.outq.append(buf)
+        self.queued += len(buf)
+
     def flush(self, sel: selectors.BaseSelector) -> str | None:
         """Write the queue; None, or why the TCP peer is gone (the caller drops it).
 

@@ -83,8 +83,6 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
     ps = [
         Param("SYSID_THISMAV", c.sysid, INT16, 1, 255, "MAVLink system id", reboot=True),
         Param("SYSID_MYGCS", 255, INT16, 1, 255, "ground station sysid"),
-        Param("GUID_TIMEOUT", c.guided_timeout_s, FLOAT, 0, 3600,
-              "companion setpoint timeout in GUIDED (s, 0 off)"),
         Param("FENCE_RADIUS", c.fence_radius_m, FLOAT, 10, 500000, "setpoint radius (m)"),
         Param("FENCE_ALT_MAX", c.fence_alt_max_m, FLOAT, 1, 20000, "setpoint max alt (m)"),
         Param("RTL_ALTITUDE", c.rtl_alt_m, FLOAT, 5, 2000, "RTL altitude (m)"),
@@ -94,8 +92,12 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
     if c.frame == "plane":
         ps += [
             Param("AIRSPEED_CRUISE", c.airspeed_mps, FLOAT, 5, 100, "cruise airspeed (m/s)"),
+            Param("AIRSPEED_MIN", c.airspeed_min_mps, FLOAT, 5, 100,
+                  "lowest airspeed DO_CHANGE_SPEED takes (m/s)"),
+            Param("AIRSPEED_MAX", c.airspeed_max_mps, FLOAT, 5, 100,
+                  "highest airspeed DO_CHANGE_SPEED takes (m/s)"),
             Param("ROLL_LIMIT_DEG", c.max_bank_deg, FLOAT, 5, 80, "bank limit (deg)"),
-            Param("WP_LOITER_RAD", c.loiter_radius_m, FLOAT, 10, 5000, "loiter radius (m)"),
+            Param("WP_LOITER_RAD", c.loiter_radius_m, FLOAT, 1, 5000, "loiter radius (m)"),
             Param("WP_RADIUS", c.wp_radius_m, FLOAT, 0.1, 5000, "waypoint radius (m)"),
         ]
     else:

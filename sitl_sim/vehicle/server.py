@@ -8,14 +8,16 @@ One :class:`Vehicle` is one simulated autopilot (``swarm vehicle --instance I``)
   station (default ``127.0.0.1:14550``) that also takes the GCS's replies. ``base_port=0``
   binds free ports (tests); :attr:`Vehicle.ports` tells which.
 * **Sockets** are :class:`~sitl_sim.vehicle.links.LinkSet`'s; the MAVLink services are
-  :class:`~sitl_sim.vehicle.handlers.Services`; this module runs both.
+  :class:`~sitl_sim.vehicle.handlers.Services`; this module runs both. What arrives is first
+  routed (:class:`~sitl_sim.vehicle.routing.Router`, ArduPilot's rules: forwarded to the
+  other links unchanged, then handled if it is also for the vehicle).
 * **Time** is read only here, from the :class:`~protocol.clock.Clock` passed in: physics,
   telemetry rates, timeouts, ``time_boot_ms`` and SYSTEM_TIME are all simulated time. The
   only wall time used is the selector timeout, a >= 1 Hz *wall* HEARTBEAT keep-alive (so a
-  client does not drop the link while a lockstep hold freezes sim time), the guided
-  failsafe's wall minimum, and the MAVLink 2 signing timestamp (injected ``wall_unix``).
+  client does not drop the link while a lockstep hold freezes sim time) and the MAVLink 2
+  signing timestamp (injected ``wall_unix``).
 * **Flight** is the :class:`~sitl_sim.vehicle.autopilot.Autopilot`'s (modes, targets, the
-  reached rule, the failsafe) over :mod:`~sitl_sim.vehicle.physics`; this module steps it in
+  reached rule) over :mod:`~sitl_sim.vehicle.physics`; this module steps it in
   fixed sim-time steps (``physics_dt_s``) and acts on what it returns.
 * **Lockstep**: with ``lockstep=True``, on reaching its guided target the vehicle calls
   ``clock.hold("vehicle<sysid>")`` (on a ClockFollower: the whole swarm's clock) and
@@ -52,6 +54,7 @@ from sitl_sim.vehicle.handlers import Services
 from sitl_sim.vehicle.links import Link, LinkSet
 from sitl_sim.vehicle.params import vehicle_params
 from sitl_sim.vehicle.physics import VehiclePose
+from sitl_sim.vehicle.routing import Router
 from sitl_sim.vehicle.telemetry import GPI, HOME, Telemetry, default_intervals
 
 log = logging.getLogger(__name__)
@@ -100,8 +103,7 @@ class Vehicle:
     last_setpoint_s = _FromAutopilot()
     setpoints_accepted = _FromAutopilot()
     setpoints_refused = _FromAutopilot()
-    failsafes = _FromAutopilot()
-    failsafes_deferred = _FromAutopilot()
+    altitude_only_setpoints = _FromAutopilot()
 
     def __init__(
         self,
@@ -148,6 +150,7 @@ class Vehicle:
         self._t_phys = self._t_boot
         self.telemetry = Telemetry(self.sysid, self.autopilot, self._t_boot, self.epoch_unix_s)
         self.services = Services(self)
+        self.router = Router(self.sysid, self.compid)
         self._intervals = default_intervals(cfg)
         self._last_hb_wall = 0.0
         self._cache_hb_t = 0.0  # next sim-time HEARTBEAT slot
@@ -252,6 +255,13 @@ class Vehicle:
 
     def _handle(self, lk: Link, msg: Any) -> None:
         self.messages_in += 1
+        forward, local = self.router.route(lk, msg, self._net.links)
+        if forward:
+            buf = bytes(msg.get_msgbuf())
+            for other in forward:
+                other.queue_raw(buf)
+        if not local:
+            return
         try:
             self.services.handle(lk, msg)
         except Exception:
@@ -356,7 +366,7 @@ class Vehicle:
             self.clock.release(self._holder)
 
     def _supervise(self, t: float) -> None:
-        events = self.autopilot.supervise(t, self._wall())
+        events = self.autopilot.supervise(t)
         if events:
             self.act(events)
         # lockstep: a hold that the clock expired

@@ -2,8 +2,8 @@
 
 :class:`~sitl_sim.vehicle.autopilot.Autopilot` over :mod:`~sitl_sim.vehicle.physics`:
 the plane's turn rate and loiter circle, the copter's speed and acceleration limits, the
-"reached" rule (WP_RADIUS or the finish line), takeoff, the guided failsafe's sim-time and
-wall-time conditions, and the lockstep hold/release requests it returns.
+"reached" rule (WP_RADIUS or the finish line), takeoff, no position-target timeout, and
+the lockstep hold/release requests it returns.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def make_autopilot(**over: Any) -> Autopilot:
     """An autopilot on the ground with its GPS fix (no warm-up)."""
     cfg = load(VehicleConfig, None, {"gps_warmup_s": 0.0, **over})
     ap = Autopilot(cfg, vehicle_params(cfg), LocalFrame(*cfg.home[:3], cfg.origin))
-    assert Signal.HOME_SET in ap.supervise(0.0, 0.0)
+    assert Signal.HOME_SET in ap.supervise(0.0)
     return ap
 
 
@@ -49,12 +49,25 @@ def take_off(ap: Autopilot, alt_m: float) -> list[Events]:
     return steps
 
 
-def setpoint(ap: Autopilot, north_m: float, east_m: float, alt_m: float, t_s: float = 0.0,
-             wall_s: float = 0.0) -> Events:
-    """A companion setpoint at ``north_m``/``east_m`` from home (sent as lat/lon)."""
+def setpoint(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
+             t_s: float = 0.0) -> Events:
+    """A companion SET_POSITION_TARGET_GLOBAL_INT at ``north_m``/``east_m`` from home."""
     lat, lon = ap.geo.exact_latlon(north_m, east_m)
     return ap.setpoint(lat, lon, alt_m, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                       pm.POSITION_ONLY_TYPE_MASK, t_s, wall_s)
+                       pm.POSITION_ONLY_TYPE_MASK, t_s)
+
+
+def goto(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
+         t_s: float = 0.0) -> Events:
+    """A guided point the way each frame takes one: DO_REPOSITION for a plane (its global
+    setpoints change only the altitude), SET_POSITION_TARGET_GLOBAL_INT for a copter."""
+    if ap.kind == "copter":
+        return setpoint(ap, north_m, east_m, alt_m, t_s)
+    lat, lon = ap.geo.exact_latlon(north_m, east_m)
+    result, ev = ap.reposition((-1, 0, 0, math.nan, lat * 1e7, lon * 1e7, alt_m),
+                               M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert result == M.MAV_RESULT_ACCEPTED, texts(ev)
+    return ev
 
 
 def fly_until_reached(ap: Autopilot, max_steps: int = 20_000) -> tuple[int, Events]:
@@ -108,7 +121,7 @@ def test_plane_turns_at_g_tan_bank_over_v() -> None:
     s = ap.state
     # a point far behind: a full-rate turn, banked at the limit, at constant airspeed
     behind = (s.n_m - 3000 * math.cos(s.yaw_rad), s.e_m - 3000 * math.sin(s.yaw_rad))
-    setpoint(ap, *behind, 60.0)
+    goto(ap, *behind, 60.0)
     w_max = G_MPS2 * math.tan(math.radians(45.0)) / 40.0
     rates, banks, yaws = [], [], []
     for _ in range(50):
@@ -147,7 +160,7 @@ def test_plane_reaches_a_point_ahead_within_wp_radius() -> None:
     take_off(ap, 60.0)
     s = ap.state
     tgt = (s.n_m + 2000 * math.cos(s.yaw_rad), s.e_m + 2000 * math.sin(s.yaw_rad))
-    setpoint(ap, *tgt, 60.0)
+    goto(ap, *tgt, 60.0)
     steps, ev = fly_until_reached(ap)
     assert math.hypot(s.n_m - tgt[0], s.e_m - tgt[1]) <= 5.0
     assert steps * DT_S == pytest.approx(2000 / 40.0, abs=0.2)
@@ -173,7 +186,7 @@ def test_plane_reaches_a_point_it_cannot_turn_onto_at_the_finish_line() -> None:
     def past_line() -> float:  # > 0: beyond the finish line
         return (s.n_m - tgt[0]) * leg[0] + (s.e_m - tgt[1]) * leg[1]
 
-    setpoint(ap, *tgt, 60.0)
+    goto(ap, *tgt, 60.0)
     before = past_line()
     for _ in range(100):
         before = past_line()
@@ -195,7 +208,7 @@ def test_copter_limits_speed_and_acceleration_and_reaches_its_target() -> None:
     take_off(ap, 20.0)
     s = ap.state
     tgt = (s.n_m + 300.0, s.e_m - 200.0)
-    setpoint(ap, *tgt, 30.0)
+    goto(ap, *tgt, 30.0)
     speeds, reached_at = [], []
     v_prev = (s.vn_mps, s.ve_mps)
     for k in range(1200):
@@ -220,7 +233,7 @@ def test_copter_limits_speed_and_acceleration_and_reaches_its_target() -> None:
 def test_copter_rtl_lands_at_home_and_disarms() -> None:
     ap = make_autopilot(frame="copter")
     take_off(ap, 20.0)
-    setpoint(ap, 200.0, 100.0, 20.0)
+    goto(ap, 200.0, 100.0, 20.0)
     fly_until_reached(ap)
     result, _ = ap.set_mode(ap.modes["RTL"])
     assert result == M.MAV_RESULT_ACCEPTED
@@ -237,34 +250,22 @@ def test_copter_rtl_lands_at_home_and_disarms() -> None:
 # ------------------------------------------------------------------------ failsafe, lockstep
 
 
-def test_guided_failsafe_needs_sim_time_and_the_wall_minimum() -> None:
-    ap = make_autopilot(guided_timeout_s=10.0, guided_timeout_min_wall_s=1.5)
-    take_off(ap, 60.0)
-    setpoint(ap, 3000.0, 0.0, 60.0, t_s=100.0, wall_s=50.0)
-    assert ap.target_source == "setpoint"
-    # wall time alone is not a timeout; GUID_TIMEOUT is sim time
-    assert ap.supervise(109.9, 1000.0) == ()
-    # sim time alone (a CPU stall at high speedup) defers it, counted once
-    assert ap.supervise(111.0, 50.5) == ()
-    assert ap.supervise(112.0, 51.0) == ()
-    assert ap.mode_name == "GUIDED" and ap.failsafes == 0 and ap.failsafes_deferred == 1
-    # both: LOITER, said after the mode change, any lockstep hold released
-    ev = ap.supervise(113.0, 51.6)
-    assert ap.mode_name == "LOITER" and ap.failsafes == 1
-    assert ev[0] is Signal.RELEASE
-    assert texts(ev) == ["Mode LOITER", "Failsafe LOITER: no setpoint for 13.0s (1.6s wall)"]
-    assert next(e for e in ev if isinstance(e, Text) and "Failsafe" in e.text).severity == (
-        M.MAV_SEVERITY_CRITICAL)
-
-
-def test_a_reposition_does_not_arm_the_guided_failsafe() -> None:
-    ap = make_autopilot(guided_timeout_s=10.0, guided_timeout_min_wall_s=1.5)
-    take_off(ap, 60.0)
-    lat, lon = ap.geo.exact_latlon(2000.0, 500.0)
-    result, _ = ap.reposition((-1, 1, 0, math.nan, lat * 1e7, lon * 1e7, 60.0),
-                              M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-    assert result == M.MAV_RESULT_ACCEPTED and ap.target_source == "reposition"
-    assert ap.supervise(10_000.0, 10_000.0) == () and ap.mode_name == "GUIDED"
+def test_no_timeout_changes_the_mode_of_a_position_target() -> None:
+    """ArduPilot has no position-target timeout: a plane keeps circling its guided point and
+    a copter keeps holding, however long no setpoint comes."""
+    for frame in ("plane", "copter"):
+        ap = make_autopilot(frame=frame)
+        take_off(ap, 60.0)
+        goto(ap, 800.0, 300.0, 60.0, t_s=100.0)
+        for k in range(6000):  # 600 s sim with nothing sent
+            ap.step(DT_S)
+            assert ap.supervise(100.0 + k * DT_S) == ()
+        assert ap.mode_name == "GUIDED"
+        d = math.hypot(ap.state.n_m - 800.0, ap.state.e_m - 300.0)
+        if frame == "plane":
+            assert abs(d - ap.params["WP_LOITER_RAD"]) < 30.0  # on its loiter circle
+        else:
+            assert d < 1.0  # holding the point
 
 
 def test_lockstep_holds_at_a_reached_setpoint_and_releases_on_the_next() -> None:
@@ -273,7 +274,7 @@ def test_lockstep_holds_at_a_reached_setpoint_and_releases_on_the_next() -> None
     setpoint(ap, 50.0, 0.0, 20.0)
     _, ev = fly_until_reached(ap)
     assert ev[-2:] == (Signal.REACHED, Signal.HOLD)
-    # the same point again only keeps the failsafe quiet; a new one releases the hold
+    # the same point again changes nothing; a new one releases the hold
     assert Signal.RELEASE not in setpoint(ap, 50.0, 0.0, 20.0, t_s=1.0)
     assert setpoint(ap, 0.0, 0.0, 20.0, t_s=2.0) == (Signal.RELEASE,)
     # a target reached in LOITER (where it is) is no decision point: no hold
@@ -283,11 +284,63 @@ def test_lockstep_holds_at_a_reached_setpoint_and_releases_on_the_next() -> None
     assert Signal.HOLD not in ev
 
 
-def test_setpoints_refused_outside_guided_or_the_fence() -> None:
-    ap = make_autopilot(fence_radius_m=1000.0)
+def test_copter_setpoints_refused_outside_guided_or_the_fence() -> None:
+    ap = make_autopilot(frame="copter", fence_radius_m=1000.0)
     take_off(ap, 60.0)
     assert texts(setpoint(ap, 2000.0, 0.0, 60.0)) == [
         "Setpoint refused: 2.0 km from home > fence"]
     ap.set_mode(ap.modes["LOITER"])
-    assert texts(setpoint(ap, 100.0, 0.0, 60.0)) == ["Setpoint ignored: not in GUIDED"]
+    # outside GUIDED a setpoint is ignored without a word, as on ArduPilot (a message, no ACK)
+    assert texts(setpoint(ap, 100.0, 0.0, 60.0)) == []
     assert ap.setpoints_refused == 2 and ap.setpoints_accepted == 0
+
+
+def test_plane_global_setpoint_changes_only_the_altitude() -> None:
+    """ArduPlane's SET_POSITION_TARGET_GLOBAL_INT handler: latitude and longitude ignored,
+    the altitude taken (unless its bit is masked); the plane stays on its guided point."""
+    ap = make_autopilot()
+    take_off(ap, 60.0)
+    goto(ap, 1500.0, 0.0, 60.0)
+    n0, e0, _ = ap.target
+    setpoint(ap, -3000.0, 2000.0, 150.0)
+    assert ap.target == (n0, e0, 150.0) and ap.target_source == "reposition"
+    assert ap.altitude_only_setpoints == 1 and ap.mode_name == "GUIDED"
+    lat, lon = ap.geo.exact_latlon(0.0, 0.0)
+    ap.setpoint(lat, lon, 90.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                pm.POSITION_ONLY_TYPE_MASK | M.POSITION_TARGET_TYPEMASK_Z_IGNORE, 0.0)
+    assert ap.target == (n0, e0, 150.0)
+
+
+def test_change_speed_answers_as_ardupilot() -> None:
+    """Plane: AIRSPEED_MIN <= v <= AIRSPEED_MAX in GUIDED, else FAILED; -2 back to cruise.
+    Copter: any positive speed in GUIDED, DENIED for v <= 0, FAILED in LOITER."""
+    ap = make_autopilot(airspeed_min_mps=25.0, airspeed_mps=40.0, airspeed_max_mps=60.0)
+    take_off(ap, 60.0)
+    ok, failed = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_FAILED
+    assert [ap.change_speed(0, v, -1)[0] for v in (24.9, 25.0, 60.0, 60.1, -1.0)] == [
+        failed, ok, ok, failed, failed]
+    assert ap.airspeed_mps() == 60.0 and ap.params["AIRSPEED_CRUISE"] == 40.0
+    assert ap.change_speed(0, -2, -1)[0] == ok and ap.airspeed_mps() == 40.0
+    ap.change_speed(0, 30.0, -1)
+    ap.set_mode(ap.modes["LOITER"])
+    assert ap.airspeed_mps() == 40.0  # a mode change ends a commanded speed
+    assert ap.change_speed(0, 30.0, -1)[0] == failed
+    cp = make_autopilot(frame="copter")
+    take_off(cp, 20.0)
+    assert cp.change_speed(1, 35.0, -1)[0] == ok and cp.copter_speed_mps() == 35.0
+    assert cp.change_speed(1, 0.0, -1)[0] == M.MAV_RESULT_DENIED
+    cp.set_mode(cp.modes["LOITER"])
+    assert cp.change_speed(1, 5.0, -1)[0] == failed
+
+
+def test_guided_item_sets_the_point_in_guided_only() -> None:
+    ap = make_autopilot()
+    take_off(ap, 60.0)
+    lat, lon = ap.geo.exact_latlon(1000.0, 0.0)
+    frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ACCEPTED
+    assert ap.target_source == "reposition" and ap.target[2] == 80.0
+    assert ap.guided_item(lat, lon, 80.0, M.MAV_FRAME_BODY_NED)[0] == (
+        M.MAV_MISSION_UNSUPPORTED_FRAME)
+    ap.set_mode(ap.modes["LOITER"])
+    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR

@@ -160,18 +160,18 @@ def test_params_list_read_set(client: GroundStation, vehicle: Vehicle) -> None:
         m = client.wait("PARAM_VALUE")
         got[pm.text_of(m.param_id)] = m
     assert got["SYSID_THISMAV"].param_value == 1
-    assert got["GUID_TIMEOUT"].param_value == vehicle.cfg.guided_timeout_s
+    assert got["AIRSPEED_MAX"].param_value == vehicle.cfg.airspeed_max_mps
     assert {m.param_count for m in got.values()} == {len(vehicle.params)}
-    client.send(M.MAVLink_param_request_read_message(1, 1, b"GUID_TIMEOUT", -1))
-    assert client.wait("PARAM_VALUE").param_value == vehicle.cfg.guided_timeout_s
+    client.send(M.MAVLink_param_request_read_message(1, 1, b"WP_LOITER_RAD", -1))
+    assert client.wait("PARAM_VALUE").param_value == vehicle.cfg.loiter_radius_m
     client.send(M.MAVLink_param_request_read_message(1, 1, b"", 0))
     assert pm.text_of(client.wait("PARAM_VALUE").param_id) == "SYSID_THISMAV"
-    client.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 3.5, M.MAV_PARAM_TYPE_REAL32))
-    m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "GUID_TIMEOUT")
-    assert m.param_value == 3.5 and vehicle.params["GUID_TIMEOUT"] == 3.5
+    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", 3.5, M.MAV_PARAM_TYPE_REAL32))
+    m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "WP_LOITER_RAD")
+    assert m.param_value == 3.5 and vehicle.params["WP_LOITER_RAD"] == 3.5
     # out of range: refused, current value re-sent, reason in STATUSTEXT
-    client.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", -5, M.MAV_PARAM_TYPE_REAL32))
-    m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "GUID_TIMEOUT")
+    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", -5, M.MAV_PARAM_TYPE_REAL32))
+    m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "WP_LOITER_RAD")
     assert m.param_value == 3.5
     assert "out of range" in client.text("Param refused")
     client.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1, M.MAV_PARAM_TYPE_REAL32))
@@ -314,8 +314,8 @@ def test_ardupilot_port_layout() -> None:
 
 
 def test_config_errors_name_the_field() -> None:
-    with pytest.raises(ConfigError, match="loiter_radius_m"):
-        load(VehicleConfig, None, {"loiter_radius_m": "50"})
+    with pytest.raises(ConfigError, match="airspeed_mps"):
+        load(VehicleConfig, None, {"airspeed_mps": "55"})  # above airspeed_max_mps 50
     with pytest.raises(ConfigError, match="frame"):
         load(VehicleConfig, None, {"frame": "boat"})
     with pytest.raises(ConfigError, match="home"):
@@ -351,7 +351,7 @@ def airborne_vehicle() -> Iterator[Vehicle]:
     cfg = load(VehicleConfig, None, {"base_port": 0, "gcs_udp": "", "gps_warmup_s": 0.0})
     v = Vehicle(cfg, ManualClock())
     ap = v.autopilot
-    v.act(ap.supervise(0.0, 0.0))
+    v.act(ap.supervise(0.0))
     for result, events in (ap.set_mode(pm.mode_number("GUIDED", "plane")), ap.arm(1, 0),
                            ap.takeoff(50.0)):
         assert result == M.MAV_RESULT_ACCEPTED
@@ -395,4 +395,4 @@ def test_cli_config_errors_and_listing(capsys) -> None:
     assert swarm_main(["vehicle", "--vehicle-set", "frame=boat"]) == 2
     assert "frame" in capsys.readouterr().err
     assert swarm_main(["vehicle", "--list-config"]) == 0
-    assert "guided_timeout_s" in capsys.readouterr().out
+    assert "airspeed_max_mps" in capsys.readouterr().out

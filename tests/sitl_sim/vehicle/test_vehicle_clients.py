@@ -25,6 +25,8 @@ import pytest
 from conftest import REPO, GroundStation
 
 from protocol.mavlink import mavlink2
+from sitl_sim.vehicle.config import VehicleConfig
+from sitl_sim.vehicle.params import vehicle_params
 
 pytestmark = pytest.mark.slow
 
@@ -206,7 +208,8 @@ def test_mavproxy_sees_mode_position_and_params(plane: VehicleProc, tmp_path: Pa
         out.wait_for("Mode MANUAL", 10)
         t0 = time.monotonic()
         # MAVFTP is NAKked, so the parameter download falls back to PARAM_REQUEST_LIST fast
-        out.wait_for("Received 12 parameters", 10)
+        n_params = len(vehicle_params(VehicleConfig()))
+        out.wait_for(f"Received {n_params} parameters", 10)
         assert time.monotonic() - t0 < 8
         line = out.wait_for("GLOBAL_POSITION_INT {", 10)
         assert "lat : -353632620" in line and "lon : 1491652370" in line

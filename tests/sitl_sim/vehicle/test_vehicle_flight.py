@@ -1,4 +1,4 @@
-"""The simulated vehicle flying: arming, plane and copter guidance, setpoints, failsafe, lockstep.
+"""The simulated vehicle flying: arming, guidance, ArduPilot's guided rules, lockstep.
 
 Each test runs a :class:`Vehicle` in a thread on free ports, on a fast :class:`ScaledClock`
 (or a :class:`ManualClock` where the check is about sim time) and flies it through the
@@ -16,15 +16,12 @@ import pytest
 from conftest import GroundStation
 from vehicle_helpers import (
     M,
-    ManualWall,
     dist_m,
     fly,
     gcs,
     geo_dist_m,
     make_vehicle,
-    manual_vehicle,
     offset,
-    run_sim,
 )
 
 from protocol import mavlink as pm
@@ -72,7 +69,8 @@ def test_arming_refused_during_warmup_then_accepted() -> None:
 
 @pytest.mark.slow
 def test_plane_guided_flies_over_its_target_then_loiters() -> None:
-    """ArduPlane GUIDED: fly to the point, pass within WP_RADIUS of it, then circle it."""
+    """ArduPlane GUIDED: DO_REPOSITION sets the point; it flies there, passes within
+    WP_RADIUS of it, then circles it (no setpoints needed: no timeout)."""
     poses: list[VehiclePose] = []
     v, _ = make_vehicle(pose_hook=poses.append, wp_radius_m=5.0)
     client = gcs(v.ports["serial0"])
@@ -81,13 +79,9 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
         assert v.phase == "air"
         # behind and to the side of the plane (it climbs out northbound): it must turn back
         lat, lon = offset(v, -1500.0, 900.0)
-        sp = pm.position_target_global_int(1, 1, lat, lon, 120.0)
         n0 = len(poses)
-        deadline = time.monotonic() + 8
-        while not v.target_reached:  # ~60 s sim; a companion streams its setpoint
-            client.send(sp)
-            client.wait("GLOBAL_POSITION_INT")
-            assert time.monotonic() < deadline, "plane did not reach its setpoint"
+        assert client.command_int(pm.do_reposition(1, 1, lat, lon, 120.0)) == 0
+        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
         hit = next(p for p in poses[n0:] if p.reached)
         # reached by WP_RADIUS (it flew over the point), not by the finish line; the vehicle
         # checks 5 m in its own frame, this check sees the setpoint through MAVLink's 1e-7 deg
@@ -98,7 +92,6 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
         client.wait("GLOBAL_POSITION_INT", lambda m: dist_m(v, m, lat, lon) > 200.0)
         radii, banks = [], []
         for _ in range(40):
-            client.send(sp)
             m = client.wait("GLOBAL_POSITION_INT")
             radii.append(dist_m(v, m, lat, lon))
             banks.append(abs(client.wait("ATTITUDE").roll))
@@ -120,12 +113,8 @@ def test_plane_decision_radius_reaches_at_the_radius() -> None:
     try:
         fly(client, v, 60.0)
         lat, lon = offset(v, 1500.0, 300.0)
-        sp = pm.position_target_global_int(1, 1, lat, lon, 60.0)
-        deadline = time.monotonic() + 8
-        while not v.target_reached:
-            client.send(sp)
-            client.wait("GLOBAL_POSITION_INT")
-            assert time.monotonic() < deadline, "plane did not reach its setpoint"
+        assert client.command_int(pm.do_reposition(1, 1, lat, lon, 60.0)) == 0
+        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
         hit = next(p for p in poses if p.reached)
         d = geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg)
         assert 150.0 - 40.0 * 0.1 - 0.01 <= d <= 150.0  # first physics step inside
@@ -136,9 +125,9 @@ def test_plane_decision_radius_reaches_at_the_radius() -> None:
 
 def test_plane_change_speed_flies_the_new_speed_and_refuses_out_of_range() -> None:
     """MAV_CMD_DO_CHANGE_SPEED (the agents' leg pacing): the plane flies the commanded speed
-    from the next physics step; a speed outside AIRSPEED_CRUISE's range is DENIED, said by
-    STATUSTEXT, and changes nothing."""
-    v, _ = make_vehicle()
+    from the next physics step; a speed outside AIRSPEED_MIN..AIRSPEED_MAX is FAILED (as
+    ArduPlane answers), said by STATUSTEXT, and changes nothing."""
+    v, _ = make_vehicle(airspeed_max_mps=60.0)
     c = gcs(v.ports["serial0"])
     try:
         fly(c, v, 60.0)
@@ -146,9 +135,11 @@ def test_plane_change_speed_flies_the_new_speed_and_refuses_out_of_range() -> No
         m = c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 59_000)
         m = c.wait("GLOBAL_POSITION_INT")
         assert abs(math.hypot(m.vx, m.vy) / 100 - 56.57) < 0.5
-        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 500.0, -1) == M.MAV_RESULT_DENIED
-        assert "Speed refused" in c.text("Speed refused")
-        assert abs(v.params["AIRSPEED_CRUISE"] - 56.57) < 1e-3
+        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 60.5, -1) == M.MAV_RESULT_FAILED
+        assert "AIRSPEED_MIN..MAX 20..60" in c.text("refused")
+        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 19.0, -1) == M.MAV_RESULT_FAILED
+        assert v.autopilot.airspeed_mps() == pytest.approx(56.57)
+        assert v.params["AIRSPEED_CRUISE"] == 40.0  # the parameter is not the target
     finally:
         c.close()
         v.stop()
@@ -182,31 +173,38 @@ def test_copter_limits_speed_and_reaches_target() -> None:
         v.stop()
 
 
-def test_out_of_range_setpoints_refused_and_keeps_flying(client: GroundStation,
-                                                        vehicle: Vehicle) -> None:
+def test_out_of_range_targets_refused_and_keeps_flying(client: GroundStation,
+                                                      vehicle: Vehicle) -> None:
+    """A plane's bad guided points (DO_REPOSITION) are refused with ArduPlane's results and a
+    STATUSTEXT; a bad altitude in a global setpoint is refused; the plane flies on."""
     fly(client, vehicle, 50.0)
     lat, lon = offset(vehicle, 1000.0, 0.0)
-    client.send(pm.position_target_global_int(1, 1, lat, lon, 100.0))
-    client.wait("GLOBAL_POSITION_INT")
+    assert client.command_int(pm.do_reposition(1, 1, lat, lon, 100.0)) == 0
     good = vehicle.target
     accepted = vehicle.setpoints_accepted
     far_lat, far_lon = offset(vehicle, 200_000.0, 0.0)
+    assert client.command_int(pm.do_reposition(1, 1, far_lat, far_lon, 100.0)) == (
+        M.MAV_RESULT_FAILED)
+    assert "fence" in client.text("km from home")
+    assert client.command_int(pm.do_reposition(1, 1, lat, lon, 5000.0)) == M.MAV_RESULT_FAILED
+    client.text("Reposition refused: altitude")
+    # the antipode has no tangent-plane position: refused, not an internal error
+    assert client.command_int(pm.do_reposition(1, 1, -lat, lon - 180.0, 100.0)) == (
+        M.MAV_RESULT_FAILED)
+    assert "too far" in client.text("Reposition refused")
+    body = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_BODY_NED, M.MAV_CMD_DO_REPOSITION,
+                                         0, 0, -1, 1, 0, math.nan, int(lat * 1e7),
+                                         int(lon * 1e7), 100.0)
+    assert client.command_int(body) == M.MAV_RESULT_DENIED
+    # a global setpoint: its altitude only; NaN or above the fence is refused
     nan_alt = M.MAVLink_set_position_target_global_int_message(
         0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, pm.POSITION_ONLY_TYPE_MASK,
         int(lat * 1e7), int(lon * 1e7), math.nan, 0, 0, 0, 0, 0, 0, 0, 0)
     client.send(nan_alt)
-    assert "NaN" in client.text("Setpoint refused")
-    client.send(pm.position_target_global_int(1, 1, far_lat, far_lon, 100.0))
-    assert "fence" in client.text("km from home")
     client.send(pm.position_target_global_int(1, 1, lat, lon, 5000.0))
-    client.text("Setpoint refused: altitude")
-    # the antipode has no tangent-plane position: refused, not an internal error
-    client.send(pm.position_target_global_int(1, 1, -lat, lon - 180.0, 100.0))
-    assert "too far" in client.text("Setpoint refused")
-    bad_rep = pm.do_reposition(1, 1, far_lat, far_lon, 100.0)
-    assert client.command_int(bad_rep) == M.MAV_RESULT_DENIED
+    assert client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
     assert vehicle.target == good and vehicle.setpoints_accepted == accepted
-    assert vehicle.setpoints_refused >= 4
+    assert vehicle.setpoints_refused >= 5
     m0 = client.wait("GLOBAL_POSITION_INT")
     m1 = client.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > m0.time_boot_ms + 2000)
     assert m1.relative_alt > 40000 and (m1.lat, m1.lon) != (m0.lat, m0.lon)
@@ -241,57 +239,33 @@ def test_reposition_flies_there(client: GroundStation, vehicle: Vehicle) -> None
                 and abs(m.relative_alt - 100000) < 2000, timeout_s=6)
 
 
-@pytest.mark.slow
-def test_guided_timeout_failsafe_to_loiter(client: GroundStation, vehicle: Vehicle) -> None:
+def test_plane_ignores_a_global_setpoints_position_and_takes_guided_points(
+        client: GroundStation, vehicle: Vehicle) -> None:
+    """The ArduPlane rules a companion computer meets, over MAVLink: the position of
+    SET_POSITION_TARGET_GLOBAL_INT is ignored (altitude taken), DO_REPOSITION as COMMAND_LONG
+    is UNSUPPORTED, a MISSION_ITEM_INT with current = 2 sets the guided point (MISSION_ACK
+    ACCEPTED), and it stays in GUIDED with no setpoints at all."""
     fly(client, vehicle, 50.0)
-    client.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 4.0, M.MAV_PARAM_TYPE_REAL32))
-    client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "GUID_TIMEOUT")
-    lat, lon = offset(vehicle, 3000.0, 0.0)
-    t_last = None
-    for _ in range(5):  # a few seconds (sim) of setpoints, then silence
-        client.send(pm.position_target_global_int(1, 1, lat, lon, 80.0))
-        t_last = client.wait("GLOBAL_POSITION_INT").time_boot_ms
-    assert vehicle.mode_name == "GUIDED"
-    assert "LOITER" in client.text("Failsafe")
-    hb = client.wait("HEARTBEAT", lambda m: m.custom_mode == pm.mode_number("LOITER", "plane"))
-    assert hb.custom_mode == 12
-    assert vehicle.failsafes == 1 and vehicle.airborne
-    gpi = client.wait("GLOBAL_POSITION_INT")
-    assert gpi.time_boot_ms - t_last > 4000
-
-
-@pytest.mark.parametrize("min_wall_s", [1.5, 0.0])
-def test_guided_timeout_needs_sim_and_wall_time(min_wall_s: float) -> None:
-    """GUID_TIMEOUT is sim time; a sim-time gap with no wall-time gap (a stall at high
-    speedup) defers the failsafe until guided_timeout_min_wall_s of wall time has passed."""
-    wall = ManualWall()
-    v, clock, c = manual_vehicle(wall=wall, guided_timeout_s=10.0,
-                                  guided_timeout_min_wall_s=min_wall_s)
-    try:
-        run_sim(c, clock, 1.5, step_s=0.5)
-        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, pm.mode_number("GUIDED", "plane")) == 0
-        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20.0) == 0
-        run_sim(c, clock, 12.0, step_s=0.5)
-        assert v.phase == "air"
-        lat, lon = offset(v, 3000.0, 0.0)
-        c.send(pm.position_target_global_int(1, 1, lat, lon, 30.0))
-        # an acked command behind it on the same link: the setpoint has been handled
-        assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
-        run_sim(c, clock, 1.0, step_s=0.5)
-        assert v.setpoints_accepted == 1 and v.target_source == "setpoint"
-        wall.t += 0.5
-        run_sim(c, clock, 30.0, step_s=1.0)  # 30 s sim in 0.5 s wall: a CPU stall
-        if min_wall_s > 0:
-            assert v.mode_name == "GUIDED" and v.failsafes == 0 and v.failsafes_deferred == 1
-            wall.t += min_wall_s  # now the wall-time gap is there too
-            run_sim(c, clock, 0.5, step_s=0.5)
-        assert "LOITER" in c.text("Failsafe")
-        assert v.mode_name == "LOITER" and v.failsafes == 1
-    finally:
-        c.close()
-        v.stop()
-    assert v.error is None
+    hold = vehicle.target
+    lat, lon = offset(vehicle, 2000.0, 1000.0)
+    client.send(pm.position_target_global_int(1, 1, lat, lon, 90.0))
+    assert client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
+    assert vehicle.target[:2] == hold[:2] and vehicle.target[2] == 90.0
+    assert vehicle.altitude_only_setpoints == 1
+    assert client.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, 684.0) == (
+        M.MAV_RESULT_UNSUPPORTED)
+    item = M.MAVLink_mission_item_int_message(
+        1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0,
+        math.nan, int(lat * 1e7), int(lon * 1e7), 80.0, M.MAV_MISSION_TYPE_MISSION)
+    client.send(item)
+    assert client.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+    n, e = vehicle.autopilot.geo.to_ne(lat, lon)
+    assert vehicle.target == pytest.approx((n, e, 80.0), abs=0.05)
+    m0 = client.wait("GLOBAL_POSITION_INT")
+    client.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > m0.time_boot_ms + 30_000,
+                timeout_s=10)
+    assert vehicle.mode_name == "GUIDED" and dist_m(vehicle, client.wait(
+        "GLOBAL_POSITION_INT"), lat, lon) < dist_m(vehicle, m0, lat, lon) - 500
 
 
 def test_local_frame_is_exact_geodesy() -> None:
