@@ -149,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
     rc = 0
     try:
         proc.loop()
+        if proc.preflight_error:
+            print(f"swarm agent: preflight failed: {proc.preflight_error}", file=sys.stderr)
+            rc = 2
     except Exception:
         log.exception("agent %d failed", proc.uav)
         rc = 1

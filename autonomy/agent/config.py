@@ -85,19 +85,29 @@ class AgentConfig:
                      lo=5.0, hi=10000.0),
     )
     setpoint_rate_hz: float = field(
-        default=4.0,
-        metadata=doc("guided setpoint re-send rate in sim time (keeps the guided-timeout "
-                     "failsafe quiet)", "Hz (sim)", lo=0.1, hi=50.0),
+        default=1.0,
+        metadata=doc("re-send rate of a copter's SET_POSITION_TARGET_GLOBAL_INT (a message "
+                     "with no ACK: a lost one is repaired by the next)", "Hz (sim)", lo=0.1,
+                     hi=50.0),
     )
     setpoint_max_rate_wall_hz: float = field(
         default=50.0,
         metadata=doc("cap on the re-send rate in wall time (high speedups)", "Hz (wall)",
                      lo=1.0, hi=1000.0),
     )
-    use_reposition: bool = field(
-        default=False,
-        metadata=doc("also send MAV_CMD_DO_REPOSITION with each new target (Plane); "
-                     "automatic when the vehicle reports a fixed-wing type", ""),
+    ack_timeout_wall_s: float = field(
+        default=0.3,
+        metadata=doc("a command (DO_REPOSITION, DO_CHANGE_SPEED) with no COMMAND_ACK after "
+                     "this long is sent again", "s (wall)", lo=0.01, hi=10.0),
+    )
+    ack_retries: int = field(
+        default=3, metadata=doc("re-sends of a command whose ACK is missing", "", lo=0, hi=20)
+    )
+    params_timeout_wall_s: float = field(
+        default=5.0,
+        metadata=doc("at each new link, wait this long for the vehicle's parameters (speed "
+                     "limits, WP_RADIUS, WP_LOITER_RAD) before commanding without them",
+                     "s (wall)", lo=0.0, hi=120.0),
     )
     pace_legs: bool = field(
         default=True,

@@ -3,11 +3,20 @@
 :class:`VehicleLink` holds the link's state, shaped like MAVSDK's ``System``: its
 :attr:`~VehicleLink.telemetry` (:class:`Telemetry`: HEARTBEAT freshness, mode, armed,
 vehicle kind, position, link timeout) and its :attr:`~VehicleLink.action` (:class:`Action`:
-the guided setpoint and its re-send pacing, ``MAV_CMD_DO_REPOSITION``, leg pacing by
-``MAV_CMD_DO_CHANGE_SPEED`` and its refusals, quieting the unread streams, STATUSTEXT, the
-companion HEARTBEAT). The link itself connects (:class:`protocol.mavlink.MavConnection`,
-MAVProxy-style URL) and reconnects with exponential back-off (``reconnect_min/max_wall_s``)
-and never gives up.
+the guided target, leg pacing by ``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, quieting the unread
+streams, STATUSTEXT, the companion HEARTBEAT).
+
+**Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
+plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
+altitude of SET_POSITION_TARGET_GLOBAL_INT), sent once per new target and retried while its
+ACK is missing (:class:`autonomy.agent.acks.CommandTracker`); a copter's is
+SET_POSITION_TARGET_GLOBAL_INT (a message, no ACK), re-sent at ``setpoint_rate_hz`` so a lost
+one is repaired. A refused command is counted and said once by STATUSTEXT. At each new link
+the agent reads the parameters it depends on (:mod:`autonomy.agent.limits`) and commands
+nothing before it has them (or ``params_timeout_wall_s`` passed); ``on_params`` gets them.
+
+The link itself connects (:class:`protocol.mavlink.MavConnection`, MAVProxy-style URL)
+and reconnects with exponential back-off (``reconnect_min/max_wall_s``) and never gives up.
 
 **Companion convention**: it commands the vehicle only while a *fresh* HEARTBEAT (one
 received after the current link came up) says armed and GUIDED (:attr:`VehicleLink.commanding`).
@@ -31,7 +40,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from autonomy.agent.acks import CommandTracker
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.limits import needed_params
 from protocol import mavlink as pm
 from protocol.mavlink import MavlinkError, mavlink2
 from protocol.messages import AgentStatus
@@ -71,6 +82,12 @@ class Telemetry:
         self.kind = "plane"
         self.pos: tuple[float, float, float] | None = None  # lat, lon, rel alt
         self.pos_wall = 0.0
+        self.params: dict[str, float] = {}  # the parameters read on this link
+        self.params_done = False  # all read, or given up waiting
+
+    @property
+    def plane(self) -> bool:
+        return self.kind == "plane"
 
     @property
     def guided_mode(self) -> int:
@@ -87,6 +104,8 @@ class Telemetry:
     def link_up(self, wall: float) -> None:
         self.last_hb_wall = wall
         self.fresh = False
+        self.params = {}
+        self.params_done = False
 
     def timed_out(self, wall: float) -> bool:
         return wall - self.last_hb_wall > self.link_timeout_wall_s
@@ -116,8 +135,8 @@ class Telemetry:
 class Action:
     """Commands to the vehicle over :class:`VehicleLink`'s current connection.
 
-    :meth:`send_guided_target` is how the guided target is written: a vehicle variant
-    (a plane taking its target from DO_REPOSITION) specialises it there.
+    :meth:`send_guided_target` writes the guided target the way the vehicle's frame takes
+    it (module docstring); commands wait for their ACK in :attr:`acks`.
     """
 
     def __init__(self, link: VehicleLink, cfg: AgentConfig, counters: Counter[str]) -> None:
@@ -131,6 +150,10 @@ class Action:
         self.last_sp_wall = -math.inf
         self.last_sp_sim = -math.inf
         self.last_hb_sent = -math.inf
+        self.acks = CommandTracker(counters, timeout_wall_s=cfg.ack_timeout_wall_s,
+                                   retries=cfg.ack_retries)
+        self._refusals_said: set[int] = set()
+        self._unsent = False  # commanding (re)started and the target not yet sent
 
     def send(self, msg: Any) -> bool:
         """Send one message; False without a link (or a peer on it)."""
@@ -154,20 +177,22 @@ class Action:
         self.sp_latlon = latlon
         self.leg_speed_mps = leg_speed_mps
 
-    def send_guided_target(self, lat: float, lon: float, *, new: bool) -> bool:
-        """SET_POSITION_TARGET_GLOBAL_INT (plus DO_REPOSITION on a ``new`` target with
-        ``use_reposition``); True if the setpoint was written."""
+    def send_guided_target(self, lat: float, lon: float, wall: float) -> bool:
+        """The guided point for this frame: DO_REPOSITION (plane, ACK tracked) or
+        SET_POSITION_TARGET_GLOBAL_INT (copter); True if it was written."""
         try:
-            msg = pm.position_target_global_int(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
-                                                self.cfg.alt_m)
+            if self._link.telemetry.plane:
+                msg = pm.do_reposition(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
+                                       self.cfg.alt_m, change_mode=False)
+            else:
+                msg = pm.position_target_global_int(self.sysid, pm.AUTOPILOT_COMPONENT, lat,
+                                                    lon, self.cfg.alt_m)
         except MavlinkError as exc:
-            log.error("bad setpoint: %s", exc)
+            log.error("bad guided target: %s", exc)
             return False
         ok = self.send(msg)
-        if new and ok and self.cfg.use_reposition:
-            with contextlib.suppress(MavlinkError):
-                self.send(pm.do_reposition(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
-                                           self.cfg.alt_m))
+        if ok and self._link.telemetry.plane:
+            self.acks.sent(mavlink2.MAV_CMD_DO_REPOSITION, msg, wall)
         return ok
 
     def send_setpoint(self, wall: float, now_s: float, *, new: bool = False) -> bool:
@@ -175,19 +200,30 @@ class Action:
         changed; True if the setpoint was written."""
         if self._link.conn is None or not self._link.commanding:
             return False
-        ok = self.send_guided_target(*self.sp_latlon, new=new)
+        if not new and self._link.telemetry.plane:
+            return False  # a plane's point is ACKed and retried, never streamed
+        ok = self.send_guided_target(*self.sp_latlon, wall)
         if ok:
+            self._unsent = False
             self.c["setpoints"] += 1
             self.last_sp_wall = wall
             self.last_sp_sim = now_s
         if ok and self.cfg.pace_legs and self.speed_sent_mps != self.leg_speed_mps:
-            self.send_speed(self.leg_speed_mps)
+            self.send_speed(self.leg_speed_mps, wall)
         return ok
 
     def maybe_resend(self, wall: float, now_s: float) -> None:
-        """Re-send the setpoint at ``setpoint_rate_hz`` sim time (capped at
-        ``setpoint_max_rate_wall_hz`` wall, at least 1 Hz wall) so GUID_TIMEOUT stays quiet."""
+        """Retry the commands whose ACK is overdue; re-send a copter's setpoint at
+        ``setpoint_rate_hz`` sim time (capped at ``setpoint_max_rate_wall_hz`` wall, at least
+        1 Hz wall): it has no ACK, so a lost one is repaired by the next."""
         if not self._link.commanding:
+            return
+        for msg in self.acks.due(wall):
+            self.send(msg)
+        if self._unsent:  # commanding (re)started: the current target at once
+            self._unsent = not self.send_setpoint(wall, now_s, new=True)
+            return
+        if self._link.telemetry.plane:
             return
         min_wall = 1.0 / self.cfg.setpoint_max_rate_wall_hz
         due_sim = now_s - self.last_sp_sim >= 1.0 / self.cfg.setpoint_rate_hz
@@ -200,28 +236,38 @@ class Action:
         have changed it)."""
         self.last_sp_wall = -math.inf
         self.speed_sent_mps = None
+        self.acks.clear()
+        self._unsent = True
 
     # ---------------------------------------------------------------- other commands
-    def send_speed(self, speed_mps: float) -> None:
+    def send_speed(self, speed_mps: float, wall: float) -> None:
         """MAV_CMD_DO_CHANGE_SPEED: air speed for a plane, ground speed for a copter."""
         if self._link.conn is None:
             return
-        speed_type = 0.0 if self._link.telemetry.kind == "plane" else 1.0
+        speed_type = 0.0 if self._link.telemetry.plane else 1.0
         msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
                               mavlink2.MAV_CMD_DO_CHANGE_SPEED, speed_type, speed_mps, -1.0)
         if self.send(msg):
             self.speed_sent_mps = speed_mps
             self.c["speed_commands"] += 1
+            self.acks.sent(mavlink2.MAV_CMD_DO_CHANGE_SPEED, msg, wall)
 
     def on_command_ack(self, m: Any) -> None:
-        """A refused paced speed is counted (``speed_refused``) and said once."""
-        if m.get_srcSystem() == self.sysid and \
-                m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED and \
-                m.result != mavlink2.MAV_RESULT_ACCEPTED:
+        """An ACK from the autopilot: a refusal is counted and said once per command."""
+        if m.get_srcSystem() != self.sysid or m.get_srcComponent() != pm.AUTOPILOT_COMPONENT:
+            return
+        ok = self.acks.on_ack(int(m.command), int(m.result))
+        if ok is not False:
+            return
+        if m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED:
             self.c["speed_refused"] += 1
-            if self.c["speed_refused"] == 1:
-                self.status_text(f"paced speed refused (result {m.result}); "
-                                 "flying the vehicle's own speed", mavlink2.MAV_SEVERITY_WARNING)
+        if m.command not in self._refusals_said:
+            self._refusals_said.add(m.command)
+            what = {mavlink2.MAV_CMD_DO_CHANGE_SPEED: "paced speed",
+                    mavlink2.MAV_CMD_DO_REPOSITION: "guided point"}.get(
+                        m.command, f"command {m.command}")
+            self.status_text(f"{what} refused (result {m.result})",
+                             mavlink2.MAV_SEVERITY_WARNING)
 
     def quiet_streams(self) -> None:
         """Stop the streams the agent does not read on this link: less to encode, send and
@@ -253,7 +299,8 @@ class VehicleLink:
 
     def __init__(self, url: str, cfg: AgentConfig, *, uav: int, sysid: int,
                  counters: Counter[str], on_position: Callable[[Position], None],
-                 on_pause: Callable[[], None], signing_key: bytes | None = None) -> None:
+                 on_pause: Callable[[], None], signing_key: bytes | None = None,
+                 on_params: Callable[[str, dict[str, float]], None] | None = None) -> None:
         self.url = url
         self.cfg = cfg
         self.uav = uav
@@ -263,6 +310,8 @@ class VehicleLink:
         self.signing_key = signing_key
         self._on_position = on_position
         self._on_pause = on_pause
+        self._on_params = on_params
+        self._params_asked_wall = -math.inf
         self.conn: pm.MavConnection | None = None
         self.backoff_s = cfg.reconnect_min_wall_s
         self.next_connect_wall = 0.0
@@ -348,6 +397,10 @@ class VehicleLink:
                 self._on_position(pos)
         elif t == "COMMAND_ACK":
             self.action.on_command_ack(m)
+        elif t == "PARAM_VALUE":
+            self._on_param(m, wall)
+        elif t in ("COMMAND_LONG", "COMMAND_INT"):
+            self._on_command(m)
         elif t == "STATUSTEXT":
             log.info("vehicle: %s", pm.text_of(m.text))
 
@@ -362,13 +415,61 @@ class VehicleLink:
             self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
             if self.cfg.quiet_streams:
                 self.action.quiet_streams()
-        if tel.armed and tel.guided:
+        self._ask_params(wall)
+        if tel.armed and tel.guided and tel.params_done:
             self._set_commanding(True, "armed, GUIDED")
+        elif tel.armed and tel.guided:
+            self.status = AgentStatus.WAITING  # reading the vehicle's parameters first
         else:
             why = "disarmed" if not tel.armed else f"mode {tel.mode_name()}"
             self._set_commanding(False, why)
             # PAUSED: armed but taken out of GUIDED; WAITING: not armed yet
             self.status = AgentStatus.PAUSED if tel.armed else AgentStatus.WAITING
+
+    # ---------------------------------------------------------------- parameters, commands
+    def _ask_params(self, wall: float) -> None:
+        """PARAM_REQUEST_READ for what is still missing, once a second of wall time; after
+        ``params_timeout_wall_s`` without them the agent goes on (said once)."""
+        tel = self.telemetry
+        if tel.params_done or wall - self._params_asked_wall < 1.0:
+            return
+        missing = [n for n in needed_params(tel.kind) if n not in tel.params]
+        if wall - self.link_up_wall > self.cfg.params_timeout_wall_s:
+            tel.params_done = True
+            self.c["params_missing"] += len(missing)
+            self.action.status_text(f"no answer for {','.join(missing)}"[:40] + "; going on",
+                                    mavlink2.MAV_SEVERITY_WARNING)
+            if self._on_params is not None:
+                self._on_params(tel.kind, dict(tel.params))
+            return
+        self._params_asked_wall = wall
+        for name in missing:
+            self.action.send(mavlink2.MAVLink_param_request_read_message(
+                self.sysid, pm.AUTOPILOT_COMPONENT, name.encode("ascii"), -1))
+
+    def _on_param(self, m: Any, wall: float) -> None:
+        tel = self.telemetry
+        if m.get_srcSystem() != self.sysid or tel.params_done:
+            return
+        name = pm.text_of(m.param_id)
+        if name not in needed_params(tel.kind):
+            return
+        tel.params[name] = float(m.param_value)
+        if all(n in tel.params for n in needed_params(tel.kind)):
+            tel.params_done = True
+            log.info("agent %d: vehicle parameters %s", self.uav, tel.params)
+            if self._on_params is not None:
+                self._on_params(tel.kind, dict(tel.params))
+
+    def _on_command(self, m: Any) -> None:
+        """A command for the companion computer (routed by the autopilot from a ground
+        station): none is implemented yet, so it is ACKed UNSUPPORTED, and counted."""
+        if m.target_system != self.sysid or m.target_component != pm.COMPANION_COMPONENT:
+            return
+        self.c["gcs_commands"] += 1
+        self.action.send(mavlink2.MAVLink_command_ack_message(
+            m.command, mavlink2.MAV_RESULT_UNSUPPORTED, 0, 0, m.get_srcSystem(),
+            m.get_srcComponent()))
 
     def _set_commanding(self, on: bool, why: str) -> None:
         if on == self.commanding or (on and self.finished):

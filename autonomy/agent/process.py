@@ -58,6 +58,7 @@ from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clo
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
 from autonomy.agent.gc_policy import CollectorPolicy
+from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
 from autonomy.agent.link import Position, VehicleLink
 from autonomy.agent.options import AgentOptions
 from autonomy.agent.report import Latencies, agent_report, write_outputs
@@ -114,7 +115,9 @@ class AgentProcess:
         self.trigger = DecisionTrigger(self.frame, cfg)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
                                 counters=self.c, on_position=self._on_position,
-                                on_pause=self.trigger.cancel, signing_key=signing_key)
+                                on_pause=self.trigger.cancel, signing_key=signing_key,
+                                on_params=self._on_params)
+        self.preflight_error = ""  # the vehicle cannot fly this scenario (ends the loop)
         self.link.action.set_target(cell_centre(self.frame, self.core.target),
                                     scenario.cell_m / self.step_s)
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
@@ -147,6 +150,26 @@ class AgentProcess:
                                       commanding=self.link.commanding)
         if at == "pass":
             self.c["pass_reached"] += 1
+
+    def _on_params(self, kind: str, params: dict[str, float]) -> None:
+        """The vehicle's parameters at connection: the preflight of the paced legs (fails
+        naming the parameter and the value it needs) and the acceptance radius fitted to
+        its waypoint radius."""
+        if self.cfg.pace_legs:
+            straight, diag = pace_speeds_mps(self.scenario.cell_m, self.step_s,
+                                             self.cfg.pace_speed_max_mps)
+            why = check_pace(kind, params, straight, diag)
+            if why:
+                self.preflight_error = "; ".join(why)
+                self.link.action.status_text("preflight: " + why[0], mavlink2.MAV_SEVERITY_ERROR)
+                self.link.finish()
+                self.stop.set()
+                return
+        r = fit_acceptance_m(kind, params, self.cfg.acceptance_radius_m)
+        if r != self.trigger.acceptance_radius_m:
+            log.warning("agent %d: acceptance radius %.1f m -> %.1f m (the vehicle's own "
+                        "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
+            self.trigger.acceptance_radius_m = r
 
     def handle_intake(self) -> None:
         """Feed what Zenoh brought to the core (and own readings to the trigger)."""

@@ -256,6 +256,28 @@ class SearchConfig:
     apf_gamma0: float = field(
         default=1.0, metadata=doc("gamma_0 of eq. 32", "", lo=0.0)
     )
+    # Eq. 34 weighs J_c2 by lambda_3 (1 - alpha), tying it to the pheromone term; its own
+    # weight makes it tunable alone. The default is the paper's lambda_3 (1 - alpha) = 0.05.
+    lambda_apf: float = field(
+        default=0.05,
+        metadata=doc("weight of the competition term J_c2 (eq. 34's lambda_3 (1 - alpha))", "",
+                     lo=0.0),
+    )
+
+    # --- separation (extension: the paper has no collision avoidance) -------------------------
+    min_separation_m: float = field(
+        default=100.0,
+        metadata=doc("the closest two UAVs may come; the world reports every approach closer "
+                     "than this, and the agents' reactive layer acts at this distance plus "
+                     "separation_margin_m", "m", lo=0.0),
+    )
+    separation_margin_m: float = field(
+        default=250.0,
+        metadata=doc("the planner keeps each planned leg min_separation_m + this from every "
+                     "peer's planned legs one step before, at and after it (flight deviates "
+                     "from the straight legs, and the UAVs' decisions are not in phase)", "m",
+                     lo=0.0),
+    )
 
     # --- DMPC planner (§4.3) -----------------------------------------------------------------
     # Most targets within the 5 ms p99 decision budget (docs/results/README.md).

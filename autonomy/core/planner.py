@@ -24,10 +24,16 @@ Step value of move ``n`` (eq. 34; weights in :class:`~autonomy.core.config.Searc
   claimed by a peer's plan within the horizon (the peer will observe them) give 0;
 * the pheromone term ``lambda_3 alpha J_c1`` (eq. 29) at the new cell; for a cell the
   plan or a peer already passes over only its negative (repulsive) part counts;
-* the competition term ``lambda_3 (1 - alpha) J_c2`` (eqs. 30-32): the force from the
-  peers' planned positions at the same time on the UAV's position before the move,
-  valued along the move's direction, with eq. 32 shifted to be <= 0
+* the competition term ``lambda_apf J_c2`` (eqs. 30-32; eq. 34 weighs it ``lambda_3 (1 -
+  alpha)``, the default of ``lambda_apf``, which makes it tunable on its own): the force
+  from the peers' planned positions at the same time on the UAV's position before the
+  move, valued along the move's direction, with eq. 32 shifted to be <= 0
   (:func:`autonomy.core.costs.competition_penalty`: raw eq. 32 rewards staying near a peer);
+* separation (extension; the paper has none): a leg that passes closer than
+  ``min_separation_m + separation_margin_m`` to a peer's planned leg of the step before, the
+  same step or the step after (segments as sets of points: the UAVs' decisions are not in
+  phase, so a time-exact test would miss a crossing) costs ``SEPARATION_PENALTY``: plans
+  that keep clear of every peer always win, and where none can, the fewest conflicts do;
 
 weighted by ``cfg.discount ** n`` (1 = eq. 38's plain sum). Optionally (extension,
 ``cfg.terminal_weight > 0``, off by default) a terminal value
@@ -64,6 +70,7 @@ from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
+from autonomy.core.separation import SEPARATION_PENALTY, PeerLegs
 from autonomy.errors import PlanningError
 
 #: order in which a node's children are enumerated (ties go to the first)
@@ -228,7 +235,7 @@ class _Context:
         self.info, self.coop, self.coop_rep = (
             a.ravel() for a in (self.info, self.coop, self.coop_rep)
         )
-        self.w_comp = (1.0 - cfg.alpha_coop) * cfg.lambda_coop
+        self.w_comp = cfg.lambda_apf
         self.terminal: NDArray[np.float64] | None = None
         if cfg.terminal_weight > 0:
             self.terminal = cfg.terminal_weight * cim.relative_mass(
@@ -255,6 +262,10 @@ class _Context:
                 xy.append([(st.ix * cim.cell_m, st.iy * cim.cell_m) for st in states[:n_h]])
                 hh.append([st.heading for st in states[:n_h]])
                 side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
+        self.peer_legs = PeerLegs.of(
+            [[p.state_at(cim.step + m) for m in range(-1, n_h + 1)] for p in peer_plans],
+            (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
+            / cim.cell_m)
         self.peer_xy = np.array(xy, dtype=np.float64).reshape(len(xy), n_h, 2)
         self.peer_h = np.array(hh, dtype=np.int64).reshape(len(hh), n_h)
         self.peer_side = np.array(side, dtype=np.float64).reshape(len(side), 1)
@@ -361,6 +372,11 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     # competition term on the unique (depth, state, move) combos
     comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
     v += comp_u[t.comp_idx[idx]]
+    if ctx.peer_legs is not None:  # on the unique legs too
+        ux0, uy0 = st.ix + t.u_dx, st.iy + t.u_dy
+        conf_u = ctx.peer_legs.conflicts(t.u_n, ux0, uy0, ux0 + grid.DIRS[t.u_h2, 0],
+                                         uy0 + grid.DIRS[t.u_h2, 1])
+        v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
     if ctx.terminal is not None:
@@ -404,6 +420,8 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
         rep = np.any(hist_c[par] == cid[:, None], axis=1) | ctx.claimed_center[cid]
         val += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
         val += ctx.comp_value(np.full(par.shape, n), px[par], py[par], ph[par], h2)
+        if ctx.peer_legs is not None:
+            val -= SEPARATION_PENALTY * ctx.peer_legs.conflicts(n, px[par], py[par], x2, y2)
         score = score[par] + weight * val
         hist_c = np.concatenate([hist_c[par], cid[:, None]], axis=1)
         hist_s = np.concatenate([hs, seen], axis=1)

@@ -171,9 +171,11 @@ def build_report(
                 "finalized_step": a.get("finalized_step"),
                 "decision_to_setpoint_ms": {k: d2s.get(k) for k in ("p50", "p99", "max", "n")},
                 "sim_s": a.get("sim_s"),
-                # leg pacing (agent.process) and near-miss decisions (agent.trigger)
+                # leg pacing (agent.process), near-miss decisions (agent.trigger), the
+                # commands' ACKs (agent.acks)
                 **{k: (a.get("counters") or {}).get(k, 0)
-                   for k in ("speed_commands", "speed_refused", "pass_reached")},
+                   for k in ("speed_commands", "speed_refused", "pass_reached",
+                             "commands_refused", "ack_retries", "ack_lost")},
             })
         npz = out / f"agent{i}_cim.npz"
         if npz.exists():

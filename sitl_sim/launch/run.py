@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.limits import pace_speeds_mps
 from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
@@ -194,13 +195,17 @@ class SitlRun:
         # One decision radius for the swarm: the vehicle's guided target counts as reached
         # (lockstep holds there) where the agent decides and the world senses. Plane and
         # copter otherwise keep their ArduPilot-like defaults (the plane flies to the point,
-        # then loiters; GUID_TIMEOUT 10 s sim with a wall-time minimum in the vehicle).
-        # The vehicle's radius sits 0.1 m inside the agents' so that the position it sends
-        # at a lockstep hold (GLOBAL_POSITION_INT: 1e-7 deg, ~1 cm) is inside theirs.
-        # It navigates on the area's tangent plane (the world's and the agents').
+        # then loiters; no timeout). The vehicle's radius sits 0.1 m inside the agents' so
+        # that the position it sends at a lockstep hold (GLOBAL_POSITION_INT: 1e-7 deg,
+        # ~1 cm) is inside theirs. It navigates on the area's tangent plane (the world's
+        # and the agents').
         lat0, lon0, alt0 = self.scenario.origin
         args += ["--decision-radius-m", f"{self.agent_cfg.acceptance_radius_m - 0.1!r}",
                  f"--frame-origin={lat0!r},{lon0!r},{alt0!r}"]
+        # Speed limits that fit the scenario's paced legs, as an owner sets them on their
+        # vehicle (the agents' preflight checks them): AIRSPEED_MIN/MAX, or WPNAV_SPEED.
+        for s in self.speed_limits():
+            args += ["--vehicle-set", s]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
         # one time line for the whole swarm: the vehicles follow the world's ClockMaster
         args += ["--clock", "zenoh", *self._zenoh_flags()]
@@ -210,6 +215,18 @@ class SitlRun:
             args += ["--vehicle-set", s]
         return ProcSpec(f"vehicle{i}", swarm_argv(*args), role="vehicle", critical=True,
                         env=child_env(), nice=SIM_NICE)
+
+    def speed_limits(self) -> list[str]:
+        """VehicleConfig overrides that let the vehicle fly the scenario's paced legs."""
+        straight, diag = pace_speeds_mps(self.scenario.cell_m, self.scenario.step_s,
+                                         self.agent_cfg.pace_speed_max_mps)
+        if self.cfg.frame == "plane":
+            lo = min(20.0, math.floor(straight))
+            hi = max(50.0, math.ceil(diag) + 1.0)
+            cruise = min(max(40.0, lo), hi)
+            return [f"airspeed_min_mps={lo:g}", f"airspeed_max_mps={hi:g}",
+                    f"airspeed_mps={cruise:g}"]
+        return [f"copter_speed_mps={max(10.0, math.ceil(diag) + 1.0):g}"]
 
     @property
     def window_steps(self) -> int:

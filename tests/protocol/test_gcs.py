@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import random
 import socket
 import threading
 from collections.abc import Iterator
@@ -38,13 +38,19 @@ def peer() -> Iterator[tuple[int, list[bytes]]]:
     ls.close()
 
 
-def test_garbage_is_counted_and_the_heartbeat_behind_it_is_read(peer) -> None:
+@pytest.mark.parametrize("seed", [7, 10, 11, 12])
+def test_garbage_is_counted_and_the_heartbeat_behind_it_is_read(peer, seed: int) -> None:
+    """Garbage, then the vehicle's 1 Hz heartbeats: a start marker in the garbage can claim
+    up to 263 bytes and hold the parser until they came (MAVLink framing, the C parser's
+    too), so the heartbeat is read at the latest once the next ones flush that claim.
+    Seeds 7, 10 and 11 hold a claim over the first heartbeat."""
     port, out = peer
     vehicle = pm.MavLink(1, 1)
-    hb = vehicle.encode(pm.mavlink2.MAVLink_heartbeat_message(
+    hb = [vehicle.encode(pm.mavlink2.MAVLink_heartbeat_message(
         pm.mavlink2.MAV_TYPE_FIXED_WING, pm.mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 15, 4, 3))
+        for _ in range(14)]  # 14 x 21 bytes outlast any claim
     with GroundStation(f"tcp:127.0.0.1:{port}") as gcs:
-        out.append(os.urandom(300) + b"\xfd" * 20 + hb)
+        out.append(random.Random(seed).randbytes(300) + b"\xfd" * 20 + b"".join(hb))
         assert gcs.wait_until(lambda: gcs.hb is not None, 5.0)
         assert gcs.hb.custom_mode == 15 and gcs.link.rx_errors > 0
 

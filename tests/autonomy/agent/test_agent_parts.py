@@ -22,6 +22,7 @@ from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
+from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, Position, VehicleLink
 from autonomy.agent.trigger import DecisionTrigger, cell_centre
 from autonomy.core import grid
@@ -377,43 +378,62 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         act.set_target((-35.3, 149.2), 40.0)
         veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))  # linked, disarmed
         assert link.status == AgentStatus.WAITING and not link.commanding
-        n = 1 + len(UNREAD_STREAMS)  # "linked ..." and the streams it does not read
-        assert veh.heard(n) == ["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
+        # "linked ...", the streams it does not read, the plane's parameters it depends on
+        n = 1 + len(UNREAD_STREAMS) + len(PLANE_PARAMS)
+        assert veh.heard(n) == (["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
+                                + ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS))
         assert c["streams_quieted"] == len(UNREAD_STREAMS)
         assert not act.send_setpoint(0.1, 1.0)  # disarmed: nothing
         act.maybe_resend(5.0, 50.0)
         assert veh.quiet()
-        veh.say(link, 0.2, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
+        # armed + GUIDED, but no parameters yet: still waiting (and asking again)
+        veh.say(link, 1.2, lambda: link.telemetry.armed, _hb(True, 15))
+        assert link.status == AgentStatus.WAITING
+        assert not link.commanding
+        assert veh.heard(len(PLANE_PARAMS)) == ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS)
+        values = [mavlink2.MAVLink_param_value_message(name.encode(), v, 9, 20, i)
+                  for i, (name, v) in enumerate(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
+                                                    strict=True))]
+        veh.say(link, 1.3, lambda: link.telemetry.params_done, *values)
+        assert link.telemetry.params == dict(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
+                                                 strict=True))
+        veh.say(link, 1.4, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
         assert link.commanding and link.status == AgentStatus.SEARCHING and c["resumes"] == 1
         assert veh.heard(1) == ["STATUSTEXT"]
-        assert act.send_setpoint(0.2, 2.0, new=True)
-        assert veh.heard(2) == ["SET_POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG"]
-        speed = veh.last[1]
+        act.maybe_resend(1.4, 2.0)  # commanding started: the target at once
+        # a plane's guided point is DO_REPOSITION (COMMAND_INT), then the paced speed
+        assert veh.heard(2) == ["COMMAND_INT", "COMMAND_LONG"]
+        rep, speed = veh.last
+        assert rep.command == mavlink2.MAV_CMD_DO_REPOSITION and rep.x == -353000000
+        assert not int(rep.param2) & mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         assert speed.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED and speed.param2 == 40.0
-        act.maybe_resend(0.21, 2.01)  # too soon in sim time and in wall time
+        act.maybe_resend(1.5, 10.0)  # no periodic re-send for a plane; ACKs not yet overdue
         assert veh.quiet()
-        act.maybe_resend(0.5, 2.5)  # 4 Hz sim: due; the paced speed is not sent again
-        assert veh.heard(1) == ["SET_POSITION_TARGET_GLOBAL_INT"] and c["setpoints"] == 2
-        assert veh.quiet()
+        act.maybe_resend(1.75, 11.0)  # both ACKs overdue (0.3 s): both sent again
+        assert sorted(veh.heard(2)) == ["COMMAND_INT", "COMMAND_LONG"]
+        assert c["ack_retries"] == 2
+        ok = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_REPOSITION,
+                                                  mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
         deny = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_CHANGE_SPEED,
-                                                    mavlink2.MAV_RESULT_DENIED, 0, 0, 1, 191)
-        veh.say(link, 0.6, lambda: c["speed_refused"] == 2, deny, deny)
-        assert c["speed_refused"] == 2 and veh.heard(1) == ["STATUSTEXT"]  # said once
-        assert veh.quiet()
-        veh.say(link, 0.7, lambda: bool(positions), mavlink2.MAVLink_global_position_int_message(
+                                                    mavlink2.MAV_RESULT_FAILED, 0, 0, 1, 191)
+        veh.say(link, 1.8, lambda: c["speed_refused"] == 1, ok, deny, deny)
+        assert c["commands_refused"] == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
+        act.maybe_resend(5.0, 50.0)  # nothing waits for an ACK any more
+        assert veh.quiet() and c["ack_lost"] == 0
+        veh.say(link, 2.1, lambda: bool(positions), mavlink2.MAVLink_global_position_int_message(
             5000, -353000000, 1492000000, 704_000, 120_000, 0, 0, 0, 0))
         assert [(p.lat_deg, p.rel_alt_m, p.time_boot_ms) for p in positions] == [
             (-35.3, 120.0, 5000)]
-        veh.say(link, 0.8, lambda: not link.commanding, _hb(True, 12))  # LOITER: a pilot took over
+        veh.say(link, 2.2, lambda: not link.commanding, _hb(True, 12))  # LOITER: pilot took over
         assert not link.commanding and link.status == AgentStatus.PAUSED and pauses == [True]
         assert veh.heard(1) == ["STATUSTEXT"]
-        assert not act.send_setpoint(0.9, 9.0)
-        act.maybe_resend(5.0, 50.0)
+        assert not act.send_setpoint(2.3, 23.0)
+        act.maybe_resend(3.0, 30.0)
         assert veh.quiet()
-        link.poll(0.8 + AgentConfig().link_timeout_wall_s + 0.1)  # no HEARTBEAT: link lost
+        link.poll(2.2 + AgentConfig().link_timeout_wall_s + 0.1)  # no HEARTBEAT: link lost
         assert link.conn is None and link.status == AgentStatus.NO_LINK
         assert c["link_losses"] == 1 and not link.telemetry.fresh and pauses == [True]
-        assert link.next_connect_wall > 0.8
+        assert link.next_connect_wall > 2.2
     finally:
         link.close()
         veh.conn.close()

@@ -13,7 +13,8 @@ saves start-ups, nothing else), so every test holds alone and in any order:
   nothing while the new vehicle is disarmed, resumes once it is armed + GUIDED, and its
   report counts both links;
 * SIGTERM: the agent exits 0 and writes ``agent0.json`` and ``agent0_cim.npz``;
-* a copter refuses a paced diagonal speed, and the agent says so once.
+* a vehicle whose speed limit cannot fly the paced legs fails the agent's preflight, which
+  names the parameter; the ground station on SERIAL0 hears it (the vehicle routes it).
 
 Waits are bounded waits on queues/conditions, never bare sleeps.
 """
@@ -34,7 +35,9 @@ import numpy as np
 import pytest
 from conftest import GroundStation, ZenohRecorder, free_base_port, start_vehicle, swarm
 
+from protocol import mavlink as pm
 from protocol.keys import Kind
+from protocol.mavlink import mavlink2
 from protocol.messages import AgentState, AgentStatus, CimDelta, encode
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
@@ -42,6 +45,8 @@ pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
 MISSION = "agenttest"
 #: the vehicle's flags besides its ports (the small scenario is 40 x 40 km)
 VEHICLE_FLAGS = ("--vehicle-set", "fence_radius_m=80000")
+#: a plane that can fly the paced legs (56.6 m/s diagonals), as swarm sitl sets it up
+PLANE_FLAGS = ("--vehicle-set", "airspeed_max_mps=60")
 #: the plane tests' agent flags
 PLANE_AGENT_FLAGS = ("--agent-set", "acceptance_radius_m=300")
 
@@ -145,7 +150,8 @@ class RigPool:
         frame_flags = ("--frame", frame) if frame else ()
         r = Rig(base=free_base_port(), hub=ZenohRecorder(MISSION), out=out,
                 log=open(out / "agent.log", "w"),  # noqa: SIM115
-                kind=frame or "plane", vehicle_flags=(*VEHICLE_FLAGS, *frame_flags),
+                kind=frame or "plane",
+                vehicle_flags=(*VEHICLE_FLAGS, *(frame_flags or PLANE_FLAGS)),
                 reusable=agent_flags == PLANE_AGENT_FLAGS and frame is None)
         try:
             # the agent first: its start-up (imports, planner tables) overlaps the
@@ -310,19 +316,36 @@ def test_sigterm_writes_results(searching: Rig) -> None:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1
 
 
-def test_copter_refuses_a_paced_diagonal_and_the_agent_says_so(
-        new_rig: Callable[..., Rig]) -> None:
-    """Leg pacing against a vehicle that refuses the speed: a copter's WPNAV_SPEED tops out
-    at 50 m/s, so the 56.6 m/s of a diagonal leg on 1 km cells is DENIED; the agent counts
-    it (``speed_refused``), warns once, and keeps searching at the vehicle's own speed."""
-    r = new_rig(frame="copter")
-    assert r.gcs is not None
-    r.gcs.launch()
-    # a 45-degree turn from the entry heading (north) makes the next leg diagonal
-    diag = r.hub.wait_state(lambda s: s.heading % 2 == 1, 60)
-    r.decisions_past(diag.decisions)  # it flew that leg
-    rep = r.stop_agent()
-    assert rep["counters"]["speed_refused"] >= 1
-    assert rep["counters"]["speed_commands"] > rep["counters"]["speed_refused"]  # 40 m/s ok
-    said = r.said()
-    assert said.count("paced speed refused") == 1, said[-2000:]  # said once, not per leg
+def test_preflight_fails_naming_the_parameter_and_the_ground_station_hears_it(
+        tmp_path: Path) -> None:
+    """A vehicle whose limits cannot fly the scenario's paced legs (a copter at its default
+    WPNAV_SPEED 10 m/s, against 56.6 m/s diagonals on 1 km cells): the agent reads the
+    parameter at connection, says why by STATUSTEXT -- which the vehicle routes to the
+    ground station on SERIAL0 -- commands nothing, and exits 2 naming the parameter."""
+    base = free_base_port()
+    vehicle = start_vehicle(base, *VEHICLE_FLAGS, "--frame", "copter")
+    gcs = GroundStation(f"tcp:127.0.0.1:{base}", kind="copter")
+    agent = None
+    try:
+        gcs.send(mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))  # a route
+        gcs.wait("HEARTBEAT")
+        agent = swarm("agent", "--instance", "0", "--mavlink", f"tcp:127.0.0.1:{base + 2}",
+                      "--scenario", "small", "--clock", "local", "--no-zenoh-multicast",
+                      "--mission", MISSION, "--zenoh-listen", "tcp/127.0.0.1:0",
+                      stderr=subprocess.PIPE)
+        text = pm.text_of(gcs.wait("STATUSTEXT", lambda m: "preflight" in pm.text_of(m.text),
+                                   timeout_s=30).text)
+        assert text.startswith("agent0: preflight: WPNAV_SPEED is 1000 cm/s"), text
+        _, err = agent.communicate(timeout=30)
+        assert agent.returncode == 2
+        assert "preflight failed: WPNAV_SPEED is 1000 cm/s; the diagonal legs need >= 5657" \
+            in err, err[-2000:]
+        assert not any(m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"
+                       for m in gcs.pump(0.1))
+    finally:
+        if agent is not None and agent.poll() is None:
+            agent.kill()
+        gcs.close()
+        vehicle.kill()
+        vehicle.wait(10)

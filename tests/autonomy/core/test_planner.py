@@ -15,6 +15,7 @@ from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.core.planner import MOVE_ORDER, Plan, UavState, _tables, plan, warm_up
+from autonomy.core.separation import SEPARATION_PENALTY, segment_distance
 from autonomy.errors import PlanningError
 
 CFG = SearchConfig()
@@ -77,7 +78,12 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
         ph.append([q.heading for q in sts])
     pxy_a = np.array(pxy, dtype=float).reshape(len(pxy), n_h, 2)
     ph_a = np.array(ph, dtype=np.int64).reshape(len(ph), n_h)
-    w_comp = (1 - cfg.alpha_coop) * cfg.lambda_coop
+    w_comp = cfg.lambda_apf
+    # peers' planned cells at steps k-1 .. k+N, for the separation term
+    clear = (cfg.min_separation_m + cfg.separation_margin_m) / cim.cell_m
+    legs = [[(q.ix, q.iy) for q in (peers[k].state_at(cim.step + m)
+                                     for m in range(-1, n_h + 1))]
+            for k in sorted(peers) if k != uav]
     best, best_v = None, -np.inf
     for seq in itertools.product(MOVE_ORDER, repeat=n_h):
         x, y, h = s.ix, s.iy, s.heading
@@ -95,6 +101,13 @@ def reference_plan(cim: CIM, uav: int, s: UavState, peers: dict[int, Plan],
                 f = np.zeros(2)
             x2, y2, h2 = (int(a) for a in grid.step(x, y, h, m))
             v = 0.0
+            for q in legs:
+                for j in (n - 1, n, n + 1):
+                    j = min(max(j + 1, 0), n_h)  # peer leg q[j] -> q[j + 1]
+                    d = segment_distance(np.array([x, y], float), np.array([x2, y2], float),
+                                         np.array(q[j], float), np.array(q[j + 1], float))
+                    if d < clear:
+                        v -= SEPARATION_PENALTY
             for c in footprint(x2, y2, r, shape):
                 if c not in seen and c not in claimed_s:
                     v += info[c]
@@ -320,3 +333,51 @@ def test_terminal_value_pulls_towards_mass_beyond_the_horizon() -> None:
     assert plan(cim, 0, s, {}, cfg, horizon=3).moves[0] == -1  # turns west
     rel = cim.relative_mass(8.0)
     assert rel.mean() == pytest.approx(1.0, rel=1e-6) and rel[6, 21] > rel[30, 21]
+
+
+def test_plans_keep_clear_of_a_peer_crossing_ahead() -> None:
+    """A peer's plan crosses straight ahead of the UAV at the same steps: every plan through
+    its legs (within one step, min_separation_m + separation_margin_m) loses to one that
+    keeps clear, even against a strong target on the crossing."""
+    cim = uniform_cim()
+    s = UavState(10, 5, 0)  # heading north
+    cim.p[10, 8] = 0.5  # just past the crossing, three steps ahead
+    alone = plan(cim, 0, s, {}, CFG, horizon=3)
+    assert [10, 8] in alone.cells.tolist()
+    # the peer flies west along y = 7 through x = 10 at steps 1-2
+    peer = Plan(1, 0, UavState(12, 7, 6), np.array([0, 0, 0, 0]),
+                np.array([[11, 7], [10, 7], [9, 7], [8, 7]]), np.array([6, 6, 6, 6]))
+    p = plan(cim, 0, s, {1: peer}, CFG, horizon=3)
+    assert [10, 8] not in p.cells.tolist() and [10, 7] not in p.cells.tolist()
+    assert p.value > -SEPARATION_PENALTY / 2  # a plan without conflicts existed
+    # no separation asked: the target wins again, through the peer's path
+    free = dataclasses.replace(CFG, min_separation_m=0.0, separation_margin_m=0.0)
+    assert [10, 8] in plan(cim, 0, s, {1: peer}, free, horizon=3).cells.tolist()
+
+
+def test_segment_distance_by_hand() -> None:
+    a = np.array
+    # an X crossing: 0; parallel one apart: 1; end to end along a line: the gap
+    assert segment_distance(a([0., 0.]), a([1., 1.]), a([1., 0.]), a([0., 1.])) == 0.0
+    assert segment_distance(a([0., 0.]), a([1., 0.]), a([0., 1.]), a([1., 1.])) == 1.0
+    assert segment_distance(a([0., 0.]), a([1., 0.]), a([3., 0.]), a([4., 0.])) == 2.0
+    # a point (a peer holding its cell) beside a leg: the perpendicular distance
+    assert segment_distance(a([0., 0.]), a([2., 0.]), a([1., 0.5]), a([1., 0.5])) == 0.5
+    # broadcasting over leading axes
+    d = segment_distance(a([[0., 0.], [0., 2.]]), a([[1., 0.], [1., 2.]]),
+                         a([0., 1.]), a([1., 1.]))
+    assert d.tolist() == [1.0, 1.0]
+
+
+def test_lambda_apf_weighs_the_competition_term_alone() -> None:
+    """lambda_apf = 0 turns the competition term off without touching lambda_3's pheromone
+    term; its default is the paper's lambda_3 (1 - alpha)."""
+    assert CFG.lambda_apf == pytest.approx(CFG.lambda_coop * (1 - CFG.alpha_coop))
+    cfg = dataclasses.replace(CFG, lambda_entropy=0.0, lambda_target=0.0, alpha_coop=0.0,
+                              min_separation_m=0.0, separation_margin_m=0.0)
+    cim = uniform_cim(cfg=cfg)
+    s = UavState(10, 5, 0)
+    ahead = Plan(1, 0, UavState(10, 7, 0), np.array([0]), np.array([[10, 8]]), np.array([0]))
+    assert plan(cim, 0, s, {1: ahead}, cfg, horizon=1).moves.tolist() != [0]
+    off = dataclasses.replace(cfg, lambda_apf=0.0)
+    assert plan(cim, 0, s, {1: ahead}, off, horizon=1).moves.tolist() == [0]

@@ -1,0 +1,110 @@
+"""Separation between planned legs: the peers' legs near a UAV, and which own legs conflict.
+
+An extension of the paper's DMPC (it has no collision avoidance). A plan's leg ``n`` flies
+from the cell at step ``k + n`` to the cell at step ``k + n + 1`` (``k`` the decision
+step). :class:`PeerLegs` holds the peers' planned cells at steps ``k - 1 .. k + N`` and
+counts, for own legs, the peer legs of the step before, the same step and the step after
+that pass closer than the clearance (in cells). Legs are compared as segments (sets of
+points), not at equal times: the UAVs' decisions are not in phase (each decides when it
+reaches its cell), so a peer may be up to a step ahead of or behind its plan's clock.
+Pure numpy; the planner subtracts :data:`SEPARATION_PENALTY` per conflict.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: cost of one planned leg too close to a peer's (far above any sum of index terms)
+SEPARATION_PENALTY = 1e6
+
+
+@dataclass(frozen=True)
+class PeerLegs:
+    """``q`` (P, N + 2, 2): peer cells at steps k-1 .. k+N; ``clear_cells`` the clearance."""
+
+    q: NDArray[np.float64]
+    clear_cells: float
+
+    @classmethod
+    def of(cls, peer_states: Iterable[Iterable[Any]], at: tuple[int, int], n_h: int,
+           clear_cells: float) -> PeerLegs | None:
+        """From each peer's planned states (objects with ``ix``/``iy``) at steps
+        k-1 .. k+N; only peers that can come within reach of cell ``at`` in the horizon.
+        None when there is nothing to keep clear of."""
+        if clear_cells <= 0:
+            return None
+        reach = 2.0 * (n_h + 2) * 1.5 + clear_cells
+        q = []
+        for states in peer_states:
+            pts = [(float(p.ix), float(p.iy)) for p in states]
+            if min(math.hypot(x - at[0], y - at[1]) for x, y in pts) <= reach:
+                q.append(pts)
+        if not q:
+            return None
+        return cls(np.array(q, dtype=np.float64).reshape(len(q), n_h + 2, 2), clear_cells)
+
+    def conflicts(self, n: NDArray | int, x0: NDArray, y0: NDArray, x1: NDArray,
+                  y1: NDArray) -> NDArray[np.int64]:
+        """Conflicts of own legs (x0, y0) -> (x1, y1) at depth ``n`` (cells; arrays of one
+        shape, ``n`` broadcast to it) with the peers' legs of depths n-1, n and n+1."""
+        q = self.q
+        shape = np.shape(x0)
+        nn = np.broadcast_to(np.asarray(n), shape).ravel()
+        ax0, ay0, ax1, ay1 = (np.asarray(a, dtype=np.float64).ravel() for a in (x0, y0, x1, y1))
+        out = np.zeros(ax0.shape, dtype=np.int64)
+        # legs are at most sqrt 2 cells long: midpoints farther apart than the clearance plus
+        # both half-lengths cannot conflict (most pairs; the exact test runs on the rest)
+        reach = self.clear_cells + np.sqrt(2.0)
+        mx, my = 0.5 * (ax0 + ax1), 0.5 * (ay0 + ay1)
+        for off in (-1, 0, 1):
+            m = np.clip(nn + off + 1, 0, q.shape[1] - 2)  # peer leg m: q[m] -> q[m + 1]
+            for p in range(q.shape[0]):
+                b0, b1 = q[p, m], q[p, m + 1]  # (C, 2)
+                near = np.hypot(mx - 0.5 * (b0[:, 0] + b1[:, 0]),
+                                my - 0.5 * (b0[:, 1] + b1[:, 1])) < reach
+                if not near.any():
+                    continue
+                i = np.flatnonzero(near)
+                d = segment_distance_xy(ax0[i], ay0[i], ax1[i], ay1[i], b0[i, 0], b0[i, 1],
+                                        b1[i, 0], b1[i, 1])
+                out[i] += d < self.clear_cells
+        return out.reshape(shape)
+
+
+def segment_distance(a0: NDArray, a1: NDArray, b0: NDArray, b1: NDArray) -> NDArray:
+    """Distance between 2-D segments a0-a1 and b0-b1 (broadcast; last axis x, y): 0 where
+    they cross, else the least of the four endpoint-to-segment distances."""
+    a0, a1, b0, b1 = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64)
+                                           for a in (a0, a1, b0, b1)))
+    return segment_distance_xy(a0[..., 0], a0[..., 1], a1[..., 0], a1[..., 1], b0[..., 0],
+                               b0[..., 1], b1[..., 0], b1[..., 1])
+
+
+def segment_distance_xy(ax0: NDArray, ay0: NDArray, ax1: NDArray, ay1: NDArray,
+                        bx0: NDArray, by0: NDArray, bx1: NDArray, by1: NDArray) -> NDArray:
+    """:func:`segment_distance` on separate coordinate arrays (no tiny last axis: faster)."""
+    dax, day, dbx, dby = ax1 - ax0, ay1 - ay0, bx1 - bx0, by1 - by0
+    o1 = dax * (by0 - ay0) - day * (bx0 - ax0)
+    o2 = dax * (by1 - ay0) - day * (bx1 - ax0)
+    o3 = dbx * (ay0 - by0) - dby * (ax0 - bx0)
+    o4 = dbx * (ay1 - by0) - dby * (ax1 - bx0)
+    crossing = (o1 * o2 < 0) & (o3 * o4 < 0)
+    d = np.minimum(np.minimum(_point_segment(ax0, ay0, bx0, by0, dbx, dby),
+                              _point_segment(ax1, ay1, bx0, by0, dbx, dby)),
+                   np.minimum(_point_segment(bx0, by0, ax0, ay0, dax, day),
+                              _point_segment(bx1, by1, ax0, ay0, dax, day)))
+    return np.where(crossing, 0.0, d)
+
+
+def _point_segment(px: NDArray, py: NDArray, sx: NDArray, sy: NDArray, dx: NDArray,
+                   dy: NDArray) -> NDArray:
+    """Distance from points to segments starting at (sx, sy) with direction (dx, dy)."""
+    ll = dx * dx + dy * dy
+    t = np.clip(((px - sx) * dx + (py - sy) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    return np.hypot(px - sx - t * dx, py - sy - t * dy)
