@@ -5,6 +5,8 @@ passed in, never from ``time`` directly, so a run can be wall-clock, sped up,
 lock-stepped or driven by hand in a test.
 
 * :class:`ManualClock` -- time moves only when :meth:`ManualClock.advance` is called (tests).
+* :class:`SystemClock` -- real deployments: UTC (the companion computer's clock, kept by
+  GPS or NTP) counted from a mission start time every process shares; it never holds.
 * :class:`ScaledClock` -- sim time runs ``speedup`` times faster than wall time, like
   ArduPilot SITL's ``--speedup``; it can be *held* (frozen) by named holders, which is how
   lockstep mode makes the clock wait at a decision point until a vehicle's next setpoint
@@ -19,10 +21,13 @@ the same :class:`Clock` protocol.
 from __future__ import annotations
 
 import argparse
+import datetime
 import threading
 import time
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
+
+from protocol.errors import ConfigError
 
 
 @runtime_checkable
@@ -193,15 +198,90 @@ class ScaledClock:
             return bool(self._holders)
 
 
+class SystemClock:
+    """Mission time from UTC: ``utc() - start_unix_s`` seconds (negative before the start).
+
+    ``utc`` is injectable (default :func:`time.time`). Every process given the same
+    ``start_unix_s`` counts the same decision steps without exchanging a tick, within the
+    accuracy of their clocks (GPS or NTP: milliseconds). Holds are ignored: real time does
+    not wait (no lockstep on real vehicles).
+    """
+
+    speedup = 1.0
+
+    def __init__(self, start_unix_s: float, *, utc: Callable[[], float] = time.time) -> None:
+        if not (start_unix_s == start_unix_s and abs(start_unix_s) < 1e11):  # finite, sane
+            raise ValueError(f"mission start {start_unix_s!r} is not a UNIX time")
+        self.start_unix_s = float(start_unix_s)
+        self._utc = utc
+
+    def now_s(self) -> float:
+        return self._utc() - self.start_unix_s
+
+    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+        while True:
+            left = t_s - self.now_s()
+            if left <= 0:
+                return True
+            if stop is not None:
+                if stop.wait(min(left, 0.05)):
+                    return False
+            else:
+                time.sleep(min(left, 0.05))
+
+    def hold(self, holder: str) -> None:  # noqa: ARG002 - real time does not wait
+        return
+
+    def release(self, holder: str) -> None:  # noqa: ARG002
+        return
+
+
+def parse_utc(text: str) -> float:
+    """A mission start time: UNIX seconds, or ISO 8601 with a zone (``2026-12-16T10:00:00Z``).
+    Raises ValueError with the reason."""
+    t = text.strip()
+    try:
+        return float(t)
+    except ValueError:
+        pass
+    try:
+        d = datetime.datetime.fromisoformat(t.replace("Z", "+00:00"))
+    except ValueError:
+        raise ValueError(f"{text!r} is neither UNIX seconds nor an ISO 8601 time") from None
+    if d.tzinfo is None:
+        raise ValueError(f"{text!r} has no time zone (add Z for UTC)")
+    return d.timestamp()
+
+
 # --- the --clock flag ----------------------------------------------------------------------
 
-#: values of ``--clock`` on every command: the swarm's shared clock over Zenoh, or no
-#: shared clock (the process's local time line)
-CLOCK_SOURCES = ("zenoh", "local")
+#: values of ``--clock`` on every command: the swarm's shared clock over Zenoh, no shared
+#: clock (the process's local time line), or UTC from a shared mission start
+CLOCK_SOURCES = ("zenoh", "local", "system")
 
 
 def add_clock_argument(parser: argparse.ArgumentParser, *, default: str, local: str) -> None:
-    """Add ``--clock {zenoh,local}``; ``local`` says what the local time line is here."""
+    """Add ``--clock {zenoh,local,system}`` and ``--mission-start``; ``local`` says what the
+    local time line is here."""
     parser.add_argument("--clock", choices=CLOCK_SOURCES, default=default,
-                        help="where sim time comes from: zenoh = the swarm's shared clock (the "
-                        f"world's clock master); local = {local} [%(default)s]")
+                        help="where time comes from: zenoh = the swarm's shared simulated "
+                        f"clock (the world's clock master); local = {local}; system = UTC "
+                        "counted from --mission-start (real vehicles) [%(default)s]")
+    parser.add_argument("--mission-start", metavar="UTC", default="",
+                        help="with --clock system: the mission's start, shared by every "
+                        "process (UNIX seconds or ISO 8601, e.g. 2026-12-16T10:00:00Z); "
+                        "decision step k begins k steps after it")
+
+
+def clock_start_from_args(args: argparse.Namespace) -> float | None:
+    """The ``--mission-start`` of ``--clock system`` as UNIX seconds (None for the other
+    clocks); ConfigError naming the flag when it is missing or bad."""
+    if args.clock != "system":
+        return None
+    if not args.mission_start:
+        raise ConfigError("--mission-start: --clock system needs the UTC start time every "
+                          "agent counts its decision steps from")
+    try:
+        return parse_utc(args.mission_start)
+    except ValueError as exc:
+        raise ConfigError(f"--mission-start: {exc}") from None

@@ -3,7 +3,9 @@
 The benchmark scenario of §5 is one typed config, :class:`ScenarioConfig`.
 
 A scenario file is TOML with a ``[scenario]`` table (fields of :class:`ScenarioConfig`)
-and an optional ``[search]`` table of :class:`autonomy.core.config.SearchConfig` overrides::
+an optional ``[search]`` table of :class:`autonomy.core.config.SearchConfig` overrides and
+an optional ``[agent]`` table of :class:`autonomy.agent.config.AgentConfig` overrides that
+belong to the area (an acceptance radius that fits its cells)::
 
     [scenario]
     grid = [80, 80]
@@ -11,6 +13,9 @@ and an optional ``[search]`` table of :class:`autonomy.core.config.SearchConfig`
 
     [search]
     horizon = 6
+
+    [agent]
+    acceptance_radius_m = 40.0
 
 Bundled scenarios live in ``protocol/scenarios/*.toml`` (``paper`` = the bench defaults,
 ``small`` = a seconds-long world for tests) and are read with :mod:`importlib.resources`.
@@ -204,6 +209,10 @@ def _scenario_text_path(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
         raise ScenarioError(f"scenario {name}: {exc}") from None
 
 
+#: the tables a scenario file may hold
+TABLES = ("scenario", "search", "agent")
+
+
 def load_scenario_file(
     name_or_path: str | Path = "paper",
     overrides: Mapping[str, Any] | None = None,
@@ -215,12 +224,18 @@ def load_scenario_file(
     Raises :class:`ScenarioError` for a missing file, :class:`ConfigError` for bad values.
     """
     data, where = _scenario_text_path(name_or_path)
-    unknown = sorted(set(data) - {"scenario", "search"})
+    unknown = sorted(set(data) - set(TABLES))
     if unknown:
-        raise ConfigError(f"{where}: unknown table(s) {unknown}; known: ['scenario', 'search']")
+        raise ConfigError(f"{where}: unknown table(s) {unknown}; known: {list(TABLES)}")
     scenario = load(ScenarioConfig, dict(data.get("scenario", {})), overrides)
     search = dict(data.get("search", {}))
     return scenario, search
+
+
+def scenario_agent_table(name_or_path: str | Path) -> dict[str, Any]:
+    """The scenario file's raw ``[agent]`` table (possibly empty): AgentConfig overrides
+    that belong to the area, applied before ``--config`` and ``--agent-set``."""
+    return dict(_scenario_text_path(name_or_path)[0].get("agent", {}))
 
 
 def load_scenario(

@@ -1,7 +1,8 @@
 """The agent's Zenoh side: session, publishers, subscribers, liveliness, and the intake.
 
 :class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``sensor/<I>``,
-``obs/*``, ``plan/*`` and the liveliness of ``alive/*``; declares the token ``alive/<I>``;
+``obs/*``, ``plan/*``, ``state/*`` (the peers' positions, for the reactive separation) and
+the liveliness of ``alive/*``; declares the token ``alive/<I>``;
 publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>`` and ``digest/<I>``. Zenoh's callbacks
 only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
 :meth:`AgentBus.intake` decodes and validates everything in the main thread
@@ -31,7 +32,15 @@ from autonomy.core.merge import Checkpoint
 from autonomy.core.planner import Plan, UavState
 from protocol.errors import KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
-from protocol.messages import CimDelta, MapDigest, PlanMsg, SensorObservation, decode, encode
+from protocol.messages import (
+    AgentState,
+    CimDelta,
+    MapDigest,
+    PlanMsg,
+    SensorObservation,
+    decode,
+    encode,
+)
 from protocol.zenoh_cfg import ZenohConfig, open_session
 
 log = logging.getLogger("swarm.agent")
@@ -89,7 +98,14 @@ class PeerPlan:
     plan: Plan
 
 
-Intake = PeerAlive | OwnReading | PeerObs | PeerPlan
+@dataclass(frozen=True)
+class PeerState:
+    """A peer's AgentState (position, target cell, time): the reactive separation's input."""
+
+    state: AgentState
+
+
+Intake = PeerAlive | OwnReading | PeerObs | PeerPlan | PeerState
 
 
 class AgentBus:
@@ -146,6 +162,7 @@ class AgentBus:
             s.declare_subscriber(k.sensor(self.uav), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.STATE), self._on_sample),
         ]
         self.token = s.liveliness().declare_token(k.alive(self.uav))
         self.subs.append(
@@ -223,7 +240,7 @@ class AgentBus:
                     log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
                     self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
                 continue
-            if pk.kind in (Kind.OBS, Kind.PLAN) and pk.uav == self.uav:
+            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE) and pk.uav == self.uav:
                 continue  # our own publication echoed back
             self.c["msgs_received"] += 1
             try:
@@ -261,4 +278,9 @@ class AgentBus:
                 self.reject("type", f"{type(msg).__name__} on plan")
                 return None
             return PeerPlan(plan_of(msg))
+        if kind is Kind.STATE:
+            if not isinstance(msg, AgentState):
+                self.reject("type", f"{type(msg).__name__} on state")
+                return None
+            return PeerState(msg)
         return None

@@ -43,10 +43,10 @@ from autonomy.core.config import SearchConfig
 from autonomy.core.stats import percentiles
 from autonomy.errors import AutonomyError
 from protocol import mavlink as pm
-from protocol.clock import add_clock_argument
-from protocol.config import ConfigError, add_set_argument, load, set_overrides
+from protocol.clock import add_clock_argument, clock_start_from_args
+from protocol.config import ConfigError, add_set_argument, load, read_toml, set_overrides
 from protocol.errors import ProtocolError
-from protocol.mission import ScenarioConfig, load_scenario_file
+from protocol.mission import ScenarioConfig, load_scenario_file, scenario_agent_table
 from protocol.zenoh_cfg import add_zenoh_arguments, zenoh_config_from_args
 
 log = logging.getLogger("swarm.agent")
@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_set_argument(parser, "search")
     a("--config", help="TOML file with an [agent] table (AgentConfig)")
     add_set_argument(parser, "agent")
-    add_clock_argument(parser, default="zenoh", local="the vehicle's time_boot_ms (a "
+    add_clock_argument(parser, default="system", local="the vehicle's time_boot_ms (a "
                        "standalone vehicle and agent)")
     a("--keep-merging", action="store_true",
       help="after --steps decisions stop commanding but keep merging (and sharing) "
@@ -93,6 +93,7 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         steps=int(args.steps),
         keep_merging=bool(args.keep_merging),
         clock=str(args.clock),
+        mission_start_unix_s=clock_start_from_args(args),
         signing_key_path=_path(args.signing_key),
         config_path=_path(args.config),
         search_set=set_overrides(args, "search"),
@@ -104,13 +105,15 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
 
 def load_configs(opts: AgentOptions) -> tuple[ScenarioConfig, SearchConfig, AgentConfig]:
     """The scenario, its search coefficients (scenario's sensor, ``[search]`` table, then
-    ``--search-set``) and the agent's config (``--config`` ``[agent]``, then
-    ``--agent-set``)."""
+    ``--search-set``) and the agent's config (the scenario's ``[agent]`` table, ``--config``
+    ``[agent]``, then ``--agent-set``)."""
     scenario, search_tab = load_scenario_file(opts.scenario)
     over = {**scenario.search_overrides(), **search_tab, **opts.search_set}
     search = load(SearchConfig, None, over)
-    cfg = load(AgentConfig, opts.config_path, dict(opts.agent_set),
-               section="agent" if opts.config_path else None)
+    base = scenario_agent_table(opts.scenario)
+    if opts.config_path:
+        base.update(read_toml(opts.config_path).get("agent", {}))
+    cfg = load(AgentConfig, base, dict(opts.agent_set))
     return scenario, search, cfg
 
 

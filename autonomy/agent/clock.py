@@ -1,7 +1,10 @@
-"""The agent's sim-time sources: the vehicle's ``time_boot_ms`` or the swarm's shared clock.
+"""The agent's time sources: UTC, the vehicle's ``time_boot_ms`` or the swarm's shared clock.
 
-``--clock local`` gives :class:`VehicleClock` (a standalone vehicle and agent, as in the
-process test); ``--clock zenoh`` (the default) gives :class:`SharedClock`, the world's
+``--clock system`` (the default) gives :class:`UtcClock`: real deployments, UTC counted
+from ``--mission-start`` (:class:`protocol.clock.SystemClock`), so every agent counts the
+same steps with no clock master; ``--clock local`` gives :class:`VehicleClock` (a
+standalone vehicle and agent, as in the process test); ``--clock zenoh`` (``swarm sitl``)
+gives :class:`SharedClock`, the world's
 ``ClockMaster`` followed by a :class:`protocol.shared_clock.ClockFollower` (least-delay
 filter, monotone, frozen while the master is held) -- the same time line the vehicles
 (``swarm vehicle --clock zenoh``) and the world run on. Either way the agent's time never
@@ -10,8 +13,11 @@ goes backwards. Both take the wall time (monotonic) of the caller's loop pass.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
+from protocol.clock import SystemClock
 from protocol.keys import KeySpace
 from protocol.shared_clock import ClockFollower
 
@@ -86,10 +92,29 @@ class SharedClock:
                 "rejected": dict(f.rejected) if f else {}}
 
 
-#: the clock an agent reads (``--clock local`` / ``--clock zenoh``)
-AgentClock = VehicleClock | SharedClock
+class UtcClock:
+    """Mission time from UTC (``--clock system``): :class:`protocol.clock.SystemClock`."""
+
+    source = "system"
+
+    def __init__(self, start_unix_s: float, *, utc: Callable[[], float] = time.time) -> None:
+        self.clock = SystemClock(start_unix_s, utc=utc)
+
+    def now_s(self, wall: float) -> float:  # noqa: ARG002 - same call as VehicleClock
+        return self.clock.now_s()
+
+    def stats(self) -> dict[str, Any]:
+        return {"source": self.source, "mission_start_unix_s": self.clock.start_unix_s}
 
 
-def make_clock(source: str) -> AgentClock:
-    """The clock of ``--clock SOURCE`` (``local``: the vehicle's; else the shared one)."""
+#: the clock an agent reads (``--clock system`` / ``local`` / ``zenoh``)
+AgentClock = UtcClock | VehicleClock | SharedClock
+
+
+def make_clock(source: str, start_unix_s: float | None = None) -> AgentClock:
+    """The clock of ``--clock SOURCE`` (``system`` needs ``start_unix_s``)."""
+    if source == "system":
+        if start_unix_s is None:
+            raise ValueError("--clock system needs a mission start")
+        return UtcClock(start_unix_s)
     return VehicleClock() if source == "local" else SharedClock()

@@ -129,6 +129,19 @@ class AgentConfig:
                      "HOME_POSITION) on the companion link; HEARTBEAT and "
                      "GLOBAL_POSITION_INT stay", ""),
     )
+    # --- reactive separation (autonomy.agent.avoid)
+    avoid_offset_m: float = field(
+        default=120.0,
+        metadata=doc("climb this much while a peer's predicted path comes within the "
+                     "search's min_separation_m + separation_margin_m (the higher UAV id "
+                     "climbs); 0 turns the reactive layer off", "m", lo=0.0, hi=1000.0),
+    )
+    avoid_lookahead_steps: float = field(
+        default=2.0,
+        metadata=doc("how far ahead the reactive layer predicts the paths (and how long a "
+                     "climb is held after the last predicted conflict)", "steps", lo=0.1,
+                     hi=20.0),
+    )
     # --- link and processes
     heartbeat_hz: float = field(
         default=1.0, metadata=doc("companion HEARTBEAT rate", "Hz (wall)", lo=0.1, hi=10.0)

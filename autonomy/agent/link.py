@@ -1,10 +1,11 @@
 """The agent's one link to its vehicle: telemetry, actions and the companion convention.
 
 :class:`VehicleLink` holds the link's state, shaped like MAVSDK's ``System``: its
-:attr:`~VehicleLink.telemetry` (:class:`Telemetry`: HEARTBEAT freshness, mode, armed,
-vehicle kind, position, link timeout) and its :attr:`~VehicleLink.action` (:class:`Action`:
-the guided target, leg pacing by ``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, quieting the unread
-streams, STATUSTEXT, the companion HEARTBEAT).
+:attr:`~VehicleLink.telemetry` (:class:`autonomy.agent.telemetry.Telemetry`: HEARTBEAT
+freshness, mode, armed, vehicle kind, position, parameters, link timeout) and its
+:attr:`~VehicleLink.action` (:class:`Action`: the guided target, leg pacing by
+``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, quieting the unread streams, STATUSTEXT, the companion
+HEARTBEAT).
 
 **Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
 plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
@@ -37,12 +38,12 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.limits import needed_params
+from autonomy.agent.telemetry import Position, Telemetry
 from protocol import mavlink as pm
 from protocol.mavlink import MavlinkError, mavlink2
 from protocol.messages import AgentStatus
@@ -56,80 +57,6 @@ UNREAD_STREAMS = (
     mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
 )
-
-
-@dataclass(frozen=True)
-class Position:
-    """One GLOBAL_POSITION_INT of the vehicle."""
-
-    lat_deg: float
-    lon_deg: float
-    rel_alt_m: float
-    time_boot_ms: int
-    wall: float  # receipt (monotonic)
-
-
-class Telemetry:
-    """What the vehicle's own messages say; fed by :class:`VehicleLink`."""
-
-    def __init__(self, sysid: int, link_timeout_wall_s: float) -> None:
-        self.sysid = sysid
-        self.link_timeout_wall_s = link_timeout_wall_s
-        self.last_hb_wall = 0.0
-        self.fresh = False  # a HEARTBEAT since the current link came up
-        self.armed = False
-        self.mode = 0
-        self.kind = "plane"
-        self.pos: tuple[float, float, float] | None = None  # lat, lon, rel alt
-        self.pos_wall = 0.0
-        self.params: dict[str, float] = {}  # the parameters read on this link
-        self.params_done = False  # all read, or given up waiting
-
-    @property
-    def plane(self) -> bool:
-        return self.kind == "plane"
-
-    @property
-    def guided_mode(self) -> int:
-        """GUIDED's custom_mode for this vehicle kind."""
-        return pm.mode_number("GUIDED", self.kind)
-
-    @property
-    def guided(self) -> bool:
-        return self.mode == self.guided_mode
-
-    def mode_name(self) -> str:
-        return pm.mode_name(self.mode, self.kind)
-
-    def link_up(self, wall: float) -> None:
-        self.last_hb_wall = wall
-        self.fresh = False
-        self.params = {}
-        self.params_done = False
-
-    def timed_out(self, wall: float) -> bool:
-        return wall - self.last_hb_wall > self.link_timeout_wall_s
-
-    def on_heartbeat(self, m: Any, wall: float) -> bool:
-        """The autopilot's HEARTBEAT (True), or someone else's (False: ignored)."""
-        if m.get_srcComponent() != pm.AUTOPILOT_COMPONENT or \
-                m.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
-            return False
-        if m.get_srcSystem() != self.sysid:
-            return False
-        self.last_hb_wall = wall
-        self.kind = pm.vehicle_kind(m.type)
-        self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.mode = int(m.custom_mode)
-        return True
-
-    def on_position(self, m: Any, wall: float) -> Position | None:
-        if m.get_srcSystem() != self.sysid:
-            return None
-        lat, lon = m.lat / 1e7, m.lon / 1e7
-        self.pos = (lat, lon, m.relative_alt / 1000.0)
-        self.pos_wall = wall
-        return Position(lat, lon, self.pos[2], int(m.time_boot_ms), wall)
 
 
 class Action:
@@ -154,6 +81,7 @@ class Action:
                                    retries=cfg.ack_retries)
         self._refusals_said: set[int] = set()
         self._unsent = False  # commanding (re)started and the target not yet sent
+        self.alt_offset_m = 0.0  # the reactive separation's climb (autonomy.agent.avoid)
 
     def send(self, msg: Any) -> bool:
         """Send one message; False without a link (or a peer on it)."""
@@ -183,10 +111,10 @@ class Action:
         try:
             if self._link.telemetry.plane:
                 msg = pm.do_reposition(self.sysid, pm.AUTOPILOT_COMPONENT, lat, lon,
-                                       self.cfg.alt_m, change_mode=False)
+                                       self.cfg.alt_m + self.alt_offset_m, change_mode=False)
             else:
                 msg = pm.position_target_global_int(self.sysid, pm.AUTOPILOT_COMPONENT, lat,
-                                                    lon, self.cfg.alt_m)
+                                                    lon, self.cfg.alt_m + self.alt_offset_m)
         except MavlinkError as exc:
             log.error("bad guided target: %s", exc)
             return False
@@ -211,6 +139,11 @@ class Action:
         if ok and self.cfg.pace_legs and self.speed_sent_mps != self.leg_speed_mps:
             self.send_speed(self.leg_speed_mps, wall)
         return ok
+
+    def set_alt_offset(self, offset_m: float, wall: float, now_s: float) -> None:
+        """Fly ``offset_m`` above ``alt_m`` from now: the current target again, higher."""
+        self.alt_offset_m = offset_m
+        self.send_setpoint(wall, now_s, new=True)
 
     def maybe_resend(self, wall: float, now_s: float) -> None:
         """Retry the commands whose ACK is overdue; re-send a copter's setpoint at

@@ -38,7 +38,8 @@ class AgentOptions:
     out_dir: Path | None = None  # [--out] directory for agent<I>.json / agent<I>_cim.npz
     steps: int = 0  # [--steps] stop commanding after this many decisions (0: never)
     keep_merging: bool = False  # [--keep-merging] after --steps keep merging until SIGTERM
-    clock: str = "zenoh"  # [--clock] zenoh (the shared clock) | local (the vehicle's)
+    clock: str = "system"  # [--clock] system (UTC) | zenoh (the shared clock) | local
+    mission_start_unix_s: float | None = None  # [--mission-start] --clock system's start
     signing_key_path: Path | None = None  # [--signing-key] MAVLink 2 signing key file
     config_path: Path | None = None  # [--config] TOML file with an [agent] table
     search_set: Mapping[str, Any] = field(default_factory=dict)  # [--search-set]
@@ -60,6 +61,9 @@ class AgentOptions:
         if self.clock not in CLOCK_SOURCES:
             raise ConfigError(f"clock (--clock): {self.clock!r} is not one of "
                               f"{list(CLOCK_SOURCES)}")
+        if self.clock == "system" and self.mission_start_unix_s is None:
+            raise ConfigError("mission_start_unix_s (--mission-start): --clock system needs "
+                              "the UTC time every agent counts its decision steps from")
 
     @property
     def sysid(self) -> int:

@@ -43,6 +43,7 @@ late observations) until :attr:`AgentProcess.stop` is set.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import select
@@ -53,22 +54,25 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, PeerObs, PeerPlan
+from autonomy.agent.avoid import Avoider, Track
+from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, PeerObs, PeerPlan, PeerState
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
-from autonomy.agent.link import Position, VehicleLink
+from autonomy.agent.link import VehicleLink
 from autonomy.agent.options import AgentOptions
 from autonomy.agent.report import Latencies, agent_report, write_outputs
+from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import DecisionTrigger, cell_centre
 from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
 from protocol.config import ConfigError
-from protocol.errors import MessageError
+from protocol.errors import MessageError, ProtocolError
+from protocol.geodesy import LocalLinear
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import AgentState, AgentStatus
@@ -108,7 +112,7 @@ class AgentProcess:
         self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
         self.keys = KeySpace(opts.mission)
-        self.clock: AgentClock = make_clock(opts.clock)
+        self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
         self.stop = threading.Event()
         self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
         self.latencies = Latencies()
@@ -118,6 +122,18 @@ class AgentProcess:
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
                                 on_params=self._on_params)
         self.preflight_error = ""  # the vehicle cannot fly this scenario (ends the loop)
+        # reactive separation: peers' reported tracks, one linear lat/lon map for the area
+        # (relative positions of nearby UAVs are what matters, and it is exact enough there)
+        self.avoider = Avoider(
+            self.uav, min_separation_m=search.min_separation_m,
+            margin_m=search.separation_margin_m, offset_m=cfg.avoid_offset_m,
+            lookahead_s=cfg.avoid_lookahead_steps * self.step_s,
+            clear_s=cfg.avoid_lookahead_steps * self.step_s,
+            speed_mps=scenario.cell_m / self.step_s)
+        w_m, h_m = scenario.area_m
+        self._lin = LocalLinear.at(self.frame, *self.frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])
+        self.peer_tracks: dict[int, Track] = {}
+        self._avoid_next_s = -math.inf
         self.link.action.set_target(cell_centre(self.frame, self.core.target),
                                     scenario.cell_m / self.step_s)
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
@@ -146,6 +162,8 @@ class AgentProcess:
     def _on_position(self, pos: Position) -> None:
         if isinstance(self.clock, VehicleClock):
             self.clock.on_vehicle_ms(pos.time_boot_ms, pos.wall)
+        if self.cfg.avoid_offset_m > 0 and self.link.commanding:
+            self._avoid(pos)
         at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
                                       commanding=self.link.commanding)
         if at == "pass":
@@ -171,11 +189,40 @@ class AgentProcess:
                         "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
             self.trigger.acceptance_radius_m = r
 
+    def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
+               cell: UavState) -> Track:
+        n, e = self._lin.offset_m(lat, lon)
+        cn, ce = self._lin.offset_m(*cell_centre(self.frame, cell))
+        return Track(uav, t_s, n, e, alt_amsl_m, cn, ce)
+
+    def _avoid(self, pos: Position) -> None:
+        """The reactive layer, at most once a second of sim time: climb by
+        ``avoid_offset_m`` while a peer's predicted path comes too close (autonomy.agent.avoid)."""
+        now = self.clock.now_s(pos.wall)
+        if now < self._avoid_next_s:
+            return
+        self._avoid_next_s = now + 1.0
+        own = self._track(self.uav, now, pos.lat_deg, pos.lon_deg,
+                          self.frame.alt0_m + pos.rel_alt_m, self.core.target)
+        offset = self.avoider.update(own, self.peer_tracks.values(), now)
+        self.c["separation_alerts"] = self.avoider.alerts
+        if offset != self.link.action.alt_offset_m:
+            self.c["altitude_changes"] += 1
+            log.info("agent %d: separation: altitude offset %+.0f m", self.uav, offset)
+            self.link.action.set_alt_offset(offset, pos.wall, now)
+
     def handle_intake(self) -> None:
         """Feed what Zenoh brought to the core (and own readings to the trigger)."""
         for item in self.bus.intake():
             if isinstance(item, PeerAlive):
                 self.core.on_peer_alive(item.uav, item.alive)
+                continue
+            if isinstance(item, PeerState):
+                st = item.state
+                with contextlib.suppress(ValueError, ProtocolError):
+                    self.peer_tracks[st.uav] = self._track(
+                        st.uav, st.sim_time_us * 1e-6, st.lat_e7 * 1e-7, st.lon_e7 * 1e-7,
+                        st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
                 continue
             now = self.clock.now_s(time.monotonic())
             if isinstance(item, OwnReading):

@@ -116,7 +116,9 @@ def summary(rep: dict[str, Any]) -> str:
         f"wall {_fmt(rep.get('wall_s'), '.1f')} s)",
         f"  CIM divergence  {_fmt(rep.get('max_cim_divergence'), '.3g')} (at step "
         f"{_fmt((rep.get('cim_divergence') or {}).get('step'))})",
-        f"  min separation  {_fmt(rep.get('min_separation_m'), '.0f')} m",
+        f"  min separation  {_fmt(rep.get('min_separation_m'), '.0f')} m (3-D; "
+        f"{len(rep.get('separation_violations') or [])} approaches under "
+        f"{_fmt(rep.get('separation_alarm_m'), '.0f')} m)",
         f"  decision->setpoint p50 {_fmt(d2s.get('p50'), '.2f')} ms, p99 "
         f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
         f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",

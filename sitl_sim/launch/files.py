@@ -22,8 +22,10 @@ from sitl_sim.errors import SitlError
 from sitl_sim.truth.draw import make_world
 
 
-def scenario_toml(scenario: Any, search: Mapping[str, Any]) -> str:
-    """A scenario file (``[scenario]`` + ``[search]``) holding exactly ``scenario``."""
+def scenario_toml(scenario: Any, search: Mapping[str, Any],
+                  agent: Mapping[str, Any] | None = None) -> str:
+    """A scenario file (``[scenario]``, ``[search]``, ``[agent]``) holding exactly
+    ``scenario``."""
     def val(v: Any) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -40,6 +42,9 @@ def scenario_toml(scenario: Any, search: Mapping[str, Any]) -> str:
     lines += [f"{f.name} = {val(getattr(scenario, f.name))}" for f in dataclasses.fields(scenario)]
     lines += ["", "[search]"]
     lines += [f"{k} = {val(v)}" for k, v in search.items()]
+    if agent:
+        lines += ["", "[agent]"]
+        lines += [f"{k} = {val(v)}" for k, v in agent.items()]
     return "\n".join(lines) + "\n"
 
 

@@ -22,7 +22,7 @@ from autonomy.agent.limits import pace_speeds_mps
 from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
-from protocol.mission import decision_step, load_scenario_file
+from protocol.mission import decision_step, load_scenario_file, scenario_agent_table
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
@@ -118,6 +118,7 @@ class SitlRun:
         # run's scenario.toml [search] table, which the agents and the reference run read
         search_over = parse_overrides(list(cfg.search_set))
         search = resolve_search(self.scenario, file_search, search_over)
+        self.search = search
         self.search_table = {**file_search, **{k: getattr(search, k) for k in search_over}}
         self.world_cfg = load(WorldConfig, None, parse_overrides(list(cfg.world_set)))
         self.n = self.scenario.n_uavs
@@ -127,7 +128,9 @@ class SitlRun:
         self.homes = entry_homes(self.scenario)
 
         #: the agents' resolved config (the launcher needs their checkpoint period)
-        self.agent_cfg = load(AgentConfig, None, parse_overrides(list(cfg.agent_set)))
+        self.agent_table = scenario_agent_table(cfg.scenario)
+        self.agent_cfg = load(AgentConfig, self.agent_table,
+                              parse_overrides(list(cfg.agent_set)))
         if any(s.split("=", 1)[0].strip() == "acceptance_radius_m" for s in cfg.world_set):
             raise ConfigError("world_set: acceptance_radius_m follows the agents' (set it "
                               "with agent_set) -- agent, world and vehicle share one radius")
@@ -178,7 +181,8 @@ class SitlRun:
         if START_SPEEDUP < c.speedup:
             args += ["--start-speedup", str(START_SPEEDUP)]
         radius = f"acceptance_radius_m={self.agent_cfg.acceptance_radius_m!r}"
-        for s in [radius, *c.world_set]:  # the origin: the world reads the scenario's
+        alarm = f"separation_alarm_m={self.search.min_separation_m!r}"
+        for s in [radius, alarm, *c.world_set]:  # the origin: the world reads the scenario's
             args += ["--world-set", s]
         return ProcSpec("world", swarm_argv(*args), role="world", critical=True, env=child_env(),
                         nice=SIM_NICE)
@@ -266,7 +270,8 @@ class SitlRun:
         for old in [*self.out.glob("agent*.json"), *self.out.glob("agent*_cim.npz"),
                     self.out / "world.json", self.out / "report.json"]:
             old.unlink(missing_ok=True)
-        self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table))
+        self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table,
+                                                    self.agent_table))
         intel = write_intel(self.scenario, c.seed, self.intel_path)
         intel["origin"] = {"lat0_deg": self.scenario.origin_lat_deg,
                            "lon0_deg": self.scenario.origin_lon_deg,

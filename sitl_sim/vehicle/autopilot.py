@@ -44,6 +44,7 @@ from sitl_sim.vehicle.physics import (
     plane_move,
     pursuit_course,
 )
+from sitl_sim.vehicle.speed import KEEP, speed_command
 
 M = mavlink2
 FORCE_ARM_MAGIC = 21196
@@ -269,32 +270,13 @@ class Autopilot:
         return self._change_speed(speed_type, speed_mps, throttle_pct), self._take()
 
     def _change_speed(self, speed_type: float, v: float, throttle_pct: float) -> int:
-        kind = int(speed_type) if math.isfinite(speed_type) else -1
-        if self._plane:
-            if self.mode_name != "GUIDED":
-                return M.MAV_RESULT_FAILED
-            lo, hi = self.params["AIRSPEED_MIN"], self.params["AIRSPEED_MAX"]
-            if kind == M.SPEED_TYPE_AIRSPEED:
-                if v == -2.0:
-                    self.speed_mps = None
-                    return M.MAV_RESULT_ACCEPTED
-                if math.isfinite(v) and lo <= v <= hi:
-                    self.speed_mps = float(v)
-                    return M.MAV_RESULT_ACCEPTED
-            elif kind == M.SPEED_TYPE_GROUNDSPEED:
-                return M.MAV_RESULT_ACCEPTED  # a minimum ground speed: no wind here
-            if math.isfinite(throttle_pct) and 0 < throttle_pct <= 100:
-                return M.MAV_RESULT_ACCEPTED  # cruise throttle: no throttle model here
-            self._text(f"Speed {v:g} refused: AIRSPEED_MIN..MAX {lo:g}..{hi:g}",
-                       M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
-            return M.MAV_RESULT_FAILED
-        if not (math.isfinite(v) and v > 0) or kind not in (0, 1, 2, 3):
-            return M.MAV_RESULT_DENIED
-        if self.mode_name not in ("GUIDED", "RTL"):
-            return M.MAV_RESULT_FAILED
-        if kind in (M.SPEED_TYPE_AIRSPEED, M.SPEED_TYPE_GROUNDSPEED):
-            self.speed_mps = float(v)
-        return M.MAV_RESULT_ACCEPTED
+        result, speed, why = speed_command(self._plane, self.mode_name, self.params,
+                                           speed_type, v, throttle_pct)
+        if speed is not KEEP:
+            self.speed_mps = speed
+        if why:
+            self._text(why, M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
+        return result
 
     def airspeed_mps(self) -> float:
         """The plane's airspeed now: the commanded one, else AIRSPEED_CRUISE."""

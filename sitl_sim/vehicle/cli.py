@@ -9,10 +9,13 @@ Clock: ``--clock local`` (default) runs its own :class:`~protocol.clock.ScaledCl
 freeze the whole swarm. The vehicle core stays Zenoh-free: only this shell (and the truth
 publisher it attaches) use Zenoh.
 
-Truth: attached to the swarm (``--clock zenoh``), the vehicle publishes its true pose as
-``VehicleTruth`` on ``truth/<instance>`` over the same Zenoh session (the world senses from
-it; :mod:`sitl_sim.vehicle.truth`), at ``--truth-hz`` of *sim* time (default 2 Hz) plus on
-every decision point, arming and mode change. ``--truth-hz 0`` turns it off.
+``--clock system --mission-start T`` runs at real time on UTC counted from ``T`` (the time
+line of agents on real vehicles), with a Zenoh session for the truth samples.
+
+Truth: attached to the swarm (``--clock zenoh`` or ``system``), the vehicle publishes its
+true pose as ``VehicleTruth`` on ``truth/<instance>`` over the same Zenoh session (the world
+senses from it; :mod:`sitl_sim.vehicle.truth`), at ``--truth-hz`` of *sim* time (default
+2 Hz) plus on every decision point, arming and mode change. ``--truth-hz 0`` turns it off.
 
 Decision point: ``--decision-radius-m R`` sets ``wp_radius_m`` (plane WP_RADIUS, copter
 WPNAV_RADIUS); in lockstep the vehicle holds the shared clock there. Set it a few cm inside
@@ -31,7 +34,7 @@ import sys
 import threading
 from typing import Any
 
-from protocol.clock import ScaledClock, add_clock_argument
+from protocol.clock import ScaledClock, SystemClock, add_clock_argument, clock_start_from_args
 from protocol.config import ConfigError, add_set_argument, describe, load, set_overrides
 from protocol.keys import KeySpace
 from protocol.shared_clock import ClockFollower
@@ -101,14 +104,28 @@ def run(args: argparse.Namespace) -> int:
         return 2
     session: Any = None
     follower: Any = None
-    if args.clock == "zenoh":
+    try:
+        start_unix_s = clock_start_from_args(args)
+    except ConfigError as exc:
+        print(f"swarm vehicle: {exc}", file=sys.stderr)
+        return 2
+    if start_unix_s is not None:
+        # UTC from the shared mission start: the time line of real agents (and of a world
+        # process standing in for their detectors), which the truth samples carry
+        try:
+            session = open_session(zenoh_config_from_args(args))
+        except Exception as exc:
+            print(f"swarm vehicle: zenoh: {exc}", file=sys.stderr)
+            return 1
+        clock: Any = SystemClock(start_unix_s)
+    elif args.clock == "zenoh":
         try:
             session, follower = _open_shared_clock(args, cfg)
         except Exception as exc:  # zenoh set-up errors, no first tick
             print(f"swarm vehicle: shared clock: {exc}", file=sys.stderr)
             _close(None, None, session)
             return 1
-        clock: Any = follower
+        clock = follower
     else:
         clock = ScaledClock(cfg.speedup, max_hold_wall_s=args.max_hold_s)
     truth: TruthPublisher | None = None

@@ -32,7 +32,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from protocol.clock import ScaledClock
+from protocol.clock import ScaledClock, SystemClock, add_clock_argument, clock_start_from_args
 from protocol.config import (
     ConfigError,
     add_set_argument,
@@ -77,6 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None,
                         help="stop after this many decision steps (default: until signalled)")
     parser.add_argument("--out", default="world-out", help="output directory for world.json")
+    add_clock_argument(parser, default="zenoh", local="the same (the world's clock is the "
+                       "master)")
     add_zenoh_arguments(parser)
     parser.add_argument("--config", help="TOML file with a [world] table")
     add_set_argument(parser, "world")
@@ -122,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--start-speedup: {start_speedup} must be > 0")
         if args.steps is not None and args.steps < 1:
             raise ConfigError(f"--steps: {args.steps} must be >= 1")
+        start_unix_s = clock_start_from_args(args)
+        if start_unix_s is not None and (args.lockstep or speedup != 1.0):
+            raise ConfigError("--clock system runs at real time: no --lockstep or --speedup")
         keys = KeySpace(args.mission)
         model = WorldModel(scenario, args.seed, wcfg)
     except (ConfigError, SimError, ProtocolError) as exc:
@@ -146,8 +151,15 @@ def run(args: argparse.Namespace) -> int:
     rc = 0
     try:
         write_json(out_dir / "intel.json", model.intel())
-        clock = ScaledClock(start_speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
-        if start_speedup != speedup:
+        clock: Any = ScaledClock(start_speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
+        if start_unix_s is not None:
+            # real time: the detector stand-in of a real deployment; targets start moving
+            # at the mission start
+            clock = SystemClock(start_unix_s)
+            print(json.dumps({"waiting_for_start_s": round(-clock.now_s(), 3)}), flush=True)
+            if not clock.sleep_until(0.0, stop):
+                return 0
+        elif start_speedup != speedup:
             # set the speedup from a thread, not the handler (the clock's lock may be held)
             def _go() -> None:
                 while not stop.is_set():

@@ -42,9 +42,9 @@ Scoring (as :func:`sitl_sim.fastsim.run`)
 ``targets_found`` counts distinct targets truly detected at least once;
 ``coverage`` is the fraction of cells observed at least once. Per-step curves hold the
 values at the end of each step ``k`` (the clock passing ``(k + 1) * step_s``).
-``min_separation_m`` is the smallest 3-D distance between two vehicles, from samples
-less than ``sep_max_dt_s`` apart with the older one propagated to the newer one's time
-along its course and ground speed.
+``min_separation_m`` is the smallest 3-D distance between two vehicles and
+``separation_violations`` every approach under ``separation_alarm_m``
+(:class:`sitl_sim.world.separation.SeparationMonitor`).
 
 Bad input (unknown UAV, non-finite or impossible fields, positions outside the area,
 samples older than the UAV's previous one) is rejected, counted per reason in
@@ -69,6 +69,7 @@ from protocol.mission import ScenarioConfig, decision_step
 from sitl_sim.errors import SimError
 from sitl_sim.truth.draw import make_world
 from sitl_sim.truth.sensor import Sensor
+from sitl_sim.world.separation import SeparationMonitor
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,11 @@ class WorldConfig:
         default=1.0,
         metadata=doc("pair two vehicles' samples for min separation only if this close in "
                      "time", "s (sim)", lo=0.0, hi=60.0),
+    )
+    separation_alarm_m: float = field(
+        default=100.0,
+        metadata=doc("report every approach of two vehicles closer than this (swarm sitl "
+                     "passes the search's min_separation_m)", "m", lo=0.0),
     )
     batch_wall_s: float = field(
         default=0.005,
@@ -211,9 +217,7 @@ class WorldModel:
         self.curve_coverage: list[float] = []
         self.target_tracks: list[list[list[float]]] = [self._target_snapshot()]
         self.target_track_t_s: list[float] = [0.0]
-        self.min_separation_m = math.inf
-        self.min_separation_pair: tuple[int, int] | None = None
-        self.min_separation_t_s: float | None = None
+        self.separation = SeparationMonitor(self.cfg.separation_alarm_m, self.cfg.sep_max_dt_s)
         self.rejected: Counter[str] = Counter()
         self._centres: dict[tuple[int, int], tuple[float, float]] = {}
         self.readings = 0
@@ -377,19 +381,9 @@ class WorldModel:
         return c
 
     def _separation(self, uav: int, t_s: float, pos: tuple[float, float, float]) -> None:
-        for other, ot in self._uav.items():
-            if other == uav or ot.pos_ned is None or ot.vel_ne is None:
-                continue
-            dt = t_s - ot.last_t_s
-            if abs(dt) > self.cfg.sep_max_dt_s:
-                continue
-            on, oe, od = ot.pos_ned
-            d = math.sqrt((pos[0] - on - ot.vel_ne[0] * dt) ** 2
-                          + (pos[1] - oe - ot.vel_ne[1] * dt) ** 2 + (pos[2] - od) ** 2)
-            if d < self.min_separation_m:
-                self.min_separation_m = d
-                self.min_separation_pair = (min(uav, other), max(uav, other))
-                self.min_separation_t_s = t_s
+        self.separation.sample(uav, t_s, pos, (
+            (other, ot.last_t_s, ot.pos_ned, ot.vel_ne) for other, ot in self._uav.items()
+            if ot.pos_ned is not None and ot.vel_ne is not None))
 
     def _trigger(
         self, uav: int, st: _UavTrack, cell: tuple[int, int], north: float, east: float,
@@ -467,7 +461,6 @@ class WorldModel:
         steps = [*self.curve_steps, self._step]
         found = [*self.curve_found, self.targets_found]
         cov = [*self.curve_coverage, self.coverage]
-        sep = self.min_separation_m if math.isfinite(self.min_separation_m) else None
         return {
             "seed": self.seed,
             "sim_s": round(self.t_s, 3),
@@ -481,10 +474,7 @@ class WorldModel:
             "found_time_s": [None if math.isnan(v) else round(float(v), 3)
                              for v in self.found_time_s],
             "found_by": self.found_by.tolist(),
-            "min_separation_m": sep,
-            "min_separation_pair": (list(self.min_separation_pair)
-                                    if self.min_separation_pair else None),
-            "min_separation_t_s": self.min_separation_t_s,
+            **self.separation.report(),
             "readings": self.readings,
             "truth_samples": self.samples,
             "rejected": dict(self.rejected),

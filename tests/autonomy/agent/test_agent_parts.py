@@ -23,7 +23,8 @@ from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
 from autonomy.agent.limits import PLANE_PARAMS
-from autonomy.agent.link import UNREAD_STREAMS, Position, VehicleLink
+from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
+from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import DecisionTrigger, cell_centre
 from autonomy.core import grid
 from autonomy.core.config import SearchConfig

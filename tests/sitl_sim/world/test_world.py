@@ -20,7 +20,7 @@ import zenoh
 
 from autonomy.core.config import resolve_search
 from protocol.clock import ScaledClock
-from protocol.config import ConfigError
+from protocol.config import ConfigError, load
 from protocol.keys import KeySpace
 from protocol.messages import SensorObservation, VehicleTruth, decode, encode
 from protocol.mission import ScenarioConfig, decision_step, load_scenario
@@ -134,7 +134,7 @@ def test_batch_equals_one_by_one() -> None:
         batch += b.on_truths(chunk, chunk[-1].t_s + 0.1)
     assert [e and e.cell for e in batch] == [e and e.cell for e in one]
     assert b.rejected == a.rejected and b.readings == a.readings
-    assert b.min_separation_m == pytest.approx(a.min_separation_m)
+    assert b.separation.min_m == pytest.approx(a.separation.min_m)
 
 
 def test_the_area_origin_is_the_scenarios() -> None:
@@ -206,15 +206,23 @@ def test_scores_equal_the_fast_sim_on_its_own_trajectories() -> None:
     assert rep["min_separation_m"] == pytest.approx(min(d_c.min(), d_m.min()), abs=1e-3)
 
 
-def test_min_separation_propagates_the_older_sample() -> None:
-    w = WorldModel(_small(), 1)
+def test_min_separation_propagates_the_older_sample_and_reports_violations() -> None:
+    w = WorldModel(_small(), 1, load(WorldConfig, None, {"separation_alarm_m": 150.0}))
     # uav 0 flies north at 40 m/s; uav 1 sampled 0.5 s later 100 m east of where 0 is then
     _sample(w, 0, 5000.0, 5000.0, 10.0, course=0.0)
     _sample(w, 1, 5000.0 + 20.0, 5100.0, 10.5, course=180.0)
-    assert w.min_separation_m == pytest.approx(100.0, abs=1e-3)
+    assert w.separation.min_m == pytest.approx(100.0, abs=1e-3)
     # samples farther apart in time than sep_max_dt_s are not paired
     _sample(w, 0, 5020.0, 5100.0, 20.0)
-    assert w.min_separation_m == pytest.approx(100.0, abs=1e-3)
+    assert w.separation.min_m == pytest.approx(100.0, abs=1e-3)
+    # one violation episode (under 150 m) so far; apart again, then a second one
+    _sample(w, 1, 5020.0, 5400.0, 20.2)
+    _sample(w, 0, 5020.0, 5280.0, 20.4)
+    rep = w.report()
+    assert rep["separation_alarm_m"] == 150.0 and rep["min_separation_pair"] == [0, 1]
+    assert [(v["pair"], v["t_s"]) for v in rep["separation_violations"]] == [
+        ([0, 1], 10.5), ([0, 1], 20.4)]
+    assert rep["separation_violations"][0]["min_m"] == pytest.approx(100.0, abs=0.01)
 
 
 # ---------------------------------------------------------------- the world over Zenoh

@@ -1,0 +1,57 @@
+"""``MAV_CMD_DO_CHANGE_SPEED`` as ArduPilot answers it: the result, and the speed to fly.
+
+Pure. The rules, read in ArduPilot's source:
+
+* **Plane** (``GCS_MAVLINK_Plane::handle_command_DO_CHANGE_SPEED``, ``Plane::do_change_speed``):
+  only in GUIDED (and AUTO, not simulated) -- else FAILED; an airspeed (type 0) within
+  ``AIRSPEED_MIN`` .. ``AIRSPEED_MAX`` inclusive is taken, -2 goes back to
+  ``AIRSPEED_CRUISE``; a ground speed (type 1) sets a minimum ground speed and is always
+  ACCEPTED (no wind here: no effect); a throttle (param 3) in (0, 100] is ACCEPTED (no
+  throttle model here); anything else is FAILED -- never DENIED.
+* **Copter** (``handle_MAV_CMD_DO_CHANGE_SPEED``): a speed <= 0 or an unknown type is
+  DENIED; in GUIDED and RTL an air or ground speed sets the horizontal speed (no upper
+  clamp, the WPNAV_SPEED parameter unchanged), climb/descent speeds are ACCEPTED; other
+  modes FAILED.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from sitl_sim.vehicle.params import ParamTable
+
+M = mavlink2
+#: "leave the commanded speed as it is" (the speed to fly is unchanged)
+KEEP = object()
+
+
+def speed_command(plane: bool, mode: str, params: ParamTable,
+                  speed_type: float, v: float,
+                  throttle_pct: float) -> tuple[int, float | None | object, str]:
+    """``(MAV_RESULT, speed, text)``: ``speed`` the commanded speed to fly from now (None:
+    the parameter's; :data:`KEEP`: unchanged), ``text`` a warning to say ("" for none)."""
+    kind = int(speed_type) if math.isfinite(speed_type) else -1
+    if plane:
+        if mode != "GUIDED":
+            return M.MAV_RESULT_FAILED, KEEP, ""
+        lo, hi = params["AIRSPEED_MIN"], params["AIRSPEED_MAX"]
+        if kind == M.SPEED_TYPE_AIRSPEED:
+            if v == -2.0:
+                return M.MAV_RESULT_ACCEPTED, None, ""
+            if math.isfinite(v) and lo <= v <= hi:
+                return M.MAV_RESULT_ACCEPTED, float(v), ""
+        elif kind == M.SPEED_TYPE_GROUNDSPEED:
+            return M.MAV_RESULT_ACCEPTED, KEEP, ""
+        if math.isfinite(throttle_pct) and 0 < throttle_pct <= 100:
+            return M.MAV_RESULT_ACCEPTED, KEEP, ""
+        return (M.MAV_RESULT_FAILED, KEEP,
+                f"Speed {v:g} refused: AIRSPEED_MIN..MAX {lo:g}..{hi:g}")
+    if not (math.isfinite(v) and v > 0) or kind not in (0, 1, 2, 3):
+        return M.MAV_RESULT_DENIED, KEEP, ""
+    if mode not in ("GUIDED", "RTL"):
+        return M.MAV_RESULT_FAILED, KEEP, ""
+    if kind in (M.SPEED_TYPE_AIRSPEED, M.SPEED_TYPE_GROUNDSPEED):
+        return M.MAV_RESULT_ACCEPTED, float(v), ""
+    return M.MAV_RESULT_ACCEPTED, KEEP, ""
