@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -22,13 +23,15 @@ from numpy.typing import NDArray
 
 #: cost of one planned leg too close to a peer's (far above any sum of index terms)
 SEPARATION_PENALTY = 1e6
+#: the peer legs an own leg of depth n is compared with: n-1, n, n+1 (q index m + 1)
+_OFFSETS = np.array([[0], [1], [2]], dtype=np.int64)
 
 
 @dataclass(frozen=True)
 class PeerLegs:
-    """``q`` (P, N + 2, 2): peer cells at steps k-1 .. k+N; ``clear_cells`` the clearance."""
+    """``q`` (P, N + 2, 2) int: peer cells at steps k-1 .. k+N; ``clear_cells`` the clearance."""
 
-    q: NDArray[np.float64]
+    q: NDArray[np.int64]
     clear_cells: float
 
     @classmethod
@@ -39,7 +42,8 @@ class PeerLegs:
         None when there is nothing to keep clear of."""
         if clear_cells <= 0:
             return None
-        reach = 2.0 * (n_h + 2) * 1.5 + clear_cells
+        # own legs stay within n_h moves of ``at``; a move is at most sqrt 2 cells
+        reach = (n_h + 1) * math.sqrt(2.0) + clear_cells
         q = []
         for states in peer_states:
             pts = [(float(p.ix), float(p.iy)) for p in states]
@@ -47,34 +51,50 @@ class PeerLegs:
                 q.append(pts)
         if not q:
             return None
-        return cls(np.array(q, dtype=np.float64).reshape(len(q), n_h + 2, 2), clear_cells)
+        return cls(np.array(q, dtype=np.int64).reshape(len(q), n_h + 2, 2), clear_cells)
 
     def conflicts(self, n: NDArray | int, x0: NDArray, y0: NDArray, x1: NDArray,
                   y1: NDArray) -> NDArray[np.int64]:
-        """Conflicts of own legs (x0, y0) -> (x1, y1) at depth ``n`` (cells; arrays of one
-        shape, ``n`` broadcast to it) with the peers' legs of depths n-1, n and n+1."""
+        """Conflicts of own legs (x0, y0) -> (x1, y1) at depth ``n`` (integer cells, one
+        move apart; arrays of one shape, ``n`` broadcast to it) with the peers' legs of
+        depths n-1, n and n+1: a look-up of :func:`_conflict_table` by the two legs'
+        moves and their relative start."""
+        table, r = _conflict_table(round(self.clear_cells, 9))
         q = self.q
         shape = np.shape(x0)
-        nn = np.broadcast_to(np.asarray(n), shape).ravel()
-        ax0, ay0, ax1, ay1 = (np.asarray(a, dtype=np.float64).ravel() for a in (x0, y0, x1, y1))
-        out = np.zeros(ax0.shape, dtype=np.int64)
-        # legs are at most sqrt 2 cells long: midpoints farther apart than the clearance plus
-        # both half-lengths cannot conflict (most pairs; the exact test runs on the rest)
-        reach = self.clear_cells + np.sqrt(2.0)
-        mx, my = 0.5 * (ax0 + ax1), 0.5 * (ay0 + ay1)
-        for off in (-1, 0, 1):
-            m = np.clip(nn + off + 1, 0, q.shape[1] - 2)  # peer leg m: q[m] -> q[m + 1]
-            for p in range(q.shape[0]):
-                b0, b1 = q[p, m], q[p, m + 1]  # (C, 2)
-                near = np.hypot(mx - 0.5 * (b0[:, 0] + b1[:, 0]),
-                                my - 0.5 * (b0[:, 1] + b1[:, 1])) < reach
-                if not near.any():
-                    continue
-                i = np.flatnonzero(near)
-                d = segment_distance_xy(ax0[i], ay0[i], ax1[i], ay1[i], b0[i, 0], b0[i, 1],
-                                        b1[i, 0], b1[i, 1])
-                out[i] += d < self.clear_cells
+        nn = np.ravel(np.broadcast_to(np.asarray(n), shape))
+        ax0, ay0 = np.ravel(x0), np.ravel(y0)
+        # peer legs m = n-1, n, n+1 (rows), clipped to the plan: q[m] -> q[m + 1]
+        m = np.minimum(np.maximum(nn + _OFFSETS, 0), q.shape[1] - 2)  # (3, C)
+        b0, b1 = q[:, m], q[:, m + 1]  # (P, 3, C, 2)
+        w = 2 * r + 1
+        rx = ax0 - b0[..., 0] + r
+        ry = ay0 - b0[..., 1] + r
+        ok = (rx >= 0) & (rx < w) & (ry >= 0) & (ry < w)
+        mv = ((np.ravel(x1) - ax0 + 1) * 3 + (np.ravel(y1) - ay0 + 1)) * 9
+        idx = ((mv + (b1[..., 0] - b0[..., 0] + 1) * 3 + (b1[..., 1] - b0[..., 1] + 1)) * w
+               + np.where(ok, rx, 0)) * w + np.where(ok, ry, 0)
+        out = np.sum(ok & table[idx], axis=(0, 1))
         return out.reshape(shape)
+
+
+@lru_cache(maxsize=8)
+def _conflict_table(clear_cells: float) -> tuple[NDArray[np.bool_], int]:
+    """``table`` (flat, C order) ``[dax+1, day+1, dbx+1, dby+1, rx+r, ry+r]``: whether a
+    leg moving (dax, day) from a start (rx, ry) cells from the start of a leg moving
+    (dbx, dby) passes within ``clear_cells`` of it (moves in {-1, 0, 1}^2; farther starts
+    never do)."""
+    r = int(math.ceil(clear_cells + 2.0 * math.sqrt(2.0)))
+    mv = np.arange(-1, 2)
+    off = np.arange(-r, r + 1)
+    dax, day, dbx, dby, rx, ry = np.meshgrid(mv, mv, mv, mv, off, off, indexing="ij")
+    z = np.zeros(dax.shape)
+    d = segment_distance_xy(rx.astype(float), ry.astype(float), (rx + dax).astype(float),
+                            (ry + day).astype(float), z, z, dbx.astype(float),
+                            dby.astype(float))
+    table = (d < clear_cells).ravel()
+    table.setflags(write=False)
+    return table, r
 
 
 def segment_distance(a0: NDArray, a1: NDArray, b0: NDArray, b1: NDArray) -> NDArray:
