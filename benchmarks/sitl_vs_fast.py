@@ -29,7 +29,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 FIELDS = ("seed", "targets_sitl", "targets_fast", "coverage_sitl", "coverage_fast",
-          "max_cim_divergence", "d2s_p50_ms", "d2s_p99_ms", "wall_s")
+          "max_cim_divergence", "d2s_p50_ms", "d2s_p99_ms", "min_separation_m",
+          "separation_violations", "wall_s")
 
 
 def row_of(rep: dict) -> dict:
@@ -43,6 +44,8 @@ def row_of(rep: dict) -> dict:
             "coverage_fast": fast.get("coverage"),
             "max_cim_divergence": rep.get("max_cim_divergence"),
             "d2s_p50_ms": d2s.get("p50"), "d2s_p99_ms": d2s.get("p99"),
+            "min_separation_m": rep.get("min_separation_m"),
+            "separation_violations": len(rep.get("separation_violations") or []),
             "wall_s": rep.get("wall_s")}
 
 
@@ -90,6 +93,7 @@ def main() -> int:
     ap.add_argument("--seeds", default="0-4", help="first-last seed [0-4]")
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--frame", default="plane", choices=("plane", "copter"))
     ap.add_argument("--out", default="sitl-vs-fast", help="output directory")
     ap.add_argument("--from", dest="from_dir", default="",
                     help="read DIR/*/report.json instead of running")
@@ -106,7 +110,7 @@ def main() -> int:
             run_dir = out / f"s{s}"
             cmd = [sys.executable, "-m", "autonomy.cli", "sitl", "--scenario", a.scenario,
                    "--uavs", "3", "--steps", str(a.steps), "--seed", str(s), "--out",
-                   str(run_dir), "--no-progress"]
+                   str(run_dir), "--no-progress", "--frame", a.frame]
             with open(out / f"s{s}.log", "w") as log:
                 rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
             if rc != 0:
@@ -128,11 +132,14 @@ def main() -> int:
         print("no reports", file=sys.stderr)
         return 1
     print(f"{'seed':>4} {'targets sitl/fast':>18} {'coverage sitl/fast':>19} {'div':>5} "
-          f"{'d2s p99':>8} {'wall':>6}")
+          f"{'d2s p99':>8} {'min sep':>8} {'viol':>4} {'wall':>6}")
     for r in rows:
+        sep = r["min_separation_m"]
         print(f"{r['seed']:>4} {r['targets_sitl']:>8} / {r['targets_fast']:<7} "
               f"{r['coverage_sitl']:>9.3f} / {r['coverage_fast']:<7.3f} "
-              f"{r['max_cim_divergence']:>5.1g} {r['d2s_p99_ms']:>6.1f}ms {r['wall_s']:>5.0f}s")
+              f"{r['max_cim_divergence']:>5.1g} {r['d2s_p99_ms']:>6.1f}ms "
+              f"{(sep if sep is not None else float('nan')):>6.0f} m "
+              f"{r['separation_violations']:>4} {r['wall_s']:>5.0f}s")
     summary = {k: compare(rows, k) for k in ("targets", "coverage")}
     for k, c in summary.items():
         print(f"{k}: SITL mean {c['sitl_mean']:.3f}, fast mean {c['fast_mean']:.3f}, ratio "
@@ -140,8 +147,12 @@ def main() -> int:
               f"{c['diff_mean']:+.3f} ± {c['diff_se']:.3f} (s.e., n {c['n']})")
     worst_div = max(r["max_cim_divergence"] for r in rows)
     worst_p99 = max(r["d2s_p99_ms"] for r in rows)
+    seps = [r["min_separation_m"] for r in rows if r["min_separation_m"] is not None]
     print(f"max CIM divergence over runs {worst_div}; worst decision-to-setpoint p99 "
-          f"{worst_p99:.1f} ms; wall per run max {max(r['wall_s'] for r in rows):.0f} s")
+          f"{worst_p99:.1f} ms; closest approach over runs "
+          f"{min(seps) if seps else float('nan'):.0f} m; separation violations "
+          f"{sum(r['separation_violations'] for r in rows)}; wall per run max "
+          f"{max(r['wall_s'] for r in rows):.0f} s")
     (out / "sitl_vs_fast.json").write_text(
         json.dumps({"rows": rows, "summary": summary}, indent=1) + "\n")
     with open(out / "sitl_vs_fast.csv", "w", newline="") as f:
