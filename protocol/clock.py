@@ -208,6 +208,11 @@ class SystemClock:
     """
 
     speedup = 1.0
+    #: the hold bookkeeping a ClockMaster reads: nothing is ever held
+    held = False
+    holds = 0
+    hold_timeouts = 0
+    max_hold_wall_s = 0.0
 
     def __init__(self, start_unix_s: float, *, utc: Callable[[], float] = time.time) -> None:
         if not (start_unix_s == start_unix_s and abs(start_unix_s) < 1e11):  # finite, sane

@@ -10,8 +10,10 @@ from __future__ import annotations
 import json
 import os
 import queue
+import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -110,3 +112,39 @@ class ZenohRecorder:
     def close(self) -> None:
         self.sub.undeclare()
         self.session.close()
+
+
+class LineReader:
+    """Lines of a subprocess's stdout, through a queue (wait with timeouts, no sleeps)."""
+
+    def __init__(self, stream: Any) -> None:
+        self.q: queue.Queue[str] = queue.Queue()
+        self.lines: list[str] = []
+        threading.Thread(target=self._pump, args=(stream,), daemon=True).start()
+
+    def _pump(self, stream: Any) -> None:
+        for line in stream:
+            self.q.put(line.rstrip("\n"))
+
+    def wait_for(self, needle: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        for line in self.lines:
+            if needle in line:
+                return line
+        while time.monotonic() < deadline:
+            try:
+                line = self.q.get(timeout=max(0.01, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            self.lines.append(line)
+            if needle in line:
+                return line
+        raise AssertionError(f"MAVProxy never printed {needle!r}; output:\n" +
+                             "\n".join(self.lines[-40:]))
+
+
+def mavproxy_cmd() -> list[str]:
+    exe = shutil.which("mavproxy.py")
+    assert exe, ("MAVProxy is not installed: pip install pyserial && "
+                 "pip install --no-deps 'MAVProxy==1.8.75'")
+    return [sys.executable, exe]

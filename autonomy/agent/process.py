@@ -261,6 +261,8 @@ class AgentProcess:
         if self.trigger.pending is None or not self.link.commanding or self.done:
             return
         now = self.clock.now_s(wall)
+        if now < 0.0:
+            return  # before the mission start (--clock system): the first decision waits
         r = self.trigger.ready(self.core.target, decision_step(now, self.step_s), wall)
         if r is None:
             return

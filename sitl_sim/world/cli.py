@@ -45,7 +45,7 @@ from protocol.config import (
 from protocol.errors import ProtocolError
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
-from protocol.mission import load_scenario
+from protocol.mission import load_scenario, scenario_agent_table
 from protocol.zenoh_cfg import (
     ZenohConfig,
     add_zenoh_arguments,
@@ -89,7 +89,12 @@ def build_configs(args: argparse.Namespace) -> tuple[WorldConfig, ZenohConfig]:
     over: dict[str, Any] = set_overrides(args, "world")
     if args.max_hold_s is not None:
         over["max_hold_wall_s"] = args.max_hold_s
-    base = read_toml(args.config).get("world", {}) if args.config else None
+    base = read_toml(args.config).get("world", {}) if args.config else {}
+    # the sensing trigger radius is the agents' acceptance radius: the scenario's [agent]
+    # table gives it for its cells (a flag or --config still wins)
+    agent = scenario_agent_table(args.scenario)
+    if "acceptance_radius_m" in agent and "acceptance_radius_m" not in base:
+        base = {**base, "acceptance_radius_m": agent["acceptance_radius_m"]}
     wcfg = load(WorldConfig, base, over)
     zcfg = zenoh_config_from_args(args)
     return wcfg, zcfg

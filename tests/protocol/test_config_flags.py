@@ -6,9 +6,10 @@ import argparse
 
 import pytest
 
-from protocol.clock import add_clock_argument
+from protocol.clock import SystemClock, add_clock_argument, clock_start_from_args
 from protocol.config import add_set_argument, parse_overrides, set_overrides
 from protocol.errors import ConfigError
+from protocol.mission import decision_step
 from protocol.zenoh_cfg import add_zenoh_arguments, zenoh_config_from_args
 
 
@@ -51,5 +52,33 @@ def test_clock_flag_takes_only_the_shared_values() -> None:
     p = _parser()
     assert p.parse_args([]).clock == "zenoh"
     assert p.parse_args(["--clock", "local"]).clock == "local"
+    assert p.parse_args(["--clock", "system"]).clock == "system"
     with pytest.raises(argparse.ArgumentError):
         p.parse_args(["--clock", "vehicle"])
+
+
+def test_system_clock_counts_from_the_mission_start() -> None:
+    p = _parser()
+    a = p.parse_args(["--clock", "system", "--mission-start", "2026-12-16T10:00:00Z"])
+    start = clock_start_from_args(a)
+    assert start == 1797415200.0
+    assert clock_start_from_args(p.parse_args(["--clock", "system", "--mission-start",
+                                               "1797415200.5"])) == 1797415200.5
+    assert clock_start_from_args(p.parse_args(["--clock", "zenoh"])) is None
+    with pytest.raises(ConfigError, match="--mission-start: --clock system needs"):
+        clock_start_from_args(p.parse_args(["--clock", "system"]))
+    with pytest.raises(ConfigError, match="no time zone"):
+        clock_start_from_args(p.parse_args(["--clock", "system", "--mission-start",
+                                            "2026-12-16T10:00:00"]))
+    with pytest.raises(ConfigError, match="neither UNIX seconds nor"):
+        clock_start_from_args(p.parse_args(["--clock", "system", "--mission-start",
+                                            "tomorrow"]))
+    utc = [start - 5.0]
+    c = SystemClock(start, utc=lambda: utc[0])
+    assert c.now_s() == -5.0 and c.speedup == 1.0
+    utc[0] = start + 62.5
+    assert c.now_s() == 62.5 and decision_step(c.now_s(), 25.0) == 2
+    c.hold("vehicle1")  # real time does not wait
+    assert c.now_s() == 62.5
+    with pytest.raises(ValueError, match="not a UNIX time"):
+        SystemClock(float("nan"))

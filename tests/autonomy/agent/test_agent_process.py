@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import queue
 import signal
 import subprocess
@@ -33,7 +34,15 @@ from typing import IO, Any
 
 import numpy as np
 import pytest
-from conftest import GroundStation, ZenohRecorder, free_base_port, start_vehicle, swarm
+from conftest import (
+    GroundStation,
+    LineReader,
+    ZenohRecorder,
+    free_base_port,
+    mavproxy_cmd,
+    start_vehicle,
+    swarm,
+)
 
 from protocol import mavlink as pm
 from protocol.keys import Kind
@@ -237,8 +246,32 @@ def test_waits_then_searches_in_guided(new_rig: Callable[..., Rig]) -> None:
     assert r.hub.kinds.get("plan", 0) >= 3 and r.hub.kinds.get("state", 0) > 0
 
 
-def test_mode_switch_pauses_and_guided_resumes(searching: Rig) -> None:
+def test_mode_switch_pauses_and_guided_resumes_and_mavproxy_hears_it(
+        searching: Rig, tmp_path: Path) -> None:
+    """A ground station switches to LOITER and back: the agent pauses and resumes, and
+    MAVProxy on the vehicle's SERIAL0 prints the agent's STATUSTEXT for both (the vehicle
+    routes the companion's messages, as ArduPilot does; ``--target-component 0`` makes
+    MAVProxy print every component's texts, not only the autopilot's)."""
     r = searching
+    mp = subprocess.Popen(
+        [*mavproxy_cmd(), f"--master=tcp:127.0.0.1:{r.base}", "--non-interactive",
+         f"--state-basedir={tmp_path}", "--target-system=1", "--target-component=0"],
+        cwd=tmp_path, stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "MAVLINK20": "1"})
+    try:
+        out = LineReader(mp.stdout)
+        out.wait_for("Detected vehicle 1:1", 20)
+        _pause_and_resume(r)
+        assert "agent0: paused, not commanding (mode LOITER)" in out.wait_for(
+            "agent0: paused", 10)
+        assert "agent0: searching (armed, GUIDED)" in out.wait_for("agent0: searching", 10)
+    finally:
+        mp.kill()
+        mp.wait(10)
+
+
+def _pause_and_resume(r: Rig) -> None:
     assert r.gcs is not None and r.gcs.mode("LOITER")
     paused = r.hub.wait_state(lambda s: s.status == AgentStatus.PAUSED, 10)
     later = r.hub.states_for(4, 10)  # ~2 s wall = ~100 s sim: many re-send periods

@@ -10,19 +10,16 @@ import asyncio
 import json
 import math
 import os
-import queue
 import selectors
-import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import REPO, GroundStation
+from conftest import REPO, GroundStation, LineReader, mavproxy_cmd
 
 from protocol.mavlink import mavlink2
 from sitl_sim.vehicle.config import VehicleConfig
@@ -156,42 +153,6 @@ def test_mavsdk_copter_arm_takeoff_goto(copter: VehicleProc) -> None:
         mavsdk_fly(copter.ports["serial1"], 0.002, -0.002, 50.0, 2.0), 60))
     assert "reached" in seen
     assert seen["mode"] == FlightMode.OFFBOARD  # ArduCopter GUIDED as MAVSDK shows it
-
-
-class LineReader:
-    """Lines of a subprocess's stdout, through a queue (wait with timeouts, no sleeps)."""
-
-    def __init__(self, stream: Any) -> None:
-        self.q: queue.Queue[str] = queue.Queue()
-        self.lines: list[str] = []
-        threading.Thread(target=self._pump, args=(stream,), daemon=True).start()
-
-    def _pump(self, stream: Any) -> None:
-        for line in stream:
-            self.q.put(line.rstrip("\n"))
-
-    def wait_for(self, needle: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        for line in self.lines:
-            if needle in line:
-                return line
-        while time.monotonic() < deadline:
-            try:
-                line = self.q.get(timeout=max(0.01, deadline - time.monotonic()))
-            except queue.Empty:
-                break
-            self.lines.append(line)
-            if needle in line:
-                return line
-        raise AssertionError(f"MAVProxy never printed {needle!r}; output:\n" +
-                             "\n".join(self.lines[-40:]))
-
-
-def mavproxy_cmd() -> list[str]:
-    exe = shutil.which("mavproxy.py")
-    assert exe, ("MAVProxy is not installed: pip install pyserial && "
-                 "pip install --no-deps 'MAVProxy==1.8.75'")
-    return [sys.executable, exe]
 
 
 def test_mavproxy_sees_mode_position_and_params(plane: VehicleProc, tmp_path: Path) -> None:

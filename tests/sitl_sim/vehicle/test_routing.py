@@ -1,0 +1,103 @@
+"""MAVLink routing between the vehicle's links: ArduPilot's rules (``MAVLink_routing.cpp``),
+pure, then over real sockets (a ground station on SERIAL0 and a companion on SERIAL1)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from conftest import GroundStation
+from vehicle_helpers import make_vehicle
+
+from protocol import mavlink as pm
+from protocol.mavlink import mavlink2 as M
+from sitl_sim.vehicle.routing import Router
+from sitl_sim.vehicle.server import Vehicle
+
+
+@pytest.fixture
+def vehicle() -> Iterator[Vehicle]:
+    v, _ = make_vehicle()
+    yield v
+    v.stop()
+    assert v.error is None
+
+
+class _Link:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+def _from(sysid: int, compid: int, msg: Any) -> Any:
+    """``msg`` as if received from ``(sysid, compid)``."""
+    buf = pm.MavLink(sysid, compid).encode(msg)
+    return pm.MavLink(255, 250).feed(buf)[0]
+
+
+def _hb() -> Any:
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+
+
+def test_routing_rules_pure() -> None:
+    gcs, comp, udp = _Link("gcs"), _Link("companion"), _Link("udp")
+    links = [gcs, comp, udp]
+    r = Router(1, 1)
+    # a HEARTBEAT goes to every other link, learned or not; it is also handled
+    assert r.route(comp, _from(1, 191, _hb()), links) == ([gcs, udp], True)
+    # a broadcast (STATUSTEXT has no target) goes only where a route was learned
+    text = M.MAVLink_statustext_message(6, b"agent0: searching", 0, 0)
+    assert r.route(comp, _from(1, 191, text), links) == ([], True)
+    r.route(gcs, _from(255, 190, _hb()), links)  # the GCS is learned on its link
+    assert r.route(comp, _from(1, 191, text), links) == ([gcs], True)
+    # a command for the companion computer is forwarded to it only, not handled here
+    cmd = M.MAVLink_command_long_message(1, 191, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert r.route(gcs, _from(255, 190, cmd), links) == ([comp], False)
+    # a command for the autopilot is handled, not forwarded
+    arm = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0,
+                                         0, 0, 0, 0)
+    assert r.route(gcs, _from(255, 190, arm), links) == ([], True)
+    # the companion's ACK to the GCS goes back to the GCS's link
+    ack = M.MAVLink_command_ack_message(31000, 3, 0, 0, 255, 190)
+    assert r.route(comp, _from(1, 191, ack), links) == ([gcs], False)
+    # never back where it came from; our own id looped back is dropped
+    assert r.route(gcs, _from(255, 190, text), links)[0] == [comp]
+    assert r.route(gcs, _from(1, 1, _hb()), links) == ([], False)
+    # RADIO_STATUS is never forwarded; a link that went away loses its routes
+    radio = M.MAVLink_radio_status_message(0, 0, 0, 0, 0, 0, 0)
+    assert r.route(comp, _from(1, 191, radio), links) == ([], True)
+    assert r.route(comp, _from(1, 191, ack), [comp, udp]) == ([], False)
+    assert all(x[2] is not gcs for x in r.routes)
+
+
+def test_companion_and_ground_station_hear_each_other_through_the_vehicle(
+        vehicle: Vehicle) -> None:
+    """Over real sockets: the companion's HEARTBEAT and STATUSTEXT reach a GCS on SERIAL0,
+    and the GCS's command for the companion (component 191) reaches the companion, whose ACK
+    comes back."""
+    gcs = GroundStation(f"tcp:127.0.0.1:{vehicle.ports['serial0']}")
+    comp = GroundStation(f"tcp:127.0.0.1:{vehicle.ports['serial1']}", sysid=1,
+                         compid=pm.COMPANION_COMPONENT, name="companion")
+    try:
+        gcs.send(_hb())
+        gcs.wait("HEARTBEAT")
+        comp.send(pm.companion_heartbeat())
+        hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == pm.COMPANION_COMPONENT)
+        assert hb.type == M.MAV_TYPE_ONBOARD_CONTROLLER
+        comp.send(M.MAVLink_statustext_message(5, b"agent0: paused", 0, 0))
+        assert gcs.text("agent0: paused") == "agent0: paused"
+        gcs.send(M.MAVLink_command_long_message(1, pm.COMPANION_COMPONENT, 31000, 0, 1, 0, 0,
+                                                0, 0, 0, 0))
+        got = comp.wait("COMMAND_LONG", lambda m: m.command == 31000)
+        assert got.get_srcSystem() == 255 and vehicle.commands_handled == 0
+        comp.send(M.MAVLink_command_ack_message(31000, M.MAV_RESULT_UNSUPPORTED, 0, 0, 255,
+                                                190))
+        ack = gcs.wait("COMMAND_ACK", lambda m: m.command == 31000)
+        assert ack.result == M.MAV_RESULT_UNSUPPORTED
+        assert ack.get_srcComponent() == pm.COMPANION_COMPONENT
+    finally:
+        gcs.close()
+        comp.close()
