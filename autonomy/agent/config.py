@@ -96,9 +96,10 @@ class AgentConfig:
                      lo=1.0, hi=1000.0),
     )
     ack_timeout_wall_s: float = field(
-        default=0.3,
+        default=0.5,
         metadata=doc("a command (DO_REPOSITION, DO_CHANGE_SPEED) with no COMMAND_ACK after "
-                     "this long is sent again", "s (wall)", lo=0.01, hi=10.0),
+                     "this long is sent again (MAVSDK's 0.5 s)", "s (wall)", lo=0.01,
+                     hi=10.0),
     )
     ack_retries: int = field(
         default=3, metadata=doc("re-sends of a command whose ACK is missing", "", lo=0, hi=20)

@@ -298,6 +298,15 @@ class Autopilot:
         if self.phase == "takeoff" and not self._plane:
             self.phase = "air"
 
+    def _same_target(self, lat: float, lon: float, rel: float, source: str) -> bool:
+        """The current guided target again (within 5 cm): a repeat changes nothing -- no
+        new leg, no lockstep release -- as a repeated command does on ArduPilot."""
+        tg = self.target
+        if tg is None or self.target_source != source:
+            return False
+        n, e = self.geo.to_ne(lat, lon)
+        return abs(tg[0] - n) < 0.05 and abs(tg[1] - e) < 0.05 and abs(tg[2] - rel) < 0.05
+
     def reposition(self, p: tuple[float, ...], frame: int) -> Outcome:
         """MAV_CMD_DO_REPOSITION by COMMAND_INT (``p``: params 1-4, x, y, z; x/y are
         degE7, z in ``frame``), as ArduPlane's ``handle_command_int_do_reposition``: a bad
@@ -328,7 +337,8 @@ class Autopilot:
             return M.MAV_RESULT_FAILED
         if self.mode_name != "GUIDED":
             self._set_mode(self.modes["GUIDED"])
-        self._new_target(lat, lon, rel, "reposition")
+        if not self._same_target(lat, lon, rel, "reposition"):
+            self._new_target(lat, lon, rel, "reposition")
         if self._plane and math.isfinite(p[2]) and p[2] > 0:
             self.loiter_radius_m = float(p[2])
         self.setpoints_accepted += 1
@@ -375,10 +385,7 @@ class Autopilot:
             return self._take()
         self.last_setpoint_s = t_s
         self.setpoints_accepted += 1
-        tgt_n, tgt_e = self.geo.to_ne(lat, lon)
-        tg = self.target
-        if (tg is not None and self.target_source == "setpoint" and abs(tg[0] - tgt_n) < 0.05
-                and abs(tg[1] - tgt_e) < 0.05 and abs(tg[2] - rel) < 0.05):
+        if self._same_target(lat, lon, rel, "setpoint"):
             return self._take()  # the same setpoint again
         self._new_target(lat, lon, rel, "setpoint")
         return self._take()

@@ -19,7 +19,7 @@ def test_bundled_scenarios_load() -> None:
 
 
 def test_unknown_name_and_missing_file_are_scenario_errors(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match="bundled: \\['paper', 'small'\\]"):
+    with pytest.raises(ScenarioError, match="bundled: \\['copter', 'paper', 'small'\\]"):
         load_scenario("no-such-scenario")
     with pytest.raises(ScenarioError, match="does not exist"):
         load_scenario(tmp_path / "missing.toml")

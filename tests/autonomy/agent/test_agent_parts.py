@@ -159,9 +159,25 @@ def test_clock_of_the_flag() -> None:
 
 
 def _args(*argv: str) -> argparse.Namespace:
+    """``swarm agent``'s flags; ``--clock local`` unless a clock is given (the default,
+    ``system``, needs a mission start)."""
     p = argparse.ArgumentParser()
     add_arguments(p)
-    return p.parse_args(list(argv))
+    extra = [] if "--clock" in argv else ["--clock", "local"]
+    return p.parse_args([*argv, *extra])
+
+
+def test_the_default_clock_is_utc_from_the_mission_start() -> None:
+    with pytest.raises(ConfigError, match="--mission-start"):
+        options_from_args(_args("--instance", "0", "--clock", "system"))
+    o = options_from_args(_args("--instance", "0", "--clock", "system", "--mission-start",
+                                "2026-12-16T10:00:00Z"))
+    assert o.clock == "system" and o.mission_start_unix_s == 1797415200.0
+    c = make_clock(o.clock, o.mission_start_unix_s)
+    assert c.stats() == {"source": "system", "mission_start_unix_s": 1797415200.0}
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert p.parse_args(["--instance", "0"]).clock == "system"
 
 
 def test_options_from_flags() -> None:
@@ -410,14 +426,14 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         assert speed.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED and speed.param2 == 40.0
         act.maybe_resend(1.5, 10.0)  # no periodic re-send for a plane; ACKs not yet overdue
         assert veh.quiet()
-        act.maybe_resend(1.75, 11.0)  # both ACKs overdue (0.3 s): both sent again
+        act.maybe_resend(1.95, 11.0)  # both ACKs overdue (0.5 s): both sent again
         assert sorted(veh.heard(2)) == ["COMMAND_INT", "COMMAND_LONG"]
         assert c["ack_retries"] == 2
         ok = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_REPOSITION,
                                                   mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
         deny = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_CHANGE_SPEED,
                                                     mavlink2.MAV_RESULT_FAILED, 0, 0, 1, 191)
-        veh.say(link, 1.8, lambda: c["speed_refused"] == 1, ok, deny, deny)
+        veh.say(link, 2.0, lambda: c["speed_refused"] == 1, ok, deny, deny)
         assert c["commands_refused"] == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
         act.maybe_resend(5.0, 50.0)  # nothing waits for an ACK any more
         assert veh.quiet() and c["ack_lost"] == 0

@@ -344,3 +344,16 @@ def test_guided_item_sets_the_point_in_guided_only() -> None:
         M.MAV_MISSION_UNSUPPORTED_FRAME)
     ap.set_mode(ap.modes["LOITER"])
     assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR
+
+
+def test_a_repeated_reposition_changes_nothing() -> None:
+    """The same guided point again (an ACK retry) starts no new leg and releases no
+    lockstep hold; a new point does both."""
+    ap = make_autopilot(lockstep=True)
+    take_off(ap, 60.0)
+    goto(ap, 1500.0, 0.0, 60.0)
+    _, ev = fly_until_reached(ap)
+    assert Signal.HOLD in ev and ap.target_reached
+    assert Signal.RELEASE not in goto(ap, 1500.0, 0.0, 60.0)
+    assert ap.target_reached
+    assert Signal.RELEASE in goto(ap, 2500.0, 0.0, 60.0) and not ap.target_reached
