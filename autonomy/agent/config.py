@@ -133,9 +133,18 @@ class AgentConfig:
     # --- reactive separation (autonomy.agent.avoid)
     avoid_offset_m: float = field(
         default=120.0,
-        metadata=doc("climb this much while a peer's predicted path comes within the "
-                     "search's min_separation_m + separation_margin_m (the higher UAV id "
-                     "climbs); 0 turns the reactive layer off", "m", lo=0.0, hi=1000.0),
+        metadata=doc("vertical offset of the reactive separation layer: the higher UAV id "
+                     "climbs this much while its planned legs pass near a peer's "
+                     "(avoid_near_m) or a peer's reported path comes within the search's "
+                     "min_separation_m + separation_margin_m; 0 turns the layer off", "m",
+                     lo=0.0, hi=1000.0),
+    )
+    avoid_near_m: float = field(
+        default=1200.0,
+        metadata=doc("fly the next leg avoid_offset_m higher when this UAV's next two planned "
+                     "legs pass this close to a lower-id peer's planned legs (one step "
+                     "before, at or after): the climb is done before the legs meet", "m",
+                     lo=0.0),
     )
     avoid_lookahead_steps: float = field(
         default=2.0,

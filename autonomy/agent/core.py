@@ -27,6 +27,7 @@ from autonomy.core.cim import CIM, Observations
 from autonomy.core.config import SearchConfig
 from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
 from autonomy.core.planner import Plan, UavState, plan, warm_up
+from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError
 from protocol.mission import decision_step
 
@@ -73,6 +74,7 @@ class AgentCore:
         if not grid.viable_states(self.shape)[start.ix, start.iy, start.heading]:
             raise AgentError(f"start state {start} is not in the viability kernel")
         self.step_s = float(step_s)
+        self.cell_m = float(base.cell_m)
         #: the cell the vehicle is flying to (its state on arrival)
         self.target: UavState = start
         self.peer_plans: dict[int, Plan] = {}
@@ -153,6 +155,18 @@ class AgentCore:
         self.decisions += 1
         self.last_plan = pl
         return Decision(step=g, plan=pl, state=state, target=nxt, peers_used=tuple(peers))
+
+    def near_peers(self, d: Decision) -> tuple[int, ...]:
+        """Lower-id peers whose planned legs (one step before, at or after) pass within
+        ``avoid_near_m`` of the next two legs of decision ``d``: the higher id flies those
+        legs at its vertical offset, with a leg's time to climb. Called after the setpoint
+        went out (it is not on the decision's latency path)."""
+        if self.cfg.avoid_offset_m <= 0:
+            return ()
+        lower = {u: [p.state_at(d.step + m) for m in range(-1, 3)]
+                 for u in d.peers_used if u < self.uav and (p := self.peer_plans.get(u))}
+        return near_peers(self.uav, d.state, np.asarray(d.plan.cells), lower, 2,
+                          self.cfg.avoid_near_m / self.cell_m)
 
     def _check_move(self, a: UavState, b: UavState) -> None:
         for m in grid.legal_moves(a.ix, a.iy, a.heading, self.shape):

@@ -133,6 +133,8 @@ class AgentProcess:
         w_m, h_m = scenario.area_m
         self._lin = LocalLinear.at(self.frame, *self.frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])
         self.peer_tracks: dict[int, Track] = {}
+        self.plan_offset_m = 0.0  # the last decision's vertical offset (AgentCore.near_peers)
+        self._centres: dict[tuple[int, int], tuple[float, float]] = {}
         self._avoid_next_s = -math.inf
         self.link.action.set_target(cell_centre(self.frame, self.core.target),
                                     scenario.cell_m / self.step_s)
@@ -192,8 +194,13 @@ class AgentProcess:
     def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
                cell: UavState) -> Track:
         n, e = self._lin.offset_m(lat, lon)
-        cn, ce = self._lin.offset_m(*cell_centre(self.frame, cell))
-        return Track(uav, t_s, n, e, alt_amsl_m, cn, ce)
+        key = (cell.ix, cell.iy)
+        c = self._centres.get(key)
+        if c is None:  # the exact conversion costs ~0.3 ms: once per cell
+            if len(self._centres) > 4096:
+                self._centres.clear()
+            c = self._centres[key] = self._lin.offset_m(*cell_centre(self.frame, cell))
+        return Track(uav, t_s, n, e, alt_amsl_m, c[0], c[1])
 
     def _avoid(self, pos: Position) -> None:
         """The reactive layer, at most once a second of sim time: climb by
@@ -204,7 +211,8 @@ class AgentProcess:
         self._avoid_next_s = now + 1.0
         own = self._track(self.uav, now, pos.lat_deg, pos.lon_deg,
                           self.frame.alt0_m + pos.rel_alt_m, self.core.target)
-        offset = self.avoider.update(own, self.peer_tracks.values(), now)
+        offset = max(self.avoider.update(own, self.peer_tracks.values(), now),
+                     self.plan_offset_m)
         self.c["separation_alerts"] = self.avoider.alerts
         if offset != self.link.action.alt_offset_m:
             self.c["altitude_changes"] += 1
@@ -292,6 +300,16 @@ class AgentProcess:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write
             lat.decision_to_setpoint_ms.append((time.monotonic() - r.ready_wall) * 1e3)
         self.c["decisions"] += 1
+        # the plan's vertical separation, after the setpoint (off the latency path): climb
+        # for the next legs near a lower-id peer's; the same point again, at the new height
+        near = self.core.near_peers(d)
+        self.plan_offset_m = self.cfg.avoid_offset_m if near else 0.0
+        if near:
+            self.c["plan_climbs"] += 1
+        offset = max(self.plan_offset_m, self.avoider.offset_now_m)
+        if offset != action.alt_offset_m:
+            self.c["altitude_changes"] += 1
+            action.set_alt_offset(offset, time.monotonic(), now)
         self._publish_decision(d, now)
 
     def _finish(self, wall: float, now: float) -> None:

@@ -7,13 +7,15 @@ counts, for own legs, the peer legs of the step before, the same step and the st
 that pass closer than the clearance (in cells). Legs are compared as segments (sets of
 points), not at equal times: the UAVs' decisions are not in phase (each decides when it
 reaches its cell), so a peer may be up to a step ahead of or behind its plan's clock.
-Pure numpy; the planner subtracts :data:`SEPARATION_PENALTY` per conflict.
+Pure numpy; the planner subtracts :data:`SEPARATION_PENALTY` per conflict, and
+:func:`near_peers` tells the agent which peers its next legs pass near (to fly those legs
+at a vertical offset).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -51,7 +53,7 @@ class PeerLegs:
                 q.append(pts)
         if not q:
             return None
-        return cls(np.array(q, dtype=np.int64).reshape(len(q), n_h + 2, 2), clear_cells)
+        return cls(np.array(q, dtype=np.int64).reshape(len(q), -1, 2), clear_cells)
 
     def conflicts(self, n: NDArray | int, x0: NDArray, y0: NDArray, x1: NDArray,
                   y1: NDArray) -> NDArray[np.int64]:
@@ -128,3 +130,24 @@ def _point_segment(px: NDArray, py: NDArray, sx: NDArray, sy: NDArray, dx: NDArr
     ll = dx * dx + dy * dy
     t = np.clip(((px - sx) * dx + (py - sy) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
     return np.hypot(px - sx - t * dx, py - sy - t * dy)
+
+
+def near_peers(uav: int, start: Any, cells: NDArray, peer_states: Mapping[int, Iterable[Any]],
+               legs: int, near_cells: float) -> tuple[int, ...]:
+    """The peers whose planned legs (steps k-1 .. k+legs, ``peer_states[u]``: their states
+    at steps k-1 .. k+legs+1) come within ``near_cells`` of this UAV's next ``legs`` legs
+    (from ``start`` through ``cells[:legs]``): the ones to keep a vertical offset from."""
+    pts = [(int(start.ix), int(start.iy))] + [(int(c[0]), int(c[1])) for c in cells[:legs]]
+    n = len(pts) - 1
+    if n < 1:
+        return ()
+    x = np.array([p[0] for p in pts], dtype=np.int64)
+    y = np.array([p[1] for p in pts], dtype=np.int64)
+    out = []
+    for u, states in sorted(peer_states.items()):
+        if u == uav:
+            continue
+        pl = PeerLegs.of([list(states)], pts[0], n, near_cells)
+        if pl is not None and pl.conflicts(np.arange(n), x[:-1], y[:-1], x[1:], y[1:]).any():
+            out.append(u)
+    return tuple(out)

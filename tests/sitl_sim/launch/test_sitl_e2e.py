@@ -177,3 +177,20 @@ def _zombie_free(pid: int) -> bool:
     except FileNotFoundError:
         return True
 
+
+
+def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
+    """``swarm sitl --scenario copter --frame copter``: copters on 200 m cells, setpoints by
+    SET_POSITION_TARGET_GLOBAL_INT, WPNAV_SPEED raised by the launcher for the paced
+    diagonals; every agent decides, the maps agree, the copters keep apart."""
+    cfg = _cfg(tmp_path, scenario="copter", frame="copter", steps=40, compare_fastsim=False)
+    with SitlRun(cfg) as run:
+        run.start()
+        why = run.supervise()
+        rep = run.finish()
+    assert why == "agents finished", rep["events"]
+    assert rep["crashes"] == [] and all(a["decisions"] == 40 for a in rep["agents"])
+    assert rep["max_cim_divergence"] == 0.0, rep["cim_divergence"]
+    assert all(a["speed_refused"] == 0 and a["commands_refused"] == 0 for a in rep["agents"])
+    assert rep["coverage"] > 0.02
+    assert rep["separation_violations"] == []
