@@ -271,6 +271,11 @@ class SearchConfig:
                      "than this, and the agents' reactive layer acts at this distance plus "
                      "separation_margin_m", "m", lo=0.0),
     )
+    separation_legs: int = field(
+        default=30,
+        metadata=doc("the planner keeps the first this many legs of a plan clear of the peers' "
+                     "(later legs are re-planned before they are flown)", "legs", lo=0, hi=30),
+    )
     separation_margin_m: float = field(
         default=250.0,
         metadata=doc("the planner keeps each planned leg min_separation_m + this from every "

@@ -376,6 +376,7 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         ux0, uy0 = st.ix + t.u_dx, st.iy + t.u_dy
         conf_u = ctx.peer_legs.conflicts(t.u_n, ux0, uy0, ux0 + grid.DIRS[t.u_h2, 0],
                                          uy0 + grid.DIRS[t.u_h2, 1])
+        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_u, 0)
         v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
@@ -420,7 +421,7 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
         rep = np.any(hist_c[par] == cid[:, None], axis=1) | ctx.claimed_center[cid]
         val += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
         val += ctx.comp_value(np.full(par.shape, n), px[par], py[par], ph[par], h2)
-        if ctx.peer_legs is not None:
+        if ctx.peer_legs is not None and n < ctx.cfg.separation_legs:
             val -= SEPARATION_PENALTY * ctx.peer_legs.conflicts(n, px[par], py[par], x2, y2)
         score = score[par] + weight * val
         hist_c = np.concatenate([hist_c[par], cid[:, None]], axis=1)
