@@ -387,7 +387,13 @@ class VehicleLink:
         name = pm.text_of(m.param_id)
         if name not in needed_params(tel.kind):
             return
-        tel.params[name] = float(m.param_value)
+        value = float(m.param_value)
+        if not math.isfinite(value):
+            self.c["params_rejected"] += 1
+            log.warning("agent %d: vehicle parameter %s = %r ignored (not finite)", self.uav,
+                        name, value)
+            return
+        tel.params[name] = value
         if all(n in tel.params for n in needed_params(tel.kind)):
             tel.params_done = True
             log.info("agent %d: vehicle parameters %s", self.uav, tel.params)

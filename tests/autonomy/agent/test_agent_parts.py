@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import select
 import time
 from collections import Counter
@@ -411,6 +412,10 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         values = [mavlink2.MAVLink_param_value_message(name.encode(), v, 9, 20, i)
                   for i, (name, v) in enumerate(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
                                                     strict=True))]
+        # a malformed value (NaN) is ignored and counted, not taken as a limit
+        nan = mavlink2.MAVLink_param_value_message(b"AIRSPEED_MAX", math.nan, 9, 20, 1)
+        veh.say(link, 1.25, lambda: c["params_rejected"] == 1, nan)
+        assert "AIRSPEED_MAX" not in link.telemetry.params
         veh.say(link, 1.3, lambda: link.telemetry.params_done, *values)
         assert link.telemetry.params == dict(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
                                                  strict=True))
