@@ -12,6 +12,7 @@ import select
 import time
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -224,6 +225,24 @@ def test_configs_of_the_scenario() -> None:
     scenario, search, cfg = load_configs(opts)
     assert scenario.shape == (40, 40) and cfg.window_steps == 4
     assert search.p_d == scenario.p_d  # the scenario's sensor is the search's belief
+    # the copter scenario's [agent] table sets the acceptance radius; a flag still wins
+    _, _, cfg = load_configs(options_from_args(_args("--instance", "0", "--scenario", "copter")))
+    assert cfg.acceptance_radius_m == 30.0
+    _, _, cfg = load_configs(options_from_args(_args(
+        "--instance", "0", "--scenario", "copter", "--agent-set", "acceptance_radius_m=20")))
+    assert cfg.acceptance_radius_m == 20.0
+
+
+def test_a_bad_agent_table_in_a_scenario_file_names_the_field(tmp_path: Path) -> None:
+    src = (Path(__file__).parents[3] / "protocol" / "scenarios" / "small.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(src + "\n[agent]\nacceptance_radius_m = -5.0\n")
+    with pytest.raises(ConfigError, match="acceptance_radius_m"):
+        load_configs(options_from_args(_args("--instance", "0", "--scenario", str(bad))))
+    odd = tmp_path / "odd.toml"
+    odd.write_text(src + "\n[agnet]\nalt_m = 100.0\n")
+    with pytest.raises(ConfigError, match="unknown table"):
+        load_configs(options_from_args(_args("--instance", "0", "--scenario", str(odd))))
 
 
 # ------------------------------------------------------------------------------ collector
