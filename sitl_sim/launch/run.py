@@ -71,9 +71,9 @@ WINDOW_JITTER_WALL_S = 1.0
 #: on its own companion computer; here 2 cores are shared by 7 processes at 100x, and an
 #: agent preempted between "ready" and the setpoint write is a latency spike that real
 #: hardware would not have. The simulators tolerate being second: they integrate on the
-#: shared clock (the physics catches up), and their only deadline is the guided failsafe
-#: (which has a wall-time minimum). Effective only because the children share the
-#: launcher's session (see Supervisor.start: autogroup scheduling).
+#: shared clock (the physics catches up) and have no deadline of their own. Effective only
+#: because the children share the launcher's session (see Supervisor.start: autogroup
+#: scheduling).
 SIM_NICE = 15
 #: the world's clock speedup while the processes start (until all agents are up). At the
 #: run's speedup the start-up itself (8 s wall on a slow 2-core machine: 800 s of sim time

@@ -1,4 +1,4 @@
-"""The simulated autopilot's flight core: modes, arming, takeoff/land, guided targets, failsafe.
+"""The simulated autopilot's flight core: modes, arming, takeoff/land, guided targets, speed.
 
 :class:`Autopilot` is plain logic, stepped with explicit time and free of sockets and
 clocks: the server passes sim time (``t_s``, seconds since boot) and wall time (``wall_s``)

@@ -247,7 +247,7 @@ def test_copter_rtl_lands_at_home_and_disarms() -> None:
     assert math.hypot(s.n_m, s.e_m) < 1.0 and s.alt_rel_m == 0.0 and ap.phase == "ground"
 
 
-# ------------------------------------------------------------------------ failsafe, lockstep
+# ------------------------------------------------------------------------ timeouts, lockstep
 
 
 def test_no_timeout_changes_the_mode_of_a_position_target() -> None:
