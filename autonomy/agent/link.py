@@ -81,6 +81,7 @@ class Action:
                                    retries=cfg.ack_retries)
         self._refusals_said: set[int] = set()
         self._unsent = False  # commanding (re)started and the target not yet sent
+        self._send_after_wall = -math.inf  # a refused guided point is sent again from then
         self.alt_offset_m = 0.0  # the reactive separation's climb (autonomy.agent.avoid)
 
     def send(self, msg: Any) -> bool:
@@ -153,7 +154,9 @@ class Action:
             return
         for msg in self.acks.due(wall):
             self.send(msg)
-        if self._unsent:  # commanding (re)started: the current target at once
+        if self._unsent and wall >= self._send_after_wall:
+            # commanding (re)started, or the point was refused (e.g. still taking off):
+            # the current target now
             self._unsent = not self.send_setpoint(wall, now_s, new=True)
             return
         if self._link.telemetry.plane:
@@ -185,7 +188,7 @@ class Action:
             self.c["speed_commands"] += 1
             self.acks.sent(mavlink2.MAV_CMD_DO_CHANGE_SPEED, msg, wall)
 
-    def on_command_ack(self, m: Any) -> None:
+    def on_command_ack(self, m: Any, wall: float) -> None:
         """An ACK from the autopilot: a refusal is counted and said once per command."""
         if m.get_srcSystem() != self.sysid or m.get_srcComponent() != pm.AUTOPILOT_COMPONENT:
             return
@@ -194,6 +197,11 @@ class Action:
             return
         if m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED:
             self.c["speed_refused"] += 1
+        elif m.command == mavlink2.MAV_CMD_DO_REPOSITION:
+            # the vehicle may not take a point yet (climbing out): try the same one again
+            # after one ACK timeout, not never
+            self._unsent = True
+            self._send_after_wall = wall + self.cfg.ack_timeout_wall_s
         if m.command not in self._refusals_said:
             self._refusals_said.add(m.command)
             what = {mavlink2.MAV_CMD_DO_CHANGE_SPEED: "paced speed",
@@ -329,7 +337,7 @@ class VehicleLink:
             if pos is not None:
                 self._on_position(pos)
         elif t == "COMMAND_ACK":
-            self.action.on_command_ack(m)
+            self.action.on_command_ack(m, wall)
         elif t == "PARAM_VALUE":
             self._on_param(m, wall)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
