@@ -30,7 +30,7 @@ from tqdm import tqdm  # noqa: E402
 
 FIELDS = ("seed", "targets_sitl", "targets_fast", "coverage_sitl", "coverage_fast",
           "max_cim_divergence", "d2s_p50_ms", "d2s_p99_ms", "min_separation_m",
-          "separation_violations", "wall_s")
+          "separation_violations", "steal_pct", "wall_s")
 
 
 def row_of(rep: dict) -> dict:
@@ -46,6 +46,8 @@ def row_of(rep: dict) -> dict:
             "d2s_p50_ms": d2s.get("p50"), "d2s_p99_ms": d2s.get("p99"),
             "min_separation_m": rep.get("min_separation_m"),
             "separation_violations": len(rep.get("separation_violations") or []),
+            # CPU the hypervisor took from this VM during the search (latency includes it)
+            "steal_pct": (rep.get("host_cpu") or {}).get("steal_pct"),
             "wall_s": rep.get("wall_s")}
 
 
@@ -132,14 +134,16 @@ def main() -> int:
         print("no reports", file=sys.stderr)
         return 1
     print(f"{'seed':>4} {'targets sitl/fast':>18} {'coverage sitl/fast':>19} {'div':>5} "
-          f"{'d2s p99':>8} {'min sep':>8} {'viol':>4} {'wall':>6}")
+          f"{'d2s p99':>8} {'min sep':>8} {'viol':>4} {'steal':>5} {'wall':>6}")
     for r in rows:
         sep = r["min_separation_m"]
         print(f"{r['seed']:>4} {r['targets_sitl']:>8} / {r['targets_fast']:<7} "
               f"{r['coverage_sitl']:>9.3f} / {r['coverage_fast']:<7.3f} "
               f"{r['max_cim_divergence']:>5.1g} {r['d2s_p99_ms']:>6.1f}ms "
               f"{(sep if sep is not None else float('nan')):>6.0f} m "
-              f"{r['separation_violations']:>4} {r['wall_s']:>5.0f}s")
+              f"{r['separation_violations']:>4} "
+              f"{(r['steal_pct'] if r['steal_pct'] is not None else float('nan')):>4.0f}% "
+              f"{r['wall_s']:>5.0f}s")
     summary = {k: compare(rows, k) for k in ("targets", "coverage")}
     for k, c in summary.items():
         print(f"{k}: SITL mean {c['sitl_mean']:.3f}, fast mean {c['fast_mean']:.3f}, ratio "

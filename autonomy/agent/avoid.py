@@ -42,17 +42,36 @@ class Track:
 
 
 def closest_approach_m(a: Track, b: Track, now_s: float, lookahead_s: float,
-                       speed_mps: float, samples: int = 16) -> float:
+                       speed_mps: float) -> float:
     """Least 3-D distance between the two predicted paths over ``[now_s, now_s +
-    lookahead_s]`` (sampled; legs are straight, so a few samples bound it well)."""
-    best = math.inf
-    dz = a.alt_m - b.alt_m
-    for k in range(samples + 1):
-        t = now_s + lookahead_s * k / samples
-        an, ae = a.at(t, speed_mps)
-        bn, be = b.at(t, speed_mps)
-        best = min(best, math.sqrt((an - bn) ** 2 + (ae - be) ** 2 + dz * dz))
-    return best
+    lookahead_s]``, exact: each path is straight until its target and then still, so the
+    pair moves linearly between the arrival times and each piece's minimum is closed-form
+    (called about once a second of sim time per peer: at speedup 100, sampling the paths
+    in Python was the agent's largest CPU cost)."""
+    t_end = now_s + max(lookahead_s, 0.0)
+    times = [now_s]
+    for tr in (a, b):
+        if speed_mps > 0:
+            t_arr = tr.t_s + math.hypot(tr.to_n_m - tr.n_m, tr.to_e_m - tr.e_m) / speed_mps
+            if now_s < t_arr < t_end:
+                times.append(t_arr)
+    times.sort()
+    times.append(t_end)
+    dz2 = (a.alt_m - b.alt_m) ** 2
+    best2 = math.inf
+    an, ae = a.at(now_s, speed_mps)
+    bn, be = b.at(now_s, speed_mps)
+    r0n, r0e = an - bn, ae - be
+    for t1 in times[1:]:
+        an, ae = a.at(t1, speed_mps)
+        bn, be = b.at(t1, speed_mps)
+        r1n, r1e = an - bn, ae - be
+        dn, de = r1n - r0n, r1e - r0e
+        dd = dn * dn + de * de
+        f = 0.0 if dd <= 0 else min(max(-(r0n * dn + r0e * de) / dd, 0.0), 1.0)
+        best2 = min(best2, (r0n + f * dn) ** 2 + (r0e + f * de) ** 2)
+        r0n, r0e = r1n, r1e
+    return math.sqrt(best2 + dz2)
 
 
 class Avoider:

@@ -128,6 +128,18 @@ class AgentCore:
         """Advance the finalized map as far as the clock allows (call often)."""
         return self.merge.finalize(now_s)
 
+    def prepare(self, now_s: float) -> None:
+        """Precompute between decisions the replay a decision will need (off its latency
+        path): to the current step ``g``, and to ``g + 1`` once this UAV and every alive
+        peer have logged an observation of ``g`` (the next decision, in ``g + 1``, then
+        only folds its own step; a later observation of ``g`` drops the replay again)."""
+        g = decision_step(now_s, self.step_s)
+        if g < 0:
+            return
+        self.merge.prepare(g)
+        if self.merge.senders(g) >= self.alive | {self.uav}:
+            self.merge.prepare(g + 1)
+
     # ------------------------------------------------------------------ decisions
     def usable_peers(self, g: int) -> dict[int, Plan]:
         """Peers' plans that count: alive and not older than the max age."""

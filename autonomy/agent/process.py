@@ -32,8 +32,9 @@ read inputs, step, publish.
   ``decide_cpu_ms``: where the two differ the process was waiting for a core). The
   decision is taken in the loop pass in which the second input arrives (both wake the
   loop's ``select``; no polling), and between decisions the loop precomputes the map
-  replay to the current step (:meth:`autonomy.core.merge.MergedCIM.prepare`), so a
-  decision only folds its own step and plans. The collector runs right after decisions
+  replay to the current step, and to the next one once every alive UAV's observation of
+  this step is in (:meth:`autonomy.agent.core.AgentCore.prepare`), so a decision only
+  folds its own step and plans. The collector runs right after decisions
   (:mod:`autonomy.agent.gc_policy`).
 
 After ``steps`` decisions it says so by STATUSTEXT and stops commanding; without
@@ -65,7 +66,7 @@ from autonomy.agent.link import VehicleLink
 from autonomy.agent.options import AgentOptions
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
-from autonomy.agent.trigger import DecisionTrigger, cell_centre
+from autonomy.agent.trigger import CellCentres, DecisionTrigger
 from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.planner import UavState
@@ -116,7 +117,8 @@ class AgentProcess:
         self.stop = threading.Event()
         self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
         self.latencies = Latencies()
-        self.trigger = DecisionTrigger(self.frame, cfg)
+        self.centres = CellCentres(self.frame)
+        self.trigger = DecisionTrigger(self.frame, cfg, self.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
                                 counters=self.c, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
@@ -134,9 +136,8 @@ class AgentProcess:
         self._lin = LocalLinear.at(self.frame, *self.frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])
         self.peer_tracks: dict[int, Track] = {}
         self.plan_offset_m = 0.0  # the last decision's vertical offset (AgentCore.near_peers)
-        self._centres: dict[tuple[int, int], tuple[float, float]] = {}
         self._avoid_next_s = -math.inf
-        self.link.action.set_target(cell_centre(self.frame, self.core.target),
+        self.link.action.set_target(self.centres.latlon(self.core.target),
                                     scenario.cell_m / self.step_s)
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
                             shape=self.shape, counters=self.c)
@@ -194,12 +195,7 @@ class AgentProcess:
     def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
                cell: UavState) -> Track:
         n, e = self._lin.offset_m(lat, lon)
-        key = (cell.ix, cell.iy)
-        c = self._centres.get(key)
-        if c is None:  # the exact conversion costs ~0.3 ms: once per cell
-            if len(self._centres) > 4096:
-                self._centres.clear()
-            c = self._centres[key] = self._lin.offset_m(*cell_centre(self.frame, cell))
+        c = self._lin.offset_m(*self.centres.latlon(cell))
         return Track(uav, t_s, n, e, alt_amsl_m, c[0], c[1])
 
     def _avoid(self, pos: Position) -> None:
@@ -293,7 +289,7 @@ class AgentProcess:
         lat.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.trigger.decided(reached)
         action = self.link.action
-        action.set_target(cell_centre(self.frame, d.target),
+        action.set_target(self.centres.latlon(d.target),
                           self._leg_speed_mps(d.state, d.target))
         sent = action.send_setpoint(time.monotonic(), now, new=True)
         if sent:
@@ -399,7 +395,7 @@ class AgentProcess:
                 self.bus.publish_digest(cp)
             if self.trigger.pending is None and not self.done:
                 # precompute the replay to this step between decisions (see Latency)
-                self.core.merge.prepare(step)
+                self.core.prepare(now)
             self.link.action.maybe_resend(wall, now)
             self.link.action.heartbeat(wall)
             if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
@@ -414,7 +410,7 @@ class AgentProcess:
     def report(self) -> dict[str, Any]:
         return agent_report(
             uav=self.uav, sysid=self.sysid, seed=self.opts.seed, scenario=self.opts.scenario,
-            wall_s=time.monotonic() - self.t_start_wall,
+            wall_s=time.monotonic() - self.t_start_wall, cpu_s=time.process_time(),
             sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
             counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,

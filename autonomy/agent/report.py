@@ -39,6 +39,7 @@ class Latencies:
 
 
 def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: float,
+                 cpu_s: float,
                  sim_s: float, merge: MergedCIM, counters: Counter[str],
                  rejected: Counter[str], latencies: Latencies, gc_gen2_ms: Sequence[float],
                  clock: dict[str, Any], done: bool, cfg: AgentConfig,
@@ -52,6 +53,8 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
         "seed": seed,
         "scenario": scenario,
         "wall_s": wall_s,
+        # the process's CPU time (all threads), seconds
+        "cpu_s": cpu_s,
         "sim_s": sim_s,
         "finalized_step": m.finalized_step,
         "decisions": counters["decisions"],
@@ -65,6 +68,9 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
             "duplicates": m.counters.duplicates,
             "conflicts": m.counters.conflicts,
             "late": m.counters.late,
+            # precomputed replays used by a decision or a finalization / computed anew
+            "replay_hits": m.chain_hits,
+            "replay_misses": m.chain_misses,
             "rejected": {k: v for k, v in m.counters.rejected.items() if v},
         },
         "late_observations": m.counters.late,

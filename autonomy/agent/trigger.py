@@ -19,10 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from autonomy.agent.config import AgentConfig
 from autonomy.core.planner import UavState
-from protocol.errors import ProtocolError
+from protocol.errors import OutOfAreaError, ProtocolError
 from protocol.geodesy import AreaFrame, LocalLinear
 
 #: own-observation arrival stamps kept (the oldest half is dropped beyond this)
@@ -30,9 +31,29 @@ OWN_OBS_KEEP = 256
 
 
 def cell_centre(frame: AreaFrame, s: UavState) -> tuple[float, float]:
-    """Lat/lon (deg) of the centre of ``s``'s cell."""
+    """Lat/lon (deg) of the centre of ``s``'s cell (the exact conversion, ~0.3 ms)."""
     lat, lon = frame.cell_to_latlon(np.int64(s.ix), np.int64(s.iy))
     return float(lat), float(lon)
+
+
+class CellCentres:
+    """Lat/lon (deg) of every cell centre of the area, converted once, vectorised: the
+    agent looks a centre up at each decision and for each peer report, and the exact
+    scalar conversion would put ~0.3 ms on the decision's latency path each time."""
+
+    def __init__(self, frame: AreaFrame) -> None:
+        nx, ny = (int(v) for v in frame.shape)
+        ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        lat, lon = frame.cell_to_latlon(ix, iy)
+        self.lat_deg: NDArray[np.float64] = np.asarray(lat, dtype=np.float64)  # (nx, ny)
+        self.lon_deg: NDArray[np.float64] = np.asarray(lon, dtype=np.float64)  # (nx, ny)
+
+    def latlon(self, s: UavState) -> tuple[float, float]:
+        """Lat/lon (deg) of the centre of ``s``'s cell; raises :class:`OutOfAreaError`."""
+        nx, ny = self.lat_deg.shape
+        if not (0 <= s.ix < nx and 0 <= s.iy < ny):
+            raise OutOfAreaError(f"cell ({s.ix}, {s.iy}) is outside the {nx}x{ny} area")
+        return float(self.lat_deg[s.ix, s.iy]), float(self.lon_deg[s.ix, s.iy])
 
 
 @dataclass(frozen=True)
@@ -49,8 +70,10 @@ class Ready:
 class DecisionTrigger:
     """Acceptance radius, near-miss pass and the bounded wait for the second input."""
 
-    def __init__(self, frame: AreaFrame, cfg: AgentConfig) -> None:
+    def __init__(self, frame: AreaFrame, cfg: AgentConfig,
+                 centres: CellCentres | None = None) -> None:
         self.frame = frame
+        self.centres = centres if centres is not None else CellCentres(frame)
         self.acceptance_radius_m = cfg.acceptance_radius_m
         self.pass_radius_m = cfg.pass_radius_cells * frame.cell_m
         self.obs_wait_wall_s = cfg.obs_wait_wall_s
@@ -71,7 +94,7 @@ class DecisionTrigger:
         150 m radius): the exact conversion cost ~0.3 ms a sample, most of the agent's CPU
         at speedup 100."""
         if self._geo is None or self._geo[0] != target:
-            self._geo = (target, LocalLinear.at(self.frame, *cell_centre(self.frame, target)))
+            self._geo = (target, LocalLinear.at(self.frame, *self.centres.latlon(target)))
         return self._geo[1].distance_m(lat, lon)
 
     def at_target(self, target: UavState, lat: float, lon: float) -> str | None:

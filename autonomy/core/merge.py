@@ -199,6 +199,10 @@ class MergedCIM:
         key = (int(uav), int(ix), int(iy))
         return key in self._log.get(int(step), {}) or key in self._done_keys.get(int(step), {})
 
+    def senders(self, step: int) -> frozenset[int]:
+        """The UAVs with a logged (not yet finalized) observation of ``step``."""
+        return frozenset(k[0] for k in self._log.get(int(step), {}))
+
     def logged(self, steps: range | None = None, uav: int | None = None) -> Observations:
         """The logged (not yet finalized) observations, optionally of one UAV / step range."""
         parts = []

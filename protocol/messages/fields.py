@@ -8,6 +8,7 @@ Array checks return read-only arrays, copying the caller's array only when it is
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,9 @@ U64_MAX = 0xFFFFFFFFFFFFFFFF
 DIGEST_BYTES = 16
 #: largest coarse-map side in a MapDigest
 MAX_COARSE = 255
+#: float32 rounding (C's round-to-nearest cast; OverflowError beyond float32), ~10x
+#: faster than a numpy scalar under ``errstate`` on the world's hot decode path
+_F32 = struct.Struct("<f")
 
 
 def int_field(name: str, v: Any, lo: int, hi: int) -> int:
@@ -48,8 +52,7 @@ def f32_field(
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise InvalidFieldError(f"{name} must be a number, got {v!r}")
     try:
-        with np.errstate(over="ignore"):
-            f = float(np.float32(float(v)))
+        f = _F32.unpack(_F32.pack(float(v)))[0]
     except OverflowError:
         f = math.inf
     if not math.isfinite(f):

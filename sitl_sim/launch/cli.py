@@ -123,6 +123,11 @@ def summary(rep: dict[str, Any]) -> str:
         f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
         f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",
     ]
+    host = rep.get("host_cpu")
+    if host:
+        lines.append(f"  host CPU        busy {host['busy_pct']:.0f}%, idle "
+                     f"{host['idle_pct']:.0f}%, stolen by the hypervisor "
+                     f"{host['steal_pct']:.0f}%")
     fast = rep.get("fastsim_dmpc")
     if fast:
         lines.append(f"  fastsim dmpc    targets {fast['targets_found']}, coverage "

@@ -26,6 +26,7 @@ from protocol.mission import decision_step, load_scenario_file, scenario_agent_t
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
+from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.ports import check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight
@@ -139,6 +140,7 @@ class SitlRun:
         self.preflight_results: list[PreflightResult] = []
         self.t0_wall = time.monotonic()
         self.t_started: float | None = None
+        self.cpu_at_start: CpuTimes | None = None
         self.ended_by = "not started"
         self.events: list[str] = []
         self.report: dict[str, Any] | None = None
@@ -306,6 +308,7 @@ class SitlRun:
                 f"vehicle{r.uav} {r.detail} in {r.wall_s:.1f} s"
                 for r in self.preflight_results))
         self.t_started = time.monotonic()
+        self.cpu_at_start = read_cpu_times()
         self._event(f"searching: {self.steps} decisions per agent")
 
     def _start_all_ready(self, specs: Sequence[ProcSpec]) -> None:
@@ -414,6 +417,7 @@ class SitlRun:
 
     def finish(self) -> dict[str, Any]:
         """Stop everything, then write ``report.json`` and the plots; returns the report."""
+        cpu_at_end = read_cpu_times()
         self.close()
         exits = self.sup.exits() if self.sup is not None else []
         extra: dict[str, Any] = {
@@ -427,6 +431,10 @@ class SitlRun:
             "search_wall_s": (round(time.monotonic() - self.t_started, 3)
                               if self.t_started else None),
             "search_end_sim_s": self.search_end_sim_s,
+            # the host's CPU over the search (steal: taken by a hypervisor; wall latencies
+            # measured meanwhile include it)
+            "host_cpu": (cpu_share(self.cpu_at_start, cpu_at_end)
+                         if self.t_started is not None else None),
             "events": self.events,
         }
         fast = None

@@ -27,7 +27,9 @@ One :class:`Vehicle` is one simulated autopilot (``swarm vehicle --instance I``)
   The wall-clock HEARTBEAT keeps links alive while held.
 * **Pose hook**: ``pose_hook(VehiclePose)`` is called after every physics step with the true
   pose (``swarm vehicle --clock zenoh`` publishes it as VehicleTruth; this module knows
-  nothing of Zenoh).
+  nothing of Zenoh). A hook with a ``wants(clock_s, reached, armed, custom_mode) -> bool``
+  method is called only on the steps it wants: the pose's lat/lon conversion is then
+  skipped on the others (it was most of a plane's physics step).
 
 Sockets are event-driven (:mod:`selectors`); messages are built once per loop pass and
 encoded per link. Streams are due on one grid of sim time (multiples of each interval), so
@@ -117,6 +119,8 @@ class Vehicle:
         self.cfg = cfg
         self.clock = clock
         self.pose_hook = pose_hook
+        self._pose_wants: Callable[[float, bool, bool, int], bool] | None = getattr(
+            pose_hook, "wants", None)
         self._wall = wall
         self.sysid = cfg.sysid
         self.compid = pm.AUTOPILOT_COMPONENT
@@ -391,7 +395,9 @@ class Vehicle:
         ap = self.autopilot
         events = ap.step(dt)
         reached = self.act(events) if events else False
-        if self.pose_hook is not None:
+        if self.pose_hook is not None and (
+                self._pose_wants is None
+                or self._pose_wants(self._t_phys + dt, reached, ap.armed, ap.mode)):
             s = ap.state
             lat, lon = self.telemetry.latlon()
             try:

@@ -47,11 +47,18 @@ class TruthPublisher:
         self.published = 0
         self.errors = 0
 
+    def wants(self, clock_s: float, reached: bool, armed: bool, custom_mode: int) -> bool:
+        """Whether a pose at ``clock_s`` would be published (the vehicle builds it only then)."""
+        if clock_s < 0:
+            return False
+        return (clock_s >= self._next_t - 1e-9 or reached
+                or (armed, custom_mode) != self._last_state)
+
     def __call__(self, pose: VehiclePose) -> None:
+        if not self.wants(pose.clock_s, pose.reached, pose.armed, pose.custom_mode):
+            return
         state = (pose.armed, pose.custom_mode)
         due = pose.clock_s >= self._next_t - 1e-9
-        if not (due or pose.reached or state != self._last_state) or pose.clock_s < 0:
-            return
         gs = math.hypot(pose.vn_mps, pose.ve_mps)
         try:
             msg = VehicleTruth(

@@ -306,6 +306,35 @@ def test_decisions_never_violate_kinematics_and_stay_in_area() -> None:
     assert core.decisions == 60
 
 
+def test_prepare_replays_the_next_step_once_every_alive_uav_reported() -> None:
+    """Between decisions the core replays step g into the map of g + 1 once this UAV and
+    every alive peer logged g, so the decision in g + 1 finds it done; the decisions are
+    the same as a core that never precomputes."""
+    eager, lazy = _core(0), _core(0)
+    for c in (eager, lazy):
+        c.on_peer_alive(1, True)
+        c.on_peer_alive(2, True)
+    rng = np.random.default_rng(5)
+    for k in range(1, 12):
+        t = k * STEP_S + 1.0
+        looks = [_look(u, k, (int(rng.integers(SHAPE[0])), int(rng.integers(SHAPE[1]))))
+                 for u in range(N_UAVS)]
+        for c in (eager, lazy):
+            c.on_own_observations(looks[0], t)
+            c.on_peer_observations(1, looks[1], t)
+        eager.prepare(t + 2.0)  # peer 2 of step k is missing: no replay of k yet
+        assert k + 1 not in eager.merge._chain
+        for c in (eager, lazy):
+            c.on_peer_observations(2, looks[2], t + 3.0)
+        eager.prepare(t + 4.0)
+        assert k + 1 in eager.merge._chain
+        misses = eager.merge.chain_misses
+        da, db = eager.decide((k + 1) * STEP_S + 1.0), lazy.decide((k + 1) * STEP_S + 1.0)
+        assert eager.merge.chain_misses == misses  # the decision only folded its own step
+        assert da.target == db.target and np.array_equal(da.plan.cells, db.plan.cells)
+    assert eager.merge.finalized.digest() == lazy.merge.finalized.digest()
+
+
 def test_bad_construction_raises_agent_error() -> None:
     with pytest.raises(AgentError):
         AgentCore(5, N_UAVS, _base(), SearchConfig(), _cfg(), step_s=STEP_S,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from autonomy.agent.acks import CommandTracker
@@ -69,6 +70,22 @@ def test_closest_approach_of_straight_paths() -> None:
         math.hypot(1200.0, 30.0), rel=1e-6)
     # a track stops at its target
     assert a.at(100.0, 40.0) == (2000.0, 0.0)
+
+
+def test_closest_approach_is_the_minimum_over_the_paths() -> None:
+    # exact (piecewise closed form) against dense sampling, tracks stopping mid-window
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a = _track(0, *rng.uniform(-2000, 2000, 2), 120.0, tuple(rng.uniform(-2000, 2000, 2)),
+                   t=float(rng.uniform(-20, 0)))
+        b = _track(1, *rng.uniform(-2000, 2000, 2), 150.0, tuple(rng.uniform(-2000, 2000, 2)),
+                   t=float(rng.uniform(-20, 0)))
+        look = float(rng.uniform(0, 100))
+        ts = np.linspace(0.0, look, 4001)
+        dense = min(math.dist((*a.at(t, 40.0), 120.0), (*b.at(t, 40.0), 150.0)) for t in ts)
+        got = closest_approach_m(a, b, 0.0, look, 40.0)
+        assert got <= dense + 1e-6
+        assert got >= dense - 40.0 * look / 4000 * 2  # within the sampling step
 
 
 def test_the_higher_id_climbs_while_a_conflict_is_predicted_then_descends() -> None:

@@ -27,12 +27,13 @@ from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
 from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
 from autonomy.agent.telemetry import Position
-from autonomy.agent.trigger import DecisionTrigger, cell_centre
+from autonomy.agent.trigger import CellCentres, DecisionTrigger, cell_centre
 from autonomy.core import grid
 from autonomy.core.config import SearchConfig
 from autonomy.core.planner import Plan, UavState
 from protocol import mavlink as pm
 from protocol.config import ConfigError
+from protocol.errors import OutOfAreaError
 from protocol.geodesy import AreaFrame
 from protocol.keys import KeySpace
 from protocol.mavlink import mavlink2
@@ -131,6 +132,18 @@ def test_own_reading_stamps_are_bounded() -> None:
 def test_cell_centre_is_the_cells_middle() -> None:
     lat, lon = cell_centre(FRAME, T)
     assert FRAME.latlon_to_cell(lat, lon) == (T.ix, T.iy)
+
+
+def test_the_cell_centre_table_equals_the_exact_conversion() -> None:
+    table = CellCentres(FRAME)
+    for s in (T, UavState(0, 0, 0), UavState(39, 39, 3), UavState(17, 3, 1)):
+        lat, lon = table.latlon(s)
+        ref = cell_centre(FRAME, s)
+        assert lat == pytest.approx(ref[0], abs=1e-12)
+        assert lon == pytest.approx(ref[1], abs=1e-12)
+    for bad in (UavState(40, 0, 0), UavState(-1, 3, 0)):
+        with pytest.raises(OutOfAreaError):
+            table.latlon(bad)
 
 
 # ------------------------------------------------------------------------------ clocks

@@ -123,6 +123,39 @@ def test_plane_decision_radius_reaches_at_the_radius() -> None:
         v.stop()
 
 
+class _ReachedOnly:
+    """A pose hook that wants only the decision points (``wants``), counting its calls."""
+
+    def __init__(self) -> None:
+        self.asked = 0
+        self.poses: list[VehiclePose] = []
+
+    def wants(self, clock_s: float, reached: bool, armed: bool, custom_mode: int) -> bool:
+        self.asked += 1
+        return reached
+
+    def __call__(self, pose: VehiclePose) -> None:
+        self.poses.append(pose)
+
+
+def test_a_pose_hook_with_wants_gets_only_the_poses_it_wants() -> None:
+    hook = _ReachedOnly()
+    v, _ = make_vehicle(pose_hook=hook, wp_radius_m=150.0)
+    client = gcs(v.ports["serial0"])
+    try:
+        fly(client, v, 60.0)
+        lat, lon = offset(v, 1500.0, 300.0)
+        assert client.command_int(pm.do_reposition(1, 1, lat, lon, 60.0)) == 0
+        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
+        assert hook.asked > 100  # asked on every physics step ...
+        assert len(hook.poses) == 1 and hook.poses[0].reached  # ... built only when wanted
+        d = geo_dist_m(lat, lon, hook.poses[0].lat_deg, hook.poses[0].lon_deg)
+        assert d <= 150.0
+    finally:
+        client.close()
+        v.stop()
+
+
 def test_plane_change_speed_flies_the_new_speed_and_refuses_out_of_range() -> None:
     """MAV_CMD_DO_CHANGE_SPEED (the agents' leg pacing): the plane flies the commanded speed
     from the next physics step; a speed outside AIRSPEED_MIN..AIRSPEED_MAX is FAILED (as
