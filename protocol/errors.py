@@ -87,6 +87,10 @@ class InvalidFieldError(MessageError):
     """A field's value is out of range, NaN where not allowed, or of the wrong shape."""
 
 
+class NonFiniteFieldError(InvalidFieldError):
+    """A float field is NaN or infinite (a detector reading's ``nan`` refusal)."""
+
+
 class OutOfAreaCellError(InvalidFieldError):
     """A cell index lies outside the grid given as ``area_shape``."""
 

@@ -54,6 +54,7 @@ class Kind(StrEnum):
     TRUTH = "truth"
     CLOCK = "clock"
     CLOCK_HOLD = "clock/hold"
+    DETECT = "detect"
 
 
 #: kinds whose key ends with a UAV id
@@ -164,6 +165,10 @@ class KeySpace:
     def truth(self, uav: int) -> str:
         """Simulated vehicle ``uav``'s true pose (simulator-internal; not for agents)."""
         return self.key(Kind.TRUTH, uav)
+
+    def detect(self, uav: int) -> str:
+        """Detector readings (:class:`protocol.messages.DetectorReading`) for ``uav``'s agent."""
+        return self.key(Kind.DETECT, uav)
 
     def clock(self) -> str:
         """The shared simulation clock ticks."""

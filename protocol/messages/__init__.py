@@ -3,7 +3,9 @@
 ``encode(msg) -> bytes`` and ``decode(data) -> msg`` for every message type;
 ``decode(encode(m)) == m`` for every valid ``m``. The package is cut into
 
-* :mod:`~protocol.messages.schema`: type codes, enums and the frozen message dataclasses;
+* :mod:`~protocol.messages.base`: type codes, enums and the messages' common base;
+* :mod:`~protocol.messages.schema`: the frozen message dataclasses with their validation;
+* :mod:`~protocol.messages.detection`: :class:`DetectorReading`, the detector input;
 * :mod:`~protocol.messages.fields`: the field checks the dataclasses run when built;
 * :mod:`~protocol.messages.layout`: the declarative payload layout and its generic walk;
 * :mod:`~protocol.messages.codec`: the wire format (specified in its docstring), the
@@ -26,6 +28,7 @@ from protocol.messages.codec import (
     decode_header,
     encode,
 )
+from protocol.messages.detection import no_detections
 from protocol.messages.digest import coarse_map, map_digest
 from protocol.messages.fields import DIGEST_BYTES, MAX_COARSE
 from protocol.messages.schema import (
@@ -34,6 +37,7 @@ from protocol.messages.schema import (
     CimDelta,
     ClockHold,
     ClockTick,
+    DetectorReading,
     HoldReason,
     MapDigest,
     Message,
@@ -57,6 +61,7 @@ __all__ = [
     "CimDelta",
     "ClockHold",
     "ClockTick",
+    "DetectorReading",
     "Header",
     "HoldReason",
     "MapDigest",
@@ -70,5 +75,6 @@ __all__ = [
     "decode_header",
     "encode",
     "map_digest",
+    "no_detections",
     "plan_cells",
 ]

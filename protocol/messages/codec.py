@@ -55,6 +55,12 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         u16 uav, u64 sim_time_us, i32 lat_e7, i32 lon_e7, f32 alt_m,
         f32 heading_deg [0, 360), f32 course_deg [0, 360), f32 groundspeed_mps (>= 0),
         u8 armed (0/1), u32 flight_mode
+    9 DetectorReading    detector -> agent, key detect/<uav>
+        u16 uav, u16 sensor_id, u64 time_us (bit 0 of flags: UTC Unix time, else sim),
+        u8 flags (bit 0 utc, bit 1 cells present, bit 2 polygon_e7 present; exactly one
+        of bits 1 and 2), f32 p_d, f32 p_f, u32 n_cells, u16 n_vertices, u32 n_det,
+        u16[n_cells][2] cells, i32[n_vertices][2] polygon_e7 (lat, lon in 1e-7 deg),
+        i32[n_det][2] det_pos_e7 (lat, lon), f32[n_det] det_sigma_m, f32[n_det] det_lr
 
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
 
@@ -83,6 +89,7 @@ from protocol.errors import (
     UnknownMessageTypeError,
     UnknownVersionError,
 )
+from protocol.messages.detection import DetectorReading
 from protocol.messages.fields import area_shape as _area_shape
 from protocol.messages.layout import Array, Bool01, Count, Flags, Layout, Tup
 from protocol.messages.schema import (
@@ -178,6 +185,21 @@ LAYOUTS: tuple[Layout, ...] = (
             ("uav", "H"), ("sim_time_us", "Q"), ("lat_e7", "i"), ("lon_e7", "i"), ("alt_m", "f"),
             ("heading_deg", "f"), ("course_deg", "f"), ("groundspeed_mps", "f"),
             Bool01("armed"), ("flight_mode", "I"),
+        ),
+    ),
+    Layout(
+        DetectorReading,
+        fixed=(
+            ("uav", "H"), ("sensor_id", "H"), ("time_us", "Q"),
+            Flags("flags", {"utc": 1, "cells": 2, "polygon_e7": 4}), ("p_d", "f"), ("p_f", "f"),
+            Count("n_cells", "I"), Count("n_vertices", "H"), Count("n_det", "I"),
+        ),
+        arrays=(
+            Array("cells", "<u2", ("n_cells", 2), optional=True),
+            Array("polygon_e7", "<i4", ("n_vertices", 2), optional=True),
+            Array("det_pos_e7", "<i4", ("n_det", 2)),
+            Array("det_sigma_m", "<f4", ("n_det",), to="float32"),
+            Array("det_lr", "<f4", ("n_det",), to="float32"),
         ),
     ),
 )

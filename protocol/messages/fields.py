@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from protocol.errors import InvalidFieldError, OutOfAreaCellError
+from protocol.errors import InvalidFieldError, NonFiniteFieldError, OutOfAreaCellError
 
 U16_MAX = 0xFFFF
 U32_MAX = 0xFFFFFFFF
@@ -56,7 +56,7 @@ def f32_field(
     except OverflowError:
         f = math.inf
     if not math.isfinite(f):
-        raise InvalidFieldError(f"{name}={v!r} is not finite (NaN/inf or beyond float32)")
+        raise NonFiniteFieldError(f"{name}={v!r} is not finite (NaN/inf or beyond float32)")
     if f < lo or f > hi or (hi_open and f >= hi):
         close = ")" if hi_open else "]"
         raise InvalidFieldError(f"{name}={f!r} is out of range [{lo}, {hi}{close}")
@@ -94,6 +94,30 @@ def int_array(
     if a.dtype != np.int64:
         a = a.astype(np.int64)
     return read_only(a)
+
+
+def f32_array(name: str, v: ArrayLike, n: int, lo: float, hi: float, *,
+              lo_open: bool = False) -> NDArray[np.float32]:
+    """``v`` as a read-only (n,) float32 array, finite, in ``[lo, hi]`` (``(lo, hi]`` with
+    ``lo_open``)."""
+    try:
+        a = np.asarray(v)
+    except (TypeError, ValueError) as exc:
+        raise InvalidFieldError(f"{name}: not an array ({exc})") from None
+    if a.size == 0:
+        a = a.reshape(0).astype(np.float32)
+    if a.dtype.kind not in "fiu" or a.dtype.kind == "b":
+        raise InvalidFieldError(f"{name} must be numbers, got dtype {a.dtype}")
+    if a.shape != (n,):
+        raise InvalidFieldError(f"{name} must have shape ({n},), got {a.shape}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        f = a.astype(np.float32)
+    if not np.all(np.isfinite(f)):
+        raise NonFiniteFieldError(f"{name} has NaN or infinite values (or beyond float32)")
+    if f.size and (float(f.min()) < lo or float(f.max()) > hi
+                   or (lo_open and float(f.min()) <= lo)):
+        raise InvalidFieldError(f"{name} has values outside {'(' if lo_open else '['}{lo}, {hi}]")
+    return read_only(f)
 
 
 def bool_array(name: str, v: ArrayLike, n: int) -> NDArray[np.bool_]:

@@ -8,10 +8,8 @@ encode/decode round trip is exact. The byte layouts live in :mod:`protocol.messa
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import ClassVar
 
 import numpy as np
@@ -19,6 +17,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from protocol.errors import InvalidFieldError
 from protocol.keys import UAV_ID_MAX
+from protocol.messages.base import AgentStatus, HoldReason, MessageBase, MsgType
+from protocol.messages.detection import DetectorReading
 from protocol.messages.fields import (
     DIGEST_BYTES,
     MAX_COARSE,
@@ -41,69 +41,11 @@ _DIRS = np.array(
 )
 
 
-class MsgType(IntEnum):
-    """Message type codes of the header."""
-
-    SENSOR_OBSERVATION = 1
-    CIM_DELTA = 2
-    PLAN = 3
-    AGENT_STATE = 4
-    MAP_DIGEST = 5
-    CLOCK_TICK = 6
-    CLOCK_HOLD = 7
-    VEHICLE_TRUTH = 8
-
-
-class AgentStatus(IntEnum):
-    """What an agent is doing (``AgentState.status``)."""
-
-    STARTING = 0  #: process up, vehicle link not yet established
-    WAITING = 1  #: linked, waiting for armed + GUIDED to start searching
-    SEARCHING = 2  #: commanding the vehicle
-    PAUSED = 3  #: a pilot/GCS switched the vehicle out of GUIDED; not commanding
-    NO_LINK = 4  #: vehicle link lost; reconnecting, not commanding
-    DONE = 5  #: mission finished
-    FAILED = 6  #: stopped on an error
-
-
-class HoldReason(IntEnum):
-    """Why a clock hold is taken (``ClockHold.reason``)."""
-
-    NONE = 0  #: no particular reason (e.g. on release)
-    DECISION = 1  #: at a decision point, waiting for the next setpoint (lockstep)
-    STARTUP = 2  #: process starting, not ready for time to run
-    SHUTDOWN = 3  #: process stopping
-    OPERATOR = 4  #: paused by an operator
-
-
-class _Message:
-    """Common behaviour: array-aware equality and the area check."""
-
-    TYPE: ClassVar[MsgType]
-
-    def __eq__(self, other: object) -> bool:
-        if type(other) is not type(self):
-            return NotImplemented
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            a, b = getattr(self, f.name), getattr(other, f.name)
-            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-                if a is None or b is None or a.shape != b.shape or not np.array_equal(a, b):
-                    return False
-            elif a != b:
-                return False
-        return True
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def check_area(self, shape: tuple[int, int]) -> None:
-        """Raise :class:`OutOfAreaCellError` if a cell lies outside grid ``shape``."""
-
-
 # --- messages --------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, eq=False)
-class SensorObservation(_Message):
+class SensorObservation(MessageBase):
     """World -> agent: what ``uav``'s sensor saw at decision ``step``.
 
     ``cells`` (N, 2) int64 looked-at cells, ``detected`` (N,) bool detection flags;
@@ -138,7 +80,7 @@ class SensorObservation(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class CimDelta(_Message):
+class CimDelta(MessageBase):
     """Agent -> peers: ``uav``'s own observations, the delta peers fold into their CIM.
 
     May carry a window of past steps: observation ``k`` is cell ``cells[k]`` (N, 2)
@@ -174,7 +116,7 @@ class CimDelta(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class PlanMsg(_Message):
+class PlanMsg(MessageBase):
     """Agent -> peers: ``uav``'s plan made at ``step`` from state ``start``.
 
     ``start = (ix, iy, heading)``; ``moves`` (N,) in {-1, 0, +1}; ``cells`` (N, 2) the
@@ -236,7 +178,7 @@ def plan_cells(start: tuple[int, int, int], moves: ArrayLike) -> NDArray[np.int6
 
 
 @dataclass(frozen=True, eq=False)
-class AgentState(_Message):
+class AgentState(MessageBase):
     """Agent -> all: ``uav``'s status and position at ``step``.
 
     ``lat_e7``/``lon_e7`` in 1e-7 deg, ``alt_m`` above the WGS-84 ellipsoid (float32),
@@ -298,7 +240,7 @@ class AgentState(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class MapDigest(_Message):
+class MapDigest(MessageBase):
     """Agent -> all: a digest of ``uav``'s CIM after ``step``.
 
     ``digest`` is :func:`map_digest` of the map (16 bytes); ``coarse`` optionally the
@@ -336,7 +278,7 @@ class MapDigest(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class ClockTick(_Message):
+class ClockTick(MessageBase):
     """Clock master -> all: simulated time ``sim_time_us`` as of tick ``seq``."""
 
     TYPE: ClassVar[MsgType] = MsgType.CLOCK_TICK
@@ -362,7 +304,7 @@ class ClockTick(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class ClockHold(_Message):
+class ClockHold(MessageBase):
     """``uav`` takes (``hold=True``) or releases its hold on the shared clock."""
 
     TYPE: ClassVar[MsgType] = MsgType.CLOCK_HOLD
@@ -383,7 +325,7 @@ class ClockHold(_Message):
 
 
 @dataclass(frozen=True, eq=False)
-class VehicleTruth(_Message):
+class VehicleTruth(MessageBase):
     """Simulated vehicle -> world: its true pose. Simulator-internal; agents never read it.
 
     ``heading_deg`` (yaw) and ``course_deg`` (track) clockwise from north in [0, 360).
@@ -424,4 +366,11 @@ Message = (
     | ClockTick
     | ClockHold
     | VehicleTruth
+    | DetectorReading
 )
+
+__all__ = [
+    "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
+    "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg",
+    "SensorObservation", "VehicleTruth", "plan_cells",
+]

@@ -19,6 +19,7 @@ from protocol.messages import (
     CimDelta,
     ClockHold,
     ClockTick,
+    DetectorReading,
     HoldReason,
     MapDigest,
     MsgType,
@@ -30,6 +31,7 @@ from protocol.messages import (
     decode_header,
     encode,
     map_digest,
+    no_detections,
     plan_cells,
 )
 
@@ -125,6 +127,24 @@ GOLDEN = [
         ),
         "5357010827000000ae0b26f5000015cd5b07000000009efeebeacccee858002016440000b4420000b942"
         "00002042010f000000",
+    ),
+    (
+        DetectorReading(
+            uav=1, sensor_id=3, time_us=250_000_000, p_d=0.9, p_f=0.05, cells=[[3, 4], [4, 4]],
+            det_pos_e7=[[-353_632_610, 1_491_652_300]], det_sigma_m=[50.0], det_lr=[18.0],
+        ),
+        "5357010937000000d45e556f0100030080b2e60e00000000026666663fcdcc4c3d02000000000001000000"
+        "03000400040004009efeebeacccee8580000484200009041",
+    ),
+    (
+        DetectorReading(
+            uav=0, sensor_id=0, time_us=1_765_000_000_000_000, utc=True, p_d=0.8, p_f=0.1,
+            polygon_e7=[[-353_600_000, 1_491_600_000], [-353_600_000, 1_491_700_000],
+                        [-353_500_000, 1_491_650_000]],
+            **no_detections(),
+        ),
+        "5357010937000000e0ebdeb600000000005007164245060005cdcc4c3fcdcccc3d0000000003000000"
+        "0000007eecea8002e858007eecea2089e958a004eeead0c5e858",
     ),
 ]
 MSGS = [m for m, _ in GOLDEN]
@@ -239,6 +259,20 @@ def test_empty_plan():
 # --- construction-time validation -----------------------------------------------------------
 
 
+def _reading(**kw) -> DetectorReading:
+    base = dict(uav=0, sensor_id=0, time_us=0, p_d=0.9, p_f=0.05, cells=[[1, 1]],
+                **no_detections())
+    base.update(kw)
+    return DetectorReading(**base)
+
+
+def test_a_non_finite_reading_field_is_its_own_error():
+    with pytest.raises(E.NonFiniteFieldError):
+        _reading(det_pos_e7=[[0, 0]], det_sigma_m=[float("nan")], det_lr=[2.0])
+    with pytest.raises(E.NonFiniteFieldError):
+        _reading(p_f=float("inf"))
+
+
 @pytest.mark.parametrize(
     "make",
     [
@@ -274,6 +308,18 @@ def test_empty_plan():
         lambda: VehicleTruth(0, 0, 0, 0, 0.0, 360.0, 0.0, 0.0, False, 0),
         lambda: VehicleTruth(0, 0, 0, 0, 0.0, 0.0, 0.0, -1.0, False, 0),
         lambda: VehicleTruth(0, 0, 0, 0, 0.0, 0.0, float("inf"), 0.0, False, 0),
+        lambda: _reading(p_d=0.05, p_f=0.1),  # p_d must beat p_f
+        lambda: _reading(p_f=0.0),
+        lambda: _reading(p_d=float("nan")),
+        lambda: _reading(polygon_e7=[[0, 0], [1, 1], [2, 0]]),  # two footprints
+        lambda: _reading(cells=None),  # none
+        lambda: _reading(cells=None, polygon_e7=[[0, 0], [1, 1]]),  # two vertices
+        lambda: _reading(det_pos_e7=[[900_000_001, 0]], det_sigma_m=[1.0], det_lr=[2.0]),
+        lambda: _reading(det_pos_e7=[[0, 0]], det_sigma_m=[0.0], det_lr=[2.0]),
+        lambda: _reading(det_pos_e7=[[0, 0]], det_sigma_m=[float("nan")], det_lr=[2.0]),
+        lambda: _reading(det_pos_e7=[[0, 0]], det_sigma_m=[5.0], det_lr=[-1.0]),
+        lambda: _reading(det_pos_e7=[[0, 0]], det_sigma_m=[5.0, 5.0], det_lr=[2.0]),
+        lambda: _reading(sensor_id=65536),
     ],
 )
 def test_invalid_fields_rejected_at_construction(make):
