@@ -1,10 +1,11 @@
 """The agent's Zenoh side: session, publishers, subscribers, liveliness, and the intake.
 
 :class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``sensor/<I>``,
-``obs/*``, ``plan/*``, ``state/*`` (the peers' positions, for the reactive separation) and
-the liveliness of ``alive/*``; declares the token ``alive/<I>``;
-publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>`` and ``digest/<I>``. Zenoh's callbacks
-only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
+``detect/<I>`` (the detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
+positions, for the reactive separation) and the liveliness of ``alive/*``; declares the
+token ``alive/<I>``; publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>`` and
+``digest/<I>``. Zenoh's callbacks only queue raw bytes and wake the loop through a pipe
+(:attr:`AgentBus.wake_fd`);
 :meth:`AgentBus.intake` decodes and validates everything in the main thread
 (:func:`protocol.messages.decode` with the area shape, the key's UAV against the
 message's, the message type against the key) and turns it into the core's types. A bad
@@ -30,11 +31,12 @@ import zenoh
 from autonomy.core.cim import Observations
 from autonomy.core.merge import Checkpoint
 from autonomy.core.planner import Plan, UavState
-from protocol.errors import KeyExprError, MessageError
+from protocol.errors import KeyExprError, MessageError, NonFiniteFieldError, OutOfAreaCellError
 from protocol.keys import KeySpace, Kind
 from protocol.messages import (
     AgentState,
     CimDelta,
+    DetectorReading,
     MapDigest,
     PlanMsg,
     SensorObservation,
@@ -73,6 +75,14 @@ class PeerAlive:
 
 
 @dataclass(frozen=True)
+class OwnDetection:
+    """A :class:`DetectorReading` for this UAV (the detector input, ``detect/<I>``)."""
+
+    reading: DetectorReading
+    wall: float  # arrival (Zenoh callback, monotonic)
+
+
+@dataclass(frozen=True)
 class OwnReading:
     """The world's sensor reading of this UAV at ``step`` (``cells`` as ``[ix, iy]``)."""
 
@@ -105,7 +115,7 @@ class PeerState:
     state: AgentState
 
 
-Intake = PeerAlive | OwnReading | PeerObs | PeerPlan | PeerState
+Intake = PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState
 
 
 class AgentBus:
@@ -160,6 +170,7 @@ class AgentBus:
         }
         self.subs = [
             s.declare_subscriber(k.sensor(self.uav), self._on_sample),
+            s.declare_subscriber(k.detect(self.uav), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.STATE), self._on_sample),
@@ -209,7 +220,7 @@ class AgentBus:
         self.put(Kind.OBS, CimDelta(
             uav=self.uav, step=step, sim_time_us=int(max(now_s, 0) * 1e6),
             obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
-            detected=own.detected))
+            detected=own.detected, lr=own.lr))
 
     def publish_digest(self, cp: Checkpoint) -> None:
         self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest))
@@ -246,7 +257,12 @@ class AgentBus:
             try:
                 msg = decode(payload, area_shape=self.shape)
             except MessageError as exc:
-                self.reject(type(exc).__name__, str(exc))
+                if pk.kind is Kind.DETECT:  # the detector input's own reasons
+                    why = ("nan" if isinstance(exc, NonFiniteFieldError) else "out_of_area"
+                           if isinstance(exc, OutOfAreaCellError) else type(exc).__name__)
+                    self.reject("detect_" + why, str(exc))
+                else:
+                    self.reject(type(exc).__name__, str(exc))
                 continue
             item = self._checked(pk.kind, pk.uav, msg, wall)
             if item is not None:
@@ -265,13 +281,19 @@ class AgentBus:
             obs = Observations(np.full(n, msg.step, dtype=np.int64), np.full(n, msg.uav),
                                msg.cells[:, 0], msg.cells[:, 1], msg.detected)
             return OwnReading(msg.step, obs, msg.cells.tolist(), wall)
+        if kind is Kind.DETECT:
+            if not isinstance(msg, DetectorReading):
+                self.reject("type", f"{type(msg).__name__} on detect")
+                return None
+            return OwnDetection(msg, wall)
         if kind is Kind.OBS:
             if not isinstance(msg, CimDelta):
                 self.reject("type", f"{type(msg).__name__} on obs")
                 return None
             n = len(msg.cells)
             obs = Observations(msg.obs_steps, np.full(n, msg.uav), msg.cells[:, 0],
-                               msg.cells[:, 1], msg.detected)
+                               msg.cells[:, 1], msg.detected,
+                               lr=None if msg.lr is None else np.array(msg.lr))
             return PeerObs(msg.uav, msg.step, obs)
         if kind is Kind.PLAN:
             if not isinstance(msg, PlanMsg):

@@ -51,6 +51,17 @@ class AgentConfig:
             lo=0,
         ),
     )
+    # --- detector input (autonomy.agent.detector)
+    sensor_ids: tuple[int, ...] = field(
+        default=(),
+        metadata=doc("sensor ids whose DetectorReadings are accepted; empty: any", ""),
+    )
+    detect_future_s: float = field(
+        default=2.0,
+        metadata=doc("a DetectorReading stamped this far ahead of the agent's clock is still "
+                     "taken (clocks differ a little); later is refused as 'future'", "s",
+                     lo=0.0, hi=3600.0),
+    )
     # --- decisions
     acceptance_radius_m: float = field(
         default=150.0,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.detector import Converted, DetectorContext, convert
 from autonomy.core import grid
 from autonomy.core.cim import CIM, Observations
 from autonomy.core.config import SearchConfig
@@ -29,6 +30,7 @@ from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
 from autonomy.core.planner import Plan, UavState, plan, warm_up
 from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError
+from protocol.messages import DetectorReading
 from protocol.mission import decision_step
 
 
@@ -61,6 +63,7 @@ class AgentCore:
         step_s: float,
         start: UavState,
         horizon: int | None = None,
+        detector: DetectorContext | None = None,
     ) -> None:
         if not 0 <= uav < n_uavs:
             raise AgentError(f"uav {uav} is not in [0, {n_uavs})")
@@ -81,12 +84,26 @@ class AgentCore:
         self.alive: set[int] = set()
         self.decisions = 0
         self.last_plan: Plan | None = None
+        #: how readings of the detector input are checked (None: not accepted)
+        self.detector = detector
         warm_up(self.shape, search_cfg, horizon=horizon)
 
     # ------------------------------------------------------------------ inputs
     def on_own_observations(self, obs: Observations, now_s: float) -> AddResult:
         """The world's sensor observations of this UAV."""
         return self.merge.add(obs, now_s, sender=self.uav)
+
+    def on_detector_reading(self, reading: DetectorReading,
+                            now_s: float) -> tuple[AddResult, Converted | None]:
+        """A reading of this UAV's detector (the detector input; the Python way in,
+        :mod:`autonomy.agent.detector`): checked, turned into looks and merged. A refused
+        reading changes nothing; ``AddResult.rejected`` is then ``detect_<reason>``."""
+        if self.detector is None:
+            return AddResult(rejected="detect_off"), None
+        conv, why = convert(reading, self.detector, now_s)
+        if conv is None:
+            return AddResult(rejected=f"detect_{why}"), None
+        return self.merge.add(conv.looks, now_s, sender=self.uav), conv
 
     def on_peer_observations(self, peer: int, obs: Observations, now_s: float) -> AddResult:
         """A peer's CIM delta (its own observations)."""

@@ -56,10 +56,19 @@ from typing import Any
 import numpy as np
 
 from autonomy.agent.avoid import Avoider, Track
-from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, PeerObs, PeerPlan, PeerState
+from autonomy.agent.bus import (
+    AgentBus,
+    OwnDetection,
+    OwnReading,
+    PeerAlive,
+    PeerObs,
+    PeerPlan,
+    PeerState,
+)
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
+from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
 from autonomy.agent.link import VehicleLink
@@ -114,6 +123,11 @@ class AgentProcess:
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
         self.keys = KeySpace(opts.mission)
         self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
+        self.core.detector = DetectorContext(
+            uav=self.uav, frame=self.frame, step_s=self.step_s, p_d=search.p_d, p_f=search.p_f,
+            sensor_ids=frozenset(cfg.sensor_ids) or None,
+            utc_start_s=(opts.mission_start_unix_s if opts.clock == "system" else None),
+            future_s=cfg.detect_future_s)
         self.stop = threading.Event()
         self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
         self.latencies = Latencies()
@@ -238,6 +252,19 @@ class AgentProcess:
                 if res.accepted:
                     self.own_dirty = True
                 self.trigger.on_own_obs(self.core.target, item.step, item.cells, item.wall,
+                                        commanding=self.link.commanding and not self.done)
+            elif isinstance(item, OwnDetection):
+                res, conv = self.core.on_detector_reading(item.reading, now)
+                if res.rejected or conv is None:
+                    self.bus.reject(res.rejected or "detect", f"reading of sensor "
+                                    f"{item.reading.sensor_id} at {item.reading.time_us} us")
+                    continue
+                self.c["own_obs"] += res.accepted
+                self.c["detector_readings"] += 1
+                if res.accepted:
+                    self.own_dirty = True
+                self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(),
+                                        item.wall,
                                         commanding=self.link.commanding and not self.done)
             elif isinstance(item, PeerObs):
                 res = self.core.on_peer_observations(item.uav, item.obs,

@@ -94,7 +94,11 @@ class Observations:
     """Sensor looks, each at one cell, stamped with the decision step. All arrays shape (K,).
 
     ``step``: decision step of the look; ``uav``: id of the looking UAV; ``ix``, ``iy``: the
-    cell; ``detected``: the sensor reported a target there.
+    cell; ``detected``: the sensor reported a target there. ``lr`` (optional): the
+    likelihood ratio of each look's outcome, P(outcome | a target in the cell) /
+    P(outcome | none), from a reading that states its own confidence
+    (:class:`protocol.messages.DetectorReading`); NaN, or ``lr`` None, means the map's
+    sensor model: ``p_d / p_f`` for a detection, ``(1 - p_d) / (1 - p_f)`` for a miss.
     """
 
     step: NDArray[np.int64]
@@ -102,6 +106,7 @@ class Observations:
     ix: NDArray[np.int64]
     iy: NDArray[np.int64]
     detected: NDArray[np.bool_]
+    lr: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         arrs = [np.asarray(getattr(self, f)) for f in _FIELDS]
@@ -118,6 +123,19 @@ class Observations:
                     raise ObservationError(f"{f} must be integers, got {a.dtype}")
                 conv = a.astype(np.int64, copy=False)
             object.__setattr__(self, f, conv)
+        if self.lr is not None:
+            lr = np.asarray(self.lr, dtype=np.float64)
+            if lr.shape != arrs[0].shape:
+                raise ObservationError(f"lr must have shape {arrs[0].shape}, got {lr.shape}")
+            ok = np.isnan(lr) | (np.isfinite(lr) & (lr > 0))
+            if not np.all(ok):
+                raise ObservationError("lr must be > 0 and finite (NaN: the sensor model)")
+            object.__setattr__(self, "lr", lr)
+
+    def select(self, mask: NDArray[np.bool_] | NDArray[np.int64]) -> Observations:
+        """The looks picked by a boolean mask or an index array (``lr`` kept)."""
+        return Observations(*(getattr(self, f)[mask] for f in _FIELDS),  # type: ignore[arg-type]
+                            lr=None if self.lr is None else self.lr[mask])
 
     def __len__(self) -> int:
         return int(self.ix.shape[0])
@@ -131,14 +149,23 @@ class Observations:
     def concat(parts: Sequence[Observations]) -> Observations:
         if not parts:
             return Observations.empty()
+        lr = None
+        if any(o.lr is not None for o in parts):
+            lr = np.concatenate([o.lr if o.lr is not None else np.full(len(o), np.nan)
+                                 for o in parts])
         return Observations(
-            *(np.concatenate([getattr(o, f) for o in parts]) for f in _FIELDS)  # type: ignore[arg-type]
+            *(np.concatenate([getattr(o, f) for o in parts]) for f in _FIELDS),  # type: ignore[arg-type]
+            lr=lr,
         )
 
     def canonical(self) -> Observations:
-        """Sorted by ``(step, uav, ix, iy, detected)``: the order of arrival never matters."""
-        order = np.lexsort((self.detected, self.iy, self.ix, self.uav, self.step))
-        return Observations(*(getattr(self, f)[order] for f in _FIELDS))  # type: ignore[arg-type]
+        """Sorted by ``(step, uav, ix, iy, detected, lr)``: the order of arrival never
+        matters (sums over a cell's looks then run in one order, so they are bit-exact)."""
+        if self.lr is None:
+            order = np.lexsort((self.detected, self.iy, self.ix, self.uav, self.step))
+        else:
+            order = np.lexsort((self.lr, self.detected, self.iy, self.ix, self.uav, self.step))
+        return self.select(order)
 
 
 @dataclass(frozen=True)
@@ -274,9 +301,19 @@ class CIM:
         m = n_miss[seen].astype(np.float64)
         p0 = self.p[seen]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            # eq. 7 applied d + m times: posterior odds = prior odds * L1 / L0
-            log_l1 = d * np.log(cfg.p_d) + m * np.log1p(-cfg.p_d)
-            log_l0 = d * np.log(cfg.p_f) + m * np.log1p(-cfg.p_f)
+            if obs.lr is None or np.all(np.isnan(obs.lr)):
+                # eq. 7 applied d + m times: posterior odds = prior odds * L1 / L0
+                log_l1 = d * np.log(cfg.p_d) + m * np.log1p(-cfg.p_d)
+                log_l0 = d * np.log(cfg.p_f) + m * np.log1p(-cfg.p_f)
+            else:
+                # eq. 7 with each look's own likelihood ratio (a reading's confidence):
+                # posterior odds = prior odds * prod(lr); NaN looks use the sensor model
+                model = np.where(obs.detected, np.log(cfg.p_d) - np.log(cfg.p_f),
+                                 np.log1p(-cfg.p_d) - np.log1p(-cfg.p_f))
+                w = np.where(np.isnan(obs.lr), model, np.log(obs.lr))
+                log_l1 = np.bincount(flat, weights=w, minlength=nx * ny).reshape(
+                    self.shape)[seen]
+                log_l0 = np.zeros_like(log_l1)
             ratio = np.exp(log_l0 - log_l1) * ((1.0 - p0) / p0)
             post = 1.0 / (1.0 + ratio)
         post = np.where(np.isnan(post), p0, post)  # contradictory evidence with p_d=1, p_f=0

@@ -81,6 +81,25 @@ from protocol.mission import decision_step
 REJECT_REASONS = ("shape", "uav", "step_negative", "step_future", "cell", "foreign_uav")
 
 _Key = tuple[int, int, int]  # (uav, ix, iy)
+#: a logged look's outcome: (detected, likelihood ratio; NaN: the sensor model)
+_Val = tuple[bool, float]
+
+
+def _same(a: _Val, b: _Val) -> bool:
+    return a[0] == b[0] and (a[1] == b[1] or (math.isnan(a[1]) and math.isnan(b[1])))
+
+
+def _union(a: _Val, b: _Val) -> _Val:
+    """Two disagreeing copies of one look, resolved independently of their order: a
+    detection wins over a miss; between equal outcomes the larger stated ratio (NaN, the
+    sensor model, counts as the smallest)."""
+    if a[0] != b[0]:
+        return a if a[0] else b
+    if math.isnan(a[1]):
+        return b
+    if math.isnan(b[1]):
+        return a
+    return a if a[1] >= b[1] else b
 
 
 class MergeSettings(Protocol):
@@ -164,9 +183,9 @@ class MergedCIM:
         self.n_uavs = int(n_uavs)
         self.cfg = cfg
         self.shape: tuple[int, int] = (int(base.p.shape[0]), int(base.p.shape[1]))
-        self._log: dict[int, dict[_Key, bool]] = {}
+        self._log: dict[int, dict[_Key, _Val]] = {}
         # keys of recently finalized steps, so a re-sent delta is a duplicate, not late
-        self._done_keys: dict[int, dict[_Key, bool]] = {}
+        self._done_keys: dict[int, dict[_Key, _Val]] = {}
         self._done_keep = max(8, 2 * cfg.window_steps + cfg.future_steps + 2)
         self.counters = MergeCounters()
         self.late_log: deque[tuple[int, int, int, int, bool]] = deque(maxlen=late_log_max)
@@ -222,18 +241,21 @@ class MergedCIM:
         return Observations.concat(parts).canonical() if parts else Observations.empty()
 
     @staticmethod
-    def _observations(step: int, entries: Mapping[_Key, bool], uav: int | None) -> Observations:
+    def _observations(step: int, entries: Mapping[_Key, _Val], uav: int | None) -> Observations:
         keys = [k for k in entries if uav is None or k[0] == uav]
         n = len(keys)
         if n == 0:
             return Observations.empty()
         arr = np.asarray(keys, dtype=np.int64).reshape(n, 3)
+        vals = [entries[k] for k in keys]
+        lr = np.asarray([v[1] for v in vals], dtype=np.float64)
         return Observations(
             step=np.full(n, step, dtype=np.int64),
             uav=arr[:, 0],
             ix=arr[:, 1],
             iy=arr[:, 2],
-            detected=np.asarray([entries[k] for k in keys], dtype=bool),
+            detected=np.asarray([v[0] for v in vals], dtype=bool),
+            lr=None if np.all(np.isnan(lr)) else lr,
         )
 
     # ------------------------------------------------------------------ input
@@ -278,36 +300,40 @@ class MergedCIM:
             self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
             return res
         step, uav, ix, iy, det = _obs_arrays(obs)
+        lrs = ([math.nan] * len(step) if getattr(obs, "lr", None) is None
+               else np.asarray(obs.lr, dtype=np.float64).tolist())
         F = self.finalized_step
         changed = math.inf  # smallest step whose logged set changed
-        for s, u, x, y, d in zip(
-            step.tolist(), uav.tolist(), ix.tolist(), iy.tolist(), det.tolist(), strict=True
+        for s, u, x, y, d, r in zip(
+            step.tolist(), uav.tolist(), ix.tolist(), iy.tolist(), det.tolist(), lrs,
+            strict=True,
         ):
             key = (u, x, y)
-            d = bool(d)
+            val = (bool(d), float(r))
             if s < F:
                 done = self._done_keys.get(s)
                 if done is not None and key in done:
-                    if done[key] == d:
+                    if _same(done[key], val):
                         res.duplicates += 1
                     else:
                         res.conflicts += 1  # too late to change a folded step
                     continue
                 res.late += 1
-                self.late_log.append((s, u, x, y, d))
+                self.late_log.append((s, u, x, y, val[0]))
                 continue
             entries = self._log.setdefault(s, {})
             old = entries.get(key)
             if old is None:
-                entries[key] = d
+                entries[key] = val
                 res.accepted += 1
                 changed = min(changed, s)
-            elif old == d:
+            elif _same(old, val):
                 res.duplicates += 1
             else:
-                if not old:
+                new = _union(old, val)  # independent of arrival order
+                if not _same(new, old):
                     changed = min(changed, s)
-                entries[key] = True  # union: independent of arrival order
+                entries[key] = new
                 res.conflicts += 1
         if changed != math.inf:
             self._invalidate(int(changed))

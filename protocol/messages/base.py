@@ -60,7 +60,10 @@ class MessageBase:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             a, b = getattr(self, f.name), getattr(other, f.name)
             if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-                if a is None or b is None or a.shape != b.shape or not np.array_equal(a, b):
+                if a is None or b is None or a.shape != b.shape:
+                    return False
+                # NaN entries (a CimDelta's "sensor model" likelihood ratios) are equal
+                if not np.array_equal(a, b, equal_nan=a.dtype.kind == "f" == b.dtype.kind):
                     return False
             elif a != b:
                 return False

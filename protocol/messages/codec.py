@@ -5,8 +5,13 @@ One :func:`encode` and one :func:`decode` for every message type (see
 :data:`LAYOUTS`, and walked by :class:`~protocol.messages.layout.Layout`.
 ``decode(encode(m)) == m`` for every valid ``m``.
 
-Wire format (schema version 1)
+Wire format (schema version 2)
 ==============================
+
+Version 2 (issue 12, the detector input) added ``DetectorReading`` (type 9) and the flags
+byte and optional likelihood ratios of ``CimDelta``; a version 1 message is refused with
+:class:`~protocol.errors.UnknownVersionError` (every process of a swarm must be upgraded
+together).
 
 All integers and floats are **little-endian**; ``uN``/``iN`` are unsigned/signed
 N-bit integers, ``f32``/``f64`` IEEE floats. Cells are ``(ix, iy)`` grid indices
@@ -16,7 +21,7 @@ Header, 12 bytes::
 
     offset size field
     0      2    magic         b"SW" (0x53 0x57)
-    2      1    version       u8, schema version, currently 1
+    2      1    version       u8, schema version, currently 2
     3      1    type          u8, :class:`MsgType`
     4      4    payload_len   u32, bytes after the header
     8      4    crc32         u32, zlib CRC-32 of header bytes 0..7 followed by the payload
@@ -30,9 +35,10 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         u32 n_cells, u32 n_targets,
         u16[n_cells][2] cells, u8[n_cells] detected (0/1), u32[n_targets] target_ids
     2 CimDelta           agent -> peers, key obs/<uav>
-        u16 uav, u32 step, u64 sim_time_us, u32 n,
+        u16 uav, u32 step, u64 sim_time_us, u8 flags (bit 0: lr present), u32 n,
         u32[n] obs_steps (step at which each cell was observed, <= step),
-        u16[n][2] cells, u8[n] detected (0/1)
+        u16[n][2] cells, u8[n] detected (0/1), f64[n] lr (likelihood ratios, NaN: the
+        receiver's sensor model)
     3 PlanMsg            agent -> peers, key plan/<uav>
         u16 uav, u32 step, u16 start_ix, u16 start_iy, u8 start_heading (0..7), u16 n,
         i8[n] moves (-1, 0, +1), u16[n][2] cells (the cells the moves lead to)
@@ -106,7 +112,7 @@ from protocol.messages.schema import (
 )
 
 MAGIC = b"SW"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 #: largest encoded message, header included, bytes
 MAX_MESSAGE_BYTES = 1 << 20
 HEADER = struct.Struct("<2sBBII")
@@ -132,11 +138,13 @@ LAYOUTS: tuple[Layout, ...] = (
     ),
     Layout(
         CimDelta,
-        fixed=(("uav", "H"), ("step", "I"), ("sim_time_us", "Q"), Count("n", "I")),
+        fixed=(("uav", "H"), ("step", "I"), ("sim_time_us", "Q"), Flags("flags", {"lr": 1}),
+               Count("n", "I")),
         arrays=(
             Array("obs_steps", "<u4", ("n",)),
             Array("cells", "<u2", ("n", 2)),
             Array("detected", "u1", ("n",), to="bool"),
+            Array("lr", "<f8", ("n",), to="float64", optional=True),
         ),
     ),
     Layout(

@@ -97,9 +97,9 @@ class Array:
     """A variable array: wire ``dtype`` and ``shape`` (count names and fixed sizes).
 
     ``to`` is the decoded form: ``"int64"`` / ``"bool"`` (bytes must be 0/1) read-only
-    arrays, ``"tuple"`` of ints, ``"float32"`` the array as read. An ``optional`` array is
-    None when absent: when its :class:`Flags` bit is clear, or, without a flag, when all
-    its counts are 0 (some but not all 0 is malformed).
+    arrays, ``"tuple"`` of ints, ``"float32"`` / ``"float64"`` the array as read. An
+    ``optional`` array is None when absent: when its :class:`Flags` bit is clear, or,
+    without a flag, when all its counts are 0 (some but not all 0 is malformed).
     """
 
     name: str
@@ -150,6 +150,8 @@ class Layout:
         self._flagged = {n for i in fixed if isinstance(i, Flags) for n in i.bits} & {
             a.name for a in arrays
         }
+        #: counts that size an array that is always sent
+        self._always_counts = {c for a in arrays if not a.optional for c in a.counts}
         self._check()
         self._ops = self._encode_ops()
 
@@ -291,7 +293,10 @@ class Layout:
         """Whether optional array ``a`` is sent; rejects counts that contradict that."""
         sizes = [counts[c] for c in a.counts]
         if a.name in self._flagged:
-            if not kw[a.name] and any(sizes):
+            # a count of its own must be 0 without the flag (one shared with an array that
+            # is always sent, like CimDelta's n, sizes that one too)
+            own = [counts[c] for c in a.counts if c not in self._always_counts]
+            if not kw[a.name] and any(own):
                 said = ", ".join(f"{c}={counts[c]}" for c in a.counts)
                 raise MalformedMessageError(f"{self.what}: {said} but the {a.name} flag is clear")
             return bool(kw[a.name])
@@ -344,4 +349,5 @@ _CONVERT: dict[str, Callable[[Array, NDArray[Any], str], Any]] = {
     "bool": _to_bool,
     "tuple": _to_tuple,
     "float32": _as_read,
+    "float64": _as_read,
 }

@@ -86,6 +86,8 @@ class CimDelta(MessageBase):
     May carry a window of past steps: observation ``k`` is cell ``cells[k]`` (N, 2)
     observed at step ``obs_steps[k]`` (N,) with result ``detected[k]`` (N,).
     ``step`` is the sender's decision step when sent; every ``obs_steps <= step``.
+    ``lr`` (N,) float64, optional: each look's likelihood ratio when its reading stated
+    one (NaN: the receiver's sensor model), see :class:`autonomy.core.cim.Observations`.
     """
 
     TYPE: ClassVar[MsgType] = MsgType.CIM_DELTA
@@ -95,6 +97,7 @@ class CimDelta(MessageBase):
     obs_steps: NDArray[np.int64]
     cells: NDArray[np.int64]
     detected: NDArray[np.bool_]
+    lr: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -110,6 +113,16 @@ class CimDelta(MessageBase):
             )
         s(self, "obs_steps", steps)
         s(self, "detected", bool_array("detected", self.detected, len(cells)))
+        if self.lr is not None:
+            try:
+                lr = np.asarray(self.lr, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InvalidFieldError("lr must be an array of floats") from None
+            if lr.shape != (len(cells),):
+                raise InvalidFieldError(f"lr must have shape ({len(cells)},), got {lr.shape}")
+            if not np.all(np.isnan(lr) | (np.isfinite(lr) & (lr > 0))):
+                raise InvalidFieldError("lr must be > 0 and finite, or NaN")
+            s(self, "lr", read_only(lr))
 
     def check_area(self, shape: tuple[int, int]) -> None:
         check_cells("cells", self.cells, shape)

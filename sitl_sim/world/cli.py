@@ -7,7 +7,7 @@ Flags, configuration and the process's life (signals, files) around
   ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*`` (``--lockstep``);
 * it subscribes to ``truth/*`` (``VehicleTruth`` from the vehicle simulators), feeds every
   valid sample to the model with the shared sim time, and publishes each triggered
-  reading as a ``SensorObservation`` on ``sensor/<uav>``;
+  reading as a ``DetectorReading`` on ``detect/<uav>``;
 * bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of area) are
   dropped, counted and logged (rate-limited), never fatal;
 * at start it writes ``DIR/intel.json``, the prior intelligence report (the fast sim's for

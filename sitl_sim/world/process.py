@@ -1,32 +1,40 @@
 """The world process's I/O around a :class:`~sitl_sim.world.model.WorldModel`: the clock
-master, the ``truth/*`` intake and the ``sensor/<uav>`` readings.
+master, the ``truth/*`` intake and the ``detect/<uav>`` readings.
 
 :class:`WorldProcess` is the clock master (:class:`protocol.shared_clock.ClockMaster`:
 ``ClockTick`` on ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*``). Zenoh's
 callback thread only queues ``truth/*`` samples; the loop (:meth:`WorldProcess.run`) folds
 what arrives within ``batch_wall_s`` as one batch (one geodetic conversion), publishes each
-triggered reading as a ``SensorObservation`` on ``sensor/<uav>`` and closes the steps the
-clock passes. Bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of
-area) are dropped, counted and logged (rate-limited), never fatal.
+triggered reading as a ``DetectorReading`` on ``detect/<uav>`` (the agents' detector input,
+the one a real sensor uses: the footprint's cells, each detection at its cell's centre
+with the cell's uniform spread as sigma and the scenario's ``p_d / p_f`` as its likelihood
+ratio) and closes the steps the clock passes. Bad messages (undecodable, wrong type,
+key/uav mismatch, unknown uav, out of area) are dropped, counted and logged
+(rate-limited), never fatal.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
 from collections import Counter
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from protocol.clock import ScaledClock
 from protocol.errors import KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
-from protocol.messages import SensorObservation, VehicleTruth, decode, encode
+from protocol.messages import DetectorReading, VehicleTruth, decode, encode
 from protocol.shared_clock import ClockMaster
 from sitl_sim.world.model import SensingEvent, TruthSample, WorldModel
+
+#: the sensor id of the world's stand-in detector in its DetectorReadings
+WORLD_SENSOR_ID = 0
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +82,7 @@ class WorldProcess:
                                   tick_hz=model.cfg.tick_hz, uav_ids=model.uav_ids)
         self._pubs = {
             u: session.declare_publisher(
-                keys.sensor(u), congestion_control=zenoh.CongestionControl.BLOCK
+                keys.detect(u), congestion_control=zenoh.CongestionControl.BLOCK
             )
             for u in model.uav_ids
         }
@@ -131,17 +139,30 @@ class WorldProcess:
         return evs[0] if evs else None
 
     def publish(self, ev: SensingEvent) -> None:
-        obs = SensorObservation(
-            uav=ev.uav, step=max(ev.step, 0), sim_time_us=int(round(ev.sim_time_s * 1e6)),
-            cells=ev.cells, detected=ev.detected,
-            target_ids=tuple(int(t) for t in ev.true_target_ids),
-        )
         try:
-            self._pubs[ev.uav].put(encode(obs))
+            msg = self.reading_of(ev)
+            self._pubs[ev.uav].put(encode(msg))
             self.published += 1
-        except Exception as exc:  # zenoh.ZError: keep running, count it
+        except Exception as exc:  # zenoh.ZError or a codec range error: count, keep running
             self.publish_errors += 1
-            log.error("could not publish sensor/%d: %s", ev.uav, exc)
+            log.error("could not publish detect/%d: %s", ev.uav, exc)
+
+    def reading_of(self, ev: SensingEvent) -> DetectorReading:
+        """The stand-in detector's reading of ``ev`` (see the module docstring)."""
+        sc = self.model.scenario
+        det_cells = ev.cells[ev.detected]
+        k = len(det_cells)
+        pos = np.zeros((k, 2), dtype=np.int64)
+        if k:
+            lat, lon = self.model.frame.cell_to_latlon(det_cells[:, 0], det_cells[:, 1])
+            pos = np.stack([np.round(np.atleast_1d(lat) * 1e7),
+                            np.round(np.atleast_1d(lon) * 1e7)], axis=1).astype(np.int64)
+        return DetectorReading(
+            uav=ev.uav, sensor_id=WORLD_SENSOR_ID,
+            time_us=int(round(max(ev.sim_time_s, 0.0) * 1e6)), p_d=sc.p_d, p_f=sc.p_f,
+            cells=ev.cells, det_pos_e7=pos,
+            det_sigma_m=np.full(k, sc.cell_m / math.sqrt(12.0)),
+            det_lr=np.full(k, sc.p_d / sc.p_f))
 
     def run(self, stop: threading.Event, steps: int | None = None,
             progress_every_s: float = 10.0) -> str:

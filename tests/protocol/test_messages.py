@@ -48,14 +48,14 @@ GOLDEN = [
             detected=[False, True],
             target_ids=(11,),
         ),
-        "535701012500000091a8671e020007000000c0496e0a00000000010200000001000000"
-        "030004000400040000010b000000",
+        "53570201250000009cb353d7020007000000c0496e0a0000000001020000000100000003000400040004"
+        "0000010b000000",
     ),
     (
         SensorObservation(
             uav=0, step=0, sim_time_us=0, cells=np.zeros((0, 2), int), detected=[], target_ids=None
         ),
-        "5357010117000000888a5ba80000000000000000000000000000000000000000000000",
+        "5357020117000000e4e1530d0000000000000000000000000000000000000000000000",
     ),
     (
         CimDelta(
@@ -66,12 +66,12 @@ GOLDEN = [
             cells=[[5, 6], [6, 6]],
             detected=[True, False],
         ),
-        "5357010224000000feb85638010009000000403a690d0000000002000000080000000900000005000600"
-        "060006000100",
+        "53570202250000006b9c7e89010009000000403a690d0000000000020000000800000009000000050006"
+        "00060006000100",
     ),
     (
         PlanMsg(uav=3, step=4, start=(5, 5, 2), moves=[0, 1, -1], cells=[[6, 5], [7, 4], [8, 4]]),
-        "535701031c0000001d93f703030004000000050005000203000001ff060005000700040008000400",
+        "535702031c0000004760716e030004000000050005000203000001ff060005000700040008000400",
     ),
     (
         AgentState(
@@ -95,22 +95,24 @@ GOLDEN = [
             msgs_rejected=1,
             digest=bytes(range(16)),
         ),
-        "535701044b000000e743778301000c00000000a3e111000000009efeebeacccee85800101244070008000602"
-        "030f00000002000c000000f0000000320000006300000001000000000102030405060708090a0b0c0d0e0f",
+        "535702044b0000007206353501000c00000000a3e111000000009efeebeacccee8580010124407000800"
+        "0602030f00000002000c000000f0000000320000006300000001000000000102030405060708090a0b0c"
+        "0d0e0f",
     ),
     (
         MapDigest(
             uav=2, step=5, digest=bytes(range(16, 32)), coarse=np.array([[0.25, 0.5]], np.float32)
         ),
-        "53570105200000000ed73b4d020005000000101112131415161718191a1b1c1d1e1f01020000803e0000003f",
+        "535702052000000069d7d300020005000000101112131415161718191a1b1c1d1e1f01020000803e0000"
+        "003f",
     ),
     (
         ClockTick(seq=42, sim_time_us=1_000_000, speedup=20.0, lockstep=True, paused=False),
-        "5357010619000000c3c23e3d2a0000000000000040420f0000000000000000000000344001",
+        "5357020619000000b0fb162e2a0000000000000040420f0000000000000000000000344001",
     ),
     (
         ClockHold(uav=4, hold=True, sim_time_us=2_500_000, reason=HoldReason.DECISION),
-        "535701070c000000d01a486b040001a02526000000000001",
+        "535702070c000000b2c7ce81040001a02526000000000001",
     ),
     (
         VehicleTruth(
@@ -125,7 +127,7 @@ GOLDEN = [
             armed=True,
             flight_mode=15,
         ),
-        "5357010827000000ae0b26f5000015cd5b07000000009efeebeacccee858002016440000b4420000b942"
+        "53570208270000003b75edca000015cd5b07000000009efeebeacccee858002016440000b4420000b942"
         "00002042010f000000",
     ),
     (
@@ -133,8 +135,8 @@ GOLDEN = [
             uav=1, sensor_id=3, time_us=250_000_000, p_d=0.9, p_f=0.05, cells=[[3, 4], [4, 4]],
             det_pos_e7=[[-353_632_610, 1_491_652_300]], det_sigma_m=[50.0], det_lr=[18.0],
         ),
-        "5357010937000000d45e556f0100030080b2e60e00000000026666663fcdcc4c3d02000000000001000000"
-        "03000400040004009efeebeacccee8580000484200009041",
+        "5357020937000000958902e90100030080b2e60e00000000026666663fcdcc4c3d020000000000010000"
+        "0003000400040004009efeebeacccee8580000484200009041",
     ),
     (
         DetectorReading(
@@ -143,14 +145,22 @@ GOLDEN = [
                         [-353_500_000, 1_491_650_000]],
             **no_detections(),
         ),
-        "5357010937000000e0ebdeb600000000005007164245060005cdcc4c3fcdcccc3d0000000003000000"
-        "0000007eecea8002e858007eecea2089e958a004eeead0c5e858",
+        "5357020937000000a13c893000000000005007164245060005cdcc4c3fcdcccc3d000000000300000000"
+        "00007eecea8002e858007eecea2089e958a004eeead0c5e858",
+    ),
+    (
+        CimDelta(
+            uav=1, step=9, sim_time_us=225_000_000, obs_steps=[8, 9], cells=[[5, 6], [6, 6]],
+            detected=[True, False], lr=[18.0, float("nan")],
+        ),
+        "5357020235000000f79f2477010009000000403a690d0000000001020000000800000009000000050006"
+        "000600060001000000000000003240000000000000f87f",
     ),
 ]
 MSGS = [m for m, _ in GOLDEN]
 
 
-def _frame(mtype: int, payload: bytes, version: int = 1, magic: bytes = b"SW") -> bytes:
+def _frame(mtype: int, payload: bytes, version: int = 2, magic: bytes = b"SW") -> bytes:
     """Build a frame by hand from the documented header layout (with a valid CRC)."""
     head8 = struct.pack("<2sBBI", magic, version, mtype, len(payload))
     return head8 + struct.pack("<I", zlib.crc32(head8 + payload)) + payload
@@ -289,6 +299,9 @@ def test_a_non_finite_reading_field_is_its_own_error():
         lambda: SensorObservation(True, 0, 0, [[0, 0]], [True]),
         lambda: CimDelta(0, 5, 0, [6], [[0, 0]], [True]),
         lambda: CimDelta(0, 5, 0, [1, 2], [[0, 0]], [True]),
+        lambda: CimDelta(0, 5, 0, [1], [[0, 0]], [True], lr=[0.0]),
+        lambda: CimDelta(0, 5, 0, [1], [[0, 0]], [True], lr=[float("inf")]),
+        lambda: CimDelta(0, 5, 0, [1], [[0, 0]], [True], lr=[2.0, 3.0]),
         lambda: PlanMsg(0, 0, (0, 0, 8), [], np.zeros((0, 2), int)),
         lambda: PlanMsg(0, 0, (5, 5, 0), [2], [[5, 6]]),
         lambda: PlanMsg(0, 0, (5, 5, 0), [0], [[5, 7]]),
@@ -364,14 +377,15 @@ def test_rejects_trailing_bytes():
 
 def test_rejects_oversized():
     _expect(E.OversizedMessageError, b"SW" + bytes(MAX_MESSAGE_BYTES))
-    head = struct.pack("<2sBBII", b"SW", 1, 1, MAX_MESSAGE_BYTES, 0)
+    head = struct.pack("<2sBBII", b"SW", 2, 1, MAX_MESSAGE_BYTES, 0)
     _expect(E.OversizedMessageError, head)
 
 
 def test_rejects_bad_magic_version_type():
     data = bytearray(encode(MSGS[6]))
     _expect(E.BadMagicError, b"XX" + bytes(data[2:]))
-    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=2))
+    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=3))
+    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=1))  # before v2
     _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=0))
     _expect(E.UnknownMessageTypeError, _frame(0, _payload(MSGS[6])))
     _expect(E.UnknownMessageTypeError, _frame(200, _payload(MSGS[6])))
@@ -397,7 +411,7 @@ def test_rejects_counts_that_do_not_match_payload():
     struct.pack_into("<I", p, 15, 1000)  # n_cells
     _expect(E.MalformedMessageError, _frame(1, bytes(p)))
     p = bytearray(_payload(MSGS[2]))
-    struct.pack_into("<I", p, 14, 1)  # n smaller than sent -> trailing bytes
+    struct.pack_into("<I", p, 15, 1)  # n smaller than sent -> trailing bytes
     _expect(E.MalformedMessageError, _frame(2, bytes(p)))
 
 
@@ -445,7 +459,7 @@ def test_rejects_out_of_range_fields_on_the_wire():
     struct.pack_into("<i", p, 14, 2**31 - 1)  # lat_e7 beyond 90 deg
     _expect(E.InvalidFieldError, _frame(4, bytes(p)))
     p = bytearray(_payload(MSGS[2]))
-    struct.pack_into("<I", p, 18, 10)  # obs step after the message step
+    struct.pack_into("<I", p, 19, 10)  # obs step after the message step
     _expect(E.InvalidFieldError, _frame(2, bytes(p)))
     p = bytearray(_payload(MSGS[5]))
     struct.pack_into("<f", p, 24, float("inf"))  # coarse value
@@ -485,7 +499,7 @@ def test_rejects_non_bytes():
 
 def test_decode_header():
     h = decode_header(encode(MSGS[3]))
-    assert h.type is MsgType.PLAN and h.version == 1 and h.payload_len == 28
+    assert h.type is MsgType.PLAN and h.version == 2 and h.payload_len == 28
 
 
 # --- fuzzing: nothing but MessageError, ever --------------------------------------------------

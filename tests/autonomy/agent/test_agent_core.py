@@ -413,3 +413,27 @@ def test_peer_messages_validated() -> None:
     assert core.peer_plans[1].step == 2  # an older plan never replaces a newer one
     future = _peer_plan(core, 1, 9, UavState(5, 3, 0))
     assert core.on_peer_plan(future, t) == "step"
+
+
+def test_stated_likelihood_ratios_merge_order_independently() -> None:
+    """Looks with their own likelihood ratio: a re-sent copy is a duplicate (NaN too), two
+    copies that differ resolve to the same value whatever their order."""
+    cfg = _cfg(window_steps=1)
+
+    def look(uav: int, det: bool, lr: float) -> Observations:
+        return Observations(np.array([2]), np.array([uav]), np.array([3]), np.array([4]),
+                            np.array([det]), lr=np.array([lr]))
+
+    results = []
+    for order in ((0, 1, 2), (2, 1, 0), (1, 0, 2)):
+        m = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
+        batches = [look(1, True, 30.0), look(1, True, 80.0), look(1, False, float("nan"))]
+        for i in order:
+            m.add(batches[i], 2.5 * STEP_S)
+        assert m.add(look(1, True, 80.0), 2.5 * STEP_S).duplicates == 1
+        m.finalize(10 * STEP_S)
+        results.append(m.finalized.digest())
+    assert len(set(results)) == 1
+    m = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
+    m.add(look(2, False, float("nan")), 2.5 * STEP_S)
+    assert m.add(look(2, False, float("nan")), 2.5 * STEP_S).duplicates == 1

@@ -9,7 +9,9 @@ import argparse
 import dataclasses
 import math
 import select
+import struct
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +21,7 @@ import numpy as np
 import pytest
 
 from autonomy.agent import gc_policy
-from autonomy.agent.bus import AgentBus, OwnReading, PeerAlive, plan_msg, plan_of
+from autonomy.agent.bus import AgentBus, OwnDetection, OwnReading, PeerAlive, plan_msg, plan_of
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
@@ -37,7 +39,14 @@ from protocol.errors import OutOfAreaError
 from protocol.geodesy import AreaFrame
 from protocol.keys import KeySpace
 from protocol.mavlink import mavlink2
-from protocol.messages import AgentStatus, CimDelta, SensorObservation, encode
+from protocol.messages import (
+    AgentStatus,
+    CimDelta,
+    DetectorReading,
+    SensorObservation,
+    encode,
+    no_detections,
+)
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port
 
 FRAME = AreaFrame(-35.3632621, 149.1652374, 584.0, 1000.0, (40, 40))
@@ -360,6 +369,42 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
         assert bus.rejected == {"key": 1, "TruncatedMessageError": 1, "uav_mismatch": 1,
                                 "type": 1, "uav": 1}
         assert c["msgs_received"] == 6 and c["peers_joined"] == 1 and c["peers_lost"] == 1
+    finally:
+        bus.close_pipe()
+
+
+def _nan_sigma(payload: bytes) -> bytes:
+    """A DetectorReading's bytes with its first det_sigma_m set to NaN (CRC re-made)."""
+    b = bytearray(payload)
+    body = bytes(b[12:])
+    # fixed part 31 bytes; then cells (n*4), det_pos (k*8), sigma (k*4)
+    n = struct.unpack_from("<I", body, 21)[0]
+    at = 12 + 31 + 4 * n + 8
+    struct.pack_into("<f", b, at, float("nan"))
+    struct.pack_into("<I", b, 8, zlib.crc32(bytes(b[:8]) + bytes(b[12:])))
+    return bytes(b)
+
+
+def test_bus_intake_of_the_detector_input() -> None:
+    keys = KeySpace("parts")
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=Counter())
+    try:
+        good = DetectorReading(uav=0, sensor_id=1, time_us=50_000_000, p_d=0.9, p_f=0.05,
+                               cells=[[3, 4], [3, 5]], det_pos_e7=[[0, 0]], det_sigma_m=[9.0],
+                               det_lr=[18.0])
+        far = DetectorReading(uav=0, sensor_id=1, time_us=0, p_d=0.9, p_f=0.05,
+                              cells=[[45, 4]], **no_detections())
+        for key, payload in [
+            (keys.detect(0), encode(good)),
+            (keys.detect(0), _nan_sigma(encode(good))),   # NaN on the wire
+            (keys.detect(0), encode(far)),                # a cell outside the 40x40 area
+            (keys.detect(1), encode(good)),               # uav 0's reading on uav 1's key
+        ]:
+            bus._enqueue("data", key, payload)
+        got = list(bus.intake())
+        assert [type(g).__name__ for g in got] == ["OwnDetection"]
+        assert isinstance(got[0], OwnDetection) and got[0].reading == good
+        assert bus.rejected == {"detect_nan": 1, "detect_out_of_area": 1, "uav_mismatch": 1}
     finally:
         bus.close_pipe()
 

@@ -336,3 +336,38 @@ def test_search_config_is_documented_and_validated() -> None:
     with pytest.raises(ConfigError, match="p_min"):
         dataclasses.replace(CFG, p_min=0.6, p_max=0.55)
 
+
+
+# --------------------------------------------------------------- a reading's own confidence
+
+
+def _with_lr(o: Observations, lr: list[float]) -> Observations:
+    return dataclasses.replace(o, lr=np.array(lr, dtype=np.float64))
+
+
+def test_stated_likelihood_ratios_equal_to_the_model_give_the_model_posterior() -> None:
+    looks = [(0, 1, 1, True), (0, 2, 2, False), (1, 2, 2, False), (0, 3, 3, True)]
+    a, b = make(cfg=NOCONF), make(cfg=NOCONF)
+    a.observe(obs(0, looks))
+    lr_det, lr_miss = CFG.p_d / CFG.p_f, (1 - CFG.p_d) / (1 - CFG.p_f)
+    b.observe(_with_lr(obs(0, looks), [lr_det, lr_miss, float("nan"), lr_det]))
+    np.testing.assert_allclose(b.p, a.p, rtol=1e-12)
+
+
+def test_a_stated_likelihood_ratio_sets_the_update() -> None:
+    m = make(cfg=NOCONF)
+    m.observe(_with_lr(obs(0, [(0, 1, 1, True), (0, 2, 2, False)]), [100.0, 0.5]))
+    # posterior odds = prior odds (0.25) * lr
+    assert m.p[1, 1] == pytest.approx(25.0 / 26.0)
+    assert m.p[2, 2] == pytest.approx(0.125 / 1.125)
+
+
+def test_likelihood_ratios_are_checked_and_kept_through_concat_and_sort() -> None:
+    with pytest.raises(ObservationError):
+        _with_lr(obs(0, [(0, 1, 1, True)]), [0.0])
+    with pytest.raises(ObservationError):
+        _with_lr(obs(0, [(0, 1, 1, True)]), [1.0, 2.0])
+    both = Observations.concat([_with_lr(obs(0, [(1, 4, 4, True)]), [7.0]),
+                                obs(0, [(0, 1, 1, False)])]).canonical()
+    assert both.uav.tolist() == [0, 1]
+    assert np.isnan(both.lr[0]) and both.lr[1] == 7.0

@@ -22,7 +22,7 @@ from autonomy.core.config import resolve_search
 from protocol.clock import ScaledClock
 from protocol.config import ConfigError, load
 from protocol.keys import KeySpace
-from protocol.messages import SensorObservation, VehicleTruth, decode, encode
+from protocol.messages import DetectorReading, SensorObservation, VehicleTruth, decode, encode
 from protocol.mission import ScenarioConfig, decision_step, load_scenario
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
@@ -259,10 +259,10 @@ def _truth(proc: WorldProcess, uav: int, north: float, east: float, t_s: float) 
     ))
 
 
-def test_world_publishes_sensor_observations_on_cell_crossings(world_net) -> None:
+def test_world_publishes_detector_readings_on_cell_crossings(world_net) -> None:
     proc, ts, keys = world_net
-    got: queue.Queue[tuple[str, SensorObservation]] = queue.Queue()
-    sub = ts.declare_subscriber(keys.wildcard("sensor"),  # type: ignore[arg-type]
+    got: queue.Queue[tuple[str, DetectorReading]] = queue.Queue()
+    sub = ts.declare_subscriber(keys.wildcard("detect"),  # type: ignore[arg-type]
                                 lambda s: got.put((str(s.key_expr),
                                                    decode(s.payload.to_bytes()))))  # type: ignore[arg-type]
     try:
@@ -279,12 +279,12 @@ def test_world_publishes_sensor_observations_on_cell_crossings(world_net) -> Non
         cells = []
         for _ in range(3):
             key, obs = got.get(timeout=5.0)
-            assert key == keys.sensor(1)
-            assert isinstance(obs, SensorObservation) and obs.uav == 1
-            assert obs.step == math.floor(obs.sim_time_us / 1e6 / proc.model.step_s)
-            assert obs.sim_time_us > 0
+            assert key == keys.detect(1)
+            assert isinstance(obs, DetectorReading) and obs.uav == 1 and not obs.utc
+            assert obs.time_us > 0 and obs.cells is not None and obs.cells.shape == (1, 2)
+            assert obs.p_d == pytest.approx(proc.model.scenario.p_d, rel=1e-6)
             cells.append(tuple(obs.cells[0]))
-            assert obs.detected.shape == (1,) and obs.target_ids is not None
+            assert obs.n_detections <= 1
         assert cells == [(7, 2), (7, 3), (7, 4)]
         with pytest.raises(queue.Empty):
             got.get(timeout=0.2)  # exactly one per visit
@@ -297,7 +297,7 @@ def test_world_publishes_sensor_observations_on_cell_crossings(world_net) -> Non
 def test_world_survives_and_counts_malformed_messages(world_net) -> None:
     proc, ts, keys = world_net
     got: queue.Queue[bytes] = queue.Queue()
-    sub = ts.declare_subscriber(keys.sensor(0), lambda s: got.put(s.payload.to_bytes()))
+    sub = ts.declare_subscriber(keys.detect(0), lambda s: got.put(s.payload.to_bytes()))
     ticks: queue.Queue[bytes] = queue.Queue()
     tsub = ts.declare_subscriber(keys.clock(), lambda s: ticks.put(s.payload.to_bytes()))
     try:
@@ -313,7 +313,7 @@ def test_world_survives_and_counts_malformed_messages(world_net) -> None:
             SensorObservation(uav=0, step=0, sim_time_us=0, cells=[[0, 0]], detected=[True])))
         ts.put(keys.truth(0), good)  # and a good one still works
         obs = decode(got.get(timeout=5.0))
-        assert isinstance(obs, SensorObservation) and tuple(obs.cells[0]) == (2, 2)
+        assert isinstance(obs, DetectorReading) and tuple(obs.cells[0]) == (2, 2)
         expect = {"decode": 3, "key_mismatch": 1, "unknown_uav": 1, "out_of_area": 1,
                   "wrong_type": 1}
         assert dict(proc.model.rejected) == expect
@@ -359,7 +359,7 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
                                       multicast_scouting=False, require_connect=True))
         try:
             got: queue.Queue[bytes] = queue.Queue()
-            sub = ts.declare_subscriber(keys.sensor(0), lambda s: got.put(s.payload.to_bytes()))
+            sub = ts.declare_subscriber(keys.detect(0), lambda s: got.put(s.payload.to_bytes()))
             ticks: queue.Queue[bytes] = queue.Queue()
             tsub = ts.declare_subscriber(keys.clock(), lambda s: ticks.put(s.payload.to_bytes()))
             ticks.get(timeout=5.0)
@@ -371,7 +371,7 @@ def test_swarm_world_stops_cleanly_on_sigterm_and_writes_world_json(tmp_path: Pa
                 lon_e7=int(round(float(lon) * 1e7)), alt_m=ALT_M, heading_deg=0.0,
                 course_deg=0.0, groundspeed_mps=40.0, armed=True, flight_mode=15)))
             obs = decode(got.get(timeout=5.0))
-            assert isinstance(obs, SensorObservation) and tuple(obs.cells[0]) == (1, 1)
+            assert isinstance(obs, DetectorReading) and tuple(obs.cells[0]) == (1, 1)
             tsub.undeclare()
             sub.undeclare()
         finally:
