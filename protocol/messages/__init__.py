@@ -28,7 +28,7 @@ from protocol.messages.codec import (
     decode_header,
     encode,
 )
-from protocol.messages.detection import no_detections
+from protocol.messages.detection import no_detections, reading_from_json
 from protocol.messages.digest import coarse_map, map_digest
 from protocol.messages.fields import DIGEST_BYTES, MAX_COARSE
 from protocol.messages.schema import (
@@ -76,5 +76,6 @@ __all__ = [
     "encode",
     "map_digest",
     "no_detections",
+    "reading_from_json",
     "plan_cells",
 ]

@@ -20,6 +20,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.clock import parse_utc
 from protocol.errors import InvalidFieldError
 from protocol.keys import UAV_ID_MAX
 from protocol.messages.base import MessageBase, MsgType
@@ -128,3 +129,74 @@ def no_detections() -> dict[str, NDArray[np.generic]]:
     return {"det_pos_e7": read_only(np.zeros((0, 2), np.int64)),
             "det_sigma_m": read_only(np.zeros(0, np.float32)),
             "det_lr": read_only(np.zeros(0, np.float32))}
+
+
+# --- the JSON form (one reading per line of a JSON Lines file) --------------------------------
+
+#: the keys of a reading's JSON object (see :func:`reading_from_json`)
+JSON_KEYS = frozenset({"uav", "sensor_id", "time_s", "utc", "p_d", "p_f", "cells", "polygon",
+                       "detections"})
+_DET_KEYS = frozenset({"lat", "lon", "sigma_m", "lr"})
+
+
+def _e7(v: float) -> int:
+    return int(round(float(v) * 1e7))
+
+
+def reading_from_json(obj: object) -> DetectorReading:
+    """A reading from its JSON object; raises :class:`InvalidFieldError` naming the key.
+
+    ``{"uav": 0, "sensor_id": 1, "time_s": 250.0, "p_d": 0.9, "p_f": 0.05,
+    "cells": [[3, 4], [4, 4]], "detections": [{"lat": -35.36, "lon": 149.17, "sigma_m": 50,
+    "lr": 18}]}`` -- ``time_s`` is seconds on the swarm's simulated clock; give ``utc``
+    (ISO 8601 with a zone, or Unix seconds) instead for agents on ``--clock system``.
+    ``polygon`` (``[[lat, lon], ...]``, degrees) instead of ``cells``; ``detections`` may be
+    empty or absent.
+    """
+    if not isinstance(obj, dict):
+        raise InvalidFieldError(f"a reading is a JSON object, got {type(obj).__name__}")
+    unknown = set(obj) - JSON_KEYS
+    if unknown:
+        raise InvalidFieldError(f"unknown keys {sorted(unknown)} (known: {sorted(JSON_KEYS)})")
+    for k in ("uav", "p_d", "p_f"):
+        if k not in obj:
+            raise InvalidFieldError(f"missing {k!r}")
+    if ("time_s" in obj) == ("utc" in obj):
+        raise InvalidFieldError("give exactly one of 'time_s' (sim) and 'utc'")
+    try:
+        if "utc" in obj:
+            t_s, utc = parse_utc(str(obj["utc"])), True
+        else:
+            t_s, utc = float(obj["time_s"]), False
+    except (TypeError, ValueError) as exc:
+        raise InvalidFieldError(f"time: {exc}") from None
+    if not (t_s >= 0 and t_s < 2**63 / 1e6):
+        raise InvalidFieldError(f"time {t_s!r} s is not a time >= 0")
+    dets = obj.get("detections") or []
+    if not isinstance(dets, list):
+        raise InvalidFieldError("'detections' must be a list")
+    pos, sig, lr = [], [], []
+    for i, d in enumerate(dets):
+        if not isinstance(d, dict) or set(d) != _DET_KEYS:
+            raise InvalidFieldError(f"detections[{i}] needs exactly the keys {sorted(_DET_KEYS)}")
+        try:
+            pos.append([_e7(d["lat"]), _e7(d["lon"])])
+        except (TypeError, ValueError, OverflowError):
+            raise InvalidFieldError(f"detections[{i}]: lat/lon must be numbers") from None
+        sig.append(d["sigma_m"])
+        lr.append(d["lr"])
+    poly = None
+    if "polygon" in obj:
+        try:
+            poly = [[_e7(a), _e7(b)] for a, b in obj["polygon"]]
+        except (TypeError, ValueError, OverflowError):
+            raise InvalidFieldError("'polygon' must be [[lat, lon], ...] in degrees") from None
+    try:
+        return DetectorReading(
+            uav=obj["uav"], sensor_id=obj.get("sensor_id", 0), time_us=int(round(t_s * 1e6)),
+            utc=utc, p_d=obj["p_d"], p_f=obj["p_f"], cells=obj.get("cells"), polygon_e7=poly,
+            det_pos_e7=np.asarray(pos, dtype=np.int64).reshape(-1, 2),
+            det_sigma_m=np.asarray(sig, dtype=np.float64),
+            det_lr=np.asarray(lr, dtype=np.float64))
+    except (TypeError, ValueError) as exc:
+        raise InvalidFieldError(str(exc)) from None

@@ -27,6 +27,7 @@ import os
 import queue
 import signal
 import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from typing import IO, Any
 import numpy as np
 import pytest
 from conftest import (
+    REPO,
     GroundStation,
     LineReader,
     ZenohRecorder,
@@ -48,6 +50,7 @@ from protocol import mavlink as pm
 from protocol.keys import Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import AgentState, AgentStatus, CimDelta, encode
+from protocol.mission import load_scenario
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
 
@@ -347,6 +350,46 @@ def test_sigterm_writes_results(searching: Rig) -> None:
         assert set(rep[key]) == {"n", "p50", "p99", "max"}, key
     with np.load(r.out / "agent0_cim.npz") as z:
         assert z["p"].shape[1:] == (40, 40) and z["p"].shape[0] == z["steps"].shape[0] >= 1
+
+
+def test_replayed_detections_reach_the_agent_and_confirm_a_target(
+        new_rig: Callable[..., Rig], tmp_path: Path) -> None:
+    """The detector input's example adapter (examples/replay_detections.py) replays a JSON
+    Lines file into the running agent: a confident detection is merged and confirmed (in
+    the agent's report), a bad line is named and skipped. The merge window is widened to
+    20 steps (10 s of wall time here) so that the adapter's start-up cannot make the
+    reading late."""
+    window = 20
+    r = new_rig(*PLANE_AGENT_FLAGS, "--agent-set", f"window_steps={window}")
+    r.launch()
+    st = r.latest_state()
+    frame = load_scenario("small").area_frame()
+    lat, lon = (float(v) for v in frame.cell_to_latlon(np.int64(10), np.int64(12)))
+    t_s = st.sim_time_us * 1e-6 - 1.0
+    lines = [
+        json.dumps({"uav": 0, "sensor_id": 3, "time_s": t_s, "p_d": 0.8, "p_f": 0.01,
+                    "cells": [[10, 12], [11, 12]],
+                    "detections": [{"lat": lat, "lon": lon, "sigma_m": 80.0, "lr": 1e6}]}),
+        json.dumps({"uav": 0, "time_s": t_s, "p_d": 0.8, "p_f": 0.01, "cels": [[1, 1]]}),
+    ]
+    f = tmp_path / "readings.jsonl"
+    f.write_text("\n".join(lines) + "\n")
+    p = subprocess.run(
+        [sys.executable, str(REPO / "examples" / "replay_detections.py"), str(f),
+         "--mission", MISSION, "--zenoh-connect", r.hub.endpoint, "--no-zenoh-multicast"],
+        capture_output=True, text=True, timeout=60, cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert p.returncode == 1, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"sent": 1, "unheard": 0,
+                                                             "bad_lines": 1}
+    assert "line 2: unknown keys ['cels']" in p.stderr
+    # the reading's step is finalized window_steps after it: then the confirmation exists
+    step = int(t_s // load_scenario("small").step_s)
+    r.hub.wait_state(lambda s: s.step > step + window + 2, 60)
+    rep = r.stop_agent()
+    assert rep["counters"]["detector_readings"] == 1
+    assert {"ix": 10, "iy": 12} in [{"ix": c["ix"], "iy": c["iy"]}
+                                     for c in rep["targets_confirmed"]]
 
 
 def test_preflight_fails_naming_the_parameter_and_the_ground_station_hears_it(
