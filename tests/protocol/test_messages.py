@@ -33,6 +33,7 @@ from protocol.messages import (
     map_digest,
     no_detections,
     plan_cells,
+    reading_from_json,
 )
 
 # One message of each type and its exact bytes. If a golden string changes, the wire
@@ -602,3 +603,42 @@ def test_coarse_map():
         coarse_map(p, (5, 1))
     m = MapDigest(0, 1, map_digest(p), coarse_map(p, (2, 3)))
     assert decode(encode(m)) == m
+
+
+# --- the JSON form of a detector reading ------------------------------------------------------
+
+
+def test_reading_from_json() -> None:
+    r = reading_from_json({"uav": 2, "sensor_id": 3, "time_s": 250.0, "p_d": 0.8, "p_f": 0.01,
+                           "cells": [[3, 4], [4, 4]],
+                           "detections": [{"lat": -35.25, "lon": 149.27, "sigma_m": 80,
+                                           "lr": 1e6}]})
+    assert (r.uav, r.sensor_id, r.time_us, r.utc) == (2, 3, 250_000_000, False)
+    assert r.det_pos_e7.tolist() == [[-352_500_000, 1_492_700_000]]
+    assert r.det_lr.tolist() == [pytest.approx(1e6)]
+    u = reading_from_json({"uav": 0, "utc": "2026-12-16T10:00:00Z", "p_d": 0.9, "p_f": 0.05,
+                           "polygon": [[-35.0, 149.0], [-35.0, 149.1], [-35.1, 149.05]]})
+    assert u.utc and u.time_us == 1_797_415_200_000_000 and u.polygon_e7.shape == (3, 2)
+    assert u.n_detections == 0
+
+
+@pytest.mark.parametrize("obj,needle", [
+    ([], "JSON object"),
+    ({"uav": 0, "time_s": 1, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]], "x": 1}, "unknown keys"),
+    ({"time_s": 1, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]]}, "missing 'uav'"),
+    ({"uav": 0, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]]}, "exactly one of 'time_s'"),
+    ({"uav": 0, "time_s": 1, "utc": "2026-12-16T10:00:00Z", "p_d": 0.9, "p_f": 0.05,
+      "cells": [[1, 1]]}, "exactly one of 'time_s'"),
+    ({"uav": 0, "utc": "noon", "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]]}, "time"),
+    ({"uav": 0, "time_s": -1, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]]}, ">= 0"),
+    ({"uav": 0, "time_s": 1, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]],
+      "detections": [{"lat": 1.0, "lon": 2.0}]}, "detections[0]"),
+    ({"uav": 0, "time_s": 1, "p_d": 0.9, "p_f": 0.05, "cells": [[1, 1]],
+      "detections": [{"lat": 1.0, "lon": 2.0, "sigma_m": float("nan"), "lr": 2.0}]},
+     "NaN or infinite"),
+    ({"uav": 0, "time_s": 1, "p_d": 0.9, "p_f": 0.05, "polygon": "x"}, "polygon"),
+])
+def test_bad_json_readings_are_refused_naming_the_key(obj, needle) -> None:
+    with pytest.raises(E.InvalidFieldError) as ei:
+        reading_from_json(obj)
+    assert needle in str(ei.value)
