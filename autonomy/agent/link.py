@@ -254,6 +254,7 @@ class VehicleLink:
         self._on_params = on_params
         self._params_asked_wall = -math.inf
         self.conn: pm.MavConnection | None = None
+        self._said_waiting = False  # "waiting for the vehicle's HEARTBEAT" said on this link
         self.backoff_s = cfg.reconnect_min_wall_s
         self.next_connect_wall = 0.0
         self.link_up_wall = 0.0
@@ -286,6 +287,7 @@ class VehicleLink:
             self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
             return
         self.c["connects"] += 1
+        self._said_waiting = False
         self.link_up_wall = wall
         self.telemetry.link_up(wall)
         log.info("vehicle link %s open", self.url)
@@ -310,10 +312,18 @@ class VehicleLink:
             return
         for m in self.conn.recv(0.0):
             self._handle(m, wall)
-        if self.conn is not None and not self.conn.connected:
+        if self.conn is not None and self.conn.lost:
             self.drop(wall, "socket closed")
         elif self.conn is not None and self.telemetry.timed_out(wall):
-            self.drop(wall, "no HEARTBEAT")
+            if self.conn.waits_for_peer and not self.telemetry.heard:
+                # udpin/serial/tcpin before the vehicle's first HEARTBEAT: waiting, not lost
+                if not self._said_waiting:
+                    self._said_waiting = True
+                    log.info("agent %d: waiting for the vehicle's HEARTBEAT on %s",
+                             self.uav, self.url)
+                self.status = AgentStatus.NO_LINK
+            else:
+                self.drop(wall, "no HEARTBEAT")
 
     def close(self) -> None:
         if self.conn is not None:

@@ -33,6 +33,7 @@ class Telemetry:
         self.sysid = sysid
         self.link_timeout_wall_s = link_timeout_wall_s
         self.last_hb_wall = 0.0
+        self.heard = False
         self.fresh = False  # a HEARTBEAT since the current link came up
         self.armed = False
         self.mode = 0
@@ -60,6 +61,7 @@ class Telemetry:
 
     def link_up(self, wall: float) -> None:
         self.last_hb_wall = wall
+        self.heard = False  # the autopilot's HEARTBEAT since this link came up
         self.fresh = False
         self.params = {}
         self.params_done = False
@@ -75,6 +77,7 @@ class Telemetry:
         if m.get_srcSystem() != self.sysid:
             return False
         self.last_hb_wall = wall
+        self.heard = True
         self.kind = pm.vehicle_kind(m.type)
         self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         self.mode = int(m.custom_mode)

@@ -111,6 +111,19 @@ class MavConnection:
         return s.fileno() if s is not None else -1
 
     @property
+    def lost(self) -> bool:
+        """The stream to the peer closed (``tcp``: it reconnects on the next use). A
+        datagram, serial or listening link is never lost: a silent peer is noticed by the
+        caller's HEARTBEAT timeout, and ``udpin`` with no peer yet is only waiting."""
+        return self.kind == "tcp" and self._sock is None
+
+    @property
+    def waits_for_peer(self) -> bool:
+        """The link is a socket or port the peer comes to (``udpin``, ``tcpin``, serial):
+        reopening it does not bring a silent peer back."""
+        return self.kind in ("udpin", "tcpin", "serial")
+
+    @property
     def connected(self) -> bool:
         if self.kind == "udpin":
             return self._peer is not None

@@ -9,6 +9,7 @@ import argparse
 import dataclasses
 import math
 import select
+import socket
 import struct
 import time
 import zlib
@@ -457,6 +458,39 @@ def _hb(armed: bool, mode: int) -> Any:
     return mavlink2.MAVLink_heartbeat_message(
         mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode,
         mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
+    """``udpin`` before the vehicle's first HEARTBEAT is waiting, not a lost link: no
+    reconnect loop; the first HEARTBEAT links it."""
+
+    c: Counter[str] = Counter()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cfg = AgentConfig()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", cfg, uav=0, sysid=1, counters=c,
+                       on_position=lambda p: None, on_pause=lambda: None)
+    try:
+        link.connect(0.0)
+        for k in range(1, 5):  # polls well past the HEARTBEAT timeout
+            link.poll(k * (cfg.link_timeout_wall_s + 1.0))
+        assert c["link_losses"] == 0 and c["connects"] == 1
+        assert link.status == AgentStatus.NO_LINK and not link.telemetry.fresh
+        veh = pm.MavConnection(f"udpout:127.0.0.1:{port}",
+                               pm.MavLink(1, pm.AUTOPILOT_COMPONENT, name="vehicle"))
+        try:
+            deadline = time.monotonic() + 5.0
+            while not link.telemetry.heard:
+                assert time.monotonic() < deadline, "the HEARTBEAT did not arrive"
+                veh.send(_hb(False, 0))
+                select.select([link.fileno()], [], [], 0.05)
+                link.poll(30.0)
+            assert link.status == AgentStatus.WAITING and c["link_losses"] == 0
+        finally:
+            veh.close()
+    finally:
+        link.close()
 
 
 def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> None:
