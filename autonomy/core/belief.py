@@ -1,0 +1,172 @@
+"""A belief that keeps track of each reported target: one component per target, plus a
+background for targets the report did not name. Pure numpy; shapes ``(nx, ny)``.
+
+Why. The CIM of §3 keeps one probability per cell and applies eq. 7 cell by cell, so a
+detection takes away only its own cell's mass (most of a found target's spread of
+probability stays in the map as phantom mass) and a miss deletes mass without
+renormalising the rest of that target's spread (a half-searched spread is undervalued by
+about ``1 / (1 - the fraction searched)``). Here each reported target ``j`` has
+
+* a spread ``q_j`` over the cells (sums to 1): where it is if it is still to be found;
+* a weight ``w_j`` in [0, 1]: the probability that it is in the area and not found yet;
+
+and the targets nobody reported are a background ``lam`` per cell (the probability that
+an unreported, unfound target is in the cell; small). The planner keeps seeing one map,
+the sum of the components (``p = sum_j w_j q_j + lam``, clipped to ``[p_min, p_max]``):
+eqs. 26-29 of the paper read it as they read eq. 7's map.
+
+Eq. 7, per component. A step's looks at cell ``x`` multiply the odds that a target is
+there by ``f(x)``, the product of the looks' likelihood ratios (``(1 - p_d)/(1 - p_f)``
+per miss, ``p_d / p_f`` or the reading's own ratio per detection; 1 where nobody looked).
+For one target with states "at y" (prior ``w q(y)``) and "not in the area or found"
+(``1 - w``), the looks' likelihood, divided by its value for an empty cell, is ``f(y)``
+at ``y`` and 1 otherwise, so Bayes gives::
+
+    Z   = 1 + w * sum_y q(y) (f(y) - 1)
+    w'  = w * (1 + sum_y q(y) (f(y) - 1)) / Z            (eq. 7 for the target's weight)
+    q'  = q * f / sum_y q(y) f(y)                        (eq. 7 for its spread)
+
+A miss (``f < 1``) lowers ``w`` and moves the spread's mass off the looked-at cells
+**and renormalises the rest**; a detection (``f > 1``) raises ``w`` and pulls the spread
+in. Each component is updated as if it were the only target (the usual independent-
+components approximation; targets rarely share a cell). The background is updated cell
+by cell exactly as eq. 7 updates the CIM: ``lam' = lam f / (1 + lam (f - 1))``.
+
+Hand-over of a confirmed target (replaces the per-cell hand-over of :mod:`autonomy.core.cim`).
+When the swarm confirms that the target ``j`` it found is at ``x`` (probability
+``pi = w_j q_j(x)`` after the update), the target is no longer to be found: the weight
+loses ``pi`` and the spread loses ``x`` -- the whole spread goes down in proportion::
+
+    w_j <- w_j (1 - q_j(x)),    q_j <- q_j without x, renormalised
+
+Prediction (eqs. 19-24) runs on every step: each spread, and the background, is
+convolved with the one-step transition kernel (the same ring kernel for ``step_s``
+instead of for ``prediction_interval_s``), rather than jumping every 10 steps.
+
+Determinism: every update is a fixed sequence of numpy operations on the whole arrays,
+with no dependence on arrival order (``f`` is built from a step's canonical looks), so
+agents that fold the same looks hold bit-identical beliefs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonomy.core.prediction import predict
+from autonomy.errors import MapError
+
+
+@dataclass
+class TargetBelief:
+    """The per-target belief (see the module docstring).
+
+    ``q`` (K, nx, ny): the spreads, each summing to 1; ``w`` (K,): the weights;
+    ``lam`` (nx, ny): the background, a probability per cell.
+    """
+
+    q: NDArray[np.float64]
+    w: NDArray[np.float64]
+    lam: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        q = np.asarray(self.q, dtype=np.float64)
+        w = np.asarray(self.w, dtype=np.float64)
+        lam = np.asarray(self.lam, dtype=np.float64)
+        if q.ndim != 3 or w.shape != (q.shape[0],) or lam.shape != q.shape[1:]:
+            raise MapError(f"belief shapes q {q.shape}, w {w.shape}, lam {lam.shape} differ")
+        if not (np.all(np.isfinite(q)) and np.all(q >= 0) and np.all(np.isfinite(lam))
+                and np.all((lam >= 0) & (lam <= 1)) and np.all((w >= 0) & (w <= 1))):
+            raise MapError("belief values must be finite, q >= 0, w and lam in [0, 1]")
+        sums = q.sum(axis=(1, 2))
+        if q.shape[0] and not np.allclose(sums, 1.0, atol=1e-9):
+            raise MapError(f"each spread must sum to 1, got {sums}")
+        self.q, self.w, self.lam = q, w, lam
+
+    @classmethod
+    def from_spreads(cls, spreads: NDArray[np.float64], background: NDArray[np.float64],
+                     weights: NDArray[np.float64] | None = None) -> TargetBelief:
+        """Spreads (K, nx, ny) normalised here (any positive mass), weights 1 unless given."""
+        s = np.asarray(spreads, dtype=np.float64)
+        tot = s.sum(axis=(1, 2), keepdims=True)
+        if np.any(tot <= 0):
+            raise MapError("a target's spread has no mass")
+        w = np.ones(s.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
+        return cls(s / tot, w, np.asarray(background, dtype=np.float64))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.lam.shape[0]), int(self.lam.shape[1]))
+
+    def copy(self) -> TargetBelief:
+        return TargetBelief(self.q.copy(), self.w.copy(), self.lam.copy())
+
+    # ------------------------------------------------------------------ the planner's map
+    def p_map(self, p_min: float = 0.0, p_max: float = 1.0) -> NDArray[np.float64]:
+        """The one map the planner sees: ``sum_j w_j q_j + lam``, clipped."""
+        p = np.tensordot(self.w, self.q, axes=(0, 0)) + self.lam
+        return np.clip(p, p_min, p_max)
+
+    def expected_unfound(self) -> float:
+        """Expected number of targets still to be found (reported ones plus background,
+        whose cells are taken as independent)."""
+        return float(self.w.sum() + self.lam.sum())
+
+    # ------------------------------------------------------------------ eq. 7
+    def observe(self, f: NDArray[np.float64]) -> None:
+        """Fold one step's looks: ``f`` (nx, ny) the product of the looks' likelihood ratios
+        per cell (1 where nobody looked; > 0)."""
+        f = np.asarray(f, dtype=np.float64)
+        if f.shape != self.shape or not np.all(np.isfinite(f) & (f > 0)):
+            raise MapError("likelihood factors must be finite, > 0 and of the map's shape")
+        g = f - 1.0
+        if self.q.shape[0]:
+            s = np.tensordot(self.q, g, axes=([1, 2], [0, 1]))  # (K,): sum_y q(y)(f(y)-1)
+            z = 1.0 + self.w * s
+            self.w = np.clip(self.w * (1.0 + s) / z, 0.0, 1.0)
+            qf = self.q * f
+            self.q = qf / qf.sum(axis=(1, 2), keepdims=True)
+        # background: eq. 7 on each cell's own odds
+        self.lam = self.lam * f / (1.0 + self.lam * g)
+
+    # ------------------------------------------------------------------ found targets
+    def responsibilities(self, ix: int, iy: int) -> NDArray[np.float64]:
+        """``pi_j = w_j q_j(x)``: the probability that target j is at cell ``x``, (K,)."""
+        return self.w * self.q[:, ix, iy]
+
+    def hand_over(self, j: int, ix: int, iy: int) -> float:
+        """Target ``j`` was confirmed at ``x``: remove it from the search (the whole spread
+        goes down in proportion; module docstring). Returns the mass removed."""
+        qx = float(self.q[j, ix, iy])
+        pi = float(self.w[j]) * qx
+        rest = 1.0 - qx
+        self.w[j] = float(self.w[j]) * rest
+        if rest > 0:
+            self.q[j, ix, iy] = 0.0
+            self.q[j] /= self.q[j].sum()
+        return pi
+
+    def hand_over_background(self, ix: int, iy: int, mass: float) -> None:
+        """An unreported target confirmed at ``x``: the background there loses ``mass``."""
+        self.lam[ix, iy] = max(0.0, float(self.lam[ix, iy]) - mass)
+
+    # ------------------------------------------------------------------ eqs. 19-24
+    def predict(self, kernel: NDArray[np.float64]) -> None:
+        """One step of target motion: every spread and the background (reflecting edges)."""
+        for j in range(self.q.shape[0]):
+            qj = predict(self.q[j], kernel)
+            self.q[j] = qj / qj.sum()
+        self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
+
+
+def likelihood_factors(shape: tuple[int, int], ix: NDArray[np.int64], iy: NDArray[np.int64],
+                       log_lr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``f`` (nx, ny) from looks (K,) at cells ``(ix, iy)`` with log likelihood ratios
+    ``log_lr``: the product per cell, summed in log space in the looks' order (give them in
+    canonical order for bit-identical maps)."""
+    nx, ny = shape
+    s = np.bincount(np.asarray(ix) * ny + np.asarray(iy), weights=np.asarray(log_lr),
+                    minlength=nx * ny).reshape(shape)
+    return np.exp(s)

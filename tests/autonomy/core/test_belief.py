@@ -1,0 +1,127 @@
+"""The per-target belief: eq. 7 per component against brute-force Bayes, renormalisation,
+hand-over, prediction, and the sum map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autonomy.core.belief import TargetBelief, likelihood_factors
+from autonomy.core.config import SearchConfig
+from autonomy.core.prediction import transition_kernel
+from autonomy.errors import MapError
+
+CFG = SearchConfig()
+L_MISS = (1 - CFG.p_d) / (1 - CFG.p_f)
+L_DET = CFG.p_d / CFG.p_f
+
+
+def _belief(seed: int = 0, k: int = 2, shape=(6, 5)) -> TargetBelief:
+    rng = np.random.default_rng(seed)
+    return TargetBelief.from_spreads(rng.uniform(0.1, 1.0, (k, *shape)),
+                                     np.full(shape, 1e-3), rng.uniform(0.3, 1.0, k))
+
+
+def _brute(w: float, q: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray]:
+    """One target: enumerate "at each cell" and "gone", weigh by the looks, normalise."""
+    post = np.append((w * q * f).ravel(), 1 - w)
+    post /= post.sum()
+    w2 = 1 - post[-1]
+    return w2, (post[:-1] / w2).reshape(q.shape)
+
+
+def test_each_component_is_exact_bayes_for_its_target() -> None:
+    b = _belief()
+    f = np.ones(b.shape)
+    f[2, 3] = L_MISS**2  # two misses
+    f[4, 1] = L_DET      # a detection
+    f[0, 0] = L_MISS
+    ref = [_brute(float(b.w[j]), b.q[j], f) for j in range(2)]
+    b.observe(f)
+    for j, (w2, q2) in enumerate(ref):
+        assert b.w[j] == pytest.approx(w2, rel=1e-12)
+        np.testing.assert_allclose(b.q[j], q2, rtol=1e-12)
+        assert b.q[j].sum() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_miss_renormalises_the_spread_and_lowers_the_weight() -> None:
+    shape = (4, 4)
+    q = np.zeros((1, *shape))
+    q[0, :2, :] = 1.0  # the target is in the left half
+    b = TargetBelief.from_spreads(q, np.zeros(shape), [0.5])
+    f = np.ones(shape)
+    f[0, :] = 1e-300  # the first column searched by a perfect sensor
+    b.observe(f)
+    # half of the spread searched, nothing seen: w = 0.5 * 0.5 / (1 - 0.5 * 0.5), and the
+    # unsearched half holds the whole spread (each cell's share doubles)
+    assert b.w[0] == pytest.approx(1 / 3, rel=1e-9)
+    np.testing.assert_allclose(b.q[0, 1, :], 0.25, rtol=1e-9)
+
+
+def test_on_a_one_cell_spread_it_is_the_cim_eq7() -> None:
+    shape = (3, 3)
+    q = np.zeros((1, *shape))
+    q[0, 1, 1] = 1.0
+    w0 = 0.2
+    b = TargetBelief.from_spreads(q, np.full(shape, w0), [w0])
+    f = np.ones(shape)
+    f[1, 1] = L_DET
+    b.observe(f)
+    eq7 = 0.9 * w0 / (0.9 * w0 + 0.05 * (1 - w0))
+    assert b.w[0] == pytest.approx(eq7, rel=1e-12)
+    assert b.lam[1, 1] == pytest.approx(eq7, rel=1e-12)  # the background: eq. 7 per cell
+    assert b.lam[0, 0] == pytest.approx(w0)
+
+
+def test_the_planner_map_is_the_sum_of_the_components() -> None:
+    b = _belief(3)
+    np.testing.assert_allclose(b.p_map(), b.w[0] * b.q[0] + b.w[1] * b.q[1] + b.lam)
+    assert b.expected_unfound() == pytest.approx(b.w.sum() + b.lam.sum())
+
+
+def test_hand_over_takes_the_whole_spread_down_in_proportion() -> None:
+    b = _belief(1)
+    before = b.copy()
+    pi = b.responsibilities(2, 2)[0]
+    removed = b.hand_over(0, 2, 2)
+    assert removed == pytest.approx(pi)
+    assert b.w[0] == pytest.approx(before.w[0] * (1 - before.q[0, 2, 2]))
+    assert b.q[0, 2, 2] == 0.0 and b.q[0].sum() == pytest.approx(1.0)
+    # every other cell of that target keeps its share of what was left: unchanged mass
+    np.testing.assert_allclose(b.w[0] * b.q[0][b.q[0] > 0],
+                               (before.w[0] * before.q[0])[b.q[0] > 0], rtol=1e-12)
+    np.testing.assert_array_equal(b.q[1], before.q[1])  # the other target untouched
+
+
+def test_prediction_keeps_every_spread_whole() -> None:
+    b = _belief(2, shape=(20, 20))
+    kernel = transition_kernel(1000.0, CFG.target_speed_mps, 25.0, CFG)
+    for _ in range(30):
+        b.predict(kernel)
+    assert np.allclose(b.q.sum(axis=(1, 2)), 1.0)
+    assert np.all(b.lam <= 1.0) and np.all(b.lam >= 0.0)
+
+
+def test_factors_from_canonical_looks_are_bit_identical_in_any_arrival_order() -> None:
+    rng = np.random.default_rng(4)
+    ix = rng.integers(0, 6, 50)
+    iy = rng.integers(0, 5, 50)
+    lr = np.log(rng.choice([L_MISS, L_DET, 40.0], 50))
+    order = np.lexsort((lr, iy, ix))
+    a = likelihood_factors((6, 5), ix[order], iy[order], lr[order])
+    perm = rng.permutation(50)
+    order2 = np.lexsort((lr[perm], iy[perm], ix[perm]))
+    b = likelihood_factors((6, 5), ix[perm][order2], iy[perm][order2], lr[perm][order2])
+    assert a.tobytes() == b.tobytes()
+
+
+def test_bad_beliefs_and_factors_are_refused() -> None:
+    with pytest.raises(MapError):
+        TargetBelief(np.ones((1, 2, 2)), np.ones(1), np.zeros((2, 2)))  # spread sums to 4
+    with pytest.raises(MapError):
+        TargetBelief.from_spreads(np.zeros((1, 2, 2)), np.zeros((2, 2)))
+    b = _belief()
+    with pytest.raises(MapError):
+        b.observe(np.zeros(b.shape))
+    with pytest.raises(MapError):
+        b.observe(np.full(b.shape, np.nan))
