@@ -57,7 +57,8 @@ class RunResult:
     ``report_xy_m`` (n_targets, 2): the intelligence report at t0.
     ``found_step`` (n_targets,): first step each target was truly detected, -1 if never.
     ``final_p`` (nx, ny): the team CIM's probability map after the last step.
-    ``confirmations``: the CIM's confirmed detections, in order.
+    ``confirmations``: the CIM's confirmed detections, in order (scored against the truth
+    by :func:`sitl_sim.truth.claims.score_claims`, with ``cell_m``).
     """
 
     method: str
@@ -73,6 +74,7 @@ class RunResult:
     final_p: NDArray[np.float64]
     confirmations: list[Confirmation] = field(default_factory=list)
     wall_s: float = 0.0
+    cell_m: float = float("nan")  # the scenario's cell size (for scoring the claims)
 
 
 def run(
@@ -179,4 +181,5 @@ def run(
         final_p=np.array(cim.p, dtype=np.float64, copy=True),
         confirmations=confirmations,
         wall_s=time.perf_counter() - t_wall,
+        cell_m=float(scenario.cell_m),
     )

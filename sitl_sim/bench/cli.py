@@ -61,8 +61,14 @@ def _grid(text: str) -> list[int]:
 
 
 def _table(summary: dict[str, Any]) -> str:
-    rows = [("method", "found mean", "std", "coverage", "std", "p50 ms", "p99 ms")]
+    rows = [("method", "found mean", "std", "coverage", "std", "p50 ms", "p99 ms", "claims",
+             "precision", "recall")]
+
+    def frac(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.2f}"
+
     for name, s in summary["methods"].items():
+        cl = s.get("claims") or {}
         rows.append(
             (
                 name,
@@ -72,6 +78,9 @@ def _table(summary: dict[str, Any]) -> str:
                 f"{s['coverage']['std']:.3f}",
                 f"{s['decision_ms']['p50']:.2f}",
                 f"{s['decision_ms']['p99']:.2f}",
+                f"{cl.get('n_claims_mean', float('nan')):.1f}",
+                frac(cl.get("precision_mean")),
+                frac(cl.get("recall_mean")),
             )
         )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

@@ -23,6 +23,7 @@ from protocol.jsonfile import write_json
 from protocol.mission import ScenarioConfig
 from sitl_sim import plots
 from sitl_sim.fastsim import RunResult
+from sitl_sim.truth.claims import mean_or_none, score_claims
 
 
 def _stats(values: np.ndarray) -> dict[str, Any]:
@@ -42,6 +43,7 @@ def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
     found = np.array([r.targets_found[-1] for r in results], dtype=np.float64)
     cov = np.array([r.coverage[-1] for r in results], dtype=np.float64)
     dec_ms = np.concatenate([r.decision_s for r in results]) * 1e3
+    claims = [run_claims(r) for r in results]
     return {
         "n_runs": len(results),
         "seeds": [r.seed for r in results],
@@ -49,7 +51,22 @@ def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
         "coverage": _stats(cov),
         "decision_ms": {**percentiles(dec_ms), "mean": float(dec_ms.mean())},
         "run_wall_s": _stats(np.array([r.wall_s for r in results])),
+        # the swarm's own confirmed targets against the truth (sitl_sim.truth.claims)
+        "claims": {
+            "n_claims_mean": float(np.mean([c["n_claims"] for c in claims])),
+            "precision_mean": mean_or_none([c["precision"] for c in claims]),
+            "recall_mean": mean_or_none([c["recall"] for c in claims]),
+            "position_error_m_mean": mean_or_none(
+                [(c["position_error_m"] or {}).get("mean") for c in claims]),
+            "runs_with_claims": sum(1 for c in claims if c["n_claims"]),
+        },
     }
+
+
+def run_claims(r: RunResult) -> dict[str, Any]:
+    """One run's confirmations scored against its targets' tracks."""
+    return score_claims([(c.step, c.ix, c.iy) for c in r.confirmations], r.target_tracks_m,
+                        r.found_step, r.cell_m)
 
 
 def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, Any]:

@@ -123,6 +123,11 @@ def summary(rep: dict[str, Any]) -> str:
         f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
         f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",
     ]
+    cl = rep.get("claims")
+    if cl:
+        lines.append(f"  claims          {cl['n_claims']} confirmed targets, precision "
+                     f"{_fmt(cl['precision'], '.2f')}, recall {_fmt(cl['recall'], '.2f')} "
+                     f"({cl['n_found_claimed']} of {cl['n_found']} found targets confirmed)")
     host = rep.get("host_cpu")
     if host:
         lines.append(f"  host CPU        busy {host['busy_pct']:.0f}%, idle "

@@ -20,6 +20,7 @@ from protocol.jsonfile import read_json
 from protocol.mission import decision_step
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.supervisor import ChildExit
+from sitl_sim.truth.claims import score_claims
 
 # ----------------------------------------------------------------------------- report
 
@@ -187,6 +188,7 @@ def build_report(
             problems.append(f"{npz.name} missing")
         agents.append(entry)
     div = max_cim_divergence(maps)
+    claims = swarm_claims(out, world, n_uavs)
     crashes = [e.to_dict() for e in exits if e.crashed]
     decisions = [a["decisions"] for a in agents if isinstance(a.get("decisions"), int)]
     final = {"targets_found": world.get("targets_found") if world else None,
@@ -213,6 +215,7 @@ def build_report(
         "separation_alarm_m": world.get("separation_alarm_m") if world else None,
         "separation_violations": world.get("separation_violations") if world else None,
         "decision_to_setpoint_ms": percentiles(lat),
+        "claims": claims,
         "agents": agents,
         "crashes": crashes,
         "children": [e.to_dict() for e in exits],
@@ -225,3 +228,25 @@ def build_report(
     if extra:
         rep.update(extra)
     return rep
+
+
+def swarm_claims(out: Path, world: Mapping[str, Any] | None,
+                 n_uavs: int) -> dict[str, Any] | None:
+    """The swarm's confirmed targets (agent 0's list; every agent's ``same_as_agent0``)
+    scored against the world's target tracks (:func:`sitl_sim.truth.claims.score_claims`);
+    None without the files."""
+    lists = []
+    for i in range(n_uavs):
+        a = read_json(out / f"agent{i}.json")
+        lists.append(None if a is None else [(int(c["step"]), int(c["ix"]), int(c["iy"]))
+                                             for c in a.get("targets_confirmed") or []])
+    tracks = (world or {}).get("target_tracks") or {}
+    sc = (world or {}).get("scenario") or {}
+    if lists[0] is None or not tracks.get("xy_m") or "cell_m" not in sc:
+        return None
+    s = score_claims(lists[0], np.asarray(tracks["xy_m"], dtype=np.float64),
+                     np.asarray(world.get("found_step") or [], dtype=np.int64),  # type: ignore[union-attr]
+                     float(sc["cell_m"]))
+    s["same_as_agent0"] = [c == lists[0] for c in lists]
+    return s
+
