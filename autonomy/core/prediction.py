@@ -194,6 +194,19 @@ def prior_from_report(
     used as is. ``cfg.prior_background_p`` is added everywhere and the result clamped to
     ``[p_min, p_max]``.
     """
+    gx, gy = _report_marginals(shape, cell_m, report_xy_m, sigma_m)
+    p = gx.T @ gy  # sum over targets of the separable per-target masses
+    if cfg.use_prediction and elapsed_s > 0:
+        p = predict_over(p, cell_m, elapsed_s, cfg)
+    p = p + cfg.prior_background_p
+    return np.clip(p, cfg.p_min, cfg.p_max)
+
+
+def _report_marginals(shape: tuple[int, int], cell_m: float, report_xy_m: NDArray,
+                      sigma_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Each reported target's Gaussian integrated over the columns (T, nx) and the rows
+    (T, ny), each normalised inside the area (a report so far outside that no mass is
+    inside goes to the nearest edge cell)."""
     nx, ny = int(shape[0]), int(shape[1])
     xy = np.asarray(report_xy_m, dtype=np.float64).reshape(-1, 2)
     if not np.all(np.isfinite(xy)):
@@ -204,17 +217,31 @@ def prior_from_report(
     ey = np.arange(ny, dtype=np.float64) * cell_m
     gx = _cell_integrals(ex, ex + cell_m, xy[:, 0], sigma_m)  # (T, nx)
     gy = _cell_integrals(ey, ey + cell_m, xy[:, 1], sigma_m)  # (T, ny)
-    # Reports so far outside that no mass is inside go to the nearest edge cell.
     for g, e, col in ((gx, ex, 0), (gy, ey, 1)):
         empty = g.sum(axis=1) <= 1e-300
         if np.any(empty):
             idx = np.clip(np.floor(xy[empty, col] / cell_m), 0, len(e) - 1).astype(np.int64)
             g[empty] = 0.0
             g[np.flatnonzero(empty), idx] = 1.0
-    gx = gx / gx.sum(axis=1, keepdims=True)
-    gy = gy / gy.sum(axis=1, keepdims=True)
-    p = gx.T @ gy  # sum over targets of the separable per-target masses
+    return gx / gx.sum(axis=1, keepdims=True), gy / gy.sum(axis=1, keepdims=True)
+
+
+def spreads_from_report(
+    shape: tuple[int, int],
+    cell_m: float,
+    report_xy_m: NDArray,
+    sigma_m: float,
+    elapsed_s: float,
+    cfg: SearchConfig,
+) -> NDArray[np.float64]:
+    """Each reported target's own spread (T, nx, ny), each summing to 1: the per-target form
+    of :func:`prior_from_report` (the same Gaussian, predicted forward the same way), for
+    :class:`autonomy.core.belief.TargetBelief`."""
+    gx, gy = _report_marginals(shape, cell_m, report_xy_m, sigma_m)
+    out = np.einsum("ti,tj->tij", gx, gy)
     if cfg.use_prediction and elapsed_s > 0:
-        p = predict_over(p, cell_m, elapsed_s, cfg)
-    p = p + cfg.prior_background_p
-    return np.clip(p, cfg.p_min, cfg.p_max)
+        for t in range(out.shape[0]):
+            q = predict_over(out[t], cell_m, elapsed_s, cfg)
+            out[t] = q / q.sum()
+    return out
+

@@ -166,3 +166,16 @@ def test_prior_is_clamped_and_floored() -> None:
     # a report far outside the area puts its target in the nearest edge cell
     assert np.unravel_index(np.argmax(far), far.shape) == (0, 5)
     assert far[0, 5] == CFG.p_max
+
+
+def test_per_target_spreads_sum_to_the_prior() -> None:
+    """spreads_from_report is prior_from_report per target: each spread sums to 1 and
+    together (plus the background) they are the prior."""
+    cfg = SearchConfig()
+    report = np.array([[5_500.0, 7_200.0], [12_000.0, 3_000.0], [-4_000.0, 9_000.0]])
+    sp = pr.spreads_from_report((20, 15), 1000.0, report, 1500.0, 1800.0, cfg)
+    assert sp.shape == (3, 20, 15)
+    np.testing.assert_allclose(sp.sum(axis=(1, 2)), 1.0)
+    prior = pr.prior_from_report((20, 15), 1000.0, report, 1500.0, 1800.0, cfg)
+    np.testing.assert_allclose(np.clip(sp.sum(axis=0) + cfg.prior_background_p, cfg.p_min,
+                                       cfg.p_max), prior, rtol=1e-9, atol=1e-12)
