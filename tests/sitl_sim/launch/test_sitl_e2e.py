@@ -26,6 +26,7 @@ SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in 
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
 from pathlib import Path
@@ -39,6 +40,8 @@ from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.report import leg_times_s
 from sitl_sim.launch.run import SitlRun
 
+#: the bundled scenario files
+SCENARIOS = Path(__file__).resolve().parents[3] / "protocol" / "scenarios"
 SEED = 6
 STEPS = 100
 SPEEDUP = 100.0
@@ -194,3 +197,26 @@ def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
     assert all(a["speed_refused"] == 0 and a["commands_refused"] == 0 for a in rep["agents"])
     assert rep["coverage"] > 0.02
     assert rep["separation_violations"] == []
+
+
+def test_a_three_by_three_footprint_runs_end_to_end(tmp_path: Path) -> None:
+    """``footprint_radius_cells = 1`` in the scenario file: the world's readings carry the
+    3 x 3 footprint as DetectorReadings, every agent folds all nine cells, the maps agree."""
+    text = (SCENARIOS / "small.toml").read_text().replace(
+        "footprint_radius_cells = 0", "footprint_radius_cells = 1")
+    assert "footprint_radius_cells = 1" in text
+    sc = tmp_path / "small3x3.toml"
+    sc.write_text(text)
+    cfg = _cfg(tmp_path, scenario=str(sc), steps=40, compare_fastsim=False)
+    with SitlRun(cfg) as run:
+        run.start()
+        why = run.supervise()
+        rep = run.finish()
+    assert why == "agents finished", rep["events"]
+    assert rep["crashes"] == [] and all(a["decisions"] == 40 for a in rep["agents"])
+    assert rep["max_cim_divergence"] == 0.0, rep["cim_divergence"]
+    a0 = json.loads((Path(cfg.out_dir) / "agent0.json").read_text())
+    looks = a0["merge"]["accepted"]
+    # own and peers' looks: nine per reading away from the area's edges
+    assert looks >= 6 * rep["world_readings"], (looks, rep["world_readings"])
+    assert rep["coverage"] > 0.1
