@@ -12,7 +12,7 @@ from autonomy.core.baselines import METHODS
 from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, add_set_argument, set_overrides
 from protocol.mission import load_scenario_file
-from sitl_sim.bench.runner import Stopwatch, Task, run_tasks
+from sitl_sim.bench.runner import BENCH_METHODS, Stopwatch, Task, run_tasks
 from sitl_sim.bench.summary import summarize, write_outputs
 from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep
 from sitl_sim.errors import SimError
@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed0", type=int, default=0, help="first seed [0]")
     parser.add_argument("--steps", type=int, help="decision steps per run [scenario: 1000]")
     parser.add_argument("--methods", default=",".join(METHODS),
-                        help=f"comma-separated subset of {','.join(METHODS)} [all]")
+                        help=f"comma-separated subset of {','.join(BENCH_METHODS)} [all but "
+                        "oracle, the ceiling: no flight constraints, exact belief]")
     parser.add_argument("--uavs", type=int, help="number of UAVs [scenario: 3]")
     parser.add_argument("--grid", help="grid NXxNY or N [scenario: 80x80]")
     parser.add_argument("--targets", type=int, help="number of targets [scenario: 10]")
@@ -95,6 +96,9 @@ def _table(summary: dict[str, Any]) -> str:
                      f"{'beats' if v['beats_paired'] else 'does NOT beat'} "
                      f"(seeds won/tied/lost {v['wins']}/{v['ties']}/{v['losses']})")
         lines.append(line)
+    for name, frac_ in (summary.get("fraction_of_oracle") or {}).items():
+        if frac_ is not None:
+            lines.append(f"{name}: {100 * frac_:.0f} % of the ceiling's (oracle) mean targets")
     lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
     return "\n".join(lines)
 
@@ -122,9 +126,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"workers: {args.workers} must be >= 1")
         seeds = list(range(args.seed0, args.seed0 + args.seeds))
         tasks = [Task(m, s, scenario, search) for m in methods for s in seeds]
-        bad = [m for m in methods if m not in METHODS]
+        bad = [m for m in methods if m not in BENCH_METHODS]
         if bad:
-            raise ConfigError(f"methods: unknown {bad}; known: {list(METHODS)}")
+            raise ConfigError(f"methods: unknown {bad}; known: {list(BENCH_METHODS)}")
         weightings = sweep_weightings(search) if args.sweep_lambda else []
         tasks += sweep_tasks(scenario, search, weightings, seeds)
     except (ConfigError, SimError) as exc:

@@ -1,6 +1,7 @@
 """The bench's runs: every ``(method, seed)`` task of the fast simulation, over a pool.
 
-:func:`run_bench` runs each ``(method, seed)`` pair with :func:`sitl_sim.fastsim.run`, in
+:func:`run_bench` runs each ``(method, seed)`` pair with :func:`sitl_sim.fastsim.run` (the
+ceiling ``oracle`` with :func:`sitl_sim.oracle.run_oracle`), in
 parallel over processes (``concurrent.futures.ProcessPoolExecutor``); runs are independent
 and deterministic, so the result does not depend on ``workers``. Nothing here prints;
 progress is reported through an ``on_result`` callback.
@@ -18,9 +19,13 @@ from autonomy.core.config import SearchConfig
 from protocol.config import ConfigError
 from protocol.mission import ScenarioConfig
 from sitl_sim.fastsim import RunResult, run
+from sitl_sim.oracle import ORACLE, run_oracle
+
+#: every method the bench runs: the planners and baselines, and the ceiling
+BENCH_METHODS: tuple[str, ...] = (*METHODS, ORACLE)
 
 #: cost order used to schedule runs (slow first balances the pool)
-_COST_ORDER = {"dmpc": 0, "dmpc-nopred": 1, "greedy": 2, "lawnmower": 3}
+_COST_ORDER = {"dmpc": 0, "dmpc-nopred": 1, "oracle": 2, "greedy": 3, "lawnmower": 4}
 
 @dataclasses.dataclass(frozen=True)
 class Task:
@@ -38,6 +43,8 @@ class Task:
 
 
 def _run_task(task: Task) -> tuple[str, RunResult]:
+    if task.method == ORACLE:
+        return task.key, run_oracle(task.scenario, task.seed)
     return task.key, run(task.method, task.scenario, task.search, task.seed)
 
 

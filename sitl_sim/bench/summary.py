@@ -114,12 +114,17 @@ def summarize(
     methods = {name: summarize_method(rs) for name, rs in results.items()}
     doc: dict[str, Any] = {
         "methods": methods,
-        "dmpc_vs": compare(methods),
+        "dmpc_vs": compare({k: v for k, v in methods.items() if k != "oracle"}),
         "wall_s": float(wall_s),
         "workers": int(workers),
         "scenario": to_dict(scenario),
         "search": to_dict(search),
     }
+    if "oracle" in methods:
+        # each method's mean targets as a fraction of the ceiling's (sitl_sim.oracle)
+        top = methods["oracle"]["targets_found"]["mean"]
+        doc["fraction_of_oracle"] = {k: (v["targets_found"]["mean"] / top if top else None)
+                                     for k, v in methods.items() if k != "oracle"}
     if "dmpc" in methods:
         d = methods["dmpc"]
         doc["bar"] = {
