@@ -21,13 +21,13 @@ the same :class:`Clock` protocol.
 from __future__ import annotations
 
 import argparse
-import datetime
 import threading
 import time
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 from protocol.errors import ConfigError
+from protocol.utc import parse_utc
 
 
 @runtime_checkable
@@ -239,23 +239,6 @@ class SystemClock:
 
     def release(self, holder: str) -> None:  # noqa: ARG002
         return
-
-
-def parse_utc(text: str) -> float:
-    """A mission start time: UNIX seconds, or ISO 8601 with a zone (``2026-12-16T10:00:00Z``).
-    Raises ValueError with the reason."""
-    t = text.strip()
-    try:
-        return float(t)
-    except ValueError:
-        pass
-    try:
-        d = datetime.datetime.fromisoformat(t.replace("Z", "+00:00"))
-    except ValueError:
-        raise ValueError(f"{text!r} is neither UNIX seconds nor an ISO 8601 time") from None
-    if d.tzinfo is None:
-        raise ValueError(f"{text!r} has no time zone (add Z for UTC)")
-    return d.timestamp()
 
 
 # --- the --clock flag ----------------------------------------------------------------------

@@ -20,7 +20,6 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.clock import parse_utc
 from protocol.errors import InvalidFieldError
 from protocol.keys import UAV_ID_MAX
 from protocol.messages.base import MessageBase, MsgType
@@ -35,6 +34,7 @@ from protocol.messages.fields import (
     int_field,
     read_only,
 )
+from protocol.utc import parse_utc
 
 LAT_E7_MAX = 900_000_000
 LON_E7_MAX = 1_800_000_000
