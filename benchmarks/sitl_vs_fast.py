@@ -5,7 +5,8 @@ multi-process swarm, ~5 min on the paper scenario at speedup 100), or, with ``--
 reads the ``DIR/*/report.json`` of runs made before. Every report carries the fast
 simulation's ``dmpc`` figures for its seed (``fastsim_dmpc``, the function ``swarm bench``
 runs). Prints the per-seed table, the means, their ratio and the standard error of the
-mean per-seed difference, and writes ``OUT/sitl_vs_fast.json``, ``.csv`` and ``.png``.
+mean per-seed difference, and writes ``OUT/sitl_vs_fast.json``, ``.csv`` and ``.png``, and
+``OUT/latency_vs_steal.png`` (each run's p99 against the CPU a hypervisor stole).
 
     python benchmarks/sitl_vs_fast.py --seeds 0-4 --out /tmp/svf
     python benchmarks/sitl_vs_fast.py --from /tmp/svf --out /tmp/svf
@@ -90,6 +91,27 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def plot_latency(rows: list[dict], path: Path) -> None:
+    """Each seed's decision-to-setpoint p99 against the CPU the hypervisor stole meanwhile."""
+    pts = [(r["steal_pct"], r["d2s_p99_ms"], r["seed"]) for r in rows
+           if r.get("steal_pct") is not None and r.get("d2s_p99_ms") is not None]
+    if not pts:
+        return
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    ax.scatter([p[0] for p in pts], [p[1] for p in pts])
+    for x, y, seed in pts:
+        ax.annotate(str(seed), (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.axhline(20.0, color="C3", lw=0.8, ls="--", label="20 ms goal")
+    ax.set_xlabel("CPU stolen by the hypervisor during the search (%)")
+    ax.set_ylabel("decision-to-setpoint p99 (ms)")
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"latency against steal, {len(pts)} SITL runs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0-4", help="first-last seed [0-4]")
@@ -164,7 +186,8 @@ def main() -> int:
         w.writeheader()
         w.writerows(rows)
     plot(rows, out / "sitl_vs_fast.png")
-    print(f"wrote {out / 'sitl_vs_fast.json'}, .csv, .png")
+    plot_latency(rows, out / "latency_vs_steal.png")
+    print(f"wrote {out / 'sitl_vs_fast.json'}, .csv, .png and latency_vs_steal.png")
     return 0
 
 
