@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from protocol.clock import ScaledClock
+from protocol.clock import ScaledClock, SystemClock
 from protocol.errors import KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
 from protocol.messages import DetectorReading, VehicleTruth, decode, encode
@@ -65,7 +65,7 @@ class WorldProcess:
         session: zenoh.Session,
         keys: KeySpace,
         model: WorldModel,
-        clock: ScaledClock,
+        clock: ScaledClock | SystemClock,
         *,
         lockstep: bool,
     ) -> None:
@@ -78,6 +78,10 @@ class WorldProcess:
         self.publish_errors = 0
         self.overflow = 0
         self.internal_errors = 0
+        # on --clock system the readings are stamped in UTC, as a real detector's would be
+        # (agents on the system clock take only UTC readings)
+        self.utc_start_s: float | None = (clock.start_unix_s if isinstance(clock, SystemClock)
+                                          else None)
         self.master = ClockMaster(session, keys, clock, lockstep=lockstep,
                                   tick_hz=model.cfg.tick_hz, uav_ids=model.uav_ids)
         self._pubs = {
@@ -157,9 +161,10 @@ class WorldProcess:
             lat, lon = self.model.frame.cell_to_latlon(det_cells[:, 0], det_cells[:, 1])
             pos = np.stack([np.round(np.atleast_1d(lat) * 1e7),
                             np.round(np.atleast_1d(lon) * 1e7)], axis=1).astype(np.int64)
+        t_s = max(ev.sim_time_s, 0.0) + (self.utc_start_s or 0.0)
         return DetectorReading(
-            uav=ev.uav, sensor_id=WORLD_SENSOR_ID,
-            time_us=int(round(max(ev.sim_time_s, 0.0) * 1e6)), p_d=sc.p_d, p_f=sc.p_f,
+            uav=ev.uav, sensor_id=WORLD_SENSOR_ID, time_us=int(round(t_s * 1e6)),
+            utc=self.utc_start_s is not None, p_d=sc.p_d, p_f=sc.p_f,
             cells=ev.cells, det_pos_e7=pos,
             det_sigma_m=np.full(k, sc.cell_m / math.sqrt(12.0)),
             det_lr=np.full(k, sc.p_d / sc.p_f))
