@@ -36,8 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.core.baselines import make_method
-from autonomy.core.cim import CIM, Confirmation
+from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
+from autonomy.core.confirmed import Confirmation
 from autonomy.core.planner import Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
 from sitl_sim.truth.draw import make_world
@@ -97,8 +98,9 @@ def run(
     n_u, n_t, steps = scenario.n_uavs, scenario.n_targets, scenario.steps
     m = make_method(method, search, horizon=horizon)
     targets, report, rng_t, rng_s = make_world(scenario, seed)
-    prior = m.prior(shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
-    cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s, prior_p=prior)
+    rep = (shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
+    cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s,
+              prior_p=m.prior(*rep), spreads=m.spreads(*rep))
     sensor = Sensor(shape, scenario.p_d, scenario.p_f, scenario.footprint_radius_cells)
 
     entry = entry_cells(scenario)

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from autonomy.core.cim import Observations
 from autonomy.core.merge import Checkpoint
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol.errors import KeyExprError, MessageError, NonFiniteFieldError, OutOfAreaCellError
 from protocol.keys import KeySpace, Kind

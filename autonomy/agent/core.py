@@ -24,9 +24,10 @@ import numpy as np
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.detector import Converted, DetectorContext, convert
 from autonomy.core import grid
-from autonomy.core.cim import CIM, Observations
+from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState, plan, warm_up
 from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.cim import Observations
+from autonomy.core.observations import Observations
 from protocol.errors import GeodesyError
 from protocol.geodesy import AreaFrame
 from protocol.messages import DetectorReading

@@ -10,13 +10,14 @@ Every problem is a :class:`protocol.config.ConfigError`.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from autonomy.core.config import SearchConfig
-from autonomy.core.prediction import prior_from_report
+from autonomy.core.prediction import prior_from_report, spreads_from_report
 from protocol.config import ConfigError
 from protocol.mission import ScenarioConfig
 
@@ -49,9 +50,18 @@ def check_intel_origin(intel: dict[str, Any], origin: tuple[float, float, float]
                           f"origin_lat_deg/origin_lon_deg/origin_alt_m {origin}")
 
 
+@dataclass(frozen=True)
+class Prior:
+    """What an intel report gives the map: the prior map ``p`` (nx, ny) and, for the
+    ``targets`` belief, each reported target's spread ``spreads`` (T, nx, ny)."""
+
+    p: np.ndarray
+    spreads: np.ndarray | None
+
+
 def prior_of(intel: dict[str, Any], shape: tuple[int, int], cell_m: float,
-             cfg: SearchConfig) -> np.ndarray | None:
-    """The prior map of an intel report (None without one: the uniform background)."""
+             cfg: SearchConfig) -> Prior | None:
+    """The prior of an intel report (None without one: the uniform background)."""
     if not intel:
         return None
     try:
@@ -60,11 +70,13 @@ def prior_of(intel: dict[str, Any], shape: tuple[int, int], cell_m: float,
         age = float(intel["age_s"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"intel file: needs report_xy_m, sigma_m, age_s ({exc})") from None
-    return prior_from_report(shape, cell_m, xy, sigma, age, cfg)
+    spreads = (spreads_from_report(shape, cell_m, xy, sigma, age, cfg)
+               if cfg.belief == "targets" else None)
+    return Prior(prior_from_report(shape, cell_m, xy, sigma, age, cfg), spreads)
 
 
 def load_prior(path: str | Path | None, scenario: ScenarioConfig,
-               search: SearchConfig) -> np.ndarray | None:
+               search: SearchConfig) -> Prior | None:
     """Read ``path``, check its origin against the scenario's and build the prior."""
     intel = read_intel(path)
     check_intel_origin(intel, scenario.origin)

@@ -53,8 +53,6 @@ import time
 from collections import Counter
 from typing import Any
 
-import numpy as np
-
 from autonomy.agent.avoid import Avoider, Track
 from autonomy.agent.bus import (
     AgentBus,
@@ -70,6 +68,7 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
+from autonomy.agent.intel import Prior
 from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.options import AgentOptions
@@ -97,13 +96,13 @@ LOOP_WAIT_WALL_S = 0.02
 class AgentProcess:
     """State and loop of one ``swarm agent`` process (see the module docstring).
 
-    ``prior`` is the intelligence prior (None: uniform); ``signing_key`` the MAVLink 2
-    key (None: unsigned). Raises ``ConfigError`` / ``ProtocolError`` / ``AutonomyError``
-    for a configuration that cannot run.
+    ``prior`` is the intelligence prior (:class:`~autonomy.agent.intel.Prior`; None:
+    uniform); ``signing_key`` the MAVLink 2 key (None: unsigned). Raises ``ConfigError`` /
+    ``ProtocolError`` / ``AutonomyError`` for a configuration that cannot run.
     """
 
     def __init__(self, opts: AgentOptions, scenario: ScenarioConfig, search: SearchConfig,
-                 cfg: AgentConfig, *, prior: np.ndarray | None = None,
+                 cfg: AgentConfig, *, prior: Prior | None = None,
                  signing_key: bytes | None = None) -> None:
         self.opts = opts
         self.uav = opts.instance
@@ -117,7 +116,8 @@ class AgentProcess:
         self.step_s = scenario.step_s
         self.frame = scenario.area_frame()
         base = CIM(self.shape, search, cell_m=scenario.cell_m, step_s=self.step_s,
-                   prior_p=prior)
+                   prior_p=None if prior is None else prior.p,
+                   spreads=None if prior is None else prior.spreads)
         e = entry_cells(scenario)[self.uav]
         self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
@@ -441,7 +441,7 @@ class AgentProcess:
             sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
             counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
-            cfg=self.cfg, search=self.search)
+            cfg=self.cfg, search=self.search, frame=self.frame)
 
     def write_outputs(self) -> None:
         """``agent<I>.json`` and ``agent<I>_cim.npz`` into ``out_dir`` (if any)."""

@@ -18,9 +18,11 @@ import numpy as np
 
 from autonomy.agent.config import AgentConfig
 from autonomy.core.config import SearchConfig
+from autonomy.core.confirmed import TargetEstimate
 from autonomy.core.merge import Checkpoint, MergedCIM
 from autonomy.core.stats import percentiles
 from protocol.config import to_dict
+from protocol.geodesy import AreaFrame
 from protocol.jsonfile import write_json
 
 
@@ -43,8 +45,8 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
                  sim_s: float, merge: MergedCIM, counters: Counter[str],
                  rejected: Counter[str], latencies: Latencies, gc_gen2_ms: Sequence[float],
                  clock: dict[str, Any], done: bool, cfg: AgentConfig,
-                 search: SearchConfig) -> dict[str, Any]:
-    """The content of ``agent<I>.json``."""
+                 search: SearchConfig, frame: AreaFrame) -> dict[str, Any]:
+    """The content of ``agent<I>.json`` (``frame`` places the confirmed targets)."""
     m = merge
     lat = latencies
     return {
@@ -74,9 +76,13 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
             "rejected": {k: v for k, v in m.counters.rejected.items() if v},
         },
         "late_observations": m.counters.late,
+        # the confirmations as made (the finalized map's events, in order) ...
         "targets_confirmed": [
-            {"step": c.step, "ix": c.ix, "iy": c.iy} for c in m.confirmations  # type: ignore[attr-defined]
+            {"id": c.id, "step": c.step, "ix": c.ix, "iy": c.iy, "p": c.p, "uavs": list(c.uavs)}
+            for c in m.confirmations  # type: ignore[attr-defined]
         ],
+        # ... and the confirmed targets as now believed (re-estimated from later looks)
+        "targets": confirmed_targets(m.finalized.confirmed(), frame, m.step_s),
         "counters": dict(counters),
         "decision_to_setpoint_ms": {**percentiles(lat.decision_to_setpoint_ms),
                                     "samples": [round(x, 3) for x in
@@ -93,6 +99,23 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
         "agent_config": to_dict(cfg),
         "search_config": to_dict(search),
     }
+
+
+def confirmed_targets(estimates: Sequence[TargetEstimate], frame: AreaFrame,
+                      step_s: float) -> list[dict[str, Any]]:
+    """The confirmed targets for the report: id, WGS-84 position, area metres, 1-sigma,
+    when confirmed and last seen (step and mission seconds), posterior, UAVs."""
+    out = []
+    for t in estimates:
+        lat, lon, _ = frame.ned_to_latlon(t.y_m, t.x_m)
+        out.append({
+            "id": t.id, "lat_deg": round(float(lat), 7), "lon_deg": round(float(lon), 7),
+            "x_m": round(t.x_m, 1), "y_m": round(t.y_m, 1), "sigma_m": round(t.sigma_m, 1),
+            "confirmed_step": t.confirmed_step, "confirmed_s": t.confirmed_step * step_s,
+            "last_seen_step": t.last_seen_step, "p": t.p, "uavs": list(t.uavs),
+            "sightings": t.sightings,
+        })
+    return out
 
 
 def write_outputs(out_dir: Path, uav: int, report: dict[str, Any],

@@ -40,7 +40,7 @@ from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.planner import Plan, UavState, plan
-from autonomy.core.prediction import prior_from_report
+from autonomy.core.prediction import prior_from_report, spreads_from_report
 from autonomy.errors import PlanningError
 from protocol.config import ConfigError
 
@@ -74,6 +74,20 @@ class Method:
     ) -> NDArray[np.float64] | None:
         """Prior probability map (nx, ny) from the report; None = uniform default."""
         return prior_from_report(shape, cell_m, report_xy_m, sigma_m, elapsed_s, self.cfg)
+
+    def spreads(
+        self,
+        shape: tuple[int, int],
+        cell_m: float,
+        report_xy_m: NDArray[np.float64],
+        sigma_m: float,
+        elapsed_s: float,
+    ) -> NDArray[np.float64] | None:
+        """Each reported target's spread (T, nx, ny) for the ``targets`` belief (None on the
+        ``cells`` belief, or for a method that ignores the report)."""
+        if self.cfg.belief != "targets":
+            return None
+        return spreads_from_report(shape, cell_m, report_xy_m, sigma_m, elapsed_s, self.cfg)
 
     def reset(
         self, shape: tuple[int, int], starts: Sequence[UavState], steps: int
@@ -140,6 +154,9 @@ class Lawnmower(Method):
         return dataclasses.replace(cfg, use_prediction=False)
 
     def prior(self, shape, cell_m, report_xy_m, sigma_m, elapsed_s):  # type: ignore[override]
+        return None
+
+    def spreads(self, shape, cell_m, report_xy_m, sigma_m, elapsed_s):  # type: ignore[override]
         return None
 
     def reset(self, shape: tuple[int, int], starts: Sequence[UavState], steps: int) -> None:

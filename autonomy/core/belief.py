@@ -33,11 +33,16 @@ components approximation; targets rarely share a cell). The background is update
 by cell exactly as eq. 7 updates the CIM: ``lam' = lam f / (1 + lam (f - 1))``.
 
 Hand-over of a confirmed target (replaces the per-cell hand-over of :mod:`autonomy.core.cim`).
-When the swarm confirms that the target ``j`` it found is at ``x`` (probability
-``pi = w_j q_j(x)`` after the update), the target is no longer to be found: the weight
-loses ``pi`` and the spread loses ``x`` -- the whole spread goes down in proportion::
+When the swarm confirms a target at ``x``, it is target ``j`` with probability
+``r_j = pi_j / (sum_k pi_k + lam(x))`` (``pi_j = w_j q_j(x)``), or an unreported one with
+``r_0 = lam(x) / (...)``. If it is ``j``, target ``j`` is found: its whole weight goes.
+If not, ``j`` is not at ``x``: eq. 7 with a certain miss at ``x``. So::
 
-    w_j <- w_j (1 - q_j(x)),    q_j <- q_j without x, renormalised
+    w_j <- (1 - r_j) * w_j (1 - q_j(x)) / (1 - pi_j),   q_j <- q_j without x, renormalised
+    lam(x) <- lam(x) (1 - r_0)
+
+The component that explains the confirmation loses its whole spread, in proportion to
+how surely it is the one found, not just the confirmed cell's mass.
 
 Prediction (eqs. 19-24) runs on every step: each spread, and the background, is
 convolved with the one-step transition kernel (the same ring kernel for ``step_s``
@@ -122,12 +127,15 @@ class TargetBelief:
         if f.shape != self.shape or not np.all(np.isfinite(f) & (f > 0)):
             raise MapError("likelihood factors must be finite, > 0 and of the map's shape")
         g = f - 1.0
+        looked = np.nonzero(g)  # f = 1 (no look) leaves a cell's terms unchanged
         if self.q.shape[0]:
-            s = np.tensordot(self.q, g, axes=([1, 2], [0, 1]))  # (K,): sum_y q(y)(f(y)-1)
+            qx = self.q[:, looked[0], looked[1]]  # (K, L)
+            s = qx @ g[looked]  # (K,): sum_y q(y)(f(y)-1)
             z = 1.0 + self.w * s
             self.w = np.clip(self.w * (1.0 + s) / z, 0.0, 1.0)
-            qf = self.q * f
-            self.q = qf / qf.sum(axis=(1, 2), keepdims=True)
+            q = self.q.copy()
+            q[:, looked[0], looked[1]] = qx * f[looked]
+            self.q = q / (1.0 + s)[:, None, None]  # sum_y q(y) f(y) = 1 + s
         # background: eq. 7 on each cell's own odds
         self.lam = self.lam * f / (1.0 + self.lam * g)
 
@@ -136,28 +144,43 @@ class TargetBelief:
         """``pi_j = w_j q_j(x)``: the probability that target j is at cell ``x``, (K,)."""
         return self.w * self.q[:, ix, iy]
 
-    def hand_over(self, j: int, ix: int, iy: int) -> float:
-        """Target ``j`` was confirmed at ``x``: remove it from the search (the whole spread
-        goes down in proportion; module docstring). Returns the mass removed."""
-        qx = float(self.q[j, ix, iy])
-        pi = float(self.w[j]) * qx
-        rest = 1.0 - qx
-        self.w[j] = float(self.w[j]) * rest
-        if rest > 0:
-            self.q[j, ix, iy] = 0.0
-            self.q[j] /= self.q[j].sum()
-        return pi
+    def hand_over(self, ix: int, iy: int, *, found: bool = True) -> NDArray[np.float64]:
+        """A target was confirmed (found) at ``x``: take it out of the search (module
+        docstring, *Hand-over*). Returns ``r`` (K + 1,): the probability that the found
+        target was each reported target, and last the background.
 
-    def hand_over_background(self, ix: int, iy: int, mass: float) -> None:
-        """An unreported target confirmed at ``x``: the background there loses ``mass``."""
-        self.lam[ix, iy] = max(0.0, float(self.lam[ix, iy]) - mass)
+        ``found=False``: a detection not confirmed; whatever target was at ``x`` is found
+        now, so ``r`` is the unnormalised ``(pi, 1)``: only ``x``'s mass goes (the rest of
+        each spread is unchanged) and the background there with it."""
+        pi = self.responsibilities(ix, iy)
+        lam_x = float(self.lam[ix, iy])
+        tot = float(pi.sum()) + lam_x
+        if not found:
+            r = np.append(pi, 1.0)
+        else:
+            r = np.append(pi, lam_x) / tot if tot > 0 else np.zeros(pi.size + 1)
+        if self.q.shape[0]:
+            qx = self.q[:, ix, iy].copy()
+            # not found: the target is not at x -> w (1 - q(x)) / (1 - w q(x)), q without x
+            stay = self.w * (1.0 - qx) / np.maximum(1.0 - pi, 1e-300)
+            self.w = np.clip((1.0 - r[:-1]) * stay, 0.0, 1.0)
+            q = self.q.copy()
+            q[:, ix, iy] = 0.0
+            left = q.sum(axis=(1, 2))
+            ok = left > 0
+            q[ok] /= left[ok][:, None, None]
+            q[~ok] = self.q[~ok]  # a spread all at x: kept, its weight is ~0 now
+            self.q = q
+        self.lam[ix, iy] = lam_x * (1.0 - r[-1])
+        return r
 
     # ------------------------------------------------------------------ eqs. 19-24
     def predict(self, kernel: NDArray[np.float64]) -> None:
-        """One step of target motion: every spread and the background (reflecting edges)."""
-        for j in range(self.q.shape[0]):
-            qj = predict(self.q[j], kernel)
-            self.q[j] = qj / qj.sum()
+        """One prediction of target motion (eq. 24): every spread and the background, with
+        a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`)."""
+        if self.q.shape[0]:
+            q = predict(self.q, kernel)
+            self.q = q / q.sum(axis=(1, 2), keepdims=True)
         self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
 
 

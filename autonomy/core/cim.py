@@ -55,6 +55,31 @@ a false alarm attracts for one re-look: a miss then drops the cell to ~8e-3.
 (Tracking a handed-over target is outside this method; the target may be found again
 later as a new detection.)
 
+The per-target belief (``cfg.belief = "targets"``, the default; issue 12). ``p`` is then
+not updated cell by cell: it is the sum of the components of
+:class:`~autonomy.core.belief.TargetBelief` -- one spread per reported target and a
+background -- which eq. 7 updates per component from the product ``f`` of each cell's
+looks' likelihood ratios (see that module for the equations). What changes:
+
+* **Eq. 7** -- a miss renormalises the spread of each target (its other cells gain), a
+  detection pulls the whole spread in; the background follows eq. 7 per cell.
+* **Eq. 24** -- with ``cfg.prediction_every_step`` (default) every component is predicted
+  on every step with :func:`~autonomy.core.prediction.step_kernel` (``m`` of its steps add
+  the variance of one interval jump) instead of jumping every ``m`` steps.
+* **Confirmation** -- by a second look, on an evidence map ``ev``: eq. 7 per cell with
+  every detection kept (and predicted like the belief). A detection confirms when ``ev``
+  at its cell reaches ``cfg.confirm_p``: one detection of a prior cell gives ~0.07, so a
+  false alarm alone never does; a reading's own likelihood ratio counts as its
+  confidence. A new confirmation starts a **track** (``track_q``): that target's position
+  belief, predicted each step and updated by every later look, from which
+  :meth:`confirmed` re-estimates its position; a confirmation where a track gives
+  ``>= cfg.track_gate`` is the same target seen again.
+* **Hand-over** -- a confirmed target leaves the belief: the whole spread of each
+  component goes down by the probability that it was the one found, not just the cell's
+  mass. With ``cfg.handover_on_detection`` every other detected cell loses its mass in the
+  belief too (as on the cell map: whatever target was there is found; no loops back to
+  false alarms), while ``ev`` keeps the detection for a second look.
+
 Determinism. :meth:`observe` may be called several times in one step (own looks,
 then peers' as they arrive): the map after the calls is always the map obtained
 from the step's start state and the canonical union of all of the step's
@@ -70,15 +95,16 @@ call with all the looks would have produced; the caller already holds the early 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from autonomy.core.belief import TargetBelief, likelihood_factors
 from autonomy.core.config import SearchConfig
-from autonomy.core.prediction import predict, transition_kernel
+from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track
+from autonomy.core.observations import Observations
+from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from autonomy.errors import MapError, ObservationError
 
 #: ``last_visit_step`` of a cell that was never looked at
@@ -86,96 +112,6 @@ NEVER = np.iinfo(np.int64).min // 2
 
 _NEIGHBOURS8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float64) / 8.0
 
-_FIELDS = ("step", "uav", "ix", "iy", "detected")
-
-
-@dataclass(frozen=True)
-class Observations:
-    """Sensor looks, each at one cell, stamped with the decision step. All arrays shape (K,).
-
-    ``step``: decision step of the look; ``uav``: id of the looking UAV; ``ix``, ``iy``: the
-    cell; ``detected``: the sensor reported a target there. ``lr`` (optional): the
-    likelihood ratio of each look's outcome, P(outcome | a target in the cell) /
-    P(outcome | none), from a reading that states its own confidence
-    (:class:`protocol.messages.DetectorReading`); NaN, or ``lr`` None, means the map's
-    sensor model: ``p_d / p_f`` for a detection, ``(1 - p_d) / (1 - p_f)`` for a miss.
-    """
-
-    step: NDArray[np.int64]
-    uav: NDArray[np.int64]
-    ix: NDArray[np.int64]
-    iy: NDArray[np.int64]
-    detected: NDArray[np.bool_]
-    lr: NDArray[np.float64] | None = None
-
-    def __post_init__(self) -> None:
-        arrs = [np.asarray(getattr(self, f)) for f in _FIELDS]
-        shapes = {a.shape for a in arrs}
-        if len(shapes) != 1 or arrs[0].ndim != 1:
-            raise ObservationError(f"observation arrays must share one (K,) shape, got {shapes}")
-        for f, a in zip(_FIELDS, arrs, strict=True):
-            if f == "detected":
-                if a.dtype != np.bool_:
-                    raise ObservationError(f"detected must be bool, got {a.dtype}")
-                conv = a
-            else:
-                if a.size and not np.issubdtype(a.dtype, np.integer):
-                    raise ObservationError(f"{f} must be integers, got {a.dtype}")
-                conv = a.astype(np.int64, copy=False)
-            object.__setattr__(self, f, conv)
-        if self.lr is not None:
-            lr = np.asarray(self.lr, dtype=np.float64)
-            if lr.shape != arrs[0].shape:
-                raise ObservationError(f"lr must have shape {arrs[0].shape}, got {lr.shape}")
-            ok = np.isnan(lr) | (np.isfinite(lr) & (lr > 0))
-            if not np.all(ok):
-                raise ObservationError("lr must be > 0 and finite (NaN: the sensor model)")
-            object.__setattr__(self, "lr", lr)
-
-    def select(self, mask: NDArray[np.bool_] | NDArray[np.int64]) -> Observations:
-        """The looks picked by a boolean mask or an index array (``lr`` kept)."""
-        return Observations(*(getattr(self, f)[mask] for f in _FIELDS),  # type: ignore[arg-type]
-                            lr=None if self.lr is None else self.lr[mask])
-
-    def __len__(self) -> int:
-        return int(self.ix.shape[0])
-
-    @staticmethod
-    def empty() -> Observations:
-        z = np.zeros(0, dtype=np.int64)
-        return Observations(z, z.copy(), z.copy(), z.copy(), np.zeros(0, dtype=np.bool_))
-
-    @staticmethod
-    def concat(parts: Sequence[Observations]) -> Observations:
-        if not parts:
-            return Observations.empty()
-        lr = None
-        if any(o.lr is not None for o in parts):
-            lr = np.concatenate([o.lr if o.lr is not None else np.full(len(o), np.nan)
-                                 for o in parts])
-        return Observations(
-            *(np.concatenate([getattr(o, f) for o in parts]) for f in _FIELDS),  # type: ignore[arg-type]
-            lr=lr,
-        )
-
-    def canonical(self) -> Observations:
-        """Sorted by ``(step, uav, ix, iy, detected, lr)``: the order of arrival never
-        matters (sums over a cell's looks then run in one order, so they are bit-exact)."""
-        if self.lr is None:
-            order = np.lexsort((self.detected, self.iy, self.ix, self.uav, self.step))
-        else:
-            order = np.lexsort((self.lr, self.detected, self.iy, self.ix, self.uav, self.step))
-        return self.select(order)
-
-
-@dataclass(frozen=True)
-class Confirmation:
-    """A detection confirmed as a target and handed over: step, cell and the posterior."""
-
-    step: int
-    ix: int
-    iy: int
-    p: float
 
 
 class CIM:
@@ -186,6 +122,12 @@ class CIM:
     pheromones (eqs. 4-5); ``last_visit_step`` last step with a look (``NEVER`` if none);
     ``visits`` cumulative looks (``N_p``, eq. 3). ``step`` is the current decision step,
     ``confirmations`` every confirmation so far.
+
+    With ``cfg.belief == "targets"`` ``p`` is derived from ``belief``
+    (:class:`~autonomy.core.belief.TargetBelief`, one component per reported target in
+    ``spreads`` (K, nx, ny), plus the background ``prior_p``, or ``cfg.prior_background_p``
+    when spreads are given) and ``track_q`` (M, nx, ny) holds the M confirmed targets'
+    position beliefs (:meth:`confirmed`).
     """
 
     def __init__(
@@ -196,6 +138,7 @@ class CIM:
         cell_m: float,
         step_s: float,
         prior_p: NDArray | None = None,
+        spreads: NDArray | None = None,
         step: int = 0,
     ) -> None:
         nx, ny = int(shape[0]), int(shape[1])
@@ -216,7 +159,23 @@ class CIM:
                 raise MapError(f"prior_p has shape {p.shape}, expected {self.shape}")
             if not np.all(np.isfinite(p)) or np.any(p < 0) or np.any(p > 1):
                 raise MapError("prior_p must be finite probabilities in [0, 1]")
+        self.belief: TargetBelief | None = None
+        self.track_q = np.zeros((0, nx, ny), dtype=np.float64)
+        self._tracks: list[Track] = []
+        if cfg.belief == "targets":
+            if spreads is not None:
+                sp = np.asarray(spreads, dtype=np.float64)
+                if sp.ndim != 3 or sp.shape[1:] != self.shape:
+                    raise MapError(f"spreads have shape {sp.shape}, expected (K, {nx}, {ny})")
+                lam = np.full(self.shape, cfg.prior_background_p, dtype=np.float64)
+                self.belief = TargetBelief.from_spreads(sp, lam)
+            else:
+                self.belief = TargetBelief(np.zeros((0, nx, ny)), np.zeros(0), p.copy())
+            p = self.belief.p_map()
         self.p = np.clip(p, cfg.p_min, cfg.p_max)
+        # targets belief: the evidence for confirmation, eq. 7 per cell with no hand-over
+        # on detection (a copy of p on the cells belief, unused)
+        self.ev = self.p.copy()
         self.chi = np.ones(self.shape, dtype=np.float64)
         # Start the attractant at the steady state of a never-visited interior cell,
         # (1 - E_a) d_a / E_a, so the first steps see no start-up transient.
@@ -226,18 +185,28 @@ class CIM:
         self.s_r = np.zeros(self.shape, dtype=np.float64)
         self.last_visit_step = np.full(self.shape, NEVER, dtype=np.int64)
         self.visits = np.zeros(self.shape, dtype=np.int64)
+        # UAVs (bit mask) with a detection at the cell, and the step of the last one
+        self.det_uavs = np.zeros(self.shape, dtype=np.int64)
+        self.det_step = np.full(self.shape, NEVER, dtype=np.int64)
         self.confirmations: list[Confirmation] = []
         self.pred_every_steps = max(1, int(round(cfg.prediction_interval_s / self.step_s)))
         self.kernel: NDArray[np.float64] | None = None
         if cfg.use_prediction:
-            self.kernel = transition_kernel(
-                self.cell_m, cfg.target_speed_mps, self.pred_every_steps * self.step_s, cfg
-            )
+            if cfg.prediction_every_step:
+                self.pred_every_steps = 1
+                self.kernel = step_kernel(self.cell_m, self.step_s, cfg)
+            else:
+                self.kernel = transition_kernel(
+                    self.cell_m, cfg.target_speed_mps, self.pred_every_steps * self.step_s, cfg
+                )
+        self.ev_kernel: NDArray[np.float64] | None = None
+        if self.kernel is not None and self.belief is not None:
+            self.ev_kernel = evidence_kernel(self.cell_m, self.step_s * self.pred_every_steps,
+                                             cfg)
         self._pending: list[Observations] = []
         self._smooth_cache: dict[float, tuple[str, NDArray[np.float64]]] = {}
-        self._base: tuple[NDArray, ...] | None = None
+        self._base: dict[str, object] | None = None
         self._returned: set[tuple[int, int]] = set()
-        self._n_conf_base = 0
 
     # -- observations -----------------------------------------------------------------------
 
@@ -258,6 +227,24 @@ class CIM:
                 f"observation cell ({obs.ix[i]}, {obs.iy[i]}) outside the {nx}x{ny} grid"
             )
 
+    _STEP_STATE = ("p", "ev", "chi", "s_r", "last_visit_step", "visits", "det_uavs", "det_step",
+                   "track_q")
+
+    def _snapshot(self) -> dict[str, object]:
+        snap: dict[str, object] = {n: getattr(self, n).copy() for n in self._STEP_STATE}
+        snap["belief"] = None if self.belief is None else self.belief.copy()
+        snap["tracks"] = list(self._tracks)
+        snap["n_conf"] = len(self.confirmations)
+        return snap
+
+    def _restore(self, snap: dict[str, object]) -> None:
+        for n in self._STEP_STATE:
+            setattr(self, n, snap[n].copy())  # type: ignore[attr-defined]
+        b = snap["belief"]
+        self.belief = None if b is None else b.copy()  # type: ignore[attr-defined]
+        self._tracks = list(snap["tracks"])  # type: ignore[call-overload]
+        del self.confirmations[int(snap["n_conf"]) :]  # type: ignore[call-overload]
+
     def observe(self, obs: Observations) -> list[Confirmation]:
         """Fold in observations stamped ``self.step`` (eq. 7 Bayes, eq. 1, pheromone release).
 
@@ -268,19 +255,9 @@ class CIM:
         if len(obs) == 0:
             return []
         if self._base is None:
-            self._base = (
-                self.p.copy(),
-                self.chi.copy(),
-                self.s_r.copy(),
-                self.last_visit_step.copy(),
-                self.visits.copy(),
-            )
-            self._n_conf_base = len(self.confirmations)
+            self._base = self._snapshot()
         else:
-            self.p, self.chi, self.s_r, self.last_visit_step, self.visits = (
-                a.copy() for a in self._base
-            )
-            del self.confirmations[self._n_conf_base :]
+            self._restore(self._base)
         self._pending.append(obs)
         allobs = Observations.concat(self._pending).canonical()
         confs = self._apply(allobs)
@@ -289,17 +266,63 @@ class CIM:
         self._returned.update((c.ix, c.iy) for c in new)
         return new
 
+    def _log_lr(self, obs: Observations) -> NDArray[np.float64]:
+        """Each look's log likelihood ratio (K,): the reading's own, or the sensor model's."""
+        cfg = self.cfg
+        with np.errstate(divide="ignore"):
+            model = np.where(obs.detected, np.log(cfg.p_d) - np.log(cfg.p_f),
+                             np.log1p(-cfg.p_d) - np.log1p(-cfg.p_f))
+        if obs.lr is None:
+            return model
+        return np.where(np.isnan(obs.lr), model, np.log(obs.lr))
+
     def _apply(self, obs: Observations) -> list[Confirmation]:
         cfg = self.cfg
         nx, ny = self.shape
         flat = obs.ix * ny + obs.iy
         n_det = np.bincount(flat[obs.detected], minlength=nx * ny).reshape(self.shape)
         n_look = np.bincount(flat, minlength=nx * ny).reshape(self.shape)
-        n_miss = n_look - n_det
         seen = n_look > 0
+        if self.belief is None:
+            self.p = self._bayes_cells(self.p, obs, flat, n_det, n_look, seen)
+        else:
+            # eq. 7 per component (autonomy.core.belief): f = product of the looks' ratios
+            # (ratios clipped to e^+-30: p_d = 1 or p_f = 0 would make f 0 or infinite)
+            f = likelihood_factors(self.shape, obs.ix, obs.iy,
+                                   np.clip(self._log_lr(obs), -30.0, 30.0))
+            self.belief.observe(f)
+            if self.track_q.shape[0]:
+                # a confirmed target is in the area for sure: q' = q f / sum(q f)
+                qf = self.track_q * f
+                self.track_q = qf / qf.sum(axis=(1, 2), keepdims=True)
+            self.ev = self._bayes_cells(self.ev, obs, flat, n_det, n_look, seen)
+        # eq. 1
+        self.chi[seen] *= cfg.mu ** n_look[seen].astype(np.float64)
+        # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
+        self.s_r[seen] += n_look[seen] * cfg.repulse_release
+        self.last_visit_step[seen] = self.step
+        self.visits += n_look
+        det_uav = obs.uav[obs.detected]
+        if det_uav.size:
+            bits = np.left_shift(np.int64(1), np.clip(det_uav, 0, 62))
+            np.bitwise_or.at(self.det_uavs.reshape(-1), flat[obs.detected], bits)
+            self.det_step.reshape(-1)[flat[obs.detected]] = self.step
+        if self.belief is None:
+            return self._confirm_cells(n_det)
+        return self._confirm_targets(n_det)
+
+    def _bayes_cells(self, p: NDArray[np.float64], obs: Observations, flat: NDArray[np.int64],
+                     n_det: NDArray, n_look: NDArray,
+                     seen: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """Eq. 7 cell by cell on ``p`` (the ``cells`` belief's map, or the ``targets``
+        belief's evidence map); returns the updated copy."""
+        cfg = self.cfg
+        nx, ny = self.shape
+        n_miss = n_look - n_det
         d = n_det[seen].astype(np.float64)
         m = n_miss[seen].astype(np.float64)
-        p0 = self.p[seen]
+        p = p.copy()
+        p0 = p[seen]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if obs.lr is None or np.all(np.isnan(obs.lr)):
                 # eq. 7 applied d + m times: posterior odds = prior odds * L1 / L0
@@ -308,27 +331,30 @@ class CIM:
             else:
                 # eq. 7 with each look's own likelihood ratio (a reading's confidence):
                 # posterior odds = prior odds * prod(lr); NaN looks use the sensor model
-                model = np.where(obs.detected, np.log(cfg.p_d) - np.log(cfg.p_f),
-                                 np.log1p(-cfg.p_d) - np.log1p(-cfg.p_f))
-                w = np.where(np.isnan(obs.lr), model, np.log(obs.lr))
-                log_l1 = np.bincount(flat, weights=w, minlength=nx * ny).reshape(
-                    self.shape)[seen]
+                log_l1 = np.bincount(flat, weights=self._log_lr(obs), minlength=nx * ny
+                                     ).reshape(self.shape)[seen]
                 log_l0 = np.zeros_like(log_l1)
             ratio = np.exp(log_l0 - log_l1) * ((1.0 - p0) / p0)
             post = 1.0 / (1.0 + ratio)
         post = np.where(np.isnan(post), p0, post)  # contradictory evidence with p_d=1, p_f=0
-        self.p[seen] = np.clip(post, cfg.p_min, cfg.p_max)
-        # eq. 1
-        self.chi[seen] *= cfg.mu ** n_look[seen].astype(np.float64)
-        # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
-        self.s_r[seen] += n_look[seen] * cfg.repulse_release
-        self.last_visit_step[seen] = self.step
-        self.visits += n_look
-        # confirmation + hand-over
+        p[seen] = np.clip(post, cfg.p_min, cfg.p_max)
+        return p
+
+    def _uavs_near(self, ix: int, iy: int) -> tuple[int, ...]:
+        nx, ny = self.shape
+        win = (slice(max(0, ix - 1), min(nx, ix + 2)), slice(max(0, iy - 1), min(ny, iy + 2)))
+        recent = self.det_step[win] >= self.step - SIGHTING_STEPS
+        mask = int(np.bitwise_or.reduce(self.det_uavs[win][recent])) if recent.any() else 0
+        return tuple(u for u in range(63) if mask >> u & 1)
+
+    def _confirm_cells(self, n_det: NDArray) -> list[Confirmation]:
+        """Confirmation and hand-over on the ``cells`` belief (module docstring)."""
+        cfg = self.cfg
         confs: list[Confirmation] = []
         hit = (n_det > 0) & (self.p >= cfg.confirm_p)
         for ix, iy in zip(*np.nonzero(hit), strict=True):
-            confs.append(Confirmation(self.step, int(ix), int(iy), float(self.p[ix, iy])))
+            confs.append(Confirmation(self.step, int(ix), int(iy), float(self.p[ix, iy]),
+                                      uavs=self._uavs_near(int(ix), int(iy))))
         if confs:
             self.p[hit] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
         if cfg.handover_on_detection:
@@ -338,6 +364,66 @@ class CIM:
             self.p[det] = np.clip(np.minimum(self.p[det], cfg.handover_p), cfg.p_min,
                                   cfg.p_max)
         return confs
+
+    def _confirm_targets(self, n_det: NDArray) -> list[Confirmation]:
+        """Confirmation on the ``targets`` belief (module docstring): a detected cell whose
+        evidence ``ev`` (eq. 7 per cell, every detection kept) reaches ``confirm_p``, so a
+        second look (one detection of a prior cell gives ~0.07). Inside a confirmed
+        target's track (``track_q >= track_gate``) it is that target seen again; otherwise a
+        new target, whose track starts in the cell. The belief hands a confirmed target over
+        (the whole spread of each component goes down by the probability that it was the
+        one found) and, with ``handover_on_detection``, every other detected cell too (the
+        cell's mass goes: its target, if any, was found there)."""
+        cfg = self.cfg
+        b = self.belief
+        assert b is not None
+        confs: list[Confirmation] = []
+        det = n_det > 0
+        hit = det & (self.ev >= cfg.confirm_p)
+        for ix, iy in zip(*np.nonzero(hit), strict=True):
+            ix, iy = int(ix), int(iy)
+            post = float(self.ev[ix, iy])
+            uavs = self._uavs_near(ix, iy)
+            t = int(np.argmax(self.track_q[:, ix, iy])) if self._tracks else -1
+            if t >= 0 and self.track_q[t, ix, iy] >= cfg.track_gate:
+                tr = self._tracks[t]
+                self._tracks[t] = Track(tr.conf, self.step, tr.sightings + 1,
+                                        tuple(sorted(set(tr.uavs) | set(uavs))))
+                q = np.zeros(self.shape)
+                q[ix, iy] = 1.0
+                self.track_q[t] = q
+            else:
+                c = Confirmation(self.step, ix, iy, post, id=len(self._tracks), uavs=uavs)
+                confs.append(c)
+                self._tracks.append(Track(c, self.step, 1, uavs))
+                q = np.zeros((1, *self.shape))
+                q[0, ix, iy] = 1.0
+                self.track_q = np.concatenate([self.track_q, q], axis=0)
+            b.hand_over(ix, iy)
+            self.ev[ix, iy] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
+        if cfg.handover_on_detection:
+            for ix, iy in zip(*np.nonzero(det & ~hit), strict=True):
+                b.hand_over(int(ix), int(iy), found=False)
+        self.p = b.p_map(cfg.p_min, cfg.p_max)
+        return confs
+
+    def confirmed(self) -> list[TargetEstimate]:
+        """The confirmed targets as now believed (``targets`` belief; empty on ``cells``):
+        each track's mean and spread over the cell centres."""
+        out: list[TargetEstimate] = []
+        if not self._tracks:
+            return out
+        nx, ny = self.shape
+        cx = (np.arange(nx) + 0.5) * self.cell_m
+        cy = (np.arange(ny) + 0.5) * self.cell_m
+        for tr, q in zip(self._tracks, self.track_q, strict=True):
+            mx, my = q.sum(axis=1), q.sum(axis=0)
+            x, y = float(mx @ cx), float(my @ cy)
+            var = 0.5 * (float(mx @ (cx - x) ** 2) + float(my @ (cy - y) ** 2))
+            c = tr.conf
+            out.append(TargetEstimate(c.id, c.step, c.ix, c.iy, c.p, tr.uavs, x, y,
+                                      float(np.sqrt(var)), tr.last_seen_step, tr.sightings))
+        return out
 
     # -- time -------------------------------------------------------------------------------
 
@@ -351,7 +437,16 @@ class CIM:
         )
         self.s_r = self._spread(self.s_r, cfg.repulse_propagation, cfg.repulse_evaporation)
         if self.kernel is not None and (self.step + 1) % self.pred_every_steps == 0:
-            self.p = np.clip(predict(self.p, self.kernel), cfg.p_min, cfg.p_max)
+            if self.belief is None:
+                self.p = np.clip(predict(self.p, self.kernel), cfg.p_min, cfg.p_max)
+            else:
+                self.belief.predict(self.kernel)
+                self.p = self.belief.p_map(cfg.p_min, cfg.p_max)
+                if self.ev_kernel is not None:
+                    self.ev = np.clip(predict(self.ev, self.ev_kernel), cfg.p_min, cfg.p_max)
+                if self.track_q.shape[0]:
+                    qt = predict(self.track_q, self.kernel)
+                    self.track_q = qt / qt.sum(axis=(1, 2), keepdims=True)
         self.step += 1
         self._pending = []
         self._base = None
@@ -386,24 +481,33 @@ class CIM:
     # -- snapshots --------------------------------------------------------------------------
 
     def copy(self) -> CIM:
-        """An independent copy (six ``(nx, ny)`` array copies; the kernel is shared)."""
+        """An independent copy (the arrays and the belief copied; the kernel is shared)."""
         out = CIM.__new__(CIM)
         out.__dict__.update(self.__dict__)
-        for name in ("p", "chi", "s_a", "s_r", "last_visit_step", "visits"):
+        for name in ("p", "ev", "chi", "s_a", "s_r", "last_visit_step", "visits", "det_uavs",
+                     "det_step", "track_q"):
             setattr(out, name, getattr(self, name).copy())
+        out.belief = None if self.belief is None else self.belief.copy()
+        out._tracks = list(self._tracks)
         out.confirmations = list(self.confirmations)
         out._pending = list(self._pending)
-        out._base = None if self._base is None else tuple(a.copy() for a in self._base)
+        out._base = None if self._base is None else dict(self._base)
         out._returned = set(self._returned)
         out._smooth_cache = dict(self._smooth_cache)
         return out
 
     def digest(self) -> str:
-        """SHA-256 of the map state (step and every array), for cross-agent divergence checks."""
+        """SHA-256 of the map state (step, every array, the belief and the confirmed
+        targets' tracks), for cross-agent divergence checks."""
         h = hashlib.sha256()
         h.update(np.array([self.step, *self.shape], dtype=np.int64).tobytes())
         for a in (self.p, self.chi, self.s_a, self.s_r, self.last_visit_step, self.visits):
             h.update(np.ascontiguousarray(a).tobytes())
+        if self.belief is not None:
+            for a in (self.belief.q, self.belief.w, self.belief.lam, self.ev, self.track_q):
+                h.update(np.ascontiguousarray(a).tobytes())
+            h.update(repr([(t.conf, t.last_seen_step, t.sightings, t.uavs)
+                           for t in self._tracks]).encode())
         return h.hexdigest()
 
     def max_divergence(self, other: CIM) -> float:

@@ -115,11 +115,40 @@ class SearchConfig:
     p_max: float = field(
         default=0.999, metadata=doc("upper probability clamp", "", lo=0.5, hi=1.0, hi_open=True)
     )
-    # Two detections in the same cell within one prediction interval give 0.56 from the ring
-    # prior (4e-3) and 0.93 from a first detection (0.067); one false alarm (0.067) never
-    # confirms, so confirmation needs a second look.
+    # Per-target (issue 12): a detection takes its target's whole spread down, a miss
+    # renormalises the spread (autonomy.core.belief); "cells" is eq. 7 cell by cell.
+    belief: str = field(
+        default="targets",
+        metadata=doc("the probability map's model: 'targets' = one component per reported "
+                     "target plus a background (autonomy.core.belief); 'cells' = eq. 7 per "
+                     "cell as in the paper", "", choices=("targets", "cells")),
+    )
+    # Jumps every 10 steps make the map's mass move in bursts; one small kernel per step
+    # spreads a target by the same variance per interval (prediction.step_kernel).
+    prediction_every_step: bool = field(
+        default=True,
+        metadata=doc("predict on every decision step with the one-step kernel; False = "
+                     "jump every prediction_interval_s with the interval kernel (eq. 24)", ""),
+    )
+    # About one loop back (8 steps of 25 s): the time within which a second look comes.
+    confirm_horizon_s: float = field(
+        default=200.0,
+        metadata=doc("the confirmation evidence's motion model matches the targets' spread "
+                     "over this time (prediction.evidence_kernel)", "s", lo=0.0, lo_open=True),
+    )
+    # A confirmed target's track gives about 1/(2 pi sigma^2) per cell; 0.01 gates a
+    # new confirmation within ~1.5 cells of a track updated a few steps ago.
+    track_gate: float = field(
+        default=0.01,
+        metadata=doc("probability a confirmed target's track gives a cell above which a "
+                     "confirmation there is that target seen again, not a new one", "",
+                     lo=0.0, hi=1.0, lo_open=True),
+    )
+    # Claims the swarm can trust: the evidence is calibrated, so about this share of the
+    # confirmations are real. From a prior of ~4e-3 two detections give 0.56 and three 0.96;
+    # one false alarm (0.07) never confirms (the paper's cell map used 0.5).
     confirm_p: float = field(
-        default=0.5,
+        default=0.9,
         metadata=doc("posterior at a detection above which the target is confirmed and "
                      "handed over", "", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     )

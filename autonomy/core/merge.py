@@ -72,7 +72,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.cim import CIM, Observations
+from autonomy.core.cim import CIM
+from autonomy.core.observations import Observations
 from autonomy.errors import MapError
 from protocol.messages import map_digest
 from protocol.mission import decision_step

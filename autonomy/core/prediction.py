@@ -118,13 +118,92 @@ def transition_kernel(
     """
     if not (cell_m > 0 and speed_mps >= 0 and dt_s >= 0):
         raise MapError(f"bad kernel arguments cell_m={cell_m} speed={speed_mps} dt={dt_s}")
-    radius_m = speed_mps * dt_s  # eqs. 20-21: |mu - x0| = m dt v_hat
     delta_m = math.sqrt(blur_variance_m2(dt_s, cfg.prediction_substeps, cfg.accel_noise_var))
+    return _ring_kernel(cell_m, speed_mps * dt_s, delta_m, int(cfg.ring_headings))
+
+
+def kernel_variance_m2(kernel: NDArray[np.float64], cell_m: float) -> float:
+    """Per-axis variance (m^2) one application of a symmetric kernel adds to a target's
+    position: the second moment of its cell offsets along x (convolutions add these)."""
+    r = kernel.shape[0] // 2
+    off_m = np.arange(-r, r + 1, dtype=np.float64) * cell_m
+    return float(kernel.sum(axis=1) @ off_m**2)
+
+
+def step_kernel(cell_m: float, step_s: float, cfg: SearchConfig) -> NDArray[np.float64]:
+    """The one-decision-step kernel, for prediction on every step: a separable 1-D kernel
+    ``(2r+1,)`` over cell offsets (the 2-D kernel is its outer product with itself).
+
+    One step's ring (eqs. 20-22) has the radius ``v-hat step_s`` (100 m at the defaults,
+    a tenth of a cell), which is indistinguishable from a blur on the grid, so the step
+    kernel is a Gaussian integrated over the cells (eq. 23), centred on the source. Its
+    standard deviation is chosen (bisection) so that ``m = prediction_interval_s / step_s``
+    applications add exactly the per-axis variance of one application of the interval
+    kernel of eqs. 19-23: ``m`` steps spread a target as one jump does, without the jump.
+    (Eq. 19's ``delta^2`` taken per step would be ~``m^3`` times smaller, white acceleration
+    noise growing as ``dt^3``; matching the variance keeps the interval's calibration,
+    :func:`matched_accel_noise`.)
+    """
+    if not (cell_m > 0 and step_s > 0):
+        raise MapError(f"bad kernel arguments cell_m={cell_m} step_s={step_s}")
+    m = cfg.prediction_interval_s / step_s
+    want = kernel_variance_m2(
+        transition_kernel(cell_m, cfg.target_speed_mps, cfg.prediction_interval_s, cfg),
+        cell_m) / m
+
+    return _gauss_step_kernel(cell_m, want)
+
+
+def evidence_kernel(cell_m: float, step_s: float, cfg: SearchConfig) -> NDArray[np.float64]:
+    """The one-step kernel of the confirmation evidence (separable 1-D, like
+    :func:`step_kernel`): matched to the targets' spread over ``cfg.confirm_horizon_s``,
+    the time within which a second look comes, not over an hour.
+
+    Over a few minutes the targets move ballistically (heading changes every ~10 min), so
+    the per-axis displacement variance after ``H`` is ``(v-hat H)^2 / 2``; a Markov kernel
+    applied every step adds ``(v-hat H)^2 / 2 / (H / step_s)`` per step to match it at
+    ``H``. (The search's kernel, calibrated at an hour, spreads a sighting ~5x too fast at
+    these horizons, which would dilute a first detection before its second look.)
+    """
+    if not (cell_m > 0 and step_s > 0):
+        raise MapError(f"bad kernel arguments cell_m={cell_m} step_s={step_s}")
+    h = max(cfg.confirm_horizon_s, step_s)
+    want = 0.5 * (cfg.target_speed_mps * h) ** 2 / (h / step_s)
+    return _gauss_step_kernel(cell_m, want)
+
+
+def _gauss_step_kernel(cell_m: float, want_m2: float) -> NDArray[np.float64]:
+    """A cell-integrated Gaussian (separable 1-D, symmetric, unit mass) whose discrete
+    per-axis variance is ``want_m2`` (sd found by bisection)."""
+
+    def kern(sd: float) -> NDArray[np.float64]:
+        r = max(0, int(math.ceil(5.0 * sd / cell_m - 0.5)))
+        offs = np.arange(-r, r + 1, dtype=np.float64) * cell_m
+        g = _cell_integrals(offs - 0.5 * cell_m, offs + 0.5 * cell_m, np.zeros(1), sd)[0]
+        g = 0.5 * (g + g[::-1])
+        return g / g.sum()
+
+    def var(k: NDArray[np.float64]) -> float:
+        r = k.shape[0] // 2
+        return float(k @ (np.arange(-r, r + 1, dtype=np.float64) * cell_m) ** 2)
+
+    lo, hi = 0.0, math.sqrt(want_m2) + cell_m
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if var(kern(mid)) < want_m2 else (lo, mid)
+    out = kern(hi)
+    out.setflags(write=False)
+    return out
+
+
+def _ring_kernel(cell_m: float, radius_m: float, delta_m: float,
+                 k_head: int) -> NDArray[np.float64]:
+    """Eqs. 22-23: the ring of ``radius_m`` blurred by ``delta_m``, averaged over ``k_head``
+    headings and integrated over the cells; symmetric, unit mass."""
     r = int(math.ceil((radius_m + 5.0 * delta_m) / cell_m - 0.5))
     r = max(r, 0)
     offs = np.arange(-r, r + 1, dtype=np.float64) * cell_m
     lo, hi = offs - 0.5 * cell_m, offs + 0.5 * cell_m
-    k_head = int(cfg.ring_headings)
     if radius_m == 0.0:
         k_head = 1
     ang = 2.0 * np.pi * np.arange(k_head) / k_head  # angle from the x axis (eq. 20)
@@ -143,15 +222,24 @@ def transition_kernel(
 
 
 def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Eq. 24 for the whole ``(nx, ny)`` map: ``p_hat = sum_i T(i, j) p_i`` as one convolution.
+    """Eq. 24 for the whole map: ``p_hat = sum_i T(i, j) p_i`` as one convolution.
 
-    Edges reflect (mass crossing an edge is mirrored back at the cell boundary), so with
-    the symmetric kernels of :func:`transition_kernel` total mass is conserved. The result
-    is not clamped; the CIM clamps it to ``[p_min, p_max]``.
+    ``p`` (..., nx, ny): one map or a stack of maps (the last two axes are the grid).
+    ``kernel``: a 2-D kernel (:func:`transition_kernel`), or a 1-D one applied along both
+    axes (:func:`step_kernel`, separable). Edges reflect (mass crossing an edge is mirrored
+    back at the cell boundary), so with these symmetric kernels total mass is conserved.
+    The result is not clamped; the CIM clamps it to ``[p_min, p_max]``.
     """
     p = np.asarray(p, dtype=np.float64)
-    if p.ndim != 2 or kernel.ndim != 2:
-        raise MapError(f"predict needs 2-D arrays, got {p.shape} and {kernel.shape}")
+    if p.ndim < 2 or kernel.ndim not in (1, 2):
+        raise MapError(f"predict needs a map and a 1-D or 2-D kernel, got {p.shape} and "
+                       f"{kernel.shape}")
+    if kernel.ndim == 1:
+        out = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")
+        return ndimage.correlate1d(out, kernel, axis=-2, mode="reflect")
+    if p.ndim > 2:
+        return ndimage.convolve(p, kernel.reshape((1,) * (p.ndim - 2) + kernel.shape),
+                                mode="reflect")
     return ndimage.convolve(p, kernel, mode="reflect")
 
 

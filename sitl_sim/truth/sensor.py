@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.cim import Observations
+from autonomy.core.observations import Observations
 from sitl_sim.errors import SimError
 
 

@@ -80,17 +80,29 @@ def test_the_planner_map_is_the_sum_of_the_components() -> None:
 
 
 def test_hand_over_takes_the_whole_spread_down_in_proportion() -> None:
-    b = _belief(1)
+    # target 0 spread around (2, 2), target 1 mostly elsewhere
+    sp = np.full((2, 6, 5), 0.01)
+    sp[0, 1:4, 1:4] = 1.0
+    sp[1, 4:, :] = 1.0
+    b = TargetBelief.from_spreads(sp, np.full((6, 5), 1e-3), np.array([0.9, 0.8]))
     before = b.copy()
-    pi = b.responsibilities(2, 2)[0]
-    removed = b.hand_over(0, 2, 2)
-    assert removed == pytest.approx(pi)
-    assert b.w[0] == pytest.approx(before.w[0] * (1 - before.q[0, 2, 2]))
+    pi = b.responsibilities(2, 2)
+    r = b.hand_over(2, 2)
+    assert r.sum() == pytest.approx(1.0)
+    assert r[:2] == pytest.approx(pi / (pi.sum() + before.lam[2, 2]))
+    assert r[0] > 0.9
+    # target 0 was found: its weight goes almost entirely, on every cell of its spread
+    assert b.w[0] == pytest.approx((1 - r[0]) * before.w[0] * (1 - before.q[0, 2, 2])
+                                   / (1 - pi[0]))
+    assert b.w[0] < 0.1 * before.w[0]
+    far = before.q[0] > 0
+    far[2, 2] = False
+    assert np.all(b.w[0] * b.q[0][far] < 0.2 * (before.w[0] * before.q[0])[far])
     assert b.q[0, 2, 2] == 0.0 and b.q[0].sum() == pytest.approx(1.0)
-    # every other cell of that target keeps its share of what was left: unchanged mass
-    np.testing.assert_allclose(b.w[0] * b.q[0][b.q[0] > 0],
-                               (before.w[0] * before.q[0])[b.q[0] > 0], rtol=1e-12)
-    np.testing.assert_array_equal(b.q[1], before.q[1])  # the other target untouched
+    # the other target is only told it is not at (2, 2)
+    assert b.w[1] == pytest.approx((1 - r[1]) * before.w[1] * (1 - before.q[1, 2, 2])
+                                   / (1 - pi[1]))
+    assert b.lam[2, 2] == pytest.approx(before.lam[2, 2] * (1 - r[2]))
 
 
 def test_prediction_keeps_every_spread_whole() -> None:
@@ -125,3 +137,15 @@ def test_bad_beliefs_and_factors_are_refused() -> None:
         b.observe(np.zeros(b.shape))
     with pytest.raises(MapError):
         b.observe(np.full(b.shape, np.nan))
+
+
+def test_hand_over_of_an_unconfirmed_detection_takes_only_its_cell() -> None:
+    b = _belief(4)
+    before = b.copy()
+    r = b.hand_over(2, 2, found=False)
+    np.testing.assert_allclose(r[:-1], before.responsibilities(2, 2))
+    np.testing.assert_allclose(b.w, before.w * (1 - before.q[:, 2, 2]))
+    assert b.p_map()[2, 2] == 0.0
+    keep = np.ones(b.shape, dtype=bool)
+    keep[2, 2] = False
+    np.testing.assert_allclose(b.p_map()[keep], before.p_map()[keep], rtol=1e-12)

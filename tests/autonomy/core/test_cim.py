@@ -10,12 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autonomy.core.cim import CIM, NEVER, Confirmation, Observations
+from autonomy.core.cim import CIM, NEVER
 from autonomy.core.config import SearchConfig
+from autonomy.core.confirmed import Confirmation
 from autonomy.core.costs import cell_gain_maps
+from autonomy.core.observations import Observations
 from autonomy.errors import MapError, ObservationError
 
-CFG = SearchConfig()
+# the paper's cell-by-cell map with jumps every interval (the targets belief: test_cim_targets.py)
+CFG = SearchConfig(belief="cells", prediction_every_step=False, confirm_p=0.5)
 #: no hand-over in the pure equation tests
 NOCONF = dataclasses.replace(CFG, confirm_p=0.99, handover_on_detection=False)
 #: the confirmation rule alone (hand-over of confirmed detections only)
@@ -248,7 +251,8 @@ def test_confirmation_by_second_look_and_hand_over() -> None:
     # the second look detects again: posterior 0.56 >= 0.5 -> confirmed and handed over
     confs = m.observe(obs(1, [(1, 2, 3, True)]))
     p2 = 0.9 * p1 / (0.9 * p1 + 0.05 * (1 - p1))
-    assert confs == [Confirmation(1, 2, 3, pytest.approx(p2))]
+    # both UAVs' detections led to it
+    assert confs == [Confirmation(1, 2, 3, pytest.approx(p2), uavs=(0, 1))]
     assert m.p[2, 3] == pytest.approx(CFG.handover_p)  # its mass stops attracting
     assert m.confirmations == confs
     # not reported twice when more looks of the same step arrive
