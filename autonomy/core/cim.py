@@ -77,8 +77,10 @@ looks' likelihood ratios (see that module for the equations). What changes:
 * **Hand-over** -- a confirmed target leaves the belief: the whole spread of each
   component goes down by the probability that it was the one found, not just the cell's
   mass. With ``cfg.handover_on_detection`` every other detected cell loses its mass in the
-  belief too (as on the cell map: whatever target was there is found; no loops back to
-  false alarms), while ``ev`` keeps the detection for a second look.
+  belief too (as on the cell map: whatever target
+  was there is found; no loops back to lone false alarms), while ``ev`` keeps the
+  detection for a second look. Where ``ev`` reaches ``cfg.revisit_p`` (two detections) the
+  planner's map shows at least ``ev``, so the planner comes back for the confirming look.
 
 Determinism. :meth:`observe` may be called several times in one step (own looks,
 then peers' as they arrive): the map after the calls is always the map obtained
@@ -404,8 +406,21 @@ class CIM:
         if cfg.handover_on_detection:
             for ix, iy in zip(*np.nonzero(det & ~hit), strict=True):
                 b.hand_over(int(ix), int(iy), found=False)
-        self.p = b.p_map(cfg.p_min, cfg.p_max)
+        self.p = self._planner_p()
         return confs
+
+    def _planner_p(self) -> NDArray[np.float64]:
+        """The planner's map on the ``targets`` belief: the belief's sum map, and at a cell
+        with promising unconfirmed evidence (``ev >= revisit_p`` after a recent detection)
+        at least that evidence, so that the planner comes back for the confirming look."""
+        cfg = self.cfg
+        assert self.belief is not None
+        p = self.belief.p_map(cfg.p_min, cfg.p_max)
+        if cfg.handover_on_detection:
+            promising = (self.ev >= cfg.revisit_p) & (
+                self.det_step >= self.step - SIGHTING_STEPS)
+            p[promising] = np.maximum(p[promising], self.ev[promising])
+        return p
 
     def confirmed(self) -> list[TargetEstimate]:
         """The confirmed targets as now believed (``targets`` belief; empty on ``cells``):
@@ -441,13 +456,14 @@ class CIM:
                 self.p = np.clip(predict(self.p, self.kernel), cfg.p_min, cfg.p_max)
             else:
                 self.belief.predict(self.kernel)
-                self.p = self.belief.p_map(cfg.p_min, cfg.p_max)
                 if self.ev_kernel is not None:
                     self.ev = np.clip(predict(self.ev, self.ev_kernel), cfg.p_min, cfg.p_max)
                 if self.track_q.shape[0]:
                     qt = predict(self.track_q, self.kernel)
                     self.track_q = qt / qt.sum(axis=(1, 2), keepdims=True)
         self.step += 1
+        if self.belief is not None:
+            self.p = self._planner_p()
         self._pending = []
         self._base = None
         self._returned = set()

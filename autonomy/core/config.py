@@ -159,6 +159,15 @@ class SearchConfig:
         metadata=doc("hand over every detected cell (its probability of an unfound target is "
                      "~0 after a detection); False = only confirmed ones", ""),
     )
+    # Above a single false alarm (0.07 from a prior cell), below a confirmation: two
+    # detections of a cell (0.3-0.6) are worth a look back.
+    revisit_p: float = field(
+        default=0.2,
+        metadata=doc("on the targets belief with handover_on_detection: where the "
+                     "confirmation evidence of a recent detection reaches this, the planner's "
+                     "map shows at least that evidence (it comes back for the confirming "
+                     "look)", "", lo=0.0, hi=1.0),
+    )
     # After hand-over the cell's mass is removed: back to the background level.
     handover_p: float = field(
         default=1e-4,

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from autonomy.core.baselines import METHODS
@@ -63,7 +65,7 @@ def _grid(text: str) -> list[int]:
 
 def _table(summary: dict[str, Any]) -> str:
     rows = [("method", "found mean", "std", "coverage", "std", "p50 ms", "p99 ms", "claims",
-             "precision", "recall")]
+             "precision", "recall", "confirmed")]
 
     def frac(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.2f}"
@@ -82,6 +84,7 @@ def _table(summary: dict[str, Any]) -> str:
                 f"{cl.get('n_claims_mean', float('nan')):.1f}",
                 frac(cl.get("precision_mean")),
                 frac(cl.get("recall_mean")),
+                f"{cl.get('confirmed_real_mean', float('nan')):.2f}",
             )
         )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
@@ -93,14 +96,29 @@ def _table(summary: dict[str, Any]) -> str:
                 f"{v['se']:.2f} -> {'beats' if v['beats'] else 'does NOT beat'}")
         if v.get("se_paired") is not None:
             line += (f"; paired s.e. {v['se_paired']:.2f} -> "
-                     f"{'beats' if v['beats_paired'] else 'does NOT beat'} "
+                     f"{'beats' if v['beats_paired'] else 'does NOT beat'}, "
+                     f"{'firm' if v['firm'] else 'NOT firm'} at 2 s.e. "
                      f"(seeds won/tied/lost {v['wins']}/{v['ties']}/{v['losses']})")
         lines.append(line)
+    n = _n_seeds(summary)
+    ses = [v["se_paired"] for v in summary.get("dmpc_vs", {}).values()
+           if v.get("se_paired") is not None]
+    if ses and n:
+        se = float(np.median(ses))
+        lines.append(
+            f"how firm: on {n} seeds a paired s.e. is about {se:.2f} targets, so only a margin "
+            f"above {2 * se:.2f} is firm (2 s.e.); 100 seeds would bring that to about "
+            f"{2 * se * math.sqrt(n / 100):.2f}")
     for name, frac_ in (summary.get("fraction_of_oracle") or {}).items():
         if frac_ is not None:
             lines.append(f"{name}: {100 * frac_:.0f} % of the ceiling's (oracle) mean targets")
     lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
     return "\n".join(lines)
+
+
+def _n_seeds(summary: dict[str, Any]) -> int:
+    d = summary["methods"].get("dmpc") or next(iter(summary["methods"].values()), {})
+    return int(d.get("n_runs", 0))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,10 +170,12 @@ def run(args: argparse.Namespace) -> int:
         main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
     )
     summary["seeds"] = seeds
+    if "bar" in summary and len(seeds) >= 100:
+        summary["bar"]["wall_lt_300s_for_100_seeds"] = wall_s < 300.0
     if weightings:
         # the pool also ran the sweep: wall_s is not the plain comparison's
         summary["wall_includes_sweep_runs"] = len(tasks) - len(methods) * len(seeds)
-        summary.get("bar", {})["wall_lt_120s"] = None
+        summary.get("bar", {})["wall_lt_300s_for_100_seeds"] = None
     summary["scenario_source"] = str(args.scenario)
     paths = write_outputs(args.out, main, summary, scenario)
     if weightings:

@@ -59,6 +59,8 @@ def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
             "position_error_m_mean": mean_or_none(
                 [(c["position_error_m"] or {}).get("mean") for c in claims]),
             "runs_with_claims": sum(1 for c in claims if c["n_claims"]),
+            # distinct real targets the swarm confirmed, per run
+            "confirmed_real_mean": float(np.mean([c["n_found_claimed"] for c in claims])),
         },
     }
 
@@ -75,8 +77,9 @@ def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, 
     ``se`` is the unpaired standard error of the difference of means,
     ``sqrt(sem_ref^2 + sem_other^2)``; ``beats`` = margin > se. When both methods ran on
     the same seeds (the same targets, report and target motion), ``se_paired`` is the
-    standard error of the mean per-seed difference and ``beats_paired`` = margin >
-    se_paired; ``wins``/``ties``/``losses`` count the seeds. Otherwise those are None.
+    standard error of the mean per-seed difference, ``beats_paired`` = margin >
+    se_paired and ``firm`` = margin > 2 se_paired (the bar's test);
+    ``wins``/``ties``/``losses`` count the seeds. Otherwise those are None.
     """
     out: dict[str, Any] = {}
     if ref not in summary_methods:
@@ -90,12 +93,13 @@ def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, 
         margin = a["mean"] - b["mean"]
         se = math.hypot(a["sem"], b["sem"])
         row: dict[str, Any] = {"margin": margin, "se": se, "beats": bool(margin > se),
-                               "se_paired": None, "beats_paired": None,
+                               "se_paired": None, "beats_paired": None, "firm": None,
                                "wins": None, "ties": None, "losses": None}
         if seeds_a is not None and seeds_a == s.get("seeds") and len(seeds_a) > 1:
             d = np.asarray(a["per_seed"]) - np.asarray(b["per_seed"])
             se_p = float(d.std(ddof=1) / math.sqrt(d.size))
             row.update(se_paired=se_p, beats_paired=bool(margin > se_p),
+                       firm=bool(margin > 2.0 * se_p),
                        wins=int((d > 0).sum()), ties=int((d == 0).sum()),
                        losses=int((d < 0).sum()))
         out[name] = row
@@ -127,13 +131,20 @@ def summarize(
                                      for k, v in methods.items() if k != "oracle"}
     if "dmpc" in methods:
         d = methods["dmpc"]
+        cl = d["claims"]
+        frac = (doc.get("fraction_of_oracle") or {}).get("dmpc")
+        beats2 = {k: v["firm"] for k, v in doc["dmpc_vs"].items()
+                  if k in ("greedy", "dmpc-nopred")}
         doc["bar"] = {
-            "dmpc_beats_each_by_1_se": all(v["beats"] for v in doc["dmpc_vs"].values()),
-            "dmpc_beats_each_by_1_paired_se": all(
-                bool(v["beats_paired"]) for v in doc["dmpc_vs"].values()),
-            "dmpc_coverage_ge_0.40": d["coverage"]["mean"] >= 0.40,
+            "dmpc_ge_95pct_of_oracle": None if frac is None else bool(frac >= 0.95),
+            "dmpc_beats_greedy_and_nopred_by_2_paired_se": (
+                all(bool(v) for v in beats2.values()) if beats2 else None),
+            "dmpc_coverage_ge_0.42": d["coverage"]["mean"] >= 0.42,
+            "dmpc_precision_ge_0.9": (None if cl["precision_mean"] is None
+                                      else cl["precision_mean"] >= 0.9),
+            "dmpc_recall_ge_0.8": (None if cl["recall_mean"] is None
+                                   else cl["recall_mean"] >= 0.8),
             "dmpc_p99_decision_lt_5ms": d["decision_ms"]["p99"] < 5.0,
-            "wall_lt_120s": wall_s < 120.0,
         }
     return doc
 

@@ -179,3 +179,19 @@ def test_without_hand_over_the_planner_sees_the_detection() -> None:
     m.observe(obs(0, [(0, 5, 5, True)]))
     assert m.p[5, 5] > 5 * p0
     assert m.belief is not None and m.belief.q[0, 5, 5] > 10 * m.belief.q[1, 5, 5]
+
+
+def test_promising_evidence_brings_the_planner_back_until_it_confirms() -> None:
+    cfg = SearchConfig()  # confirm_p 0.9: two detections of this prior are not enough
+    m = make(cfg)
+    m.observe(obs(0, [(0, 5, 5, True)]))
+    assert m.ev[5, 5] < cfg.revisit_p and m.p[5, 5] < 0.01  # a lone detection: handed over
+    m.advance()
+    assert m.observe(obs(1, [(0, 5, 5, True)])) == []
+    assert cfg.revisit_p <= m.ev[5, 5] < cfg.confirm_p
+    assert m.p[5, 5] == m.ev[5, 5]  # the planner sees the evidence: worth a look back
+    m.advance()
+    assert m.p[5, 5] == m.ev[5, 5]  # (predicted with the evidence kernel)
+    (c,) = m.observe(obs(2, [(1, 5, 5, True)]))
+    assert c.p >= cfg.confirm_p and c.uavs == (0, 1)
+    assert m.p[5, 5] < 0.01  # confirmed and handed over: the planner leaves
