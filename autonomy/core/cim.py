@@ -25,9 +25,11 @@ A decision step has two halves:
     ``g`` = ``G/8`` of each of the 8 neighbours' pheromone; what would propagate
     across the area's edge is lost (pheromone is a property of cells in the area).
     Eq. 6's net pheromone ``s_a - s_r`` is what the planner uses (eq. 29).
-  - **Prediction (eqs. 19-24)** every ``m = round(cfg.prediction_interval_s / step_s)``
-    steps (at the end of steps ``k`` with ``(k + 1) % m == 0``), when
-    ``cfg.use_prediction``; see :mod:`autonomy.core.prediction`.
+  - **Prediction (eqs. 19-24)** when ``cfg.use_prediction``: on every step with the
+    one-step kernel (``cfg.prediction_every_step``, the default), or every ``m =
+    round(cfg.prediction_interval_s / step_s)`` steps (at the end of steps ``k`` with
+    ``(k + 1) % m == 0``) with the paper's interval kernel; see
+    :mod:`autonomy.core.prediction`.
   - ``step += 1``.
 
 Probabilities are clamped to ``[p_min, p_max]`` after every update, so they stay in
@@ -36,24 +38,19 @@ Probabilities are clamped to ``[p_min, p_max]`` after every update, so they stay
 Found targets and false alarms. With ``p_f = 0.05`` most detections are false alarms
 (a UAV looks at ~1/6400 of the area per step, targets fill 10/6400 of it: ~150 false
 alarms against ~5 true detections in a 1000-step, 3-UAV run). A single detection
-raises a ring-prior cell from ~4e-3 to ~0.07. A detection is **confirmed** when the
-posterior of its cell (eq. 7) reaches ``cfg.confirm_p`` (0.5: two detections in one
-step, or one detection on an already likely cell, p >= ~0.05). A confirmed target is
-reported as a :class:`Confirmation`, kept in ``cim.confirmations``.
+raises a ring-prior cell from ~4e-3 to ~0.07. On the ``cells`` belief a detection is
+**confirmed** when the posterior of its cell (eq. 7) reaches ``cfg.confirm_p`` (0.9 by
+default: three detections of a prior cell; the paper-era rule was 0.5, two). A confirmed
+target is reported as a :class:`Confirmation`, kept in ``cim.confirmations``.
 
-**Hand-over** (``cfg.handover_on_detection``, default on): after *every* detection the
-cell's probability is lowered to ``cfg.handover_p`` (the background), whether it was
-confirmed or not. Reason: the search's goal is distinct targets, and under the sensor
-model a detection in a cell that holds a target finds it, so after a detection the
-cell holds no *unfound* target either way -- if the detection was true the target is
-found, if it was false there was none. Leaving the posterior (~0.07) in place makes a
-horizon planner fly ~8-step loops back to re-look, 95% of the time at a false alarm
-(measured in ``docs/results/README.md``, *Search defaults*). So a false alarm never traps
-the planner; it costs the cell's small prior mass.
-With hand-over off (the earlier rule) only confirmed detections are handed over, and
-a false alarm attracts for one re-look: a miss then drops the cell to ~8e-3.
-(Tracking a handed-over target is outside this method; the target may be found again
-later as a new detection.)
+**Hand-over** on the ``cells`` belief (``cfg.handover_on_detection``, default on): after
+*every* detection the cell's probability is lowered to ``cfg.handover_p`` (the
+background), whether it was confirmed or not. Reason: the search's goal is distinct
+targets, and under the sensor model a detection in a cell that holds a target finds it,
+so after a detection the cell holds no *unfound* target either way. Leaving the
+posterior (~0.07) in place makes a horizon planner fly ~8-step loops back to re-look, 95%
+of the time at a false alarm (``docs/results/README.md``, *Search defaults*).
+With hand-over off only confirmed detections are handed over.
 
 The per-target belief (``cfg.belief = "targets"``, the default; issue 12). ``p`` is then
 not updated cell by cell: it is the sum of the components of
@@ -104,7 +101,8 @@ from scipy import ndimage
 
 from autonomy.core.belief import TargetBelief, likelihood_factors
 from autonomy.core.config import SearchConfig
-from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track
+from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
+from autonomy.core.evidence import bayes_cells, log_lr, uavs_near
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from autonomy.errors import MapError, ObservationError
@@ -268,16 +266,6 @@ class CIM:
         self._returned.update((c.ix, c.iy) for c in new)
         return new
 
-    def _log_lr(self, obs: Observations) -> NDArray[np.float64]:
-        """Each look's log likelihood ratio (K,): the reading's own, or the sensor model's."""
-        cfg = self.cfg
-        with np.errstate(divide="ignore"):
-            model = np.where(obs.detected, np.log(cfg.p_d) - np.log(cfg.p_f),
-                             np.log1p(-cfg.p_d) - np.log1p(-cfg.p_f))
-        if obs.lr is None:
-            return model
-        return np.where(np.isnan(obs.lr), model, np.log(obs.lr))
-
     def _apply(self, obs: Observations) -> list[Confirmation]:
         cfg = self.cfg
         nx, ny = self.shape
@@ -286,18 +274,18 @@ class CIM:
         n_look = np.bincount(flat, minlength=nx * ny).reshape(self.shape)
         seen = n_look > 0
         if self.belief is None:
-            self.p = self._bayes_cells(self.p, obs, flat, n_det, n_look, seen)
+            self.p = bayes_cells(cfg, self.p, obs, flat, n_det, n_look, seen)
         else:
             # eq. 7 per component (autonomy.core.belief): f = product of the looks' ratios
             # (ratios clipped to e^+-30: p_d = 1 or p_f = 0 would make f 0 or infinite)
             f = likelihood_factors(self.shape, obs.ix, obs.iy,
-                                   np.clip(self._log_lr(obs), -30.0, 30.0))
+                                   np.clip(log_lr(obs, cfg), -30.0, 30.0))
             self.belief.observe(f)
             if self.track_q.shape[0]:
                 # a confirmed target is in the area for sure: q' = q f / sum(q f)
                 qf = self.track_q * f
                 self.track_q = qf / qf.sum(axis=(1, 2), keepdims=True)
-            self.ev = self._bayes_cells(self.ev, obs, flat, n_det, n_look, seen)
+            self.ev = bayes_cells(cfg, self.ev, obs, flat, n_det, n_look, seen)
         # eq. 1
         self.chi[seen] *= cfg.mu ** n_look[seen].astype(np.float64)
         # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
@@ -313,50 +301,15 @@ class CIM:
             return self._confirm_cells(n_det)
         return self._confirm_targets(n_det)
 
-    def _bayes_cells(self, p: NDArray[np.float64], obs: Observations, flat: NDArray[np.int64],
-                     n_det: NDArray, n_look: NDArray,
-                     seen: NDArray[np.bool_]) -> NDArray[np.float64]:
-        """Eq. 7 cell by cell on ``p`` (the ``cells`` belief's map, or the ``targets``
-        belief's evidence map); returns the updated copy."""
-        cfg = self.cfg
-        nx, ny = self.shape
-        n_miss = n_look - n_det
-        d = n_det[seen].astype(np.float64)
-        m = n_miss[seen].astype(np.float64)
-        p = p.copy()
-        p0 = p[seen]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if obs.lr is None or np.all(np.isnan(obs.lr)):
-                # eq. 7 applied d + m times: posterior odds = prior odds * L1 / L0
-                log_l1 = d * np.log(cfg.p_d) + m * np.log1p(-cfg.p_d)
-                log_l0 = d * np.log(cfg.p_f) + m * np.log1p(-cfg.p_f)
-            else:
-                # eq. 7 with each look's own likelihood ratio (a reading's confidence):
-                # posterior odds = prior odds * prod(lr); NaN looks use the sensor model
-                log_l1 = np.bincount(flat, weights=self._log_lr(obs), minlength=nx * ny
-                                     ).reshape(self.shape)[seen]
-                log_l0 = np.zeros_like(log_l1)
-            ratio = np.exp(log_l0 - log_l1) * ((1.0 - p0) / p0)
-            post = 1.0 / (1.0 + ratio)
-        post = np.where(np.isnan(post), p0, post)  # contradictory evidence with p_d=1, p_f=0
-        p[seen] = np.clip(post, cfg.p_min, cfg.p_max)
-        return p
-
-    def _uavs_near(self, ix: int, iy: int) -> tuple[int, ...]:
-        nx, ny = self.shape
-        win = (slice(max(0, ix - 1), min(nx, ix + 2)), slice(max(0, iy - 1), min(ny, iy + 2)))
-        recent = self.det_step[win] >= self.step - SIGHTING_STEPS
-        mask = int(np.bitwise_or.reduce(self.det_uavs[win][recent])) if recent.any() else 0
-        return tuple(u for u in range(63) if mask >> u & 1)
-
     def _confirm_cells(self, n_det: NDArray) -> list[Confirmation]:
         """Confirmation and hand-over on the ``cells`` belief (module docstring)."""
         cfg = self.cfg
         confs: list[Confirmation] = []
         hit = (n_det > 0) & (self.p >= cfg.confirm_p)
         for ix, iy in zip(*np.nonzero(hit), strict=True):
+            uavs = uavs_near(self.det_uavs, self.det_step, self.step, int(ix), int(iy))
             confs.append(Confirmation(self.step, int(ix), int(iy), float(self.p[ix, iy]),
-                                      uavs=self._uavs_near(int(ix), int(iy))))
+                                      uavs=uavs))
         if confs:
             self.p[hit] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
         if cfg.handover_on_detection:
@@ -385,7 +338,7 @@ class CIM:
         for ix, iy in zip(*np.nonzero(hit), strict=True):
             ix, iy = int(ix), int(iy)
             post = float(self.ev[ix, iy])
-            uavs = self._uavs_near(ix, iy)
+            uavs = uavs_near(self.det_uavs, self.det_step, self.step, ix, iy)
             t = int(np.argmax(self.track_q[:, ix, iy])) if self._tracks else -1
             if t >= 0 and self.track_q[t, ix, iy] >= cfg.track_gate:
                 tr = self._tracks[t]
@@ -425,20 +378,8 @@ class CIM:
     def confirmed(self) -> list[TargetEstimate]:
         """The confirmed targets as now believed (``targets`` belief; empty on ``cells``):
         each track's mean and spread over the cell centres."""
-        out: list[TargetEstimate] = []
-        if not self._tracks:
-            return out
-        nx, ny = self.shape
-        cx = (np.arange(nx) + 0.5) * self.cell_m
-        cy = (np.arange(ny) + 0.5) * self.cell_m
-        for tr, q in zip(self._tracks, self.track_q, strict=True):
-            mx, my = q.sum(axis=1), q.sum(axis=0)
-            x, y = float(mx @ cx), float(my @ cy)
-            var = 0.5 * (float(mx @ (cx - x) ** 2) + float(my @ (cy - y) ** 2))
-            c = tr.conf
-            out.append(TargetEstimate(c.id, c.step, c.ix, c.iy, c.p, tr.uavs, x, y,
-                                      float(np.sqrt(var)), tr.last_seen_step, tr.sightings))
-        return out
+        return [estimate(tr, q, self.cell_m) for tr, q in zip(self._tracks, self.track_q,
+                                                               strict=True)]
 
     # -- time -------------------------------------------------------------------------------
 

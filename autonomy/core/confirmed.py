@@ -1,9 +1,13 @@
 """Confirmed targets: the confirmation events and the targets as the swarm now believes
-them (pure records; the CIM of :mod:`autonomy.core.cim` makes and updates them)."""
+them (pure records and their estimate; the CIM of :mod:`autonomy.core.cim` makes and
+updates them)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
 
 #: steps over which earlier detections near a confirmed cell count towards ``Confirmation.uavs``
 SIGHTING_STEPS = 20
@@ -57,3 +61,17 @@ class Track:
     last_seen_step: int
     sightings: int
     uavs: tuple[int, ...]
+
+
+def estimate(track: Track, q: NDArray[np.float64], cell_m: float) -> TargetEstimate:
+    """A confirmed target as believed from its track's position belief ``q`` (nx, ny):
+    the mean over the cell centres and the per-axis standard deviation."""
+    nx, ny = q.shape
+    cx = (np.arange(nx) + 0.5) * cell_m
+    cy = (np.arange(ny) + 0.5) * cell_m
+    mx, my = q.sum(axis=1), q.sum(axis=0)
+    x, y = float(mx @ cx), float(my @ cy)
+    var = 0.5 * (float(mx @ (cx - x) ** 2) + float(my @ (cy - y) ** 2))
+    c = track.conf
+    return TargetEstimate(c.id, c.step, c.ix, c.iy, c.p, track.uavs, x, y,
+                          float(np.sqrt(var)), track.last_seen_step, track.sightings)

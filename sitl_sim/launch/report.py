@@ -236,10 +236,13 @@ def swarm_claims(out: Path, world: Mapping[str, Any] | None,
     scored against the world's target tracks (:func:`sitl_sim.truth.claims.score_claims`);
     None without the files."""
     lists = []
+    estimates: list[Any] = []
     for i in range(n_uavs):
         a = read_json(out / f"agent{i}.json")
         lists.append(None if a is None else [(int(c["step"]), int(c["ix"]), int(c["iy"]))
                                              for c in a.get("targets_confirmed") or []])
+        if i == 0 and a is not None:
+            estimates = a.get("targets") or []
     tracks = (world or {}).get("target_tracks") or {}
     sc = (world or {}).get("scenario") or {}
     if lists[0] is None or not tracks.get("xy_m") or "cell_m" not in sc:
@@ -248,5 +251,7 @@ def swarm_claims(out: Path, world: Mapping[str, Any] | None,
                      np.asarray(world.get("found_step") or [], dtype=np.int64),  # type: ignore[union-attr]
                      float(sc["cell_m"]))
     s["same_as_agent0"] = [c == lists[0] for c in lists]
+    # agent 0's confirmed targets as last estimated (id, lat/lon, sigma, ...)
+    s["targets"] = estimates
     return s
 
