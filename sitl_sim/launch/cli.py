@@ -128,6 +128,11 @@ def summary(rep: dict[str, Any]) -> str:
         lines.append(f"  claims          {cl['n_claims']} confirmed targets, precision "
                      f"{_fmt(cl['precision'], '.2f')}, recall {_fmt(cl['recall'], '.2f')} "
                      f"({cl['n_found_claimed']} of {cl['n_found']} found targets confirmed)")
+        for t in (cl.get("targets") or [])[:10]:
+            lines.append(f"    target {t['id']}: {t['lat_deg']:.5f}, {t['lon_deg']:.5f} "
+                         f"+- {t['sigma_m']:.0f} m, confirmed at {t['confirmed_s']:.0f} s "
+                         f"(p {t['p']:.2f}, UAVs {t['uavs']}), last seen step "
+                         f"{t['last_seen_step']}")
     host = rep.get("host_cpu")
     if host:
         lines.append(f"  host CPU        busy {host['busy_pct']:.0f}%, idle "
