@@ -1,4 +1,5 @@
-"""PNG figures of the bench (matplotlib, Agg backend): Figs. 7, 8, 9 and the lambda sweep."""
+"""PNG figures of the bench (matplotlib, Agg backend): Figs. 7, 8, 9, targets found against
+coverage with the ceiling, and the lambda sweep."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ _STYLE = {
     "dmpc-nopred": dict(color="tab:blue", lw=1.5),
     "greedy": dict(color="tab:green", lw=1.5),
     "lawnmower": dict(color="tab:gray", lw=1.5, ls="--"),
+    "oracle": dict(color="black", lw=1.0, ls=":"),
 }
 
 
@@ -157,6 +159,40 @@ def plot_sweep(sweep: Mapping[str, Any], path: str | Path) -> Path:
     ax.set_title("lambda sweep: targets found vs coverage")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_targets_vs_coverage(methods: Mapping[str, Any], path: str | Path, *,
+                             coverage_limit: float | None = None,
+                             n_targets: int | None = None) -> Path:
+    """Each method's mean targets found against its mean coverage (+-1 s.e.), the ceiling
+    (``oracle``) as a horizontal line, and the footprint's physical coverage limit."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=110)
+    for name, s in methods.items():
+        tf, cv = s["targets_found"], s["coverage"]
+        style = _STYLE.get(name, {})
+        ax.errorbar([cv["mean"]], [tf["mean"]], xerr=[cv["sem"]], yerr=[tf["sem"]],
+                    fmt="*" if name == "dmpc" else "o", ms=9, color=style.get("color", "k"),
+                    label=f"{name} ({tf['mean']:.2f})")
+        if name == "oracle":
+            ax.axhline(tf["mean"], color="black", ls=":", lw=1.0,
+                       label="ceiling: oracle (no flight constraints, exact belief)")
+    if coverage_limit is not None:
+        ax.axvline(coverage_limit, color="tab:purple", ls="--", lw=1.0,
+                   label=f"coverage limit of the footprint ({coverage_limit:.3f})")
+    ax.set_xlabel("coverage at the end (mean, +-1 s.e.)")
+    ax.set_ylabel("distinct targets found (mean, +-1 s.e.)")
+    n = next(iter(methods.values()))["n_runs"] if methods else 0
+    title = f"targets found vs coverage, {n} seeds"
+    if n_targets:
+        title += f" ({n_targets} targets)"
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -112,6 +112,9 @@ def _table(summary: dict[str, Any]) -> str:
     for name, frac_ in (summary.get("fraction_of_oracle") or {}).items():
         if frac_ is not None:
             lines.append(f"{name}: {100 * frac_:.0f} % of the ceiling's (oracle) mean targets")
+    if summary.get("coverage_limit") is not None:
+        lines.append(f"coverage limit of this footprint (every look on a new cell): "
+                     f"{summary['coverage_limit']:.3f}")
     lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
     return "\n".join(lines)
 

@@ -106,6 +106,15 @@ def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, 
     return out
 
 
+def coverage_limit(scenario: ScenarioConfig) -> float:
+    """The most of the area the UAVs could have seen at the end: each step a UAV sees at
+    most one new footprint edge (``2 r + 1`` cells) beyond its first full footprint."""
+    f = 2 * scenario.footprint_radius_cells + 1
+    n_cells = scenario.shape[0] * scenario.shape[1]
+    seen = scenario.n_uavs * (f * f + (scenario.steps - 1) * f)
+    return min(1.0, seen / n_cells)
+
+
 def summarize(
     results: Mapping[str, Sequence[RunResult]],
     *,
@@ -124,6 +133,7 @@ def summarize(
         "scenario": to_dict(scenario),
         "search": to_dict(search),
     }
+    doc["coverage_limit"] = coverage_limit(scenario)
     if "oracle" in methods:
         # each method's mean targets as a fraction of the ceiling's (sitl_sim.oracle)
         top = methods["oracle"]["targets_found"]["mean"]
@@ -190,6 +200,9 @@ def write_outputs(
     write_curves_csv(paths[1], cv)
     paths.append(plots.plot_targets_found(cv, out / "targets_found.png", scenario.n_targets))
     paths.append(plots.plot_coverage(cv, out / "coverage.png"))
+    paths.append(plots.plot_targets_vs_coverage(
+        summary["methods"], out / "targets_vs_coverage.png",
+        coverage_limit=summary.get("coverage_limit"), n_targets=scenario.n_targets))
     name = "dmpc" if "dmpc" in results else next(iter(results))
     paths.append(
         plots.plot_trajectories(results[name][0], scenario, out / f"trajectories_{name}.png")
