@@ -106,7 +106,10 @@ class TargetBelief:
         return (int(self.lam.shape[0]), int(self.lam.shape[1]))
 
     def copy(self) -> TargetBelief:
-        return TargetBelief(self.q.copy(), self.w.copy(), self.lam.copy())
+        """An independent copy (not re-validated: the arrays are already checked)."""
+        out = object.__new__(TargetBelief)
+        out.q, out.w, out.lam = self.q.copy(), self.w.copy(), self.lam.copy()
+        return out
 
     # ------------------------------------------------------------------ the planner's map
     def p_map(self, p_min: float = 0.0, p_max: float = 1.0) -> NDArray[np.float64]:
@@ -133,9 +136,9 @@ class TargetBelief:
             s = qx @ g[looked]  # (K,): sum_y q(y)(f(y)-1)
             z = 1.0 + self.w * s
             self.w = np.clip(self.w * (1.0 + s) / z, 0.0, 1.0)
-            q = self.q.copy()
-            q[:, looked[0], looked[1]] = qx * f[looked]
-            self.q = q / (1.0 + s)[:, None, None]  # sum_y q(y) f(y) = 1 + s
+            # in place: a belief owns its arrays (copy() copies them)
+            self.q[:, looked[0], looked[1]] = qx * f[looked]
+            self.q /= (1.0 + s)[:, None, None]  # sum_y q(y) f(y) = 1 + s
         # background: eq. 7 on each cell's own odds
         self.lam = self.lam * f / (1.0 + self.lam * g)
 
@@ -164,13 +167,16 @@ class TargetBelief:
             # not found: the target is not at x -> w (1 - q(x)) / (1 - w q(x)), q without x
             stay = self.w * (1.0 - qx) / np.maximum(1.0 - pi, 1e-300)
             self.w = np.clip((1.0 - r[:-1]) * stay, 0.0, 1.0)
-            q = self.q.copy()
-            q[:, ix, iy] = 0.0
-            left = q.sum(axis=(1, 2))
-            ok = left > 0
-            q[ok] /= left[ok][:, None, None]
-            q[~ok] = self.q[~ok]  # a spread all at x: kept, its weight is ~0 now
-            self.q = q
+            left = self.q.sum(axis=(1, 2)) - qx  # what is left of each spread without x
+            ok = left > 0  # a spread all at x is kept: its weight is ~0 now
+            if ok.all():  # the usual case, in place
+                self.q[:, ix, iy] = 0.0
+                self.q /= self.q.sum(axis=(1, 2))[:, None, None]
+            elif ok.any():
+                k = np.flatnonzero(ok)
+                q = self.q[k]
+                q[:, ix, iy] = 0.0
+                self.q[k] = q / q.sum(axis=(1, 2))[:, None, None]
         self.lam[ix, iy] = lam_x * (1.0 - r[-1])
         return r
 
