@@ -192,7 +192,7 @@ def plot_targets_vs_coverage(methods: Mapping[str, Any], path: str | Path, *,
         title += f" ({n_targets} targets)"
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
