@@ -85,12 +85,15 @@ def run(
     seed: int,
     *,
     horizon: int | None = None,
+    sensor_stream: int | None = None,
 ) -> RunResult:
     """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
     ``search`` is used as given (build it with
     :func:`autonomy.core.config.resolve_search` to tie its sensor model to the scenario's).
-    ``horizon`` overrides the planner horizon (not greedy's).
+    ``horizon`` overrides the planner horizon (not greedy's). ``sensor_stream`` draws
+    another sensor-noise stream over the same world (targets, report and motion stay
+    the seed's): the sensor's rng becomes ``default_rng([seed, sensor_stream])``.
     """
     t_wall = time.perf_counter()
     shape = scenario.shape
@@ -98,6 +101,8 @@ def run(
     n_u, n_t, steps = scenario.n_uavs, scenario.n_targets, scenario.steps
     m = make_method(method, search, horizon=horizon)
     targets, report, rng_t, rng_s = make_world(scenario, seed)
+    if sensor_stream is not None:
+        rng_s = np.random.default_rng([int(seed), int(sensor_stream)])
     rep = (shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
     cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s,
               prior_p=m.prior(*rep), spreads=m.spreads(*rep))

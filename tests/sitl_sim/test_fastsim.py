@@ -42,6 +42,17 @@ def test_method_does_not_change_the_truth(runs: dict[str, RunResult]) -> None:
     assert not np.array_equal(other.target_tracks_m, ref.target_tracks_m)
 
 
+def test_sensor_stream_redraws_only_the_sensor_noise(runs: dict[str, RunResult]) -> None:
+    ref = runs["dmpc"]
+    a = run("dmpc", SC, CFG, seed=3, sensor_stream=1)
+    b = run("dmpc", SC, CFG, seed=3, sensor_stream=1)
+    np.testing.assert_array_equal(a.final_p, b.final_p)  # a stream is reproducible
+    # same world (targets, report, motion), other readings: another map
+    np.testing.assert_array_equal(a.target_tracks_m, ref.target_tracks_m)
+    np.testing.assert_array_equal(a.report_xy_m, ref.report_xy_m)
+    assert not np.array_equal(a.final_p, ref.final_p)
+
+
 def test_world_setup_report_is_stale() -> None:
     targets, report, _, _ = make_world(SC, 3)
     # the targets moved for report_age_s (1800 s at 3-5 m/s) after the report was taken

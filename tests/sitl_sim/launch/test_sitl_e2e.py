@@ -10,14 +10,15 @@ through the launcher's router, real MAVLink on loopback, MAVSDK preflight. Two l
 Tolerance against ``fastsim.run('dmpc', ...)`` on the same scenario, steps and seed: the
 SITL world's sensor noise is drawn in the order its readings happen and its targets move
 during the extra sim time of turns and take-off (legs are paced to a step each), so the SITL
-run is another sensor-noise draw of the same world. The fast simulation itself, on this
-scenario, steps and seed with 30 different sensor-noise streams (same targets, report and
-motion), finds 2..5 targets (mean 3.4, std 0.93) and covers 0.177 +- 0.004 (2.1 % relative
-std). We
-require coverage within 20 % (relative) and targets found within 3 of the fast
-simulation's figure -- about the fast simulation's own spread between noise draws. The
-scores are taken at the end of the search (the last agent's last decision), not after
-the agents' final drain, in which vehicles loiter over their last cell.
+run is another sensor-noise draw of the same world. One fast-simulation draw is a poor
+reference for the targets found: on this scenario, steps and seed, 30 sensor-noise streams
+(``fastsim.run(..., sensor_stream=j)``; same targets, report and motion) found 2..6 targets
+(mean 3.8, std 1.17), and the seed's own stream found 6, the top of that range. So the
+test draws ``NOISE_DRAWS`` streams and requires the SITL figure within 3 standard
+deviations (at least 2 targets) of their mean; coverage varies far less (2.2 % relative
+std), and is held within 20 % of the seed's own draw. The scores are taken at the end of
+the search (the last agent's last decision), not after the agents' final drain, in which
+vehicles loiter over their last cell.
 
 Seed and steps: "targets are found" must be a property of the search, not a coin flip.
 On seed 1 with 70 steps the fast simulation finds no target in 1 of 40 noise draws (and a
@@ -34,7 +35,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
+from protocol.mission import load_scenario_file
+from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.report import leg_times_s
@@ -46,7 +50,7 @@ SEED = 6
 STEPS = 100
 SPEEDUP = 100.0
 COVERAGE_REL_TOL = 0.20
-TARGETS_ABS_TOL = 3
+NOISE_DRAWS = 10
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
@@ -60,6 +64,17 @@ def _cfg(tmp: Path, **kw: object) -> SitlConfig:
     )
     args.update(kw)
     return SitlConfig(**args)  # type: ignore[arg-type]
+
+
+def _fast_noise_draws(cfg: SitlConfig) -> np.ndarray:
+    """Targets found by the fast simulation on ``NOISE_DRAWS`` sensor-noise streams."""
+    scenario, file_search = load_scenario_file(
+        cfg.scenario, {"n_uavs": cfg.uavs, "steps": cfg.steps})
+    search = resolve_search(scenario, file_search)
+    return np.array([
+        int(fastsim.run("dmpc", scenario, search, cfg.seed, sensor_stream=j).targets_found[-1])
+        for j in range(NOISE_DRAWS)
+    ])
 
 
 def _state(run: SitlRun, uav: int):  # noqa: ANN202 - AgentState
@@ -100,8 +115,10 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
     assert fast["steps"] == STEPS
     assert abs(rep["coverage"] - fast["coverage"]) <= COVERAGE_REL_TOL * fast["coverage"], (
         rep["coverage"], fast)
-    assert abs(rep["targets_found"] - fast["targets_found"]) <= TARGETS_ABS_TOL, (
-        rep["targets_found"], fast)
+    draws = _fast_noise_draws(cfg)
+    tol = max(3.0 * float(draws.std()), 2.0)
+    assert abs(rep["targets_found"] - draws.mean()) <= tol, (
+        rep["targets_found"], draws.tolist(), fast)
     # paced legs: a cell per step on straight and diagonal legs alike (a constant-speed
     # plane needs ~1.2 steps per move here), and the vehicles took every speed command
     step_s = world["step_s"]

@@ -88,8 +88,13 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
         # (~1.1 cm) and the pose through the vehicle's < 5 mm lat/lon linearisation
         assert geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg) <= 5.0 + 0.02
         assert hit.mode == "GUIDED"
-        # then it keeps circling the target at the loiter radius, constant airspeed
-        client.wait("GLOBAL_POSITION_INT", lambda m: dist_m(v, m, lat, lon) > 200.0)
+        # then it keeps circling the target at the loiter radius, constant airspeed; the
+        # samples start one full loop (2 pi r / 40 m/s of sim time) after it left the point,
+        # so the entry onto the circle is not sampled
+        out = client.wait("GLOBAL_POSITION_INT", lambda m: dist_m(v, m, lat, lon) > 200.0)
+        loop_ms = 2.0 * math.pi * v.cfg.loiter_radius_m / 40.0 * 1000.0
+        client.wait("GLOBAL_POSITION_INT",
+                    lambda m: m.time_boot_ms > out.time_boot_ms + loop_ms, timeout_s=20.0)
         radii, banks = [], []
         for _ in range(40):
             m = client.wait("GLOBAL_POSITION_INT")
