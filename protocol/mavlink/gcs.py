@@ -185,6 +185,48 @@ class GroundStation:
             if not ok():
                 raise GroundStationTimeout(f"{what} was not accepted")
 
+    # ------------------------------------------------------------------ mission protocol
+    def upload_plan(self, mission_type: int, items: list[Any], timeout_s: float = 5.0) -> int:
+        """Upload ``items`` (MISSION_ITEM_INT messages, ``seq`` 0..n-1) as the plan of
+        ``mission_type``, answering each item request; the final MISSION_ACK's result
+        (MAV_MISSION_RESULT). Raises :class:`GroundStationTimeout` if the vehicle goes quiet."""
+        ts = self.target_system
+        comp = mavlink2.MAV_COMP_ID_AUTOPILOT1
+        self.send(mavlink2.MAVLink_mission_count_message(ts, comp, len(items), mission_type))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for m in self._record(self.conn.recv(0.05)):
+                t = m.get_type()
+                if t == "MISSION_ACK" and m.mission_type == mission_type:
+                    return int(m.type)
+                if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and \
+                        m.mission_type == mission_type and 0 <= m.seq < len(items):
+                    it = items[m.seq]
+                    it.target_system, it.target_component = ts, comp
+                    self.send(it)
+                    deadline = time.monotonic() + timeout_s
+                else:
+                    self._pending.append(m)
+        raise GroundStationTimeout(f"plan upload (type {mission_type}): no MISSION_ACK")
+
+    def download_plan(self, mission_type: int, timeout_s: float = 5.0) -> list[Any]:
+        """The vehicle's plan of ``mission_type``: its MISSION_ITEM_INTs in order (the
+        download ends with MISSION_ACK ACCEPTED, as a GCS ends it)."""
+        ts = self.target_system
+        comp = mavlink2.MAV_COMP_ID_AUTOPILOT1
+        self.send(mavlink2.MAVLink_mission_request_list_message(ts, comp, mission_type))
+        n = int(self.wait("MISSION_COUNT", lambda m: m.mission_type == mission_type,
+                          timeout_s).count)
+        out: list[Any] = []
+        for seq in range(n):
+            self.send(mavlink2.MAVLink_mission_request_int_message(ts, comp, seq,
+                                                                     mission_type))
+            out.append(self.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s
+                                 and m.mission_type == mission_type, timeout_s))
+        self.send(mavlink2.MAVLink_mission_ack_message(
+            ts, comp, mavlink2.MAV_MISSION_ACCEPTED, mission_type))
+        return out
+
     def close(self) -> None:
         self.conn.close()
 

@@ -28,14 +28,16 @@ The rules, as on ArduPilot:
 from __future__ import annotations
 
 import math
-import re
 
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
+from sitl_sim.vehicle.auto import MissionRunner
+from sitl_sim.vehicle.battery import Battery
 from sitl_sim.vehicle.config import G_MPS2, VehicleConfig
 from sitl_sim.vehicle.events import NONE, Event, Events, Outcome, Signal, Text
 from sitl_sim.vehicle.fence import Fence
 from sitl_sim.vehicle.frame import LocalFrame
+from sitl_sim.vehicle.guided import GuidedTargets
 from sitl_sim.vehicle.params import ParamTable
 from sitl_sim.vehicle.physics import (
     FlightState,
@@ -44,24 +46,21 @@ from sitl_sim.vehicle.physics import (
     plane_move,
     pursuit_course,
 )
+from sitl_sim.vehicle.plans import Plans
 from sitl_sim.vehicle.speed import KEEP, speed_command
 
 M = mavlink2
 FORCE_ARM_MAGIC = 21196
 #: target sources a plane flies to before it loiters (the others it circles at once)
-FLY_TO = ("setpoint", "reposition", "rtl")
-_PLANE_MODES = frozenset({"MANUAL", "GUIDED", "LOITER", "RTL", "TAKEOFF", "CIRCLE"})
-_COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "POSHOLD"})
+FLY_TO = ("setpoint", "reposition", "rtl", "mission", "mission-rtl")
+_PLANE_MODES = frozenset({"MANUAL", "GUIDED", "LOITER", "RTL", "TAKEOFF", "CIRCLE", "AUTO"})
+_COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "POSHOLD",
+                           "AUTO"})
 _HOLD_HERE = ("LOITER", "CIRCLE", "BRAKE", "POSHOLD", "STABILIZE", "MANUAL")
-_NUMBERS = re.compile(r"[-+]?\d[\d.,eE+-]*")
 
 
-def _shape(reason: str) -> str:
-    """A refusal reason without its numbers: the STATUSTEXT rate-limit key."""
-    return _NUMBERS.sub("#", reason)
 
-
-class Autopilot:
+class Autopilot(GuidedTargets):
     """One vehicle's flight state and the rules that change it (see the module docstring).
 
     ``state`` is the motion (:class:`~sitl_sim.vehicle.physics.FlightState`); ``target``
@@ -97,6 +96,9 @@ class Autopilot:
         self.altitude_only_setpoints = 0  # a plane's global setpoints: altitude taken only
         self.speed_mps: float | None = None  # DO_CHANGE_SPEED's speed (None: the parameter)
         self.loiter_radius_m = 0.0  # DO_REPOSITION's param3 (0: WP_LOITER_RAD)
+        self.plans = Plans()  # mission, fence and rally, as uploaded
+        self.mission = MissionRunner(self.plans)  # AUTO
+        self.battery = Battery(params["BATT_CAPACITY"])
         self._out: list[Event] = []
 
     # ------------------------------------------------------------------ mode, events
@@ -139,6 +141,10 @@ class Autopilot:
             return M.MAV_RESULT_FAILED, f"Mode {name} not supported by simulator"
         if number == self.mode:
             return M.MAV_RESULT_ACCEPTED, ""
+        if name == "AUTO" and not self.plans.has_plan(pm.mavlink2.MAV_MISSION_TYPE_MISSION):
+            return M.MAV_RESULT_FAILED, "Mode change to AUTO failed: no mission"
+        if self._mode_name == "AUTO":
+            self.mission.pause()
         self._out.append(Signal.RELEASE)
         self.mode = number
         self.speed_mps = None  # a commanded speed lasts until the mode changes
@@ -168,6 +174,8 @@ class Autopilot:
         elif name == "TAKEOFF" and self.armed and not self.airborne:
             self._start_takeoff(self.params["TKOFF_ALT"])
         self.target_reached = False
+        if name == "AUTO":
+            self.mission.start(self)
 
     # ------------------------------------------------------------------ arming, takeoff, land
     def arm(self, p1: float, p2: float) -> Outcome:
@@ -192,6 +200,11 @@ class Autopilot:
                 return M.MAV_RESULT_FAILED
             self.armed = True
             self._text("Arming motors", key="arm", min_gap_s=0.0)
+            # armed in TAKEOFF (QGC's plane Takeoff) or AUTO: the mode's own takeoff starts
+            if self.mode_name == "TAKEOFF":
+                self._start_takeoff(self.params["TKOFF_ALT"])
+            elif self.mode_name == "AUTO":
+                self.mission.start(self)
             return M.MAV_RESULT_ACCEPTED
         if p1 == 0.0:
             if not self.armed:
@@ -307,114 +320,71 @@ class Autopilot:
         n, e = self.geo.to_ne(lat, lon)
         return abs(tg[0] - n) < 0.05 and abs(tg[1] - e) < 0.05 and abs(tg[2] - rel) < 0.05
 
-    def reposition(self, p: tuple[float, ...], frame: int) -> Outcome:
-        """MAV_CMD_DO_REPOSITION by COMMAND_INT (``p``: params 1-4, x, y, z; x/y are
-        degE7, z in ``frame``), as ArduPlane's ``handle_command_int_do_reposition``: a bad
-        frame DENIED, not GUIDED without the CHANGE_MODE flag or outside the fence FAILED;
-        param3 > 0 sets a plane's loiter radius."""
-        return self._reposition(p, frame), self._take()
+    # ------------------------------------------------------------------ AUTO's pilot
+    def mission_changed(self) -> Events:
+        """A new mission was stored: it starts again from item 1 (at once in AUTO)."""
+        self.mission.reset()
+        if self._mode_name == "AUTO":
+            self.mission.start(self)
+        return self._take()
 
-    def _reposition(self, p: tuple[float, ...], frame: int) -> int:
-        lat, lon = p[4] * 1e-7, p[5] * 1e-7
-        rel = self.fence.rel_alt(float(p[6]), frame)
-        if rel is None:
-            self._text(f"Reposition refused: frame {frame}", M.MAV_SEVERITY_WARNING,
-                       key="repo-frame")
-            self.setpoints_refused += 1
-            return M.MAV_RESULT_DENIED
-        if not self.airborne:
-            self._text("Reposition refused: not flying", M.MAV_SEVERITY_WARNING)
-            return M.MAV_RESULT_FAILED
-        change_mode = math.isfinite(p[1]) and int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-        if self.mode_name != "GUIDED" and not change_mode:
-            self._text("Reposition refused: not in GUIDED", M.MAV_SEVERITY_WARNING)
-            return M.MAV_RESULT_FAILED
-        why = self.fence.check(lat, lon, rel)
-        if why:
-            self.setpoints_refused += 1
-            self._text(f"Reposition refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
-                       key="repo-" + _shape(why))
-            return M.MAV_RESULT_FAILED
-        if self.mode_name != "GUIDED":
-            self._set_mode(self.modes["GUIDED"])
-        if not self._same_target(lat, lon, rel, "reposition"):
-            self._new_target(lat, lon, rel, "reposition")
-        if self._plane and math.isfinite(p[2]) and p[2] > 0:
-            self.loiter_radius_m = float(p[2])
-        self.setpoints_accepted += 1
-        return M.MAV_RESULT_ACCEPTED
+    def fly_to(self, lat: float | None, lon: float | None, rel_alt_m: float,
+               source: str) -> None:
+        """A mission's navigation target (:class:`~sitl_sim.vehicle.auto.Pilot`): None
+        lat/lon is here (``mission-rtl``: home), a NaN altitude the current one
+        (``mission-rtl``: RTL_ALTITUDE or higher)."""
+        s = self.state
+        alt = max(s.alt_rel_m, 0.0)
+        if source == "mission-rtl":
+            self._leg_from = (s.n_m, s.e_m)
+            self.target = (0.0, 0.0, max(alt, self.params["RTL_ALTITUDE"]))
+            self.target_source, self.target_reached = source, False
+            return
+        rel = alt if math.isnan(rel_alt_m) else rel_alt_m
+        if lat is None or lon is None:
+            lat, lon = self.geo.to_latlon(s.n_m, s.e_m)
+        self._new_target(lat, lon, rel, source)
 
-    def guided_item(self, lat: float, lon: float, alt: float, frame: int) -> tuple[int, Events]:
-        """A MISSION_ITEM_INT with ``current = 2`` ("fly to here"): a guided point in GUIDED
-        only; returns the MAV_MISSION_RESULT for its MISSION_ACK (GCS_MAVLINK's
-        ``handle_mission_item`` -> ``handle_guided_request``)."""
-        rel = self.fence.rel_alt(alt, frame)
-        if rel is None:
-            return M.MAV_MISSION_UNSUPPORTED_FRAME, self._take()
-        if self.mode_name != "GUIDED" or not self.airborne or self.fence.check(lat, lon, rel):
-            self.setpoints_refused += 1
-            return M.MAV_MISSION_ERROR, self._take()
-        self._new_target(lat, lon, rel, "reposition")
-        self.setpoints_accepted += 1
-        return M.MAV_MISSION_ACCEPTED, self._take()
+    def start_takeoff(self, alt_m: float) -> None:
+        self._start_takeoff(self.params["TKOFF_ALT"] if math.isnan(alt_m) else alt_m)
 
-    def setpoint(self, lat: float, lon: float, alt: float, frame: int, type_mask: int,
-                 t_s: float) -> Events:
-        """A companion's SET_POSITION_TARGET_GLOBAL_INT (``lat``/``lon`` in degrees, ``alt``
-        in ``frame``) received at sim ``t_s``. Outside GUIDED it is ignored (silently, as on
-        ArduPilot: it is a message, not a command). A plane takes only its altitude; a
-        copter flies to the point (the same point again changes nothing)."""
-        if self.mode_name != "GUIDED":
-            self.setpoints_refused += 1
-            return self._take()
+    def land_here(self) -> None:
         if self._plane:
-            return self._plane_altitude(alt, frame, type_mask)
-        if type_mask & pm.POSITION_IGNORE_BITS:
-            self.setpoints_refused += 1
-            self._text("Setpoint refused: position-only supported", M.MAV_SEVERITY_WARNING,
-                       key="sp-mask", min_gap_s=5.0)
-            return self._take()
-        rel = self.fence.rel_alt(alt, frame)
-        why = "frame not supported" if rel is None else self.fence.check(lat, lon, rel)
-        if not why and not self.airborne:
-            why = "not flying"
-        if why or rel is None:
-            self.setpoints_refused += 1
-            self._text(f"Setpoint refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
-                       key="sp-" + _shape(why), min_gap_s=2.0)
-            return self._take()
-        self.last_setpoint_s = t_s
-        self.setpoints_accepted += 1
-        if self._same_target(lat, lon, rel, "setpoint"):
-            return self._take()  # the same setpoint again
-        self._new_target(lat, lon, rel, "setpoint")
-        return self._take()
+            self.land()
+        else:
+            s = self.state
+            self.target = (s.n_m, s.e_m, 0.0)
+            self.target_source, self.phase = "land", "landing"
 
-    def _plane_altitude(self, alt: float, frame: int, type_mask: int) -> Events:
-        """ArduPlane's global setpoint: latitude and longitude ignored, the altitude taken
-        unless the Z bit is masked (``handle_change_alt_request``)."""
-        self.altitude_only_setpoints += 1
-        if type_mask & M.POSITION_TARGET_TYPEMASK_Z_IGNORE or not self.airborne:
-            return self._take()
-        rel = self.fence.rel_alt(alt, frame)
-        if rel is None:
-            self._text(f"Setpoint: bad frame {frame}", M.MAV_SEVERITY_WARNING,
-                       key="sp-frame", min_gap_s=5.0)
-            return self._take()
-        if self.fence.check_alt(rel):
-            self.setpoints_refused += 1
-            return self._take()
-        if self.target is not None:
-            n, e, _ = self.target
-            self.target = (n, e, rel)
-        return self._take()
+    def mission_speed(self, speed_type: float, speed_mps: float) -> None:
+        self._change_speed(speed_type, speed_mps, -1.0)
+
+    def mission_complete(self) -> None:
+        if self._plane:
+            self._text("Mission complete, changing mode to RTL", min_gap_s=0.0)
+            self._set_mode(self.modes["RTL"])
+        else:
+            self._text("Mission complete", min_gap_s=0.0)
+
+    def rel_alt(self, alt: float, frame: int) -> float | None:
+        return self.fence.rel_alt(alt, frame)
+
+    def loiter_period_s(self) -> float:
+        return 2.0 * math.pi * self.params["WP_LOITER_RAD"] / self.airspeed_mps() \
+            if self._plane else 10.0
+
+    def text(self, text: str) -> None:
+        self._text(text, M.MAV_SEVERITY_WARNING)
 
     # ------------------------------------------------------------------ supervision
     def supervise(self, t_s: float) -> Events:
         """GPS fix and home after the warm-up (sim ``t_s`` since boot)."""
+        if self._mode_name == "AUTO":
+            self.mission.tick(t_s, self)
         if not self.gps_ok and t_s >= self.cfg.gps_warmup_s:
             self.gps_ok = True
             self.home_set = True
+            self.plans.set_home(self.home_lat, self.home_lon, self.home_alt_m)
             self._text("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
             self._out.append(Signal.HOME_SET)
         return self._take()
@@ -422,6 +392,8 @@ class Autopilot:
     def _on_reached(self) -> None:
         self.target_reached = True
         self._out.append(Signal.REACHED)
+        if self._mode_name == "AUTO":
+            self.mission.reached(self)
         if (self.cfg.lockstep and self._mode_name == "GUIDED"
                 and self.target_source in ("setpoint", "reposition")):
             self._out.append(Signal.HOLD)
@@ -429,6 +401,8 @@ class Autopilot:
     # ------------------------------------------------------------------ physics step
     def step(self, dt_s: float) -> Events:
         """Fly ``dt_s`` sim seconds (nothing moves on the ground)."""
+        self.battery.capacity_mah = self.params["BATT_CAPACITY"]
+        self.battery.step(dt_s, self.armed, self.airborne)
         if self.airborne:
             if self._plane:
                 self._step_plane(dt_s)
@@ -451,6 +425,8 @@ class Autopilot:
                                    s.e_m + r_loiter * math.sin(s.yaw_rad), self.takeoff_alt_m)
                     self.target_source = "takeoff"
                 self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+                if self._mode_name == "AUTO":
+                    self.mission.takeoff_done(self)
         elif self.target is not None and self._mode_name != "MANUAL":
             cn, ce, alt_des = self.target
             dn, de = s.n_m - cn, s.e_m - ce
@@ -478,7 +454,8 @@ class Autopilot:
     def _step_copter(self, dt_s: float) -> None:
         s, p = self.state, self.params
         tn, te, talt = self.target if self.target is not None else (s.n_m, s.e_m, s.alt_rel_m)
-        if self._mode_name == "RTL" and self.target_reached:
+        if self.target_reached and (self._mode_name == "RTL"
+                                    or self.target_source == "mission-rtl"):
             talt = 0.0
             self.phase = "landing"
         d = copter_move(s, tn, te, talt, self.phase == "landing", self.copter_speed_mps(),
@@ -487,6 +464,8 @@ class Autopilot:
         if self.phase == "takeoff" and s.alt_rel_m >= self.takeoff_alt_m - 0.2:
             self.phase = "air"
             self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+            if self._mode_name == "AUTO":
+                self.mission.takeoff_done(self)
         if (not self.target_reached and self.target is not None
                 and d <= p["WPNAV_RADIUS"] / 100.0
                 and abs(talt - s.alt_rel_m) < 1.0 and self.phase == "air"):

@@ -62,6 +62,8 @@ class VehicleConfig:
     copter_descent_mps: float = _cfg(1.5, "copter max descent rate", "m/s", lo=0.1, hi=20)
     takeoff_alt_m: float = _cfg(50.0, "takeoff altitude when NAV_TAKEOFF gives none (TKOFF_ALT)",
                                 "m", lo=1, hi=2000)
+    battery_mah: float = _cfg(30000.0, "battery capacity (BATT_CAPACITY); it drains at 15 A in "
+                              "the air", "mAh", lo=1, hi=1e6)
     rtl_alt_m: float = _cfg(100.0, "RTL altitude above home (RTL_ALTITUDE)", "m", lo=5, hi=2000)
     gps_warmup_s: float = _cfg(2.0, "time after boot before GPS fix and home (arming refused "
                                "until then)", "s (sim)", lo=0, hi=600)

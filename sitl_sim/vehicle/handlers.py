@@ -3,8 +3,9 @@
 :class:`Services` handles COMMAND_LONG/COMMAND_INT (every command is ACKed, unknown ones
 UNSUPPORTED), SET_MODE, REQUEST_DATA_STREAM and SET/GET_MESSAGE_INTERVAL (per-link rates),
 REQUEST_MESSAGE, the parameter protocol, MAVFTP (NAKed: no files, so MAVProxy falls back to
-PARAM_REQUEST_LIST at once), MISSION_REQUEST_LIST (no mission), TIMESYNC and companion
-setpoints (SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM_INT with ``current = 2``).
+PARAM_REQUEST_LIST at once), the mission protocol for mission, fence and rally plans
+(:class:`~sitl_sim.vehicle.plan_transfer.PlanTransfer`), MISSION_SET_CURRENT, TIMESYNC and
+companion setpoints (SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM_INT with ``current = 2``).
 Messages addressed to another system are ignored (routing forwards them first).
 Flight decisions are the autopilot's; what it returns is passed to :meth:`Host.act`
 before the reply goes out, so a STATUSTEXT precedes its COMMAND_ACK.
@@ -24,6 +25,7 @@ from sitl_sim.vehicle.config import MAX_RATE_HZ
 from sitl_sim.vehicle.events import Events
 from sitl_sim.vehicle.links import Link
 from sitl_sim.vehicle.params import ParamTable
+from sitl_sim.vehicle.plan_transfer import PlanTransfer
 from sitl_sim.vehicle.telemetry import AV, DATA_STREAMS, HB, HOME, REQUESTABLE, STREAMED
 
 M = mavlink2
@@ -52,6 +54,12 @@ class Host(Protocol):
 
     def default_intervals(self) -> dict[int, float]: ...
 
+    def wall_s(self) -> float: ...
+
+    def plan_changed(self, mtype: int) -> None: ...
+
+    def mission_current(self) -> None: ...
+
 
 class Services:
     """The MAVLink message handlers of one vehicle (see the module docstring)."""
@@ -61,6 +69,8 @@ class Services:
         self.ap = host.autopilot
         self.params = host.params
         self.commands_handled = 0
+        self.transfer = PlanTransfer(host, self.ap.plans, on_change=host.plan_changed)
+        tr = self.transfer
         self._by_id: dict[int, Callable[[Link, Any], None]] = {
             M.MAVLINK_MSG_ID_COMMAND_LONG: self._command_long,
             M.MAVLINK_MSG_ID_COMMAND_INT: self._command_int,
@@ -70,7 +80,14 @@ class Services:
             M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._param_request_read,
             M.MAVLINK_MSG_ID_PARAM_SET: self._param_set,
             M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._ftp,
-            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._to_us(tr.request_list),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._to_us(tr.request_item),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._to_us(tr.request_item),
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._to_us(tr.count),
+            M.MAVLINK_MSG_ID_MISSION_ITEM: self._to_us(tr.item),
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._to_us(tr.clear_all),
+            M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST: self._to_us(tr.write_partial),
+            M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._to_us(self._mission_set_current),
             M.MAVLINK_MSG_ID_TIMESYNC: self._timesync,
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._setpoint,
             M.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._mission_item_int,
@@ -81,6 +98,13 @@ class Services:
         h = self._by_id.get(msg.get_msgId())
         if h is not None:
             h(lk, msg)
+
+    def _to_us(self, h: Callable[[Link, Any], None]) -> Callable[[Link, Any], None]:
+        """``h`` for messages addressed to this vehicle's autopilot (or to everyone)."""
+        def handler(lk: Link, msg: Any) -> None:
+            if self._for_us(msg.target_system, msg.target_component):
+                h(lk, msg)
+        return handler
 
     def _for_us(self, ts: int, tc: int | None = None) -> bool:
         host = self.host
@@ -136,6 +160,9 @@ class Services:
                 result = M.MAV_RESULT_ACCEPTED if after is not None else M.MAV_RESULT_FAILED
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, after = M.MAV_RESULT_ACCEPTED, host.build(AV)
+        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = int(p[0]) if math.isfinite(p[0]) else -1
+            result = M.MAV_RESULT_ACCEPTED if self._set_current(seq) else M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_GET_HOME_POSITION:
             after = host.build(HOME)
             result = M.MAV_RESULT_ACCEPTED if after is not None else M.MAV_RESULT_FAILED
@@ -244,15 +271,21 @@ class Services:
         self.host.send_to(lk, M.MAVLink_file_transfer_protocol_message(
             0, msg.get_srcSystem(), msg.get_srcComponent(), list(body)))
 
-    def _mission_request_list(self, lk: Link, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        self.host.send_to(lk, M.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+    def _set_current(self, seq: int) -> bool:
+        ap = self.ap
+        ok = ap.mission.set_current(seq, ap, ap.mode_name == "AUTO")
+        if ok:
+            self.host.mission_current()
+        return ok
+
+    def _mission_set_current(self, lk: Link, msg: Any) -> None:
+        """MISSION_SET_CURRENT: answered by MISSION_CURRENT (a bad seq: nothing, a text)."""
+        if not self._set_current(int(msg.seq)):
+            self.host.statustext(f"Mission item {msg.seq} does not exist",
+                                 M.MAV_SEVERITY_WARNING)
 
     def _mission_item_int(self, lk: Link, msg: Any) -> None:
-        """``current = 2``: a guided point (MISSION_ACK); an upload item otherwise, which
-        this simulator has no mission for (MISSION_ACK ERROR)."""
+        """``current = 2``: a guided point (MISSION_ACK); an upload item otherwise."""
         if not self._for_us(msg.target_system, msg.target_component):
             return
         host = self.host
@@ -261,10 +294,10 @@ class Services:
                                                  msg.frame)
             if events:
                 host.act(events)
+            host.send_to(lk, M.MAVLink_mission_ack_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
         else:
-            result = M.MAV_MISSION_ERROR
-        host.send_to(lk, M.MAVLink_mission_ack_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+            self.transfer.item(lk, msg)
 
     def _timesync(self, lk: Link, msg: Any) -> None:
         if msg.tc1 == 0:

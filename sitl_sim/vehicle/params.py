@@ -1,9 +1,10 @@
 """The simulated vehicle's parameters: the table PARAM_REQUEST_LIST/READ/SET see, and its list.
 
 :class:`ParamTable` holds them (range-checked sets); :func:`vehicle_params` builds the list
-from a :class:`~sitl_sim.vehicle.config.VehicleConfig`. A small, real set: every parameter
-here changes what the vehicle does (except ``SYSID_THISMAV``, which, as on ArduPilot, takes
-effect at the next start). Values are ArduPilot's names and units.
+from a :class:`~sitl_sim.vehicle.config.VehicleConfig`. Two kinds: a small set that changes
+what the vehicle does (``SYSID_THISMAV``, as on ArduPilot, takes effect at the next start),
+and the ones QGroundControl's ArduPilot plugin reads at connection, stored but inert
+(:func:`_gcs_params`; their meaning says so). Values are ArduPilot's names and units.
 """
 
 from __future__ import annotations
@@ -88,7 +89,9 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
         Param("RTL_ALTITUDE", c.rtl_alt_m, FLOAT, 5, 2000, "RTL altitude (m)"),
         Param("TKOFF_ALT", c.takeoff_alt_m, FLOAT, 1, 2000, "default takeoff alt (m)"),
         Param("ARMING_CHECK", 1, INT16, 0, 1, "pre-arm checks on"),
+        Param("BATT_CAPACITY", c.battery_mah, INT, 1, 1e6, "battery capacity (mAh)"),
     ]
+    ps += _gcs_params(c)
     if c.frame == "plane":
         ps += [
             Param("AIRSPEED_CRUISE", c.airspeed_mps, FLOAT, 5, 100, "cruise airspeed (m/s)"),
@@ -110,3 +113,53 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
                   "waypoint radius (cm)"),
         ]
     return ParamTable(ps)
+
+
+def _gcs_params(c: VehicleConfig) -> list[Param]:
+    """The parameters QGroundControl's ArduPilot plugin reads at connection (its setup
+    pages: radio, sensors, power, flight modes, safety). They are stored, range-checked
+    and announced like the others and change nothing in the simulator: a calibrated radio
+    (RC1 endpoints off the 1100/1900/1500 defaults), three compasses in use, a battery
+    monitor, and the flight modes a GCS shows."""
+    plane = c.frame == "plane"
+    ps = [Param(f"RCMAP_{axis}", ch, INT, 1, 16, f"RC channel of {axis.lower()} (inert)")
+          for axis, ch in (("ROLL", 1), ("PITCH", 2), ("THROTTLE", 3), ("YAW", 4))]
+    for ch in range(1, 9):
+        ps += [Param(f"RC{ch}_MIN", 1000, INT16, 800, 2200, "RC min pwm (inert)"),
+               Param(f"RC{ch}_MAX", 2000, INT16, 800, 2200, "RC max pwm (inert)"),
+               Param(f"RC{ch}_TRIM", 1500, INT16, 800, 2200, "RC trim pwm (inert)")]
+    for i, sfx in enumerate(("", "2", "3")):
+        ps += [Param(f"COMPASS_DEV_ID{sfx}", 97539 + i, INT, 0, 2**24, "compass id (inert)"),
+               Param(f"COMPASS_USE{sfx}", 1, INT16, 0, 1, "compass in use (inert)")]
+        ofs = "OFS" if not sfx else f"OFS{sfx}"
+        ps += [Param(f"COMPASS_{ofs}_{ax}", 5.0, FLOAT, -400, 400, "compass offset (inert)")
+               for ax in "XYZ"]
+    ps += [Param("COMPASS_DEC", 0.0, FLOAT, -3.142, 3.142, "declination, rad (inert)")]
+    ps += [Param(f"INS_ACCOFFS_{ax}", 0.001, FLOAT, -3.5, 3.5, "accel offset (inert)")
+           for ax in "XYZ"]
+    ps += [
+        Param("BATT_MONITOR", 4, INT16, 0, 30, "battery monitor type: analog V and I (inert)"),
+        Param("BATT_LOW_VOLT", 21.0, FLOAT, 0, 100, "low-battery voltage (inert)"),
+        Param("BATT_CRT_VOLT", 20.4, FLOAT, 0, 100, "critical voltage (inert)"),
+        Param("BATT_LOW_MAH", 0, INT, 0, 1e6, "low-battery charge, mAh (inert)"),
+        Param("BATT_CRT_MAH", 0, INT, 0, 1e6, "critical charge, mAh (inert)"),
+        Param("BATT_FS_LOW_ACT", 0, INT16, 0, 7, "low-battery failsafe action (inert)"),
+        Param("FLTMODE_CH", 8, INT16, 1, 16, "mode switch channel (inert)"),
+        Param("FS_GCS_TIMEOUT", 5, FLOAT, 2, 120, "GCS failsafe timeout, s (inert)"),
+        Param("FS_OPTIONS", 0, INT, 0, 2**16, "failsafe options (inert)"),
+    ]
+    # the mode numbers a GCS shows on the switch positions (ArduPilot's defaults)
+    modes = (10, 11, 12, 5, 15, 0) if plane else (0, 5, 6, 3, 4, 9)
+    ps += [Param(f"FLTMODE{i}", m, INT16, 0, 30, "mode on switch position (inert)")
+           for i, m in enumerate(modes, start=1)]
+    if plane:
+        ps += [Param("FS_GCS_ENABL", 0, INT16, 0, 2, "GCS failsafe (inert)"),
+               Param("THR_FAILSAFE", 1, INT16, 0, 2, "throttle failsafe (inert)"),
+               Param("THR_FS_VALUE", 950, INT16, 925, 2200, "throttle failsafe pwm (inert)")]
+    else:
+        ps += [Param("FRAME_CLASS", 1, INT16, 0, 15, "frame class: quad (inert)"),
+               Param("FRAME_TYPE", 1, INT16, 0, 18, "frame type: X (inert)"),
+               Param("FS_GCS_ENABLE", 0, INT16, 0, 7, "GCS failsafe (inert)"),
+               Param("RTL_ALT", c.rtl_alt_m * 100, INT, 200, 300000,
+                     "copter RTL altitude, cm (inert: RTL_ALTITUDE is used)")]
+    return ps

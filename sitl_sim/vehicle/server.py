@@ -57,7 +57,13 @@ from sitl_sim.vehicle.links import Link, LinkSet
 from sitl_sim.vehicle.params import vehicle_params
 from sitl_sim.vehicle.physics import VehiclePose
 from sitl_sim.vehicle.routing import Router
-from sitl_sim.vehicle.telemetry import GPI, HOME, Telemetry, default_intervals
+from sitl_sim.vehicle.telemetry import (
+    GPI,
+    HOME,
+    MISSION_CURRENT,
+    Telemetry,
+    default_intervals,
+)
 
 log = logging.getLogger(__name__)
 
@@ -246,6 +252,7 @@ class Vehicle:
         self._advance(now)
         t = now - self._t_boot
         self._supervise(t)
+        self.services.transfer.update()
         next_due = self._send_due(t)
         net = self._net
         net.flush_all()
@@ -283,6 +290,17 @@ class Vehicle:
     def build(self, mid: int) -> Any:
         """Message ``mid`` as of now (None if not available)."""
         return self.telemetry.build(mid, self.clock.now_s())
+
+    def mission_current(self) -> None:
+        """MISSION_CURRENT to every link now (the plan or the current item changed)."""
+        self._net.broadcast(self.build(MISSION_CURRENT))
+
+    def plan_changed(self, mtype: int) -> None:
+        """A plan was stored or cleared: a mission restarts from item 1 (in AUTO, at once),
+        and every link hears the new plan ids."""
+        if mtype == mavlink2.MAV_MISSION_TYPE_MISSION:
+            self.act(self.autopilot.mission_changed())
+        self.mission_current()
 
     def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO,
                    *, key: str | None = None, min_gap_s: float = 1.0) -> None:

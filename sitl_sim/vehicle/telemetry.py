@@ -1,7 +1,8 @@
 """The vehicle's MAVLink telemetry: messages built from the autopilot's state, and the streams.
 
 :class:`Telemetry` builds HEARTBEAT, GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD, SYS_STATUS,
-GPS_RAW_INT, EXTENDED_SYS_STATE, SYSTEM_TIME, HOME_POSITION and AUTOPILOT_VERSION as
+GPS_RAW_INT, EXTENDED_SYS_STATE, SYSTEM_TIME, HOME_POSITION, AUTOPILOT_VERSION,
+BATTERY_STATUS and MISSION_CURRENT (with the plan ids of :mod:`protocol.mavlink.plan_ids`) as
 ArduPilot fills them, from the state and a clock reading passed in (``clock_s``: the
 clock's time; ``time_boot_ms`` counts from the vehicle's boot on it). Which of them stream
 and at what default rates (:func:`default_intervals`), and what REQUEST_DATA_STREAM's
@@ -15,9 +16,11 @@ from collections.abc import Callable
 from typing import Any
 
 from protocol.mavlink import mavlink2
+from protocol.mavlink.plan_ids import MissionCurrentWithIds
 from sitl_sim.vehicle.autopilot import Autopilot
 from sitl_sim.vehicle.config import VehicleConfig
 from sitl_sim.vehicle.physics import wrap_pi
+from sitl_sim.vehicle.plans import FENCE, MISSION, RALLY
 
 M = mavlink2
 # ArduPlane/ArduCopter flight_sw_version 4.5.7 official
@@ -29,6 +32,8 @@ CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 
 # message ids of the streams
@@ -42,16 +47,19 @@ VFR = M.MAVLINK_MSG_ID_VFR_HUD
 HOME = M.MAVLINK_MSG_ID_HOME_POSITION
 ESS = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 AV = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+BATTERY = M.MAVLINK_MSG_ID_BATTERY_STATUS
+MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
 
 #: REQUEST_DATA_STREAM stream id -> message ids (ArduPilot's grouping, for what we send)
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (SYS_STATUS, GPS_RAW, ESS),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (SYS_STATUS, GPS_RAW, ESS, BATTERY, MISSION_CURRENT),
     M.MAV_DATA_STREAM_POSITION: (GPI,),
     M.MAV_DATA_STREAM_EXTRA1: (ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA2: (VFR,),
     M.MAV_DATA_STREAM_EXTRA3: (SYSTEM_TIME,),
 }
-STREAMED = (SYS_STATUS, GPS_RAW, ESS, GPI, ATTITUDE, VFR, SYSTEM_TIME, HOME)
+STREAMED = (SYS_STATUS, GPS_RAW, ESS, GPI, ATTITUDE, VFR, SYSTEM_TIME, HOME, BATTERY,
+            MISSION_CURRENT)
 REQUESTABLE = (HB, *STREAMED, AV)
 _GUIDED_FLAG_MODES = ("GUIDED", "AUTO", "RTL", "LOITER", "TAKEOFF", "CIRCLE", "LAND", "BRAKE")
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -72,6 +80,7 @@ def default_intervals(cfg: VehicleConfig) -> dict[int, float]:
         VFR: iv(c.rate_vfr_hud_hz), SYS_STATUS: iv(c.rate_status_hz),
         GPS_RAW: iv(c.rate_status_hz), ESS: iv(c.rate_status_hz),
         SYSTEM_TIME: iv(c.rate_system_time_hz), HOME: iv(c.rate_home_hz),
+        BATTERY: iv(c.rate_status_hz), MISSION_CURRENT: iv(c.rate_status_hz),
     }  # fmt: skip
 
 
@@ -99,6 +108,7 @@ class Telemetry:
             GPI: self._gpi, ATTITUDE: self._attitude, VFR: self._vfr_hud,
             SYS_STATUS: self._sys_status, GPS_RAW: self._gps_raw, ESS: self._ess,
             SYSTEM_TIME: self._system_time, HOME: self._home, AV: self._version,
+            BATTERY: self._battery, MISSION_CURRENT: self._mission_current,
             HB: lambda _t, _c: self.heartbeat(),
         }  # fmt: skip
 
@@ -165,8 +175,10 @@ class Telemetry:
         ap = self.ap
         health = _SENSORS if ap.gps_ok else _SENSORS & ~(
             M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK)
+        b = ap.battery
         return M.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, health, 200, 12600, 1000 if ap.armed else 50, 100,
+            _SENSORS, _SENSORS, health, 200, int(b.voltage_v * 1000), int(b.current_a * 100),
+            int(round(b.remaining_frac * 100)),
             0, 0, 0, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 
@@ -215,3 +227,24 @@ class Telemetry:
             0, 0, 0x5357_0000 + self.sysid, [0] * 18,
         )  # fmt: skip
 
+
+    def _battery(self, _t_s: float, _clock_s: float) -> Any:
+        b = self.ap.battery
+        # ArduPilot: one entry per cell up to 10, UINT16_MAX for the rest (no cell monitor:
+        # the pack voltage in the first, capped at 65.534 V)
+        volts = [min(int(b.voltage_v * 1000), 65534)] + [0xFFFF] * 9
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 0x7FFF, volts,
+            int(b.current_a * 100), int(b.consumed_mah), -1, int(round(b.remaining_frac * 100)),
+            0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+        )  # fmt: skip
+
+    def _mission_current(self, _t_s: float, _clock_s: float) -> Any:
+        ap = self.ap
+        plans, run = ap.plans, ap.mission
+        total = max(plans.count(MISSION) - 1, 0)  # home is not counted (ArduPilot)
+        state = run.state if plans.has_plan(MISSION) else M.MISSION_STATE_NO_MISSION
+        return MissionCurrentWithIds(
+            run.current if plans.has_plan(MISSION) else 0, total, state,
+            1 if ap.mode_name == "AUTO" else 0, plans.plan_id(MISSION), plans.plan_id(FENCE),
+            plans.plan_id(RALLY))

@@ -178,13 +178,15 @@ def test_params_list_read_set(client: GroundStation, vehicle: Vehicle) -> None:
     client.text("unknown")
 
 
-def test_ftp_is_nakked_and_missions_empty(client: GroundStation) -> None:
+def test_ftp_is_nakked_and_a_new_mission_is_its_home_item(client: GroundStation) -> None:
     hdr = bytes([1, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0]) + b"@PARAM/param.pck"
     client.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(hdr.ljust(251, b"\0"))))
     r = bytes(client.wait("FILE_TRANSFER_PROTOCOL").payload)
     assert r[3] == 129 and r[5] == 4 and r[12] == 10  # NAK of OpenFileRO: FileNotFound
     assert int.from_bytes(r[0:2], "little") == 2
     client.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    assert client.wait("MISSION_COUNT").count == 1  # home (ArduPilot's AP_Mission)
+    client.send(M.MAVLink_mission_request_list_message(1, 1, M.MAV_MISSION_TYPE_FENCE))
     assert client.wait("MISSION_COUNT").count == 0
     client.send(M.MAVLink_timesync_message(0, 12345))
     assert client.wait("TIMESYNC").ts1 == 12345
