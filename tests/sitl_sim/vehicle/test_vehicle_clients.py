@@ -188,3 +188,95 @@ def test_mavproxy_sees_mode_position_and_params(plane: VehicleProc, tmp_path: Pa
         except subprocess.TimeoutExpired:
             mp.kill()
             mp.wait(5)
+
+
+HOME = (-35.363262, 149.165237)
+
+
+def _square(half_deg: float, centre: tuple[float, float] = HOME) -> list[tuple[float, float]]:
+    la, lo = centre
+    return [(la - half_deg, lo - half_deg), (la - half_deg, lo + half_deg),
+            (la + half_deg, lo + half_deg), (la + half_deg, lo - half_deg)]
+
+
+async def mavsdk_plans(port: int) -> dict[str, Any]:
+    """Upload and download a geofence (Geofence plugin) and a mission (MissionRaw)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.plugins.geofence.geofence import Circle, FenceType, GeofenceData, Point, Polygon
+    from mavsdk.plugins.mission_raw.mission_raw import MissionItem
+
+    out: dict[str, Any] = {}
+    conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(conf) as sdk:
+        await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+        drone = await sdk.first_autopilot(timeout_s=10)
+        assert drone is not None, "MAVSDK found no autopilot"
+        fence, raw = GeofenceAsync(drone), MissionRawAsync(drone)
+        poly = Polygon([Point(la, lo) for la, lo in _square(0.01)], FenceType.INCLUSION)
+        hole = Circle(Point(HOME[0] + 0.002, HOME[1]), 150.0, FenceType.EXCLUSION)
+        await fence.upload_geofence(GeofenceData([poly], [hole]))
+        out["fence"] = await fence.download_geofence()
+        rel = mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        items = [MissionItem(0, mavlink2.MAV_FRAME_GLOBAL, 16, 1, 1, 0, 0, 0, 0,
+                             int(HOME[0] * 1e7), int(HOME[1] * 1e7), 584.0, 0)]
+        for i, (la, lo) in enumerate(_square(0.005)[:3], start=1):
+            items.append(MissionItem(i, rel, 16, 0, 1, 0, 0, 0, 0, int(la * 1e7),
+                                     int(lo * 1e7), 100.0, 0))
+        await raw.upload_mission(items)
+        out["mission"] = await raw.download_mission()
+        out["sent"] = items
+    return out
+
+
+def test_mavsdk_geofence_and_mission_raw_round_trip(plane: VehicleProc) -> None:
+    _quiet_mavsdk()
+    seen = asyncio.run(asyncio.wait_for(mavsdk_plans(plane.ports["serial0"]), 60))
+    f = seen["fence"]
+    assert len(f.polygons) == 1 and len(f.polygons[0].points) == 4
+    got = [(round(p.latitude_deg, 6), round(p.longitude_deg, 6)) for p in f.polygons[0].points]
+    assert got == [(round(a, 6), round(b, 6)) for a, b in _square(0.01)]
+    assert len(f.circles) == 1 and abs(f.circles[0].radius - 150.0) < 1e-3
+    m = seen["mission"]
+    assert len(m) == 4  # home + 3 waypoints
+    for a, b in zip(m[1:], seen["sent"][1:], strict=True):
+        assert (a.command, a.x, a.y, a.z) == (b.command, b.x, b.y, b.z)
+
+
+def test_mavproxy_wp_and_fence_load_non_interactively(plane: VehicleProc,
+                                                       tmp_path: Path) -> None:
+    wp = tmp_path / "mission.txt"
+    lines = ["QGC WPL 110",
+             f"0\t1\t0\t16\t0\t0\t0\t0\t{HOME[0]:.7f}\t{HOME[1]:.7f}\t584.0\t1"]
+    for i, (la, lo) in enumerate(_square(0.005)[:3], start=1):
+        lines.append(f"{i}\t0\t3\t16\t0\t0\t0\t0\t{la:.7f}\t{lo:.7f}\t100.0\t1")
+    wp.write_text("\n".join(lines) + "\n")
+    fence = tmp_path / "fence.txt"  # MAVProxy's fence file: polygon vertices as items
+    fence.write_text("QGC WPL 110\n" + "".join(
+        f"{i}\t0\t0\t5001\t4\t0\t0\t0\t{la:.7f}\t{lo:.7f}\t0\t1\n"
+        for i, (la, lo) in enumerate(_square(0.01))))
+    # --cmd runs before the vehicle is detected, and MAVProxy's own download on detection
+    # would race a load made then: the loads repeat every 4 s until both were sent
+    cmd = [*mavproxy_cmd(), f"--master=tcp:127.0.0.1:{plane.ports['serial0']}",
+           "--non-interactive", f"--state-basedir={tmp_path}",
+           f"--cmd=repeat add 4 wp load {wp}; repeat add 4 fence load {fence}"]
+    mp = subprocess.Popen(cmd, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True,
+                          env={**os.environ, "MAVLINK20": "1"})
+    try:
+        out = LineReader(mp.stdout)
+        out.wait_for("Detected vehicle 1:1", 20)
+        out.wait_for("Sent all 4 waypoints", 20)
+        out.wait_for("Sent all 4 fence items", 20)
+    finally:
+        mp.kill()
+        mp.wait(5)
+    # the vehicle holds what MAVProxy sent: read back over our own link
+    with GroundStation(f"tcp:127.0.0.1:{plane.ports['serial1']}", compid=191) as c:
+        mission = c.download_plan(mavlink2.MAV_MISSION_TYPE_MISSION)
+        assert [round(m.x * 1e-7, 6) for m in mission[1:]] == \
+            [round(la, 6) for la, _ in _square(0.005)[:3]]
+        fence_items = c.download_plan(mavlink2.MAV_MISSION_TYPE_FENCE)
+        assert [i.command for i in fence_items] == \
+            [mavlink2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION] * 4
