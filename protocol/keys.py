@@ -55,6 +55,7 @@ class Kind(StrEnum):
     CLOCK = "clock"
     CLOCK_HOLD = "clock/hold"
     DETECT = "detect"
+    AREA = "area"
 
 
 #: kinds whose key ends with a UAV id
@@ -169,6 +170,10 @@ class KeySpace:
     def detect(self, uav: int) -> str:
         """Detector readings (:class:`protocol.messages.DetectorReading`) for ``uav``'s agent."""
         return self.key(Kind.DETECT, uav)
+
+    def area(self, uav: int) -> str:
+        """The search area ``uav``'s agent announces (``SearchAreaMsg``)."""
+        return self.key(Kind.AREA, uav)
 
     def clock(self) -> str:
         """The shared simulation clock ticks."""

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.area import SearchArea, load_geojson
 from protocol.config import ConfigError, doc, load, read_toml
 from protocol.errors import ScenarioError
 from protocol.geodesy import AreaFrame
@@ -115,6 +116,27 @@ class ScenarioConfig:
         metadata=doc("altitude of the area origin (and the vehicles' homes) above the WGS-84 "
                      "ellipsoid", "m", lo=-1000.0, hi=100000.0),
     )
+
+    area_geojson: str = field(
+        default="",
+        metadata=doc("GeoJSON file of the search area inside the grid (polygons, no-fly "
+                     "zones: protocol.area); '' = the whole grid; a relative path is from the "
+                     "working directory", ""),
+    )
+
+    def search_area(self) -> SearchArea | None:
+        """The search area of ``area_geojson`` (None: the whole grid); ConfigError naming
+        the field if the file is unreadable or the area is refused on this grid."""
+        if not self.area_geojson:
+            return None
+        try:
+            area = load_geojson(self.area_geojson)
+        except ConfigError as exc:
+            raise ConfigError(f"area_geojson: {exc}") from None
+        why = area.check(self.area_frame())
+        if why:
+            raise ConfigError(f"area_geojson: {self.area_geojson}: search area refused: {why}")
+        return area
 
     def check(self) -> None:
         """Cross-field checks (called by :func:`protocol.config.load`)."""

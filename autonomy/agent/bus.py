@@ -2,10 +2,10 @@
 
 :class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``sensor/<I>``,
 ``detect/<I>`` (the detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
-positions, for the reactive separation) and the liveliness of ``alive/*``; declares the
-token ``alive/<I>``; publishes ``obs/<I>``, ``plan/<I>``, ``state/<I>`` and
-``digest/<I>``. Zenoh's callbacks only queue raw bytes and wake the loop through a pipe
-(:attr:`AgentBus.wake_fd`);
+positions, for the reactive separation), ``area/*`` (search areas from ground stations)
+and the liveliness of ``alive/*``; declares the token ``alive/<I>``; publishes
+``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>`` and ``area/<I>``. Zenoh's
+callbacks only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
 :meth:`AgentBus.intake` decodes and validates everything in the main thread
 (:func:`protocol.messages.decode` with the area shape, the key's UAV against the
 message's, the message type against the key) and turns it into the core's types. A bad
@@ -39,6 +39,7 @@ from protocol.messages import (
     DetectorReading,
     MapDigest,
     PlanMsg,
+    SearchAreaMsg,
     SensorObservation,
     decode,
     encode,
@@ -115,7 +116,14 @@ class PeerState:
     state: AgentState
 
 
-Intake = PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState
+@dataclass(frozen=True)
+class PeerArea:
+    """A search area another agent announced (its vehicle's GCS drew it)."""
+
+    msg: SearchAreaMsg
+
+
+Intake = PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
 
 
 class AgentBus:
@@ -167,6 +175,7 @@ class AgentBus:
             Kind.PLAN: s.declare_publisher(k.plan(self.uav)),
             Kind.STATE: s.declare_publisher(k.state(self.uav)),
             Kind.DIGEST: s.declare_publisher(k.digest(self.uav)),
+            Kind.AREA: s.declare_publisher(k.area(self.uav)),
         }
         self.subs = [
             s.declare_subscriber(k.sensor(self.uav), self._on_sample),
@@ -174,6 +183,7 @@ class AgentBus:
             s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.STATE), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.AREA), self._on_sample),
         ]
         self.token = s.liveliness().declare_token(k.alive(self.uav))
         self.subs.append(
@@ -251,7 +261,7 @@ class AgentBus:
                     log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
                     self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
                 continue
-            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE) and pk.uav == self.uav:
+            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA) and pk.uav == self.uav:
                 continue  # our own publication echoed back
             self.c["msgs_received"] += 1
             try:
@@ -305,4 +315,9 @@ class AgentBus:
                 self.reject("type", f"{type(msg).__name__} on state")
                 return None
             return PeerState(msg)
+        if kind is Kind.AREA:
+            if not isinstance(msg, SearchAreaMsg):
+                self.reject("type", f"{type(msg).__name__} on area")
+                return None
+            return PeerArea(msg)
         return None

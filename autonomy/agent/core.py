@@ -158,6 +158,17 @@ class AgentCore:
         if self.merge.senders(g) >= self.alive | {self.uav}:
             self.merge.prepare(g + 1)
 
+    def uav_states(self, now_s: float) -> list[tuple[int, int, int]]:
+        """Where the UAVs are as far as this agent knows: its own target cell and each
+        alive peer's latest plan at the current step, as (ix, iy, heading)."""
+        g = decision_step(now_s, self.step_s)
+        t = self.target
+        out = [(t.ix, t.iy, t.heading)]
+        for p in self.usable_peers(g).values():
+            st = p.state_at(g)
+            out.append((int(st.ix), int(st.iy), int(st.heading)))
+        return out
+
     # ------------------------------------------------------------------ decisions
     def usable_peers(self, g: int) -> dict[int, Plan]:
         """Peers' plans that count: alive and not older than the max age."""

@@ -42,6 +42,7 @@ from typing import Any
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.fence import FenceReader, Item
 from autonomy.agent.limits import needed_params
 from autonomy.agent.telemetry import Position, Telemetry
 from protocol import mavlink as pm
@@ -55,8 +56,10 @@ UNREAD_STREAMS = (
     mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_VFR_HUD,
     mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
     mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
 )
+#: what the fence reader reads (MISSION_CURRENT's fence id, then the download)
+_FENCE_MSGS = frozenset({"MISSION_CURRENT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"})
 
 
 class Action:
@@ -241,7 +244,8 @@ class VehicleLink:
     def __init__(self, url: str, cfg: AgentConfig, *, uav: int, sysid: int,
                  counters: Counter[str], on_position: Callable[[Position], None],
                  on_pause: Callable[[], None], signing_key: bytes | None = None,
-                 on_params: Callable[[str, dict[str, float]], None] | None = None) -> None:
+                 on_params: Callable[[str, dict[str, float]], None] | None = None,
+                 on_fence: Callable[[int, list[Item]], None] | None = None) -> None:
         self.url = url
         self.cfg = cfg
         self.uav = uav
@@ -263,6 +267,9 @@ class VehicleLink:
         self.status = AgentStatus.STARTING
         self.telemetry = Telemetry(sysid, cfg.link_timeout_wall_s)
         self.action = Action(self, cfg, counters)
+        #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
+        self.fence = None if on_fence is None else FenceReader(
+            sysid, self.action.send, on_fence, counters)
 
     def fileno(self) -> int | None:
         """The connection's socket for ``select`` (None without one)."""
@@ -299,6 +306,8 @@ class VehicleLink:
                 self.conn.close()
         self.conn = None
         self.telemetry.fresh = False
+        if self.fence is not None:
+            self.fence.link_lost()
         self._set_commanding(False, f"link lost ({why})")
         self.status = AgentStatus.NO_LINK
         self.c["link_losses"] += 1
@@ -312,6 +321,8 @@ class VehicleLink:
             return
         for m in self.conn.recv(0.0):
             self._handle(m, wall)
+        if self.fence is not None and self.conn is not None:
+            self.fence.tick(wall)
         if self.conn is not None and self.conn.lost:
             self.drop(wall, "socket closed")
         elif self.conn is not None and self.telemetry.timed_out(wall):
@@ -354,6 +365,8 @@ class VehicleLink:
             self._on_command(m)
         elif t == "STATUSTEXT":
             log.info("vehicle: %s", pm.text_of(m.text))
+        elif t in _FENCE_MSGS and self.fence is not None:
+            self.fence.on_message(m, wall)
 
     def _on_heartbeat(self, m: Any, wall: float) -> None:
         tel = self.telemetry

@@ -53,12 +53,14 @@ import time
 from collections import Counter
 from typing import Any
 
+from autonomy.agent.area import AreaKeeper
 from autonomy.agent.avoid import Avoider, Track
 from autonomy.agent.bus import (
     AgentBus,
     OwnDetection,
     OwnReading,
     PeerAlive,
+    PeerArea,
     PeerObs,
     PeerPlan,
     PeerState,
@@ -75,6 +77,7 @@ from autonomy.agent.options import AgentOptions
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger
+from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.config import SearchConfig
 from autonomy.core.planner import UavState
@@ -118,6 +121,9 @@ class AgentProcess:
         base = CIM(self.shape, search, cell_m=scenario.cell_m, step_s=self.step_s,
                    prior_p=None if prior is None else prior.p,
                    spreads=None if prior is None else prior.spreads)
+        area = scenario.search_area()  # the scenario's own area (ConfigError if refused)
+        if area is not None:
+            apply_area(base, area.cell_mask(self.frame))
         e = entry_cells(scenario)[self.uav]
         self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
@@ -136,7 +142,8 @@ class AgentProcess:
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
                                 counters=self.c, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
-                                on_params=self._on_params)
+                                on_params=self._on_params, on_fence=self._on_fence)
+        self.areas = AreaKeeper(self.uav, self.frame, self.core.merge, cfg.window_steps)
         self.preflight_error = ""  # the vehicle cannot fly this scenario (ends the loop)
         # reactive separation: peers' reported tracks, one linear lat/lon map for the area
         # (relative positions of nearby UAVs are what matters, and it is exact enough there)
@@ -206,6 +213,21 @@ class AgentProcess:
                         "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
             self.trigger.acceptance_radius_m = r
 
+    def _on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]]) -> None:
+        """The vehicle's geofence changed (a GCS uploaded one): the new search area, or a
+        STATUSTEXT saying why it was refused (the old area stays)."""
+        now = self.clock.now_s(time.monotonic())
+        msg, why = self.areas.from_fence(fence_id, items, now, self.core.uav_states(now))
+        act = self.link.action
+        if msg is None:
+            log.warning("agent %d: search area refused: %s", self.uav, why)
+            act.status_text(f"area refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
+            return
+        what = "whole grid" if msg.clear else f"{self.areas.history[-1]['cells']} cells"
+        log.info("agent %d: search area %s from step %d", self.uav, what, msg.effective_step)
+        act.status_text(f"search area: {what} from step {msg.effective_step}")
+        self.bus.put(Kind.AREA, msg)
+
     def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
                cell: UavState) -> Track:
         n, e = self._lin.offset_m(lat, lon)
@@ -273,6 +295,12 @@ class AgentProcess:
                     self.bus.reject("obs_" + res.rejected)
                     continue
                 self.c["peer_obs"] += res.accepted
+            elif isinstance(item, PeerArea):
+                why = self.areas.from_peer(item.msg)
+                if why:
+                    self.bus.reject("area", f"from agent {item.msg.uav}: {why}")
+                else:
+                    self.c["peer_areas"] += 1
             elif isinstance(item, PeerPlan):
                 why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
                 if why:
@@ -435,13 +463,15 @@ class AgentProcess:
 
     # ---------------------------------------------------------------- results
     def report(self) -> dict[str, Any]:
-        return agent_report(
+        rep = agent_report(
             uav=self.uav, sysid=self.sysid, seed=self.opts.seed, scenario=self.opts.scenario,
             wall_s=time.monotonic() - self.t_start_wall, cpu_s=time.process_time(),
             sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
             counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
             cfg=self.cfg, search=self.search, frame=self.frame)
+        rep["areas"] = {"accepted": list(self.areas.history), "refused": dict(self.areas.refused)}
+        return rep
 
     def write_outputs(self) -> None:
         """``agent<I>.json`` and ``agent<I>_cim.npz`` into ``out_dir`` (if any)."""

@@ -180,6 +180,26 @@ class TargetBelief:
         self.lam[ix, iy] = lam_x * (1.0 - r[-1])
         return r
 
+    # ------------------------------------------------------------------ the search area
+    def restrict(self, mask: NDArray[np.bool_], *, renormalise: bool) -> None:
+        """Keep the belief to the search area ``mask`` (nx, ny). ``renormalise`` (an area
+        was just drawn): each spread is renormalised over the area with its weight kept --
+        the target is taken to be in the area. Otherwise (after a prediction) the mass that
+        moved out of the area leaves with its share of the weight:
+        ``w_j <- w_j sum_area q_j``. A spread with no mass left in the area keeps weight 0
+        and a uniform spread over it. The background outside is 0."""
+        m = np.asarray(mask, dtype=bool)
+        if self.q.shape[0]:
+            q = self.q * m
+            inside = q.sum(axis=(1, 2))
+            ok = inside > 0
+            self.w = np.where(ok, self.w if renormalise else self.w * inside, 0.0)
+            q[ok] /= inside[ok][:, None, None]
+            if not ok.all():
+                q[~ok] = m / max(int(m.sum()), 1)
+            self.q = q
+        self.lam = self.lam * m
+
     # ------------------------------------------------------------------ eqs. 19-24
     def predict(self, kernel: NDArray[np.float64]) -> None:
         """One prediction of target motion (eq. 24): every spread and the background, with

@@ -99,6 +99,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from autonomy.core.area import restrict_to_area
 from autonomy.core.belief import TargetBelief, likelihood_factors
 from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
@@ -151,6 +152,11 @@ class CIM:
         self.cell_m = float(cell_m)
         self.step_s = float(step_s)
         self.step = int(step)
+        #: the operator's search area (nx, ny) bool once one is applied (:mod:`.area`): the
+        #: map is kept to it; ``plan_mask`` is what plans keep to (the same, or an area
+        #: still to take effect, so the UAVs fly into it before it does)
+        self.area_mask: NDArray[np.bool_] | None = None
+        self.plan_mask: NDArray[np.bool_] | None = None
         if prior_p is None:
             p = np.full(self.shape, cfg.prior_background_p, dtype=np.float64)
         else:
@@ -359,10 +365,10 @@ class CIM:
         if cfg.handover_on_detection:
             for ix, iy in zip(*np.nonzero(det & ~hit), strict=True):
                 b.hand_over(int(ix), int(iy), found=False)
-        self.p = self._planner_p()
+        self.p = self.planner_map()
         return confs
 
-    def _planner_p(self) -> NDArray[np.float64]:
+    def planner_map(self) -> NDArray[np.float64]:
         """The planner's map on the ``targets`` belief: the belief's sum map, and at a cell
         with promising unconfirmed evidence (``ev >= revisit_p`` after a recent detection)
         at least that evidence, so that the planner comes back for the confirming look."""
@@ -403,8 +409,10 @@ class CIM:
                     qt = predict(self.track_q, self.kernel)
                     self.track_q = qt / qt.sum(axis=(1, 2), keepdims=True)
         self.step += 1
-        if self.belief is not None:
-            self.p = self._planner_p()
+        if self.area_mask is not None:
+            restrict_to_area(self, self.area_mask, renormalise=False)
+        elif self.belief is not None:
+            self.p = self.planner_map()
         self._pending = []
         self._base = None
         self._returned = set()

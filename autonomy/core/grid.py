@@ -62,12 +62,10 @@ def in_area(ix: NDArray[np.int64], iy: NDArray[np.int64], shape: tuple[int, int]
     return (ix >= 0) & (ix < shape[0]) & (iy >= 0) & (iy < shape[1])
 
 
-@lru_cache(maxsize=16)
-def _viable(shape: tuple[int, int]) -> NDArray[np.bool_]:
+def _successors(shape: tuple[int, int]) -> list[list[tuple]]:
+    """For each heading, the three moves' (inside, x2, y2, h2) over the whole grid."""
     nx, ny = shape
-    ok = np.ones((nx, ny, N_HEADINGS), dtype=bool)
     ixs, iys = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    # succ[m, h] -> successor cell arrays for each state
     succ = []
     for h in range(N_HEADINGS):
         row = []
@@ -76,6 +74,18 @@ def _viable(shape: tuple[int, int]) -> NDArray[np.bool_]:
             inside = in_area(x2, y2, shape)
             row.append((inside, np.clip(x2, 0, nx - 1), np.clip(y2, 0, ny - 1), int(h2)))
         succ.append(row)
+    return succ
+
+
+@lru_cache(maxsize=16)
+def _viable(shape: tuple[int, int], mask_bytes: bytes | None) -> NDArray[np.bool_]:
+    nx, ny = shape
+    if mask_bytes is None:
+        cells = np.ones((nx, ny), dtype=bool)
+    else:
+        cells = np.frombuffer(mask_bytes, dtype=bool).reshape(nx, ny)
+    ok = np.repeat(cells[:, :, None], N_HEADINGS, axis=2)
+    succ = _successors(shape)
     while True:
         new = np.zeros_like(ok)
         for h in range(N_HEADINGS):
@@ -90,12 +100,73 @@ def _viable(shape: tuple[int, int]) -> NDArray[np.bool_]:
     return ok
 
 
-def viable_states(shape: tuple[int, int]) -> NDArray[np.bool_]:
+def _mask_key(shape: tuple[int, int], mask: NDArray[np.bool_] | None) -> bytes | None:
+    if mask is None:
+        return None
+    m = np.ascontiguousarray(mask, dtype=bool)
+    if m.shape != tuple(shape):
+        raise ValueError(f"mask of shape {m.shape} for a {shape} grid")
+    return None if m.all() else m.tobytes()
+
+
+def viable_states(shape: tuple[int, int],
+                  mask: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
     """Viability kernel, shape ``(nx, ny, 8)``: True where an infinite legal path exists.
 
-    Cached per grid shape and read-only.
+    ``mask`` (nx, ny), if given, is the search area within the grid (an operator's polygon):
+    the kernel is then of the paths that stay on its cells. Cached per grid shape and mask,
+    read-only.
     """
-    return _viable((int(shape[0]), int(shape[1])))
+    sh = (int(shape[0]), int(shape[1]))
+    return _viable(sh, _mask_key(sh, mask))
+
+
+@lru_cache(maxsize=8)
+def _to_kernel(shape: tuple[int, int], mask_bytes: bytes | None) -> NDArray[np.int64]:
+    nx, ny = shape
+    inner = _viable(shape, mask_bytes)
+    outer = _viable(shape, None)
+    far = np.iinfo(np.int64).max // 2
+    dist = np.where(inner, 0, far).astype(np.int64)
+    succ = _successors(shape)
+    while True:
+        new = dist.copy()
+        for h in range(N_HEADINGS):
+            best = np.full((nx, ny), far, dtype=np.int64)
+            for inside, x2, y2, h2 in succ[h]:
+                nxt = np.where(inside & outer[x2, y2, h2], dist[x2, y2, h2], far)
+                best = np.minimum(best, nxt)
+            new[:, :, h] = np.minimum(dist[:, :, h], np.where(best < far, best + 1, far))
+        if np.array_equal(new, dist):
+            break
+        dist = new
+    dist.setflags(write=False)
+    return dist
+
+
+def steps_to_kernel(shape: tuple[int, int], mask: NDArray[np.bool_] | None) -> NDArray[np.int64]:
+    """Moves from each state ``(nx, ny, 8)`` into the kernel of ``mask`` by legal moves that
+    never leave the grid (0 inside it; a huge number where it cannot be reached). A UAV
+    outside a new search area follows it down (:func:`transit_move`)."""
+    sh = (int(shape[0]), int(shape[1]))
+    return _to_kernel(sh, _mask_key(sh, mask))
+
+
+def transit_move(ix: int, iy: int, h: int, shape: tuple[int, int],
+                 mask: NDArray[np.bool_] | None) -> int | None:
+    """The move that brings a UAV at ``(ix, iy, h)`` closest to the kernel of ``mask``
+    (straight first among equals, then left, then right); None if none is legal."""
+    dist = steps_to_kernel(shape, mask)
+    outer = viable_states(shape)
+    best: tuple[int, int] | None = None
+    for m in (0, -1, 1):
+        x2, y2, h2 = step(ix, iy, h, m)
+        if not in_area(x2, y2, shape) or not outer[int(x2), int(y2), int(h2)]:
+            continue
+        d = int(dist[int(x2), int(y2), int(h2)])
+        if best is None or d < best[0]:
+            best = (d, m)
+    return None if best is None else best[1]
 
 
 def legal_moves(ix: int, iy: int, h: int, shape: tuple[int, int]) -> list[int]:

@@ -72,6 +72,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from autonomy.core.area import apply_area, plan_within
 from autonomy.core.cim import CIM
 from autonomy.core.observations import Observations
 from autonomy.errors import MapError
@@ -200,6 +201,8 @@ class MergedCIM:
         self._chain: dict[int, tuple[CIM, list[object]]] = {}
         self.chain_hits = 0
         self.chain_misses = 0
+        # search areas to take effect: (step, order key, mask or None for the whole grid)
+        self._areas: list[tuple[int, tuple[int, ...], NDArray[np.bool_] | None]] = []
         if self._final.step % cfg.checkpoint_steps == 0:
             self._checkpoint()
 
@@ -356,7 +359,8 @@ class MergedCIM:
             del self._chain[k]
 
     def _replay_one(self, cim: CIM, s: int) -> list[object]:
-        """Fold step ``s``'s logged observations into ``cim`` (at step s) and advance it.
+        """Fold step ``s``'s logged observations into ``cim`` (at step s) and advance it;
+        a search area due at step ``s + 1`` takes effect then.
 
         The one implementation of a step's fold, shared by finalization and the working
         map, so a precomputed replay is bit-identical to finalizing the same log."""
@@ -365,7 +369,45 @@ class MergedCIM:
         if entries:
             found = list(cim.observe(self._observations(s, entries, None).canonical()))
         cim.advance()
+        due, mask = self._area_due(s + 1)
+        if due:
+            apply_area(cim, mask)
         return found
+
+    # ------------------------------------------------------------------ search areas
+    def schedule_area(self, step: int, mask: NDArray[np.bool_] | None,
+                      key: tuple[int, ...] = ()) -> str | None:
+        """The search area ``mask`` (None: the whole grid) takes effect when the map reaches
+        ``step``; None if scheduled, else why not.
+
+        Areas are ordered by ``key`` (when and by whom each was drawn): one is superseded by
+        any with a larger key that takes effect at the same step or earlier, so the areas
+        in effect depend on the set of announcements, not on the order they arrived in."""
+        step, key = int(step), tuple(key)
+        if step <= int(self._final.step):
+            return f"step {step} is already finalized (F = {self._final.step})"
+        if any(k == key for _s, k, _m in self._areas):
+            return None  # the same announcement again
+        if any(k > key and s <= step for s, k, _m in self._areas):
+            return "superseded by a later area"
+        gone = [a for a in self._areas if a[1] < key and a[0] >= step]
+        self._areas = [a for a in self._areas if a not in gone]
+        self._areas.append((step, key, mask))
+        self._areas.sort(key=lambda a: (a[0], a[1]))
+        self._invalidate(min([step] + [a[0] for a in gone]) - 1)
+        return None
+
+    def pending_area(self, step: int) -> tuple[int, NDArray[np.bool_] | None] | None:
+        """The last area that takes effect after ``step``: (its step, mask)."""
+        later = [a for a in self._areas if a[0] > step]
+        if not later:
+            return None
+        s, _k, m = later[-1]
+        return s, m
+
+    def _area_due(self, step: int) -> tuple[bool, NDArray[np.bool_] | None]:
+        due = [a for a in self._areas if a[0] == step]
+        return (True, due[-1][2]) if due else (False, None)
 
     def _replayed(self, step: int) -> CIM:
         """The map at ``cim.step == step`` (logged steps F..step-1 replayed), from the
@@ -412,6 +454,8 @@ class MergedCIM:
             self._done_keys.pop(s - self._done_keep, None)
             if self._final.step % self.cfg.checkpoint_steps == 0:
                 out.append(self._checkpoint())
+        # taken effect in the finalized map
+        self._areas = [a for a in self._areas if a[0] > self._final.step]
         return out
 
     def _checkpoint(self) -> Checkpoint:
@@ -437,4 +481,7 @@ class MergedCIM:
             entries = self._log.get(int(step))
             if entries:
                 cim.observe(self._observations(int(step), entries, None).canonical())
+        pending = self.pending_area(int(cim.step))
+        if pending is not None:
+            plan_within(cim, pending[1])  # fly into an area before it takes effect
         return cim

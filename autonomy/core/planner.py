@@ -324,13 +324,17 @@ def plan(
         raise PlanningError(f"horizon must be >= 1, got {n_h}")
     nx, ny = cim.shape
     ix0, iy0, h0 = int(state.ix), int(state.iy), int(state.heading)
-    viable = grid.viable_states(cim.shape)
-    if not (0 <= ix0 < nx and 0 <= iy0 < ny and 0 <= h0 < 8) or not viable[ix0, iy0, h0]:
+    if not (0 <= ix0 < nx and 0 <= iy0 < ny and 0 <= h0 < 8) or \
+            not grid.viable_states(cim.shape)[ix0, iy0, h0]:
         raise PlanningError(
             f"UAV {uav} state ({ix0}, {iy0}, heading {h0}) is outside the viability kernel "
             f"of the {nx}x{ny} area"
         )
     st = UavState(ix0, iy0, h0)
+    mask = cim.plan_mask
+    viable = grid.viable_states(cim.shape, mask)
+    if not viable[ix0, iy0, h0]:
+        return transit_plan(cim, uav, st, n_h)
     ctx = _Context(cim, uav, st, peers, cfg, n_h)
     if n_h <= cfg.exhaustive_max_horizon:
         moves, cx, cy, heads, value = _exhaustive(ctx, st, n_h, viable)
@@ -345,6 +349,26 @@ def plan(
         headings=heads,
         value=value,
     )
+
+
+def transit_plan(cim: CIM, uav: int, st: UavState, n_h: int) -> Plan:
+    """Outside the search area's kernel (an operator just drew a smaller area): the
+    shortest way in (:func:`autonomy.core.grid.transit_move`), then straight on, with no
+    search value; the planner takes over once the UAV is inside."""
+    x, y, h = st.ix, st.iy, st.heading
+    moves, cells, heads = [], [], []
+    for _ in range(n_h):
+        m = grid.transit_move(x, y, h, cim.shape, cim.plan_mask)
+        if m is None:
+            raise PlanningError(f"UAV {uav} at ({x}, {y}, heading {h}) has no legal move")
+        x2, y2, h2 = grid.step(x, y, h, m)
+        x, y, h = int(x2), int(y2), int(h2)
+        moves.append(m)
+        cells.append((x, y))
+        heads.append(h)
+    return Plan(uav=int(uav), step=int(cim.step), start=st,
+                moves=np.array(moves, dtype=np.int64), cells=np.array(cells, dtype=np.int64),
+                headings=np.array(heads, dtype=np.int64), value=0.0)
 
 
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:

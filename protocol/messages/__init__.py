@@ -6,6 +6,7 @@
 * :mod:`~protocol.messages.base`: type codes, enums and the messages' common base;
 * :mod:`~protocol.messages.schema`: the frozen message dataclasses with their validation;
 * :mod:`~protocol.messages.detection`: :class:`DetectorReading`, the detector input;
+* :mod:`~protocol.messages.area_msg`: :class:`SearchAreaMsg`, an operator's search area;
 * :mod:`~protocol.messages.fields`: the field checks the dataclasses run when built;
 * :mod:`~protocol.messages.layout`: the declarative payload layout and its generic walk;
 * :mod:`~protocol.messages.codec`: the wire format (specified in its docstring), the
@@ -43,6 +44,7 @@ from protocol.messages.schema import (
     Message,
     MsgType,
     PlanMsg,
+    SearchAreaMsg,
     SensorObservation,
     VehicleTruth,
     plan_cells,
@@ -68,6 +70,7 @@ __all__ = [
     "Message",
     "MsgType",
     "PlanMsg",
+    "SearchAreaMsg",
     "SensorObservation",
     "VehicleTruth",
     "coarse_map",

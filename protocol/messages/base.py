@@ -25,6 +25,7 @@ class MsgType(IntEnum):
     CLOCK_HOLD = 7
     VEHICLE_TRUTH = 8
     DETECTOR_READING = 9
+    SEARCH_AREA = 10
 
 
 class AgentStatus(IntEnum):

@@ -68,6 +68,15 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         u16[n_cells][2] cells, i32[n_vertices][2] polygon_e7 (lat, lon in 1e-7 deg),
         i32[n_det][2] det_pos_e7 (lat, lon), f32[n_det] det_sigma_m, f32[n_det] det_lr
 
+   10 SearchAreaMsg      agent (or launcher) -> all, key area/<uav>
+        u16 uav, u32 area_id, u32 effective_step, u64 sim_time_us, u8 flags (bit 0 clear),
+        u16 n_zones, u16 n_points, u8[n_zones] zone_kind (0 incl. polygon, 1 excl. polygon,
+        2 incl. circle, 3 excl. circle), u16[n_zones] zone_len, f32[n_zones] radius_m,
+        i32[n_points][2] points_e7 (lat, lon in 1e-7 deg)
+
+Type 10 was added within schema version 2: a receiver that predates it refuses it as an
+unknown type, which it counts and survives; no other layout changed.
+
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
 
 Validation on decode raises a :class:`~protocol.errors.MessageError` subclass and
@@ -107,6 +116,7 @@ from protocol.messages.schema import (
     Message,
     MsgType,
     PlanMsg,
+    SearchAreaMsg,
     SensorObservation,
     VehicleTruth,
 )
@@ -208,6 +218,19 @@ LAYOUTS: tuple[Layout, ...] = (
             Array("det_pos_e7", "<i4", ("n_det", 2)),
             Array("det_sigma_m", "<f4", ("n_det",), to="float32"),
             Array("det_lr", "<f4", ("n_det",), to="float32"),
+        ),
+    ),
+    Layout(
+        SearchAreaMsg,
+        fixed=(
+            ("uav", "H"), ("area_id", "I"), ("effective_step", "I"), ("sim_time_us", "Q"),
+            Flags("flags", {"clear": 1}), Count("n_zones", "H"), Count("n_points", "H"),
+        ),
+        arrays=(
+            Array("zone_kind", "u1", ("n_zones",)),
+            Array("zone_len", "<u2", ("n_zones",)),
+            Array("radius_m", "<f4", ("n_zones",), to="float32"),
+            Array("points_e7", "<i4", ("n_points", 2)),
         ),
     ),
 )

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from protocol.errors import InvalidFieldError
 from protocol.keys import UAV_ID_MAX
+from protocol.messages.area_msg import SearchAreaMsg
 from protocol.messages.base import AgentStatus, HoldReason, MessageBase, MsgType
 from protocol.messages.detection import DetectorReading
 from protocol.messages.fields import (
@@ -380,10 +381,11 @@ Message = (
     | ClockHold
     | VehicleTruth
     | DetectorReading
+    | SearchAreaMsg
 )
 
 __all__ = [
     "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
-    "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg",
+    "HoldReason", "SearchAreaMsg", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg",
     "SensorObservation", "VehicleTruth", "plan_cells",
 ]

@@ -35,6 +35,7 @@ from protocol.messages import (
     plan_cells,
     reading_from_json,
 )
+from protocol.messages.area_msg import SearchAreaMsg
 
 # One message of each type and its exact bytes. If a golden string changes, the wire
 # format changed: bump SCHEMA_VERSION and update the module docstring, do not just
@@ -158,6 +159,16 @@ GOLDEN = [
         "000600060001000000000000003240000000000000f87f",
     ),
 ]
+GOLDEN.append((
+    SearchAreaMsg(
+        uav=3, area_id=77, effective_step=120, sim_time_us=5_000_000, clear=False,
+        zone_kind=[0, 3], zone_len=[3, 1], radius_m=[0.0, 100.0],
+        points_e7=[[-350_000_000, 1_490_000_000], [-350_000_000, 1_491_000_000],
+                   [-349_000_000, 1_491_000_000], [-349_500_000, 1_490_500_000]],
+    ),
+    "5357020a45000000157fff0c03004d00000078000000404b4c00000000000002000400000303000100"
+    "000000000000c842806c23eb8098cf58806c23ebc0dade58c0ae32ebc0dade58a00d2beba039d758",
+))
 MSGS = [m for m, _ in GOLDEN]
 
 
