@@ -73,7 +73,7 @@ class SearchArea:
     def check(self, frame: AreaFrame) -> str:
         """"" if this area is usable on ``frame``'s grid, else the reason it is not."""
         for i, z in enumerate(self.zones):
-            what = f"zone {i} ({'inclusion' if z.include else 'exclusion'})"
+            what = f"zone {i}"
             pts = [z.centre] if z.is_circle else list(z.vertices)  # type: ignore[list-item]
             for lat, lon in pts:
                 if not (math.isfinite(lat) and math.isfinite(lon)):
@@ -86,22 +86,22 @@ class SearchArea:
                 try:
                     _ne(frame, [z.centre])  # type: ignore[list-item]
                 except GeodesyError:
-                    return f"{what}: too far from the map to be mapped onto it"
+                    return f"{what} is too far from the map"
                 continue
             try:
                 ne = _ne(frame, z.vertices)
             except GeodesyError:
-                return f"{what}: too far from the map to be mapped onto it"
+                return f"{what} is too far from the map"
             if len({(round(n, 3), round(e, 3)) for n, e in ne}) < 3:
-                return f"{what}: fewer than 3 distinct vertices"
+                return f"{what} has fewer than 3 vertices"
             if _self_intersects(ne):
-                return f"{what}: the polygon crosses itself"
+                return f"{what} crosses itself"
         mask = self._mask(frame)
         for i, z in enumerate(self.zones):
             if z.include and not _zone_mask(frame, z).any():
-                return f"zone {i} (inclusion) covers no cell of the map (outside it?)"
+                return f"zone {i} covers no cell of the map"
         if not mask.any():
-            return "no cell of the map is left in the area"
+            return "no cell of the map is left"
         return ""
 
     # ------------------------------------------------------------------ cells

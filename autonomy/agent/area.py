@@ -112,5 +112,6 @@ class AreaKeeper:
                 "key": list(key), "from_uav": int(msg.uav), "area_id": int(msg.area_id),
                 "effective_step": int(msg.effective_step), "clear": bool(msg.clear),
                 "cells": None if mask is None else int(mask.sum()),
+                "geojson": None if msg.clear else msg.to_area().to_geojson(),  # type: ignore[union-attr]
             })
         return ""

@@ -61,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="deterministic lockstep clock (waits at decision points, bounded)")
     a("--steps", type=int, default=None, help="decisions per agent [scenario's]")
     a("--seed", type=int, default=d.seed, help="world seed, as swarm bench [%(default)s]")
+    a("--area", default=d.area, metavar="FILE.geojson",
+      help="search area inside the grid: polygons, holes and no-fly zones [the scenario's]")
     a("--out", default=d.out_dir, help="output directory [%(default)s]")
     a("--base-port", type=int, default=d.base_port,
       help="vehicle I: GCS TCP base+10I, companion base+10I+2 [%(default)s]")
@@ -82,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_config(args: argparse.Namespace) -> SitlConfig:
     over: dict[str, Any] = {
-        "scenario": args.scenario, "seed": args.seed, "out_dir": args.out,
+        "scenario": args.scenario, "seed": args.seed, "out_dir": args.out, "area": args.area,
         "base_port": args.base_port, "zenoh_port": args.zenoh_port, "gcs_udp": args.gcs_udp,
         "frame": args.frame, "preflight": not args.no_preflight,
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,

@@ -28,6 +28,10 @@ class SitlConfig:
         default=None, metadata=doc("decisions per agent (None: the scenario's)", "", lo=1)
     )
     seed: int = field(default=0, metadata=doc("world seed (targets, report, sensor)", "", lo=0))
+    area: str = field(
+        default="", metadata=doc("GeoJSON search area every agent starts with ('' = the "
+                                 "scenario's); copied to DIR/area.geojson")
+    )
     out_dir: str = field(default="sitl-out", metadata=doc("output directory"))
     base_port: int = field(
         default=5760,

@@ -9,6 +9,7 @@ and the plots. Nothing here prints or exits; progress goes through callbacks.
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -20,10 +21,12 @@ from typing import Any
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.limits import pace_speeds_mps
 from autonomy.core.config import resolve_search
+from protocol.area import load_geojson
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.mission import decision_step, load_scenario_file, scenario_agent_table
 from sitl_sim.errors import SitlError
+from sitl_sim.launch.area_report import area_figures
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
@@ -114,7 +117,15 @@ class SitlRun:
             over["n_uavs"] = int(cfg.uavs)
         if cfg.steps is not None:
             over["steps"] = int(cfg.steps)
+        if cfg.area:
+            over["area_geojson"] = str(Path(cfg.out_dir).resolve() / "area.geojson")
         self.scenario, file_search = load_scenario_file(cfg.scenario, over)
+        # the search area: checked now (fail fast), copied into the run directory at start
+        self.area = (load_geojson(cfg.area) if cfg.area else self.scenario.search_area())
+        if self.area is not None:
+            why = self.area.check(self.scenario.area_frame())
+            if why:
+                raise ConfigError(f"--area {cfg.area}: search area refused: {why}")
         # --search-set: validated now (fail fast, naming the field), then written into the
         # run's scenario.toml [search] table, which the agents and the reference run read
         search_over = parse_overrides(list(cfg.search_set))
@@ -272,6 +283,8 @@ class SitlRun:
         for old in [*self.out.glob("agent*.json"), *self.out.glob("agent*_cim.npz"),
                     self.out / "world.json", self.out / "report.json"]:
             old.unlink(missing_ok=True)
+        if c.area and self.area is not None:
+            write_json(self.out / "area.geojson", self.area.to_geojson())
         self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table,
                                                     self.agent_table))
         intel = write_intel(self.scenario, c.seed, self.intel_path)
@@ -450,6 +463,13 @@ class SitlRun:
         rep = build_report(self.out, n_uavs=self.n, exits=exits,
                            wall_s=time.monotonic() - self.t0_wall, ended_by=self.ended_by,
                            extra=extra)
+        try:
+            world = json.loads((self.out / "world.json").read_text())
+            agents = [json.loads(p.read_text()) for p in sorted(self.out.glob("agent*.json"))]
+            rep["area"] = area_figures(world, agents, self.scenario.area_frame())
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            rep["area"] = None
+            rep["problems"].append(f"area figures: {type(exc).__name__}: {exc}")
         try:
             rep["plots"] = [str(p) for p in write_plots(self.out, self.scenario,
                                                         self.cfg.seed, fast)]

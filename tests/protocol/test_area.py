@@ -56,7 +56,7 @@ def test_no_fly_zones_are_cut_out_and_inclusions_intersect() -> None:
 
 
 @pytest.mark.parametrize(("zone", "why"), [
-    (Zone(True, (_latlon(1, 1), _latlon(1, 1), _latlon(1, 1 + 1e-9))), "fewer than 3 distinct"),
+    (Zone(True, (_latlon(1, 1), _latlon(1, 1), _latlon(1, 1 + 1e-9))), "fewer than 3 vertices"),
     (Zone(True, ((10.0, 0.0), (10.0, 1.0), (11.0, 0.0))), "too far from the map"),
     (Zone(True, ((float("nan"), 0.0), (1.0, 1.0), (2.0, 0.0))), "not a number"),
     (Zone(True, ((95.0, 0.0), (1.0, 1.0), (2.0, 0.0))), "not a latitude"),
