@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, str] = {
     "world": "sitl_sim.world.cli",
     "agent": "autonomy.agent.cli",
     "sitl": "sitl_sim.launch.cli",
+    "export": "sitl_sim.export.cli",
 }
 
 #: short help shown before a module is imported
@@ -35,6 +36,7 @@ _SHORT_HELP: dict[str, str] = {
     "world": "run the world process: ground-truth targets and sensor observations",
     "agent": "run one UAV agent (companion computer) for one vehicle",
     "sitl": "launch a whole multi-process SITL swarm",
+    "export": "write a run's area, tracks and confirmed targets as KML and GeoJSON",
 }
 
 

@@ -56,6 +56,7 @@ class Kind(StrEnum):
     CLOCK_HOLD = "clock/hold"
     DETECT = "detect"
     AREA = "area"
+    TARGETS = "targets"
 
 
 #: kinds whose key ends with a UAV id
@@ -174,6 +175,10 @@ class KeySpace:
     def area(self, uav: int) -> str:
         """The search area ``uav``'s agent announces (``SearchAreaMsg``)."""
         return self.key(Kind.AREA, uav)
+
+    def targets(self, uav: int) -> str:
+        """The confirmed targets ``uav``'s agent reports (``TargetReport``)."""
+        return self.key(Kind.TARGETS, uav)
 
     def clock(self) -> str:
         """The shared simulation clock ticks."""

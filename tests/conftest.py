@@ -142,6 +142,17 @@ class LineReader:
         raise AssertionError(f"MAVProxy never printed {needle!r}; output:\n" +
                              "\n".join(self.lines[-40:]))
 
+    def collect(self, quiet_s: float, max_s: float = 10.0) -> list[str]:
+        """Every line so far, reading on until none came for ``quiet_s`` (at most
+        ``max_s``: a chatty process is never quiet)."""
+        deadline = time.monotonic() + max_s
+        while time.monotonic() < deadline:
+            try:
+                self.lines.append(self.q.get(timeout=quiet_s))
+            except queue.Empty:
+                break
+        return list(self.lines)
+
 
 def mavproxy_cmd() -> list[str]:
     exe = shutil.which("mavproxy.py")

@@ -4,7 +4,8 @@
 ``detect/<I>`` (the detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
 positions, for the reactive separation), ``area/*`` (search areas from ground stations)
 and the liveliness of ``alive/*``; declares the token ``alive/<I>``; publishes
-``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>`` and ``area/<I>``. Zenoh's
+``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>``, ``area/<I>`` and
+``targets/<I>``. Zenoh's
 callbacks only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
 :meth:`AgentBus.intake` decodes and validates everything in the main thread
 (:func:`protocol.messages.decode` with the area shape, the key's UAV against the
@@ -176,6 +177,7 @@ class AgentBus:
             Kind.STATE: s.declare_publisher(k.state(self.uav)),
             Kind.DIGEST: s.declare_publisher(k.digest(self.uav)),
             Kind.AREA: s.declare_publisher(k.area(self.uav)),
+            Kind.TARGETS: s.declare_publisher(k.targets(self.uav)),
         }
         self.subs = [
             s.declare_subscriber(k.sensor(self.uav), self._on_sample),

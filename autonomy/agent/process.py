@@ -53,6 +53,7 @@ import time
 from collections import Counter
 from typing import Any
 
+from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.avoid import Avoider, Track
 from autonomy.agent.bus import (
@@ -73,6 +74,7 @@ from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.intel import Prior
 from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
 from autonomy.agent.link import VehicleLink
+from autonomy.agent.operator import OperatorChannel
 from autonomy.agent.options import AgentOptions
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
@@ -162,6 +164,9 @@ class AgentProcess:
                                     scenario.cell_m / self.step_s)
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
                             shape=self.shape, counters=self.c)
+        self.operator = OperatorChannel(
+            self.core, self.areas, TargetAnnouncer(self.uav, self.frame, scenario.cell_m / 2),
+            self.link.action, self.bus, self.c)
         self.own_dirty = False  # own observations accepted since the last publication
         self.done = False  # ``steps`` decisions made: no more commanding
         self.last_state_sent = -math.inf
@@ -214,19 +219,7 @@ class AgentProcess:
             self.trigger.acceptance_radius_m = r
 
     def _on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]]) -> None:
-        """The vehicle's geofence changed (a GCS uploaded one): the new search area, or a
-        STATUSTEXT saying why it was refused (the old area stays)."""
-        now = self.clock.now_s(time.monotonic())
-        msg, why = self.areas.from_fence(fence_id, items, now, self.core.uav_states(now))
-        act = self.link.action
-        if msg is None:
-            log.warning("agent %d: search area refused: %s", self.uav, why)
-            act.status_text(f"area refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
-            return
-        what = "whole grid" if msg.clear else f"{self.areas.history[-1]['cells']} cells"
-        log.info("agent %d: search area %s from step %d", self.uav, what, msg.effective_step)
-        act.status_text(f"search area: {what} from step {msg.effective_step}")
-        self.bus.put(Kind.AREA, msg)
+        self.operator.on_fence(fence_id, items, self.clock.now_s(time.monotonic()))
 
     def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
                cell: UavState) -> Track:
@@ -296,11 +289,7 @@ class AgentProcess:
                     continue
                 self.c["peer_obs"] += res.accepted
             elif isinstance(item, PeerArea):
-                why = self.areas.from_peer(item.msg)
-                if why:
-                    self.bus.reject("area", f"from agent {item.msg.uav}: {why}")
-                else:
-                    self.c["peer_areas"] += 1
+                self.operator.on_peer_area(item.msg)
             elif isinstance(item, PeerPlan):
                 why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
                 if why:
@@ -448,6 +437,7 @@ class AgentProcess:
                 self._publish_own(step, now)
             for cp in self.core.tick(now):
                 self.bus.publish_digest(cp)
+            self.operator.announce(now)
             if self.trigger.pending is None and not self.done:
                 # precompute the replay to this step between decisions (see Latency)
                 self.core.prepare(now)

@@ -7,6 +7,7 @@
 * :mod:`~protocol.messages.schema`: the frozen message dataclasses with their validation;
 * :mod:`~protocol.messages.detection`: :class:`DetectorReading`, the detector input;
 * :mod:`~protocol.messages.area_msg`: :class:`SearchAreaMsg`, an operator's search area;
+* :mod:`~protocol.messages.targets_msg`: :class:`TargetReport`, the confirmed targets;
 * :mod:`~protocol.messages.fields`: the field checks the dataclasses run when built;
 * :mod:`~protocol.messages.layout`: the declarative payload layout and its generic walk;
 * :mod:`~protocol.messages.codec`: the wire format (specified in its docstring), the
@@ -46,6 +47,7 @@ from protocol.messages.schema import (
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
+    TargetReport,
     VehicleTruth,
     plan_cells,
 )
@@ -72,6 +74,7 @@ __all__ = [
     "PlanMsg",
     "SearchAreaMsg",
     "SensorObservation",
+    "TargetReport",
     "VehicleTruth",
     "coarse_map",
     "decode",

@@ -26,6 +26,7 @@ class MsgType(IntEnum):
     VEHICLE_TRUTH = 8
     DETECTOR_READING = 9
     SEARCH_AREA = 10
+    TARGET_REPORT = 11
 
 
 class AgentStatus(IntEnum):

@@ -74,7 +74,12 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         2 incl. circle, 3 excl. circle), u16[n_zones] zone_len, f32[n_zones] radius_m,
         i32[n_points][2] points_e7 (lat, lon in 1e-7 deg)
 
-Type 10 was added within schema version 2: a receiver that predates it refuses it as an
+   11 TargetReport       agent -> all, key targets/<uav>
+        u16 uav, u32 step, u64 sim_time_us, u16 n, u16 n_uav_ids,
+        u32[n] ids, i32[n][2] pos_e7 (lat, lon), f32[n] sigma_m, f32[n] p,
+        u32[n] confirmed_step, u32[n] last_seen_step, u8[n] uav_count, u16[n_uav_ids] uav_ids
+
+Types 10 and 11 were added within schema version 2: a receiver that predates it refuses it as an
 unknown type, which it counts and survives; no other layout changed.
 
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
@@ -118,6 +123,7 @@ from protocol.messages.schema import (
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
+    TargetReport,
     VehicleTruth,
 )
 
@@ -231,6 +237,21 @@ LAYOUTS: tuple[Layout, ...] = (
             Array("zone_len", "<u2", ("n_zones",)),
             Array("radius_m", "<f4", ("n_zones",), to="float32"),
             Array("points_e7", "<i4", ("n_points", 2)),
+        ),
+    ),
+    Layout(
+        TargetReport,
+        fixed=(("uav", "H"), ("step", "I"), ("sim_time_us", "Q"), Count("n", "H"),
+               Count("n_uav_ids", "H")),
+        arrays=(
+            Array("ids", "<u4", ("n",)),
+            Array("pos_e7", "<i4", ("n", 2)),
+            Array("sigma_m", "<f4", ("n",), to="float32"),
+            Array("p", "<f4", ("n",), to="float32"),
+            Array("confirmed_step", "<u4", ("n",)),
+            Array("last_seen_step", "<u4", ("n",)),
+            Array("uav_count", "u1", ("n",)),
+            Array("uav_ids", "<u2", ("n_uav_ids",)),
         ),
     ),
 )

@@ -35,6 +35,7 @@ from protocol.messages.fields import (
     int_field,
     read_only,
 )
+from protocol.messages.targets_msg import TargetReport
 
 #: heading -> (dx, dy), same table as autonomy.core.grid.DIRS (protocol may not import it)
 _DIRS = np.array(
@@ -382,10 +383,11 @@ Message = (
     | VehicleTruth
     | DetectorReading
     | SearchAreaMsg
+    | TargetReport
 )
 
 __all__ = [
     "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
-    "HoldReason", "SearchAreaMsg", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg",
-    "SensorObservation", "VehicleTruth", "plan_cells",
+    "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg", "SearchAreaMsg",
+    "SensorObservation", "TargetReport", "VehicleTruth", "plan_cells",
 ]

@@ -1,4 +1,4 @@
-"""The search area's figures in a run's report: what took effect, and whether it held.
+"""The map side of a run's report: the search area's figures, and the KML/GeoJSON files.
 
 :func:`area_figures` reads the agents' accepted areas (``agent<I>.json`` ``areas``) and the
 world's readings (``world.json``: every UAV's decision points with their step) and says,
@@ -9,17 +9,24 @@ for the last area that took effect:
   in the area (0 is the bar: the UAVs flew in before it took effect);
 * the area's coverage (the share of its cells read at least once) at the change and at
   the end, and its growth per step before and after the change.
+
+:func:`add_area_and_maps` puts them in the report and writes ``swarm.kml`` and
+``swarm.geojson`` (:mod:`sitl_sim.export`); a failure of either is a report problem, not
+a lost report.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from protocol.area import from_geojson
 from protocol.geodesy import AreaFrame
+from sitl_sim.export.files import export_run
 
 
 def area_figures(world: Mapping[str, Any] | None, agents: Sequence[Mapping[str, Any]],
@@ -67,3 +74,19 @@ def area_figures(world: Mapping[str, Any] | None, agents: Sequence[Mapping[str, 
         "area_coverage_per_step_before": round(before, 5),
         "area_coverage_per_step_after": None if after is None else round(after, 5),
     }
+
+
+def add_area_and_maps(rep: dict[str, Any], out: Path, frame: AreaFrame) -> None:
+    """``rep["area"]`` (:func:`area_figures`) and ``rep["map_files"]`` for run dir ``out``."""
+    try:
+        world = json.loads((out / "world.json").read_text())
+        agents = [json.loads(p.read_text()) for p in sorted(out.glob("agent*.json"))]
+        rep["area"] = area_figures(world, agents, frame)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        rep["area"] = None
+        rep["problems"].append(f"area figures: {type(exc).__name__}: {exc}")
+    try:
+        rep["map_files"] = [str(p) for p in export_run(out)]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        rep["map_files"] = []
+        rep["problems"].append(f"map export: {type(exc).__name__}: {exc}")

@@ -125,6 +125,14 @@ def summary(rep: dict[str, Any]) -> str:
         f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
         f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",
     ]
+    ar = rep.get("area")
+    if ar:
+        lines.append(f"  search area     {ar['area_cells']} cells from step {ar['effective_step']} "
+                     f"(every agent: {'yes' if ar['same_on_every_agent'] else 'NO'}); "
+                     f"{ar['outside_after']} of {ar['decision_points_after']} decision points "
+                     f"outside it after")
+    if rep.get("map_files"):
+        lines.append(f"  map files       {', '.join(rep['map_files'])}")
     cl = rep.get("claims")
     if cl:
         lines.append(f"  claims          {cl['n_claims']} confirmed targets, precision "

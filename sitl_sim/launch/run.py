@@ -9,7 +9,6 @@ and the plots. Nothing here prints or exits; progress goes through callbacks.
 
 from __future__ import annotations
 
-import json
 import math
 import signal
 import threading
@@ -26,7 +25,7 @@ from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.mission import decision_step, load_scenario_file, scenario_agent_table
 from sitl_sim.errors import SitlError
-from sitl_sim.launch.area_report import area_figures
+from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
@@ -463,13 +462,7 @@ class SitlRun:
         rep = build_report(self.out, n_uavs=self.n, exits=exits,
                            wall_s=time.monotonic() - self.t0_wall, ended_by=self.ended_by,
                            extra=extra)
-        try:
-            world = json.loads((self.out / "world.json").read_text())
-            agents = [json.loads(p.read_text()) for p in sorted(self.out.glob("agent*.json"))]
-            rep["area"] = area_figures(world, agents, self.scenario.area_frame())
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            rep["area"] = None
-            rep["problems"].append(f"area figures: {type(exc).__name__}: {exc}")
+        add_area_and_maps(rep, self.out, self.scenario.area_frame())
         try:
             rep["plots"] = [str(p) for p in write_plots(self.out, self.scenario,
                                                         self.cfg.seed, fast)]

@@ -36,6 +36,7 @@ from protocol.messages import (
     reading_from_json,
 )
 from protocol.messages.area_msg import SearchAreaMsg
+from protocol.messages.targets_msg import TargetReport
 
 # One message of each type and its exact bytes. If a golden string changes, the wire
 # format changed: bump SCHEMA_VERSION and update the module docstring, do not just
@@ -168,6 +169,17 @@ GOLDEN.append((
     ),
     "5357020a45000000157fff0c03004d00000078000000404b4c00000000000002000400000303000100"
     "000000000000c842806c23eb8098cf58806c23ebc0dade58c0ae32ebc0dade58a00d2beba039d758",
+))
+GOLDEN.append((
+    TargetReport(
+        uav=1, step=50, sim_time_us=1_250_000_000, ids=[3, 7],
+        pos_e7=[[-353_000_000, 1_491_000_000], [-353_100_000, 1_491_100_000]],
+        sigma_m=[120.0, 80.5], p=[0.95, 0.91], confirmed_step=[40, 45],
+        last_seen_step=[48, 45], uav_count=[2, 1], uav_ids=[0, 2, 1],
+    ),
+    "5357020b5200000010bb653b010032000000807c814a00000000020003000300000007000000c0a5f5ea"
+    "c0dade58201ff4ea6061e0580000f0420000a1423333733fc3f5683f280000002d000000300000002d00"
+    "00000201000002000100",
 ))
 MSGS = [m for m, _ in GOLDEN]
 

@@ -28,12 +28,15 @@ SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in 
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import LineReader, mavproxy_cmd
 
 from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
@@ -216,24 +219,52 @@ def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
     assert rep["separation_violations"] == []
 
 
-def test_a_three_by_three_footprint_runs_end_to_end(tmp_path: Path) -> None:
+def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path: Path) -> None:
     """``footprint_radius_cells = 1`` in the scenario file: the world's readings carry the
-    3 x 3 footprint as DetectorReadings, every agent folds all nine cells, the maps agree."""
+    3 x 3 footprint as DetectorReadings, every agent folds all nine cells, the maps agree;
+    the swarm confirms targets (seed 2: 4 in the fast simulation) and every confirmed
+    target reaches MAVProxy on vehicle 0's SERIAL0 as a STATUSTEXT from the agents."""
     text = (SCENARIOS / "small.toml").read_text().replace(
         "footprint_radius_cells = 0", "footprint_radius_cells = 1")
     assert "footprint_radius_cells = 1" in text
     sc = tmp_path / "small3x3.toml"
     sc.write_text(text)
-    cfg = _cfg(tmp_path, scenario=str(sc), steps=40, compare_fastsim=False)
+    steps = 80
+    cfg = _cfg(tmp_path, scenario=str(sc), steps=steps, seed=2, compare_fastsim=False)
     with SitlRun(cfg) as run:
         run.start()
-        why = run.supervise()
-        rep = run.finish()
+        mp = subprocess.Popen(
+            # --target-component 0: MAVProxy shows the STATUSTEXT of every component of
+            # vehicle 1, the agent (191) too; by default only the autopilot's
+            [*mavproxy_cmd(), f"--master=tcp:127.0.0.1:{run.ports[0].gcs_tcp}",
+             "--target-system", "1", "--target-component", "0",
+             "--non-interactive", f"--state-basedir={tmp_path}"],
+            cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, env={**os.environ, "MAVLINK20": "1"})
+        try:
+            out = LineReader(mp.stdout)
+            why = run.supervise()
+            rep = run.finish()
+            lines = out.collect(2.0)
+        finally:
+            mp.kill()
+            mp.wait(5)
     assert why == "agents finished", rep["events"]
-    assert rep["crashes"] == [] and all(a["decisions"] == 40 for a in rep["agents"])
+    assert rep["crashes"] == [] and all(a["decisions"] == steps for a in rep["agents"])
     assert rep["max_cim_divergence"] == 0.0, rep["cim_divergence"]
     a0 = json.loads((Path(cfg.out_dir) / "agent0.json").read_text())
     looks = a0["merge"]["accepted"]
     # own and peers' looks: nine per reading away from the area's edges
     assert looks >= 6 * rep["world_readings"], (looks, rep["world_readings"])
     assert rep["coverage"] > 0.1
+    # every confirmed target, as MAVProxy printed the agents' STATUSTEXT
+    ids = [t["id"] for t in a0["targets"]]
+    assert ids, "no target confirmed"
+    said = "\n".join(lines)
+    for t in a0["targets"]:
+        assert f"target {t['id']} " in said, (t, [x for x in lines if "target" in x])
+    # ... and in the run's KML (as `swarm export` writes it), with the UAVs' tracks
+    kml = (Path(cfg.out_dir) / "swarm.kml").read_text()
+    for t in a0["targets"]:
+        assert f"<name>target {t['id']}</name>" in kml
+    assert all(f"<name>UAV {u} track</name>" in kml for u in range(3))
