@@ -27,6 +27,9 @@ SUBCOMMANDS: dict[str, str] = {
     "agent": "autonomy.agent.cli",
     "sitl": "sitl_sim.launch.cli",
     "export": "sitl_sim.export.cli",
+    "status": "autonomy.ground.status",
+    "ctl": "autonomy.ground.ctl",
+    "view": "autonomy.ground.view",
 }
 
 #: short help shown before a module is imported
@@ -37,6 +40,9 @@ _SHORT_HELP: dict[str, str] = {
     "agent": "run one UAV agent (companion computer) for one vehicle",
     "sitl": "launch a whole multi-process SITL swarm",
     "export": "write a run's area, tracks and confirmed targets as KML and GeoJSON",
+    "status": "live table of a running swarm, read over Zenoh",
+    "ctl": "swarm-wide commands to the vehicles: start, pause, resume, rtl, land",
+    "view": "live web view of a running swarm",
 }
 
 

@@ -57,10 +57,11 @@ class Kind(StrEnum):
     DETECT = "detect"
     AREA = "area"
     TARGETS = "targets"
+    SIM_TARGETS = "sim/targets"
 
 
 #: kinds whose key ends with a UAV id
-PER_UAV = frozenset(k for k in Kind if k is not Kind.CLOCK)
+PER_UAV = frozenset(k for k in Kind if k not in (Kind.CLOCK, Kind.SIM_TARGETS))
 _BY_PATH = {k.value: k for k in PER_UAV}
 
 
@@ -121,19 +122,20 @@ class KeySpace:
         return f"{self.root}/{self.mission}"
 
     def key(self, kind: Kind, uav: int | None = None) -> str:
-        """The key of ``kind`` for ``uav`` (``uav`` must be None exactly for ``clock``)."""
+        """The key of ``kind`` for ``uav`` (``uav`` must be None exactly for ``clock`` and
+        ``sim/targets``)."""
         kind = Kind(kind)
-        if kind is Kind.CLOCK:
+        if kind not in PER_UAV:
             if uav is not None:
-                raise KeyExprError("the clock key has no UAV id")
-            return f"{self.prefix}/clock"
+                raise KeyExprError(f"the {kind.value} key has no UAV id")
+            return f"{self.prefix}/{kind.value}"
         return f"{self.prefix}/{kind.value}/{check_uav(uav)}"
 
     def wildcard(self, kind: Kind) -> str:
         """Subscriber key expression matching ``kind`` for every UAV (``.../obs/*``)."""
         kind = Kind(kind)
-        if kind is Kind.CLOCK:
-            return f"{self.prefix}/clock"
+        if kind not in PER_UAV:
+            return f"{self.prefix}/{kind.value}"
         return f"{self.prefix}/{kind.value}/*"
 
     def everything(self) -> str:
@@ -180,6 +182,10 @@ class KeySpace:
         """The confirmed targets ``uav``'s agent reports (``TargetReport``)."""
         return self.key(Kind.TARGETS, uav)
 
+    def sim_targets(self) -> str:
+        """A simulation's true targets (``TruthTargets``; viewers only, never agents)."""
+        return self.key(Kind.SIM_TARGETS)
+
     def clock(self) -> str:
         """The shared simulation clock ticks."""
         return self.key(Kind.CLOCK)
@@ -201,6 +207,8 @@ class KeySpace:
         rest = k[len(head) :]
         if rest == "clock":
             return ParsedKey(Kind.CLOCK, None)
+        if rest == Kind.SIM_TARGETS.value:
+            return ParsedKey(Kind.SIM_TARGETS, None)
         path, sep, uav_s = rest.rpartition("/")
         kind = _BY_PATH.get(path) if sep else None
         if kind is None:

@@ -35,6 +35,7 @@ from autonomy.core.planner import Plan, UavState
 from protocol.errors import KeyExprError, MessageError, NonFiniteFieldError, OutOfAreaCellError
 from protocol.keys import KeySpace, Kind
 from protocol.messages import (
+    MAX_COARSE,
     AgentState,
     CimDelta,
     DetectorReading,
@@ -42,6 +43,7 @@ from protocol.messages import (
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
+    coarse_map,
     decode,
     encode,
 )
@@ -235,7 +237,12 @@ class AgentBus:
             detected=own.detected, lr=own.lr))
 
     def publish_digest(self, cp: Checkpoint) -> None:
-        self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest))
+        """The checkpoint's digest, with the map itself as block means (full resolution up
+        to 255 cells a side) for viewers' heatmaps."""
+        nx, ny = cp.p.shape
+        coarse = coarse_map(cp.p, (min(nx, MAX_COARSE), min(ny, MAX_COARSE)))
+        self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest,
+                                        coarse=coarse))
 
     # ---------------------------------------------------------------- intake
     def reject(self, reason: str, detail: str = "") -> None:

@@ -48,6 +48,7 @@ from protocol.messages.schema import (
     SearchAreaMsg,
     SensorObservation,
     TargetReport,
+    TruthTargets,
     VehicleTruth,
     plan_cells,
 )
@@ -75,6 +76,7 @@ __all__ = [
     "SearchAreaMsg",
     "SensorObservation",
     "TargetReport",
+    "TruthTargets",
     "VehicleTruth",
     "coarse_map",
     "decode",

@@ -27,6 +27,7 @@ class MsgType(IntEnum):
     DETECTOR_READING = 9
     SEARCH_AREA = 10
     TARGET_REPORT = 11
+    TRUTH_TARGETS = 12
 
 
 class AgentStatus(IntEnum):

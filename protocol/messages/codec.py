@@ -79,7 +79,10 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         u32[n] ids, i32[n][2] pos_e7 (lat, lon), f32[n] sigma_m, f32[n] p,
         u32[n] confirmed_step, u32[n] last_seen_step, u8[n] uav_count, u16[n_uav_ids] uav_ids
 
-Types 10 and 11 were added within schema version 2: a receiver that predates it refuses it as an
+   12 TruthTargets       world -> viewers ONLY, key sim/targets
+        u32 step, u64 sim_time_us, u16 n, i32[n][2] pos_e7 (lat, lon)
+
+Types 10 to 12 were added within schema version 2: a receiver that predates it refuses it as an
 unknown type, which it counts and survives; no other layout changed.
 
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
@@ -124,6 +127,7 @@ from protocol.messages.schema import (
     SearchAreaMsg,
     SensorObservation,
     TargetReport,
+    TruthTargets,
     VehicleTruth,
 )
 
@@ -253,6 +257,11 @@ LAYOUTS: tuple[Layout, ...] = (
             Array("uav_count", "u1", ("n",)),
             Array("uav_ids", "<u2", ("n_uav_ids",)),
         ),
+    ),
+    Layout(
+        TruthTargets,
+        fixed=(("step", "I"), ("sim_time_us", "Q"), Count("n", "H")),
+        arrays=(Array("pos_e7", "<i4", ("n", 2)),),
     ),
 )
 # fmt: on

@@ -35,7 +35,7 @@ from protocol.messages.fields import (
     int_field,
     read_only,
 )
-from protocol.messages.targets_msg import TargetReport
+from protocol.messages.targets_msg import TargetReport, TruthTargets
 
 #: heading -> (dx, dy), same table as autonomy.core.grid.DIRS (protocol may not import it)
 _DIRS = np.array(
@@ -384,10 +384,11 @@ Message = (
     | DetectorReading
     | SearchAreaMsg
     | TargetReport
+    | TruthTargets
 )
 
 __all__ = [
     "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
     "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg", "SearchAreaMsg",
-    "SensorObservation", "TargetReport", "VehicleTruth", "plan_cells",
+    "SensorObservation", "TargetReport", "TruthTargets", "VehicleTruth", "plan_cells",
 ]

@@ -1,4 +1,5 @@
-"""Confirmed targets on the wire: :class:`TargetReport`, an agent's list for integrations.
+"""Targets on the wire: :class:`TargetReport` (the swarm's confirmed targets, for
+integrations) and :class:`TruthTargets` (a simulation's true targets, for the web view).
 
 Every agent holds the same confirmed list (it is map state); each publishes it on
 ``targets/<uav>`` when a target is confirmed or its estimate moved, and once every few
@@ -6,6 +7,10 @@ seconds for a late joiner (a ground-station bridge, the web view, ``swarm status
 Per target: its id, WGS-84 position (1e-7 deg) and 1-sigma (m), the posterior at
 confirmation, the step it was confirmed and last seen, and the UAVs that saw it (a count
 per target into one flat list). Byte layout: :mod:`protocol.messages.codec`, type 11.
+
+``TruthTargets`` (type 12) is simulator-internal, like ``VehicleTruth``: the world publishes
+the true positions on ``sim/targets`` once a step, and only viewers read it (an agent never
+does: it would be cheating).
 """
 
 from __future__ import annotations
@@ -97,3 +102,25 @@ class TargetReport(MessageBase):
             })
             i += c
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class TruthTargets(MessageBase):
+    """World -> viewers ONLY, key ``sim/targets``: the true targets at ``step``,
+    ``pos_e7`` (N, 2) lat/lon in 1e-7 deg."""
+
+    TYPE: ClassVar[MsgType] = MsgType.TRUTH_TARGETS
+    step: int
+    sim_time_us: int
+    pos_e7: NDArray[np.int64]
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "step", int_field("step", self.step, 0, U32_MAX))
+        s(self, "sim_time_us", int_field("sim_time_us", self.sim_time_us, 0, U64_MAX))
+        pos = int_array("pos_e7", self.pos_e7, (2,), -LON_E7_MAX, LON_E7_MAX)
+        if pos.shape[0] > MAX_TARGETS:
+            raise InvalidFieldError(f"at most {MAX_TARGETS} targets, got {pos.shape[0]}")
+        if pos.size and int(np.abs(pos[:, 0]).max()) > LAT_E7_MAX:
+            raise InvalidFieldError("pos_e7 has a latitude beyond +-90 deg")
+        s(self, "pos_e7", pos)

@@ -29,7 +29,7 @@ import zenoh
 from protocol.clock import ScaledClock, SystemClock
 from protocol.errors import KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
-from protocol.messages import DetectorReading, VehicleTruth, decode, encode
+from protocol.messages import DetectorReading, TruthTargets, VehicleTruth, decode, encode
 from protocol.shared_clock import ClockMaster
 from sitl_sim.world.model import SensingEvent, TruthSample, WorldModel
 
@@ -91,6 +91,9 @@ class WorldProcess:
             for u in model.uav_ids
         }
         self._sub = session.declare_subscriber(keys.wildcard(Kind.TRUTH), self._on_truth)
+        # the true targets, once a step, for viewers (swarm view's toggle); agents never read it
+        self._truth_pub = session.declare_publisher(keys.sim_targets())
+        self._truth_step = -1
         self.t_wall0 = time.monotonic()
 
     def _on_truth(self, sample: zenoh.Sample) -> None:  # zenoh's thread: just enqueue
@@ -151,6 +154,20 @@ class WorldProcess:
             self.publish_errors += 1
             log.error("could not publish detect/%d: %s", ev.uav, exc)
 
+    def publish_truth(self) -> None:
+        """The true targets on ``sim/targets`` (simulator-internal: viewers only)."""
+        m = self.model
+        xy = np.asarray(m.targets.pos_m, dtype=np.float64).reshape(-1, 2)
+        try:
+            lat, lon, _ = m.frame.ned_to_latlon(xy[:, 1], xy[:, 0], np.zeros(len(xy)))
+            pos = np.stack([np.round(np.atleast_1d(lat) * 1e7),
+                            np.round(np.atleast_1d(lon) * 1e7)], axis=1).astype(np.int64)
+            self._truth_pub.put(encode(TruthTargets(
+                step=max(m.step, 0), sim_time_us=int(max(m.t_s, 0.0) * 1e6), pos_e7=pos)))
+        except Exception as exc:  # a viewer's aid: count, never stop the world for it
+            self.publish_errors += 1
+            log.debug("could not publish sim/targets: %s", exc)
+
     def reading_of(self, ev: SensingEvent) -> DetectorReading:
         """The stand-in detector's reading of ``ev`` (see the module docstring)."""
         sc = self.model.scenario
@@ -197,6 +214,9 @@ class WorldProcess:
                     self.internal_errors += 1
                     log.exception("dropped a batch of %d truth samples", len(batch))
             self.model.advance(self.master.now_s())
+            if self.model.step != self._truth_step:
+                self._truth_step = self.model.step
+                self.publish_truth()
             if steps is not None and self.model.step >= steps:
                 return "steps"
             if time.monotonic() >= next_log:

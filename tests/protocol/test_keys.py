@@ -34,7 +34,7 @@ def test_layout():
 @pytest.mark.parametrize("kind", list(Kind))
 @pytest.mark.parametrize("uav", [0, 1, 42, UAV_ID_MAX])
 def test_round_trip_and_valid_zenoh_keys(kind, uav):
-    u = None if kind is Kind.CLOCK else uav
+    u = None if kind not in PER_UAV else uav
     key = KS.key(kind, u)
     assert KS.parse(key) == ParsedKey(kind, u)
     assert KS.parse(zenoh.KeyExpr(key)) == ParsedKey(kind, u)
@@ -49,9 +49,9 @@ def test_wildcards_do_not_cross_kinds_or_missions():
     for kind in Kind:
         w = zenoh.KeyExpr(KS.wildcard(kind))
         for k2 in Kind:
-            key = zenoh.KeyExpr(KS.key(k2, None if k2 is Kind.CLOCK else 1))
+            key = zenoh.KeyExpr(KS.key(k2, None if k2 not in PER_UAV else 1))
             assert w.intersects(key) == (k2 is kind)
-        key = zenoh.KeyExpr(other.key(kind, None if kind is Kind.CLOCK else 1))
+        key = zenoh.KeyExpr(other.key(kind, None if kind not in PER_UAV else 1))
         assert not w.intersects(key)
 
 
@@ -120,7 +120,8 @@ def test_clock_key_takes_no_uav():
 
 
 def test_per_uav_kinds():
-    assert Kind.CLOCK not in PER_UAV and len(PER_UAV) == len(Kind) - 1
+    assert Kind.CLOCK not in PER_UAV and Kind.SIM_TARGETS not in PER_UAV
+    assert len(PER_UAV) == len(Kind) - 2
 
 
 @settings(max_examples=200, deadline=None)

@@ -36,7 +36,7 @@ from protocol.messages import (
     reading_from_json,
 )
 from protocol.messages.area_msg import SearchAreaMsg
-from protocol.messages.targets_msg import TargetReport
+from protocol.messages.targets_msg import TargetReport, TruthTargets
 
 # One message of each type and its exact bytes. If a golden string changes, the wire
 # format changed: bump SCHEMA_VERSION and update the module docstring, do not just
@@ -180,6 +180,12 @@ GOLDEN.append((
     "5357020b5200000010bb653b010032000000807c814a00000000020003000300000007000000c0a5f5ea"
     "c0dade58201ff4ea6061e0580000f0420000a1423333733fc3f5683f280000002d000000300000002d00"
     "00000201000002000100",
+))
+GOLDEN.append((
+    TruthTargets(step=33, sim_time_us=825_000_000,
+                 pos_e7=[[-353_100_000, 1_491_200_000], [-352_900_000, 1_491_500_000]]),
+    "5357020c1e000000a1bdf23e2100000040802c31000000000200201ff4ea00e8e158602cf7eae07be658"
+    "",
 ))
 MSGS = [m for m, _ in GOLDEN]
 
