@@ -1,7 +1,8 @@
 """A ground tool's Zenoh side: every key of the mission in, decoded, into a SwarmPicture.
 
-:class:`GroundListener` opens a session (the swarm's Zenoh flags), subscribes to
-``swarm/<mission>/**`` and the agents' liveliness, and queues what arrives from zenoh's
+:class:`GroundListener` opens a session (the swarm's Zenoh flags), subscribes to the keys
+it reads (:data:`READ`: not the observations, readings, truth samples and clock ticks, which
+are most of the traffic) and the agents' liveliness, and queues what arrives from zenoh's
 threads; :meth:`GroundListener.drain` decodes and feeds it to a
 :class:`~autonomy.ground.picture.SwarmPicture` in the caller's thread. A message that does
 not decode is counted (``picture.rejected``) and dropped.
@@ -43,7 +44,8 @@ class GroundListener:
         self.session = open_session(self.zcfg)
         s = self.session
         self._subs = [
-            s.declare_subscriber(self.keys.everything(), self._on_sample),
+            *(s.declare_subscriber(self.keys.wildcard(k), self._on_sample) for k in
+              sorted(READ, key=lambda k: k.value)),
             s.liveliness().declare_subscriber(self.keys.wildcard(Kind.ALIVE), self._on_alive,
                                               history=True),
         ]

@@ -10,6 +10,7 @@ Pure apart from the numbers it is given; the server calls :meth:`SnapshotBuilder
 
 from __future__ import annotations
 
+import base64
 import math
 from typing import Any
 
@@ -118,9 +119,12 @@ class SnapshotBuilder:
             self._belief_key = bstep
             a = np.asarray(arr, dtype=np.float64)
             top = float(a.max()) if a.size else 1.0
-            self._belief = {"step": int(bstep), "shape": list(a.shape),
-                            "max": top if math.isfinite(top) else 1.0,
-                            "data": np.round(a, 5).ravel().tolist()}
+            top = top if math.isfinite(top) and top > 0 else 1.0
+            # the page's colour scale is relative to the maximum: 8 bits of it per cell,
+            # C order (ix-major), base64 (a tenth of the JSON list's size and time)
+            q = np.clip(np.round(a / top * 255.0), 0, 255).astype(np.uint8)
+            self._belief = {"step": int(bstep), "shape": list(a.shape), "max": top,
+                            "u8": base64.b64encode(q.tobytes()).decode("ascii")}
         agree_step, agree = picture.agreement()
         return {
             "grid": [nx, ny], "step": step, "t_s": _r(t_s, 1), "uavs": uavs,

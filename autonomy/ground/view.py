@@ -190,7 +190,7 @@ def run(args: argparse.Namespace, *, ready: threading.Event | None = None) -> in
 
     async def main() -> None:
         port = await server.start(args.host, args.port)
-        print(json.dumps({"view": f"http://{args.host}:{port}/"}), flush=True)
+        print(json.dumps({"ready": True, "view": f"http://{args.host}:{port}/"}), flush=True)
         stop = asyncio.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):

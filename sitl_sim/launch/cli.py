@@ -61,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="deterministic lockstep clock (waits at decision points, bounded)")
     a("--steps", type=int, default=None, help="decisions per agent [scenario's]")
     a("--seed", type=int, default=d.seed, help="world seed, as swarm bench [%(default)s]")
+    a("--view", nargs="?", type=int, const=8765, default=0, metavar="PORT",
+      help="also serve the live web view (swarm view) on http://127.0.0.1:PORT [8765]")
     a("--area", default=d.area, metavar="FILE.geojson",
       help="search area inside the grid: polygons, holes and no-fly zones [the scenario's]")
     a("--out", default=d.out_dir, help="output directory [%(default)s]")
@@ -85,6 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def build_config(args: argparse.Namespace) -> SitlConfig:
     over: dict[str, Any] = {
         "scenario": args.scenario, "seed": args.seed, "out_dir": args.out, "area": args.area,
+        "view_port": args.view,
         "base_port": args.base_port, "zenoh_port": args.zenoh_port, "gcs_udp": args.gcs_udp,
         "frame": args.frame, "preflight": not args.no_preflight,
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,

@@ -28,6 +28,10 @@ class SitlConfig:
         default=None, metadata=doc("decisions per agent (None: the scenario's)", "", lo=1)
     )
     seed: int = field(default=0, metadata=doc("world seed (targets, report, sensor)", "", lo=0))
+    view_port: int = field(
+        default=0, metadata=doc("also serve swarm view's live page on 127.0.0.1:P (0: no view)",
+                                "", lo=0, hi=65535)
+    )
     area: str = field(
         default="", metadata=doc("GeoJSON search area every agent starts with ('' = the "
                                  "scenario's); copied to DIR/area.geojson")

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from autonomy.agent.limits import pace_speeds_mps
 from protocol.jsonfile import write_json
 from protocol.mission import entry_cells
 from sitl_sim.errors import SitlError
@@ -78,3 +80,17 @@ def entry_homes(scenario: Any) -> list[tuple[float, float, float, float]]:
         lat, lon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
         out.append((float(lat), float(lon), float(scenario.origin_alt_m), 0.0))
     return out
+
+
+def vehicle_speed_limits(frame: str, cell_m: float, step_s: float,
+                         pace_max_mps: float) -> list[str]:
+    """VehicleConfig overrides that let a vehicle fly the scenario's paced legs (as an owner
+    sets AIRSPEED_MIN/MAX, or WPNAV_SPEED, on a real one; the agents' preflight checks them)."""
+    straight, diag = pace_speeds_mps(cell_m, step_s, pace_max_mps)
+    if frame == "plane":
+        lo = min(20.0, math.floor(straight))
+        hi = max(50.0, math.ceil(diag) + 1.0)
+        cruise = min(max(40.0, lo), hi)
+        return [f"airspeed_min_mps={lo:g}", f"airspeed_max_mps={hi:g}",
+                f"airspeed_mps={cruise:g}"]
+    return [f"copter_speed_mps={max(10.0, math.ceil(diag) + 1.0):g}"]

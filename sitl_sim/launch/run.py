@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.limits import pace_speeds_mps
 from autonomy.core.config import resolve_search
 from protocol.area import load_geojson
 from protocol.config import ConfigError, load, parse_overrides
@@ -27,7 +26,12 @@ from protocol.mission import decision_step, load_scenario_file, scenario_agent_t
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig
-from sitl_sim.launch.files import entry_homes, scenario_toml, write_intel
+from sitl_sim.launch.files import (
+    entry_homes,
+    scenario_toml,
+    vehicle_speed_limits,
+    write_intel,
+)
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.ports import check_ports_free, uav_ports
@@ -164,6 +168,8 @@ class SitlRun:
 
     def port_map(self) -> dict[str, int]:
         ports = {"zenoh router": self.cfg.zenoh_port}
+        if self.cfg.view_port:
+            ports["view"] = self.cfg.view_port
         for p in self.ports:
             ports[f"vehicle{p.uav} gcs"] = p.gcs_tcp
             ports[f"vehicle{p.uav} companion"] = p.companion_tcp
@@ -234,15 +240,8 @@ class SitlRun:
 
     def speed_limits(self) -> list[str]:
         """VehicleConfig overrides that let the vehicle fly the scenario's paced legs."""
-        straight, diag = pace_speeds_mps(self.scenario.cell_m, self.scenario.step_s,
-                                         self.agent_cfg.pace_speed_max_mps)
-        if self.cfg.frame == "plane":
-            lo = min(20.0, math.floor(straight))
-            hi = max(50.0, math.ceil(diag) + 1.0)
-            cruise = min(max(40.0, lo), hi)
-            return [f"airspeed_min_mps={lo:g}", f"airspeed_max_mps={hi:g}",
-                    f"airspeed_mps={cruise:g}"]
-        return [f"copter_speed_mps={max(10.0, math.ceil(diag) + 1.0):g}"]
+        return vehicle_speed_limits(self.cfg.frame, self.scenario.cell_m,
+                                    self.scenario.step_s, self.agent_cfg.pace_speed_max_mps)
 
     @property
     def window_steps(self) -> int:
@@ -270,6 +269,15 @@ class SitlRun:
         for s in c.agent_set:
             args += ["--agent-set", s]
         return ProcSpec(f"agent{i}", swarm_argv(*args), role="agent", critical=False,
+                        env=child_env())
+
+    def view_spec(self) -> ProcSpec:
+        """``swarm view`` on the run's Zenoh, its vehicles and its grid (not critical)."""
+        c = self.cfg
+        args = ["view", "--scenario", str(self.scenario_path), "--port", str(c.view_port),
+                "--uavs", str(self.n), "--base-port", str(c.base_port), "--frame", c.frame,
+                *self._zenoh_flags()]
+        return ProcSpec("view", swarm_argv(*args), role="other", critical=False,
                         env=child_env())
 
     # -- phases
@@ -306,6 +314,9 @@ class SitlRun:
                     f"..{self.ports[-1].gcs_tcp})")
         self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
         self._event(f"{self.n} agents up, waiting for armed + GUIDED")
+        if c.view_port:
+            self._start_all_ready([self.view_spec()])
+            self._event(f"live view on http://127.0.0.1:{c.view_port}/")
         # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup
         self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
@@ -350,7 +361,7 @@ class SitlRun:
                 if ex.crashed:
                     self._event(f"CRASH: {ex.describe()}; last lines: "
                                 + " | ".join(ex.log_tail[-5:]))
-                    if ex.role != "agent":
+                    if ex.role not in ("agent", "other"):  # the view may go, the run not
                         self.ended_by = f"{ex.name} crashed"
                         return self.ended_by
                 else:
