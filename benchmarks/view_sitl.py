@@ -59,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
         page.goto(f"http://127.0.0.1:{args.port}/")
         c0, w0 = cpu_s(vpid), time.monotonic()
         page.wait_for_function("window.snapshots > 0", timeout=30000)
-        n0 = page.evaluate("window.snapshots")
         done = threading.Event()
         result: dict[str, str] = {}
 
@@ -76,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 page.screenshot(path=str(shot))
                 shot_taken = True
         n1, w1, c1 = page.evaluate("window.snapshots"), time.monotonic(), cpu_s(vpid)
+        span_ms = page.evaluate("window.lastSnapshotAt - window.firstSnapshotAt")
         if not shot_taken:
             page.screenshot(path=str(shot))
         browser.close()
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         rep = run.finish()
     out.update({
         "ended_by": result.get("why"),
-        "snapshots_per_s": round((n1 - n0) / (w1 - w0), 2),
+        "snapshots_per_s": round((n1 - 1) / (span_ms / 1e3), 2),  # first to last, in the page
         "view_cpu_pct_of_a_core": round(100.0 * (c1 - c0) / (w1 - w0), 1),
         "watched_wall_s": round(w1 - w0, 1),
         "decision_to_setpoint_ms": rep.get("decision_to_setpoint_ms"),

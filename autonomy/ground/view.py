@@ -64,7 +64,7 @@ class ViewServer:
     """The page, the websocket and the periodic snapshot (see the module docstring)."""
 
     def __init__(self, listener: GroundListener | None, builder: SnapshotBuilder,
-                 commander: Commander, *, rate_hz: float = 2.0) -> None:
+                 commander: Commander, *, rate_hz: float = 2.5) -> None:
         self.listener = listener
         self.picture = SwarmPicture()
         self.builder = builder
@@ -122,13 +122,15 @@ class ViewServer:
 
     async def _pump(self) -> None:
         loop = asyncio.get_running_loop()
+        due = loop.time()
         while True:
-            t0 = loop.time()
             text = self.tick()
             for ws in list(self.clients):
                 with contextlib.suppress(ConnectionError, RuntimeError):
                     await ws.send_str(text)
-            await asyncio.sleep(max(0.0, self.period_s - (loop.time() - t0)))
+            # on a fixed grid of the period: the rate holds whatever a pass costs
+            due = max(due + self.period_s, loop.time())
+            await asyncio.sleep(due - loop.time())
 
     async def start(self, host: str, port: int) -> int:
         """Serve on ``host:port`` (0: a free port); returns the port."""
@@ -156,7 +158,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the mission's scenario (its grid): paper | small | FILE.toml")
     parser.add_argument("--host", default="127.0.0.1", help="serve on [%(default)s]")
     parser.add_argument("--port", type=int, default=8765, help="serve on [%(default)s]")
-    parser.add_argument("--rate-hz", type=float, default=2.0,
+    parser.add_argument("--rate-hz", type=float, default=2.5,
                         help="snapshots per second to the page [%(default)s]")
     parser.add_argument("--uavs", type=int, default=3, help="vehicles, for the controls [3]")
     parser.add_argument("--base-port", type=int, default=5760,

@@ -114,10 +114,10 @@ def test_page_shows_the_belief_and_pause_loiters_the_vehicle(tmp_path: Path) -> 
             page.goto(f"http://127.0.0.1:{st.port}/")
             page.wait_for_function("window.lastSnapshot && window.lastSnapshot.belief "
                                    "&& window.lastSnapshot.belief.step === 10", timeout=20000)
-            # cells ix 10..19, iy 10..19 on a 40 x 40 grid drawn 640 px (16 px a cell),
-            # north up: x 160..320, y 640 - 320 .. 640 - 160
-            hot_px = (176, 336, 128, 128)
-            cold_px = (16, 16, 64, 64)  # the north-west corner: never hot
+            # cells ix 10..19, iy 10..19 on a 40 x 40 grid drawn 560 px (14 px a cell),
+            # north up: x 140..280, y 560 - 280 .. 560 - 140 (a margin of a cell inside)
+            hot_px = (154, 294, 112, 112)
+            cold_px = (14, 14, 56, 56)  # the north-west corner: never hot
             before_hot, before_cold = _pixels(page, *hot_px), _pixels(page, *cold_px)
             publish(20, (slice(10, 20), slice(10, 20)))
             page.wait_for_function("window.lastSnapshot.belief.step === 20", timeout=20000)

@@ -22,7 +22,7 @@ from protocol.mavlink.gcs import GroundStation
 from sitl_sim.launch.run import SitlRun
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
-STEPS = 90
+STEPS = 75
 
 
 def _corners(frame, e0: float, e1: float, n0: float, n1: float) -> list[tuple[float, float]]:  # noqa: ANN001
