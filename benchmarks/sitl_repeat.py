@@ -18,14 +18,30 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np
+
+from autonomy.core.config import resolve_search
+from protocol.mission import load_scenario_file
+from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.report import leg_times_s
 from sitl_sim.launch.run import SitlRun  # noqa: E402
 
 
-def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:
-    """The e2e test's criteria; the list of failures (empty = pass)."""
+def noise_draws(steps: int, seed: int, n: int = 6) -> np.ndarray:
+    """Targets found by the fast simulation on ``n`` sensor-noise streams of ``seed`` (the
+    e2e test's reference: one draw is a poor one, docs/results: issue 13)."""
+    sc, fs = load_scenario_file("small", {"n_uavs": 3, "steps": steps})
+    search = resolve_search(sc, fs)
+    return np.array([int(fastsim.run("dmpc", sc, search, seed, sensor_stream=j)
+                         .targets_found[-1]) for j in range(n)])
+
+
+def judge(rep: dict, steps: int, world: dict | None = None,
+          draws: np.ndarray | None = None) -> list[str]:
+    """The e2e test's criteria; the list of failures (empty = pass). ``draws``: the fast
+    simulation's targets over sensor-noise streams (None: the report's one draw, +-3)."""
     bad = []
     if world is not None:  # paced legs: mean leg (between readings) within 10 % of a step
         step_s = world["step_s"]
@@ -57,7 +73,11 @@ def judge(rep: dict, steps: int, world: dict | None = None) -> list[str]:
     if cov is None or fc is None or abs(cov - fc) > 0.20 * fc:
         bad.append(f"coverage {cov} vs fastsim {fc}")
     tf, ft = rep.get("targets_found"), fast.get("targets_found")
-    if tf is None or ft is None or abs(tf - ft) > 3:
+    if draws is not None:
+        tol = max(3.0 * float(draws.std()), 2.0)
+        if tf is None or abs(tf - float(draws.mean())) > tol:
+            bad.append(f"targets {tf} vs fastsim noise draws {draws.tolist()}")
+    elif tf is None or ft is None or abs(tf - ft) > 3:
         bad.append(f"targets {tf} vs fastsim {ft}")
     return bad
 
@@ -72,6 +92,8 @@ def main() -> int:
     a = ap.parse_args()
     root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="sitl-repeat-"))
     passed, rows = 0, []
+    draws = noise_draws(a.steps, a.seed)
+    print(f"fast simulation, 6 sensor-noise draws: targets {draws.tolist()}", flush=True)
     for k in range(a.runs):
         base, zport = free_port_block(3)
         cfg = SitlConfig(uavs=3, scenario="small", speedup=a.speedup, steps=a.steps,
@@ -85,7 +107,7 @@ def main() -> int:
                 rep = run.finish()
             wpath = Path(cfg.out_dir) / "world.json"
             world = json.loads(wpath.read_text()) if wpath.exists() else None
-            bad = judge(rep, a.steps, world)
+            bad = judge(rep, a.steps, world, draws)
         except Exception as exc:  # noqa: BLE001 - a failed launch is a failed run
             rep, bad = {}, [f"{type(exc).__name__}: {exc}"]
         wall = time.monotonic() - t0

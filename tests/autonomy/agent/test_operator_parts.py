@@ -116,3 +116,33 @@ def test_the_fence_reader_follows_fence_id_and_retries() -> None:
     for t in (7.1, 8.2, 9.3):
         r.tick(t)
     assert not r.busy and r.c["fence_download_failures"] == 1
+
+
+def test_a_vehicle_without_plan_ids_is_polled_and_only_changes_are_handed_on() -> None:
+    sent: list = []
+    got: list[tuple[int, list]] = []
+    r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: got.append((i, items)),
+                    Counter(), poll_wall_s=10.0)
+
+    def download(items: list[tuple[int, int, int]], wall: float) -> None:
+        r.on_message(_rx(MissionCountWithId(255, 190, len(items), M.MAV_MISSION_TYPE_FENCE,
+                                            0)), wall)
+        for i, (cmd, x, y) in enumerate(items):
+            r.on_message(_rx(M.MAVLink_mission_item_int_message(
+                255, 190, i, 0, cmd, 0, 1, len(items), 0, 0, 0, x, y, 0, 1)), wall)
+
+    r.tick(0.0)
+    r.tick(10.0)  # the first poll
+    assert sent[-1].get_type() == "MISSION_REQUEST_LIST"
+    download([], 10.1)
+    assert got == []  # no fence: nothing to say
+    r.tick(20.0)
+    fence = [(5001, -353000000 + 1000 * i, 1491000000) for i in range(3)]
+    download(fence, 20.1)
+    assert len(got) == 1 and got[0][0] != 0 and len(got[0][1]) == 3
+    r.tick(30.0)
+    download(fence, 30.1)  # the same fence again: not news
+    assert len(got) == 1
+    r.tick(40.0)
+    download([], 40.1)  # cleared
+    assert got[-1] == (0, [])
