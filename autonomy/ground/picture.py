@@ -40,6 +40,7 @@ class UavView:
     coarse: Any = None  # the latest MapDigest's block means (bx, by) float32, if sent
     coarse_step: int = -1
     track: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4000))
+    track_total: int = 0  # positions ever appended (the deque keeps the last 4000)
     alive: bool = False
     last_wall: float = 0.0
 
@@ -81,6 +82,7 @@ class SwarmPicture:
                 pos = (msg.lat_e7 * 1e-7, msg.lon_e7 * 1e-7)
                 if msg.armed and (not v.track or v.track[-1] != pos):
                     v.track.append(pos)
+                    v.track_total += 1
         elif kind is Kind.PLAN and isinstance(msg, PlanMsg):
             if v.plan is None or msg.step >= v.plan.step:
                 v.plan = msg

@@ -77,13 +77,13 @@ class SnapshotBuilder:
                     if 0 <= ix < nx and 0 <= iy < ny:
                         self.visited[ix, iy] = True
             tr = self._tracks.setdefault(v.uav, [])
-            seen = self._track_seen.get(v.uav, 0)
-            new = list(v.track)[seen:] if len(v.track) >= seen else list(v.track)
-            if new:
+            fresh = min(v.track_total - self._track_seen.get(v.uav, 0), len(v.track))
+            if fresh > 0:
+                new = list(v.track)[-fresh:]
                 x, y = self.xy([p[0] for p in new], [p[1] for p in new])
                 tr.extend([_r(a), _r(b)] for a, b in zip(x, y, strict=True))
                 del tr[:-4000]
-                self._track_seen[v.uav] = len(v.track)
+                self._track_seen[v.uav] = v.track_total
             plan = []
             if v.plan is not None:
                 plan = [[int(c[0]) + 0.5, int(c[1]) + 0.5] for c in np.asarray(v.plan.cells)]

@@ -73,6 +73,7 @@ class ViewServer:
         self.clients: set[web.WebSocketResponse] = set()
         self.snapshot_text = "{}"
         self.snapshots = 0
+        self.refused = 0  # malformed page requests
         self.app = web.Application()
         self.app.add_routes([web.get("/", self.index), web.get("/ws", self.ws),
                              web.get("/snapshot.json", self.snapshot)])
@@ -98,9 +99,12 @@ class ViewServer:
                 try:
                     req = json.loads(msg.data)
                     cmd, uav = req["cmd"], req.get("uav")
-                    if cmd not in COMMANDS or not (uav is None or isinstance(uav, int)):
+                    if cmd not in COMMANDS or not (uav is None or (
+                            isinstance(uav, int) and not isinstance(uav, bool))):
                         raise ValueError(f"unknown command {req!r}")
                 except (ValueError, KeyError, TypeError) as exc:
+                    self.refused += 1
+                    log.warning("page request refused: %s", exc)
                     await ws.send_json({"ack": [], "error": str(exc)})
                     continue
                 log.info("page asks: %s uav %s", cmd, "all" if uav is None else uav)

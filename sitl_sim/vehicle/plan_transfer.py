@@ -184,29 +184,34 @@ class PlanTransfer:
             self.on_change(mtype)
 
     # ------------------------------------------------------------------ download, clear
-    def request_list(self, lk: Link, msg: Any) -> None:
-        """MISSION_REQUEST_LIST: the count and the plan's id."""
+    def _download(self, lk: Link, msg: Any) -> tuple[int, tuple[int, int]] | None:
+        """(mission type, sender) of a download request, or None once refused:
+        UNSUPPORTED for an unknown type, DENIED while that type is being uploaded."""
         mtype = int(msg.mission_type)
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if mtype not in TYPES:
             self._ack(lk, *src, mtype, M.MAV_MISSION_UNSUPPORTED)
-            return
+            return None
         if self._up[mtype] is not None:
             self._ack(lk, *src, mtype, M.MAV_MISSION_DENIED)
+            return None
+        return mtype, src
+
+    def request_list(self, lk: Link, msg: Any) -> None:
+        """MISSION_REQUEST_LIST: the count and the plan's id."""
+        ok = self._download(lk, msg)
+        if ok is None:
             return
+        mtype, src = ok
         self.host.send_to(lk, MissionCountWithId(*src, self.plans.count(mtype), mtype,
                                                  self.plans.plan_id(mtype)))
 
     def request_item(self, lk: Link, msg: Any) -> None:
         """MISSION_REQUEST_INT (or the float MISSION_REQUEST) of a download."""
-        mtype = int(msg.mission_type)
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if mtype not in TYPES:
-            self._ack(lk, *src, mtype, M.MAV_MISSION_UNSUPPORTED)
+        ok = self._download(lk, msg)
+        if ok is None:
             return
-        if self._up[mtype] is not None:
-            self._ack(lk, *src, mtype, M.MAV_MISSION_DENIED)
-            return
+        mtype, src = ok
         it = self.plans.item(mtype, int(msg.seq))
         if it is None:
             self._ack(lk, *src, mtype, M.MAV_MISSION_INVALID_SEQUENCE)

@@ -110,3 +110,61 @@ def test_ctl_sends_what_a_gcs_would_and_reports_each_ack(capsys) -> None:  # noq
     finally:
         v.terminate()
         v.wait(10)
+
+
+def test_the_view_refuses_malformed_page_requests_and_keeps_serving() -> None:
+    import asyncio
+    import json as _json
+
+    import aiohttp
+
+    from autonomy.ground.snapshot import SnapshotBuilder
+    from autonomy.ground.view import ViewServer
+    from protocol.mission import load_scenario
+
+    calls: list[tuple[str, int | None]] = []
+    server = ViewServer(None, SnapshotBuilder(load_scenario("small").area_frame()),
+                        lambda cmd, uav: calls.append((cmd, uav)) or [], rate_hz=10.0)
+
+    async def go() -> list[dict]:
+        port = await server.start("127.0.0.1", 0)
+        out = []
+        try:
+            async with aiohttp.ClientSession() as http:
+                async with http.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
+                    first = _json.loads((await ws.receive()).data)  # the snapshot
+                    assert first["grid"] == [40, 40]
+                    for bad in ("not json", '{"cmd": "explode"}', '{"cmd": "pause", "uav": "x"}',
+                                '{"cmd": "pause", "uav": true}', '{"uav": 1}', "[1, 2]"):
+                        await ws.send_str(bad)
+                        while True:
+                            m = _json.loads((await ws.receive()).data)
+                            if "ack" in m:
+                                out.append(m)
+                                break
+                    await ws.send_bytes(b"\x00\x01")  # binary: ignored
+                async with http.get(f"http://127.0.0.1:{port}/snapshot.json") as r:
+                    assert (await r.json())["grid"] == [40, 40]
+        finally:
+            await server.stop()
+        return out
+
+    replies = asyncio.run(go())
+    assert len(replies) == 6 and all(r["error"] and r["ack"] == [] for r in replies)
+    assert calls == [] and server.refused == 6
+
+
+def test_the_view_keeps_drawing_tracks_past_the_pictures_track_length() -> None:
+    from autonomy.ground.snapshot import SnapshotBuilder
+    from protocol.mission import load_scenario
+
+    p = SwarmPicture()
+    b = SnapshotBuilder(load_scenario("small").area_frame())
+    for k in range(4100):  # more positions than the picture keeps (4000)
+        p.on_message(Kind.STATE, 0, _state(0, k, lat_e7=-353_600_000 + k), 1.0)
+        if k % 1000 == 0 or k == 4099:
+            snap = b.build(p)
+    tr = snap["uavs"][0]["track"]
+    assert len(tr) == 4000 and tr[-1] == snap["uavs"][0]["pos"]
+    last_y = b.xy(-35.36 + 4099e-7, 149.17)[1][0]
+    assert abs(tr[-1][1] - round(float(last_y), 2)) < 1e-9
