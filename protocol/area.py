@@ -72,52 +72,51 @@ class SearchArea:
     # ------------------------------------------------------------------ checks
     def check(self, frame: AreaFrame) -> str:
         """"" if this area is usable on ``frame``'s grid, else the reason it is not."""
+        return self.checked_mask(frame)[0]
+
+    def checked_mask(self, frame: AreaFrame) -> tuple[str, NDArray[np.bool_] | None]:
+        """(:meth:`check`'s reason, the cell mask when there is none): one pass of both."""
         for i, z in enumerate(self.zones):
             what = f"zone {i}"
             pts = [z.centre] if z.is_circle else list(z.vertices)  # type: ignore[list-item]
             for lat, lon in pts:
                 if not (math.isfinite(lat) and math.isfinite(lon)):
-                    return f"{what}: a coordinate is not a number"
+                    return f"{what}: a coordinate is not a number", None
                 if abs(lat) > 90 or abs(lon) > 180:
-                    return f"{what}: ({lat:g}, {lon:g}) is not a latitude/longitude"
+                    return f"{what}: ({lat:g}, {lon:g}) is not a latitude/longitude", None
             if z.is_circle:
                 if not (math.isfinite(z.radius_m) and z.radius_m > 0):
-                    return f"{what}: circle radius {z.radius_m:g} m"
+                    return f"{what}: circle radius {z.radius_m:g} m", None
                 try:
                     _ne(frame, [z.centre])  # type: ignore[list-item]
                 except GeodesyError:
-                    return f"{what} is too far from the map"
+                    return f"{what} is too far from the map", None
                 continue
             try:
                 ne = _ne(frame, z.vertices)
             except GeodesyError:
-                return f"{what} is too far from the map"
+                return f"{what} is too far from the map", None
             if len({(round(n, 3), round(e, 3)) for n, e in ne}) < 3:
-                return f"{what} has fewer than 3 vertices"
+                return f"{what} has fewer than 3 vertices", None
             if _self_intersects(ne):
-                return f"{what} crosses itself"
-        mask = self._mask(frame)
+                return f"{what} crosses itself", None
+        mask = np.ones(frame.shape, dtype=bool)
         for i, z in enumerate(self.zones):
-            if z.include and not _zone_mask(frame, z).any():
-                return f"zone {i} covers no cell of the map"
+            inside = _zone_mask(frame, z)
+            if z.include and not inside.any():
+                return f"zone {i} covers no cell of the map", None
+            mask &= inside if z.include else ~inside
         if not mask.any():
-            return "no cell of the map is left"
-        return ""
+            return "no cell of the map is left", None
+        return "", mask
 
     # ------------------------------------------------------------------ cells
     def cell_mask(self, frame: AreaFrame) -> NDArray[np.bool_]:
         """(nx, ny) bool: the cells whose centres are in the area. Raises
         :class:`~protocol.errors.ConfigError` if :meth:`check` refuses it."""
-        why = self.check(frame)
-        if why:
+        why, mask = self.checked_mask(frame)
+        if mask is None:
             raise ConfigError(f"search area refused: {why}")
-        return self._mask(frame)
-
-    def _mask(self, frame: AreaFrame) -> NDArray[np.bool_]:
-        mask = np.ones(frame.shape, dtype=bool)
-        for z in self.zones:
-            inside = _zone_mask(frame, z)
-            mask &= inside if z.include else ~inside
         return mask
 
     # ------------------------------------------------------------------ conversions

@@ -56,10 +56,8 @@ class AreaKeeper:
     def _mask(self, area: SearchArea | None) -> tuple[NDArray[np.bool_] | None, str]:
         if area is None:
             return None, ""
-        why = area.check(self.frame)
-        if why:
-            return None, why
-        return area.cell_mask(self.frame), ""
+        why, mask = area.checked_mask(self.frame)
+        return mask, why
 
     def _refuse(self, why: str) -> str:
         key = why.split(":")[0]
