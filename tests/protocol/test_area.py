@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,35 @@ def test_fence_items_become_zones() -> None:
     assert area.zones[1].radius_m == 250.0
     with pytest.raises(ConfigError, match="cut short"):
         from_fence_items(items[:2])
+
+
+def test_a_malformed_area_message_is_refused_naming_the_field() -> None:
+    import numpy as np
+
+    from protocol.errors import InvalidFieldError
+    from protocol.messages.area_msg import SearchAreaMsg
+
+    good = dict(uav=1, area_id=3, effective_step=40, sim_time_us=0, clear=False,
+                zone_kind=[0], zone_len=[3], radius_m=[0.0],
+                points_e7=[[-353_000_000, 1_491_000_000], [-353_000_000, 1_492_000_000],
+                           [-352_000_000, 1_492_000_000]])
+    SearchAreaMsg(**good)
+    for field, bad, why in (("zone_kind", [7], "zone_kind"), ("zone_len", [2], "at least 3"),
+                            ("points_e7", np.zeros((2, 2), int), "points"),
+                            ("radius_m", [float("nan")], "radius_m"),
+                            ("clear", True, "carries no zones")):
+        with pytest.raises(InvalidFieldError, match=why):
+            SearchAreaMsg(**{**good, field: bad})
+
+
+def test_swarm_sitl_refuses_a_bad_area_file_before_starting_anything(tmp_path, capsys) -> None:  # noqa: ANN001
+    from autonomy.cli import main
+
+    bad = tmp_path / "bow.geojson"
+    ring = [[149.17, -35.36], [149.2, -35.33], [149.2, -35.36], [149.17, -35.33], [149.17, -35.36]]
+    bad.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
+    rc = main(["sitl", "--scenario", "small", "--area", str(bad), "--out", str(tmp_path / "o"),
+               "--no-progress"])
+    assert rc == 2
+    assert "crosses itself" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing was started or written
