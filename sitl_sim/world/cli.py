@@ -15,7 +15,8 @@ Flags, configuration and the process's life (signals, files) around
 * the area origin is the scenario's (``origin_lat_deg``/``origin_lon_deg``/``origin_alt_m``,
   the one definition every process of a run reads); ``--origin LAT,LON,ALT`` overrides it;
 * on SIGTERM / SIGINT, or when ``--steps`` steps have passed, it writes ``DIR/world.json``
-  and closes its Zenoh session.
+  and closes its Zenoh session; the run record (trajectories, visits, target tracks) is
+  appended to ``DIR/world_record.jsonl`` as it grows and folded into ``world.json`` then.
 
 On start it prints one JSON line, ``{"ready": true, ...}``, to stdout; on stop a summary
 line ``{"stopped": true, ...}``. Exit codes: 0 ok, 1 runtime failure, 2 bad configuration.
@@ -55,6 +56,7 @@ from protocol.zenoh_cfg import (
 from sitl_sim.errors import SimError
 from sitl_sim.world.model import WorldConfig, WorldModel
 from sitl_sim.world.process import WorldProcess
+from sitl_sim.world.record import FileRecord
 
 HELP = "run the world process: shared clock master, ground-truth targets, sensor observations"
 log = logging.getLogger(__name__)
@@ -133,11 +135,13 @@ def run(args: argparse.Namespace) -> int:
         if start_unix_s is not None and (args.lockstep or speedup != 1.0):
             raise ConfigError("--clock system runs at real time: no --lockstep or --speedup")
         keys = KeySpace(args.mission)
-        model = WorldModel(scenario, args.seed, wcfg)
+        out_dir = Path(args.out)
+        # the run record goes to a file as it grows: flat memory over a long run
+        record = FileRecord(out_dir / "world_record.jsonl")
+        model = WorldModel(scenario, args.seed, wcfg, record=record)
     except (ConfigError, SimError, ProtocolError) as exc:
         print(f"swarm world: bad configuration: {exc}", file=sys.stderr)
         return 2
-    out_dir = Path(args.out)
     stop = threading.Event()
 
     def _stop(_sig: int, _frame: Any) -> None:
@@ -200,5 +204,6 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 rc = 1
             print(json.dumps({"stopped": True, "ended_by": why, **result["final"]}), flush=True)
+        record.close()
         session.close()
     return rc

@@ -69,6 +69,7 @@ from protocol.mission import ScenarioConfig, decision_step
 from sitl_sim.errors import SimError
 from sitl_sim.truth.draw import make_world
 from sitl_sim.truth.sensor import Sensor
+from sitl_sim.world.record import MemoryRecord, RunRecord
 from sitl_sim.world.separation import SeparationMonitor
 
 
@@ -161,9 +162,7 @@ class _UavTrack:
     latched: tuple[int, int] | None = None
     pos_ned: tuple[float, float, float] | None = None  # north, east, down at last_t_s
     vel_ne: tuple[float, float] | None = None  # north, east m/s
-    track: list[list[float]] = field(default_factory=list)  # [t_s, north, east, alt]
     last_track_t_s: float = -math.inf
-    visits: list[list[float]] = field(default_factory=list)  # [t_s, step, ix, iy, n_det]
     samples: int = 0
     readings: int = 0
 
@@ -187,8 +186,10 @@ class WorldModel:
         cfg: WorldConfig | None = None,
         *,
         uav_ids: Iterable[int] | None = None,
+        record: RunRecord | None = None,
     ) -> None:
         self.cfg = cfg or WorldConfig()
+        self.record: RunRecord = record if record is not None else MemoryRecord()
         self.scenario = scenario
         self.seed = int(seed)
         if not self.cfg.acceptance_radius_m < scenario.cell_m / 2.0:
@@ -215,8 +216,7 @@ class WorldModel:
         self.curve_steps: list[int] = []
         self.curve_found: list[int] = []
         self.curve_coverage: list[float] = []
-        self.target_tracks: list[list[list[float]]] = [self._target_snapshot()]
-        self.target_track_t_s: list[float] = [0.0]
+        self.record.targets(0.0, self._target_snapshot())
         self.separation = SeparationMonitor(self.cfg.separation_alarm_m, self.cfg.sep_max_dt_s)
         self.rejected: Counter[str] = Counter()
         self._centres: dict[tuple[int, int], tuple[float, float]] = {}
@@ -242,8 +242,7 @@ class WorldModel:
             self._close_step(self._step)
             self.targets.advance(self.step_s, self._rng_t)
             self._step += 1
-            self.target_tracks.append(self._target_snapshot())
-            self.target_track_t_s.append(boundary)
+            self.record.targets(boundary, self._target_snapshot())
         if now_s > self.t_s:
             self.t_s = now_s
 
@@ -368,8 +367,8 @@ class WorldModel:
         st.pos_ned = pos
         st.vel_ne = vel
         if s.t_s - st.last_track_t_s >= self.cfg.track_period_s:
-            st.track.append([round(s.t_s, 3), round(north, 1), round(east, 1),
-                             round(s.alt_m, 1)])
+            self.record.track(s.uav, [round(s.t_s, 3), round(north, 1), round(east, 1),
+                                      round(s.alt_m, 1)])
             st.last_track_t_s = s.t_s
         return self._trigger(s.uav, st, cell, north, east, s.alt_m, s.armed, now_s)
 
@@ -423,7 +422,8 @@ class WorldModel:
             self.found_by[new] = uav
         self.readings += 1
         st.readings += 1
-        st.visits.append([round(now_s, 3), step, ix, iy, int(np.count_nonzero(obs.detected))])
+        self.record.visit(uav, [round(now_s, 3), step, ix, iy,
+                                int(np.count_nonzero(obs.detected))])
         return SensingEvent(
             uav=uav,
             step=step,
@@ -461,6 +461,7 @@ class WorldModel:
         steps = [*self.curve_steps, self._step]
         found = [*self.curve_found, self.targets_found]
         cov = [*self.curve_coverage, self.coverage]
+        rec = self.record.load()
         return {
             "seed": self.seed,
             "sim_s": round(self.t_s, 3),
@@ -480,10 +481,11 @@ class WorldModel:
             "rejected": dict(self.rejected),
             "rejected_total": int(sum(self.rejected.values())),
             "trajectories": {
-                str(u): {"track_t_n_e_alt": st.track, "visits_t_step_ix_iy_ndet": st.visits,
+                str(u): {"track_t_n_e_alt": rec["tracks"].get(u, []),
+                         "visits_t_step_ix_iy_ndet": rec["visits"].get(u, []),
                          "samples": st.samples, "readings": st.readings}
                 for u, st in self._uav.items()
             },
-            "target_tracks": {"t_s": self.target_track_t_s, "xy_m": self.target_tracks},
+            "target_tracks": {"t_s": rec["target_t_s"], "xy_m": rec["target_xy_m"]},
             "report_xy_m": np.round(self.report_xy_m, 2).tolist(),
         }

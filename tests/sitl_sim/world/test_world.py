@@ -29,6 +29,7 @@ from sitl_sim import fastsim
 from sitl_sim.truth.draw import make_world
 from sitl_sim.world.model import TruthSample, WorldConfig, WorldModel
 from sitl_sim.world.process import WorldProcess
+from sitl_sim.world.record import FileRecord
 
 REPO = Path(__file__).resolve().parents[3]
 ALT_M = 584.0 + 120.0  # 120 m above the default origin altitude
@@ -172,28 +173,37 @@ def test_targets_match_the_fast_sim_whatever_the_clock_increments() -> None:
     assert len(tracks["t_s"]) == 41 and tracks["t_s"][-1] == pytest.approx(40 * sc.step_s)
 
 
-def test_scores_equal_the_fast_sim_on_its_own_trajectories() -> None:
+def test_scores_equal_the_fast_sim_on_its_own_trajectories(tmp_path: Path) -> None:
     """Fly the fast sim's cell trajectories through the world: same curves, exactly.
 
     With the UAVs' samples arriving in id order at each step, the world draws the sensor
-    stream in the fast sim's order, so even the noise matches.
+    stream in the fast sim's order, so even the noise matches. A second world keeps its
+    run record in a file (as ``swarm world`` does): the same report, to the byte.
     """
     sc = _small(n_uavs=2, steps=120)
     res = fastsim.run("greedy", sc, resolve_search(sc), 5)
     assert res.targets_found[-1] >= 1  # a run where something is found
+    rec = FileRecord(tmp_path / "rec.jsonl")
     w = WorldModel(sc, 5)
+    wf = WorldModel(sc, 5, record=rec)
     step_s = sc.step_s
     for k in range(sc.steps):
         for u in range(2):
             n, e = _centre(w, *res.trajectories[u, k])
             ev = _sample(w, u, n, e, k * step_s)
             assert ev is not None and ev.step == k
+            _sample(wf, u, n, e, k * step_s)
         for u in range(2):  # half way to the next centre: leaves the disk, re-arms
             n0, e0 = _centre(w, *res.trajectories[u, k])
             n1, e1 = _centre(w, *res.trajectories[u, k + 1])
             _sample(w, u, (n0 + n1) / 2, (e0 + e1) / 2, (k + 0.5) * step_s)
+            _sample(wf, u, (n0 + n1) / 2, (e0 + e1) / 2, (k + 0.5) * step_s)
     w.advance(sc.steps * step_s)
+    wf.advance(sc.steps * step_s)
     rep = w.report()
+    assert json.dumps(wf.report()) == json.dumps(rep)
+    assert len(rep["trajectories"]["0"]["visits_t_step_ix_iy_ndet"]) == sc.steps
+    rec.close()
     assert rep["curves"]["step"][: sc.steps] == list(range(sc.steps))
     np.testing.assert_array_equal(rep["curves"]["targets_found"][: sc.steps], res.targets_found)
     np.testing.assert_allclose(rep["curves"]["coverage"][: sc.steps], res.coverage)
