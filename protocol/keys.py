@@ -12,6 +12,7 @@ key                               payload                    published by
 ``state/<uav>``                   ``AgentState``             agent -> launcher / GCS
 ``digest/<uav>``                  ``MapDigest``              agent -> launcher / peers
 ``alive/<uav>``                   (liveliness token)         agent
+``hist/<uav>``                    ``ObsHistory`` (queryable)  agent -> asker
 ``truth/<uav>``                   ``VehicleTruth``           vehicle simulator -> world
 ``clock``                         ``ClockTick``              clock master
 ``clock/hold/<uav>``              ``ClockHold``              agent / vehicle (lockstep)
@@ -58,6 +59,7 @@ class Kind(StrEnum):
     AREA = "area"
     TARGETS = "targets"
     SIM_TARGETS = "sim/targets"
+    HIST = "hist"
 
 
 #: kinds whose key ends with a UAV id
@@ -182,6 +184,10 @@ class KeySpace:
         """The confirmed targets ``uav``'s agent reports (``TargetReport``)."""
         return self.key(Kind.TARGETS, uav)
 
+    def hist(self, uav: int) -> str:
+        """``uav``'s agent's queryable of the observation history (``ObsHistory``)."""
+        return self.key(Kind.HIST, uav)
+
     def sim_targets(self) -> str:
         """A simulation's true targets (``TruthTargets``; viewers only, never agents)."""
         return self.key(Kind.SIM_TARGETS)
@@ -216,3 +222,31 @@ class KeySpace:
         if not _UAV.fullmatch(uav_s) or int(uav_s) > UAV_ID_MAX:
             raise KeyExprError(f"key {k!r} has an invalid UAV id {uav_s!r}")
         return ParsedKey(kind, int(uav_s))
+
+
+#: longest step range one history query may ask for
+HIST_MAX_STEPS = 1 << 24
+
+
+def hist_parameters(start: int, stop: int) -> str:
+    """The query parameters asking a ``hist/<uav>`` queryable for steps ``[start, stop)``."""
+    return f"from={int(start)};to={int(stop)}"
+
+
+def hist_params(params: object) -> tuple[int, int]:
+    """``from=A;to=B`` (a query's parameters) -> ``(A, B)``; raise :class:`KeyExprError` on
+    anything else (missing, non-decimal, reversed, or a range over ``HIST_MAX_STEPS``)."""
+    text = str(params)
+    vals: dict[str, int] = {}
+    for part in filter(None, text.split(";")):
+        name, sep, v = part.partition("=")
+        if not sep or name not in ("from", "to") or name in vals or not v.isdecimal() \
+                or len(v) > 10:
+            raise KeyExprError(f"history query parameters {text!r}: expected from=A;to=B")
+        vals[name] = int(v)
+    if set(vals) != {"from", "to"}:
+        raise KeyExprError(f"history query parameters {text!r}: expected from=A;to=B")
+    a, b = vals["from"], vals["to"]
+    if b < a or b - a > HIST_MAX_STEPS:
+        raise KeyExprError(f"history query range [{a}, {b}) is reversed or too long")
+    return a, b

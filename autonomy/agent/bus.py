@@ -5,7 +5,9 @@
 positions, for the reactive separation), ``area/*`` (search areas from ground stations)
 and the liveliness of ``alive/*``; declares the token ``alive/<I>``; publishes
 ``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>``, ``area/<I>`` and
-``targets/<I>``. Zenoh's
+``targets/<I>``; it also subscribes to ``digest/*`` (the peers' map digests, for the
+anti-entropy of :mod:`autonomy.agent.repair`), serves the queryable ``hist/<I>`` and asks
+the peers' (:meth:`AgentBus.ask_history`). Zenoh's
 callbacks only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
 :meth:`AgentBus.intake` decodes and validates everything in the main thread
 (:func:`protocol.messages.decode` with the area shape, the key's UAV against the
@@ -33,13 +35,14 @@ from autonomy.core.merge import Checkpoint
 from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol.errors import KeyExprError, MessageError, NonFiniteFieldError, OutOfAreaCellError
-from protocol.keys import KeySpace, Kind
+from protocol.keys import KeySpace, Kind, hist_parameters
 from protocol.messages import (
     MAX_COARSE,
     AgentState,
     CimDelta,
     DetectorReading,
     MapDigest,
+    ObsHistory,
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
@@ -126,7 +129,39 @@ class PeerArea:
     msg: SearchAreaMsg
 
 
-Intake = PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
+@dataclass(frozen=True)
+class PeerDigest:
+    """A peer's map digest at its checkpoint ``step``."""
+
+    uav: int
+    step: int
+    digest: bytes
+
+
+@dataclass(frozen=True)
+class PeerHistory:
+    """A peer's answer to a history query (:meth:`AgentBus.ask_history`)."""
+
+    msg: ObsHistory
+
+
+@dataclass(frozen=True)
+class HistoryQuery:
+    """A query on this agent's ``hist/<I>``: answer it with :meth:`AgentBus.answer`."""
+
+    query: Any
+    parameters: str
+
+
+@dataclass(frozen=True)
+class HistoryDone:
+    """A history query this agent sent is over (every answer came, or it timed out)."""
+
+    tag: int
+
+
+Intake = (PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
+          | PeerDigest | PeerHistory | HistoryQuery | HistoryDone)
 
 
 class AgentBus:
@@ -142,7 +177,9 @@ class AgentBus:
         self.shape = shape
         self.c = counters
         self.rejected: Counter[str] = Counter()
-        self.q: queue.SimpleQueue[tuple[str, str, bytes, float]] = queue.SimpleQueue()
+        self.q: queue.SimpleQueue[tuple[str, str, Any, float]] = queue.SimpleQueue()
+        self.queryable: Any = None
+        self._asks = 0
         self.wake_fd, self._wake_w = os.pipe()
         os.set_blocking(self.wake_fd, False)
         os.set_blocking(self._wake_w, False)
@@ -152,7 +189,7 @@ class AgentBus:
         self.token: Any = None
 
     # ---------------------------------------------------------------- zenoh's threads
-    def _enqueue(self, what: str, key: str, payload: bytes) -> None:
+    def _enqueue(self, what: str, key: str, payload: Any) -> None:
         self.q.put((what, key, payload, time.monotonic()))
         with contextlib.suppress(BlockingIOError, OSError):
             os.write(self._wake_w, b"x")
@@ -161,6 +198,22 @@ class AgentBus:
         try:
             self._enqueue("data", str(sample.key_expr), sample.payload.to_bytes())
         except Exception:  # never raise into zenoh's thread
+            self._enqueue("data", "?", b"")
+
+    def _on_query(self, query: Any) -> None:  # answered from the main loop
+        try:
+            self._enqueue("query", self.keys.hist(self.uav), query)
+        except Exception:  # never raise into zenoh's thread
+            pass
+
+    def _on_reply(self, reply: Any) -> None:
+        try:
+            ok = reply.ok
+            if ok is None:
+                self._enqueue("data", "?", b"")  # an error reply: counted as a bad key
+            else:
+                self._enqueue("hist", str(ok.key_expr), ok.payload.to_bytes())
+        except Exception:
             self._enqueue("data", "?", b"")
 
     def _on_alive(self, sample: Any) -> None:
@@ -188,7 +241,9 @@ class AgentBus:
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.STATE), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.AREA), self._on_sample),
+            s.declare_subscriber(k.wildcard(Kind.DIGEST), self._on_sample),
         ]
+        self.queryable = s.declare_queryable(k.hist(self.uav), self._on_query)
         self.token = s.liveliness().declare_token(k.alive(self.uav))
         self.subs.append(
             s.liveliness().declare_subscriber(k.wildcard(Kind.ALIVE), self._on_alive,
@@ -201,6 +256,8 @@ class AgentBus:
             return
         with contextlib.suppress(Exception):
             self.token.undeclare()
+        with contextlib.suppress(Exception):
+            self.queryable.undeclare()
         for sub in self.subs:
             with contextlib.suppress(Exception):
                 sub.undeclare()
@@ -244,6 +301,38 @@ class AgentBus:
         self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest,
                                         coarse=coarse))
 
+    # ---------------------------------------------------------------- history
+    def ask_history(self, uav: int | None, start: int, stop: int, timeout_s: float) -> int:
+        """Ask peer ``uav``'s (None: every peer's) ``hist/`` queryable for steps
+        ``[start, stop)``; the answers come as :class:`PeerHistory`, then one
+        :class:`HistoryDone` with the returned tag."""
+        self._asks += 1
+        tag = self._asks
+        key = self.keys.wildcard(Kind.HIST) if uav is None else self.keys.hist(uav)
+        try:
+            self.session.get(f"{key}?{hist_parameters(start, stop)}", zenoh.handlers.Callback(
+                self._on_reply, lambda: self._enqueue("hist_done", "", tag)),
+                timeout=timeout_s)
+            self.c["history_asked"] += 1
+        except Exception as exc:  # a failed get must not stop the agent
+            self.c["publish_errors"] += 1
+            log.warning("history query failed: %s", exc)
+            self._enqueue("hist_done", "", tag)
+        return tag
+
+    def answer(self, query: Any, payload: bytes | None) -> None:
+        """Reply to a :class:`HistoryQuery` (``payload`` None: no answer) and finish it."""
+        try:
+            if payload is not None:
+                query.reply(self.keys.hist(self.uav), payload)
+                self.c["history_answered"] += 1
+        except Exception as exc:
+            self.c["publish_errors"] += 1
+            log.warning("history answer failed: %s", exc)
+        finally:
+            with contextlib.suppress(Exception):
+                query.drop()
+
     # ---------------------------------------------------------------- intake
     def reject(self, reason: str, detail: str = "") -> None:
         self.rejected[reason] += 1
@@ -256,6 +345,12 @@ class AgentBus:
                 what, key, payload, wall = self.q.get_nowait()
             except queue.Empty:
                 return
+            if what == "hist_done":
+                yield HistoryDone(int(payload))
+                continue
+            if what == "query":
+                yield HistoryQuery(payload, str(payload.parameters))
+                continue
             try:
                 pk = self.keys.parse(key)
             except KeyExprError as exc:
@@ -270,7 +365,8 @@ class AgentBus:
                     log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
                     self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
                 continue
-            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA) and pk.uav == self.uav:
+            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST) \
+                    and pk.uav == self.uav:
                 continue  # our own publication echoed back
             self.c["msgs_received"] += 1
             try:
@@ -324,6 +420,16 @@ class AgentBus:
                 self.reject("type", f"{type(msg).__name__} on state")
                 return None
             return PeerState(msg)
+        if kind is Kind.DIGEST:
+            if not isinstance(msg, MapDigest):
+                self.reject("type", f"{type(msg).__name__} on digest")
+                return None
+            return PeerDigest(msg.uav, msg.step, bytes(msg.digest))
+        if kind is Kind.HIST:
+            if not isinstance(msg, ObsHistory) or msg.uav == self.uav:
+                self.reject("type", f"{type(msg).__name__} on hist")
+                return None
+            return PeerHistory(msg)
         if kind is Kind.AREA:
             if not isinstance(msg, SearchAreaMsg):
                 self.reject("type", f"{type(msg).__name__} on area")

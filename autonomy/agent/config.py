@@ -167,6 +167,12 @@ class AgentConfig:
     heartbeat_hz: float = field(
         default=1.0, metadata=doc("companion HEARTBEAT rate", "Hz (wall)", lo=0.1, hi=10.0)
     )
+    join_wait_wall_s: float = field(
+        default=3.0,
+        metadata=doc("at start, wait at most this long for the peers' history (a rejoin "
+                     "takes the swarm's map; autonomy.agent.repair)", "s (wall)", lo=0.0,
+                     hi=60.0),
+    )
     state_hz: float = field(
         default=2.0, metadata=doc("AgentState publish rate", "Hz (wall)", lo=0.1, hi=50.0)
     )

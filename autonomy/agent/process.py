@@ -58,10 +58,14 @@ from autonomy.agent.area import AreaKeeper
 from autonomy.agent.avoid import Avoider, Track
 from autonomy.agent.bus import (
     AgentBus,
+    HistoryDone,
+    HistoryQuery,
     OwnDetection,
     OwnReading,
     PeerAlive,
     PeerArea,
+    PeerDigest,
+    PeerHistory,
     PeerObs,
     PeerPlan,
     PeerState,
@@ -76,6 +80,7 @@ from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.operator import OperatorChannel
 from autonomy.agent.options import AgentOptions
+from autonomy.agent.repair import HistoryKeeper, rejoin_state
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger
@@ -167,6 +172,9 @@ class AgentProcess:
         self.operator = OperatorChannel(
             self.core, self.areas, TargetAnnouncer(self.uav, self.frame, scenario.cell_m / 2),
             self.link.action, self.bus, self.c)
+        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.c)
+        self.rejoin_pending = False  # the swarm's mission is under way: start from the vehicle
+        self.decisions_before = 0  # a rejoining agent's estimate of its predecessor's decisions
         self.own_dirty = False  # own observations accepted since the last publication
         self.done = False  # ``steps`` decisions made: no more commanding
         self.last_state_sent = -math.inf
@@ -179,6 +187,38 @@ class AgentProcess:
         self.bus.open()
         if isinstance(self.clock, SharedClock):
             self.clock.attach(self.bus.session, self.keys)
+        self._join()
+
+    def _join(self) -> None:
+        """Ask the peers for the swarm's history before commanding (:mod:`.repair`); a
+        mission under way makes this a rejoin, from where the vehicle is."""
+        deadline = time.monotonic() + self.cfg.join_wait_wall_s
+        if isinstance(self.clock, SharedClock):  # the looks' steps are checked against it
+            while self.clock.stats()["ticks"] == 0 and time.monotonic() < deadline:
+                self._wait_for_input(time.monotonic())
+        self.history.join()
+        while not self.history.join_done and time.monotonic() < deadline:
+            self._wait_for_input(time.monotonic())
+            self.handle_intake()
+        if self.history.rejoined:
+            self.rejoin_pending = True
+            log.info("agent %d: rejoining a mission under way: %d looks from the peers, map "
+                     "finalized to step %d", self.uav, self.c["history_looks_new"],
+                     self.core.merge.finalized_step)
+
+    def _rejoin(self, pos: Position) -> None:
+        """Start from the vehicle's cell and course (not the entry cell)."""
+        self.core.target = rejoin_state(self.frame, self.shape, pos.lat_deg, pos.lon_deg,
+                                        pos.course_deg, self.core.merge.finalized.plan_mask)
+        x, y, hh = self.core.target.ix, self.core.target.iy, self.core.target.heading
+        self.link.action.set_target(self.centres.latlon(self.core.target),
+                                    self.scenario.cell_m / self.step_s)
+        g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
+        self.decisions_before = g
+        self.c["rejoined"] += 1
+        self.link.action.status_text(f"rejoined at step {g} from cell {x},{y}")
+        log.info("agent %d: rejoined at step %d: course %.0f deg, first target (%d, %d) "
+                 "heading %d", self.uav, g, pos.course_deg, x, y, hh)
 
     def close_zenoh(self) -> None:
         if self.bus.session is None:
@@ -191,6 +231,9 @@ class AgentProcess:
     def _on_position(self, pos: Position) -> None:
         if isinstance(self.clock, VehicleClock):
             self.clock.on_vehicle_ms(pos.time_boot_ms, pos.wall)
+        if self.rejoin_pending:
+            self.rejoin_pending = False
+            self._rejoin(pos)
         if self.cfg.avoid_offset_m > 0 and self.link.commanding:
             self._avoid(pos)
         at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
@@ -250,6 +293,15 @@ class AgentProcess:
             if isinstance(item, PeerAlive):
                 self.core.on_peer_alive(item.uav, item.alive)
                 continue
+            if isinstance(item, HistoryQuery):
+                self.history.answer(item)
+                continue
+            if isinstance(item, HistoryDone):
+                self.history.on_done(item.tag)
+                continue
+            if isinstance(item, PeerDigest):
+                self.history.on_peer_digest(item.uav, item.step, item.digest)
+                continue
             if isinstance(item, PeerState):
                 st = item.state
                 with contextlib.suppress(ValueError, ProtocolError):
@@ -288,6 +340,8 @@ class AgentProcess:
                     self.bus.reject("obs_" + res.rejected)
                     continue
                 self.c["peer_obs"] += res.accepted
+            elif isinstance(item, PeerHistory):
+                self.history.on_history(item.msg, now)
             elif isinstance(item, PeerArea):
                 self.operator.on_peer_area(item.msg)
             elif isinstance(item, PeerPlan):
@@ -435,8 +489,10 @@ class AgentProcess:
                 # an own observation no decision has shared yet (it came after the wait,
                 # or after the last decision): share it now, not a step later
                 self._publish_own(step, now)
-            for cp in self.core.tick(now):
-                self.bus.publish_digest(cp)
+            cps = self.core.tick(now)
+            if cps:  # the latest only (a joining agent finalizes many steps at once)
+                self.bus.publish_digest(cps[-1])
+                self.history.compare()
             self.operator.announce(now)
             if self.trigger.pending is None and not self.done:
                 # precompute the replay to this step between decisions (see Latency)
@@ -446,7 +502,8 @@ class AgentProcess:
             if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
                 self._publish_state(now)
                 self.last_state_sent = wall
-            if self.opts.steps and self.c["decisions"] >= self.opts.steps and not self.done:
+            made = self.c["decisions"] + self.decisions_before
+            if self.opts.steps and made >= self.opts.steps and not self.done:
                 self._finish(wall, now)
                 if not self.opts.keep_merging:
                     break

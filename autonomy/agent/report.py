@@ -74,6 +74,12 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
             "replay_hits": m.chain_hits,
             "replay_misses": m.chain_misses,
             "rejected": {k: v for k, v in m.counters.rejected.items() if v},
+            # re-finalizations (autonomy.core.repair) and the looks they folded
+            "repairs": m.repairs,
+            "repaired_looks": m.repaired_looks,
+            "late_pending": m.late_pending,
+            "late_dropped": m.late_dropped,
+            "archive_looks": len(m.archive),
         },
         "late_observations": m.counters.late,
         # the confirmations as made (the finalized map's events, in order) ...

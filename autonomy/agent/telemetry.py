@@ -8,6 +8,7 @@ clock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +25,7 @@ class Position:
     rel_alt_m: float
     time_boot_ms: int
     wall: float  # receipt (monotonic)
+    course_deg: float = 0.0  # over the ground, clockwise from north (the heading when slow)
 
 
 class Telemetry:
@@ -89,4 +91,7 @@ class Telemetry:
         lat, lon = m.lat / 1e7, m.lon / 1e7
         self.pos = (lat, lon, m.relative_alt / 1000.0)
         self.pos_wall = wall
-        return Position(lat, lon, self.pos[2], int(m.time_boot_ms), wall)
+        vn, ve = m.vx / 100.0, m.vy / 100.0
+        course = (math.degrees(math.atan2(ve, vn)) if math.hypot(vn, ve) > 1.0
+                  else (m.hdg / 100.0 if m.hdg != 65535 else 0.0))
+        return Position(lat, lon, self.pos[2], int(m.time_boot_ms), wall, course % 360.0)

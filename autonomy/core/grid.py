@@ -178,3 +178,24 @@ def legal_moves(ix: int, iy: int, h: int, shape: tuple[int, int]) -> list[int]:
         if in_area(x2, y2, shape) and v[int(x2), int(y2), int(h2)]:
             out.append(int(m))
     return out
+
+
+def nearest_viable(ix: int, iy: int, heading: int, shape: tuple[int, int],
+                   mask: NDArray[np.bool_] | None = None) -> tuple[int, int, int]:
+    """The viable state (:func:`viable_states`) nearest to ``(ix, iy, heading)``: the
+    cell nearest in Chebyshev rings (the cell clipped into the grid first), then the
+    heading nearest by turns; ties go to the lower index. Raises ``ValueError`` when no
+    state is viable."""
+    ok = viable_states(shape, mask)
+    nx, ny = int(shape[0]), int(shape[1])
+    cx, cy = min(max(int(ix), 0), nx - 1), min(max(int(iy), 0), ny - 1)
+    turns = sorted(range(N_HEADINGS), key=lambda h: (min((h - heading) % N_HEADINGS,
+                                                          (heading - h) % N_HEADINGS), h))
+    for r in range(max(nx, ny)):
+        ring = [(x, y) for x in range(cx - r, cx + r + 1) for y in range(cy - r, cy + r + 1)
+                if max(abs(x - cx), abs(y - cy)) == r and 0 <= x < nx and 0 <= y < ny]
+        for h in turns:
+            for x, y in sorted(ring, key=lambda c: (abs(c[0] - cx) + abs(c[1] - cy), c)):
+                if ok[x, y, h]:
+                    return x, y, h
+    raise ValueError("no viable state in the grid")

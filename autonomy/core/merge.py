@@ -43,13 +43,11 @@ step and plans.
   are harmless; the keys of recently finalized steps are remembered for that too. Two
   copies that disagree on ``detected`` are a *conflict*: counted, and resolved as
   "detected" (a union, so the result does not depend on which copy came first).
-* **Late** observations (for a step already finalized, and not a duplicate) are counted
-  and kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) but **not folded**:
-  re-opening a finalized step would need every agent to agree on which late
-  observations made it, which is the very problem the window solves. Size
-  ``window_steps`` above the worst link delay plus the spread of decision times; any
-  nonzero ``late`` count is visible in the agent's counters and its map digest may then
-  differ from its peers'.
+* **Late** observations (for a step already finalized, and not a duplicate) are counted,
+  kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) and folded at the next
+  checkpoint by re-finalizing (:mod:`autonomy.core.repair`); so are the looks a peer's
+  history brings (:meth:`MergedCIM.repair`). Every finalized map is kept a function of
+  the set of looks: agents with the same looks have the same map.
 * **Validation** happens before anything is logged: a batch with an out-of-area cell, a
   foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
   the clock is rejected whole (counted per reason), so the map never depends on a
@@ -74,7 +72,9 @@ from numpy.typing import NDArray
 
 from autonomy.core.area import apply_area, plan_within
 from autonomy.core.cim import CIM
+from autonomy.core.history import ObservationArchive
 from autonomy.core.observations import Observations
+from autonomy.core.repair import RepairMixin
 from autonomy.errors import MapError
 from protocol.messages import map_digest
 from protocol.mission import decision_step
@@ -162,7 +162,7 @@ def _obs_arrays(obs: Observations) -> tuple[NDArray, NDArray, NDArray, NDArray, 
     )
 
 
-class MergedCIM:
+class MergedCIM(RepairMixin):
     """Finalized CIM + observation log; see the module docstring for the rules.
 
     ``base`` is the CIM at its start step (usually 0, holding the prior); it is owned by
@@ -181,6 +181,10 @@ class MergedCIM:
         if not step_s > 0:
             raise MapError(f"step_s must be > 0, got {step_s}")
         self._final = base
+        #: the pristine start map and every folded look: what re-finalizing replays
+        self._base0 = base.copy()
+        self.archive = ObservationArchive()
+        self._init_repair()
         self.step_s = float(step_s)
         self.n_uavs = int(n_uavs)
         self.cfg = cfg
@@ -324,6 +328,7 @@ class MergedCIM:
                     continue
                 res.late += 1
                 self.late_log.append((s, u, x, y, val[0]))
+                self._note_late(s, key, val)  # folded at the next checkpoint (repair)
                 continue
             entries = self._log.setdefault(s, {})
             old = entries.get(key)
@@ -435,8 +440,17 @@ class MergedCIM:
         self._replayed(int(step))
 
     def finalize(self, now_s: float) -> list[Checkpoint]:
-        """Fold and advance every step whose window has closed; new checkpoints."""
+        """Fold and advance every step whose window has closed; new checkpoints.
+
+        Late looks waiting for a repair are folded (re-finalizing, :mod:`.repair`) just
+        before a checkpoint is due, so the checkpoint's digest includes them."""
         target = self.finalizable_step(now_s)
+        cp = self.cfg.checkpoint_steps
+        if self.late_pending and target // cp > int(self._final.step) // cp:
+            self.repair_late()
+        return self._finalize_to(target)
+
+    def _finalize_to(self, target: int) -> list[Checkpoint]:
         out: list[Checkpoint] = []
         while self._final.step < target:
             s = int(self._final.step)
@@ -450,12 +464,12 @@ class MergedCIM:
             if found:
                 self.confirmations.extend(found)
             entries = self._log.pop(s, {})
+            if entries:
+                self.archive.put(s, self._observations(s, entries, None).canonical())
             self._done_keys[s] = entries
             self._done_keys.pop(s - self._done_keep, None)
             if self._final.step % self.cfg.checkpoint_steps == 0:
                 out.append(self._checkpoint())
-        # taken effect in the finalized map
-        self._areas = [a for a in self._areas if a[0] > self._final.step]
         return out
 
     def _checkpoint(self) -> Checkpoint:

@@ -29,6 +29,7 @@ from protocol.messages.codec import (
     decode,
     decode_header,
     encode,
+    encode_zipped,
 )
 from protocol.messages.detection import no_detections, reading_from_json
 from protocol.messages.digest import coarse_map, map_digest
@@ -44,6 +45,7 @@ from protocol.messages.schema import (
     MapDigest,
     Message,
     MsgType,
+    ObsHistory,
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
@@ -72,6 +74,7 @@ __all__ = [
     "MapDigest",
     "Message",
     "MsgType",
+    "ObsHistory",
     "PlanMsg",
     "SearchAreaMsg",
     "SensorObservation",
@@ -82,6 +85,7 @@ __all__ = [
     "decode",
     "decode_header",
     "encode",
+    "encode_zipped",
     "map_digest",
     "no_detections",
     "reading_from_json",

@@ -28,6 +28,8 @@ class MsgType(IntEnum):
     SEARCH_AREA = 10
     TARGET_REPORT = 11
     TRUTH_TARGETS = 12
+    OBS_HISTORY = 13
+    ZIPPED = 14
 
 
 class AgentStatus(IntEnum):

@@ -82,7 +82,17 @@ Payloads (fixed part, then the variable arrays in the order listed)::
    12 TruthTargets       world -> viewers ONLY, key sim/targets
         u32 step, u64 sim_time_us, u16 n, i32[n][2] pos_e7 (lat, lon)
 
-Types 10 to 12 were added within schema version 2: a receiver that predates it refuses it as an
+   13 ObsHistory         agent -> asker, a reply on the queryable hist/<uav>
+        u16 uav, u32 from_step, u32 to_step (exclusive), u32 finalized_step,
+        u8 flags (bit 0: lr present), u32 n,
+        u16[n] uavs, u32[n] obs_steps, u16[n][2] cells, u8[n] detected (0/1), f64[n] lr
+
+   14 Zipped             any message, zlib-compressed (ObsHistory replies)
+        u8 inner type, u32 inner_len (the whole inner message, header included, at most
+        MAX_MESSAGE_BYTES), zlib stream; decoding inflates at most inner_len bytes and
+        decodes the inner message, which must be of the stated type and not Zipped again
+
+Types 10 to 14 were added within schema version 2: a receiver that predates it refuses it as an
 unknown type, which it counts and survives; no other layout changed.
 
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
@@ -123,6 +133,7 @@ from protocol.messages.schema import (
     MapDigest,
     Message,
     MsgType,
+    ObsHistory,
     PlanMsg,
     SearchAreaMsg,
     SensorObservation,
@@ -259,6 +270,18 @@ LAYOUTS: tuple[Layout, ...] = (
         ),
     ),
     Layout(
+        ObsHistory,
+        fixed=(("uav", "H"), ("from_step", "I"), ("to_step", "I"), ("finalized_step", "I"),
+               Flags("flags", {"lr": 1}), Count("n", "I")),
+        arrays=(
+            Array("uavs", "<u2", ("n",)),
+            Array("obs_steps", "<u4", ("n",)),
+            Array("cells", "<u2", ("n", 2)),
+            Array("detected", "u1", ("n",), to="bool"),
+            Array("lr", "<f8", ("n",), to="float64", optional=True),
+        ),
+    ),
+    Layout(
         TruthTargets,
         fixed=(("step", "I"), ("sim_time_us", "Q"), Count("n", "H")),
         arrays=(Array("pos_e7", "<i4", ("n", 2)),),
@@ -267,7 +290,7 @@ LAYOUTS: tuple[Layout, ...] = (
 # fmt: on
 _BY_TYPE = {layout.cls.TYPE: layout for layout in LAYOUTS}
 _BY_CLASS = {layout.cls: layout for layout in LAYOUTS}
-if set(_BY_TYPE) != set(MsgType):
+if set(_BY_TYPE) != set(MsgType) - {MsgType.ZIPPED}:
     raise TypeError("every MsgType needs exactly one layout")
 
 
@@ -366,6 +389,9 @@ def decode(data: Any, *, area_shape: tuple[int, int] | None = None) -> Message:
     """
     buf = _as_bytes(data)
     hdr = decode_header(buf)
+    if hdr.type == MsgType.ZIPPED:
+        buf = _unzip(buf)
+        hdr = decode_header(buf)
     try:
         msg = _BY_TYPE[hdr.type].decode(buf, HEADER_BYTES)
     except MessageError:
@@ -377,3 +403,42 @@ def decode(data: Any, *, area_shape: tuple[int, int] | None = None) -> Message:
     if area_shape is not None:
         msg.check_area(_area_shape(area_shape))
     return msg
+
+
+_ZIP_HEAD = struct.Struct("<BI")
+
+
+def encode_zipped(msg: Message, level: int = 6) -> bytes:
+    """``msg`` encoded, then zlib-compressed into a Zipped message (type 14);
+    :func:`decode` gives ``msg`` back."""
+    inner = encode(msg)
+    body = _ZIP_HEAD.pack(int(msg.TYPE), len(inner)) + zlib.compress(inner, level)
+    if HEADER_BYTES + len(body) > MAX_MESSAGE_BYTES:
+        raise OversizedMessageError(f"zipped {msg.TYPE.name} of {len(body)} bytes is too big")
+    head8 = _HEAD8.pack(MAGIC, SCHEMA_VERSION, int(MsgType.ZIPPED), len(body))
+    return head8 + _CRC.pack(zlib.crc32(body, zlib.crc32(head8))) + body
+
+
+def _unzip(buf: bytes | bytearray | memoryview) -> bytes:
+    """The inner message of a Zipped one (its header already checked)."""
+    if len(buf) < HEADER_BYTES + _ZIP_HEAD.size:
+        raise TruncatedMessageError("Zipped: shorter than its 5-byte head")
+    inner_type, inner_len = _ZIP_HEAD.unpack_from(buf, HEADER_BYTES)
+    if inner_len > MAX_MESSAGE_BYTES:
+        raise OversizedMessageError(f"Zipped: inner message of {inner_len} bytes is too big")
+    if inner_type == int(MsgType.ZIPPED) or inner_type not in _BY_TYPE_INT:
+        raise UnknownMessageTypeError(f"Zipped: cannot hold a message of type {inner_type}")
+    z = zlib.decompressobj()
+    try:
+        out = z.decompress(bytes(buf[HEADER_BYTES + _ZIP_HEAD.size:]), inner_len)
+    except zlib.error as exc:
+        raise MalformedMessageError(f"Zipped: bad zlib stream ({exc})") from None
+    if len(out) != inner_len or z.unconsumed_tail or not z.eof or z.unused_data:
+        raise MalformedMessageError(
+            f"Zipped: the stream inflates to other than the stated {inner_len} bytes")
+    if len(out) < HEADER_BYTES or out[3] != inner_type:
+        raise MalformedMessageError("Zipped: the inner message is not of the stated type")
+    return out
+
+
+_BY_TYPE_INT = {int(t) for t in _BY_TYPE}

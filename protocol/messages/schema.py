@@ -35,6 +35,7 @@ from protocol.messages.fields import (
     int_field,
     read_only,
 )
+from protocol.messages.history_msg import ObsHistory
 from protocol.messages.targets_msg import TargetReport, TruthTargets
 
 #: heading -> (dx, dy), same table as autonomy.core.grid.DIRS (protocol may not import it)
@@ -385,10 +386,12 @@ Message = (
     | SearchAreaMsg
     | TargetReport
     | TruthTargets
+    | ObsHistory
 )
 
 __all__ = [
     "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
-    "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "PlanMsg", "SearchAreaMsg",
-    "SensorObservation", "TargetReport", "TruthTargets", "VehicleTruth", "plan_cells",
+    "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "ObsHistory", "PlanMsg",
+    "SearchAreaMsg", "SensorObservation", "TargetReport", "TruthTargets", "VehicleTruth",
+    "plan_cells",
 ]

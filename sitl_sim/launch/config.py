@@ -80,6 +80,10 @@ class SitlConfig:
         default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
                                   lo=0.0)
     )
+    agent_restarts: int = field(
+        default=3, metadata=doc("a crashed agent is started again at most this many times "
+                                "(it rejoins with the swarm's map)", "", lo=0, hi=100)
+    )
     compare_fastsim: bool = field(
         default=True,
         metadata=doc("also run fastsim dmpc on the same scenario and seed for the report"),

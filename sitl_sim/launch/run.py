@@ -364,6 +364,10 @@ class SitlRun:
                     if ex.role not in ("agent", "other"):  # the view may go, the run not
                         self.ended_by = f"{ex.name} crashed"
                         return self.ended_by
+                    if ex.role == "agent" and self.sup.restarts.get(ex.name, 0) < c.agent_restarts:
+                        pid = self.sup.restart(ex.name)
+                        self._event(f"RESTART: {ex.name} as pid {pid} "
+                                    f"({self.sup.restarts[ex.name]}/{c.agent_restarts})")
                 else:
                     self._event(f"{ex.name} finished (rc {ex.returncode})")
             dec = self.hub.progress.decisions()
@@ -459,6 +463,7 @@ class SitlRun:
             "host_cpu": (cpu_share(self.cpu_at_start, cpu_at_end)
                          if self.t_started is not None else None),
             "events": self.events,
+            "restarts": dict(self.sup.restarts) if self.sup is not None else {},
         }
         fast = None
         if self.cfg.compare_fastsim and self.t_started is not None:

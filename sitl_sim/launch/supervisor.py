@@ -189,16 +189,29 @@ class Supervisor:
         self._children: dict[str, _Child] = {}
         self._exits: dict[str, ChildExit] = {}
         self._new: deque[ChildExit] = deque()
+        #: name -> how many times :meth:`restart` started it again
+        self.restarts: dict[str, int] = {}
 
     # -- starting
-    def start(self, spec: ProcSpec) -> int:
+    def restart(self, name: str) -> int:
+        """Start an exited child again with the same spec (its log goes on); returns the
+        new pid. Raises :class:`SitlError` if it is still running or was never started."""
+        with self._lock:
+            c = self._child(name)
+            if name not in self._exits:
+                raise SitlError(f"{name} is still running")
+            del self._children[name], self._exits[name]
+            self.restarts[name] = self.restarts.get(name, 0) + 1
+            return self.start(c.spec, append=True)
+
+    def start(self, spec: ProcSpec, *, append: bool = False) -> int:
         """Start ``spec``; returns its pid. Raises :class:`SitlError` on a duplicate name
         or if the executable cannot be run."""
         with self._lock:
             if spec.name in self._children:
                 raise SitlError(f"a child named {spec.name!r} was already started")
             log_path = self.log_dir / f"{spec.name}.log"
-            log = log_path.open("wb", buffering=0)  # one run per log file
+            log = log_path.open("ab" if append else "wb", buffering=0)
             env = dict(os.environ)
             env.setdefault("PYTHONUNBUFFERED", "1")
             if spec.env:

@@ -8,7 +8,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import KeyExprError
-from protocol.keys import PER_UAV, UAV_ID_MAX, KeySpace, Kind, ParsedKey, check_mission, check_uav
+from protocol.keys import (
+    HIST_MAX_STEPS,
+    PER_UAV,
+    UAV_ID_MAX,
+    KeySpace,
+    Kind,
+    ParsedKey,
+    check_mission,
+    check_uav,
+    hist_parameters,
+    hist_params,
+)
 
 KS = KeySpace("m1")
 
@@ -149,3 +160,14 @@ def test_property_parse_never_crashes(text):
         KS.parse("swarm/m1/" + text)
     except KeyExprError:
         pass
+
+
+def test_history_key_and_query_parameters() -> None:
+    ks = KeySpace("m1")
+    assert ks.hist(3) == "swarm/m1/hist/3"
+    assert ks.parse("swarm/m1/hist/3") == ParsedKey(Kind.HIST, 3)
+    assert hist_params(hist_parameters(5, 90)) == (5, 90)
+    for bad in ("", "from=1", "from=1;to=x", "from=-1;to=3", "from=9;to=3", "to=1;to=2",
+                "from=1;to=2;x=3", f"from=0;to={HIST_MAX_STEPS + 1}", "from=1e3;to=5"):
+        with pytest.raises(KeyExprError):
+            hist_params(bad)

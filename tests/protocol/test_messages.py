@@ -30,12 +30,14 @@ from protocol.messages import (
     decode,
     decode_header,
     encode,
+    encode_zipped,
     map_digest,
     no_detections,
     plan_cells,
     reading_from_json,
 )
 from protocol.messages.area_msg import SearchAreaMsg
+from protocol.messages.history_msg import ObsHistory
 from protocol.messages.targets_msg import TargetReport, TruthTargets
 
 # One message of each type and its exact bytes. If a golden string changes, the wire
@@ -187,6 +189,13 @@ GOLDEN.append((
     "5357020c1e000000a1bdf23e2100000040802c31000000000200201ff4ea00e8e158602cf7eae07be658"
     "",
 ))
+GOLDEN.append((
+    ObsHistory(uav=1, from_step=0, to_step=10, finalized_step=7, uavs=[0, 1, 2],
+               obs_steps=[0, 3, 9], cells=[[1, 2], [3, 4], [5, 6]],
+               detected=[True, False, False]),
+    "5357020d34000000db66e0370100000000000a00000007000000000300000000000100020000000000030000"
+    "0009000000010002000300040005000600010000",
+))
 MSGS = [m for m, _ in GOLDEN]
 
 
@@ -210,7 +219,48 @@ def test_golden_bytes(msg, hexstr):
 
 
 def test_every_type_has_a_golden_message():
-    assert {m.TYPE for m in MSGS} == set(MsgType)
+    assert {m.TYPE for m in MSGS} == set(MsgType) - {MsgType.ZIPPED}  # a wrapper: below
+
+
+@pytest.mark.parametrize("msg", MSGS, ids=lambda m: type(m).__name__)
+def test_zipped_round_trip_and_layout(msg):
+    z = encode_zipped(msg)
+    assert decode(z) == msg
+    inner = encode(msg)
+    body = struct.pack("<BI", int(msg.TYPE), len(inner)) + zlib.compress(inner, 6)
+    assert _frame(14, body) == z  # the documented layout, built by hand
+
+
+def test_a_history_of_a_long_run_compresses_well():
+    rng = np.random.default_rng(0)
+    n = 30_000  # 1000 steps of 3 UAVs with a 3x3 footprint, over an 80x80 map
+    steps = np.sort(rng.integers(0, 1000, n))
+    msg = ObsHistory(uav=0, from_step=0, to_step=1000, finalized_step=997,
+                     uavs=rng.integers(0, 3, n), obs_steps=steps,
+                     cells=rng.integers(0, 80, (n, 2)), detected=rng.random(n) < 0.05)
+    z = encode_zipped(msg)
+    assert decode(z) == msg and len(z) < 0.6 * len(encode(msg))
+
+
+def test_hostile_zipped_messages_are_refused():
+    inner = encode(MSGS[0])
+    good = struct.pack("<BI", int(MSGS[0].TYPE), len(inner)) + zlib.compress(inner)
+    cases = {
+        "bad stream": struct.pack("<BI", 1, len(inner)) + b"not zlib at all",
+        "short": good[:3],
+        "inflates longer than stated": struct.pack("<BI", 1, 20) + zlib.compress(inner),
+        "inflates shorter than stated": struct.pack("<BI", 1, len(inner) + 5)
+        + zlib.compress(inner),
+        "a bomb": struct.pack("<BI", 1, MAX_MESSAGE_BYTES + 1)
+        + zlib.compress(bytes(2 * MAX_MESSAGE_BYTES)),
+        "wrong inner type": struct.pack("<BI", 3, len(inner)) + zlib.compress(inner),
+        "nested": struct.pack("<BI", 14, len(inner)) + zlib.compress(inner),
+        "trailing": good + b"\x00",
+    }
+    for why, body in cases.items():
+        with pytest.raises(E.MessageError):
+            decode(_frame(14, body))
+        assert why
 
 
 def test_documented_layout_matches_encoder():

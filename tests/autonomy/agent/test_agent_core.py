@@ -175,7 +175,7 @@ def test_precomputed_replays_equal_fresh_ones_bit_for_bit() -> None:
         assert [c.digest for c in eager.checkpoints] == [c.digest for c in lazy.checkpoints]
 
 
-def test_late_observations_are_counted_and_not_folded() -> None:
+def test_late_observations_are_counted_and_folded_at_the_next_checkpoint() -> None:
     cfg = _cfg(window_steps=1)
     m = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
     m.finalize(5 * STEP_S)  # steps 0..3 finalized
@@ -189,7 +189,12 @@ def test_late_observations_are_counted_and_not_folded() -> None:
     assert list(m.late_log) == [(2, 1, 3, 3, True)]
     m.finalize(9 * STEP_S)
     ref = _reference([], 8)
-    assert m.finalized.digest() == ref.digest() != before
+    assert m.finalized.digest() == ref.digest() != before  # not yet: no checkpoint crossed
+    assert m.late_pending == 1
+    m.finalize(13 * STEP_S)  # F crosses the checkpoint at 10: the late look is re-finalized
+    assert m.finalized_step == 12 and m.late_pending == 0 and m.repairs == 1
+    assert m.finalized.digest() == _reference([late], 12).digest()
+    assert m.checkpoints[-1].digest == _reference([late], 10).digest()
 
 
 def test_window_edge_exactly() -> None:

@@ -40,7 +40,10 @@ from conftest import LineReader, mavproxy_cmd
 
 from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
+from protocol.keys import KeySpace, Kind
+from protocol.messages import decode
 from protocol.mission import load_scenario_file
+from protocol.zenoh_cfg import ZenohConfig, open_session
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block
@@ -137,7 +140,7 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
         assert (Path(cfg.out_dir) / name).stat().st_size > 0
 
 
-def test_gcs_mode_switch_pauses_and_kill_leaves_others_searching(tmp_path: Path) -> None:
+def test_gcs_mode_switch_pauses_and_a_killed_agent_is_restarted_and_rejoins(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path, compare_fastsim=False, steps=60)
     loiter = pm.mode_number("LOITER", "plane")
     guided = pm.mode_number("GUIDED", "plane")
@@ -168,24 +171,45 @@ def test_gcs_mode_switch_pauses_and_kill_leaves_others_searching(tmp_path: Path)
             _wait(lambda: (s := _state(run, 0)) is not None and s.guided
                   and s.setpoints_sent > paused.setpoints_sent, 10, "setpoints to resume",
                   run)
-        # --- kill agent 1 mid-run: the other two keep searching ----------------------
-        run.sup.signal("agent1", signal.SIGKILL)
-        ex = run.sup.wait("agent1", timeout_s=10)
-        assert ex is not None and ex.crashed and ex.returncode == -signal.SIGKILL
-        after = {u: _state(run, u).decisions for u in (0, 2)}
-        _wait(lambda: all(_state(run, u).decisions >= after[u] + 5 for u in (0, 2)), 60,
-              "agents 0 and 2 to keep deciding", run)
-        why = run.supervise(threading.Event())
+        # --- kill agent 1 mid-run: restarted, it rejoins with the swarm's map ---------
+        digests: dict[tuple[int, int], bytes] = {}
+        first_after: dict[str, tuple[int, int]] = {}
+        killed = threading.Event()
+
+        def on_digest(sample) -> None:  # noqa: ANN001 - zenoh.Sample
+            m = decode(sample.payload.to_bytes())
+            digests[(m.uav, m.step)] = bytes(m.digest)
+            if m.uav == 1 and killed.is_set() and "agent1" not in first_after:
+                first_after["agent1"] = (m.step, max(st.step for st in
+                                                     run.hub.progress.states.values()))
+
+        with open_session(ZenohConfig(connect=(run.hub.endpoint,))) as zs:
+            sub = zs.declare_subscriber(KeySpace(cfg.mission).wildcard(Kind.DIGEST), on_digest)
+            sup = threading.Thread(target=lambda: ends.append(run.supervise(threading.Event())),
+                                   daemon=True)
+            ends: list[str] = []
+            sup.start()
+            kill_step = _state(run, 0).step
+            run.sup.signal("agent1", signal.SIGKILL)
+            killed.set()
+            _wait(lambda: run.sup.restarts.get("agent1") == 1, 20, "agent1 restarted", run)
+            _wait(lambda: "agent1" in first_after, 30, "agent1's first digest after", run)
+            sup.join(120)
+            sub.undeclare()
         rep = run.finish()
-    assert why == "agents finished"
-    crashes = {c["name"]: c for c in rep["crashes"]}
-    assert set(crashes) == {"agent1"} and crashes["agent1"]["returncode"] == -signal.SIGKILL
+    assert ends == ["agents finished"], rep["events"]
+    assert rep["restarts"] == {"agent1": 1}
+    assert any(e.startswith("RESTART: agent1") for e in rep["events"])
+    # at its join the restarted agent's map is the swarm's: its first digest after the
+    # restart equals agent 0's of the same checkpoint
+    step, seen_at = first_after["agent1"]
+    assert digests[(1, step)] == digests[(0, step)], (step, seen_at, kill_step)
     by = {a["uav"]: a for a in rep["agents"]}
     assert by[0]["decisions"] == 60 and by[2]["decisions"] == 60
-    assert by[0]["exit"]["returncode"] == 0 and by[2]["exit"]["returncode"] == 0
-    assert not by[1]["report_file"]  # SIGKILL: it had no chance to write one
-    # the two survivors still agree on their maps
-    assert rep["cim_divergence"]["agents"] == [0, 2]
+    a1 = json.loads((Path(cfg.out_dir) / "agent1.json").read_text())
+    assert a1["counters"]["rejoined"] == 1 and a1["counters"]["history_looks_new"] > 0
+    # all three agree at the end, the restarted one included
+    assert rep["cim_divergence"]["agents"] == [0, 1, 2]
     assert rep["max_cim_divergence"] < 1e-6, rep["cim_divergence"]
     # no child left behind
     for e in rep["children"]:
