@@ -7,12 +7,25 @@ pacing can be flown within them (a plane's airspeed must lie within ``AIRSPEED_M
 ``WPNAV_SPEED`` its owner set), naming the parameter and the value it needs; and
 :func:`fit_acceptance_m` widens the acceptance radius to the vehicle's own waypoint radius,
 inside which the autopilot already counts the point reached (and a plane starts circling).
+
+**Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
+simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
+constant speed needs ``sqrt(2)`` steps for a diagonal leg, so the targets would move and
+the map would be predicted ~20 % longer per cell searched (measured: SITL found fewer
+targets than the fast simulation). With each new target the agent therefore commands
+``MAV_CMD_DO_CHANGE_SPEED`` to ``leg_m / step_s`` (40 m/s straight and 56.6 m/s
+diagonal on the paper's 1 km cells and 25 s steps; the paper's UAVs fly 30-50 m/s),
+capped at ``pace_speed_max_mps``, sent when the speed changes and again after a resume
+or a reconnect. A refused command (``COMMAND_ACK`` not accepted) is counted in
+``speed_refused`` and said by STATUSTEXT once; the vehicle then flies its own speed.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+
+from autonomy.core.planner import UavState
 
 #: parameters read at connection, per vehicle kind
 PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE", "WP_RADIUS", "WP_LOITER_RAD")
@@ -61,3 +74,9 @@ def fit_acceptance_m(kind: str, params: Mapping[str, float], acceptance_m: float
         r = params.get("WPNAV_RADIUS")
         r = None if r is None else r / 100.0
     return acceptance_m if r is None or not math.isfinite(r) else max(acceptance_m, float(r))
+
+
+def leg_speed_mps(a: UavState, b: UavState, cell_m: float, step_s: float,
+                  cap_mps: float) -> float:
+    """The speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
+    return min(math.hypot(b.ix - a.ix, b.iy - a.iy) * cell_m / step_s, cap_mps)

@@ -12,30 +12,13 @@ read inputs, step, publish.
   CIM delta (own observations of the last ``window_steps + 1`` steps, so one lost message
   is repaired), plan and state. An own observation that no decision has published yet (it
   came after the wait, or after the last decision) is published at once.
-* **Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
-  simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
-  constant speed needs ``sqrt(2)`` steps for a diagonal leg, so the targets would move and
-  the map would be predicted ~20 % longer per cell searched (measured: SITL found fewer
-  targets than the fast simulation). With each new target the agent therefore commands
-  ``MAV_CMD_DO_CHANGE_SPEED`` to ``leg_m / step_s`` (40 m/s straight and 56.6 m/s
-  diagonal on the paper's 1 km cells and 25 s steps; the paper's UAVs fly 30-50 m/s),
-  capped at ``pace_speed_max_mps``, sent when the speed changes and again after a resume
-  or a reconnect. A refused command (``COMMAND_ACK`` not accepted) is counted in
-  ``speed_refused`` and said by STATUSTEXT once; the vehicle then flies its own speed.
-* **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
-  moment the agent has what it needs to decide -- the later of the receipt of the
-  position message that reached the acceptance radius and the arrival (Zenoh callback)
-  of its own observation of that cell, or the expiry of the bounded wait (from the first
-  of the two) when the second did not come -- to the setpoint written to the socket.
-  The wait itself is reported separately (``obs_wait_ms``: from the first input to
-  "ready"), as is the core's share (``decide_ms``, and its thread CPU time
-  ``decide_cpu_ms``: where the two differ the process was waiting for a core). The
-  decision is taken in the loop pass in which the second input arrives (both wake the
-  loop's ``select``; no polling), and between decisions the loop precomputes the map
-  replay to the current step, and to the next one once every alive UAV's observation of
-  this step is in (:meth:`autonomy.agent.core.AgentCore.prepare`), so a decision only
-  folds its own step and plans. The collector runs right after decisions
-  (:mod:`autonomy.agent.gc_policy`).
+* **Leg pacing** (``pace_legs``): each leg flown in one step ``step_s`` by
+  ``MAV_CMD_DO_CHANGE_SPEED`` (why and how: :mod:`autonomy.agent.limits`).
+* **Latency** (``decision_to_setpoint_ms`` in the report): from the moment the agent has
+  what it needs to decide to the setpoint written to the socket (the definition, and the
+  precomputation that keeps it short: :mod:`autonomy.agent.report`).
+* **Joining** (:mod:`autonomy.agent.repair`): before the loop it asks the peers for the
+  swarm's history; a mission under way makes it rejoin from its vehicle's cell and course.
 
 After ``steps`` decisions it says so by STATUSTEXT and stops commanding; without
 ``keep_merging`` the loop then ends, with it it keeps merging (and publishing its own
@@ -53,30 +36,18 @@ import time
 from collections import Counter
 from typing import Any
 
+from autonomy.agent import bus as intake
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.avoid import Avoider, Track
-from autonomy.agent.bus import (
-    AgentBus,
-    HistoryDone,
-    HistoryQuery,
-    OwnDetection,
-    OwnReading,
-    PeerAlive,
-    PeerArea,
-    PeerDigest,
-    PeerHistory,
-    PeerObs,
-    PeerPlan,
-    PeerState,
-)
+from autonomy.agent.bus import AgentBus
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.intel import Prior
-from autonomy.agent.limits import check_pace, fit_acceptance_m, pace_speeds_mps
+from autonomy.agent.limits import check_pace, fit_acceptance_m, leg_speed_mps, pace_speeds_mps
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.operator import OperatorChannel
 from autonomy.agent.options import AgentOptions
@@ -190,35 +161,27 @@ class AgentProcess:
         self._join()
 
     def _join(self) -> None:
-        """Ask the peers for the swarm's history before commanding (:mod:`.repair`); a
-        mission under way makes this a rejoin, from where the vehicle is."""
-        deadline = time.monotonic() + self.cfg.join_wait_wall_s
-        if isinstance(self.clock, SharedClock):  # the looks' steps are checked against it
-            while self.clock.stats()["ticks"] == 0 and time.monotonic() < deadline:
-                self._wait_for_input(time.monotonic())
-        self.history.join()
-        while not self.history.join_done and time.monotonic() < deadline:
+        """Ask the peers for the swarm's history before commanding (:mod:`.repair`)."""
+        def pump() -> None:
             self._wait_for_input(time.monotonic())
             self.handle_intake()
-        if self.history.rejoined:
-            self.rejoin_pending = True
-            log.info("agent %d: rejoining a mission under way: %d looks from the peers, map "
-                     "finalized to step %d", self.uav, self.c["history_looks_new"],
-                     self.core.merge.finalized_step)
+
+        clock = self.clock
+        ticking = ((lambda: clock.stats()["ticks"] > 0) if isinstance(clock, SharedClock)
+                   else (lambda: True))  # the looks' steps are checked against the clock
+        self.rejoin_pending = self.history.join_wait(pump, ticking, self.cfg.join_wait_wall_s)
 
     def _rejoin(self, pos: Position) -> None:
         """Start from the vehicle's cell and course (not the entry cell)."""
         self.core.target = rejoin_state(self.frame, self.shape, pos.lat_deg, pos.lon_deg,
                                         pos.course_deg, self.core.merge.finalized.plan_mask)
-        x, y, hh = self.core.target.ix, self.core.target.iy, self.core.target.heading
-        self.link.action.set_target(self.centres.latlon(self.core.target),
-                                    self.scenario.cell_m / self.step_s)
-        g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
-        self.decisions_before = g
+        t = self.core.target
+        self.link.action.set_target(self.centres.latlon(t), self.scenario.cell_m / self.step_s)
+        self.decisions_before = g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
         self.c["rejoined"] += 1
-        self.link.action.status_text(f"rejoined at step {g} from cell {x},{y}")
-        log.info("agent %d: rejoined at step %d: course %.0f deg, first target (%d, %d) "
-                 "heading %d", self.uav, g, pos.course_deg, x, y, hh)
+        self.link.action.status_text(f"rejoined at step {g} from cell {t.ix},{t.iy}")
+        log.info("agent %d: rejoined at step %d, course %.0f deg: first target %s", self.uav,
+                 g, pos.course_deg, t)
 
     def close_zenoh(self) -> None:
         if self.bus.session is None:
@@ -290,19 +253,19 @@ class AgentProcess:
     def handle_intake(self) -> None:
         """Feed what Zenoh brought to the core (and own readings to the trigger)."""
         for item in self.bus.intake():
-            if isinstance(item, PeerAlive):
+            if isinstance(item, intake.PeerAlive):
                 self.core.on_peer_alive(item.uav, item.alive)
                 continue
-            if isinstance(item, HistoryQuery):
+            if isinstance(item, intake.HistoryQuery):
                 self.history.answer(item)
                 continue
-            if isinstance(item, HistoryDone):
+            if isinstance(item, intake.HistoryDone):
                 self.history.on_done(item.tag)
                 continue
-            if isinstance(item, PeerDigest):
+            if isinstance(item, intake.PeerDigest):
                 self.history.on_peer_digest(item.uav, item.step, item.digest)
                 continue
-            if isinstance(item, PeerState):
+            if isinstance(item, intake.PeerState):
                 st = item.state
                 with contextlib.suppress(ValueError, ProtocolError):
                     self.peer_tracks[st.uav] = self._track(
@@ -310,7 +273,7 @@ class AgentProcess:
                         st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
                 continue
             now = self.clock.now_s(time.monotonic())
-            if isinstance(item, OwnReading):
+            if isinstance(item, intake.OwnReading):
                 res = self.core.on_own_observations(item.obs, max(now, item.step * self.step_s))
                 if res.rejected:
                     self.bus.reject("obs_" + res.rejected)
@@ -320,7 +283,7 @@ class AgentProcess:
                     self.own_dirty = True
                 self.trigger.on_own_obs(self.core.target, item.step, item.cells, item.wall,
                                         commanding=self.link.commanding and not self.done)
-            elif isinstance(item, OwnDetection):
+            elif isinstance(item, intake.OwnDetection):
                 res, conv = self.core.on_detector_reading(item.reading, now)
                 if res.rejected or conv is None:
                     self.bus.reject(res.rejected or "detect", f"reading of sensor "
@@ -333,18 +296,18 @@ class AgentProcess:
                 self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(),
                                         item.wall,
                                         commanding=self.link.commanding and not self.done)
-            elif isinstance(item, PeerObs):
+            elif isinstance(item, intake.PeerObs):
                 res = self.core.on_peer_observations(item.uav, item.obs,
                                                      max(now, item.step * self.step_s))
                 if res.rejected:
                     self.bus.reject("obs_" + res.rejected)
                     continue
                 self.c["peer_obs"] += res.accepted
-            elif isinstance(item, PeerHistory):
+            elif isinstance(item, intake.PeerHistory):
                 self.history.on_history(item.msg, now)
-            elif isinstance(item, PeerArea):
+            elif isinstance(item, intake.PeerArea):
                 self.operator.on_peer_area(item.msg)
-            elif isinstance(item, PeerPlan):
+            elif isinstance(item, intake.PeerPlan):
                 why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
                 if why:
                     self.bus.reject("plan_" + why)
@@ -352,11 +315,6 @@ class AgentProcess:
                     self.c["peer_plans"] += 1
 
     # ---------------------------------------------------------------- decisions
-    def _leg_speed_mps(self, a: UavState, b: UavState) -> float:
-        """Speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
-        leg_m = math.hypot(b.ix - a.ix, b.iy - a.iy) * self.scenario.cell_m
-        return min(leg_m / self.step_s, self.cfg.pace_speed_max_mps)
-
     def _maybe_decide(self, wall: float) -> None:
         """Decide once the trigger says the decision is ready (module docstring, *Latency*);
         it is taken in the loop pass in which the second input arrives."""
@@ -388,7 +346,8 @@ class AgentProcess:
         self.trigger.decided(reached)
         action = self.link.action
         action.set_target(self.centres.latlon(d.target),
-                          self._leg_speed_mps(d.state, d.target))
+                          leg_speed_mps(d.state, d.target, self.scenario.cell_m, self.step_s,
+                                        self.cfg.pace_speed_max_mps))
         sent = action.send_setpoint(time.monotonic(), now, new=True)
         if sent:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write

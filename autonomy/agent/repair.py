@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import Counter
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -115,6 +117,22 @@ class HistoryKeeper:
     def join(self) -> None:
         """Ask every peer for the whole history (the start of a process)."""
         self.join_tag = self._ask(None, 0, HIST_MAX_STEPS)
+
+    def join_wait(self, pump: Callable[[], None], clock_ready: Callable[[], bool],
+                  wait_s: float) -> bool:
+        """Join, pumping the intake until every answer came (at most ``wait_s`` wall, with
+        the clock's first tick); returns whether the mission is under way (a rejoin)."""
+        deadline = time.monotonic() + wait_s
+        while not clock_ready() and time.monotonic() < deadline:
+            pump()
+        self.join()
+        while not self.join_done and time.monotonic() < deadline:
+            pump()
+        if self.rejoined:
+            log.info("agent %d: rejoining a mission under way: %d looks from the peers, map "
+                     "finalized to step %d", self.uav, self.c["history_looks_new"],
+                     self.merge.finalized_step)
+        return self.rejoined
 
     def on_done(self, tag: int) -> None:
         self._asks.pop(tag, None)

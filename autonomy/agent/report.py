@@ -4,6 +4,21 @@
 :func:`write_outputs` writes both files into ``--out DIR`` (the JSON atomically,
 :func:`protocol.jsonfile.write_json`). The ``.npz`` holds ``steps`` (K,) and ``p``
 (K, nx, ny): the finalized map checkpoints.
+
+**Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
+moment the agent has what it needs to decide -- the later of the receipt of the
+position message that reached the acceptance radius and the arrival (Zenoh callback)
+of its own observation of that cell, or the expiry of the bounded wait (from the first
+of the two) when the second did not come -- to the setpoint written to the socket.
+The wait itself is reported separately (``obs_wait_ms``: from the first input to
+"ready"), as is the core's share (``decide_ms``, and its thread CPU time
+``decide_cpu_ms``: where the two differ the process was waiting for a core). The
+decision is taken in the loop pass in which the second input arrives (both wake the
+loop's ``select``; no polling), and between decisions the loop precomputes the map
+replay to the current step, and to the next one once every alive UAV's observation of
+this step is in (:meth:`autonomy.agent.core.AgentCore.prepare`), so a decision only
+folds its own step and plans. The collector runs right after decisions
+(:mod:`autonomy.agent.gc_policy`).
 """
 
 from __future__ import annotations

@@ -46,8 +46,7 @@ step and plans.
 * **Late** observations (for a step already finalized, and not a duplicate) are counted,
   kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) and folded at the next
   checkpoint by re-finalizing (:mod:`autonomy.core.repair`); so are the looks a peer's
-  history brings (:meth:`MergedCIM.repair`). Every finalized map is kept a function of
-  the set of looks: agents with the same looks have the same map.
+  history brings (:meth:`MergedCIM.repair`): agents with the same looks, same map.
 * **Validation** happens before anything is logged: a batch with an out-of-area cell, a
   foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
   the clock is rejected whole (counted per reason), so the map never depends on a

@@ -80,6 +80,11 @@ class SitlConfig:
         default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
                                   lo=0.0)
     )
+    secure: bool = field(
+        default=False,
+        metadata=doc("MAVLink 2 signing on every link (agent<->vehicle and the GCS ports), with "
+                     "a passphrase written to DIR/signing.key; the preflight signs too"),
+    )
     agent_restarts: int = field(
         default=3, metadata=doc("a crashed agent is started again at most this many times "
                                 "(it rejoins with the swarm's map)", "", lo=0, hi=100)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import secrets
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,7 @@ import numpy as np
 
 from autonomy.agent.limits import pace_speeds_mps
 from protocol.jsonfile import write_json
+from protocol.mavlink import load_signing_key
 from protocol.mission import entry_cells
 from sitl_sim.errors import SitlError
 from sitl_sim.truth.draw import make_world
@@ -94,3 +97,13 @@ def vehicle_speed_limits(frame: str, cell_m: float, step_s: float,
         return [f"airspeed_min_mps={lo:g}", f"airspeed_max_mps={hi:g}",
                 f"airspeed_mps={cruise:g}"]
     return [f"copter_speed_mps={max(10.0, math.ceil(diag) + 1.0):g}"]
+
+
+def write_signing_key(path: Path) -> bytes:
+    """A fresh MAVLink 2 signing passphrase in ``path`` (mode 0600); returns its key
+    (``sha256`` of the passphrase: what ``signing setup <passphrase>`` in MAVProxy uses)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_urlsafe(18) + "\n")  # 24 characters: a passphrase
+    return load_signing_key(path)

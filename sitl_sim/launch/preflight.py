@@ -1,5 +1,8 @@
 """Preflight like a ground station: MAVSDK 4.x arms, takes off and leaves each vehicle in GUIDED.
 
+With MAVLink 2 signing (``swarm sitl --secure``) a pymavlink ground station that signs does it
+instead (:func:`signed_preflight`): the vehicles then ignore an unsigned command.
+
 All vehicles in parallel, each bounded by a timeout; a vehicle's failure is a
 :class:`PreflightResult`, never an exception (the launcher decides).
 """
@@ -18,6 +21,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from protocol import mavlink as pm
+from protocol.errors import MavlinkError
+from protocol.mavlink.gcs import GroundStation
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.ports import UavPorts
 
@@ -99,6 +104,41 @@ def preflight(ports: Sequence[UavPorts], alt_m: float | Sequence[float],
                                            for p, a in zip(ports, alts, strict=True))))
 
     return asyncio.run(all_())
+
+
+def signed_preflight(ports: Sequence[UavPorts], alts: Sequence[float], key: bytes,
+                     timeout_s: float, kind: str = "plane") -> list[PreflightResult]:
+    """:func:`preflight` with a signing ground station (pymavlink): arm, GUIDED, take off,
+    climb to 80 % of the altitude; one vehicle after the other, the climbs overlap."""
+    out: list[PreflightResult] = []
+    gcss: list[tuple[UavPorts, float, GroundStation, float]] = []
+    try:
+        for p, alt in zip(ports, alts, strict=True):
+            t0 = time.monotonic()
+            gcs = GroundStation(f"tcp:127.0.0.1:{p.gcs_tcp}", kind=kind,
+                                target_system=p.sysid, signing_key=key,
+                                name=f"preflight{p.uav}")
+            try:
+                gcs.launch(float(alt), timeout_s=timeout_s)
+            except MavlinkError as exc:
+                gcs.close()
+                out.append(PreflightResult(p.uav, False, time.monotonic() - t0,
+                                           f"signed launch failed: {exc}"))
+                continue
+            gcss.append((p, float(alt), gcs, t0))
+        for p, alt, gcs, t0 in gcss:
+            try:
+                m = gcs.wait("GLOBAL_POSITION_INT",
+                             lambda m, a=alt: m.relative_alt / 1000.0 >= 0.8 * a, timeout_s)
+                out.append(PreflightResult(p.uav, True, time.monotonic() - t0,
+                                           f"at {m.relative_alt / 1000.0:.0f} m (signed)"))
+            except MavlinkError as exc:
+                out.append(PreflightResult(p.uav, False, time.monotonic() - t0,
+                                           f"climb: {exc}"))
+    finally:
+        for *_x, gcs, _t in gcss:
+            gcs.close()
+    return sorted(out, key=lambda r: r.uav)
 
 
 def check_guided(port: int, sysid: int, mode_guided: int, timeout_s: float = 5.0) -> bool:

@@ -31,45 +31,25 @@ from sitl_sim.launch.files import (
     scenario_toml,
     vehicle_speed_limits,
     write_intel,
+    write_signing_key,
 )
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.ports import check_ports_free, uav_ports
-from sitl_sim.launch.preflight import PreflightResult, preflight
+from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
 from sitl_sim.launch.report_plots import fastsim_reference, write_plots
 from sitl_sim.launch.supervisor import (
     ChildExit,
+    DeadlineStop,
     ProcSpec,
     Supervisor,
     child_env,
     swarm_argv,
     tail_lines,
+    wait_log_line,
 )
 from sitl_sim.world.model import WorldConfig
-
-# ----------------------------------------------------------------------------- the run
-
-
-def wait_log_line(path: Path, prefix: str, timeout_s: float, alive: Any = None) -> str | None:
-    """Wait for a line starting with ``prefix`` in a child's log file; the line or None.
-
-    ``alive``: optional callable; returning False ends the wait early (child died).
-    """
-    deadline = time.monotonic() + timeout_s
-    ev = threading.Event()
-    while True:
-        try:
-            text = path.read_text(errors="replace")
-        except OSError:
-            text = ""
-        for line in text.splitlines():
-            if line.startswith(prefix):
-                return line
-        if (alive is not None and not alive()) or time.monotonic() >= deadline:
-            return None
-        ev.wait(0.05)
-
 
 READY = '{"ready": true'
 #: wall-clock jitter the agents' merge window is sized to absorb (see SitlRun.window_steps)
@@ -89,16 +69,6 @@ SIM_NICE = 15
 START_SPEEDUP = 1.0
 #: no agent decision for this long (wall) ends the run as stalled
 STALL_WALL_S = 60.0
-
-
-class _DeadlineStop:
-    """``threading.Event``-like: set when ``stop`` is set or the wall ``deadline`` passed."""
-
-    def __init__(self, stop: threading.Event, deadline: float) -> None:
-        self._stop, self._deadline = stop, deadline
-
-    def is_set(self) -> bool:
-        return self._stop.is_set() or time.monotonic() > self._deadline
 
 
 class SitlRun:
@@ -157,6 +127,7 @@ class SitlRun:
         self.cpu_at_start: CpuTimes | None = None
         self.ended_by = "not started"
         self.events: list[str] = []
+        self.signing_key: bytes | None = None  # --secure: the key every link signs with
         self.report: dict[str, Any] | None = None
         #: shared-clock time at which the last agent finished its decisions
         self.search_end_sim_s: float | None = None
@@ -178,6 +149,11 @@ class SitlRun:
     @property
     def scenario_path(self) -> Path:
         return self.out / "scenario.toml"
+
+    @property
+    def key_path(self) -> Path:
+        """The run's MAVLink 2 signing passphrase (``--secure``)."""
+        return self.out / "signing.key"
 
     @property
     def intel_path(self) -> Path:
@@ -229,6 +205,8 @@ class SitlRun:
         for s in self.speed_limits():
             args += ["--vehicle-set", s]
         args += ["--gcs", c.gcs_udp] if c.gcs_udp else ["--no-gcs"]
+        if c.secure:
+            args += ["--signing-key", str(self.key_path)]
         # one time line for the whole swarm: the vehicles follow the world's ClockMaster
         args += ["--clock", "zenoh", *self._zenoh_flags()]
         if c.lockstep:
@@ -268,6 +246,8 @@ class SitlRun:
                 "--agent-set", f"window_steps={self.window_steps}"]
         for s in c.agent_set:
             args += ["--agent-set", s]
+        if c.secure:
+            args += ["--signing-key", str(self.key_path)]
         return ProcSpec(f"agent{i}", swarm_argv(*args), role="agent", critical=False,
                         env=child_env())
 
@@ -292,6 +272,8 @@ class SitlRun:
             old.unlink(missing_ok=True)
         if c.area and self.area is not None:
             write_json(self.out / "area.geojson", self.area.to_geojson())
+        if c.secure:
+            self.signing_key = write_signing_key(self.key_path)
         self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table,
                                                     self.agent_table))
         intel = write_intel(self.scenario, c.seed, self.intel_path)
@@ -320,9 +302,11 @@ class SitlRun:
         # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup
         self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
-            self.preflight_results = preflight(self.ports,
-                                               [self.alt_m(i) for i in range(self.n)],
-                                               c.preflight_timeout_s)
+            alts = [self.alt_m(i) for i in range(self.n)]
+            self.preflight_results = (
+                signed_preflight(self.ports, alts, self.signing_key, c.preflight_timeout_s,
+                                 c.frame) if self.signing_key is not None
+                else preflight(self.ports, alts, c.preflight_timeout_s))
             bad = [r for r in self.preflight_results if not r.ok]
             if bad:
                 raise SitlError("preflight failed: " + "; ".join(
@@ -432,7 +416,7 @@ class SitlRun:
                 return "agents finished (drain timed out)"
             if not self.sup.running("agent"):
                 break
-            clock.sleep_until(target, _DeadlineStop(stop, limit))
+            clock.sleep_until(target, DeadlineStop(stop, limit))
         return "agents finished"
 
     def stop_children(self) -> list[ChildExit]:

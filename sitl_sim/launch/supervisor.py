@@ -404,3 +404,33 @@ def _killpg(pid: int, sig: int) -> None:
         pass
     except PermissionError:  # pragma: no cover - pgid reused by someone else's process
         pass
+
+
+def wait_log_line(path: Path, prefix: str, timeout_s: float, alive: Any = None) -> str | None:
+    """Wait for a line starting with ``prefix`` in a child's log file; the line or None.
+
+    ``alive``: optional callable; returning False ends the wait early (child died).
+    """
+    deadline = time.monotonic() + timeout_s
+    ev = threading.Event()
+    while True:
+        try:
+            text = path.read_text(errors="replace")
+        except OSError:
+            text = ""
+        for line in text.splitlines():
+            if line.startswith(prefix):
+                return line
+        if (alive is not None and not alive()) or time.monotonic() >= deadline:
+            return None
+        ev.wait(0.05)
+
+
+class DeadlineStop:
+    """``threading.Event``-like: set when ``stop`` is set or the wall ``deadline`` passed."""
+
+    def __init__(self, stop: threading.Event, deadline: float) -> None:
+        self._stop, self._deadline = stop, deadline
+
+    def is_set(self) -> bool:
+        return self._stop.is_set() or time.monotonic() > self._deadline

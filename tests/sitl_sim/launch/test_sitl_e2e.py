@@ -41,6 +41,7 @@ from conftest import LineReader, mavproxy_cmd
 from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
 from protocol.keys import KeySpace, Kind
+from protocol.mavlink.gcs import GroundStation
 from protocol.messages import decode
 from protocol.mission import load_scenario_file
 from protocol.zenoh_cfg import ZenohConfig, open_session
@@ -292,3 +293,31 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
     for t in a0["targets"]:
         assert f"<name>target {t['id']}</name>" in kml
     assert all(f"<name>UAV {u} track</name>" in kml for u in range(3))
+
+
+def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=20, secure=True)
+    loiter = pm.mode_number("LOITER", "plane")
+    with SitlRun(cfg) as run:
+        run.start()  # the preflight itself signs (pymavlink), else nothing would fly
+        key_file = Path(cfg.out_dir) / "signing.key"
+        assert oct(key_file.stat().st_mode & 0o777) == "0o600"
+        _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 2
+                          for u in range(3)), 60, "2 decisions each", run)
+        url = f"tcp:127.0.0.1:{run.ports[0].gcs_tcp}"
+        with GroundStation(url, target_system=1) as intruder:  # no key: reads, cannot command
+            assert intruder.wait_until(lambda: intruder.hb is not None, 10)
+            assert not intruder.command_accepted(pm.mav.MAV_CMD_DO_SET_MODE, 1, loiter,
+                                                 timeout_s=2.0)
+            assert intruder.acks == []  # not even refused: ignored
+        assert _state(run, 0).guided
+        with GroundStation(url, target_system=1,
+                           signing_key=pm.load_signing_key(key_file)) as owner:
+            assert owner.command_accepted(pm.mav.MAV_CMD_REQUEST_MESSAGE,
+                                          pm.mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=5)
+        why = run.supervise(threading.Event())
+        rep = run.finish()
+    assert why == "agents finished", rep["events"]
+    assert all(a["decisions"] == 20 for a in rep["agents"])
+    assert rep["max_cim_divergence"] < 1e-6
+    assert any("(signed)" in e for e in rep["events"])
