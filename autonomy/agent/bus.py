@@ -365,7 +365,7 @@ class AgentBus:
                     log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
                     self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
                 continue
-            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST) \
+            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST, Kind.HIST) \
                     and pk.uav == self.uav:
                 continue  # our own publication echoed back
             self.c["msgs_received"] += 1
@@ -426,7 +426,7 @@ class AgentBus:
                 return None
             return PeerDigest(msg.uav, msg.step, bytes(msg.digest))
         if kind is Kind.HIST:
-            if not isinstance(msg, ObsHistory) or msg.uav == self.uav:
+            if not isinstance(msg, ObsHistory):
                 self.reject("type", f"{type(msg).__name__} on hist")
                 return None
             return PeerHistory(msg)
