@@ -58,12 +58,16 @@ class ZenohHub:
     """The launcher's Zenoh router: every child connects to it, so killing a child never
     partitions the others; it also listens to the agents' ``state/*`` for progress."""
 
-    def __init__(self, port: int, mission: str, shape: tuple[int, int]) -> None:
-        self.endpoint = loopback_endpoint(port)
+    def __init__(self, port: int, mission: str, shape: tuple[int, int], *,
+                 config_file: str = "", endpoint: str = "") -> None:
+        """``config_file``: a router config (``--secure``: TLS and the access-control list,
+        :mod:`sitl_sim.launch.secure`) whose members connect to ``endpoint``."""
+        self.endpoint = endpoint or loopback_endpoint(port)
         self.keys = KeySpace(mission)
         self.shape = shape
         self.progress = Progress()
         self._session = open_session(
+            ZenohConfig(config_file=config_file) if config_file else
             ZenohConfig(mode="router", listen=(self.endpoint,), multicast_scouting=False)
         )
         self.session = self._session

@@ -22,6 +22,7 @@ from autonomy.core.config import resolve_search
 from protocol.area import load_geojson
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
+from protocol.keys import KeySpace
 from protocol.mission import decision_step, load_scenario_file, scenario_agent_table
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.area_report import add_area_and_maps
@@ -39,6 +40,7 @@ from sitl_sim.launch.ports import check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
 from sitl_sim.launch.report_plots import fastsim_reference, write_plots
+from sitl_sim.launch.secure import write_zenoh_files
 from sitl_sim.launch.supervisor import (
     ChildExit,
     DeadlineStop,
@@ -128,6 +130,8 @@ class SitlRun:
         self.ended_by = "not started"
         self.events: list[str] = []
         self.signing_key: bytes | None = None  # --secure: the key every link signs with
+        self.zenoh_files: dict[str, Path] = {}  # --secure: each child's zenoh config file
+        self.zenoh_endpoint = ""
         self.report: dict[str, Any] | None = None
         #: shared-clock time at which the last agent finished its decisions
         self.search_end_sim_s: float | None = None
@@ -159,9 +163,13 @@ class SitlRun:
     def intel_path(self) -> Path:
         return self.out / "intel.json"
 
-    def _zenoh_flags(self) -> list[str]:
-        """Every child joins the mission as a client of the launcher's router."""
+    def _zenoh_flags(self, name: str) -> list[str]:
+        """Every child joins the mission as a client of the launcher's router (``--secure``:
+        by mutual TLS, with its own certificate, :mod:`sitl_sim.launch.secure`)."""
         assert self.hub is not None
+        if name in self.zenoh_files:
+            return ["--mission", self.cfg.mission, "--zenoh-config",
+                    str(self.zenoh_files[name])]
         return ["--mission", self.cfg.mission, "--zenoh-mode", "client",
                 "--zenoh-connect", self.hub.endpoint, "--no-zenoh-multicast"]
 
@@ -169,7 +177,7 @@ class SitlRun:
         c = self.cfg
         args = ["world", "--scenario", str(self.scenario_path), "--seed", str(c.seed),
                 "--uavs", str(self.n), "--speedup", str(c.speedup), "--out", str(self.out),
-                *self._zenoh_flags()]
+                *self._zenoh_flags("world")]
         if c.lockstep:
             args.append("--lockstep")
         if START_SPEEDUP < c.speedup:
@@ -208,7 +216,7 @@ class SitlRun:
         if c.secure:
             args += ["--signing-key", str(self.key_path)]
         # one time line for the whole swarm: the vehicles follow the world's ClockMaster
-        args += ["--clock", "zenoh", *self._zenoh_flags()]
+        args += ["--clock", "zenoh", *self._zenoh_flags(f"vehicle{i}")]
         if c.lockstep:
             args.append("--lockstep")
         for s in c.vehicle_set:
@@ -241,7 +249,7 @@ class SitlRun:
                 "--scenario", str(self.scenario_path), "--intel", str(self.intel_path),
                 "--seed", str(c.seed), "--out", str(self.out), "--steps", str(self.steps),
                 "--clock", "zenoh", "--keep-merging",
-                *self._zenoh_flags(),
+                *self._zenoh_flags(f"agent{i}"),
                 "--agent-set", f"alt_m={self.alt_m(i)}",
                 "--agent-set", f"window_steps={self.window_steps}"]
         for s in c.agent_set:
@@ -256,7 +264,7 @@ class SitlRun:
         c = self.cfg
         args = ["view", "--scenario", str(self.scenario_path), "--port", str(c.view_port),
                 "--uavs", str(self.n), "--base-port", str(c.base_port), "--frame", c.frame,
-                *self._zenoh_flags()]
+                *self._zenoh_flags("view")]
         return ProcSpec("view", swarm_argv(*args), role="other", critical=False,
                         env=child_env())
 
@@ -282,7 +290,10 @@ class SitlRun:
                            "alt0_m": self.scenario.origin_alt_m}
         write_json(self.intel_path, intel)
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
-        self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape)
+        router, self.zenoh_files, self.zenoh_endpoint = write_zenoh_files(
+            self.out, KeySpace(c.mission), self.n, c.zenoh_port) if c.secure else ("", {}, "")
+        self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape, config_file=router,
+                            endpoint=self.zenoh_endpoint)
         self._event(f"zenoh router on {self.hub.endpoint}")
         self._start_all_ready([self.world_spec()])
         self._event("world up (clock master)")

@@ -40,9 +40,10 @@ from conftest import LineReader, mavproxy_cmd
 
 from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
+from protocol.errors import ZenohSetupError
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink.gcs import GroundStation
-from protocol.messages import decode
+from protocol.messages import CimDelta, decode, encode
 from protocol.mission import load_scenario_file
 from protocol.zenoh_cfg import ZenohConfig, open_session
 from sitl_sim import fastsim
@@ -311,6 +312,21 @@ def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: P
                                                  timeout_s=2.0)
             assert intruder.acks == []  # not even refused: ignored
         assert _state(run, 0).guided
+        # Zenoh: a session without a certificate cannot connect at all ...
+        out = Path(cfg.out_dir)
+        plain = ZenohConfig(mode="client", connect=(run.hub.endpoint,), multicast_scouting=False,
+                            require_connect=True, connect_timeout_ms=1500)
+        with pytest.raises(ZenohSetupError):
+            open_session(plain).close()
+        # ... and a member (agent 2's certificate) may not publish agent 0's observations:
+        # a valid delta that every agent but 0 would fold, were it let through
+        forged = CimDelta(uav=0, step=1, sim_time_us=25_000_000, obs_steps=[1, 1],
+                          cells=[[3, 3], [4, 4]], detected=[True, True])
+        with open_session(ZenohConfig(config_file=str(out / "zenoh" / "agent2.json5"))) as zs:
+            keys = KeySpace(cfg.mission)
+            for _ in range(5):
+                zs.put(keys.obs(0), encode(forged))
+            zs.put(keys.obs(2), encode(forged))  # its own key, but uav 0 inside: dropped
         with GroundStation(url, target_system=1,
                            signing_key=pm.load_signing_key(key_file)) as owner:
             assert owner.command_accepted(pm.mav.MAV_CMD_REQUEST_MESSAGE,
@@ -321,3 +337,10 @@ def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: P
     assert all(a["decisions"] == 20 for a in rep["agents"])
     assert rep["max_cim_divergence"] < 1e-6
     assert any("(signed)" in e for e in rep["events"])
+    # the forged deltas changed no map: the maps never differed (anti-entropy would have
+    # spread a forged look to agent 0 and hidden it from the final divergence)
+    for u in range(3):
+        a = json.loads((out / f"agent{u}.json").read_text())
+        assert a["counters"].get("digest_mismatches", 0) == 0 and a["merge"]["repairs"] == 0
+        # the delta on agent 2's own key was let through by the list, refused by the agent
+        assert a["rejected"].get("uav_mismatch", 0) == (1 if u != 2 else 0), a["rejected"]

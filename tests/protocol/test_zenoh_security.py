@@ -1,0 +1,49 @@
+"""The swarm's Zenoh access-control list and TLS config, as built (no network here; the
+secure SITL run checks them against a real router)."""
+
+from __future__ import annotations
+
+from protocol.keys import KeySpace
+from protocol.zenoh_security import access_control, client_config, common_name, router_config
+
+
+def _granted(acl: dict, subject: str) -> dict[str, set[str]]:
+    rules = {r["id"]: r for r in acl["rules"]}
+    out: dict[str, set[str]] = {}
+    for p in acl["policies"]:
+        if subject in p["subjects"]:
+            for rid in p["rules"]:
+                r = rules[rid]
+                for m in r["messages"]:
+                    if "ingress" in r["flows"]:
+                        out.setdefault(m, set()).update(r["key_exprs"])
+    return out
+
+
+def test_only_agent_k_publishes_its_keys_and_only_the_world_the_sensors() -> None:
+    ks = KeySpace("m")
+    acl = access_control(ks, 3)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]}["agent1"] == ["agent1"]
+    a1 = _granted(acl, "agent1")
+    assert ks.obs(1) in a1["put"] and ks.plan(1) in a1["put"] and ks.state(1) in a1["put"]
+    assert not {ks.obs(0), ks.obs(2), ks.truth(1), ks.clock()} & a1["put"]
+    assert a1["liveliness_token"] == {ks.alive(1)} and a1["declare_queryable"] == {ks.hist(1)}
+    world = _granted(acl, "world")
+    assert ks.clock() in world["put"] and ks.detect(0) not in world["put"]
+    assert all(not k.startswith(ks.prefix + "/obs") for k in world["put"])
+    view = _granted(acl, "view")
+    assert "put" not in view and "liveliness_token" not in view  # a viewer reads only
+    for who in ("view", "agent1", "vehicle2", "world"):
+        assert ks.everything() in _granted(acl, who)["declare_subscriber"]
+    assert common_name("vehicle", 2) == "vehicle2"
+
+
+def test_router_and_client_configs_are_mutual_tls() -> None:
+    tls = {"root_ca_certificate": "ca.pem", "listen_certificate": "r.pem",
+           "listen_private_key": "r.key", "enable_mtls": True}
+    r = router_config("tls/127.0.0.1:7447", tls, {"enabled": True})
+    assert r["mode"] == "router" and r["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
+    assert r["transport"]["link"]["tls"]["enable_mtls"] is True
+    c = client_config("tls/localhost:7447", tls)
+    assert c["mode"] == "client" and c["connect"]["endpoints"] == ["tls/localhost:7447"]
