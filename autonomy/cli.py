@@ -30,6 +30,7 @@ SUBCOMMANDS: dict[str, str] = {
     "status": "autonomy.ground.status",
     "ctl": "autonomy.ground.ctl",
     "view": "autonomy.ground.view",
+    "router": "sitl_sim.launch.router",
 }
 
 #: short help shown before a module is imported
@@ -43,6 +44,7 @@ _SHORT_HELP: dict[str, str] = {
     "status": "live table of a running swarm, read over Zenoh",
     "ctl": "swarm-wide commands to the vehicles: start, pause, resume, rtl, land",
     "view": "live web view of a running swarm",
+    "router": "run a Zenoh router for one host of the swarm",
 }
 
 

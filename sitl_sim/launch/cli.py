@@ -78,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--no-compare", action="store_true",
       help="skip the fast-simulation dmpc reference run in the report")
     a("--max-wall-s", type=float, default=0.0, help="stop after this long (0: no limit)")
+    a("--hosts", type=int, default=0, metavar="N",
+      help="spread the UAVs over N network namespaces, a Zenoh router each (root) [one host]")
     a("--secure", action="store_true",
       help="MAVLink 2 signing on every link; the passphrase goes to OUT/signing.key")
     a("--mission", default=d.mission, help="Zenoh key namespace swarm/<mission>")
@@ -94,6 +96,7 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         "frame": args.frame, "preflight": not args.no_preflight,
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,
         "mission": args.mission, "lockstep": bool(args.lockstep), "secure": args.secure,
+        "hosts": args.hosts,
         "search_set": tuple(args.search_set), "agent_set": tuple(args.agent_set),
         "vehicle_set": tuple(args.vehicle_set), "world_set": tuple(args.world_set),
     }  # fmt: skip

@@ -80,6 +80,11 @@ class SitlConfig:
         default=0.0, metadata=doc("stop the run after this long, 0 = no limit", "s (wall)",
                                   lo=0.0)
     )
+    hosts: int = field(
+        default=0,
+        metadata=doc("spread the UAVs over this many Linux network namespaces, each a host "
+                     "with its own Zenoh router (root only; 0: one host)", "", lo=0, hi=200),
+    )
     secure: bool = field(
         default=False,
         metadata=doc("MAVLink 2 signing on every link (agent<->vehicle and the GCS ports), with "

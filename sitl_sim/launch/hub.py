@@ -59,7 +59,8 @@ class ZenohHub:
     partitions the others; it also listens to the agents' ``state/*`` for progress."""
 
     def __init__(self, port: int, mission: str, shape: tuple[int, int], *,
-                 config_file: str = "", endpoint: str = "") -> None:
+                 config_file: str = "", endpoint: str = "",
+                 also_listen: tuple[str, ...] = ()) -> None:
         """``config_file``: a router config (``--secure``: TLS and the access-control list,
         :mod:`sitl_sim.launch.secure`) whose members connect to ``endpoint``."""
         self.endpoint = endpoint or loopback_endpoint(port)
@@ -68,7 +69,8 @@ class ZenohHub:
         self.progress = Progress()
         self._session = open_session(
             ZenohConfig(config_file=config_file) if config_file else
-            ZenohConfig(mode="router", listen=(self.endpoint,), multicast_scouting=False)
+            ZenohConfig(mode="router", listen=(self.endpoint, *also_listen),
+                        multicast_scouting=False)
         )
         self.session = self._session
         try:

@@ -116,6 +116,7 @@ class UavPorts:
     uav: int
     gcs_tcp: int  # SERIAL0: ground stations, MAVSDK preflight
     companion_tcp: int  # SERIAL1: the agent
+    host: str = "127.0.0.1"  # where the launcher reaches the GCS port (--hosts: the host's)
 
     @property
     def sysid(self) -> int:

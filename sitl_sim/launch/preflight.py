@@ -49,10 +49,10 @@ async def _preflight_one(p: UavPorts, alt_m: float, timeout_s: float) -> Preflig
         nonlocal stage
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(cfg) as sdk:
-            await sdk.add_any_connection(f"tcpout://127.0.0.1:{p.gcs_tcp}")
+            await sdk.add_any_connection(f"tcpout://{p.host}:{p.gcs_tcp}")
             drone = await sdk.first_autopilot(timeout_s=max(1.0, timeout_s / 2))
             if drone is None:
-                raise SitlError(f"no autopilot heartbeat on tcp 127.0.0.1:{p.gcs_tcp}")
+                raise SitlError(f"no autopilot heartbeat on tcp {p.host}:{p.gcs_tcp}")
             tel, act = TelemetryAsync(drone), ActionAsync(drone)
             stage = "position/home"
             while True:
@@ -115,7 +115,7 @@ def signed_preflight(ports: Sequence[UavPorts], alts: Sequence[float], key: byte
     try:
         for p, alt in zip(ports, alts, strict=True):
             t0 = time.monotonic()
-            gcs = GroundStation(f"tcp:127.0.0.1:{p.gcs_tcp}", kind=kind,
+            gcs = GroundStation(f"tcp:{p.host}:{p.gcs_tcp}", kind=kind,
                                 target_system=p.sysid, signing_key=key,
                                 name=f"preflight{p.uav}")
             try:
