@@ -72,8 +72,9 @@ class Digests:
 
 
 def _decisions(run: SitlRun) -> int:
+    """The swarm's progress: the most decisions of an agent (a cut-off one does not count)."""
     dec = run.hub.progress.decisions() if run.hub else {}
-    return min(dec.values(), default=0)
+    return max(dec.values(), default=0)
 
 
 def _wait_decisions(run: SitlRun, k: int, done: threading.Event) -> bool:
@@ -152,7 +153,9 @@ def one(fault: str, args: argparse.Namespace, base: int) -> dict[str, Any]:
         "fault_decisions": [a, b],
         "max_divergence_during": max(during, default=0.0),
         "divergence_end": rep.get("max_cim_divergence"),
-        "reconverged_after_decisions": (after[0] - b) if after and not bad_after else None,
+        "reconverged_after_decisions": (0 if t_fault and max(during, default=0.0) == 0.0
+                                        else (after[0] - b) if after and not bad_after
+                                        else None),
         "targets_found": rep.get("targets_found"), "coverage": rep.get("coverage"),
         "restarts": rep.get("restarts", {}),
         "repairs": sum(int(x.get("counters", {}).get("refinalized", 0))
@@ -170,6 +173,10 @@ def _agents(out: str) -> list[dict[str, Any]]:
         except (OSError, ValueError):
             pass
     return res
+
+
+def _dash(v: object) -> str:
+    return "-" if v is None else str(v)
 
 
 def _md(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
@@ -196,7 +203,7 @@ def _md(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         lines.append(
             f"| {r['fault']} | {r['what']}; ended: {', '.join(r['ended_by']) or 'n/a'} | "
             f"{r['max_divergence_during']:.3g} | {r['divergence_end']} | "
-            f"{r['reconverged_after_decisions']} | {r['targets_found']} ({bt}) | "
+            f"{_dash(r['reconverged_after_decisions'])} | {_dash(r['targets_found'])} ({bt}) | "
             f"{cov} ({bc:.3f}) | {r['restarts'] or 0} | {r['repairs']} | {r['late']} |"
             if bc is not None else f"| {r['fault']} | {r['what']} | | | | | | | | |")
     return "\n".join(lines) + "\n"
@@ -214,7 +221,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-wall-s", type=float, default=300.0)
     ap.add_argument("--out", default="faults-out")
     ap.add_argument("--md", default="")
+    ap.add_argument("--md-from", default="", help="only write --md from this faults.json")
     args = ap.parse_args(argv)
+    if args.md_from:
+        Path(args.md).write_text(_md(json.loads(Path(args.md_from).read_text()), args))
+        return 0
     rows = []
     for i, f in enumerate(args.faults.split(",")):
         print(f"[{time.strftime('%H:%M:%S')}] {f} ...", flush=True)

@@ -60,7 +60,7 @@ class ZenohHub:
 
     def __init__(self, port: int, mission: str, shape: tuple[int, int], *,
                  config_file: str = "", endpoint: str = "",
-                 also_listen: tuple[str, ...] = ()) -> None:
+                 also_listen: tuple[str, ...] = (), lease_ms: int | None = None) -> None:
         """``config_file``: a router config (``--secure``: TLS and the access-control list,
         :mod:`sitl_sim.launch.secure`) whose members connect to ``endpoint``."""
         self.endpoint = endpoint or loopback_endpoint(port)
@@ -70,7 +70,7 @@ class ZenohHub:
         self._session = open_session(
             ZenohConfig(config_file=config_file) if config_file else
             ZenohConfig(mode="router", listen=(self.endpoint, *also_listen),
-                        multicast_scouting=False)
+                        multicast_scouting=False, lease_ms=lease_ms)
         )
         self.session = self._session
         try:

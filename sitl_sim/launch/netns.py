@@ -1,7 +1,7 @@
 """``swarm sitl --hosts N``: Linux network namespaces as hosts, and faults between them.
 
-Host ``k`` (0 <= k < N) is the namespace ``swarm<tag>h<k>`` with its loopback up and one veth
-link to the launcher's namespace: ``10.213.k.1`` on the launcher's side (``vs<tag>h<k>``),
+Host ``k`` (0 <= k < N) is the namespace ``swarm<tag>x<seq>h<k>`` with its loopback up and one
+veth link to the launcher's namespace: ``10.213.k.1`` on the launcher's side,
 ``10.213.k.2`` inside. Each host runs its own Zenoh router (``swarm router``), listening for
 its processes on ``127.0.0.1`` and connected to the launcher's router on ``10.213.k.1``; the
 routers form the swarm's network, and a UAV's vehicle and agent run on the same host (the
@@ -28,7 +28,8 @@ from collections.abc import Sequence
 
 from sitl_sim.errors import SitlError
 
-_NAME = re.compile(r"swarm(\d+)h(\d+)$")
+_NAME = re.compile(r"swarm(\d+)x(\d+)h(\d+)$")
+_SEQ = iter(range(1 << 30))  # Hosts made by this process (names are unique per launch)
 ZENOH_PORT = 7447
 
 
@@ -72,7 +73,8 @@ class Hosts:
             raise SitlError(f"--hosts {n}: between 1 and 200")
         self.n = n
         self.tag = os.getpid() if tag is None else int(tag)
-        self.names = [f"swarm{self.tag}h{k}" for k in range(n)]
+        self.seq = next(_SEQ) % 10
+        self.names = [f"swarm{self.tag}x{self.seq}h{k}" for k in range(n)]
         self.rules: list[list[str]] = []  # installed iptables rules (to delete at close)
         clean_stale()
         try:
@@ -83,7 +85,7 @@ class Hosts:
             raise
 
     def veth(self, k: int) -> str:
-        return f"vs{self.tag % 100000}h{k}"
+        return f"v{self.tag % 100000}x{self.seq}h{k}"
 
     def gateway(self, k: int) -> str:
         """The launcher's address on host ``k``'s link."""
@@ -138,7 +140,9 @@ class Hosts:
 
     def close(self) -> None:
         self.heal()
-        for ns in self.names:
+        for k, ns in enumerate(self.names):
+            # the link goes now, even if a straggler keeps the namespace alive a while
+            _run("ip", "link", "del", self.veth(k), check=False)
             _run("ip", "netns", "del", ns, check=False)
 
     def __enter__(self) -> Hosts:
@@ -153,8 +157,14 @@ def host_of(uav: int, n_hosts: int) -> int:
     return int(uav) % int(n_hosts)
 
 
+#: the routers' link lease: a cut-off host's session (and its agents' liveliness) goes
+#: after this, not after zenoh's default 10 s
+LEASE_MS = 3000
+
+
 def router_argv(hosts: Hosts, k: int, hub_port: int) -> Sequence[str]:
     """``swarm router`` flags for host ``k``: listen locally, connect to the launcher's."""
     return ("router", "--zenoh-listen", f"tcp/127.0.0.1:{ZENOH_PORT}", "--zenoh-listen",
             f"tcp/{hosts.address(k)}:{ZENOH_PORT}", "--zenoh-connect",
-            f"tcp/{hosts.gateway(k)}:{hub_port}", "--no-zenoh-multicast")
+            f"tcp/{hosts.gateway(k)}:{hub_port}", "--no-zenoh-multicast",
+            "--zenoh-lease-ms", str(LEASE_MS))

@@ -35,7 +35,7 @@ from sitl_sim.launch.files import (
 )
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
-from sitl_sim.launch.netns import Hosts, host_of
+from sitl_sim.launch.netns import LEASE_MS, Hosts, host_of
 from sitl_sim.launch.ports import check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
@@ -181,7 +181,8 @@ class SitlRun(SpecsMixin):
         self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape, config_file=router,
                             endpoint=self.zenoh_endpoint, also_listen=tuple(
                                 f"tcp/{self.hosts.gateway(k)}:{c.zenoh_port}"
-                                for k in range(c.hosts)) if self.hosts else ())
+                                for k in range(c.hosts)) if self.hosts else (),
+                            lease_ms=LEASE_MS if self.hosts else None)
         if self.hosts is not None:
             self._start_all_ready([self.router_spec(k) for k in range(c.hosts)])
             self._event(f"{c.hosts} hosts (network namespaces {', '.join(self.hosts.names)}), "

@@ -84,9 +84,11 @@ class WorldProcess:
                                           else None)
         self.master = ClockMaster(session, keys, clock, lockstep=lockstep,
                                   tick_hz=model.cfg.tick_hz, uav_ids=model.uav_ids)
+        # DROP, not BLOCK: a link to a cut-off host must not stall the readings of the
+        # others (BLOCK back-pressure through the routers stalled the whole swarm)
         self._pubs = {
             u: session.declare_publisher(
-                keys.detect(u), congestion_control=zenoh.CongestionControl.BLOCK
+                keys.detect(u), congestion_control=zenoh.CongestionControl.DROP
             )
             for u in model.uav_ids
         }

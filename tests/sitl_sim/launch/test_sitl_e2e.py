@@ -48,6 +48,7 @@ from protocol.mission import load_scenario_file
 from protocol.zenoh_cfg import ZenohConfig, open_session
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
+from sitl_sim.launch.netns import host_of
 from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.report import leg_times_s
 from sitl_sim.launch.run import SitlRun
@@ -142,8 +143,13 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
         assert (Path(cfg.out_dir) / name).stat().st_size > 0
 
 
-def test_gcs_mode_switch_pauses_and_a_killed_agent_is_restarted_and_rejoins(tmp_path: Path) -> None:
-    cfg = _cfg(tmp_path, compare_fastsim=False, steps=60)
+def test_two_hosts_gcs_pause_a_killed_agent_rejoins_and_a_partition_heals(
+        tmp_path: Path) -> None:
+    """On two hosts (network namespaces, a Zenoh router each): a ground station pauses a
+    vehicle; agent 1 is SIGKILLed, restarted and rejoins with the swarm's map; then its host
+    is cut off (iptables) for longer than the routers' lease and healed; every map agrees
+    at the end."""
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=60, hosts=2)
     loiter = pm.mode_number("LOITER", "plane")
     guided = pm.mode_number("GUIDED", "plane")
     with SitlRun(cfg) as run:
@@ -152,7 +158,8 @@ def test_gcs_mode_switch_pauses_and_a_killed_agent_is_restarted_and_rejoins(tmp_
                           for u in range(3)), 60, "3 decisions each", run)
         # --- a ground station takes vehicle 0 (pymavlink on its GCS port) -------------
         link = pm.MavLink(255, 190, name="test-gcs")
-        with pm.MavConnection(f"tcp:127.0.0.1:{run.ports[0].gcs_tcp}", link) as gcs:
+        p0 = run.ports[0]
+        with pm.MavConnection(f"tcp:{p0.host}:{p0.gcs_tcp}", link) as gcs:
 
             def set_mode(mode: int) -> None:
                 gcs.send(pm.mav.MAVLink_set_mode_message(
@@ -196,11 +203,17 @@ def test_gcs_mode_switch_pauses_and_a_killed_agent_is_restarted_and_rejoins(tmp_
             killed.set()
             _wait(lambda: run.sup.restarts.get("agent1") == 1, 20, "agent1 restarted", run)
             _wait(lambda: "agent1" in first_after, 30, "agent1's first digest after", run)
+            # --- cut agent 1's host off for 16 of agent 0's decisions (4 s wall > the lease)
+            assert run.hosts is not None and host_of(1, 2) == 1
+            d0 = _state(run, 0).decisions
+            run.hosts.partition(1)
+            _wait(lambda: _state(run, 0).decisions >= min(d0 + 16, 60), 60, "16 decisions", run)
+            run.hosts.heal(1)
             sup.join(120)
             sub.undeclare()
         rep = run.finish()
     assert ends == ["agents finished"], rep["events"]
-    assert rep["restarts"] == {"agent1": 1}
+    assert rep["restarts"] == {"agent1": 1} and rep["hosts"] == 2
     assert any(e.startswith("RESTART: agent1") for e in rep["events"])
     # at its join the restarted agent's map is the swarm's: its first digest after the
     # restart equals agent 0's of the same checkpoint
