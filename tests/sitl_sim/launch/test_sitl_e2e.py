@@ -261,15 +261,16 @@ def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
 def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path: Path) -> None:
     """``footprint_radius_cells = 1`` in the scenario file: the world's readings carry the
     3 x 3 footprint as DetectorReadings, every agent folds all nine cells, the maps agree;
-    the swarm confirms targets (seed 2, 60 steps: 3 in the fast simulation) and every confirmed
-    target reaches MAVProxy on vehicle 0's SERIAL0 as a STATUSTEXT from the agents."""
+    the swarm confirms targets (seed 4, 60 steps: 3 to 6 in 6 fast-simulation noise draws)
+    and every confirmed target reaches MAVProxy on vehicle 0's SERIAL0 as a STATUSTEXT from
+    the agents."""
     text = (SCENARIOS / "small.toml").read_text().replace(
         "footprint_radius_cells = 0", "footprint_radius_cells = 1")
     assert "footprint_radius_cells = 1" in text
     sc = tmp_path / "small3x3.toml"
     sc.write_text(text)
     steps = 60
-    cfg = _cfg(tmp_path, scenario=str(sc), steps=steps, seed=2, compare_fastsim=False)
+    cfg = _cfg(tmp_path, scenario=str(sc), steps=steps, seed=4, compare_fastsim=False)
     with SitlRun(cfg) as run:
         run.start()
         mp = subprocess.Popen(
