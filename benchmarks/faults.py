@@ -87,7 +87,7 @@ def _wait_decisions(run: SitlRun, k: int, done: threading.Event) -> bool:
 
 def one(fault: str, args: argparse.Namespace, base: int) -> dict[str, Any]:
     steps = args.steps
-    cfg = SitlConfig(scenario="small", steps=steps, speedup=args.speedup, seed=args.seed,
+    cfg = SitlConfig(scenario=args.scenario, steps=steps, speedup=args.speedup, seed=args.seed,
                      hosts=3, out_dir=f"{args.out}/{fault}", gcs_udp="",
                      compare_fastsim=False, base_port=base, zenoh_port=base + 500,
                      max_wall_s=600.0)
@@ -185,8 +185,9 @@ def _md(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         "# Faults, injected and measured",
         "",
         f"`python benchmarks/faults.py --steps {args.steps} --at {args.at} --for "
-        f"{args.duration}` ({time.strftime('%Y-%m-%d')}): `swarm sitl --hosts 3`, small "
-        f"scenario, seed {args.seed}, speedup {args.speedup:g}. Divergence: the largest "
+        f"{args.duration} --scenario {args.scenario}` ({time.strftime('%Y-%m-%d')}): "
+        f"`swarm sitl --hosts 3`, {args.scenario} scenario, seed {args.seed}, speedup "
+        f"{args.speedup:g}. Divergence: the largest "
         "difference of two agents' maps at one checkpoint (float32 maps from `digest/*`); "
         "re-converged: decisions from the end of the fault to the first checkpoint after "
         "which every map agreed.",
@@ -212,6 +213,7 @@ def _md(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--faults", default=",".join(FAULTS))
+    ap.add_argument("--scenario", default="small", help="small | paper [%(default)s]")
     ap.add_argument("--steps", type=int, default=160)
     ap.add_argument("--at", type=int, default=30, help="decision at which a fault starts")
     ap.add_argument("--for", dest="duration", type=int, default=100,
