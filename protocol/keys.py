@@ -13,6 +13,7 @@ key                               payload                    published by
 ``digest/<uav>``                  ``MapDigest``              agent -> launcher / peers
 ``alive/<uav>``                   (liveliness token)         agent
 ``hist/<uav>``                    ``ObsHistory`` (queryable)  agent -> asker
+``readings/<uav>``                ``DetectorReading`` (q.)    world -> that UAV's agent
 ``truth/<uav>``                   ``VehicleTruth``           vehicle simulator -> world
 ``clock``                         ``ClockTick``              clock master
 ``clock/hold/<uav>``              ``ClockHold``              agent / vehicle (lockstep)
@@ -60,6 +61,7 @@ class Kind(StrEnum):
     TARGETS = "targets"
     SIM_TARGETS = "sim/targets"
     HIST = "hist"
+    READINGS = "readings"
 
 
 #: kinds whose key ends with a UAV id
@@ -187,6 +189,10 @@ class KeySpace:
     def hist(self, uav: int) -> str:
         """``uav``'s agent's queryable of the observation history (``ObsHistory``)."""
         return self.key(Kind.HIST, uav)
+
+    def readings(self, uav: int) -> str:
+        """The world's queryable of ``uav``'s recent readings (a lost one asked again)."""
+        return self.key(Kind.READINGS, uav)
 
     def sim_targets(self) -> str:
         """A simulation's true targets (``TruthTargets``; viewers only, never agents)."""

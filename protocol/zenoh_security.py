@@ -13,7 +13,7 @@ applies the list (:func:`access_control`), default deny:
   ``digest/k``, ``area/k``, ``targets/k`` and ``clock/hold/k``, hold the token ``alive/k``
   and serve ``hist/k``;
 * the world alone may publish ``sensor/*``, ``detect/*``, the ``clock`` and
-  ``sim/targets``; vehicle ``k`` alone ``truth/k`` and ``clock/hold/k``;
+  ``sim/targets``, and serve ``readings/*``; vehicle ``k`` alone ``truth/k`` and ``clock/hold/k``;
 * nobody else may publish swarm keys at all (a viewer reads only).
 """
 
@@ -55,10 +55,12 @@ def access_control(keys: KeySpace, n_uavs: int) -> dict[str, Any]:
              _rule("deliver", DELIVER_MESSAGES, ("egress",), everything),
              _rule("world", PUBLISH_MESSAGES, ("ingress",),
                    [keys.wildcard(Kind.SENSOR), keys.wildcard(Kind.DETECT), keys.clock(),
-                    keys.sim_targets()])]
+                    keys.sim_targets()]),
+             _rule("world-readings", ("declare_queryable", "reply"), ("ingress",),
+                   [keys.wildcard(Kind.READINGS)])]
     subjects = [{"id": "world", "cert_common_names": [common_name("world")]},
                 {"id": "view", "cert_common_names": [common_name("view")]}]
-    policies = [{"rules": ["read", "deliver", "world"], "subjects": ["world"]},
+    policies = [{"rules": ["read", "deliver", "world", "world-readings"], "subjects": ["world"]},
                 {"rules": ["read", "deliver"], "subjects": ["view"]}]
     for k in range(n_uavs):
         own = [keys.obs(k), keys.plan(k), keys.state(k), keys.digest(k), keys.area(k),

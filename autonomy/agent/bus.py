@@ -320,6 +320,27 @@ class AgentBus:
             self._enqueue("hist_done", "", tag)
         return tag
 
+    def ask_readings(self, start: int, stop: int, timeout_s: float = 2.0) -> None:
+        """Ask the world's ``readings/<I>`` again for this UAV's readings of steps
+        ``[start, stop)`` (one missed); they come in as :class:`OwnDetection`."""
+        try:
+            # every reply has the same key: no consolidation, or only the last would come
+            self.session.get(f"{self.keys.readings(self.uav)}?{hist_parameters(start, stop)}",
+                             self._on_reading_reply, timeout=timeout_s,
+                             consolidation=zenoh.ConsolidationMode.NONE)
+            self.c["readings_asked"] += 1
+        except Exception as exc:
+            self.c["publish_errors"] += 1
+            log.warning("readings query failed: %s", exc)
+
+    def _on_reading_reply(self, reply: Any) -> None:
+        try:
+            ok = reply.ok
+            if ok is not None:
+                self._enqueue("data", str(ok.key_expr), ok.payload.to_bytes())
+        except Exception:
+            self._enqueue("data", "?", b"")
+
     def answer(self, query: Any, payload: bytes | None) -> None:
         """Reply to a :class:`HistoryQuery` (``payload`` None: no answer) and finish it."""
         try:
@@ -396,10 +417,12 @@ class AgentBus:
             obs = Observations(np.full(n, msg.step, dtype=np.int64), np.full(n, msg.uav),
                                msg.cells[:, 0], msg.cells[:, 1], msg.detected)
             return OwnReading(msg.step, obs, msg.cells.tolist(), wall)
-        if kind is Kind.DETECT:
+        if kind in (Kind.DETECT, Kind.READINGS):  # a reading, or one asked again
             if not isinstance(msg, DetectorReading):
-                self.reject("type", f"{type(msg).__name__} on detect")
+                self.reject("type", f"{type(msg).__name__} on {kind.value}")
                 return None
+            if kind is Kind.READINGS:
+                self.c["readings_resent"] += 1
             return OwnDetection(msg, wall)
         if kind is Kind.OBS:
             if not isinstance(msg, CimDelta):

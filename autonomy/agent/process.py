@@ -364,6 +364,8 @@ class AgentProcess:
             self.c["altitude_changes"] += 1
             action.set_alt_offset(offset, time.monotonic(), now)
         self._publish_decision(d, now)
+        if r.obs_timed_out:  # the reading of this cell did not come: ask the world again
+            self.bus.ask_readings(max(0, r.step - 1), r.step + 1)
 
     def _finish(self, wall: float, now: float) -> None:
         """``steps`` decisions made: stop commanding, say so."""

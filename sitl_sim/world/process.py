@@ -10,17 +10,20 @@ the one a real sensor uses: the footprint's cells, each detection at its cell's 
 with the cell's uniform spread as sigma and the scenario's ``p_d / p_f`` as its likelihood
 ratio) and closes the steps the clock passes. Bad messages (undecodable, wrong type,
 key/uav mismatch, unknown uav, out of area) are dropped, counted and logged
-(rate-limited), never fatal.
+(rate-limited), never fatal. It keeps each UAV's last ``RECENT_READINGS`` readings and
+serves them on the queryable ``readings/<uav>?from=A;to=B``: an agent whose reading of a
+cell did not come asks again (:mod:`autonomy.agent.process`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Any
 
 import numpy as np
@@ -28,7 +31,7 @@ import zenoh
 
 from protocol.clock import ScaledClock, SystemClock
 from protocol.errors import KeyExprError, MessageError
-from protocol.keys import KeySpace, Kind
+from protocol.keys import KeySpace, Kind, hist_params
 from protocol.messages import DetectorReading, TruthTargets, VehicleTruth, decode, encode
 from protocol.shared_clock import ClockMaster
 from sitl_sim.world.model import SensingEvent, TruthSample, WorldModel
@@ -40,6 +43,8 @@ log = logging.getLogger(__name__)
 
 #: truth samples buffered between Zenoh's callback thread and the main loop
 QUEUE_MAX = 10_000
+#: readings kept per UAV for the agents' re-requests (``readings/<uav>``)
+RECENT_READINGS = 64
 #: at most this many queued samples are folded per batch (one geodetic conversion each)
 BATCH_MAX = 256
 
@@ -93,6 +98,13 @@ class WorldProcess:
             for u in model.uav_ids
         }
         self._sub = session.declare_subscriber(keys.wildcard(Kind.TRUTH), self._on_truth)
+        # each UAV's recent readings, asked again by an agent that missed one
+        self.recent: dict[int, deque[tuple[int, bytes]]] = {
+            u: deque(maxlen=RECENT_READINGS) for u in model.uav_ids}
+        self.queries: queue.Queue[Any] = queue.Queue(QUEUE_MAX)
+        self.resent = 0
+        self._readings_q = session.declare_queryable(
+            keys.wildcard(Kind.READINGS), self._on_query)
         # the true targets, once a step, for viewers (swarm view's toggle); agents never read it
         self._truth_pub = session.declare_publisher(keys.sim_targets())
         self._truth_step = -1
@@ -104,6 +116,37 @@ class WorldProcess:
                                    time.monotonic()))
         except queue.Full:
             self.overflow += 1  # only this thread writes it
+
+    def _on_query(self, query: Any) -> None:  # zenoh's thread: answered by the loop
+        try:
+            self.queries.put_nowait(query)
+        except queue.Full:
+            query.drop()
+
+    def answer_queries(self) -> None:
+        """Answer ``readings/<uav>?from=A;to=B`` with that UAV's kept readings of steps
+        ``[A, B)`` (one reply each); a bad query gets none, counted."""
+        while True:
+            try:
+                q = self.queries.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                uav = self.keys.parse(str(q.key_expr)).uav
+                a, b = hist_params(q.parameters)
+                for step, payload in list(self.recent.get(uav if uav is not None else -1, ())):
+                    if a <= step < b:
+                        q.reply(self.keys.readings(uav), payload)
+                        self.resent += 1
+            except KeyExprError as exc:
+                self.model.reject("readings_query")
+                self.limiter("readings_query", "%s", exc)
+            except Exception as exc:  # a query must not stop the clock master
+                self.publish_errors += 1
+                log.warning("readings query failed: %s", exc)
+            finally:
+                with contextlib.suppress(Exception):
+                    q.drop()
 
     def _decode(self, key: str, payload: bytes) -> TruthSample | None:
         m = self.model
@@ -150,7 +193,9 @@ class WorldProcess:
     def publish(self, ev: SensingEvent) -> None:
         try:
             msg = self.reading_of(ev)
-            self._pubs[ev.uav].put(encode(msg))
+            data = encode(msg)
+            self.recent[ev.uav].append((ev.step, data))
+            self._pubs[ev.uav].put(data)
             self.published += 1
         except Exception as exc:  # zenoh.ZError or a codec range error: count, keep running
             self.publish_errors += 1
@@ -215,6 +260,7 @@ class WorldProcess:
                 except Exception:  # a bug must not take the swarm's clock down with it
                     self.internal_errors += 1
                     log.exception("dropped a batch of %d truth samples", len(batch))
+            self.answer_queries()
             self.model.advance(self.master.now_s())
             if self.model.step != self._truth_step:
                 self._truth_step = self.model.step
@@ -237,6 +283,7 @@ class WorldProcess:
             out["rejected_total"] += self.overflow
         out["internal_errors"] = self.internal_errors
         out["published_observations"] = self.published
+        out["readings_resent"] = self.resent
         out["publish_errors"] = self.publish_errors
         out["wall_s"] = round(time.monotonic() - self.t_wall0, 3)
         out["ended_by"] = why
@@ -258,7 +305,7 @@ class WorldProcess:
 
     def close(self) -> None:
         self.master.close()
-        for ent in (self._sub, *self._pubs.values()):
+        for ent in (self._sub, self._readings_q, *self._pubs.values()):
             try:
                 ent.undeclare()
             except Exception:  # the session may already be closing

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from conftest import LineReader, mavproxy_cmd
 
 from autonomy.core.config import resolve_search
@@ -341,6 +342,11 @@ def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: P
             for _ in range(5):
                 zs.put(keys.obs(0), encode(forged))
             zs.put(keys.obs(2), encode(forged))  # its own key, but uav 0 inside: dropped
+            # the list lets an agent ask the world again for its readings (readings/2)
+            again = [r.ok for r in zs.get(f"{keys.readings(2)}?from=0;to=100000", timeout=3.0,
+                                          consolidation=zenoh.ConsolidationMode.NONE)
+                     if r.ok is not None]
+            assert again and all(decode(r.payload.to_bytes()).uav == 2 for r in again)
         with GroundStation(url, target_system=1,
                            signing_key=pm.load_signing_key(key_file)) as owner:
             assert owner.command_accepted(pm.mav.MAV_CMD_REQUEST_MESSAGE,

@@ -298,6 +298,15 @@ def test_world_publishes_detector_readings_on_cell_crossings(world_net) -> None:
         assert cells == [(7, 2), (7, 3), (7, 4)]
         with pytest.raises(queue.Empty):
             got.get(timeout=0.2)  # exactly one per visit
+        # a reading an agent missed is asked again on readings/<uav>: the same bytes
+        step = decode(proc.recent[1][1][1]).time_us  # the second reading's stamp
+        replies = list(ts.get(f"{keys.readings(1)}?from=0;to=100000", timeout=3.0,
+                              consolidation=zenoh.ConsolidationMode.NONE))
+        got_again = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        assert got_again == [p for _s, p in proc.recent[1]] and len(got_again) == 3
+        assert step > 0 and proc.resent == 3
+        assert list(ts.get(f"{keys.readings(1)}?from=nonsense", timeout=3.0)) == []
+        assert proc.model.rejected["readings_query"] == 1
         assert proc.published == 3
         pub.undeclare()
     finally:
