@@ -10,10 +10,33 @@ detected, has_lr)`` beside (n,) float64 likelihood ratios, about 28 bytes per lo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.core.observations import Observations
+
+#: a logged look's outcome: (detected, likelihood ratio; NaN: the sensor model)
+LookVal = tuple[bool, float]
+
+
+def same_look(a: LookVal, b: LookVal) -> bool:
+    """Two copies of one look say the same (NaN ratios equal)."""
+    return a[0] == b[0] and (a[1] == b[1] or (math.isnan(a[1]) and math.isnan(b[1])))
+
+
+def union_look(a: LookVal, b: LookVal) -> LookVal:
+    """Two disagreeing copies of one look, resolved independently of their order: a
+    detection wins over a miss; between equal outcomes the larger stated ratio (NaN, the
+    sensor model, counts as the smallest)."""
+    if a[0] != b[0]:
+        return a if a[0] else b
+    if math.isnan(a[1]):
+        return b
+    if math.isnan(b[1]):
+        return a
+    return a if a[1] >= b[1] else b
 
 
 class ObservationArchive:

@@ -71,7 +71,9 @@ from numpy.typing import NDArray
 
 from autonomy.core.area import apply_area, plan_within
 from autonomy.core.cim import CIM
-from autonomy.core.history import ObservationArchive
+from autonomy.core.history import LookVal, ObservationArchive
+from autonomy.core.history import same_look as _same
+from autonomy.core.history import union_look as _union
 from autonomy.core.observations import Observations
 from autonomy.core.repair import RepairMixin
 from autonomy.errors import MapError
@@ -82,25 +84,7 @@ from protocol.mission import decision_step
 REJECT_REASONS = ("shape", "uav", "step_negative", "step_future", "cell", "foreign_uav")
 
 _Key = tuple[int, int, int]  # (uav, ix, iy)
-#: a logged look's outcome: (detected, likelihood ratio; NaN: the sensor model)
-_Val = tuple[bool, float]
-
-
-def _same(a: _Val, b: _Val) -> bool:
-    return a[0] == b[0] and (a[1] == b[1] or (math.isnan(a[1]) and math.isnan(b[1])))
-
-
-def _union(a: _Val, b: _Val) -> _Val:
-    """Two disagreeing copies of one look, resolved independently of their order: a
-    detection wins over a miss; between equal outcomes the larger stated ratio (NaN, the
-    sensor model, counts as the smallest)."""
-    if a[0] != b[0]:
-        return a if a[0] else b
-    if math.isnan(a[1]):
-        return b
-    if math.isnan(b[1]):
-        return a
-    return a if a[1] >= b[1] else b
+_Val = LookVal
 
 
 class MergeSettings(Protocol):

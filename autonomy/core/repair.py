@@ -17,21 +17,22 @@ boundary and are folded together then (:meth:`RepairMixin.repair_late`).
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from autonomy.core.history import ObservationArchive
+from autonomy.core.history import LookVal, ObservationArchive
+from autonomy.core.history import same_look as _same
+from autonomy.core.history import union_look as _union
 from autonomy.core.observations import Observations
 
 if TYPE_CHECKING:
     from autonomy.core.cim import CIM
 
 _Key = tuple[int, int, int]
-_Val = tuple[bool, float]
+_Val = LookVal
 
 #: late looks kept for the next repair at most (the oldest are dropped and counted)
 LATE_PENDING_MAX = 200_000
@@ -46,20 +47,6 @@ class RepairResult:
     known: int = 0  # looks already held
     rebuilt_steps: int = 0  # steps replayed (0: no re-finalization)
     rejected: str | None = None
-
-
-def _same(a: _Val, b: _Val) -> bool:
-    return a[0] == b[0] and (a[1] == b[1] or (math.isnan(a[1]) and math.isnan(b[1])))
-
-
-def _union(a: _Val, b: _Val) -> _Val:
-    if a[0] != b[0]:
-        return a if a[0] else b
-    if math.isnan(a[1]):
-        return b
-    if math.isnan(b[1]):
-        return a
-    return a if a[1] >= b[1] else b
 
 
 class RepairMixin:

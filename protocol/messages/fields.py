@@ -165,3 +165,17 @@ def area_shape(shape: Any) -> tuple[int, int]:
     except (TypeError, ValueError):
         raise InvalidFieldError(f"area_shape must be (nx, ny), got {shape!r}") from None
     return nx, ny
+
+
+def lr_array(name: str, v: ArrayLike, n: int) -> NDArray[np.float64]:
+    """Likelihood ratios (n,) as a read-only float64 array: each > 0 and finite, or NaN
+    (the receiver's sensor model)."""
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidFieldError(f"{name} must be an array of floats") from None
+    if a.shape != (n,):
+        raise InvalidFieldError(f"{name} must have shape ({n},), got {a.shape}")
+    if not np.all(np.isnan(a) | (np.isfinite(a) & (a > 0))):
+        raise InvalidFieldError(f"{name} must be > 0 and finite, or NaN")
+    return read_only(a)

@@ -27,7 +27,7 @@ from protocol.messages.fields import (
     check_cells,
     int_array,
     int_field,
-    read_only,
+    lr_array,
 )
 
 #: most looks in one answer (the asker pages on with ``to_step``)
@@ -77,15 +77,7 @@ class ObsHistory(MessageBase):
         s(self, "obs_steps", steps)
         s(self, "detected", bool_array("detected", self.detected, n))
         if self.lr is not None:
-            try:
-                lr = np.asarray(self.lr, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise InvalidFieldError("lr must be an array of floats") from None
-            if lr.shape != (n,):
-                raise InvalidFieldError(f"lr must have shape ({n},), got {lr.shape}")
-            if not np.all(np.isnan(lr) | (np.isfinite(lr) & (lr > 0))):
-                raise InvalidFieldError("lr must be > 0 and finite, or NaN")
-            s(self, "lr", read_only(lr))
+            s(self, "lr", lr_array("lr", self.lr, n))
 
     def check_area(self, shape: tuple[int, int]) -> None:
         check_cells("cells", self.cells, shape)

@@ -33,6 +33,7 @@ from protocol.messages.fields import (
     f32_field,
     int_array,
     int_field,
+    lr_array,
     read_only,
 )
 from protocol.messages.history_msg import ObsHistory
@@ -117,15 +118,7 @@ class CimDelta(MessageBase):
         s(self, "obs_steps", steps)
         s(self, "detected", bool_array("detected", self.detected, len(cells)))
         if self.lr is not None:
-            try:
-                lr = np.asarray(self.lr, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise InvalidFieldError("lr must be an array of floats") from None
-            if lr.shape != (len(cells),):
-                raise InvalidFieldError(f"lr must have shape ({len(cells)},), got {lr.shape}")
-            if not np.all(np.isnan(lr) | (np.isfinite(lr) & (lr > 0))):
-                raise InvalidFieldError("lr must be > 0 and finite, or NaN")
-            s(self, "lr", read_only(lr))
+            s(self, "lr", lr_array("lr", self.lr, len(cells)))
 
     def check_area(self, shape: tuple[int, int]) -> None:
         check_cells("cells", self.cells, shape)

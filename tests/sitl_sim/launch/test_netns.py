@@ -56,3 +56,15 @@ def test_bad_input() -> None:
     with Hosts(1) as h, pytest.raises(SitlError):
         h.loss(0, 1.5)
     assert [host_of(u, 3) for u in range(5)] == [0, 1, 2, 0, 1]
+
+
+def test_bad_router_and_hosts_flags_are_refused_naming_them(capsys: pytest.CaptureFixture[str]
+                                                             ) -> None:
+    from autonomy.cli import main
+
+    assert main(["router", "--zenoh-mode", "peer"]) == 2
+    assert "router mode" in capsys.readouterr().out
+    assert main(["router", "--zenoh-listen", "not-an-endpoint"]) == 2
+    assert "not-an-endpoint" in capsys.readouterr().out
+    assert main(["sitl", "--hosts", "500", "--no-progress"]) == 2
+    assert "hosts" in capsys.readouterr().err
