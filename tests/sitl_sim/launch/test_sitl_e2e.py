@@ -155,6 +155,20 @@ def test_two_hosts_gcs_pause_a_killed_agent_rejoins_and_a_partition_heals(
     guided = pm.mode_number("GUIDED", "plane")
     with SitlRun(cfg) as run:
         run.start()
+        # every digest from the start (the restarted agent's first may be of an early step)
+        digests: dict[tuple[int, int], bytes] = {}
+        first_after: dict[str, tuple[int, int]] = {}
+        killed = threading.Event()
+
+        def on_digest(sample) -> None:  # noqa: ANN001 - zenoh.Sample
+            m = decode(sample.payload.to_bytes())
+            digests[(m.uav, m.step)] = bytes(m.digest)
+            if m.uav == 1 and killed.is_set() and "agent1" not in first_after:
+                first_after["agent1"] = (m.step, max(st.step for st in
+                                                     run.hub.progress.states.values()))
+
+        zs = run.hub.session
+        sub = zs.declare_subscriber(KeySpace(cfg.mission).wildcard(Kind.DIGEST), on_digest)
         _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 3
                           for u in range(3)), 60, "3 decisions each", run)
         # --- a ground station takes vehicle 0 (pymavlink on its GCS port) -------------
@@ -182,19 +196,7 @@ def test_two_hosts_gcs_pause_a_killed_agent_rejoins_and_a_partition_heals(
                   and s.setpoints_sent > paused.setpoints_sent, 10, "setpoints to resume",
                   run)
         # --- kill agent 1 mid-run: restarted, it rejoins with the swarm's map ---------
-        digests: dict[tuple[int, int], bytes] = {}
-        first_after: dict[str, tuple[int, int]] = {}
-        killed = threading.Event()
-
-        def on_digest(sample) -> None:  # noqa: ANN001 - zenoh.Sample
-            m = decode(sample.payload.to_bytes())
-            digests[(m.uav, m.step)] = bytes(m.digest)
-            if m.uav == 1 and killed.is_set() and "agent1" not in first_after:
-                first_after["agent1"] = (m.step, max(st.step for st in
-                                                     run.hub.progress.states.values()))
-
-        with open_session(ZenohConfig(connect=(run.hub.endpoint,))) as zs:
-            sub = zs.declare_subscriber(KeySpace(cfg.mission).wildcard(Kind.DIGEST), on_digest)
+        if True:  # (indentation kept: the subscriber was declared at the start)
             sup = threading.Thread(target=lambda: ends.append(run.supervise(threading.Event())),
                                    daemon=True)
             ends: list[str] = []
