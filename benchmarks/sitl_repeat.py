@@ -20,8 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from autonomy.core.config import resolve_search
-from protocol.mission import load_scenario_file
+from protocol.mission import load_scenario_file, resolve_search
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block

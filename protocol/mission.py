@@ -3,7 +3,7 @@
 The benchmark scenario of §5 is one typed config, :class:`ScenarioConfig`.
 
 A scenario file is TOML with a ``[scenario]`` table (fields of :class:`ScenarioConfig`)
-an optional ``[search]`` table of :class:`autonomy.core.config.SearchConfig` overrides and
+an optional ``[search]`` table of :class:`protocol.search.SearchConfig` overrides and
 an optional ``[agent]`` table of :class:`autonomy.agent.config.AgentConfig` overrides that
 belong to the area (an acceptance radius that fits its cells)::
 
@@ -48,6 +48,7 @@ from protocol.area import SearchArea, load_geojson
 from protocol.config import ConfigError, doc, load, read_toml
 from protocol.errors import ScenarioError
 from protocol.geodesy import AreaFrame
+from protocol.search import SearchConfig
 
 
 @dataclass(frozen=True)
@@ -265,3 +266,16 @@ def load_scenario(
 ) -> ScenarioConfig:
     """Just the :class:`ScenarioConfig` of a bundled scenario name or a TOML file."""
     return load_scenario_file(name_or_path, overrides)[0]
+
+
+def resolve_search(
+    scenario: ScenarioConfig,
+    file_search: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> SearchConfig:
+    """SearchConfig for a scenario: its sensor (p_d, p_f, footprint), then the scenario
+    file's ``[search]`` table, then ``overrides`` (``--set``); later wins.
+    """
+    data: dict[str, Any] = dict(scenario.search_overrides())
+    data.update(file_search or {})
+    return load(SearchConfig, data, overrides)

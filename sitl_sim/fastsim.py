@@ -37,10 +37,10 @@ from numpy.typing import NDArray
 
 from autonomy.core.baselines import make_method
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import Confirmation
 from autonomy.core.planner import Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
+from protocol.search import SearchConfig
 from sitl_sim.truth.draw import make_world
 from sitl_sim.truth.sensor import Sensor
 
@@ -90,7 +90,7 @@ def run(
     """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
     ``search`` is used as given (build it with
-    :func:`autonomy.core.config.resolve_search` to tie its sensor model to the scenario's).
+    :func:`protocol.mission.resolve_search` to tie its sensor model to the scenario's).
     ``horizon`` overrides the planner horizon (not greedy's). ``sensor_stream`` draws
     another sensor-noise stream over the same world (targets, report and motion stay
     the seed's): the sensor's rng becomes ``default_rng([seed, sensor_stream])``.

@@ -39,7 +39,6 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.intel import load_prior
 from autonomy.agent.options import AgentOptions, default_mavlink_url
 from autonomy.agent.process import AgentProcess
-from autonomy.core.config import SearchConfig
 from autonomy.core.stats import percentiles
 from autonomy.errors import AutonomyError
 from protocol import mavlink as pm
@@ -47,6 +46,7 @@ from protocol.clock import add_clock_argument, clock_start_from_args
 from protocol.config import ConfigError, add_set_argument, load, read_toml, set_overrides
 from protocol.errors import ProtocolError
 from protocol.mission import ScenarioConfig, load_scenario_file, scenario_agent_table
+from protocol.search import SearchConfig
 from protocol.zenoh_cfg import add_zenoh_arguments, zenoh_config_from_args
 
 log = logging.getLogger("swarm.agent")

@@ -2,7 +2,7 @@
 
 One frozen dataclass, :class:`AgentConfig`, loaded with :func:`protocol.config.load`
 (``--config FILE`` TOML table ``[agent]`` plus ``--agent-set key=value``). The
-search coefficients themselves live in :class:`autonomy.core.config.SearchConfig`.
+search coefficients themselves live in :class:`protocol.search.SearchConfig`.
 
 Times are **sim seconds** unless the name says ``wall``: the merge window, the
 checkpoint period and the setpoint rate follow the shared simulated clock, so they

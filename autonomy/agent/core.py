@@ -25,7 +25,6 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.detector import Converted, DetectorContext, convert
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
 from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState, plan, warm_up
@@ -33,6 +32,7 @@ from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError
 from protocol.messages import DetectorReading
 from protocol.mission import decision_step
+from protocol.search import SearchConfig
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.core.config import SearchConfig
 from autonomy.core.prediction import prior_from_report, spreads_from_report
 from protocol.config import ConfigError
 from protocol.mission import ScenarioConfig
+from protocol.search import SearchConfig
 
 
 def read_intel(path: str | Path | None) -> dict[str, Any]:

@@ -57,7 +57,6 @@ from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger
 from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
 from protocol.config import ConfigError
@@ -67,6 +66,7 @@ from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import AgentState, AgentStatus
 from protocol.mission import ScenarioConfig, decision_step, entry_cells
+from protocol.search import SearchConfig
 
 log = logging.getLogger("swarm.agent")
 

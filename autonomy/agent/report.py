@@ -32,13 +32,13 @@ from typing import Any
 import numpy as np
 
 from autonomy.agent.config import AgentConfig
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import TargetEstimate
 from autonomy.core.merge import Checkpoint, MergedCIM
 from autonomy.core.stats import percentiles
 from protocol.config import to_dict
 from protocol.geodesy import AreaFrame
 from protocol.jsonfile import write_json
+from protocol.search import SearchConfig
 
 
 @dataclass

@@ -38,11 +38,11 @@ from numpy.typing import NDArray
 
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.planner import Plan, UavState, plan
 from autonomy.core.prediction import prior_from_report, spreads_from_report
 from autonomy.errors import PlanningError
 from protocol.config import ConfigError
+from protocol.search import SearchConfig
 
 METHODS: tuple[str, ...] = ("dmpc", "dmpc-nopred", "lawnmower", "greedy")
 

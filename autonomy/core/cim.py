@@ -101,12 +101,12 @@ from scipy import ndimage
 
 from autonomy.core.area import restrict_to_area
 from autonomy.core.belief import TargetBelief, likelihood_factors
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
 from autonomy.core.evidence import bayes_cells, log_lr, uavs_near
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from autonomy.errors import MapError, ObservationError
+from protocol.search import SearchConfig
 
 #: ``last_visit_step`` of a cell that was never looked at
 NEVER = np.iinfo(np.int64).min // 2

@@ -44,8 +44,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.config import SearchConfig
 from autonomy.core.grid import DIRS
+from protocol.search import SearchConfig
 
 
 def entropy_bits(p: NDArray | float) -> NDArray[np.float64]:

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import SIGHTING_STEPS
 from autonomy.core.observations import Observations
+from protocol.search import SearchConfig
 
 
 def log_lr(obs: Observations, cfg: SearchConfig) -> NDArray[np.float64]:

@@ -16,7 +16,7 @@ cfg.exhaustive_max_horizon`` nothing else is pruned, so all feasible ones of the
 ``cfg.beam_width`` best partial plans per depth (beam search; exact whenever
 ``beam_width >= 3^N``).
 
-Step value of move ``n`` (eq. 34; weights in :class:`~autonomy.core.config.SearchConfig`):
+Step value of move ``n`` (eq. 34; weights in :class:`~protocol.search.SearchConfig`):
 
 * the info term ``lambda_1 J_e + lambda_2 J_t`` (eqs. 26-28) summed over the sensor
   footprint at the new cell, counting **each cell once**: cells already seen earlier in
@@ -68,10 +68,10 @@ from numpy.typing import NDArray
 
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.core.separation import SEPARATION_PENALTY, PeerLegs
 from autonomy.errors import PlanningError
+from protocol.search import SearchConfig
 
 #: order in which a node's children are enumerated (ties go to the first)
 MOVE_ORDER: tuple[int, int, int] = (0, -1, 1)

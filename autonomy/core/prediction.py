@@ -55,8 +55,8 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.special import erf
 
-from autonomy.core.config import SearchConfig
 from autonomy.errors import MapError
+from protocol.search import SearchConfig
 
 _SQRT2 = math.sqrt(2.0)
 

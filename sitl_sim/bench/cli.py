@@ -11,9 +11,8 @@ import numpy as np
 from tqdm import tqdm
 
 from autonomy.core.baselines import METHODS
-from autonomy.core.config import resolve_search
 from protocol.config import ConfigError, add_set_argument, set_overrides
-from protocol.mission import load_scenario_file
+from protocol.mission import load_scenario_file, resolve_search
 from sitl_sim.bench.runner import BENCH_METHODS, Stopwatch, Task, run_tasks
 from sitl_sim.bench.summary import summarize, write_outputs
 from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep

@@ -15,9 +15,9 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 from autonomy.core.baselines import METHODS
-from autonomy.core.config import SearchConfig
 from protocol.config import ConfigError
 from protocol.mission import ScenarioConfig
+from protocol.search import SearchConfig
 from sitl_sim.fastsim import RunResult, run
 from sitl_sim.oracle import ORACLE, run_oracle
 

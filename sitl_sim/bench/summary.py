@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.core.config import SearchConfig
 from autonomy.core.stats import percentiles
 from protocol.config import to_dict
 from protocol.jsonfile import write_json
 from protocol.mission import ScenarioConfig
+from protocol.search import SearchConfig
 from sitl_sim import plots
 from sitl_sim.fastsim import RunResult
 from sitl_sim.truth.claims import mean_or_none, score_claims

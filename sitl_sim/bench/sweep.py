@@ -12,9 +12,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from autonomy.core.config import SearchConfig
 from protocol.jsonfile import write_json
 from protocol.mission import ScenarioConfig
+from protocol.search import SearchConfig
 from sitl_sim import plots
 from sitl_sim.bench.runner import Task
 from sitl_sim.bench.summary import summarize_method

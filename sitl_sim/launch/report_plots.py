@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.core.config import resolve_search
 from protocol.jsonfile import read_json
+from protocol.mission import resolve_search
 from sitl_sim import fastsim, plots
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.report import load_checkpoints

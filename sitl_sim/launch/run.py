@@ -18,12 +18,11 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
-from autonomy.core.config import resolve_search
 from protocol.area import load_geojson
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
-from protocol.mission import decision_step, load_scenario_file, scenario_agent_table
+from protocol.mission import decision_step, load_scenario_file, resolve_search, scenario_agent_table
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig

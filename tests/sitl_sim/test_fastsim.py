@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from autonomy.core import grid
-from autonomy.core.config import resolve_search
-from protocol.mission import entry_cells, load_scenario
+from protocol.mission import entry_cells, load_scenario, resolve_search
 from sitl_sim.fastsim import RunResult, run
 from sitl_sim.truth.draw import make_world
 

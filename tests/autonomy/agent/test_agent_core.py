@@ -9,12 +9,12 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState, plan
 from autonomy.errors import AgentError
 from protocol.mission import decision_step
+from protocol.search import SearchConfig
 
 SHAPE = (12, 10)
 CELL_M = 1000.0

@@ -32,7 +32,6 @@ from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger, cell_centre
 from autonomy.core import grid
-from autonomy.core.config import SearchConfig
 from autonomy.core.planner import Plan, UavState
 from protocol import mavlink as pm
 from protocol.config import ConfigError
@@ -48,6 +47,7 @@ from protocol.messages import (
     encode,
     no_detections,
 )
+from protocol.search import SearchConfig
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port
 
 FRAME = AreaFrame(-35.3632621, 149.1652374, 584.0, 1000.0, (40, 40))

@@ -7,11 +7,11 @@ import numpy as np
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.repair import history_msg, observations_of, rejoin_state
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
 from protocol.geodesy import AreaFrame
 from protocol.messages import decode, encode_zipped
+from protocol.search import SearchConfig
 
 SHAPE, STEP_S = (12, 10), 25.0
 

@@ -11,7 +11,6 @@ from autonomy.agent.area import AreaKeeper
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.fence import FenceReader
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import TargetEstimate
 from autonomy.core.merge import MergedCIM
 from protocol.area import FENCE_POLY_IN
@@ -20,6 +19,7 @@ from protocol.mavlink import mavlink2 as M
 from protocol.mavlink.plan_ids import MissionCountWithId, MissionCurrentWithIds
 from protocol.messages import TargetReport, decode, encode
 from protocol.mission import load_scenario
+from protocol.search import SearchConfig
 
 SC = load_scenario("small")
 FRAME = SC.area_frame()

@@ -9,11 +9,11 @@ from autonomy.agent.config import AgentConfig
 from autonomy.core import grid
 from autonomy.core.area import apply_area, transit_steps
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
 from autonomy.core.planner import UavState, plan
 from autonomy.errors import MapError
+from protocol.search import SearchConfig
 
 SHAPE = (16, 12)
 WEST = np.zeros(SHAPE, dtype=bool)

@@ -14,10 +14,10 @@ from autonomy.core.baselines import (
     make_method,
 )
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.planner import UavState
 from autonomy.core.prediction import prior_from_report
 from protocol.config import ConfigError
+from protocol.search import SearchConfig
 
 
 def _check_legal(route: np.ndarray, shape: tuple[int, int]) -> None:

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from autonomy.core.belief import TargetBelief, likelihood_factors
-from autonomy.core.config import SearchConfig
 from autonomy.core.prediction import transition_kernel
 from autonomy.errors import MapError
+from protocol.search import SearchConfig
 
 CFG = SearchConfig()
 L_MISS = (1 - CFG.p_d) / (1 - CFG.p_f)

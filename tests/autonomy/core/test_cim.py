@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autonomy.core.cim import CIM, NEVER
-from autonomy.core.config import SearchConfig
 from autonomy.core.confirmed import Confirmation
 from autonomy.core.costs import cell_gain_maps
 from autonomy.core.observations import Observations
 from autonomy.errors import MapError, ObservationError
+from protocol.search import SearchConfig
 
 # the paper's cell-by-cell map with jumps every interval (the targets belief: test_cim_targets.py)
 CFG = SearchConfig(belief="cells", prediction_every_step=False, confirm_p=0.5)

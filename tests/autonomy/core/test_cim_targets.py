@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import (
     kernel_variance_m2,
@@ -20,6 +19,7 @@ from autonomy.core.prediction import (
     step_kernel,
     transition_kernel,
 )
+from protocol.search import SearchConfig
 
 # the defaults (targets belief, prediction on every step), with two looks enough to confirm
 CFG = SearchConfig(confirm_p=0.5)

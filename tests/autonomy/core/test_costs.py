@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from autonomy.core import costs
-from autonomy.core.config import SearchConfig
+from protocol.search import SearchConfig
 
 CFG = SearchConfig()
 

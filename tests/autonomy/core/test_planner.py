@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.core.planner import MOVE_ORDER, Plan, UavState, _tables, plan, warm_up
 from autonomy.core.separation import SEPARATION_PENALTY, segment_distance
 from autonomy.errors import PlanningError
+from protocol.search import SearchConfig
 
 CFG = SearchConfig()
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autonomy.core import prediction as pr
-from autonomy.core.config import SearchConfig
+from protocol.search import SearchConfig
 
 CFG = SearchConfig()
 

@@ -7,9 +7,9 @@ import numpy as np
 from autonomy.agent.config import AgentConfig
 from autonomy.core import grid
 from autonomy.core.cim import CIM
-from autonomy.core.config import SearchConfig
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
+from protocol.search import SearchConfig
 
 SHAPE = (12, 10)
 STEP_S = 25.0

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from autonomy.cli import main
-from autonomy.core.config import SearchConfig, resolve_search
 from protocol.config import from_dict
-from protocol.mission import ScenarioConfig, load_scenario, load_scenario_file
+from protocol.mission import ScenarioConfig, load_scenario, load_scenario_file, resolve_search
+from protocol.search import SearchConfig
 from sitl_sim import fastsim
 from sitl_sim.bench import runner, summary, sweep
 

@@ -39,13 +39,12 @@ import pytest
 import zenoh
 from conftest import LineReader, mavproxy_cmd
 
-from autonomy.core.config import resolve_search
 from protocol import mavlink as pm
 from protocol.errors import ZenohSetupError
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink.gcs import GroundStation
 from protocol.messages import CimDelta, decode, encode
-from protocol.mission import load_scenario_file
+from protocol.mission import load_scenario_file, resolve_search
 from protocol.zenoh_cfg import ZenohConfig, open_session
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig

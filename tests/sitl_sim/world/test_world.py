@@ -18,12 +18,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from autonomy.core.config import resolve_search
 from protocol.clock import ScaledClock
 from protocol.config import ConfigError, load
 from protocol.keys import KeySpace
 from protocol.messages import DetectorReading, SensorObservation, VehicleTruth, decode, encode
-from protocol.mission import ScenarioConfig, decision_step, load_scenario
+from protocol.mission import ScenarioConfig, decision_step, load_scenario, resolve_search
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
 from sitl_sim.truth.draw import make_world

@@ -9,8 +9,9 @@ are arguments of the functions that need them. One decision step lasts
 
 Each field carries ``protocol.config.doc(meaning, unit, lo, hi)`` metadata, and
 the comment above it says why the default was chosen (the measurements behind the
-defaults are in ``docs/results/README.md``). :func:`resolve_search` builds the config of a
-scenario: its sensor model, its file's ``[search]`` table, then ``--search-set`` overrides.
+defaults are in ``docs/results/README.md``). :func:`protocol.mission.resolve_search` builds
+the config of a scenario: its sensor model, its file's ``[search]`` table, then
+``--search-set`` overrides.
 
 Scales of the index terms at the defaults (useful when retuning the lambdas,
 eq. 34): the expected entropy reduction ``J_e`` (eqs. 26-27) is about 0.0005 bit
@@ -25,12 +26,9 @@ that (``T_0`` exceeds any mission, so a seen cell never attracts again); ``J_c2`
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
-from protocol.config import ConfigError, doc, load
-from protocol.mission import ScenarioConfig
+from protocol.config import ConfigError, doc
 
 
 @dataclass(frozen=True)
@@ -353,16 +351,3 @@ class SearchConfig:
     def __post_init__(self) -> None:
         # Direct construction validates too (load() also calls check()).
         self.check()
-
-
-def resolve_search(
-    scenario: ScenarioConfig,
-    file_search: Mapping[str, Any] | None = None,
-    overrides: Mapping[str, Any] | None = None,
-) -> SearchConfig:
-    """SearchConfig for a scenario: its sensor (p_d, p_f, footprint), then the scenario
-    file's ``[search]`` table, then ``overrides`` (``--set``); later wins.
-    """
-    data: dict[str, Any] = dict(scenario.search_overrides())
-    data.update(file_search or {})
-    return load(SearchConfig, data, overrides)
