@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from protocol.mission import load_scenario_file, resolve_search
+from protocol.mission import resolve_mission
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block
@@ -31,8 +31,8 @@ from sitl_sim.launch.run import SitlRun  # noqa: E402
 def noise_draws(steps: int, seed: int, n: int = 6) -> np.ndarray:
     """Targets found by the fast simulation on ``n`` sensor-noise streams of ``seed`` (the
     e2e test's reference: one draw is a poor one, docs/results: issue 13)."""
-    sc, fs = load_scenario_file("small", {"n_uavs": 3, "steps": steps})
-    search = resolve_search(sc, fs)
+    mission = resolve_mission("small", scenario_set={"n_uavs": 3, "steps": steps})
+    sc, search = mission.scenario, mission.search
     return np.array([int(fastsim.run("dmpc", sc, search, seed, sensor_stream=j)
                          .targets_found[-1]) for j in range(n)])
 

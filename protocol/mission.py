@@ -1,24 +1,39 @@
-"""The mission every process shares: the scenario (area, targets, report, UAVs), its step.
+"""The mission every process of a swarm shares, resolved once: :func:`resolve_mission`.
 
-The benchmark scenario of §5 is one typed config, :class:`ScenarioConfig`.
+A :class:`Mission` is the scenario (:class:`ScenarioConfig`: area, cells, targets, sensor,
+UAVs, steps), the search method's coefficients (:class:`protocol.search.SearchConfig`), the
+agent settings that belong to the area (:class:`AreaAgentConfig`: the acceptance radius),
+the prior intelligence report (:class:`protocol.intel.IntelReport`) and the search area.
+Every command builds it with :func:`resolve_mission` from the same inputs (bundled name or
+file, ``--scenario-set``, ``--search-set``, ``--agent-set``, ``--area``, ``--intel``), so a
+flag means the same everywhere and a bad value fails at once naming the field. The launcher
+writes the resolved mission once (:meth:`Mission.write`, ``DIR/mission.toml``) and every
+child reads that file.
 
-A scenario file is TOML with a ``[scenario]`` table (fields of :class:`ScenarioConfig`)
-an optional ``[search]`` table of :class:`protocol.search.SearchConfig` overrides and
-an optional ``[agent]`` table of :class:`autonomy.agent.config.AgentConfig` overrides that
-belong to the area (an acceptance radius that fits its cells)::
+A scenario or mission file is TOML::
 
-    [scenario]
+    [scenario]            # ScenarioConfig fields
     grid = [80, 80]
     n_targets = 10
 
-    [search]
+    [search]              # SearchConfig overrides
     horizon = 6
 
-    [agent]
+    [agent]               # AreaAgentConfig fields only
     acceptance_radius_m = 40.0
 
-Bundled scenarios live in ``protocol/scenarios/*.toml`` (``paper`` = the bench defaults,
-``small`` = a seconds-long world for tests) and are read with :mod:`importlib.resources`.
+    [intel]               # optional: the prior report (protocol.intel)
+    report_xy_m = [[1200.0, 5300.5]]
+    sigma_m = 2000.0
+    age_s = 1800.0
+
+    [area]                # optional: the search area, a GeoJSON FeatureCollection
+    type = "FeatureCollection"
+    ...
+
+Bundled scenarios live in ``protocol/scenarios/*.toml`` (``paper``: the paper's §5 set-up
+and the bench defaults; ``small``: a seconds-long world for tests; ``copter``) and are read
+with :mod:`importlib.resources`.
 
 UAV entry (the paper: "enter the bottom edge of the search area"): the area is split
 into ``n_uavs`` equal vertical strips of columns, ``[floor(i nx / n), floor((i+1) nx / n))``
@@ -26,9 +41,8 @@ for UAV ``i``; UAV ``i`` enters at the bottom edge (``iy = 0``) in the middle co
 strip, heading north (see :func:`entry_cells`). The same strips are the lawnmower's.
 
 Geodetic anchor: ``origin_lat_deg``, ``origin_lon_deg``, ``origin_alt_m`` place the south-west
-corner of cell ``(0, 0)`` (:meth:`ScenarioConfig.area_frame`). It is the one place the
-origin is defined: the world, the vehicles' homes (the launcher) and the agents all read it
-from the scenario file every process of a run loads.
+corner of cell ``(0, 0)`` (:meth:`ScenarioConfig.area_frame`): the world, the vehicles'
+homes and the agents all take it from the mission.
 """
 
 from __future__ import annotations
@@ -37,17 +51,19 @@ import importlib.resources
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 from numpy.typing import NDArray
 
-from protocol.area import SearchArea, load_geojson
-from protocol.config import ConfigError, doc, load, read_toml
+from protocol.area import SearchArea, from_geojson, load_geojson
+from protocol.config import ConfigError, doc, load, read_toml, to_dict
 from protocol.errors import ScenarioError
 from protocol.geodesy import AreaFrame
+from protocol.intel import IntelReport, read_intel_file
 from protocol.search import SearchConfig
 
 
@@ -210,7 +226,8 @@ def entry_cells(scenario: ScenarioConfig) -> NDArray[np.int64]:
     return np.asarray(out, dtype=np.int64)
 
 
-def _scenario_text_path(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+def _read_source(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    """The tables of a bundled scenario name or a TOML file, and where they came from."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.exists():
@@ -225,47 +242,173 @@ def _scenario_text_path(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
             if r.name.endswith(".toml")
         )
         raise ScenarioError(f"unknown scenario {name!r}; bundled: {known} (or give a .toml path)")
-
     try:
         return tomllib.loads(res.read_text(encoding="utf-8")), f"protocol/scenarios/{name}.toml"
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario {name}: {exc}") from None
 
 
-#: the tables a scenario file may hold
-TABLES = ("scenario", "search", "agent")
+#: the name of a run directory's mission file (``swarm sitl`` writes it, every child reads it)
+MISSION_FILE = "mission.toml"
+
+#: the tables a scenario (or mission) file may hold
+TABLES = ("scenario", "search", "agent", "intel", "area")
 
 
-def load_scenario_file(
-    name_or_path: str | Path = "paper",
-    overrides: Mapping[str, Any] | None = None,
-) -> tuple[ScenarioConfig, dict[str, Any]]:
-    """Load a scenario by bundled name or TOML path.
+@dataclass(frozen=True)
+class AreaAgentConfig:
+    """The agent settings that belong to the area's cells: every process of a mission uses
+    the same (the agent decides, the world senses and a simulated vehicle holds there).
 
-    Returns the :class:`ScenarioConfig` (with ``overrides`` applied to its table) and the
-    raw ``[search]`` override table (possibly empty), to be applied to SearchConfig.
-    Raises :class:`ScenarioError` for a missing file, :class:`ConfigError` for bad values.
+    A scenario file's ``[agent]`` table holds these fields only; ``--agent-set`` sets them on
+    every command that has the flag."""
+
+    acceptance_radius_m: float = field(
+        default=150.0,
+        metadata=doc("a cell is reached when the vehicle is this close to its centre "
+                     "(horizontal): the agent decides there and the world's detector stand-in "
+                     "senses; below half a cell", "m", lo=1.0),
+    )
+
+
+#: the AgentConfig-style keys that belong to the mission (:class:`AreaAgentConfig`)
+AREA_AGENT_FIELDS = frozenset(f.name for f in fields(AreaAgentConfig))
+
+
+def split_agent_set(over: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``--agent-set`` overrides split into the mission's (:class:`AreaAgentConfig`) and the
+    agent process's own."""
+    area = {k: v for k, v in over.items() if k in AREA_AGENT_FIELDS}
+    rest = {k: v for k, v in over.items() if k not in AREA_AGENT_FIELDS}
+    return area, rest
+
+
+@dataclass(frozen=True)
+class Mission:
+    """One mission, resolved and validated: what every process of a swarm must agree on.
+
+    ``scenario`` (area, cells, targets, sensor, UAVs, steps), ``search`` (the method's
+    coefficients), ``agent`` (the agent settings that belong to the area), ``intel`` (the
+    prior report, None: the uniform background) and ``area`` (the search area of
+    ``scenario.area_geojson``, None: the whole grid). Built only by :func:`resolve_mission`;
+    :meth:`to_toml` writes it as a mission file that :func:`resolve_mission` reads back to
+    an equal object.
     """
-    data, where = _scenario_text_path(name_or_path)
+
+    source: str
+    scenario: ScenarioConfig
+    search: SearchConfig
+    agent: AreaAgentConfig
+    intel: IntelReport | None = None
+    area: SearchArea | None = None
+
+    def with_intel(self, intel: IntelReport) -> Mission:
+        """This mission with ``intel`` as its prior report (its origin must be the
+        scenario's)."""
+        intel.check_origin(self.scenario.origin)
+        return replace(self, intel=intel)
+
+    def tables(self) -> dict[str, Any]:
+        """The mission as plain TOML tables: ``[scenario]``, ``[search]``, ``[agent]``, and
+        ``[intel]`` and ``[area]`` (the search area as a GeoJSON FeatureCollection) when it
+        has them. The area is written inline (``area_geojson`` empty), so the file is the
+        whole mission, wherever it is copied."""
+        scenario = to_dict(self.scenario)
+        scenario["area_geojson"] = ""
+        out: dict[str, Any] = {"scenario": scenario, "search": to_dict(self.search),
+                               "agent": to_dict(self.agent)}
+        if self.intel is not None:
+            out["intel"] = self.intel.to_dict()
+        if self.area is not None:
+            out["area"] = self.area.to_geojson()
+        return out
+
+    def to_toml(self) -> str:
+        """The mission file's text (the resolved values, every field written)."""
+        head = (f"# the resolved mission (from {self.source}): every process of the run reads "
+                "this file\n")
+        return head + tomli_w.dumps(self.tables())
+
+    def write(self, path: str | Path) -> Path:
+        """Write :meth:`to_toml` to ``path``; returns it."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + ".tmp")
+        tmp.write_text(self.to_toml(), encoding="utf-8")
+        tmp.replace(p)
+        return p
+
+
+def resolve_mission(
+    source: str | Path = "paper",
+    *,
+    scenario_set: Mapping[str, Any] | None = None,
+    search_set: Mapping[str, Any] | None = None,
+    agent_set: Mapping[str, Any] | None = None,
+    area_file: str | Path | None = None,
+    intel_file: str | Path | None = None,
+    intel: IntelReport | None = None,
+) -> Mission:
+    """The one way a command turns its flags into a :class:`Mission`.
+
+    ``source``: a bundled scenario name (``paper``, ``small``, ``copter``) or a scenario or
+    mission TOML file. Overrides, later wins: the file's ``[scenario]`` table, then
+    ``scenario_set`` (``--scenario-set``); ``area_file`` (``--area FILE.geojson``) replaces
+    ``area_geojson``. The search area is that file's, else the file's ``[area]`` table (a
+    mission file's inline GeoJSON), else none (the whole grid). The search config is the
+    scenario's sensor, the file's ``[search]``, then ``search_set``. ``agent_set`` may hold
+    any ``--agent-set`` keys: those of :class:`AreaAgentConfig` override the file's
+    ``[agent]``, the rest are the agent process's (:func:`split_agent_set`). The intel
+    report is ``intel``, else ``intel_file`` (``--intel``), else the file's ``[intel]``
+    table, else none; its origin must be the scenario's.
+
+    Raises :class:`ScenarioError` for a missing file or name, :class:`ConfigError` naming
+    the field for anything invalid.
+    """
+    data, where = _read_source(source)
     unknown = sorted(set(data) - set(TABLES))
     if unknown:
         raise ConfigError(f"{where}: unknown table(s) {unknown}; known: {list(TABLES)}")
-    scenario = load(ScenarioConfig, dict(data.get("scenario", {})), overrides)
-    search = dict(data.get("search", {}))
-    return scenario, search
-
-
-def scenario_agent_table(name_or_path: str | Path) -> dict[str, Any]:
-    """The scenario file's raw ``[agent]`` table (possibly empty): AgentConfig overrides
-    that belong to the area, applied before ``--config`` and ``--agent-set``."""
-    return dict(_scenario_text_path(name_or_path)[0].get("agent", {}))
+    sc_over = dict(scenario_set or {})
+    if area_file is not None:
+        sc_over["area_geojson"] = str(area_file)
+    scenario = load(ScenarioConfig, dict(data.get("scenario", {})), sc_over)
+    area = scenario.search_area()
+    if area is None and "area" in data:
+        try:
+            area = from_geojson(data["area"])
+        except ConfigError as exc:
+            raise ConfigError(f"{where} [area]: {exc}") from None
+        why = area.check(scenario.area_frame())
+        if why:
+            raise ConfigError(f"{where} [area]: search area refused: {why}")
+    search = resolve_search(scenario, dict(data.get("search", {})), search_set)
+    agent_tab = dict(data.get("agent", {}))
+    bad = sorted(set(agent_tab) - AREA_AGENT_FIELDS)
+    if bad:
+        raise ConfigError(f"{where}: [agent] {bad}: a scenario's [agent] table holds only the "
+                          f"settings that belong to the area {sorted(AREA_AGENT_FIELDS)}; set "
+                          "the others with --agent-set or the agent's --config")
+    area_over, _ = split_agent_set(agent_set or {})
+    agent = load(AreaAgentConfig, agent_tab, area_over)
+    if not agent.acceptance_radius_m < scenario.cell_m / 2.0:
+        raise ConfigError(f"acceptance_radius_m: {agent.acceptance_radius_m} m must be below "
+                          f"half a cell ({scenario.cell_m / 2.0:g} m)")
+    if intel is None and intel_file is not None:
+        intel = read_intel_file(intel_file)
+    if intel is None and "intel" in data:
+        intel = IntelReport.from_dict(data["intel"], where=f"{where} [intel]")
+    if intel is not None:
+        intel.check_origin(scenario.origin)
+    return Mission(where, scenario, search, agent, intel, area)
 
 
 def load_scenario(
     name_or_path: str | Path = "paper", overrides: Mapping[str, Any] | None = None
 ) -> ScenarioConfig:
-    """Just the :class:`ScenarioConfig` of a bundled scenario name or a TOML file."""
-    return load_scenario_file(name_or_path, overrides)[0]
+    """Just the :class:`ScenarioConfig` of a bundled scenario name or a TOML file (for
+    tests and tools that need only the area)."""
+    return resolve_mission(name_or_path, scenario_set=overrides).scenario
 
 
 def resolve_search(

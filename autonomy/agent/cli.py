@@ -7,10 +7,10 @@ companion port ``tcp:127.0.0.1:5762+10*I``) and Zenoh to the swarm
 (:mod:`autonomy.agent.bus`), on the clock of ``--clock`` (:mod:`autonomy.agent.clock`).
 
 :func:`options_from_args` turns the flags into an :class:`~autonomy.agent.options.AgentOptions`;
-:func:`build_process` loads what they name -- the scenario (its
-``origin_lat_deg``/``origin_lon_deg``/``origin_alt_m`` are the area origin every process
-reads), ``[search]`` and ``[agent]`` with their ``--*-set`` overrides, the intelligence
-prior (:mod:`autonomy.agent.intel`) and the signing key -- and builds the process.
+:func:`build_process` loads what they name -- the mission
+(:func:`protocol.mission.resolve_mission`: scenario, search config, the acceptance radius,
+the intelligence report, the search area), the agent's own config, the signing key -- and
+builds the process.
 
 :func:`run` prints ``{"ready": true, "uav", "mavlink", "start"}`` once the agent has joined
 Zenoh (the launcher and the tests wait for it). After ``--steps`` decisions the agent says
@@ -36,7 +36,7 @@ from typing import Any
 
 from autonomy.agent import gc_policy
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.intel import load_prior
+from autonomy.agent.intel import prior_of
 from autonomy.agent.options import AgentOptions, default_mavlink_url
 from autonomy.agent.process import AgentProcess
 from autonomy.core.stats import percentiles
@@ -45,8 +45,7 @@ from protocol import mavlink as pm
 from protocol.clock import add_clock_argument, clock_start_from_args
 from protocol.config import ConfigError, add_set_argument, load, read_toml, set_overrides
 from protocol.errors import ProtocolError
-from protocol.mission import ScenarioConfig, load_scenario_file, scenario_agent_table
-from protocol.search import SearchConfig
+from protocol.mission import Mission, resolve_mission, split_agent_set
 from protocol.zenoh_cfg import add_zenoh_arguments, zenoh_config_from_args
 
 log = logging.getLogger("swarm.agent")
@@ -58,8 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
     a("--instance", "-I", type=int, required=True, help="vehicle instance I (UAV id I, sysid I+1)")
     a("--mavlink", help="vehicle connection (MAVProxy style; default tcp:127.0.0.1:<5762+10I>)")
-    a("--scenario", default="paper", help="paper | small | FILE.toml")
-    a("--intel", help="intelligence report JSON written by swarm world")
+    a("--scenario", default="paper",
+      help="paper | small | copter | FILE.toml (a scenario or mission file)")
+    add_set_argument(parser, "scenario")
+    a("--intel", help="intelligence report JSON (protocol.intel; swarm world writes one); "
+      "default: the mission file's [intel], else a uniform prior")
     a("--seed", type=int, default=0, help="recorded in the report (the agent draws nothing)")
     a("--out", help="directory for agent<I>.json and agent<I>_cim.npz")
     a("--steps", type=int, default=0, help="exit after N decisions (0: run until SIGTERM)")
@@ -96,6 +98,7 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         mission_start_unix_s=clock_start_from_args(args),
         signing_key_path=_path(args.signing_key),
         config_path=_path(args.config),
+        scenario_set=set_overrides(args, "scenario"),
         search_set=set_overrides(args, "search"),
         agent_set=set_overrides(args, "agent"),
         mission=str(args.mission),
@@ -103,26 +106,32 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
     )
 
 
-def load_configs(opts: AgentOptions) -> tuple[ScenarioConfig, SearchConfig, AgentConfig]:
-    """The scenario, its search coefficients (scenario's sensor, ``[search]`` table, then
-    ``--search-set``) and the agent's config (the scenario's ``[agent]`` table, ``--config``
-    ``[agent]``, then ``--agent-set``)."""
-    scenario, search_tab = load_scenario_file(opts.scenario)
-    over = {**scenario.search_overrides(), **search_tab, **opts.search_set}
-    search = load(SearchConfig, None, over)
-    base = scenario_agent_table(opts.scenario)
-    if opts.config_path:
-        base.update(read_toml(opts.config_path).get("agent", {}))
-    cfg = load(AgentConfig, base, dict(opts.agent_set))
-    return scenario, search, cfg
+def load_configs(opts: AgentOptions) -> tuple[Mission, AgentConfig]:
+    """The mission (:func:`protocol.mission.resolve_mission` of ``--scenario``, its
+    ``--scenario-set``/``--search-set``/``--agent-set`` overrides and ``--intel``) and the
+    agent's own config (``--config`` ``[agent]``, then ``--agent-set``); ``ConfigError``
+    naming the field."""
+    base = read_toml(opts.config_path).get("agent", {}) if opts.config_path else {}
+    area_base, own_base = split_agent_set(base)
+    area_over, own_over = split_agent_set(opts.agent_set)
+    mission = resolve_mission(opts.scenario, scenario_set=opts.scenario_set,
+                              search_set=opts.search_set,
+                              agent_set={**area_base, **area_over},
+                              intel_file=opts.intel_path)
+    # the mission's acceptance radius is the agent's (one source)
+    cfg = load(AgentConfig, own_base,
+               {**own_over, "acceptance_radius_m": mission.agent.acceptance_radius_m})
+    return mission, cfg
 
 
 def build_process(opts: AgentOptions) -> AgentProcess:
     """Load what ``opts`` names and build the process (raises on a bad configuration)."""
-    scenario, search, cfg = load_configs(opts)
-    prior = load_prior(opts.intel_path, scenario, search)
+    mission, cfg = load_configs(opts)
+    sc = mission.scenario
+    prior = prior_of(mission.intel, sc.shape, sc.cell_m, mission.search)
     key = pm.load_signing_key(opts.signing_key_path) if opts.signing_key_path else None
-    return AgentProcess(opts, scenario, search, cfg, prior=prior, signing_key=key)
+    return AgentProcess(opts, sc, mission.search, cfg, prior=prior, signing_key=key,
+                        area=mission.area)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -32,8 +32,8 @@ class AgentOptions:
 
     instance: int  # [--instance] UAV id I; its vehicle is sysid I + 1
     mavlink_url: str  # [--mavlink] MAVProxy-style URL of the vehicle's companion port
-    scenario: str = "paper"  # [--scenario] bundled name or TOML file
-    intel_path: Path | None = None  # [--intel] intelligence report JSON (None: uniform prior)
+    scenario: str = "paper"  # [--scenario] bundled name, scenario or mission TOML file
+    intel_path: Path | None = None  # [--intel] intelligence report JSON (None: the mission's)
     seed: int = 0  # [--seed] recorded in the report (the agent draws nothing)
     out_dir: Path | None = None  # [--out] directory for agent<I>.json / agent<I>_cim.npz
     steps: int = 0  # [--steps] stop commanding after this many decisions (0: never)
@@ -42,6 +42,7 @@ class AgentOptions:
     mission_start_unix_s: float | None = None  # [--mission-start] --clock system's start
     signing_key_path: Path | None = None  # [--signing-key] MAVLink 2 signing key file
     config_path: Path | None = None  # [--config] TOML file with an [agent] table
+    scenario_set: Mapping[str, Any] = field(default_factory=dict)  # [--scenario-set]
     search_set: Mapping[str, Any] = field(default_factory=dict)  # [--search-set]
     agent_set: Mapping[str, Any] = field(default_factory=dict)  # [--agent-set]
     mission: str = DEFAULT_MISSION  # [--mission] the Zenoh key namespace swarm/<mission>

@@ -59,6 +59,7 @@ from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
+from protocol.area import SearchArea
 from protocol.config import ConfigError
 from protocol.errors import MessageError, ProtocolError
 from protocol.geodesy import LocalLinear
@@ -84,7 +85,7 @@ class AgentProcess:
 
     def __init__(self, opts: AgentOptions, scenario: ScenarioConfig, search: SearchConfig,
                  cfg: AgentConfig, *, prior: Prior | None = None,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, area: SearchArea | None = None) -> None:
         self.opts = opts
         self.uav = opts.instance
         self.sysid = opts.sysid
@@ -99,8 +100,7 @@ class AgentProcess:
         base = CIM(self.shape, search, cell_m=scenario.cell_m, step_s=self.step_s,
                    prior_p=None if prior is None else prior.p,
                    spreads=None if prior is None else prior.spreads)
-        area = scenario.search_area()  # the scenario's own area (ConfigError if refused)
-        if area is not None:
+        if area is not None:  # the mission's search area
             apply_area(base, area.cell_mask(self.frame))
         e = entry_cells(scenario)[self.uav]
         self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,

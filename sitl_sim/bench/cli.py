@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from autonomy.core.baselines import METHODS
 from protocol.config import ConfigError, add_set_argument, set_overrides
-from protocol.mission import load_scenario_file, resolve_search
+from protocol.mission import resolve_mission
 from sitl_sim.bench.runner import BENCH_METHODS, Stopwatch, Task, run_tasks
 from sitl_sim.bench.summary import summarize, write_outputs
 from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep
@@ -134,11 +134,11 @@ def run(args: argparse.Namespace) -> int:
             sc_over["n_targets"] = args.targets
         if args.grid is not None:
             sc_over["grid"] = _grid(args.grid)
-        scenario, file_search = load_scenario_file(args.scenario, sc_over)
         se_over = set_overrides(args, "search")
         if args.horizon is not None:
             se_over["horizon"] = args.horizon
-        search = resolve_search(scenario, file_search, se_over)
+        mission = resolve_mission(args.scenario, scenario_set=sc_over, search_set=se_over)
+        scenario, search = mission.scenario, mission.search
         methods = [m.strip() for m in args.methods.split(",") if m.strip()]
         if args.seeds < 1:
             raise ConfigError(f"seeds: {args.seeds} must be >= 1")

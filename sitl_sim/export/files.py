@@ -1,10 +1,10 @@
 """A run directory as map files: KML (QGroundControl, Google Earth) and GeoJSON.
 
-:func:`collect` reads what ``swarm sitl`` left in its directory -- ``scenario.toml`` (the
-grid's anchor), ``world.json`` (each UAV's flown track), ``agent<I>.json`` (the confirmed
-targets and the areas accepted from ground stations) and ``area.geojson`` (a ``--area``
-file) -- into :class:`RunMap`; :func:`to_kml` and :func:`to_geojson` write it. The search
-area is the last one the agents accepted (else ``--area``'s, else the whole grid); circles
+:func:`collect` reads what ``swarm sitl`` left in its directory -- ``mission.toml`` (the
+grid's anchor and the mission's search area), ``world.json`` (each UAV's flown track) and
+``agent<I>.json`` (the confirmed targets and the areas accepted from ground stations) --
+into :class:`RunMap`; :func:`to_kml` and :func:`to_geojson` write it. The search area is
+the last one the agents accepted (else the mission's, else the whole grid); circles
 are written as 36-sided polygons in KML (GeoJSON keeps the centre and ``radius_m``).
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 from protocol.area import SearchArea, Zone, from_geojson
 from protocol.errors import ConfigError
 from protocol.geodesy import AreaFrame
-from protocol.mission import load_scenario_file
+from protocol.mission import MISSION_FILE, resolve_mission
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 
@@ -56,19 +56,17 @@ def _json(path: Path) -> Any:
 def collect(run_dir: str | Path) -> RunMap:
     """Read a ``swarm sitl`` run directory; ConfigError naming what is missing."""
     d = Path(run_dir)
-    sc = d / "scenario.toml"
+    sc = d / MISSION_FILE
     if not sc.is_file():
-        raise ConfigError(f"{d}: no scenario.toml (not a swarm sitl run directory?)")
-    scenario, _ = load_scenario_file(sc)
-    frame = scenario.area_frame()
+        raise ConfigError(f"{d}: no {MISSION_FILE} (not a swarm sitl run directory?)")
+    mission = resolve_mission(sc)
+    frame = mission.scenario.area_frame()
     agents = [a for p in sorted(d.glob("agent*.json")) if (a := _json(p)) is not None]
-    area = None
+    area = mission.area
     accepted = [x for a in agents for x in ((a.get("areas") or {}).get("accepted") or [])]
     if accepted:
         last = max(accepted, key=lambda x: x["key"])
         area = None if last.get("geojson") is None else from_geojson(last["geojson"])
-    elif (d / "area.geojson").is_file():
-        area = from_geojson(_json(d / "area.geojson"))
     out = RunMap(frame, area)
     world = _json(d / "world.json") or {}
     for u, tr in sorted((world.get("trajectories") or {}).items(), key=lambda kv: int(kv[0])):

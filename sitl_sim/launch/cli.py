@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--secure", action="store_true",
       help="MAVLink 2 signing on every link; the passphrase goes to OUT/signing.key")
     a("--mission", default=d.mission, help="Zenoh key namespace swarm/<mission>")
-    for component in ("search", "agent", "vehicle", "world"):
+    for component in ("scenario", "search", "agent", "vehicle", "world"):
         add_set_argument(parser, component)
     a("--no-progress", action="store_true", help="no progress bar")
 
@@ -97,6 +97,7 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,
         "mission": args.mission, "lockstep": bool(args.lockstep), "secure": args.secure,
         "hosts": args.hosts,
+        "scenario_set": tuple(args.scenario_set),
         "search_set": tuple(args.search_set), "agent_set": tuple(args.agent_set),
         "vehicle_set": tuple(args.vehicle_set), "world_set": tuple(args.world_set),
     }  # fmt: skip

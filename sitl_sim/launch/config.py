@@ -34,7 +34,7 @@ class SitlConfig:
     )
     area: str = field(
         default="", metadata=doc("GeoJSON search area every agent starts with ('' = the "
-                                 "scenario's); copied to DIR/area.geojson")
+                                 "scenario's); written into DIR/mission.toml")
     )
     out_dir: str = field(default="sitl-out", metadata=doc("output directory"))
     base_port: int = field(
@@ -98,12 +98,17 @@ class SitlConfig:
         default=True,
         metadata=doc("also run fastsim dmpc on the same scenario and seed for the report"),
     )
+    scenario_set: tuple[str, ...] = field(
+        default=(), metadata=doc("ScenarioConfig overrides KEY=VALUE of the mission (written "
+                                 "to the run's mission.toml)")
+    )
     search_set: tuple[str, ...] = field(
-        default=(), metadata=doc("SearchConfig overrides KEY=VALUE for the agents and the fast "
-                                 "reference run (written to the run's scenario.toml)")
+        default=(), metadata=doc("SearchConfig overrides KEY=VALUE of the mission, for the "
+                                 "agents and the fast reference run (in mission.toml)")
     )
     agent_set: tuple[str, ...] = field(
-        default=(), metadata=doc("AgentConfig overrides KEY=VALUE passed to every agent")
+        default=(), metadata=doc("AgentConfig overrides KEY=VALUE: the mission's "
+                                 "(acceptance_radius_m, in mission.toml) and every agent's")
     )
     vehicle_set: tuple[str, ...] = field(
         default=(), metadata=doc("VehicleConfig overrides KEY=VALUE passed to every vehicle")

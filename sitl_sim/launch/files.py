@@ -1,79 +1,29 @@
-"""The files a run's processes share: the resolved scenario, the intelligence report, homes.
+"""What the launcher derives for its children: homes, speed limits, the signing key.
 
-Every process of a run loads the same ``scenario.toml`` (:func:`scenario_toml`, the resolved
-scenario and search tables) and the agents the same ``intel.json`` (:func:`write_intel`, the
-fast simulation's prior report for the seed). :func:`entry_homes` places each vehicle's home
-at its entry cell.
+:func:`entry_homes` places each vehicle's home at its entry cell; :func:`vehicle_speed_limits`
+sets a simulated vehicle's limits to the scenario's paced legs; :func:`write_signing_key`
+makes ``--secure``'s passphrase. (The mission file every child reads is
+:meth:`protocol.mission.Mission.write`'s.)
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import os
 import secrets
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from autonomy.agent.limits import pace_speeds_mps
-from protocol.jsonfile import write_json
 from protocol.mavlink import load_signing_key
-from protocol.mission import entry_cells
-from sitl_sim.errors import SitlError
-from sitl_sim.truth.draw import make_world
+from protocol.mission import ScenarioConfig, entry_cells
+
+#: a vehicle's home: (lat_deg, lon_deg, alt_m above WGS-84, heading_deg)
+Home = tuple[float, float, float, float]
 
 
-def scenario_toml(scenario: Any, search: Mapping[str, Any],
-                  agent: Mapping[str, Any] | None = None) -> str:
-    """A scenario file (``[scenario]``, ``[search]``, ``[agent]``) holding exactly
-    ``scenario``."""
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)  # a JSON string is a valid TOML basic string
-        if isinstance(v, (tuple, list)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        raise SitlError(f"cannot write {v!r} to TOML")
-
-    lines = ["# written by swarm sitl: the resolved scenario every process of the run loads",
-             "[scenario]"]
-    lines += [f"{f.name} = {val(getattr(scenario, f.name))}" for f in dataclasses.fields(scenario)]
-    lines += ["", "[search]"]
-    lines += [f"{k} = {val(v)}" for k, v in search.items()]
-    if agent:
-        lines += ["", "[agent]"]
-        lines += [f"{k} = {val(v)}" for k, v in agent.items()]
-    return "\n".join(lines) + "\n"
-
-
-def write_intel(scenario: Any, seed: int, path: str | Path) -> dict[str, Any]:
-    """Write the prior intelligence report the agents start from, as JSON.
-
-    It is :func:`sitl_sim.truth.draw.make_world`'s report for ``seed`` -- the same seed
-    streams as the fast simulation and the world process -- taken ``report_age_s``
-    before the UAVs enter.
-    """
-    _targets, report, _rt, _rs = make_world(scenario, int(seed))
-    doc_ = {
-        "seed": int(seed),
-        "report_xy_m": np.asarray(report, dtype=np.float64).round(3).tolist(),
-        "sigma_m": float(scenario.report_sigma_m),
-        "age_s": float(scenario.report_age_s),
-        "cell_m": float(scenario.cell_m),
-        "grid": list(scenario.shape),
-    }
-    write_json(path, doc_)
-    return doc_
-
-
-def entry_homes(scenario: Any) -> list[tuple[float, float, float, float]]:
+def entry_homes(scenario: ScenarioConfig) -> list[Home]:
     """Home ``(lat, lon, alt_m, heading_deg)`` of each UAV: its entry cell's centre on the
     bottom edge (:func:`protocol.mission.entry_cells`), facing north, at the altitude of
     the scenario's area origin (``origin_*``)."""

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from protocol.jsonfile import read_json
-from protocol.mission import resolve_search
+from protocol.mission import ScenarioConfig
+from protocol.search import SearchConfig
 from sitl_sim import fastsim, plots
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.report import load_checkpoints
@@ -107,7 +108,7 @@ def write_plots(
     return paths
 
 
-def fastsim_reference(scenario: Any, search_table: Mapping[str, Any], seed: int) -> Any:
+def fastsim_reference(scenario: ScenarioConfig, search: SearchConfig,
+                      seed: int) -> fastsim.RunResult:
     """``fastsim.run('dmpc', ...)`` on the same scenario, search config and seed."""
-    search = resolve_search(scenario, search_table)
     return fastsim.run("dmpc", scenario, search, int(seed))

@@ -1,6 +1,6 @@
 """One multi-process SITL swarm run: start, supervise, drain and finish (``SitlRun``).
 
-``start()`` checks ports, writes ``scenario.toml`` and ``intel.json``, opens the Zenoh
+``start()`` checks ports, writes ``mission.toml`` (the resolved mission), opens the Zenoh
 router, starts the world and the vehicles, runs the MAVSDK preflight and starts the agents;
 ``supervise()`` waits until every agent has finished (or a world/vehicle crashed, ``stop``
 was set or ``max_wall_s`` passed); ``finish()`` stops every child and writes ``report.json``
@@ -13,34 +13,37 @@ import dataclasses
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
-from protocol.area import load_geojson
-from protocol.config import ConfigError, load, parse_overrides
+from protocol.config import load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
-from protocol.mission import decision_step, load_scenario_file, resolve_search, scenario_agent_table
+from protocol.mission import (
+    Mission,
+    ScenarioConfig,
+    decision_step,
+    resolve_mission,
+    split_agent_set,
+)
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import (
     entry_homes,
-    scenario_toml,
-    write_intel,
     write_signing_key,
 )
 from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.netns import LEASE_MS, Hosts, host_of
-from sitl_sim.launch.ports import check_ports_free, uav_ports
+from sitl_sim.launch.ports import UavPorts, check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
 from sitl_sim.launch.report_plots import fastsim_reference, write_plots
 from sitl_sim.launch.secure import write_zenoh_files
-from sitl_sim.launch.specs import SpecsMixin
+from sitl_sim.launch.specs import ChildSpecs, alt_m
 from sitl_sim.launch.supervisor import (
     ChildExit,
     DeadlineStop,
@@ -49,6 +52,7 @@ from sitl_sim.launch.supervisor import (
     tail_lines,
     wait_log_line,
 )
+from sitl_sim.truth.draw import intel_of
 from sitl_sim.world.model import WorldConfig
 
 READY = '{"ready": true'
@@ -56,10 +60,10 @@ READY = '{"ready": true'
 STALL_WALL_S = 60.0
 
 
-class SitlRun(SpecsMixin):
+class SitlRun:
     """One multi-process SITL swarm run: world + one vehicle and one agent per UAV.
 
-    ``start()`` checks ports, writes ``scenario.toml`` and ``intel.json``, opens the Zenoh
+    ``start()`` checks ports, writes ``mission.toml`` (the resolved mission), opens the Zenoh
     router, starts the world and the vehicles, runs the MAVSDK preflight and starts the
     agents; ``supervise()`` waits until every agent has finished (or a world/vehicle
     crashed, ``stop`` was set or ``max_wall_s`` passed); ``finish()`` stops every child and
@@ -67,43 +71,30 @@ class SitlRun(SpecsMixin):
     stops the children and closes the router.
     """
 
-    def __init__(self, cfg: SitlConfig, *, on_event: Any = None) -> None:
+    def __init__(self, cfg: SitlConfig, *,
+                 on_event: Callable[[str], None] | None = None) -> None:
         self.cfg = cfg
-        self.on_event = on_event or (lambda _msg: None)
-        over: dict[str, Any] = {}
+        self.on_event: Callable[[str], None] = on_event or (lambda _msg: None)
+        sc_over: dict[str, Any] = parse_overrides(list(cfg.scenario_set))
         if cfg.uavs is not None:
-            over["n_uavs"] = int(cfg.uavs)
+            sc_over["n_uavs"] = int(cfg.uavs)
         if cfg.steps is not None:
-            over["steps"] = int(cfg.steps)
-        if cfg.area:
-            over["area_geojson"] = str(Path(cfg.out_dir).resolve() / "area.geojson")
-        self.scenario, file_search = load_scenario_file(cfg.scenario, over)
-        # the search area: checked now (fail fast), copied into the run directory at start
-        self.area = (load_geojson(cfg.area) if cfg.area else self.scenario.search_area())
-        if self.area is not None:
-            why = self.area.check(self.scenario.area_frame())
-            if why:
-                raise ConfigError(f"--area {cfg.area}: search area refused: {why}")
-        # --search-set: validated now (fail fast, naming the field), then written into the
-        # run's scenario.toml [search] table, which the agents and the reference run read
-        search_over = parse_overrides(list(cfg.search_set))
-        search = resolve_search(self.scenario, file_search, search_over)
-        self.search = search
-        self.search_table = {**file_search, **{k: getattr(search, k) for k in search_over}}
+            sc_over["steps"] = int(cfg.steps)
+        agent_over = parse_overrides(list(cfg.agent_set))
+        # the mission, resolved once (fail fast, naming the field) with the seed's report;
+        # every child reads it from DIR/mission.toml
+        self.mission: Mission = resolve_mission(
+            cfg.scenario, scenario_set=sc_over, search_set=parse_overrides(list(cfg.search_set)),
+            agent_set=agent_over, area_file=Path(cfg.area).resolve() if cfg.area else None)
+        self.mission = self.mission.with_intel(intel_of(self.mission.scenario, cfg.seed))
         self.world_cfg = load(WorldConfig, None, parse_overrides(list(cfg.world_set)))
-        self.n = self.scenario.n_uavs
-        self.steps = self.scenario.steps
-        self.out = Path(cfg.out_dir)
-        self.ports = uav_ports(cfg.base_port, self.n)
-        self.homes = entry_homes(self.scenario)
-
         #: the agents' resolved config (the launcher needs their checkpoint period)
-        self.agent_table = scenario_agent_table(cfg.scenario)
-        self.agent_cfg = load(AgentConfig, self.agent_table,
-                              parse_overrides(list(cfg.agent_set)))
-        if any(s.split("=", 1)[0].strip() == "acceptance_radius_m" for s in cfg.world_set):
-            raise ConfigError("world_set: acceptance_radius_m follows the agents' (set it "
-                              "with agent_set) -- agent, world and vehicle share one radius")
+        self.agent_cfg = load(AgentConfig, None, split_agent_set(agent_over)[1])
+        self.out = Path(cfg.out_dir)
+        self.specs = ChildSpecs(cfg, self.mission, self.agent_cfg, self.out,
+                                tuple(uav_ports(cfg.base_port, self.n)),
+                                tuple(entry_homes(self.scenario)),
+                                endpoint=f"tcp/127.0.0.1:{cfg.zenoh_port}")
         self.sup: Supervisor | None = None
         self.hub: ZenohHub | None = None
         self.preflight_results: list[PreflightResult] = []
@@ -113,12 +104,26 @@ class SitlRun(SpecsMixin):
         self.ended_by = "not started"
         self.events: list[str] = []
         self.signing_key: bytes | None = None  # --secure: the key every link signs with
-        self.zenoh_files: dict[str, Path] = {}  # --secure: each child's zenoh config file
         self.hosts: Hosts | None = None  # --hosts: the namespaces
-        self.zenoh_endpoint = ""
         self.report: dict[str, Any] | None = None
         #: shared-clock time at which the last agent finished its decisions
         self.search_end_sim_s: float | None = None
+
+    @property
+    def scenario(self) -> ScenarioConfig:
+        return self.mission.scenario
+
+    @property
+    def n(self) -> int:
+        return self.mission.scenario.n_uavs
+
+    @property
+    def steps(self) -> int:
+        return self.mission.scenario.steps
+
+    @property
+    def ports(self) -> tuple[UavPorts, ...]:
+        return self.specs.ports
 
     # -- helpers
     def _event(self, msg: str) -> None:
@@ -134,19 +139,6 @@ class SitlRun(SpecsMixin):
             ports[f"vehicle{p.uav} companion"] = p.companion_tcp
         return ports
 
-    @property
-    def scenario_path(self) -> Path:
-        return self.out / "scenario.toml"
-
-    @property
-    def key_path(self) -> Path:
-        """The run's MAVLink 2 signing passphrase (``--secure``)."""
-        return self.out / "signing.key"
-
-    @property
-    def intel_path(self) -> Path:
-        return self.out / "intel.json"
-
     # -- phases
     def start(self) -> None:
         """Bring the swarm up; raises :class:`SitlError` (children are left to
@@ -157,59 +149,57 @@ class SitlRun(SpecsMixin):
         for old in [*self.out.glob("agent*.json"), *self.out.glob("agent*_cim.npz"),
                     self.out / "world.json", self.out / "report.json"]:
             old.unlink(missing_ok=True)
-        if c.area and self.area is not None:
-            write_json(self.out / "area.geojson", self.area.to_geojson())
+        if self.mission.area is not None:  # the record of the run (swarm export reads it)
+            write_json(self.out / "area.geojson", self.mission.area.to_geojson())
         if c.secure:
-            self.signing_key = write_signing_key(self.key_path)
-        self.scenario_path.write_text(scenario_toml(self.scenario, self.search_table,
-                                                    self.agent_table))
-        intel = write_intel(self.scenario, c.seed, self.intel_path)
-        intel["origin"] = {"lat0_deg": self.scenario.origin_lat_deg,
-                           "lon0_deg": self.scenario.origin_lon_deg,
-                           "alt0_m": self.scenario.origin_alt_m}
-        write_json(self.intel_path, intel)
+            self.signing_key = write_signing_key(self.specs.key_path)
+        self.mission.write(self.specs.mission_path)
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         if c.hosts:
             if c.secure:
                 raise SitlError("--hosts with --secure is not supported yet")
             self.hosts = Hosts(c.hosts)
-            self.ports = [dataclasses.replace(p, host=self.hosts.address(host_of(p.uav, c.hosts)))
-                          for p in self.ports]
-        router, self.zenoh_files, self.zenoh_endpoint = write_zenoh_files(
+            hosts = self.hosts
+            self.specs = dataclasses.replace(self.specs, hosts=hosts, ports=tuple(
+                dataclasses.replace(p, host=hosts.address(host_of(p.uav, c.hosts)))
+                for p in self.specs.ports))
+        router, zenoh_files, endpoint = write_zenoh_files(
             self.out, KeySpace(c.mission), self.n, c.zenoh_port) if c.secure else ("", {}, "")
         self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape, config_file=router,
-                            endpoint=self.zenoh_endpoint, also_listen=tuple(
+                            endpoint=endpoint, also_listen=tuple(
                                 f"tcp/{self.hosts.gateway(k)}:{c.zenoh_port}"
                                 for k in range(c.hosts)) if self.hosts else (),
                             lease_ms=LEASE_MS if self.hosts else None)
+        self.specs = dataclasses.replace(self.specs, zenoh_files=zenoh_files,
+                                         endpoint=self.hub.endpoint)
         if self.hosts is not None:
-            self._start_all_ready([self.router_spec(k) for k in range(c.hosts)])
+            self._start_all_ready([self.specs.router(k) for k in range(c.hosts)])
             self._event(f"{c.hosts} hosts (network namespaces {', '.join(self.hosts.names)}), "
                         "a Zenoh router each")
         self._event(f"zenoh router on {self.hub.endpoint}")
-        self._start_all_ready([self.world_spec()])
+        self._start_all_ready([self.specs.world()])
         self._event("world up (clock master)")
         # Vehicles and agents all start before the preflight, in parallel: an agent that
         # came up later than its peers would have missed their first observations (and
         # its own), and its map would differ from theirs for the whole run. Agents only
         # command once their vehicle is armed and in GUIDED, i.e. after the preflight.
-        vehicles = [self.vehicle_spec(i) for i in range(self.n)]
+        vehicles = [self.specs.vehicle(i) for i in range(self.n)]
         self._start_all_ready(vehicles)
         self._event(f"{self.n} vehicles up (GCS tcp {self.ports[0].gcs_tcp}"
                     f"..{self.ports[-1].gcs_tcp})")
-        self._start_all_ready([self.agent_spec(i) for i in range(self.n)])
+        self._start_all_ready([self.specs.agent(i) for i in range(self.n)])
         self._event(f"{self.n} agents up, waiting for armed + GUIDED")
         if c.view_port:
-            self._start_all_ready([self.view_spec()])
+            self._start_all_ready([self.specs.view()])
             self._event(f"live view on http://127.0.0.1:{c.view_port}/")
         # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup
         self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
-            alts = [self.alt_m(i) for i in range(self.n)]
+            alts = [alt_m(c, i) for i in range(self.n)]
             self.preflight_results = (
-                signed_preflight(self.ports, alts, self.signing_key, c.preflight_timeout_s,
+                signed_preflight(list(self.ports), alts, self.signing_key, c.preflight_timeout_s,
                                  c.frame) if self.signing_key is not None
-                else preflight(self.ports, alts, c.preflight_timeout_s))
+                else preflight(list(self.ports), alts, c.preflight_timeout_s))
             bad = [r for r in self.preflight_results if not r.ok]
             if bad:
                 raise SitlError("preflight failed: " + "; ".join(
@@ -237,7 +227,8 @@ class SitlRun(SpecsMixin):
                 raise SitlError(f"{sp.name} {why}; its log ({sup.log_path(sp.name)}):"
                                 f"\n  {tail}")
 
-    def supervise(self, stop: threading.Event | None = None, on_progress: Any = None) -> str:
+    def supervise(self, stop: threading.Event | None = None,
+                  on_progress: Callable[[dict[int, int]], None] | None = None) -> str:
         """Wait for the end of the run; returns why it ended."""
         assert self.sup is not None and self.hub is not None
         stop = stop or threading.Event()
@@ -297,7 +288,7 @@ class SitlRun(SpecsMixin):
         cp = self.agent_cfg.checkpoint_steps
         g = decision_step(now_s, step_s)
         k = -(-(g + 1) // cp) * cp
-        return (k + 2 + self.window_steps) * step_s
+        return (k + 2 + self.specs.window_steps) * step_s
 
     def _drain(self, stop: threading.Event) -> str:
         """All agents are done: they keep merging (``--keep-merging``) until the shared
@@ -356,7 +347,7 @@ class SitlRun(SpecsMixin):
         fast = None
         if self.cfg.compare_fastsim and self.t_started is not None:
             t = time.monotonic()
-            fast = fastsim_reference(self.scenario, self.search_table, self.cfg.seed)
+            fast = fastsim_reference(self.scenario, self.mission.search, self.cfg.seed)
             extra["fastsim_dmpc"] = {
                 "targets_found": int(fast.targets_found[-1]),
                 "coverage": float(fast.coverage[-1]),

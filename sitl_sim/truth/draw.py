@@ -2,7 +2,8 @@
 
 ``SeedSequence(seed).spawn(3)`` gives independent streams for the targets (placement and
 motion), the report and the sensor. The fast simulation, the world process and the
-launcher's intelligence file all draw from here, so a seed means the same world in each.
+launcher's mission (:func:`intel_of`) all draw from here, so a seed means the same world in
+each.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from protocol.intel import IntelReport
 from protocol.mission import ScenarioConfig
 from sitl_sim.truth.targets import Targets, intelligence_report
 
@@ -33,3 +35,11 @@ def make_world(
     report = intelligence_report(targets, scenario.report_sigma_m, rng_r)
     targets.advance(scenario.report_age_s, rng_t)
     return targets, report, rng_t, rng_s
+
+
+def intel_of(scenario: ScenarioConfig, seed: int) -> IntelReport:
+    """The prior intelligence report of a simulated mission: :func:`make_world`'s report for
+    ``seed``, taken ``report_age_s`` before the UAVs enter, with the area origin."""
+    _targets, report, _rt, _rs = make_world(scenario, int(seed))
+    return IntelReport.of(report, scenario.report_sigma_m, scenario.report_age_s,
+                          origin=scenario.origin, seed=int(seed))

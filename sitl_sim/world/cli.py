@@ -10,10 +10,13 @@ Flags, configuration and the process's life (signals, files) around
   reading as a ``DetectorReading`` on ``detect/<uav>``;
 * bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of area) are
   dropped, counted and logged (rate-limited), never fatal;
-* at start it writes ``DIR/intel.json``, the prior intelligence report (the fast sim's for
-  the seed, with the area origin) in the format ``swarm agent --intel`` reads;
-* the area origin is the scenario's (``origin_lat_deg``/``origin_lon_deg``/``origin_alt_m``,
-  the one definition every process of a run reads); ``--origin LAT,LON,ALT`` overrides it;
+* the mission comes from :func:`protocol.mission.resolve_mission` (``--scenario`` with
+  ``--scenario-set``, ``--agent-set``; ``--uavs`` and ``--origin LAT,LON,ALT`` are scenario
+  overrides); its acceptance radius is the sensing trigger's;
+* the prior intelligence report is the seed's (:func:`sitl_sim.truth.draw.intel_of`): a
+  mission that carries one (``swarm sitl``'s ``mission.toml``) must hold exactly that
+  report, else the configuration is refused; without one the world writes it to
+  ``DIR/intel.json``, the file ``swarm agent --intel`` reads;
 * on SIGTERM / SIGINT, or when ``--steps`` steps have passed, it writes ``DIR/world.json``
   and closes its Zenoh session; the run record (trajectories, visits, target tracks) is
   appended to ``DIR/world_record.jsonl`` as it grows and folded into ``world.json`` then.
@@ -46,7 +49,7 @@ from protocol.config import (
 from protocol.errors import ProtocolError
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
-from protocol.mission import load_scenario, scenario_agent_table
+from protocol.mission import AREA_AGENT_FIELDS, Mission, resolve_mission, split_agent_set
 from protocol.zenoh_cfg import (
     ZenohConfig,
     add_zenoh_arguments,
@@ -54,6 +57,7 @@ from protocol.zenoh_cfg import (
     zenoh_config_from_args,
 )
 from sitl_sim.errors import SimError
+from sitl_sim.truth.draw import intel_of
 from sitl_sim.world.model import WorldConfig, WorldModel
 from sitl_sim.world.process import WorldProcess
 from sitl_sim.world.record import FileRecord
@@ -62,7 +66,10 @@ HELP = "run the world process: shared clock master, ground-truth targets, sensor
 log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="paper", help="paper | small | FILE.toml")
+    parser.add_argument("--scenario", default="paper",
+                        help="paper | small | copter | FILE.toml (a scenario or mission file)")
+    add_set_argument(parser, "scenario")
+    add_set_argument(parser, "agent")
     parser.add_argument("--seed", type=int, default=0, help="run seed (same as swarm bench)")
     parser.add_argument("--uavs", type=int, help="number of UAVs (ids 0..N-1); default: scenario")
     parser.add_argument("--origin", help="area SW corner LAT,LON,ALT (deg, deg, m above WGS-84); "
@@ -87,19 +94,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--list-config", action="store_true", help="print the config fields")
 
 
-def build_configs(args: argparse.Namespace) -> tuple[WorldConfig, ZenohConfig]:
+def build_configs(args: argparse.Namespace) -> tuple[Mission, WorldConfig, ZenohConfig]:
+    """The mission (``--scenario`` and its overrides), the world's config and Zenoh's;
+    ``ConfigError`` naming the field."""
     over: dict[str, Any] = set_overrides(args, "world")
     if args.max_hold_s is not None:
         over["max_hold_wall_s"] = args.max_hold_s
     base = read_toml(args.config).get("world", {}) if args.config else {}
-    # the sensing trigger radius is the agents' acceptance radius: the scenario's [agent]
-    # table gives it for its cells (a flag or --config still wins)
-    agent = scenario_agent_table(args.scenario)
-    if "acceptance_radius_m" in agent and "acceptance_radius_m" not in base:
-        base = {**base, "acceptance_radius_m": agent["acceptance_radius_m"]}
     wcfg = load(WorldConfig, base, over)
-    zcfg = zenoh_config_from_args(args)
-    return wcfg, zcfg
+    sc_over = {**set_overrides(args, "scenario"), **origin_overrides(args.origin)}
+    if args.uavs is not None:
+        sc_over["n_uavs"] = args.uavs
+    agent_over = set_overrides(args, "agent")
+    _, not_area = split_agent_set(agent_over)
+    if not_area:
+        raise ConfigError(f"agent_set: {sorted(not_area)}: the world takes only the mission's "
+                          f"agent settings {sorted(AREA_AGENT_FIELDS)}")
+    mission = resolve_mission(args.scenario, scenario_set=sc_over, agent_set=agent_over)
+    expected = intel_of(mission.scenario, args.seed)
+    if mission.intel is not None and mission.intel != expected:
+        raise ConfigError(f"{mission.source} [intel]: not the report of seed {args.seed} "
+                          f"(made for seed {mission.intel.seed}): the agents' prior would not "
+                          "be this world's")
+    return mission, wcfg, zenoh_config_from_args(args)
 
 
 def origin_overrides(text: str | None) -> dict[str, float]:
@@ -119,10 +136,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:22s} {default!s:14s} {unit:10s} {meaning}")
         return 0
     try:
-        wcfg, zcfg = build_configs(args)
-        over: dict[str, Any] = {} if args.uavs is None else {"n_uavs": args.uavs}
-        over.update(origin_overrides(args.origin))
-        scenario = load_scenario(args.scenario, over or None)
+        mission, wcfg, zcfg = build_configs(args)
+        scenario = mission.scenario
         speedup = 1.0 if args.speedup is None else float(args.speedup)
         if not speedup > 0:
             raise ConfigError(f"--speedup: {speedup} must be > 0")
@@ -138,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
         out_dir = Path(args.out)
         # the run record goes to a file as it grows: flat memory over a long run
         record = FileRecord(out_dir / "world_record.jsonl")
-        model = WorldModel(scenario, args.seed, wcfg, record=record)
+        model = WorldModel(scenario, args.seed, wcfg, record=record,
+                           acceptance_radius_m=mission.agent.acceptance_radius_m)
     except (ConfigError, SimError, ProtocolError) as exc:
         print(f"swarm world: bad configuration: {exc}", file=sys.stderr)
         return 2
@@ -159,7 +175,10 @@ def run(args: argparse.Namespace) -> int:
     proc: WorldProcess | None = None
     rc = 0
     try:
-        write_json(out_dir / "intel.json", model.intel())
+        intel_path = None
+        if mission.intel is None:
+            intel_path = out_dir / "intel.json"
+            intel_of(scenario, args.seed).write_json(intel_path)
         clock: Any = ScaledClock(start_speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
         if start_unix_s is not None:
             # real time: the detector stand-in of a real deployment; targets start moving
@@ -182,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
         proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep)
         print(json.dumps({"ready": True, "mission": args.mission, "uavs": list(model.uav_ids),
                           "speedup": speedup, "lockstep": bool(args.lockstep),
-                          "step_s": model.step_s, "intel": str(out_dir / "intel.json"),
+                          "step_s": model.step_s,
+                          "intel": None if intel_path is None else str(intel_path),
                           "listen": list(zcfg.listen),
                           "connect": list(zcfg.connect)}), flush=True)
         why = proc.run(stop, args.steps)
@@ -194,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
         if proc is not None:
             proc.close()
             extra = {"scenario": to_dict(scenario), "scenario_name": str(args.scenario),
+                     "acceptance_radius_m": mission.agent.acceptance_radius_m,
                      "world_config": to_dict(wcfg), "mission": args.mission,
                      "speedup": speedup}
             result = proc.result(why, extra)

@@ -65,7 +65,7 @@ from numpy.typing import NDArray
 from protocol.config import ConfigError, doc
 from protocol.errors import GeodesyError
 from protocol.geodesy import AreaFrame
-from protocol.mission import ScenarioConfig, decision_step
+from protocol.mission import AreaAgentConfig, ScenarioConfig, decision_step
 from sitl_sim.errors import SimError
 from sitl_sim.truth.draw import make_world
 from sitl_sim.truth.sensor import Sensor
@@ -77,15 +77,6 @@ from sitl_sim.world.separation import SeparationMonitor
 class WorldConfig:
     """Knobs of the world process (``swarm world``); TOML table ``[world]``."""
 
-    acceptance_radius_m: float = field(
-        default=150.0,
-        metadata=doc(
-            "sensing trigger: a cell is visited when the vehicle is this close to its "
-            "centre (horizontal); must equal the agents' acceptance_radius_m",
-            "m",
-            lo=1.0,
-        ),
-    )
     min_sense_alt_m: float = field(
         default=10.0,
         metadata=doc("a vehicle lower than this above alt0_m (or disarmed) does not sense",
@@ -187,14 +178,18 @@ class WorldModel:
         *,
         uav_ids: Iterable[int] | None = None,
         record: RunRecord | None = None,
+        acceptance_radius_m: float = AreaAgentConfig().acceptance_radius_m,
     ) -> None:
         self.cfg = cfg or WorldConfig()
+        #: a cell is visited (sensed) when a vehicle is this close to its centre: the
+        #: mission's acceptance radius (:class:`protocol.mission.AreaAgentConfig`)
+        self.acceptance_radius_m = float(acceptance_radius_m)
         self.record: RunRecord = record if record is not None else MemoryRecord()
         self.scenario = scenario
         self.seed = int(seed)
-        if not self.cfg.acceptance_radius_m < scenario.cell_m / 2.0:
+        if not self.acceptance_radius_m < scenario.cell_m / 2.0:
             raise ConfigError(
-                f"acceptance_radius_m: {self.cfg.acceptance_radius_m} m must be below half a "
+                f"acceptance_radius_m: {self.acceptance_radius_m} m must be below half a "
                 f"cell ({scenario.cell_m / 2.0} m)"
             )
         self.frame = area_frame(scenario, self.cfg)
@@ -393,10 +388,10 @@ class WorldModel:
         d = math.hypot(north - cn, east - ce)
         if st.latched is not None:
             ln, le = self._centre(st.latched)
-            if math.hypot(north - ln, east - le) > self.cfg.acceptance_radius_m:
+            if math.hypot(north - ln, east - le) > self.acceptance_radius_m:
                 st.latched = None  # left the latched cell's disk: re-arm
         airborne = bool(armed) and (alt_m - self.frame.alt0_m) >= self.cfg.min_sense_alt_m
-        if not airborne or d > self.cfg.acceptance_radius_m or st.latched == (ix, iy):
+        if not airborne or d > self.acceptance_radius_m or st.latched == (ix, iy):
             return None
         st.latched = (ix, iy)
         return self._sense(uav, st, ix, iy, now_s)
@@ -435,23 +430,6 @@ class WorldModel:
         )
 
     # --- results ------------------------------------------------------------------------
-
-    def intel(self) -> dict[str, Any]:
-        """The prior intelligence report the agents start from (``intel.json``).
-
-        The fast sim's report for this seed (taken ``report_age_s`` before the UAVs enter)
-        plus the area origin; the format ``swarm agent --intel`` reads.
-        """
-        return {
-            "seed": self.seed,
-            "report_xy_m": np.asarray(self.report_xy_m, dtype=np.float64).round(3).tolist(),
-            "sigma_m": float(self.scenario.report_sigma_m),
-            "age_s": float(self.scenario.report_age_s),
-            "cell_m": float(self.scenario.cell_m),
-            "grid": list(self.shape),
-            "origin": {"lat0_deg": self.frame.lat0_deg, "lon0_deg": self.frame.lon0_deg,
-                       "alt0_m": self.frame.alt0_m},
-        }
 
     def report(self) -> dict[str, Any]:
         """The world's results as plain JSON-able data (``world.json``'s core).

@@ -8,15 +8,14 @@ from pathlib import Path
 
 from autonomy.cli import main
 from protocol.area import SearchArea, Zone
-from protocol.mission import load_scenario
+from protocol.mission import resolve_mission
 from sitl_sim.export.files import KML_NS, collect
-from sitl_sim.launch.files import scenario_toml
 
 
 def _run_dir(tmp: Path) -> Path:
-    sc = load_scenario("small")
-    (tmp / "scenario.toml").write_text(scenario_toml(sc, {}))
-    f = sc.area_frame()
+    mission = resolve_mission("small")
+    mission.write(tmp / "mission.toml")
+    f = mission.scenario.area_frame()
     lat, lon, _ = f.ned_to_latlon(5000.0, 5000.0, 0.0)
     area = SearchArea((Zone(False, centre=(float(lat), float(lon)), radius_m=800.0),))
     agent = {"uav": 0, "targets": [{"id": 4, "lat_deg": float(lat), "lon_deg": float(lon),
@@ -48,4 +47,4 @@ def test_export_writes_kml_and_geojson(tmp_path: Path) -> None:
 
 def test_export_of_a_non_run_directory_fails_cleanly(tmp_path: Path, capsys) -> None:  # noqa: ANN001
     assert main(["export", str(tmp_path)]) == 2
-    assert "no scenario.toml" in capsys.readouterr().out
+    assert "no mission.toml" in capsys.readouterr().out

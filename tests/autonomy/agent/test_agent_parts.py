@@ -26,7 +26,7 @@ from autonomy.agent.bus import AgentBus, OwnDetection, OwnReading, PeerAlive, pl
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
+from autonomy.agent.intel import prior_of
 from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
 from autonomy.agent.telemetry import Position
@@ -37,6 +37,7 @@ from protocol import mavlink as pm
 from protocol.config import ConfigError
 from protocol.errors import OutOfAreaError
 from protocol.geodesy import AreaFrame
+from protocol.intel import IntelReport
 from protocol.keys import KeySpace
 from protocol.mavlink import mavlink2
 from protocol.messages import (
@@ -242,18 +243,25 @@ def test_configs_reject_bad_overrides_by_name(argv: tuple[str, ...], field_name:
         load_configs(opts)
 
 
-def test_configs_of_the_scenario() -> None:
+def test_configs_of_the_scenario(tmp_path: Path) -> None:
     opts = options_from_args(_args("--instance", "1", "--scenario", "small",
-                                   "--agent-set", "window_steps=4"))
-    scenario, search, cfg = load_configs(opts)
-    assert scenario.shape == (40, 40) and cfg.window_steps == 4
-    assert search.p_d == scenario.p_d  # the scenario's sensor is the search's belief
-    # the copter scenario's [agent] table sets the acceptance radius; a flag still wins
-    _, _, cfg = load_configs(options_from_args(_args("--instance", "0", "--scenario", "copter")))
-    assert cfg.acceptance_radius_m == 30.0
-    _, _, cfg = load_configs(options_from_args(_args(
+                                   "--agent-set", "window_steps=4",
+                                   "--scenario-set", "steps=77"))
+    mission, cfg = load_configs(opts)
+    assert mission.scenario.shape == (40, 40) and cfg.window_steps == 4
+    assert mission.scenario.steps == 77
+    # the copter scenario's [agent] table sets the acceptance radius; a flag still wins,
+    # and so does --config's [agent] table
+    mission, _ = load_configs(options_from_args(_args("--instance", "0", "--scenario",
+                                                      "copter")))
+    assert mission.agent.acceptance_radius_m == 30.0
+    mission, _ = load_configs(options_from_args(_args(
         "--instance", "0", "--scenario", "copter", "--agent-set", "acceptance_radius_m=20")))
-    assert cfg.acceptance_radius_m == 20.0
+    assert mission.agent.acceptance_radius_m == 20.0
+    (tmp_path / "a.toml").write_text("[agent]\nacceptance_radius_m = 25.0\nalt_m = 90.0\n")
+    mission, cfg = load_configs(options_from_args(_args(
+        "--instance", "0", "--scenario", "copter", "--config", str(tmp_path / "a.toml"))))
+    assert mission.agent.acceptance_radius_m == 25.0 and cfg.alt_m == 90.0
 
 
 def test_a_bad_agent_table_in_a_scenario_file_names_the_field(tmp_path: Path) -> None:
@@ -294,23 +302,14 @@ def test_collector_runs_after_decisions_and_when_idle(monkeypatch: pytest.Monkey
 # ------------------------------------------------------------------------------ intel, plans
 
 
-def test_intel_file_checks(tmp_path: Any) -> None:
-    origin = (FRAME.lat0_deg, FRAME.lon0_deg, FRAME.alt0_m)
-    check_intel_origin({}, origin)
-    check_intel_origin({"origin": {"lat0_deg": origin[0], "lon0_deg": origin[1],
-                                   "alt0_m": origin[2]}}, origin)
-    with pytest.raises(ConfigError, match="differs"):
-        check_intel_origin({"origin": {"lat0_deg": 0.0, "lon0_deg": origin[1],
-                                       "alt0_m": origin[2]}}, origin)
-    with pytest.raises(ConfigError, match="bad origin"):
-        check_intel_origin({"origin": {"lat0_deg": 1.0}}, origin)
-    (tmp_path / "list.json").write_text("[1, 2]")
-    with pytest.raises(ConfigError, match="JSON object"):
-        read_intel(tmp_path / "list.json")
-    assert read_intel(None) == {}
-    assert prior_of({}, (40, 40), 1000.0, SearchConfig()) is None
-    with pytest.raises(ConfigError, match="report_xy_m"):
-        prior_of({"sigma_m": 1.0}, (40, 40), 1000.0, SearchConfig())
+def test_the_prior_of_an_intel_report() -> None:
+    assert prior_of(None, (40, 40), 1000.0, SearchConfig()) is None  # uniform background
+    intel = IntelReport.of([[5500.0, 5500.0], [30500.0, 20500.0]], 2000.0, 1800.0)
+    prior = prior_of(intel, (40, 40), 1000.0, SearchConfig())
+    assert prior is not None and prior.p.shape == (40, 40)
+    assert prior.spreads is not None and prior.spreads.shape == (2, 40, 40)
+    cells = prior_of(intel, (40, 40), 1000.0, SearchConfig(belief="cells"))
+    assert cells is not None and cells.spreads is None
 
 
 def test_plan_survives_the_wire_conversion() -> None:

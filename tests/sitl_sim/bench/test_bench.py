@@ -12,7 +12,7 @@ import pytest
 
 from autonomy.cli import main
 from protocol.config import from_dict
-from protocol.mission import ScenarioConfig, load_scenario, load_scenario_file, resolve_search
+from protocol.mission import ScenarioConfig, load_scenario, resolve_mission, resolve_search
 from protocol.search import SearchConfig
 from sitl_sim import fastsim
 from sitl_sim.bench import runner, summary, sweep
@@ -114,8 +114,8 @@ def test_summary_statistics() -> None:
 @pytest.mark.slow
 def test_dmpc_finds_more_targets_than_greedy_and_lawnmower_on_small() -> None:
     """Issue 2's small-scenario check, at the core's default coefficients."""
-    sc, file_search = load_scenario_file("small")
-    cfg = resolve_search(sc, file_search)
+    mission = resolve_mission("small")
+    sc, cfg = mission.scenario, mission.search
     seeds = range(SMALL_SEEDS)
     res = runner.run_bench(sc, cfg, ["dmpc", "greedy", "lawnmower"], seeds, workers=2)
     mean = {m: np.mean([r.targets_found[-1] for r in rs]) for m, rs in res.items()}

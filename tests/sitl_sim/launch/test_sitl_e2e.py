@@ -44,7 +44,7 @@ from protocol.errors import ZenohSetupError
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink.gcs import GroundStation
 from protocol.messages import CimDelta, decode, encode
-from protocol.mission import load_scenario_file, resolve_search
+from protocol.mission import resolve_mission
 from protocol.zenoh_cfg import ZenohConfig, open_session
 from sitl_sim import fastsim
 from sitl_sim.launch.config import SitlConfig
@@ -77,9 +77,9 @@ def _cfg(tmp: Path, **kw: object) -> SitlConfig:
 
 def _fast_noise_draws(cfg: SitlConfig) -> np.ndarray:
     """Targets found by the fast simulation on ``NOISE_DRAWS`` sensor-noise streams."""
-    scenario, file_search = load_scenario_file(
-        cfg.scenario, {"n_uavs": cfg.uavs, "steps": cfg.steps})
-    search = resolve_search(scenario, file_search)
+    mission = resolve_mission(cfg.scenario, scenario_set={"n_uavs": cfg.uavs,
+                                                          "steps": cfg.steps})
+    scenario, search = mission.scenario, mission.search
     return np.array([
         int(fastsim.run("dmpc", scenario, search, cfg.seed, sensor_stream=j).targets_found[-1])
         for j in range(NOISE_DRAWS)

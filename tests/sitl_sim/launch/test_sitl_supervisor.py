@@ -367,23 +367,28 @@ def test_swarm_wiring_origin_radius_drain(tmp_path: Path) -> None:
     frame = sc.area_frame()
     from protocol.mission import entry_cells
 
-    for (lat, lon, alt, _hdg), (ix, iy) in zip(run.homes, entry_cells(sc), strict=True):
+    for (lat, lon, alt, _hdg), (ix, iy) in zip(run.specs.homes, entry_cells(sc), strict=True):
         clat, clon = frame.cell_to_latlon(np.int64(ix), np.int64(iy))
         assert (lat, lon, alt) == (pytest.approx(float(clat)), pytest.approx(float(clon)),
                                    sc.origin_alt_m)
-    run.hub = type("Hub", (), {"endpoint": "tcp/127.0.0.1:1"})()  # only for the flags
-    v = run.vehicle_spec(0).argv
+    assert run.mission.agent.acceptance_radius_m == 120.0  # one source: the mission
+    v = run.specs.vehicle(0).argv
     assert "--frame-origin=" + ",".join(repr(x) for x in sc.origin) in v
     assert v[v.index("--decision-radius-m") + 1] == repr(120.0 - 0.1)
     assert v[v.index("--clock") + 1] == "zenoh"
-    w = run.world_spec().argv
-    assert "acceptance_radius_m=120.0" in w
-    assert not any("lat0" in x or "--origin" in x for x in w)  # the world reads the scenario's
-    a = run.agent_spec(0).argv
+    mission_file = str(tmp_path / "mission.toml")
+    w = run.specs.world().argv
+    assert w[w.index("--scenario") + 1] == mission_file  # the radius is in the mission
+    assert not any("acceptance_radius_m" in x or "--origin" in x for x in w)
+    a = run.specs.agent(0).argv
     assert "--keep-merging" in a and a[a.index("--clock") + 1] == "zenoh"
+    assert a[a.index("--scenario") + 1] == mission_file and "--intel" not in a
+    assert not any("acceptance_radius_m" in x for x in a)
+    # the seed's prior report is in the mission the children read
+    assert run.mission.intel is not None and run.mission.intel.seed == 0
     # window 2 + 1 wall s at 100x (4 steps of 25 s) = 6; checkpoints every 10 steps:
     # last observation in step 93 -> checkpoint 100 -> finalized at (100 + 1 + 6) steps
-    assert run.window_steps == 6
+    assert run.specs.window_steps == 6
     assert run.drain_target_s(93.5 * 25.0) == (100 + 2 + 6) * 25.0
     assert run.drain_target_s(99.0 * 25.0) == (100 + 2 + 6) * 25.0
     assert run.drain_target_s(100.0 * 25.0) == (110 + 2 + 6) * 25.0
@@ -399,16 +404,15 @@ def test_altitude_blocks_and_bad_altitude_input(tmp_path: Path) -> None:
     cfg = load(SitlConfig, None, {"scenario": "small", "uavs": "3", "out_dir": str(tmp_path),
                                   "takeoff_alt_m": "100", "alt_step_m": "25"})
     run = SitlRun(cfg)
-    run.hub = type("Hub", (), {"endpoint": "tcp/127.0.0.1:1"})()  # only for the flags
     for i, want in enumerate((100.0, 125.0, 150.0)):
-        a = run.agent_spec(i).argv
+        a = run.specs.agent(i).argv
         sets = [a[k + 1] for k, x in enumerate(a) if x == "--agent-set"]
         assert f"alt_m={want}" in sets
     for bad, why in (("-5", "out of range"), ("abc", "expected a number")):
         with pytest.raises(ConfigError, match=f"alt_step_m: .*{why}"):
             load(SitlConfig, None, {"alt_step_m": bad})
     with pytest.raises(SitlError, match="2 altitudes for 3 vehicles"):
-        preflight(run.ports, [100.0, 125.0], timeout_s=1.0)
+        preflight(list(run.ports), [100.0, 125.0], timeout_s=1.0)
 
 
 def test_leg_times_skip_the_climb_and_near_miss_gaps() -> None:
@@ -428,6 +432,9 @@ def test_leg_times_skip_the_climb_and_near_miss_gaps() -> None:
     (["--search-set", "no_such_field=1"], "no_such_field"),
     (["--agent-set", "window_steps=-1"], "window_steps"),
     (["--world-set", "tick_hz=0"], "tick_hz"),
+    (["--scenario-set", "n_targets=0"], "n_targets"),
+    (["--scenario-set", "bogus=1"], "bogus"),
+    (["--agent-set", "acceptance_radius_m=600"], "acceptance_radius_m"),
 ])
 def test_sitl_rejects_bad_overrides_before_starting_anything(
         argv: list[str], field: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

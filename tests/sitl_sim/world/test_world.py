@@ -25,7 +25,7 @@ from protocol.messages import DetectorReading, SensorObservation, VehicleTruth, 
 from protocol.mission import ScenarioConfig, decision_step, load_scenario, resolve_search
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
-from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.draw import intel_of, make_world
 from sitl_sim.world.model import TruthSample, WorldConfig, WorldModel
 from sitl_sim.world.process import WorldProcess
 from sitl_sim.world.record import FileRecord
@@ -58,7 +58,7 @@ def _centre(w: WorldModel, ix: int, iy: int) -> tuple[float, float]:
 def test_trigger_once_per_cell_visit_and_rearm() -> None:
     sc = _small()
     w = WorldModel(sc, 1)
-    r = w.cfg.acceptance_radius_m
+    r = w.acceptance_radius_m
     events = []
     # fly north along column 5 at 40 m/s, 0.5 s samples, from cell (5, 0)'s centre
     t = 0.0
@@ -142,7 +142,7 @@ def test_the_area_origin_is_the_scenarios() -> None:
     sc = _small(origin_lat_deg=47.5, origin_lon_deg=8.25, origin_alt_m=410.0)
     w = WorldModel(sc, 3)
     assert (w.frame.lat0_deg, w.frame.lon0_deg, w.frame.alt0_m) == sc.origin
-    assert w.intel()["origin"] == {"lat0_deg": 47.5, "lon0_deg": 8.25, "alt0_m": 410.0}
+    assert intel_of(sc, 3).origin == (47.5, 8.25, 410.0)
     assert not {"lat0_deg", "lon0_deg", "alt0_m"} & {f.name for f in fields(WorldConfig)}
     n, e = _centre(w, 3, 4)
     # min_sense_alt_m is above the scenario's origin altitude: 120 m above 410 m senses
@@ -152,7 +152,7 @@ def test_the_area_origin_is_the_scenarios() -> None:
 
 def test_radius_must_be_below_half_a_cell() -> None:
     with pytest.raises(ConfigError, match="acceptance_radius_m"):
-        WorldModel(_small(), 0, WorldConfig(acceptance_radius_m=600.0))
+        WorldModel(_small(), 0, acceptance_radius_m=600.0)
 
 
 def test_targets_match_the_fast_sim_whatever_the_clock_increments() -> None:
@@ -447,9 +447,12 @@ def test_swarm_world_ends_by_itself_after_steps(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_swarm_world_rejects_bad_configuration(tmp_path: Path) -> None:
-    p = _start_world(tmp_path, free_tcp_port(), "--world-set", "acceptance_radius_m=-3")
+    p = _start_world(tmp_path, free_tcp_port(), "--agent-set", "acceptance_radius_m=-3")
     assert p.wait(timeout=30.0) == 2
     assert "acceptance_radius_m" in p.stderr.read()  # type: ignore[union-attr]
+    p = _start_world(tmp_path, free_tcp_port(), "--scenario-set", "n_targetz=3")
+    assert p.wait(timeout=30.0) == 2
+    assert "n_targetz" in p.stderr.read()  # type: ignore[union-attr]
 
 
 @pytest.mark.slow
