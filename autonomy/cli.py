@@ -1,62 +1,43 @@
-"""The ``swarm`` command: one entry point, one subcommand per component.
+"""The ``swarm`` command: one entry point, the subcommands every installed package registers.
 
-Each subcommand lives in its own module that exposes
-
-* ``HELP: str`` -- a one-line description,
-* ``add_arguments(parser: argparse.ArgumentParser) -> None``,
-* ``run(args: argparse.Namespace) -> int`` -- the exit code.
-
-Modules are imported lazily so that ``swarm vehicle`` does not pay for
-matplotlib and ``swarm bench`` does not pay for zenoh.
+Subcommands are entry points of the group ``swarm_search.commands``
+(:data:`protocol.command.ENTRY_POINT_GROUP`), read with :mod:`importlib.metadata`: this
+dispatcher names no implementing module. Each entry point is a
+:class:`protocol.command.Subcommand`; only the chosen one's implementation is imported
+(``swarm vehicle`` does not pay for matplotlib, ``swarm bench`` not for zenoh). A broken
+registration (an entry point that fails to load, or is not a Subcommand) is listed as
+unavailable with the reason, never a crash of the other subcommands.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import logging
 import sys
 from collections.abc import Sequence
+from importlib.metadata import entry_points
 
-#: subcommand name -> module implementing it
-SUBCOMMANDS: dict[str, str] = {
-    "bench": "sitl_sim.bench.cli",
-    "vehicle": "sitl_sim.vehicle.cli",
-    "world": "sitl_sim.world.cli",
-    "agent": "autonomy.agent.cli",
-    "sitl": "sitl_sim.launch.cli",
-    "export": "sitl_sim.export.cli",
-    "status": "autonomy.ground.status",
-    "ctl": "autonomy.ground.ctl",
-    "view": "autonomy.ground.view",
-    "router": "sitl_sim.launch.router",
-}
-
-#: short help shown before a module is imported
-_SHORT_HELP: dict[str, str] = {
-    "bench": "compare dmpc, dmpc-nopred, lawnmower and greedy in the fast simulation",
-    "vehicle": "run one simulated MAVLink vehicle (ArduPilot SITL port layout)",
-    "world": "run the world process: ground-truth targets and sensor observations",
-    "agent": "run one UAV agent (companion computer) for one vehicle",
-    "sitl": "launch a whole multi-process SITL swarm",
-    "export": "write a run's area, tracks and confirmed targets as KML and GeoJSON",
-    "status": "live table of a running swarm, read over Zenoh",
-    "ctl": "swarm-wide commands to the vehicles: start, pause, resume, rtl, land",
-    "view": "live web view of a running swarm",
-    "router": "run a Zenoh router for one host of the swarm",
-}
+from protocol.command import ENTRY_POINT_GROUP, Subcommand
 
 
-def _available() -> dict[str, str]:
-    out = {}
-    for name, mod in SUBCOMMANDS.items():
-        if importlib.util.find_spec(mod) is not None:
-            out[name] = mod
+def subcommands() -> dict[str, Subcommand | str]:
+    """Every registered subcommand by name: its :class:`Subcommand`, or why it cannot be
+    loaded."""
+    out: dict[str, Subcommand | str] = {}
+    for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+        try:
+            obj = ep.load()
+        except Exception as exc:  # noqa: BLE001 - a broken plug-in must not break the rest
+            out[ep.name] = f"cannot load {ep.value}: {type(exc).__name__}: {exc}"
+            continue
+        out[ep.name] = (obj if isinstance(obj, Subcommand)
+                        else f"{ep.value} is not a protocol.command.Subcommand")
     return out
 
 
-def build_parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, dict[str, str]]:
+def build_parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser,
+                                               dict[str, Subcommand | str]]:
+    """The parser with every subcommand; only the one named in ``argv`` gets its flags."""
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="swarm-search: cooperative UAV search for moving targets (DMPC over a "
@@ -66,32 +47,37 @@ def build_parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, dict[str
         "-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    avail = _available()
-    # Only the chosen subcommand's module is imported.
-    chosen = next((a for a in argv if a in avail), None)
-    for name, mod in avail.items():
-        p = sub.add_parser(name, help=_SHORT_HELP.get(name, ""))
+    commands = subcommands()
+    chosen = next((a for a in argv if a in commands), None)
+    for name, cmd in commands.items():
+        if isinstance(cmd, str):
+            sub.add_parser(name, help=f"(unavailable: {cmd})")
+            continue
+        p = sub.add_parser(name, help=cmd.help)
         if name == chosen:
-            module = importlib.import_module(mod)
-            p.description = getattr(module, "HELP", _SHORT_HELP.get(name, ""))
+            module = cmd.load()
+            p.description = module.HELP
             module.add_arguments(p)
-    return parser, avail
+    return parser, commands
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser, avail = build_parser(argv)
+    parser, commands = build_parser(argv)
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
+        return 2
+    cmd = commands[args.command]
+    if isinstance(cmd, str):
+        print(f"swarm {args.command}: {cmd}", file=sys.stderr)
         return 2
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(
         level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr
     )
-    module = importlib.import_module(avail[args.command])
     try:
-        return int(module.run(args))
+        return int(cmd.load().run(args))
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

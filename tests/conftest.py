@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
 import zenoh
 
 from protocol.keys import KeySpace, Kind
@@ -29,11 +30,26 @@ from sitl_sim.launch.ports import free_port_block
 
 __all__ = [
     "REPO", "GroundStation", "GroundStationTimeout", "ZenohRecorder", "free_base_port",
-    "start_vehicle", "swarm",
+    "needs", "start_vehicle", "swarm",
 ]
 
 #: the repository root (the tests run the checkout's code, installed or not)
 REPO = Path(__file__).resolve().parents[1]
+
+
+#: the system tools some tests need, and the Debian package that has each
+TOOL_PACKAGES = {"ip": "iproute2", "iptables": "iptables", "ping": "iputils-ping",
+                 "openssl": "openssl", "chromium": "chromium"}
+
+
+def needs(*tools: str, root: bool = False) -> pytest.MarkDecorator:
+    """Skip a test, with a reason naming each missing tool and its Debian package (``.ci/run``
+    installs them all), when a system tool it runs is not on ``PATH`` or it needs root."""
+    missing = [t for t in tools if shutil.which(t) is None]
+    why = [f"{t} (apt-get install {TOOL_PACKAGES.get(t, t)})" for t in missing]
+    if root and os.geteuid() != 0:
+        why.append("root")
+    return pytest.mark.skipif(bool(why), reason="needs " + ", ".join(why))
 
 
 def free_base_port() -> int:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import GroundStation, ZenohRecorder, free_base_port, start_vehicle
+from conftest import GroundStation, ZenohRecorder, free_base_port, needs, start_vehicle
 
 from autonomy.ground.ctl import Target, command_vehicle
 from autonomy.ground.listen import GroundListener
@@ -29,10 +29,7 @@ from protocol.mission import load_scenario
 from protocol.zenoh_cfg import ZenohConfig, open_session
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(180),
-              pytest.mark.skipif(not Path(CHROMIUM).exists(),
-                                 reason="Debian's chromium is not installed (apt-get install "
-                                        "chromium; .ci/run does)")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180), needs("chromium")]
 SC = load_scenario("small")
 
 

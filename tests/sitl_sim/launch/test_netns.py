@@ -8,6 +8,7 @@ import os
 import subprocess
 
 import pytest
+from conftest import needs
 
 from sitl_sim.errors import SitlError
 from sitl_sim.launch.netns import Hosts, clean_stale, host_of
@@ -23,6 +24,7 @@ def _netns() -> str:
     return subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
 
 
+@needs("ip", "iptables", "ping", root=True)
 def test_a_host_is_reachable_cut_off_healed_and_deleted() -> None:
     with Hosts(2) as h:
         assert all(n in _netns() for n in h.names)
@@ -38,6 +40,7 @@ def test_a_host_is_reachable_cut_off_healed_and_deleted() -> None:
                                              text=True).stdout
 
 
+@needs("ip", root=True)
 def test_a_crashed_launchers_namespaces_are_cleaned_up() -> None:
     dead = 2**22 + 12345  # no such pid (above the default pid_max)
     subprocess.run(["ip", "netns", "add", f"swarm{dead}x0h0"], check=True)
@@ -50,6 +53,7 @@ def test_a_crashed_launchers_namespaces_are_cleaned_up() -> None:
         mine.close()
 
 
+@needs("ip", root=True)
 def test_bad_input() -> None:
     with pytest.raises(SitlError):
         Hosts(0)

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import LineReader, mavproxy_cmd
+from conftest import LineReader, mavproxy_cmd, needs
 
 from protocol import mavlink as pm
 from protocol.errors import ZenohSetupError
@@ -143,6 +143,7 @@ def test_clean_run_searches_agrees_and_matches_fastsim(tmp_path: Path) -> None:
         assert (Path(cfg.out_dir) / name).stat().st_size > 0
 
 
+@needs("ip", "iptables", root=True)
 def test_two_hosts_gcs_pause_a_killed_agent_rejoins_and_a_partition_heals(
         tmp_path: Path) -> None:
     """On two hosts (network namespaces, a Zenoh router each): a ground station pauses a
@@ -312,6 +313,7 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
     assert all(f"<name>UAV {u} track</name>" in kml for u in range(3))
 
 
+@needs("openssl")
 def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path, compare_fastsim=False, steps=20, secure=True)
     loiter = pm.mode_number("LOITER", "plane")
