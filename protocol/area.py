@@ -78,7 +78,7 @@ class SearchArea:
         """(:meth:`check`'s reason, the cell mask when there is none): one pass of both."""
         for i, z in enumerate(self.zones):
             what = f"zone {i}"
-            pts = [z.centre] if z.is_circle else list(z.vertices)  # type: ignore[list-item]
+            pts = [z.centre] if z.centre is not None else list(z.vertices)
             for lat, lon in pts:
                 if not (math.isfinite(lat) and math.isfinite(lon)):
                     return f"{what}: a coordinate is not a number", None
@@ -231,7 +231,7 @@ def from_geojson(obj: Mapping[str, Any]) -> SearchArea:
             raise ConfigError("GeoJSON: a geometry must be an object")
         kind = g.get("type")
         excl = bool(props.get("exclusion", False))
-        coords = g.get("coordinates")
+        coords: Any = g.get("coordinates")
         try:
             if kind == "Polygon":
                 for r, ring in enumerate(coords):

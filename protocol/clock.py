@@ -30,6 +30,15 @@ from protocol.errors import ConfigError
 from protocol.utc import parse_utc
 
 
+class StopFlag(Protocol):
+    """What a sleep can be stopped by: a :class:`threading.Event`, or anything that answers
+    ``is_set()`` and ``wait(timeout_s)`` the same way."""
+
+    def is_set(self) -> bool: ...
+
+    def wait(self, timeout: float | None = None) -> bool: ...
+
+
 @runtime_checkable
 class Clock(Protocol):
     """Simulated time source shared by the simulator's components."""
@@ -40,7 +49,7 @@ class Clock(Protocol):
         """Simulated seconds since the clock's epoch."""
         ...
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         """Block until sim time reaches ``t_s``; False if ``stop`` was set first."""
         ...
 
@@ -74,7 +83,7 @@ class ManualClock:
             self._cv.notify_all()
             return self._t
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         with self._cv:
             while self._t < t_s:
                 if stop is not None and stop.is_set():
@@ -162,7 +171,7 @@ class ScaledClock:
             self.speedup = float(speedup)
             self._cv.notify_all()
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         with self._cv:
             while True:
                 if stop is not None and stop.is_set():
@@ -223,7 +232,7 @@ class SystemClock:
     def now_s(self) -> float:
         return self._utc() - self.start_unix_s
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         while True:
             left = t_s - self.now_s()
             if left <= 0:

@@ -36,7 +36,7 @@ class SearchConfig:
     """Coefficients of the CIM (§3), the index (§4.1-4.2) and the DMPC planner (§4.3)."""
 
     # --- sensor model (eq. 7) -------------------------------------------------------------
-    # The benchmark's sensor (issue 2): belief = truth.
+    # The benchmark's sensor: belief = truth.
     p_d: float = field(
         default=0.9, metadata=doc("detection probability p_d (eq. 7)", "", lo=0.0, hi=1.0)
     )
@@ -113,7 +113,7 @@ class SearchConfig:
     p_max: float = field(
         default=0.999, metadata=doc("upper probability clamp", "", lo=0.5, hi=1.0, hi_open=True)
     )
-    # Per-target (issue 12): a detection takes its target's whole spread down, a miss
+    # Per-target: a detection takes its target's whole spread down, a miss
     # renormalises the spread (autonomy.core.belief); "cells" is eq. 7 cell by cell.
     belief: str = field(
         default="targets",
@@ -150,7 +150,7 @@ class SearchConfig:
         metadata=doc("posterior at a detection above which the target is confirmed and "
                      "handed over", "", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     )
-    # On: the horizon planner no longer flies loops back to false alarms (~95 % of the
+    # On: the horizon planner does not fly loops back to false alarms (~95 % of the
     # detections); measured in docs/results/README.md.
     handover_on_detection: bool = field(
         default=True,

@@ -51,7 +51,7 @@ from typing import Any
 
 import zenoh
 
-from protocol.clock import ScaledClock
+from protocol.clock import ScaledClock, StopFlag, SystemClock
 from protocol.errors import ClockError, KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
 from protocol.messages import ClockHold, ClockTick, HoldReason, decode, encode
@@ -78,7 +78,7 @@ class ClockMaster:
         self,
         session: zenoh.Session,
         keys: KeySpace,
-        clock: ScaledClock,
+        clock: ScaledClock | SystemClock,
         *,
         lockstep: bool = False,
         tick_hz: float = 50.0,
@@ -123,7 +123,7 @@ class ClockMaster:
     def now_s(self) -> float:
         return self.clock.now_s()
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         return self.clock.sleep_until(t_s, stop)
 
     def hold(self, holder: str) -> None:
@@ -431,7 +431,7 @@ class ClockFollower:
         with self._cv:
             return self._now_locked()
 
-    def sleep_until(self, t_s: float, stop: threading.Event | None = None) -> bool:
+    def sleep_until(self, t_s: float, stop: StopFlag | None = None) -> bool:
         with self._cv:
             while True:
                 if stop is not None and stop.is_set():

@@ -17,7 +17,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from protocol.mission import ScenarioConfig
     from sitl_sim.fastsim import RunResult
 
-_STYLE = {
+_STYLE: dict[str, dict[str, Any]] = {
     "dmpc": dict(color="tab:red", lw=2.0),
     "dmpc-nopred": dict(color="tab:blue", lw=1.5),
     "greedy": dict(color="tab:green", lw=1.5),

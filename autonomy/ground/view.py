@@ -144,7 +144,9 @@ class ViewServer:
         await site.start()
         self._pump_task = asyncio.create_task(self._pump())
         server = site._server  # noqa: SLF001 - aiohttp keeps the bound socket here
-        return int(server.sockets[0].getsockname()[1]) if server else port
+        if isinstance(server, asyncio.Server) and server.sockets:
+            return int(server.sockets[0].getsockname()[1])
+        return port
 
     async def stop(self) -> None:
         if self._pump_task is not None:

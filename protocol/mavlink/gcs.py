@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -221,8 +222,9 @@ class GroundStation:
         for seq in range(n):
             self.send(mavlink2.MAVLink_mission_request_int_message(ts, comp, seq,
                                                                      mission_type))
-            out.append(self.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s
-                                 and m.mission_type == mission_type, timeout_s))
+            out.append(self.wait("MISSION_ITEM_INT", partial(_is_item, seq=seq,
+                                                             mission_type=mission_type),
+                                 timeout_s))
         self.send(mavlink2.MAVLink_mission_ack_message(
             ts, comp, mavlink2.MAV_MISSION_ACCEPTED, mission_type))
         return out
@@ -235,3 +237,8 @@ class GroundStation:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _is_item(m: Any, *, seq: int, mission_type: int) -> bool:
+    """Is ``m`` (a MISSION_ITEM_INT) item ``seq`` of a plan of ``mission_type``?"""
+    return bool(m.seq == seq and m.mission_type == mission_type)

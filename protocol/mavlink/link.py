@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from typing import TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -17,7 +18,7 @@ from protocol.mavlink.signing import setup_signing
 
 log = logging.getLogger(__name__)
 
-MAVLinkMessage = mavlink2.MAVLink_message
+MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
 _STX_V1 = mavlink2.PROTOCOL_MARKER_V1
 _STX_V2 = mavlink2.PROTOCOL_MARKER_V2
 

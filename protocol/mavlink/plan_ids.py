@@ -28,7 +28,7 @@ _IDS3 = struct.Struct("<III")
 _HDR2 = 10
 
 
-class MissionCurrentWithIds(M.MAVLink_mission_current_message):
+class MissionCurrentWithIds(mavlink2.MAVLink_mission_current_message):
     """MISSION_CURRENT with ``mission_id``, ``fence_id`` and ``rally_points_id`` (uint32)."""
 
     def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int,
@@ -44,7 +44,7 @@ class MissionCurrentWithIds(M.MAVLink_mission_current_message):
         return self._pack(mav, self.crc_extra, base + ext, force_mavlink1=force_mavlink1)
 
 
-class MissionCountWithId(M.MAVLink_mission_count_message):
+class MissionCountWithId(mavlink2.MAVLink_mission_count_message):
     """MISSION_COUNT with ``opaque_id`` (uint32): the id of the plan being downloaded."""
 
     def __init__(self, target_system: int, target_component: int, count: int,
@@ -59,7 +59,7 @@ class MissionCountWithId(M.MAVLink_mission_count_message):
                           force_mavlink1=force_mavlink1)
 
 
-class MissionAckWithId(M.MAVLink_mission_ack_message):
+class MissionAckWithId(mavlink2.MAVLink_mission_ack_message):
     """MISSION_ACK with ``opaque_id`` (uint32): the id of the plan an upload stored."""
 
     def __init__(self, target_system: int, target_component: int, type: int,  # noqa: A002

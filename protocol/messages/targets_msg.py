@@ -16,7 +16,7 @@ does: it would be cheating).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,9 +88,10 @@ class TargetReport(MessageBase):
         s(self, "uav_count", cnt)
         s(self, "uav_ids", uids)
 
-    def targets(self) -> list[dict[str, object]]:
-        """One dict per target (id, lat_deg, lon_deg, sigma_m, p, steps, uavs)."""
-        out, i = [], 0
+    def targets(self) -> list[TargetEntry]:
+        """One entry per target (id, lat_deg, lon_deg, sigma_m, p, steps, uavs)."""
+        out: list[TargetEntry] = []
+        i = 0
         for k in range(int(self.ids.size)):
             c = int(self.uav_count[k])
             out.append({
@@ -102,6 +103,19 @@ class TargetReport(MessageBase):
             })
             i += c
         return out
+
+
+class TargetEntry(TypedDict):
+    """One confirmed target of a :class:`TargetReport`, as plain data."""
+
+    id: int
+    lat_deg: float
+    lon_deg: float
+    sigma_m: float
+    p: float
+    confirmed_step: int
+    last_seen_step: int
+    uavs: list[int]
 
 
 @dataclass(frozen=True, eq=False)

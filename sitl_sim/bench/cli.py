@@ -119,7 +119,8 @@ def _table(summary: dict[str, Any]) -> str:
 
 
 def _n_seeds(summary: dict[str, Any]) -> int:
-    d = summary["methods"].get("dmpc") or next(iter(summary["methods"].values()), {})
+    methods: dict[str, dict[str, Any]] = summary["methods"]
+    d = methods.get("dmpc") or next(iter(methods.values()), {})
     return int(d.get("n_runs", 0))
 
 

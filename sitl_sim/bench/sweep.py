@@ -73,7 +73,8 @@ def sweep_tasks(
     seeds = list(seeds)
     tasks = []
     for w in weightings:
-        cfg = dataclasses.replace(search, **w)
+        cfg = dataclasses.replace(search, lambda_entropy=w["lambda_entropy"],
+                                  lambda_target=w["lambda_target"], lambda_coop=w["lambda_coop"])
         cfg.check()
         tasks += [Task("dmpc", s, scenario, cfg, label=sweep_label(w)) for s in seeds]
     return tasks

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,7 +95,7 @@ def _circle(z: Zone, frame: AreaFrame, sides: int = 36) -> list[tuple[float, flo
     return pts
 
 
-def _coords(pts: list[tuple[float, ...]], close: bool = False) -> str:
+def _coords(pts: Sequence[tuple[float, ...]], close: bool = False) -> str:
     seq = list(pts) + ([pts[0]] if close and pts else [])
     return " ".join(f"{p[1]:.7f},{p[0]:.7f}" + (f",{p[2]:.1f}" if len(p) > 2 else ",0")
                     for p in seq)

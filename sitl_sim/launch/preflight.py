@@ -13,6 +13,7 @@ import asyncio
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import mavsdk
@@ -128,8 +129,7 @@ def signed_preflight(ports: Sequence[UavPorts], alts: Sequence[float], key: byte
             gcss.append((p, float(alt), gcs, t0))
         for p, alt, gcs, t0 in gcss:
             try:
-                m = gcs.wait("GLOBAL_POSITION_INT",
-                             lambda m, a=alt: m.relative_alt / 1000.0 >= 0.8 * a, timeout_s)
+                m = gcs.wait("GLOBAL_POSITION_INT", partial(_climbed, alt_m=alt), timeout_s)
                 out.append(PreflightResult(p.uav, True, time.monotonic() - t0,
                                            f"at {m.relative_alt / 1000.0:.0f} m (signed)"))
             except MavlinkError as exc:
@@ -153,3 +153,8 @@ def check_guided(port: int, sysid: int, mode_guided: int, timeout_s: float = 5.0
                     if armed and int(msg.custom_mode) == mode_guided:
                         return True
     return False
+
+
+def _climbed(m: Any, *, alt_m: float) -> bool:
+    """Has the vehicle of ``m`` (a GLOBAL_POSITION_INT) climbed to 80 % of ``alt_m``?"""
+    return bool(m.relative_alt / 1000.0 >= 0.8 * alt_m)

@@ -434,3 +434,9 @@ class DeadlineStop:
 
     def is_set(self) -> bool:
         return self._stop.is_set() or time.monotonic() > self._deadline
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until set, at most ``timeout`` seconds; returns :meth:`is_set`."""
+        left = self._deadline - time.monotonic()
+        self._stop.wait(max(0.0, left if timeout is None else min(timeout, left)))
+        return self.is_set()

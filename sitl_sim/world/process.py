@@ -134,7 +134,9 @@ class WorldProcess:
             try:
                 uav = self.keys.parse(str(q.key_expr)).uav
                 a, b = hist_params(q.parameters)
-                for step, payload in list(self.recent.get(uav if uav is not None else -1, ())):
+                if uav is None:
+                    raise KeyExprError(f"{q.key_expr}: a readings query names no UAV")
+                for step, payload in list(self.recent.get(uav, ())):
                     if a <= step < b:
                         q.reply(self.keys.readings(uav), payload)
                         self.resent += 1
@@ -305,7 +307,9 @@ class WorldProcess:
 
     def close(self) -> None:
         self.master.close()
-        for ent in (self._sub, self._readings_q, *self._pubs.values()):
+        entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.Publisher] = [
+            self._sub, self._readings_q, *self._pubs.values()]
+        for ent in entities:
             try:
                 ent.undeclare()
             except Exception:  # the session may already be closing
