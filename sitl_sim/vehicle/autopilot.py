@@ -1,11 +1,15 @@
-"""The simulated autopilot's flight core: modes, arming, takeoff/land, guided targets, speed.
+"""The simulated autopilot's flight core: modes, arming, takeoff/land, targets, speed.
 
 :class:`Autopilot` is plain logic, stepped with explicit time and free of sockets and
-clocks: the server passes sim time (``t_s``, seconds since boot) and wall time (``wall_s``)
-in, calls :meth:`Autopilot.step` with ``dt_s`` once per physics step, and acts on what each
-call returns (:data:`~sitl_sim.vehicle.events.Events`: status texts, "target reached",
+clocks: the server passes sim time (``t_s``, seconds since boot) in, calls
+:meth:`Autopilot.step` with ``dt_s`` once per physics step, and acts on what each call
+returns (:data:`~sitl_sim.vehicle.events.Events`: status texts, "target reached",
 lockstep hold/release requests, "home set"). Commands return ``(MAV_RESULT, events)``.
-The rules, as on ArduPilot:
+Guided points from peers are its ``guided`` part's
+(:class:`~sitl_sim.vehicle.guided.GuidedTargets`), which sets the autopilot's navigation
+target through :class:`~sitl_sim.vehicle.guided.Navigator`; AUTO is its ``mission``
+part's (:class:`~sitl_sim.vehicle.auto.MissionRunner`, through
+:class:`~sitl_sim.vehicle.auto.Pilot`). The rules, as on ArduPilot:
 
 * a plane in GUIDED (and RTL) flies *to* its guided point (waypoint navigation), counts it
   reached within ``WP_RADIUS`` or once past the finish line through the point (perpendicular
@@ -34,7 +38,7 @@ from protocol.mavlink import mavlink2
 from sitl_sim.vehicle.auto import MissionRunner
 from sitl_sim.vehicle.battery import Battery
 from sitl_sim.vehicle.config import G_MPS2, VehicleConfig
-from sitl_sim.vehicle.events import NONE, Event, Events, Outcome, Signal, Text
+from sitl_sim.vehicle.events import Events, Outbox, Outcome, Signal
 from sitl_sim.vehicle.fence import Fence
 from sitl_sim.vehicle.frame import LocalFrame
 from sitl_sim.vehicle.guided import GuidedTargets
@@ -59,13 +63,15 @@ _COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAK
 _HOLD_HERE = ("LOITER", "CIRCLE", "BRAKE", "POSHOLD", "STABILIZE", "MANUAL")
 
 
-
-class Autopilot(GuidedTargets):
+class Autopilot:
     """One vehicle's flight state and the rules that change it (see the module docstring).
 
     ``state`` is the motion (:class:`~sitl_sim.vehicle.physics.FlightState`); ``target``
     is ``(north_m, east_m, alt_rel_m)`` from home, or None, and ``target_source`` says where
-    it came from (setpoint | reposition | takeoff | loiter | guided-hold | rtl | land).
+    it came from (setpoint | reposition | takeoff | loiter | guided-hold | rtl | land |
+    mission | mission-rtl). Its parts: ``guided``
+    (:class:`~sitl_sim.vehicle.guided.GuidedTargets`: DO_REPOSITION, "fly to here", global
+    setpoints, their counts), ``fence``, ``plans`` and ``mission`` (AUTO) and ``battery``.
     """
 
     def __init__(self, cfg: VehicleConfig, params: ParamTable, geo: LocalFrame) -> None:
@@ -90,16 +96,12 @@ class Autopilot(GuidedTargets):
         self.target_source = ""
         self.target_reached = False
         self._leg_from = (0.0, 0.0)  # where the plane was when the target was set
-        self.last_setpoint_s = -1.0
-        self.setpoints_accepted = 0
-        self.setpoints_refused = 0
-        self.altitude_only_setpoints = 0  # a plane's global setpoints: altitude taken only
         self.speed_mps: float | None = None  # DO_CHANGE_SPEED's speed (None: the parameter)
-        self.loiter_radius_m = 0.0  # DO_REPOSITION's param3 (0: WP_LOITER_RAD)
         self.plans = Plans()  # mission, fence and rally, as uploaded
         self.mission = MissionRunner(self.plans)  # AUTO
         self.battery = Battery(params["BATT_CAPACITY"])
-        self._out: list[Event] = []
+        self._out = Outbox()
+        self.guided = GuidedTargets(self, self.fence, geo, self._plane, self._out)
 
     # ------------------------------------------------------------------ mode, events
     @property
@@ -116,24 +118,13 @@ class Autopilot(GuidedTargets):
     def mode_name(self) -> str:
         return self._mode_name
 
-    def _text(self, text: str, severity: int = M.MAV_SEVERITY_INFO, key: str | None = None,
-              min_gap_s: float = 1.0) -> None:
-        self._out.append(Text(text, severity, key, min_gap_s))
-
-    def _take(self) -> Events:
-        if not self._out:
-            return NONE
-        out = tuple(self._out)
-        self._out.clear()
-        return out
-
     # ------------------------------------------------------------------ modes
     def set_mode(self, number: int) -> Outcome:
         """Switch to custom mode ``number``; an unsupported mode is FAILED, with a text."""
         result, why = self._set_mode(number)
         if why:
-            self._text(why, M.MAV_SEVERITY_WARNING)
-        return result, self._take()
+            self._out.text(why, M.MAV_SEVERITY_WARNING)
+        return result, self._out.take()
 
     def _set_mode(self, number: int) -> tuple[int, str]:
         name = pm.mode_name(number, self.kind)
@@ -145,12 +136,12 @@ class Autopilot(GuidedTargets):
             return M.MAV_RESULT_FAILED, "Mode change to AUTO failed: no mission"
         if self._mode_name == "AUTO":
             self.mission.pause()
-        self._out.append(Signal.RELEASE)
+        self._out.signal(Signal.RELEASE)
         self.mode = number
         self.speed_mps = None  # a commanded speed lasts until the mode changes
-        self.loiter_radius_m = 0.0  # entering GUIDED: WP_LOITER_RAD again (ArduPlane)
+        self.guided.mode_changed()
         self._enter_mode(name)
-        self._text(f"Mode {name}", key=f"mode{name}", min_gap_s=0.0)
+        self._out.text(f"Mode {name}", key=f"mode{name}", min_gap_s=0.0)
         return M.MAV_RESULT_ACCEPTED, ""
 
     def _enter_mode(self, name: str) -> None:
@@ -180,7 +171,7 @@ class Autopilot(GuidedTargets):
     # ------------------------------------------------------------------ arming, takeoff, land
     def arm(self, p1: float, p2: float) -> Outcome:
         """MAV_CMD_COMPONENT_ARM_DISARM: ``p1`` 1 arm / 0 disarm, ``p2`` 21196 forces."""
-        return self._arm(p1, p2), self._take()
+        return self._arm(p1, p2), self._out.take()
 
     def _arm(self, p1: float, p2: float) -> int:
         force = p2 == FORCE_ARM_MAGIC
@@ -196,10 +187,10 @@ class Autopilot(GuidedTargets):
                 elif self.mode_name in ("RTL", "LAND"):
                     reason = f"Arm: Mode {self.mode_name} not armable"
             if reason:
-                self._text(reason, M.MAV_SEVERITY_CRITICAL)
+                self._out.text(reason, M.MAV_SEVERITY_CRITICAL)
                 return M.MAV_RESULT_FAILED
             self.armed = True
-            self._text("Arming motors", key="arm", min_gap_s=0.0)
+            self._out.text("Arming motors", key="arm", min_gap_s=0.0)
             # armed in TAKEOFF (QGC's plane Takeoff) or AUTO: the mode's own takeoff starts
             if self.mode_name == "TAKEOFF":
                 self._start_takeoff(self.params["TKOFF_ALT"])
@@ -210,7 +201,7 @@ class Autopilot(GuidedTargets):
             if not self.armed:
                 return M.MAV_RESULT_ACCEPTED
             if self.airborne and not force:
-                self._text("Disarm refused: flying", M.MAV_SEVERITY_WARNING)
+                self._out.text("Disarm refused: flying", M.MAV_SEVERITY_WARNING)
                 return M.MAV_RESULT_FAILED
             self._disarm("commanded")
             return M.MAV_RESULT_ACCEPTED
@@ -218,14 +209,14 @@ class Autopilot(GuidedTargets):
 
     def _disarm(self, why: str) -> None:
         self.armed = False
-        self._out.append(Signal.RELEASE)
+        self._out.signal(Signal.RELEASE)
         if self.airborne:  # forced disarm in the air: it falls
             self.state.alt_rel_m = 0.0
         self.airborne = False
         self.phase = "ground"
         self.state.stop()
         self.target = None
-        self._text(f"Disarming motors ({why})", key="disarm", min_gap_s=0.0)
+        self._out.text(f"Disarming motors ({why})", key="disarm", min_gap_s=0.0)
 
     def _start_takeoff(self, alt_m: float) -> None:
         self.takeoff_alt_m = alt_m
@@ -237,11 +228,11 @@ class Autopilot(GuidedTargets):
             self.target = (self.state.n_m, self.state.e_m, alt_m)
         self.target_source = "takeoff"
         self.target_reached = False
-        self._text(f"Takeoff to {alt_m:.0f} m", key="takeoff", min_gap_s=0.0)
+        self._out.text(f"Takeoff to {alt_m:.0f} m", key="takeoff", min_gap_s=0.0)
 
     def takeoff(self, alt_m: float) -> Outcome:
         """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home (TKOFF_ALT if not positive)."""
-        return self._takeoff(alt_m), self._take()
+        return self._takeoff(alt_m), self._out.take()
 
     def _takeoff(self, alt: float) -> int:
         if not math.isfinite(alt) or alt <= 0:
@@ -258,7 +249,7 @@ class Autopilot(GuidedTargets):
         elif alt > self.params["FENCE_ALT_MAX"]:
             why, result = "Takeoff refused: above FENCE_ALT_MAX", M.MAV_RESULT_DENIED
         if why:
-            self._text(why, M.MAV_SEVERITY_WARNING)
+            self._out.text(why, M.MAV_SEVERITY_WARNING)
             return result
         self._start_takeoff(float(alt))
         return M.MAV_RESULT_ACCEPTED
@@ -267,20 +258,20 @@ class Autopilot(GuidedTargets):
         """MAV_CMD_NAV_LAND: a copter switches to LAND; a plane circles down where it is."""
         if not self._plane:
             result, _ = self._set_mode(self.modes["LAND"])
-            return result, self._take()
+            return result, self._out.take()
         if not self.airborne:
-            return M.MAV_RESULT_FAILED, self._take()
+            return M.MAV_RESULT_FAILED, self._out.take()
         s = self.state
         self.target = (s.n_m, s.e_m, 0.0)
         self.target_source = "land"
         self.phase = "landing"
-        self._text("Landing", key="land", min_gap_s=0.0)
-        return M.MAV_RESULT_ACCEPTED, self._take()
+        self._out.text("Landing", key="land", min_gap_s=0.0)
+        return M.MAV_RESULT_ACCEPTED, self._out.take()
 
     def change_speed(self, speed_type: float, speed_mps: float, throttle_pct: float) -> Outcome:
         """MAV_CMD_DO_CHANGE_SPEED (params 1-3), answered as ArduPilot does (module docstring;
         ``Plane::do_change_speed``, ArduCopter's ``handle_MAV_CMD_DO_CHANGE_SPEED``)."""
-        return self._change_speed(speed_type, speed_mps, throttle_pct), self._take()
+        return self._change_speed(speed_type, speed_mps, throttle_pct), self._out.take()
 
     def _change_speed(self, speed_type: float, v: float, throttle_pct: float) -> int:
         result, speed, why = speed_command(self._plane, self.mode_name, self.params,
@@ -288,7 +279,7 @@ class Autopilot(GuidedTargets):
         if speed is not KEEP:
             self.speed_mps = speed
         if why:
-            self._text(why, M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
+            self._out.text(why, M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
         return result
 
     def airspeed_mps(self) -> float:
@@ -300,25 +291,28 @@ class Autopilot(GuidedTargets):
         return self.speed_mps if self.speed_mps is not None else \
             self.params["WPNAV_SPEED"] / 100.0
 
-    # ------------------------------------------------------------------ guided targets
-    def _new_target(self, lat: float, lon: float, rel_alt_m: float, source: str) -> None:
-        n, e = self.geo.to_ne(lat, lon)
-        self.target = (n, e, rel_alt_m)
+    # ------------------------------------------------------------------ targets (Navigator)
+    def new_target(self, north_m: float, east_m: float, rel_alt_m: float,
+                   source: str) -> None:
+        """Fly to ``(north_m, east_m)`` from home at ``rel_alt_m`` above home, on a leg that
+        starts here; a lockstep hold is released (a copter's takeoff ends: it goes there)."""
+        self.target = (north_m, east_m, rel_alt_m)
         self.target_source = source
         self.target_reached = False
         self._leg_from = (self.state.n_m, self.state.e_m)
-        self._out.append(Signal.RELEASE)
+        self._out.signal(Signal.RELEASE)
         if self.phase == "takeoff" and not self._plane:
             self.phase = "air"
 
-    def _same_target(self, lat: float, lon: float, rel: float, source: str) -> bool:
-        """The current guided target again (within 5 cm): a repeat changes nothing -- no
-        new leg, no lockstep release -- as a repeated command does on ArduPilot."""
-        tg = self.target
-        if tg is None or self.target_source != source:
-            return False
-        n, e = self.geo.to_ne(lat, lon)
-        return abs(tg[0] - n) < 0.05 and abs(tg[1] - e) < 0.05 and abs(tg[2] - rel) < 0.05
+    def change_target_alt(self, rel_alt_m: float) -> None:
+        """The target's altitude above home only (no target: nothing)."""
+        if self.target is not None:
+            n, e, _ = self.target
+            self.target = (n, e, rel_alt_m)
+
+    def enter_guided(self) -> None:
+        """Switch to GUIDED (always supported: no refusal to report)."""
+        self._set_mode(self.modes["GUIDED"])
 
     # ------------------------------------------------------------------ AUTO's pilot
     def mission_changed(self) -> Events:
@@ -326,7 +320,7 @@ class Autopilot(GuidedTargets):
         self.mission.reset()
         if self._mode_name == "AUTO":
             self.mission.start(self)
-        return self._take()
+        return self._out.take()
 
     def fly_to(self, lat: float | None, lon: float | None, rel_alt_m: float,
                source: str) -> None:
@@ -343,7 +337,8 @@ class Autopilot(GuidedTargets):
         rel = alt if math.isnan(rel_alt_m) else rel_alt_m
         if lat is None or lon is None:
             lat, lon = self.geo.to_latlon(s.n_m, s.e_m)
-        self._new_target(lat, lon, rel, source)
+        n, e = self.geo.to_ne(lat, lon)
+        self.new_target(n, e, rel, source)
 
     def start_takeoff(self, alt_m: float) -> None:
         self._start_takeoff(self.params["TKOFF_ALT"] if math.isnan(alt_m) else alt_m)
@@ -361,10 +356,10 @@ class Autopilot(GuidedTargets):
 
     def mission_complete(self) -> None:
         if self._plane:
-            self._text("Mission complete, changing mode to RTL", min_gap_s=0.0)
+            self._out.text("Mission complete, changing mode to RTL", min_gap_s=0.0)
             self._set_mode(self.modes["RTL"])
         else:
-            self._text("Mission complete", min_gap_s=0.0)
+            self._out.text("Mission complete", min_gap_s=0.0)
 
     def rel_alt(self, alt: float, frame: int) -> float | None:
         return self.fence.rel_alt(alt, frame)
@@ -374,7 +369,7 @@ class Autopilot(GuidedTargets):
             if self._plane else 10.0
 
     def text(self, text: str) -> None:
-        self._text(text, M.MAV_SEVERITY_WARNING)
+        self._out.text(text, M.MAV_SEVERITY_WARNING)
 
     # ------------------------------------------------------------------ supervision
     def supervise(self, t_s: float) -> Events:
@@ -385,18 +380,18 @@ class Autopilot(GuidedTargets):
             self.gps_ok = True
             self.home_set = True
             self.plans.set_home(self.home_lat, self.home_lon, self.home_alt_m)
-            self._text("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
-            self._out.append(Signal.HOME_SET)
-        return self._take()
+            self._out.text("GPS 1: detected 3D fix; home set", key="gps", min_gap_s=0.0)
+            self._out.signal(Signal.HOME_SET)
+        return self._out.take()
 
     def _on_reached(self) -> None:
         self.target_reached = True
-        self._out.append(Signal.REACHED)
+        self._out.signal(Signal.REACHED)
         if self._mode_name == "AUTO":
             self.mission.reached(self)
         if (self.cfg.lockstep and self._mode_name == "GUIDED"
                 and self.target_source in ("setpoint", "reposition")):
-            self._out.append(Signal.HOLD)
+            self._out.signal(Signal.HOLD)
 
     # ------------------------------------------------------------------ physics step
     def step(self, dt_s: float) -> Events:
@@ -408,13 +403,13 @@ class Autopilot(GuidedTargets):
                 self._step_plane(dt_s)
             else:
                 self._step_copter(dt_s)
-        return self._take()
+        return self._out.take()
 
     def _step_plane(self, dt_s: float) -> None:
         s, p = self.state, self.params
         v = self.airspeed_mps()
         w_max = G_MPS2 * math.tan(math.radians(p["ROLL_LIMIT_DEG"])) / v
-        r_loiter = self.loiter_radius_m or p["WP_LOITER_RAD"]
+        r_loiter = self.guided.loiter_radius_m or p["WP_LOITER_RAD"]
         course_des, alt_des = s.yaw_rad, s.alt_rel_m
         if self.phase == "takeoff":
             alt_des = self.takeoff_alt_m
@@ -424,7 +419,7 @@ class Autopilot(GuidedTargets):
                     self.target = (s.n_m + r_loiter * math.cos(s.yaw_rad),
                                    s.e_m + r_loiter * math.sin(s.yaw_rad), self.takeoff_alt_m)
                     self.target_source = "takeoff"
-                self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+                self._out.text("Takeoff complete", key="tkdone", min_gap_s=0.0)
                 if self._mode_name == "AUTO":
                     self.mission.takeoff_done(self)
         elif self.target is not None and self._mode_name != "MANUAL":
@@ -463,7 +458,7 @@ class Autopilot(GuidedTargets):
                         self.cfg.copter_descent_mps, dt_s)
         if self.phase == "takeoff" and s.alt_rel_m >= self.takeoff_alt_m - 0.2:
             self.phase = "air"
-            self._text("Takeoff complete", key="tkdone", min_gap_s=0.0)
+            self._out.text("Takeoff complete", key="tkdone", min_gap_s=0.0)
             if self._mode_name == "AUTO":
                 self.mission.takeoff_done(self)
         if (not self.target_reached and self.target is not None
@@ -475,5 +470,5 @@ class Autopilot(GuidedTargets):
 
     def _touchdown(self) -> None:
         self.state.alt_rel_m = 0.0
-        self._text("Landed", key="landed", min_gap_s=0.0)
+        self._out.text("Landed", key="landed", min_gap_s=0.0)
         self._disarm("landed")

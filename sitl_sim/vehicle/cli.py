@@ -154,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
         _close(truth, follower, session)
     print(json.dumps({"stopped": True, "sim_s": round(vehicle.now_s(), 3),
                       "rx_errors": vehicle.rx_errors, "messages_in": vehicle.messages_in,
-                      "altitude_only_setpoints": vehicle.altitude_only_setpoints,
+                      "altitude_only_setpoints":
+                          vehicle.autopilot.guided.altitude_only_setpoints,
                       "lockstep_holds": vehicle.lockstep_holds,
                       "lockstep_timeouts": vehicle.lockstep_timeouts,
                       "truth_published": truth.published if truth else 0,

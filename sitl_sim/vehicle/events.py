@@ -9,6 +9,10 @@ on them in that order:
 * :attr:`Signal.HOLD` / :attr:`Signal.RELEASE` -- lockstep: hold the clock here / drop a
   hold (the server ignores a release while it holds nothing);
 * :attr:`Signal.HOME_SET` -- the GPS fix came and home is set (send HOME_POSITION).
+
+:class:`Outbox` collects them between two answers: the autopilot and its guided-target part
+(:class:`~sitl_sim.vehicle.guided.GuidedTargets`) write to one outbox, and each call
+returns what it holds (:meth:`Outbox.take`).
 """
 
 from __future__ import annotations
@@ -43,3 +47,26 @@ Events = tuple[Event, ...]
 #: a command's answer: (MAV_RESULT, what happened)
 Outcome = tuple[int, Events]
 NONE: Events = ()
+
+
+class Outbox:
+    """The events raised since the last :meth:`take`, in the order they happened."""
+
+    def __init__(self) -> None:
+        self._events: list[Event] = []
+
+    def text(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO,
+             key: str | None = None, min_gap_s: float = 1.0) -> None:
+        """A STATUSTEXT (see :class:`Text`)."""
+        self._events.append(Text(text, severity, key, min_gap_s))
+
+    def signal(self, signal: Signal) -> None:
+        self._events.append(signal)
+
+    def take(self) -> Events:
+        """What was raised since the last call (:data:`NONE` if nothing), and empty."""
+        if not self._events:
+            return NONE
+        out = tuple(self._events)
+        self._events.clear()
+        return out

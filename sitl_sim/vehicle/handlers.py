@@ -136,7 +136,7 @@ class Services:
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             result, events = ap.takeoff(p[6])
         elif cmd == M.MAV_CMD_DO_REPOSITION and frame is not None:
-            result, events = ap.reposition(p, frame)  # COMMAND_LONG: UNSUPPORTED, as 4.5+
+            result, events = ap.guided.reposition(p, frame)  # COMMAND_LONG: UNSUPPORTED (4.5+)
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result, events = ap.set_mode(ap.modes["RTL"])
         elif cmd == M.MAV_CMD_NAV_LAND:
@@ -290,8 +290,8 @@ class Services:
             return
         host = self.host
         if msg.current == 2 and msg.mission_type == M.MAV_MISSION_TYPE_MISSION:
-            result, events = self.ap.guided_item(msg.x * 1e-7, msg.y * 1e-7, float(msg.z),
-                                                 msg.frame)
+            result, events = self.ap.guided.mission_item(msg.x * 1e-7, msg.y * 1e-7,
+                                                         float(msg.z), msg.frame)
             if events:
                 host.act(events)
             host.send_to(lk, M.MAVLink_mission_ack_message(
@@ -309,7 +309,8 @@ class Services:
         if not self._for_us(msg.target_system, msg.target_component):
             return
         host = self.host
-        events = self.ap.setpoint(msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt),
-                                  msg.coordinate_frame, msg.type_mask, host.now_s())
+        events = self.ap.guided.setpoint(msg.lat_int * 1e-7, msg.lon_int * 1e-7,
+                                         float(msg.alt), msg.coordinate_frame, msg.type_mask,
+                                         host.now_s())
         if events:
             host.act(events)

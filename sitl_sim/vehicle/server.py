@@ -28,8 +28,8 @@ One :class:`Vehicle` is one simulated autopilot (``swarm vehicle --instance I``)
 * **Pose hook**: ``pose_hook(VehiclePose)`` is called after every physics step with the true
   pose (``swarm vehicle --clock zenoh`` publishes it as VehicleTruth; this module knows
   nothing of Zenoh). A hook with a ``wants(clock_s, reached, armed, custom_mode) -> bool``
-  method is called only on the steps it wants: the pose's lat/lon conversion is then
-  skipped on the others (it was most of a plane's physics step).
+  method is called only on the steps it wants: the pose's lat/lon conversion, most of the
+  cost of a plane's physics step, is then skipped on the others.
 
 Sockets are event-driven (:mod:`selectors`); messages are built once per loop pass and
 encoded per link. Streams are due on one grid of sim time (multiples of each interval), so
@@ -74,44 +74,15 @@ def _next_slot(t: float, iv: float) -> float:
     return k * iv
 
 
-class _FromAutopilot:
-    """A read-only :class:`Vehicle` attribute that is its autopilot's (tests, tools)."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-
-    def __get__(self, obj: Vehicle | None, owner: type | None = None) -> Any:
-        return self if obj is None else getattr(obj.autopilot, self.name)
-
-    def __set__(self, obj: Vehicle, value: object) -> None:
-        raise AttributeError(f"Vehicle.{self.name} is the autopilot's: set it there")
-
-
 class Vehicle:
     """One simulated ArduPilot vehicle serving MAVLink on real sockets.
 
     ``start()`` runs it in a thread (tests); ``run(stop)`` runs it in the caller's thread
-    (the CLI). ``stop()`` ends it and closes its sockets.
+    (the CLI). ``stop()`` ends it and closes its sockets. The flight state (mode, arming,
+    target, home) is its ``autopilot``'s, the guided-setpoint counts its
+    ``autopilot.guided``'s; the vehicle itself counts messages, physics steps and lockstep
+    holds.
     """
-
-    # flight state and counters, as the autopilot has them
-    armed = _FromAutopilot()
-    airborne = _FromAutopilot()
-    phase = _FromAutopilot()
-    mode = _FromAutopilot()
-    mode_name = _FromAutopilot()
-    target = _FromAutopilot()
-    target_source = _FromAutopilot()
-    target_reached = _FromAutopilot()
-    home_set = _FromAutopilot()
-    gps_ok = _FromAutopilot()
-    home_lat = _FromAutopilot()
-    home_lon = _FromAutopilot()
-    home_alt_m = _FromAutopilot()
-    last_setpoint_s = _FromAutopilot()
-    setpoints_accepted = _FromAutopilot()
-    setpoints_refused = _FromAutopilot()
-    altitude_only_setpoints = _FromAutopilot()
 
     def __init__(
         self,

@@ -53,8 +53,8 @@ def setpoint(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
              t_s: float = 0.0) -> Events:
     """A companion SET_POSITION_TARGET_GLOBAL_INT at ``north_m``/``east_m`` from home."""
     lat, lon = ap.geo.exact_latlon(north_m, east_m)
-    return ap.setpoint(lat, lon, alt_m, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                       pm.POSITION_ONLY_TYPE_MASK, t_s)
+    return ap.guided.setpoint(lat, lon, alt_m, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                              pm.POSITION_ONLY_TYPE_MASK, t_s)
 
 
 def goto(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
@@ -64,8 +64,8 @@ def goto(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
     if ap.kind == "copter":
         return setpoint(ap, north_m, east_m, alt_m, t_s)
     lat, lon = ap.geo.exact_latlon(north_m, east_m)
-    result, ev = ap.reposition((-1, 0, 0, math.nan, lat * 1e7, lon * 1e7, alt_m),
-                               M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    result, ev = ap.guided.reposition((-1, 0, 0, math.nan, lat * 1e7, lon * 1e7, alt_m),
+                                      M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
     assert result == M.MAV_RESULT_ACCEPTED, texts(ev)
     return ev
 
@@ -292,7 +292,7 @@ def test_copter_setpoints_refused_outside_guided_or_the_fence() -> None:
     ap.set_mode(ap.modes["LOITER"])
     # outside GUIDED a setpoint is ignored without a word, as on ArduPilot (a message, no ACK)
     assert texts(setpoint(ap, 100.0, 0.0, 60.0)) == []
-    assert ap.setpoints_refused == 2 and ap.setpoints_accepted == 0
+    assert ap.guided.setpoints_refused == 2 and ap.guided.setpoints_accepted == 0
 
 
 def test_plane_global_setpoint_changes_only_the_altitude() -> None:
@@ -304,10 +304,10 @@ def test_plane_global_setpoint_changes_only_the_altitude() -> None:
     n0, e0, _ = ap.target
     setpoint(ap, -3000.0, 2000.0, 150.0)
     assert ap.target == (n0, e0, 150.0) and ap.target_source == "reposition"
-    assert ap.altitude_only_setpoints == 1 and ap.mode_name == "GUIDED"
+    assert ap.guided.altitude_only_setpoints == 1 and ap.mode_name == "GUIDED"
     lat, lon = ap.geo.exact_latlon(0.0, 0.0)
-    ap.setpoint(lat, lon, 90.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                pm.POSITION_ONLY_TYPE_MASK | M.POSITION_TARGET_TYPEMASK_Z_IGNORE, 0.0)
+    ap.guided.setpoint(lat, lon, 90.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                       pm.POSITION_ONLY_TYPE_MASK | M.POSITION_TARGET_TYPEMASK_Z_IGNORE, 0.0)
     assert ap.target == (n0, e0, 150.0)
 
 
@@ -333,17 +333,17 @@ def test_change_speed_answers_as_ardupilot() -> None:
     assert cp.change_speed(1, 5.0, -1)[0] == failed
 
 
-def test_guided_item_sets_the_point_in_guided_only() -> None:
+def test_a_fly_to_here_item_sets_the_point_in_guided_only() -> None:
     ap = make_autopilot()
     take_off(ap, 60.0)
     lat, lon = ap.geo.exact_latlon(1000.0, 0.0)
     frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ACCEPTED
+    assert ap.guided.mission_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ACCEPTED
     assert ap.target_source == "reposition" and ap.target[2] == 80.0
-    assert ap.guided_item(lat, lon, 80.0, M.MAV_FRAME_BODY_NED)[0] == (
+    assert ap.guided.mission_item(lat, lon, 80.0, M.MAV_FRAME_BODY_NED)[0] == (
         M.MAV_MISSION_UNSUPPORTED_FRAME)
     ap.set_mode(ap.modes["LOITER"])
-    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR
+    assert ap.guided.mission_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR
 
 
 def test_a_repeated_reposition_changes_nothing() -> None:

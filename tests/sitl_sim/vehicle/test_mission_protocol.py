@@ -66,7 +66,7 @@ def test_mission_round_trip_home_first_and_its_id(plane) -> None:  # noqa: ANN00
     v, c = plane
     # an empty mission is its home item (ArduPilot's AP_Mission), with no id
     empty = c.download_plan(MISSION)
-    assert len(empty) == 1 and empty[0].x == round(v.home_lat * 1e7)
+    assert len(empty) == 1 and empty[0].x == round(v.autopilot.home_lat * 1e7)
     assert _ids(c) == (0, 0, 0)
     plan = waypoints(v, [(500, 0), (500, 500), (0, 500)])
     c.send(M.MAVLink_mission_count_message(1, 1, len(plan), MISSION))
@@ -82,7 +82,8 @@ def test_mission_round_trip_home_first_and_its_id(plane) -> None:  # noqa: ANN00
     assert ack.type == M.MAV_MISSION_ACCEPTED and opaque_id(ack) != 0
     got = c.download_plan(MISSION)
     assert len(got) == 4
-    assert (got[0].x, got[0].y) == (round(v.home_lat * 1e7), round(v.home_lon * 1e7))
+    ap = v.autopilot
+    assert (got[0].x, got[0].y) == (round(ap.home_lat * 1e7), round(ap.home_lon * 1e7))
     for a, b in zip(got[1:], plan[1:], strict=True):
         assert (a.command, a.frame, a.x, a.y, a.z) == (b.command, b.frame, b.x, b.y, b.z)
     # MISSION_CURRENT: 3 items (home not counted), not started, the new plan's id
@@ -209,7 +210,7 @@ def test_copter_auto_flies_takeoff_waypoints_and_lands() -> None:
                and m.relative_alt > 25_000, 30)
         c.wait("MISSION_CURRENT", lambda m: m.seq == 4, 20)
         c.text("Landed", timeout_s=60)
-        assert not v.armed
+        assert not v.autopilot.armed
     finally:
         c.close()
         v.stop()

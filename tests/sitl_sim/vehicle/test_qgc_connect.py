@@ -85,7 +85,7 @@ def test_qgroundcontrol_connection_sequence_gets_complete_answers() -> None:
         c.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3, 10)
         assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
         home = c.wait("HOME_POSITION")
-        assert home.latitude == round(v.home_lat * 1e7)
+        assert home.latitude == round(v.autopilot.home_lat * 1e7)
         # 7. a 3-waypoint mission and a 4-vertex fence, each uploaded and read back
         rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
         wps = [M.MAVLink_mission_item_int_message(1, 1, 0, 0, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0)]

@@ -260,10 +260,10 @@ def test_signing_vehicle_ignores_unsigned_commands(tmp_path) -> None:
         # ... but its commands are ignored: no ACK, not armed
         plain.send(pm.command_long(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))
         assert "COMMAND_ACK" not in {m.get_type() for m in plain.collect(0.3)}
-        assert not v.armed
+        assert not v.autopilot.armed
         assert v.rx_errors >= 1
         assert signed.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        assert v.armed
+        assert v.autopilot.armed
     finally:
         plain.close()
         signed.close()

@@ -56,7 +56,7 @@ def test_arming_refused_during_warmup_then_accepted() -> None:
         c.wait("HEARTBEAT")
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
         assert "GPS" in c.text("PreArm")
-        assert not v.armed
+        assert not v.autopilot.armed
         c.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3, timeout_s=10)
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # a repeat is harmless
@@ -76,12 +76,12 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
     client = gcs(v.ports["serial0"])
     try:
         fly(client, v, 60.0)
-        assert v.phase == "air"
+        assert v.autopilot.phase == "air"
         # behind and to the side of the plane (it climbs out northbound): it must turn back
         lat, lon = offset(v, -1500.0, 900.0)
         n0 = len(poses)
         assert client.command_int(pm.do_reposition(1, 1, lat, lon, 120.0)) == 0
-        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
+        assert client.wait_until(lambda: v.autopilot.target_reached, 8.0), "plane did not get there"
         hit = next(p for p in poses[n0:] if p.reached)
         # reached by WP_RADIUS (it flew over the point), not by the finish line; the vehicle
         # checks 5 m in its own frame, this check sees the setpoint through MAVLink's 1e-7 deg
@@ -104,7 +104,7 @@ def test_plane_guided_flies_over_its_target_then_loiters() -> None:
         assert max(banks) <= math.radians(45.0) + 1e-3
         r = v.cfg.loiter_radius_m
         assert r * 0.8 < sorted(radii)[len(radii) // 2] < r * 1.3
-        assert v.mode_name == "GUIDED" and sum(p.reached for p in poses) == 1
+        assert v.autopilot.mode_name == "GUIDED" and sum(p.reached for p in poses) == 1
     finally:
         client.close()
         v.stop()
@@ -119,7 +119,7 @@ def test_plane_decision_radius_reaches_at_the_radius() -> None:
         fly(client, v, 60.0)
         lat, lon = offset(v, 1500.0, 300.0)
         assert client.command_int(pm.do_reposition(1, 1, lat, lon, 60.0)) == 0
-        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
+        assert client.wait_until(lambda: v.autopilot.target_reached, 8.0), "plane did not get there"
         hit = next(p for p in poses if p.reached)
         d = geo_dist_m(lat, lon, hit.lat_deg, hit.lon_deg)
         assert 150.0 - 40.0 * 0.1 - 0.01 <= d <= 150.0  # first physics step inside
@@ -151,7 +151,7 @@ def test_a_pose_hook_with_wants_gets_only_the_poses_it_wants() -> None:
         fly(client, v, 60.0)
         lat, lon = offset(v, 1500.0, 300.0)
         assert client.command_int(pm.do_reposition(1, 1, lat, lon, 60.0)) == 0
-        assert client.wait_until(lambda: v.target_reached, 8.0), "plane did not get there"
+        assert client.wait_until(lambda: v.autopilot.target_reached, 8.0), "plane did not get there"
         assert hook.asked > 100  # asked on every physics step ...
         assert len(hook.poses) == 1 and hook.poses[0].reached  # ... built only when wanted
         d = geo_dist_m(lat, lon, hook.poses[0].lat_deg, hook.poses[0].lon_deg)
@@ -218,8 +218,9 @@ def test_out_of_range_targets_refused_and_keeps_flying(client: GroundStation,
     fly(client, vehicle, 50.0)
     lat, lon = offset(vehicle, 1000.0, 0.0)
     assert client.command_int(pm.do_reposition(1, 1, lat, lon, 100.0)) == 0
-    good = vehicle.target
-    accepted = vehicle.setpoints_accepted
+    ap = vehicle.autopilot
+    good = ap.target
+    accepted = ap.guided.setpoints_accepted
     far_lat, far_lon = offset(vehicle, 200_000.0, 0.0)
     assert client.command_int(pm.do_reposition(1, 1, far_lat, far_lon, 100.0)) == (
         M.MAV_RESULT_FAILED)
@@ -241,12 +242,12 @@ def test_out_of_range_targets_refused_and_keeps_flying(client: GroundStation,
     client.send(nan_alt)
     client.send(pm.position_target_global_int(1, 1, lat, lon, 5000.0))
     assert client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
-    assert vehicle.target == good and vehicle.setpoints_accepted == accepted
-    assert vehicle.setpoints_refused >= 5
+    assert ap.target == good and ap.guided.setpoints_accepted == accepted
+    assert ap.guided.setpoints_refused >= 5
     m0 = client.wait("GLOBAL_POSITION_INT")
     m1 = client.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > m0.time_boot_ms + 2000)
     assert m1.relative_alt > 40000 and (m1.lat, m1.lon) != (m0.lat, m0.lon)
-    assert vehicle.mode_name == "GUIDED" and vehicle.armed
+    assert ap.mode_name == "GUIDED" and ap.armed
 
 
 def test_area_limits_setpoints() -> None:
@@ -284,12 +285,13 @@ def test_plane_ignores_a_global_setpoints_position_and_takes_guided_points(
     is UNSUPPORTED, a MISSION_ITEM_INT with current = 2 sets the guided point (MISSION_ACK
     ACCEPTED), and it stays in GUIDED with no setpoints at all."""
     fly(client, vehicle, 50.0)
-    hold = vehicle.target
+    ap = vehicle.autopilot
+    hold = ap.target
     lat, lon = offset(vehicle, 2000.0, 1000.0)
     client.send(pm.position_target_global_int(1, 1, lat, lon, 90.0))
     assert client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
-    assert vehicle.target[:2] == hold[:2] and vehicle.target[2] == 90.0
-    assert vehicle.altitude_only_setpoints == 1
+    assert ap.target[:2] == hold[:2] and ap.target[2] == 90.0
+    assert ap.guided.altitude_only_setpoints == 1
     assert client.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, 684.0) == (
         M.MAV_RESULT_UNSUPPORTED)
     item = M.MAVLink_mission_item_int_message(
@@ -297,12 +299,12 @@ def test_plane_ignores_a_global_setpoints_position_and_takes_guided_points(
         math.nan, int(lat * 1e7), int(lon * 1e7), 80.0, M.MAV_MISSION_TYPE_MISSION)
     client.send(item)
     assert client.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
-    n, e = vehicle.autopilot.geo.to_ne(lat, lon)
-    assert vehicle.target == pytest.approx((n, e, 80.0), abs=0.05)
+    n, e = ap.geo.to_ne(lat, lon)
+    assert ap.target == pytest.approx((n, e, 80.0), abs=0.05)
     m0 = client.wait("GLOBAL_POSITION_INT")
     client.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > m0.time_boot_ms + 30_000,
                 timeout_s=10)
-    assert vehicle.mode_name == "GUIDED" and dist_m(vehicle, client.wait(
+    assert ap.mode_name == "GUIDED" and dist_m(vehicle, client.wait(
         "GLOBAL_POSITION_INT"), lat, lon) < dist_m(vehicle, m0, lat, lon) - 500
 
 
@@ -331,6 +333,7 @@ def test_local_frame_is_exact_geodesy() -> None:
 
 def test_rtl_and_modes_via_set_mode(client: GroundStation, vehicle: Vehicle) -> None:
     fly(client, vehicle, 50.0)
+    ap = vehicle.autopilot
     assert client.command(M.MAV_CMD_DO_SET_MODE, 1, 12) == 0
     client.wait("HEARTBEAT", lambda m: m.custom_mode == 12)
     client.send(M.MAVLink_set_mode_message(1, 1, 11))
@@ -339,10 +342,10 @@ def test_rtl_and_modes_via_set_mode(client: GroundStation, vehicle: Vehicle) -> 
         M.MAV_RESULT_FAILED)
     # RTL climbs to RTL_ALTITUDE and circles home
     client.wait("GLOBAL_POSITION_INT", lambda m: abs(m.relative_alt - 100000) < 2000
-                and dist_m(vehicle, m, vehicle.home_lat, vehicle.home_lon) < 400, timeout_s=8)
+                and dist_m(vehicle, m, ap.home_lat, ap.home_lon) < 400, timeout_s=8)
     # disarming in flight is refused
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_FAILED
-    assert vehicle.armed
+    assert ap.armed
 
 
 @pytest.mark.slow

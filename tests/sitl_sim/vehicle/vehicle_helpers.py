@@ -54,7 +54,7 @@ def fly(c: GroundStation, v: Vehicle, alt_m: float = 60.0) -> None:
 
 
 def offset(v: Vehicle, north_m: float, east_m: float) -> tuple[float, float]:
-    lat0, lon0 = v.home_lat, v.home_lon
+    lat0, lon0 = v.autopilot.home_lat, v.autopilot.home_lon
     lat = lat0 + math.degrees(north_m / 6371000.0)
     lon = lon0 + math.degrees(east_m / (6371000.0 * math.cos(math.radians(lat0))))
     return lat, lon
