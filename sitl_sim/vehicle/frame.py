@@ -17,6 +17,9 @@ from sitl_sim.vehicle.config import VehicleError
 #: its anchor: the second-order error it neglects stays under half of MAVLink's lat/lon
 #: resolution (1e-7 deg, ~1.1 cm); a shorter distance costs re-anchors for nothing visible
 GEO_ANCHOR_M = 200.0
+#: an anchor: (north_m, east_m, lat_deg, lon_deg) there, then d lat / d north, d lat / d east,
+#: d lon / d north, d lon / d east (deg per m)
+_Anchor = tuple[float, float, float, float, float, float, float, float]
 
 
 class LocalFrame:
@@ -43,7 +46,7 @@ class LocalFrame:
             raise VehicleError(f"geodetic frame: {exc}") from None
         self.home_ne = (float(hn), float(he))  # home in the frame
         self._ne_cache: dict[tuple[float, float], tuple[float, float]] = {}
-        self._anchor: tuple[float, float, float, float, float, float, float, float] | None = None
+        self._anchor: _Anchor | None = None
         self.reanchors = 0
 
     def to_ne(self, lat: float, lon: float) -> tuple[float, float]:
@@ -74,7 +77,7 @@ class LocalFrame:
         lon = a[3] + a[6] * dn + a[7] * de
         return lat, (lon + 180.0) % 360.0 - 180.0
 
-    def _reanchor(self, n_m: float, e_m: float) -> tuple[float, ...]:
+    def _reanchor(self, n_m: float, e_m: float) -> _Anchor:
         hn, he = self.home_ne
         lat, lon, _ = self.frame.ned_to_latlon(np.array([n_m, n_m + 1.0, n_m]) + hn,
                                                np.array([e_m, e_m, e_m + 1.0]) + he)
@@ -85,7 +88,7 @@ class LocalFrame:
         def dlon(x: float) -> float:
             return (x - lon0 + 180.0) % 360.0 - 180.0
 
-        self._anchor = (n_m, e_m, lat0, lon0, lat_n - lat0, lat_e - lat0, dlon(lon_n),
-                        dlon(lon_e))
+        anchor = (n_m, e_m, lat0, lon0, lat_n - lat0, lat_e - lat0, dlon(lon_n), dlon(lon_e))
+        self._anchor = anchor
         self.reanchors += 1
-        return self._anchor
+        return anchor

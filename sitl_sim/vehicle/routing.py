@@ -3,7 +3,7 @@
 ArduPilot forwards what one link receives to its other links, so a ground station on
 SERIAL0 sees the companion computer's HEARTBEAT and STATUSTEXT, and a command a ground
 station addresses to the companion computer reaches it. :class:`Router` is those rules,
-over any hashable link objects (no sockets here):
+over any link objects, told apart by identity (no sockets here):
 
 * **learning**: every message received on a link teaches the route ``(sysid, compid) ->
   link``; the vehicle's own ``(sysid, compid)`` and sysid 0 are never learned;
@@ -21,8 +21,8 @@ over any hashable link objects (no sockets here):
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Iterable
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, Generic, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -30,6 +30,8 @@ _NO_FORWARD = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO, mavlink2.MAVLINK_MSG_ID_
                          mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE})
 #: routes kept (ArduPilot: MAVLINK_MAX_ROUTES = 20); the oldest goes first beyond this
 MAX_ROUTES = 64
+#: a link (the server's :class:`~sitl_sim.vehicle.links.Link`; anything in a test)
+L = TypeVar("L")
 
 
 def targets(msg: Any) -> tuple[int, int]:
@@ -40,20 +42,21 @@ def targets(msg: Any) -> tuple[int, int]:
     return (int(ts) if isinstance(ts, int) else -1, int(tc) if isinstance(tc, int) else -1)
 
 
-class Router:
-    """The routing table of vehicle ``(sysid, compid)`` (see the module docstring)."""
+class Router(Generic[L]):
+    """The routing table of vehicle ``(sysid, compid)`` over links of type ``L`` (see the
+    module docstring)."""
 
     def __init__(self, sysid: int, compid: int) -> None:
         self.sysid = sysid
         self.compid = compid
-        self.routes: list[tuple[int, int, Hashable]] = []  # (sysid, compid, link)
+        self.routes: list[tuple[int, int, L]] = []  # (sysid, compid, link)
         self.forwarded = 0
 
-    def forget(self, link: Hashable) -> None:
+    def forget(self, link: L) -> None:
         """``link`` went away: drop its routes."""
         self.routes = [r for r in self.routes if r[2] is not link]
 
-    def _learn(self, link: Hashable, sysid: int, compid: int) -> None:
+    def _learn(self, link: L, sysid: int, compid: int) -> None:
         if sysid == 0 or (sysid == self.sysid and compid == self.compid):
             return
         for r in self.routes:
@@ -63,7 +66,7 @@ class Router:
         if len(self.routes) > MAX_ROUTES:
             del self.routes[0]
 
-    def route(self, link: Hashable, msg: Any, links: Iterable[Hashable]) -> tuple[list, bool]:
+    def route(self, link: L, msg: Any, links: Iterable[L]) -> tuple[list[L], bool]:
         """``msg`` arrived on ``link``; ``links`` are all the vehicle's links now.
 
         Returns ``(forward_to, handle_locally)``: the links to send its bytes to unchanged,
@@ -78,9 +81,9 @@ class Router:
         links = list(links)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             known = {id(r[2]) for r in self.routes if r[0] == src_sys and r[1] == src_comp}
-            out = [lk for lk in links if lk is not link and id(lk) not in known]
-            self.forwarded += len(out)
-            return out, True
+            to_all = [lk for lk in links if lk is not link and id(lk) not in known]
+            self.forwarded += len(to_all)
+            return to_all, True
         ts, tc = targets(msg)
         bcast_sys = ts in (0, -1)
         bcast_comp = tc in (0, -1)
@@ -91,7 +94,7 @@ class Router:
         live = {id(lk) for lk in links}
         if any(id(r[2]) not in live for r in self.routes):
             self.routes = [r for r in self.routes if id(r[2]) in live]  # links gone
-        out: list = []
+        out: list[L] = []
         for r_sys, r_comp, lk in self.routes:
             if lk is link or any(lk is o for o in out):
                 continue

@@ -102,7 +102,6 @@ class Vehicle:
         self.sysid = cfg.sysid
         self.compid = pm.AUTOPILOT_COMPONENT
         self.kind = cfg.frame
-        self.modes = pm.mode_table(self.kind)
         self._signing_key: bytes | None = None
         if cfg.signing_key_file:
             try:
@@ -131,7 +130,7 @@ class Vehicle:
         self._t_phys = self._t_boot
         self.telemetry = Telemetry(self.sysid, self.autopilot, self._t_boot, self.epoch_unix_s)
         self.services = Services(self)
-        self.router = Router(self.sysid, self.compid)
+        self.router: Router[Link] = Router(self.sysid, self.compid)
         self._intervals = default_intervals(cfg)
         self._last_hb_wall = 0.0
         self._cache_hb_t = 0.0  # next sim-time HEARTBEAT slot
@@ -194,10 +193,6 @@ class Vehicle:
     def rx_errors(self) -> int:
         """Bad MAVLink input dropped so far, over every link (closed ones included)."""
         return self._net.rx_errors
-
-    @property
-    def commands_handled(self) -> int:
-        return self.services.commands_handled
 
     def now_s(self) -> float:
         """Sim seconds since this vehicle booted."""

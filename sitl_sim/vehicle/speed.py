@@ -16,20 +16,30 @@ Pure. The rules, read in ArduPilot's source:
 
 from __future__ import annotations
 
+import enum
 import math
+from typing import Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_sim.vehicle.params import ParamTable
 
 M = mavlink2
+
+
+class _Keep(enum.Enum):
+    KEEP = "keep"
+
+
 #: "leave the commanded speed as it is" (the speed to fly is unchanged)
-KEEP = object()
+KEEP = _Keep.KEEP
+#: a commanded speed (m/s), None (the parameter's) or :data:`KEEP`
+Speed = float | None | Literal[_Keep.KEEP]
 
 
 def speed_command(plane: bool, mode: str, params: ParamTable,
                   speed_type: float, v: float,
-                  throttle_pct: float) -> tuple[int, float | None | object, str]:
+                  throttle_pct: float) -> tuple[int, Speed, str]:
     """``(MAV_RESULT, speed, text)``: ``speed`` the commanded speed to fly from now (None:
     the parameter's; :data:`KEEP`: unchanged), ``text`` a warning to say ("" for none)."""
     kind = int(speed_type) if math.isfinite(speed_type) else -1

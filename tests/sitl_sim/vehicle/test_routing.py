@@ -92,7 +92,7 @@ def test_companion_and_ground_station_hear_each_other_through_the_vehicle(
         gcs.send(M.MAVLink_command_long_message(1, pm.COMPANION_COMPONENT, 31000, 0, 1, 0, 0,
                                                 0, 0, 0, 0))
         got = comp.wait("COMMAND_LONG", lambda m: m.command == 31000)
-        assert got.get_srcSystem() == 255 and vehicle.commands_handled == 0
+        assert got.get_srcSystem() == 255 and vehicle.services.commands_handled == 0
         comp.send(M.MAVLink_command_ack_message(31000, M.MAV_RESULT_UNSUPPORTED, 0, 0, 255,
                                                 190))
         ack = gcs.wait("COMMAND_ACK", lambda m: m.command == 31000)
