@@ -3,9 +3,13 @@
 ``swarm vehicle`` (:mod:`sitl_sim.vehicle.cli`) runs one; the modules, lowest first:
 :mod:`~sitl_sim.vehicle.config` (VehicleConfig), :mod:`~sitl_sim.vehicle.frame`
 (LocalFrame), :mod:`~sitl_sim.vehicle.params`, :mod:`~sitl_sim.vehicle.physics`,
+:mod:`~sitl_sim.vehicle.speed`, :mod:`~sitl_sim.vehicle.battery`,
 :mod:`~sitl_sim.vehicle.fence`, :mod:`~sitl_sim.vehicle.events`,
-:mod:`~sitl_sim.vehicle.autopilot` (the stepped flight core),
+:mod:`~sitl_sim.vehicle.plans`, :mod:`~sitl_sim.vehicle.auto` (AUTO),
+:mod:`~sitl_sim.vehicle.guided` (guided points from peers),
+:mod:`~sitl_sim.vehicle.autopilot` (the stepped flight core that holds those parts),
 :mod:`~sitl_sim.vehicle.telemetry`, :mod:`~sitl_sim.vehicle.links`,
+:mod:`~sitl_sim.vehicle.routing`, :mod:`~sitl_sim.vehicle.plan_transfer`,
 :mod:`~sitl_sim.vehicle.handlers`, :mod:`~sitl_sim.vehicle.server` (Vehicle) and
 :mod:`~sitl_sim.vehicle.truth` (VehicleTruth over Zenoh, for the CLI only).
 """

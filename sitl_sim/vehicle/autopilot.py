@@ -17,9 +17,9 @@ part's (:class:`~sitl_sim.vehicle.auto.MissionRunner`, through
   param3 gave, else ``WP_LOITER_RAD``; a copter reaches it within ``WPNAV_RADIUS`` (and
   1 m of altitude) and holds there;
 * a plane takes its guided point only from ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT) or a
-  MISSION_ITEM_INT with ``current = 2``: SET_POSITION_TARGET_GLOBAL_INT changes only its
-  altitude (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``); a copter flies
-  to the position of either;
+  MISSION_ITEM_INT with ``current = 2``, and SET_POSITION_TARGET_GLOBAL_INT changes only
+  its altitude; a copter flies to the position of any of them (the ``guided`` part's
+  rules, :mod:`~sitl_sim.vehicle.guided`);
 * no timeout changes the mode: a plane keeps circling its guided point, a copter keeps
   holding (ArduCopter's GUID_TIMEOUT stops velocity/acceleration targets only, and this
   simulator takes position targets only);

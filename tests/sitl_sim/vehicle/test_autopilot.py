@@ -3,7 +3,9 @@
 :class:`~sitl_sim.vehicle.autopilot.Autopilot` over :mod:`~sitl_sim.vehicle.physics`:
 the plane's turn rate and loiter circle, the copter's speed and acceleration limits, the
 "reached" rule (WP_RADIUS or the finish line), takeoff, no position-target timeout, and
-the lockstep hold/release requests it returns.
+the lockstep hold/release requests it returns; its guided part
+(:class:`~sitl_sim.vehicle.guided.GuidedTargets`): which guided points each frame takes,
+what a repeat changes, DO_REPOSITION's loiter radius.
 """
 
 from __future__ import annotations
@@ -170,6 +172,37 @@ def test_plane_reaches_a_point_ahead_within_wp_radius() -> None:
     assert ap.mode_name == "GUIDED"
     d = math.hypot(s.n_m - tgt[0], s.e_m - tgt[1])
     assert abs(d - ap.params["WP_LOITER_RAD"]) < 0.05 * ap.params["WP_LOITER_RAD"]
+
+
+def test_reposition_param3_sets_the_plane_loiter_radius_until_the_mode_changes() -> None:
+    """DO_REPOSITION's param3 > 0: the plane circles its point at that radius (ArduPlane);
+    any mode change brings WP_LOITER_RAD back; a copter has no loiter radius."""
+    ap = make_autopilot(loiter_radius_m=250.0)
+    take_off(ap, 60.0)
+    s = ap.state
+    tgt = (s.n_m + 1500.0 * math.cos(s.yaw_rad), s.e_m + 1500.0 * math.sin(s.yaw_rad))
+    lat, lon = ap.geo.exact_latlon(*tgt)
+    result, _ = ap.guided.reposition((-1, 0, 400.0, math.nan, lat * 1e7, lon * 1e7, 60.0),
+                                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert result == M.MAV_RESULT_ACCEPTED and ap.guided.loiter_radius_m == 400.0
+    fly_until_reached(ap)
+    for _ in range(3000):  # settle onto the circle
+        ap.step(DT_S)
+    d = math.hypot(s.n_m - tgt[0], s.e_m - tgt[1])
+    assert abs(d - 400.0) < 0.02 * 400.0
+    ap.set_mode(ap.modes["LOITER"])
+    assert ap.guided.loiter_radius_m == 0.0
+    ap.set_mode(ap.modes["GUIDED"])
+    for _ in range(3000):  # GUIDED again: round the point it holds at WP_LOITER_RAD
+        ap.step(DT_S)
+    cn, ce, _ = ap.target
+    assert abs(math.hypot(s.n_m - cn, s.e_m - ce) - 250.0) < 0.02 * 250.0
+    cp = make_autopilot(frame="copter")
+    take_off(cp, 20.0)
+    lat, lon = cp.geo.exact_latlon(50.0, 0.0)
+    assert cp.guided.reposition((-1, 0, 400.0, math.nan, lat * 1e7, lon * 1e7, 20.0),
+                                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)[0] == M.MAV_RESULT_ACCEPTED
+    assert cp.guided.loiter_radius_m == 0.0
 
 
 def test_plane_reaches_a_point_it_cannot_turn_onto_at_the_finish_line() -> None:
