@@ -3,7 +3,9 @@
 :class:`~sitl_sim.vehicle.autopilot.Autopilot` over :mod:`~sitl_sim.vehicle.physics`:
 the plane's turn rate and loiter circle, the copter's speed and acceleration limits, the
 "reached" rule (WP_RADIUS or the finish line), takeoff, no position-target timeout, and
-the lockstep hold/release requests it returns.
+the lockstep hold/release requests it returns; its guided part
+(:class:`~sitl_sim.vehicle.guided.GuidedTargets`): which guided points each frame takes,
+what a repeat changes, DO_REPOSITION's loiter radius.
 """
 
 from __future__ import annotations
@@ -53,8 +55,8 @@ def setpoint(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
              t_s: float = 0.0) -> Events:
     """A companion SET_POSITION_TARGET_GLOBAL_INT at ``north_m``/``east_m`` from home."""
     lat, lon = ap.geo.exact_latlon(north_m, east_m)
-    return ap.setpoint(lat, lon, alt_m, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                       pm.POSITION_ONLY_TYPE_MASK, t_s)
+    return ap.guided.setpoint(lat, lon, alt_m, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                              pm.POSITION_ONLY_TYPE_MASK, t_s)
 
 
 def goto(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
@@ -64,8 +66,8 @@ def goto(ap: Autopilot, north_m: float, east_m: float, alt_m: float,
     if ap.kind == "copter":
         return setpoint(ap, north_m, east_m, alt_m, t_s)
     lat, lon = ap.geo.exact_latlon(north_m, east_m)
-    result, ev = ap.reposition((-1, 0, 0, math.nan, lat * 1e7, lon * 1e7, alt_m),
-                               M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    result, ev = ap.guided.reposition((-1, 0, 0, math.nan, lat * 1e7, lon * 1e7, alt_m),
+                                      M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
     assert result == M.MAV_RESULT_ACCEPTED, texts(ev)
     return ev
 
@@ -170,6 +172,37 @@ def test_plane_reaches_a_point_ahead_within_wp_radius() -> None:
     assert ap.mode_name == "GUIDED"
     d = math.hypot(s.n_m - tgt[0], s.e_m - tgt[1])
     assert abs(d - ap.params["WP_LOITER_RAD"]) < 0.05 * ap.params["WP_LOITER_RAD"]
+
+
+def test_reposition_param3_sets_the_plane_loiter_radius_until_the_mode_changes() -> None:
+    """DO_REPOSITION's param3 > 0: the plane circles its point at that radius (ArduPlane);
+    any mode change brings WP_LOITER_RAD back; a copter has no loiter radius."""
+    ap = make_autopilot(loiter_radius_m=250.0)
+    take_off(ap, 60.0)
+    s = ap.state
+    tgt = (s.n_m + 1500.0 * math.cos(s.yaw_rad), s.e_m + 1500.0 * math.sin(s.yaw_rad))
+    lat, lon = ap.geo.exact_latlon(*tgt)
+    result, _ = ap.guided.reposition((-1, 0, 400.0, math.nan, lat * 1e7, lon * 1e7, 60.0),
+                                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert result == M.MAV_RESULT_ACCEPTED and ap.guided.loiter_radius_m == 400.0
+    fly_until_reached(ap)
+    for _ in range(3000):  # settle onto the circle
+        ap.step(DT_S)
+    d = math.hypot(s.n_m - tgt[0], s.e_m - tgt[1])
+    assert abs(d - 400.0) < 0.02 * 400.0
+    ap.set_mode(ap.modes["LOITER"])
+    assert ap.guided.loiter_radius_m == 0.0
+    ap.set_mode(ap.modes["GUIDED"])
+    for _ in range(3000):  # GUIDED again: round the point it holds at WP_LOITER_RAD
+        ap.step(DT_S)
+    cn, ce, _ = ap.target
+    assert abs(math.hypot(s.n_m - cn, s.e_m - ce) - 250.0) < 0.02 * 250.0
+    cp = make_autopilot(frame="copter")
+    take_off(cp, 20.0)
+    lat, lon = cp.geo.exact_latlon(50.0, 0.0)
+    assert cp.guided.reposition((-1, 0, 400.0, math.nan, lat * 1e7, lon * 1e7, 20.0),
+                                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)[0] == M.MAV_RESULT_ACCEPTED
+    assert cp.guided.loiter_radius_m == 0.0
 
 
 def test_plane_reaches_a_point_it_cannot_turn_onto_at_the_finish_line() -> None:
@@ -292,7 +325,7 @@ def test_copter_setpoints_refused_outside_guided_or_the_fence() -> None:
     ap.set_mode(ap.modes["LOITER"])
     # outside GUIDED a setpoint is ignored without a word, as on ArduPilot (a message, no ACK)
     assert texts(setpoint(ap, 100.0, 0.0, 60.0)) == []
-    assert ap.setpoints_refused == 2 and ap.setpoints_accepted == 0
+    assert ap.guided.setpoints_refused == 2 and ap.guided.setpoints_accepted == 0
 
 
 def test_plane_global_setpoint_changes_only_the_altitude() -> None:
@@ -304,10 +337,10 @@ def test_plane_global_setpoint_changes_only_the_altitude() -> None:
     n0, e0, _ = ap.target
     setpoint(ap, -3000.0, 2000.0, 150.0)
     assert ap.target == (n0, e0, 150.0) and ap.target_source == "reposition"
-    assert ap.altitude_only_setpoints == 1 and ap.mode_name == "GUIDED"
+    assert ap.guided.altitude_only_setpoints == 1 and ap.mode_name == "GUIDED"
     lat, lon = ap.geo.exact_latlon(0.0, 0.0)
-    ap.setpoint(lat, lon, 90.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                pm.POSITION_ONLY_TYPE_MASK | M.POSITION_TARGET_TYPEMASK_Z_IGNORE, 0.0)
+    ap.guided.setpoint(lat, lon, 90.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                       pm.POSITION_ONLY_TYPE_MASK | M.POSITION_TARGET_TYPEMASK_Z_IGNORE, 0.0)
     assert ap.target == (n0, e0, 150.0)
 
 
@@ -333,17 +366,17 @@ def test_change_speed_answers_as_ardupilot() -> None:
     assert cp.change_speed(1, 5.0, -1)[0] == failed
 
 
-def test_guided_item_sets_the_point_in_guided_only() -> None:
+def test_a_fly_to_here_item_sets_the_point_in_guided_only() -> None:
     ap = make_autopilot()
     take_off(ap, 60.0)
     lat, lon = ap.geo.exact_latlon(1000.0, 0.0)
     frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ACCEPTED
+    assert ap.guided.mission_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ACCEPTED
     assert ap.target_source == "reposition" and ap.target[2] == 80.0
-    assert ap.guided_item(lat, lon, 80.0, M.MAV_FRAME_BODY_NED)[0] == (
+    assert ap.guided.mission_item(lat, lon, 80.0, M.MAV_FRAME_BODY_NED)[0] == (
         M.MAV_MISSION_UNSUPPORTED_FRAME)
     ap.set_mode(ap.modes["LOITER"])
-    assert ap.guided_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR
+    assert ap.guided.mission_item(lat, lon, 80.0, frame)[0] == M.MAV_MISSION_ERROR
 
 
 def test_a_repeated_reposition_changes_nothing() -> None:
