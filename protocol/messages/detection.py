@@ -194,7 +194,8 @@ def reading_from_json(obj: object) -> DetectorReading:
     try:
         return DetectorReading(
             uav=obj["uav"], sensor_id=obj.get("sensor_id", 0), time_us=int(round(t_s * 1e6)),
-            utc=utc, p_d=obj["p_d"], p_f=obj["p_f"], cells=obj.get("cells"), polygon_e7=poly,
+            utc=utc, p_d=obj["p_d"], p_f=obj["p_f"], cells=obj.get("cells"),
+            polygon_e7=None if poly is None else np.asarray(poly, dtype=np.int64),
             det_pos_e7=np.asarray(pos, dtype=np.int64).reshape(-1, 2),
             det_sigma_m=np.asarray(sig, dtype=np.float64),
             det_lr=np.asarray(lr, dtype=np.float64))

@@ -163,7 +163,7 @@ class Layout:
                 named += [n for n in i.bits if n not in self._flagged]
             elif not isinstance(i, Count):
                 named.append(i[0] if isinstance(i, tuple) else i.name)
-        want = [f.name for f in dataclasses.fields(self.cls)]  # type: ignore[arg-type]
+        want = [f.name for f in dataclasses.fields(self.cls)]
         used = {c for a in self.arrays for c in a.counts}
         if sorted(named) != sorted(want) or used != set(self._counts):
             raise TypeError(f"layout of {self.cls.__name__} does not match its fields")
@@ -279,13 +279,13 @@ class Layout:
                 f"{what}: the arrays ({have or 'none sent'}) take {need} payload bytes "
                 f"after the fixed part, found {len(buf) - pos}"
             )
-        for a, shape in zip(self.arrays, shapes, strict=False):
-            if shape is None:
+        for a, got in zip(self.arrays, shapes, strict=False):
+            if got is None:
                 kw[a.name] = None
                 continue
-            raw = np.frombuffer(buf, dtype=a.wire, count=math.prod(shape), offset=pos)
+            raw = np.frombuffer(buf, dtype=a.wire, count=math.prod(got), offset=pos)
             pos += raw.nbytes
-            kw[a.name] = _CONVERT[a.to](a, raw.reshape(shape) if len(shape) > 1 else raw, what)
+            kw[a.name] = _CONVERT[a.to](a, raw.reshape(got) if len(got) > 1 else raw, what)
 
     def _present(
         self, a: Array, counts: dict[str, int], kw: dict[str, Any], shape: tuple[int, ...]
