@@ -1,16 +1,20 @@
-"""The host's CPU use over a run, from ``/proc/stat``: busy, idle and stolen shares.
+"""The host's CPU over a run: busy, idle and stolen shares (``/proc/stat``), and its speed.
 
 A virtual machine's hypervisor can take CPU from it ("steal"): the guest's processes
 then wait for a core although ``top`` shows them idle-free, and every wall-clock latency
 measured meanwhile grows. The launcher samples the counters when the search starts and
 when it ends, so a report says how much of the machine the run actually had. Linux only:
 elsewhere (no ``/proc/stat``) :func:`read_cpu_times` returns None and so does the share.
+:func:`calibration_ms` times a fixed kernel: the reference a timing is read against.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 PROC_STAT = Path("/proc/stat")
 
@@ -69,3 +73,27 @@ def cpu_share(a: CpuTimes | None, b: CpuTimes | None) -> dict[str, float] | None
     return {"busy_pct": round(100.0 * busy / total, 1),
             "idle_pct": round(100.0 * idle / total, 1),
             "steal_pct": round(100.0 * (b.steal - a.steal) / total, 1)}
+
+
+#: the calibration kernel's Python part: ``sum(range(CAL_PY_N))``
+CAL_PY_N = 1_000_000
+#: the calibration kernel's numpy part: ``CAL_NP_REPS`` products of two 200 x 200 matrices
+CAL_NP_REPS = 20
+
+
+def calibration_ms(repeats: int = 5) -> float:
+    """The host's speed now: the best of ``repeats`` wall times (ms) of a fixed kernel --
+    ``sum(range(1e6))`` in Python plus 20 products of two 200 x 200 float64 matrices in
+    numpy (one thread's work). Printed beside a timing, it says how fast the machine was
+    when the timing was taken: two runs compare by the ratio of their figures to it."""
+    a = np.random.default_rng(0).standard_normal((200, 200))
+    best = float("inf")
+    for _ in range(max(1, repeats)):
+        t = time.perf_counter()
+        sum(range(CAL_PY_N))
+        b = a
+        for _ in range(CAL_NP_REPS):
+            b = a @ b
+            b /= np.abs(b).max()
+        best = min(best, time.perf_counter() - t)
+    return round(1000.0 * best, 2)
