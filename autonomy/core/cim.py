@@ -99,7 +99,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from autonomy.core.area import restrict_to_area
+from autonomy.core import grid
 from autonomy.core.belief import TargetBelief, likelihood_factors
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
 from autonomy.core.evidence import bayes_cells, log_lr, uavs_near
@@ -152,9 +152,9 @@ class CIM:
         self.cell_m = float(cell_m)
         self.step_s = float(step_s)
         self.step = int(step)
-        #: the operator's search area (nx, ny) bool once one is applied (:mod:`.area`): the
-        #: map is kept to it; ``plan_mask`` is what plans keep to (the same, or an area
-        #: still to take effect, so the UAVs fly into it before it does)
+        #: the operator's search area (nx, ny) bool once one is applied (:meth:`apply_area`):
+        #: the map is kept to it; ``plan_mask`` is what plans keep to (the same, or an area
+        #: still to take effect, so the UAVs fly into it before it does: :meth:`plan_within`)
         self.area_mask: NDArray[np.bool_] | None = None
         self.plan_mask: NDArray[np.bool_] | None = None
         if prior_p is None:
@@ -387,6 +387,58 @@ class CIM:
         return [estimate(tr, q, self.cell_m) for tr, q in zip(self._tracks, self.track_q,
                                                                strict=True)]
 
+    # -- the search area --------------------------------------------------------------------
+
+    def _area_mask(self, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """``mask`` (nx, ny) as a bool array, checked: the map's shape, and at least one
+        state a UAV can keep flying in (``grid.viable_states``); raises :class:`MapError`."""
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != self.shape:
+            raise MapError(f"area mask of shape {m.shape} for a {self.shape} map")
+        if not grid.viable_states(self.shape, m).any():
+            raise MapError("the area has no cells a UAV can keep flying over")
+        return m
+
+    def plan_within(self, mask: NDArray[np.bool_] | None) -> None:
+        """Plans keep to ``mask`` (nx, ny) from now on (None: the whole grid); the map is
+        unchanged. Set before :meth:`apply_area` so the UAVs are inside when it takes
+        effect."""
+        self.plan_mask = None if mask is None else self._area_mask(mask)
+
+    def apply_area(self, mask: NDArray[np.bool_] | None) -> None:
+        """Keep the map and its plans to the search area ``mask`` (nx, ny) from now on (None:
+        back to the whole grid).
+
+        The belief is renormalised to the area (each reported target taken to be in it)
+        and, after every later step, what the prediction moved out of the area leaves with
+        its share of the weight (:meth:`~autonomy.core.belief.TargetBelief.restrict`); on
+        the ``cells`` belief ``p`` is ``p_min`` outside. Uncertainty, the attractant and
+        the confirmation evidence are 0 (``p_min``) outside: nothing there is worth a look.
+        Plans keep to the area's viability kernel (``grid.viable_states(shape, mask)``).
+        Every agent applies it at the same step the same way, so the maps stay
+        bit-identical."""
+        if mask is None:
+            self.area_mask = self.plan_mask = None
+            return
+        m = self._area_mask(mask)
+        m.setflags(write=False)
+        self.area_mask = self.plan_mask = m
+        self._restrict_to_area(m, renormalise=True)
+
+    def _restrict_to_area(self, mask: NDArray[np.bool_], *, renormalise: bool) -> None:
+        """Zero what lies outside ``mask`` (see :meth:`apply_area`); called by it and after
+        each of the map's steps."""
+        cfg = self.cfg
+        out = ~mask
+        self.chi[out] = 0.0
+        self.s_a[out] = 0.0
+        self.ev[out] = cfg.p_min
+        if self.belief is not None:
+            self.belief.restrict(mask, renormalise=renormalise)
+            self.p = self.planner_map()
+        else:
+            self.p[out] = cfg.p_min
+
     # -- time -------------------------------------------------------------------------------
 
     def advance(self) -> None:
@@ -410,7 +462,7 @@ class CIM:
                     self.track_q = qt / qt.sum(axis=(1, 2), keepdims=True)
         self.step += 1
         if self.area_mask is not None:
-            restrict_to_area(self, self.area_mask, renormalise=False)
+            self._restrict_to_area(self.area_mask, renormalise=False)
         elif self.belief is not None:
             self.p = self.planner_map()
         self._pending = []

@@ -17,6 +17,8 @@ from numpy.typing import NDArray
 
 from autonomy.core.observations import Observations
 
+#: a look's identity within a step: (uav, ix, iy)
+LookKey = tuple[int, int, int]
 #: a logged look's outcome: (detected, likelihood ratio; NaN: the sensor model)
 LookVal = tuple[bool, float]
 
@@ -82,7 +84,7 @@ class ObservationArchive:
                 detected=a[:, 3].astype(bool), lr=None if not a[:, 4].any() else lr.copy()))
         return Observations.concat(parts) if parts else Observations.empty()
 
-    def keys(self, step: int) -> dict[tuple[int, int, int], tuple[bool, float]]:
+    def keys(self, step: int) -> dict[LookKey, LookVal]:
         """Step ``step``'s looks as ``{(uav, ix, iy): (detected, lr)}`` (NaN: no ratio)."""
         blk = self._blocks.get(int(step))
         if blk is None:

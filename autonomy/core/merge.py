@@ -7,8 +7,8 @@ the swarm's shared clock). The agent (:mod:`autonomy.agent.core`) owns one
 Global steps
 ------------
 Step ``g = decision_step(now_s, step_s)`` (:mod:`protocol.mission`) on the shared clock.
-Every observation, own (from the world's sensor on ``sensor/<uav>``) or a peer's (its CIM
-delta), carries the step it was made in. UAVs reach their decision points at different
+Every observation, own (the detector's readings) or a peer's (its CIM delta), carries the
+step it was made in. UAVs reach their decision points at different
 times (diagonal cells take ``sqrt(2)`` longer), so the map is **not** advanced per
 decision but per global step.
 
@@ -45,8 +45,12 @@ step and plans.
   "detected" (a union, so the result does not depend on which copy came first).
 * **Late** observations (for a step already finalized, and not a duplicate) are counted,
   kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) and folded at the next
-  checkpoint by re-finalizing (:mod:`autonomy.core.repair`); so are the looks a peer's
-  history brings (:meth:`MergedCIM.repair`): agents with the same looks, same map.
+  checkpoint by re-finalizing; so are the looks a peer's history brings
+  (:meth:`MergedCIM.repair`): agents with the same looks, same map. The map's
+  :class:`~autonomy.core.repair.MapRepair` (:attr:`MergedCIM.repairer`) keeps what that
+  takes -- the pristine start map, the archive of every folded look, the late looks
+  waiting -- and plans each re-finalization, which this class replays with its own
+  finalization.
 * **Validation** happens before anything is logged: a batch with an out-of-area cell, a
   foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
   the clock is rejected whole (counted per reason), so the map never depends on a
@@ -69,22 +73,17 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.area import apply_area, plan_within
 from autonomy.core.cim import CIM
-from autonomy.core.history import LookVal, ObservationArchive
-from autonomy.core.history import same_look as _same
-from autonomy.core.history import union_look as _union
+from autonomy.core.confirmed import Confirmation
+from autonomy.core.history import LookKey, LookVal, ObservationArchive, same_look, union_look
 from autonomy.core.observations import Observations
-from autonomy.core.repair import RepairMixin
+from autonomy.core.repair import MapRepair, RepairResult, StepLookKey
 from autonomy.errors import MapError
 from protocol.messages import map_digest
 from protocol.mission import decision_step
 
 #: reasons an observation batch is rejected (keys of the ``rejected`` counters)
 REJECT_REASONS = ("shape", "uav", "step_negative", "step_future", "cell", "foreign_uav")
-
-_Key = tuple[int, int, int]  # (uav, ix, iy)
-_Val = LookVal
 
 
 class MergeSettings(Protocol):
@@ -145,7 +144,7 @@ def _obs_arrays(obs: Observations) -> tuple[NDArray, NDArray, NDArray, NDArray, 
     )
 
 
-class MergedCIM(RepairMixin):
+class MergedCIM:
     """Finalized CIM + observation log; see the module docstring for the rules.
 
     ``base`` is the CIM at its start step (usually 0, holding the prior); it is owned by
@@ -164,28 +163,27 @@ class MergedCIM(RepairMixin):
         if not step_s > 0:
             raise MapError(f"step_s must be > 0, got {step_s}")
         self._final = base
-        #: the pristine start map and every folded look: what re-finalizing replays
-        self._base0 = base.copy()
-        self.archive = ObservationArchive()
-        self._init_repair()
+        #: the pristine start map, every folded look and the late looks: what
+        #: re-finalizing replays (:mod:`autonomy.core.repair`)
+        self.repairer = MapRepair(base)
         self.step_s = float(step_s)
         self.n_uavs = int(n_uavs)
         self.cfg = cfg
         self.shape: tuple[int, int] = (int(base.p.shape[0]), int(base.p.shape[1]))
-        self._log: dict[int, dict[_Key, _Val]] = {}
+        self._log: dict[int, dict[LookKey, LookVal]] = {}
         # keys of recently finalized steps, so a re-sent delta is a duplicate, not late
-        self._done_keys: dict[int, dict[_Key, _Val]] = {}
+        self._done_keys: dict[int, dict[LookKey, LookVal]] = {}
         self._done_keep = max(8, 2 * cfg.window_steps + cfg.future_steps + 2)
         self.counters = MergeCounters()
         self.late_log: deque[tuple[int, int, int, int, bool]] = deque(maxlen=late_log_max)
         self.checkpoints: deque[Checkpoint] = deque(maxlen=cfg.keep_checkpoints)
         #: confirmations (found targets) returned by the finalized map's observe calls
-        self.confirmations: list[object] = []
+        self.confirmations: list[Confirmation] = []
         # Replay chain (precomputation, see :meth:`prepare`): step s -> (the map at
         # ``cim.step == s`` with logged steps F..s-1 folded and advanced, the
         # confirmations of step s-1's fold). An entry is dropped as soon as an
         # observation of a step < s is logged, so it always equals a fresh replay.
-        self._chain: dict[int, tuple[CIM, list[object]]] = {}
+        self._chain: dict[int, tuple[CIM, list[Confirmation]]] = {}
         self.chain_hits = 0
         self.chain_misses = 0
         # search areas to take effect: (step, order key, mask or None for the whole grid)
@@ -203,6 +201,47 @@ class MergedCIM(RepairMixin):
     def finalized(self) -> CIM:
         """The finalized map (do not modify; :meth:`CIM.copy` it)."""
         return self._final
+
+    @property
+    def held_until(self) -> int:
+        """One past the last step of which a look is held (at least ``F``)."""
+        return max([int(self._final.step), *(s + 1 for s in self._log)])
+
+    def history(self, steps: range) -> Observations:
+        """Every look this agent holds of ``steps``: folded (the archive) or logged."""
+        F = int(self._final.step)
+        parts = [self.repairer.archive.get(range(steps.start, min(steps.stop, F)))]
+        for s in range(max(steps.start, F), steps.stop):
+            entries = self._log.get(s)
+            if entries:
+                parts.append(self._observations(s, entries, None).canonical())
+        parts = [p for p in parts if len(p)]
+        return Observations.concat(parts) if parts else Observations.empty()
+
+    @property
+    def archive(self) -> ObservationArchive:
+        """Every look folded into the finalized map (the repairer's archive)."""
+        return self.repairer.archive
+
+    @property
+    def late_pending(self) -> int:
+        """Late looks waiting for the next re-finalization."""
+        return self.repairer.late_pending
+
+    @property
+    def late_dropped(self) -> int:
+        """Late looks dropped because the repairer held its most already."""
+        return self.repairer.late_dropped
+
+    @property
+    def repairs(self) -> int:
+        """Re-finalizations so far."""
+        return self.repairer.repairs
+
+    @property
+    def repaired_looks(self) -> int:
+        """Looks new to the map that the re-finalizations folded."""
+        return self.repairer.repaired_looks
 
     def has(self, step: int, uav: int, ix: int, iy: int) -> bool:
         """Whether the observation ``(step, uav, ix, iy)`` has been received."""
@@ -232,7 +271,8 @@ class MergedCIM(RepairMixin):
         return Observations.concat(parts).canonical() if parts else Observations.empty()
 
     @staticmethod
-    def _observations(step: int, entries: Mapping[_Key, _Val], uav: int | None) -> Observations:
+    def _observations(step: int, entries: Mapping[LookKey, LookVal],
+                      uav: int | None) -> Observations:
         keys = [k for k in entries if uav is None or k[0] == uav]
         n = len(keys)
         if n == 0:
@@ -282,7 +322,7 @@ class MergedCIM(RepairMixin):
         """Validate and log a batch of observations (any steps, any order).
 
         ``sender``: when given, every observation must be that UAV's own (a peer only
-        publishes its own observations; the world only ``sensor/<uav>`` for that UAV).
+        publishes its own observations).
         """
         res = AddResult()
         reason = self.validate(obs, now_s, sender=sender)
@@ -304,14 +344,14 @@ class MergedCIM(RepairMixin):
             if s < F:
                 done = self._done_keys.get(s)
                 if done is not None and key in done:
-                    if _same(done[key], val):
+                    if same_look(done[key], val):
                         res.duplicates += 1
                     else:
                         res.conflicts += 1  # too late to change a folded step
                     continue
                 res.late += 1
                 self.late_log.append((s, u, x, y, val[0]))
-                self._note_late(s, key, val)  # folded at the next checkpoint (repair)
+                self.repairer.note_late(s, key, val)  # folded at the next checkpoint
                 continue
             entries = self._log.setdefault(s, {})
             old = entries.get(key)
@@ -319,11 +359,11 @@ class MergedCIM(RepairMixin):
                 entries[key] = val
                 res.accepted += 1
                 changed = min(changed, s)
-            elif _same(old, val):
+            elif same_look(old, val):
                 res.duplicates += 1
             else:
-                new = _union(old, val)  # independent of arrival order
-                if not _same(new, old):
+                new = union_look(old, val)  # independent of arrival order
+                if not same_look(new, old):
                     changed = min(changed, s)
                 entries[key] = new
                 res.conflicts += 1
@@ -346,20 +386,20 @@ class MergedCIM(RepairMixin):
         for k in [k for k in self._chain if k > step]:
             del self._chain[k]
 
-    def _replay_one(self, cim: CIM, s: int) -> list[object]:
+    def _replay_one(self, cim: CIM, s: int) -> list[Confirmation]:
         """Fold step ``s``'s logged observations into ``cim`` (at step s) and advance it;
         a search area due at step ``s + 1`` takes effect then.
 
         The one implementation of a step's fold, shared by finalization and the working
         map, so a precomputed replay is bit-identical to finalizing the same log."""
         entries = self._log.get(s)
-        found: list[object] = []
+        found: list[Confirmation] = []
         if entries:
             found = list(cim.observe(self._observations(s, entries, None).canonical()))
         cim.advance()
         due, mask = self._area_due(s + 1)
         if due:
-            apply_area(cim, mask)
+            cim.apply_area(mask)
         return found
 
     # ------------------------------------------------------------------ search areas
@@ -425,11 +465,11 @@ class MergedCIM(RepairMixin):
     def finalize(self, now_s: float) -> list[Checkpoint]:
         """Fold and advance every step whose window has closed; new checkpoints.
 
-        Late looks waiting for a repair are folded (re-finalizing, :mod:`.repair`) just
-        before a checkpoint is due, so the checkpoint's digest includes them."""
+        Late looks waiting for a repair are folded (re-finalizing, :meth:`repair_late`)
+        just before a checkpoint is due, so the checkpoint's digest includes them."""
         target = self.finalizable_step(now_s)
         cp = self.cfg.checkpoint_steps
-        if self.late_pending and target // cp > int(self._final.step) // cp:
+        if self.repairer.late_pending and target // cp > int(self._final.step) // cp:
             self.repair_late()
         return self._finalize_to(target)
 
@@ -448,7 +488,7 @@ class MergedCIM(RepairMixin):
                 self.confirmations.extend(found)
             entries = self._log.pop(s, {})
             if entries:
-                self.archive.put(s, self._observations(s, entries, None).canonical())
+                self.repairer.archive.put(s, self._observations(s, entries, None).canonical())
             self._done_keys[s] = entries
             self._done_keys.pop(s - self._done_keep, None)
             if self._final.step % self.cfg.checkpoint_steps == 0:
@@ -480,5 +520,69 @@ class MergedCIM(RepairMixin):
                 cim.observe(self._observations(int(step), entries, None).canonical())
         pending = self.pending_area(int(cim.step))
         if pending is not None:
-            plan_within(cim, pending[1])  # fly into an area before it takes effect
+            cim.plan_within(pending[1])  # fly into an area before it takes effect
         return cim
+
+    # ------------------------------------------------------------------ repair
+    def repair(self, obs: Observations, now_s: float) -> RepairResult:
+        """Take looks of any UAV and any step (a peer's history): open steps are logged as
+        :meth:`add` does, finalized ones re-finalize the map if any is new to it."""
+        res = RepairResult()
+        reason = self.validate(obs, now_s)
+        if reason is not None:
+            res.rejected = reason
+            return res
+        if len(obs) == 0:
+            return res
+        F = int(self._final.step)
+        step = np.asarray(obs.step)
+        open_ = step >= F
+        if open_.any():
+            r = self.add(obs.select(open_), now_s)
+            res.logged = r.accepted
+            res.known += r.duplicates
+        old = ~open_
+        if old.any():
+            lrs = (np.full(len(obs), np.nan) if obs.lr is None
+                   else np.asarray(obs.lr, dtype=np.float64))
+            extra: dict[StepLookKey, LookVal] = {}
+            for s, u, x, y, d, r_ in zip(step[old].tolist(), np.asarray(obs.uav)[old].tolist(),
+                                         np.asarray(obs.ix)[old].tolist(),
+                                         np.asarray(obs.iy)[old].tolist(),
+                                         np.asarray(obs.detected)[old].tolist(),
+                                         lrs[old].tolist(), strict=True):
+                extra[(s, u, x, y)] = (bool(d), float(r_))
+            folded, rebuilt = self._refinalize(extra)
+            res.folded = folded
+            res.known += len(extra) - folded
+            res.rebuilt_steps = rebuilt
+        return res
+
+    def repair_late(self) -> int:
+        """Fold the late looks waiting since the last repair (re-finalizing once); returns
+        how many were new to the map."""
+        if not self.repairer.late_pending:
+            return 0
+        return self._refinalize(self.repairer.take_late())[0]
+
+    def _refinalize(self, extra: dict[StepLookKey, LookVal]) -> tuple[int, int]:
+        """Re-finalize with ``extra`` looks of finalized steps; returns (new looks, steps
+        replayed). Nothing is replayed when every look is already folded as it is.
+
+        The pristine start map is replayed over every finalized step's looks with this
+        object's own finalization, back to ``F``; the open steps' log is untouched."""
+        plan = self.repairer.plan(extra)
+        if plan is None:
+            return 0, 0
+        F = int(self._final.step)
+        self._log = {**plan.looks, **self._log}
+        self._final = plan.start
+        self._chain = {}
+        self._done_keys = {}
+        self.confirmations = []
+        self.checkpoints.clear()
+        start = int(self._final.step)
+        if start % self.cfg.checkpoint_steps == 0:
+            self._checkpoint()
+        self._finalize_to(F)
+        return plan.new, F - start

@@ -63,7 +63,8 @@ class Observations:
 
     def select(self, mask: NDArray[np.bool_] | NDArray[np.int64]) -> Observations:
         """The looks picked by a boolean mask or an index array (``lr`` kept)."""
-        return Observations(*(getattr(self, f)[mask] for f in _FIELDS),  # type: ignore[arg-type]
+        return Observations(step=self.step[mask], uav=self.uav[mask], ix=self.ix[mask],
+                            iy=self.iy[mask], detected=self.detected[mask],
                             lr=None if self.lr is None else self.lr[mask])
 
     def __len__(self) -> int:
@@ -83,7 +84,11 @@ class Observations:
             lr = np.concatenate([o.lr if o.lr is not None else np.full(len(o), np.nan)
                                  for o in parts])
         return Observations(
-            *(np.concatenate([getattr(o, f) for o in parts]) for f in _FIELDS),  # type: ignore[arg-type]
+            step=np.concatenate([o.step for o in parts]),
+            uav=np.concatenate([o.uav for o in parts]),
+            ix=np.concatenate([o.ix for o in parts]),
+            iy=np.concatenate([o.iy for o in parts]),
+            detected=np.concatenate([o.detected for o in parts]),
             lr=lr,
         )
 

@@ -229,12 +229,10 @@ class _Context:
         y0, y1 = max(0, state.iy - reach), min(ny, state.iy + reach + 1)
         win = (slice(x0, x1), slice(y0, y1))
         maps = cell_gain_maps(cim.p[win], cim.s_a[win], cim.s_r[win], cfg)
-        self.info, self.coop, self.coop_rep = (np.zeros((nx, ny)) for _ in range(3))
-        for full, part in zip((self.info, self.coop, self.coop_rep), maps, strict=True):
+        info, coop, coop_rep = (np.zeros((nx, ny)) for _ in range(3))
+        for full, part in zip((info, coop, coop_rep), maps, strict=True):
             full[win] = part
-        self.info, self.coop, self.coop_rep = (
-            a.ravel() for a in (self.info, self.coop, self.coop_rep)
-        )
+        self.info, self.coop, self.coop_rep = (a.ravel() for a in (info, coop, coop_rep))
         self.w_comp = cfg.lambda_apf
         self.terminal: NDArray[np.float64] | None = None
         if cfg.terminal_weight > 0:
@@ -455,9 +453,8 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
         if score.shape[0] > width:
             keep = np.sort(np.argsort(-score, kind="stable")[:width])
             par, mv, x2, y2, h2 = (a[keep] for a in (par, mv, x2, y2, h2))
-            score, hist_c, hist_s, px, py, ph = (
-                a[keep] for a in (score, hist_c, hist_s, px, py, ph)
-            )
+            score = score[keep]
+            hist_c, hist_s, px, py, ph = (a[keep] for a in (hist_c, hist_s, px, py, ph))
         trail.append((par, mv, x2, y2, h2))
     if ctx.terminal is not None:
         score = score + weight * ctx.terminal[px * ny + py]

@@ -1,38 +1,34 @@
-"""Repairing a finalized map: late and missed observations are folded by re-finalizing.
+"""Repairing a finalized map: what it takes to fold late and missed looks by re-finalizing.
 
-Pure. The decision (``docs/ARCHITECTURE.md``, *Repair*): a finalized step is never patched
-in place. When an agent learns of looks of finalized steps that it did not fold -- a late
-delta, or the history a peer serves after the two maps' digests differed -- it
-**re-finalizes**: it replays its pristine start map over the union of its archive
-(:class:`autonomy.core.history.ObservationArchive`) and the new looks, step by step with
-the same fold as finalization, back up to the step it was at. The result is bit-identical
-to the map of an agent that had every look in time, because a finalized map depends only
-on the set of looks (and the search areas), not on when they came. A restarting agent is
-the same case from step 0.
+Pure. A finalized step is never patched in place (``docs/ARCHITECTURE.md``, *Repair*).
+When an agent learns of looks of finalized steps that it did not fold -- a late delta, or
+the history a peer serves after the two maps' digests differed -- its map is
+**re-finalized**: the pristine start map is replayed over the union of the archive of
+folded looks (:class:`autonomy.core.history.ObservationArchive`) and the new looks, step by
+step with the same fold as finalization, back up to the step it was at. The result is
+bit-identical to the map of an agent that had every look in time, because a finalized map
+depends only on the set of looks (and the search areas), not on when they came. A
+restarting agent is the same case from step 0.
+
+:class:`MapRepair` holds what that needs and nothing of the merge: the start map, the
+archive, the late looks waiting and the counts. :class:`autonomy.core.merge.MergedCIM`
+owns one, archives every step it finalizes into it, and runs the replay itself (its own
+finalization) from the :class:`Refinalization` that :meth:`MapRepair.plan` returns.
 
 Re-finalizing costs one replay step (about the cost of one finalization) per finalized
-step, so late looks are not repaired one by one: they wait for the next checkpoint
-boundary and are folded together then (:meth:`RepairMixin.repair_late`).
+step, so late looks are not repaired one by one: they wait in :class:`MapRepair` for the
+next checkpoint boundary and are folded together then.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from autonomy.core.cim import CIM
+from autonomy.core.history import LookKey, LookVal, ObservationArchive, same_look, union_look
 
-from autonomy.core.history import LookVal, ObservationArchive
-from autonomy.core.history import same_look as _same
-from autonomy.core.history import union_look as _union
-from autonomy.core.observations import Observations
-
-if TYPE_CHECKING:
-    from autonomy.core.cim import CIM
-
-_Key = tuple[int, int, int]
-_Val = LookVal
+#: a look of a finalized step: (step, uav, ix, iy)
+StepLookKey = tuple[int, int, int, int]
 
 #: late looks kept for the next repair at most (the oldest are dropped and counted)
 LATE_PENDING_MAX = 200_000
@@ -40,7 +36,7 @@ LATE_PENDING_MAX = 200_000
 
 @dataclass
 class RepairResult:
-    """What one :meth:`RepairMixin.repair` did."""
+    """What one :meth:`autonomy.core.merge.MergedCIM.repair` did."""
 
     logged: int = 0  # looks of open steps (>= F) taken into the log
     folded: int = 0  # looks of finalized steps (< F) folded by re-finalizing
@@ -49,129 +45,80 @@ class RepairResult:
     rejected: str | None = None
 
 
-class RepairMixin:
-    """History and re-finalization for :class:`autonomy.core.merge.MergedCIM`."""
+@dataclass(frozen=True)
+class Refinalization:
+    """What a re-finalization replays: ``looks`` ``{step: {(uav, ix, iy): (detected,
+    lr)}}`` of every finalized step with a look (the archive's and the new ones), onto
+    ``start``, a fresh copy of the pristine start map; ``new`` looks are new to the map."""
 
-    # provided by MergedCIM
-    _final: CIM
-    _base0: CIM
-    _log: dict[int, dict[_Key, _Val]]
-    _done_keys: dict[int, dict[_Key, _Val]]
-    _chain: dict[int, Any]
-    archive: ObservationArchive
-    confirmations: list[object]
-    checkpoints: deque[Any]
-    late_dropped: int
-    repairs: int
+    looks: dict[int, dict[LookKey, LookVal]]
+    start: CIM
+    new: int
 
-    def _init_repair(self) -> None:
-        self._late_pending: dict[tuple[int, int, int, int], _Val] = {}
+
+class MapRepair:
+    """The start map, the archive of folded looks and the late looks waiting for a repair.
+
+    ``base`` is copied: the map's state before any finalization (its prior at its start
+    step), what every re-finalization starts from.
+    """
+
+    def __init__(self, base: CIM, *, late_max: int = LATE_PENDING_MAX) -> None:
+        self._base0 = base.copy()
+        self._late_max = int(late_max)
+        #: every look folded into the finalized map, by step
+        self.archive = ObservationArchive()
+        self._late: dict[StepLookKey, LookVal] = {}
+        #: late looks dropped because ``late_max`` were already waiting
         self.late_dropped = 0
+        #: re-finalizations planned, and the looks new to the map they brought
         self.repairs = 0
         self.repaired_looks = 0
 
-    @property
-    def held_until(self) -> int:
-        """One past the last step of which a look is held (at least ``F``)."""
-        return max([int(self._final.step), *(s + 1 for s in self._log)])
-
-    def history(self, steps: range) -> Observations:
-        """Every look this agent holds of ``steps``: folded (the archive) or logged."""
-        F = int(self._final.step)
-        parts = [self.archive.get(range(steps.start, min(steps.stop, F)))]
-        for s in range(max(steps.start, F), steps.stop):
-            entries = self._log.get(s)
-            if entries:
-                parts.append(self._observations(s, entries, None).canonical())  # type: ignore[attr-defined]
-        parts = [p for p in parts if len(p)]
-        return Observations.concat(parts) if parts else Observations.empty()
-
-    def _note_late(self, s: int, key: _Key, val: _Val) -> None:
-        if len(self._late_pending) >= LATE_PENDING_MAX:
+    # ------------------------------------------------------------------ late looks
+    def note_late(self, step: int, key: LookKey, val: LookVal) -> None:
+        """Keep a look of the finalized ``step`` for the next repair (copies of one look
+        are united, independently of their order)."""
+        if len(self._late) >= self._late_max:
             self.late_dropped += 1
             return
-        k = (s, *key)
-        old = self._late_pending.get(k)
-        self._late_pending[k] = val if old is None else _union(old, val)
+        k = (int(step), *key)
+        old = self._late.get(k)
+        self._late[k] = val if old is None else union_look(old, val)
 
     @property
     def late_pending(self) -> int:
         """Late looks waiting for the next re-finalization."""
-        return len(self._late_pending)
+        return len(self._late)
 
-    def repair(self, obs: Observations, now_s: float) -> RepairResult:
-        """Take looks of any UAV and any step (a peer's history): open steps are logged as
-        :meth:`add` does, finalized ones re-finalize the map if any is new to it."""
-        res = RepairResult()
-        reason = self.validate(obs, now_s)  # type: ignore[attr-defined]
-        if reason is not None:
-            res.rejected = reason
-            return res
-        if len(obs) == 0:
-            return res
-        F = int(self._final.step)
-        step = np.asarray(obs.step)
-        open_ = step >= F
-        if open_.any():
-            r = self.add(obs.select(open_), now_s)  # type: ignore[attr-defined]
-            res.logged = r.accepted
-            res.known += r.duplicates
-        old = ~open_
-        if old.any():
-            lrs = (np.full(len(obs), np.nan) if obs.lr is None
-                   else np.asarray(obs.lr, dtype=np.float64))
-            extra: dict[tuple[int, int, int, int], _Val] = {}
-            for s, u, x, y, d, r_ in zip(step[old].tolist(), np.asarray(obs.uav)[old].tolist(),
-                                         np.asarray(obs.ix)[old].tolist(),
-                                         np.asarray(obs.iy)[old].tolist(),
-                                         np.asarray(obs.detected)[old].tolist(),
-                                         lrs[old].tolist(), strict=True):
-                extra[(s, u, x, y)] = (bool(d), float(r_))
-            folded, rebuilt = self._refinalize(extra)
-            res.folded = folded
-            res.known += len(extra) - folded
-            res.rebuilt_steps = rebuilt
-        return res
+    def take_late(self) -> dict[StepLookKey, LookVal]:
+        """The late looks waiting, which stop waiting."""
+        late, self._late = self._late, {}
+        return late
 
-    def repair_late(self) -> int:
-        """Fold the late looks waiting since the last repair (re-finalizing once); returns
-        how many were new to the map."""
-        if not self._late_pending:
-            return 0
-        extra, self._late_pending = self._late_pending, {}
-        return self._refinalize(extra)[0]
+    # ------------------------------------------------------------------ re-finalization
+    def plan(self, extra: dict[StepLookKey, LookVal]) -> Refinalization | None:
+        """The re-finalization that folds ``extra`` (looks of finalized steps), or None
+        when every one of them is already folded as it is (nothing to replay).
 
-    def _refinalize(self, extra: dict[tuple[int, int, int, int], _Val]) -> tuple[int, int]:
-        """Re-finalize with ``extra`` looks of finalized steps; returns (new looks, steps
-        replayed). Nothing is replayed when every look is already folded as it is."""
-        by_step: dict[int, dict[_Key, _Val]] = {}
+        A planned re-finalization is counted and empties the archive: the replay archives
+        every step again as it finalizes it."""
+        by_step: dict[int, dict[LookKey, LookVal]] = {}
         new = 0
         for (s, u, x, y), val in extra.items():
             cur = by_step.get(s)
             if cur is None:
                 cur = by_step[s] = self.archive.keys(s)
             old = cur.get((u, x, y))
-            merged = val if old is None else _union(old, val)
-            if old is None or not _same(merged, old):
+            merged = val if old is None else union_look(old, val)
+            if old is None or not same_look(merged, old):
                 cur[(u, x, y)] = merged
                 new += 1
         if new == 0:
-            return 0, 0
-        F = int(self._final.step)
+            return None
         steps = set(self.archive.steps) | set(by_step)
-        full = {s: by_step[s] if s in by_step else self.archive.keys(s) for s in steps}
-        open_log = self._log
-        self._log = {**full, **open_log}  # the open steps (>= F) are untouched
-        self._final = self._base0.copy()
-        self._chain = {}
-        self._done_keys = {}
+        looks = {s: by_step[s] if s in by_step else self.archive.keys(s) for s in steps}
         self.archive = ObservationArchive()
-        self.confirmations = []
-        self.checkpoints.clear()
-        start = int(self._final.step)
-        if start % self.cfg.checkpoint_steps == 0:  # type: ignore[attr-defined]
-            self._checkpoint()  # type: ignore[attr-defined]
-        self._finalize_to(F)  # type: ignore[attr-defined]
         self.repairs += 1
         self.repaired_looks += new
-        return new, F - start
+        return Refinalization(looks=looks, start=self._base0.copy(), new=new)

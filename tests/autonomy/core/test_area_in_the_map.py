@@ -32,7 +32,7 @@ def _cim(belief: str = "targets") -> CIM:
 def test_the_map_is_kept_to_the_area(belief: str) -> None:
     cim = _cim(belief)
     w0 = None if cim.belief is None else cim.belief.w.copy()
-    apply_area(cim, WEST)
+    cim.apply_area(WEST)
     out = ~WEST
     assert np.all(cim.p[out] == cim.cfg.p_min) and np.all(cim.chi[out] == 0)
     assert np.all(cim.s_a[out] == 0)
@@ -53,7 +53,7 @@ def test_the_kernel_stays_on_the_area_and_transit_gets_there() -> None:
     assert v.any() and not v[~WEST].any()
     # a UAV in the east, heading east, needs a few moves to get into the western kernel
     cim = _cim()
-    apply_area(cim, WEST)
+    cim.apply_area(WEST)
     st = UavState(13, 6, 2)
     need = transit_steps(SHAPE, WEST, [(st.ix, st.iy, st.heading)])
     assert 4 <= need < 20
@@ -65,6 +65,10 @@ def test_the_kernel_stays_on_the_area_and_transit_gets_there() -> None:
             assert WEST[st.ix, st.iy] and v[st.ix, st.iy, st.heading], k
     with pytest.raises(MapError, match="no cells"):
         apply_area(cim, np.zeros(SHAPE, dtype=bool))
+    with pytest.raises(MapError, match="shape"):
+        cim.plan_within(np.ones((3, 3), dtype=bool))
+    cim.apply_area(None)  # back to the whole grid
+    assert cim.area_mask is None and cim.plan_mask is None
 
 
 def _merge() -> MergedCIM:

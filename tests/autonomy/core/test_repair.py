@@ -9,6 +9,7 @@ from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
+from autonomy.core.repair import MapRepair
 from protocol.search import SearchConfig
 
 SHAPE = (12, 10)
@@ -78,6 +79,32 @@ def test_a_bad_history_is_refused_whole_and_changes_nothing() -> None:
                        np.array([True, True]))  # UAV 7 does not exist
     res = m.repair(bad, 12 * STEP_S)
     assert res.rejected == "uav" and m.finalized.digest() == before and m.repairs == 0
+
+
+def test_the_repairer_plans_only_new_looks_and_unites_late_copies() -> None:
+    m = _merge()
+    _run(m, _looks(12), 12)
+    rep = m.repairer
+    s = rep.archive.steps[0]
+    key, val = next(iter(rep.archive.keys(s).items()))
+    assert rep.plan({(s, *key): val}) is None and rep.repairs == 0  # folded as it is
+    free = next((u, x, y) for u in range(N_UAVS) for x in range(12) for y in range(10)
+                if (u, x, y) not in rep.archive.keys(s))
+    rep.note_late(s, free, (False, float("nan")))
+    rep.note_late(s, free, (True, float("nan")))  # a detection wins, whatever the order
+    assert rep.late_pending == 1
+    late = rep.take_late()
+    assert rep.late_pending == 0 and late[(s, *free)][0] is True
+    n_steps = len(rep.archive.steps)
+    plan = rep.plan(late)
+    assert plan is not None and plan.new == 1 and plan.start.step == 0
+    assert len(plan.looks) == n_steps and free in plan.looks[s]
+    assert len(rep.archive) == 0 and rep.repairs == 1 and rep.repaired_looks == 1
+    # at most late_max late looks wait; the others are counted
+    small = MapRepair(m.finalized, late_max=1)
+    small.note_late(1, (0, 1, 1), (True, float("nan")))
+    small.note_late(1, (0, 2, 1), (True, float("nan")))
+    assert small.late_pending == 1 and small.late_dropped == 1
 
 
 def test_nearest_viable_state() -> None:
