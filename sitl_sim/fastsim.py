@@ -42,6 +42,7 @@ from autonomy.core.planner import Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
 from protocol.search import SearchConfig
 from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.score import Score
 from sitl_sim.truth.sensor import Sensor
 
 
@@ -97,7 +98,6 @@ def run(
     """
     t_wall = time.perf_counter()
     shape = scenario.shape
-    nx, ny = shape
     n_u, n_t, steps = scenario.n_uavs, scenario.n_targets, scenario.steps
     m = make_method(method, search, horizon=horizon)
     targets, report, rng_t, rng_s = make_world(scenario, seed)
@@ -115,17 +115,11 @@ def run(
     traj = np.zeros((n_u, steps + 1, 2), dtype=np.int64)
     head = np.zeros((n_u, steps + 1), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
-    found_curve = np.zeros(steps, dtype=np.int64)
-    cov_curve = np.zeros(steps, dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
-    found_step = np.full(n_t, -1, dtype=np.int64)
-    covered = np.zeros(shape, dtype=bool)
-    n_covered = 0
+    score = Score(shape, n_t)
     confirmations: list[Confirmation] = []
     plans: dict[int, Plan] = {}
     uav_cells = np.zeros((n_u, 2), dtype=np.int64)
-    n_cells = nx * ny
-    n_found = 0
 
     for k in range(steps):
         for i, s in enumerate(states):
@@ -136,21 +130,10 @@ def run(
         tracks[k] = targets.pos_m
         # 1. sense
         reading = sensor.sense(k, uav_cells, targets.cells(scenario.cell_m, shape), rng_s)
-        det = reading.true_detections
-        if det.size:
-            new = det[found_step[det] < 0]
-            if new.size:
-                found_step[new] = k
-                n_found += int(new.size)
-        seen = reading.obs
-        was = covered[seen.ix, seen.iy]
-        if not was.all():
-            covered[seen.ix, seen.iy] = True
-            n_covered = int(covered.sum())
-        found_curve[k] = n_found
-        cov_curve[k] = n_covered / n_cells
+        score.add(reading, k)
+        score.close_step(k)
         # 2. fuse into the team map
-        confirmations.extend(cim.observe(seen))
+        confirmations.extend(cim.observe(reading.obs))
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k
         peers_all = {j: p.shifted() for j, p in plans.items()}
         new_plans: dict[int, Plan] = {}
@@ -177,14 +160,14 @@ def run(
     return RunResult(
         method=method,
         seed=int(seed),
-        targets_found=found_curve,
-        coverage=cov_curve,
+        targets_found=score.found_curve(),
+        coverage=score.coverage_curve(),
         decision_s=decision_s,
         trajectories=traj,
         headings=head,
         target_tracks_m=tracks,
         report_xy_m=report,
-        found_step=found_step,
+        found_step=score.found_step,
         final_p=np.array(cim.p, dtype=np.float64, copy=True),
         confirmations=confirmations,
         wall_s=time.perf_counter() - t_wall,

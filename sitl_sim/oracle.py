@@ -30,7 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.mission import ScenarioConfig
-from sitl_sim.fastsim import RunResult, make_world
+from sitl_sim.fastsim import RunResult
+from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.score import Score
 from sitl_sim.truth.sensor import Sensor
 from sitl_sim.truth.targets import Targets
 
@@ -95,8 +97,9 @@ class ParticleBelief:
     def p_map(self) -> NDArray[np.float64]:
         """``sum_j w_j q_j``: the probability map the oracle looks by."""
         nx, ny = self.shape
-        return np.bincount(self._flat(), weights=self.w[self.owner] * self.pw,
-                           minlength=nx * ny).reshape(self.shape)
+        mass = np.bincount(self._flat(), weights=self.w[self.owner] * self.pw,
+                           minlength=nx * ny)
+        return mass.astype(np.float64, copy=False).reshape(self.shape)
 
     def observe(self, f: NDArray[np.float64], detected: NDArray[np.bool_]) -> None:
         """Eq. 7 per particle with the per-cell likelihood factors ``f`` (nx, ny), then the
@@ -149,12 +152,8 @@ def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
     l_miss = np.log((1.0 - scenario.p_d) / (1.0 - scenario.p_f))
     traj = np.zeros((n_u, steps + 1, 2), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
-    found_curve = np.zeros(steps, dtype=np.int64)
-    cov_curve = np.zeros(steps, dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
-    found_step = np.full(n_t, -1, dtype=np.int64)
-    covered = np.zeros(shape, dtype=bool)
-    n_found = 0
+    score = Score(shape, n_t)
     for k in range(steps):
         tracks[k] = targets.pos_m
         t0 = time.perf_counter()
@@ -162,15 +161,9 @@ def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
         decision_s[k * n_u:(k + 1) * n_u] = (time.perf_counter() - t0) / n_u
         traj[:, k] = cells
         reading = sensor.sense(k, cells, targets.cells(scenario.cell_m, shape), rng_s)
-        det = reading.true_detections
-        if det.size:
-            new = det[found_step[det] < 0]
-            found_step[new] = k
-            n_found += int(new.size)
+        score.add(reading, k)
+        score.close_step(k)
         obs = reading.obs
-        covered[obs.ix, obs.iy] = True
-        found_curve[k] = n_found
-        cov_curve[k] = covered.sum() / (nx * ny)
         flat = obs.ix * ny + obs.iy
         f = np.exp(np.bincount(flat, weights=np.where(obs.detected, l_det, l_miss),
                                minlength=nx * ny)).reshape(shape)
@@ -181,8 +174,9 @@ def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
     traj[:, steps] = traj[:, max(steps - 1, 0)]
     tracks[steps] = targets.pos_m
     return RunResult(
-        method=ORACLE, seed=int(seed), targets_found=found_curve, coverage=cov_curve,
+        method=ORACLE, seed=int(seed), targets_found=score.found_curve(),
+        coverage=score.coverage_curve(),
         decision_s=decision_s, trajectories=traj,
         headings=np.zeros((n_u, steps + 1), dtype=np.int64), target_tracks_m=tracks,
-        report_xy_m=report, found_step=found_step, final_p=belief.p_map(),
+        report_xy_m=report, found_step=score.found_step, final_p=belief.p_map(),
         confirmations=[], wall_s=time.perf_counter() - t_wall, cell_m=float(scenario.cell_m))

@@ -37,11 +37,12 @@ stamped with the world's sim time and the decision step ``decision_step(now_s, s
 The radius must be below half a cell so that disks of neighbouring centres never
 overlap.
 
-Scoring (as :func:`sitl_sim.fastsim.run`)
------------------------------------------
-``targets_found`` counts distinct targets truly detected at least once;
-``coverage`` is the fraction of cells observed at least once. Per-step curves hold the
-values at the end of each step ``k`` (the clock passing ``(k + 1) * step_s``).
+Scoring (:class:`sitl_sim.truth.score.Score`, as the fast sim's)
+-----------------------------------------------------------------
+:attr:`WorldModel.score` takes every reading: ``targets_found`` counts distinct targets
+truly detected at least once (with the step, time and UAV of each one's first true
+detection); ``coverage`` is the fraction of cells observed at least once. Per-step curves
+hold the values at the end of each step ``k`` (the clock passing ``(k + 1) * step_s``).
 ``min_separation_m`` is the smallest 3-D distance between two vehicles and
 ``separation_violations`` every approach under ``separation_alarm_m``
 (:class:`sitl_sim.world.separation.SeparationMonitor`).
@@ -68,6 +69,7 @@ from protocol.geodesy import AreaFrame
 from protocol.mission import ScenarioConfig, decision_step
 from sitl_sim.errors import SimError
 from sitl_sim.truth.draw import make_world
+from sitl_sim.truth.score import Score
 from sitl_sim.truth.sensor import Sensor
 from sitl_sim.world.record import MemoryRecord, RunRecord
 from sitl_sim.world.separation import SeparationMonitor
@@ -208,14 +210,8 @@ class WorldModel:
         self._uav = {u: _UavTrack() for u in self.uav_ids}
         self.t_s = 0.0
         self._step = 0
-        self.covered = np.zeros(self.shape, dtype=bool)
-        self.n_covered = 0
-        self.found_step = np.full(len(self.targets), -1, dtype=np.int64)
-        self.found_time_s = np.full(len(self.targets), math.nan)
-        self.found_by = np.full(len(self.targets), -1, dtype=np.int64)
-        self.curve_steps: list[int] = []
-        self.curve_found: list[int] = []
-        self.curve_coverage: list[float] = []
+        #: targets found and coverage (the readings so far; curves of the closed steps)
+        self.score = Score(self.shape, len(self.targets))
         self.record.targets(0.0, self._target_snapshot())
         self.separation = SeparationMonitor(self.cfg.separation_alarm_m, self.cfg.sep_max_dt_s)
         self.rejected: Counter[str] = Counter()
@@ -239,30 +235,17 @@ class WorldModel:
             raise SimError(f"now_s must be finite, got {now_s}")
         while (self._step + 1) * self.step_s <= now_s:
             boundary = (self._step + 1) * self.step_s
-            self._close_step(self._step)
+            self.score.close_step(self._step)
             self.targets.advance(self.step_s, self._rng_t)
             self._step += 1
             self.record.targets(boundary, self._target_snapshot())
         if now_s > self.t_s:
             self.t_s = now_s
 
-    def _close_step(self, k: int) -> None:
-        self.curve_steps.append(k)
-        self.curve_found.append(self.targets_found)
-        self.curve_coverage.append(self.coverage)
-
     @property
     def step(self) -> int:
         """The decision step the world's time is in."""
         return self._step
-
-    @property
-    def targets_found(self) -> int:
-        return int(np.count_nonzero(self.found_step >= 0))
-
-    @property
-    def coverage(self) -> float:
-        return self.n_covered / float(self.shape[0] * self.shape[1])
 
     # --- truth --------------------------------------------------------------------------
 
@@ -410,16 +393,8 @@ class WorldModel:
         )
         obs = reading.obs
         cells = np.stack([obs.ix, obs.iy], axis=1).astype(np.int64)
-        new_cov = ~self.covered[obs.ix, obs.iy]
-        if new_cov.any():
-            self.covered[obs.ix, obs.iy] = True
-            self.n_covered = int(self.covered.sum())
+        self.score.add(reading, step, time_s=now_s, uav=uav)
         det = reading.true_detections
-        new = det[self.found_step[det] < 0] if det.size else det
-        if new.size:
-            self.found_step[new] = step
-            self.found_time_s[new] = now_s
-            self.found_by[new] = uav
         self.readings += 1
         st.readings += 1
         self.record.visit(uav, [round(now_s, 3), step, ix, iy,
@@ -458,23 +433,24 @@ class WorldModel:
 
         The curves cover the closed steps plus the step in progress.
         """
-        steps = [*self.curve_steps, self._step]
-        found = [*self.curve_found, self.targets_found]
-        cov = [*self.curve_coverage, self.coverage]
+        sc = self.score
+        steps = [*sc.curve_steps, self._step]
+        found = [*sc.curve_found, sc.targets_found]
+        cov = [*sc.curve_coverage, sc.coverage]
         rec = self.record.load()
         return {
             "seed": self.seed,
             "sim_s": round(self.t_s, 3),
             "step_s": self.step_s,
             "steps": self._step + 1,
-            "targets_found": self.targets_found,
+            "targets_found": sc.targets_found,
             "n_targets": len(self.targets),
-            "coverage": self.coverage,
+            "coverage": sc.coverage,
             "curves": {"step": steps, "targets_found": found, "coverage": cov},
-            "found_step": self.found_step.tolist(),
+            "found_step": sc.found_step.tolist(),
             "found_time_s": [None if math.isnan(v) else round(float(v), 3)
-                             for v in self.found_time_s],
-            "found_by": self.found_by.tolist(),
+                             for v in sc.found_time_s],
+            "found_by": sc.found_by.tolist(),
             **self.separation.report(),
             "readings": self.readings,
             "truth_samples": self.samples,

@@ -270,8 +270,9 @@ class WorldProcess:
             if time.monotonic() >= next_log:
                 next_log += progress_every_s
                 log.info("step %d sim %.0f s: %d/%d targets, coverage %.3f, %d readings",
-                         self.model.step, self.model.t_s, self.model.targets_found,
-                         len(self.model.targets), self.model.coverage, self.model.readings)
+                         self.model.step, self.model.t_s, self.model.score.targets_found,
+                         len(self.model.targets), self.model.score.coverage,
+                         self.model.readings)
         return "signal"
 
     def result(self, why: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 
 from protocol.mission import load_scenario
-from sitl_sim.fastsim import make_world
 from sitl_sim.oracle import ParticleBelief, best_cells, run_oracle
+from sitl_sim.truth.draw import make_world
 
 
 def test_best_cells_pick_the_heaviest_footprints_without_overlap() -> None:
