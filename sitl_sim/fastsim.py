@@ -3,8 +3,9 @@
 No processes, no network, no clock: the loop below *is* the time. Per decision step
 ``k = 0 .. steps-1``:
 
-1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.truth.sensor.Sensor`);
-   targets truly detected are marked found (a target counts once, the first time);
+1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.truth.sensor.Sensor`)
+   and the readings are scored (:class:`~sitl_sim.truth.score.Score`: a target counts once,
+   at its first true detection; coverage counts each cell once);
 2. the readings are folded into the team's CIM (``cim.observe``, stamped ``cim.step == k``);
 3. every UAV plans from its state, given its peers' plans broadcast at step ``k-1``
    and shifted by one step (``Plan.shifted()``) -- Jacobi-style, as real distributed

@@ -18,8 +18,9 @@ its cell (a detection in a cell that holds a target finds it, under the sensor m
 Clouds are resampled (systematic) when their effective size falls below half. The oracle's
 own randomness (particles, resampling) comes from a fourth stream of the seed.
 
-It returns a :class:`sitl_sim.fastsim.RunResult` like every method (trajectories are the
-looked-at centre cells, headings 0; no confirmations).
+It is scored as the fast simulation is (:class:`sitl_sim.truth.score.Score`) and returns a
+:class:`sitl_sim.fastsim.RunResult` like every method (trajectories are the looked-at
+centre cells, headings 0; no confirmations).
 """
 
 from __future__ import annotations

@@ -44,9 +44,9 @@ If not, ``j`` is not at ``x``: eq. 7 with a certain miss at ``x``. So::
 The component that explains the confirmation loses its whole spread, in proportion to
 how surely it is the one found, not just the confirmed cell's mass.
 
-Prediction (eqs. 19-24) runs on every step: each spread, and the background, is
-convolved with the one-step transition kernel (the same ring kernel for ``step_s``
-instead of for ``prediction_interval_s``), rather than jumping every 10 steps.
+Prediction (eqs. 19-24): each spread, and the background, is convolved with the CIM's
+transition kernel (:meth:`TargetBelief.predict`; by default on every step, with the
+one-step kernel :func:`autonomy.core.prediction.step_kernel`).
 
 Determinism: every update is a fixed sequence of numpy operations on the whole arrays,
 with no dependence on arrival order (``f`` is built from a step's canonical looks), so

@@ -1,94 +1,60 @@
 """Cognitive information map (CIM) of §3: probability, uncertainty and pheromone maps.
 
-One :class:`CIM` is one UAV's belief (or a team's, when every observation is
-shared). All arrays have shape ``(nx, ny)`` and are indexed ``a[ix, iy]``.
+One :class:`CIM` is one UAV's belief (or a team's, when every observation is shared). All
+arrays have shape ``(nx, ny)`` and are indexed ``a[ix, iy]``; ``step`` is the decision step.
 
 A decision step has two halves:
 
-* :meth:`CIM.observe` folds in the step's sensor looks (all stamped ``cim.step``):
+* :meth:`CIM.observe` folds in the step's looks (all stamped ``cim.step``): Bayes (eq. 7)
+  in closed form from each cell's counts of detections and misses, so independent of the
+  order of arrival; uncertainty ``chi <- mu^n chi`` for ``n`` looks (eq. 1); the repulsion
+  release ``n d_r`` (eq. 5); ``visits`` (``N_p``, eq. 3) and ``last_visit_step`` (``t_xy``,
+  eq. 2); confirmation and hand-over (below).
+* :meth:`CIM.advance` ends it: attractant release ``d_a`` where a cell has not been looked
+  at for more than ``T_0`` steps (eqs. 2, 4); propagation and evaporation ``s <- (1-E)
+  [(1-G) s + G/8 sum of the 8 neighbours]`` (eqs. 4-5; what would cross the grid's edge is
+  lost); when ``cfg.use_prediction``, prediction (eqs. 19-24, :mod:`autonomy.core.prediction`)
+  on every step with the one-step kernel (``cfg.prediction_every_step``) or every
+  ``round(prediction_interval_s / step_s)`` steps with the interval kernel; ``step += 1``.
 
-  - **Bayes (eq. 7)** per look. Looks at one cell in one step are independent given
-    the cell's state, so ``d`` detections and ``n`` misses multiply the odds by
-    ``(p_d/p_f)^d ((1-p_d)/(1-p_f))^n``. The update is computed from these integer
-    counts in closed form, which makes it independent of the order of arrival.
-  - **Uncertainty (eq. 1)**: ``chi <- mu^n chi`` for ``n`` looks.
-  - **Repulsion release (eq. 5)**: ``n_xy d_r`` with ``n_xy`` the looks at the cell in
-    this step ("the last period"); ``visits`` (``N_p`` of eq. 3) keeps the cumulative
-    count and ``last_visit_step`` (``t_xy`` of eq. 2) the last step with a look.
-  - **Confirmation and hand-over** (see below).
+Probabilities are clamped to ``[p_min, p_max]`` after every update, so they never lock at
+0 or 1. The planner reads ``p``, ``chi`` and the net pheromone ``s_a - s_r`` (eq. 6).
 
-* :meth:`CIM.advance` ends the step:
+The probability map has two models (``cfg.belief``):
 
-  - **Attractant release (eq. 4)**: ``k_xy d_a`` with ``k_xy = 1`` where the cell has not
-    been looked at for more than ``T_0`` steps (eq. 2), 0 otherwise.
-  - **Propagation and evaporation (eqs. 4-5)**: ``s <- (1-E)[(1-G) s + g]`` with
-    ``g`` = ``G/8`` of each of the 8 neighbours' pheromone; what would propagate
-    across the area's edge is lost (pheromone is a property of cells in the area).
-    Eq. 6's net pheromone ``s_a - s_r`` is what the planner uses (eq. 29).
-  - **Prediction (eqs. 19-24)** when ``cfg.use_prediction``: on every step with the
-    one-step kernel (``cfg.prediction_every_step``, the default), or every ``m =
-    round(cfg.prediction_interval_s / step_s)`` steps (at the end of steps ``k`` with
-    ``(k + 1) % m == 0``) with the paper's interval kernel; see
-    :mod:`autonomy.core.prediction`.
-  - ``step += 1``.
+* ``"targets"``: ``p`` is the sum of the components of
+  :class:`~autonomy.core.belief.TargetBelief` -- one spread per reported target and a
+  background -- which eq. 7 updates per component from the product of each cell's looks'
+  likelihood ratios. Confirmation takes a second look: the evidence map ``ev`` is eq. 7 per
+  cell with every detection kept (predicted with
+  :func:`~autonomy.core.prediction.evidence_kernel`), and a detection confirms where ``ev``
+  reaches ``cfg.confirm_p`` (one detection of a prior cell gives ~0.07, so a lone false
+  alarm never does; a reading's own likelihood ratio counts as its confidence). A new
+  confirmation starts a track (``track_q``: that target's position belief, predicted each
+  step and updated by every later look; :meth:`CIM.confirmed`); a confirmation where a
+  track gives ``>= cfg.track_gate`` is that target seen again. A confirmed target is handed
+  over: each component's whole spread goes down by the probability that it was the one
+  found. With ``cfg.handover_on_detection`` every other detected cell loses its mass in
+  the belief too (whatever target was there is found) while ``ev`` keeps the detection;
+  where ``ev`` reaches ``cfg.revisit_p`` the planner's map shows at least ``ev``
+  (:meth:`CIM.planner_map`), so the planner comes back for the confirming look.
+* ``"cells"``: eq. 7 cell by cell on ``p``. A detection confirms where its cell's posterior
+  reaches ``cfg.confirm_p``, and the cell drops to ``cfg.handover_p``; with
+  ``cfg.handover_on_detection`` so does every detected cell (under the sensor model a
+  detection in a cell that holds a target finds it, so the cell holds no *unfound* target
+  afterwards).
 
-Probabilities are clamped to ``[p_min, p_max]`` after every update, so they stay in
-``(0, 1)`` and never lock at exactly 0 or 1.
+Confirmations are :class:`~autonomy.core.confirmed.Confirmation` events, kept in
+``cim.confirmations``. An operator's search area (:meth:`CIM.apply_area`) keeps the map
+and the plans to a cell mask.
 
-Found targets and false alarms. With ``p_f = 0.05`` most detections are false alarms
-(a UAV looks at ~1/6400 of the area per step, targets fill 10/6400 of it: ~150 false
-alarms against ~5 true detections in a 1000-step, 3-UAV run). A single detection
-raises a ring-prior cell from ~4e-3 to ~0.07. On the ``cells`` belief a detection is
-**confirmed** when the posterior of its cell (eq. 7) reaches ``cfg.confirm_p`` (0.9 by
-default: three detections of a prior cell; the paper-era rule was 0.5, two). A confirmed
-target is reported as a :class:`Confirmation`, kept in ``cim.confirmations``.
-
-**Hand-over** on the ``cells`` belief (``cfg.handover_on_detection``, default on): after
-*every* detection the cell's probability is lowered to ``cfg.handover_p`` (the
-background), whether it was confirmed or not. Reason: the search's goal is distinct
-targets, and under the sensor model a detection in a cell that holds a target finds it,
-so after a detection the cell holds no *unfound* target either way. Leaving the
-posterior (~0.07) in place makes a horizon planner fly ~8-step loops back to re-look, 95%
-of the time at a false alarm (``docs/results/README.md``, *Search defaults*).
-With hand-over off only confirmed detections are handed over.
-
-The per-target belief (``cfg.belief = "targets"``, the default; issue 12). ``p`` is then
-not updated cell by cell: it is the sum of the components of
-:class:`~autonomy.core.belief.TargetBelief` -- one spread per reported target and a
-background -- which eq. 7 updates per component from the product ``f`` of each cell's
-looks' likelihood ratios (see that module for the equations). What changes:
-
-* **Eq. 7** -- a miss renormalises the spread of each target (its other cells gain), a
-  detection pulls the whole spread in; the background follows eq. 7 per cell.
-* **Eq. 24** -- with ``cfg.prediction_every_step`` (default) every component is predicted
-  on every step with :func:`~autonomy.core.prediction.step_kernel` (``m`` of its steps add
-  the variance of one interval jump) instead of jumping every ``m`` steps.
-* **Confirmation** -- by a second look, on an evidence map ``ev``: eq. 7 per cell with
-  every detection kept (and predicted like the belief). A detection confirms when ``ev``
-  at its cell reaches ``cfg.confirm_p``: one detection of a prior cell gives ~0.07, so a
-  false alarm alone never does; a reading's own likelihood ratio counts as its
-  confidence. A new confirmation starts a **track** (``track_q``): that target's position
-  belief, predicted each step and updated by every later look, from which
-  :meth:`confirmed` re-estimates its position; a confirmation where a track gives
-  ``>= cfg.track_gate`` is the same target seen again.
-* **Hand-over** -- a confirmed target leaves the belief: the whole spread of each
-  component goes down by the probability that it was the one found, not just the cell's
-  mass. With ``cfg.handover_on_detection`` every other detected cell loses its mass in the
-  belief too (as on the cell map: whatever target
-  was there is found; no loops back to lone false alarms), while ``ev`` keeps the
-  detection for a second look. Where ``ev`` reaches ``cfg.revisit_p`` (two detections) the
-  planner's map shows at least ``ev``, so the planner comes back for the confirming look.
-
-Determinism. :meth:`observe` may be called several times in one step (own looks,
-then peers' as they arrive): the map after the calls is always the map obtained
-from the step's start state and the canonical union of all of the step's
-observations, bit for bit, because each call recomputes the step from a snapshot.
-So agents that share every observation hold bit-identical maps
-(:meth:`CIM.digest`), and ``cim.confirmations`` is the same list. A confirmation
-already returned by an earlier call of the same step is not returned again. (Corner
-case: if later looks of the same step at the same cell contradict it, a confirmation
-returned early is dropped from ``cim.confirmations``, whose contents are what one
-call with all the looks would have produced; the caller already holds the early one.)
+Determinism. :meth:`observe` may be called several times in one step (own looks, then
+peers' as they arrive): each call recomputes the step from its start state and the
+canonical union of all of the step's looks, so the map is bit for bit the one a single
+call with all of them gives, and agents that share every look hold bit-identical maps
+(:meth:`CIM.digest`). A confirmation returned by an earlier call of the same step is not
+returned again (if later looks of the step contradict it, it is dropped from
+``cim.confirmations``, which always holds what one call with all the looks would give).
 """
 
 from __future__ import annotations
@@ -112,7 +78,6 @@ from protocol.search import SearchConfig
 NEVER = np.iinfo(np.int64).min // 2
 
 _NEIGHBOURS8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float64) / 8.0
-
 
 
 class CIM:

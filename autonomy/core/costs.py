@@ -28,11 +28,11 @@
 * **Competition term used by the planner.** Eq. 32 is >= 1 whenever a force acts, so in
   a *maximised* index it rewards staying inside a peer's field: two UAVs flying in
   the same cell collect ``exp(gamma_0 k cos(pi/4))`` per step by staying together, more
-  than after separating (measured: co-located UAVs circled together for hundreds of
-  steps). :func:`competition_penalty` shifts eq. 32 by its largest value at the same
-  state, ``J_c2 - exp(gamma_0 |F_i|)`` in ``[1 - exp(gamma_0 |F_i|), 0]``: the same
-  ranking of the moves at a state (a move along the force is best), but 0 without a
-  force, so being near a peer is never rewarded.
+  than after separating, so co-located UAVs would circle together.
+  :func:`competition_penalty` shifts eq. 32 by its largest value at the same state,
+  ``J_c2 - exp(gamma_0 |F_i|)`` in ``[1 - exp(gamma_0 |F_i|), 0]``: the same ranking of
+  the moves at a state (a move along the force is best), but 0 without a force, so being
+  near a peer is never rewarded.
 * **Weighted sum, eqs. 33-34.** ``J = lambda_1 J_e + lambda_2 J_t + lambda_3 (alpha J_c1 +
   (1 - alpha) J_c2)``. :func:`cell_gain_maps` precomputes the cell terms for the planner.
 """

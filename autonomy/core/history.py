@@ -1,9 +1,10 @@
-"""The swarm's observation history: every look folded into a finalized map, kept by step.
+"""The swarm's observation history: every look folded into a finalized map, kept by step,
+and the one definition of two copies of a look being the same, and of their union.
 
 Pure (numpy only). The finalized map is a function of the prior, the search areas and the
 *set* of observations of the finalized steps (:mod:`autonomy.core.merge`), so this archive
 is what it takes to rebuild it exactly: an agent that restarts, or that learns of looks it
-missed, replays the prior over the archive (:meth:`autonomy.core.merge.MergedCIM.repair`).
+missed, replays the prior over the archive (:mod:`autonomy.core.repair`).
 A step's looks are stored as one compact array block of shape (n, 5) int32 ``(uav, ix, iy,
 detected, has_lr)`` beside (n,) float64 likelihood ratios, about 28 bytes per look.
 """

@@ -8,9 +8,8 @@ Global steps
 ------------
 Step ``g = decision_step(now_s, step_s)`` (:mod:`protocol.mission`) on the shared clock.
 Every observation, own (the detector's readings) or a peer's (its CIM delta), carries the
-step it was made in. UAVs reach their decision points at different
-times (diagonal cells take ``sqrt(2)`` longer), so the map is **not** advanced per
-decision but per global step.
+step it was made in. UAVs reach their decision points at different times (diagonal cells
+take ``sqrt(2)`` longer), so the map is **not** advanced per decision but per global step.
 
 The merge (:class:`MergedCIM`)
 ------------------------------
@@ -18,7 +17,8 @@ The agent keeps
 
 * a **finalized** CIM at step ``F``: every observation of steps ``< F`` folded in, and the
   map advanced (prediction, pheromone evolution) ``F`` times from the prior;
-* an **observation log** for steps ``>= F``: ``step -> {(uav, ix, iy): detected}``.
+* an **observation log** for steps ``>= F``: ``step -> {(uav, ix, iy): (detected, lr)}``
+  (``lr`` the reading's own likelihood ratio, NaN for the sensor model).
 
 Step ``j`` is finalized when the clock passes ``(j + 1 + window_steps) * step_s``: its
 logged observations are folded in canonical order (:meth:`Observations.canonical`) with
@@ -33,16 +33,17 @@ observations folded, so it sits at ``cim.step == g`` -- the point at which the f
 simulation plans (observe step ``k``, plan, advance). Peers' plans are passed as they
 are: the planner reads a plan made at step ``s`` at absolute steps (``Plan.state_at``).
 
-Precomputation: the replays ``F..s-1`` are kept as a chain of maps (:meth:`MergedCIM.prepare`,
-called by the process between decisions); an entry is dropped as soon as an observation of
-an earlier step is logged, and finalizing step ``F`` adopts the chain's replay of it, so
-results are bit-identical to replaying afresh (tested) while a decision only folds its own
-step and plans.
+Precomputation: the replays ``F..s-1`` are kept as a chain of maps
+(:meth:`MergedCIM.prepare`, called by the process between decisions); an entry is dropped
+as soon as an observation of an earlier step is logged, and finalizing step ``F`` adopts
+the chain's replay of it, so results are bit-identical to replaying afresh while a
+decision only folds its own step and plans.
 
 * **Duplicates** (same ``uav, step, ix, iy``) are dropped and counted, so re-sent deltas
   are harmless; the keys of recently finalized steps are remembered for that too. Two
-  copies that disagree on ``detected`` are a *conflict*: counted, and resolved as
-  "detected" (a union, so the result does not depend on which copy came first).
+  copies that disagree are a *conflict*: counted, and resolved by their union
+  (:func:`autonomy.core.history.union_look`: a detection wins, then the larger ratio), so
+  the result does not depend on which copy came first.
 * **Late** observations (for a step already finalized, and not a duplicate) are counted,
   kept in a bounded diagnostic list (:attr:`MergedCIM.late_log`) and folded at the next
   checkpoint by re-finalizing; so are the looks a peer's history brings
@@ -51,10 +52,14 @@ step and plans.
   takes -- the pristine start map, the archive of every folded look, the late looks
   waiting -- and plans each re-finalization, which this class replays with its own
   finalization.
-* **Validation** happens before anything is logged: a batch with an out-of-area cell, a
+* **Validation** happens before anything is logged: a batch with a cell outside the grid, a
   foreign or unknown UAV id, a negative step or one more than ``future_steps`` ahead of
   the clock is rejected whole (counted per reason), so the map never depends on a
   message that failed validation.
+* **Search areas** (:meth:`MergedCIM.schedule_area`) take effect when the map reaches
+  their step (:meth:`autonomy.core.cim.CIM.apply_area`), ordered by their key, so the
+  areas in effect depend on the set of announcements, not on their order; the working
+  map's plans keep to an area still to come, so the UAVs are inside when it takes effect.
 
 Checkpoints: whenever ``F`` reaches a multiple of ``checkpoint_steps`` the finalized
 ``p`` map is copied into :attr:`MergedCIM.checkpoints` (last ``keep_checkpoints``) with its

@@ -31,19 +31,22 @@ re-drawn at Poisson times of mean tau = 600 s) are ballistic for minutes and
 diffusive over hours: the per-axis displacement variance is
 ``v^2 tau (t - tau (1 - exp(-t/tau)))`` (Monte Carlo checked: 0.45 km^2 at 250 s,
 12 km^2 at 30 min, 29 km^2 at 1 h). A Markov kernel applied every interval
-grows the variance linearly, so it cannot match both regimes. The defaults
-predict every 250 s (m = 10 steps of 25 s, the paper's m = 10), whose ring has
-radius 1 cell, and pick ``xi`` (:func:`matched_accel_noise`) so that the variance
-matches the truth at a one-hour horizon -- the time scale on which a lost target
-must be re-found. It over-spreads short horizons (2 km^2 vs 0.45 km^2 per
-interval), which only matters within one or two intervals of a sighting.
+grows the variance linearly, so it cannot match both regimes. The interval kernel
+(:func:`transition_kernel`) spans 250 s (m = 10 steps of 25 s, the paper's m = 10),
+whose ring has radius 1 cell, with ``xi`` (:func:`matched_accel_noise`) chosen so that
+the variance matches the truth at a one-hour horizon -- the time scale on which a lost
+target must be re-found. It over-spreads short horizons (2 km^2 vs 0.45 km^2 per
+interval), which only matters within one or two intervals of a sighting. The map
+predicts on every step by default with :func:`step_kernel`, whose ``m`` steps add the
+variance of one interval kernel; :func:`evidence_kernel` is matched to a few minutes
+instead, for the confirmation evidence.
 
 The prior report (§3.3.1) is predicted forward over the report's age by the same
 kernel applied ``floor(age / interval)`` times plus one kernel for the remainder,
-so the prior and the in-flight prediction are one model. Over 30 min the result is
-a broad, flat-topped blob of about 4 km per-axis spread, not a thin ring: that is
-what the targets actually do (the Monte Carlo radial density is highest at the
-centre at 30 min), and a literal 7.2 km ring would put the mass in the wrong place.
+so the prior and the in-flight prediction are one model (:func:`predict_over`). Over
+30 min the result is a broad, flat-topped blob of about 4 km per-axis spread, not a thin
+ring: that is what the targets actually do (the Monte Carlo radial density is highest at
+the centre at 30 min), and a literal 7.2 km ring would put the mass in the wrong place.
 """
 
 from __future__ import annotations
