@@ -223,6 +223,7 @@ class MergedCIM:
         parts = [p for p in parts if len(p)]
         return Observations.concat(parts) if parts else Observations.empty()
 
+    # the repair's archive and counts, as the agent's report reads them
     @property
     def archive(self) -> ObservationArchive:
         """Every look folded into the finalized map (the repairer's archive)."""
@@ -235,7 +236,7 @@ class MergedCIM:
 
     @property
     def late_dropped(self) -> int:
-        """Late looks dropped because the repairer held its most already."""
+        """Late looks dropped because the most that may wait were waiting."""
         return self.repairer.late_dropped
 
     @property
