@@ -153,10 +153,12 @@ class Lawnmower(Method):
         # Its map is bookkeeping only (confirmations, the final map); skip prediction.
         return dataclasses.replace(cfg, use_prediction=False)
 
-    def prior(self, shape, cell_m, report_xy_m, sigma_m, elapsed_s):  # type: ignore[override]
+    def prior(self, shape: tuple[int, int], cell_m: float, report_xy_m: NDArray[np.float64],
+              sigma_m: float, elapsed_s: float) -> NDArray[np.float64] | None:
         return None
 
-    def spreads(self, shape, cell_m, report_xy_m, sigma_m, elapsed_s):  # type: ignore[override]
+    def spreads(self, shape: tuple[int, int], cell_m: float, report_xy_m: NDArray[np.float64],
+                sigma_m: float, elapsed_s: float) -> NDArray[np.float64] | None:
         return None
 
     def reset(self, shape: tuple[int, int], starts: Sequence[UavState], steps: int) -> None:
