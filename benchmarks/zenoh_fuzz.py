@@ -4,7 +4,7 @@ A ``swarm sitl`` run of the ``small`` scenario; a fuzzer session on the launcher
 publishes, for ``--seconds`` wall, random bytes, valid messages with a byte flipped, cut
 short or with bytes added, and valid messages of a type the key does not carry, on every
 key of every kind (every UAV's ``obs``, ``plan``, ``state``, ``digest``, ``area``,
-``targets``, ``detect``, ``sensor``, ``truth``, ``clock/hold``, and ``clock``,
+``targets``, ``detect``, ``truth``, ``clock/hold``, and ``clock``,
 ``sim/targets``), and queries ``hist/*`` with bad parameters. Afterwards: did every process
 live and the run finish with the maps agreeing, and how many rejections each process
 counted, by reason, against the fuzz messages it subscribes to. Writes ``OUT/fuzz.json``.
@@ -43,10 +43,10 @@ from sitl_sim.launch.config import SitlConfig  # noqa: E402
 from sitl_sim.launch.run import SitlRun  # noqa: E402
 
 KINDS = (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.DIGEST, Kind.AREA, Kind.TARGETS, Kind.DETECT,
-         Kind.SENSOR, Kind.TRUTH, Kind.CLOCK_HOLD)
+         Kind.TRUTH, Kind.CLOCK_HOLD)
 #: what an agent subscribes to (its own keys are its echo, skipped uncounted)
 AGENT_READS = {Kind.OBS, Kind.PLAN, Kind.STATE, Kind.DIGEST, Kind.AREA}
-AGENT_OWN_READS = {Kind.DETECT, Kind.SENSOR}
+AGENT_OWN_READS = {Kind.DETECT}
 
 
 def _samples() -> list[bytes]:

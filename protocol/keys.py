@@ -3,24 +3,28 @@
 Every key lives under a mission namespace ``<root>/<mission>`` (default root
 ``swarm``, so ``swarm/<mission>``). Under it:
 
-================================  =========================  ==========================
-key                               payload                    published by
-================================  =========================  ==========================
-``sensor/<uav>``                  ``SensorObservation``      world -> that UAV's agent
-``obs/<uav>``                     ``CimDelta``               agent -> peers
-``plan/<uav>``                    ``PlanMsg``                agent -> peers
-``state/<uav>``                   ``AgentState``             agent -> launcher / GCS
-``digest/<uav>``                  ``MapDigest``              agent -> launcher / peers
-``alive/<uav>``                   (liveliness token)         agent
-``hist/<uav>``                    ``ObsHistory`` (queryable)  agent -> asker
-``readings/<uav>``                ``DetectorReading`` (q.)    world -> that UAV's agent
-``truth/<uav>``                   ``VehicleTruth``           vehicle simulator -> world
-``clock``                         ``ClockTick``              clock master
-``clock/hold/<uav>``              ``ClockHold``              agent / vehicle (lockstep)
-================================  =========================  ==========================
+====================  ===============================  =======================================
+key                   payload                          published by
+====================  ===============================  =======================================
+``detect/<uav>``      ``DetectorReading``              detector (or world) -> that UAV's agent
+``readings/<uav>``    ``DetectorReading`` (queryable)  world -> that UAV's agent
+``obs/<uav>``         ``CimDelta``                     agent -> peers
+``plan/<uav>``        ``PlanMsg``                      agent -> peers
+``state/<uav>``       ``AgentState``                   agent -> peers / launcher / GCS
+``digest/<uav>``      ``MapDigest``                    agent -> launcher / peers
+``alive/<uav>``       (liveliness token)               agent
+``hist/<uav>``        ``ObsHistory`` (queryable)       agent -> asker
+``area/<uav>``        ``SearchAreaMsg``                agent -> peers / ground tools
+``targets/<uav>``     ``TargetReport``                 agent -> ground tools
+``truth/<uav>``       ``VehicleTruth``                 vehicle simulator -> world
+``clock``             ``ClockTick``                    clock master
+``clock/hold/<uav>``  ``ClockHold``                    agent / vehicle (lockstep)
+``sim/targets``       ``TruthTargets``                 world -> viewers
+====================  ===============================  =======================================
 
-``truth/<uav>`` is simulator-internal ground truth: **agents must never subscribe to it**
-(an agent learns about the world only through ``sensor/<uav>``).
+``truth/<uav>`` and ``sim/targets`` are simulator-internal ground truth: **agents must never
+subscribe to them** (an agent learns about the world only through its detector's
+``detect/<uav>``).
 
 ``<uav>`` is the UAV id, a decimal integer ``0..65535`` without leading zeros (by
 convention the vehicle instance number ``I``; its MAVLink sysid is ``I + 1``).
@@ -47,7 +51,6 @@ _UAV = re.compile(r"0|[1-9][0-9]{0,4}")
 class Kind(StrEnum):
     """What a key carries; the value is its path below the namespace."""
 
-    SENSOR = "sensor"
     OBS = "obs"
     PLAN = "plan"
     STATE = "state"
@@ -145,10 +148,6 @@ class KeySpace:
     def everything(self) -> str:
         """Key expression matching every key of the mission (for recorders)."""
         return f"{self.prefix}/**"
-
-    def sensor(self, uav: int) -> str:
-        """World -> agent sensor observations of ``uav``."""
-        return self.key(Kind.SENSOR, uav)
 
     def obs(self, uav: int) -> str:
         """``uav``'s own observations shared with peers (its CIM delta)."""

@@ -12,8 +12,8 @@ applies the list (:func:`access_control`), default deny:
 * the agent of UAV ``k`` alone may publish ``obs/k``, ``plan/k``, ``state/k``,
   ``digest/k``, ``area/k``, ``targets/k`` and ``clock/hold/k``, hold the token ``alive/k``
   and serve ``hist/k``;
-* the world alone may publish ``sensor/*``, ``detect/*``, the ``clock`` and
-  ``sim/targets``, and serve ``readings/*``; vehicle ``k`` alone ``truth/k`` and ``clock/hold/k``;
+* the world alone may publish ``detect/*``, the ``clock`` and ``sim/targets``, and serve
+  ``readings/*``; vehicle ``k`` alone ``truth/k`` and ``clock/hold/k``;
 * nobody else may publish swarm keys at all (a viewer reads only).
 """
 
@@ -54,8 +54,7 @@ def access_control(keys: KeySpace, n_uavs: int) -> dict[str, Any]:
     rules = [_rule("read", READ_MESSAGES, ("ingress", "egress"), everything),
              _rule("deliver", DELIVER_MESSAGES, ("egress",), everything),
              _rule("world", PUBLISH_MESSAGES, ("ingress",),
-                   [keys.wildcard(Kind.SENSOR), keys.wildcard(Kind.DETECT), keys.clock(),
-                    keys.sim_targets()]),
+                   [keys.wildcard(Kind.DETECT), keys.clock(), keys.sim_targets()]),
              _rule("world-readings", ("declare_queryable", "reply"), ("ingress",),
                    [keys.wildcard(Kind.READINGS)])]
     subjects = [{"id": "world", "cert_common_names": [common_name("world")]},

@@ -1,7 +1,7 @@
 """The agent's Zenoh side: session, publishers, subscribers, liveliness, and the intake.
 
-:class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``sensor/<I>``,
-``detect/<I>`` (the detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
+:class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``detect/<I>`` (the
+detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
 positions, for the reactive separation), ``area/*`` (search areas from ground stations)
 and the liveliness of ``alive/*``; declares the token ``alive/<I>``; publishes
 ``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>``, ``area/<I>`` and
@@ -45,7 +45,6 @@ from protocol.messages import (
     ObsHistory,
     PlanMsg,
     SearchAreaMsg,
-    SensorObservation,
     coarse_map,
     decode,
     encode,
@@ -86,16 +85,6 @@ class OwnDetection:
     """A :class:`DetectorReading` for this UAV (the detector input, ``detect/<I>``)."""
 
     reading: DetectorReading
-    wall: float  # arrival (Zenoh callback, monotonic)
-
-
-@dataclass(frozen=True)
-class OwnReading:
-    """The world's sensor reading of this UAV at ``step`` (``cells`` as ``[ix, iy]``)."""
-
-    step: int
-    obs: Observations
-    cells: list[list[int]]
     wall: float  # arrival (Zenoh callback, monotonic)
 
 
@@ -160,7 +149,7 @@ class HistoryDone:
     tag: int
 
 
-Intake = (PeerAlive | OwnReading | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
+Intake = (PeerAlive | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
           | PeerDigest | PeerHistory | HistoryQuery | HistoryDone)
 
 
@@ -235,7 +224,6 @@ class AgentBus:
             Kind.TARGETS: s.declare_publisher(k.targets(self.uav)),
         }
         self.subs = [
-            s.declare_subscriber(k.sensor(self.uav), self._on_sample),
             s.declare_subscriber(k.detect(self.uav), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.OBS), self._on_sample),
             s.declare_subscriber(k.wildcard(Kind.PLAN), self._on_sample),
@@ -409,14 +397,6 @@ class AgentBus:
         if got != uav:
             self.reject("uav_mismatch", f"key uav {uav} != message uav {got}")
             return None
-        if kind is Kind.SENSOR:
-            if not isinstance(msg, SensorObservation):
-                self.reject("type", f"{type(msg).__name__} on sensor")
-                return None
-            n = len(msg.cells)
-            obs = Observations(np.full(n, msg.step, dtype=np.int64), np.full(n, msg.uav),
-                               msg.cells[:, 0], msg.cells[:, 1], msg.detected)
-            return OwnReading(msg.step, obs, msg.cells.tolist(), wall)
         if kind in (Kind.DETECT, Kind.READINGS):  # a reading, or one asked again
             if not isinstance(msg, DetectorReading):
                 self.reject("type", f"{type(msg).__name__} on {kind.value}")

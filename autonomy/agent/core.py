@@ -91,7 +91,7 @@ class AgentCore:
 
     # ------------------------------------------------------------------ inputs
     def on_own_observations(self, obs: Observations, now_s: float) -> AddResult:
-        """The world's sensor observations of this UAV."""
+        """Own looks, already as observations (the same merge as a detector reading's)."""
         return self.merge.add(obs, now_s, sender=self.uav)
 
     def on_detector_reading(self, reading: DetectorReading,

@@ -273,17 +273,7 @@ class AgentProcess:
                         st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
                 continue
             now = self.clock.now_s(time.monotonic())
-            if isinstance(item, intake.OwnReading):
-                res = self.core.on_own_observations(item.obs, max(now, item.step * self.step_s))
-                if res.rejected:
-                    self.bus.reject("obs_" + res.rejected)
-                    continue
-                self.c["own_obs"] += res.accepted
-                if res.accepted:
-                    self.own_dirty = True
-                self.trigger.on_own_obs(self.core.target, item.step, item.cells, item.wall,
-                                        commanding=self.link.commanding and not self.done)
-            elif isinstance(item, intake.OwnDetection):
+            if isinstance(item, intake.OwnDetection):
                 res, conv = self.core.on_detector_reading(item.reading, now)
                 if res.rejected or conv is None:
                     self.bus.reject(res.rejected or "detect", f"reading of sensor "

@@ -6,8 +6,8 @@ it reports. Two inputs start a decision for the current target cell:
 * a position within ``acceptance_radius_m`` of the cell's centre (the same radius as the
   world's sensing trigger and the vehicle's WP_RADIUS), or a near miss: the vehicle passed
   the centre closer than ``pass_radius_cells`` and is now moving away ("pass");
-* the world's reading of the cell (own observation on ``sensor/<I>``), which proves a
-  visit within the same radius even when a grazing pass put no position sample inside it.
+* the reading of the cell (an own observation, from ``detect/<I>``), which proves a visit
+  within the same radius even when a grazing pass put no position sample inside it.
 
 The decision is *ready* at the later of the two, or when the bounded wait
 (``obs_wait_wall_s``, from the first of them) expires: :meth:`DecisionTrigger.ready`. The

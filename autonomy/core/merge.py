@@ -7,7 +7,7 @@ the swarm's shared clock). The agent (:mod:`autonomy.agent.core`) owns one
 Global steps
 ------------
 Step ``g = decision_step(now_s, step_s)`` (:mod:`protocol.mission`) on the shared clock.
-Every observation, own (from the world's sensor on ``sensor/<uav>``) or a peer's (its CIM
+Every observation, own (from the UAV's detector on ``detect/<uav>``) or a peer's (its CIM
 delta), carries the step it was made in. UAVs reach their decision points at different
 times (diagonal cells take ``sqrt(2)`` longer), so the map is **not** advanced per
 decision but per global step.
@@ -282,7 +282,7 @@ class MergedCIM(RepairMixin):
         """Validate and log a batch of observations (any steps, any order).
 
         ``sender``: when given, every observation must be that UAV's own (a peer only
-        publishes its own observations; the world only ``sensor/<uav>`` for that UAV).
+        publishes its own observations; a UAV's ``detect/<uav>`` holds only that UAV's).
         """
         res = AddResult()
         reason = self.validate(obs, now_s, sender=sender)

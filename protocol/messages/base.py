@@ -14,9 +14,8 @@ import numpy as np
 
 
 class MsgType(IntEnum):
-    """Message type codes of the header."""
+    """Message type codes of the header (code 1 is not assigned)."""
 
-    SENSOR_OBSERVATION = 1
     CIM_DELTA = 2
     PLAN = 3
     AGENT_STATE = 4

@@ -8,10 +8,10 @@ One :func:`encode` and one :func:`decode` for every message type (see
 Wire format (schema version 2)
 ==============================
 
-Version 2 (issue 12, the detector input) added ``DetectorReading`` (type 9) and the flags
-byte and optional likelihood ratios of ``CimDelta``; a version 1 message is refused with
-:class:`~protocol.errors.UnknownVersionError` (every process of a swarm must be upgraded
-together).
+Schema version 2 is the only one spoken: a message of any other version is refused with
+:class:`~protocol.errors.UnknownVersionError` (every process of a swarm speaks the same
+version), and a type code the receiver does not know with
+:class:`~protocol.errors.UnknownMessageTypeError` (type code 1 is not assigned).
 
 All integers and floats are **little-endian**; ``uN``/``iN`` are unsigned/signed
 N-bit integers, ``f32``/``f64`` IEEE floats. Cells are ``(ix, iy)`` grid indices
@@ -30,10 +30,6 @@ The message is exactly ``12 + payload_len`` bytes and at most :data:`MAX_MESSAGE
 
 Payloads (fixed part, then the variable arrays in the order listed)::
 
-    1 SensorObservation  world -> agent, key sensor/<uav>
-        u16 uav, u32 step, u64 sim_time_us, u8 flags (bit 0: target_ids present),
-        u32 n_cells, u32 n_targets,
-        u16[n_cells][2] cells, u8[n_cells] detected (0/1), u32[n_targets] target_ids
     2 CimDelta           agent -> peers, key obs/<uav>
         u16 uav, u32 step, u64 sim_time_us, u8 flags (bit 0: lr present), u32 n,
         u32[n] obs_steps (step at which each cell was observed, <= step),
@@ -92,9 +88,6 @@ Payloads (fixed part, then the variable arrays in the order listed)::
         MAX_MESSAGE_BYTES), zlib stream; decoding inflates at most inner_len bytes and
         decodes the inner message, which must be of the stated type and not Zipped again
 
-Types 10 to 14 were added within schema version 2: a receiver that predates it refuses it as an
-unknown type, which it counts and survives; no other layout changed.
-
 ``VehicleTruth`` is simulator-internal ground truth; agents must never subscribe to it.
 
 Validation on decode raises a :class:`~protocol.errors.MessageError` subclass and
@@ -136,7 +129,6 @@ from protocol.messages.schema import (
     ObsHistory,
     PlanMsg,
     SearchAreaMsg,
-    SensorObservation,
     TargetReport,
     TruthTargets,
     VehicleTruth,
@@ -155,18 +147,6 @@ _CRC = struct.Struct("<I")
 #: every payload layout, in type-code order; the module docstring is their specification
 # fmt: off
 LAYOUTS: tuple[Layout, ...] = (
-    Layout(
-        SensorObservation,
-        fixed=(
-            ("uav", "H"), ("step", "I"), ("sim_time_us", "Q"), Flags("flags", {"target_ids": 1}),
-            Count("n_cells", "I"), Count("n_targets", "I"),
-        ),
-        arrays=(
-            Array("cells", "<u2", ("n_cells", 2)),
-            Array("detected", "u1", ("n_cells",), to="bool"),
-            Array("target_ids", "<u4", ("n_targets",), to="tuple", optional=True),
-        ),
-    ),
     Layout(
         CimDelta,
         fixed=(("uav", "H"), ("step", "I"), ("sim_time_us", "Q"), Flags("flags", {"lr": 1}),

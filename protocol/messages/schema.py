@@ -49,41 +49,6 @@ _DIRS = np.array(
 
 
 @dataclass(frozen=True, eq=False)
-class SensorObservation(MessageBase):
-    """World -> agent: what ``uav``'s sensor saw at decision ``step``.
-
-    ``cells`` (N, 2) int64 looked-at cells, ``detected`` (N,) bool detection flags;
-    ``target_ids`` are the true targets sighted (for scoring only), None if not sent.
-    """
-
-    TYPE: ClassVar[MsgType] = MsgType.SENSOR_OBSERVATION
-    uav: int
-    step: int
-    sim_time_us: int
-    cells: NDArray[np.int64]
-    detected: NDArray[np.bool_]
-    target_ids: tuple[int, ...] | None = None
-
-    def __post_init__(self) -> None:
-        s = object.__setattr__
-        s(self, "uav", int_field("uav", self.uav, 0, UAV_ID_MAX))
-        s(self, "step", int_field("step", self.step, 0, U32_MAX))
-        s(self, "sim_time_us", int_field("sim_time_us", self.sim_time_us, 0, U64_MAX))
-        cells = int_array("cells", self.cells, (2,), 0, U16_MAX)
-        s(self, "cells", cells)
-        s(self, "detected", bool_array("detected", self.detected, len(cells)))
-        if self.target_ids is not None:
-            try:
-                ids = tuple(int_field("target_ids[]", t, 0, U32_MAX) for t in self.target_ids)
-            except TypeError:
-                raise InvalidFieldError("target_ids must be a sequence of ints") from None
-            s(self, "target_ids", ids)
-
-    def check_area(self, shape: tuple[int, int]) -> None:
-        check_cells("cells", self.cells, shape)
-
-
-@dataclass(frozen=True, eq=False)
 class CimDelta(MessageBase):
     """Agent -> peers: ``uav``'s own observations, the delta peers fold into their CIM.
 
@@ -367,8 +332,7 @@ class VehicleTruth(MessageBase):
 
 
 Message = (
-    SensorObservation
-    | CimDelta
+    CimDelta
     | PlanMsg
     | AgentState
     | MapDigest
@@ -385,6 +349,6 @@ Message = (
 __all__ = [
     "AgentState", "AgentStatus", "CimDelta", "ClockHold", "ClockTick", "DetectorReading",
     "HoldReason", "MapDigest", "Message", "MessageBase", "MsgType", "ObsHistory", "PlanMsg",
-    "SearchAreaMsg", "SensorObservation", "TargetReport", "TruthTargets", "VehicleTruth",
+    "SearchAreaMsg", "TargetReport", "TruthTargets", "VehicleTruth",
     "plan_cells",
 ]

@@ -3,7 +3,7 @@
 No Zenoh, no clock reads: :class:`WorldModel` is driven by vehicle truth samples and
 the shared simulated time ``now_s`` passed in; :mod:`sitl_sim.world.cli` is the thin
 process around it (decode ``truth/<uav>``, call :meth:`WorldModel.on_truth`, publish the
-returned :class:`SensingEvent` on ``sensor/<uav>``).
+returned :class:`SensingEvent` as a ``DetectorReading`` on ``detect/<uav>``).
 
 Ground truth
 ------------

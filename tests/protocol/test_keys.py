@@ -26,7 +26,8 @@ KS = KeySpace("m1")
 
 def test_layout():
     assert KS.prefix == "swarm/m1"
-    assert KS.sensor(0) == "swarm/m1/sensor/0"
+    assert KS.detect(0) == "swarm/m1/detect/0"
+    assert KS.readings(1) == "swarm/m1/readings/1"
     assert KS.obs(2) == "swarm/m1/obs/2"
     assert KS.plan(3) == "swarm/m1/plan/3"
     assert KS.state(4) == "swarm/m1/state/4"
@@ -83,6 +84,7 @@ def test_wildcards_do_not_cross_kinds_or_missions():
         "swarm/m1/obs/*",
         "swarm/m1/obs/1/extra",
         "swarm/m1/unknown/1",
+        "swarm/m1/sensor/1",  # a retired key
         "swarm/m1/clock/1",
         "swarm/m1/clock/hold",
         "swarm/m1/clock/hold/x",

@@ -24,7 +24,6 @@ from protocol.messages import (
     MapDigest,
     MsgType,
     PlanMsg,
-    SensorObservation,
     VehicleTruth,
     coarse_map,
     decode,
@@ -44,24 +43,6 @@ from protocol.messages.targets_msg import TargetReport, TruthTargets
 # format changed: bump SCHEMA_VERSION and update the module docstring, do not just
 # paste the new hex.
 GOLDEN = [
-    (
-        SensorObservation(
-            uav=2,
-            step=7,
-            sim_time_us=175_000_000,
-            cells=[[3, 4], [4, 4]],
-            detected=[False, True],
-            target_ids=(11,),
-        ),
-        "53570201250000009cb353d7020007000000c0496e0a0000000001020000000100000003000400040004"
-        "0000010b000000",
-    ),
-    (
-        SensorObservation(
-            uav=0, step=0, sim_time_us=0, cells=np.zeros((0, 2), int), detected=[], target_ids=None
-        ),
-        "5357020117000000e4e1530d0000000000000000000000000000000000000000000000",
-    ),
     (
         CimDelta(
             uav=1,
@@ -197,6 +178,11 @@ GOLDEN.append((
     "0009000000010002000300040005000600010000",
 ))
 MSGS = [m for m, _ in GOLDEN]
+DELTA, PLAN, STATE, DIGEST, TICK, HOLD, TRUTH, READING = MSGS[:8]
+DELTA_LR = MSGS[9]
+#: what type code 1 carried in an earlier schema: no longer a message of this one
+RETIRED_TYPE_1 = bytes.fromhex("5357020117000000e4e1530d000000000000000000000000000000000000000000"
+                               "0000")
 
 
 def _frame(mtype: int, payload: bytes, version: int = 2, magic: bytes = b"SW") -> bytes:
@@ -243,17 +229,19 @@ def test_a_history_of_a_long_run_compresses_well():
 
 
 def test_hostile_zipped_messages_are_refused():
-    inner = encode(MSGS[0])
-    good = struct.pack("<BI", int(MSGS[0].TYPE), len(inner)) + zlib.compress(inner)
+    inner = encode(DELTA)
+    t = int(DELTA.TYPE)
+    good = struct.pack("<BI", t, len(inner)) + zlib.compress(inner)
     cases = {
-        "bad stream": struct.pack("<BI", 1, len(inner)) + b"not zlib at all",
+        "bad stream": struct.pack("<BI", t, len(inner)) + b"not zlib at all",
         "short": good[:3],
-        "inflates longer than stated": struct.pack("<BI", 1, 20) + zlib.compress(inner),
-        "inflates shorter than stated": struct.pack("<BI", 1, len(inner) + 5)
+        "inflates longer than stated": struct.pack("<BI", t, 20) + zlib.compress(inner),
+        "inflates shorter than stated": struct.pack("<BI", t, len(inner) + 5)
         + zlib.compress(inner),
-        "a bomb": struct.pack("<BI", 1, MAX_MESSAGE_BYTES + 1)
+        "a bomb": struct.pack("<BI", t, MAX_MESSAGE_BYTES + 1)
         + zlib.compress(bytes(2 * MAX_MESSAGE_BYTES)),
         "wrong inner type": struct.pack("<BI", 3, len(inner)) + zlib.compress(inner),
+        "an unassigned inner type": struct.pack("<BI", 1, len(inner)) + zlib.compress(inner),
         "nested": struct.pack("<BI", 14, len(inner)) + zlib.compress(inner),
         "trailing": good + b"\x00",
     }
@@ -264,16 +252,14 @@ def test_hostile_zipped_messages_are_refused():
 
 
 def test_documented_layout_matches_encoder():
-    # SensorObservation built field by field from the docstring's table.
-    payload = (
-        struct.pack("<HIQBII", 2, 7, 175_000_000, 1, 2, 1)
-        + struct.pack("<4H", 3, 4, 4, 4)
-        + bytes([0, 1])
-        + struct.pack("<I", 11)
-    )
-    assert _frame(1, payload) == encode(MSGS[0])
+    # CimDelta built field by field from the docstring's table, without and with lr
+    fixed = struct.pack("<HIQ", 1, 9, 225_000_000)
+    arrays = struct.pack("<2I", 8, 9) + struct.pack("<4H", 5, 6, 6, 6) + bytes([1, 0])
+    assert _frame(2, fixed + struct.pack("<BI", 0, 2) + arrays) == encode(DELTA)
+    lr = struct.pack("<2d", 18.0, float("nan"))
+    assert _frame(2, fixed + struct.pack("<BI", 1, 2) + arrays + lr) == encode(DELTA_LR)
     tick = struct.pack("<QQdB", 42, 1_000_000, 20.0, 1)
-    assert _frame(6, tick) == encode(MSGS[6])
+    assert _frame(6, tick) == encode(TICK)
 
 
 @pytest.mark.parametrize("msg", MSGS, ids=lambda m: type(m).__name__)
@@ -293,7 +279,8 @@ def test_round_trip(msg):
 
 
 def test_decoded_arrays_are_read_only_and_typed():
-    m = decode(encode(MSGS[2]))
+    m = decode(encode(DELTA))
+    assert isinstance(m, CimDelta)
     assert m.cells.dtype == np.int64 and m.cells.shape == (2, 2)
     assert m.detected.dtype == np.bool_ and m.obs_steps.dtype == np.int64
     for a in (m.cells, m.detected, m.obs_steps):
@@ -303,7 +290,7 @@ def test_decoded_arrays_are_read_only_and_typed():
 
 def test_constructor_copies_callers_arrays():
     cells = np.array([[1, 1]], dtype=np.int64)
-    m = SensorObservation(0, 0, 0, cells, [True])
+    m = CimDelta(0, 0, 0, [0], cells, [True])
     cells[0, 0] = 9
     assert m.cells[0, 0] == 1
 
@@ -366,17 +353,16 @@ def test_a_non_finite_reading_field_is_its_own_error():
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: SensorObservation(-1, 0, 0, [[0, 0]], [True]),
-        lambda: SensorObservation(65536, 0, 0, [[0, 0]], [True]),
-        lambda: SensorObservation(0, 2**32, 0, [[0, 0]], [True]),
-        lambda: SensorObservation(0, 0, -5, [[0, 0]], [True]),
-        lambda: SensorObservation(0, 0, 0, [[0, 0]], [True, False]),
-        lambda: SensorObservation(0, 0, 0, [[0.5, 0]], [True]),
-        lambda: SensorObservation(0, 0, 0, [[0, 0, 0]], [True]),
-        lambda: SensorObservation(0, 0, 0, [[-1, 0]], [True]),
-        lambda: SensorObservation(0, 0, 0, [[0, 0]], [2]),
-        lambda: SensorObservation(0, 0, 0, [[0, 0]], [True], target_ids=(-1,)),
-        lambda: SensorObservation(True, 0, 0, [[0, 0]], [True]),
+        lambda: CimDelta(-1, 0, 0, [0], [[0, 0]], [True]),
+        lambda: CimDelta(65536, 0, 0, [0], [[0, 0]], [True]),
+        lambda: CimDelta(0, 2**32, 0, [0], [[0, 0]], [True]),
+        lambda: CimDelta(0, 0, -5, [0], [[0, 0]], [True]),
+        lambda: CimDelta(0, 0, 0, [0], [[0, 0]], [True, False]),
+        lambda: CimDelta(0, 0, 0, [0], [[0.5, 0]], [True]),
+        lambda: CimDelta(0, 0, 0, [0], [[0, 0, 0]], [True]),
+        lambda: CimDelta(0, 0, 0, [0], [[-1, 0]], [True]),
+        lambda: CimDelta(0, 0, 0, [0], [[0, 0]], [2]),
+        lambda: CimDelta(True, 0, 0, [0], [[0, 0]], [True]),
         lambda: CimDelta(0, 5, 0, [6], [[0, 0]], [True]),
         lambda: CimDelta(0, 5, 0, [1, 2], [[0, 0]], [True]),
         lambda: CimDelta(0, 5, 0, [1], [[0, 0]], [True], lr=[0.0]),
@@ -444,7 +430,7 @@ def _expect(exc_type, data, **kw):
 
 
 def test_rejects_truncated():
-    data = encode(MSGS[0])
+    data = encode(DELTA)
     _expect(E.TruncatedMessageError, b"")
     _expect(E.TruncatedMessageError, data[:5])
     for cut in (HEADER_BYTES, len(data) - 1):
@@ -452,114 +438,119 @@ def test_rejects_truncated():
 
 
 def test_rejects_trailing_bytes():
-    _expect(E.MalformedMessageError, encode(MSGS[6]) + b"\x00")
+    _expect(E.MalformedMessageError, encode(TICK) + b"\x00")
 
 
 def test_rejects_oversized():
     _expect(E.OversizedMessageError, b"SW" + bytes(MAX_MESSAGE_BYTES))
-    head = struct.pack("<2sBBII", b"SW", 2, 1, MAX_MESSAGE_BYTES, 0)
+    head = struct.pack("<2sBBII", b"SW", 2, 2, MAX_MESSAGE_BYTES, 0)
     _expect(E.OversizedMessageError, head)
 
 
 def test_rejects_bad_magic_version_type():
-    data = bytearray(encode(MSGS[6]))
+    data = bytearray(encode(TICK))
     _expect(E.BadMagicError, b"XX" + bytes(data[2:]))
-    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=3))
-    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=1))  # before v2
-    _expect(E.UnknownVersionError, _frame(6, _payload(MSGS[6]), version=0))
-    _expect(E.UnknownMessageTypeError, _frame(0, _payload(MSGS[6])))
-    _expect(E.UnknownMessageTypeError, _frame(200, _payload(MSGS[6])))
+    _expect(E.UnknownVersionError, _frame(6, _payload(TICK), version=3))
+    _expect(E.UnknownVersionError, _frame(6, _payload(TICK), version=1))
+    _expect(E.UnknownVersionError, _frame(2, _payload(DELTA), version=1))
+    _expect(E.UnknownVersionError, _frame(1, RETIRED_TYPE_1[HEADER_BYTES:], version=1))
+    _expect(E.UnknownVersionError, _frame(6, _payload(TICK), version=0))
+    _expect(E.UnknownMessageTypeError, _frame(0, _payload(TICK)))
+    _expect(E.UnknownMessageTypeError, _frame(200, _payload(TICK)))
+    # type code 1 is not assigned: its bytes of an earlier schema are refused
+    _expect(E.UnknownMessageTypeError, RETIRED_TYPE_1)
+    _expect(E.UnknownMessageTypeError, _frame(1, _payload(DELTA)))
 
 
 def test_rejects_bad_crc():
-    data = bytearray(encode(MSGS[4]))
+    data = bytearray(encode(STATE))
     data[-1] ^= 0x01
     _expect(E.ChecksumError, bytes(data))
-    data = bytearray(encode(MSGS[4]))
+    data = bytearray(encode(STATE))
     data[9] ^= 0x80  # the CRC itself
     _expect(E.ChecksumError, bytes(data))
 
 
 def test_rejects_payload_of_wrong_length_for_type():
     # a ClockHold payload under a ClockTick type code, with a valid CRC
-    _expect(E.TruncatedMessageError, _frame(6, _payload(MSGS[7])))
-    _expect(E.MalformedMessageError, _frame(7, _payload(MSGS[7]) + b"\x00"))
+    _expect(E.TruncatedMessageError, _frame(6, _payload(HOLD)))
+    _expect(E.MalformedMessageError, _frame(7, _payload(HOLD) + b"\x00"))
 
 
 def test_rejects_counts_that_do_not_match_payload():
-    p = bytearray(_payload(MSGS[0]))
-    struct.pack_into("<I", p, 15, 1000)  # n_cells
-    _expect(E.MalformedMessageError, _frame(1, bytes(p)))
-    p = bytearray(_payload(MSGS[2]))
+    p = bytearray(_payload(DELTA))
+    struct.pack_into("<I", p, 15, 1000)  # n larger than sent
+    _expect(E.MalformedMessageError, _frame(2, bytes(p)))
+    p = bytearray(_payload(DELTA))
     struct.pack_into("<I", p, 15, 1)  # n smaller than sent -> trailing bytes
     _expect(E.MalformedMessageError, _frame(2, bytes(p)))
 
 
 def test_rejects_unknown_flags_and_non_boolean_bytes():
-    p = bytearray(_payload(MSGS[0]))
-    p[14] = 0x03  # SensorObservation flags
-    _expect(E.InvalidFieldError, _frame(1, bytes(p)))
-    p = bytearray(_payload(MSGS[0]))
-    p[14] = 0x00  # flag clear but a target id present
-    _expect(E.MalformedMessageError, _frame(1, bytes(p)))
-    p = bytearray(_payload(MSGS[0]))
-    p[23 + 8] = 2  # detected byte of the first cell
-    _expect(E.InvalidFieldError, _frame(1, bytes(p)))
-    p = bytearray(_payload(MSGS[6]))
+    p = bytearray(_payload(DELTA))
+    p[14] = 0x03  # CimDelta flags: bit 1 is not defined
+    _expect(E.InvalidFieldError, _frame(2, bytes(p)))
+    p = bytearray(_payload(DELTA_LR))
+    p[14] = 0x00  # flag clear but the likelihood ratios present
+    _expect(E.MalformedMessageError, _frame(2, bytes(p)))
+    p = bytearray(_payload(DELTA))
+    p[19 + 8 + 8] = 2  # detected byte of the first cell
+    _expect(E.InvalidFieldError, _frame(2, bytes(p)))
+    p = bytearray(_payload(TICK))
     p[24] = 0x04  # ClockTick flags
     _expect(E.InvalidFieldError, _frame(6, bytes(p)))
-    p = bytearray(_payload(MSGS[7]))
+    p = bytearray(_payload(HOLD))
     p[2] = 2  # ClockHold hold byte
     _expect(E.InvalidFieldError, _frame(7, bytes(p)))
-    p = bytearray(_payload(MSGS[8]))
+    p = bytearray(_payload(TRUTH))
     p[34] = 5  # VehicleTruth armed byte
     _expect(E.InvalidFieldError, _frame(8, bytes(p)))
-    p = bytearray(_payload(MSGS[4]))
+    p = bytearray(_payload(STATE))
     p[32] = 0x80  # AgentState flags
     _expect(E.InvalidFieldError, _frame(4, bytes(p)))
 
 
 def test_rejects_out_of_range_fields_on_the_wire():
-    p = bytearray(_payload(MSGS[3]))
+    p = bytearray(_payload(PLAN))
     p[10] = 8  # plan start heading
     _expect(E.InvalidFieldError, _frame(3, bytes(p)))
-    p = bytearray(_payload(MSGS[3]))
+    p = bytearray(_payload(PLAN))
     p[13] = 2  # first move
     _expect(E.InvalidFieldError, _frame(3, bytes(p)))
-    p = bytearray(_payload(MSGS[3]))
+    p = bytearray(_payload(PLAN))
     p[16] = 9  # a cell that does not follow the moves
     _expect(E.InvalidFieldError, _frame(3, bytes(p)))
-    p = bytearray(_payload(MSGS[4]))
+    p = bytearray(_payload(STATE))
     struct.pack_into("<f", p, 22, float("nan"))  # AgentState alt_m
     _expect(E.InvalidFieldError, _frame(4, bytes(p)))
-    p = bytearray(_payload(MSGS[4]))
+    p = bytearray(_payload(STATE))
     p[31] = 77  # AgentState status
     _expect(E.InvalidFieldError, _frame(4, bytes(p)))
-    p = bytearray(_payload(MSGS[4]))
+    p = bytearray(_payload(STATE))
     struct.pack_into("<i", p, 14, 2**31 - 1)  # lat_e7 beyond 90 deg
     _expect(E.InvalidFieldError, _frame(4, bytes(p)))
-    p = bytearray(_payload(MSGS[2]))
+    p = bytearray(_payload(DELTA))
     struct.pack_into("<I", p, 19, 10)  # obs step after the message step
     _expect(E.InvalidFieldError, _frame(2, bytes(p)))
-    p = bytearray(_payload(MSGS[5]))
+    p = bytearray(_payload(DIGEST))
     struct.pack_into("<f", p, 24, float("inf"))  # coarse value
     _expect(E.InvalidFieldError, _frame(5, bytes(p)))
-    p = bytearray(_payload(MSGS[5]))
+    p = bytearray(_payload(DIGEST))
     p[23] = 0  # by = 0 with bx = 1
     _expect(E.MalformedMessageError, _frame(5, bytes(p)))
-    p = bytearray(_payload(MSGS[6]))
+    p = bytearray(_payload(TICK))
     struct.pack_into("<d", p, 16, -1.0)  # speedup
     _expect(E.InvalidFieldError, _frame(6, bytes(p)))
-    p = bytearray(_payload(MSGS[7]))
+    p = bytearray(_payload(HOLD))
     p[11] = 99  # hold reason
     _expect(E.InvalidFieldError, _frame(7, bytes(p)))
-    p = bytearray(_payload(MSGS[8]))
+    p = bytearray(_payload(TRUTH))
     struct.pack_into("<f", p, 22, 400.0)  # heading_deg
     _expect(E.InvalidFieldError, _frame(8, bytes(p)))
 
 
 def test_rejects_out_of_area_cells():
-    for m in (MSGS[0], MSGS[2], MSGS[3], MSGS[4]):
+    for m in (DELTA, PLAN, STATE, READING):
         data = encode(m)
         decode(data, area_shape=(9, 9))
         _expect(E.OutOfAreaCellError, data, area_shape=(4, 4))
@@ -567,8 +558,8 @@ def test_rejects_out_of_area_cells():
     p = PlanMsg(0, 0, (10, 1, 6), [0], [[9, 1]])
     _expect(E.OutOfAreaCellError, encode(p), area_shape=(10, 10))
     # messages without cells ignore area_shape
-    decode(encode(MSGS[6]), area_shape=(1, 1))
-    _expect(E.InvalidFieldError, encode(MSGS[0]), area_shape="bad")
+    decode(encode(TICK), area_shape=(1, 1))
+    _expect(E.InvalidFieldError, encode(DELTA), area_shape="bad")
 
 
 def test_rejects_non_bytes():
@@ -578,7 +569,7 @@ def test_rejects_non_bytes():
 
 
 def test_decode_header():
-    h = decode_header(encode(MSGS[3]))
+    h = decode_header(encode(PLAN))
     assert h.type is MsgType.PLAN and h.version == 2 and h.payload_len == 28
 
 
@@ -633,13 +624,16 @@ def test_fuzz_mutated_payload_with_valid_crc(i, data):
     st.integers(0, 65535),
     st.integers(0, 2**32 - 1),
     st.integers(0, 2**64 - 1),
-    st.lists(st.tuples(st.integers(0, 65535), st.integers(0, 65535), st.booleans()), max_size=30),
-    st.none() | st.lists(st.integers(0, 2**32 - 1), max_size=5).map(tuple),
+    st.lists(st.tuples(st.integers(0, 65535), st.integers(0, 65535), st.booleans(),
+                       st.floats(0.0, 1.0), st.none() | st.floats(1e-6, 1e6)), max_size=30),
+    st.booleans(),
 )
-def test_property_sensor_round_trip(uav, step, t, obs, ids):
-    cells = np.array([(x, y) for x, y, _ in obs], dtype=np.int64).reshape(-1, 2)
-    det = np.array([d for *_, d in obs], dtype=bool)
-    m = SensorObservation(uav, step, t, cells, det, ids)
+def test_property_delta_round_trip(uav, step, t, obs, with_lr):
+    cells = np.array([(x, y) for x, y, *_ in obs], dtype=np.int64).reshape(-1, 2)
+    det = np.array([o[2] for o in obs], dtype=bool)
+    steps = np.array([int(step * o[3]) for o in obs], dtype=np.int64)
+    lr = [float("nan") if o[4] is None else o[4] for o in obs] if with_lr else None
+    m = CimDelta(uav, step, t, steps, cells, det, lr=lr)
     assert decode(encode(m)) == m
 
 

@@ -3,7 +3,7 @@ secure SITL run checks them against a real router)."""
 
 from __future__ import annotations
 
-from protocol.keys import KeySpace
+from protocol.keys import KeySpace, Kind
 from protocol.zenoh_security import access_control, client_config, common_name, router_config
 
 
@@ -20,7 +20,7 @@ def _granted(acl: dict, subject: str) -> dict[str, set[str]]:
     return out
 
 
-def test_only_agent_k_publishes_its_keys_and_only_the_world_the_sensors() -> None:
+def test_only_agent_k_publishes_its_keys_and_only_the_world_the_readings() -> None:
     ks = KeySpace("m")
     acl = access_control(ks, 3)
     assert acl["enabled"] and acl["default_permission"] == "deny"
@@ -31,6 +31,8 @@ def test_only_agent_k_publishes_its_keys_and_only_the_world_the_sensors() -> Non
     assert a1["liveliness_token"] == {ks.alive(1)} and a1["declare_queryable"] == {ks.hist(1)}
     world = _granted(acl, "world")
     assert ks.clock() in world["put"] and ks.detect(0) not in world["put"]
+    assert ks.wildcard(Kind.DETECT) in world["put"]
+    assert all("/sensor/" not in k for r in acl["rules"] for k in r["key_exprs"])
     assert all(not k.startswith(ks.prefix + "/obs") for k in world["put"])
     view = _granted(acl, "view")
     assert "put" not in view and "liveliness_token" not in view  # a viewer reads only

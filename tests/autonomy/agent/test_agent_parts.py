@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from autonomy.agent import gc_policy
-from autonomy.agent.bus import AgentBus, OwnDetection, OwnReading, PeerAlive, plan_msg, plan_of
+from autonomy.agent.bus import AgentBus, OwnDetection, PeerAlive, plan_msg, plan_of
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
@@ -43,7 +43,6 @@ from protocol.messages import (
     AgentStatus,
     CimDelta,
     DetectorReading,
-    SensorObservation,
     encode,
     no_detections,
 )
@@ -335,8 +334,6 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
     c: Counter[str] = Counter()
     bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=c)
     try:
-        reading = SensorObservation(uav=0, step=2, sim_time_us=0, cells=np.array([[3, 4]]),
-                                    detected=np.array([True]))
         delta = CimDelta(uav=1, step=2, sim_time_us=0, obs_steps=np.array([2]),
                          cells=np.array([[5, 6]]), detected=np.array([False]))
         own_delta = CimDelta(uav=0, step=2, sim_time_us=0, obs_steps=np.array([2]),
@@ -351,8 +348,7 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
             ("data", keys.obs(0), encode(delta)),             # our own echo: skipped
             ("data", keys.obs(1), b"junk"),                   # undecodable
             ("data", keys.obs(2), encode(delta)),             # uav_mismatch
-            ("data", keys.sensor(0), encode(own_delta)),      # type
-            ("data", keys.sensor(0), encode(reading)),
+            ("data", keys.detect(0), encode(own_delta)),      # type
             ("data", keys.obs(1), encode(delta)),
             ("data", keys.plan(2), encode(plan_msg(plan))),
             ("alive", keys.alive(7), b""),                    # uav: not in the scenario
@@ -362,14 +358,12 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
         ]:
             bus._enqueue(what, key, payload)
         got = list(bus.intake())
-        assert [type(g).__name__ for g in got] == ["OwnReading", "PeerObs", "PeerPlan",
-                                                   "PeerAlive", "PeerAlive"]
-        own = got[0]
-        assert isinstance(own, OwnReading) and own.step == 2 and own.cells == [[3, 4]]
-        assert got[3] == PeerAlive(2, True) and got[4] == PeerAlive(2, False)
+        assert [type(g).__name__ for g in got] == ["PeerObs", "PeerPlan", "PeerAlive",
+                                                   "PeerAlive"]
+        assert got[2] == PeerAlive(2, True) and got[3] == PeerAlive(2, False)
         assert bus.rejected == {"key": 1, "TruncatedMessageError": 1, "uav_mismatch": 1,
                                 "type": 1, "uav": 1}
-        assert c["msgs_received"] == 6 and c["peers_joined"] == 1 and c["peers_lost"] == 1
+        assert c["msgs_received"] == 5 and c["peers_joined"] == 1 and c["peers_lost"] == 1
     finally:
         bus.close_pipe()
 

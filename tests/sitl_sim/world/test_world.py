@@ -21,7 +21,7 @@ import zenoh
 from protocol.clock import ScaledClock
 from protocol.config import ConfigError, load
 from protocol.keys import KeySpace
-from protocol.messages import DetectorReading, SensorObservation, VehicleTruth, decode, encode
+from protocol.messages import DetectorReading, MapDigest, VehicleTruth, decode, encode
 from protocol.mission import ScenarioConfig, decision_step, load_scenario, resolve_search
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
 from sitl_sim import fastsim
@@ -327,8 +327,7 @@ def test_world_survives_and_counts_malformed_messages(world_net) -> None:
         ts.put(keys.truth(1), good)  # uav 0's truth on uav 1's key
         ts.put(keys.truth(9), _truth(proc, 9, 2500.0, 2500.0, 1.0))  # unknown uav
         ts.put(keys.truth(0), _truth(proc, 0, 2500.0, 99_000.0, 1.0))  # out of the area
-        ts.put(keys.clock_hold(0).replace("clock/hold", "truth"), encode(
-            SensorObservation(uav=0, step=0, sim_time_us=0, cells=[[0, 0]], detected=[True])))
+        ts.put(keys.truth(0), encode(MapDigest(uav=0, step=0, digest=bytes(16))))
         ts.put(keys.truth(0), good)  # and a good one still works
         obs = decode(got.get(timeout=5.0))
         assert isinstance(obs, DetectorReading) and tuple(obs.cells[0]) == (2, 2)
