@@ -7,17 +7,18 @@ supersedes it, as a new guided point supersedes the old). A command with no ACK 
 then given up; an ACK that is not ACCEPTED is a refusal. ArduPilot handles repeats of the
 same command harmlessly, which is what makes a retry safe.
 
-Counters (in the agent's tally): ``ack_retries``, ``ack_lost`` (given up),
-``commands_refused`` and ``refused_<command id>``.
+It counts in :class:`autonomy.agent.counters.AckCounts`: ``ack_retries``, ``ack_lost``
+(given up), ``commands_refused`` and ``refused`` per command id.
 """
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from autonomy.agent.counters import AckCounts
 
 
 @dataclass
@@ -30,8 +31,8 @@ class _Pending:
 class CommandTracker:
     """The agent's commands in flight (see the module docstring)."""
 
-    def __init__(self, counters: Counter[str], *, timeout_wall_s: float, retries: int) -> None:
-        self.c = counters
+    def __init__(self, counts: AckCounts, *, timeout_wall_s: float, retries: int) -> None:
+        self.counts = counts
         self.timeout_wall_s = timeout_wall_s
         self.retries = retries
         self.pending: dict[int, _Pending] = {}
@@ -47,8 +48,8 @@ class CommandTracker:
             return None
         if result in (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS):
             return True
-        self.c["commands_refused"] += 1
-        self.c[f"refused_{command}"] += 1
+        self.counts.commands_refused += 1
+        self.counts.refused[command] = self.counts.refused.get(command, 0) + 1
         return False
 
     def due(self, wall: float) -> list[Any]:
@@ -60,11 +61,11 @@ class CommandTracker:
                 continue
             if p.tries >= self.retries:
                 del self.pending[cmd]
-                self.c["ack_lost"] += 1
+                self.counts.ack_lost += 1
                 continue
             p.tries += 1
             p.sent_wall = wall
-            self.c["ack_retries"] += 1
+            self.counts.ack_retries += 1
             out.append(p.msg)
         return out
 

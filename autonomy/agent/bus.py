@@ -23,7 +23,6 @@ import logging
 import os
 import queue
 import time
-from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from autonomy.agent.counters import BusCounts, Rejections
 from autonomy.core.merge import Checkpoint
 from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
@@ -154,18 +154,18 @@ Intake = (PeerAlive | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
 
 
 class AgentBus:
-    """UAV ``uav``'s Zenoh session (see the module docstring). ``counters`` is the agent's
-    tally (``msgs_sent``, ``msgs_received``, ``peers_joined``, ...)."""
+    """UAV ``uav``'s Zenoh session (see the module docstring). It counts in ``counts``
+    (messages, peers, queries) and refuses bad input into ``rejected``."""
 
     def __init__(self, keys: KeySpace, zcfg: ZenohConfig, *, uav: int, n_uavs: int,
-                 shape: tuple[int, int], counters: Counter[str]) -> None:
+                 shape: tuple[int, int], counts: BusCounts, rejected: Rejections) -> None:
         self.keys = keys
         self.zcfg = zcfg
         self.uav = uav
         self.n_uavs = n_uavs
         self.shape = shape
-        self.c = counters
-        self.rejected: Counter[str] = Counter()
+        self.counts = counts
+        self.rejected = rejected
         self.q: queue.SimpleQueue[tuple[str, str, Any, float]] = queue.SimpleQueue()
         self.queryable: Any = None
         self._asks = 0
@@ -266,9 +266,9 @@ class AgentBus:
     def put(self, kind: Kind, msg: Any) -> None:
         try:
             self.pub[kind].put(encode(msg))
-            self.c["msgs_sent"] += 1
+            self.counts.msgs_sent += 1
         except Exception as exc:  # a publish failure must not stop the agent
-            self.c["publish_errors"] += 1
+            self.counts.publish_errors += 1
             log.warning("publish %s failed: %s", kind.value, exc)
 
     def publish_plan(self, p: Plan) -> None:
@@ -301,9 +301,9 @@ class AgentBus:
             self.session.get(f"{key}?{hist_parameters(start, stop)}", zenoh.handlers.Callback(
                 self._on_reply, lambda: self._enqueue("hist_done", "", tag)),
                 timeout=timeout_s)
-            self.c["history_asked"] += 1
+            self.counts.history_asked += 1
         except Exception as exc:  # a failed get must not stop the agent
-            self.c["publish_errors"] += 1
+            self.counts.publish_errors += 1
             log.warning("history query failed: %s", exc)
             self._enqueue("hist_done", "", tag)
         return tag
@@ -316,9 +316,9 @@ class AgentBus:
             self.session.get(f"{self.keys.readings(self.uav)}?{hist_parameters(start, stop)}",
                              self._on_reading_reply, timeout=timeout_s,
                              consolidation=zenoh.ConsolidationMode.NONE)
-            self.c["readings_asked"] += 1
+            self.counts.readings_asked += 1
         except Exception as exc:
-            self.c["publish_errors"] += 1
+            self.counts.publish_errors += 1
             log.warning("readings query failed: %s", exc)
 
     def _on_reading_reply(self, reply: Any) -> None:
@@ -334,9 +334,9 @@ class AgentBus:
         try:
             if payload is not None:
                 query.reply(self.keys.hist(self.uav), payload)
-                self.c["history_answered"] += 1
+                self.counts.history_answered += 1
         except Exception as exc:
-            self.c["publish_errors"] += 1
+            self.counts.publish_errors += 1
             log.warning("history answer failed: %s", exc)
         finally:
             with contextlib.suppress(Exception):
@@ -344,8 +344,7 @@ class AgentBus:
 
     # ---------------------------------------------------------------- intake
     def reject(self, reason: str, detail: str = "") -> None:
-        self.rejected[reason] += 1
-        log.info("rejected message (%s) %s", reason, detail)
+        self.rejected.add(reason, detail)
 
     def intake(self) -> Iterator[Intake]:
         """What the callbacks queued, decoded and checked, in order of arrival."""
@@ -372,12 +371,15 @@ class AgentBus:
                         continue
                     yield PeerAlive(pk.uav, what == "alive")
                     log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
-                    self.c["peers_joined" if what == "alive" else "peers_lost"] += 1
+                    if what == "alive":
+                        self.counts.peers_joined += 1
+                    else:
+                        self.counts.peers_lost += 1
                 continue
             if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST, Kind.HIST) \
                     and pk.uav == self.uav:
                 continue  # our own publication echoed back
-            self.c["msgs_received"] += 1
+            self.counts.msgs_received += 1
             try:
                 msg = decode(payload, area_shape=self.shape)
             except MessageError as exc:
@@ -402,7 +404,7 @@ class AgentBus:
                 self.reject("type", f"{type(msg).__name__} on {kind.value}")
                 return None
             if kind is Kind.READINGS:
-                self.c["readings_resent"] += 1
+                self.counts.readings_resent += 1
             return OwnDetection(msg, wall)
         if kind is Kind.OBS:
             if not isinstance(msg, CimDelta):

@@ -166,8 +166,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"swarm agent: cannot write results: {exc}", file=sys.stderr)
             rc = rc or 1
         proc.close()
-    print(json.dumps({"stopped": True, "decisions": proc.c["decisions"],
-                      "setpoints": proc.c["setpoints"],
+    print(json.dumps({"stopped": True, "decisions": proc.counts.loop.decisions,
+                      "setpoints": proc.counts.action.setpoints,
                       "decision_to_setpoint_ms":
                           percentiles(proc.latencies.decision_to_setpoint_ms)}), flush=True)
     return rc

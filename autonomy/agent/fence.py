@@ -20,10 +20,10 @@ from __future__ import annotations
 import logging
 import struct
 import zlib
-from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from autonomy.agent.counters import FenceCounts
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
 from protocol.mavlink.plan_ids import mission_current_ids, opaque_id
@@ -38,13 +38,13 @@ class FenceReader:
     """Follows vehicle ``sysid``'s fence (see the module docstring)."""
 
     def __init__(self, sysid: int, send: Callable[[Any], bool],
-                 on_fence: Callable[[int, list[Item]], None], counters: Counter[str], *,
+                 on_fence: Callable[[int, list[Item]], None], counts: FenceCounts, *,
                  retry_wall_s: float = 1.0, max_tries: int = 5,
                  poll_wall_s: float = 10.0) -> None:
         self.sysid = sysid
         self._send = send
         self._on_fence = on_fence
-        self.c = counters
+        self.counts = counts
         self.retry_wall_s = retry_wall_s
         self.max_tries = max_tries
         self.known_id = 0  # the fence id handed on last (0: none)
@@ -71,7 +71,7 @@ class FenceReader:
 
     def _fail(self, why: str) -> None:
         self.busy = False
-        self.c["fence_download_failures"] += 1
+        self.counts.fence_download_failures += 1
         log.warning("fence download from sysid %d failed: %s", self.sysid, why)
 
     def on_message(self, m: Any, wall: float) -> None:
@@ -121,7 +121,7 @@ class FenceReader:
 
     def _done(self) -> None:
         self.busy = False
-        self.c["fence_downloads"] += 1
+        self.counts.fence_downloads += 1
         crc = _content_crc(self._items)
         if self.known_crc is None and not self._items and self._polling:
             self.known_crc = crc  # no fence at the first poll: nothing to hand on
@@ -149,7 +149,7 @@ class FenceReader:
             if self._tries >= self.max_tries:
                 self._fail(f"no answer after {self._tries} tries")
                 return
-            self.c["fence_retries"] += 1
+            self.counts.fence_retries += 1
             self._request(wall)
 
     def link_lost(self) -> None:

@@ -36,12 +36,12 @@ import contextlib
 import logging
 import math
 import time
-from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.counters import AckCounts, ActionCounts, AgentCounters
 from autonomy.agent.fence import FenceReader, Item
 from autonomy.agent.limits import needed_params
 from autonomy.agent.telemetry import Position, Telemetry
@@ -69,10 +69,11 @@ class Action:
     it (module docstring); commands wait for their ACK in :attr:`acks`.
     """
 
-    def __init__(self, link: VehicleLink, cfg: AgentConfig, counters: Counter[str]) -> None:
+    def __init__(self, link: VehicleLink, cfg: AgentConfig, counts: ActionCounts,
+                 acks: AckCounts) -> None:
         self._link = link
         self.cfg = cfg
-        self.c = counters
+        self.counts = counts
         self.sysid = link.sysid
         self.sp_latlon: tuple[float, float] = (0.0, 0.0)  # the current target's centre
         self.leg_speed_mps = 0.0  # the current leg's paced speed
@@ -80,7 +81,7 @@ class Action:
         self.last_sp_wall = -math.inf
         self.last_sp_sim = -math.inf
         self.last_hb_sent = -math.inf
-        self.acks = CommandTracker(counters, timeout_wall_s=cfg.ack_timeout_wall_s,
+        self.acks = CommandTracker(acks, timeout_wall_s=cfg.ack_timeout_wall_s,
                                    retries=cfg.ack_retries)
         self._refusals_said: set[int] = set()
         self._unsent = False  # commanding (re)started and the target not yet sent
@@ -101,7 +102,7 @@ class Action:
         msg = mavlink2.MAVLink_statustext_message(
             severity, f"{self._link.name}: {text}"[:50].encode("ascii", "replace"), 0, 0)
         if self.send(msg):
-            self.c["statustext"] += 1
+            self.counts.statustext += 1
 
     # ---------------------------------------------------------------- guided target
     def set_target(self, latlon: tuple[float, float], leg_speed_mps: float) -> None:
@@ -137,7 +138,7 @@ class Action:
         ok = self.send_guided_target(*self.sp_latlon, wall)
         if ok:
             self._unsent = False
-            self.c["setpoints"] += 1
+            self.counts.setpoints += 1
             self.last_sp_wall = wall
             self.last_sp_sim = now_s
         if ok and self.cfg.pace_legs and self.speed_sent_mps != self.leg_speed_mps:
@@ -188,7 +189,7 @@ class Action:
                               mavlink2.MAV_CMD_DO_CHANGE_SPEED, speed_type, speed_mps, -1.0)
         if self.send(msg):
             self.speed_sent_mps = speed_mps
-            self.c["speed_commands"] += 1
+            self.counts.speed_commands += 1
             self.acks.sent(mavlink2.MAV_CMD_DO_CHANGE_SPEED, msg, wall)
 
     def on_command_ack(self, m: Any, wall: float) -> None:
@@ -199,7 +200,7 @@ class Action:
         if ok is not False:
             return
         if m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED:
-            self.c["speed_refused"] += 1
+            self.counts.speed_refused += 1
         elif m.command == mavlink2.MAV_CMD_DO_REPOSITION:
             # the vehicle may not take a point yet (climbing out): try the same one again
             # after one ACK timeout, not never
@@ -222,14 +223,14 @@ class Action:
             msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
                                   mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
             if self.send(msg):
-                self.c["streams_quieted"] += 1
+                self.counts.streams_quieted += 1
 
     def heartbeat(self, wall: float) -> None:
         """The companion HEARTBEAT (``MAV_TYPE_ONBOARD_CONTROLLER``) at ``heartbeat_hz``."""
         if self._link.conn is not None and \
                 wall - self.last_hb_sent >= 1.0 / self.cfg.heartbeat_hz:
             if self.send(pm.companion_heartbeat()):
-                self.c["heartbeats"] += 1
+                self.counts.heartbeats += 1
             self.last_hb_sent = wall
 
 
@@ -238,11 +239,12 @@ class VehicleLink:
 
     ``on_position`` gets every position sample of the vehicle, in order of arrival;
     ``on_pause`` is called when commanding stops (a decision in progress is void).
-    ``counters`` is the agent's tally (``connects``, ``setpoints``, ...).
+    ``counters`` is the agent's tally: the link counts in its ``link`` group, the action
+    in ``action`` and ``acks``, the fence reader in ``fence``.
     """
 
     def __init__(self, url: str, cfg: AgentConfig, *, uav: int, sysid: int,
-                 counters: Counter[str], on_position: Callable[[Position], None],
+                 counters: AgentCounters, on_position: Callable[[Position], None],
                  on_pause: Callable[[], None], signing_key: bytes | None = None,
                  on_params: Callable[[str, dict[str, float]], None] | None = None,
                  on_fence: Callable[[int, list[Item]], None] | None = None) -> None:
@@ -251,7 +253,7 @@ class VehicleLink:
         self.uav = uav
         self.sysid = sysid
         self.name = f"agent{uav}"
-        self.c = counters
+        self.counts = counters.link
         self.signing_key = signing_key
         self._on_position = on_position
         self._on_pause = on_pause
@@ -266,10 +268,10 @@ class VehicleLink:
         self.finished = False  # the mission is over: never command again
         self.status = AgentStatus.STARTING
         self.telemetry = Telemetry(sysid, cfg.link_timeout_wall_s)
-        self.action = Action(self, cfg, counters)
+        self.action = Action(self, cfg, counters.action, counters.acks)
         #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
         self.fence = None if on_fence is None else FenceReader(
-            sysid, self.action.send, on_fence, counters)
+            sysid, self.action.send, on_fence, counters.fence)
 
     def fileno(self) -> int | None:
         """The connection's socket for ``select`` (None without one)."""
@@ -288,12 +290,12 @@ class VehicleLink:
         try:
             self.conn = pm.MavConnection(self.url, link)
         except MavlinkError as exc:
-            self.c["connect_failures"] += 1
+            self.counts.connect_failures += 1
             self.next_connect_wall = wall + self.backoff_s
             log.info("vehicle link %s: %s; retry in %.2f s", self.url, exc, self.backoff_s)
             self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
             return
-        self.c["connects"] += 1
+        self.counts.connects += 1
         self._said_waiting = False
         self.link_up_wall = wall
         self.telemetry.link_up(wall)
@@ -310,7 +312,7 @@ class VehicleLink:
             self.fence.link_lost()
         self._set_commanding(False, f"link lost ({why})")
         self.status = AgentStatus.NO_LINK
-        self.c["link_losses"] += 1
+        self.counts.link_losses += 1
         self.next_connect_wall = wall + self.backoff_s
         self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
         log.warning("agent %d: vehicle link lost (%s); reconnecting", self.uav, why)
@@ -400,7 +402,7 @@ class VehicleLink:
         missing = [n for n in needed_params(tel.kind) if n not in tel.params]
         if wall - self.link_up_wall > self.cfg.params_timeout_wall_s:
             tel.params_done = True
-            self.c["params_missing"] += len(missing)
+            self.counts.params_missing += len(missing)
             self.action.status_text(f"no answer for {','.join(missing)}"[:40] + "; going on",
                                     mavlink2.MAV_SEVERITY_WARNING)
             if self._on_params is not None:
@@ -420,7 +422,7 @@ class VehicleLink:
             return
         value = float(m.param_value)
         if not math.isfinite(value):
-            self.c["params_rejected"] += 1
+            self.counts.params_rejected += 1
             log.warning("agent %d: vehicle parameter %s = %r ignored (not finite)", self.uav,
                         name, value)
             return
@@ -436,7 +438,7 @@ class VehicleLink:
         station): none is implemented yet, so it is ACKed UNSUPPORTED, and counted."""
         if m.target_system != self.sysid or m.target_component != pm.COMPANION_COMPONENT:
             return
-        self.c["gcs_commands"] += 1
+        self.counts.gcs_commands += 1
         self.action.send(mavlink2.MAVLink_command_ack_message(
             m.command, mavlink2.MAV_RESULT_UNSUPPORTED, 0, 0, m.get_srcSystem(),
             m.get_srcComponent()))
@@ -447,12 +449,12 @@ class VehicleLink:
         self.commanding = on
         if on:
             self.status = AgentStatus.SEARCHING
-            self.c["resumes"] += 1
+            self.counts.resumes += 1
             self.action.status_text(f"searching ({why})")
             self.action.resumed()
         else:
             self._on_pause()
-            self.c["pauses"] += 1
+            self.counts.pauses += 1
             if self.conn is not None:
                 fresh_armed = self.telemetry.fresh and self.telemetry.armed
                 self.status = AgentStatus.PAUSED if fresh_armed else AgentStatus.WAITING

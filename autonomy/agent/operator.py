@@ -9,13 +9,13 @@ bus (``area/<I>``, ``targets/<I>``). The process calls it from its loop.
 from __future__ import annotations
 
 import logging
-from collections import Counter
 from typing import Any
 
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.bus import AgentBus
 from autonomy.agent.core import AgentCore
+from autonomy.agent.counters import OperatorCounts
 from protocol.keys import Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import SearchAreaMsg
@@ -27,13 +27,13 @@ class OperatorChannel:
     """Areas in, targets out, for one agent (see the module docstring)."""
 
     def __init__(self, core: AgentCore, areas: AreaKeeper, announcer: TargetAnnouncer,
-                 action: Any, bus: AgentBus, counters: Counter[str]) -> None:
+                 action: Any, bus: AgentBus, counts: OperatorCounts) -> None:
         self.core = core
         self.areas = areas
         self.announcer = announcer
         self.action = action  # autonomy.agent.link.Action: status_text
         self.bus = bus
-        self.c = counters
+        self.counts = counts
         self._announced_f = -1  # the finalized step the targets were last looked at
 
     def on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]],
@@ -56,7 +56,7 @@ class OperatorChannel:
         if why:
             self.bus.reject("area", f"from agent {msg.uav}: {why}")
         else:
-            self.c["peer_areas"] += 1
+            self.counts.peer_areas += 1
 
     def announce(self, now: float) -> None:
         """New or moved confirmed targets: STATUSTEXT and a TargetReport on
@@ -68,6 +68,6 @@ class OperatorChannel:
         lines, report = self.announcer.update(final.confirmed(), final.step, now)
         for line in lines:
             self.action.status_text(line, mavlink2.MAV_SEVERITY_NOTICE)
-            self.c["targets_announced"] += 1
+            self.counts.targets_announced += 1
         if report is not None:
             self.bus.put(Kind.TARGETS, report)

@@ -33,7 +33,6 @@ import math
 import select
 import threading
 import time
-from collections import Counter
 from typing import Any
 
 from autonomy.agent import bus as intake
@@ -44,6 +43,7 @@ from autonomy.agent.bus import AgentBus
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
+from autonomy.agent.counters import AgentCounters
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.intel import Prior
@@ -113,12 +113,12 @@ class AgentProcess:
             utc_start_s=(opts.mission_start_unix_s if opts.clock == "system" else None),
             future_s=cfg.detect_future_s)
         self.stop = threading.Event()
-        self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
+        self.counts = AgentCounters()  # the agent's tally: each part counts in its group
         self.latencies = Latencies()
         self.centres = CellCentres(self.frame)
         self.trigger = DecisionTrigger(self.frame, cfg, self.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
-                                counters=self.c, on_position=self._on_position,
+                                counters=self.counts, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
                                 on_params=self._on_params, on_fence=self._on_fence)
         self.areas = AreaKeeper(self.uav, self.frame, self.core.merge, cfg.window_steps)
@@ -139,11 +139,12 @@ class AgentProcess:
         self.link.action.set_target(self.centres.latlon(self.core.target),
                                     scenario.cell_m / self.step_s)
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
-                            shape=self.shape, counters=self.c)
+                            shape=self.shape, counts=self.counts.bus,
+                            rejected=self.counts.rejected)
         self.operator = OperatorChannel(
             self.core, self.areas, TargetAnnouncer(self.uav, self.frame, scenario.cell_m / 2),
-            self.link.action, self.bus, self.c)
-        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.c)
+            self.link.action, self.bus, self.counts.operator)
+        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.counts.history)
         self.rejoin_pending = False  # the swarm's mission is under way: start from the vehicle
         self.decisions_before = 0  # a rejoining agent's estimate of its predecessor's decisions
         self.own_dirty = False  # own observations accepted since the last publication
@@ -178,7 +179,7 @@ class AgentProcess:
         t = self.core.target
         self.link.action.set_target(self.centres.latlon(t), self.scenario.cell_m / self.step_s)
         self.decisions_before = g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
-        self.c["rejoined"] += 1
+        self.counts.loop.rejoined += 1
         self.link.action.status_text(f"rejoined at step {g} from cell {t.ix},{t.iy}")
         log.info("agent %d: rejoined at step %d, course %.0f deg: first target %s", self.uav,
                  g, pos.course_deg, t)
@@ -202,7 +203,7 @@ class AgentProcess:
         at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
                                       commanding=self.link.commanding)
         if at == "pass":
-            self.c["pass_reached"] += 1
+            self.counts.loop.pass_reached += 1
 
     def _on_params(self, kind: str, params: dict[str, float]) -> None:
         """The vehicle's parameters at connection: the preflight of the paced legs (fails
@@ -244,9 +245,9 @@ class AgentProcess:
                           self.frame.alt0_m + pos.rel_alt_m, self.core.target)
         offset = max(self.avoider.update(own, self.peer_tracks.values(), now),
                      self.plan_offset_m)
-        self.c["separation_alerts"] = self.avoider.alerts
+        self.counts.loop.separation_alerts = self.avoider.alerts
         if offset != self.link.action.alt_offset_m:
-            self.c["altitude_changes"] += 1
+            self.counts.loop.altitude_changes += 1
             log.info("agent %d: separation: altitude offset %+.0f m", self.uav, offset)
             self.link.action.set_alt_offset(offset, pos.wall, now)
 
@@ -279,8 +280,8 @@ class AgentProcess:
                     self.bus.reject(res.rejected or "detect", f"reading of sensor "
                                     f"{item.reading.sensor_id} at {item.reading.time_us} us")
                     continue
-                self.c["own_obs"] += res.accepted
-                self.c["detector_readings"] += 1
+                self.counts.intake.own_obs += res.accepted
+                self.counts.intake.detector_readings += 1
                 if res.accepted:
                     self.own_dirty = True
                 self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(),
@@ -292,7 +293,7 @@ class AgentProcess:
                 if res.rejected:
                     self.bus.reject("obs_" + res.rejected)
                     continue
-                self.c["peer_obs"] += res.accepted
+                self.counts.intake.peer_obs += res.accepted
             elif isinstance(item, intake.PeerHistory):
                 self.history.on_history(item.msg, now)
             elif isinstance(item, intake.PeerArea):
@@ -302,7 +303,7 @@ class AgentProcess:
                 if why:
                     self.bus.reject("plan_" + why)
                 else:
-                    self.c["peer_plans"] += 1
+                    self.counts.intake.peer_plans += 1
 
     # ---------------------------------------------------------------- decisions
     def _maybe_decide(self, wall: float) -> None:
@@ -317,9 +318,9 @@ class AgentProcess:
         if r is None:
             return
         if r.obs_timed_out:
-            self.c["obs_wait_timeouts"] += 1
+            self.counts.loop.obs_wait_timeouts += 1
         if r.position_timed_out:
-            self.c["position_wait_timeouts"] += 1
+            self.counts.loop.position_wait_timeouts += 1
         lat = self.latencies
         lat.obs_wait_ms.append(r.wait_ms)
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -327,7 +328,7 @@ class AgentProcess:
         try:
             d = self.core.decide(max(now, r.step * self.step_s))
         except AutonomyError as exc:
-            self.c["decision_errors"] += 1
+            self.counts.loop.decision_errors += 1
             self.link.action.status_text(f"decision failed: {exc}", mavlink2.MAV_SEVERITY_ERROR)
             self.trigger.decided(reached)
             return
@@ -342,16 +343,16 @@ class AgentProcess:
         if sent:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write
             lat.decision_to_setpoint_ms.append((time.monotonic() - r.ready_wall) * 1e3)
-        self.c["decisions"] += 1
+        self.counts.loop.decisions += 1
         # the plan's vertical separation, after the setpoint (off the latency path): climb
         # for the next legs near a lower-id peer's; the same point again, at the new height
         near = self.core.near_peers(d)
         self.plan_offset_m = self.cfg.avoid_offset_m if near else 0.0
         if near:
-            self.c["plan_climbs"] += 1
+            self.counts.loop.plan_climbs += 1
         offset = max(self.plan_offset_m, self.avoider.offset_now_m)
         if offset != action.alt_offset_m:
-            self.c["altitude_changes"] += 1
+            self.counts.loop.altitude_changes += 1
             action.set_alt_offset(offset, time.monotonic(), now)
         self._publish_decision(d, now)
         if r.obs_timed_out:  # the reading of this cell did not come: ask the world again
@@ -362,7 +363,7 @@ class AgentProcess:
         self.done = True
         self.link.finish()
         self.trigger.cancel()
-        self.link.action.status_text(f"done after {self.c['decisions']} decisions")
+        self.link.action.status_text(f"done after {self.counts.loop.decisions} decisions")
         self._publish_state(now)
         self.last_state_sent = wall
 
@@ -397,9 +398,10 @@ class AgentProcess:
                 status=AgentStatus.DONE if self.done else self.link.status, armed=tel.armed,
                 guided=tel.guided, flight_mode=tel.mode,
                 targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
-                decisions=self.c["decisions"], setpoints_sent=self.c["setpoints"],
-                msgs_sent=self.c["msgs_sent"], msgs_received=self.c["msgs_received"],
-                msgs_rejected=sum(self.bus.rejected.values()), digest=digest)
+                decisions=self.counts.loop.decisions,
+                setpoints_sent=self.counts.action.setpoints,
+                msgs_sent=self.counts.bus.msgs_sent, msgs_received=self.counts.bus.msgs_received,
+                msgs_rejected=self.counts.rejected.total, digest=digest)
         except MessageError as exc:
             log.error("cannot build AgentState: %s", exc)
             return
@@ -433,7 +435,7 @@ class AgentProcess:
             self.handle_intake()
             wall = time.monotonic()
             self._maybe_decide(wall)
-            self.collector.after_pass(self.c["decisions"], wall)
+            self.collector.after_pass(self.counts.loop.decisions, wall)
             now = self.clock.now_s(wall)
             step = max(0, decision_step(now, self.step_s))
             if self.own_dirty and self.trigger.pending is None:
@@ -453,7 +455,7 @@ class AgentProcess:
             if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
                 self._publish_state(now)
                 self.last_state_sent = wall
-            made = self.c["decisions"] + self.decisions_before
+            made = self.counts.loop.decisions + self.decisions_before
             if self.opts.steps and made >= self.opts.steps and not self.done:
                 self._finish(wall, now)
                 if not self.opts.keep_merging:
@@ -465,7 +467,7 @@ class AgentProcess:
             uav=self.uav, sysid=self.sysid, seed=self.opts.seed, scenario=self.opts.scenario,
             wall_s=time.monotonic() - self.t_start_wall, cpu_s=time.process_time(),
             sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
-            counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
+            counters=self.counts, latencies=self.latencies,
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
             cfg=self.cfg, search=self.search, frame=self.frame)
         rep["areas"] = {"accepted": list(self.areas.history), "refused": dict(self.areas.refused)}

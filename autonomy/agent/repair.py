@@ -23,13 +23,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.agent.bus import AgentBus, HistoryQuery
+from autonomy.agent.counters import HistoryCounts
 from autonomy.core import grid
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
@@ -84,12 +84,12 @@ def observations_of(msg: ObsHistory) -> Observations:
 class HistoryKeeper:
     """UAV ``uav``'s side of the swarm's history (see the module docstring)."""
 
-    def __init__(self, uav: int, merge: MergedCIM, bus: AgentBus, counters: Counter[str],
+    def __init__(self, uav: int, merge: MergedCIM, bus: AgentBus, counts: HistoryCounts,
                  *, query_timeout_s: float = 5.0) -> None:
         self.uav = uav
         self.merge = merge
         self.bus = bus
-        self.c = counters
+        self.counts = counts
         self.query_timeout_s = query_timeout_s
         self.join_tag: int | None = None
         self.join_done = False
@@ -130,7 +130,7 @@ class HistoryKeeper:
             pump()
         if self.rejoined:
             log.info("agent %d: rejoining a mission under way: %d looks from the peers, map "
-                     "finalized to step %d", self.uav, self.c["history_looks_new"],
+                     "finalized to step %d", self.uav, self.counts.history_looks_new,
                      self.merge.finalized_step)
         return self.rejoined
 
@@ -145,10 +145,10 @@ class HistoryKeeper:
         if res.rejected:
             self.bus.reject("hist_" + res.rejected, f"history of agent {msg.uav}")
             return res
-        self.c["history_looks_new"] += res.logged + res.folded
-        self.c["history_looks_known"] += res.known
+        self.counts.history_looks_new += res.logged + res.folded
+        self.counts.history_looks_known += res.known
         if res.rebuilt_steps:
-            self.c["refinalized"] += 1
+            self.counts.refinalized += 1
             log.info("agent %d: %d looks from agent %d re-finalized %d steps", self.uav,
                      res.folded, msg.uav, res.rebuilt_steps)
         if not self.join_done and len(msg.cells):
@@ -173,7 +173,7 @@ class HistoryKeeper:
             if own is None or own == dig or self._asked_at.get(peer) == step:
                 continue
             self._asked_at[peer] = step
-            self.c["digest_mismatches"] += 1
+            self.counts.digest_mismatches += 1
             log.info("agent %d: map differs from agent %d's at step %d: asking its history",
                      self.uav, peer, step)
             self._ask(peer, 0, step)

@@ -23,16 +23,16 @@ folds its own step and plans. The collector runs right after decisions
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from autonomy.agent.config import AgentConfig
-from autonomy.core.confirmed import TargetEstimate
+from autonomy.agent.counters import AgentCounters
+from autonomy.core.confirmed import Confirmation, TargetEstimate
 from autonomy.core.merge import Checkpoint, MergedCIM
 from autonomy.core.stats import percentiles
 from protocol.config import to_dict
@@ -57,8 +57,8 @@ class Latencies:
 
 def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: float,
                  cpu_s: float,
-                 sim_s: float, merge: MergedCIM, counters: Counter[str],
-                 rejected: Counter[str], latencies: Latencies, gc_gen2_ms: Sequence[float],
+                 sim_s: float, merge: MergedCIM, counters: AgentCounters,
+                 latencies: Latencies, gc_gen2_ms: Sequence[float],
                  clock: dict[str, Any], done: bool, cfg: AgentConfig,
                  search: SearchConfig, frame: AreaFrame) -> dict[str, Any]:
     """The content of ``agent<I>.json`` (``frame`` places the confirmed targets)."""
@@ -74,12 +74,12 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
         "cpu_s": cpu_s,
         "sim_s": sim_s,
         "finalized_step": m.finalized_step,
-        "decisions": counters["decisions"],
-        "setpoints": counters["setpoints"],
-        "messages_sent": counters["msgs_sent"],
-        "messages_received": counters["msgs_received"],
-        "messages_rejected": int(sum(rejected.values())),
-        "rejected": dict(rejected),
+        "decisions": counters.loop.decisions,
+        "setpoints": counters.action.setpoints,
+        "messages_sent": counters.bus.msgs_sent,
+        "messages_received": counters.bus.msgs_received,
+        "messages_rejected": counters.rejected.total,
+        "rejected": counters.rejected.as_dict(),
         "merge": {
             "accepted": m.counters.accepted,
             "duplicates": m.counters.duplicates,
@@ -100,11 +100,11 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
         # the confirmations as made (the finalized map's events, in order) ...
         "targets_confirmed": [
             {"id": c.id, "step": c.step, "ix": c.ix, "iy": c.iy, "p": c.p, "uavs": list(c.uavs)}
-            for c in m.confirmations  # type: ignore[attr-defined]
+            for c in cast(list[Confirmation], m.confirmations)
         ],
         # ... and the confirmed targets as now believed (re-estimated from later looks)
         "targets": confirmed_targets(m.finalized.confirmed(), frame, m.step_s),
-        "counters": dict(counters),
+        "counters": counters.as_dict(),
         "decision_to_setpoint_ms": {**percentiles(lat.decision_to_setpoint_ms),
                                     "samples": [round(x, 3) for x in
                                                 lat.decision_to_setpoint_ms]},

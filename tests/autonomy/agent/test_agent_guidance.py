@@ -4,13 +4,13 @@ commands waiting for their ACK, and the reactive separation layer."""
 from __future__ import annotations
 
 import math
-from collections import Counter
 
 import numpy as np
 import pytest
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.avoid import Avoider, Track, closest_approach_m
+from autonomy.agent.counters import AckCounts
 from autonomy.agent.limits import check_pace, fit_acceptance_m, needed_params, pace_speeds_mps
 from protocol.mavlink import mavlink2 as M
 
@@ -38,18 +38,18 @@ def test_pace_and_preflight_name_the_parameter_and_the_value() -> None:
 
 
 def test_commands_are_retried_until_acked_and_refusals_counted() -> None:
-    c: Counter[str] = Counter()
+    c = AckCounts()
     t = CommandTracker(c, timeout_wall_s=0.3, retries=2)
     t.sent(M.MAV_CMD_DO_REPOSITION, "rep1", 0.0)
     assert t.due(0.2) == []
-    assert t.due(0.31) == ["rep1"] and c["ack_retries"] == 1
+    assert t.due(0.31) == ["rep1"] and c.ack_retries == 1
     t.sent(M.MAV_CMD_DO_REPOSITION, "rep2", 0.4)  # a new point supersedes the old
     assert t.due(0.71) == ["rep2"]
     assert t.due(1.02) == ["rep2"]
-    assert t.due(1.33) == [] and c["ack_lost"] == 1 and not t.pending  # out of retries
+    assert t.due(1.33) == [] and c.ack_lost == 1 and not t.pending  # out of retries
     t.sent(M.MAV_CMD_DO_CHANGE_SPEED, "speed", 2.0)
     assert t.on_ack(M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_RESULT_FAILED) is False
-    assert c["commands_refused"] == 1 and c[f"refused_{M.MAV_CMD_DO_CHANGE_SPEED}"] == 1
+    assert c.commands_refused == 1 and c.refused == {M.MAV_CMD_DO_CHANGE_SPEED: 1}
     assert t.on_ack(M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_RESULT_FAILED) is None  # a duplicate
     t.sent(M.MAV_CMD_DO_REPOSITION, "rep3", 3.0)
     assert t.on_ack(M.MAV_CMD_DO_REPOSITION, M.MAV_RESULT_ACCEPTED) is True

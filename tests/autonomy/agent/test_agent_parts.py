@@ -13,7 +13,6 @@ import socket
 import struct
 import time
 import zlib
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from autonomy.agent.bus import AgentBus, OwnDetection, PeerAlive, plan_msg, plan
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.counters import AgentCounters
 from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
 from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
@@ -331,8 +331,9 @@ def test_plan_survives_the_wire_conversion() -> None:
 
 def test_bus_intake_decodes_checks_and_counts() -> None:
     keys = KeySpace("parts")
-    c: Counter[str] = Counter()
-    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=c)
+    c = AgentCounters()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
+                   rejected=c.rejected)
     try:
         delta = CimDelta(uav=1, step=2, sim_time_us=0, obs_steps=np.array([2]),
                          cells=np.array([[5, 6]]), detected=np.array([False]))
@@ -361,9 +362,9 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
         assert [type(g).__name__ for g in got] == ["PeerObs", "PeerPlan", "PeerAlive",
                                                    "PeerAlive"]
         assert got[2] == PeerAlive(2, True) and got[3] == PeerAlive(2, False)
-        assert bus.rejected == {"key": 1, "TruncatedMessageError": 1, "uav_mismatch": 1,
-                                "type": 1, "uav": 1}
-        assert c["msgs_received"] == 5 and c["peers_joined"] == 1 and c["peers_lost"] == 1
+        assert c.rejected.as_dict() == {"key": 1, "TruncatedMessageError": 1,
+                                        "uav_mismatch": 1, "type": 1, "uav": 1}
+        assert c.bus.msgs_received == 5 and c.bus.peers_joined == 1 and c.bus.peers_lost == 1
     finally:
         bus.close_pipe()
 
@@ -382,7 +383,9 @@ def _nan_sigma(payload: bytes) -> bytes:
 
 def test_bus_intake_of_the_detector_input() -> None:
     keys = KeySpace("parts")
-    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=Counter())
+    c = AgentCounters()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
+                   rejected=c.rejected)
     try:
         good = DetectorReading(uav=0, sensor_id=1, time_us=50_000_000, p_d=0.9, p_f=0.05,
                                cells=[[3, 4], [3, 5]], det_pos_e7=[[0, 0]], det_sigma_m=[9.0],
@@ -399,7 +402,8 @@ def test_bus_intake_of_the_detector_input() -> None:
         got = list(bus.intake())
         assert [type(g).__name__ for g in got] == ["OwnDetection"]
         assert isinstance(got[0], OwnDetection) and got[0].reading == good
-        assert bus.rejected == {"detect_nan": 1, "detect_out_of_area": 1, "uav_mismatch": 1}
+        assert c.rejected.as_dict() == {"detect_nan": 1, "detect_out_of_area": 1,
+                                        "uav_mismatch": 1}
     finally:
         bus.close_pipe()
 
@@ -458,7 +462,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
     """``udpin`` before the vehicle's first HEARTBEAT is waiting, not a lost link: no
     reconnect loop; the first HEARTBEAT links it."""
 
-    c: Counter[str] = Counter()
+    c = AgentCounters()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -469,7 +473,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
         link.connect(0.0)
         for k in range(1, 5):  # polls well past the HEARTBEAT timeout
             link.poll(k * (cfg.link_timeout_wall_s + 1.0))
-        assert c["link_losses"] == 0 and c["connects"] == 1
+        assert c.link.link_losses == 0 and c.link.connects == 1
         assert link.status == AgentStatus.NO_LINK and not link.telemetry.fresh
         veh = pm.MavConnection(f"udpout:127.0.0.1:{port}",
                                pm.MavLink(1, pm.AUTOPILOT_COMPONENT, name="vehicle"))
@@ -480,7 +484,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
                 veh.send(_hb(False, 0))
                 select.select([link.fileno()], [], [], 0.05)
                 link.poll(30.0)
-            assert link.status == AgentStatus.WAITING and c["link_losses"] == 0
+            assert link.status == AgentStatus.WAITING and c.link.link_losses == 0
         finally:
             veh.close()
     finally:
@@ -488,7 +492,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
 
 
 def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> None:
-    c: Counter[str] = Counter()
+    c = AgentCounters()
     positions: list[Position] = []
     pauses: list[bool] = []
     veh = _Vehicle()
@@ -496,7 +500,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
                        on_position=positions.append, on_pause=lambda: pauses.append(True))
     try:
         link.connect(0.0)
-        assert link.conn is not None and c["connects"] == 1
+        assert link.conn is not None and c.link.connects == 1
         act = link.action
         act.set_target((-35.3, 149.2), 40.0)
         veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))  # linked, disarmed
@@ -505,7 +509,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         n = 1 + len(UNREAD_STREAMS) + len(PLANE_PARAMS)
         assert veh.heard(n) == (["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
                                 + ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS))
-        assert c["streams_quieted"] == len(UNREAD_STREAMS)
+        assert c.action.streams_quieted == len(UNREAD_STREAMS)
         assert not act.send_setpoint(0.1, 1.0)  # disarmed: nothing
         act.maybe_resend(5.0, 50.0)
         assert veh.quiet()
@@ -519,13 +523,13 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
                                                     strict=True))]
         # a malformed value (NaN) is ignored and counted, not taken as a limit
         nan = mavlink2.MAVLink_param_value_message(b"AIRSPEED_MAX", math.nan, 9, 20, 1)
-        veh.say(link, 1.25, lambda: c["params_rejected"] == 1, nan)
+        veh.say(link, 1.25, lambda: c.link.params_rejected == 1, nan)
         assert "AIRSPEED_MAX" not in link.telemetry.params
         veh.say(link, 1.3, lambda: link.telemetry.params_done, *values)
         assert link.telemetry.params == dict(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
                                                  strict=True))
         veh.say(link, 1.4, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
-        assert link.commanding and link.status == AgentStatus.SEARCHING and c["resumes"] == 1
+        assert link.commanding and link.status == AgentStatus.SEARCHING and c.link.resumes == 1
         assert veh.heard(1) == ["STATUSTEXT"]
         act.maybe_resend(1.4, 2.0)  # commanding started: the target at once
         # a plane's guided point is DO_REPOSITION (COMMAND_INT), then the paced speed
@@ -538,15 +542,15 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         assert veh.quiet()
         act.maybe_resend(1.95, 11.0)  # both ACKs overdue (0.5 s): both sent again
         assert sorted(veh.heard(2)) == ["COMMAND_INT", "COMMAND_LONG"]
-        assert c["ack_retries"] == 2
+        assert c.acks.ack_retries == 2
         ok = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_REPOSITION,
                                                   mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
         deny = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_CHANGE_SPEED,
                                                     mavlink2.MAV_RESULT_FAILED, 0, 0, 1, 191)
-        veh.say(link, 2.0, lambda: c["speed_refused"] == 1, ok, deny, deny)
-        assert c["commands_refused"] == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
+        veh.say(link, 2.0, lambda: c.action.speed_refused == 1, ok, deny, deny)
+        assert c.acks.commands_refused == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
         act.maybe_resend(5.0, 50.0)  # nothing waits for an ACK any more
-        assert veh.quiet() and c["ack_lost"] == 0
+        assert veh.quiet() and c.acks.ack_lost == 0
         veh.say(link, 2.1, lambda: bool(positions), mavlink2.MAVLink_global_position_int_message(
             5000, -353000000, 1492000000, 704_000, 120_000, 0, 0, 0, 0))
         assert [(p.lat_deg, p.rel_alt_m, p.time_boot_ms) for p in positions] == [
@@ -559,7 +563,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         assert veh.quiet()
         link.poll(2.2 + AgentConfig().link_timeout_wall_s + 0.1)  # no HEARTBEAT: link lost
         assert link.conn is None and link.status == AgentStatus.NO_LINK
-        assert c["link_losses"] == 1 and not link.telemetry.fresh and pauses == [True]
+        assert c.link.link_losses == 1 and not link.telemetry.fresh and pauses == [True]
         assert link.next_connect_wall > 2.2
     finally:
         link.close()

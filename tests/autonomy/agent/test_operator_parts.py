@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from collections import Counter
-
 import numpy as np
 
 from autonomy.agent.announce import TargetAnnouncer, target_line
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.counters import FenceCounts
 from autonomy.agent.fence import FenceReader
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import TargetEstimate
@@ -89,7 +88,7 @@ def test_the_fence_reader_follows_fence_id_and_retries() -> None:
     sent: list = []
     got: list[tuple[int, list]] = []
     r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: got.append((i, items)),
-                    Counter(), retry_wall_s=1.0, max_tries=3)
+                    FenceCounts(), retry_wall_s=1.0, max_tries=3)
 
     def current(fid: int) -> object:
         return _rx(MissionCurrentWithIds(0, 0, 0, 0, 0, fid, 0))
@@ -115,14 +114,14 @@ def test_the_fence_reader_follows_fence_id_and_retries() -> None:
     r.on_message(current(66), 6.0)
     for t in (7.1, 8.2, 9.3):
         r.tick(t)
-    assert not r.busy and r.c["fence_download_failures"] == 1
+    assert not r.busy and r.counts.fence_download_failures == 1
 
 
 def test_a_vehicle_without_plan_ids_is_polled_and_only_changes_are_handed_on() -> None:
     sent: list = []
     got: list[tuple[int, list]] = []
     r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: got.append((i, items)),
-                    Counter(), poll_wall_s=10.0)
+                    FenceCounts(), poll_wall_s=10.0)
 
     def download(items: list[tuple[int, int, int]], wall: float) -> None:
         r.on_message(_rx(MissionCountWithId(255, 190, len(items), M.MAV_MISSION_TYPE_FENCE,
