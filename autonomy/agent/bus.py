@@ -1,19 +1,26 @@
 """The agent's Zenoh side: session, publishers, subscribers, liveliness, and the intake.
 
 :class:`AgentBus` (keys from :mod:`protocol.keys`) subscribes to ``detect/<I>`` (the
-detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers'
-positions, for the reactive separation), ``area/*`` (search areas from ground stations)
-and the liveliness of ``alive/*``; declares the token ``alive/<I>``; publishes
-``obs/<I>``, ``plan/<I>``, ``state/<I>``, ``digest/<I>``, ``area/<I>`` and
-``targets/<I>``; it also subscribes to ``digest/*`` (the peers' map digests, for the
-anti-entropy of :mod:`autonomy.agent.repair`), serves the queryable ``hist/<I>`` and asks
-the peers' (:meth:`AgentBus.ask_history`). Zenoh's
-callbacks only queue raw bytes and wake the loop through a pipe (:attr:`AgentBus.wake_fd`);
-:meth:`AgentBus.intake` decodes and validates everything in the main thread
-(:func:`protocol.messages.decode` with the area shape, the key's UAV against the
-message's, the message type against the key) and turns it into the core's types. A bad
-message is dropped and counted per reason in :attr:`AgentBus.rejected`; the agent's core
-may reject more (:meth:`AgentBus.reject`).
+detector input), ``obs/*``, ``plan/*``, ``state/*`` (the peers' positions, for the reactive
+separation), ``area/*`` (search areas from ground stations), ``digest/*`` (the peers' map
+digests, for the anti-entropy of :mod:`autonomy.agent.repair`) and the liveliness of
+``alive/*``; declares the token ``alive/<I>``; publishes ``obs/<I>``, ``plan/<I>``,
+``state/<I>``, ``digest/<I>``, ``area/<I>`` and ``targets/<I>``; serves the queryable
+``hist/<I>``, asks the peers' (:meth:`AgentBus.ask_history`) and the world's
+``readings/<I>`` (:meth:`AgentBus.ask_readings`).
+
+Zenoh's callbacks only queue raw bytes and wake the loop through a pipe
+(:attr:`AgentBus.wake_fd`). :meth:`AgentBus.dispatch` then, in the main thread and in order
+of arrival, hands everything to an :class:`Intake`: its table of :class:`Route` by key
+kind says which message type each kind carries and which handler takes it. Every message
+is checked the same way first -- the key parsed (:meth:`protocol.keys.KeySpace.parse`),
+the agent's own publications echoed back skipped, :func:`protocol.messages.decode` with
+the area shape, the key's UAV against the message's, the message's type against the
+route's -- and a message that fails is dropped, counted per reason in ``rejected``
+(:class:`autonomy.agent.counters.Rejections`) and logged: ``key``, ``uav`` (liveliness of
+a UAV not in the scenario), the decode error's name (on ``detect/<I>``: ``detect_nan``,
+``detect_out_of_area`` or ``detect_<error name>``), ``uav_mismatch``, ``type``. A handler
+may refuse more (the core's reasons).
 """
 
 from __future__ import annotations
@@ -23,134 +30,64 @@ import logging
 import os
 import queue
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeVar
 
-import numpy as np
 import zenoh
 
 from autonomy.agent.counters import BusCounts, Rejections
+from autonomy.agent.wire import delta_msg, plan_msg
 from autonomy.core.merge import Checkpoint
 from autonomy.core.observations import Observations
-from autonomy.core.planner import Plan, UavState
+from autonomy.core.planner import Plan
 from protocol.errors import KeyExprError, MessageError, NonFiniteFieldError, OutOfAreaCellError
-from protocol.keys import KeySpace, Kind, hist_parameters
-from protocol.messages import (
-    MAX_COARSE,
-    AgentState,
-    CimDelta,
-    DetectorReading,
-    MapDigest,
-    ObsHistory,
-    PlanMsg,
-    SearchAreaMsg,
-    coarse_map,
-    decode,
-    encode,
-)
+from protocol.keys import KeySpace, Kind, ParsedKey, hist_parameters
+from protocol.messages import MAX_COARSE, MapDigest, Message, coarse_map, decode, encode
 from protocol.zenoh_cfg import ZenohConfig, open_session
 
 log = logging.getLogger("swarm.agent")
 
+M = TypeVar("M")
 
-def plan_msg(p: Plan) -> PlanMsg:
-    """A core plan as its wire message."""
-    return PlanMsg(
-        uav=p.uav, step=p.step, start=(p.start.ix, p.start.iy, p.start.heading),
-        moves=np.asarray(p.moves, dtype=np.int64), cells=np.asarray(p.cells, dtype=np.int64),
-    )
-
-
-def plan_of(m: PlanMsg) -> Plan:
-    """A wire plan as the core's plan (headings rebuilt from the moves)."""
-    heads = (m.start[2] + np.cumsum(np.asarray(m.moves, dtype=np.int64))) % 8
-    return Plan(
-        uav=m.uav, step=m.step, start=UavState(*m.start),
-        moves=np.asarray(m.moves, dtype=np.int64), cells=np.asarray(m.cells, dtype=np.int64),
-        headings=heads.astype(np.int64),
-    )
+#: the kinds this agent also publishes: its own key of them is its echo, skipped uncounted
+ECHOED = frozenset({Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST, Kind.HIST})
 
 
 @dataclass(frozen=True)
-class PeerAlive:
-    """Peer ``uav``'s liveliness token appeared (``alive``) or vanished."""
+class Route(Generic[M]):
+    """What a key kind carries (``msg_type``) and who takes it: ``handle(msg, wall)``, with
+    the message checked and ``wall`` its arrival (the Zenoh callback's monotonic time)."""
 
-    uav: int
-    alive: bool
-
-
-@dataclass(frozen=True)
-class OwnDetection:
-    """A :class:`DetectorReading` for this UAV (the detector input, ``detect/<I>``)."""
-
-    reading: DetectorReading
-    wall: float  # arrival (Zenoh callback, monotonic)
+    msg_type: type[M]
+    handle: Callable[[M, float], None]
 
 
 @dataclass(frozen=True)
-class PeerObs:
-    """A peer's CIM delta (its own observations), sent at its ``step``."""
+class Intake:
+    """Where :meth:`AgentBus.dispatch` hands things: messages by their key's kind
+    (``routes``), a peer's liveliness token appearing or vanishing (``alive(uav, alive)``),
+    a query on ``hist/<I>`` (``query(query, parameters)``: answer it with
+    :meth:`AgentBus.answer`) and the end of a history query this agent sent
+    (``query_done(tag)``: every answer came, or it timed out)."""
 
-    uav: int
-    step: int
-    obs: Observations
-
-
-@dataclass(frozen=True)
-class PeerPlan:
-    """A peer's plan."""
-
-    plan: Plan
+    routes: Mapping[Kind, Route[Any]]
+    alive: Callable[[int, bool], None]
+    query: Callable[[Any, str], None]
+    query_done: Callable[[int], None]
 
 
-@dataclass(frozen=True)
-class PeerState:
-    """A peer's AgentState (position, target cell, time): the reactive separation's input."""
-
-    state: AgentState
-
-
-@dataclass(frozen=True)
-class PeerArea:
-    """A search area another agent announced (its vehicle's GCS drew it)."""
-
-    msg: SearchAreaMsg
-
-
-@dataclass(frozen=True)
-class PeerDigest:
-    """A peer's map digest at its checkpoint ``step``."""
-
-    uav: int
-    step: int
-    digest: bytes
-
-
-@dataclass(frozen=True)
-class PeerHistory:
-    """A peer's answer to a history query (:meth:`AgentBus.ask_history`)."""
-
-    msg: ObsHistory
-
-
-@dataclass(frozen=True)
-class HistoryQuery:
-    """A query on this agent's ``hist/<I>``: answer it with :meth:`AgentBus.answer`."""
-
-    query: Any
-    parameters: str
-
-
-@dataclass(frozen=True)
-class HistoryDone:
-    """A history query this agent sent is over (every answer came, or it timed out)."""
-
-    tag: int
-
-
-Intake = (PeerAlive | OwnDetection | PeerObs | PeerPlan | PeerState | PeerArea
-          | PeerDigest | PeerHistory | HistoryQuery | HistoryDone)
+def decode_reason(kind: Kind, exc: MessageError) -> str:
+    """The rejection reason of a message that did not decode: the error's name, or on the
+    detector input its own reasons (``detect_nan``, ``detect_out_of_area``,
+    ``detect_<error name>``)."""
+    if kind is not Kind.DETECT:
+        return type(exc).__name__
+    if isinstance(exc, NonFiniteFieldError):
+        return "detect_nan"
+    if isinstance(exc, OutOfAreaCellError):
+        return "detect_out_of_area"
+    return "detect_" + type(exc).__name__
 
 
 class AgentBus:
@@ -276,10 +213,7 @@ class AgentBus:
 
     def publish_own(self, step: int, now_s: float, own: Observations) -> None:
         """Own observations (``own``, possibly several steps) as a CIM delta."""
-        self.put(Kind.OBS, CimDelta(
-            uav=self.uav, step=step, sim_time_us=int(max(now_s, 0) * 1e6),
-            obs_steps=own.step, cells=np.stack([own.ix, own.iy], axis=1),
-            detected=own.detected, lr=own.lr))
+        self.put(Kind.OBS, delta_msg(self.uav, step, now_s, own))
 
     def publish_digest(self, cp: Checkpoint) -> None:
         """The checkpoint's digest, with the map itself as block means (full resolution up
@@ -292,8 +226,8 @@ class AgentBus:
     # ---------------------------------------------------------------- history
     def ask_history(self, uav: int | None, start: int, stop: int, timeout_s: float) -> int:
         """Ask peer ``uav``'s (None: every peer's) ``hist/`` queryable for steps
-        ``[start, stop)``; the answers come as :class:`PeerHistory`, then one
-        :class:`HistoryDone` with the returned tag."""
+        ``[start, stop)``; the answers come on the ``hist`` route, then the intake's
+        ``query_done`` with the returned tag."""
         self._asks += 1
         tag = self._asks
         key = self.keys.wildcard(Kind.HIST) if uav is None else self.keys.hist(uav)
@@ -310,7 +244,7 @@ class AgentBus:
 
     def ask_readings(self, start: int, stop: int, timeout_s: float = 2.0) -> None:
         """Ask the world's ``readings/<I>`` again for this UAV's readings of steps
-        ``[start, stop)`` (one missed); they come in as :class:`OwnDetection`."""
+        ``[start, stop)`` (one missed); they come on the ``readings`` route."""
         try:
             # every reply has the same key: no consolidation, or only the last would come
             self.session.get(f"{self.keys.readings(self.uav)}?{hist_parameters(start, stop)}",
@@ -330,7 +264,7 @@ class AgentBus:
             self._enqueue("data", "?", b"")
 
     def answer(self, query: Any, payload: bytes | None) -> None:
-        """Reply to a :class:`HistoryQuery` (``payload`` None: no answer) and finish it."""
+        """Reply to a query on ``hist/<I>`` (``payload`` None: no answer) and finish it."""
         try:
             if payload is not None:
                 query.reply(self.keys.hist(self.uav), payload)
@@ -343,101 +277,63 @@ class AgentBus:
                 query.drop()
 
     # ---------------------------------------------------------------- intake
-    def reject(self, reason: str, detail: str = "") -> None:
-        self.rejected.add(reason, detail)
-
-    def intake(self) -> Iterator[Intake]:
-        """What the callbacks queued, decoded and checked, in order of arrival."""
+    def dispatch(self, intake: Intake) -> None:
+        """Hand what the callbacks queued to ``intake``, checked (module docstring), in
+        order of arrival."""
         while True:
             try:
                 what, key, payload, wall = self.q.get_nowait()
             except queue.Empty:
                 return
             if what == "hist_done":
-                yield HistoryDone(int(payload))
+                intake.query_done(int(payload))
                 continue
             if what == "query":
-                yield HistoryQuery(payload, str(payload.parameters))
+                intake.query(payload, str(payload.parameters))
                 continue
             try:
                 pk = self.keys.parse(key)
             except KeyExprError as exc:
-                self.reject("key", str(exc))
+                self.rejected.add("key", str(exc))
                 continue
             if what in ("alive", "gone"):
-                if pk.kind is Kind.ALIVE and pk.uav is not None and pk.uav != self.uav:
-                    if pk.uav >= self.n_uavs:
-                        self.reject("uav", f"liveliness of unknown UAV {pk.uav}")
-                        continue
-                    yield PeerAlive(pk.uav, what == "alive")
-                    log.info("peer %d %s", pk.uav, "joined" if what == "alive" else "lost")
-                    if what == "alive":
-                        self.counts.peers_joined += 1
-                    else:
-                        self.counts.peers_lost += 1
+                self._liveliness(pk, what == "alive", intake)
                 continue
-            if pk.kind in (Kind.OBS, Kind.PLAN, Kind.STATE, Kind.AREA, Kind.DIGEST, Kind.HIST) \
-                    and pk.uav == self.uav:
+            if pk.kind in ECHOED and pk.uav == self.uav:
                 continue  # our own publication echoed back
             self.counts.msgs_received += 1
-            try:
-                msg = decode(payload, area_shape=self.shape)
-            except MessageError as exc:
-                if pk.kind is Kind.DETECT:  # the detector input's own reasons
-                    why = ("nan" if isinstance(exc, NonFiniteFieldError) else "out_of_area"
-                           if isinstance(exc, OutOfAreaCellError) else type(exc).__name__)
-                    self.reject("detect_" + why, str(exc))
-                else:
-                    self.reject(type(exc).__name__, str(exc))
-                continue
-            item = self._checked(pk.kind, pk.uav, msg, wall)
-            if item is not None:
-                yield item
+            checked = self._checked(pk, payload, intake.routes)
+            if checked is not None:
+                route, msg = checked
+                route.handle(msg, wall)
 
-    def _checked(self, kind: Kind, uav: int | None, msg: Any, wall: float) -> Intake | None:
-        got = getattr(msg, "uav", None)
-        if got != uav:
-            self.reject("uav_mismatch", f"key uav {uav} != message uav {got}")
+    def _liveliness(self, pk: ParsedKey, alive: bool, intake: Intake) -> None:
+        if pk.kind is not Kind.ALIVE or pk.uav is None or pk.uav == self.uav:
+            return  # our own token (or not a token at all)
+        if pk.uav >= self.n_uavs:
+            self.rejected.add("uav", f"liveliness of unknown UAV {pk.uav}")
+            return
+        intake.alive(pk.uav, alive)
+        log.info("peer %d %s", pk.uav, "joined" if alive else "lost")
+        if alive:
+            self.counts.peers_joined += 1
+        else:
+            self.counts.peers_lost += 1
+
+    def _checked(self, pk: ParsedKey, payload: Any,
+                 routes: Mapping[Kind, Route[Any]]) -> tuple[Route[Any], Message] | None:
+        """The route and the decoded message, or None (rejected: counted and logged)."""
+        try:
+            msg = decode(payload, area_shape=self.shape)
+        except MessageError as exc:
+            self.rejected.add(decode_reason(pk.kind, exc), str(exc))
             return None
-        if kind in (Kind.DETECT, Kind.READINGS):  # a reading, or one asked again
-            if not isinstance(msg, DetectorReading):
-                self.reject("type", f"{type(msg).__name__} on {kind.value}")
-                return None
-            if kind is Kind.READINGS:
-                self.counts.readings_resent += 1
-            return OwnDetection(msg, wall)
-        if kind is Kind.OBS:
-            if not isinstance(msg, CimDelta):
-                self.reject("type", f"{type(msg).__name__} on obs")
-                return None
-            n = len(msg.cells)
-            obs = Observations(msg.obs_steps, np.full(n, msg.uav), msg.cells[:, 0],
-                               msg.cells[:, 1], msg.detected,
-                               lr=None if msg.lr is None else np.array(msg.lr))
-            return PeerObs(msg.uav, msg.step, obs)
-        if kind is Kind.PLAN:
-            if not isinstance(msg, PlanMsg):
-                self.reject("type", f"{type(msg).__name__} on plan")
-                return None
-            return PeerPlan(plan_of(msg))
-        if kind is Kind.STATE:
-            if not isinstance(msg, AgentState):
-                self.reject("type", f"{type(msg).__name__} on state")
-                return None
-            return PeerState(msg)
-        if kind is Kind.DIGEST:
-            if not isinstance(msg, MapDigest):
-                self.reject("type", f"{type(msg).__name__} on digest")
-                return None
-            return PeerDigest(msg.uav, msg.step, bytes(msg.digest))
-        if kind is Kind.HIST:
-            if not isinstance(msg, ObsHistory):
-                self.reject("type", f"{type(msg).__name__} on hist")
-                return None
-            return PeerHistory(msg)
-        if kind is Kind.AREA:
-            if not isinstance(msg, SearchAreaMsg):
-                self.reject("type", f"{type(msg).__name__} on area")
-                return None
-            return PeerArea(msg)
-        return None
+        got = getattr(msg, "uav", None)
+        if got != pk.uav:
+            self.rejected.add("uav_mismatch", f"key uav {pk.uav} != message uav {got}")
+            return None
+        route = routes.get(pk.kind)
+        if route is None or not isinstance(msg, route.msg_type):
+            self.rejected.add("type", f"{type(msg).__name__} on {pk.kind.value}")
+            return None
+        return route, msg

@@ -83,7 +83,6 @@ class BusCounts:
     history_asked: int = 0
     history_answered: int = 0
     readings_asked: int = 0  # own readings asked again of the world
-    readings_resent: int = 0  # readings that came as answers to a re-ask
 
 
 @dataclass
@@ -92,6 +91,7 @@ class IntakeCounts:
 
     own_obs: int = 0  # own looks accepted
     detector_readings: int = 0  # readings of the detector input accepted
+    readings_resent: int = 0  # readings that came as answers to a re-ask
     peer_obs: int = 0  # peers' looks accepted
     peer_plans: int = 0
 

@@ -9,13 +9,13 @@ bus (``area/<I>``, ``targets/<I>``). The process calls it from its loop.
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.bus import AgentBus
 from autonomy.agent.core import AgentCore
-from autonomy.agent.counters import OperatorCounts
+from autonomy.agent.counters import OperatorCounts, Rejections
+from autonomy.agent.link import Action
 from protocol.keys import Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import SearchAreaMsg
@@ -27,13 +27,15 @@ class OperatorChannel:
     """Areas in, targets out, for one agent (see the module docstring)."""
 
     def __init__(self, core: AgentCore, areas: AreaKeeper, announcer: TargetAnnouncer,
-                 action: Any, bus: AgentBus, counts: OperatorCounts) -> None:
+                 action: Action, bus: AgentBus, counts: OperatorCounts,
+                 rejected: Rejections) -> None:
         self.core = core
         self.areas = areas
         self.announcer = announcer
-        self.action = action  # autonomy.agent.link.Action: status_text
+        self.action = action  # STATUSTEXT to the vehicle and its ground stations
         self.bus = bus
         self.counts = counts
+        self.rejected = rejected
         self._announced_f = -1  # the finalized step the targets were last looked at
 
     def on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]],
@@ -52,9 +54,10 @@ class OperatorChannel:
         self.bus.put(Kind.AREA, msg)
 
     def on_peer_area(self, msg: SearchAreaMsg) -> None:
+        """A search area another agent announced (its vehicle's GCS drew it)."""
         why = self.areas.from_peer(msg)
         if why:
-            self.bus.reject("area", f"from agent {msg.uav}: {why}")
+            self.rejected.add("area", f"from agent {msg.uav}: {why}")
         else:
             self.counts.peer_areas += 1
 

@@ -35,11 +35,10 @@ import threading
 import time
 from typing import Any
 
-from autonomy.agent import bus as intake
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
 from autonomy.agent.avoid import Avoider, Track
-from autonomy.agent.bus import AgentBus
+from autonomy.agent.bus import AgentBus, Intake, Route
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Decision
@@ -55,6 +54,7 @@ from autonomy.agent.repair import HistoryKeeper, rejoin_state
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger
+from autonomy.agent.wire import delta_looks, plan_of
 from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
@@ -64,7 +64,16 @@ from protocol.errors import MessageError, ProtocolError
 from protocol.geodesy import LocalLinear
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
-from protocol.messages import AgentState, AgentStatus
+from protocol.messages import (
+    AgentState,
+    AgentStatus,
+    CimDelta,
+    DetectorReading,
+    MapDigest,
+    ObsHistory,
+    PlanMsg,
+    SearchAreaMsg,
+)
 from protocol.mission import ScenarioConfig, decision_step, entry_cells
 from protocol.search import SearchConfig
 
@@ -143,8 +152,23 @@ class AgentProcess:
                             rejected=self.counts.rejected)
         self.operator = OperatorChannel(
             self.core, self.areas, TargetAnnouncer(self.uav, self.frame, scenario.cell_m / 2),
-            self.link.action, self.bus, self.counts.operator)
-        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.counts.history)
+            self.link.action, self.bus, self.counts.operator, self.counts.rejected)
+        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.counts.history,
+                                     self.counts.rejected)
+        #: the intake: what each key kind carries and which handler takes it
+        self.intake = Intake(
+            routes={
+                Kind.DETECT: Route(DetectorReading, self._on_reading),
+                Kind.READINGS: Route(DetectorReading, self._on_reading_again),
+                Kind.OBS: Route(CimDelta, self._on_peer_obs),
+                Kind.PLAN: Route(PlanMsg, self._on_peer_plan),
+                Kind.STATE: Route(AgentState, self._on_peer_state),
+                Kind.DIGEST: Route(MapDigest, lambda m, _w: self.history.on_peer_digest(m)),
+                Kind.HIST: Route(ObsHistory, self._on_history),
+                Kind.AREA: Route(SearchAreaMsg, lambda m, _w: self.operator.on_peer_area(m)),
+            },
+            alive=self.core.on_peer_alive, query=self.history.answer,
+            query_done=self.history.on_done)
         self.rejoin_pending = False  # the swarm's mission is under way: start from the vehicle
         self.decisions_before = 0  # a rejoining agent's estimate of its predecessor's decisions
         self.own_dirty = False  # own observations accepted since the last publication
@@ -252,58 +276,56 @@ class AgentProcess:
             self.link.action.set_alt_offset(offset, pos.wall, now)
 
     def handle_intake(self) -> None:
-        """Feed what Zenoh brought to the core (and own readings to the trigger)."""
-        for item in self.bus.intake():
-            if isinstance(item, intake.PeerAlive):
-                self.core.on_peer_alive(item.uav, item.alive)
-                continue
-            if isinstance(item, intake.HistoryQuery):
-                self.history.answer(item)
-                continue
-            if isinstance(item, intake.HistoryDone):
-                self.history.on_done(item.tag)
-                continue
-            if isinstance(item, intake.PeerDigest):
-                self.history.on_peer_digest(item.uav, item.step, item.digest)
-                continue
-            if isinstance(item, intake.PeerState):
-                st = item.state
-                with contextlib.suppress(ValueError, ProtocolError):
-                    self.peer_tracks[st.uav] = self._track(
-                        st.uav, st.sim_time_us * 1e-6, st.lat_e7 * 1e-7, st.lon_e7 * 1e-7,
-                        st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
-                continue
-            now = self.clock.now_s(time.monotonic())
-            if isinstance(item, intake.OwnDetection):
-                res, conv = self.core.on_detector_reading(item.reading, now)
-                if res.rejected or conv is None:
-                    self.bus.reject(res.rejected or "detect", f"reading of sensor "
-                                    f"{item.reading.sensor_id} at {item.reading.time_us} us")
-                    continue
-                self.counts.intake.own_obs += res.accepted
-                self.counts.intake.detector_readings += 1
-                if res.accepted:
-                    self.own_dirty = True
-                self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(),
-                                        item.wall,
-                                        commanding=self.link.commanding and not self.done)
-            elif isinstance(item, intake.PeerObs):
-                res = self.core.on_peer_observations(item.uav, item.obs,
-                                                     max(now, item.step * self.step_s))
-                if res.rejected:
-                    self.bus.reject("obs_" + res.rejected)
-                    continue
-                self.counts.intake.peer_obs += res.accepted
-            elif isinstance(item, intake.PeerHistory):
-                self.history.on_history(item.msg, now)
-            elif isinstance(item, intake.PeerArea):
-                self.operator.on_peer_area(item.msg)
-            elif isinstance(item, intake.PeerPlan):
-                why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
-                if why:
-                    self.bus.reject("plan_" + why)
-                else:
-                    self.counts.intake.peer_plans += 1
+        """Hand what Zenoh brought to the handlers of :attr:`intake`."""
+        self.bus.dispatch(self.intake)
+
+    def _now(self) -> float:
+        return self.clock.now_s(time.monotonic())
+
+    def _on_reading(self, msg: DetectorReading, wall: float) -> None:
+        """A reading of this UAV's detector: merged; its cells go to the trigger."""
+        res, conv = self.core.on_detector_reading(msg, self._now())
+        if res.rejected or conv is None:
+            self.counts.rejected.add(res.rejected or "detect", f"reading of sensor "
+                                     f"{msg.sensor_id} at {msg.time_us} us")
+            return
+        self.counts.intake.own_obs += res.accepted
+        self.counts.intake.detector_readings += 1
+        if res.accepted:
+            self.own_dirty = True
+        self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(), wall,
+                                commanding=self.link.commanding and not self.done)
+
+    def _on_reading_again(self, msg: DetectorReading, wall: float) -> None:
+        """A reading the world sent again on ``readings/<I>`` (asked for: one was lost)."""
+        self.counts.intake.readings_resent += 1
+        self._on_reading(msg, wall)
+
+    def _on_peer_obs(self, msg: CimDelta, _wall: float) -> None:
+        res = self.core.on_peer_observations(msg.uav, delta_looks(msg),
+                                             max(self._now(), msg.step * self.step_s))
+        if res.rejected:
+            self.counts.rejected.add("obs_" + res.rejected)
+            return
+        self.counts.intake.peer_obs += res.accepted
+
+    def _on_peer_plan(self, msg: PlanMsg, _wall: float) -> None:
+        p = plan_of(msg)
+        why = self.core.on_peer_plan(p, max(self._now(), p.step * self.step_s))
+        if why:
+            self.counts.rejected.add("plan_" + why)
+        else:
+            self.counts.intake.peer_plans += 1
+
+    def _on_history(self, msg: ObsHistory, _wall: float) -> None:
+        self.history.on_history(msg, self._now())
+
+    def _on_peer_state(self, st: AgentState, _wall: float) -> None:
+        """A peer's position and target cell: the reactive separation's input."""
+        with contextlib.suppress(ValueError, ProtocolError):
+            self.peer_tracks[st.uav] = self._track(
+                st.uav, st.sim_time_us * 1e-6, st.lat_e7 * 1e-7, st.lon_e7 * 1e-7,
+                st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
 
     # ---------------------------------------------------------------- decisions
     def _maybe_decide(self, wall: float) -> None:

@@ -24,12 +24,13 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.agent.bus import AgentBus, HistoryQuery
-from autonomy.agent.counters import HistoryCounts
+from autonomy.agent.bus import AgentBus
+from autonomy.agent.counters import HistoryCounts, Rejections
 from autonomy.core import grid
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
@@ -38,7 +39,7 @@ from autonomy.core.repair import RepairResult
 from protocol.errors import KeyExprError, MessageError
 from protocol.geodesy import AreaFrame
 from protocol.keys import HIST_MAX_STEPS, hist_params
-from protocol.messages import ObsHistory, encode_zipped
+from protocol.messages import MapDigest, ObsHistory, encode_zipped
 from protocol.messages.history_msg import MAX_LOOKS
 
 log = logging.getLogger("swarm.agent")
@@ -82,14 +83,16 @@ def observations_of(msg: ObsHistory) -> Observations:
 
 
 class HistoryKeeper:
-    """UAV ``uav``'s side of the swarm's history (see the module docstring)."""
+    """UAV ``uav``'s side of the swarm's history (see the module docstring); it counts in
+    ``counts`` and refuses bad queries and answers into ``rejected``."""
 
     def __init__(self, uav: int, merge: MergedCIM, bus: AgentBus, counts: HistoryCounts,
-                 *, query_timeout_s: float = 5.0) -> None:
+                 rejected: Rejections, *, query_timeout_s: float = 5.0) -> None:
         self.uav = uav
         self.merge = merge
         self.bus = bus
         self.counts = counts
+        self.rejected = rejected
         self.query_timeout_s = query_timeout_s
         self.join_tag: int | None = None
         self.join_done = False
@@ -99,14 +102,15 @@ class HistoryKeeper:
         self._asked_at: dict[int, int] = {}  # peer -> checkpoint step last asked about
 
     # ---------------------------------------------------------------- serving
-    def answer(self, q: HistoryQuery) -> None:
+    def answer(self, query: Any, parameters: str) -> None:
+        """Answer a query on ``hist/<I>`` for the steps its ``parameters`` name."""
         try:
-            start, stop = hist_params(q.parameters)
+            start, stop = hist_params(parameters)
             payload: bytes | None = encode_zipped(history_msg(self.uav, self.merge, start, stop))
         except (KeyExprError, MessageError) as exc:
-            self.bus.reject("hist_query", str(exc))
+            self.rejected.add("hist_query", str(exc))
             payload = None
-        self.bus.answer(q.query, payload)
+        self.bus.answer(query, payload)
 
     # ---------------------------------------------------------------- asking
     def _ask(self, peer: int | None, start: int, stop: int) -> int:
@@ -143,7 +147,7 @@ class HistoryKeeper:
         """A peer's answer: its looks into the map (logged or re-finalized)."""
         res = self.merge.repair(observations_of(msg), now_s)
         if res.rejected:
-            self.bus.reject("hist_" + res.rejected, f"history of agent {msg.uav}")
+            self.rejected.add("hist_" + res.rejected, f"history of agent {msg.uav}")
             return res
         self.counts.history_looks_new += res.logged + res.folded
         self.counts.history_looks_known += res.known
@@ -159,10 +163,11 @@ class HistoryKeeper:
         return res
 
     # ---------------------------------------------------------------- anti-entropy
-    def on_peer_digest(self, uav: int, step: int, digest: bytes) -> None:
-        old = self.peer_digest.get(uav)
-        if old is None or step >= old[0]:
-            self.peer_digest[uav] = (step, digest)
+    def on_peer_digest(self, msg: MapDigest) -> None:
+        """A peer's map digest at its checkpoint ``msg.step``: compared with ours."""
+        old = self.peer_digest.get(msg.uav)
+        if old is None or msg.step >= old[0]:
+            self.peer_digest[msg.uav] = (msg.step, bytes(msg.digest))
         self.compare()
 
     def compare(self) -> None:

@@ -21,28 +21,32 @@ import numpy as np
 import pytest
 
 from autonomy.agent import gc_policy
-from autonomy.agent.bus import AgentBus, OwnDetection, PeerAlive, plan_msg, plan_of
+from autonomy.agent.bus import AgentBus, Intake, Route
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.counters import AgentCounters
+from autonomy.agent.counters import AgentCounters, declared
 from autonomy.agent.intel import check_intel_origin, prior_of, read_intel
 from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger, cell_centre
+from autonomy.agent.wire import delta_looks, delta_msg, plan_msg, plan_of
 from autonomy.core import grid
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol import mavlink as pm
 from protocol.config import ConfigError
 from protocol.errors import OutOfAreaError
 from protocol.geodesy import AreaFrame
-from protocol.keys import KeySpace
+from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import (
     AgentStatus,
     CimDelta,
     DetectorReading,
+    MapDigest,
+    PlanMsg,
     encode,
     no_detections,
 )
@@ -312,6 +316,17 @@ def test_intel_file_checks(tmp_path: Any) -> None:
         prior_of({"sigma_m": 1.0}, (40, 40), 1000.0, SearchConfig())
 
 
+def test_looks_survive_the_wire_conversion() -> None:
+    own = Observations(np.array([3, 4]), np.array([2, 2]), np.array([5, 6]), np.array([7, 8]),
+                       np.array([True, False]), lr=np.array([18.0, np.nan]))
+    m = delta_msg(2, 4, -1.0, own)
+    assert (m.uav, m.step, m.sim_time_us) == (2, 4, 0)
+    back = delta_looks(m)
+    for a, b in ((back.step, own.step), (back.uav, own.uav), (back.ix, own.ix),
+                 (back.iy, own.iy), (back.detected, own.detected), (back.lr, own.lr)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_plan_survives_the_wire_conversion() -> None:
     start = UavState(5, 5, 0)
     moves = np.array([0, 1, -1], dtype=np.int64)
@@ -329,11 +344,34 @@ def test_plan_survives_the_wire_conversion() -> None:
         np.testing.assert_array_equal(a, b)
 
 
-def test_bus_intake_decodes_checks_and_counts() -> None:
+class _Taken:
+    """An intake whose handlers record what they were handed, in order."""
+
+    def __init__(self) -> None:
+        self.got: list[tuple[str, Any]] = []
+
+        def take(name: str) -> Callable[[Any, float], None]:
+            return lambda msg, wall: self.got.append((name, msg))
+
+        self.intake = Intake(
+            routes={Kind.DETECT: Route(DetectorReading, take("detect")),
+                    Kind.READINGS: Route(DetectorReading, take("readings")),
+                    Kind.OBS: Route(CimDelta, take("obs")),
+                    Kind.PLAN: Route(PlanMsg, take("plan"))},
+            alive=lambda uav, alive: self.got.append(("alive", (uav, alive))),
+            query=lambda q, params: self.got.append(("query", params)),
+            query_done=lambda tag: self.got.append(("done", tag)))
+
+    def names(self) -> list[str]:
+        return [n for n, _ in self.got]
+
+
+def test_bus_dispatch_decodes_checks_and_counts() -> None:
     keys = KeySpace("parts")
     c = AgentCounters()
     bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
                    rejected=c.rejected)
+    taken = _Taken()
     try:
         delta = CimDelta(uav=1, step=2, sim_time_us=0, obs_steps=np.array([2]),
                          cells=np.array([[5, 6]]), detected=np.array([False]))
@@ -350,21 +388,25 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
             ("data", keys.obs(1), b"junk"),                   # undecodable
             ("data", keys.obs(2), encode(delta)),             # uav_mismatch
             ("data", keys.detect(0), encode(own_delta)),      # type
+            ("data", keys.digest(1), encode(MapDigest(uav=1, step=2, digest=bytes(16)))),
             ("data", keys.obs(1), encode(delta)),
             ("data", keys.plan(2), encode(plan_msg(plan))),
             ("alive", keys.alive(7), b""),                    # uav: not in the scenario
             ("alive", keys.alive(2), b""),
             ("gone", keys.alive(2), b""),
             ("alive", keys.alive(0), b""),                    # our own token: ignored
+            ("hist_done", "", 4),
         ]:
             bus._enqueue(what, key, payload)
-        got = list(bus.intake())
-        assert [type(g).__name__ for g in got] == ["PeerObs", "PeerPlan", "PeerAlive",
-                                                   "PeerAlive"]
-        assert got[2] == PeerAlive(2, True) and got[3] == PeerAlive(2, False)
+        bus.dispatch(taken.intake)
+        assert taken.names() == ["obs", "plan", "alive", "alive", "done"]
+        assert taken.got[0][1] == delta and plan_of(taken.got[1][1]).step == 2
+        assert taken.got[2:] == [("alive", (2, True)), ("alive", (2, False)), ("done", 4)]
+        # a digest has no route in this intake: refused as of a type the key does not carry
         assert c.rejected.as_dict() == {"key": 1, "TruncatedMessageError": 1,
-                                        "uav_mismatch": 1, "type": 1, "uav": 1}
-        assert c.bus.msgs_received == 5 and c.bus.peers_joined == 1 and c.bus.peers_lost == 1
+                                        "uav_mismatch": 1, "type": 2, "uav": 1}
+        assert c.bus.msgs_received == 6 and c.bus.peers_joined == 1 and c.bus.peers_lost == 1
+        assert all(declared(r) for r in c.rejected.as_dict())
     finally:
         bus.close_pipe()
 
@@ -381,11 +423,12 @@ def _nan_sigma(payload: bytes) -> bytes:
     return bytes(b)
 
 
-def test_bus_intake_of_the_detector_input() -> None:
+def test_bus_dispatch_of_the_detector_input() -> None:
     keys = KeySpace("parts")
     c = AgentCounters()
     bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
                    rejected=c.rejected)
+    taken = _Taken()
     try:
         good = DetectorReading(uav=0, sensor_id=1, time_us=50_000_000, p_d=0.9, p_f=0.05,
                                cells=[[3, 4], [3, 5]], det_pos_e7=[[0, 0]], det_sigma_m=[9.0],
@@ -397,13 +440,14 @@ def test_bus_intake_of_the_detector_input() -> None:
             (keys.detect(0), _nan_sigma(encode(good))),   # NaN on the wire
             (keys.detect(0), encode(far)),                # a cell outside the 40x40 area
             (keys.detect(1), encode(good)),               # uav 0's reading on uav 1's key
+            (keys.readings(0), encode(good)),             # asked again: its own route
+            (keys.readings(0), encode(far)),              # not the detector input's reasons
         ]:
             bus._enqueue("data", key, payload)
-        got = list(bus.intake())
-        assert [type(g).__name__ for g in got] == ["OwnDetection"]
-        assert isinstance(got[0], OwnDetection) and got[0].reading == good
+        bus.dispatch(taken.intake)
+        assert taken.got == [("detect", good), ("readings", good)]
         assert c.rejected.as_dict() == {"detect_nan": 1, "detect_out_of_area": 1,
-                                        "uav_mismatch": 1}
+                                        "uav_mismatch": 1, "OutOfAreaCellError": 1}
     finally:
         bus.close_pipe()
 
