@@ -1,9 +1,9 @@
-"""The pure core of one UAV agent: peers, plans and DMPC decisions over a merged CIM.
+"""The pure core of one UAV agent: peers, plans, DMPC decisions and the command they give.
 
 No sockets, no clock reads: every entry point takes ``now_s`` (simulated seconds on the
 swarm's shared clock). The process around it (:mod:`autonomy.agent.process`) reads MAVLink
-and Zenoh, calls these methods and publishes what they return. The map itself is a
-:class:`autonomy.core.merge.MergedCIM` (the order-independent merge of every UAV's
+and Zenoh, calls these methods and sends or publishes what they return. The map itself is
+a :class:`autonomy.core.merge.MergedCIM` (the order-independent merge of every UAV's
 observations); global steps are :func:`protocol.mission.decision_step` of the shared clock.
 
 Decisions (:class:`AgentCore`)
@@ -11,18 +11,30 @@ Decisions (:class:`AgentCore`)
 The decision point is the vehicle reaching the centre of its target cell. The core then
 finalizes what the clock allows, builds the working map, drops peers that are not alive or
 whose latest plan is older than ``peer_plan_max_age_steps``, plans with
-:func:`autonomy.core.planner.plan` and returns the next cell (the first move of the plan, always
-a legal move of §2.2: it is checked) for the process to send as the guided setpoint.
+:func:`autonomy.core.planner.plan` and returns the :class:`Command` of the step: the next
+cell (the first move of the plan, always a legal move of §2.2: it is checked) and its
+centre as the guided point, the speed that flies the leg in one step
+(:func:`autonomy.agent.limits.leg_speed_mps`), the lower-id peers whose planned legs pass
+near the next two and the altitude offset that follows (:mod:`autonomy.agent.altitude`),
+and, when the own reading of the reached cell never came, the steps to ask the world for
+again. Between decisions it keeps the reactive separation's input (the peers' reported
+states, the vehicle's positions) and says where a rejoining UAV starts
+(:func:`rejoin_state`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
+from autonomy.agent.altitude import AltitudeKeeper
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.detector import Converted, DetectorContext, convert
+from autonomy.agent.limits import leg_speed_mps
+from autonomy.agent.trigger import CellCentres
 from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.merge import AddResult, Checkpoint, MergedCIM
@@ -30,27 +42,45 @@ from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState, plan, warm_up
 from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError
-from protocol.messages import DetectorReading
+from protocol.geodesy import AreaFrame
+from protocol.messages import AgentState, DetectorReading
 from protocol.mission import decision_step
 from protocol.search import SearchConfig
 
 
 @dataclass(frozen=True)
-class Decision:
-    """What a decision produced: the plan and the next cell to fly to."""
+class Command:
+    """What one decision commands (see the module docstring)."""
 
     step: int  # global step of the decision
     plan: Plan
     state: UavState  # the state the plan starts from (the reached cell)
     target: UavState  # the next cell and the heading flown into it
     peers_used: tuple[int, ...]
+    latlon: tuple[float, float]  # the guided point: the target cell's centre (deg)
+    leg_speed_mps: float  # flies the leg from ``state`` to ``target`` in one step (capped)
+    near_peers: tuple[int, ...]  # lower-id peers whose planned legs pass near the next two
+    alt_offset_m: float  # to fly above ``alt_m`` from now (the plan's or the reactive one)
+    ask_readings: tuple[int, int] | None  # steps [start, stop) to ask the world for again
+
+
+def rejoin_state(frame: AreaFrame, shape: tuple[int, int], lat_deg: float, lon_deg: float,
+                 course_deg: float, mask: NDArray[np.bool_] | None) -> UavState:
+    """A rejoining agent's first target: the viable state nearest to the vehicle's cell
+    (clipped into the grid) and its course rounded to one of the 8 headings."""
+    n, e, _ = frame.latlon_to_ned(lat_deg, lon_deg, frame.alt0_m)
+    ix, iy = int(math.floor(e / frame.cell_m)), int(math.floor(n / frame.cell_m))
+    h = int(round(course_deg / 45.0)) % grid.N_HEADINGS
+    return UavState(*grid.nearest_viable(ix, iy, h, shape, mask))
 
 
 class AgentCore:
     """One UAV's agent logic: merge, peers, decisions. Pure; see the module docstring.
 
-    ``start`` is the state of the first target cell (the UAV's entry cell and heading);
-    the process flies there first, and the first decision happens on reaching it.
+    ``frame`` is the area (of ``base``'s shape and cell size); ``start`` the state of the
+    first target cell (the UAV's entry cell and heading): the process flies there first,
+    and the first decision happens on reaching it. ``detector`` says how readings of the
+    detector input are checked (None: none is accepted).
     """
 
     def __init__(
@@ -61,6 +91,7 @@ class AgentCore:
         search_cfg: SearchConfig,
         cfg: AgentConfig,
         *,
+        frame: AreaFrame,
         step_s: float,
         start: UavState,
         horizon: int | None = None,
@@ -77,8 +108,17 @@ class AgentCore:
         self.shape = self.merge.shape
         if not grid.viable_states(self.shape)[start.ix, start.iy, start.heading]:
             raise AgentError(f"start state {start} is not in the viability kernel")
+        if tuple(frame.shape) != self.shape or frame.cell_m != base.cell_m:
+            raise AgentError(f"area frame {frame.shape} x {frame.cell_m} m is not the map's "
+                             f"{self.shape} x {base.cell_m} m")
         self.step_s = float(step_s)
         self.cell_m = float(base.cell_m)
+        self.frame = frame
+        #: every cell centre's lat/lon (the guided points)
+        self.centres = CellCentres(frame)
+        #: the altitude offset flown: the plan's and the reactive layer's
+        self.altitude = AltitudeKeeper(self.uav, frame, self.centres, search_cfg, cfg,
+                                       step_s=self.step_s)
         #: the cell the vehicle is flying to (its state on arrival)
         self.target: UavState = start
         self.peer_plans: dict[int, Plan] = {}
@@ -179,8 +219,9 @@ class AgentCore:
             if u in self.alive and g - int(p.step) <= max_age
         }
 
-    def decide(self, now_s: float) -> Decision:
-        """The vehicle reached :attr:`target`: plan from there and pick the next cell."""
+    def decide(self, now_s: float, *, reading_missed: bool = False) -> Command:
+        """The vehicle reached :attr:`target`: plan from there and command the next cell
+        (``reading_missed``: the own reading of the reached cell never came)."""
         g = decision_step(now_s, self.step_s)
         self.merge.finalize(now_s)
         state = self.target
@@ -195,19 +236,57 @@ class AgentCore:
         self.target = nxt
         self.decisions += 1
         self.last_plan = pl
-        return Decision(step=g, plan=pl, state=state, target=nxt, peers_used=tuple(peers))
+        used = tuple(peers)
+        near = self._near_peers(g, state, pl, used)
+        return Command(
+            step=g, plan=pl, state=state, target=nxt, peers_used=used,
+            latlon=self.centres.latlon(nxt),
+            leg_speed_mps=leg_speed_mps(state, nxt, self.cell_m, self.step_s,
+                                        self.cfg.pace_speed_max_mps),
+            near_peers=near, alt_offset_m=self.altitude.after_plan(bool(near)),
+            ask_readings=(max(0, g - 1), g + 1) if reading_missed else None)
 
-    def near_peers(self, d: Decision) -> tuple[int, ...]:
+    def _near_peers(self, g: int, state: UavState, pl: Plan,
+                    peers_used: tuple[int, ...]) -> tuple[int, ...]:
         """Lower-id peers whose planned legs (one step before, at or after) pass within
-        ``avoid_near_m`` of the next two legs of decision ``d``: the higher id flies those
-        legs at its vertical offset, with a leg's time to climb. Called after the setpoint
-        went out (it is not on the decision's latency path)."""
+        ``avoid_near_m`` of the next two legs of plan ``pl``, made at step ``g`` from
+        ``state``: the higher id flies those legs at its vertical offset, with a leg's time
+        to climb."""
         if self.cfg.avoid_offset_m <= 0:
             return ()
-        lower = {u: [p.state_at(d.step + m) for m in range(-1, 3)]
-                 for u in d.peers_used if u < self.uav and (p := self.peer_plans.get(u))}
-        return near_peers(self.uav, d.state, np.asarray(d.plan.cells), lower, 2,
+        lower = {u: [p.state_at(g + m) for m in range(-1, 3)]
+                 for u in peers_used if u < self.uav and (p := self.peer_plans.get(u))}
+        return near_peers(self.uav, state, np.asarray(pl.cells), lower, 2,
                           self.cfg.avoid_near_m / self.cell_m)
+
+    # ------------------------------------------------------------------ guidance
+    def first_leg(self) -> tuple[tuple[float, float], float]:
+        """The guided point of :attr:`target` and the speed of a straight leg (one cell a
+        step): what the vehicle flies before the first decision."""
+        return self.centres.latlon(self.target), self.cell_m / self.step_s
+
+    def rejoin(self, lat_deg: float, lon_deg: float, course_deg: float) -> UavState:
+        """A mission under way: the first target is where the vehicle is, on its course
+        (:func:`rejoin_state` within the finalized map's search area), not the entry cell."""
+        self.target = rejoin_state(self.frame, self.shape, lat_deg, lon_deg, course_deg,
+                                   self.merge.finalized.plan_mask)
+        return self.target
+
+    def on_position(self, now_s: float, lat_deg: float, lon_deg: float,
+                    rel_alt_m: float) -> float | None:
+        """The vehicle's position (``rel_alt_m`` above the area origin): the altitude offset
+        to fly after the reactive separation's check, or None (no check now)."""
+        return self.altitude.on_position(now_s, lat_deg, lon_deg, rel_alt_m, self.target)
+
+    def on_peer_state(self, st: AgentState) -> None:
+        """A peer's reported position and target cell (the reactive separation's input)."""
+        self.altitude.on_peer_state(st)
+
+    def own_to_share(self, step: int) -> Observations:
+        """This UAV's looks of the last ``window_steps + 1`` steps up to ``step``: what it
+        publishes (a re-send repairs one lost message; the peers drop the duplicates)."""
+        w = self.cfg.window_steps + 1
+        return self.merge.recent(range(max(0, step - w), step + 1), self.uav)
 
     def _check_move(self, a: UavState, b: UavState) -> None:
         for m in grid.legal_moves(a.ix, a.iy, a.heading, self.shape):

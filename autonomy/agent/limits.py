@@ -6,7 +6,8 @@ pacing can be flown within them (a plane's airspeed must lie within ``AIRSPEED_M
 ``AIRSPEED_MAX``, as ``Plane::do_change_speed`` accepts it; a copter's within the
 ``WPNAV_SPEED`` its owner set), naming the parameter and the value it needs; and
 :func:`fit_acceptance_m` widens the acceptance radius to the vehicle's own waypoint radius,
-inside which the autopilot already counts the point reached (and a plane starts circling).
+inside which the autopilot already counts the point reached (and a plane starts circling);
+:func:`preflight` is both for the parameters a vehicle answered.
 
 **Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
 simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
@@ -24,7 +25,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
+from autonomy.agent.config import AgentConfig
 from autonomy.core.planner import UavState
 
 #: parameters read at connection, per vehicle kind
@@ -80,3 +83,22 @@ def leg_speed_mps(a: UavState, b: UavState, cell_m: float, step_s: float,
                   cap_mps: float) -> float:
     """The speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
     return min(math.hypot(b.ix - a.ix, b.iy - a.iy) * cell_m / step_s, cap_mps)
+
+
+@dataclass(frozen=True)
+class Preflight:
+    """What a vehicle's parameters say about flying the mission (:func:`preflight`)."""
+
+    refused: tuple[str, ...]  # why the paced legs cannot be flown (empty: they can)
+    acceptance_radius_m: float  # the agent's, fitted to the vehicle's waypoint radius
+
+
+def preflight(kind: str, params: Mapping[str, float], cfg: AgentConfig, cell_m: float,
+              step_s: float) -> Preflight:
+    """The preflight of a ``kind`` vehicle with ``params`` on a grid of ``cell_m`` cells and
+    ``step_s`` steps: the pace check (only with ``pace_legs``) and the acceptance fit."""
+    why: list[str] = []
+    if cfg.pace_legs:
+        straight, diag = pace_speeds_mps(cell_m, step_s, cfg.pace_speed_max_mps)
+        why = check_pace(kind, params, straight, diag)
+    return Preflight(tuple(why), fit_acceptance_m(kind, params, cfg.acceptance_radius_m))

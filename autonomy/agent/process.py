@@ -1,24 +1,32 @@
-"""The agent process's loop: vehicle link and Zenoh in, decisions, setpoints and shares out.
+"""The agent process's loop: vehicle link and Zenoh in, the core's commands out.
 
 :class:`AgentProcess` wires one :class:`autonomy.agent.core.AgentCore` to its vehicle
 (:class:`autonomy.agent.link.VehicleLink`), the swarm (:class:`autonomy.agent.bus.AgentBus`)
-and the clock (:mod:`autonomy.agent.clock`); :meth:`AgentProcess.loop` is a thin pass:
-read inputs, step, publish.
+and the clock (:mod:`autonomy.agent.clock`), and does only I/O: :meth:`AgentProcess.loop`
+reads the inputs, calls the core, and sends and publishes what it returns.
 
+* **Intake**: one table, :attr:`AgentProcess.intake`, from each key kind to the message
+  type it carries and the handler that takes it (:class:`autonomy.agent.bus.Intake`); the
+  bus checks every message before a handler sees it, and whatever is refused is counted
+  per reason (:class:`autonomy.agent.counters.Rejections`).
 * **Decision point** (:class:`autonomy.agent.trigger.DecisionTrigger`): the vehicle reached
-  the target cell (acceptance radius or near-miss pass) or the world read that cell; the
-  agent then waits at most ``obs_wait_wall_s`` for the other input, calls
-  :meth:`AgentCore.decide`, sends the next cell's centre as the setpoint and publishes its
-  CIM delta (own observations of the last ``window_steps + 1`` steps, so one lost message
-  is repaired), plan and state. An own observation that no decision has published yet (it
-  came after the wait, or after the last decision) is published at once.
-* **Leg pacing** (``pace_legs``): each leg flown in one step ``step_s`` by
-  ``MAV_CMD_DO_CHANGE_SPEED`` (why and how: :mod:`autonomy.agent.limits`).
+  the target cell (acceptance radius or near-miss pass) or the reading of that cell came;
+  the agent then waits at most ``obs_wait_wall_s`` for the other input, calls
+  :meth:`AgentCore.decide` and acts on its :class:`~autonomy.agent.core.Command`: the
+  guided point and its leg speed (leg pacing, :mod:`autonomy.agent.limits`) go out as the
+  setpoint, a new altitude offset as the same point at the new height, then its CIM delta
+  (:meth:`AgentCore.own_to_share`), plan and state are published and, when the reading of
+  the cell never came, the world is asked for it again. An own observation that no
+  decision has published yet (it came after the wait, or after the last decision) is
+  published at once.
 * **Latency** (``decision_to_setpoint_ms`` in the report): from the moment the agent has
   what it needs to decide to the setpoint written to the socket (the definition, and the
   precomputation that keeps it short: :mod:`autonomy.agent.report`).
 * **Joining** (:mod:`autonomy.agent.repair`): before the loop it asks the peers for the
-  swarm's history; a mission under way makes it rejoin from its vehicle's cell and course.
+  swarm's history; a mission under way makes it rejoin from its vehicle's cell and course
+  (:meth:`AgentCore.rejoin`).
+* **Preflight** (:func:`autonomy.agent.limits.preflight`): the vehicle's parameters at
+  connection; a vehicle that cannot fly the paced legs stops the agent.
 
 After ``steps`` decisions it says so by STATUSTEXT and stops commanding; without
 ``keep_merging`` the loop then ends, with it it keeps merging (and publishing its own
@@ -27,7 +35,6 @@ late observations) until :attr:`AgentProcess.stop` is set.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import select
@@ -37,31 +44,29 @@ from typing import Any
 
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
-from autonomy.agent.avoid import Avoider, Track
 from autonomy.agent.bus import AgentBus, Intake, Route
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.core import AgentCore, Decision
+from autonomy.agent.core import AgentCore, Command
 from autonomy.agent.counters import AgentCounters
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.intel import Prior
-from autonomy.agent.limits import check_pace, fit_acceptance_m, leg_speed_mps, pace_speeds_mps
+from autonomy.agent.limits import preflight
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.operator import OperatorChannel
 from autonomy.agent.options import AgentOptions
-from autonomy.agent.repair import HistoryKeeper, rejoin_state
+from autonomy.agent.repair import HistoryKeeper
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
-from autonomy.agent.trigger import CellCentres, DecisionTrigger
+from autonomy.agent.trigger import DecisionTrigger
 from autonomy.agent.wire import delta_looks, plan_of
 from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
 from protocol.config import ConfigError
-from protocol.errors import MessageError, ProtocolError
-from protocol.geodesy import LocalLinear
+from protocol.errors import MessageError
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import (
@@ -112,41 +117,27 @@ class AgentProcess:
         if area is not None:
             apply_area(base, area.cell_mask(self.frame))
         e = entry_cells(scenario)[self.uav]
-        self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
-                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
-        self.keys = KeySpace(opts.mission)
-        self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
-        self.core.detector = DetectorContext(
+        detector = DetectorContext(
             uav=self.uav, frame=self.frame, step_s=self.step_s, p_d=search.p_d, p_f=search.p_f,
             sensor_ids=frozenset(cfg.sensor_ids) or None,
             utc_start_s=(opts.mission_start_unix_s if opts.clock == "system" else None),
             future_s=cfg.detect_future_s)
+        self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg, frame=self.frame,
+                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0),
+                              detector=detector)
+        self.keys = KeySpace(opts.mission)
+        self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
         self.stop = threading.Event()
         self.counts = AgentCounters()  # the agent's tally: each part counts in its group
         self.latencies = Latencies()
-        self.centres = CellCentres(self.frame)
-        self.trigger = DecisionTrigger(self.frame, cfg, self.centres)
+        self.trigger = DecisionTrigger(self.frame, cfg, self.core.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
                                 counters=self.counts, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
                                 on_params=self._on_params, on_fence=self._on_fence)
         self.areas = AreaKeeper(self.uav, self.frame, self.core.merge, cfg.window_steps)
         self.preflight_error = ""  # the vehicle cannot fly this scenario (ends the loop)
-        # reactive separation: peers' reported tracks, one linear lat/lon map for the area
-        # (relative positions of nearby UAVs are what matters, and it is exact enough there)
-        self.avoider = Avoider(
-            self.uav, min_separation_m=search.min_separation_m,
-            margin_m=search.separation_margin_m, offset_m=cfg.avoid_offset_m,
-            lookahead_s=cfg.avoid_lookahead_steps * self.step_s,
-            clear_s=cfg.avoid_lookahead_steps * self.step_s,
-            speed_mps=scenario.cell_m / self.step_s)
-        w_m, h_m = scenario.area_m
-        self._lin = LocalLinear.at(self.frame, *self.frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])
-        self.peer_tracks: dict[int, Track] = {}
-        self.plan_offset_m = 0.0  # the last decision's vertical offset (AgentCore.near_peers)
-        self._avoid_next_s = -math.inf
-        self.link.action.set_target(self.centres.latlon(self.core.target),
-                                    scenario.cell_m / self.step_s)
+        self.link.action.set_target(*self.core.first_leg())
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
                             shape=self.shape, counts=self.counts.bus,
                             rejected=self.counts.rejected)
@@ -162,7 +153,7 @@ class AgentProcess:
                 Kind.READINGS: Route(DetectorReading, self._on_reading_again),
                 Kind.OBS: Route(CimDelta, self._on_peer_obs),
                 Kind.PLAN: Route(PlanMsg, self._on_peer_plan),
-                Kind.STATE: Route(AgentState, self._on_peer_state),
+                Kind.STATE: Route(AgentState, lambda m, _w: self.core.on_peer_state(m)),
                 Kind.DIGEST: Route(MapDigest, lambda m, _w: self.history.on_peer_digest(m)),
                 Kind.HIST: Route(ObsHistory, self._on_history),
                 Kind.AREA: Route(SearchAreaMsg, lambda m, _w: self.operator.on_peer_area(m)),
@@ -198,10 +189,8 @@ class AgentProcess:
 
     def _rejoin(self, pos: Position) -> None:
         """Start from the vehicle's cell and course (not the entry cell)."""
-        self.core.target = rejoin_state(self.frame, self.shape, pos.lat_deg, pos.lon_deg,
-                                        pos.course_deg, self.core.merge.finalized.plan_mask)
-        t = self.core.target
-        self.link.action.set_target(self.centres.latlon(t), self.scenario.cell_m / self.step_s)
+        t = self.core.rejoin(pos.lat_deg, pos.lon_deg, pos.course_deg)
+        self.link.action.set_target(*self.core.first_leg())
         self.decisions_before = g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
         self.counts.loop.rejoined += 1
         self.link.action.status_text(f"rejoined at step {g} from cell {t.ix},{t.iy}")
@@ -230,20 +219,18 @@ class AgentProcess:
             self.counts.loop.pass_reached += 1
 
     def _on_params(self, kind: str, params: dict[str, float]) -> None:
-        """The vehicle's parameters at connection: the preflight of the paced legs (fails
-        naming the parameter and the value it needs) and the acceptance radius fitted to
-        its waypoint radius."""
-        if self.cfg.pace_legs:
-            straight, diag = pace_speeds_mps(self.scenario.cell_m, self.step_s,
-                                             self.cfg.pace_speed_max_mps)
-            why = check_pace(kind, params, straight, diag)
-            if why:
-                self.preflight_error = "; ".join(why)
-                self.link.action.status_text("preflight: " + why[0], mavlink2.MAV_SEVERITY_ERROR)
-                self.link.finish()
-                self.stop.set()
-                return
-        r = fit_acceptance_m(kind, params, self.cfg.acceptance_radius_m)
+        """The vehicle's parameters at connection (:func:`autonomy.agent.limits.preflight`):
+        a refused preflight stops the agent, naming the parameter and the value it needs;
+        else the acceptance radius is fitted to the vehicle's waypoint radius."""
+        pf = preflight(kind, params, self.cfg, self.scenario.cell_m, self.step_s)
+        if pf.refused:
+            self.preflight_error = "; ".join(pf.refused)
+            self.link.action.status_text("preflight: " + pf.refused[0],
+                                         mavlink2.MAV_SEVERITY_ERROR)
+            self.link.finish()
+            self.stop.set()
+            return
+        r = pf.acceptance_radius_m
         if r != self.trigger.acceptance_radius_m:
             log.warning("agent %d: acceptance radius %.1f m -> %.1f m (the vehicle's own "
                         "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
@@ -252,24 +239,14 @@ class AgentProcess:
     def _on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]]) -> None:
         self.operator.on_fence(fence_id, items, self.clock.now_s(time.monotonic()))
 
-    def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
-               cell: UavState) -> Track:
-        n, e = self._lin.offset_m(lat, lon)
-        c = self._lin.offset_m(*self.centres.latlon(cell))
-        return Track(uav, t_s, n, e, alt_amsl_m, c[0], c[1])
-
     def _avoid(self, pos: Position) -> None:
-        """The reactive layer, at most once a second of sim time: climb by
-        ``avoid_offset_m`` while a peer's predicted path comes too close (autonomy.agent.avoid)."""
+        """The reactive separation (:mod:`autonomy.agent.altitude`): fly the offset it says
+        when it checked."""
         now = self.clock.now_s(pos.wall)
-        if now < self._avoid_next_s:
+        offset = self.core.on_position(now, pos.lat_deg, pos.lon_deg, pos.rel_alt_m)
+        if offset is None:
             return
-        self._avoid_next_s = now + 1.0
-        own = self._track(self.uav, now, pos.lat_deg, pos.lon_deg,
-                          self.frame.alt0_m + pos.rel_alt_m, self.core.target)
-        offset = max(self.avoider.update(own, self.peer_tracks.values(), now),
-                     self.plan_offset_m)
-        self.counts.loop.separation_alerts = self.avoider.alerts
+        self.counts.loop.separation_alerts = self.core.altitude.alerts
         if offset != self.link.action.alt_offset_m:
             self.counts.loop.altitude_changes += 1
             log.info("agent %d: separation: altitude offset %+.0f m", self.uav, offset)
@@ -320,13 +297,6 @@ class AgentProcess:
     def _on_history(self, msg: ObsHistory, _wall: float) -> None:
         self.history.on_history(msg, self._now())
 
-    def _on_peer_state(self, st: AgentState, _wall: float) -> None:
-        """A peer's position and target cell: the reactive separation's input."""
-        with contextlib.suppress(ValueError, ProtocolError):
-            self.peer_tracks[st.uav] = self._track(
-                st.uav, st.sim_time_us * 1e-6, st.lat_e7 * 1e-7, st.lon_e7 * 1e-7,
-                st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
-
     # ---------------------------------------------------------------- decisions
     def _maybe_decide(self, wall: float) -> None:
         """Decide once the trigger says the decision is ready (module docstring, *Latency*);
@@ -348,7 +318,8 @@ class AgentProcess:
         t0, c0 = time.perf_counter(), time.thread_time()
         reached = self.core.target
         try:
-            d = self.core.decide(max(now, r.step * self.step_s))
+            cmd = self.core.decide(max(now, r.step * self.step_s),
+                                   reading_missed=r.obs_timed_out)
         except AutonomyError as exc:
             self.counts.loop.decision_errors += 1
             self.link.action.status_text(f"decision failed: {exc}", mavlink2.MAV_SEVERITY_ERROR)
@@ -358,27 +329,20 @@ class AgentProcess:
         lat.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.trigger.decided(reached)
         action = self.link.action
-        action.set_target(self.centres.latlon(d.target),
-                          leg_speed_mps(d.state, d.target, self.scenario.cell_m, self.step_s,
-                                        self.cfg.pace_speed_max_mps))
+        action.set_target(cmd.latlon, cmd.leg_speed_mps)
         sent = action.send_setpoint(time.monotonic(), now, new=True)
         if sent:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write
             lat.decision_to_setpoint_ms.append((time.monotonic() - r.ready_wall) * 1e3)
         self.counts.loop.decisions += 1
-        # the plan's vertical separation, after the setpoint (off the latency path): climb
-        # for the next legs near a lower-id peer's; the same point again, at the new height
-        near = self.core.near_peers(d)
-        self.plan_offset_m = self.cfg.avoid_offset_m if near else 0.0
-        if near:
+        if cmd.near_peers:
             self.counts.loop.plan_climbs += 1
-        offset = max(self.plan_offset_m, self.avoider.offset_now_m)
-        if offset != action.alt_offset_m:
+        if cmd.alt_offset_m != action.alt_offset_m:  # the same point again, at the new height
             self.counts.loop.altitude_changes += 1
-            action.set_alt_offset(offset, time.monotonic(), now)
-        self._publish_decision(d, now)
-        if r.obs_timed_out:  # the reading of this cell did not come: ask the world again
-            self.bus.ask_readings(max(0, r.step - 1), r.step + 1)
+            action.set_alt_offset(cmd.alt_offset_m, time.monotonic(), now)
+        self._publish_decision(cmd, now)
+        if cmd.ask_readings is not None:  # the reading of this cell did not come
+            self.bus.ask_readings(*cmd.ask_readings)
 
     def _finish(self, wall: float, now: float) -> None:
         """``steps`` decisions made: stop commanding, say so."""
@@ -390,17 +354,15 @@ class AgentProcess:
         self.last_state_sent = wall
 
     # ---------------------------------------------------------------- publishing
-    def _publish_decision(self, d: Decision, now: float) -> None:
-        self._publish_own(d.step, now)
-        self.bus.publish_plan(d.plan)
+    def _publish_decision(self, cmd: Command, now: float) -> None:
+        self._publish_own(cmd.step, now)
+        self.bus.publish_plan(cmd.plan)
         self._publish_state(now)
 
     def _publish_own(self, step: int, now: float) -> None:
-        """Publish own observations of the last ``window_steps + 1`` steps (a re-send
-        repairs one lost message; peers drop the duplicates)."""
+        """Publish what :meth:`AgentCore.own_to_share` says for ``step``."""
         self.own_dirty = False
-        w = self.cfg.window_steps + 1
-        own = self.core.merge.recent(range(max(0, step - w), step + 1), self.uav)
+        own = self.core.own_to_share(step)
         if len(own):
             self.bus.publish_own(step, now, own)
 

@@ -10,7 +10,7 @@ re-finalization (:mod:`autonomy.core.repair`); the Zenoh side is
 * **Join**: a starting agent asks every peer for the whole history before it commands its
   vehicle (:meth:`HistoryKeeper.join`). If the answers hold any look the mission is under
   way: the agent *rejoins* (:attr:`HistoryKeeper.rejoined`), with the swarm's map, from
-  where its vehicle is (:mod:`autonomy.agent.process`).
+  where its vehicle is (:meth:`autonomy.agent.core.AgentCore.rejoin`).
 * **Anti-entropy**: every peer's ``MapDigest`` is compared with this agent's checkpoint of
   the same step. On a difference it asks that peer for the history up to that step, once
   per checkpoint; looks new to it re-finalize its map, and the peer, seeing the same
@@ -21,23 +21,18 @@ re-finalization (:mod:`autonomy.core.repair`); the Zenoh side is
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from autonomy.agent.bus import AgentBus
 from autonomy.agent.counters import HistoryCounts, Rejections
-from autonomy.core import grid
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
-from autonomy.core.planner import UavState
 from autonomy.core.repair import RepairResult
 from protocol.errors import KeyExprError, MessageError
-from protocol.geodesy import AreaFrame
 from protocol.keys import HIST_MAX_STEPS, hist_params
 from protocol.messages import MapDigest, ObsHistory, encode_zipped
 from protocol.messages.history_msg import MAX_LOOKS
@@ -64,16 +59,6 @@ def history_msg(uav: int, merge: MergedCIM, start: int, stop: int,
                       finalized_step=merge.finalized_step, uavs=obs.uav, obs_steps=obs.step,
                       cells=np.stack([obs.ix, obs.iy], axis=1).reshape(-1, 2),
                       detected=obs.detected, lr=obs.lr)
-
-
-def rejoin_state(frame: AreaFrame, shape: tuple[int, int], lat_deg: float, lon_deg: float,
-                 course_deg: float, mask: NDArray[np.bool_] | None) -> UavState:
-    """A rejoining agent's first target: the viable state nearest to the vehicle's cell
-    (clipped into the grid) and its course rounded to one of the 8 headings."""
-    n, e, _ = frame.latlon_to_ned(lat_deg, lon_deg, frame.alt0_m)
-    ix, iy = int(math.floor(e / frame.cell_m)), int(math.floor(n / frame.cell_m))
-    h = int(round(course_deg / 45.0)) % grid.N_HEADINGS
-    return UavState(*grid.nearest_viable(ix, iy, h, shape, mask))
 
 
 def observations_of(msg: ObsHistory) -> Observations:

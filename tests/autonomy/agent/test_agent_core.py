@@ -7,12 +7,16 @@ import pytest
 
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore
+from autonomy.agent.limits import leg_speed_mps
+from autonomy.agent.trigger import cell_centre
 from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState, plan
 from autonomy.errors import AgentError
+from protocol.geodesy import AreaFrame
+from protocol.messages import AgentState, AgentStatus
 from protocol.mission import decision_step
 from protocol.search import SearchConfig
 
@@ -20,6 +24,7 @@ SHAPE = (12, 10)
 CELL_M = 1000.0
 STEP_S = 25.0
 N_UAVS = 3
+FRAME = AreaFrame(-35.3632621, 149.1652374, 584.0, CELL_M, SHAPE)
 
 
 def _cfg(**kw: object) -> AgentConfig:
@@ -284,7 +289,8 @@ def test_invalid_batches_are_rejected_whole(obs: tuple, sender: int | None, reas
 def _core(uav: int = 0, **kw: object) -> AgentCore:
     cfg = _cfg(**kw)
     start = UavState(uav * 4 + 1, 0, 0)
-    return AgentCore(uav, N_UAVS, _base(), SearchConfig(), cfg, step_s=STEP_S, start=start)
+    return AgentCore(uav, N_UAVS, _base(), SearchConfig(), cfg, frame=FRAME, step_s=STEP_S,
+                     start=start)
 
 
 def _look(uav: int, step: int, cell: tuple[int, int], det: bool = False) -> Observations:
@@ -343,10 +349,10 @@ def test_prepare_replays_the_next_step_once_every_alive_uav_reported() -> None:
 
 def test_bad_construction_raises_agent_error() -> None:
     with pytest.raises(AgentError):
-        AgentCore(5, N_UAVS, _base(), SearchConfig(), _cfg(), step_s=STEP_S,
+        AgentCore(5, N_UAVS, _base(), SearchConfig(), _cfg(), frame=FRAME, step_s=STEP_S,
                   start=UavState(0, 0, 0))
     with pytest.raises(AgentError):  # bottom-left corner heading south-west: not viable
-        AgentCore(0, N_UAVS, _base(), SearchConfig(), _cfg(), step_s=STEP_S,
+        AgentCore(0, N_UAVS, _base(), SearchConfig(), _cfg(), frame=FRAME, step_s=STEP_S,
                   start=UavState(0, 0, 5))
 
 
@@ -390,8 +396,8 @@ def test_peer_plans_change_decisions_somewhere() -> None:
     changed = 0
     for seed in range(12):
         rng = np.random.default_rng(seed)
-        core = AgentCore(0, N_UAVS, _base(seed=seed), SearchConfig(), _cfg(), step_s=STEP_S,
-                         start=UavState(5, 4, 0))
+        core = AgentCore(0, N_UAVS, _base(seed=seed), SearchConfig(), _cfg(), frame=FRAME,
+                         step_s=STEP_S, start=UavState(5, 4, 0))
         t = 0.5 * STEP_S
         alone = plan(core.merge.working(0), 0, UavState(5, 4, 0), {}, core.search_cfg)
         # a peer that flies exactly my best plan one cell ahead of me
@@ -443,3 +449,72 @@ def test_stated_likelihood_ratios_merge_order_independently() -> None:
     m = MergedCIM(_base(), step_s=STEP_S, n_uavs=N_UAVS, cfg=cfg)
     m.add(look(2, False, float("nan")), 2.5 * STEP_S)
     assert m.add(look(2, False, float("nan")), 2.5 * STEP_S).duplicates == 1
+
+
+# ---------------------------------------------------------------------- the command
+
+
+def test_a_decision_commands_the_guided_point_speed_and_reasks() -> None:
+    core = _core(0, pace_speed_max_mps=50.0)
+    t = 2.5 * STEP_S
+    latlon, speed = core.first_leg()
+    assert latlon == cell_centre(FRAME, core.target) and speed == CELL_M / STEP_S
+    cmd = core.decide(t)
+    assert cmd.latlon == cell_centre(FRAME, cmd.target)
+    assert cmd.leg_speed_mps == leg_speed_mps(cmd.state, cmd.target, CELL_M, STEP_S, 50.0)
+    assert cmd.ask_readings is None and cmd.near_peers == () and cmd.alt_offset_m == 0.0
+    again = core.decide(t + STEP_S, reading_missed=True)  # no own reading of the cell came
+    assert again.step == 3 and again.ask_readings == (2, 4)
+    assert again.state == cmd.target
+
+
+def test_a_decision_near_a_lower_id_peers_legs_climbs() -> None:
+    core = _core(1)
+    t = 4.2 * STEP_S
+    g = decision_step(t, STEP_S)
+    core.target = UavState(5, 4, 0)
+    core.on_peer_alive(0, True)
+    assert core.on_peer_plan(_peer_plan(core, 0, g, UavState(5, 5, 0)), t) is None
+    cmd = core.decide(t)
+    assert cmd.near_peers == (0,) and cmd.alt_offset_m == core.cfg.avoid_offset_m
+    core.on_peer_alive(0, False)  # gone: the next legs are clear again
+    assert core.decide(t + STEP_S).alt_offset_m == 0.0
+    off = _core(1, avoid_offset_m=0.0)  # the layer off: never near, never higher
+    off.target = UavState(5, 4, 0)
+    off.on_peer_alive(0, True)
+    off.on_peer_plan(_peer_plan(off, 0, g, UavState(5, 5, 0)), t)
+    assert off.decide(t).near_peers == () and off.on_position(t, 0.0, 0.0, 120.0) is None
+
+
+def test_the_reactive_layer_climbs_for_a_lower_id_peer_head_on() -> None:
+    core = _core(1)
+    me = UavState(5, 4, 0)
+    core.target = UavState(5, 8, 0)  # flying north
+    lat, lon = cell_centre(FRAME, me)
+    peer_at = cell_centre(FRAME, UavState(5, 6, 4))
+    st = AgentState(uav=0, step=4, sim_time_us=100_000_000, lat_e7=round(peer_at[0] * 1e7),
+                    lon_e7=round(peer_at[1] * 1e7), alt_m=FRAME.alt0_m + 120.0, cell=(5, 2),
+                    heading=4, status=AgentStatus.SEARCHING, armed=True, guided=True,
+                    flight_mode=15)
+    core.on_peer_state(st)  # coming south, straight at us, at our height
+    assert core.on_position(100.0, lat, lon, 120.0) == core.cfg.avoid_offset_m
+    assert core.altitude.alerts == 1
+    assert core.on_position(100.5, lat, lon, 120.0) is None  # checked once a second
+    cmd = core.decide(4.2 * STEP_S)  # a decision keeps the reactive climb
+    assert cmd.near_peers == () and cmd.alt_offset_m == core.cfg.avoid_offset_m
+
+
+def test_rejoin_starts_from_the_vehicle_and_shares_the_recent_window() -> None:
+    core = _core(0, window_steps=1)
+    lat, lon, _ = FRAME.ned_to_latlon(4500.0, 6500.0, 0.0)  # cell (6, 4)
+    assert core.rejoin(float(lat), float(lon), 92.0) == UavState(6, 4, 2) == core.target
+    for s in range(5):
+        core.on_own_observations(_look(0, s, (s, 1)), s * STEP_S + 1.0)
+    assert sorted(core.own_to_share(4).step.tolist()) == [2, 3, 4]
+
+
+def test_the_frame_must_be_the_maps() -> None:
+    with pytest.raises(AgentError, match="frame"):
+        AgentCore(0, N_UAVS, _base(), SearchConfig(), _cfg(), step_s=STEP_S,
+                  frame=AreaFrame(-35.0, 149.0, 584.0, CELL_M, (10, 10)),
+                  start=UavState(1, 0, 0))

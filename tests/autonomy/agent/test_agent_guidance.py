@@ -10,8 +10,16 @@ import pytest
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.avoid import Avoider, Track, closest_approach_m
+from autonomy.agent.config import AgentConfig
 from autonomy.agent.counters import AckCounts
-from autonomy.agent.limits import check_pace, fit_acceptance_m, needed_params, pace_speeds_mps
+from autonomy.agent.limits import (
+    Preflight,
+    check_pace,
+    fit_acceptance_m,
+    needed_params,
+    pace_speeds_mps,
+    preflight,
+)
 from protocol.mavlink import mavlink2 as M
 
 
@@ -35,6 +43,18 @@ def test_pace_and_preflight_name_the_parameter_and_the_value() -> None:
     assert fit_acceptance_m("plane", {"WP_RADIUS": 200.0}, 150.0) == 200.0
     assert fit_acceptance_m("copter", {"WPNAV_RADIUS": 200.0}, 30.0) == 30.0
     assert fit_acceptance_m("copter", {"WPNAV_RADIUS": 5000.0}, 30.0) == 50.0
+
+
+def test_preflight_refuses_unflyable_pacing_and_fits_the_acceptance_radius() -> None:
+    cfg = AgentConfig(acceptance_radius_m=150.0)
+    ok = preflight("plane", {"AIRSPEED_MIN": 20.0, "AIRSPEED_MAX": 60.0, "WP_RADIUS": 200.0},
+                   cfg, 1000.0, 25.0)
+    assert ok == Preflight((), 200.0)
+    slow = preflight("plane", {"AIRSPEED_MAX": 22.0}, cfg, 1000.0, 25.0)
+    assert slow.refused == ("AIRSPEED_MAX is 22 m/s; the diagonal legs need >= 56.6",)
+    unpaced = preflight("plane", {"AIRSPEED_MAX": 22.0}, AgentConfig(pace_legs=False),
+                        1000.0, 25.0)
+    assert unpaced.refused == ()  # nothing paced: nothing to refuse
 
 
 def test_commands_are_retried_until_acked_and_refusals_counted() -> None:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.repair import history_msg, observations_of, rejoin_state
+from autonomy.agent.core import rejoin_state
+from autonomy.agent.repair import history_msg, observations_of
 from autonomy.core.cim import CIM
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
