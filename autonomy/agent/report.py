@@ -1,9 +1,10 @@
 """The agent's result files: ``agent<I>.json`` (counters, latencies) and ``agent<I>_cim.npz``.
 
-:func:`agent_report` builds the JSON object the launcher's report and the tests read;
-:func:`write_outputs` writes both files into ``--out DIR`` (the JSON atomically,
-:func:`protocol.jsonfile.write_json`). The ``.npz`` holds ``steps`` (K,) and ``p``
-(K, nx, ny): the finalized map checkpoints.
+:func:`agent_report` builds the JSON object the launcher's report and the tests read (its
+``counters`` are :meth:`autonomy.agent.counters.AgentCounters.as_dict`, its ``rejected``
+the rejections per reason); :func:`write_outputs` writes both files into ``--out DIR``
+(the JSON atomically, :func:`protocol.jsonfile.write_json`). The ``.npz`` holds ``steps``
+(K,) and ``p`` (K, nx, ny): the finalized map checkpoints.
 
 **Latency** (``decision_to_setpoint_ms`` in the report): wall time (monotonic) from the
 moment the agent has what it needs to decide -- the later of the receipt of the
@@ -17,8 +18,8 @@ decision is taken in the loop pass in which the second input arrives (both wake 
 loop's ``select``; no polling), and between decisions the loop precomputes the map
 replay to the current step, and to the next one once every alive UAV's observation of
 this step is in (:meth:`autonomy.agent.core.AgentCore.prepare`), so a decision only
-folds its own step and plans. The collector runs right after decisions
-(:mod:`autonomy.agent.gc_policy`).
+folds its own step, plans, and finds the peers whose planned legs pass near its next two.
+The collector runs right after decisions (:mod:`autonomy.agent.gc_policy`).
 """
 
 from __future__ import annotations
