@@ -97,7 +97,7 @@ class Array:
     """A variable array: wire ``dtype`` and ``shape`` (count names and fixed sizes).
 
     ``to`` is the decoded form: ``"int64"`` / ``"bool"`` (bytes must be 0/1) read-only
-    arrays, ``"tuple"`` of ints, ``"float32"`` / ``"float64"`` the array as read. An
+    arrays, ``"float32"`` / ``"float64"`` the array as read. An
     ``optional`` array is None when absent: when its :class:`Flags` bit is clear, or,
     without a flag, when all its counts are 0 (some but not all 0 is malformed).
     """
@@ -334,10 +334,6 @@ def _to_bool(a: Array, raw: NDArray[Any], what: str) -> NDArray[np.bool_]:
     return out
 
 
-def _to_tuple(a: Array, raw: NDArray[Any], what: str) -> tuple[int, ...]:
-    return tuple(raw.tolist())
-
-
 def _as_read(a: Array, raw: NDArray[Any], what: str) -> NDArray[Any]:
     # not made read-only: it may view the caller's bytearray; the constructor copies it
     return raw
@@ -347,7 +343,6 @@ def _as_read(a: Array, raw: NDArray[Any], what: str) -> NDArray[Any]:
 _CONVERT: dict[str, Callable[[Array, NDArray[Any], str], Any]] = {
     "int64": _to_int64,
     "bool": _to_bool,
-    "tuple": _to_tuple,
     "float32": _as_read,
     "float64": _as_read,
 }
