@@ -1,24 +1,32 @@
-"""The agent process's loop: vehicle link and Zenoh in, decisions, setpoints and shares out.
+"""The agent process's loop: vehicle link and Zenoh in, the core's commands out.
 
 :class:`AgentProcess` wires one :class:`autonomy.agent.core.AgentCore` to its vehicle
 (:class:`autonomy.agent.link.VehicleLink`), the swarm (:class:`autonomy.agent.bus.AgentBus`)
-and the clock (:mod:`autonomy.agent.clock`); :meth:`AgentProcess.loop` is a thin pass:
-read inputs, step, publish.
+and the clock (:mod:`autonomy.agent.clock`), and does only I/O: :meth:`AgentProcess.loop`
+reads the inputs, calls the core, and sends and publishes what it returns.
 
+* **Intake**: one table, :attr:`AgentProcess.intake`, from each key kind to the message
+  type it carries and the handler that takes it (:class:`autonomy.agent.bus.Intake`); the
+  bus checks every message before a handler sees it, and whatever is refused is counted
+  per reason (:class:`autonomy.agent.counters.Rejections`).
 * **Decision point** (:class:`autonomy.agent.trigger.DecisionTrigger`): the vehicle reached
-  the target cell (acceptance radius or near-miss pass) or the world read that cell; the
-  agent then waits at most ``obs_wait_wall_s`` for the other input, calls
-  :meth:`AgentCore.decide`, sends the next cell's centre as the setpoint and publishes its
-  CIM delta (own observations of the last ``window_steps + 1`` steps, so one lost message
-  is repaired), plan and state. An own observation that no decision has published yet (it
-  came after the wait, or after the last decision) is published at once.
-* **Leg pacing** (``pace_legs``): each leg flown in one step ``step_s`` by
-  ``MAV_CMD_DO_CHANGE_SPEED`` (why and how: :mod:`autonomy.agent.limits`).
+  the target cell (acceptance radius or near-miss pass) or the reading of that cell came;
+  the agent then waits at most ``obs_wait_wall_s`` for the other input, calls
+  :meth:`AgentCore.decide` and acts on its :class:`~autonomy.agent.core.Command`: the
+  guided point and its leg speed (leg pacing, :mod:`autonomy.agent.limits`) go out as the
+  setpoint, a new altitude offset as the same point at the new height, then its CIM delta
+  (:meth:`AgentCore.own_to_share`), plan and state are published and, when the reading of
+  the cell never came, the world is asked for it again. An own observation that no
+  decision has published yet (it came after the wait, or after the last decision) is
+  published at once.
 * **Latency** (``decision_to_setpoint_ms`` in the report): from the moment the agent has
   what it needs to decide to the setpoint written to the socket (the definition, and the
   precomputation that keeps it short: :mod:`autonomy.agent.report`).
 * **Joining** (:mod:`autonomy.agent.repair`): before the loop it asks the peers for the
-  swarm's history; a mission under way makes it rejoin from its vehicle's cell and course.
+  swarm's history; a mission under way makes it rejoin from its vehicle's cell and course
+  (:meth:`AgentCore.rejoin`).
+* **Preflight** (:func:`autonomy.agent.limits.preflight`): the vehicle's parameters at
+  connection; a vehicle that cannot fly the paced legs stops the agent.
 
 After ``steps`` decisions it says so by STATUSTEXT and stops commanding; without
 ``keep_merging`` the loop then ends, with it it keeps merging (and publishing its own
@@ -27,45 +35,51 @@ late observations) until :attr:`AgentProcess.stop` is set.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import select
 import threading
 import time
-from collections import Counter
 from typing import Any
 
-from autonomy.agent import bus as intake
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
-from autonomy.agent.avoid import Avoider, Track
-from autonomy.agent.bus import AgentBus
+from autonomy.agent.bus import AgentBus, Intake, Route
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.core import AgentCore, Decision
+from autonomy.agent.core import AgentCore, Command
+from autonomy.agent.counters import AgentCounters
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
 from autonomy.agent.intel import Prior
-from autonomy.agent.limits import check_pace, fit_acceptance_m, leg_speed_mps, pace_speeds_mps
+from autonomy.agent.limits import preflight
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.operator import OperatorChannel
 from autonomy.agent.options import AgentOptions
-from autonomy.agent.repair import HistoryKeeper, rejoin_state
+from autonomy.agent.repair import HistoryKeeper
 from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
-from autonomy.agent.trigger import CellCentres, DecisionTrigger
+from autonomy.agent.trigger import DecisionTrigger
+from autonomy.agent.wire import delta_looks, plan_of
 from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
 from protocol.area import SearchArea
 from protocol.config import ConfigError
-from protocol.errors import MessageError, ProtocolError
-from protocol.geodesy import LocalLinear
+from protocol.errors import MessageError
 from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
-from protocol.messages import AgentState, AgentStatus
+from protocol.messages import (
+    AgentState,
+    AgentStatus,
+    CimDelta,
+    DetectorReading,
+    MapDigest,
+    ObsHistory,
+    PlanMsg,
+    SearchAreaMsg,
+)
 from protocol.mission import ScenarioConfig, decision_step, entry_cells
 from protocol.search import SearchConfig
 
@@ -103,47 +117,49 @@ class AgentProcess:
         if area is not None:  # the mission's search area
             apply_area(base, area.cell_mask(self.frame))
         e = entry_cells(scenario)[self.uav]
-        self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg,
-                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0))
-        self.keys = KeySpace(opts.mission)
-        self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
-        self.core.detector = DetectorContext(
+        detector = DetectorContext(
             uav=self.uav, frame=self.frame, step_s=self.step_s, p_d=search.p_d, p_f=search.p_f,
             sensor_ids=frozenset(cfg.sensor_ids) or None,
             utc_start_s=(opts.mission_start_unix_s if opts.clock == "system" else None),
             future_s=cfg.detect_future_s)
+        self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg, frame=self.frame,
+                              step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0),
+                              detector=detector)
+        self.keys = KeySpace(opts.mission)
+        self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
         self.stop = threading.Event()
-        self.c: Counter[str] = Counter()  # the agent's tally, shared by its parts
+        self.counts = AgentCounters()  # the agent's tally: each part counts in its group
         self.latencies = Latencies()
-        self.centres = CellCentres(self.frame)
-        self.trigger = DecisionTrigger(self.frame, cfg, self.centres)
+        self.trigger = DecisionTrigger(self.frame, cfg, self.core.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
-                                counters=self.c, on_position=self._on_position,
+                                counters=self.counts, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
                                 on_params=self._on_params, on_fence=self._on_fence)
         self.areas = AreaKeeper(self.uav, self.frame, self.core.merge, cfg.window_steps)
         self.preflight_error = ""  # the vehicle cannot fly this scenario (ends the loop)
-        # reactive separation: peers' reported tracks, one linear lat/lon map for the area
-        # (relative positions of nearby UAVs are what matters, and it is exact enough there)
-        self.avoider = Avoider(
-            self.uav, min_separation_m=search.min_separation_m,
-            margin_m=search.separation_margin_m, offset_m=cfg.avoid_offset_m,
-            lookahead_s=cfg.avoid_lookahead_steps * self.step_s,
-            clear_s=cfg.avoid_lookahead_steps * self.step_s,
-            speed_mps=scenario.cell_m / self.step_s)
-        w_m, h_m = scenario.area_m
-        self._lin = LocalLinear.at(self.frame, *self.frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])
-        self.peer_tracks: dict[int, Track] = {}
-        self.plan_offset_m = 0.0  # the last decision's vertical offset (AgentCore.near_peers)
-        self._avoid_next_s = -math.inf
-        self.link.action.set_target(self.centres.latlon(self.core.target),
-                                    scenario.cell_m / self.step_s)
+        self.link.action.set_target(*self.core.first_leg())
         self.bus = AgentBus(self.keys, opts.zenoh, uav=self.uav, n_uavs=scenario.n_uavs,
-                            shape=self.shape, counters=self.c)
+                            shape=self.shape, counts=self.counts.bus,
+                            rejected=self.counts.rejected)
         self.operator = OperatorChannel(
             self.core, self.areas, TargetAnnouncer(self.uav, self.frame, scenario.cell_m / 2),
-            self.link.action, self.bus, self.c)
-        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.c)
+            self.link.action, self.bus, self.counts.operator, self.counts.rejected)
+        self.history = HistoryKeeper(self.uav, self.core.merge, self.bus, self.counts.history,
+                                     self.counts.rejected)
+        #: the intake: what each key kind carries and which handler takes it
+        self.intake = Intake(
+            routes={
+                Kind.DETECT: Route(DetectorReading, self._on_reading),
+                Kind.READINGS: Route(DetectorReading, self._on_reading_again),
+                Kind.OBS: Route(CimDelta, self._on_peer_obs),
+                Kind.PLAN: Route(PlanMsg, self._on_peer_plan),
+                Kind.STATE: Route(AgentState, lambda m, _w: self.core.on_peer_state(m)),
+                Kind.DIGEST: Route(MapDigest, lambda m, _w: self.history.on_peer_digest(m)),
+                Kind.HIST: Route(ObsHistory, self._on_history),
+                Kind.AREA: Route(SearchAreaMsg, lambda m, _w: self.operator.on_peer_area(m)),
+            },
+            alive=self.core.on_peer_alive, query=self.history.answer,
+            query_done=self.history.on_done)
         self.rejoin_pending = False  # the swarm's mission is under way: start from the vehicle
         self.decisions_before = 0  # a rejoining agent's estimate of its predecessor's decisions
         self.own_dirty = False  # own observations accepted since the last publication
@@ -173,12 +189,10 @@ class AgentProcess:
 
     def _rejoin(self, pos: Position) -> None:
         """Start from the vehicle's cell and course (not the entry cell)."""
-        self.core.target = rejoin_state(self.frame, self.shape, pos.lat_deg, pos.lon_deg,
-                                        pos.course_deg, self.core.merge.finalized.plan_mask)
-        t = self.core.target
-        self.link.action.set_target(self.centres.latlon(t), self.scenario.cell_m / self.step_s)
+        t = self.core.rejoin(pos.lat_deg, pos.lon_deg, pos.course_deg)
+        self.link.action.set_target(*self.core.first_leg())
         self.decisions_before = g = max(0, decision_step(self.clock.now_s(pos.wall), self.step_s))
-        self.c["rejoined"] += 1
+        self.counts.loop.rejoined += 1
         self.link.action.status_text(f"rejoined at step {g} from cell {t.ix},{t.iy}")
         log.info("agent %d: rejoined at step %d, course %.0f deg: first target %s", self.uav,
                  g, pos.course_deg, t)
@@ -202,23 +216,21 @@ class AgentProcess:
         at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
                                       commanding=self.link.commanding)
         if at == "pass":
-            self.c["pass_reached"] += 1
+            self.counts.loop.pass_reached += 1
 
     def _on_params(self, kind: str, params: dict[str, float]) -> None:
-        """The vehicle's parameters at connection: the preflight of the paced legs (fails
-        naming the parameter and the value it needs) and the acceptance radius fitted to
-        its waypoint radius."""
-        if self.cfg.pace_legs:
-            straight, diag = pace_speeds_mps(self.scenario.cell_m, self.step_s,
-                                             self.cfg.pace_speed_max_mps)
-            why = check_pace(kind, params, straight, diag)
-            if why:
-                self.preflight_error = "; ".join(why)
-                self.link.action.status_text("preflight: " + why[0], mavlink2.MAV_SEVERITY_ERROR)
-                self.link.finish()
-                self.stop.set()
-                return
-        r = fit_acceptance_m(kind, params, self.cfg.acceptance_radius_m)
+        """The vehicle's parameters at connection (:func:`autonomy.agent.limits.preflight`):
+        a refused preflight stops the agent, naming the parameter and the value it needs;
+        else the acceptance radius is fitted to the vehicle's waypoint radius."""
+        pf = preflight(kind, params, self.cfg, self.scenario.cell_m, self.step_s)
+        if pf.refused:
+            self.preflight_error = "; ".join(pf.refused)
+            self.link.action.status_text("preflight: " + pf.refused[0],
+                                         mavlink2.MAV_SEVERITY_ERROR)
+            self.link.finish()
+            self.stop.set()
+            return
+        r = pf.acceptance_radius_m
         if r != self.trigger.acceptance_radius_m:
             log.warning("agent %d: acceptance radius %.1f m -> %.1f m (the vehicle's own "
                         "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
@@ -227,92 +239,63 @@ class AgentProcess:
     def _on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]]) -> None:
         self.operator.on_fence(fence_id, items, self.clock.now_s(time.monotonic()))
 
-    def _track(self, uav: int, t_s: float, lat: float, lon: float, alt_amsl_m: float,
-               cell: UavState) -> Track:
-        n, e = self._lin.offset_m(lat, lon)
-        c = self._lin.offset_m(*self.centres.latlon(cell))
-        return Track(uav, t_s, n, e, alt_amsl_m, c[0], c[1])
-
     def _avoid(self, pos: Position) -> None:
-        """The reactive layer, at most once a second of sim time: climb by
-        ``avoid_offset_m`` while a peer's predicted path comes too close (autonomy.agent.avoid)."""
+        """The reactive separation (:mod:`autonomy.agent.altitude`): fly the offset it says
+        when it checked."""
         now = self.clock.now_s(pos.wall)
-        if now < self._avoid_next_s:
+        offset = self.core.on_position(now, pos.lat_deg, pos.lon_deg, pos.rel_alt_m)
+        if offset is None:
             return
-        self._avoid_next_s = now + 1.0
-        own = self._track(self.uav, now, pos.lat_deg, pos.lon_deg,
-                          self.frame.alt0_m + pos.rel_alt_m, self.core.target)
-        offset = max(self.avoider.update(own, self.peer_tracks.values(), now),
-                     self.plan_offset_m)
-        self.c["separation_alerts"] = self.avoider.alerts
+        self.counts.loop.separation_alerts = self.core.altitude.alerts
         if offset != self.link.action.alt_offset_m:
-            self.c["altitude_changes"] += 1
+            self.counts.loop.altitude_changes += 1
             log.info("agent %d: separation: altitude offset %+.0f m", self.uav, offset)
             self.link.action.set_alt_offset(offset, pos.wall, now)
 
     def handle_intake(self) -> None:
-        """Feed what Zenoh brought to the core (and own readings to the trigger)."""
-        for item in self.bus.intake():
-            if isinstance(item, intake.PeerAlive):
-                self.core.on_peer_alive(item.uav, item.alive)
-                continue
-            if isinstance(item, intake.HistoryQuery):
-                self.history.answer(item)
-                continue
-            if isinstance(item, intake.HistoryDone):
-                self.history.on_done(item.tag)
-                continue
-            if isinstance(item, intake.PeerDigest):
-                self.history.on_peer_digest(item.uav, item.step, item.digest)
-                continue
-            if isinstance(item, intake.PeerState):
-                st = item.state
-                with contextlib.suppress(ValueError, ProtocolError):
-                    self.peer_tracks[st.uav] = self._track(
-                        st.uav, st.sim_time_us * 1e-6, st.lat_e7 * 1e-7, st.lon_e7 * 1e-7,
-                        st.alt_m, UavState(int(st.cell[0]), int(st.cell[1]), 0))
-                continue
-            now = self.clock.now_s(time.monotonic())
-            if isinstance(item, intake.OwnReading):
-                res = self.core.on_own_observations(item.obs, max(now, item.step * self.step_s))
-                if res.rejected:
-                    self.bus.reject("obs_" + res.rejected)
-                    continue
-                self.c["own_obs"] += res.accepted
-                if res.accepted:
-                    self.own_dirty = True
-                self.trigger.on_own_obs(self.core.target, item.step, item.cells, item.wall,
-                                        commanding=self.link.commanding and not self.done)
-            elif isinstance(item, intake.OwnDetection):
-                res, conv = self.core.on_detector_reading(item.reading, now)
-                if res.rejected or conv is None:
-                    self.bus.reject(res.rejected or "detect", f"reading of sensor "
-                                    f"{item.reading.sensor_id} at {item.reading.time_us} us")
-                    continue
-                self.c["own_obs"] += res.accepted
-                self.c["detector_readings"] += 1
-                if res.accepted:
-                    self.own_dirty = True
-                self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(),
-                                        item.wall,
-                                        commanding=self.link.commanding and not self.done)
-            elif isinstance(item, intake.PeerObs):
-                res = self.core.on_peer_observations(item.uav, item.obs,
-                                                     max(now, item.step * self.step_s))
-                if res.rejected:
-                    self.bus.reject("obs_" + res.rejected)
-                    continue
-                self.c["peer_obs"] += res.accepted
-            elif isinstance(item, intake.PeerHistory):
-                self.history.on_history(item.msg, now)
-            elif isinstance(item, intake.PeerArea):
-                self.operator.on_peer_area(item.msg)
-            elif isinstance(item, intake.PeerPlan):
-                why = self.core.on_peer_plan(item.plan, max(now, item.plan.step * self.step_s))
-                if why:
-                    self.bus.reject("plan_" + why)
-                else:
-                    self.c["peer_plans"] += 1
+        """Hand what Zenoh brought to the handlers of :attr:`intake`."""
+        self.bus.dispatch(self.intake)
+
+    def _now(self) -> float:
+        return self.clock.now_s(time.monotonic())
+
+    def _on_reading(self, msg: DetectorReading, wall: float) -> None:
+        """A reading of this UAV's detector: merged; its cells go to the trigger."""
+        res, conv = self.core.on_detector_reading(msg, self._now())
+        if res.rejected or conv is None:
+            self.counts.rejected.add(res.rejected or "detect", f"reading of sensor "
+                                     f"{msg.sensor_id} at {msg.time_us} us")
+            return
+        self.counts.intake.own_obs += res.accepted
+        self.counts.intake.detector_readings += 1
+        if res.accepted:
+            self.own_dirty = True
+        self.trigger.on_own_obs(self.core.target, conv.step, conv.cells.tolist(), wall,
+                                commanding=self.link.commanding and not self.done)
+
+    def _on_reading_again(self, msg: DetectorReading, wall: float) -> None:
+        """A reading the world sent again on ``readings/<I>`` (asked for: one was lost)."""
+        self.counts.intake.readings_resent += 1
+        self._on_reading(msg, wall)
+
+    def _on_peer_obs(self, msg: CimDelta, _wall: float) -> None:
+        res = self.core.on_peer_observations(msg.uav, delta_looks(msg),
+                                             max(self._now(), msg.step * self.step_s))
+        if res.rejected:
+            self.counts.rejected.add("obs_" + res.rejected)
+            return
+        self.counts.intake.peer_obs += res.accepted
+
+    def _on_peer_plan(self, msg: PlanMsg, _wall: float) -> None:
+        p = plan_of(msg)
+        why = self.core.on_peer_plan(p, max(self._now(), p.step * self.step_s))
+        if why:
+            self.counts.rejected.add("plan_" + why)
+        else:
+            self.counts.intake.peer_plans += 1
+
+    def _on_history(self, msg: ObsHistory, _wall: float) -> None:
+        self.history.on_history(msg, self._now())
 
     # ---------------------------------------------------------------- decisions
     def _maybe_decide(self, wall: float) -> None:
@@ -327,17 +310,18 @@ class AgentProcess:
         if r is None:
             return
         if r.obs_timed_out:
-            self.c["obs_wait_timeouts"] += 1
+            self.counts.loop.obs_wait_timeouts += 1
         if r.position_timed_out:
-            self.c["position_wait_timeouts"] += 1
+            self.counts.loop.position_wait_timeouts += 1
         lat = self.latencies
         lat.obs_wait_ms.append(r.wait_ms)
         t0, c0 = time.perf_counter(), time.thread_time()
         reached = self.core.target
         try:
-            d = self.core.decide(max(now, r.step * self.step_s))
+            cmd = self.core.decide(max(now, r.step * self.step_s),
+                                   reading_missed=r.obs_timed_out)
         except AutonomyError as exc:
-            self.c["decision_errors"] += 1
+            self.counts.loop.decision_errors += 1
             self.link.action.status_text(f"decision failed: {exc}", mavlink2.MAV_SEVERITY_ERROR)
             self.trigger.decided(reached)
             return
@@ -345,49 +329,40 @@ class AgentProcess:
         lat.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.trigger.decided(reached)
         action = self.link.action
-        action.set_target(self.centres.latlon(d.target),
-                          leg_speed_mps(d.state, d.target, self.scenario.cell_m, self.step_s,
-                                        self.cfg.pace_speed_max_mps))
+        action.set_target(cmd.latlon, cmd.leg_speed_mps)
         sent = action.send_setpoint(time.monotonic(), now, new=True)
         if sent:
             # wall (monotonic, like the arrival stamps) from "ready" to the socket write
             lat.decision_to_setpoint_ms.append((time.monotonic() - r.ready_wall) * 1e3)
-        self.c["decisions"] += 1
-        # the plan's vertical separation, after the setpoint (off the latency path): climb
-        # for the next legs near a lower-id peer's; the same point again, at the new height
-        near = self.core.near_peers(d)
-        self.plan_offset_m = self.cfg.avoid_offset_m if near else 0.0
-        if near:
-            self.c["plan_climbs"] += 1
-        offset = max(self.plan_offset_m, self.avoider.offset_now_m)
-        if offset != action.alt_offset_m:
-            self.c["altitude_changes"] += 1
-            action.set_alt_offset(offset, time.monotonic(), now)
-        self._publish_decision(d, now)
-        if r.obs_timed_out:  # the reading of this cell did not come: ask the world again
-            self.bus.ask_readings(max(0, r.step - 1), r.step + 1)
+        self.counts.loop.decisions += 1
+        if cmd.near_peers:
+            self.counts.loop.plan_climbs += 1
+        if cmd.alt_offset_m != action.alt_offset_m:  # the same point again, at the new height
+            self.counts.loop.altitude_changes += 1
+            action.set_alt_offset(cmd.alt_offset_m, time.monotonic(), now)
+        self._publish_decision(cmd, now)
+        if cmd.ask_readings is not None:  # the reading of this cell did not come
+            self.bus.ask_readings(*cmd.ask_readings)
 
     def _finish(self, wall: float, now: float) -> None:
         """``steps`` decisions made: stop commanding, say so."""
         self.done = True
         self.link.finish()
         self.trigger.cancel()
-        self.link.action.status_text(f"done after {self.c['decisions']} decisions")
+        self.link.action.status_text(f"done after {self.counts.loop.decisions} decisions")
         self._publish_state(now)
         self.last_state_sent = wall
 
     # ---------------------------------------------------------------- publishing
-    def _publish_decision(self, d: Decision, now: float) -> None:
-        self._publish_own(d.step, now)
-        self.bus.publish_plan(d.plan)
+    def _publish_decision(self, cmd: Command, now: float) -> None:
+        self._publish_own(cmd.step, now)
+        self.bus.publish_plan(cmd.plan)
         self._publish_state(now)
 
     def _publish_own(self, step: int, now: float) -> None:
-        """Publish own observations of the last ``window_steps + 1`` steps (a re-send
-        repairs one lost message; peers drop the duplicates)."""
+        """Publish what :meth:`AgentCore.own_to_share` says for ``step``."""
         self.own_dirty = False
-        w = self.cfg.window_steps + 1
-        own = self.core.merge.recent(range(max(0, step - w), step + 1), self.uav)
+        own = self.core.own_to_share(step)
         if len(own):
             self.bus.publish_own(step, now, own)
 
@@ -407,9 +382,10 @@ class AgentProcess:
                 status=AgentStatus.DONE if self.done else self.link.status, armed=tel.armed,
                 guided=tel.guided, flight_mode=tel.mode,
                 targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
-                decisions=self.c["decisions"], setpoints_sent=self.c["setpoints"],
-                msgs_sent=self.c["msgs_sent"], msgs_received=self.c["msgs_received"],
-                msgs_rejected=sum(self.bus.rejected.values()), digest=digest)
+                decisions=self.counts.loop.decisions,
+                setpoints_sent=self.counts.action.setpoints,
+                msgs_sent=self.counts.bus.msgs_sent, msgs_received=self.counts.bus.msgs_received,
+                msgs_rejected=self.counts.rejected.total, digest=digest)
         except MessageError as exc:
             log.error("cannot build AgentState: %s", exc)
             return
@@ -443,7 +419,7 @@ class AgentProcess:
             self.handle_intake()
             wall = time.monotonic()
             self._maybe_decide(wall)
-            self.collector.after_pass(self.c["decisions"], wall)
+            self.collector.after_pass(self.counts.loop.decisions, wall)
             now = self.clock.now_s(wall)
             step = max(0, decision_step(now, self.step_s))
             if self.own_dirty and self.trigger.pending is None:
@@ -463,7 +439,7 @@ class AgentProcess:
             if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
                 self._publish_state(now)
                 self.last_state_sent = wall
-            made = self.c["decisions"] + self.decisions_before
+            made = self.counts.loop.decisions + self.decisions_before
             if self.opts.steps and made >= self.opts.steps and not self.done:
                 self._finish(wall, now)
                 if not self.opts.keep_merging:
@@ -475,7 +451,7 @@ class AgentProcess:
             uav=self.uav, sysid=self.sysid, seed=self.opts.seed, scenario=self.opts.scenario,
             wall_s=time.monotonic() - self.t_start_wall, cpu_s=time.process_time(),
             sim_s=self.clock.now_s(time.monotonic()), merge=self.core.merge,
-            counters=self.c, rejected=self.bus.rejected, latencies=self.latencies,
+            counters=self.counts, latencies=self.latencies,
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
             cfg=self.cfg, search=self.search, frame=self.frame)
         rep["areas"] = {"accepted": list(self.areas.history), "refused": dict(self.areas.refused)}

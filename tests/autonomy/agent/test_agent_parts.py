@@ -13,7 +13,6 @@ import socket
 import struct
 import time
 import zlib
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,29 +21,33 @@ import numpy as np
 import pytest
 
 from autonomy.agent import gc_policy
-from autonomy.agent.bus import AgentBus, OwnDetection, OwnReading, PeerAlive, plan_msg, plan_of
+from autonomy.agent.bus import AgentBus, Intake, Route
 from autonomy.agent.cli import add_arguments, load_configs, options_from_args
 from autonomy.agent.clock import SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.counters import AgentCounters, declared
 from autonomy.agent.intel import prior_of
 from autonomy.agent.limits import PLANE_PARAMS
 from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger, cell_centre
+from autonomy.agent.wire import delta_looks, delta_msg, plan_msg, plan_of
 from autonomy.core import grid
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol import mavlink as pm
 from protocol.config import ConfigError
 from protocol.errors import OutOfAreaError
 from protocol.geodesy import AreaFrame
 from protocol.intel import IntelReport
-from protocol.keys import KeySpace
+from protocol.keys import KeySpace, Kind
 from protocol.mavlink import mavlink2
 from protocol.messages import (
     AgentStatus,
     CimDelta,
     DetectorReading,
-    SensorObservation,
+    MapDigest,
+    PlanMsg,
     encode,
     no_detections,
 )
@@ -312,6 +315,17 @@ def test_the_prior_of_an_intel_report() -> None:
     assert cells is not None and cells.spreads is None
 
 
+def test_looks_survive_the_wire_conversion() -> None:
+    own = Observations(np.array([3, 4]), np.array([2, 2]), np.array([5, 6]), np.array([7, 8]),
+                       np.array([True, False]), lr=np.array([18.0, np.nan]))
+    m = delta_msg(2, 4, -1.0, own)
+    assert (m.uav, m.step, m.sim_time_us) == (2, 4, 0)
+    back = delta_looks(m)
+    for a, b in ((back.step, own.step), (back.uav, own.uav), (back.ix, own.ix),
+                 (back.iy, own.iy), (back.detected, own.detected), (back.lr, own.lr)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_plan_survives_the_wire_conversion() -> None:
     start = UavState(5, 5, 0)
     moves = np.array([0, 1, -1], dtype=np.int64)
@@ -329,13 +343,35 @@ def test_plan_survives_the_wire_conversion() -> None:
         np.testing.assert_array_equal(a, b)
 
 
-def test_bus_intake_decodes_checks_and_counts() -> None:
+class _Taken:
+    """An intake whose handlers record what they were handed, in order."""
+
+    def __init__(self) -> None:
+        self.got: list[tuple[str, Any]] = []
+
+        def take(name: str) -> Callable[[Any, float], None]:
+            return lambda msg, wall: self.got.append((name, msg))
+
+        self.intake = Intake(
+            routes={Kind.DETECT: Route(DetectorReading, take("detect")),
+                    Kind.READINGS: Route(DetectorReading, take("readings")),
+                    Kind.OBS: Route(CimDelta, take("obs")),
+                    Kind.PLAN: Route(PlanMsg, take("plan"))},
+            alive=lambda uav, alive: self.got.append(("alive", (uav, alive))),
+            query=lambda q, params: self.got.append(("query", params)),
+            query_done=lambda tag: self.got.append(("done", tag)))
+
+    def names(self) -> list[str]:
+        return [n for n, _ in self.got]
+
+
+def test_bus_dispatch_decodes_checks_and_counts() -> None:
     keys = KeySpace("parts")
-    c: Counter[str] = Counter()
-    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=c)
+    c = AgentCounters()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
+                   rejected=c.rejected)
+    taken = _Taken()
     try:
-        reading = SensorObservation(uav=0, step=2, sim_time_us=0, cells=np.array([[3, 4]]),
-                                    detected=np.array([True]))
         delta = CimDelta(uav=1, step=2, sim_time_us=0, obs_steps=np.array([2]),
                          cells=np.array([[5, 6]]), detected=np.array([False]))
         own_delta = CimDelta(uav=0, step=2, sim_time_us=0, obs_steps=np.array([2]),
@@ -350,25 +386,26 @@ def test_bus_intake_decodes_checks_and_counts() -> None:
             ("data", keys.obs(0), encode(delta)),             # our own echo: skipped
             ("data", keys.obs(1), b"junk"),                   # undecodable
             ("data", keys.obs(2), encode(delta)),             # uav_mismatch
-            ("data", keys.sensor(0), encode(own_delta)),      # type
-            ("data", keys.sensor(0), encode(reading)),
+            ("data", keys.detect(0), encode(own_delta)),      # type
+            ("data", keys.digest(1), encode(MapDigest(uav=1, step=2, digest=bytes(16)))),
             ("data", keys.obs(1), encode(delta)),
             ("data", keys.plan(2), encode(plan_msg(plan))),
             ("alive", keys.alive(7), b""),                    # uav: not in the scenario
             ("alive", keys.alive(2), b""),
             ("gone", keys.alive(2), b""),
             ("alive", keys.alive(0), b""),                    # our own token: ignored
+            ("hist_done", "", 4),
         ]:
             bus._enqueue(what, key, payload)
-        got = list(bus.intake())
-        assert [type(g).__name__ for g in got] == ["OwnReading", "PeerObs", "PeerPlan",
-                                                   "PeerAlive", "PeerAlive"]
-        own = got[0]
-        assert isinstance(own, OwnReading) and own.step == 2 and own.cells == [[3, 4]]
-        assert got[3] == PeerAlive(2, True) and got[4] == PeerAlive(2, False)
-        assert bus.rejected == {"key": 1, "TruncatedMessageError": 1, "uav_mismatch": 1,
-                                "type": 1, "uav": 1}
-        assert c["msgs_received"] == 6 and c["peers_joined"] == 1 and c["peers_lost"] == 1
+        bus.dispatch(taken.intake)
+        assert taken.names() == ["obs", "plan", "alive", "alive", "done"]
+        assert taken.got[0][1] == delta and plan_of(taken.got[1][1]).step == 2
+        assert taken.got[2:] == [("alive", (2, True)), ("alive", (2, False)), ("done", 4)]
+        # a digest has no route in this intake: refused as of a type the key does not carry
+        assert c.rejected.as_dict() == {"key": 1, "TruncatedMessageError": 1,
+                                        "uav_mismatch": 1, "type": 2, "uav": 1}
+        assert c.bus.msgs_received == 6 and c.bus.peers_joined == 1 and c.bus.peers_lost == 1
+        assert all(declared(r) for r in c.rejected.as_dict())
     finally:
         bus.close_pipe()
 
@@ -385,9 +422,12 @@ def _nan_sigma(payload: bytes) -> bytes:
     return bytes(b)
 
 
-def test_bus_intake_of_the_detector_input() -> None:
+def test_bus_dispatch_of_the_detector_input() -> None:
     keys = KeySpace("parts")
-    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counters=Counter())
+    c = AgentCounters()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(40, 40), counts=c.bus,
+                   rejected=c.rejected)
+    taken = _Taken()
     try:
         good = DetectorReading(uav=0, sensor_id=1, time_us=50_000_000, p_d=0.9, p_f=0.05,
                                cells=[[3, 4], [3, 5]], det_pos_e7=[[0, 0]], det_sigma_m=[9.0],
@@ -399,12 +439,14 @@ def test_bus_intake_of_the_detector_input() -> None:
             (keys.detect(0), _nan_sigma(encode(good))),   # NaN on the wire
             (keys.detect(0), encode(far)),                # a cell outside the 40x40 area
             (keys.detect(1), encode(good)),               # uav 0's reading on uav 1's key
+            (keys.readings(0), encode(good)),             # asked again: its own route
+            (keys.readings(0), encode(far)),              # not the detector input's reasons
         ]:
             bus._enqueue("data", key, payload)
-        got = list(bus.intake())
-        assert [type(g).__name__ for g in got] == ["OwnDetection"]
-        assert isinstance(got[0], OwnDetection) and got[0].reading == good
-        assert bus.rejected == {"detect_nan": 1, "detect_out_of_area": 1, "uav_mismatch": 1}
+        bus.dispatch(taken.intake)
+        assert taken.got == [("detect", good), ("readings", good)]
+        assert c.rejected.as_dict() == {"detect_nan": 1, "detect_out_of_area": 1,
+                                        "uav_mismatch": 1, "OutOfAreaCellError": 1}
     finally:
         bus.close_pipe()
 
@@ -463,7 +505,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
     """``udpin`` before the vehicle's first HEARTBEAT is waiting, not a lost link: no
     reconnect loop; the first HEARTBEAT links it."""
 
-    c: Counter[str] = Counter()
+    c = AgentCounters()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -474,7 +516,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
         link.connect(0.0)
         for k in range(1, 5):  # polls well past the HEARTBEAT timeout
             link.poll(k * (cfg.link_timeout_wall_s + 1.0))
-        assert c["link_losses"] == 0 and c["connects"] == 1
+        assert c.link.link_losses == 0 and c.link.connects == 1
         assert link.status == AgentStatus.NO_LINK and not link.telemetry.fresh
         veh = pm.MavConnection(f"udpout:127.0.0.1:{port}",
                                pm.MavLink(1, pm.AUTOPILOT_COMPONENT, name="vehicle"))
@@ -485,7 +527,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
                 veh.send(_hb(False, 0))
                 select.select([link.fileno()], [], [], 0.05)
                 link.poll(30.0)
-            assert link.status == AgentStatus.WAITING and c["link_losses"] == 0
+            assert link.status == AgentStatus.WAITING and c.link.link_losses == 0
         finally:
             veh.close()
     finally:
@@ -493,7 +535,7 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
 
 
 def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> None:
-    c: Counter[str] = Counter()
+    c = AgentCounters()
     positions: list[Position] = []
     pauses: list[bool] = []
     veh = _Vehicle()
@@ -501,7 +543,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
                        on_position=positions.append, on_pause=lambda: pauses.append(True))
     try:
         link.connect(0.0)
-        assert link.conn is not None and c["connects"] == 1
+        assert link.conn is not None and c.link.connects == 1
         act = link.action
         act.set_target((-35.3, 149.2), 40.0)
         veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))  # linked, disarmed
@@ -510,7 +552,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         n = 1 + len(UNREAD_STREAMS) + len(PLANE_PARAMS)
         assert veh.heard(n) == (["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
                                 + ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS))
-        assert c["streams_quieted"] == len(UNREAD_STREAMS)
+        assert c.action.streams_quieted == len(UNREAD_STREAMS)
         assert not act.send_setpoint(0.1, 1.0)  # disarmed: nothing
         act.maybe_resend(5.0, 50.0)
         assert veh.quiet()
@@ -524,13 +566,13 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
                                                     strict=True))]
         # a malformed value (NaN) is ignored and counted, not taken as a limit
         nan = mavlink2.MAVLink_param_value_message(b"AIRSPEED_MAX", math.nan, 9, 20, 1)
-        veh.say(link, 1.25, lambda: c["params_rejected"] == 1, nan)
+        veh.say(link, 1.25, lambda: c.link.params_rejected == 1, nan)
         assert "AIRSPEED_MAX" not in link.telemetry.params
         veh.say(link, 1.3, lambda: link.telemetry.params_done, *values)
         assert link.telemetry.params == dict(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
                                                  strict=True))
         veh.say(link, 1.4, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
-        assert link.commanding and link.status == AgentStatus.SEARCHING and c["resumes"] == 1
+        assert link.commanding and link.status == AgentStatus.SEARCHING and c.link.resumes == 1
         assert veh.heard(1) == ["STATUSTEXT"]
         act.maybe_resend(1.4, 2.0)  # commanding started: the target at once
         # a plane's guided point is DO_REPOSITION (COMMAND_INT), then the paced speed
@@ -543,15 +585,15 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         assert veh.quiet()
         act.maybe_resend(1.95, 11.0)  # both ACKs overdue (0.5 s): both sent again
         assert sorted(veh.heard(2)) == ["COMMAND_INT", "COMMAND_LONG"]
-        assert c["ack_retries"] == 2
+        assert c.acks.ack_retries == 2
         ok = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_REPOSITION,
                                                   mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
         deny = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_CHANGE_SPEED,
                                                     mavlink2.MAV_RESULT_FAILED, 0, 0, 1, 191)
-        veh.say(link, 2.0, lambda: c["speed_refused"] == 1, ok, deny, deny)
-        assert c["commands_refused"] == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
+        veh.say(link, 2.0, lambda: c.action.speed_refused == 1, ok, deny, deny)
+        assert c.acks.commands_refused == 1 and veh.heard(1) == ["STATUSTEXT"]  # said once
         act.maybe_resend(5.0, 50.0)  # nothing waits for an ACK any more
-        assert veh.quiet() and c["ack_lost"] == 0
+        assert veh.quiet() and c.acks.ack_lost == 0
         veh.say(link, 2.1, lambda: bool(positions), mavlink2.MAVLink_global_position_int_message(
             5000, -353000000, 1492000000, 704_000, 120_000, 0, 0, 0, 0))
         assert [(p.lat_deg, p.rel_alt_m, p.time_boot_ms) for p in positions] == [
@@ -564,7 +606,7 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         assert veh.quiet()
         link.poll(2.2 + AgentConfig().link_timeout_wall_s + 0.1)  # no HEARTBEAT: link lost
         assert link.conn is None and link.status == AgentStatus.NO_LINK
-        assert c["link_losses"] == 1 and not link.telemetry.fresh and pauses == [True]
+        assert c.link.link_losses == 1 and not link.telemetry.fresh and pauses == [True]
         assert link.next_connect_wall > 2.2
     finally:
         link.close()
