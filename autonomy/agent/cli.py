@@ -36,7 +36,6 @@ from typing import Any
 
 from autonomy.agent import gc_policy
 from autonomy.agent.config import AgentConfig
-from autonomy.agent.intel import prior_of
 from autonomy.agent.options import AgentOptions, default_mavlink_url
 from autonomy.agent.process import AgentProcess
 from autonomy.core.stats import percentiles
@@ -118,20 +117,14 @@ def load_configs(opts: AgentOptions) -> tuple[Mission, AgentConfig]:
                               search_set=opts.search_set,
                               agent_set={**area_base, **area_over},
                               intel_file=opts.intel_path)
-    # the mission's acceptance radius is the agent's (one source)
-    cfg = load(AgentConfig, own_base,
-               {**own_over, "acceptance_radius_m": mission.agent.acceptance_radius_m})
-    return mission, cfg
+    return mission, load(AgentConfig, own_base, own_over)
 
 
 def build_process(opts: AgentOptions) -> AgentProcess:
     """Load what ``opts`` names and build the process (raises on a bad configuration)."""
     mission, cfg = load_configs(opts)
-    sc = mission.scenario
-    prior = prior_of(mission.intel, sc.shape, sc.cell_m, mission.search)
     key = pm.load_signing_key(opts.signing_key_path) if opts.signing_key_path else None
-    return AgentProcess(opts, sc, mission.search, cfg, prior=prior, signing_key=key,
-                        area=mission.area)
+    return AgentProcess(opts, mission, cfg, signing_key=key)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -63,16 +63,6 @@ class AgentConfig:
                      lo=0.0, hi=3600.0),
     )
     # --- decisions
-    acceptance_radius_m: float = field(
-        default=150.0,
-        metadata=doc(
-            "a cell is reached when the vehicle is this close to its centre (horizontal); "
-            "must equal the world's sensing trigger radius and the vehicle's WP_RADIUS "
-            "(swarm sitl passes this value to both)",
-            "m",
-            lo=1.0,
-        ),
-    )
     pass_radius_cells: float = field(
         default=0.45,
         metadata=doc("a vehicle that passes the target centre closer than this without "

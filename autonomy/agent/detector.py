@@ -94,13 +94,15 @@ def footprint_cells(reading: DetectorReading, frame: AreaFrame) -> NDArray[np.in
         return None
     vn, ve = np.atleast_1d(vn), np.atleast_1d(ve)
     # candidate cells: the polygon's bounding box, clipped to the area
-    c = frame.cell_m
-    x0, x1 = max(int(np.floor(ve.min() / c)), 0), min(int(np.floor(ve.max() / c)), nx - 1)
-    y0, y1 = max(int(np.floor(vn.min() / c)), 0), min(int(np.floor(vn.max() / c)), ny - 1)
+    cell_m = frame.cell_m
+    x0 = max(int(np.floor(ve.min() / cell_m)), 0)
+    x1 = min(int(np.floor(ve.max() / cell_m)), nx - 1)
+    y0 = max(int(np.floor(vn.min() / cell_m)), 0)
+    y1 = min(int(np.floor(vn.max() / cell_m)), ny - 1)
     if x0 > x1 or y0 > y1:
         return None
     ix, iy = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1), indexing="ij")
-    pe, pn = (ix.ravel() + 0.5) * c, (iy.ravel() + 0.5) * c
+    pe, pn = (ix.ravel() + 0.5) * cell_m, (iy.ravel() + 0.5) * cell_m
     inside = _in_polygon(pe, pn, ve, vn)
     if not inside.any():
         return None

@@ -1,13 +1,14 @@
-"""The vehicle's limits the agent depends on: which parameters, the preflight check, the fit.
+"""The vehicle's limits the agent depends on: which parameters, and the preflight check.
 
 Pure (no sockets, no clock). At connection the agent reads :func:`needed_params` of its
 vehicle kind (PARAM_REQUEST_READ); :func:`check_pace` says whether the scenario's leg
 pacing can be flown within them (a plane's airspeed must lie within ``AIRSPEED_MIN`` ..
 ``AIRSPEED_MAX``, as ``Plane::do_change_speed`` accepts it; a copter's within the
-``WPNAV_SPEED`` its owner set), naming the parameter and the value it needs; and
-:func:`fit_acceptance_m` widens the acceptance radius to the vehicle's own waypoint radius,
-inside which the autopilot already counts the point reached (and a plane starts circling);
-:func:`preflight` is both for the parameters a vehicle answered.
+``WPNAV_SPEED`` its owner set), naming the parameter and the value it needs;
+:func:`preflight` is that check for the parameters a vehicle answered. (The acceptance
+radius is the mission's, :class:`protocol.mission.AreaAgentConfig`: in GUIDED an ArduPilot
+plane circles its guided point at ``WP_LOITER_RAD`` and a copter flies to it; neither uses
+its waypoint radius there.)
 
 **Leg pacing** (``pace_legs``, on by default): in the paper's model (and the fast
 simulation) every move, straight or diagonal, takes one step ``step_s``; a vehicle at a
@@ -68,17 +69,6 @@ def check_pace(kind: str, params: Mapping[str, float], straight_mps: float,
     return why
 
 
-def fit_acceptance_m(kind: str, params: Mapping[str, float], acceptance_m: float) -> float:
-    """The acceptance radius to use: at least the vehicle's own waypoint radius
-    (``WP_RADIUS`` m for a plane, ``WPNAV_RADIUS`` cm for a copter)."""
-    if kind == "plane":
-        r = params.get("WP_RADIUS")
-    else:
-        r = params.get("WPNAV_RADIUS")
-        r = None if r is None else r / 100.0
-    return acceptance_m if r is None or not math.isfinite(r) else max(acceptance_m, float(r))
-
-
 def leg_speed_mps(a: UavState, b: UavState, cell_m: float, step_s: float,
                   cap_mps: float) -> float:
     """The speed that flies the leg from cell ``a`` to cell ``b`` in one step (capped)."""
@@ -90,15 +80,14 @@ class Preflight:
     """What a vehicle's parameters say about flying the mission (:func:`preflight`)."""
 
     refused: tuple[str, ...]  # why the paced legs cannot be flown (empty: they can)
-    acceptance_radius_m: float  # the agent's, fitted to the vehicle's waypoint radius
 
 
 def preflight(kind: str, params: Mapping[str, float], cfg: AgentConfig, cell_m: float,
               step_s: float) -> Preflight:
     """The preflight of a ``kind`` vehicle with ``params`` on a grid of ``cell_m`` cells and
-    ``step_s`` steps: the pace check (only with ``pace_legs``) and the acceptance fit."""
+    ``step_s`` steps: the pace check (only with ``pace_legs``)."""
     why: list[str] = []
     if cfg.pace_legs:
         straight, diag = pace_speeds_mps(cell_m, step_s, cfg.pace_speed_max_mps)
         why = check_pace(kind, params, straight, diag)
-    return Preflight(tuple(why), fit_acceptance_m(kind, params, cfg.acceptance_radius_m))
+    return Preflight(tuple(why))

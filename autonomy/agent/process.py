@@ -51,7 +51,7 @@ from autonomy.agent.core import AgentCore, Command
 from autonomy.agent.counters import AgentCounters
 from autonomy.agent.detector import DetectorContext
 from autonomy.agent.gc_policy import CollectorPolicy
-from autonomy.agent.intel import Prior
+from autonomy.agent.intel import prior_of
 from autonomy.agent.limits import preflight
 from autonomy.agent.link import VehicleLink
 from autonomy.agent.operator import OperatorChannel
@@ -61,11 +61,9 @@ from autonomy.agent.report import Latencies, agent_report, write_outputs
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import DecisionTrigger
 from autonomy.agent.wire import delta_looks, plan_of
-from autonomy.core.area import apply_area
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
 from autonomy.errors import AutonomyError
-from protocol.area import SearchArea
 from protocol.config import ConfigError
 from protocol.errors import MessageError
 from protocol.keys import KeySpace, Kind
@@ -80,8 +78,7 @@ from protocol.messages import (
     PlanMsg,
     SearchAreaMsg,
 )
-from protocol.mission import ScenarioConfig, decision_step, entry_cells
-from protocol.search import SearchConfig
+from protocol.mission import Mission, decision_step, entry_cells
 
 log = logging.getLogger("swarm.agent")
 
@@ -92,22 +89,25 @@ LOOP_WAIT_WALL_S = 0.02
 class AgentProcess:
     """State and loop of one ``swarm agent`` process (see the module docstring).
 
-    ``prior`` is the intelligence prior (:class:`~autonomy.agent.intel.Prior`; None:
-    uniform); ``signing_key`` the MAVLink 2 key (None: unsigned). Raises ``ConfigError`` /
+    ``mission`` is what every agent of the swarm shares (scenario, search config, the
+    acceptance radius, the intelligence prior, the search area), ``cfg`` this agent's own
+    settings; ``signing_key`` the MAVLink 2 key (None: unsigned). Raises ``ConfigError`` /
     ``ProtocolError`` / ``AutonomyError`` for a configuration that cannot run.
     """
 
-    def __init__(self, opts: AgentOptions, scenario: ScenarioConfig, search: SearchConfig,
-                 cfg: AgentConfig, *, prior: Prior | None = None,
-                 signing_key: bytes | None = None, area: SearchArea | None = None) -> None:
+    def __init__(self, opts: AgentOptions, mission: Mission, cfg: AgentConfig, *,
+                 signing_key: bytes | None = None) -> None:
         self.opts = opts
         self.uav = opts.instance
         self.sysid = opts.sysid
+        scenario, search, area = mission.scenario, mission.search, mission.area
         if self.uav >= scenario.n_uavs:
             raise ConfigError(f"--instance {self.uav}: the scenario has {scenario.n_uavs} UAVs")
+        self.mission = mission
         self.scenario = scenario
         self.search = search
         self.cfg = cfg
+        prior = prior_of(mission.intel, scenario.shape, scenario.cell_m, search)
         self.shape = scenario.shape
         self.step_s = scenario.step_s
         self.frame = scenario.area_frame()
@@ -115,7 +115,7 @@ class AgentProcess:
                    prior_p=None if prior is None else prior.p,
                    spreads=None if prior is None else prior.spreads)
         if area is not None:  # the mission's search area
-            apply_area(base, area.cell_mask(self.frame))
+            base.apply_area(area.cell_mask(self.frame))
         e = entry_cells(scenario)[self.uav]
         detector = DetectorContext(
             uav=self.uav, frame=self.frame, step_s=self.step_s, p_d=search.p_d, p_f=search.p_f,
@@ -130,7 +130,8 @@ class AgentProcess:
         self.stop = threading.Event()
         self.counts = AgentCounters()  # the agent's tally: each part counts in its group
         self.latencies = Latencies()
-        self.trigger = DecisionTrigger(self.frame, cfg, self.core.centres)
+        self.trigger = DecisionTrigger(self.frame, cfg, mission.agent.acceptance_radius_m,
+                                       self.core.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
                                 counters=self.counts, on_position=self._on_position,
                                 on_pause=self.trigger.cancel, signing_key=signing_key,
@@ -220,8 +221,7 @@ class AgentProcess:
 
     def _on_params(self, kind: str, params: dict[str, float]) -> None:
         """The vehicle's parameters at connection (:func:`autonomy.agent.limits.preflight`):
-        a refused preflight stops the agent, naming the parameter and the value it needs;
-        else the acceptance radius is fitted to the vehicle's waypoint radius."""
+        a refused preflight stops the agent, naming the parameter and the value it needs."""
         pf = preflight(kind, params, self.cfg, self.scenario.cell_m, self.step_s)
         if pf.refused:
             self.preflight_error = "; ".join(pf.refused)
@@ -229,12 +229,6 @@ class AgentProcess:
                                          mavlink2.MAV_SEVERITY_ERROR)
             self.link.finish()
             self.stop.set()
-            return
-        r = pf.acceptance_radius_m
-        if r != self.trigger.acceptance_radius_m:
-            log.warning("agent %d: acceptance radius %.1f m -> %.1f m (the vehicle's own "
-                        "waypoint radius)", self.uav, self.trigger.acceptance_radius_m, r)
-            self.trigger.acceptance_radius_m = r
 
     def _on_fence(self, fence_id: int, items: list[tuple[int, float, float, float]]) -> None:
         self.operator.on_fence(fence_id, items, self.clock.now_s(time.monotonic()))

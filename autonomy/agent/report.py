@@ -27,13 +27,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.counters import AgentCounters
-from autonomy.core.confirmed import Confirmation, TargetEstimate
+from autonomy.core.confirmed import TargetEstimate
 from autonomy.core.merge import Checkpoint, MergedCIM
 from autonomy.core.stats import percentiles
 from protocol.config import to_dict
@@ -91,17 +91,17 @@ def agent_report(*, uav: int, sysid: int, seed: int, scenario: str, wall_s: floa
             "replay_misses": m.chain_misses,
             "rejected": {k: v for k, v in m.counters.rejected.items() if v},
             # re-finalizations (autonomy.core.repair) and the looks they folded
-            "repairs": m.repairs,
-            "repaired_looks": m.repaired_looks,
-            "late_pending": m.late_pending,
-            "late_dropped": m.late_dropped,
-            "archive_looks": len(m.archive),
+            "repairs": m.repairer.repairs,
+            "repaired_looks": m.repairer.repaired_looks,
+            "late_pending": m.repairer.late_pending,
+            "late_dropped": m.repairer.late_dropped,
+            "archive_looks": len(m.repairer.archive),
         },
         "late_observations": m.counters.late,
         # the confirmations as made (the finalized map's events, in order) ...
         "targets_confirmed": [
             {"id": c.id, "step": c.step, "ix": c.ix, "iy": c.iy, "p": c.p, "uavs": list(c.uavs)}
-            for c in cast(list[Confirmation], m.confirmations)
+            for c in m.confirmations
         ],
         # ... and the confirmed targets as now believed (re-estimated from later looks)
         "targets": confirmed_targets(m.finalized.confirmed(), frame, m.step_s),

@@ -3,8 +3,8 @@
 Pure (no sockets, no clock reads): every call takes the wall time (monotonic) of the input
 it reports. Two inputs start a decision for the current target cell:
 
-* a position within ``acceptance_radius_m`` of the cell's centre (the same radius as the
-  world's sensing trigger and the vehicle's WP_RADIUS), or a near miss: the vehicle passed
+* a position within the mission's ``acceptance_radius_m`` of the cell's centre (the same
+  radius as the world's sensing trigger), or a near miss: the vehicle passed
   the centre closer than ``pass_radius_cells`` and is now moving away ("pass");
 * the reading of the cell (an own observation, from ``detect/<I>``), which proves a visit
   within the same radius even when a grazing pass put no position sample inside it.
@@ -70,11 +70,12 @@ class Ready:
 class DecisionTrigger:
     """Acceptance radius, near-miss pass and the bounded wait for the second input."""
 
-    def __init__(self, frame: AreaFrame, cfg: AgentConfig,
+    def __init__(self, frame: AreaFrame, cfg: AgentConfig, acceptance_radius_m: float,
                  centres: CellCentres | None = None) -> None:
         self.frame = frame
         self.centres = centres if centres is not None else CellCentres(frame)
-        self.acceptance_radius_m = cfg.acceptance_radius_m
+        #: the mission's (:class:`protocol.mission.AreaAgentConfig`): the world senses there
+        self.acceptance_radius_m = float(acceptance_radius_m)
         self.pass_radius_m = cfg.pass_radius_cells * frame.cell_m
         self.obs_wait_wall_s = cfg.obs_wait_wall_s
         self.future_steps = cfg.future_steps

@@ -1,4 +1,4 @@
-"""The operator's search area for the search: applying it to a map, and the way into it.
+"""The way into an operator's search area: how many moves the UAVs need to get inside.
 
 An operator may draw a smaller area than the grid (a fence polygon from a ground station,
 or a GeoJSON file; :mod:`protocol.area` turns it into a cell mask). From the step the swarm
@@ -16,13 +16,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.core import grid
-from autonomy.core.cim import CIM
-
-
-def apply_area(cim: CIM, mask: NDArray[np.bool_] | None) -> None:
-    """Keep ``cim`` and its plans to ``mask`` (nx, ny) from now on (None: the whole grid):
-    :meth:`CIM.apply_area`."""
-    cim.apply_area(mask)
 
 
 def transit_steps(shape: tuple[int, int], mask: NDArray[np.bool_],

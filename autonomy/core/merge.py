@@ -81,7 +81,7 @@ from numpy.typing import NDArray
 
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import Confirmation
-from autonomy.core.history import LookKey, LookVal, ObservationArchive, same_look, union_look
+from autonomy.core.history import LookKey, LookVal, same_look, union_look
 from autonomy.core.observations import Observations
 from autonomy.core.repair import MapRepair, RepairResult, StepLookKey
 from autonomy.errors import MapError
@@ -225,31 +225,6 @@ class MergedCIM:
         return Observations.concat(parts) if parts else Observations.empty()
 
     # the repair's archive and counts, as the agent's report reads them
-    @property
-    def archive(self) -> ObservationArchive:
-        """Every look folded into the finalized map (the repairer's archive)."""
-        return self.repairer.archive
-
-    @property
-    def late_pending(self) -> int:
-        """Late looks waiting for the next re-finalization."""
-        return self.repairer.late_pending
-
-    @property
-    def late_dropped(self) -> int:
-        """Late looks dropped because the most that may wait were waiting."""
-        return self.repairer.late_dropped
-
-    @property
-    def repairs(self) -> int:
-        """Re-finalizations so far."""
-        return self.repairer.repairs
-
-    @property
-    def repaired_looks(self) -> int:
-        """Looks new to the map that the re-finalizations folded."""
-        return self.repairer.repaired_looks
-
     def has(self, step: int, uav: int, ix: int, iy: int) -> bool:
         """Whether the observation ``(step, uav, ix, iy)`` has been received."""
         key = (int(uav), int(ix), int(iy))

@@ -195,9 +195,9 @@ def test_late_observations_are_counted_and_folded_at_the_next_checkpoint() -> No
     m.finalize(9 * STEP_S)
     ref = _reference([], 8)
     assert m.finalized.digest() == ref.digest() != before  # not yet: no checkpoint crossed
-    assert m.late_pending == 1
+    assert m.repairer.late_pending == 1
     m.finalize(13 * STEP_S)  # F crosses the checkpoint at 10: the late look is re-finalized
-    assert m.finalized_step == 12 and m.late_pending == 0 and m.repairs == 1
+    assert m.finalized_step == 12 and m.repairer.late_pending == 0 and m.repairer.repairs == 1
     assert m.finalized.digest() == _reference([late], 12).digest()
     assert m.checkpoints[-1].digest == _reference([late], 10).digest()
 

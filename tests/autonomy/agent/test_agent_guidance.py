@@ -15,7 +15,6 @@ from autonomy.agent.counters import AckCounts
 from autonomy.agent.limits import (
     Preflight,
     check_pace,
-    fit_acceptance_m,
     needed_params,
     pace_speeds_mps,
     preflight,
@@ -38,18 +37,13 @@ def test_pace_and_preflight_name_the_parameter_and_the_value() -> None:
     assert check_pace("copter", {}, 10.0, 14.14) == []  # unknown: nothing to check
     assert needed_params("plane")[:2] == ("AIRSPEED_MIN", "AIRSPEED_MAX")
     assert "WPNAV_RADIUS" in needed_params("copter")
-    # the acceptance radius is at least the vehicle's own waypoint radius
-    assert fit_acceptance_m("plane", {"WP_RADIUS": 90.0}, 150.0) == 150.0
-    assert fit_acceptance_m("plane", {"WP_RADIUS": 200.0}, 150.0) == 200.0
-    assert fit_acceptance_m("copter", {"WPNAV_RADIUS": 200.0}, 30.0) == 30.0
-    assert fit_acceptance_m("copter", {"WPNAV_RADIUS": 5000.0}, 30.0) == 50.0
 
 
-def test_preflight_refuses_unflyable_pacing_and_fits_the_acceptance_radius() -> None:
-    cfg = AgentConfig(acceptance_radius_m=150.0)
+def test_preflight_refuses_unflyable_pacing() -> None:
+    cfg = AgentConfig()
     ok = preflight("plane", {"AIRSPEED_MIN": 20.0, "AIRSPEED_MAX": 60.0, "WP_RADIUS": 200.0},
                    cfg, 1000.0, 25.0)
-    assert ok == Preflight((), 200.0)
+    assert ok == Preflight(())
     slow = preflight("plane", {"AIRSPEED_MAX": 22.0}, cfg, 1000.0, 25.0)
     assert slow.refused == ("AIRSPEED_MAX is 22 m/s; the diagonal legs need >= 56.6",)
     unpaced = preflight("plane", {"AIRSPEED_MAX": 22.0}, AgentConfig(pace_legs=False),

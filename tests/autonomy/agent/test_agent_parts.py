@@ -66,8 +66,8 @@ def _near(t: UavState, north_m: float, east_m: float = 0.0) -> tuple[float, floa
     return float(lat), float(lon)
 
 
-def _trigger(**kw: Any) -> DecisionTrigger:
-    return DecisionTrigger(FRAME, AgentConfig(**kw))
+def _trigger(radius_m: float = 150.0, **kw: Any) -> DecisionTrigger:
+    return DecisionTrigger(FRAME, AgentConfig(**kw), radius_m)
 
 
 # ------------------------------------------------------------------------------ trigger
@@ -239,6 +239,7 @@ def test_options_reject_bad_flags_by_name(argv: tuple[str, ...], field_name: str
     (("--agent-set", "acceptance_radius_m=0"), "acceptance_radius_m"),
     (("--agent-set", "bogus=1"), "bogus"),
     (("--search-set", "bogus_too=1"), "bogus_too"),
+    (("--scenario-set", "bogus_three=1"), "bogus_three"),
 ])
 def test_configs_reject_bad_overrides_by_name(argv: tuple[str, ...], field_name: str) -> None:
     opts = options_from_args(_args("--instance", "0", "--scenario", "small", *argv))

@@ -7,7 +7,7 @@ import pytest
 
 from autonomy.agent.config import AgentConfig
 from autonomy.core import grid
-from autonomy.core.area import apply_area, transit_steps
+from autonomy.core.area import transit_steps
 from autonomy.core.cim import CIM
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
@@ -64,7 +64,7 @@ def test_the_kernel_stays_on_the_area_and_transit_gets_there() -> None:
         if k >= need - 1:
             assert WEST[st.ix, st.iy] and v[st.ix, st.iy, st.heading], k
     with pytest.raises(MapError, match="no cells"):
-        apply_area(cim, np.zeros(SHAPE, dtype=bool))
+        cim.apply_area(np.zeros(SHAPE, dtype=bool))
     with pytest.raises(MapError, match="shape"):
         cim.plan_within(np.ones((3, 3), dtype=bool))
     cim.apply_area(None)  # back to the whole grid

@@ -48,14 +48,14 @@ def test_history_of_the_peer_repairs_a_missed_partition_bit_for_bit() -> None:
     _run(cut, looks, steps, frozenset((s, 2) for s in range(10, 20)))  # UAV 2 cut off
     assert full.finalized_step == cut.finalized_step == 38
     assert full.finalized.digest() != cut.finalized.digest()
-    assert len(full.archive) == 2 * N_UAVS * 38
+    assert len(full.repairer.archive) == 2 * N_UAVS * 38
     res = cut.repair(full.history(range(0, 100)), steps * STEP_S)
     assert res.rejected is None and res.folded == 20 and res.rebuilt_steps == 38
     assert cut.finalized.digest() == full.finalized.digest()
     assert [c.digest for c in cut.checkpoints] == [c.digest for c in full.checkpoints]
     # the same history again changes nothing and replays nothing
     again = cut.repair(full.history(range(0, 100)), steps * STEP_S)
-    assert again.folded == 0 and again.rebuilt_steps == 0 and cut.repairs == 1
+    assert again.folded == 0 and again.rebuilt_steps == 0 and cut.repairer.repairs == 1
 
 
 def test_a_fresh_merge_joins_with_the_history_and_agrees() -> None:
@@ -78,7 +78,7 @@ def test_a_bad_history_is_refused_whole_and_changes_nothing() -> None:
     bad = Observations(np.array([3, 4]), np.array([0, 7]), np.array([1, 1]), np.array([1, 1]),
                        np.array([True, True]))  # UAV 7 does not exist
     res = m.repair(bad, 12 * STEP_S)
-    assert res.rejected == "uav" and m.finalized.digest() == before and m.repairs == 0
+    assert res.rejected == "uav" and m.finalized.digest() == before and m.repairer.repairs == 0
 
 
 def test_the_repairer_plans_only_new_looks_and_unites_late_copies() -> None:
