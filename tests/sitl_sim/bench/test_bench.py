@@ -80,11 +80,15 @@ def test_cli_sweep_lambda(tmp_path: Path) -> None:
     ["--grid", "axb"],
     ["--scenario", "no-such-scenario"],
     ["--seeds", "0"],
+    ["--scenario-set", "n_targetz=4"],
 ])
 def test_cli_rejects_bad_input(argv: list[str], tmp_path: Path,
                                capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--out", str(tmp_path), "--no-progress", *argv]) == 2
-    assert "swarm bench:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "swarm bench:" in err
+    if argv[0] == "--scenario-set":
+        assert "n_targetz" in err  # the field is named
 
 
 def test_parallel_equals_serial() -> None:
