@@ -123,13 +123,23 @@ class AgentConfig:
         metadata=doc("fastest paced leg speed; a leg that would need more is flown at this "
                      "speed and takes longer than a step", "m/s", lo=1.0, hi=100.0),
     )
+    position_rate_hz: float = field(
+        default=4.0,
+        metadata=doc("GLOBAL_POSITION_INT rate the agent asks its vehicle for on each new link "
+                     "and after a reboot (MAV_CMD_SET_MESSAGE_INTERVAL), on the vehicle's own "
+                     "clock", "Hz", lo=0.1, hi=50.0),
+    )
+    position_silence_wall_s: float = field(
+        default=5.0,
+        metadata=doc("no position for this long while the link is up: ask for the streams "
+                     "again", "s (wall)", lo=0.5, hi=600.0),
+    )
     quiet_streams: bool = field(
         default=True,
-        metadata=doc("on each new link, ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL, -1) to "
-                     "stop the telemetry streams the agent does not read (ATTITUDE, VFR_HUD, "
-                     "SYS_STATUS, GPS_RAW_INT, SYSTEM_TIME, EXTENDED_SYS_STATE, "
-                     "HOME_POSITION) on the companion link; HEARTBEAT and "
-                     "GLOBAL_POSITION_INT stay", ""),
+        metadata=doc("on each new link, also ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL, -1) "
+                     "to stop the telemetry streams the agent does not read (ATTITUDE, "
+                     "VFR_HUD, SYS_STATUS, GPS_RAW_INT, SYSTEM_TIME, EXTENDED_SYS_STATE, "
+                     "HOME_POSITION, BATTERY_STATUS) on its link", ""),
     )
     # --- reactive separation (autonomy.agent.avoid)
     avoid_offset_m: float = field(

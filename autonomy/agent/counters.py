@@ -2,7 +2,8 @@
 
 :class:`AgentCounters` holds one group of ``int`` fields per part of the agent; each part
 gets (and counts in) its own group: :class:`LinkCounts` the vehicle link
-(:mod:`autonomy.agent.link`), :class:`ActionCounts` its commands, :class:`AckCounts` the
+(:mod:`autonomy.agent.link`), :class:`ActionCounts` its commands, :class:`StreamCounts` its
+telemetry requests (:mod:`autonomy.agent.streams`), :class:`AckCounts` the
 commands' ACKs (:mod:`autonomy.agent.acks`), :class:`FenceCounts` the fence reader
 (:mod:`autonomy.agent.fence`), :class:`BusCounts` the Zenoh side
 (:mod:`autonomy.agent.bus`), :class:`HistoryCounts` the history service
@@ -48,8 +49,18 @@ class ActionCounts:
     statustext: int = 0
     speed_commands: int = 0
     speed_refused: int = 0
-    streams_quieted: int = 0
     heartbeats: int = 0
+
+
+@dataclass
+class StreamCounts:
+    """The telemetry requests (:mod:`autonomy.agent.streams`): accepted, refused, lost."""
+
+    streams_asked: int = 0  # a stream the agent reads, accepted at its interval
+    streams_quieted: int = 0  # an unread stream turned off
+    streams_refused: int = 0  # a request the vehicle refused
+    streams_unanswered: int = 0  # a request without an ACK after its retries
+    streams_reasked: int = 0  # everything asked again (a reboot, a silent position stream)
 
 
 @dataclass
@@ -169,6 +180,7 @@ class AgentCounters:
 
     link: LinkCounts = field(default_factory=LinkCounts)
     action: ActionCounts = field(default_factory=ActionCounts)
+    streams: StreamCounts = field(default_factory=StreamCounts)
     acks: AckCounts = field(default_factory=AckCounts)
     fence: FenceCounts = field(default_factory=FenceCounts)
     bus: BusCounts = field(default_factory=BusCounts)

@@ -4,8 +4,10 @@
 :attr:`~VehicleLink.telemetry` (:class:`autonomy.agent.telemetry.Telemetry`: HEARTBEAT
 freshness, mode, armed, vehicle kind, position, parameters, link timeout) and its
 :attr:`~VehicleLink.action` (:class:`Action`: the guided target, leg pacing by
-``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, quieting the unread streams, STATUSTEXT, the companion
-HEARTBEAT).
+``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, STATUSTEXT, the companion HEARTBEAT) and its
+:attr:`~VehicleLink.streams` (:class:`autonomy.agent.streams.StreamRequests`: the telemetry
+it asks for -- a real ArduPilot sends a link only what it is asked for -- and the streams it
+turns off, each request's ACK checked, again after a reconnect or a reboot).
 
 **Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
 plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
@@ -44,6 +46,7 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.counters import AckCounts, ActionCounts, AgentCounters
 from autonomy.agent.fence import FenceReader, Item
 from autonomy.agent.limits import needed_params
+from autonomy.agent.streams import StreamRequests, wanted_intervals
 from autonomy.agent.telemetry import Position, Telemetry
 from protocol import mavlink as pm
 from protocol.mavlink import MavlinkError, mavlink2
@@ -51,13 +54,6 @@ from protocol.messages import AgentStatus
 
 log = logging.getLogger("swarm.agent")
 
-#: telemetry the agent never reads; ``quiet_streams`` turns it off on the companion link
-UNREAD_STREAMS = (
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_VFR_HUD,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
-    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
-)
 #: what the fence reader reads (MISSION_CURRENT's fence id, then the download)
 _FENCE_MSGS = frozenset({"MISSION_CURRENT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"})
 
@@ -214,17 +210,6 @@ class Action:
             self.status_text(f"{what} refused (result {m.result})",
                              mavlink2.MAV_SEVERITY_WARNING)
 
-    def quiet_streams(self) -> None:
-        """Stop the streams the agent does not read on this link: less to encode, send and
-        parse (a companion link is often a slow serial line; here it is CPU on 2 cores)."""
-        if self._link.conn is None:
-            return
-        for mid in UNREAD_STREAMS:
-            msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
-                                  mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
-            if self.send(msg):
-                self.counts.streams_quieted += 1
-
     def heartbeat(self, wall: float) -> None:
         """The companion HEARTBEAT (``MAV_TYPE_ONBOARD_CONTROLLER``) at ``heartbeat_hz``."""
         if self._link.conn is not None and \
@@ -269,6 +254,11 @@ class VehicleLink:
         self.status = AgentStatus.STARTING
         self.telemetry = Telemetry(sysid, cfg.link_timeout_wall_s)
         self.action = Action(self, cfg, counters.action, counters.acks)
+        #: the telemetry it asks for and turns off, one request at a time
+        self.streams = StreamRequests(
+            wanted_intervals(cfg.position_rate_hz, cfg.quiet_streams), counters.streams,
+            timeout_wall_s=cfg.ack_timeout_wall_s, retries=cfg.ack_retries,
+            silent_wall_s=cfg.position_silence_wall_s)
         #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
         self.fence = None if on_fence is None else FenceReader(
             sysid, self.action.send, on_fence, counters.fence)
@@ -323,6 +313,13 @@ class VehicleLink:
             return
         for m in self.conn.recv(0.0):
             self._handle(m, wall)
+        if self.conn is not None and self.telemetry.fresh:
+            self.streams.check_silence(wall)
+            req = self.streams.due(wall)
+            if req is not None:
+                self.action.send(pm.command_long(
+                    self.sysid, pm.AUTOPILOT_COMPONENT, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    float(req[0]), req[1]))
         if self.fence is not None and self.conn is not None:
             self.fence.tick(wall)
         if self.conn is not None and self.conn.lost:
@@ -358,9 +355,15 @@ class VehicleLink:
         elif t == "GLOBAL_POSITION_INT":
             pos = self.telemetry.on_position(m, wall)
             if pos is not None:
+                if self.streams.on_position(pos.time_boot_ms, wall):
+                    log.warning("agent %d: the vehicle rebooted (time_boot_ms went back); "
+                                "asking for its streams again", self.uav)
                 self._on_position(pos)
         elif t == "COMMAND_ACK":
-            self.action.on_command_ack(m, wall)
+            if m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self._on_stream_ack(m)
+            else:
+                self.action.on_command_ack(m, wall)
         elif t == "PARAM_VALUE":
             self._on_param(m, wall)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
@@ -379,8 +382,7 @@ class VehicleLink:
             tel.fresh = True
             self.status = AgentStatus.WAITING
             self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
-            if self.cfg.quiet_streams:
-                self.action.quiet_streams()
+            self.streams.restart(wall)
         self._ask_params(wall)
         if tel.armed and tel.guided and tel.params_done:
             self._set_commanding(True, "armed, GUIDED")
@@ -391,6 +393,21 @@ class VehicleLink:
             self._set_commanding(False, why)
             # PAUSED: armed but taken out of GUIDED; WAITING: not armed yet
             self.status = AgentStatus.PAUSED if tel.armed else AgentStatus.WAITING
+
+    def _on_stream_ack(self, m: Any) -> None:
+        """The vehicle's answer to the interval request in flight (ACKs of other clients'
+        requests go to their own links; one addressed to another component is not ours)."""
+        if m.get_srcSystem() != self.sysid:
+            return
+        if getattr(m, "target_component", 0) not in (0, pm.COMPANION_COMPONENT):
+            return
+        refused = self.streams.on_ack(int(m.result))
+        if refused is not None:
+            name = mavlink2.mavlink_map[refused[0]].msgname if refused[0] in \
+                mavlink2.mavlink_map else str(refused[0])
+            what = "stop" if refused[1] < 0 else "stream"
+            self.action.status_text(f"{what} {name} refused (result {m.result})",
+                                    mavlink2.MAV_SEVERITY_WARNING)
 
     # ---------------------------------------------------------------- parameters, commands
     def _ask_params(self, wall: float) -> None:

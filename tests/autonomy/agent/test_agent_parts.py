@@ -28,7 +28,8 @@ from autonomy.agent.config import AgentConfig
 from autonomy.agent.counters import AgentCounters, declared
 from autonomy.agent.intel import prior_of
 from autonomy.agent.limits import PLANE_PARAMS
-from autonomy.agent.link import UNREAD_STREAMS, VehicleLink
+from autonomy.agent.link import VehicleLink
+from autonomy.agent.streams import UNREAD_STREAMS
 from autonomy.agent.telemetry import Position
 from autonomy.agent.trigger import CellCentres, DecisionTrigger, cell_centre
 from autonomy.agent.wire import delta_looks, delta_msg, plan_msg, plan_of
@@ -535,12 +536,70 @@ def test_a_udpin_link_waits_for_the_vehicle_without_losing_it() -> None:
         link.close()
 
 
+def _ack_streams(veh: _Vehicle, link: VehicleLink, c: AgentCounters, n: int,
+                 result: int = mavlink2.MAV_RESULT_ACCEPTED, *, last: bool = True) -> None:
+    """ACK the link's stream requests one by one (the first already heard), ``n`` in all."""
+    for k in range(n):
+        if k:
+            assert veh.heard(1) == ["COMMAND_LONG"]
+        assert veh.last[-1].command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+        done = c.streams.streams_asked + c.streams.streams_quieted + c.streams.streams_refused
+        veh.say(link, 0.1, lambda d=done: c.streams.streams_asked + c.streams.streams_quieted
+                + c.streams.streams_refused > d,
+                mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                     result, 0, 0, 255, 0))
+    assert link.streams.done == last
+
+
+def test_link_asks_for_what_it_reads_and_turns_off_the_rest() -> None:
+    """At a new link: GLOBAL_POSITION_INT at position_rate_hz and MISSION_CURRENT at 1 Hz,
+    then each unread stream off, one request per ACK; a refusal is said by STATUSTEXT; a
+    reboot (time_boot_ms back) asks again."""
+    c = AgentCounters()
+    veh = _Vehicle()
+    link = VehicleLink(f"tcp:127.0.0.1:{veh.port}", AgentConfig(position_rate_hz=5.0), uav=0,
+                       sysid=1, counters=c, on_position=lambda _p: None, on_pause=lambda: None)
+    try:
+        link.connect(0.0)
+        veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))
+        assert veh.heard(1 + len(PLANE_PARAMS) + 1)[-1] == "COMMAND_LONG"
+        first = veh.last[-1]
+        assert (first.param1, first.param2) == (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                                 200_000.0)  # 5 Hz
+        _ack_streams(veh, link, c, 2, last=False)
+        assert veh.last[-1].param1 == mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT
+        # ... then each unread stream off; the vehicle refuses the first
+        assert veh.heard(1) == ["COMMAND_LONG"] and veh.last[-1].param2 == -1.0
+        veh.say(link, 0.1, lambda: c.streams.streams_refused == 1,
+                mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                     mavlink2.MAV_RESULT_FAILED, 0, 0, 255, 0))
+        assert sorted(veh.heard(2)) == ["COMMAND_LONG", "STATUSTEXT"]  # said, and the next
+        assert "refused" in pm.text_of(next(m.text for m in veh.last
+                                            if m.get_type() == "STATUSTEXT"))
+        _ack_streams(veh, link, c, len(UNREAD_STREAMS) - 1)
+        assert (c.streams.streams_asked, c.streams.streams_quieted) == (
+            2, len(UNREAD_STREAMS) - 1)
+        assert veh.quiet()
+        # an unanswered request is sent again after the ACK timeout
+        pos = mavlink2.MAVLink_global_position_int_message(90_000, 0, 0, 0, 0, 0, 0, 0, 0)
+        veh.say(link, 0.2, lambda: link.streams._last_boot_ms == 90_000, pos)
+        rebooted = mavlink2.MAVLink_global_position_int_message(3_000, 0, 0, 0, 0, 0, 0, 0, 0)
+        veh.say(link, 0.3, lambda: c.streams.streams_reasked == 1, rebooted)
+        assert veh.heard(1) == ["COMMAND_LONG"]  # the position stream asked again
+        link.poll(0.3 + AgentConfig().ack_timeout_wall_s + 0.01)
+        assert veh.heard(1) == ["COMMAND_LONG"] and veh.last[-1].param1 == 33  # a retry
+    finally:
+        link.close()
+        veh.conn.close()
+
+
 def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> None:
     c = AgentCounters()
     positions: list[Position] = []
     pauses: list[bool] = []
     veh = _Vehicle()
-    link = VehicleLink(f"tcp:127.0.0.1:{veh.port}", AgentConfig(), uav=0, sysid=1, counters=c,
+    cfg = AgentConfig(quiet_streams=False)  # the stream requests: test_link_asks_for_*
+    link = VehicleLink(f"tcp:127.0.0.1:{veh.port}", cfg, uav=0, sysid=1, counters=c,
                        on_position=positions.append, on_pause=lambda: pauses.append(True))
     try:
         link.connect(0.0)
@@ -549,11 +608,11 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         act.set_target((-35.3, 149.2), 40.0)
         veh.say(link, 0.1, lambda: link.telemetry.fresh, _hb(False, 0))  # linked, disarmed
         assert link.status == AgentStatus.WAITING and not link.commanding
-        # "linked ...", the streams it does not read, the plane's parameters it depends on
-        n = 1 + len(UNREAD_STREAMS) + len(PLANE_PARAMS)
-        assert veh.heard(n) == (["STATUSTEXT"] + ["COMMAND_LONG"] * len(UNREAD_STREAMS)
-                                + ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS))
-        assert c.action.streams_quieted == len(UNREAD_STREAMS)
+        # "linked ...", the plane's parameters it depends on, the first stream request
+        n = 1 + len(PLANE_PARAMS) + 1
+        assert veh.heard(n) == (["STATUSTEXT"] + ["PARAM_REQUEST_READ"] * len(PLANE_PARAMS)
+                                + ["COMMAND_LONG"])
+        _ack_streams(veh, link, c, 2)  # its position and MISSION_CURRENT: both accepted
         assert not act.send_setpoint(0.1, 1.0)  # disarmed: nothing
         act.maybe_resend(5.0, 50.0)
         assert veh.quiet()
