@@ -17,3 +17,11 @@ class PortInUseError(SitlError):
 
 class PreflightError(SitlError):
     """A vehicle did not connect, arm, take off or enter GUIDED within its timeout."""
+
+
+class ArduPilotError(SimError):
+    """A real ArduPilot SITL instance cannot be started, reached or stopped."""
+
+
+class ArduPilotNotFound(ArduPilotError):
+    """No ArduPilot SITL binaries where ``SWARM_ARDUPILOT_DIR`` (or the folder given) points."""
