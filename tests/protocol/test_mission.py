@@ -28,14 +28,14 @@ def test_bundled_scenarios_load() -> None:
     assert paper.scenario.shape == (80, 80) and paper.scenario.step_s == 25.0
     assert paper.search == SearchConfig()  # no [search] table: the documented defaults
     assert paper.agent == AreaAgentConfig() and paper.intel is None and paper.area is None
-    assert resolve_mission("copter").agent.acceptance_radius_m == 30.0
+    assert resolve_mission("copter").agent.acceptance_radius_m == 21.0
     small = load_scenario("small", {"n_uavs": 2})
     assert small.shape == (40, 40) and small.n_uavs == 2
     assert entry_cells(small).tolist() == [[9, 0], [29, 0]]
 
 
 def test_unknown_name_and_missing_file_are_scenario_errors(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match="bundled: \\['copter', 'paper', 'small'\\]"):
+    with pytest.raises(ScenarioError, match="bundled: \\['copter', 'paper', 'plane', 'small'\\]"):
         load_scenario("no-such-scenario")
     with pytest.raises(ScenarioError, match="does not exist"):
         load_scenario(tmp_path / "missing.toml")

@@ -259,7 +259,7 @@ def test_configs_of_the_scenario(tmp_path: Path) -> None:
     # and so does --config's [agent] table
     mission, _ = load_configs(options_from_args(_args("--instance", "0", "--scenario",
                                                       "copter")))
-    assert mission.agent.acceptance_radius_m == 30.0
+    assert mission.agent.acceptance_radius_m == 21.0
     mission, _ = load_configs(options_from_args(_args(
         "--instance", "0", "--scenario", "copter", "--agent-set", "acceptance_radius_m=20")))
     assert mission.agent.acceptance_radius_m == 20.0
