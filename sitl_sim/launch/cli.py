@@ -49,6 +49,11 @@ HELP = (
 )
 
 
+#: the default speedup of a swarm of real ArduPilot SITL instances (benchmarks/ardupilot_clock.py:
+#: three instances hold it on 2 cores with 0.5 of a core)
+ARDUPILOT_SPEEDUP = 10.0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = SitlConfig()
     a = parser.add_argument
@@ -73,6 +78,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--gcs-udp", default=d.gcs_udp,
       help="vehicles stream MAVLink to this UDP HOST:PORT, '' for none [%(default)s]")
     a("--frame", choices=("plane", "copter"), default=d.frame, help="vehicle type [plane]")
+    a("--autopilot", choices=("sim", "ardupilot"), default=d.autopilot,
+      help="sim = the bundled vehicle simulator; ardupilot = a real ArduPilot SITL per UAV "
+           "(default speedup 10) [%(default)s]")
+    a("--ardupilot-dir", default=d.ardupilot_dir, metavar="DIR",
+      help="arduplane/arducopter and their .parm files, or an ArduPilot build/sitl/bin "
+           "[$SWARM_ARDUPILOT_DIR]")
     a("--no-preflight", action="store_true",
       help="do not arm/take off (a ground station does it; agents wait for armed+GUIDED)")
     a("--no-compare", action="store_true",
@@ -94,6 +105,7 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         "view_port": args.view,
         "base_port": args.base_port, "zenoh_port": args.zenoh_port, "gcs_udp": args.gcs_udp,
         "frame": args.frame, "preflight": not args.no_preflight,
+        "autopilot": args.autopilot, "ardupilot_dir": args.ardupilot_dir,
         "compare_fastsim": not args.no_compare, "max_wall_s": args.max_wall_s,
         "mission": args.mission, "lockstep": bool(args.lockstep), "secure": args.secure,
         "hosts": args.hosts,
@@ -107,6 +119,8 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         over["steps"] = args.steps
     if args.speedup is not None:
         over["speedup"] = args.speedup
+    elif args.autopilot == "ardupilot":
+        over["speedup"] = ARDUPILOT_SPEEDUP
     return load(SitlConfig, None, over)
 
 

@@ -55,6 +55,17 @@ class SitlConfig:
         metadata=doc("arm, take off and enter GUIDED with MAVSDK before the agents start"),
     )
     frame: str = field(default="plane", metadata=doc("vehicle type", choices=("plane", "copter")))
+    autopilot: str = field(
+        default="sim",
+        metadata=doc("the vehicles: 'sim' = the bundled simulator (swarm vehicle), "
+                     "'ardupilot' = one real ArduPilot SITL per UAV", "",
+                     choices=("sim", "ardupilot")),
+    )
+    ardupilot_dir: str = field(
+        default="",
+        metadata=doc("folder of arduplane/arducopter and their .parm files, or an ArduPilot "
+                     "build's build/sitl/bin ('' = $SWARM_ARDUPILOT_DIR)"),
+    )
     mission: str = field(default="sitl", metadata=doc("Zenoh key namespace (swarm/<mission>)"))
     takeoff_alt_m: float = field(
         default=120.0, metadata=doc("take-off altitude above home of vehicle 0 (= its agent's "
@@ -118,6 +129,18 @@ class SitlConfig:
     )
 
     def check(self) -> None:
+        if self.autopilot == "ardupilot":
+            if self.lockstep:
+                raise ConfigError("lockstep: a real ArduPilot runs its own clock; no lockstep "
+                                  "with autopilot ardupilot")
+            if self.hosts:
+                raise ConfigError("hosts: --hosts with --autopilot ardupilot is not supported")
+            if self.secure:
+                raise ConfigError("secure: --secure with --autopilot ardupilot is not "
+                                  "supported (the instances are not given a signing key)")
+            if (self.base_port - 5760) % 10 or self.base_port < 5760:
+                raise ConfigError(f"base_port: {self.base_port}: a real ArduPilot's ports are "
+                                  "5760 + 10 I (instance I); give 5760 + 10 k")
         if self.gcs_udp:
             host, _, port = self.gcs_udp.rpartition(":")
             if not host or not port.isdigit() or not 0 < int(port) < 65536:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
-from protocol.config import load, parse_overrides
+from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
 from protocol.mission import (
@@ -28,7 +28,9 @@ from protocol.mission import (
     resolve_mission,
     split_agent_set,
 )
-from sitl_sim.errors import SitlError
+from sitl_sim.ardupilot import Frame, find_binaries
+from sitl_sim.errors import ArduPilotNotFound, SitlError
+from sitl_sim.launch.ap_vehicles import ardupilot_preflight, wait_heartbeats
 from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import (
@@ -91,10 +93,18 @@ class SitlRun:
         #: the agents' resolved config (the launcher needs their checkpoint period)
         self.agent_cfg = load(AgentConfig, None, split_agent_set(agent_over)[1])
         self.out = Path(cfg.out_dir)
+        try:  # --autopilot ardupilot: the binaries, found now (fail fast)
+            binaries = find_binaries(cfg.ardupilot_dir or None) if cfg.autopilot == \
+                "ardupilot" else None
+            if binaries is not None:
+                binaries.binary("copter" if cfg.frame == "copter" else "plane")
+        except ArduPilotNotFound as exc:
+            raise ConfigError(f"ardupilot_dir: {exc}") from None
         self.specs = ChildSpecs(cfg, self.mission, self.agent_cfg, self.out,
                                 tuple(uav_ports(cfg.base_port, self.n)),
                                 tuple(entry_homes(self.scenario)),
-                                endpoint=f"tcp/127.0.0.1:{cfg.zenoh_port}")
+                                endpoint=f"tcp/127.0.0.1:{cfg.zenoh_port}",
+                                ardupilot=binaries)
         self.sup: Supervisor | None = None
         self.hub: ZenohHub | None = None
         self.preflight_results: list[PreflightResult] = []
@@ -124,6 +134,10 @@ class SitlRun:
     @property
     def ports(self) -> tuple[UavPorts, ...]:
         return self.specs.ports
+
+    @property
+    def _frame(self) -> Frame:
+        return "copter" if self.cfg.frame == "copter" else "plane"
 
     # -- helpers
     def _event(self, msg: str) -> None:
@@ -184,7 +198,14 @@ class SitlRun:
         # its own), and its map would differ from theirs for the whole run. Agents only
         # command once their vehicle is armed and in GUIDED, i.e. after the preflight.
         vehicles = [self.specs.vehicle(i) for i in range(self.n)]
-        self._start_all_ready(vehicles)
+        if self.specs.ardupilot is not None:
+            for sp in vehicles:
+                self.sup.start(sp)
+            sup = self.sup
+            wait_heartbeats(self.ports, self._frame, c.start_timeout_s,
+                            alive=lambda u: sup.is_running(f"vehicle{u}"))
+        else:
+            self._start_all_ready(vehicles)
         self._event(f"{self.n} vehicles up (GCS tcp {self.ports[0].gcs_tcp}"
                     f"..{self.ports[-1].gcs_tcp})")
         self._start_all_ready([self.specs.agent(i) for i in range(self.n)])
@@ -192,14 +213,22 @@ class SitlRun:
         if c.view_port:
             self._start_all_ready([self.specs.view()])
             self._event(f"live view on http://127.0.0.1:{c.view_port}/")
-        # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup
-        self.sup.signal("world", signal.SIGUSR1)
+        # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup (real
+        # ArduPilots: the clock starts once they fly, below)
+        if self.specs.ardupilot is None:
+            self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
             alts = [alt_m(c, i) for i in range(self.n)]
-            self.preflight_results = (
-                signed_preflight(list(self.ports), alts, self.signing_key, c.preflight_timeout_s,
-                                 c.frame) if self.signing_key is not None
-                else preflight(list(self.ports), alts, c.preflight_timeout_s))
+            if self.specs.ardupilot is not None:
+                self.preflight_results = ardupilot_preflight(
+                    list(self.ports), alts, self._frame, c.speedup,
+                    c.preflight_timeout_s * max(1.0, 10.0 / c.speedup))
+            elif self.signing_key is not None:
+                self.preflight_results = signed_preflight(
+                    list(self.ports), alts, self.signing_key, c.preflight_timeout_s, c.frame)
+            else:
+                self.preflight_results = preflight(list(self.ports), alts,
+                                                   c.preflight_timeout_s)
             bad = [r for r in self.preflight_results if not r.ok]
             if bad:
                 raise SitlError("preflight failed: " + "; ".join(
@@ -207,6 +236,8 @@ class SitlRun:
             self._event("preflight done: " + ", ".join(
                 f"vehicle{r.uav} {r.detail} in {r.wall_s:.1f} s"
                 for r in self.preflight_results))
+        if self.specs.ardupilot is not None:  # the swarm's clock starts at the vehicles' now
+            self.sup.signal("world", signal.SIGUSR1)
         self.t_started = time.monotonic()
         self.cpu_at_start = read_cpu_times()
         self._event(f"searching: {self.steps} decisions per agent")

@@ -3,7 +3,8 @@
 :class:`ChildSpecs` is a value built from the run's resolved configuration (the launcher's
 :class:`~sitl_sim.launch.config.SitlConfig`, the :class:`~protocol.mission.Mission`, the
 agents' :class:`~autonomy.agent.config.AgentConfig`) and its network (the Zenoh endpoint,
-``--secure``'s per-process config files, ``--hosts``' namespaces); each method returns one
+``--secure``'s per-process config files, ``--hosts``' namespaces, ``--autopilot
+ardupilot``'s binaries: :mod:`sitl_sim.launch.ap_vehicles`); each method returns one
 child's :class:`~sitl_sim.launch.supervisor.ProcSpec`. Every child reads the mission from
 ``DIR/mission.toml``. With ``--hosts N`` (:mod:`sitl_sim.launch.netns`) a UAV's vehicle and
 agent run on its host, as clients of that host's router; the world and the view stay with
@@ -18,7 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.limits import pace_speeds_mps
 from protocol.mission import AREA_AGENT_FIELDS, MISSION_FILE, Mission
+from sitl_sim.ardupilot import ArduPilotBinaries, Frame
+from sitl_sim.launch.ap_vehicles import ardupilot_params
+from sitl_sim.launch.ap_vehicles import vehicle_spec as ardupilot_vehicle_spec
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.files import Home, vehicle_speed_limits
 from sitl_sim.launch.netns import ZENOH_PORT, Hosts, host_of, router_argv
@@ -74,6 +79,8 @@ class ChildSpecs:
     endpoint: str
     zenoh_files: Mapping[str, Path] = field(default_factory=dict)
     hosts: Hosts | None = None
+    #: the real ArduPilot binaries (``--autopilot ardupilot``; None: the bundled simulator)
+    ardupilot: ArduPilotBinaries | None = None
 
     @property
     def n(self) -> int:
@@ -128,7 +135,10 @@ class ChildSpecs:
                 *self._zenoh_flags("world")]
         if c.lockstep:
             args.append("--lockstep")
-        if START_SPEEDUP < c.speedup:
+        if self.ardupilot is not None:  # the vehicles' own positions and time, over SERIAL2
+            args += ["--truth", "mavlink", "--mavlink-base-port", str(c.base_port),
+                     "--clock", "vehicles"]
+        elif START_SPEEDUP < c.speedup:
             args += ["--start-speedup", str(START_SPEEDUP)]
         alarm = f"separation_alarm_m={self.mission.search.min_separation_m!r}"
         for s in [alarm, *c.world_set]:
@@ -137,6 +147,8 @@ class ChildSpecs:
                         nice=SIM_NICE)
 
     def vehicle(self, i: int) -> ProcSpec:
+        if self.ardupilot is not None:
+            return self.ardupilot_vehicle(i)
         c = self.cfg
         sc = self.mission.scenario
         lat, lon, alt, hdg = self.homes[i]
@@ -173,6 +185,16 @@ class ChildSpecs:
             args += ["--vehicle-set", "bind_host=0.0.0.0"]
         return ProcSpec(f"vehicle{i}", (*self.on_host(i), *swarm_argv(*args)), role="vehicle",
                         critical=True, env=child_env(), nice=SIM_NICE)
+
+    def ardupilot_vehicle(self, i: int) -> ProcSpec:
+        """UAV ``i``'s real ArduPilot instance, with the scenario's parameter file."""
+        assert self.ardupilot is not None
+        c, sc = self.cfg, self.mission.scenario
+        frame: Frame = "copter" if c.frame == "copter" else "plane"
+        straight, _diag = pace_speeds_mps(sc.cell_m, sc.step_s, self.agent_cfg.pace_speed_max_mps)
+        params = ardupilot_params(frame, self.mission, alt_m(c, i), straight)
+        return ardupilot_vehicle_spec(self.ardupilot, frame, i, c.base_port, self.homes[i],
+                                      c.speedup, params, self.out, SIM_NICE)
 
     def speed_limits(self) -> list[str]:
         """VehicleConfig overrides that let the vehicle fly the scenario's paced legs."""

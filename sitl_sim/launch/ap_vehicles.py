@@ -1,0 +1,241 @@
+"""Real ArduPilot SITL vehicles in a ``swarm sitl`` run (``--autopilot ardupilot``).
+
+* :func:`ardupilot_params` -- the parameter file the launcher writes for one vehicle of the
+  scenario, loaded after ArduPilot's stock defaults: the take-off altitude, a plane's cruise
+  speed (the straight paced leg) and loiter radius (inside the acceptance radius), the fence
+  off (the search area is the mission's, not a fence), and every stream rate of SERIAL1 (the
+  agent) and SERIAL2 (the world) at 0: each asks for what it reads.
+* :func:`vehicle_spec` -- the instance's command line (``-I base_instance + I``, ``--sysid
+  I+1``, ``--home`` at the UAV's entry cell, ``--speedup``), run in ``DIR/ardupilot/vehicle<I>``
+  (its eeprom, terrain and dataflash logs); its stdout is ``DIR/logs/vehicle<I>.log``.
+* :func:`wait_heartbeats` -- the instances are up when each sent a HEARTBEAT on SERIAL0.
+* :func:`achieved_speedups` -- each vehicle's simulated time (``SYSTEM_TIME``) against the wall
+  clock: a speedup the machine cannot hold is refused, naming the vehicle and what it ran at.
+* :func:`ardupilot_preflight` -- arm and take off the way ArduPilot needs, then GUIDED, every
+  vehicle in parallel: a plane in TAKEOFF mode (arming is retried until its pre-arm checks
+  pass; it climbs to ``TKOFF_ALT``), a copter in GUIDED once its EKF uses GPS (arming is
+  refused with "Need Position Estimate" before) with ``MAV_CMD_NAV_TAKEOFF``.
+
+Everything is real MAVLink over TCP to the instances' SERIAL0 (``5760 + 10 I``), as a ground
+station's; wall-time bounded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from protocol.errors import MavlinkError
+from protocol.mavlink.commands import command_long
+from protocol.mavlink.gcs import GroundStation
+from protocol.mission import Mission
+from sitl_sim.ardupilot import (
+    BASE_PORT,
+    PARAM_FILE,
+    ArduPilotBinaries,
+    ArduPilotInstance,
+    Frame,
+    param_file_text,
+)
+from sitl_sim.errors import SitlError
+from sitl_sim.launch.files import Home
+from sitl_sim.launch.ports import UavPorts
+from sitl_sim.launch.preflight import PreflightResult
+from sitl_sim.launch.supervisor import ProcSpec
+
+#: the stream-rate parameters of a serial port (``SRn_<name>``)
+STREAMS = ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2",
+           "EXTRA3", "PARAMS", "ADSB")
+#: a plane circles its guided point at this radius at most (ArduPlane's stock WP_LOITER_RAD)
+PLANE_LOITER_MAX_M = 80.0
+#: and at least this (a plane at 25-30 m/s cannot turn much tighter)
+PLANE_LOITER_MIN_M = 50.0
+#: a speedup is held when every vehicle's simulated time runs at least this share of it
+SPEEDUP_HELD = 0.85
+
+
+def ardupilot_params(frame: Frame, mission: Mission, alt_m: float,
+                     straight_mps: float) -> dict[str, float]:
+    """The parameters of one vehicle of ``mission`` flying at ``alt_m`` above home with
+    straight paced legs of ``straight_mps`` (see the module docstring)."""
+    p: dict[str, float] = {"FENCE_ENABLE": 0.0}
+    for port in (1, 2):
+        for s in STREAMS:
+            p[f"SR{port}_{s}"] = 0.0
+    if frame == "plane":
+        radius = mission.agent.acceptance_radius_m
+        p["TKOFF_ALT"] = float(alt_m)
+        p["AIRSPEED_CRUISE"] = float(straight_mps)
+        p["WP_LOITER_RAD"] = float(min(PLANE_LOITER_MAX_M, max(PLANE_LOITER_MIN_M,
+                                                               round(0.8 * radius))))
+    return p
+
+
+def instance_of(base_port: int, uav: int) -> int:
+    """The SITL instance number of UAV ``uav`` when vehicle 0's SERIAL0 is ``base_port``."""
+    return (base_port - BASE_PORT) // 10 + uav
+
+
+def vehicle_spec(binaries: ArduPilotBinaries, frame: Frame, uav: int, base_port: int,
+                 home: Home, speedup: float, params: dict[str, float], out: Path,
+                 nice: int) -> ProcSpec:
+    """UAV ``uav``'s ArduPilot instance as a supervised child; writes its parameter file."""
+    inst = ArduPilotInstance(binaries, frame, instance_of(base_port, uav),
+                             out / "ardupilot" / f"vehicle{uav}", home=home, speedup=speedup,
+                             params=params, sysid=uav + 1)
+    inst.workdir.mkdir(parents=True, exist_ok=True)
+    (inst.workdir / PARAM_FILE).write_text(param_file_text(params))
+    return ProcSpec(f"vehicle{uav}", tuple(inst.command()), role="vehicle", critical=True,
+                    cwd=str(inst.workdir), nice=nice)
+
+
+def _gcs(p: UavPorts, frame: Frame) -> GroundStation:
+    return GroundStation(f"tcp:127.0.0.1:{p.gcs_tcp}", kind=frame, target_system=p.sysid,
+                         name=f"preflight{p.uav}")
+
+
+def wait_heartbeats(ports: Sequence[UavPorts], frame: Frame, timeout_s: float,
+                    alive: Callable[[int], bool]) -> None:
+    """Return once every vehicle sent a HEARTBEAT on SERIAL0; :class:`SitlError` naming the
+    first that did not within ``timeout_s`` (or exited: ``alive(uav)`` False)."""
+    deadline = time.monotonic() + timeout_s
+    for p in ports:
+        while True:
+            if not alive(p.uav):
+                raise SitlError(f"vehicle{p.uav} (ArduPilot) exited while starting")
+            try:
+                with _gcs(p, frame) as g:
+                    g.wait("HEARTBEAT", partial(_from, sysid=p.sysid),
+                           timeout_s=max(0.5, min(3.0, deadline - time.monotonic())))
+                break
+            except MavlinkError:
+                if time.monotonic() > deadline:
+                    raise SitlError(f"vehicle{p.uav} (ArduPilot): no HEARTBEAT on tcp "
+                                    f"{p.gcs_tcp} within {timeout_s:.0f} s") from None
+                time.sleep(0.2)
+
+
+def _from(m: Any, *, sysid: int) -> bool:
+    return bool(m.get_srcSystem() == sysid)
+
+
+def achieved_speedups(gcss: Sequence[GroundStation], window_wall_s: float = 3.0) -> list[float]:
+    """Each vehicle's simulated seconds per wall second over ``window_wall_s`` (its
+    ``SYSTEM_TIME.time_boot_ms``, asked for at 5 Hz); NaN for one that sent none."""
+    for g in gcss:
+        g.send(_interval(g, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, 200_000.0))
+    first: list[tuple[float, float] | None] = [None] * len(gcss)
+    last: list[tuple[float, float] | None] = [None] * len(gcss)
+    end = time.monotonic() + window_wall_s
+    while time.monotonic() < end:
+        for k, g in enumerate(gcss):
+            for m in g.pump(0.01):
+                if m.get_type() == "SYSTEM_TIME" and m.get_srcSystem() == g.target_system:
+                    sample = (time.monotonic(), m.time_boot_ms / 1000.0)
+                    first[k] = first[k] or sample
+                    last[k] = sample
+    out = []
+    for a, b in zip(first, last, strict=True):
+        if a is None or b is None or b[0] - a[0] < 0.5 * window_wall_s:
+            out.append(math.nan)
+        else:
+            out.append((b[1] - a[1]) / (b[0] - a[0]))
+    return out
+
+
+def _interval(g: GroundStation, msg_id: int,
+              interval_us: float) -> mavlink2.MAVLink_command_long_message:
+    return command_long(g.target_system, mavlink2.MAV_COMP_ID_AUTOPILOT1,
+                        mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us)
+
+
+def check_speedup(speedup: float, achieved: Sequence[float]) -> None:
+    """:class:`SitlError` when a vehicle ran below :data:`SPEEDUP_HELD` of ``speedup``,
+    naming it, what it ran at and the speedup to ask for instead."""
+    bad = [(k, a) for k, a in enumerate(achieved) if not a >= SPEEDUP_HELD * speedup]
+    if bad:
+        k, a = min(bad, key=lambda x: x[1] if math.isfinite(x[1]) else -1.0)
+        fit = max(1.0, math.floor(0.8 * a)) if math.isfinite(a) else 1.0
+        ran = f"ran at {a:.1f}x" if math.isfinite(a) else "sent no SYSTEM_TIME"
+        raise SitlError(f"speedup {speedup:g} cannot be held on this machine: vehicle{k} "
+                        f"{ran}; try --speedup {fit:g}")
+
+
+def ardupilot_preflight(ports: Sequence[UavPorts], alts: Sequence[float], frame: Frame,
+                        speedup: float, timeout_s: float) -> list[PreflightResult]:
+    """Check the speedup, then arm, take off and enter GUIDED every vehicle (module
+    docstring); one :class:`PreflightResult` each. :class:`SitlError` if the speedup is not
+    held (nothing is armed then)."""
+    if len(alts) != len(ports):
+        raise SitlError(f"preflight: {len(alts)} altitudes for {len(ports)} vehicles")
+    t0 = time.monotonic()
+    gcss = [_gcs(p, frame) for p in ports]
+    try:
+        for g in gcss:
+            g.send(_interval(g, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 250_000.0))
+        check_speedup(speedup, achieved_speedups(gcss))
+        stage = ["arm"] * len(ports)
+        done: list[PreflightResult | None] = [None] * len(ports)
+        deadline = t0 + timeout_s
+        next_try = [0.0] * len(ports)
+        while any(d is None for d in done) and time.monotonic() < deadline:
+            for k, (p, g, alt) in enumerate(zip(ports, gcss, alts, strict=True)):
+                if done[k] is not None:
+                    continue
+                g.pump(0.01)
+                now = time.monotonic()
+                if stage[k] == "arm" and now >= next_try[k]:
+                    next_try[k] = now + 1.0
+                    if _arm(g, frame, alt):
+                        stage[k] = "climb"
+                elif stage[k] == "climb":
+                    pos = g.last.get("GLOBAL_POSITION_INT")
+                    if pos is not None and pos.relative_alt / 1000.0 >= 0.8 * alt:
+                        stage[k] = "guided"
+                elif stage[k] == "guided" and now >= next_try[k]:
+                    next_try[k] = now + 1.0
+                    if frame == "copter" or _set_mode(g, 15):  # the plane's GUIDED
+                        pos = g.last["GLOBAL_POSITION_INT"]
+                        done[k] = PreflightResult(p.uav, True, now - t0,
+                                                  f"GUIDED at {pos.relative_alt / 1000:.0f} m")
+        return [d if d is not None else PreflightResult(
+                    p.uav, False, time.monotonic() - t0, f"stuck at {stage[k]} after "
+                    f"{timeout_s:.0f} s: last text {g.texts[-1:]}")
+                for k, (p, g, d) in enumerate(zip(ports, gcss, done, strict=True))]
+    finally:
+        for g in gcss:
+            g.close()
+
+
+def _set_mode(g: GroundStation, custom_mode: int) -> bool:
+    try:
+        return g.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, custom_mode,
+                         timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
+    except MavlinkError:
+        return False
+
+
+def _arm(g: GroundStation, frame: Frame, alt_m: float) -> bool:
+    """One try: the take-off mode, arm, and (copter) the take-off command; True once armed
+    and taking off. Refusals ("PreArm: ...", "Need Position Estimate") just mean later."""
+    try:
+        if frame == "plane":
+            if not _set_mode(g, 13):  # TAKEOFF
+                return False
+            return g.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1,
+                             timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
+        if not _set_mode(g, 4):  # the copter's GUIDED
+            return False
+        if g.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1,
+                     timeout_s=1.0) != mavlink2.MAV_RESULT_ACCEPTED:
+            return False
+        return g.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(alt_m),
+                         timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
+    except MavlinkError:
+        return False
