@@ -130,6 +130,9 @@ class AgentProcess:
         self.stop = threading.Event()
         self.counts = AgentCounters()  # the agent's tally: each part counts in its group
         self.latencies = Latencies()
+        #: one (step, sim_s, ix, iy, entered) per decision: the cell reached, and whether the
+        #: vehicle entered it (a position in the acceptance radius or the world's reading)
+        self.decision_log: list[tuple[int, float, int, int, int]] = []
         self.trigger = DecisionTrigger(self.frame, cfg, mission.agent.acceptance_radius_m,
                                        self.core.centres)
         self.link = VehicleLink(opts.mavlink_url, cfg, uav=self.uav, sysid=self.sysid,
@@ -322,6 +325,8 @@ class AgentProcess:
         lat.decide_ms.append((time.perf_counter() - t0) * 1e3)
         lat.decide_cpu_ms.append((time.thread_time() - c0) * 1e3)
         self.trigger.decided(reached)
+        self.decision_log.append((cmd.step, round(now, 3), reached.ix, reached.iy,
+                                  int(r.entered)))
         action = self.link.action
         action.set_target(cmd.latlon, cmd.leg_speed_mps)
         sent = action.send_setpoint(time.monotonic(), now, new=True)
@@ -449,6 +454,7 @@ class AgentProcess:
             gc_gen2_ms=self.collector.gen2_ms, clock=self.clock.stats(), done=self.done,
             cfg=self.cfg, search=self.search, frame=self.frame)
         rep["areas"] = {"accepted": list(self.areas.history), "refused": dict(self.areas.refused)}
+        rep["decision_log"] = [list(d) for d in self.decision_log]
         return rep
 
     def write_outputs(self) -> None:

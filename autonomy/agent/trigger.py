@@ -65,6 +65,9 @@ class Ready:
     wait_ms: float  # from the first input to ready_wall
     obs_timed_out: bool  # no own reading of the cell came within the wait
     position_timed_out: bool  # no position inside the radius came within the wait
+    #: the vehicle entered the cell: a position within the acceptance radius, or the world's
+    #: reading of it (taken there); False for a near miss ("pass") decided without either
+    entered: bool = True
 
 
 class DecisionTrigger:
@@ -81,6 +84,7 @@ class DecisionTrigger:
         self.future_steps = cfg.future_steps
         self.pending: float | None = None  # wall time of the first input of a decision
         self.pos_reached_wall: float | None = None  # position inside the radius (this one)
+        self.entered = False  # this decision's position was inside the radius
         self.reached_target: UavState | None = None  # the target a decision was taken at
         self.own_obs_wall: dict[tuple[int, int, int], float] = {}  # (step, ix, iy) -> arrival
         self._prev_d: tuple[UavState, float] | None = None  # (target, m), last sample
@@ -129,10 +133,13 @@ class DecisionTrigger:
             if at:
                 self.pending = wall
                 self.pos_reached_wall = wall
+                self.entered = at == "radius"
                 return at
-        elif self.pending is not None and self.pos_reached_wall is None and at:
-            # the world's reading came first: the position reached it now
-            self.pos_reached_wall = wall
+        elif self.pending is not None and at:
+            if self.pos_reached_wall is None:
+                # the world's reading came first: the position reached it now
+                self.pos_reached_wall = wall
+            self.entered = self.entered or at == "radius"
         return None
 
     def on_own_obs(self, target: UavState, step: int, cells: list[list[int]], wall: float,
@@ -155,6 +162,7 @@ class DecisionTrigger:
         """Forget a decision in progress (the agent stopped commanding)."""
         self.pending = None
         self.pos_reached_wall = None
+        self.entered = False
 
     # ---------------------------------------------------------------- the wait
     def wait_left_s(self, wall: float) -> float | None:
@@ -183,7 +191,8 @@ class DecisionTrigger:
         step = g if got is None else max(g, got[0])
         ready = deadline if (got is None or pos is None) else max(pos, got[1])
         r = Ready(step=step, ready_wall=ready, wait_ms=(ready - self.pending) * 1e3,
-                  obs_timed_out=got is None, position_timed_out=pos is None)
+                  obs_timed_out=got is None, position_timed_out=pos is None,
+                  entered=got is not None or self.entered)
         self.cancel()
         return r
 

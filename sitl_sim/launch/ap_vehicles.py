@@ -41,6 +41,7 @@ from sitl_sim.ardupilot import (
     ArduPilotBinaries,
     ArduPilotInstance,
     Frame,
+    free_instance,
     param_file_text,
 )
 from sitl_sim.errors import SitlError
@@ -75,6 +76,18 @@ def ardupilot_params(frame: Frame, mission: Mission, alt_m: float,
         p["WP_LOITER_RAD"] = float(min(PLANE_LOITER_MAX_M, max(PLANE_LOITER_MIN_M,
                                                                round(0.8 * radius))))
     return p
+
+
+def free_base_port(n_uavs: int, first_instance: int = 0) -> int:
+    """A base port (vehicle 0's SERIAL0, ``5760 + 10 k``) whose ``n_uavs`` instances' ports
+    are all free now (for tests and benchmarks beside other swarms)."""
+    k = first_instance
+    while k + n_uavs <= 250:
+        k = free_instance(k)
+        if all(free_instance(k + j) == k + j for j in range(1, n_uavs)):
+            return BASE_PORT + 10 * k
+        k += 1
+    raise SitlError(f"no {n_uavs} consecutive free SITL instances from {first_instance}")
 
 
 def instance_of(base_port: int, uav: int) -> int:

@@ -177,10 +177,13 @@ def summary(rep: dict[str, Any]) -> str:
                      f"{fast['coverage']:.3f} ({fast['steps']} steps, same seed)")
     for a in rep.get("agents", []):
         ex = a.get("exit") or {}
+        frac = a.get("cells_entered_frac")
+        entered = "" if frac is None else f", cells entered in the step {100 * frac:.0f}%"
         lines.append(
             f"  agent{a['uav']}: decisions {_fmt(a.get('decisions'))}, setpoints "
             f"{_fmt(a.get('setpoints'))}, msgs sent/recv/rejected {_fmt(a.get('messages_sent'))}"
-            f"/{_fmt(a.get('messages_received'))}/{_fmt(a.get('messages_rejected'))}, exit "
+            f"/{_fmt(a.get('messages_received'))}/{_fmt(a.get('messages_rejected'))}"
+            f"{entered}, commands refused {_fmt(a.get('commands_refused'))}, exit "
             f"{_fmt(ex.get('returncode'))}{' CRASHED' if ex.get('crashed') else ''}")
     for c in rep.get("crashes", []):
         lines.append(f"  CRASH {c['name']} rc {c['returncode']}: "

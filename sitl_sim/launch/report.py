@@ -176,7 +176,11 @@ def build_report(
                 # commands' ACKs (agent.acks)
                 **{k: (a.get("counters") or {}).get(k, 0)
                    for k in ("speed_commands", "speed_refused", "pass_reached",
-                             "commands_refused", "ack_retries", "ack_lost")},
+                             "commands_refused", "ack_retries", "ack_lost", "pauses",
+                             "resumes", "streams_asked", "streams_refused",
+                             "streams_unanswered")},
+                **cells_entered(a.get("decision_log") or [],
+                                float((world or {}).get("step_s") or 0.0)),
             })
         npz = out / f"agent{i}_cim.npz"
         if npz.exists():
@@ -228,6 +232,27 @@ def build_report(
     if extra:
         rep.update(extra)
     return rep
+
+
+#: a leg "within the step" takes at most this many steps (turns add a few per cent)
+LEG_STEPS_MAX = 1.25
+
+
+def cells_entered(log: Sequence[Sequence[float]], step_s: float) -> dict[str, Any]:
+    """How the decisions' target cells were reached, from an agent's ``decision_log``
+    (``[step, sim_s, ix, iy, entered]`` per decision, in order): ``cells_entered_frac`` is
+    the share of targets (every decision after the first reached the previous one's) that
+    the vehicle entered (a position in the acceptance radius, or the world's reading of it)
+    at most :data:`LEG_STEPS_MAX` steps after the decision that chose it; ``leg_steps`` the
+    legs' durations in steps (p50, max)."""
+    if len(log) < 2 or step_s <= 0:
+        return {"cells_entered_frac": None, "leg_steps": None}
+    legs = np.diff(np.asarray([float(d[1]) for d in log])) / step_s
+    entered = np.asarray([bool(d[4]) for d in log[1:]])
+    ok = entered & (legs <= LEG_STEPS_MAX)
+    return {"cells_entered_frac": round(float(ok.mean()), 4),
+            "leg_steps": {"p50": round(float(np.median(legs)), 3),
+                          "max": round(float(legs.max()), 3)}}
 
 
 def swarm_claims(out: Path, world: Mapping[str, Any] | None,
