@@ -23,14 +23,15 @@ part's (:class:`~sitl_sim.vehicle.auto.MissionRunner`, through
 * no timeout changes the mode: a plane keeps circling its guided point, a copter keeps
   holding (ArduCopter's GUID_TIMEOUT stops velocity/acceleration targets only, and this
   simulator takes position targets only);
-* ``MAV_CMD_DO_CHANGE_SPEED`` as ArduPilot answers it: a plane (GUIDED) takes an airspeed
-  within ``AIRSPEED_MIN``..``AIRSPEED_MAX`` (inclusive; -2 = back to ``AIRSPEED_CRUISE``),
-  anything else is FAILED; a copter takes any positive speed (DENIED otherwise) in GUIDED
-  and RTL, FAILED in other modes; the speed holds until the mode changes.
+* ``MAV_CMD_DO_CHANGE_SPEED`` as ArduPilot 4.6 answers it (:mod:`~sitl_sim.vehicle.speed`):
+  a plane (GUIDED) takes an airspeed within ``AIRSPEED_MIN``..``AIRSPEED_MAX`` (inclusive;
+  -2 = back to ``AIRSPEED_CRUISE``), anything else is FAILED; a copter takes any positive
+  speed in GUIDED, AUTO and RTL, FAILED otherwise; the speed holds until the mode changes.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 
 from protocol import mavlink as pm
@@ -54,6 +55,7 @@ from sitl_sim.vehicle.plans import Plans
 from sitl_sim.vehicle.speed import KEEP, speed_command
 
 M = mavlink2
+log = logging.getLogger(__name__)
 FORCE_ARM_MAGIC = 21196
 #: target sources a plane flies to before it loiters (the others it circles at once)
 FLY_TO = ("setpoint", "reposition", "rtl", "mission", "mission-rtl")
@@ -61,6 +63,8 @@ _PLANE_MODES = frozenset({"MANUAL", "GUIDED", "LOITER", "RTL", "TAKEOFF", "CIRCL
 _COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "POSHOLD",
                            "AUTO"})
 _HOLD_HERE = ("LOITER", "CIRCLE", "BRAKE", "POSHOLD", "STABILIZE", "MANUAL")
+#: the copter modes ArduCopter arms in only with a position estimate
+_NEEDS_POSITION = ("GUIDED", "LOITER", "AUTO", "BRAKE", "POSHOLD", "RTL", "LAND")
 
 
 class Autopilot:
@@ -180,17 +184,19 @@ class Autopilot:
                 return M.MAV_RESULT_ACCEPTED
             reason = ""
             if self.params["ARMING_CHECK"] and not force:
-                if not self.gps_ok:
-                    reason = "PreArm: GPS: waiting for 3D fix"
-                elif not self.home_set:
-                    reason = "PreArm: waiting for home"
+                # ArduPilot's arming checks say "Arm: " (the periodic ones "PreArm: ")
+                if not self.gps_ok and not self._plane and self.mode_name in _NEEDS_POSITION:
+                    reason = "Arm: Need Position Estimate"
+                elif not self.gps_ok or not self.home_set:
+                    reason = "Arm: AHRS: waiting for home"
                 elif self.mode_name in ("RTL", "LAND"):
-                    reason = f"Arm: Mode {self.mode_name} not armable"
+                    reason = f"Arm: {self.mode_name} mode not armable"
             if reason:
                 self._out.text(reason, M.MAV_SEVERITY_CRITICAL)
                 return M.MAV_RESULT_FAILED
             self.armed = True
-            self._out.text("Arming motors", key="arm", min_gap_s=0.0)
+            self._out.text("Throttle armed" if self._plane else "Arming motors", key="arm",
+                           min_gap_s=0.0)
             # armed in TAKEOFF (QGC's plane Takeoff) or AUTO: the mode's own takeoff starts
             if self.mode_name == "TAKEOFF":
                 self._start_takeoff(self.params["TKOFF_ALT"])
@@ -201,8 +207,7 @@ class Autopilot:
             if not self.armed:
                 return M.MAV_RESULT_ACCEPTED
             if self.airborne and not force:
-                self._out.text("Disarm refused: flying", M.MAV_SEVERITY_WARNING)
-                return M.MAV_RESULT_FAILED
+                return M.MAV_RESULT_FAILED  # silently, as ArduPilot
             self._disarm("commanded")
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_DENIED
@@ -216,7 +221,9 @@ class Autopilot:
         self.phase = "ground"
         self.state.stop()
         self.target = None
-        self._out.text(f"Disarming motors ({why})", key="disarm", min_gap_s=0.0)
+        log.info("disarmed (%s)", why)
+        self._out.text("Throttle disarmed" if self._plane else "Disarming motors", key="disarm",
+                       min_gap_s=0.0)
 
     def _start_takeoff(self, alt_m: float) -> None:
         self.takeoff_alt_m = alt_m
@@ -279,7 +286,7 @@ class Autopilot:
         if speed is not KEEP:
             self.speed_mps = speed
         if why:
-            self._out.text(why, M.MAV_SEVERITY_WARNING, key="speed", min_gap_s=5.0)
+            self._out.text(why, key="speed", min_gap_s=0.0)
         return result
 
     def airspeed_mps(self) -> float:

@@ -3,7 +3,8 @@
 A constant-current model, enough for a ground station's battery display and failsafe
 settings: ``idle_a`` on the ground, ``flying_a`` in the air (a plane's cruise, a copter's
 hover), from ``BATT_CAPACITY`` (mAh). The voltage falls linearly from full to empty
-(``cells`` x 4.2 V to ``cells`` x 3.5 V). Stepped with ``dt_s`` by the server; no clock.
+(``cells`` x 4.2 V to ``cells`` x 3.5 V); the energy drawn is the voltage times the current,
+summed. Stepped with ``dt_s`` by the server; no clock.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ CELL_EMPTY_V = 3.5
 
 @dataclass
 class Battery:
-    """Charge drawn from one battery (``consumed_mah``) and what it reads as."""
+    """Charge (``consumed_mah``) and energy (``consumed_wh``) drawn from one battery, and what
+    it reads as."""
 
     capacity_mah: float
     cells: int = 6
@@ -25,10 +27,12 @@ class Battery:
     flying_a: float = 15.0
     consumed_mah: float = 0.0
     current_a: float = 0.0
+    consumed_wh: float = 0.0
 
     def step(self, dt_s: float, armed: bool, airborne: bool) -> None:
         """Draw ``dt_s`` sim seconds of current."""
         self.current_a = self.flying_a if airborne else (self.idle_a * (2.0 if armed else 1.0))
+        self.consumed_wh += self.voltage_v * self.current_a * dt_s / 3600.0
         self.consumed_mah += self.current_a * dt_s / 3.6
 
     @property

@@ -98,6 +98,11 @@ class VehicleConfig:
                                       hi=MAX_RATE_HZ)
     rate_home_hz: float = _cfg(0.2, "default HOME_POSITION rate (once home is set)", "Hz (sim)",
                                lo=0, hi=MAX_RATE_HZ)
+    stream_defaults: str = _cfg(
+        "sim", "what a new link streams unasked: 'sim' (the rate_* fields, on every link) or "
+        "'ardupilot' (its serial port's SRn_* parameters at ArduPilot 4.6's stock values: a "
+        "plane 1 Hz of every group on SERIAL0 and SERIAL1, a copter nothing)",
+        choices=("sim", "ardupilot"))
     lockstep: bool = _cfg(False, "hold the clock at each reached guided target until the "
                           "next setpoint (bounded by the clock)")
     signing_key_file: str = _cfg("", "MAVLink 2 signing key file (raw/hex/passphrase); '' off")

@@ -4,9 +4,10 @@
 that takes a guided point from a peer, in one of three ways:
 
 * ``MAV_CMD_DO_REPOSITION`` by COMMAND_INT (:meth:`GuidedTargets.reposition`, ArduPlane's
-  ``handle_command_int_do_reposition``): a bad frame DENIED; not flying, not in GUIDED
-  without the CHANGE_MODE flag, or outside the fence FAILED; param3 > 0 sets a plane's
-  loiter radius round the point (until the mode changes);
+  and ArduCopter's ``handle_command_int_do_reposition``): a bad frame DENIED; not in GUIDED
+  without the CHANGE_MODE flag FAILED on a plane, DENIED on a copter; not flying or outside
+  the fence FAILED; param3 > 0 sets a plane's loiter radius round the point (until the mode
+  changes);
 * a MISSION_ITEM_INT with ``current = 2``, "fly to here" (:meth:`GuidedTargets.mission_item`,
   GCS_MAVLINK's ``handle_mission_item`` -> ``handle_guided_request``): in GUIDED only;
 * SET_POSITION_TARGET_GLOBAL_INT (:meth:`GuidedTargets.setpoint`): ignored outside GUIDED;
@@ -100,9 +101,9 @@ class GuidedTargets:
     # ------------------------------------------------------------------ DO_REPOSITION
     def reposition(self, p: tuple[float, ...], frame: int) -> Outcome:
         """MAV_CMD_DO_REPOSITION by COMMAND_INT (``p``: params 1-4, x, y, z; x/y are
-        degE7, z in ``frame``), as ArduPlane's ``handle_command_int_do_reposition``: a bad
-        frame DENIED, not GUIDED without the CHANGE_MODE flag or outside the fence FAILED;
-        param3 > 0 sets a plane's loiter radius."""
+        degE7, z in ``frame``), as ``handle_command_int_do_reposition``: a bad frame DENIED,
+        not GUIDED without the CHANGE_MODE flag FAILED (a copter: DENIED), outside the fence
+        FAILED; param3 > 0 sets a plane's loiter radius."""
         return self._reposition(p, frame), self._out.take()
 
     def _reposition(self, p: tuple[float, ...], frame: int) -> int:
@@ -120,7 +121,7 @@ class GuidedTargets:
         change_mode = math.isfinite(p[1]) and int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if nav.mode_name != "GUIDED" and not change_mode:
             self._out.text("Reposition refused: not in GUIDED", M.MAV_SEVERITY_WARNING)
-            return M.MAV_RESULT_FAILED
+            return M.MAV_RESULT_FAILED if self._plane else M.MAV_RESULT_DENIED
         why = fence.check(lat, lon, rel)
         if why:
             self.setpoints_refused += 1

@@ -1,11 +1,12 @@
 """The vehicle's MAVLink services: what it answers to each message a peer sends.
 
 :class:`Services` handles COMMAND_LONG/COMMAND_INT (every command is ACKed, unknown ones
-UNSUPPORTED), SET_MODE, REQUEST_DATA_STREAM and SET/GET_MESSAGE_INTERVAL (per-link rates),
-REQUEST_MESSAGE, the parameter protocol, MAVFTP (NAKed: no files, so MAVProxy falls back to
-PARAM_REQUEST_LIST at once), the mission protocol for mission, fence and rally plans
-(:class:`~sitl_sim.vehicle.plan_transfer.PlanTransfer`), MISSION_SET_CURRENT, TIMESYNC and
-companion setpoints (SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM_INT with ``current = 2``).
+UNSUPPORTED), SET_MODE, REQUEST_DATA_STREAM and SET/GET_MESSAGE_INTERVAL (per-link rates,
+ArduPilot's results), REQUEST_MESSAGE, the parameter protocol, MAVFTP (NAKed: no files,
+so MAVProxy falls back to PARAM_REQUEST_LIST at once), the mission protocol for mission,
+fence and rally plans (:class:`~sitl_sim.vehicle.plan_transfer.PlanTransfer`),
+MISSION_SET_CURRENT, TIMESYNC and companion setpoints (SET_POSITION_TARGET_GLOBAL_INT,
+MISSION_ITEM_INT with ``current = 2``).
 Messages addressed to another system are ignored (routing forwards them first).
 Flight decisions are the autopilot's; what it returns is passed to :meth:`Host.act`
 before the reply goes out, so a STATUSTEXT precedes its COMMAND_ACK.
@@ -26,7 +27,7 @@ from sitl_sim.vehicle.events import Events
 from sitl_sim.vehicle.links import Link
 from sitl_sim.vehicle.params import ParamTable
 from sitl_sim.vehicle.plan_transfer import PlanTransfer
-from sitl_sim.vehicle.telemetry import AV, DATA_STREAMS, HB, HOME, REQUESTABLE, STREAMED
+from sitl_sim.vehicle.streams import AV, DATA_STREAMS, HB, REQUESTABLE, STREAMED
 
 M = mavlink2
 
@@ -52,7 +53,7 @@ class Host(Protocol):
 
     def build(self, mid: int) -> Any: ...
 
-    def default_intervals(self) -> dict[int, float]: ...
+    def default_intervals(self, lk: Link) -> dict[int, float]: ...
 
     def wall_s(self) -> float: ...
 
@@ -148,23 +149,32 @@ class Services:
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(lk, p[0], p[1])
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            # ArduPilot: MESSAGE_INTERVAL before the ACK; 0 for a message it has not, with FAILED
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid in lk.interval or mid == HB:
-                iv = 1.0 if mid == HB else lk.interval[mid]
+            if mid in STREAMED or mid == HB:
+                iv = 1.0 if mid == HB else lk.interval.get(mid, 0.0)
                 result = M.MAV_RESULT_ACCEPTED
-                after = M.MAVLink_message_interval_message(mid, round(iv * 1e6) if iv > 0 else -1)
+                host.send_to(lk, M.MAVLink_message_interval_message(
+                    mid, round(iv * 1e6) if iv > 0 else -1))
+            else:
+                result = M.MAV_RESULT_FAILED
+                host.send_to(lk, M.MAVLink_message_interval_message(max(mid, 0) & 0xFFFF, 0))
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            # ArduPilot: ACCEPTED for every message it has, sent when available (HOME_POSITION
+            # once home is set); FAILED for the others
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             if mid in REQUESTABLE:
                 after = host.build(mid)
-                result = M.MAV_RESULT_ACCEPTED if after is not None else M.MAV_RESULT_FAILED
+                result = M.MAV_RESULT_ACCEPTED
+            else:
+                result = M.MAV_RESULT_FAILED
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, after = M.MAV_RESULT_ACCEPTED, host.build(AV)
         elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
             seq = int(p[0]) if math.isfinite(p[0]) else -1
             result = M.MAV_RESULT_ACCEPTED if self._set_current(seq) else M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_GET_HOME_POSITION:
-            after = host.build(HOME)
+            after = host.build(M.MAVLINK_MSG_ID_HOME_POSITION)
             result = M.MAV_RESULT_ACCEPTED if after is not None else M.MAV_RESULT_FAILED
         if events:
             host.act(events)
@@ -174,17 +184,25 @@ class Services:
             host.send_to(lk, after)
 
     def _set_interval(self, lk: Link, p1: float, p2: float) -> int:
+        """SET_MESSAGE_INTERVAL on ``lk``, as ``GCS_MAVLINK::set_message_interval``: a
+        message it does not send DENIED (with a text), -1 off, 0 the link's default, any
+        other interval below 1 ms (negative ones too) the fastest (here 50 Hz)."""
         if not (math.isfinite(p1) and math.isfinite(p2)):
             return M.MAV_RESULT_DENIED
         mid = int(p1)
+        if mid == HB:
+            return M.MAV_RESULT_ACCEPTED
         if mid not in STREAMED:
-            return M.MAV_RESULT_UNSUPPORTED if mid != HB else M.MAV_RESULT_ACCEPTED
-        if p2 < 0:
+            self.host.statustext(f"No ap_message for mavlink id ({mid})",
+                                 key="no-ap-message", min_gap_s=0.0)
+            return M.MAV_RESULT_DENIED
+        us = int(p2)
+        if us == -1:
             lk.interval[mid] = 0.0
-        elif p2 == 0:
-            lk.interval[mid] = self.host.default_intervals()[mid]
+        elif us == 0:
+            lk.interval[mid] = self.host.default_intervals(lk).get(mid, 0.0)
         else:
-            lk.interval[mid] = max(p2 * 1e-6, 1.0 / MAX_RATE_HZ)
+            lk.interval[mid] = max(us * 1e-6, 1.0 / MAX_RATE_HZ) if us > 0 else 1.0 / MAX_RATE_HZ
         lk.next_due.pop(mid, None)
         return M.MAV_RESULT_ACCEPTED
 

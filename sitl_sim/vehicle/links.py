@@ -34,7 +34,7 @@ class Link:
     """One MAVLink peer: a TCP client or the UDP GCS stream, with its own rates."""
 
     __slots__ = ("link", "sock", "addr", "outq", "queued", "interval", "next_due", "name",
-                 "dropped", "writing", "udp")
+                 "dropped", "writing", "udp", "port")
 
     def __init__(self, link: pm.MavLink, sock: socket.socket, addr: Any, name: str,
                  interval: dict[int, float], udp: bool = False) -> None:
@@ -49,6 +49,13 @@ class Link:
         self.dropped = 0
         self.writing = False
         self.udp = udp
+        #: the port it came on: ``serial0``, ``serial1`` or ``udp``
+        self.port = "udp" if udp else name.partition(":")[0]
+
+    @property
+    def streaming(self) -> bool:
+        """Some stream is on (ArduPilot sends its STATUSTEXTs to streaming links too)."""
+        return any(iv > 0.0 for iv in self.interval.values())
 
     def queue(self, msg: Any) -> None:
         """Encode ``msg`` for this peer and queue it (dropped and counted past the cap)."""
@@ -117,12 +124,14 @@ class LinkSet:
     """The sockets and peers of vehicle ``sysid`` (see the module docstring).
 
     ``new_mavlink(name, link_id)`` makes a peer's parser/encoder (the signing set-up),
-    ``intervals`` are the stream intervals a new peer starts with and ``hello()`` the
-    message a new TCP client gets at once (a HEARTBEAT).
+    ``intervals(port)`` gives the stream intervals a new peer on ``port`` (``serial0``,
+    ``serial1`` or ``udp``) starts with and ``hello()`` the message a new TCP client gets at
+    once (a HEARTBEAT).
     """
 
     def __init__(self, sysid: int, new_mavlink: Callable[[str, int], pm.MavLink],
-                 intervals: dict[int, float], hello: Callable[[], Any]) -> None:
+                 intervals: Callable[[str], dict[int, float]],
+                 hello: Callable[[], Any]) -> None:
         self.sysid = sysid
         self._new_mavlink = new_mavlink
         self._intervals = intervals
@@ -153,7 +162,7 @@ class LinkSet:
                 us.bind((c.bind_host if c.bind_host != "0.0.0.0" else "", 0))
                 us.setblocking(False)
                 udp = Link(self._new_mavlink("udp", 2), us, (host, int(port_s)), "udp",
-                           self._intervals, udp=True)
+                           self._intervals("udp"), udp=True)
                 self.links.append(udp)
                 self.sel.register(us, selectors.EVENT_READ, ("udp", udp))
                 self.ports["udp_local"] = us.getsockname()[1]
@@ -235,7 +244,7 @@ class LinkSet:
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             lid = 0 if name == "serial0" else 1
             lk = Link(self._new_mavlink(f"{name}:{addr[1]}", lid), s, addr, f"{name}:{addr[1]}",
-                      self._intervals)
+                      self._intervals(name))
             self.links.append(lk)
             self.sel.register(s, selectors.EVENT_READ, ("tcp", lk))
             log.info("vehicle %d: client %s connected on %s", self.sysid, addr, name)

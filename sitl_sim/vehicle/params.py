@@ -3,8 +3,12 @@
 :class:`ParamTable` holds them (range-checked sets); :func:`vehicle_params` builds the list
 from a :class:`~sitl_sim.vehicle.config.VehicleConfig`. Two kinds: a small set that changes
 what the vehicle does (``SYSID_THISMAV``, as on ArduPilot, takes effect at the next start),
-and the ones QGroundControl's ArduPilot plugin reads at connection, stored but inert
-(:func:`_gcs_params`; their meaning says so). Values are ArduPilot's names and units.
+the ones QGroundControl's ArduPilot plugin reads at connection, stored but inert
+(:func:`_gcs_params`; their meaning says so), and, with ``stream_defaults = "ardupilot"``,
+the ``SRn_*`` stream rates a new link on each serial port starts with. Names, units and
+MAVLink types (``MAV_PARAM_TYPE``) are ArduPilot 4.6's, except ``WP_RADIUS`` (here a float:
+the decision radius may be a few cm inside the agents' acceptance radius; ArduPlane's is an
+INT16).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_sim.vehicle.config import VehicleConfig
+from sitl_sim.vehicle.streams import STOCK_STREAM_HZ, STREAM_GROUPS, STREAM_SERIALS, stream_param
 
 INT = mavlink2.MAV_PARAM_TYPE_INT32
 INT16 = mavlink2.MAV_PARAM_TYPE_INT16
@@ -87,20 +92,20 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
         Param("FENCE_RADIUS", c.fence_radius_m, FLOAT, 10, 500000, "setpoint radius (m)"),
         Param("FENCE_ALT_MAX", c.fence_alt_max_m, FLOAT, 1, 20000, "setpoint max alt (m)"),
         Param("RTL_ALTITUDE", c.rtl_alt_m, FLOAT, 5, 2000, "RTL altitude (m)"),
-        Param("TKOFF_ALT", c.takeoff_alt_m, FLOAT, 1, 2000, "default takeoff alt (m)"),
-        Param("ARMING_CHECK", 1, INT16, 0, 1, "pre-arm checks on"),
+        Param("TKOFF_ALT", c.takeoff_alt_m, INT16, 1, 2000, "default takeoff alt (m)"),
+        Param("ARMING_CHECK", 1, INT, 0, 1, "pre-arm checks on"),
         Param("BATT_CAPACITY", c.battery_mah, INT, 1, 1e6, "battery capacity (mAh)"),
     ]
     ps += _gcs_params(c)
     if c.frame == "plane":
         ps += [
             Param("AIRSPEED_CRUISE", c.airspeed_mps, FLOAT, 5, 100, "cruise airspeed (m/s)"),
-            Param("AIRSPEED_MIN", c.airspeed_min_mps, FLOAT, 5, 100,
+            Param("AIRSPEED_MIN", c.airspeed_min_mps, INT16, 5, 100,
                   "lowest airspeed DO_CHANGE_SPEED takes (m/s)"),
-            Param("AIRSPEED_MAX", c.airspeed_max_mps, FLOAT, 5, 100,
+            Param("AIRSPEED_MAX", c.airspeed_max_mps, INT16, 5, 100,
                   "highest airspeed DO_CHANGE_SPEED takes (m/s)"),
             Param("ROLL_LIMIT_DEG", c.max_bank_deg, FLOAT, 5, 80, "bank limit (deg)"),
-            Param("WP_LOITER_RAD", c.loiter_radius_m, FLOAT, 1, 5000, "loiter radius (m)"),
+            Param("WP_LOITER_RAD", c.loiter_radius_m, INT16, 1, 5000, "loiter radius (m)"),
             Param("WP_RADIUS", c.wp_radius_m, FLOAT, 0.1, 5000, "waypoint radius (m)"),
         ]
     else:
@@ -112,6 +117,11 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
             Param("WPNAV_RADIUS", c.wp_radius_m * 100, FLOAT, 10, 500000,
                   "waypoint radius (cm)"),
         ]
+    if c.stream_defaults == "ardupilot":
+        hz = STOCK_STREAM_HZ[c.frame]
+        ps += [Param(stream_param(n, group), hz, INT16, 0, 50,
+                     f"SERIAL{n} {group} stream rate a new link starts with (Hz)")
+               for n in STREAM_SERIALS for group, _sid, _ids in STREAM_GROUPS]
     return ParamTable(ps)
 
 

@@ -7,8 +7,10 @@ over any link objects, told apart by identity (no sockets here):
 
 * **learning**: every message received on a link teaches the route ``(sysid, compid) ->
   link``; the vehicle's own ``(sysid, compid)`` and sysid 0 are never learned;
-* **HEARTBEAT** goes to every other link except the ones the sender is known on
-  (``handle_heartbeat``), whether or not anything was learned there;
+* **active** links: a link is active once it sent any message but RADIO/RADIO_STATUS
+  (``GCS_MAVLINK::packetReceived``'s ``mavlink_active``);
+* **HEARTBEAT** goes to every other active link except the ones the sender is known on
+  (``handle_heartbeat``: a link that never sent anything does not get it);
 * **broadcast** (no target, or target system 0) goes to every link with a learned route,
   never back to the link it came on, and is also handled by the vehicle;
 * **targeted** at a system (and component) learned on another link: forwarded there (a
@@ -28,6 +30,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 _NO_FORWARD = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS,
                          mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE})
+#: messages that do not make a link active
+_NOT_ACTIVATING = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
 #: routes kept (ArduPilot: MAVLINK_MAX_ROUTES = 20); the oldest goes first beyond this
 MAX_ROUTES = 64
 #: a link (the server's :class:`~sitl_sim.vehicle.links.Link`; anything in a test)
@@ -50,11 +54,17 @@ class Router(Generic[L]):
         self.sysid = sysid
         self.compid = compid
         self.routes: list[tuple[int, int, L]] = []  # (sysid, compid, link)
+        self.active: list[L] = []  # the links that sent something (held: identity is safe)
         self.forwarded = 0
 
     def forget(self, link: L) -> None:
         """``link`` went away: drop its routes."""
         self.routes = [r for r in self.routes if r[2] is not link]
+        self.active = [lk for lk in self.active if lk is not link]
+
+    def is_active(self, link: L) -> bool:
+        """``link`` has sent a message (ArduPilot's active channel)."""
+        return any(lk is link for lk in self.active)
 
     def _learn(self, link: L, sysid: int, compid: int) -> None:
         if sysid == 0 or (sysid == self.sysid and compid == self.compid):
@@ -76,12 +86,15 @@ class Router(Generic[L]):
             return [], False  # our own message looped back
         self._learn(link, src_sys, src_comp)
         mid = msg.get_msgId()
+        links = list(links)
+        if mid not in _NOT_ACTIVATING and not self.is_active(link):
+            self.active = [lk for lk in self.active if any(lk is o for o in links)] + [link]
         if mid in _NO_FORWARD:
             return [], True
-        links = list(links)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             known = {id(r[2]) for r in self.routes if r[0] == src_sys and r[1] == src_comp}
-            to_all = [lk for lk in links if lk is not link and id(lk) not in known]
+            to_all = [lk for lk in links if lk is not link and id(lk) not in known
+                      and self.is_active(lk)]
             self.forwarded += len(to_all)
             return to_all, True
         ts, tc = targets(msg)

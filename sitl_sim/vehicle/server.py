@@ -57,13 +57,14 @@ from sitl_sim.vehicle.links import Link, LinkSet
 from sitl_sim.vehicle.params import vehicle_params
 from sitl_sim.vehicle.physics import VehiclePose
 from sitl_sim.vehicle.routing import Router
-from sitl_sim.vehicle.telemetry import (
+from sitl_sim.vehicle.streams import (
     GPI,
     HOME,
     MISSION_CURRENT,
-    Telemetry,
     default_intervals,
+    serial_intervals,
 )
+from sitl_sim.vehicle.telemetry import Telemetry
 
 log = logging.getLogger(__name__)
 
@@ -135,14 +136,23 @@ class Vehicle:
         self._last_hb_wall = 0.0
         self._cache_hb_t = 0.0  # next sim-time HEARTBEAT slot
         self._cache: dict[int, Any] = {}
-        self._net = LinkSet(self.sysid, self._new_mavlink, self._intervals,
+        self._net = LinkSet(self.sysid, self._new_mavlink, self.port_intervals,
                             self.telemetry.heartbeat)
         self._net.open(cfg)
         self.ports: dict[str, int] = self._net.ports
 
     # ------------------------------------------------------------------ set-up
-    def default_intervals(self) -> dict[int, float]:
-        """Stream intervals (sim s per message id) a new link starts with (a copy)."""
+    def default_intervals(self, lk: Link) -> dict[int, float]:
+        """Stream intervals (sim s per message id) a new link on ``lk``'s port starts with."""
+        return self.port_intervals(lk.port)
+
+    def port_intervals(self, port: str) -> dict[int, float]:
+        """Stream intervals a new link on ``port`` (``serial0``, ``serial1``, ``udp``) starts
+        with: the ``rate_*`` fields, or (``stream_defaults = "ardupilot"``) the port's
+        ``SRn_*`` parameters."""
+        if self.cfg.stream_defaults == "ardupilot":  # SERIAL1: SR1_*; SERIAL0 and UDP: SR0_*
+            return serial_intervals(lambda name: self.params[name],
+                                    1 if port == "serial1" else 0)
         return dict(self._intervals)
 
     def _new_mavlink(self, name: str, link_id: int) -> pm.MavLink:
@@ -270,7 +280,8 @@ class Vehicle:
 
     def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO,
                    *, key: str | None = None, min_gap_s: float = 1.0) -> None:
-        """Send a STATUSTEXT to every link (rate-limited per ``key``) and log it."""
+        """Send a STATUSTEXT (rate-limited per ``key``) to every link that sent something or
+        streams (ArduPilot's active and streaming channels), and log it."""
         t = self.now_s()
         k = key or text
         last = self._text_last.get(k)
@@ -281,8 +292,10 @@ class Vehicle:
         self._text_last[k] = t
         log.log(logging.WARNING if severity <= mavlink2.MAV_SEVERITY_WARNING else logging.INFO,
                 "vehicle %d: %s", self.sysid, text)
-        self._net.broadcast(
-            mavlink2.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        msg = mavlink2.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        for lk in list(self._net.links):  # ArduPilot: the links that spoke or stream
+            if lk.streaming or self.router.is_active(lk):
+                lk.queue(msg)
 
     def _send_due(self, t: float) -> float:
         """Send every stream that is due on every link; return the next due sim time."""

@@ -4,14 +4,16 @@ Pure. The rules, read in ArduPilot's source:
 
 * **Plane** (``GCS_MAVLINK_Plane::handle_command_DO_CHANGE_SPEED``, ``Plane::do_change_speed``):
   only in GUIDED (and AUTO, not simulated) -- else FAILED; an airspeed (type 0) within
-  ``AIRSPEED_MIN`` .. ``AIRSPEED_MAX`` inclusive is taken, -2 goes back to
-  ``AIRSPEED_CRUISE``; a ground speed (type 1) sets a minimum ground speed and is always
-  ACCEPTED (no wind here: no effect); a throttle (param 3) in (0, 100] is ACCEPTED (no
-  throttle model here); anything else is FAILED -- never DENIED.
-* **Copter** (``handle_MAV_CMD_DO_CHANGE_SPEED``): a speed <= 0 or an unknown type is
-  DENIED; in GUIDED and RTL an air or ground speed sets the horizontal speed (no upper
-  clamp, the WPNAV_SPEED parameter unchanged), climb/descent speeds are ACCEPTED; other
-  modes FAILED.
+  ``AIRSPEED_MIN`` .. ``AIRSPEED_MAX`` inclusive is taken ("Set airspeed N m/s"), -2 goes
+  back to ``AIRSPEED_CRUISE``; a ground speed (type 1) sets a minimum ground speed and is
+  always ACCEPTED ("Set groundspeed N"; no wind here: no effect); a throttle (param 3) in
+  (0, 100] is ACCEPTED ("Set throttle N"; no throttle model here); anything else is FAILED,
+  silently -- never DENIED.
+* **Copter** (ArduCopter 4.6's ``handle_MAV_CMD_DO_CHANGE_SPEED``): a speed that is not
+  > 0 is FAILED; type > 2.9 sets the descent speed, > 1.9 the climb speed, anything else
+  (air or ground speed) the horizontal speed (no upper clamp, the WPNAV_SPEED parameter
+  unchanged), each ACCEPTED in GUIDED, AUTO and RTL (the modes whose ``set_speed_*`` take
+  it) and FAILED in the others; no text.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ def speed_command(plane: bool, mode: str, params: ParamTable,
                   speed_type: float, v: float,
                   throttle_pct: float) -> tuple[int, Speed, str]:
     """``(MAV_RESULT, speed, text)``: ``speed`` the commanded speed to fly from now (None:
-    the parameter's; :data:`KEEP`: unchanged), ``text`` a warning to say ("" for none)."""
+    the parameter's; :data:`KEEP`: unchanged), ``text`` what ArduPilot says ("" for
+    nothing)."""
     kind = int(speed_type) if math.isfinite(speed_type) else -1
     if plane:
         if mode != "GUIDED":
@@ -51,17 +54,17 @@ def speed_command(plane: bool, mode: str, params: ParamTable,
             if v == -2.0:
                 return M.MAV_RESULT_ACCEPTED, None, ""
             if math.isfinite(v) and lo <= v <= hi:
-                return M.MAV_RESULT_ACCEPTED, float(v), ""
+                return M.MAV_RESULT_ACCEPTED, float(v), f"Set airspeed {int(v)} m/s"
         elif kind == M.SPEED_TYPE_GROUNDSPEED:
-            return M.MAV_RESULT_ACCEPTED, KEEP, ""
+            return M.MAV_RESULT_ACCEPTED, KEEP, \
+                f"Set groundspeed {int(v) if math.isfinite(v) and v > 0 else 0}"
         if math.isfinite(throttle_pct) and 0 < throttle_pct <= 100:
-            return M.MAV_RESULT_ACCEPTED, KEEP, ""
-        return (M.MAV_RESULT_FAILED, KEEP,
-                f"Speed {v:g} refused: AIRSPEED_MIN..MAX {lo:g}..{hi:g}")
-    if not (math.isfinite(v) and v > 0) or kind not in (0, 1, 2, 3):
-        return M.MAV_RESULT_DENIED, KEEP, ""
-    if mode not in ("GUIDED", "RTL"):
+            return M.MAV_RESULT_ACCEPTED, KEEP, f"Set throttle {int(throttle_pct)}"
         return M.MAV_RESULT_FAILED, KEEP, ""
-    if kind in (M.SPEED_TYPE_AIRSPEED, M.SPEED_TYPE_GROUNDSPEED):
-        return M.MAV_RESULT_ACCEPTED, float(v), ""
-    return M.MAV_RESULT_ACCEPTED, KEEP, ""
+    if not (math.isfinite(v) and v > 0):
+        return M.MAV_RESULT_FAILED, KEEP, ""
+    if mode not in ("GUIDED", "AUTO", "RTL"):
+        return M.MAV_RESULT_FAILED, KEEP, ""
+    if speed_type > 1.9:  # climb (2) or descent (> 2.9): no vertical speed model here
+        return M.MAV_RESULT_ACCEPTED, KEEP, ""
+    return M.MAV_RESULT_ACCEPTED, float(v), ""

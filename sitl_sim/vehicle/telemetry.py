@@ -3,10 +3,9 @@
 :class:`Telemetry` builds HEARTBEAT, GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD, SYS_STATUS,
 GPS_RAW_INT, EXTENDED_SYS_STATE, SYSTEM_TIME, HOME_POSITION, AUTOPILOT_VERSION,
 BATTERY_STATUS and MISSION_CURRENT (with the plan ids of :mod:`protocol.mavlink.plan_ids`) as
-ArduPilot fills them, from the state and a clock reading passed in (``clock_s``: the
+ArduPilot 4.6 fills them, from the state and a clock reading passed in (``clock_s``: the
 clock's time; ``time_boot_ms`` counts from the vehicle's boot on it). Which of them stream
-and at what default rates (:func:`default_intervals`), and what REQUEST_DATA_STREAM's
-groups hold (:data:`DATA_STREAMS`), is here too; the server schedules them per link.
+at what rates is :mod:`~sitl_sim.vehicle.streams`'; the server schedules them per link.
 """
 
 from __future__ import annotations
@@ -18,13 +17,26 @@ from typing import Any
 from protocol.mavlink import mavlink2
 from protocol.mavlink.plan_ids import MissionCurrentWithIds
 from sitl_sim.vehicle.autopilot import Autopilot
-from sitl_sim.vehicle.config import VehicleConfig
 from sitl_sim.vehicle.physics import wrap_pi
 from sitl_sim.vehicle.plans import FENCE, MISSION, RALLY
+from sitl_sim.vehicle.streams import (
+    ATTITUDE,
+    AV,
+    BATTERY,
+    ESS,
+    GPI,
+    GPS_RAW,
+    HB,
+    HOME,
+    MISSION_CURRENT,
+    SYS_STATUS,
+    SYSTEM_TIME,
+    VFR,
+)
 
 M = mavlink2
-# ArduPlane/ArduCopter flight_sw_version 4.5.7 official
-FW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+# ArduPlane/ArduCopter flight_sw_version 4.6.2 official (the version the rules are read in)
+FW_VERSION = (4 << 24) | (6 << 16) | (2 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -36,52 +48,11 @@ CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 
-# message ids of the streams
-HB = M.MAVLINK_MSG_ID_HEARTBEAT
-SYS_STATUS = M.MAVLINK_MSG_ID_SYS_STATUS
-SYSTEM_TIME = M.MAVLINK_MSG_ID_SYSTEM_TIME
-GPS_RAW = M.MAVLINK_MSG_ID_GPS_RAW_INT
-ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE
-GPI = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-VFR = M.MAVLINK_MSG_ID_VFR_HUD
-HOME = M.MAVLINK_MSG_ID_HOME_POSITION
-ESS = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-AV = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-BATTERY = M.MAVLINK_MSG_ID_BATTERY_STATUS
-MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
-
-#: REQUEST_DATA_STREAM stream id -> message ids (ArduPilot's grouping, for what we send)
-DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (SYS_STATUS, GPS_RAW, ESS, BATTERY, MISSION_CURRENT),
-    M.MAV_DATA_STREAM_POSITION: (GPI,),
-    M.MAV_DATA_STREAM_EXTRA1: (ATTITUDE,),
-    M.MAV_DATA_STREAM_EXTRA2: (VFR,),
-    M.MAV_DATA_STREAM_EXTRA3: (SYSTEM_TIME,),
-}
-STREAMED = (SYS_STATUS, GPS_RAW, ESS, GPI, ATTITUDE, VFR, SYSTEM_TIME, HOME, BATTERY,
-            MISSION_CURRENT)
-REQUESTABLE = (HB, *STREAMED, AV)
 _GUIDED_FLAG_MODES = ("GUIDED", "AUTO", "RTL", "LOITER", "TAKEOFF", "CIRCLE", "LAND", "BRAKE")
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_BATTERY
             | M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
-
-
-def default_intervals(cfg: VehicleConfig) -> dict[int, float]:
-    """Message id -> stream interval in sim seconds (0 = off) a new link starts with."""
-    c = cfg
-
-    def iv(hz: float) -> float:
-        return 1.0 / hz if hz > 0 else 0.0
-
-    return {
-        GPI: iv(c.rate_position_hz), ATTITUDE: iv(c.rate_attitude_hz),
-        VFR: iv(c.rate_vfr_hud_hz), SYS_STATUS: iv(c.rate_status_hz),
-        GPS_RAW: iv(c.rate_status_hz), ESS: iv(c.rate_status_hz),
-        SYSTEM_TIME: iv(c.rate_system_time_hz), HOME: iv(c.rate_home_hz),
-        BATTERY: iv(c.rate_status_hz), MISSION_CURRENT: iv(c.rate_status_hz),
-    }  # fmt: skip
 
 
 def _i16(x: float) -> int:
@@ -164,7 +135,7 @@ class Telemetry:
         ap = self.ap
         s = ap.state
         gs = math.hypot(s.vn_mps, s.ve_mps)
-        air = ap.params["AIRSPEED_CRUISE"] if self._plane and ap.airborne else gs
+        air = ap.airspeed_mps() if self._plane and ap.airborne else gs
         thr = (60 if self._plane else 50) if ap.airborne else 0
         return M.MAVLink_vfr_hud_message(
             air, gs, int(math.degrees(s.yaw_rad) % 360), thr, ap.home_alt_m + s.alt_rel_m,
@@ -217,7 +188,7 @@ class Telemetry:
             return None
         return M.MAVLink_home_position_message(
             int(round(ap.home_lat * 1e7)), int(round(ap.home_lon * 1e7)),
-            int(round(ap.home_alt_m * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+            int(round(ap.home_alt_m * 1000)), 0.0, 0.0, 0.0, [math.nan] * 4,
             0.0, 0.0, 0.0, int(t_s * 1e6),
         )  # fmt: skip
 
@@ -231,12 +202,14 @@ class Telemetry:
     def _battery(self, _t_s: float, _clock_s: float) -> Any:
         b = self.ap.battery
         # ArduPilot: one entry per cell up to 10, UINT16_MAX for the rest (no cell monitor:
-        # the pack voltage in the first, capped at 65.534 V)
+        # the pack voltage in the first, capped at 65.534 V); function and type UNKNOWN;
+        # the energy drawn in hJ (Wh x 36)
         volts = [min(int(b.voltage_v * 1000), 65534)] + [0xFFFF] * 9
         return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 0x7FFF, volts,
-            int(b.current_a * 100), int(b.consumed_mah), -1, int(round(b.remaining_frac * 100)),
-            0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+            0, M.MAV_BATTERY_FUNCTION_UNKNOWN, M.MAV_BATTERY_TYPE_UNKNOWN, 0x7FFF, volts,
+            int(b.current_a * 100), int(b.consumed_mah), int(b.consumed_wh * 36),
+            int(round(b.remaining_frac * 100)), 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0],
+            0, 0,
         )  # fmt: skip
 
     def _mission_current(self, _t_s: float, _clock_s: float) -> Any:

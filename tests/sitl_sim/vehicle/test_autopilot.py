@@ -275,7 +275,7 @@ def test_copter_rtl_lands_at_home_and_disarms() -> None:
         said += texts(ap.step(DT_S))
         if not ap.armed:
             break
-    assert said[-2:] == ["Landed", "Disarming motors (landed)"]
+    assert said[-2:] == ["Landed", "Disarming motors"]
     s = ap.state
     assert math.hypot(s.n_m, s.e_m) < 1.0 and s.alt_rel_m == 0.0 and ap.phase == "ground"
 
@@ -346,7 +346,8 @@ def test_plane_global_setpoint_changes_only_the_altitude() -> None:
 
 def test_change_speed_answers_as_ardupilot() -> None:
     """Plane: AIRSPEED_MIN <= v <= AIRSPEED_MAX in GUIDED, else FAILED; -2 back to cruise.
-    Copter: any positive speed in GUIDED, DENIED for v <= 0, FAILED in LOITER."""
+    Copter (4.6): any positive speed in GUIDED, FAILED for v <= 0 and in LOITER; climb and
+    descent speeds (type 2, 3 and above) ACCEPTED without changing the horizontal speed."""
     ap = make_autopilot(airspeed_min_mps=25.0, airspeed_mps=40.0, airspeed_max_mps=60.0)
     take_off(ap, 60.0)
     ok, failed = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_FAILED
@@ -361,7 +362,9 @@ def test_change_speed_answers_as_ardupilot() -> None:
     cp = make_autopilot(frame="copter")
     take_off(cp, 20.0)
     assert cp.change_speed(1, 35.0, -1)[0] == ok and cp.copter_speed_mps() == 35.0
-    assert cp.change_speed(1, 0.0, -1)[0] == M.MAV_RESULT_DENIED
+    assert cp.change_speed(1, 0.0, -1)[0] == failed
+    assert [cp.change_speed(t, 2.0, -1)[0] for t in (2, 3, 4)] == [ok, ok, ok]
+    assert cp.copter_speed_mps() == 35.0
     cp.set_mode(cp.modes["LOITER"])
     assert cp.change_speed(1, 5.0, -1)[0] == failed
 

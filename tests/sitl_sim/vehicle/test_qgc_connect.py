@@ -46,9 +46,10 @@ def test_qgroundcontrol_connection_sequence_gets_complete_answers() -> None:
                     M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
                     M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
             assert caps & bit, bit
-        # 2-3. standard modes and component information: a prompt "no", so QGC moves on
+        # 2-3. standard modes and component information: a prompt "no" (FAILED, as ArduPilot
+        # 4.6.2 answers), so QGC moves on
         for mid in (435, 397, 395):  # AVAILABLE_MODES, COMPONENT_METADATA, _INFORMATION
-            assert c.command(M.MAV_CMD_REQUEST_MESSAGE, mid) == M.MAV_RESULT_UNSUPPORTED
+            assert c.command(M.MAV_CMD_REQUEST_MESSAGE, mid) == M.MAV_RESULT_FAILED
         # 4. parameters: MAVFTP's param.pck is not found, so PARAM_REQUEST_LIST at once
         hdr = bytes([1, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0]) + b"@PARAM/param.pck?withdefaults=1"
         c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(hdr.ljust(251, b"\0"))))

@@ -46,13 +46,16 @@ def test_routing_rules_pure() -> None:
     gcs, comp, udp = _Link("gcs"), _Link("companion"), _Link("udp")
     links = [gcs, comp, udp]
     r = Router(1, 1)
-    # a HEARTBEAT goes to every other link, learned or not; it is also handled
-    assert r.route(comp, _from(1, 191, _hb()), links) == ([gcs, udp], True)
+    # a HEARTBEAT goes to every other link that sent something (ArduPilot's active links),
+    # learned or not; it is also handled
+    assert r.route(comp, _from(1, 191, _hb()), links) == ([], True)
+    assert r.is_active(comp) and not r.is_active(gcs) and not r.is_active(udp)
     # a broadcast (STATUSTEXT has no target) goes only where a route was learned
     text = M.MAVLink_statustext_message(6, b"agent0: searching", 0, 0)
     assert r.route(comp, _from(1, 191, text), links) == ([], True)
     r.route(gcs, _from(255, 190, _hb()), links)  # the GCS is learned on its link
     assert r.route(comp, _from(1, 191, text), links) == ([gcs], True)
+    assert r.route(comp, _from(1, 191, _hb()), links) == ([gcs], True)  # gcs is active now
     # a command for the companion computer is forwarded to it only, not handled here
     cmd = M.MAVLink_command_long_message(1, 191, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
     assert r.route(gcs, _from(255, 190, cmd), links) == ([comp], False)
@@ -71,6 +74,12 @@ def test_routing_rules_pure() -> None:
     assert r.route(comp, _from(1, 191, radio), links) == ([], True)
     assert r.route(comp, _from(1, 191, ack), [comp, udp]) == ([], False)
     assert all(x[2] is not gcs for x in r.routes)
+    # a link becomes active with its first message (not RADIO_STATUS)
+    r.route(udp, _from(254, 190, radio), [comp, udp])
+    assert r.route(comp, _from(1, 191, _hb()), [comp, udp]) == ([], True)
+    req = M.MAVLink_request_data_stream_message(1, 1, 0, 0, 0)
+    r.route(udp, _from(254, 190, req), [comp, udp])
+    assert r.route(comp, _from(1, 191, _hb()), [comp, udp]) == ([udp], True)
 
 
 def test_companion_and_ground_station_hear_each_other_through_the_vehicle(

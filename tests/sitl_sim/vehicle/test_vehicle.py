@@ -100,7 +100,7 @@ def test_autopilot_version_home_and_request_message(client: GroundStation) -> No
     assert client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
     home = client.wait("HOME_POSITION")
     assert home.latitude == round(-35.363262 * 1e7)
-    assert client.command(M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_UNSUPPORTED
+    assert client.command(M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_FAILED
 
 
 def test_set_message_interval_and_request_data_stream() -> None:
@@ -109,8 +109,8 @@ def test_set_message_interval_and_request_data_stream() -> None:
         client.wait("HEARTBEAT")
         # 10 Hz sim: one GLOBAL_POSITION_INT on every 100 ms slot of sim time
         assert client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 100_000) == 0
-        assert client.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, 33) == 0
-        assert client.wait("MESSAGE_INTERVAL").interval_us == 100_000
+        assert client.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, 33) == 0  # reply before the ACK
+        assert client.last["MESSAGE_INTERVAL"].interval_us == 100_000
         msgs = run_sim(client, clock, 3.0)
         ts = boot_ms(msgs, "GLOBAL_POSITION_INT")
         assert on_grid(ts[1:], 100) and len(ts) >= 30, ts  # [0]: due at once on the change
@@ -127,12 +127,15 @@ def test_set_message_interval_and_request_data_stream() -> None:
         msgs = run_sim(client, clock, 3.0)
         assert "ATTITUDE" in {m.get_type() for m in msgs}
         assert on_grid(boot_ms(msgs, "GLOBAL_POSITION_INT")[1:], 500)
-        # absurd rates are clamped (to 50 Hz), unknown ids unsupported
+        # absurd rates are clamped (to 50 Hz), unknown ids DENIED with a text (ArduPilot)
         assert client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1) == 0
         ts = boot_ms(run_sim(client, clock, 0.5, step_s=0.01), "GLOBAL_POSITION_INT")
         assert on_grid(ts[1:], 20), ts
         assert client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 1000) == (
-            M.MAV_RESULT_UNSUPPORTED)
+            M.MAV_RESULT_DENIED)
+        assert client.text("No ap_message") == "No ap_message for mavlink id (12345)"
+        assert client.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, 12345) == M.MAV_RESULT_FAILED
+        assert client.last["MESSAGE_INTERVAL"].interval_us == 0
     finally:
         client.close()
         v.stop()
@@ -166,13 +169,15 @@ def test_params_list_read_set(client: GroundStation, vehicle: Vehicle) -> None:
     assert client.wait("PARAM_VALUE").param_value == vehicle.cfg.loiter_radius_m
     client.send(M.MAVLink_param_request_read_message(1, 1, b"", 0))
     assert pm.text_of(client.wait("PARAM_VALUE").param_id) == "SYSID_THISMAV"
-    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", 3.5, M.MAV_PARAM_TYPE_REAL32))
+    # WP_LOITER_RAD is an INT16 (as on ArduPlane): a set is rounded
+    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", 3.6, M.MAV_PARAM_TYPE_INT16))
     m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "WP_LOITER_RAD")
-    assert m.param_value == 3.5 and vehicle.params["WP_LOITER_RAD"] == 3.5
+    assert m.param_value == 4.0 and vehicle.params["WP_LOITER_RAD"] == 4.0
+    assert m.param_type == M.MAV_PARAM_TYPE_INT16
     # out of range: refused, current value re-sent, reason in STATUSTEXT
-    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", -5, M.MAV_PARAM_TYPE_REAL32))
+    client.send(M.MAVLink_param_set_message(1, 1, b"WP_LOITER_RAD", -5, M.MAV_PARAM_TYPE_INT16))
     m = client.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "WP_LOITER_RAD")
-    assert m.param_value == 3.5
+    assert m.param_value == 4.0
     assert "out of range" in client.text("Param refused")
     client.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1, M.MAV_PARAM_TYPE_REAL32))
     client.text("unknown")
@@ -365,7 +370,7 @@ def airborne_vehicle() -> Iterator[Vehicle]:
 def test_no_message_content_breaks_a_handler(airborne_vehicle: Vehicle, caplog) -> None:
     v = airborne_vehicle
     a, b = socket.socketpair()
-    lk = Link(MavLink(1, 1), a, None, "fuzz", v.default_intervals())
+    lk = Link(MavLink(1, 1), a, None, "serial0:fuzz", v.port_intervals("serial0"))
     parser = MavLink(1, 1)
 
     @settings(max_examples=250, deadline=None)

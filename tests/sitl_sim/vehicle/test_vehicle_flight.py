@@ -55,7 +55,7 @@ def test_arming_refused_during_warmup_then_accepted() -> None:
     try:
         c.wait("HEARTBEAT")
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        assert "GPS" in c.text("PreArm")
+        assert c.text("Arm: ") == "Arm: AHRS: waiting for home"
         assert not v.autopilot.armed
         c.wait("GPS_RAW_INT", lambda m: m.fix_type >= 3, timeout_s=10)
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
@@ -163,18 +163,19 @@ def test_a_pose_hook_with_wants_gets_only_the_poses_it_wants() -> None:
 
 def test_plane_change_speed_flies_the_new_speed_and_refuses_out_of_range() -> None:
     """MAV_CMD_DO_CHANGE_SPEED (the agents' leg pacing): the plane flies the commanded speed
-    from the next physics step; a speed outside AIRSPEED_MIN..AIRSPEED_MAX is FAILED (as
-    ArduPlane answers), said by STATUSTEXT, and changes nothing."""
+    from the next physics step, saying so ("Set airspeed N m/s"); a speed outside
+    AIRSPEED_MIN..AIRSPEED_MAX is FAILED, silently (as ArduPlane answers), and changes
+    nothing."""
     v, _ = make_vehicle(airspeed_max_mps=60.0)
     c = gcs(v.ports["serial0"])
     try:
         fly(c, v, 60.0)
         assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 56.57, -1) == M.MAV_RESULT_ACCEPTED
+        assert c.text("Set airspeed") == "Set airspeed 56 m/s"
         m = c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 59_000)
         m = c.wait("GLOBAL_POSITION_INT")
         assert abs(math.hypot(m.vx, m.vy) / 100 - 56.57) < 0.5
         assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 60.5, -1) == M.MAV_RESULT_FAILED
-        assert "AIRSPEED_MIN..MAX 20..60" in c.text("refused")
         assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 19.0, -1) == M.MAV_RESULT_FAILED
         assert v.autopilot.airspeed_mps() == pytest.approx(56.57)
         assert v.params["AIRSPEED_CRUISE"] == 40.0  # the parameter is not the target
