@@ -26,11 +26,13 @@ from protocol.keys import KeySpace, Kind
 from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
 from protocol.messages import AgentState, decode
 from protocol.zenoh_cfg import free_tcp_port
+from sitl_sim.ardupilot import ArduPilotBinaries, Frame, find_binaries
+from sitl_sim.errors import ArduPilotNotFound
 from sitl_sim.launch.ports import free_port_block
 
 __all__ = [
-    "REPO", "GroundStation", "GroundStationTimeout", "ZenohRecorder", "free_base_port",
-    "needs", "start_vehicle", "swarm",
+    "REPO", "GroundStation", "GroundStationTimeout", "ZenohRecorder", "ardupilot_or_skip",
+    "free_base_port", "needs", "start_vehicle", "swarm",
 ]
 
 #: the repository root (the tests run the checkout's code, installed or not)
@@ -50,6 +52,26 @@ def needs(*tools: str, root: bool = False) -> pytest.MarkDecorator:
     if root and os.geteuid() != 0:
         why.append("root")
     return pytest.mark.skipif(bool(why), reason="needs " + ", ".join(why))
+
+
+def ardupilot_or_skip(frame: Frame | None = None) -> ArduPilotBinaries:
+    """The real ArduPilot SITL binaries ``SWARM_ARDUPILOT_DIR`` names (``.ci/run`` sets it to
+    ``../shared/ardupilot`` when that folder exists); the test is skipped, with a reason
+    naming the setting, without them (or without ``frame``'s binary and parameter file)."""
+    try:
+        found = find_binaries()
+    except ArduPilotNotFound as exc:
+        pytest.skip(f"needs the ArduPilot SITL binaries: {exc}")
+    if frame is not None and not found.has(frame):
+        pytest.skip(f"SWARM_ARDUPILOT_DIR={found.directory} has no {frame} binary and "
+                    "parameter file")
+    return found
+
+
+@pytest.fixture(scope="session")
+def ardupilot() -> ArduPilotBinaries:
+    """The real ArduPilot SITL binaries (:func:`ardupilot_or_skip`)."""
+    return ardupilot_or_skip()
 
 
 def free_base_port() -> int:

@@ -182,17 +182,18 @@ class Autopilot:
         if p1 == 1.0:
             if self.armed:
                 return M.MAV_RESULT_ACCEPTED
-            reason = ""
+            reasons: list[str] = []
             if self.params["ARMING_CHECK"] and not force:
-                # ArduPilot's arming checks say "Arm: " (the periodic ones "PreArm: ")
+                # ArduPilot says every failing check, as "Arm: " (the periodic ones "PreArm: ")
                 if not self.gps_ok and not self._plane and self.mode_name in _NEEDS_POSITION:
-                    reason = "Arm: Need Position Estimate"
+                    reasons.append("Arm: Need Position Estimate")
                 elif not self.gps_ok or not self.home_set:
-                    reason = "Arm: AHRS: waiting for home"
-                elif self.mode_name in ("RTL", "LAND"):
-                    reason = f"Arm: {self.mode_name} mode not armable"
-            if reason:
-                self._out.text(reason, M.MAV_SEVERITY_CRITICAL)
+                    reasons.append("Arm: AHRS: waiting for home")
+            if self.mode_name in ("RTL", "LAND") and not force:
+                reasons.append(f"Arm: {self.mode_name} mode not armable")
+            if reasons:
+                for why in reasons:
+                    self._out.text(why, M.MAV_SEVERITY_CRITICAL, key=why)
                 return M.MAV_RESULT_FAILED
             self.armed = True
             self._out.text("Throttle armed" if self._plane else "Arming motors", key="arm",

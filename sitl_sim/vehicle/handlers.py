@@ -226,12 +226,15 @@ class Services:
                 lk.next_due.pop(mid, None)
 
     # ------------------------------------------------------------------ parameters
-    def _param_value(self, lk: Link, i: int) -> None:
+    def _param_value(self, lk: Link, i: int, index: int | None = None) -> None:
+        """PARAM_VALUE of parameter ``i``, saying ``index`` (default ``i``; ArduPilot echoes
+        a read's index: -1, sent as 65535, for a read by name)."""
         p = self.params.at(i)
         if p is None:
             return
         self.host.send_to(lk, M.MAVLink_param_value_message(
-            self.params.ids[i], float(p.value), p.ptype, len(self.params), i))
+            self.params.ids[i], float(p.value), p.ptype, len(self.params),
+            i if index is None else index))
 
     def _param_request_list(self, lk: Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -247,7 +250,7 @@ class Services:
             return
         name = pm.text_of(msg.param_id)
         if name in self.params:
-            self._param_value(lk, self.params.index(name))
+            self._param_value(lk, self.params.index(name), 0xFFFF)
 
     def _param_set(self, lk: Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
