@@ -64,7 +64,8 @@ class MissionRunner:
 
     def __init__(self, plans: Plans) -> None:
         self.plans = plans
-        self.current = 1  # the item flown now (MISSION_CURRENT.seq)
+        self.current = 1  # the item flown now, or flown first
+        self._chosen = False  # started, or an item made current, since the mission was stored
         self.state = M.MISSION_STATE_NOT_STARTED
         self.item: PlanItem | None = None
         self._hold_until_s: float | None = None
@@ -74,6 +75,7 @@ class MissionRunner:
     def reset(self) -> None:
         """A new mission was stored: start again from item 1."""
         self.current = 1
+        self._chosen = False
         self.state = M.MISSION_STATE_NOT_STARTED
         self.item = None
         self._hold_until_s = None
@@ -84,6 +86,7 @@ class MissionRunner:
         if not 1 <= seq < self.plans.count(MISSION):
             return False
         self.current = seq
+        self._chosen = True
         self._jumps_left.clear()
         if running:
             self._run(pilot)
@@ -102,8 +105,15 @@ class MissionRunner:
             pilot.text("AutoMode: Missing Takeoff Cmd")
             return ""
         self.state = M.MISSION_STATE_ACTIVE
+        self._chosen = True
         self._run(pilot)
         return ""
+
+    @property
+    def reported_seq(self) -> int:
+        """MISSION_CURRENT's ``seq``: the current item, but 0 for a stored mission that was
+        neither started nor given a current item (ArduPilot's ``AP_Mission`` nav index)."""
+        return self.current if self._chosen else 0
 
     def _first_nav_is_takeoff(self) -> bool:
         for seq in range(self.current, self.plans.count(MISSION)):

@@ -63,6 +63,8 @@ _PLANE_MODES = frozenset({"MANUAL", "GUIDED", "LOITER", "RTL", "TAKEOFF", "CIRCL
 _COPTER_MODES = frozenset({"STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "POSHOLD",
                            "AUTO"})
 _HOLD_HERE = ("LOITER", "CIRCLE", "BRAKE", "POSHOLD", "STABILIZE", "MANUAL")
+#: the guided targets a copter flies with its waypoint controller (ArduCopter's SubMode::WP)
+_WAYPOINT_NAV = ("setpoint", "reposition")
 #: the copter modes ArduCopter arms in only with a position estimate
 _NEEDS_POSITION = ("GUIDED", "LOITER", "AUTO", "BRAKE", "POSHOLD", "RTL", "LAND")
 
@@ -303,7 +305,13 @@ class Autopilot:
     def new_target(self, north_m: float, east_m: float, rel_alt_m: float,
                    source: str) -> None:
         """Fly to ``(north_m, east_m)`` from home at ``rel_alt_m`` above home, on a leg that
-        starts here; a lockstep hold is released (a copter's takeoff ends: it goes there)."""
+        starts here; a lockstep hold is released (a copter's takeoff ends: it goes there). A
+        copter that starts waypoint navigation here (its target came from elsewhere: the
+        takeoff, a hold) flies WPNAV_SPEED again: ArduCopter's GUIDED starts its waypoint
+        controller with the parameter's speed, so a DO_CHANGE_SPEED given before is lost."""
+        if not self._plane and source in _WAYPOINT_NAV and \
+                self.target_source not in _WAYPOINT_NAV:
+            self.speed_mps = None
         self.target = (north_m, east_m, rel_alt_m)
         self.target_source = source
         self.target_reached = False

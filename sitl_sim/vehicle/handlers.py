@@ -172,7 +172,8 @@ class Services:
             result, after = M.MAV_RESULT_ACCEPTED, host.build(AV)
         elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
             seq = int(p[0]) if math.isfinite(p[0]) else -1
-            result = M.MAV_RESULT_ACCEPTED if self._set_current(seq) else M.MAV_RESULT_DENIED
+            ok = self._set_current(seq, announce=False)
+            result = M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_GET_HOME_POSITION:
             after = host.build(M.MAVLINK_MSG_ID_HOME_POSITION)
             result = M.MAV_RESULT_ACCEPTED if after is not None else M.MAV_RESULT_FAILED
@@ -182,6 +183,8 @@ class Services:
             cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         if after is not None:
             host.send_to(lk, after)
+        if cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT and result == M.MAV_RESULT_ACCEPTED:
+            host.mission_current()  # after the ACK, as ArduPilot
 
     def _set_interval(self, lk: Link, p1: float, p2: float) -> int:
         """SET_MESSAGE_INTERVAL on ``lk``, as ``GCS_MAVLINK::set_message_interval``: a
@@ -292,10 +295,12 @@ class Services:
         self.host.send_to(lk, M.MAVLink_file_transfer_protocol_message(
             0, msg.get_srcSystem(), msg.get_srcComponent(), list(body)))
 
-    def _set_current(self, seq: int) -> bool:
+    def _set_current(self, seq: int, announce: bool = True) -> bool:
+        """Make mission item ``seq`` current (False if it does not exist); ``announce``:
+        send MISSION_CURRENT to every link now."""
         ap = self.ap
         ok = ap.mission.set_current(seq, ap, ap.mode_name == "AUTO")
-        if ok:
+        if ok and announce:
             self.host.mission_current()
         return ok
 

@@ -8,10 +8,12 @@ once an upload is complete. The rules follow ArduPilot:
 * **mission** (``AP_Mission``, ``MissionItemProtocol_Waypoints``): item 0 is home, and is
   always there: an empty mission downloads as 1 item, and clearing keeps it. An upload's
   item 0 is taken as a placeholder; a download answers the vehicle's home there once it is
-  set (zeros before). Each item is checked on arrival: a command this simulator does not fly is
-  ``MAV_MISSION_UNSUPPORTED``; a navigation command in a frame other than the global ones is
-  ``MAV_MISSION_UNSUPPORTED_FRAME``; a latitude or longitude out of range is
-  ``MAV_MISSION_INVALID_PARAM5_X`` / ``..._PARAM6_Y``; a NaN altitude ``..._PARAM7``.
+  set (zeros before), and every item in ArduPilot's download frame
+  (:attr:`PlanItem.download_frame`). Each item is checked on arrival: a command this
+  simulator does not fly is ``MAV_MISSION_UNSUPPORTED``; a navigation command in a frame
+  other than the global ones is ``MAV_MISSION_UNSUPPORTED_FRAME``; a latitude or longitude
+  out of range is ``MAV_MISSION_INVALID_PARAM5_X`` / ``..._PARAM6_Y``; a NaN altitude
+  ``..._PARAM7``.
 * **fence** (``MissionItemProtocol_Fence``, ``AC_PolyFence_loader``): the polygon vertex,
   circle and return-point commands in a global frame, param1 finite (a vertex count of
   0-255); the whole fence is validated when complete (each polygon's vertices consecutive,
@@ -61,6 +63,12 @@ FENCE_CIRCLE_OUT = M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
 FENCE_RETURN = M.MAV_CMD_NAV_FENCE_RETURN_POINT
 FENCE_COMMANDS = frozenset({FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT,
                             FENCE_RETURN})
+#: the mission commands ArduPilot stores with a position (``AP_Mission::stored_in_location``)
+_LOCATED = NAV_COMMANDS - {M.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+#: an ``_INT`` frame's float twin (what a download says)
+_FLOAT_FRAME = {M.MAV_FRAME_GLOBAL_INT: M.MAV_FRAME_GLOBAL,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: M.MAV_FRAME_GLOBAL_TERRAIN_ALT}
 _ITEM = struct.Struct("<HHBffffiif")
 
 
@@ -94,18 +102,29 @@ class PlanItem:
                    float(msg.param3), float(msg.param4), int(x), int(y), float(msg.z),
                    int(msg.mission_type))
 
+    @property
+    def download_frame(self) -> int:
+        """The frame a download gives: ArduPilot keeps an item's position and altitude kind,
+        not its MAVLink frame, so it answers ``MAV_FRAME_GLOBAL``, ``..._RELATIVE_ALT`` or
+        ``..._TERRAIN_ALT`` (never the ``_INT`` ones); a mission command without a position
+        (RTL, DO_*) and every fence item ``MAV_FRAME_GLOBAL``."""
+        if self.mission_type == FENCE or (self.mission_type == MISSION
+                                          and self.command not in _LOCATED):
+            return M.MAV_FRAME_GLOBAL
+        return _FLOAT_FRAME.get(self.frame, self.frame)
+
     def to_item_int(self, target_system: int, target_component: int) -> Any:
         return M.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x,
-            self.y, self.z, self.mission_type)
+            target_system, target_component, self.seq, self.download_frame, self.command,
+            self.current, self.autocontinue, self.param1, self.param2, self.param3,
+            self.param4, self.x, self.y, self.z, self.mission_type)
 
     def to_item(self, target_system: int, target_component: int) -> Any:
         """As a (deprecated, float) MISSION_ITEM, for a MISSION_REQUEST."""
         return M.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x * 1e-7, self.y * 1e-7, self.z, self.mission_type)
+            target_system, target_component, self.seq, self.download_frame, self.command,
+            self.current, self.autocontinue, self.param1, self.param2, self.param3,
+            self.param4, self.x * 1e-7, self.y * 1e-7, self.z, self.mission_type)
 
     @property
     def lat_deg(self) -> float:

@@ -218,6 +218,6 @@ class Telemetry:
         total = max(plans.count(MISSION) - 1, 0)  # home is not counted (ArduPilot)
         state = run.state if plans.has_plan(MISSION) else M.MISSION_STATE_NO_MISSION
         return MissionCurrentWithIds(
-            run.current if plans.has_plan(MISSION) else 0, total, state,
+            run.reported_seq if plans.has_plan(MISSION) else 0, total, state,
             1 if ap.mode_name == "AUTO" else 0, plans.plan_id(MISSION), plans.plan_id(FENCE),
             plans.plan_id(RALLY))

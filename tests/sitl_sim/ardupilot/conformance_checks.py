@@ -240,7 +240,8 @@ def _same(up: Any, down: Any, seq0_is_home: bool) -> bool:
 def check_plans_round_trip(b: Backend) -> None:
     """Mission (home, takeoff, 2 waypoints, RTL), fence (an inclusion polygon of 4 vertices
     and an exclusion circle) and rally (2 points) each uploaded (MAV_MISSION_ACCEPTED) and
-    downloaded back the same (commands, positions, params; frames recorded); a polygon of
+    downloaded back the same (commands, positions, params), in ArduPilot's frames (the
+    ``_INT`` ones as their float twins, RTL and fence items MAV_FRAME_GLOBAL); a polygon of
     2 vertices is refused whole (MAV_MISSION_ERROR) and the stored fence stays."""
     lat, lon, _, _ = HOME
     g = b.g0
@@ -256,6 +257,8 @@ def check_plans_round_trip(b: Backend) -> None:
              _item(b, 1, M.MAV_CMD_NAV_RALLY_POINT, *offset(lat, lon, 0.0, 300.0), 60.0,
                    rally_t)]
     frames: dict[str, list[int]] = {}
+    g_, r_ = M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    want_frames = {"mission": [g_, r_, r_, r_, g_], "fence": [g_] * 5, "rally": [r_, r_]}
     for name, mtype, items in (("mission", M.MAV_MISSION_TYPE_MISSION, _mission(b)),
                                ("fence", fence_t, fence), ("rally", rally_t, rally)):
         assert g.upload_plan(mtype, items, timeout_s=10) == M.MAV_MISSION_ACCEPTED, name
@@ -264,6 +267,7 @@ def check_plans_round_trip(b: Backend) -> None:
         for up, dn in zip(items, down, strict=True):
             assert _same(up, dn, name == "mission"), (name, up.seq, up, dn)
         frames[name] = [dn.frame for dn in down]
+        assert frames[name] == want_frames[name], (name, frames[name])
     bad = fence[:2]
     for it in bad:
         it.param1 = 2.0
@@ -282,10 +286,10 @@ def check_plans_round_trip(b: Backend) -> None:
 
 
 def check_mission_current(b: Backend) -> None:
-    """MISSION_CURRENT after a 5-item upload (home + 4): ``total`` 4, NOT_STARTED outside
-    AUTO; DO_SET_MISSION_CURRENT 2 ACCEPTED and said by MISSION_CURRENT, an item that does
-    not exist DENIED; MISSION_SET_CURRENT 3 answered by MISSION_CURRENT seq 3; a cleared
-    mission NO_MISSION."""
+    """MISSION_CURRENT after a 5-item upload (home + 4): ``seq`` 0, ``total`` 4,
+    NOT_STARTED outside AUTO; DO_SET_MISSION_CURRENT 2 ACCEPTED and said by MISSION_CURRENT,
+    an item that does not exist DENIED; MISSION_SET_CURRENT 3 answered by MISSION_CURRENT
+    seq 3; a cleared mission NO_MISSION."""
     g = b.g0
     assert g.upload_plan(M.MAV_MISSION_TYPE_MISSION, _mission(b), timeout_s=10) == \
         M.MAV_MISSION_ACCEPTED
@@ -299,6 +303,7 @@ def check_mission_current(b: Backend) -> None:
 
     mc = current()
     assert mc.total == 4 and mc.mission_state == M.MISSION_STATE_NOT_STARTED, mc
+    assert mc.seq == 0, mc  # no item chosen yet
     assert b.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 2, on="serial0") == \
         M.MAV_RESULT_ACCEPTED  # MISSION_CURRENT comes with it (before or after the ACK)
     assert g.wait_until(lambda: g.last["MISSION_CURRENT"].seq == 2, 5)

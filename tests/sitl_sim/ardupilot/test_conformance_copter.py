@@ -194,3 +194,34 @@ def test_do_reposition(copter: Backend) -> None:
     copter.watch(1.0)
     assert copter.mode_name == "GUIDED"
     record(copter, "do_reposition", {"80m_in_s": round(took, 1), "loiter_no_flag": denied})
+
+
+def _leg_speed(copter: Backend, east_m: float, sim_s: float) -> float:
+    """Setpoints ``east_m`` east, twice a sim second for ``sim_s``; the mean ground speed
+    over the last 3 s (m/s)."""
+    lat0, lon0, alt0 = copter.position()
+    sp = pm.position_target_global_int(copter.sysid, 1, *offset(lat0, lon0, 0.0, east_m),
+                                       alt0)
+    gpis = []
+    for _ in range(int(sim_s * 2)):
+        copter.g1.send(sp)
+        gpis += copter.watch(0.5)
+    last = gpis[-30:]
+    return sum(math.hypot(m.vx, m.vy) / 100.0 for m in last) / len(last)
+
+
+def test_a_speed_given_before_the_first_setpoint_is_lost(copter: Backend) -> None:
+    """Just in GUIDED (from LOITER), DO_CHANGE_SPEED 4 m/s is ACCEPTED, but the first
+    setpoint starts the waypoint controller at WPNAV_SPEED (10 m/s); given while flying
+    setpoints, it is flown."""
+    copter.airborne_guided()
+    copter.set_mode("LOITER")
+    copter.set_mode("GUIDED")
+    assert copter.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 4.0, -1) == M.MAV_RESULT_ACCEPTED
+    first = _leg_speed(copter, 200.0, 10.0)
+    assert copter.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 4.0, -1) == M.MAV_RESULT_ACCEPTED
+    then = _leg_speed(copter, -200.0, 10.0)
+    assert copter.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 10.0, -1) == M.MAV_RESULT_ACCEPTED
+    record(copter, "speed_before_first_setpoint", {"first_leg_mps": round(first, 2),
+                                                   "after_speed_4_mps": round(then, 2)})
+    assert abs(first - 10.0) < 1.0 and abs(then - 4.0) < 0.5, (first, then)

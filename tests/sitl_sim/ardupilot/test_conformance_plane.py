@@ -150,7 +150,7 @@ def test_global_setpoint_changes_only_the_altitude(plane: Backend) -> None:
     assert plane.g1.acks == [] and plane.mode_name == "GUIDED"
     record(plane, "global_setpoint", {"alt_from_to": [alt0, round(alt1, 1)],
                                       "farthest_from_circle_centre_m": round(far, 1),
-                                      "acks": plane.g1.acks})
+                                      "acks": list(plane.g1.acks)})
 
 
 def test_do_reposition_flies_there_and_loiters_at_wp_loiter_rad(plane: Backend) -> None:

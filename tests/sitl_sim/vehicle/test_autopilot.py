@@ -369,6 +369,24 @@ def test_change_speed_answers_as_ardupilot() -> None:
     assert cp.change_speed(1, 5.0, -1)[0] == failed
 
 
+def test_a_copter_speed_lasts_while_it_flies_waypoints_only() -> None:
+    """ArduCopter's GUIDED starts its waypoint controller at WPNAV_SPEED: a speed given
+    during the takeoff (or a hold) is lost at the first setpoint after it; one given while
+    flying setpoints lasts from leg to leg."""
+    cp = make_autopilot(frame="copter")
+    for result, _ in (cp.set_mode(cp.modes["GUIDED"]), cp.arm(1, 0), cp.takeoff(20.0)):
+        assert result == M.MAV_RESULT_ACCEPTED
+    cp.step(DT_S)
+    assert cp.change_speed(1, 4.0, -1)[0] == M.MAV_RESULT_ACCEPTED  # during the takeoff
+    while cp.phase == "takeoff":
+        cp.step(DT_S)
+    setpoint(cp, 100.0, 0.0, 20.0)
+    assert cp.copter_speed_mps() == 10.0  # WPNAV_SPEED again
+    assert cp.change_speed(1, 4.0, -1)[0] == M.MAV_RESULT_ACCEPTED
+    setpoint(cp, 200.0, 0.0, 20.0)
+    assert cp.copter_speed_mps() == 4.0
+
+
 def test_a_fly_to_here_item_sets_the_point_in_guided_only() -> None:
     ap = make_autopilot()
     take_off(ap, 60.0)

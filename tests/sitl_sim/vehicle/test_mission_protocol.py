@@ -84,11 +84,13 @@ def test_mission_round_trip_home_first_and_its_id(plane) -> None:  # noqa: ANN00
     assert len(got) == 4
     ap = v.autopilot
     assert (got[0].x, got[0].y) == (round(ap.home_lat * 1e7), round(ap.home_lon * 1e7))
-    for a, b in zip(got[1:], plan[1:], strict=True):
-        assert (a.command, a.frame, a.x, a.y, a.z) == (b.command, b.frame, b.x, b.y, b.z)
+    for a, b in zip(got[1:], plan[1:], strict=True):  # frames as ArduPilot gives them back
+        assert (a.command, a.x, a.y, a.z) == (b.command, b.x, b.y, b.z)
+        assert (b.frame, a.frame) == (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                      M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
     # MISSION_CURRENT: 3 items (home not counted), not started, the new plan's id
     mc = c.wait("MISSION_CURRENT", lambda m: m.total == 3)
-    assert mc.mission_state == M.MISSION_STATE_NOT_STARTED
+    assert mc.mission_state == M.MISSION_STATE_NOT_STARTED and mc.seq == 0  # none chosen
     assert mission_current_ids(mc)[0] == opaque_id(ack)
     # MISSION_COUNT carries the same id on download
     c.send(M.MAVLink_mission_request_list_message(1, 1, MISSION))
