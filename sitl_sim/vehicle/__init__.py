@@ -2,7 +2,8 @@
 
 ``swarm vehicle`` (:mod:`sitl_sim.vehicle.cli`) runs one; the modules, lowest first:
 :mod:`~sitl_sim.vehicle.config` (VehicleConfig), :mod:`~sitl_sim.vehicle.frame`
-(LocalFrame), :mod:`~sitl_sim.vehicle.params`, :mod:`~sitl_sim.vehicle.physics`,
+(LocalFrame), :mod:`~sitl_sim.vehicle.streams` (ArduPilot's stream groups and the rates a
+link starts with), :mod:`~sitl_sim.vehicle.params`, :mod:`~sitl_sim.vehicle.physics`,
 :mod:`~sitl_sim.vehicle.speed`, :mod:`~sitl_sim.vehicle.battery`,
 :mod:`~sitl_sim.vehicle.fence`, :mod:`~sitl_sim.vehicle.events`,
 :mod:`~sitl_sim.vehicle.plans`, :mod:`~sitl_sim.vehicle.auto` (AUTO),
