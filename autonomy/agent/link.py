@@ -4,8 +4,10 @@
 :attr:`~VehicleLink.telemetry` (:class:`autonomy.agent.telemetry.Telemetry`: HEARTBEAT
 freshness, mode, armed, vehicle kind, position, parameters, link timeout) and its
 :attr:`~VehicleLink.action` (:class:`Action`: the guided target, leg pacing by
-``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, quieting the unread streams, STATUSTEXT, the companion
-HEARTBEAT).
+``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, STATUSTEXT, the companion HEARTBEAT) and its
+:attr:`~VehicleLink.streams` (:class:`autonomy.agent.streams.StreamRequests`: the telemetry
+it asks for -- a real ArduPilot sends a link only what it is asked for -- and the streams it
+turns off, each request's ACK checked, again after a reconnect or a reboot).
 
 **Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
 plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
@@ -36,14 +38,15 @@ import contextlib
 import logging
 import math
 import time
-from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
 from autonomy.agent.acks import CommandTracker
 from autonomy.agent.config import AgentConfig
+from autonomy.agent.counters import AckCounts, ActionCounts, AgentCounters
 from autonomy.agent.fence import FenceReader, Item
 from autonomy.agent.limits import needed_params
+from autonomy.agent.streams import StreamRequests, wanted_intervals
 from autonomy.agent.telemetry import Position, Telemetry
 from protocol import mavlink as pm
 from protocol.mavlink import MavlinkError, mavlink2
@@ -51,13 +54,6 @@ from protocol.messages import AgentStatus
 
 log = logging.getLogger("swarm.agent")
 
-#: telemetry the agent never reads; ``quiet_streams`` turns it off on the companion link
-UNREAD_STREAMS = (
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_VFR_HUD,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
-    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
-)
 #: what the fence reader reads (MISSION_CURRENT's fence id, then the download)
 _FENCE_MSGS = frozenset({"MISSION_CURRENT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"})
 
@@ -69,10 +65,11 @@ class Action:
     it (module docstring); commands wait for their ACK in :attr:`acks`.
     """
 
-    def __init__(self, link: VehicleLink, cfg: AgentConfig, counters: Counter[str]) -> None:
+    def __init__(self, link: VehicleLink, cfg: AgentConfig, counts: ActionCounts,
+                 acks: AckCounts) -> None:
         self._link = link
         self.cfg = cfg
-        self.c = counters
+        self.counts = counts
         self.sysid = link.sysid
         self.sp_latlon: tuple[float, float] = (0.0, 0.0)  # the current target's centre
         self.leg_speed_mps = 0.0  # the current leg's paced speed
@@ -80,7 +77,7 @@ class Action:
         self.last_sp_wall = -math.inf
         self.last_sp_sim = -math.inf
         self.last_hb_sent = -math.inf
-        self.acks = CommandTracker(counters, timeout_wall_s=cfg.ack_timeout_wall_s,
+        self.acks = CommandTracker(acks, timeout_wall_s=cfg.ack_timeout_wall_s,
                                    retries=cfg.ack_retries)
         self._refusals_said: set[int] = set()
         self._unsent = False  # commanding (re)started and the target not yet sent
@@ -101,7 +98,7 @@ class Action:
         msg = mavlink2.MAVLink_statustext_message(
             severity, f"{self._link.name}: {text}"[:50].encode("ascii", "replace"), 0, 0)
         if self.send(msg):
-            self.c["statustext"] += 1
+            self.counts.statustext += 1
 
     # ---------------------------------------------------------------- guided target
     def set_target(self, latlon: tuple[float, float], leg_speed_mps: float) -> None:
@@ -137,7 +134,7 @@ class Action:
         ok = self.send_guided_target(*self.sp_latlon, wall)
         if ok:
             self._unsent = False
-            self.c["setpoints"] += 1
+            self.counts.setpoints += 1
             self.last_sp_wall = wall
             self.last_sp_sim = now_s
         if ok and self.cfg.pace_legs and self.speed_sent_mps != self.leg_speed_mps:
@@ -188,7 +185,7 @@ class Action:
                               mavlink2.MAV_CMD_DO_CHANGE_SPEED, speed_type, speed_mps, -1.0)
         if self.send(msg):
             self.speed_sent_mps = speed_mps
-            self.c["speed_commands"] += 1
+            self.counts.speed_commands += 1
             self.acks.sent(mavlink2.MAV_CMD_DO_CHANGE_SPEED, msg, wall)
 
     def on_command_ack(self, m: Any, wall: float) -> None:
@@ -199,7 +196,7 @@ class Action:
         if ok is not False:
             return
         if m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED:
-            self.c["speed_refused"] += 1
+            self.counts.speed_refused += 1
         elif m.command == mavlink2.MAV_CMD_DO_REPOSITION:
             # the vehicle may not take a point yet (climbing out): try the same one again
             # after one ACK timeout, not never
@@ -213,23 +210,12 @@ class Action:
             self.status_text(f"{what} refused (result {m.result})",
                              mavlink2.MAV_SEVERITY_WARNING)
 
-    def quiet_streams(self) -> None:
-        """Stop the streams the agent does not read on this link: less to encode, send and
-        parse (a companion link is often a slow serial line; here it is CPU on 2 cores)."""
-        if self._link.conn is None:
-            return
-        for mid in UNREAD_STREAMS:
-            msg = pm.command_long(self.sysid, pm.AUTOPILOT_COMPONENT,
-                                  mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
-            if self.send(msg):
-                self.c["streams_quieted"] += 1
-
     def heartbeat(self, wall: float) -> None:
         """The companion HEARTBEAT (``MAV_TYPE_ONBOARD_CONTROLLER``) at ``heartbeat_hz``."""
         if self._link.conn is not None and \
                 wall - self.last_hb_sent >= 1.0 / self.cfg.heartbeat_hz:
             if self.send(pm.companion_heartbeat()):
-                self.c["heartbeats"] += 1
+                self.counts.heartbeats += 1
             self.last_hb_sent = wall
 
 
@@ -238,11 +224,12 @@ class VehicleLink:
 
     ``on_position`` gets every position sample of the vehicle, in order of arrival;
     ``on_pause`` is called when commanding stops (a decision in progress is void).
-    ``counters`` is the agent's tally (``connects``, ``setpoints``, ...).
+    ``counters`` is the agent's tally: the link counts in its ``link`` group, the action
+    in ``action`` and ``acks``, the fence reader in ``fence``.
     """
 
     def __init__(self, url: str, cfg: AgentConfig, *, uav: int, sysid: int,
-                 counters: Counter[str], on_position: Callable[[Position], None],
+                 counters: AgentCounters, on_position: Callable[[Position], None],
                  on_pause: Callable[[], None], signing_key: bytes | None = None,
                  on_params: Callable[[str, dict[str, float]], None] | None = None,
                  on_fence: Callable[[int, list[Item]], None] | None = None) -> None:
@@ -251,7 +238,7 @@ class VehicleLink:
         self.uav = uav
         self.sysid = sysid
         self.name = f"agent{uav}"
-        self.c = counters
+        self.counts = counters.link
         self.signing_key = signing_key
         self._on_position = on_position
         self._on_pause = on_pause
@@ -266,10 +253,15 @@ class VehicleLink:
         self.finished = False  # the mission is over: never command again
         self.status = AgentStatus.STARTING
         self.telemetry = Telemetry(sysid, cfg.link_timeout_wall_s)
-        self.action = Action(self, cfg, counters)
+        self.action = Action(self, cfg, counters.action, counters.acks)
+        #: the telemetry it asks for and turns off, one request at a time
+        self.streams = StreamRequests(
+            wanted_intervals(cfg.position_rate_hz, cfg.quiet_streams), counters.streams,
+            timeout_wall_s=cfg.ack_timeout_wall_s, retries=cfg.ack_retries,
+            silent_wall_s=cfg.position_silence_wall_s)
         #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
         self.fence = None if on_fence is None else FenceReader(
-            sysid, self.action.send, on_fence, counters)
+            sysid, self.action.send, on_fence, counters.fence)
 
     def fileno(self) -> int | None:
         """The connection's socket for ``select`` (None without one)."""
@@ -288,12 +280,12 @@ class VehicleLink:
         try:
             self.conn = pm.MavConnection(self.url, link)
         except MavlinkError as exc:
-            self.c["connect_failures"] += 1
+            self.counts.connect_failures += 1
             self.next_connect_wall = wall + self.backoff_s
             log.info("vehicle link %s: %s; retry in %.2f s", self.url, exc, self.backoff_s)
             self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
             return
-        self.c["connects"] += 1
+        self.counts.connects += 1
         self._said_waiting = False
         self.link_up_wall = wall
         self.telemetry.link_up(wall)
@@ -310,7 +302,7 @@ class VehicleLink:
             self.fence.link_lost()
         self._set_commanding(False, f"link lost ({why})")
         self.status = AgentStatus.NO_LINK
-        self.c["link_losses"] += 1
+        self.counts.link_losses += 1
         self.next_connect_wall = wall + self.backoff_s
         self.backoff_s = min(self.backoff_s * 2.0, self.cfg.reconnect_max_wall_s)
         log.warning("agent %d: vehicle link lost (%s); reconnecting", self.uav, why)
@@ -321,6 +313,13 @@ class VehicleLink:
             return
         for m in self.conn.recv(0.0):
             self._handle(m, wall)
+        if self.conn is not None and self.telemetry.fresh:
+            self.streams.check_silence(wall)
+            req = self.streams.due(wall)
+            if req is not None:
+                self.action.send(pm.command_long(
+                    self.sysid, pm.AUTOPILOT_COMPONENT, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    float(req[0]), req[1]))
         if self.fence is not None and self.conn is not None:
             self.fence.tick(wall)
         if self.conn is not None and self.conn.lost:
@@ -356,9 +355,15 @@ class VehicleLink:
         elif t == "GLOBAL_POSITION_INT":
             pos = self.telemetry.on_position(m, wall)
             if pos is not None:
+                if self.streams.on_position(pos.time_boot_ms, wall):
+                    log.warning("agent %d: the vehicle rebooted (time_boot_ms went back); "
+                                "asking for its streams again", self.uav)
                 self._on_position(pos)
         elif t == "COMMAND_ACK":
-            self.action.on_command_ack(m, wall)
+            if m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self._on_stream_ack(m)
+            else:
+                self.action.on_command_ack(m, wall)
         elif t == "PARAM_VALUE":
             self._on_param(m, wall)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
@@ -377,8 +382,7 @@ class VehicleLink:
             tel.fresh = True
             self.status = AgentStatus.WAITING
             self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
-            if self.cfg.quiet_streams:
-                self.action.quiet_streams()
+            self.streams.restart(wall)
         self._ask_params(wall)
         if tel.armed and tel.guided and tel.params_done:
             self._set_commanding(True, "armed, GUIDED")
@@ -390,6 +394,21 @@ class VehicleLink:
             # PAUSED: armed but taken out of GUIDED; WAITING: not armed yet
             self.status = AgentStatus.PAUSED if tel.armed else AgentStatus.WAITING
 
+    def _on_stream_ack(self, m: Any) -> None:
+        """The vehicle's answer to the interval request in flight (ACKs of other clients'
+        requests go to their own links; one addressed to another component is not ours)."""
+        if m.get_srcSystem() != self.sysid:
+            return
+        if getattr(m, "target_component", 0) not in (0, pm.COMPANION_COMPONENT):
+            return
+        refused = self.streams.on_ack(int(m.result))
+        if refused is not None:
+            name = mavlink2.mavlink_map[refused[0]].msgname if refused[0] in \
+                mavlink2.mavlink_map else str(refused[0])
+            what = "stop" if refused[1] < 0 else "stream"
+            self.action.status_text(f"{what} {name} refused (result {m.result})",
+                                    mavlink2.MAV_SEVERITY_WARNING)
+
     # ---------------------------------------------------------------- parameters, commands
     def _ask_params(self, wall: float) -> None:
         """PARAM_REQUEST_READ for what is still missing, once a second of wall time; after
@@ -400,7 +419,7 @@ class VehicleLink:
         missing = [n for n in needed_params(tel.kind) if n not in tel.params]
         if wall - self.link_up_wall > self.cfg.params_timeout_wall_s:
             tel.params_done = True
-            self.c["params_missing"] += len(missing)
+            self.counts.params_missing += len(missing)
             self.action.status_text(f"no answer for {','.join(missing)}"[:40] + "; going on",
                                     mavlink2.MAV_SEVERITY_WARNING)
             if self._on_params is not None:
@@ -420,7 +439,7 @@ class VehicleLink:
             return
         value = float(m.param_value)
         if not math.isfinite(value):
-            self.c["params_rejected"] += 1
+            self.counts.params_rejected += 1
             log.warning("agent %d: vehicle parameter %s = %r ignored (not finite)", self.uav,
                         name, value)
             return
@@ -436,7 +455,7 @@ class VehicleLink:
         station): none is implemented yet, so it is ACKed UNSUPPORTED, and counted."""
         if m.target_system != self.sysid or m.target_component != pm.COMPANION_COMPONENT:
             return
-        self.c["gcs_commands"] += 1
+        self.counts.gcs_commands += 1
         self.action.send(mavlink2.MAVLink_command_ack_message(
             m.command, mavlink2.MAV_RESULT_UNSUPPORTED, 0, 0, m.get_srcSystem(),
             m.get_srcComponent()))
@@ -447,12 +466,12 @@ class VehicleLink:
         self.commanding = on
         if on:
             self.status = AgentStatus.SEARCHING
-            self.c["resumes"] += 1
+            self.counts.resumes += 1
             self.action.status_text(f"searching ({why})")
             self.action.resumed()
         else:
             self._on_pause()
-            self.c["pauses"] += 1
+            self.counts.pauses += 1
             if self.conn is not None:
                 fresh_armed = self.telemetry.fresh and self.telemetry.armed
                 self.status = AgentStatus.PAUSED if fresh_armed else AgentStatus.WAITING

@@ -10,7 +10,7 @@ re-finalization (:mod:`autonomy.core.repair`); the Zenoh side is
 * **Join**: a starting agent asks every peer for the whole history before it commands its
   vehicle (:meth:`HistoryKeeper.join`). If the answers hold any look the mission is under
   way: the agent *rejoins* (:attr:`HistoryKeeper.rejoined`), with the swarm's map, from
-  where its vehicle is (:mod:`autonomy.agent.process`).
+  where its vehicle is (:meth:`autonomy.agent.core.AgentCore.rejoin`).
 * **Anti-entropy**: every peer's ``MapDigest`` is compared with this agent's checkpoint of
   the same step. On a difference it asks that peer for the history up to that step, once
   per checkpoint; looks new to it re-finalize its map, and the peer, seeing the same
@@ -21,24 +21,20 @@ re-finalization (:mod:`autonomy.core.repair`); the Zenoh side is
 from __future__ import annotations
 
 import logging
-import math
 import time
-from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from autonomy.agent.bus import AgentBus, HistoryQuery
-from autonomy.core import grid
+from autonomy.agent.bus import AgentBus
+from autonomy.agent.counters import HistoryCounts, Rejections
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
-from autonomy.core.planner import UavState
 from autonomy.core.repair import RepairResult
 from protocol.errors import KeyExprError, MessageError
-from protocol.geodesy import AreaFrame
 from protocol.keys import HIST_MAX_STEPS, hist_params
-from protocol.messages import ObsHistory, encode_zipped
+from protocol.messages import MapDigest, ObsHistory, encode_zipped
 from protocol.messages.history_msg import MAX_LOOKS
 
 log = logging.getLogger("swarm.agent")
@@ -65,16 +61,6 @@ def history_msg(uav: int, merge: MergedCIM, start: int, stop: int,
                       detected=obs.detected, lr=obs.lr)
 
 
-def rejoin_state(frame: AreaFrame, shape: tuple[int, int], lat_deg: float, lon_deg: float,
-                 course_deg: float, mask: NDArray[np.bool_] | None) -> UavState:
-    """A rejoining agent's first target: the viable state nearest to the vehicle's cell
-    (clipped into the grid) and its course rounded to one of the 8 headings."""
-    n, e, _ = frame.latlon_to_ned(lat_deg, lon_deg, frame.alt0_m)
-    ix, iy = int(math.floor(e / frame.cell_m)), int(math.floor(n / frame.cell_m))
-    h = int(round(course_deg / 45.0)) % grid.N_HEADINGS
-    return UavState(*grid.nearest_viable(ix, iy, h, shape, mask))
-
-
 def observations_of(msg: ObsHistory) -> Observations:
     """A history answer's looks as the core's observations."""
     return Observations(msg.obs_steps, msg.uavs, msg.cells[:, 0], msg.cells[:, 1],
@@ -82,14 +68,16 @@ def observations_of(msg: ObsHistory) -> Observations:
 
 
 class HistoryKeeper:
-    """UAV ``uav``'s side of the swarm's history (see the module docstring)."""
+    """UAV ``uav``'s side of the swarm's history (see the module docstring); it counts in
+    ``counts`` and refuses bad queries and answers into ``rejected``."""
 
-    def __init__(self, uav: int, merge: MergedCIM, bus: AgentBus, counters: Counter[str],
-                 *, query_timeout_s: float = 5.0) -> None:
+    def __init__(self, uav: int, merge: MergedCIM, bus: AgentBus, counts: HistoryCounts,
+                 rejected: Rejections, *, query_timeout_s: float = 5.0) -> None:
         self.uav = uav
         self.merge = merge
         self.bus = bus
-        self.c = counters
+        self.counts = counts
+        self.rejected = rejected
         self.query_timeout_s = query_timeout_s
         self.join_tag: int | None = None
         self.join_done = False
@@ -99,14 +87,15 @@ class HistoryKeeper:
         self._asked_at: dict[int, int] = {}  # peer -> checkpoint step last asked about
 
     # ---------------------------------------------------------------- serving
-    def answer(self, q: HistoryQuery) -> None:
+    def answer(self, query: Any, parameters: str) -> None:
+        """Answer a query on ``hist/<I>`` for the steps its ``parameters`` name."""
         try:
-            start, stop = hist_params(q.parameters)
+            start, stop = hist_params(parameters)
             payload: bytes | None = encode_zipped(history_msg(self.uav, self.merge, start, stop))
         except (KeyExprError, MessageError) as exc:
-            self.bus.reject("hist_query", str(exc))
+            self.rejected.add("hist_query", str(exc))
             payload = None
-        self.bus.answer(q.query, payload)
+        self.bus.answer(query, payload)
 
     # ---------------------------------------------------------------- asking
     def _ask(self, peer: int | None, start: int, stop: int) -> int:
@@ -130,7 +119,7 @@ class HistoryKeeper:
             pump()
         if self.rejoined:
             log.info("agent %d: rejoining a mission under way: %d looks from the peers, map "
-                     "finalized to step %d", self.uav, self.c["history_looks_new"],
+                     "finalized to step %d", self.uav, self.counts.history_looks_new,
                      self.merge.finalized_step)
         return self.rejoined
 
@@ -143,12 +132,12 @@ class HistoryKeeper:
         """A peer's answer: its looks into the map (logged or re-finalized)."""
         res = self.merge.repair(observations_of(msg), now_s)
         if res.rejected:
-            self.bus.reject("hist_" + res.rejected, f"history of agent {msg.uav}")
+            self.rejected.add("hist_" + res.rejected, f"history of agent {msg.uav}")
             return res
-        self.c["history_looks_new"] += res.logged + res.folded
-        self.c["history_looks_known"] += res.known
+        self.counts.history_looks_new += res.logged + res.folded
+        self.counts.history_looks_known += res.known
         if res.rebuilt_steps:
-            self.c["refinalized"] += 1
+            self.counts.refinalized += 1
             log.info("agent %d: %d looks from agent %d re-finalized %d steps", self.uav,
                      res.folded, msg.uav, res.rebuilt_steps)
         if not self.join_done and len(msg.cells):
@@ -159,10 +148,11 @@ class HistoryKeeper:
         return res
 
     # ---------------------------------------------------------------- anti-entropy
-    def on_peer_digest(self, uav: int, step: int, digest: bytes) -> None:
-        old = self.peer_digest.get(uav)
-        if old is None or step >= old[0]:
-            self.peer_digest[uav] = (step, digest)
+    def on_peer_digest(self, msg: MapDigest) -> None:
+        """A peer's map digest at its checkpoint ``msg.step``: compared with ours."""
+        old = self.peer_digest.get(msg.uav)
+        if old is None or msg.step >= old[0]:
+            self.peer_digest[msg.uav] = (msg.step, bytes(msg.digest))
         self.compare()
 
     def compare(self) -> None:
@@ -173,7 +163,7 @@ class HistoryKeeper:
             if own is None or own == dig or self._asked_at.get(peer) == step:
                 continue
             self._asked_at[peer] = step
-            self.c["digest_mismatches"] += 1
+            self.counts.digest_mismatches += 1
             log.info("agent %d: map differs from agent %d's at step %d: asking its history",
                      self.uav, peer, step)
             self._ask(peer, 0, step)

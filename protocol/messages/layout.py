@@ -97,7 +97,7 @@ class Array:
     """A variable array: wire ``dtype`` and ``shape`` (count names and fixed sizes).
 
     ``to`` is the decoded form: ``"int64"`` / ``"bool"`` (bytes must be 0/1) read-only
-    arrays, ``"tuple"`` of ints, ``"float32"`` / ``"float64"`` the array as read. An
+    arrays, ``"float32"`` / ``"float64"`` the array as read. An
     ``optional`` array is None when absent: when its :class:`Flags` bit is clear, or,
     without a flag, when all its counts are 0 (some but not all 0 is malformed).
     """
@@ -163,7 +163,7 @@ class Layout:
                 named += [n for n in i.bits if n not in self._flagged]
             elif not isinstance(i, Count):
                 named.append(i[0] if isinstance(i, tuple) else i.name)
-        want = [f.name for f in dataclasses.fields(self.cls)]  # type: ignore[arg-type]
+        want = [f.name for f in dataclasses.fields(self.cls)]
         used = {c for a in self.arrays for c in a.counts}
         if sorted(named) != sorted(want) or used != set(self._counts):
             raise TypeError(f"layout of {self.cls.__name__} does not match its fields")
@@ -279,13 +279,13 @@ class Layout:
                 f"{what}: the arrays ({have or 'none sent'}) take {need} payload bytes "
                 f"after the fixed part, found {len(buf) - pos}"
             )
-        for a, shape in zip(self.arrays, shapes, strict=False):
-            if shape is None:
+        for a, got in zip(self.arrays, shapes, strict=False):
+            if got is None:
                 kw[a.name] = None
                 continue
-            raw = np.frombuffer(buf, dtype=a.wire, count=math.prod(shape), offset=pos)
+            raw = np.frombuffer(buf, dtype=a.wire, count=math.prod(got), offset=pos)
             pos += raw.nbytes
-            kw[a.name] = _CONVERT[a.to](a, raw.reshape(shape) if len(shape) > 1 else raw, what)
+            kw[a.name] = _CONVERT[a.to](a, raw.reshape(got) if len(got) > 1 else raw, what)
 
     def _present(
         self, a: Array, counts: dict[str, int], kw: dict[str, Any], shape: tuple[int, ...]
@@ -334,10 +334,6 @@ def _to_bool(a: Array, raw: NDArray[Any], what: str) -> NDArray[np.bool_]:
     return out
 
 
-def _to_tuple(a: Array, raw: NDArray[Any], what: str) -> tuple[int, ...]:
-    return tuple(raw.tolist())
-
-
 def _as_read(a: Array, raw: NDArray[Any], what: str) -> NDArray[Any]:
     # not made read-only: it may view the caller's bytearray; the constructor copies it
     return raw
@@ -347,7 +343,6 @@ def _as_read(a: Array, raw: NDArray[Any], what: str) -> NDArray[Any]:
 _CONVERT: dict[str, Callable[[Array, NDArray[Any], str], Any]] = {
     "int64": _to_int64,
     "bool": _to_bool,
-    "tuple": _to_tuple,
     "float32": _as_read,
     "float64": _as_read,
 }

@@ -9,6 +9,7 @@ from autonomy.core import grid
 from autonomy.core.cim import CIM
 from autonomy.core.merge import MergedCIM
 from autonomy.core.observations import Observations
+from autonomy.core.repair import MapRepair
 from protocol.search import SearchConfig
 
 SHAPE = (12, 10)
@@ -47,14 +48,14 @@ def test_history_of_the_peer_repairs_a_missed_partition_bit_for_bit() -> None:
     _run(cut, looks, steps, frozenset((s, 2) for s in range(10, 20)))  # UAV 2 cut off
     assert full.finalized_step == cut.finalized_step == 38
     assert full.finalized.digest() != cut.finalized.digest()
-    assert len(full.archive) == 2 * N_UAVS * 38
+    assert len(full.repairer.archive) == 2 * N_UAVS * 38
     res = cut.repair(full.history(range(0, 100)), steps * STEP_S)
     assert res.rejected is None and res.folded == 20 and res.rebuilt_steps == 38
     assert cut.finalized.digest() == full.finalized.digest()
     assert [c.digest for c in cut.checkpoints] == [c.digest for c in full.checkpoints]
     # the same history again changes nothing and replays nothing
     again = cut.repair(full.history(range(0, 100)), steps * STEP_S)
-    assert again.folded == 0 and again.rebuilt_steps == 0 and cut.repairs == 1
+    assert again.folded == 0 and again.rebuilt_steps == 0 and cut.repairer.repairs == 1
 
 
 def test_a_fresh_merge_joins_with_the_history_and_agrees() -> None:
@@ -77,7 +78,33 @@ def test_a_bad_history_is_refused_whole_and_changes_nothing() -> None:
     bad = Observations(np.array([3, 4]), np.array([0, 7]), np.array([1, 1]), np.array([1, 1]),
                        np.array([True, True]))  # UAV 7 does not exist
     res = m.repair(bad, 12 * STEP_S)
-    assert res.rejected == "uav" and m.finalized.digest() == before and m.repairs == 0
+    assert res.rejected == "uav" and m.finalized.digest() == before and m.repairer.repairs == 0
+
+
+def test_the_repairer_plans_only_new_looks_and_unites_late_copies() -> None:
+    m = _merge()
+    _run(m, _looks(12), 12)
+    rep = m.repairer
+    s = rep.archive.steps[0]
+    key, val = next(iter(rep.archive.keys(s).items()))
+    assert rep.plan({(s, *key): val}) is None and rep.repairs == 0  # folded as it is
+    free = next((u, x, y) for u in range(N_UAVS) for x in range(12) for y in range(10)
+                if (u, x, y) not in rep.archive.keys(s))
+    rep.note_late(s, free, (False, float("nan")))
+    rep.note_late(s, free, (True, float("nan")))  # a detection wins, whatever the order
+    assert rep.late_pending == 1
+    late = rep.take_late()
+    assert rep.late_pending == 0 and late[(s, *free)][0] is True
+    n_steps = len(rep.archive.steps)
+    plan = rep.plan(late)
+    assert plan is not None and plan.new == 1 and plan.start.step == 0
+    assert len(plan.looks) == n_steps and free in plan.looks[s]
+    assert len(rep.archive) == 0 and rep.repairs == 1 and rep.repaired_looks == 1
+    # at most late_max late looks wait; the others are counted
+    small = MapRepair(m.finalized, late_max=1)
+    small.note_late(1, (0, 1, 1), (True, float("nan")))
+    small.note_late(1, (0, 2, 1), (True, float("nan")))
+    assert small.late_pending == 1 and small.late_dropped == 1
 
 
 def test_nearest_viable_state() -> None:
