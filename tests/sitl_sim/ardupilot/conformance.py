@@ -12,7 +12,8 @@ component 190, which sends a GCS HEARTBEAT as a real one does) and one on SERIAL
   (found by ``SWARM_ARDUPILOT_DIR``; without it the test is skipped, naming the setting:
   ``conftest.ardupilot_or_skip``).
 
-Both run at :data:`SPEEDUP` from the same home. What only a fresh vehicle shows (arming
+The real one runs at :data:`SPEEDUP`, the simulator at :data:`SIM_SPEEDUP` (what is measured
+is sim time, the same at any speedup), from the same home. What only a fresh vehicle shows (arming
 before it is ready, what a link gets before anyone asks) is measured once at start and kept
 in :attr:`Backend.boot`; what only a vehicle on the ground shows (arming refusals in a mode)
 in :attr:`Backend.ground`, when :meth:`Backend.airborne_guided` takes off. Every test then
@@ -42,17 +43,19 @@ from protocol.mavlink import mavlink2
 from sitl_sim.ardupilot import ArduPilotInstance, Frame, free_instance
 
 M = mavlink2
-#: sim time over wall time, both backends (ArduPlane's SITL holds about 10-12 here)
+#: sim time over wall time of the real ArduPilot (ArduPlane's SITL holds about 10-12 here)
 SPEEDUP = 10.0
+#: the simulator's (it holds 20 here without effort)
+SIM_SPEEDUP = 20.0
 #: ArduPilot SITL's default home (CMAC)
 HOME = (-35.363261, 149.165230, 584.0, 353.0)
 #: the simulator's settings that give it the stock ArduPilot 4.6.2 parameters
 SIM_SETTINGS: dict[str, dict[str, str]] = {
     "plane": {"airspeed_mps": "22", "airspeed_min_mps": "10", "airspeed_max_mps": "30",
               "loiter_radius_m": "80", "wp_radius_m": "50", "takeoff_alt_m": "50",
-              "battery_mah": "3300", "gps_warmup_s": "20", "stream_defaults": "ardupilot"},
+              "battery_mah": "3300", "gps_warmup_s": "60", "stream_defaults": "ardupilot"},
     "copter": {"copter_speed_mps": "10", "copter_accel_mps2": "2.5", "wp_radius_m": "2",
-               "rtl_alt_m": "15", "battery_mah": "3300", "gps_warmup_s": "20",
+               "rtl_alt_m": "15", "battery_mah": "3300", "gps_warmup_s": "60",
                "stream_defaults": "ardupilot"},
 }
 #: the instance numbers the real vehicles take (free ones from here: away from swarms' 0..)
@@ -250,9 +253,10 @@ class Backend:
                                                  M.MAVLINK_MSG_ID_HOME_POSITION, on="serial0")
         g0.wait_until(lambda: "HOME_POSITION" in g0.last, 0.2)
         self.boot["home_sent"] = "HOME_POSITION" in g0.last
-        for g in (g0, g1):  # what came while commanding: not part of the window
-            while g.pump(0.05):
-                pass
+        for g in (g0, g1):  # what is buffered from before: not part of the window
+            for _ in range(100):
+                if not g.pump(0.0):
+                    break
         counts = {"serial0": Counter[str](), "serial1": Counter[str]()}
         deadline = time.monotonic() + 30
         while min(c["beats"] for c in counts.values()) < 8 and time.monotonic() < deadline:
@@ -288,7 +292,7 @@ def _start_sim(frame: Frame, tmp: Path) -> Backend:
     lat, lon, alt, hdg = HOME
     t0 = time.monotonic()
     p = swarm("vehicle", "--instance", "0", "--base-port", "0", "--frame", frame,
-              "--speedup", str(SPEEDUP), "--no-gcs", f"--home={lat},{lon},{alt},{hdg}",
+              "--speedup", str(SIM_SPEEDUP), "--no-gcs", f"--home={lat},{lon},{alt},{hdg}",
               *sets)
     assert p.stdout is not None
     line = p.stdout.readline()
