@@ -1,8 +1,8 @@
 """The telemetry the agent asks its vehicle for, and the streams it turns off.
 
 A real ArduPilot sends on a link only what that link's ``SRn_*`` parameters or a
-``MAV_CMD_SET_MESSAGE_INTERVAL`` ask for (``GCS_MAVLINK::set_message_interval``: ACCEPTED,
-or FAILED for a message it cannot stream): a stock ArduCopter sends nothing but HEARTBEAT on
+``MAV_CMD_SET_MESSAGE_INTERVAL`` ask for (``GCS_MAVLINK::set_message_interval``: ACCEPTED;
+4.6.2 answers DENIED for an id it has no message for): a stock ArduCopter sends nothing but HEARTBEAT on
 SERIAL1, a stock ArduPlane one position a second. So the agent asks for what it reads --
 ``GLOBAL_POSITION_INT`` at ``position_rate_hz`` and ``MISSION_CURRENT`` once a second (the
 fence's id) -- and, with ``quiet_streams``, turns off what it does not read

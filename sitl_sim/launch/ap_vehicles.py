@@ -53,7 +53,9 @@ from sitl_sim.launch.supervisor import ProcSpec
 #: the stream-rate parameters of a serial port (``SRn_<name>``)
 STREAMS = ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2",
            "EXTRA3", "PARAMS", "ADSB")
-#: a plane circles its guided point at this radius at most (ArduPlane's stock WP_LOITER_RAD)
+#: a plane circles its guided point at this radius at most (ArduPlane's stock WP_LOITER_RAD).
+#: ArduPlane holds ~1.2 x WP_LOITER_RAD around the point and comes no closer than ~0.9 x on
+#: the way (docs/results/conformance.md): 0.6 x the acceptance radius keeps both inside it
 PLANE_LOITER_MAX_M = 80.0
 #: and at least this (a plane at 25-30 m/s cannot turn much tighter)
 PLANE_LOITER_MIN_M = 50.0
@@ -74,7 +76,7 @@ def ardupilot_params(frame: Frame, mission: Mission, alt_m: float,
         p["TKOFF_ALT"] = float(alt_m)
         p["AIRSPEED_CRUISE"] = float(straight_mps)
         p["WP_LOITER_RAD"] = float(min(PLANE_LOITER_MAX_M, max(PLANE_LOITER_MIN_M,
-                                                               round(0.8 * radius))))
+                                                               round(0.6 * radius))))
     return p
 
 
