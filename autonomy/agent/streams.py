@@ -3,8 +3,8 @@
 A real ArduPilot sends on a link only what that link's ``SRn_*`` parameters or a
 ``MAV_CMD_SET_MESSAGE_INTERVAL`` ask for (``GCS_MAVLINK::set_message_interval``: ACCEPTED;
 4.6.2 answers DENIED for an id it has no message for): a stock ArduCopter sends nothing but
-HEARTBEAT on SERIAL1, a stock ArduPlane one position a second. So the agent asks for what it reads --
-``GLOBAL_POSITION_INT`` at ``position_rate_hz`` and ``MISSION_CURRENT`` once a second (the
+HEARTBEAT on SERIAL1, a stock ArduPlane one position a second. So the agent asks for what it reads
+-- ``GLOBAL_POSITION_INT`` at ``position_rate_hz`` and ``MISSION_CURRENT`` once a second (the
 fence's id) -- and, with ``quiet_streams``, turns off what it does not read
 (:data:`UNREAD_STREAMS`, interval -1). The intervals run on the vehicle's own clock (a SITL
 vehicle at speedup ``s`` sends ``s`` times as often per wall second).
