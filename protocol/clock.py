@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Protocol, runtime_checkable
 
 from protocol.errors import ConfigError
@@ -43,7 +43,10 @@ class StopFlag(Protocol):
 class Clock(Protocol):
     """Simulated time source shared by the simulator's components."""
 
-    speedup: float
+    @property
+    def speedup(self) -> float:
+        """Sim seconds per wall second (about)."""
+        ...
 
     def now_s(self) -> float:
         """Simulated seconds since the clock's epoch."""
@@ -59,6 +62,31 @@ class Clock(Protocol):
 
     def release(self, holder: str) -> None:
         """Drop ``holder``'s hold; unknown holders are ignored."""
+        ...
+
+
+class MasterClock(Clock, Protocol):
+    """A clock a :class:`~protocol.shared_clock.ClockMaster` publishes: the
+    :class:`Clock` protocol and its hold bookkeeping."""
+
+    @property
+    def held(self) -> bool:
+        """Time is not moving (held, or not started)."""
+        ...
+
+    @property
+    def holds(self) -> int:
+        """Holds taken so far."""
+        ...
+
+    @property
+    def hold_timeouts(self) -> int:
+        """Holds dropped for lasting over :attr:`max_hold_wall_s`."""
+        ...
+
+    @property
+    def max_hold_wall_s(self) -> float:
+        """The longest hold (wall seconds)."""
         ...
 
 
@@ -257,13 +285,17 @@ class SystemClock:
 CLOCK_SOURCES = ("zenoh", "local", "system")
 
 
-def add_clock_argument(parser: argparse.ArgumentParser, *, default: str, local: str) -> None:
+def add_clock_argument(parser: argparse.ArgumentParser, *, default: str, local: str,
+                       extra: Mapping[str, str] | None = None) -> None:
     """Add ``--clock {zenoh,local,system}`` and ``--mission-start``; ``local`` says what the
-    local time line is here."""
-    parser.add_argument("--clock", choices=CLOCK_SOURCES, default=default,
+    local time line is here; ``extra`` adds the command's own sources (name -> meaning)."""
+    more = dict(extra or {})
+    parser.add_argument("--clock", choices=(*CLOCK_SOURCES, *more), default=default,
                         help="where time comes from: zenoh = the swarm's shared simulated "
                         f"clock (the world's clock master); local = {local}; system = UTC "
-                        "counted from --mission-start (real vehicles) [%(default)s]")
+                        "counted from --mission-start (real vehicles)"
+                        + "".join(f"; {k} = {v}" for k, v in more.items())
+                        + " [%(default)s]")
     parser.add_argument("--mission-start", metavar="UTC", default="",
                         help="with --clock system: the mission's start, shared by every "
                         "process (UNIX seconds or ISO 8601, e.g. 2026-12-16T10:00:00Z); "

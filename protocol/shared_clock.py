@@ -1,6 +1,8 @@
 """One simulated clock for a whole swarm of processes, shared over Zenoh.
 
-* :class:`ClockMaster` (in the world process) owns a :class:`~protocol.clock.ScaledClock`.
+* :class:`ClockMaster` (in the world process) owns a clock: a
+  :class:`~protocol.clock.ScaledClock`, a :class:`~protocol.clock.SystemClock` or a
+  :class:`~protocol.vehicle_clock.VehicleClock`.
   It publishes a ``ClockTick`` on the mission's ``clock`` key at a steady wall rate
   (``tick_hz``) and at once on every hold or release, and it subscribes to
   ``clock/hold/*`` so that remote holders freeze it.
@@ -51,7 +53,7 @@ from typing import Any
 
 import zenoh
 
-from protocol.clock import ScaledClock, StopFlag, SystemClock
+from protocol.clock import MasterClock, StopFlag
 from protocol.errors import ClockError, KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind
 from protocol.messages import ClockHold, ClockTick, HoldReason, decode, encode
@@ -66,7 +68,8 @@ def _us(t_s: float) -> int:
 
 
 class ClockMaster:
-    """The swarm's clock master: a ScaledClock published over Zenoh.
+    """The swarm's clock master: a clock (a ScaledClock, a SystemClock, a
+    :class:`~protocol.vehicle_clock.VehicleClock`) published over Zenoh.
 
     It implements the :class:`~protocol.clock.Clock` protocol itself (the world reads
     time from it). ``uav_ids``: if given, holds from other UAVs are rejected (counted).
@@ -78,7 +81,7 @@ class ClockMaster:
         self,
         session: zenoh.Session,
         keys: KeySpace,
-        clock: ScaledClock | SystemClock,
+        clock: MasterClock,
         *,
         lockstep: bool = False,
         tick_hz: float = 50.0,

@@ -5,9 +5,20 @@ Flags, configuration and the process's life (signals, files) around
 
 * it is the **clock master** (:class:`protocol.shared_clock.ClockMaster`): ``ClockTick`` on
   ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*`` (``--lockstep``);
-* it subscribes to ``truth/*`` (``VehicleTruth`` from the vehicle simulators), feeds every
-  valid sample to the model with the shared sim time, and publishes each triggered
-  reading as a ``DetectorReading`` on ``detect/<uav>``;
+* the vehicles' truth (``--truth``): ``zenoh`` subscribes to ``truth/*`` (``VehicleTruth``
+  from the vehicle simulators); ``mavlink`` reads each vehicle's GLOBAL_POSITION_INT and
+  HEARTBEAT over its SERIAL2, ``tcp:127.0.0.1:<P + 3 + 10 * I>`` with ``P`` =
+  ``--mavlink-base-port`` (real ArduPilot SITL; vehicle ``I`` is system ``I + 1``;
+  :mod:`sitl_sim.world.mavlink_truth`). Every valid sample goes to the model with the
+  shared sim time, and each triggered reading is published as a ``DetectorReading`` on
+  ``detect/<uav>``;
+* ``--clock vehicles`` (with ``--truth mavlink``): the master clock follows the vehicles'
+  own simulated time (:class:`protocol.vehicle_clock.VehicleClock`, vehicle 0 its
+  reference, the next one if it goes silent), held at 0 until SIGUSR1 starts it (the
+  launcher's signal that start-up is over); ``--speedup`` is then only the rate assumed
+  until one is measured, and there is no ``--lockstep`` or ``--start-speedup`` (the
+  vehicles free-run). ``world.json``'s ``clock.vehicle_clock`` has each vehicle's rate
+  relative to the reference and its largest drift;
 * bad messages (undecodable, wrong type, key/uav mismatch, unknown uav, out of area) are
   dropped, counted and logged (rate-limited), never fatal;
 * the mission comes from :func:`protocol.mission.resolve_mission` (``--scenario`` with
@@ -50,6 +61,7 @@ from protocol.errors import ProtocolError
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
 from protocol.mission import AREA_AGENT_FIELDS, Mission, resolve_mission, split_agent_set
+from protocol.vehicle_clock import VehicleClock
 from protocol.zenoh_cfg import (
     ZenohConfig,
     add_zenoh_arguments,
@@ -87,7 +99,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this many decision steps (default: until signalled)")
     parser.add_argument("--out", default="world-out", help="output directory for world.json")
     add_clock_argument(parser, default="zenoh", local="the same (the world's clock is the "
-                       "master)")
+                       "master)", extra={"vehicles": "the vehicles' own simulated time "
+                                         "(needs --truth mavlink; held at 0 until SIGUSR1)"})
+    parser.add_argument("--truth", choices=("zenoh", "mavlink"), default="zenoh",
+                        help="where the vehicles' positions come from: zenoh = truth/<I> "
+                        "from the bundled simulators; mavlink = each vehicle's SERIAL2 "
+                        "(real ArduPilot SITL) [%(default)s]")
+    parser.add_argument("--mavlink-base-port", type=int, default=5760, metavar="P",
+                        help="--truth mavlink: instance 0's SERIAL0 port; vehicle I's "
+                        "SERIAL2 is tcp:127.0.0.1:P+3+10*I [%(default)s]")
     add_zenoh_arguments(parser)
     parser.add_argument("--config", help="TOML file with a [world] table")
     add_set_argument(parser, "world")
@@ -130,6 +150,25 @@ def origin_overrides(text: str | None) -> dict[str, float]:
     return {"origin_lat_deg": lat, "origin_lon_deg": lon, "origin_alt_m": alt}
 
 
+def check_vehicle_flags(args: argparse.Namespace) -> None:
+    """``--truth``, ``--mavlink-base-port`` and ``--clock vehicles`` fit together;
+    ``ConfigError`` naming the flag."""
+    if not 1 <= args.mavlink_base_port <= 65535 - 3 - 10 * 255:
+        raise ConfigError(f"--mavlink-base-port: {args.mavlink_base_port} is not a port "
+                          "with room for the vehicles' SERIAL2 ports above it")
+    if args.clock != "vehicles":
+        return
+    if args.truth != "mavlink":
+        raise ConfigError("--clock vehicles: needs --truth mavlink (the clock follows the "
+                          "vehicles' time_boot_ms read over MAVLink)")
+    if args.lockstep:
+        raise ConfigError("--clock vehicles: no --lockstep (free-running vehicles cannot be "
+                          "held)")
+    if args.start_speedup is not None:
+        raise ConfigError("--start-speedup: --clock vehicles holds the clock at 0 until "
+                          "SIGUSR1, the vehicles run at their own speedup")
+
+
 def run(args: argparse.Namespace) -> int:
     if args.list_config:
         for name, default, unit, meaning in describe(WorldConfig):
@@ -149,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
         start_unix_s = clock_start_from_args(args)
         if start_unix_s is not None and (args.lockstep or speedup != 1.0):
             raise ConfigError("--clock system runs at real time: no --lockstep or --speedup")
+        check_vehicle_flags(args)
         keys = KeySpace(args.mission)
         out_dir = Path(args.out)
         # the run record goes to a file as it grows: flat memory over a long run
@@ -180,7 +220,19 @@ def run(args: argparse.Namespace) -> int:
             intel_path = out_dir / "intel.json"
             intel_of(scenario, args.seed).write_json(intel_path)
         clock: Any = ScaledClock(start_speedup, max_hold_wall_s=wcfg.max_hold_wall_s)
-        if start_unix_s is not None:
+        if args.clock == "vehicles":
+            vclock = clock = VehicleClock(model.uav_ids, speedup_hint=speedup)
+
+            def _start() -> None:  # from a thread, not the handler (the clock's lock)
+                while not stop.is_set():
+                    if go.wait(0.2):
+                        vclock.start()
+                        log.info("start-up over: the swarm clock follows vehicle %s from "
+                                 "now", vclock.reference)
+                        return
+
+            threading.Thread(target=_start, name="world-go", daemon=True).start()
+        elif start_unix_s is not None:
             # real time: the detector stand-in of a real deployment; targets start moving
             # at the mission start
             clock = SystemClock(start_unix_s)
@@ -198,9 +250,11 @@ def run(args: argparse.Namespace) -> int:
                         return
 
             threading.Thread(target=_go, name="world-go", daemon=True).start()
-        proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep)
+        proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep,
+                            truth=args.truth, mavlink_base_port=args.mavlink_base_port)
         print(json.dumps({"ready": True, "mission": args.mission, "uavs": list(model.uav_ids),
                           "speedup": speedup, "lockstep": bool(args.lockstep),
+                          "clock": args.clock, "truth": args.truth,
                           "step_s": model.step_s,
                           "intel": None if intel_path is None else str(intel_path),
                           "listen": list(zcfg.listen),

@@ -117,6 +117,16 @@ class WorldConfig:
         default=500.0,
         metadata=doc("ground speeds above this are rejected as invalid", "m/s", lo=1.0),
     )
+    mavlink_position_hz: float = field(
+        default=10.0,
+        metadata=doc("--truth mavlink: GLOBAL_POSITION_INT rate asked of each vehicle",
+                     "Hz (vehicle)", lo=0.1, hi=100.0),
+    )
+    mavlink_time_hz: float = field(
+        default=4.0,
+        metadata=doc("--truth mavlink: SYSTEM_TIME rate asked of each vehicle",
+                     "Hz (vehicle)", lo=0.1, hi=50.0),
+    )
 
 
 @dataclass(frozen=True)
@@ -300,15 +310,23 @@ class WorldModel:
                 ok.append(i)
         if not ok:
             return out
-        lat = np.array([samples[i].lat_deg for i in ok], dtype=np.float64)
-        lon = np.array([samples[i].lon_deg for i in ok], dtype=np.float64)
-        alt = np.array([samples[i].alt_m for i in ok], dtype=np.float64)
         try:
-            n_a, e_a, d_a = (np.atleast_1d(v) for v in self.frame.latlon_to_ned(lat, lon, alt))
-        except GeodesyError:  # not expected after the checks above; drop the batch whole
-            for _ in ok:
-                self.reject("invalid")
-            return out
+            n_a, e_a, d_a = self._to_ned(samples, ok)
+        except GeodesyError:
+            # a point the area's frame cannot take (half a world away: a vehicle's position
+            # before its first fix): convert one by one, reject only those
+            good = []
+            for i in ok:
+                try:
+                    self._to_ned(samples, [i])
+                except GeodesyError:
+                    self.reject("invalid")
+                else:
+                    good.append(i)
+            if not good:
+                return out
+            ok = good
+            n_a, e_a, d_a = self._to_ned(samples, ok)
         inside = np.atleast_1d(self.frame.contains_ned(n_a, e_a))
         ix_a = np.zeros(len(ok), dtype=np.int64)
         iy_a = np.zeros(len(ok), dtype=np.int64)
@@ -330,6 +348,16 @@ class WorldModel:
             north, east, down = float(n_a[j]), float(e_a[j]), float(d_a[j])
             out[i] = self._fold(s, st, (int(ix_a[j]), int(iy_a[j])), north, east, down, now_s)
         return out
+
+    def _to_ned(self, samples: Sequence[TruthSample], idx: Sequence[int]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """North, east, down (m, each (len(idx),)) of ``samples[idx]`` in the area's frame;
+        :class:`GeodesyError` if one of them is not representable."""
+        lat = np.array([samples[i].lat_deg for i in idx], dtype=np.float64)
+        lon = np.array([samples[i].lon_deg for i in idx], dtype=np.float64)
+        alt = np.array([samples[i].alt_m for i in idx], dtype=np.float64)
+        n, e, d = self.frame.latlon_to_ned(lat, lon, alt)
+        return np.atleast_1d(n), np.atleast_1d(e), np.atleast_1d(d)
 
     def _fold(
         self, s: TruthSample, st: _UavTrack, cell: tuple[int, int], north: float, east: float,

@@ -1,9 +1,15 @@
 """The world process's I/O around a :class:`~sitl_sim.world.model.WorldModel`: the clock
-master, the ``truth/*`` intake and the ``detect/<uav>`` readings.
+master, the truth intake and the ``detect/<uav>`` readings.
 
 :class:`WorldProcess` is the clock master (:class:`protocol.shared_clock.ClockMaster`:
-``ClockTick`` on ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*``). Zenoh's
-callback thread only queues ``truth/*`` samples; the loop (:meth:`WorldProcess.run`) folds
+``ClockTick`` on ``clock`` at ``tick_hz``, remote lockstep holds on ``clock/hold/*``), over a
+scaled, a UTC or a vehicle-driven clock (:class:`protocol.vehicle_clock.VehicleClock`). The
+vehicles' truth comes from one of two sources (``truth``): ``"zenoh"``, the simulators'
+``VehicleTruth`` on ``truth/*`` (Zenoh's callback thread only queues them), or
+``"mavlink"``, each vehicle's GLOBAL_POSITION_INT over its SERIAL2
+(:class:`~sitl_sim.world.mavlink_truth.MavlinkTruth`, whose thread queues ready
+:class:`~sitl_sim.world.model.TruthSample` s, timed by the vehicle clock when it is the
+master's, else at receipt). The loop (:meth:`WorldProcess.run`) folds
 what arrives within ``batch_wall_s`` as one batch (one geodetic conversion), publishes each
 triggered reading as a ``DetectorReading`` on ``detect/<uav>`` (the agents' detector input,
 the one a real sensor uses: the footprint's cells, each detection at its cell's centre
@@ -24,16 +30,19 @@ import queue
 import threading
 import time
 from collections import Counter, deque
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import numpy as np
 import zenoh
 
-from protocol.clock import ScaledClock, SystemClock
+from protocol.clock import MasterClock, SystemClock
 from protocol.errors import KeyExprError, MessageError
 from protocol.keys import KeySpace, Kind, hist_params
 from protocol.messages import DetectorReading, TruthTargets, VehicleTruth, decode, encode
 from protocol.shared_clock import ClockMaster
+from protocol.vehicle_clock import VehicleClock
+from sitl_sim.world.mavlink_truth import MavlinkTruth, ReceiptTime, TimeSource
 from sitl_sim.world.model import SensingEvent, TruthSample, WorldModel
 
 #: the sensor id of the world's stand-in detector in its DetectorReadings
@@ -47,6 +56,11 @@ QUEUE_MAX = 10_000
 RECENT_READINGS = 64
 #: at most this many queued samples are folded per batch (one geodetic conversion each)
 BATCH_MAX = 256
+
+#: where the vehicles' truth comes from: the simulators' ``truth/*``, or MAVLink (SERIAL2)
+TruthSourceName = Literal["zenoh", "mavlink"]
+#: one queued truth input: a ``truth/*`` message (key, payload, wall) or a ready sample
+_Item = tuple[str, bytes, float] | TruthSample
 
 
 class _Limiter:
@@ -70,14 +84,18 @@ class WorldProcess:
         session: zenoh.Session,
         keys: KeySpace,
         model: WorldModel,
-        clock: ScaledClock | SystemClock,
+        clock: MasterClock,
         *,
         lockstep: bool,
+        truth: TruthSourceName = "zenoh",
+        mavlink_base_port: int = 5760,
     ) -> None:
         self.session = session
         self.keys = keys
         self.model = model
-        self.queue: queue.Queue[tuple[str, bytes, float]] = queue.Queue(QUEUE_MAX)
+        self.truth = truth
+        self.clock = clock
+        self.queue: queue.Queue[_Item] = queue.Queue(QUEUE_MAX)
         self.limiter = _Limiter()
         self.published = 0
         self.publish_errors = 0
@@ -97,7 +115,16 @@ class WorldProcess:
             )
             for u in model.uav_ids
         }
-        self._sub = session.declare_subscriber(keys.wildcard(Kind.TRUTH), self._on_truth)
+        self._sub = (session.declare_subscriber(keys.wildcard(Kind.TRUTH), self._on_truth)
+                     if truth == "zenoh" else None)
+        self.mavlink: MavlinkTruth | None = None
+        if truth == "mavlink":
+            times: TimeSource = (clock if isinstance(clock, VehicleClock)
+                                 else ReceiptTime(self.master))
+            self.mavlink = MavlinkTruth(model.uav_ids, times, self._on_sample,
+                                        base_port=mavlink_base_port,
+                                        position_hz=model.cfg.mavlink_position_hz,
+                                        time_hz=model.cfg.mavlink_time_hz)
         # each UAV's recent readings, asked again by an agent that missed one
         self.recent: dict[int, deque[tuple[int, bytes]]] = {
             u: deque(maxlen=RECENT_READINGS) for u in model.uav_ids}
@@ -114,6 +141,12 @@ class WorldProcess:
         try:
             self.queue.put_nowait((str(sample.key_expr), sample.payload.to_bytes(),
                                    time.monotonic()))
+        except queue.Full:
+            self.overflow += 1  # only this thread writes it
+
+    def _on_sample(self, s: TruthSample) -> None:  # the MAVLink thread: just enqueue
+        try:
+            self.queue.put_nowait(s)
         except queue.Full:
             self.overflow += 1  # only this thread writes it
 
@@ -171,10 +204,13 @@ class WorldProcess:
                            float(msg.alt_m), bool(msg.armed), float(msg.course_deg),
                            float(msg.groundspeed_mps))
 
-    def handle_batch(self, items: list[tuple[str, bytes]]) -> list[SensingEvent]:
-        """Decode, validate and fold truth messages in order; publish their readings."""
+    def handle_batch(self, items: Sequence[tuple[str, bytes] | TruthSample]
+                     ) -> list[SensingEvent]:
+        """Decode, validate and fold truth messages (``(key, payload)``) or ready samples
+        in order; publish their readings."""
         m = self.model
-        samples = [s for s in (self._decode(k, p) for k, p in items) if s is not None]
+        samples = [s for s in (it if isinstance(it, TruthSample) else self._decode(*it)
+                               for it in items) if s is not None]
         if not samples:
             return []
         before = Counter(m.rejected)
@@ -239,24 +275,26 @@ class WorldProcess:
             progress_every_s: float = 10.0) -> str:
         """Serve until ``stop`` is set or ``steps`` steps have passed; returns why it ended."""
         self.master.start()
+        if self.mavlink is not None:
+            self.mavlink.start()
         next_log = time.monotonic() + progress_every_s
         while not stop.is_set():
             try:
-                key, payload, _ = self.queue.get(timeout=0.02)
+                item = self.queue.get(timeout=0.02)
             except queue.Empty:
                 pass
             else:
                 # gather what arrives within batch_wall_s: one geodetic conversion per batch
-                batch = [(key, payload)]
+                batch = [_input(item)]
                 deadline = time.monotonic() + self.model.cfg.batch_wall_s
                 while len(batch) < BATCH_MAX:
                     left = deadline - time.monotonic()
                     try:
-                        key, payload, _ = (self.queue.get(timeout=left) if left > 0
-                                           else self.queue.get_nowait())
+                        item = (self.queue.get(timeout=left) if left > 0
+                                else self.queue.get_nowait())
                     except queue.Empty:
                         break
-                    batch.append((key, payload))
+                    batch.append(_input(item))
                 try:
                     self.handle_batch(batch)
                 except Exception:  # a bug must not take the swarm's clock down with it
@@ -280,7 +318,14 @@ class WorldProcess:
     def result(self, why: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         """``world.json``: the model's report + clock + I/O counters."""
         out = self.model.report()
+        out["truth"] = self.truth
         out["clock"] = self.master.stats()
+        if isinstance(self.clock, VehicleClock):
+            out["clock"]["vehicle_clock"] = self.clock.stats()
+        dropped = 0
+        if self.mavlink is not None:
+            out["mavlink_truth"] = mt = self.mavlink.stats()
+            dropped = mt["total"].get("foreign", 0) + mt["total"].get("rx_errors", 0)
         if self.overflow:
             out["rejected"]["overflow"] = self.overflow
             out["rejected_total"] += self.overflow
@@ -300,18 +345,33 @@ class WorldProcess:
             "min_separation_m": out["min_separation_m"],
             "clock_holds": out["clock"]["remote_holds"],
             "clock_hold_timeouts": out["clock"]["hold_timeouts"],
-            "rejected_total": out["rejected_total"] + sum(out["clock"]["rejected"].values()),
+            "rejected_total": (out["rejected_total"] + sum(out["clock"]["rejected"].values())
+                               + dropped),
         }
+        if isinstance(self.clock, VehicleClock):
+            out["final"]["max_offset_drift_s"] = out["clock"]["vehicle_clock"][
+                "max_offset_drift_s"]
         if extra:
             out.update(extra)
         return out
 
     def close(self) -> None:
+        if self.mavlink is not None:
+            self.mavlink.close()
         self.master.close()
         entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.Publisher] = [
-            self._sub, self._readings_q, *self._pubs.values()]
+            self._readings_q, *self._pubs.values()]
+        if self._sub is not None:
+            entities.append(self._sub)
         for ent in entities:
             try:
                 ent.undeclare()
             except Exception:  # the session may already be closing
                 pass
+
+
+def _input(item: _Item) -> tuple[str, bytes] | TruthSample:
+    """A queued item as :meth:`WorldProcess.handle_batch` takes it."""
+    if isinstance(item, TruthSample):
+        return item
+    return item[0], item[1]
