@@ -257,8 +257,10 @@ TABLES = ("scenario", "search", "agent", "intel", "area")
 
 @dataclass(frozen=True)
 class AreaAgentConfig:
-    """The agent settings that belong to the area's cells: every process of a mission uses
-    the same (the agent decides, the world senses and a simulated vehicle holds there).
+    """The agent settings that belong to the area's cells and airframes, which every process
+    of a mission shares: where a cell counts as reached (the agent decides, the world senses
+    and a simulated vehicle holds there) and the swarm's vertical give-way rule (every agent
+    must apply the same for the higher id to be the one that climbs).
 
     A scenario file's ``[agent]`` table holds these fields only; ``--agent-set`` sets them on
     every command that has the flag."""
@@ -268,6 +270,22 @@ class AreaAgentConfig:
         metadata=doc("a cell is reached when the vehicle is this close to its centre "
                      "(horizontal): the agent decides there and the world's detector stand-in "
                      "senses; below half a cell", "m", lo=1.0),
+    )
+    avoid_offset_m: float = field(
+        default=120.0,
+        metadata=doc("vertical offset of the give-way rule: the higher UAV id climbs this "
+                     "much while its planned legs pass near a peer's (avoid_near_m) or a "
+                     "peer's reported path comes within the search's min_separation_m + "
+                     "separation_margin_m; 0 turns the rule off (size it to the airframe's "
+                     "climb rate: the climb should take well under a step)", "m",
+                     lo=0.0, hi=1000.0),
+    )
+    avoid_near_m: float = field(
+        default=1200.0,
+        metadata=doc("fly the next leg avoid_offset_m higher when this UAV's next two planned "
+                     "legs pass this close to a lower-id peer's planned legs (one step "
+                     "before, at or after): the climb is done before the legs meet", "m",
+                     lo=0.0),
     )
 
 

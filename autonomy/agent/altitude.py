@@ -1,7 +1,8 @@
 """The altitude offset the agent flies above ``alt_m``: the plan's and the reactive layer's.
 
-Pure (no sockets, no clock: every call takes the sim time). Two reasons make a UAV fly
-``avoid_offset_m`` higher, and it flies the higher of the two offsets:
+Pure (no sockets, no clock: every call takes the sim time). Two reasons make a UAV fly the
+mission's ``avoid_offset_m`` (:class:`protocol.mission.AreaAgentConfig`) higher, and it flies
+the higher of the two offsets:
 
 * **the plan's** (:meth:`AltitudeKeeper.after_plan`): a decision's next legs pass within
   ``avoid_near_m`` of a lower-id peer's planned legs (:meth:`AgentCore.decide
@@ -29,6 +30,7 @@ from autonomy.core.planner import UavState
 from protocol.errors import ProtocolError
 from protocol.geodesy import AreaFrame, LocalLinear
 from protocol.messages import AgentState
+from protocol.mission import AreaAgentConfig
 from protocol.search import SearchConfig
 
 #: sim seconds between two checks of the reactive layer
@@ -40,15 +42,16 @@ class AltitudeKeeper:
     cell centres, ``step_s`` the decision step (the paced speed is one cell a step)."""
 
     def __init__(self, uav: int, frame: AreaFrame, centres: CellCentres,
-                 search: SearchConfig, cfg: AgentConfig, *, step_s: float) -> None:
+                 search: SearchConfig, cfg: AgentConfig, swarm: AreaAgentConfig, *,
+                 step_s: float) -> None:
         self.uav = uav
         self.frame = frame
         self.centres = centres
-        self.offset_m = cfg.avoid_offset_m
+        self.offset_m = swarm.avoid_offset_m
         lookahead_s = cfg.avoid_lookahead_steps * step_s
         self.avoider = Avoider(
             uav, min_separation_m=search.min_separation_m, margin_m=search.separation_margin_m,
-            offset_m=cfg.avoid_offset_m, lookahead_s=lookahead_s, clear_s=lookahead_s,
+            offset_m=swarm.avoid_offset_m, lookahead_s=lookahead_s, clear_s=lookahead_s,
             speed_mps=frame.cell_m / step_s)
         w_m, h_m = frame.shape[0] * frame.cell_m, frame.shape[1] * frame.cell_m
         self._lin = LocalLinear.at(frame, *frame.ned_to_latlon(h_m / 2, w_m / 2)[:2])

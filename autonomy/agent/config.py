@@ -105,6 +105,13 @@ class AgentConfig:
     ack_retries: int = field(
         default=3, metadata=doc("re-sends of a command whose ACK is missing", "", lo=0, hi=20)
     )
+    airborne_alt_m: float = field(
+        default=5.0,
+        metadata=doc("the agent commands its vehicle only once it is this high above home "
+                     "(GLOBAL_POSITION_INT.relative_alt): a copter in GUIDED on the ground "
+                     "takes off only with MAV_CMD_NAV_TAKEOFF, and a setpoint sent before it "
+                     "would spoil the take-off", "m", lo=0.0, hi=1000.0),
+    )
     params_timeout_wall_s: float = field(
         default=5.0,
         metadata=doc("at each new link, wait this long for the vehicle's parameters (speed "
@@ -142,21 +149,6 @@ class AgentConfig:
                      "HOME_POSITION, BATTERY_STATUS) on its link", ""),
     )
     # --- reactive separation (autonomy.agent.avoid)
-    avoid_offset_m: float = field(
-        default=120.0,
-        metadata=doc("vertical offset of the reactive separation layer: the higher UAV id "
-                     "climbs this much while its planned legs pass near a peer's "
-                     "(avoid_near_m) or a peer's reported path comes within the search's "
-                     "min_separation_m + separation_margin_m; 0 turns the layer off", "m",
-                     lo=0.0, hi=1000.0),
-    )
-    avoid_near_m: float = field(
-        default=1200.0,
-        metadata=doc("fly the next leg avoid_offset_m higher when this UAV's next two planned "
-                     "legs pass this close to a lower-id peer's planned legs (one step "
-                     "before, at or after): the climb is done before the legs meet", "m",
-                     lo=0.0),
-    )
     avoid_lookahead_steps: float = field(
         default=2.0,
         metadata=doc("how far ahead the reactive layer predicts the paths (and how long a "

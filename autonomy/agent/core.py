@@ -44,7 +44,7 @@ from autonomy.core.separation import near_peers
 from autonomy.errors import AgentError
 from protocol.geodesy import AreaFrame
 from protocol.messages import AgentState, DetectorReading
-from protocol.mission import decision_step
+from protocol.mission import AreaAgentConfig, decision_step
 from protocol.search import SearchConfig
 
 
@@ -96,12 +96,15 @@ class AgentCore:
         start: UavState,
         horizon: int | None = None,
         detector: DetectorContext | None = None,
+        swarm: AreaAgentConfig | None = None,
     ) -> None:
         if not 0 <= uav < n_uavs:
             raise AgentError(f"uav {uav} is not in [0, {n_uavs})")
         self.uav = int(uav)
         self.n_uavs = int(n_uavs)
         self.cfg = cfg
+        #: the mission's settings every agent shares (the give-way rule)
+        self.swarm = swarm if swarm is not None else AreaAgentConfig()
         self.search_cfg = search_cfg
         self.horizon = horizon
         self.merge = MergedCIM(base, step_s=step_s, n_uavs=n_uavs, cfg=cfg)
@@ -118,7 +121,7 @@ class AgentCore:
         self.centres = CellCentres(frame)
         #: the altitude offset flown: the plan's and the reactive layer's
         self.altitude = AltitudeKeeper(self.uav, frame, self.centres, search_cfg, cfg,
-                                       step_s=self.step_s)
+                                       self.swarm, step_s=self.step_s)
         #: the cell the vehicle is flying to (its state on arrival)
         self.target: UavState = start
         self.peer_plans: dict[int, Plan] = {}
@@ -252,12 +255,12 @@ class AgentCore:
         ``avoid_near_m`` of the next two legs of plan ``pl``, made at step ``g`` from
         ``state``: the higher id flies those legs at its vertical offset, with a leg's time
         to climb."""
-        if self.cfg.avoid_offset_m <= 0:
+        if self.swarm.avoid_offset_m <= 0:
             return ()
         lower = {u: [p.state_at(g + m) for m in range(-1, 3)]
                  for u in peers_used if u < self.uav and (p := self.peer_plans.get(u))}
         return near_peers(self.uav, state, np.asarray(pl.cells), lower, 2,
-                          self.cfg.avoid_near_m / self.cell_m)
+                          self.swarm.avoid_near_m / self.cell_m)
 
     # ------------------------------------------------------------------ guidance
     def first_leg(self) -> tuple[tuple[float, float], float]:

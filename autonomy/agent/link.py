@@ -358,6 +358,8 @@ class VehicleLink:
                 if self.streams.on_position(pos.time_boot_ms, wall):
                     log.warning("agent %d: the vehicle rebooted (time_boot_ms went back); "
                                 "asking for its streams again", self.uav)
+                if not self.commanding and self._airborne():
+                    self._update_commanding()
                 self._on_position(pos)
         elif t == "COMMAND_ACK":
             if m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -384,10 +386,25 @@ class VehicleLink:
             self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
             self.streams.restart(wall)
         self._ask_params(wall)
-        if tel.armed and tel.guided and tel.params_done:
+        self._update_commanding()
+
+    def _airborne(self) -> bool:
+        """The vehicle is at least ``airborne_alt_m`` above home (its last position)."""
+        pos = self.telemetry.pos
+        return pos is not None and pos[2] >= self.cfg.airborne_alt_m
+
+    def _update_commanding(self) -> None:
+        """Command while a fresh HEARTBEAT says armed and GUIDED, the parameters are read
+        and the vehicle is airborne; otherwise say why not."""
+        tel = self.telemetry
+        if not tel.fresh:
+            return
+        if tel.armed and tel.guided and tel.params_done and self._airborne():
             self._set_commanding(True, "armed, GUIDED")
         elif tel.armed and tel.guided:
-            self.status = AgentStatus.WAITING  # reading the vehicle's parameters first
+            # reading the vehicle's parameters first, or waiting for its take-off
+            self._set_commanding(False, "waiting for the take-off")
+            self.status = AgentStatus.WAITING
         else:
             why = "disarmed" if not tel.armed else f"mode {tel.mode_name()}"
             self._set_commanding(False, why)

@@ -124,7 +124,8 @@ class AgentProcess:
             future_s=cfg.detect_future_s)
         self.core = AgentCore(self.uav, scenario.n_uavs, base, search, cfg, frame=self.frame,
                               step_s=self.step_s, start=UavState(int(e[0]), int(e[1]), 0),
-                              detector=detector)
+                              detector=detector,
+                              swarm=mission.agent)
         self.keys = KeySpace(opts.mission)
         self.clock: AgentClock = make_clock(opts.clock, opts.mission_start_unix_s)
         self.stop = threading.Event()
@@ -215,7 +216,7 @@ class AgentProcess:
         if self.rejoin_pending:
             self.rejoin_pending = False
             self._rejoin(pos)
-        if self.cfg.avoid_offset_m > 0 and self.link.commanding:
+        if self.mission.agent.avoid_offset_m > 0 and self.link.commanding:
             self._avoid(pos)
         at = self.trigger.on_position(self.core.target, pos.lat_deg, pos.lon_deg, pos.wall,
                                       commanding=self.link.commanding)

@@ -17,7 +17,7 @@ from autonomy.core.planner import Plan, UavState, plan
 from autonomy.errors import AgentError
 from protocol.geodesy import AreaFrame
 from protocol.messages import AgentState, AgentStatus
-from protocol.mission import decision_step
+from protocol.mission import AreaAgentConfig, decision_step
 from protocol.search import SearchConfig
 
 SHAPE = (12, 10)
@@ -286,11 +286,11 @@ def test_invalid_batches_are_rejected_whole(obs: tuple, sender: int | None, reas
 # ---------------------------------------------------------------------- the agent core
 
 
-def _core(uav: int = 0, **kw: object) -> AgentCore:
+def _core(uav: int = 0, avoid_offset_m: float = 120.0, **kw: object) -> AgentCore:
     cfg = _cfg(**kw)
     start = UavState(uav * 4 + 1, 0, 0)
     return AgentCore(uav, N_UAVS, _base(), SearchConfig(), cfg, frame=FRAME, step_s=STEP_S,
-                     start=start)
+                     start=start, swarm=AreaAgentConfig(avoid_offset_m=avoid_offset_m))
 
 
 def _look(uav: int, step: int, cell: tuple[int, int], det: bool = False) -> Observations:
@@ -476,7 +476,7 @@ def test_a_decision_near_a_lower_id_peers_legs_climbs() -> None:
     core.on_peer_alive(0, True)
     assert core.on_peer_plan(_peer_plan(core, 0, g, UavState(5, 5, 0)), t) is None
     cmd = core.decide(t)
-    assert cmd.near_peers == (0,) and cmd.alt_offset_m == core.cfg.avoid_offset_m
+    assert cmd.near_peers == (0,) and cmd.alt_offset_m == core.swarm.avoid_offset_m
     core.on_peer_alive(0, False)  # gone: the next legs are clear again
     assert core.decide(t + STEP_S).alt_offset_m == 0.0
     off = _core(1, avoid_offset_m=0.0)  # the layer off: never near, never higher
@@ -497,11 +497,11 @@ def test_the_reactive_layer_climbs_for_a_lower_id_peer_head_on() -> None:
                     heading=4, status=AgentStatus.SEARCHING, armed=True, guided=True,
                     flight_mode=15)
     core.on_peer_state(st)  # coming south, straight at us, at our height
-    assert core.on_position(100.0, lat, lon, 120.0) == core.cfg.avoid_offset_m
+    assert core.on_position(100.0, lat, lon, 120.0) == core.swarm.avoid_offset_m
     assert core.altitude.alerts == 1
     assert core.on_position(100.5, lat, lon, 120.0) is None  # checked once a second
     cmd = core.decide(4.2 * STEP_S)  # a decision keeps the reactive climb
-    assert cmd.near_peers == () and cmd.alt_offset_m == core.cfg.avoid_offset_m
+    assert cmd.near_peers == () and cmd.alt_offset_m == core.swarm.avoid_offset_m
 
 
 def test_rejoin_starts_from_the_vehicle_and_shares_the_recent_window() -> None:

@@ -631,8 +631,15 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
         veh.say(link, 1.3, lambda: link.telemetry.params_done, *values)
         assert link.telemetry.params == dict(zip(PLANE_PARAMS, (20, 60, 40, 150, 100),
                                                  strict=True))
-        veh.say(link, 1.4, lambda: link.commanding, _hb(True, 15))  # armed + GUIDED (Plane)
+        # armed + GUIDED (Plane) but still on the ground: no command before the take-off
+        ground = mavlink2.MAVLink_global_position_int_message(
+            4000, -353000000, 1492000000, 586_000, 2_000, 0, 0, 0, 0)
+        veh.say(link, 1.35, lambda: len(positions) == 1, _hb(True, 15), ground)
+        assert not link.commanding and link.status == AgentStatus.WAITING
+        veh.say(link, 1.4, lambda: link.commanding, mavlink2.MAVLink_global_position_int_message(
+            4500, -353000000, 1492000000, 700_000, 116_000, 0, 0, 0, 0))  # airborne
         assert link.commanding and link.status == AgentStatus.SEARCHING and c.link.resumes == 1
+        positions.clear()
         assert veh.heard(1) == ["STATUSTEXT"]
         act.maybe_resend(1.4, 2.0)  # commanding started: the target at once
         # a plane's guided point is DO_REPOSITION (COMMAND_INT), then the paced speed
