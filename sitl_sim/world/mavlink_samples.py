@@ -23,7 +23,11 @@ Pure (no sockets, no clock reads): :mod:`sitl_sim.world.mavlink_truth` is the I/
   sends ``s`` times as often per wall second); an interval does not survive a reboot. The
   requests start again (:meth:`IntervalRequests.restart`) on each new link, after a reboot
   (``time_boot_ms`` back) and when no position came for ``silent_wall_s`` while the link is
-  up.
+  up. What the vehicle streams unasked and the world does not read (a stock ArduPlane sends
+  some thirty messages a second of its clock on SERIAL2) is turned off, each message id once
+  per round as it is first seen (:meth:`IntervalRequests.quiet`: interval -1, after the
+  wanted requests; a refusal is only counted): at speedup 10 that halves what the world
+  parses.
 * :class:`LinkCounts` -- what one vehicle link counted.
 """
 
@@ -44,6 +48,11 @@ SYSTEM_TIME_ID = mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME
 REBOOT_BACK_MS = 1000
 #: a GLOBAL_POSITION_INT this close (deg) to latitude 0, longitude 0 holds no position yet
 NO_FIX_DEG = 0.01
+#: messages never turned off: the world reads them, or they are not streams
+NEVER_QUIET = frozenset({
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_COMMAND_ACK,
+    mavlink2.MAVLINK_MSG_ID_STATUSTEXT, POSITION_ID, SYSTEM_TIME_ID,
+})
 
 
 def course_speed(vx_cms: float, vy_cms: float) -> tuple[float, float]:
@@ -101,6 +110,8 @@ class LinkCounts:
     streams_refused: int = 0
     streams_unanswered: int = 0
     streams_reasked: int = 0
+    streams_quieted: int = 0
+    quiet_refused: int = 0
     reboots: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -127,6 +138,7 @@ class IntervalRequests:
     #: message id -> MAV_RESULT of the requests refused in this round
     refused: dict[int, int] = field(default_factory=dict)
     _queue: list[_Pending] = field(default_factory=list)
+    _quieted: set[int] = field(default_factory=set)
     _last_boot_ms: int | None = None
     _last_pos_wall: float = -math.inf
 
@@ -139,7 +151,18 @@ class IntervalRequests:
         """Ask for everything again from the first request (a new link, a reboot)."""
         self._queue = [_Pending(mid, iv) for mid, iv in self.wanted]
         self.refused = {}
+        self._quieted = set()
         self._last_pos_wall = wall
+
+    def quiet(self, msg_id: int) -> bool:
+        """A message the world does not read arrived: ask for it to stop (once per round,
+        after what is queued); True when a request was queued."""
+        if msg_id in self._quieted or msg_id in NEVER_QUIET or \
+                any(msg_id == mid for mid, _ in self.wanted):
+            return False
+        self._quieted.add(msg_id)
+        self._queue.append(_Pending(msg_id, -1.0))
+        return True
 
     def due(self, wall: float) -> tuple[int, float] | None:
         """The request to send now, ``(message id, interval_us)``, or None (waiting for an
@@ -160,10 +183,17 @@ class IntervalRequests:
 
     def on_ack(self, result: int) -> tuple[int, float] | None:
         """The COMMAND_ACK of ``SET_MESSAGE_INTERVAL``: it answers the request in flight.
-        Returns the refused request ``(message id, interval_us)``, else None."""
+        Returns the refused request ``(message id, interval_us)`` of a wanted stream, else
+        None (a refused :meth:`quiet` is only counted)."""
         if not self._queue or self._queue[0].tries == 0:
             return None  # not ours (a late duplicate)
         head = self._queue.pop(0)
+        if head.interval_us < 0:
+            if result == mavlink2.MAV_RESULT_ACCEPTED:
+                self.counts.streams_quieted += 1
+            else:
+                self.counts.quiet_refused += 1
+            return None
         if result == mavlink2.MAV_RESULT_ACCEPTED:
             self.counts.streams_asked += 1
             return None

@@ -13,7 +13,7 @@ model needs from each vehicle's SERIAL2 instead (ArduPilot SITL's ``tcp:127.0.0.
   GLOBAL_POSITION_INT at ``position_hz`` and SYSTEM_TIME at ``time_hz`` of the vehicle's
   clock with ``MAV_CMD_SET_MESSAGE_INTERVAL``, one request per ACK
   (:class:`~sitl_sim.world.mavlink_samples.IntervalRequests`; a refusal is logged and
-  counted);
+  counted), and turns off every other stream of the vehicle's as it first sees it;
 * every ``time_boot_ms`` (SYSTEM_TIME, GLOBAL_POSITION_INT) goes to the time source
   (:class:`TimeSource`: a :class:`~protocol.vehicle_clock.VehicleClock`, which maps it onto
   the swarm clock by the vehicle's own offset, or :class:`ReceiptTime`, the world clock's
@@ -26,8 +26,10 @@ model needs from each vehicle's SERIAL2 instead (ArduPilot SITL's ``tcp:127.0.0.
 Bad input is dropped and counted per link (:class:`~sitl_sim.world.mavlink_samples.LinkCounts`),
 never fatal: bytes the parser rejects (``rx_errors``), messages from another system or
 component (``foreign``), positions before the vehicle has one (``no_position``).
-One thread serves every link (``select`` over their sockets); :meth:`MavlinkTruth.poll` is
-one round of it, for tests.
+One thread serves every link (``select`` over their sockets), a round at most every
+``min_poll_wall_s`` (what arrives meanwhile is read at once: fewer wake-ups, measured 8 ->
+6 % of a core for three ArduPlanes at speedup 10, for at most that much more latency);
+:meth:`MavlinkTruth.poll` is one round of it, for tests.
 """
 
 from __future__ import annotations
@@ -135,6 +137,7 @@ class MavlinkTruth:
         time_hz: float = 4.0,
         backoff_min_wall_s: float = 0.2,
         backoff_max_wall_s: float = 5.0,
+        min_poll_wall_s: float = 0.005,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (position_hz > 0 and time_hz > 0):
@@ -144,6 +147,7 @@ class MavlinkTruth:
         self.base_port = int(base_port)
         self.backoff_min_wall_s = float(backoff_min_wall_s)
         self.backoff_max_wall_s = float(backoff_max_wall_s)
+        self.min_poll_wall_s = float(min_poll_wall_s)
         self._wall = wall
         wanted = wanted_intervals(position_hz, time_hz)
         self.links: dict[int, _VehicleLink] = {}
@@ -206,6 +210,7 @@ class MavlinkTruth:
                        msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), lk.sysid)
             return
         t = msg.get_type()
+        lk.requests.quiet(msg.get_msgId())
         if t == "GLOBAL_POSITION_INT":
             c.positions += 1
             lk.requests.on_position(wall)
@@ -281,12 +286,16 @@ class MavlinkTruth:
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            t0 = self._wall()
             try:
                 self.poll()
             except Exception:  # a bug must not stop the world's truth
                 self.internal_errors += 1
                 log.exception("MAVLink truth round failed")
                 self._stop.wait(0.1)
+            left = self.min_poll_wall_s - (self._wall() - t0)
+            if left > 0:
+                self._stop.wait(left)
 
     def start(self) -> MavlinkTruth:
         if self._thread is None:

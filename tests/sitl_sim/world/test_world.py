@@ -110,6 +110,19 @@ def test_bad_samples_are_rejected_and_counted() -> None:
     assert w.report()["rejected_total"] == 5
 
 
+def test_a_position_half_a_world_away_is_rejected_alone() -> None:
+    """A vehicle's position before its first fix (ArduPilot dead-reckons from lat 0, lon 0)
+    cannot be put in the area's frame: only that sample is rejected, not its batch."""
+    w = WorldModel(_small(), 1)
+    n, e = _centre(w, 2, 2)
+    lat, lon, _ = w.frame.ned_to_latlon(n, e)
+    far = TruthSample(1, 1.0, 0.0003, -0.00007, 0.1, False)
+    good = TruthSample(0, 1.0, float(lat), float(lon), ALT_M, True, 0.0, 40.0)
+    out = w.on_truths([far, good], 1.0)
+    assert out[0] is None and out[1] is not None and out[1].cell == (2, 2)
+    assert dict(w.rejected) == {"invalid": 1} and w.samples == 1
+
+
 def test_batch_equals_one_by_one() -> None:
     sc = _small()
     a, b = WorldModel(sc, 3), WorldModel(sc, 3)  # uav ids 0, 1
