@@ -107,7 +107,7 @@ class VehicleClock:
         silent_wall_s: float = 1.0,
         max_extrapolate_wall_s: float = 0.5,
         reboot_back_s: float = 1.0,
-        rate_hysteresis: float = 0.02,
+        rate_hysteresis: float = 0.005,
     ) -> None:
         if not (speedup_hint > 0 and math.isfinite(speedup_hint)):
             raise ValueError(f"speedup_hint must be > 0 and finite, got {speedup_hint}")

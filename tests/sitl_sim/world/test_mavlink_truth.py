@@ -3,6 +3,7 @@ against an in-process fake of ArduPilot's SERIAL2 (streams nothing until asked).
 
 from __future__ import annotations
 
+import argparse
 import math
 import queue
 import socket
@@ -13,12 +14,14 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
+from protocol.errors import ConfigError
 from protocol.keys import KeySpace
 from protocol.mavlink import MavLink, mavlink2
 from protocol.messages import ClockTick, DetectorReading, decode
 from protocol.mission import load_scenario
 from protocol.vehicle_clock import VehicleClock
 from protocol.zenoh_cfg import ZenohConfig, free_tcp_port, loopback_endpoint, open_session
+from sitl_sim.world.cli import add_arguments, check_vehicle_flags
 from sitl_sim.world.mavlink_samples import (
     IntervalRequests,
     LinkCounts,
@@ -432,3 +435,33 @@ def test_world_process_on_mavlink_truth_and_the_vehicle_clock(
     assert vc["started"] and vc["reference_uav"] == 0
     assert vc["vehicles"]["0"]["rate"] == pytest.approx(10.0, rel=0.05)
     assert out["trajectories"]["0"]["samples"] > 10 and out["rejected_total"] == 0
+
+
+# --------------------------------------------------------------------------- swarm world's flags
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--clock", "vehicles"], "--truth mavlink"),
+    (["--clock", "vehicles", "--truth", "mavlink", "--lockstep"], "--lockstep"),
+    (["--clock", "vehicles", "--truth", "mavlink", "--start-speedup", "1"], "--start-speedup"),
+    (["--truth", "mavlink", "--mavlink-base-port", "65000"], "--mavlink-base-port"),
+    (["--truth", "mavlink", "--mavlink-base-port", "0"], "--mavlink-base-port"),
+])
+def test_world_flags_that_do_not_fit_are_refused_naming_the_flag(argv: list[str],
+                                                                 needle: str) -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    with pytest.raises(ConfigError, match=needle):
+        check_vehicle_flags(parser.parse_args(argv))
+
+
+def test_world_flags_defaults_and_a_fitting_set() -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    a = parser.parse_args([])
+    assert (a.truth, a.clock, a.mavlink_base_port) == ("zenoh", "zenoh", 5760)
+    check_vehicle_flags(a)
+    b = parser.parse_args(["--truth", "mavlink", "--clock", "vehicles", "--speedup", "10",
+                           "--mavlink-base-port", "6260"])
+    check_vehicle_flags(b)
+    assert "vehicles" in parser.format_help()
