@@ -182,11 +182,81 @@ def check_speedup(speedup: float, achieved: Sequence[float]) -> None:
                         f"{ran}; try --speedup {fit:g}")
 
 
+#: the steps of one vehicle's preflight: (name, the command sent in it) -- a plane takes off
+#: in TAKEOFF mode and is put in GUIDED at altitude; a copter takes off in GUIDED
+_PLANE_STEPS = ("mode_takeoff", "arm", "climb", "mode_guided")
+_COPTER_STEPS = ("mode_guided", "arm", "takeoff", "climb")
+#: a command without an ACK after this long (wall) is sent again; a refused one after RETRY_S
+ACK_WAIT_S = 1.0
+RETRY_S = 1.0
+
+
+class _Preflight:
+    """One vehicle's preflight as a state machine that never blocks: the caller reads every
+    vehicle's link all the time (a real ArduPilot must not be left with a full TCP buffer)
+    and steps each machine."""
+
+    def __init__(self, p: UavPorts, g: GroundStation, frame: Frame, alt_m: float,
+                 t0: float) -> None:
+        self.p, self.g, self.frame, self.alt_m, self.t0 = p, g, frame, float(alt_m), t0
+        self.steps = _PLANE_STEPS if frame == "plane" else _COPTER_STEPS
+        self.k = 0
+        self.sent: tuple[int, float] | None = None  # (command, wall) awaiting its ACK
+        self.not_before = 0.0
+        self.result: PreflightResult | None = None
+
+    @property
+    def stage(self) -> str:
+        return self.steps[self.k] if self.k < len(self.steps) else "done"
+
+    def _command(self, stage: str) -> tuple[int, tuple[float, ...]]:
+        if stage == "mode_takeoff":
+            return mavlink2.MAV_CMD_DO_SET_MODE, (1, 13)
+        if stage == "mode_guided":
+            return mavlink2.MAV_CMD_DO_SET_MODE, (1, 15 if self.frame == "plane" else 4)
+        if stage == "arm":
+            return mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1,)
+        return mavlink2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.alt_m)
+
+    def step(self, now: float) -> None:
+        g, stage = self.g, self.stage
+        if stage == "done" or self.result is not None:
+            return
+        if stage == "climb":
+            pos = g.last.get("GLOBAL_POSITION_INT")
+            if pos is not None and pos.relative_alt / 1000.0 >= 0.8 * self.alt_m:
+                self.k += 1
+        elif self.sent is not None:
+            cmd, at = self.sent
+            results = [r for c, r in g.acks if c == cmd]
+            if results:
+                g.acks.clear()
+                self.sent = None
+                if results[-1] == mavlink2.MAV_RESULT_ACCEPTED:
+                    self.k += 1
+                else:  # not yet ("PreArm: ...", "Need Position Estimate"): again later
+                    self.not_before = now + RETRY_S
+                    if stage in ("takeoff",):
+                        self.k = self.steps.index("mode_guided")
+            elif now - at > ACK_WAIT_S:
+                self.sent = None
+        elif now >= self.not_before:
+            cmd, params = self._command(stage)
+            g.acks.clear()
+            g.send(command_long(g.target_system, mavlink2.MAV_COMP_ID_AUTOPILOT1, cmd,
+                                *params))
+            self.sent = (cmd, now)
+        if self.stage == "done":
+            pos = g.last["GLOBAL_POSITION_INT"]
+            self.result = PreflightResult(self.p.uav, True, now - self.t0,
+                                          f"GUIDED at {pos.relative_alt / 1000:.0f} m")
+
+
 def ardupilot_preflight(ports: Sequence[UavPorts], alts: Sequence[float], frame: Frame,
                         speedup: float, timeout_s: float) -> list[PreflightResult]:
     """Check the speedup, then arm, take off and enter GUIDED every vehicle (module
-    docstring); one :class:`PreflightResult` each. :class:`SitlError` if the speedup is not
-    held (nothing is armed then)."""
+    docstring), all at once, every link read all the time; one :class:`PreflightResult`
+    each. :class:`SitlError` if the speedup is not held (nothing is armed then)."""
     if len(alts) != len(ports):
         raise SitlError(f"preflight: {len(alts)} altitudes for {len(ports)} vehicles")
     t0 = time.monotonic()
@@ -195,62 +265,16 @@ def ardupilot_preflight(ports: Sequence[UavPorts], alts: Sequence[float], frame:
         for g in gcss:
             g.send(_interval(g, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 250_000.0))
         check_speedup(speedup, achieved_speedups(gcss))
-        stage = ["arm"] * len(ports)
-        done: list[PreflightResult | None] = [None] * len(ports)
+        machines = [_Preflight(p, g, frame, a, t0)
+                    for p, g, a in zip(ports, gcss, alts, strict=True)]
         deadline = t0 + timeout_s
-        next_try = [0.0] * len(ports)
-        while any(d is None for d in done) and time.monotonic() < deadline:
-            for k, (p, g, alt) in enumerate(zip(ports, gcss, alts, strict=True)):
-                if done[k] is not None:
-                    continue
-                g.pump(0.01)
-                now = time.monotonic()
-                if stage[k] == "arm" and now >= next_try[k]:
-                    next_try[k] = now + 1.0
-                    if _arm(g, frame, alt):
-                        stage[k] = "climb"
-                elif stage[k] == "climb":
-                    pos = g.last.get("GLOBAL_POSITION_INT")
-                    if pos is not None and pos.relative_alt / 1000.0 >= 0.8 * alt:
-                        stage[k] = "guided"
-                elif stage[k] == "guided" and now >= next_try[k]:
-                    next_try[k] = now + 1.0
-                    if frame == "copter" or _set_mode(g, 15):  # the plane's GUIDED
-                        pos = g.last["GLOBAL_POSITION_INT"]
-                        done[k] = PreflightResult(p.uav, True, now - t0,
-                                                  f"GUIDED at {pos.relative_alt / 1000:.0f} m")
-        return [d if d is not None else PreflightResult(
-                    p.uav, False, time.monotonic() - t0, f"stuck at {stage[k]} after "
-                    f"{timeout_s:.0f} s: last text {g.texts[-1:]}")
-                for k, (p, g, d) in enumerate(zip(ports, gcss, done, strict=True))]
+        while any(m.result is None for m in machines) and time.monotonic() < deadline:
+            for m in machines:
+                m.g.pump(0.005)
+                m.step(time.monotonic())
+        return [m.result if m.result is not None else PreflightResult(
+                    m.p.uav, False, time.monotonic() - t0, f"stuck at {m.stage} after "
+                    f"{timeout_s:.0f} s: last text {m.g.texts[-1:]}") for m in machines]
     finally:
         for g in gcss:
             g.close()
-
-
-def _set_mode(g: GroundStation, custom_mode: int) -> bool:
-    try:
-        return g.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, custom_mode,
-                         timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
-    except MavlinkError:
-        return False
-
-
-def _arm(g: GroundStation, frame: Frame, alt_m: float) -> bool:
-    """One try: the take-off mode, arm, and (copter) the take-off command; True once armed
-    and taking off. Refusals ("PreArm: ...", "Need Position Estimate") just mean later."""
-    try:
-        if frame == "plane":
-            if not _set_mode(g, 13):  # TAKEOFF
-                return False
-            return g.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1,
-                             timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
-        if not _set_mode(g, 4):  # the copter's GUIDED
-            return False
-        if g.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1,
-                     timeout_s=1.0) != mavlink2.MAV_RESULT_ACCEPTED:
-            return False
-        return g.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(alt_m),
-                         timeout_s=1.0) == mavlink2.MAV_RESULT_ACCEPTED
-    except MavlinkError:
-        return False
