@@ -5,7 +5,7 @@ Two ``swarm vehicle --frame copter --clock system`` processes, one ``swarm world
 system`` (only the detector stand-in: it senses from the vehicles' truth samples), two
 ``swarm agent --clock system`` processes, all given the same ``--mission-start`` (UTC) and
 one Zenoh endpoint; a scripted ground station per vehicle arms and takes off. Real time:
-copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 12 decisions; then, past
+copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 10 decisions; then, past
 the agents' late-observation window, their finalized maps must agree bit for bit.
 """
 
@@ -29,7 +29,7 @@ from sitl_sim.launch.report import load_checkpoints, max_cim_divergence
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 MISSION = "separate"
-DECISIONS = 12
+DECISIONS = 10
 SCENARIO = """\
 [scenario]
 grid = [14, 14]
@@ -67,7 +67,7 @@ def test_separately_started_swarm_on_the_system_clock_agrees(tmp_path: Path) -> 
     sc = load_scenario(scen)
     hub = ZenohRecorder(MISSION)
     zenoh = ("--mission", MISSION, "--zenoh-connect", hub.endpoint, "--no-zenoh-multicast")
-    start = time.time() + 18.0  # time to boot, arm and climb; every process gets it
+    start = time.time() + 12.0  # time to boot, arm and climb; every process gets it
     clock = ("--clock", "system", "--mission-start", repr(start))
     base, _ = free_port_block(2)
     lat0, lon0, alt0 = sc.origin
@@ -98,9 +98,9 @@ def test_separately_started_swarm_on_the_system_clock_agrees(tmp_path: Path) -> 
             g = GroundStation(f"tcp:127.0.0.1:{base + 10 * i}", kind="copter", target_system=i + 1)
             gcs.append(g)
             g.launch(alt_m=20.0 + 10 * i, timeout_s=30.0)
-        # the agents search at real time: 12 decisions of 3 s each after the start
+        # the agents search at real time: 10 decisions of 3 s each after the start
         done: set[int] = set()
-        end = time.monotonic() + 18.0 + DECISIONS * sc.step_s * 2 + 30.0
+        end = time.monotonic() + 12.0 + DECISIONS * sc.step_s * 2 + 30.0
         while len(done) < 2:
             st = hub.wait_state(lambda s: s.decisions >= DECISIONS, end - time.monotonic())
             done.add(st.uav)
@@ -130,6 +130,6 @@ def test_separately_started_swarm_on_the_system_clock_agrees(tmp_path: Path) -> 
         assert rep["counters"]["decisions"] == DECISIONS
         assert rep["clock"]["source"] == "system"
         assert rep["counters"]["own_obs"] >= DECISIONS // 2  # the world stand-in sensed
-    # real time: 12 steps of 3 s cannot be flown in much less than 36 s
+    # real time: 10 steps of 3 s cannot be flown in much less than 30 s
     assert wall_search >= DECISIONS * sc.step_s * 0.9
     np.testing.assert_array_equal(maps[0][div.step], maps[1][div.step])

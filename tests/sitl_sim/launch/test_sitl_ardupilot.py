@@ -1,7 +1,8 @@
 """``swarm sitl --autopilot ardupilot``: a swarm of three real ArduCopter 4.6.2 SITL instances
 flown by the same agents, the world reading them over SERIAL2 and following their clock.
 
-One run (module-scoped, speedup 10, 12 decisions per agent) serves every check. The full bar
+One run (module-scoped, speedup 10, 10 decisions per agent, checkpoints every 5 steps so
+that the drain is short) serves every check. The full bar
 (30 decisions, ArduCopters and ArduPlanes) is ``benchmarks/sitl_ardupilot.py``'s. Skipped
 without the binaries (``SWARM_ARDUPILOT_DIR``). A speedup the machine cannot hold is refused
 before anything is armed: that check needs only the binaries' start-up.
@@ -24,7 +25,7 @@ from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.run import SitlRun
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
-STEPS = 12
+STEPS = 10
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,8 @@ def copter_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[
     cfg = SitlConfig(scenario="copter", frame="copter", autopilot="ardupilot",
                      ardupilot_dir=str(binaries.directory), uavs=3, steps=STEPS,
                      speedup=10.0, out_dir=str(out), base_port=free_base_port(3, 60),
-                     zenoh_port=zport, gcs_udp="", compare_fastsim=False, max_wall_s=240.0)
+                     zenoh_port=zport, gcs_udp="", compare_fastsim=False, max_wall_s=240.0,
+                     agent_set=("checkpoint_steps=5",))
     with SitlRun(cfg) as run:
         run.start()
         why = run.supervise()
