@@ -45,8 +45,8 @@ from sitl_sim.ardupilot import ArduPilotInstance, Frame, free_instance
 M = mavlink2
 #: sim time over wall time of the real ArduPilot (ArduPlane's SITL holds about 10-12 here)
 SPEEDUP = 10.0
-#: the simulator's (it holds 20 here without effort)
-SIM_SPEEDUP = 20.0
+#: the simulator's (it holds 40 here without effort)
+SIM_SPEEDUP = 40.0
 #: ArduPilot SITL's default home (CMAC)
 HOME = (-35.363261, 149.165230, 584.0, 353.0)
 #: the simulator's settings that give it the stock ArduPilot 4.6.2 parameters

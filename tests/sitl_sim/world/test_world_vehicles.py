@@ -1,7 +1,7 @@
-"""``swarm world --truth mavlink --clock vehicles`` against a vehicle process: one real
-ArduPlane 4.6.2 SITL (``SWARM_ARDUPILOT_DIR``), and the bundled simulator.
+"""``swarm world --truth mavlink --clock vehicles`` against one real ArduPlane 4.6.2 SITL
+(``SWARM_ARDUPILOT_DIR``; the pure parts and a fake SERIAL2 are ``test_mavlink_truth.py``'s).
 
-One test body per backend: the vehicle boots at ``SPEEDUP``; the world reads it over
+The vehicle boots at ``SPEEDUP``; the world reads it over
 MAVLink, holds its clock at 0 until SIGUSR1, then its ticks follow the vehicle's own time.
 The test reads the vehicle's ``time_boot_ms`` on a link of its own and measures each tick's
 error against it; ``-s`` prints the figures (and the world's CPU).
@@ -114,29 +114,6 @@ def arduplane(tmp_path: Path) -> Iterator[Backend]:
     finally:
         _stop(p)
         log.close()
-
-
-@pytest.fixture
-def bundled(tmp_path: Path) -> Iterator[Backend]:
-    """The bundled simulator, ``swarm vehicle`` on its own clock. It has SERIAL0 and SERIAL1
-    only (no SERIAL2): the world reads its SERIAL1 (``--mavlink-base-port`` one below its
-    base port, so that base + 3 is its base + 2), the test its SERIAL0."""
-    lat, lon = _home()
-    while True:
-        base = free_tcp_port()
-        if base < 65000 and _free(base + 2):
-            break
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.Popen(
-        [sys.executable, "-m", "autonomy.cli", "vehicle", "--instance", "0", "--base-port",
-         str(base), "--speedup", f"{SPEEDUP:g}", "--no-gcs", "--clock", "local",
-         f"--home={lat:.7f},{lon:.7f},584,0"],
-        cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-        stderr=open(tmp_path / "vehicle.err", "wb"))  # noqa: SIM115 - the child holds it
-    try:
-        yield Backend(world_base_port=base - 1, probe_url=f"tcp:127.0.0.1:{base}", proc=p)
-    finally:
-        _stop(p)
 
 
 class Probe:
@@ -272,11 +249,6 @@ def _run_world(b: Backend, out: Path) -> None:
 @pytest.mark.slow
 def test_world_follows_a_real_arduplane(arduplane: Backend, tmp_path: Path) -> None:
     _run_world(arduplane, tmp_path)
-
-
-@pytest.mark.slow
-def test_world_follows_the_bundled_simulator(bundled: Backend, tmp_path: Path) -> None:
-    _run_world(bundled, tmp_path)
 
 
 def test_no_binaries_skips_naming_the_setting(monkeypatch: pytest.MonkeyPatch) -> None:
