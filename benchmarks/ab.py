@@ -5,7 +5,7 @@ its hypervisor steals up to 40 % of the CPU for minutes), so a speed claim is a 
 commits measured side by side: each commit is checked out once into its own worktree, then
 the command runs at A, B, A, B, ... (``--rounds`` pairs), each run in a fresh process, with
 its wall time, its CPU time (the children's user + system), the host's steal share over the
-run and a calibration kernel's time (:func:`sitl_sim.launch.hostload.calibration_ms`) taken
+run and a calibration kernel's time (:func:`sitl_sim.hostload.calibration_ms`) taken
 before every pair. It prints each run, the ratio B/A of the medians of wall and CPU time, and
 the per-pair ratios' spread; JSON to ``--out``.
 
@@ -33,7 +33,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_sim.launch.hostload import calibration_ms, cpu_share, read_cpu_times  # noqa: E402
+from sitl_sim.hostload import calibration_ms, cpu_share, read_cpu_times  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

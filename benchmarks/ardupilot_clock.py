@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 from protocol.mavlink.gcs import GroundStation  # noqa: E402
-from sitl_sim.launch.hostload import calibration_ms, cpu_share, read_cpu_times  # noqa: E402
+from sitl_sim.hostload import calibration_ms, cpu_share, read_cpu_times  # noqa: E402
 
 HOME = "-35.363261,149.165230,584,353"
 

@@ -26,9 +26,9 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol.config import load  # noqa: E402
+from sitl_sim.hostload import calibration_ms  # noqa: E402
 from sitl_sim.launch.ap_vehicles import free_base_port  # noqa: E402
 from sitl_sim.launch.config import SitlConfig  # noqa: E402
-from sitl_sim.launch.hostload import calibration_ms  # noqa: E402
 from sitl_sim.launch.ports import free_port_block  # noqa: E402
 from sitl_sim.launch.run import SitlRun  # noqa: E402
 

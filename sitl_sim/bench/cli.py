@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,9 +16,11 @@ from autonomy.core.baselines import METHODS
 from protocol.config import ConfigError, add_set_argument, set_overrides
 from protocol.mission import resolve_mission
 from sitl_sim.bench.runner import BENCH_METHODS, Stopwatch, Task, run_tasks
+from sitl_sim.bench.store import RunStore
 from sitl_sim.bench.summary import summarize, write_outputs
 from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep
 from sitl_sim.errors import SimError
+from sitl_sim.hostload import calibration_ms, cpu_share, read_cpu_times
 
 HELP = (
     "Run the §5 comparison in the fast simulation (defaults: the paper's scenario, "
@@ -47,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also run dmpc over a grid of lambda weightings; write "
                              "sweep.json/csv and sweep.png (targets found vs coverage)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--fresh", action="store_true",
+                        help="run every (method, seed) again, ignoring the runs kept in "
+                             "OUT/runs from an earlier, interrupted or finished, bench")
 
 
 def _grid(text: str) -> list[int]:
@@ -114,7 +121,14 @@ def _table(summary: dict[str, Any]) -> str:
     if summary.get("coverage_limit") is not None:
         lines.append(f"coverage limit of this footprint (every look on a new cell): "
                      f"{summary['coverage_limit']:.3f}")
-    lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s)")
+    t = summary.get("timing") or {}
+    host = t.get("host_cpu") or {}
+    cal = t.get("calibration_ms") or [None, None]
+    lines.append(f"wall {summary['wall_s']:.1f} s on {summary['workers']} worker(s), CPU "
+                 f"{t.get('cpu_s', float('nan')):.1f} s, host steal "
+                 f"{host.get('steal_pct', 'n/a')} %, calibration {cal[0]} / {cal[1]} ms "
+                 f"(before / after; runs made {t.get('runs_made')}, resumed "
+                 f"{t.get('runs_resumed')})")
     return "\n".join(lines)
 
 
@@ -156,29 +170,54 @@ def run(args: argparse.Namespace) -> int:
         print(f"swarm bench: {exc}", file=sys.stderr)
         return 2
 
+    # every finished run is kept in OUT/runs: the same command again resumes where it stopped
+    store = RunStore(Path(args.out) / "runs")
+    if args.fresh:
+        store.clear()
+    stored = [store.load(t) for t in tasks]
+    todo = [t for t, r in zip(tasks, stored, strict=True) if r is None]
+    if len(todo) < len(tasks):
+        print(f"swarm bench: resuming: {len(tasks) - len(todo)} of {len(tasks)} runs are in "
+              f"{store.directory} (--fresh to run them again)", file=sys.stderr)
+    cal0, cpu0, host0 = calibration_ms(), os.times(), read_cpu_times()
     watch = Stopwatch()
-    bar = tqdm(total=len(tasks), unit="run", disable=args.no_progress, file=sys.stderr)
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run",
+               disable=args.no_progress, file=sys.stderr)
 
     def on_result(key: str, r: Any) -> None:
         bar.set_postfix_str(f"{key} seed {r.seed}: {int(r.targets_found[-1])} found")
         bar.update(1)
 
     try:
-        results = run_tasks(tasks, workers=args.workers, on_result=on_result)
+        results = run_tasks(todo, workers=args.workers, on_result=on_result,
+                            on_task=store.save)
     finally:
         bar.close()
     wall_s = watch.elapsed_s()
+    cpu1, host1 = os.times(), read_cpu_times()
+    for t, r in zip(tasks, stored, strict=True):
+        if r is not None:
+            results.setdefault(t.key, []).append(r)
+    for rs in results.values():
+        rs.sort(key=lambda x: x.seed)
+    timing = {
+        "wall_s": round(wall_s, 3),
+        # this process and its workers, user + system (the workers are reaped by now)
+        "cpu_s": round(sum(cpu1[:4]) - sum(cpu0[:4]), 3),
+        "host_cpu": cpu_share(host0, host1),
+        "calibration_ms": [cal0, calibration_ms()],
+        "runs_made": len(todo),
+        "runs_resumed": len(tasks) - len(todo),
+    }
     main = {m: results[m] for m in methods}
     summary = summarize(
         main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
     )
     summary["seeds"] = seeds
-    if "bar" in summary and len(seeds) >= 100:
-        summary["bar"]["wall_lt_300s_for_100_seeds"] = wall_s < 300.0
+    summary["timing"] = timing
     if weightings:
         # the pool also ran the sweep: wall_s is not the plain comparison's
         summary["wall_includes_sweep_runs"] = len(tasks) - len(methods) * len(seeds)
-        summary.get("bar", {})["wall_lt_300s_for_100_seeds"] = None
     summary["scenario_source"] = str(args.scenario)
     paths = write_outputs(args.out, main, summary, scenario)
     if weightings:

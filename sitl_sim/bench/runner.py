@@ -53,8 +53,10 @@ def run_tasks(
     *,
     workers: int = 2,
     on_result: Callable[[str, RunResult], None] | None = None,
+    on_task: Callable[[Task, RunResult], None] | None = None,
 ) -> dict[str, list[RunResult]]:
-    """Run ``tasks`` (in ``workers`` processes; 1 = in this process).
+    """Run ``tasks`` (in ``workers`` processes; 1 = in this process); ``on_result(key,
+    result)`` and ``on_task(task, result)`` as each finishes (e.g. to store it).
 
     Returns ``{task.key: [RunResult sorted by seed]}``.
     """
@@ -63,21 +65,24 @@ def run_tasks(
     out: dict[str, list[RunResult]] = {}
     ordered = sorted(tasks, key=lambda t: (_COST_ORDER.get(t.method, 9), t.seed))
 
-    def take(key: str, r: RunResult) -> None:
+    def take(task: Task, key: str, r: RunResult) -> None:
         out.setdefault(key, []).append(r)
+        if on_task is not None:
+            on_task(task, r)
         if on_result is not None:
             on_result(key, r)
 
     if workers == 1:
         for t in ordered:
-            take(*_run_task(t))
-    else:
+            take(t, *_run_task(t))
+    elif ordered:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            pending = {pool.submit(_run_task, t) for t in ordered}
+            futures = {pool.submit(_run_task, t): t for t in ordered}
+            pending = set(futures)
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in done:
-                    take(*f.result())
+                    take(futures[f], *f.result())
     for rs in out.values():
         rs.sort(key=lambda r: r.seed)
     return out

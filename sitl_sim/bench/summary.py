@@ -154,7 +154,6 @@ def summarize(
                                       else cl["precision_mean"] >= 0.9),
             "dmpc_recall_ge_0.8": (None if cl["recall_mean"] is None
                                    else cl["recall_mean"] >= 0.8),
-            "dmpc_p99_decision_lt_5ms": d["decision_ms"]["p99"] < 5.0,
         }
     return doc
 

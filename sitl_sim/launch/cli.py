@@ -168,9 +168,11 @@ def summary(rep: dict[str, Any]) -> str:
                          f"{t['last_seen_step']}")
     host = rep.get("host_cpu")
     if host:
+        cal = rep.get("calibration_ms") or [None, None]
         lines.append(f"  host CPU        busy {host['busy_pct']:.0f}%, idle "
                      f"{host['idle_pct']:.0f}%, stolen by the hypervisor "
-                     f"{host['steal_pct']:.0f}%")
+                     f"{host['steal_pct']:.0f}%; the run's CPU {_fmt(rep.get('cpu_s'), '.0f')} s; "
+                     f"calibration {cal[0]} / {cal[1]} ms (before / after)")
     fast = rep.get("fastsim_dmpc")
     if fast:
         lines.append(f"  fastsim dmpc    targets {fast['targets_found']}, coverage "

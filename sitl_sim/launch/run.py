@@ -10,6 +10,7 @@ and the plots. Nothing here prints or exits; progress goes through callbacks.
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import threading
 import time
@@ -30,6 +31,7 @@ from protocol.mission import (
 )
 from sitl_sim.ardupilot import Frame, find_binaries
 from sitl_sim.errors import ArduPilotNotFound, SitlError
+from sitl_sim.hostload import CpuTimes, calibration_ms, cpu_share, read_cpu_times
 from sitl_sim.launch.ap_vehicles import ardupilot_preflight, wait_heartbeats
 from sitl_sim.launch.area_report import add_area_and_maps
 from sitl_sim.launch.config import SitlConfig
@@ -37,7 +39,6 @@ from sitl_sim.launch.files import (
     entry_homes,
     write_signing_key,
 )
-from sitl_sim.launch.hostload import CpuTimes, cpu_share, read_cpu_times
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.netns import LEASE_MS, Hosts, host_of
 from sitl_sim.launch.ports import UavPorts, check_ports_free, uav_ports
@@ -111,6 +112,10 @@ class SitlRun:
         self.t0_wall = time.monotonic()
         self.t_started: float | None = None
         self.cpu_at_start: CpuTimes | None = None
+        #: the calibration kernel's time before the run (ms), and this process's and its
+        #: children's CPU times then (os.times)
+        self.calibration_at_start_ms = calibration_ms()
+        self.os_times_at_start = os.times()
         self.ended_by = "not started"
         self.events: list[str] = []
         self.signing_key: bytes | None = None  # --secure: the key every link signs with
@@ -355,6 +360,7 @@ class SitlRun:
         """Stop everything, then write ``report.json`` and the plots; returns the report."""
         cpu_at_end = read_cpu_times()
         self.close()
+        t0, t1 = self.os_times_at_start, os.times()  # every child reaped: their CPU is in
         exits = self.sup.exits() if self.sup is not None else []
         extra: dict[str, Any] = {
             "seed": self.cfg.seed,
@@ -371,6 +377,10 @@ class SitlRun:
             # measured meanwhile include it)
             "host_cpu": (cpu_share(self.cpu_at_start, cpu_at_end)
                          if self.t_started is not None else None),
+            # CPU seconds of the launcher and every child (user + system) over the whole run,
+            # and the calibration kernel before and after: the reference of the wall times
+            "cpu_s": round(sum(t1[:4]) - sum(t0[:4]), 3),
+            "calibration_ms": [self.calibration_at_start_ms, calibration_ms()],
             "events": self.events,
             "restarts": dict(self.sup.restarts) if self.sup is not None else {},
             "hosts": self.cfg.hosts,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sitl_sim.launch.hostload import cpu_share, parse_cpu_line, read_cpu_times
+from sitl_sim.hostload import cpu_share, parse_cpu_line, read_cpu_times
 
 
 def test_shares_of_two_samples() -> None:
@@ -28,3 +28,10 @@ def test_this_host_has_counters() -> None:
     t = read_cpu_times()
     if Path("/proc/stat").exists():
         assert t is not None and t.total > 0
+
+
+def test_the_calibration_kernel_is_a_positive_best_of_runs() -> None:
+    from sitl_sim.hostload import calibration_ms
+
+    a = calibration_ms(repeats=2)
+    assert 0.0 < a < 10_000.0
