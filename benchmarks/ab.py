@@ -74,12 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rev_a")
     ap.add_argument("rev_b")
-    ap.add_argument("command", nargs=argparse.REMAINDER,
-                    help="after --: the command to time ({out}: a fresh directory)")
     ap.add_argument("--rounds", type=int, default=3, help="A/B pairs [%(default)s]")
     ap.add_argument("--out", default="", help="JSON results")
-    a = ap.parse_args(argv)
-    cmd = a.command[1:] if a.command[:1] == ["--"] else a.command
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--" not in args:
+        ap.error("give the command to time after --")
+    cut = args.index("--")
+    a = ap.parse_args(args[:cut])
+    cmd = args[cut + 1:]
     if not cmd:
         ap.error("no command after --")
     root = Path(tempfile.mkdtemp(prefix="ab-"))
