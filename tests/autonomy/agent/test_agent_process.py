@@ -25,9 +25,9 @@ import contextlib
 import json
 import os
 import queue
+import runpy
 import signal
 import subprocess
-import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -353,19 +353,22 @@ def test_sigterm_writes_results(searching: Rig) -> None:
 
 
 def test_replayed_detections_reach_the_agent_and_confirm_a_target(
-        new_rig: Callable[..., Rig], tmp_path: Path) -> None:
+        new_rig: Callable[..., Rig], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
     """The detector input's example adapter (examples/replay_detections.py) replays a JSON
     Lines file into the running agent: a confident detection is merged and confirmed (in
-    the agent's report), a bad line is named and skipped. The merge window is widened to
-    20 steps (10 s of wall time here) so that the adapter's start-up cannot make the
-    reading late."""
+    the agent's report), a bad line is named and skipped. The adapter's ``main`` runs in
+    this process (no interpreter start-up between the reading's time and its sending) and
+    the merge window is widened to 20 steps (10 s of wall time here), so that a loaded
+    host cannot make the reading late."""
     window = 20
     r = new_rig(*PLANE_AGENT_FLAGS, "--agent-set", f"window_steps={window}")
     r.launch()
-    st = r.latest_state()
+    adapter = runpy.run_path(str(REPO / "examples" / "replay_detections.py"),
+                             run_name="replay_detections")
     frame = load_scenario("small").area_frame()
     lat, lon = (float(v) for v in frame.cell_to_latlon(np.int64(10), np.int64(12)))
-    t_s = st.sim_time_us * 1e-6 - 1.0
+    t_s = r.latest_state().sim_time_us * 1e-6 - 1.0
     lines = [
         json.dumps({"uav": 0, "sensor_id": 3, "time_s": t_s, "p_d": 0.8, "p_f": 0.01,
                     "cells": [[10, 12], [11, 12]],
@@ -374,20 +377,18 @@ def test_replayed_detections_reach_the_agent_and_confirm_a_target(
     ]
     f = tmp_path / "readings.jsonl"
     f.write_text("\n".join(lines) + "\n")
-    p = subprocess.run(
-        [sys.executable, str(REPO / "examples" / "replay_detections.py"), str(f),
-         "--mission", MISSION, "--zenoh-connect", r.hub.endpoint, "--no-zenoh-multicast"],
-        capture_output=True, text=True, timeout=60, cwd=REPO,
-        env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert p.returncode == 1, p.stderr
-    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"sent": 1, "unheard": 0,
-                                                             "bad_lines": 1}
-    assert "line 2: unknown keys ['cels']" in p.stderr
+    rc = adapter["main"]([str(f), "--mission", MISSION, "--zenoh-connect", r.hub.endpoint,
+                          "--no-zenoh-multicast"])
+    out, err = capsys.readouterr()
+    assert rc == 1, err
+    assert json.loads(out.strip().splitlines()[-1]) == {"sent": 1, "unheard": 0,
+                                                        "bad_lines": 1}
+    assert "line 2: unknown keys ['cels']" in err
     # the reading's step is finalized window_steps after it: then the confirmation exists
     step = int(t_s // load_scenario("small").step_s)
     r.hub.wait_state(lambda s: s.step > step + window + 2, 60)
     rep = r.stop_agent()
-    assert rep["counters"]["detector_readings"] == 1
+    assert rep["counters"]["detector_readings"] == 1, (rep["rejected"], rep["counters"])
     assert {"ix": 10, "iy": 12} in [{"ix": c["ix"], "iy": c["iy"]}
                                      for c in rep["targets_confirmed"]]
 
