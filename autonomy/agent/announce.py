@@ -25,8 +25,10 @@ from protocol.messages import TargetReport
 
 
 def target_line(lat: float, lon: float, t: TargetEstimate) -> str:
-    """The STATUSTEXT body of one target (<= 42 characters)."""
-    return f"target {t.id} {lat:.5f} {lon:.5f} p{t.p:.2f} s{min(t.sigma_m, 99999):.0f}m"
+    """The STATUSTEXT body of one target: id, position, posterior, 1-sigma, the steps it was
+    confirmed and last seen at (past one STATUSTEXT's 50 characters: sent in chunks)."""
+    return (f"target {t.id} {lat:.5f} {lon:.5f} p{t.p:.2f} s{min(t.sigma_m, 99999):.0f}m "
+            f"confirmed step {t.confirmed_step} seen step {t.last_seen_step}")
 
 
 @dataclass

@@ -50,6 +50,7 @@ from autonomy.agent.streams import StreamRequests, wanted_intervals
 from autonomy.agent.telemetry import Position, Telemetry
 from protocol import mavlink as pm
 from protocol.mavlink import MavlinkError, mavlink2
+from protocol.mavlink.statustext import TextIds, statustext_chunks
 from protocol.messages import AgentStatus
 
 log = logging.getLogger("swarm.agent")
@@ -83,6 +84,7 @@ class Action:
         self._unsent = False  # commanding (re)started and the target not yet sent
         self._send_after_wall = -math.inf  # a refused guided point is sent again from then
         self.alt_offset_m = 0.0  # the reactive separation's climb (autonomy.agent.avoid)
+        self._text_ids = TextIds()  # the ids of its chunked STATUSTEXTs
 
     def send(self, msg: Any) -> bool:
         """Send one message; False without a link (or a peer on it)."""
@@ -95,10 +97,11 @@ class Action:
         log.log(level, "agent %d: %s", self._link.uav, text)
         if self._link.conn is None:
             return
-        msg = mavlink2.MAVLink_statustext_message(
-            severity, f"{self._link.name}: {text}"[:50].encode("ascii", "replace"), 0, 0)
-        if self.send(msg):
-            self.counts.statustext += 1
+        # a text longer than one STATUSTEXT goes out in MAVLink 2's chunks
+        for msg in statustext_chunks(severity, f"{self._link.name}: {text}",
+                                     self._text_ids.next()):
+            if self.send(msg):
+                self.counts.statustext += 1
 
     # ---------------------------------------------------------------- guided target
     def set_target(self, latlon: tuple[float, float], leg_speed_mps: float) -> None:
@@ -383,7 +386,7 @@ class VehicleLink:
         if not tel.fresh:
             tel.fresh = True
             self.status = AgentStatus.WAITING
-            self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
+            self.action.status_text(f"linked to sysid {self.sysid}, waiting: armed+GUIDED")
             self.streams.restart(wall)
         self._ask_params(wall)
         self._update_commanding()
@@ -437,7 +440,7 @@ class VehicleLink:
         if wall - self.link_up_wall > self.cfg.params_timeout_wall_s:
             tel.params_done = True
             self.counts.params_missing += len(missing)
-            self.action.status_text(f"no answer for {','.join(missing)}"[:40] + "; going on",
+            self.action.status_text(f"no answer for {','.join(missing)}; going on",
                                     mavlink2.MAV_SEVERITY_WARNING)
             if self._on_params is not None:
                 self._on_params(tel.kind, dict(tel.params))

@@ -45,7 +45,7 @@ class OperatorChannel:
         msg, why = self.areas.from_fence(fence_id, items, now, self.core.uav_states(now))
         if msg is None:
             log.warning("agent %d: search area refused: %s", self.core.uav, why)
-            self.action.status_text(f"area refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
+            self.action.status_text(f"area refused: {why}", mavlink2.MAV_SEVERITY_WARNING)
             return
         what = "whole grid" if msg.clear else f"{self.areas.history[-1]['cells']} cells"
         log.info("agent %d: search area %s from step %d", self.core.uav, what,

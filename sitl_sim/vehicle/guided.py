@@ -125,7 +125,7 @@ class GuidedTargets:
         why = fence.check(lat, lon, rel)
         if why:
             self.setpoints_refused += 1
-            self._out.text(f"Reposition refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
+            self._out.text(f"Reposition refused: {why}", M.MAV_SEVERITY_WARNING,
                            key="repo-" + _shape(why))
             return M.MAV_RESULT_FAILED
         if nav.mode_name != "GUIDED":
@@ -179,7 +179,7 @@ class GuidedTargets:
             why = "not flying"
         if why or rel is None:
             self.setpoints_refused += 1
-            self._out.text(f"Setpoint refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
+            self._out.text(f"Setpoint refused: {why}", M.MAV_SEVERITY_WARNING,
                            key="sp-" + _shape(why), min_gap_s=2.0)
             return self._out.take()
         self.last_setpoint_s = t_s

@@ -266,7 +266,7 @@ class Services:
             return
         why = self.params.set(name, float(msg.param_value))
         if why:
-            host.statustext(f"Param refused: {why}"[:50], M.MAV_SEVERITY_WARNING,
+            host.statustext(f"Param refused: {why}", M.MAV_SEVERITY_WARNING,
                             key=f"param-{name}")
         else:
             p = self.params.get(name)

@@ -177,7 +177,7 @@ class PlanTransfer:
         items = [i for i in up.items if i is not None]
         result, why = self.plans.store(mtype, items)
         if why:
-            self.host.statustext(f"{TYPE_NAMES[mtype].capitalize()} refused: {why}"[:50],
+            self.host.statustext(f"{TYPE_NAMES[mtype].capitalize()} refused: {why}",
                                  M.MAV_SEVERITY_WARNING)
         self._ack(lk, *src, mtype, result)
         if result == M.MAV_MISSION_ACCEPTED:

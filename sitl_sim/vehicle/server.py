@@ -48,6 +48,7 @@ from typing import Any
 from protocol import mavlink as pm
 from protocol.clock import Clock
 from protocol.mavlink import mavlink2
+from protocol.mavlink.statustext import TextIds, statustext_chunks
 from sitl_sim.vehicle.autopilot import Autopilot
 from sitl_sim.vehicle.config import VehicleConfig, VehicleError
 from sitl_sim.vehicle.events import Events, Signal, Text
@@ -123,6 +124,7 @@ class Vehicle:
         self._holding = False
         self._holder = f"vehicle{self.sysid}"
         self._text_last: dict[str, float] = {}
+        self._text_ids = TextIds()  # the ids of its chunked STATUSTEXTs
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ready = threading.Event()
@@ -292,10 +294,12 @@ class Vehicle:
         self._text_last[k] = t
         log.log(logging.WARNING if severity <= mavlink2.MAV_SEVERITY_WARNING else logging.INFO,
                 "vehicle %d: %s", self.sysid, text)
-        msg = mavlink2.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        # a text longer than one STATUSTEXT goes out in MAVLink 2's chunks
+        msgs = statustext_chunks(severity, text, self._text_ids.next())
         for lk in list(self._net.links):  # ArduPilot: the links that spoke or stream
             if lk.streaming or self.router.is_active(lk):
-                lk.queue(msg)
+                for msg in msgs:
+                    lk.queue(msg)
 
     def _send_due(self, t: float) -> float:
         """Send every stream that is due on every link; return the next due sim time."""

@@ -16,6 +16,7 @@ from protocol.area import FENCE_POLY_IN
 from protocol.mavlink import MavLink
 from protocol.mavlink import mavlink2 as M
 from protocol.mavlink.plan_ids import MissionCountWithId, MissionCurrentWithIds
+from protocol.mavlink.statustext import statustext_chunks
 from protocol.messages import TargetReport, decode, encode
 from protocol.mission import load_scenario
 from protocol.search import SearchConfig
@@ -33,7 +34,8 @@ def test_targets_are_told_once_then_again_when_they_move() -> None:
     a = TargetAnnouncer(0, FRAME, moved_m=500.0, every_steps=4)
     lines, rep = a.update([_est(1, 5500.0, 7500.0)], 20, 500.0)
     assert len(lines) == 1 and lines[0].startswith("target 1 -35.") and "p0.93 s150m" in lines[0]
-    assert len("agent12: " + lines[0]) <= 50
+    assert "confirmed step 10 seen step 12" in lines[0]  # past 50 characters: in chunks
+    assert len(statustext_chunks(6, "agent12: " + lines[0], 1)) == 2
     assert isinstance(rep, TargetReport) and decode(encode(rep)) == rep
     assert rep.targets()[0]["uavs"] == [0, 2]
     assert a.update([_est(1, 5700.0, 7500.0)], 21, 525.0) == ([], None)  # 200 m: not news

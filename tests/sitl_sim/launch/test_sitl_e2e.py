@@ -306,6 +306,9 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
     said = "\n".join(lines)
     for t in a0["targets"]:
         assert f"target {t['id']} " in said, (t, [x for x in lines if "target" in x])
+    # the line is longer than one STATUSTEXT: MAVProxy put the agent's chunks back together
+    assert any("target " in x and "seen step" in x for x in lines), [
+        x for x in lines if "target" in x]
     # ... and in the run's KML (as `swarm export` writes it), with the UAVs' tracks
     kml = (Path(cfg.out_dir) / "swarm.kml").read_text()
     for t in a0["targets"]:

@@ -3,6 +3,7 @@ pure, then over real sockets (a ground station on SERIAL0 and a companion on SER
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -12,6 +13,7 @@ from vehicle_helpers import make_vehicle
 
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2 as M
+from protocol.mavlink.statustext import TextAssembler, statustext_chunks
 from sitl_sim.vehicle.routing import Router
 from sitl_sim.vehicle.server import Vehicle
 
@@ -107,6 +109,41 @@ def test_companion_and_ground_station_hear_each_other_through_the_vehicle(
         ack = gcs.wait("COMMAND_ACK", lambda m: m.command == 31000)
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
         assert ack.get_srcComponent() == pm.COMPANION_COMPONENT
+    finally:
+        gcs.close()
+        comp.close()
+
+
+def test_long_texts_cross_the_vehicle_in_chunks_and_come_back_whole(vehicle: Vehicle) -> None:
+    """A companion's 130-character STATUSTEXT goes out in MAVLink 2 chunks (id, chunk_seq),
+    the vehicle forwards each to the GCS on SERIAL0, and the GCS puts the text back together;
+    the vehicle's own texts go out the same way."""
+    gcs = GroundStation(f"tcp:127.0.0.1:{vehicle.ports['serial0']}")
+    comp = GroundStation(f"tcp:127.0.0.1:{vehicle.ports['serial1']}", sysid=1,
+                         compid=pm.COMPANION_COMPONENT, name="companion")
+    asm = TextAssembler(time.monotonic)
+    long_text = ("agent0: preflight: AIRSPEED_MAX is 22 m/s; the diagonal legs need >= 56.6 "
+                 "and AIRSPEED_MIN is 25 m/s; the straight legs need <= 18.0")
+    try:
+        gcs.send(_hb())
+        gcs.wait("HEARTBEAT")
+        comp.send(pm.companion_heartbeat())
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == pm.COMPANION_COMPONENT)
+        chunks = statustext_chunks(M.MAV_SEVERITY_ERROR, long_text, 7)
+        assert len(chunks) == 3 and {c.id for c in chunks} == {7}
+        for c in chunks:
+            comp.send(c)
+        whole = None
+        deadline = time.monotonic() + 5.0
+        while whole is None and time.monotonic() < deadline:
+            for m in gcs.pump(0.05):
+                if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191:
+                    whole = asm.feed(m) or whole
+        assert whole == (M.MAV_SEVERITY_ERROR, long_text)
+        # the vehicle's own texts go the same way (this one fits: id 0, one message)
+        far = pm.do_reposition(1, pm.AUTOPILOT_COMPONENT, 10.0, 10.0, 100.0, change_mode=True)
+        assert gcs.command_int(far) != M.MAV_RESULT_ACCEPTED
+        assert "refused" in gcs.text("refused")
     finally:
         gcs.close()
         comp.close()
