@@ -21,7 +21,8 @@ order, so all per-UAV maps are identical to this one.
 Before step 0 the world is set up as §3.3.1 describes: targets are drawn at ``t0``,
 the intelligence report is taken at ``t0`` (position + Gaussian error), and the
 targets keep moving for ``report_age_s`` before the UAVs enter from the bottom edge
-(:func:`protocol.mission.entry_cells`, heading north).
+(:func:`protocol.mission.entry_cells`, heading north; in a search area, inside it:
+:func:`autonomy.core.area.entry_states`).
 
 Randomness: ``SeedSequence(seed).spawn(3)`` gives independent streams for the
 targets (placement and motion), the report and the sensor, so every method sees the
@@ -36,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from autonomy.core.area import entry_states
 from autonomy.core.baselines import make_method
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import Confirmation
@@ -78,6 +80,10 @@ class RunResult:
     confirmations: list[Confirmation] = field(default_factory=list)
     wall_s: float = 0.0
     cell_m: float = float("nan")  # the scenario's cell size (for scoring the claims)
+    #: the search area's cells (None: the whole grid; coverage is then of the area's cells)
+    area_cells: int | None = None
+    #: looks at cells outside the search area (0 when the search keeps to it)
+    looks_outside_area: int = 0
 
 
 def run(
@@ -88,6 +94,7 @@ def run(
     *,
     horizon: int | None = None,
     sensor_stream: int | None = None,
+    area: NDArray[np.bool_] | None = None,
 ) -> RunResult:
     """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
@@ -96,6 +103,10 @@ def run(
     ``horizon`` overrides the planner horizon (not greedy's). ``sensor_stream`` draws
     another sensor-noise stream over the same world (targets, report and motion stay
     the seed's): the sensor's rng becomes ``default_rng([seed, sensor_stream])``.
+    ``area`` (nx, ny) bool: the search area (None: the whole grid). The UAVs enter inside
+    it (:func:`autonomy.core.area.entry_states`), the map keeps to it from step 0
+    (:meth:`~autonomy.core.cim.CIM.apply_area`), the method is reset with it, and coverage
+    is of its cells; looks outside it are counted in ``looks_outside_area``.
     """
     t_wall = time.perf_counter()
     shape = scenario.shape
@@ -109,15 +120,19 @@ def run(
               prior_p=m.prior(*rep), spreads=m.spreads(*rep))
     sensor = Sensor(shape, scenario.p_d, scenario.p_f, scenario.footprint_radius_cells)
 
-    entry = entry_cells(scenario)
-    states = [UavState(int(c[0]), int(c[1]), 0) for c in entry]
-    m.reset(shape, states, steps)
+    if area is None:
+        states = [UavState(int(c[0]), int(c[1]), 0) for c in entry_cells(scenario)]
+    else:
+        area = np.asarray(area, dtype=bool)
+        cim.apply_area(area)
+        states = [UavState(*s) for s in entry_states(shape, n_u, area)]
+    m.reset(shape, states, steps, area)
 
     traj = np.zeros((n_u, steps + 1, 2), dtype=np.int64)
     head = np.zeros((n_u, steps + 1), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
-    score = Score(shape, n_t)
+    score = Score(shape, n_t, area)
     confirmations: list[Confirmation] = []
     plans: dict[int, Plan] = {}
     uav_cells = np.zeros((n_u, 2), dtype=np.int64)
@@ -173,4 +188,6 @@ def run(
         confirmations=confirmations,
         wall_s=time.perf_counter() - t_wall,
         cell_m=float(scenario.cell_m),
+        area_cells=None if area is None else score.n_cells,
+        looks_outside_area=score.looks_outside,
     )

@@ -29,8 +29,10 @@ import time
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from protocol.mission import ScenarioConfig
+from sitl_sim.errors import SimError
 from sitl_sim.fastsim import RunResult
 from sitl_sim.truth.draw import make_world
 from sitl_sim.truth.score import Score
@@ -52,17 +54,32 @@ def _footprint_sums(p: NDArray[np.float64], r: int) -> NDArray[np.float64]:
     return c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]
 
 
-def best_cells(p: NDArray[np.float64], n: int, r: int) -> NDArray[np.int64]:
+def best_cells(p: NDArray[np.float64], n: int, r: int,
+               centres: NDArray[np.bool_] | None = None) -> NDArray[np.int64]:
     """``n`` centre cells (n, 2) whose footprints hold the most of ``p``, picked greedily
-    without overlap (each pick's footprint is removed before the next)."""
+    without overlap (each pick's footprint is removed before the next); ``centres`` (nx,
+    ny) bool, if given: the cells a centre may be (see :func:`area_centres`)."""
     q = p.copy()
     out = np.zeros((n, 2), dtype=np.int64)
     nx, ny = p.shape
     for i in range(n):
-        ix, iy = np.unravel_index(int(np.argmax(_footprint_sums(q, r))), q.shape)
+        sums = _footprint_sums(q, r)
+        if centres is not None:
+            sums = np.where(centres, sums, -np.inf)
+        ix, iy = np.unravel_index(int(np.argmax(sums)), q.shape)
         out[i] = (ix, iy)
         q[max(0, ix - r):min(nx, ix + r + 1), max(0, iy - r):min(ny, iy + r + 1)] = 0.0
     return out
+
+
+def area_centres(area: NDArray[np.bool_], r: int) -> NDArray[np.bool_]:
+    """The cells (nx, ny) of ``area`` whose footprint of radius ``r`` lies inside it (the
+    grid's edge clips a footprint, as the sensor's does)."""
+    a = np.asarray(area, dtype=bool)
+    if r <= 0:
+        return a
+    return ndimage.binary_erosion(a, structure=np.ones((2 * r + 1, 2 * r + 1), dtype=bool),
+                                  border_value=1)
 
 
 class ParticleBelief:
@@ -139,8 +156,11 @@ class ParticleBelief:
         self.cloud.advance(dt_s, self.rng)
 
 
-def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
-    """One run of the ceiling (module docstring), deterministic from ``seed``."""
+def run_oracle(scenario: ScenarioConfig, seed: int,
+               area: NDArray[np.bool_] | None = None) -> RunResult:
+    """One run of the ceiling (module docstring), deterministic from ``seed``; in the search
+    area ``area`` (nx, ny) bool, if given: it looks only where its footprint lies inside it
+    and its coverage is of the area's cells."""
     t_wall = time.perf_counter()
     shape = scenario.shape
     nx, ny = shape
@@ -154,11 +174,14 @@ def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
     traj = np.zeros((n_u, steps + 1, 2), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
-    score = Score(shape, n_t)
+    score = Score(shape, n_t, area)
+    centres = None if area is None else area_centres(area, scenario.footprint_radius_cells)
+    if centres is not None and not centres.any():
+        raise SimError("oracle: no cell of the area holds a whole footprint")
     for k in range(steps):
         tracks[k] = targets.pos_m
         t0 = time.perf_counter()
-        cells = best_cells(belief.p_map(), n_u, scenario.footprint_radius_cells)
+        cells = best_cells(belief.p_map(), n_u, scenario.footprint_radius_cells, centres)
         decision_s[k * n_u:(k + 1) * n_u] = (time.perf_counter() - t0) / n_u
         traj[:, k] = cells
         reading = sensor.sense(k, cells, targets.cells(scenario.cell_m, shape), rng_s)
@@ -180,4 +203,6 @@ def run_oracle(scenario: ScenarioConfig, seed: int) -> RunResult:
         decision_s=decision_s, trajectories=traj,
         headings=np.zeros((n_u, steps + 1), dtype=np.int64), target_tracks_m=tracks,
         report_xy_m=report, found_step=score.found_step, final_p=belief.p_map(),
-        confirmations=[], wall_s=time.perf_counter() - t_wall, cell_m=float(scenario.cell_m))
+        confirmations=[], wall_s=time.perf_counter() - t_wall, cell_m=float(scenario.cell_m),
+        area_cells=None if area is None else score.n_cells,
+        looks_outside_area=score.looks_outside)

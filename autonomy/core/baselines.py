@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.core import grid
+from autonomy.core.area import area_strips
 from autonomy.core.cim import CIM
 from autonomy.core.planner import Plan, UavState, plan
 from autonomy.core.prediction import prior_from_report, spreads_from_report
@@ -90,9 +91,12 @@ class Method:
         return spreads_from_report(shape, cell_m, report_xy_m, sigma_m, elapsed_s, self.cfg)
 
     def reset(
-        self, shape: tuple[int, int], starts: Sequence[UavState], steps: int
+        self, shape: tuple[int, int], starts: Sequence[UavState], steps: int,
+        mask: NDArray[np.bool_] | None = None,
     ) -> None:
-        """Called once before a search with every UAV's entry state and the step budget."""
+        """Called once before a search with every UAV's entry state, the step budget and
+        the search area ``mask`` (nx, ny; None: the whole grid). The map-based methods
+        keep to the area through the CIM (:meth:`~autonomy.core.cim.CIM.apply_area`)."""
 
     def decide(
         self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan]
@@ -137,7 +141,10 @@ class Greedy(Dmpc):
 
 
 class Lawnmower(Method):
-    """Scanning beam: boustrophedon over one strip of columns per UAV; ignores the map."""
+    """Scanning beam: boustrophedon over one strip of columns per UAV; ignores the map.
+    In a search area (``reset(..., mask)``) the strips split the area's columns
+    (:func:`autonomy.core.area.area_strips`) and every track and connection keeps to the
+    area's viability kernel (:func:`lawnmower_route`)."""
 
     name = "lawnmower"
 
@@ -147,6 +154,7 @@ class Lawnmower(Method):
         self._routes: dict[int, tuple[int, NDArray[np.int64]]] = {}
         self._strips: dict[int, tuple[int, int]] = {}
         self._shape: tuple[int, int] | None = None
+        self._mask_key: bytes | None = None  # the area's mask as bytes (None: whole grid)
         self._steps = 0
 
     def configure(self, cfg: SearchConfig) -> SearchConfig:
@@ -161,16 +169,27 @@ class Lawnmower(Method):
                 sigma_m: float, elapsed_s: float) -> NDArray[np.float64] | None:
         return None
 
-    def reset(self, shape: tuple[int, int], starts: Sequence[UavState], steps: int) -> None:
+    def reset(self, shape: tuple[int, int], starts: Sequence[UavState], steps: int,
+              mask: NDArray[np.bool_] | None = None) -> None:
         self._shape = (int(shape[0]), int(shape[1]))
         self._steps = int(steps)
         n = len(starts)
-        self._strips = {
-            i: ((i * self._shape[0]) // n, ((i + 1) * self._shape[0]) // n) for i in range(n)
-        }
+        if mask is None:
+            self._mask_key = None
+            self._strips = {
+                i: ((i * self._shape[0]) // n, ((i + 1) * self._shape[0]) // n)
+                for i in range(n)
+            }
+        else:
+            m = np.ascontiguousarray(mask, dtype=bool)
+            if m.shape != self._shape:
+                raise PlanningError(f"lawnmower: area mask {m.shape} for a {self._shape} grid")
+            self._mask_key = m.tobytes()
+            self._strips = dict(enumerate(area_strips(m, n)))
         self._routes = {}
         for i, s in enumerate(starts):
-            self._routes[i] = (0, _cached_route(self._shape, self._strips[i], _key(s), steps))
+            self._routes[i] = (0, _cached_route(self._shape, self._strips[i], _key(s), steps,
+                                                self._mask_key))
 
     def decide(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan]) -> Plan:
         shape = tuple(cim.p.shape)
@@ -182,7 +201,8 @@ class Lawnmower(Method):
         if not (0 <= k and k + need < len(route) and tuple(route[k]) == _key(state)):
             # Off the route (or past its end): re-plan the sweep from where the UAV is.
             budget = max(self._steps - cim.step, 0) + need + 1
-            route = _cached_route(shape, self._strips[uav], _key(state), budget)
+            route = _cached_route(shape, self._strips[uav], _key(state), budget,
+                                  self._mask_key)
             self._routes[uav] = (cim.step, route)
             k = 0
         seg = route[k : k + need + 1]
@@ -208,16 +228,19 @@ def _connect(
     start: tuple[int, int, int],
     goal: tuple[int, int, int],
     visited: NDArray[np.bool_],
+    viable: NDArray[np.bool_] | None = None,
 ) -> list[int] | None:
     """Cheapest legal move sequence from state ``start`` to state ``goal`` (Dijkstra).
 
     Only cells with ``cols[0] <= ix < cols[1]`` and ``rows[0] <= iy <= rows[1]`` and
     states in the viability kernel are used. Step cost ``1 + REVISIT_COST`` on a visited
-    cell, else 1. None if the goal is unreachable.
+    cell, else 1. None if the goal is unreachable. ``viable`` (nx, ny, 8): the kernel the
+    states must lie in (default: the whole grid's, ``grid.viable_states(shape)``).
     """
     a, b = cols
     r0, r1 = rows
-    viable = grid.viable_states(shape)
+    if viable is None:
+        viable = grid.viable_states(shape)
     dirs = [(int(d[0]), int(d[1])) for d in grid.DIRS]
     dist = {start: 0.0}
     prev: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]] = {}
@@ -267,28 +290,65 @@ def column_order(strip: tuple[int, int], start_col: int) -> list[int]:
     return order + sorted((c for c in range(a, b) if c not in seen), reverse=True)
 
 
+def _longest_run(col: NDArray[np.bool_]) -> tuple[int, int] | None:
+    """The first and last index of the longest run of True in ``col`` (None: no True)."""
+    best: tuple[int, int] | None = None
+    start = -1
+    for k, v in enumerate([*col.tolist(), False]):
+        if v and start < 0:
+            start = k
+        elif not v and start >= 0:
+            if best is None or k - 1 - start > best[1] - best[0]:
+                best = (start, k - 1)
+            start = -1
+    return best
+
+
+def _track_rows(viable: NDArray[np.bool_], c: int,
+                masked: bool) -> tuple[int, int, int, int] | None:
+    """Rows ``(lo_up, hi_up, lo_down, hi_down)`` a track of column ``c`` runs over: heading
+    north from ``lo_up`` to ``hi_up``, south from ``hi_down`` to ``lo_down``. On the whole
+    grid ``(0, ny - 2, 1, ny - 1)``; in an area the longest runs of column ``c``'s states
+    in the area's kernel ``viable`` (nx, ny, 8) heading north and south (None: no track)."""
+    ny = viable.shape[1]
+    if not masked:
+        return 0, ny - 2, 1, ny - 1
+    up, down = _longest_run(viable[c, :, 0]), _longest_run(viable[c, :, 4])
+    if up is None or down is None:
+        return None
+    return up[0], up[1], down[0], down[1]
+
+
 def lawnmower_route(
     shape: tuple[int, int],
     strip: tuple[int, int],
     start: tuple[int, int, int],
     n_steps: int,
+    mask: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.int64]:
     """States ``(n_steps + 1, 3)`` = (ix, iy, heading) of a boustrophedon over ``strip``.
 
     Row 0 is ``start``. Tracks run north-south over the strip's columns in
     :func:`column_order`; going north a track ends at ``iy = ny - 2``, going south at
     ``iy = 1`` (the last rows from which a U-turn stays inside). When every column has
-    been swept the sweep starts over. Raises PlanningError if no track can be reached.
+    been swept the sweep starts over. In a search area ``mask`` (nx, ny) every state keeps
+    to the area's viability kernel, and each column's track runs over its longest stretch
+    of it (:func:`_track_rows`; a column without one is skipped). Raises PlanningError if
+    no track can be reached.
     """
     nx, ny = int(shape[0]), int(shape[1])
     band = 6  # connections first search the rows near the edge they turn at
+    masked = mask is not None
+    viable = grid.viable_states((nx, ny), mask)
     visited = np.zeros((nx, ny), dtype=bool)
     x, y, h = (int(v) for v in start)
-    if not grid.viable_states((nx, ny))[x, y, h]:
-        raise PlanningError(f"lawnmower: start state {start} is not viable in {shape}")
+    if not viable[x, y, h]:
+        where = "the area" if masked else str(shape)
+        raise PlanningError(f"lawnmower: start state {start} is not viable in {where}")
     states = [(x, y, h)]
     visited[x, y] = True
     order = column_order(strip, x if strip[0] <= x < strip[1] else strip[0])
+    rows_of = {c: _track_rows(viable, c, masked) for c in order}
 
     def apply(moves: Sequence[int]) -> None:
         nonlocal x, y, h
@@ -303,21 +363,29 @@ def lawnmower_route(
         for c in order:
             if len(states) > n_steps:
                 break
-            up = y < ny / 2
+            tr = rows_of[c]
+            if tr is None:
+                continue
+            lo_up, hi_up, lo_down, hi_down = tr
+            up = y < (lo_up + hi_up + 2) / 2
             if up:
-                goal, end_y = (c, min(2, ny - 2), 0), ny - 2
+                goal, end_y = (c, min(lo_up + 2, hi_up), 0), hi_up
             else:
-                goal, end_y = (c, max(ny - 3, 1), 4), 1
+                goal, end_y = (c, max(hi_down - 2, lo_down), 4), lo_down
             if (x, y, h) != goal:
                 tries: list[tuple[tuple[int, int], tuple[int, int]]] = []
-                if y <= band and goal[1] <= band:
-                    tries.append((strip, (0, band)))
-                if y >= ny - 1 - band and goal[1] >= ny - 1 - band:
-                    tries.append((strip, (ny - 1 - band, ny - 1)))
+                if not masked:
+                    if y <= band and goal[1] <= band:
+                        tries.append((strip, (0, band)))
+                    if y >= ny - 1 - band and goal[1] >= ny - 1 - band:
+                        tries.append((strip, (ny - 1 - band, ny - 1)))
+                elif abs(y - goal[1]) <= band:
+                    tries.append((strip, (max(min(y, goal[1]) - band, 0),
+                                          min(max(y, goal[1]) + band, ny - 1))))
                 tries += [(strip, (0, ny - 1)), ((0, nx), (0, ny - 1))]
                 moves = None
                 for cols, rows in tries:
-                    moves = _connect((nx, ny), cols, rows, (x, y, h), goal, visited)
+                    moves = _connect((nx, ny), cols, rows, (x, y, h), goal, visited, viable)
                     if moves is not None:
                         break
                 if moves is None:
@@ -335,9 +403,11 @@ def lawnmower_route(
 
 @lru_cache(maxsize=64)
 def _cached_route(
-    shape: tuple[int, int], strip: tuple[int, int], start: tuple[int, int, int], n: int
+    shape: tuple[int, int], strip: tuple[int, int], start: tuple[int, int, int], n: int,
+    mask_key: bytes | None = None,
 ) -> NDArray[np.int64]:
-    return lawnmower_route(shape, strip, start, n)
+    mask = None if mask_key is None else np.frombuffer(mask_key, dtype=bool).reshape(shape)
+    return lawnmower_route(shape, strip, start, n, mask)
 
 
 _REGISTRY: dict[str, type[Method]] = {

@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--uavs", type=int, help="number of UAVs [scenario: 3]")
     parser.add_argument("--grid", help="grid NXxNY or N [scenario: 80x80]")
     parser.add_argument("--targets", type=int, help="number of targets [scenario: 10]")
+    parser.add_argument("--area", metavar="FILE.geojson", default=None,
+                        help="search area inside the grid (polygons, holes, no-fly zones): "
+                        "every method keeps to it, coverage is of its cells [the "
+                        "scenario's area_geojson, else the whole grid]")
     parser.add_argument("--horizon", type=int, help="DMPC horizon N [SearchConfig default]")
     parser.add_argument("--out", default="bench-out", help="output directory [bench-out]")
     add_set_argument(parser, "search")
@@ -118,6 +122,10 @@ def _table(summary: dict[str, Any]) -> str:
     for name, frac_ in (summary.get("fraction_of_oracle") or {}).items():
         if frac_ is not None:
             lines.append(f"{name}: {100 * frac_:.0f} % of the ceiling's (oracle) mean targets")
+    if summary.get("area_cells") is not None:
+        outside = {k: v.get("looks_outside_area", 0) for k, v in summary["methods"].items()}
+        lines.append(f"search area: {summary['area_cells']} cells; coverage is of them; looks "
+                     "outside it: " + ", ".join(f"{k} {v}" for k, v in outside.items()))
     if summary.get("coverage_limit") is not None:
         lines.append(f"coverage limit of this footprint (every look on a new cell): "
                      f"{summary['coverage_limit']:.3f}")
@@ -152,20 +160,23 @@ def run(args: argparse.Namespace) -> int:
         se_over = set_overrides(args, "search")
         if args.horizon is not None:
             se_over["horizon"] = args.horizon
-        mission = resolve_mission(args.scenario, scenario_set=sc_over, search_set=se_over)
+        mission = resolve_mission(args.scenario, scenario_set=sc_over, search_set=se_over,
+                                  area_file=args.area)
         scenario, search = mission.scenario, mission.search
+        area = (None if mission.area is None
+                else mission.area.cell_mask(scenario.area_frame()))
         methods = [m.strip() for m in args.methods.split(",") if m.strip()]
         if args.seeds < 1:
             raise ConfigError(f"seeds: {args.seeds} must be >= 1")
         if args.workers < 1:
             raise ConfigError(f"workers: {args.workers} must be >= 1")
         seeds = list(range(args.seed0, args.seed0 + args.seeds))
-        tasks = [Task(m, s, scenario, search) for m in methods for s in seeds]
+        tasks = [Task(m, s, scenario, search, area=area) for m in methods for s in seeds]
         bad = [m for m in methods if m not in BENCH_METHODS]
         if bad:
             raise ConfigError(f"methods: unknown {bad}; known: {list(BENCH_METHODS)}")
         weightings = sweep_weightings(search) if args.sweep_lambda else []
-        tasks += sweep_tasks(scenario, search, weightings, seeds)
+        tasks += sweep_tasks(scenario, search, weightings, seeds, area)
     except (ConfigError, SimError) as exc:
         print(f"swarm bench: {exc}", file=sys.stderr)
         return 2
@@ -211,8 +222,8 @@ def run(args: argparse.Namespace) -> int:
     }
     main = {m: results[m] for m in methods}
     summary = summarize(
-        main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers
-    )
+        main, scenario=scenario, search=search, wall_s=wall_s, workers=args.workers,
+        area_cells=None if area is None else int(area.sum()))
     summary["seeds"] = seeds
     summary["timing"] = timing
     if weightings:

@@ -14,6 +14,9 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+import numpy as np
+from numpy.typing import NDArray
+
 from autonomy.core.baselines import METHODS
 from protocol.config import ConfigError
 from protocol.mission import ScenarioConfig
@@ -36,6 +39,8 @@ class Task:
     scenario: ScenarioConfig
     search: SearchConfig
     label: str = ""
+    #: the search area (nx, ny) bool (None: the whole grid); compared by its digest
+    area: NDArray[np.bool_] | None = dataclasses.field(default=None, compare=False)
 
     @property
     def key(self) -> str:
@@ -44,8 +49,8 @@ class Task:
 
 def _run_task(task: Task) -> tuple[str, RunResult]:
     if task.method == ORACLE:
-        return task.key, run_oracle(task.scenario, task.seed)
-    return task.key, run(task.method, task.scenario, task.search, task.seed)
+        return task.key, run_oracle(task.scenario, task.seed, task.area)
+    return task.key, run(task.method, task.scenario, task.search, task.seed, area=task.area)
 
 
 def run_tasks(

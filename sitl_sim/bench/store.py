@@ -3,7 +3,7 @@ can be resumed after an interruption.
 
 :class:`RunStore` keeps one file per run under ``DIR/runs/``, named by the task's label and
 seed and keyed by a digest of everything the run depends on (method, seed, the scenario's
-and the search config's every field, :data:`FORMAT`): a run of another configuration has
+and the search config's every field, the search area's cells, :data:`FORMAT`): a run of another configuration has
 another key and is never taken for this one. A file that cannot be read back (cut short,
 from another version) is ignored with a log line and the run is made again. Files are
 written whole (to a temporary name, then renamed).
@@ -20,13 +20,15 @@ import os
 import pickle
 from pathlib import Path
 
+import numpy as np
+
 from sitl_sim.bench.runner import Task
 from sitl_sim.fastsim import RunResult
 
 log = logging.getLogger(__name__)
 
 #: the stored format; a change of :class:`~sitl_sim.fastsim.RunResult` bumps it
-FORMAT = 1
+FORMAT = 2
 
 
 def task_key(task: Task) -> str:
@@ -34,6 +36,9 @@ def task_key(task: Task) -> str:
     doc = {"format": FORMAT, "method": task.method, "seed": task.seed, "label": task.label,
            "scenario": dataclasses.asdict(task.scenario),
            "search": dataclasses.asdict(task.search)}
+    if task.area is not None:
+        a = np.ascontiguousarray(task.area, dtype=bool)
+        doc["area"] = [list(a.shape), hashlib.sha256(a.tobytes()).hexdigest()]
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 

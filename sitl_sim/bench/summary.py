@@ -51,6 +51,8 @@ def summarize_method(results: Sequence[RunResult]) -> dict[str, Any]:
         "coverage": _stats(cov),
         "decision_ms": {**percentiles(dec_ms), "mean": float(dec_ms.mean())},
         "run_wall_s": _stats(np.array([r.wall_s for r in results])),
+        # looks at cells outside the search area, over all runs (0: it kept to the area)
+        "looks_outside_area": int(sum(r.looks_outside_area for r in results)),
         # the swarm's own confirmed targets against the truth (sitl_sim.truth.claims)
         "claims": {
             "n_claims_mean": float(np.mean([c["n_claims"] for c in claims])),
@@ -106,11 +108,12 @@ def compare(summary_methods: Mapping[str, Any], ref: str = "dmpc") -> dict[str, 
     return out
 
 
-def coverage_limit(scenario: ScenarioConfig) -> float:
+def coverage_limit(scenario: ScenarioConfig, area_cells: int | None = None) -> float:
     """The most of the area the UAVs could have seen at the end: each step a UAV sees at
-    most one new footprint edge (``2 r + 1`` cells) beyond its first full footprint."""
+    most one new footprint edge (``2 r + 1`` cells) beyond its first full footprint. Of
+    the grid's cells, or of ``area_cells`` (a search area's)."""
     f = 2 * scenario.footprint_radius_cells + 1
-    n_cells = scenario.shape[0] * scenario.shape[1]
+    n_cells = scenario.shape[0] * scenario.shape[1] if area_cells is None else area_cells
     seen = scenario.n_uavs * (f * f + (scenario.steps - 1) * f)
     return min(1.0, seen / n_cells)
 
@@ -122,8 +125,10 @@ def summarize(
     search: SearchConfig,
     wall_s: float,
     workers: int,
+    area_cells: int | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` document."""
+    """The ``summary.json`` document; ``area_cells``: the search area's cells (None: the
+    whole grid; coverage and its limit are then of the grid)."""
     methods = {name: summarize_method(rs) for name, rs in results.items()}
     doc: dict[str, Any] = {
         "methods": methods,
@@ -133,7 +138,8 @@ def summarize(
         "scenario": to_dict(scenario),
         "search": to_dict(search),
     }
-    doc["coverage_limit"] = coverage_limit(scenario)
+    doc["coverage_limit"] = coverage_limit(scenario, area_cells)
+    doc["area_cells"] = area_cells
     if "oracle" in methods:
         # each method's mean targets as a fraction of the ceiling's (sitl_sim.oracle)
         top = methods["oracle"]["targets_found"]["mean"]

@@ -12,6 +12,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from protocol.jsonfile import write_json
 from protocol.mission import ScenarioConfig
 from protocol.search import SearchConfig
@@ -68,15 +71,17 @@ def sweep_tasks(
     search: SearchConfig,
     weightings: Sequence[Mapping[str, float]],
     seeds: Iterable[int],
+    area: NDArray[np.bool_] | None = None,
 ) -> list[Task]:
-    """One ``dmpc`` task per (weighting, seed)."""
+    """One ``dmpc`` task per (weighting, seed), in the search area ``area`` if given."""
     seeds = list(seeds)
     tasks = []
     for w in weightings:
         cfg = dataclasses.replace(search, lambda_entropy=w["lambda_entropy"],
                                   lambda_target=w["lambda_target"], lambda_coop=w["lambda_coop"])
         cfg.check()
-        tasks += [Task("dmpc", s, scenario, cfg, label=sweep_label(w)) for s in seeds]
+        tasks += [Task("dmpc", s, scenario, cfg, label=sweep_label(w), area=area)
+                  for s in seeds]
     return tasks
 
 
