@@ -10,6 +10,7 @@ import pytest
 from autonomy.core import grid
 from protocol.mission import entry_cells, load_scenario, resolve_search
 from sitl_sim.fastsim import RunResult, run
+from sitl_sim.oracle import run_oracle
 from sitl_sim.truth.draw import make_world
 
 SC = dataclasses.replace(load_scenario("small"), steps=60)
@@ -100,3 +101,29 @@ def test_unknown_method() -> None:
 
     with pytest.raises(ConfigError, match="unknown"):
         run("spiral", SC, CFG, seed=0)
+
+
+def test_in_a_search_area_every_method_looks_only_inside_it() -> None:
+    """An L-shaped search area (the western half and a southern band): the UAVs enter inside
+    it, no look of any method (the ceiling's included) falls outside, coverage is of the
+    area's cells, and the lawnmower's is close to the area's physical limit."""
+    nx, ny = SC.shape
+    area = np.zeros(SC.shape, dtype=bool)
+    area[: nx // 2, :] = True
+    area[nx // 2:, : ny // 4] = True
+    n_cells = int(area.sum())
+    for m in ("dmpc", "dmpc-nopred", "greedy", "lawnmower", "oracle"):
+        r = run_oracle(SC, 3, area) if m == "oracle" else run(m, SC, CFG, seed=3, area=area)
+        assert r.looks_outside_area == 0, m
+        assert r.area_cells == n_cells
+        tr = r.trajectories
+        assert area[tr[..., 0], tr[..., 1]].all(), m
+        seen = np.zeros(SC.shape, dtype=bool)
+        seen[tr[:, :-1, 0], tr[:, :-1, 1]] = True
+        assert r.coverage[-1] == pytest.approx(seen.sum() / n_cells), m
+        if m == "lawnmower":
+            limit = SC.n_uavs * SC.steps / n_cells
+            assert r.coverage[-1] > 0.9 * limit
+    # without an area nothing is counted, and coverage is of the whole grid
+    r = run("lawnmower", SC, CFG, seed=3)
+    assert r.area_cells is None and r.looks_outside_area == 0

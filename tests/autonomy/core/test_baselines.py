@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from autonomy.core import grid
+from autonomy.core.area import area_strips, entry_states
 from autonomy.core.baselines import (
     METHODS,
     Lawnmower,
@@ -16,7 +17,9 @@ from autonomy.core.baselines import (
 from autonomy.core.cim import CIM
 from autonomy.core.planner import UavState
 from autonomy.core.prediction import prior_from_report
+from autonomy.errors import MapError
 from protocol.config import ConfigError
+from protocol.mission import entry_cells, load_scenario, strips
 from protocol.search import SearchConfig
 
 
@@ -123,3 +126,50 @@ def test_methods_wiring() -> None:
 def test_unknown_method_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="spiral"):
         make_method("spiral", SearchConfig())
+
+
+def _l_shape(shape: tuple[int, int]) -> np.ndarray:
+    """An L-shaped area: the western half, and the southern third of the rest."""
+    nx, ny = shape
+    m = np.zeros(shape, dtype=bool)
+    m[: nx // 2, :] = True
+    m[nx // 2:, : ny // 3] = True
+    return m
+
+
+@pytest.mark.parametrize("n_uavs", [1, 2, 3])
+def test_lawnmower_in_an_area_keeps_to_it_and_sweeps_its_strip(n_uavs: int) -> None:
+    """In a search area the strips split the area's columns, every state of the route lies
+    in the area's kernel, and each strip's in-area cells are swept (tracks plus turns)."""
+    shape = (24, 18)
+    mask = _l_shape(shape)
+    starts = entry_states(shape, n_uavs, mask)
+    strips_ = area_strips(mask, n_uavs)
+    kern = grid.viable_states(shape, mask)
+    for (a, b), st in zip(strips_, starts, strict=True):
+        assert a <= st[0] < b and kern[st]
+        width = b - a
+        route = lawnmower_route(shape, (a, b), st, 3 * width * shape[1], mask)
+        _check_legal(route, shape)
+        assert np.all(kern[route[:, 0], route[:, 1], route[:, 2]]), "left the area's kernel"
+        seen = np.zeros(shape, dtype=bool)
+        seen[route[:, 0], route[:, 1]] = True
+        inside = mask[a:b]
+        assert seen[a:b][inside].mean() > 0.85
+
+
+def test_entry_states_on_the_whole_grid_are_the_scenarios_entry_cells() -> None:
+    sc = load_scenario("paper")
+    full = np.ones(sc.shape, dtype=bool)
+    got = entry_states(sc.shape, sc.n_uavs, full)
+    assert [(x, y) for x, y, _ in got] == [tuple(c) for c in entry_cells(sc).tolist()]
+    assert area_strips(full, sc.n_uavs) == strips(sc.shape[0], sc.n_uavs)
+
+
+def test_an_area_too_narrow_for_the_strips_is_refused() -> None:
+    m = np.zeros((20, 20), dtype=bool)
+    m[5:7, :] = True
+    with pytest.raises(MapError, match="too few"):
+        area_strips(m, 3)
+    with pytest.raises(MapError, match="no cells"):
+        area_strips(np.zeros((4, 4), dtype=bool), 1)

@@ -145,3 +145,29 @@ def test_compare_paired_and_unpaired_standard_errors() -> None:
     assert g["beats_paired"] and not g["beats"]
     assert (g["wins"], g["ties"], g["losses"]) == (2, 1, 0)
     assert c["other"]["se_paired"] is None  # different seeds: no pairing
+
+
+def test_cli_area_keeps_every_method_inside_and_counts_coverage_over_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``swarm bench --area FILE.geojson``: the western half of a small grid; no method looks
+    outside it, coverage is of its cells, the summary and the table say so."""
+    sc = load_scenario("small")
+    frame = sc.area_frame()
+    nx, ny = sc.shape
+    ring = [frame.ned_to_latlon(n * sc.cell_m, e * sc.cell_m)
+            for n, e in [(0, 0), (0, nx // 2), (ny, nx // 2), (ny, 0), (0, 0)]]
+    area = tmp_path / "west.geojson"
+    area.write_text(json.dumps({"type": "Feature", "properties": {}, "geometry": {
+        "type": "Polygon", "coordinates": [[[float(p[1]), float(p[0])] for p in ring]]}}))
+    out = tmp_path / "b"
+    rc = main(["bench", "--scenario", "small", "--steps", "30", "--seeds", "2",
+               "--methods", "lawnmower,greedy", "--workers", "1", "--area", str(area),
+               "--out", str(out), "--no-progress"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["area_cells"] == (nx // 2) * ny
+    assert s["coverage_limit"] == pytest.approx(min(1.0, sc.n_uavs * 30 / s["area_cells"]))
+    for name, m in s["methods"].items():
+        assert m["looks_outside_area"] == 0, name
+        assert 0 < m["coverage"]["mean"] <= s["coverage_limit"] + 1e-12
+    assert "looks outside it: lawnmower 0, greedy 0" in capsys.readouterr().out
