@@ -4,9 +4,9 @@ can be resumed after an interruption.
 :class:`RunStore` keeps one file per run under ``DIR/runs/``, named by the task's label and
 seed and keyed by a digest of everything the run depends on (method, seed, the scenario's
 and the search config's every field, the search area's cells, :data:`FORMAT`): a run of
-another configuration has another key and is never taken for this one. A file that cannot be read back (cut short,
-from another version) is ignored with a log line and the run is made again. Files are
-written whole (to a temporary name, then renamed).
+another configuration has another key and is never taken for this one. A file that
+cannot be read back (cut short, from another version) is ignored with a log line and the
+run is made again. Files are written whole (to a temporary name, then renamed).
 """
 
 from __future__ import annotations
