@@ -14,7 +14,10 @@ applies the list (:func:`access_control`), default deny:
   and serve ``hist/k``;
 * the world alone may publish ``detect/*``, the ``clock`` and ``sim/targets``, and serve
   ``readings/*``; vehicle ``k`` alone ``truth/k`` and ``clock/hold/k``;
-* nobody else may publish swarm keys at all (a viewer reads only).
+* nobody else may publish swarm keys at all (a viewer reads only);
+* routers of other hosts (``routers``: the common names of the swarm's other routers, each
+  admitted by its own certificate) relay everything under the namespace: each router
+  enforces the list on the members connected to it, and trusts the routers it meshes with.
 """
 
 from __future__ import annotations
@@ -31,12 +34,15 @@ DELIVER_MESSAGES = ("put", "delete", "reply", "liveliness_token")
 #: what a publisher sends in
 PUBLISH_MESSAGES = ("put", "delete")
 
-ROLES = ("world", "vehicle", "agent", "view")
+ROLES = ("world", "vehicle", "agent", "view", "router")
+#: what a router relays for the members behind it
+RELAY_MESSAGES = ("put", "delete", "declare_queryable", "reply", "liveliness_token",
+                  *READ_MESSAGES)
 
 
 def common_name(role: str, uav: int | None = None) -> str:
     """The certificate common name of a process: ``world``, ``vehicle3``, ``agent3``,
-    ``view``."""
+    ``view``, ``router`` (the launcher's), ``router1`` (host 1's)."""
     if role not in ROLES:
         raise ValueError(f"unknown role {role!r}")
     return role if uav is None else f"{role}{int(uav)}"
@@ -48,8 +54,10 @@ def _rule(rid: str, messages: tuple[str, ...], flows: tuple[str, ...],
             "permission": "allow", "key_exprs": keys}
 
 
-def access_control(keys: KeySpace, n_uavs: int) -> dict[str, Any]:
-    """The router's ``access_control`` for a swarm of ``n_uavs`` (see the module docstring)."""
+def access_control(keys: KeySpace, n_uavs: int,
+                   routers: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A router's ``access_control`` for a swarm of ``n_uavs`` (see the module docstring);
+    ``routers``: the common names of the routers it meshes with."""
     everything = [keys.everything()]
     rules = [_rule("read", READ_MESSAGES, ("ingress", "egress"), everything),
              _rule("deliver", DELIVER_MESSAGES, ("egress",), everything),
@@ -77,23 +85,42 @@ def access_control(keys: KeySpace, n_uavs: int) -> dict[str, Any]:
         policies += [{"rules": ["read", "deliver", f"agent{k}", f"agent{k}-token",
                                 f"agent{k}-hist"], "subjects": [f"agent{k}"]},
                      {"rules": ["read", "deliver", f"vehicle{k}"], "subjects": [f"vehicle{k}"]}]
+    if routers:
+        rules.append(_rule("relay", RELAY_MESSAGES, ("ingress", "egress"), everything))
+        subjects.append({"id": "routers", "cert_common_names": list(routers)})
+        policies.append({"rules": ["relay"], "subjects": ["routers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
 
-def tls_link(ca_pem: str, cert_pem: str, key_pem: str, *, listen: bool) -> dict[str, Any]:
+def tls_link(ca_pem: str, cert_pem: str, key_pem: str, *, listen: bool,
+             connect: bool = False) -> dict[str, Any]:
     """``transport/link/tls`` for mutual TLS: the CA that signs every member, and this
-    process's certificate and key (as the listener, or as the connecting side)."""
-    side = "listen" if listen else "connect"
-    return {"root_ca_certificate": ca_pem, f"{side}_certificate": cert_pem,
-            f"{side}_private_key": key_pem, "enable_mtls": True}
+    process's certificate and key (as the listener, as the connecting side, or both: a
+    router that also connects to another)."""
+    out: dict[str, Any] = {"root_ca_certificate": ca_pem, "enable_mtls": True}
+    sides = [s for s, on in (("listen", listen), ("connect", connect or not listen)) if on]
+    for side in sides:
+        out[f"{side}_certificate"] = cert_pem
+        out[f"{side}_private_key"] = key_pem
+    return out
 
 
-def router_config(listen: str, tls: dict[str, Any], acl: dict[str, Any]) -> dict[str, Any]:
-    """A router's zenoh config: listen on ``tls/...`` only, mutual TLS, the list."""
-    return {"mode": "router", "listen": {"endpoints": [listen]},
-            "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": tls}}, "access_control": acl}
+def router_config(listen: str | list[str], tls: dict[str, Any], acl: dict[str, Any], *,
+                  connect: list[str] | None = None,
+                  lease_ms: int | None = None) -> dict[str, Any]:
+    """A router's zenoh config: listen on ``tls/...`` only, mutual TLS, the list; it may
+    also connect to other routers (``connect``) and bound a silent link (``lease_ms``)."""
+    cfg: dict[str, Any] = {
+        "mode": "router",
+        "listen": {"endpoints": [listen] if isinstance(listen, str) else list(listen)},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"link": {"tls": tls}}, "access_control": acl}
+    if connect:
+        cfg["connect"] = {"endpoints": list(connect)}
+    if lease_ms is not None:
+        cfg["transport"]["link"]["tx"] = {"lease": int(lease_ms)}
+    return cfg
 
 
 def client_config(connect: str, tls: dict[str, Any]) -> dict[str, Any]:

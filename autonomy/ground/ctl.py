@@ -10,6 +10,9 @@ Each vehicle gets the MAVLink commands a ground station would send, on its GCS p
 * ``resume``: GUIDED (the agent takes over again towards its target cell);
 * ``rtl``: RTL; ``land``: LAND (a copter) or ``MAV_CMD_NAV_LAND`` (a plane circles down).
 
+With ``--signing-key FILE`` every command is signed (MAVLink 2 signing, the swarm's key: a
+vehicle that signs, e.g. under ``swarm sitl --secure``, ignores unsigned commands).
+
 Exit codes: 0 every command ACCEPTED, 1 a command refused or unanswered, 2 bad flags.
 """
 
@@ -19,7 +22,7 @@ import argparse
 from dataclasses import dataclass
 
 from protocol.errors import MavlinkError
-from protocol.mavlink import mavlink2, mode_number
+from protocol.mavlink import load_signing_key, mavlink2, mode_number
 from protocol.mavlink.gcs import GroundStation
 
 HELP = "swarm-wide vehicle commands: start, pause, resume, rtl, land (reports every ACK)"
@@ -55,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start: added per instance [%(default)s]")
     parser.add_argument("--timeout-s", type=float, default=10.0,
                         help="per command, re-sent every 0.5 s until ACCEPTED [%(default)s]")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="sign every command with this MAVLink 2 key (raw 32 bytes, hex "
+                        "or a passphrase; swarm sitl --secure writes DIR/signing.key)")
 
 
 def targets(args: argparse.Namespace) -> list[Target]:
@@ -92,11 +98,13 @@ def _steps(action: str, frame: str, alt_m: float) -> list[tuple[str, int, tuple[
     return [("land", M.MAV_CMD_NAV_LAND, ())]
 
 
-def command_vehicle(t: Target, action: str, frame: str, alt_m: float,
-                    timeout_s: float) -> list[tuple[str, str]]:
-    """Send ``action``'s commands to ``t``; (what, result name) per command, in order."""
+def command_vehicle(t: Target, action: str, frame: str, alt_m: float, timeout_s: float,
+                    signing_key: bytes | None = None) -> list[tuple[str, str]]:
+    """Send ``action``'s commands to ``t`` (signed with ``signing_key`` if given); (what,
+    result name) per command, in order."""
     out: list[tuple[str, str]] = []
-    with GroundStation(t.url, kind=frame, target_system=t.sysid) as gcs:
+    with GroundStation(t.url, kind=frame, target_system=t.sysid,
+                       signing_key=signing_key) as gcs:
         if not gcs.wait_until(lambda: gcs.hb is not None, timeout_s):
             return [("connect", "NO HEARTBEAT")]
         for what, cmd, params in _steps(action, frame, alt_m):
@@ -113,14 +121,15 @@ def command_vehicle(t: Target, action: str, frame: str, alt_m: float,
 def run(args: argparse.Namespace) -> int:
     try:
         vehicles = targets(args)
-    except ValueError as exc:
+        key = None if args.signing_key is None else load_signing_key(args.signing_key)
+    except (ValueError, MavlinkError) as exc:
         print(f"swarm ctl: {exc}")
         return 2
     bad = 0
     for t in vehicles:
         alt = args.alt_m + t.instance * args.alt_step_m
         try:
-            results = command_vehicle(t, args.action, args.frame, alt, args.timeout_s)
+            results = command_vehicle(t, args.action, args.frame, alt, args.timeout_s, key)
         except MavlinkError as exc:
             results = [("connect", f"FAILED ({exc})")]
         for what, res in results:

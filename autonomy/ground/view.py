@@ -9,7 +9,10 @@ targets of a simulation, coverage and targets-found curves, the agents' table) a
 it to every open page. The page's Pause / Resume / RTL buttons (per UAV and for all) come
 back on the websocket and go to the vehicles over MAVLink, as ``swarm ctl`` sends them
 (:func:`autonomy.ground.ctl.command_vehicle`, in a worker thread); every ACK is sent back
-to the page. ``GET /snapshot.json`` returns the latest snapshot.
+to the page; with ``--signing-key`` they are signed. The vehicles are vehicle ``I`` on TCP
+``--vehicle-host:--base-port+10I`` (ArduPilot SITL's layout), or each ``--vehicle URL`` in
+instance order (vehicles on other hosts: ``swarm sitl --hosts`` passes their addresses).
+``GET /snapshot.json`` returns the latest snapshot.
 
 Exit codes: 0 stopped (Ctrl-C), 2 bad flags or the swarm cannot be joined.
 """
@@ -35,6 +38,7 @@ from autonomy.ground.picture import SwarmPicture
 from autonomy.ground.snapshot import SnapshotBuilder
 from protocol.errors import ConfigError, MavlinkError, ProtocolError
 from protocol.keys import KeySpace
+from protocol.mavlink import load_signing_key
 from protocol.mission import load_scenario
 from protocol.zenoh_cfg import add_zenoh_arguments, zenoh_config_from_args
 
@@ -44,15 +48,17 @@ COMMANDS = ("pause", "resume", "rtl")
 Commander = Callable[[str, int | None], list[dict[str, Any]]]
 
 
-def vehicle_commander(vehicles: list[Target], frame: str, timeout_s: float = 5.0) -> Commander:
-    """A commander for the page's buttons: ``cmd`` to vehicle instance ``uav`` (None: all)."""
+def vehicle_commander(vehicles: list[Target], frame: str, timeout_s: float = 5.0,
+                      signing_key: bytes | None = None) -> Commander:
+    """A commander for the page's buttons: ``cmd`` to vehicle instance ``uav`` (None: all),
+    signed with ``signing_key`` if given."""
     def command(cmd: str, uav: int | None) -> list[dict[str, Any]]:
         out = []
         for t in vehicles:
             if uav is not None and t.instance != uav:
                 continue
             try:
-                res = command_vehicle(t, cmd, frame, 0.0, timeout_s)
+                res = command_vehicle(t, cmd, frame, 0.0, timeout_s, signing_key)
             except MavlinkError as exc:
                 res = [("connect", f"FAILED ({exc})")]
             out += [{"uav": t.instance, "what": w, "result": r} for w, r in res]
@@ -171,6 +177,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="vehicle I's GCS port is TCP base+10I [%(default)s]")
     parser.add_argument("--vehicle-host", default="127.0.0.1",
                         help="the vehicles' host, for the controls [%(default)s]")
+    parser.add_argument("--vehicle", action="append", default=[], metavar="URL",
+                        help="vehicle I's MAVLink URL, in instance order (repeatable; "
+                        "instead of --vehicle-host and --base-port)")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="sign the controls' commands with this MAVLink 2 key")
     parser.add_argument("--frame", choices=("plane", "copter"), default="plane")
     add_zenoh_arguments(parser)
 
@@ -182,6 +193,7 @@ def run(args: argparse.Namespace, *, ready: threading.Event | None = None) -> in
         zcfg = zenoh_config_from_args(args)
         if not 0.1 <= args.rate_hz <= 50:
             raise ConfigError(f"--rate-hz {args.rate_hz}: must be in [0.1, 50]")
+        key = None if args.signing_key is None else load_signing_key(args.signing_key)
     except (ConfigError, ProtocolError) as exc:
         print(f"swarm view: {exc}")
         return 2
@@ -191,10 +203,12 @@ def run(args: argparse.Namespace, *, ready: threading.Event | None = None) -> in
     except ProtocolError as exc:
         print(f"swarm view: cannot join the swarm: {exc}")
         return 2
-    vehicles = [Target(i, i + 1, f"tcp:{args.vehicle_host}:{args.base_port + 10 * i}")
-                for i in range(args.uavs)]
+    urls = args.vehicle or [f"tcp:{args.vehicle_host}:{args.base_port + 10 * i}"
+                            for i in range(args.uavs)]
+    vehicles = [Target(i, i + 1, u) for i, u in enumerate(urls)]
     server = ViewServer(listener, SnapshotBuilder(frame, args.frame),
-                        vehicle_commander(vehicles, args.frame), rate_hz=args.rate_hz)
+                        vehicle_commander(vehicles, args.frame, signing_key=key),
+                        rate_hz=args.rate_hz)
 
     async def main() -> None:
         port = await server.start(args.host, args.port)

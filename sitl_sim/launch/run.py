@@ -45,7 +45,7 @@ from sitl_sim.launch.ports import UavPorts, check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
 from sitl_sim.launch.report_plots import fastsim_reference, write_plots
-from sitl_sim.launch.secure import write_zenoh_files
+from sitl_sim.launch.secure import ZenohFiles, write_zenoh_files
 from sitl_sim.launch.specs import ChildSpecs, alt_m
 from sitl_sim.launch.supervisor import (
     ChildExit,
@@ -175,21 +175,20 @@ class SitlRun:
         self.mission.write(self.specs.mission_path)
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         if c.hosts:
-            if c.secure:
-                raise SitlError("--hosts with --secure is not supported yet")
             self.hosts = Hosts(c.hosts)
             hosts = self.hosts
             self.specs = dataclasses.replace(self.specs, hosts=hosts, ports=tuple(
                 dataclasses.replace(p, host=hosts.address(host_of(p.uav, c.hosts)))
                 for p in self.specs.ports))
-        router, zenoh_files, endpoint = write_zenoh_files(
-            self.out, KeySpace(c.mission), self.n, c.zenoh_port) if c.secure else ("", {}, "")
-        self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape, config_file=router,
-                            endpoint=endpoint, also_listen=tuple(
+        zf = write_zenoh_files(self.out, KeySpace(c.mission), self.n, c.zenoh_port,
+                               self.hosts) if c.secure else ZenohFiles("", {}, "")
+        self.hub = ZenohHub(c.zenoh_port, c.mission, self.scenario.shape,
+                            config_file=zf.router, endpoint=zf.endpoint, also_listen=tuple(
                                 f"tcp/{self.hosts.gateway(k)}:{c.zenoh_port}"
                                 for k in range(c.hosts)) if self.hosts else (),
                             lease_ms=LEASE_MS if self.hosts else None)
-        self.specs = dataclasses.replace(self.specs, zenoh_files=zenoh_files,
+        self.specs = dataclasses.replace(self.specs, zenoh_files=zf.members,
+                                         router_files=zf.host_routers,
                                          endpoint=self.hub.endpoint)
         if self.hosts is not None:
             self._start_all_ready([self.specs.router(k) for k in range(c.hosts)])

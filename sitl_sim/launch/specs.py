@@ -78,6 +78,8 @@ class ChildSpecs:
     homes: tuple[Home, ...]
     endpoint: str
     zenoh_files: Mapping[str, Path] = field(default_factory=dict)
+    #: ``--secure --hosts``: each host's router's zenoh config (mutual TLS, the list)
+    router_files: tuple[Path, ...] = ()
     hosts: Hosts | None = None
     #: the real ArduPilot binaries (``--autopilot ardupilot``; None: the bundled simulator)
     ardupilot: ArduPilotBinaries | None = None
@@ -111,20 +113,21 @@ class ChildSpecs:
     def router(self, k: int) -> ProcSpec:
         """Host ``k``'s Zenoh router (``--hosts``)."""
         assert self.hosts is not None
-        return ProcSpec(f"router{k}", (*self.hosts.prefix(k), *swarm_argv(
-            *router_argv(self.hosts, k, self.cfg.zenoh_port))), role="other", critical=False,
-            env=child_env())
+        argv = (("router", "--zenoh-config", str(self.router_files[k])) if self.router_files
+                else router_argv(self.hosts, k, self.cfg.zenoh_port))
+        return ProcSpec(f"router{k}", (*self.hosts.prefix(k), *swarm_argv(*argv)),
+                        role="other", critical=False, env=child_env())
 
     def _zenoh_flags(self, name: str) -> list[str]:
         """Every child joins the mission as a client of the launcher's router (``--secure``:
         by mutual TLS, with its own certificate, :mod:`sitl_sim.launch.secure`)."""
+        if name in self.zenoh_files:  # --secure: its file names its router (its host's)
+            return ["--mission", self.cfg.mission, "--zenoh-config",
+                    str(self.zenoh_files[name])]
         k = self.host_of_child(name)
         if k is not None:  # --hosts: its host's own router
             return ["--mission", self.cfg.mission, "--zenoh-mode", "client", "--zenoh-connect",
                     f"tcp/127.0.0.1:{ZENOH_PORT}", "--no-zenoh-multicast"]
-        if name in self.zenoh_files:
-            return ["--mission", self.cfg.mission, "--zenoh-config",
-                    str(self.zenoh_files[name])]
         return ["--mission", self.cfg.mission, "--zenoh-mode", "client",
                 "--zenoh-connect", self.endpoint, "--no-zenoh-multicast"]
 
@@ -227,5 +230,10 @@ class ChildSpecs:
         args = ["view", "--scenario", str(self.mission_path), "--port", str(c.view_port),
                 "--uavs", str(self.n), "--base-port", str(c.base_port), "--frame", c.frame,
                 *self._zenoh_flags("view")]
+        if self.hosts is not None:  # the controls reach each vehicle on its host's address
+            for p in self.ports:
+                args += ["--vehicle", f"tcp:{p.host}:{p.gcs_tcp}"]
+        if c.secure:  # ... and sign their commands
+            args += ["--signing-key", str(self.key_path)]
         return ProcSpec("view", swarm_argv(*args), role="other", critical=False,
                         env=child_env())

@@ -4,7 +4,13 @@ secure SITL run checks them against a real router)."""
 from __future__ import annotations
 
 from protocol.keys import KeySpace, Kind
-from protocol.zenoh_security import access_control, client_config, common_name, router_config
+from protocol.zenoh_security import (
+    access_control,
+    client_config,
+    common_name,
+    router_config,
+    tls_link,
+)
 
 
 def _granted(acl: dict, subject: str) -> dict[str, set[str]]:
@@ -49,3 +55,28 @@ def test_router_and_client_configs_are_mutual_tls() -> None:
     assert r["transport"]["link"]["tls"]["enable_mtls"] is True
     c = client_config("tls/localhost:7447", tls)
     assert c["mode"] == "client" and c["connect"]["endpoints"] == ["tls/localhost:7447"]
+
+
+def test_meshed_routers_relay_everything_and_members_stay_bounded() -> None:
+    """With routers to mesh with, they (by their certificates' names) relay every message of
+    the namespace; the members' grants are unchanged; a meshing router's TLS holds both its
+    listening and its connecting certificate, and it connects on and bounds its links."""
+    ks = KeySpace("m")
+    plain, meshed = access_control(ks, 3), access_control(ks, 3, ("router0", "router1"))
+    subj = {s["id"]: s["cert_common_names"] for s in meshed["subjects"]}
+    assert subj["routers"] == ["router0", "router1"] and "routers" not in {
+        s["id"] for s in plain["subjects"]}
+    relay = _granted(meshed, "routers")
+    assert all(relay[m] == {ks.everything()} for m in ("put", "declare_queryable", "reply",
+                                                       "liveliness_token", "query"))
+    assert _granted(meshed, "agent1") == _granted(plain, "agent1")
+    assert common_name("router", 2) == "router2" and common_name("router") == "router"
+    tls = tls_link("ca.pem", "r.pem", "r.key", listen=True, connect=True)
+    assert tls["listen_certificate"] == tls["connect_certificate"] == "r.pem"
+    assert tls["enable_mtls"] and tls["root_ca_certificate"] == "ca.pem"
+    assert "listen_certificate" not in tls_link("ca", "c", "k", listen=False)
+    cfg = router_config(["tls/127.0.0.1:7447", "tls/10.213.0.2:7447"], tls, meshed,
+                        connect=["tls/10.213.0.1:7000"], lease_ms=3000)
+    assert cfg["listen"]["endpoints"] == ["tls/127.0.0.1:7447", "tls/10.213.0.2:7447"]
+    assert cfg["connect"]["endpoints"] == ["tls/10.213.0.1:7000"]
+    assert cfg["transport"]["link"]["tx"]["lease"] == 3000

@@ -107,6 +107,9 @@ def test_ctl_sends_what_a_gcs_would_and_reports_each_ack(capsys) -> None:  # noq
         out = capsys.readouterr().out
         assert "NO HEARTBEAT" in out or "FAILED" in out, out
         assert main(["ctl", "pause", "--uav", "5", "--uavs", "3"]) == 2
+        assert main(["ctl", "pause", "--signing-key", "/nonexistent/signing.key"]) == 2
+        assert "cannot read signing key file /nonexistent/signing.key" in \
+            capsys.readouterr().out
     finally:
         v.terminate()
         v.wait(10)

@@ -27,18 +27,23 @@ SITL repeat failed 1 of 20 that way); seed 6 with 100 steps found at least 2 in 
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
+import socket
 import subprocess
 import threading
+import time
 from pathlib import Path
 
+import aiohttp
 import numpy as np
 import pytest
 import zenoh
 from conftest import LineReader, mavproxy_cmd, needs
 
+from autonomy.ground.ctl import Target, command_vehicle
 from protocol import mavlink as pm
 from protocol.errors import ZenohSetupError
 from protocol.keys import KeySpace, Kind
@@ -370,3 +375,89 @@ def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: P
         assert a["counters"].get("digest_mismatches", 0) == 0 and a["merge"]["repairs"] == 0
         # the delta on agent 2's own key was let through by the list, refused by the agent
         assert a["rejected"].get("uav_mismatch", 0) == (1 if u != 2 else 0), a["rejected"]
+
+
+@needs("openssl", "ip", root=True)
+def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_sessions_out(
+        tmp_path: Path) -> None:
+    """``--hosts 3 --secure``: a router per host with mutual TLS and the list; an unsigned
+    ``swarm ctl pause --uav 1`` is ignored, a signed one ACKed; the view's buttons sign and
+    reach the vehicles in their namespaces; a Zenoh session without a certificate cannot
+    join any host's router (one with a certificate can); a member may not publish another's
+    keys through its host's router; every map agrees at the end."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        view_port = s.getsockname()[1]
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=20, secure=True, hosts=3,
+               view_port=view_port)
+    out = Path(cfg.out_dir)
+    with SitlRun(cfg) as run:
+        run.start()
+        assert run.hosts is not None
+        hosts = run.hosts
+        _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 2
+                          for u in range(3)), 90, "2 decisions each", run)
+        key = pm.load_signing_key(out / "signing.key")
+        p1 = run.ports[1]
+        v1 = Target(1, 2, f"tcp:{p1.host}:{p1.gcs_tcp}")
+        assert p1.host == hosts.address(host_of(1, 3))
+        # swarm ctl: unsigned, ignored (no ACK at all); signed, ACCEPTED
+        assert command_vehicle(v1, "pause", "plane", 0.0, 2.0) == [("mode LOITER", "NO ACK")]
+        assert command_vehicle(v1, "pause", "plane", 0.0, 5.0, key) == [
+            ("mode LOITER", "ACCEPTED")]
+        _wait(lambda: not _state(run, 1).guided, 10, "agent1 to see LOITER", run)
+        assert command_vehicle(v1, "resume", "plane", 0.0, 5.0, key) == [
+            ("mode GUIDED", "ACCEPTED")]
+        # the view's buttons (started by the launcher with the key and the hosts' addresses)
+        acks = asyncio.run(_view_commands(view_port, [("pause", 2), ("resume", 2)]))
+        assert acks == [[{"uav": 2, "what": "mode LOITER", "result": "ACCEPTED"}],
+                        [{"uav": 2, "what": "mode GUIDED", "result": "ACCEPTED"}]]
+        # Zenoh: no certificate, no session on any host's router; the view's certificate joins
+        for k in range(3):
+            for ep in (f"tcp/{hosts.address(k)}:7447", f"tls/{hosts.address(k)}:7447"):
+                with pytest.raises(ZenohSetupError):
+                    open_session(ZenohConfig(mode="client", connect=(ep,),
+                                             multicast_scouting=False, require_connect=True,
+                                             connect_timeout_ms=1500)).close()
+            view_cfg = json.loads((out / "zenoh" / "view.json5").read_text())
+            view_cfg["connect"] = {"endpoints": [f"tls/{hosts.address(k)}:7447"],
+                                   "timeout_ms": 5000, "exit_on_failure": True}
+            zenoh.open(zenoh.Config.from_json5(json.dumps(view_cfg))).close()
+        # agent 2's certificate, through its own host's router, may not publish agent 0's
+        # observations; on its own key the list lets it through and the agents refuse it
+        forged = CimDelta(uav=0, step=1, sim_time_us=25_000_000, obs_steps=[1, 1],
+                          cells=[[3, 3], [4, 4]], detected=[True, True])
+        a2 = json.loads((out / "zenoh" / "agent2.json5").read_text())
+        a2["connect"] = {"endpoints": [f"tls/{hosts.address(host_of(2, 3))}:7447"],
+                         "timeout_ms": 5000, "exit_on_failure": True}
+        with zenoh.open(zenoh.Config.from_json5(json.dumps(a2))) as zs:
+            keys = KeySpace(cfg.mission)
+            for _ in range(5):
+                zs.put(keys.obs(0), encode(forged))
+            zs.put(keys.obs(2), encode(forged))
+            time.sleep(1.0)
+        why = run.supervise(threading.Event())
+        rep = run.finish()
+    assert why == "agents finished", rep["events"]
+    assert rep["hosts"] == 3
+    assert all(a["decisions"] == 20 for a in rep["agents"])
+    assert rep["max_cim_divergence"] < 1e-6
+    for u in range(3):
+        a = json.loads((out / f"agent{u}.json").read_text())
+        assert a["counters"].get("digest_mismatches", 0) == 0 and a["merge"]["repairs"] == 0
+        assert a["rejected"].get("uav_mismatch", 0) == (1 if u != 2 else 0), a["rejected"]
+
+
+async def _view_commands(port: int, cmds: list[tuple[str, int]]) -> list[list[dict]]:
+    """Send each (command, uav) on the view's websocket as its buttons do; their ACK lists."""
+    out = []
+    async with aiohttp.ClientSession() as http, \
+            http.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
+        for cmd, uav in cmds:
+            await ws.send_str(json.dumps({"cmd": cmd, "uav": uav}))
+            while True:
+                m = json.loads((await asyncio.wait_for(ws.receive(), 30)).data)
+                if "ack" in m:
+                    out.append(m["ack"])
+                    break
+    return out
