@@ -141,6 +141,13 @@ class AgentConfig:
         metadata=doc("no position for this long while the link is up: ask for the streams "
                      "again", "s (wall)", lo=0.5, hi=600.0),
     )
+    fence_poll_wall_s: float = field(
+        default=10.0,
+        metadata=doc("the fallback for a fence change the vehicle's announcement (PARAM_VALUE "
+                     "FENCE_TOTAL, or MISSION_CURRENT's fence_id) missed: the fence is "
+                     "downloaded again this long after the last download started, and handed "
+                     "on when its content changed; 0: never", "s (wall)", lo=0.0, hi=86400.0),
+    )
     quiet_streams: bool = field(
         default=True,
         metadata=doc("on each new link, also ask the vehicle (MAV_CMD_SET_MESSAGE_INTERVAL, -1) "

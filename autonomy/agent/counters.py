@@ -80,6 +80,10 @@ class FenceCounts:
     fence_downloads: int = 0
     fence_download_failures: int = 0
     fence_retries: int = 0
+    #: PARAM_VALUE FENCE_TOTAL heard (ArduPilot's word that it stored a fence)
+    fence_announcements: int = 0
+    #: downloads the fallback poll started
+    fence_polls: int = 0
 
 
 @dataclass

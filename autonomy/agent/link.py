@@ -54,7 +54,8 @@ from protocol.messages import AgentStatus
 
 log = logging.getLogger("swarm.agent")
 
-#: what the fence reader reads (MISSION_CURRENT's fence id, then the download)
+#: what the fence reader reads (MISSION_CURRENT's fence id, then the download; PARAM_VALUE
+#: FENCE_TOTAL goes to it too)
 _FENCE_MSGS = frozenset({"MISSION_CURRENT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"})
 
 
@@ -261,7 +262,8 @@ class VehicleLink:
             silent_wall_s=cfg.position_silence_wall_s)
         #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
         self.fence = None if on_fence is None else FenceReader(
-            sysid, self.action.send, on_fence, counters.fence)
+            sysid, self.action.send, on_fence, counters.fence,
+            poll_wall_s=cfg.fence_poll_wall_s)
 
     def fileno(self) -> int | None:
         """The connection's socket for ``select`` (None without one)."""
@@ -368,6 +370,8 @@ class VehicleLink:
                 self.action.on_command_ack(m, wall)
         elif t == "PARAM_VALUE":
             self._on_param(m, wall)
+            if self.fence is not None:
+                self.fence.on_message(m, wall)  # FENCE_TOTAL: a fence was stored
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(m)
         elif t == "STATUSTEXT":
@@ -385,6 +389,8 @@ class VehicleLink:
             self.status = AgentStatus.WAITING
             self.action.status_text(f"linked to sysid {self.sysid}; waiting for armed+GUIDED")
             self.streams.restart(wall)
+            if self.fence is not None:
+                self.fence.link_up(wall)
         self._ask_params(wall)
         self._update_commanding()
 

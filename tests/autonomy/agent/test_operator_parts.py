@@ -145,3 +145,68 @@ def test_a_vehicle_without_plan_ids_is_polled_and_only_changes_are_handed_on() -
     r.tick(40.0)
     download([], 40.1)  # cleared
     assert got[-1] == (0, [])
+
+
+def _fence_total(value: float) -> object:
+    """ArduPilot's announcement of a stored fence: PARAM_VALUE FENCE_TOTAL, index -1."""
+    return _rx(M.MAVLink_param_value_message(b"FENCE_TOTAL", value, M.MAV_PARAM_TYPE_INT8,
+                                             1445, 65535))
+
+
+def test_fence_total_starts_a_download_at_once_and_ids_of_zero_say_nothing() -> None:
+    sent: list = []
+    got: list[tuple[int, list]] = []
+    r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: got.append((i, items)),
+                    FenceCounts(), poll_wall_s=1000.0)
+
+    def answer(items: list[tuple[int, int, int]], wall: float) -> None:
+        r.on_message(_rx(MissionCountWithId(255, 190, len(items), M.MAV_MISSION_TYPE_FENCE,
+                                            0)), wall)
+        for i, (cmd, x, y) in enumerate(items):
+            assert sent[-1].get_type() == "MISSION_REQUEST_INT" and sent[-1].seq == i
+            r.on_message(_rx(M.MAVLink_mission_item_int_message(
+                255, 190, i, 0, cmd, 0, 1, len(items), 0, 0, 0, x, y, 0, 1)), wall)
+
+    fence = [(5001, -353000000 + 1000 * i, 1491000000) for i in range(3)]
+    other = [(5001, -353000000 + 2000 * i, 1491000000) for i in range(3)]
+    r.tick(0.0)
+    r.link_up(0.0)  # a new link: the fence is read at once
+    answer([], 0.1)
+    assert got == [] and not r.busy
+    r.on_message(_fence_total(5.0), 1.0)
+    assert sent[-1].get_type() == "MISSION_REQUEST_LIST" and r.busy
+    answer(fence, 1.1)
+    assert len(got) == 1 and got[0][0] != 0 and len(got[0][1]) == 3
+    # ArduPilot 4.6.2's MISSION_CURRENT: no plan ids (all 0) -- not "cleared"
+    r.on_message(_rx(MissionCurrentWithIds(0, 0, 1, 0, 0, 0, 0)), 1.5)
+    assert len(got) == 1 and not r.busy and not r.plan_ids
+    # the same fence uploaded again: announced, downloaded, not news
+    r.on_message(_fence_total(5.0), 2.0)
+    answer(fence, 2.1)
+    assert len(got) == 1
+    # a change announced while a download runs: another download once it ends
+    r.on_message(_fence_total(5.0), 3.0)
+    r.on_message(_fence_total(5.0), 3.05)
+    answer(fence, 3.1)  # the first one read the old fence
+    assert r.busy and sent[-1].get_type() == "MISSION_REQUEST_LIST"
+    answer(other, 3.2)
+    assert len(got) == 2 and abs(got[-1][1][1][2] - (-35.3 + 2000e-7)) < 1e-9
+    r.on_message(_fence_total(0.0), 4.0)  # cleared
+    answer([], 4.1)
+    assert got[-1] == (0, [])
+    assert r.counts.fence_announcements == 5 and r.counts.fence_polls == 0
+    assert r.counts.fence_downloads == 6
+
+
+def test_the_poll_is_the_fallback_and_waits_for_the_last_download() -> None:
+    sent: list = []
+    r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: None, FenceCounts(),
+                    poll_wall_s=10.0)
+    r.tick(0.0)
+    r.on_message(_fence_total(0.0), 6.0)
+    r.on_message(_rx(MissionCountWithId(255, 190, 0, M.MAV_MISSION_TYPE_FENCE, 0)), 6.1)
+    r.tick(10.0)  # 10 s after the start, but only 4 s after the last download
+    assert len(sent) == 1 and r.counts.fence_polls == 0
+    r.tick(16.0)
+    assert len(sent) == 2 and r.counts.fence_polls == 1
+    assert sent[-1].get_type() == "MISSION_REQUEST_LIST"
