@@ -44,6 +44,8 @@ class Host(Protocol):
 
     def peers(self) -> list[Link]: ...
 
+    def active_peers(self) -> list[Link]: ...
+
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO, *,
                    key: str | None = None, min_gap_s: float = 1.0) -> None: ...
 
@@ -238,6 +240,14 @@ class Services:
         self.host.send_to(lk, M.MAVLink_param_value_message(
             self.params.ids[i], float(p.value), p.ptype, len(self.params),
             i if index is None else index))
+
+    def announce_param(self, name: str) -> None:
+        """PARAM_VALUE of ``name``, index -1 (65535), to every link that sent something:
+        what ArduPilot sends when it saves a parameter itself (``AP_Param::save_sync``,
+        ``GCS::send_parameter_value`` to the active channels)."""
+        i = self.params.index(name)
+        for lk in self.host.active_peers():
+            self._param_value(lk, i, 0xFFFF)
 
     def _param_request_list(self, lk: Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):

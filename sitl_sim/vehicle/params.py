@@ -23,6 +23,7 @@ from sitl_sim.vehicle.streams import STOCK_STREAM_HZ, STREAM_GROUPS, STREAM_SERI
 
 INT = mavlink2.MAV_PARAM_TYPE_INT32
 INT16 = mavlink2.MAV_PARAM_TYPE_INT16
+INT8 = mavlink2.MAV_PARAM_TYPE_INT8
 FLOAT = mavlink2.MAV_PARAM_TYPE_REAL32
 
 
@@ -91,6 +92,8 @@ def vehicle_params(cfg: VehicleConfig) -> ParamTable:
         Param("SYSID_MYGCS", 255, INT16, 1, 255, "ground station sysid"),
         Param("FENCE_RADIUS", c.fence_radius_m, FLOAT, 10, 500000, "setpoint radius (m)"),
         Param("FENCE_ALT_MAX", c.fence_alt_max_m, FLOAT, 1, 20000, "setpoint max alt (m)"),
+        Param("FENCE_TOTAL", 0, INT8, -128, 127,
+              "saved at each fence write: vertices + circles + 2 (announced on every link)"),
         Param("RTL_ALTITUDE", c.rtl_alt_m, FLOAT, 5, 2000, "RTL altitude (m)"),
         Param("TKOFF_ALT", c.takeoff_alt_m, INT16, 1, 2000, "default takeoff alt (m)"),
         Param("ARMING_CHECK", 1, INT, 0, 1, "pre-arm checks on"),

@@ -221,6 +221,16 @@ def check_fence(items: list[PlanItem]) -> str:
     return ""
 
 
+def fence_total(items: list[PlanItem]) -> int:
+    """ArduPilot's ``FENCE_TOTAL`` for a stored fence (``AC_PolyFence_loader::write_fence``):
+    the polygons' vertices and the circles, plus 2, or 0 below 3; an ``AP_Int8``, so it wraps
+    as one."""
+    n = sum(1 for it in items if it.command in (FENCE_POLY_IN, FENCE_POLY_OUT,
+                                                FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT))
+    total = n + 2 if n >= 3 else 0
+    return (total + 128) % 256 - 128
+
+
 def plan_id(items: list[PlanItem]) -> int:
     """The opaque id of a plan: CRC-32 of its items' content (not of a mission's home item,
     which changes with home), never 0 for a stored plan; 0 for none."""

@@ -56,6 +56,7 @@ from sitl_sim.vehicle.handlers import Services
 from sitl_sim.vehicle.links import Link, LinkSet
 from sitl_sim.vehicle.params import vehicle_params
 from sitl_sim.vehicle.physics import VehiclePose
+from sitl_sim.vehicle.plans import fence_total
 from sitl_sim.vehicle.routing import Router
 from sitl_sim.vehicle.streams import (
     GPI,
@@ -263,6 +264,10 @@ class Vehicle:
         """Every link (TCP clients and the UDP stream)."""
         return self._net.links
 
+    def active_peers(self) -> list[Link]:
+        """The links that sent something (ArduPilot's active channels)."""
+        return [lk for lk in self._net.links if self.router.is_active(lk)]
+
     def build(self, mid: int) -> Any:
         """Message ``mid`` as of now (None if not available)."""
         return self.telemetry.build(mid, self.clock.now_s())
@@ -272,10 +277,16 @@ class Vehicle:
         self._net.broadcast(self.build(MISSION_CURRENT))
 
     def plan_changed(self, mtype: int) -> None:
-        """A plan was stored or cleared: a mission restarts from item 1 (in AUTO, at once),
-        and every link hears the new plan ids."""
+        """A plan was stored or cleared: a mission restarts from item 1 (in AUTO, at once);
+        a fence saves ``FENCE_TOTAL``, which every active link hears (PARAM_VALUE, as
+        ArduPilot's ``write_fence`` does: how a companion learns of a new fence there); then
+        every link hears the new plan ids."""
         if mtype == mavlink2.MAV_MISSION_TYPE_MISSION:
             self.act(self.autopilot.mission_changed())
+        elif mtype == mavlink2.MAV_MISSION_TYPE_FENCE:
+            fence = self.autopilot.plans.items(mtype)
+            self.params.set("FENCE_TOTAL", fence_total(fence))
+            self.services.announce_param("FENCE_TOTAL")
         self.mission_current()
 
     def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO,

@@ -127,6 +127,39 @@ def test_fence_and_rally_round_trip_and_ids_change(plane) -> None:  # noqa: ANN0
     c.wait("MISSION_CURRENT", lambda m: mission_current_ids(m)[1] == 0)
 
 
+def test_each_fence_write_announces_fence_total_on_the_active_links(plane) -> None:  # noqa: ANN001
+    """ArduPilot's write_fence saves FENCE_TOTAL (vertices + circles + 2, 0 below 3), and the
+    save reaches every link that sent something as PARAM_VALUE index 65535, changed or not;
+    a refused fence is no write. Measured on ArduPilot 4.6.2 SITL (docs/results/conformance.md)."""
+    v, c = plane
+    companion = gcs(v.ports["serial1"], sysid=1, compid=pm.COMPANION_COMPONENT)
+    silent = gcs(v.ports["serial1"], name="silent")  # never sends: not an active link
+    companion.send(pm.companion_heartbeat())
+    companion.wait("HEARTBEAT")
+
+    def total_after(result: int) -> tuple[float, int]:
+        assert result == M.MAV_MISSION_ACCEPTED
+        m = companion.wait("PARAM_VALUE", lambda m: pm.text_of(m.param_id) == "FENCE_TOTAL", 3)
+        assert m.param_type == M.MAV_PARAM_TYPE_INT8
+        return m.param_value, m.param_index
+
+    fence = square_fence(v, 2000.0) + [
+        item(4, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, *offset(v, 300, 300), p1=150.0,
+             mtype=FENCE)]
+    assert total_after(c.upload_plan(FENCE, fence)) == (7.0, 65535)
+    assert total_after(c.upload_plan(FENCE, fence)) == (7.0, 65535)  # the same again
+    assert total_after(c.upload_plan(FENCE, square_fence(v, 900.0))) == (6.0, 65535)
+    c.send(M.MAVLink_mission_clear_all_message(1, 1, FENCE))
+    assert total_after(int(c.wait("MISSION_ACK", lambda m: m.mission_type == FENCE).type)) == \
+        (0.0, 65535)
+    bad = square_fence(v, 900.0, n=2)
+    assert c.upload_plan(FENCE, bad) == M.MAV_MISSION_ERROR  # refused: no write
+    assert not any(m.get_type() == "PARAM_VALUE" for m in companion.collect(0.3))
+    assert not any(m.get_type() == "PARAM_VALUE" for m in silent.collect(0.1))
+    companion.close()
+    silent.close()
+
+
 @pytest.mark.parametrize(("bad", "result"), [
     (item(1, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 1.0, 1.0), M.MAV_MISSION_UNSUPPORTED),
     (item(1, M.MAV_CMD_NAV_WAYPOINT, 1.0, 1.0, 50.0, frame=M.MAV_FRAME_BODY_NED),
