@@ -12,6 +12,8 @@ from typing import Any
 
 from conformance import HOME, Backend, dist_m, offset, param_list, param_read, rates_hz, record
 
+from autonomy.agent.counters import FenceCounts
+from autonomy.agent.fence import FenceReader
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
 from protocol.mavlink.gcs import GroundStation
@@ -320,3 +322,87 @@ def check_mission_current(b: Backend) -> None:
                                                    mc.mission_mode],
                                   "plan_ids": list(ids),
                                   "cleared": [empty.seq, empty.total, empty.mission_state]})
+
+
+#: the most sim time from a fence's MISSION_ACK on SERIAL0 to the companion's reader handing
+#: it on (the poll this replaces waited up to 10 s of wall time: 100 s of sim time at 10x)
+FENCE_NOTICE_SIM_S = 3.0
+
+
+def check_fence_announcement(b: Backend) -> None:
+    """What the companion's link hears when a ground station stores a fence, and the agent's
+    own fence reader (``autonomy.agent.fence.FenceReader``, its poll off) on it: each write
+    (an upload, a clear) is announced on SERIAL1 by PARAM_VALUE ``FENCE_TOTAL`` (index 65535,
+    INT8: the polygon's 4 vertices + 2, then 0), and the reader hands the fence on within
+    :data:`FENCE_NOTICE_SIM_S` of sim time; the plane's MISSION_CURRENT (1 Hz on SERIAL1)
+    over the next 3 sim seconds does not undo it."""
+    handed: list[tuple[float, float, int, list[Any]]] = []  # wall, sim, fence id, items
+    heard: list[Any] = []  # SERIAL1's PARAM_VALUE FENCE_TOTAL and MISSION_CURRENT
+    counts = FenceCounts()
+    reader = FenceReader(b.sysid, b.g1.send,
+                         lambda fid, items: handed.append((time.monotonic(), b.now_s(), fid,
+                                                           items)), counts, poll_wall_s=0.0)
+
+    def feed(link: str, m: Any) -> None:
+        if link != "serial1":
+            return
+        reader.on_message(m, time.monotonic())
+        if m.get_type() == "MISSION_CURRENT" or (
+                m.get_type() == "PARAM_VALUE" and pm.text_of(m.param_id) == "FENCE_TOTAL"):
+            heard.append(m)
+
+    def run_until(done: Any, what: str) -> None:
+        deadline = time.monotonic() + 20.0
+        while not done():
+            assert time.monotonic() < deadline, what
+            b.pump(0.01, feed)
+            reader.tick(time.monotonic())
+
+    reader.link_up(time.monotonic())
+    run_until(lambda: not reader.busy, "the reader's first look")
+    lat, lon, _, _ = HOME
+    corners = [offset(lat, lon, n, e) for n, e in ((-3e3, -3e3), (-3e3, 3e3), (3e3, 3e3),
+                                                   (3e3, -3e3))]
+    fence = [M.MAVLink_mission_item_int_message(
+        b.sysid, 1, k, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0, 1,
+        4.0, 0, 0, 0, round(la * 1e7), round(lo * 1e7), 0, M.MAV_MISSION_TYPE_FENCE)
+        for k, (la, lo) in enumerate(corners)]
+    delays: dict[str, list[float]] = {"sim_s": [], "wall_s": []}
+
+    def noticed(n: int) -> tuple[int, list[Any]]:
+        t_wall, t_sim = time.monotonic(), b.now_s()  # the MISSION_ACK was just read
+        run_until(lambda: len(handed) == n, f"fence change {n} handed on")
+        delays["sim_s"].append(round(handed[-1][1] - t_sim, 3))
+        delays["wall_s"].append(round(handed[-1][0] - t_wall, 4))
+        return handed[-1][2], handed[-1][3]
+
+    n0 = len(handed)
+    heard.clear()
+    assert b.g0.upload_plan(M.MAV_MISSION_TYPE_FENCE, fence, timeout_s=10) == \
+        M.MAV_MISSION_ACCEPTED
+    fid, items = noticed(n0 + 1)
+    assert fid != 0 and [(round(la * 1e7), round(lo * 1e7)) for _c, _p, la, lo in items] == \
+        [(f.x, f.y) for f in fence]
+    totals = [(m.param_value, m.param_index, m.param_type) for m in heard
+              if m.get_type() == "PARAM_VALUE"]
+    heard.clear()
+    b.watch(3.0, feed)
+    currents = [mission_current_ids(m) for m in heard if m.get_type() == "MISSION_CURRENT"]
+    assert len(handed) == n0 + 1, handed[-1]  # MISSION_CURRENT did not clear it
+    if b.frame == "plane":
+        assert currents, "no MISSION_CURRENT on SERIAL1"
+    heard.clear()
+    b.g0.send(M.MAVLink_mission_clear_all_message(b.sysid, 1, M.MAV_MISSION_TYPE_FENCE))
+    assert b.g0.wait("MISSION_ACK", lambda m: m.mission_type == M.MAV_MISSION_TYPE_FENCE,
+                     10).type == M.MAV_MISSION_ACCEPTED
+    assert noticed(n0 + 2) == (0, [])
+    totals += [(m.param_value, m.param_index, m.param_type) for m in heard
+               if m.get_type() == "PARAM_VALUE"]
+    int8 = M.MAV_PARAM_TYPE_INT8
+    assert totals == [(6.0, 65535, int8), (0.0, 65535, int8)], totals
+    assert max(delays["sim_s"]) < FENCE_NOTICE_SIM_S, delays
+    assert counts.fence_announcements == 2 and counts.fence_download_failures == 0
+    record(b, "fence_announcement", {
+        "fence_total_heard_on_serial1": totals, "notice": delays,
+        "mission_current_ids_after": sorted(set(currents)),
+        "downloads": counts.fence_downloads, "retries": counts.fence_retries})

@@ -24,6 +24,7 @@ from conformance import (
 from conformance_checks import (
     check_autopilot_version,
     check_battery_status,
+    check_fence_announcement,
     check_home_position,
     check_interval_request,
     check_mission_current,
@@ -105,6 +106,10 @@ def test_mission_fence_and_rally_round_trips(plane: Backend) -> None:
 
 def test_mission_current(plane: Backend) -> None:
     check_mission_current(plane)
+
+
+def test_a_fence_write_is_announced_to_the_companion(plane: Backend) -> None:
+    check_fence_announcement(plane)
 
 
 # ------------------------------------------------------------------------ in the air
