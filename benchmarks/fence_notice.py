@@ -7,9 +7,9 @@ fallback poll every 10 s) on SERIAL1, where ``swarm agent`` has it. It then stor
 ``--changes`` fences one after the other, ``--gap-s`` wall seconds apart (a polygon of
 ``--vertices`` corners, of a new size each time; every third change a clear), and times each
 from the ground station's MISSION_ACK to the link handing the fence on (``on_fence``).
-Prints each delay, their median and largest, what started the link's downloads
-(ArduPilot's announcements, polls), the host's steal share and a calibration figure of the
-same run; JSON to ``--out``.
+Prints each delay, the median and largest of the uploads and of the clears, what started
+the link's downloads (ArduPilot's announcements, polls), the host's busy and steal shares
+and a calibration figure of the same run; JSON to ``--out``.
 
     SWARM_ARDUPILOT_DIR=../shared/ardupilot python benchmarks/fence_notice.py --frame plane
 """
@@ -150,18 +150,22 @@ def main(argv: list[str] | None = None) -> int:
             g.close()
             loop.close()
             inst.stop()
-    delays = [r["notice_ms"] for r in rows]
+    ups = [r["notice_ms"] for r in rows if r["change"] != "clear"]
+    clears = [r["notice_ms"] for r in rows if r["change"] == "clear"]
     out = {"frame": a.frame, "speedup": a.speedup, "vertices": a.vertices, "changes": rows,
-           "median_ms": statistics.median(delays), "max_ms": max(delays),
+           "upload_median_ms": statistics.median(ups), "upload_max_ms": max(ups),
+           "clear_median_ms": statistics.median(clears) if clears else None,
+           "clear_max_ms": max(clears) if clears else None,
            "announcements": fc.fence_announcements, "polls": fc.fence_polls,
            "downloads": fc.fence_downloads, "failures": fc.fence_download_failures,
            "cpu": cpu, "calibration_ms_before": cal0, "calibration_ms_after": calibration_ms()}
-    steal = f"{cpu['steal_pct']:.1f} %" if cpu else "n/a"
-    print(f"{a.frame} at speedup {a.speedup:g}, {a.vertices} vertices: median "
-          f"{out['median_ms']:.1f} ms, largest {out['max_ms']:.1f} ms over {len(rows)} "
-          f"changes; downloads {fc.fence_downloads} "
+    share = f"busy {cpu['busy_pct']:.0f} %, steal {cpu['steal_pct']:.1f} %" if cpu else "n/a"
+    print(f"{a.frame} at speedup {a.speedup:g}, {a.vertices} vertices: uploads median "
+          f"{out['upload_median_ms']:.1f} ms, largest {out['upload_max_ms']:.1f} ms "
+          f"({len(ups)}); clears median {out['clear_median_ms']} ms, largest "
+          f"{out['clear_max_ms']} ms ({len(clears)}); downloads {fc.fence_downloads} "
           f"({fc.fence_announcements} announcements, {fc.fence_polls} polls, "
-          f"{fc.fence_download_failures} failed); steal {steal}; calibration "
+          f"{fc.fence_download_failures} failed); host {share}; calibration "
           f"{cal0} / {out['calibration_ms_after']} ms")
     if a.out:
         Path(a.out).write_text(json.dumps(out, indent=1) + "\n")
