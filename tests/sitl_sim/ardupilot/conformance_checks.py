@@ -358,8 +358,12 @@ def check_fence_announcement(b: Backend) -> None:
             b.pump(0.01, feed)
             reader.tick(time.monotonic())
 
+    for _ in range(200):  # what SERIAL1 holds from the tests before: not part of it
+        if not b.g1.pump(0.0):
+            break
     reader.link_up(time.monotonic())
     run_until(lambda: not reader.busy, "the reader's first look")
+    announced0 = counts.fence_announcements
     lat, lon, _, _ = HOME
     corners = [offset(lat, lon, n, e) for n, e in ((-3e3, -3e3), (-3e3, 3e3), (3e3, 3e3),
                                                    (3e3, -3e3))]
@@ -401,7 +405,7 @@ def check_fence_announcement(b: Backend) -> None:
     int8 = M.MAV_PARAM_TYPE_INT8
     assert totals == [(6.0, 65535, int8), (0.0, 65535, int8)], totals
     assert max(delays["sim_s"]) < FENCE_NOTICE_SIM_S, delays
-    assert counts.fence_announcements == 2 and counts.fence_download_failures == 0
+    assert (counts.fence_announcements - announced0, counts.fence_download_failures) == (2, 0)
     record(b, "fence_announcement", {
         "fence_total_heard_on_serial1": totals, "notice": delays,
         "mission_current_ids_after": sorted(set(currents)),
