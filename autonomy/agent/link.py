@@ -7,7 +7,10 @@ freshness, mode, armed, vehicle kind, position, parameters, link timeout) and it
 ``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, STATUSTEXT, the companion HEARTBEAT) and its
 :attr:`~VehicleLink.streams` (:class:`autonomy.agent.streams.StreamRequests`: the telemetry
 it asks for -- a real ArduPilot sends a link only what it is asked for -- and the streams it
-turns off, each request's ACK checked, again after a reconnect or a reboot).
+turns off, each request's ACK checked, again after a reconnect or a reboot) and, when
+``on_fence`` is given, its :attr:`~VehicleLink.fence` (:class:`autonomy.agent.fence.
+FenceReader`: the vehicle's geofence, read at each new link and again whenever the vehicle
+announces a stored fence -- PARAM_VALUE ``FENCE_TOTAL`` -- with a slow poll behind).
 
 **Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
 plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
