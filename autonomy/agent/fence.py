@@ -10,8 +10,8 @@
   upload, a partial write, a clear) saves ``FENCE_TOTAL`` (``AC_PolyFence_loader::
   write_fence``), and a saved parameter is sent to every active link with
   ``param_index`` -1 (``AP_Param::save_sync``, ``GCS::send_parameter_value``), whether its
-  value changed or not. Measured on 4.6.2 SITL: it reaches the companion's link in the same
-  loop pass as the uploader's MISSION_ACK. The same name also comes for reasons that are not a
+  value changed or not. Measured on 4.6.2 SITL: it reaches the companion's link right
+  after the uploader's MISSION_ACK. The same name also comes for reasons that are not a
   new fence (a ground station setting or reading it), so such a download hands on only a
   changed content (its id is then the MISSION_COUNT's ``opaque_id`` if the vehicle gives one,
   else the CRC-32 of the items);
