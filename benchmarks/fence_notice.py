@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             fc = loop.counters.fence
             wait(lambda: fc.fence_downloads >= 1, 60, "the link's first fence download")
             cpu0 = read_cpu_times()
-            rows = []
+            rows: list[dict[str, Any]] = []
             for k in range(a.changes):
                 g.pump(0.0)
                 n = len(loop.handed)
