@@ -15,7 +15,8 @@ import math
 import select
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 from conftest import GroundStation
@@ -69,9 +70,9 @@ class _Agent:
         self.link.close()
 
 
-def _wait(pred: object, what: str, timeout_s: float = 10.0) -> None:
+def _wait(pred: Callable[[], bool], what: str, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
-    while not pred():  # type: ignore[operator]
+    while not pred():
         assert time.monotonic() < deadline, what
         time.sleep(0.002)
 
@@ -86,7 +87,7 @@ def vehicle() -> Iterator[Vehicle]:
     assert v.error is None
 
 
-def _square(v: Vehicle, half_m: float) -> list[object]:
+def _square(v: Vehicle, half_m: float) -> list[Any]:
     lat0, lon0 = v.autopilot.home_lat, v.autopilot.home_lon
     out = []
     for i, (n, e) in enumerate(((-1, -1), (-1, 1), (1, 1), (1, -1))):
