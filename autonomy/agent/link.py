@@ -7,7 +7,10 @@ freshness, mode, armed, vehicle kind, position, parameters, link timeout) and it
 ``MAV_CMD_DO_CHANGE_SPEED``, the ACKs, STATUSTEXT, the companion HEARTBEAT) and its
 :attr:`~VehicleLink.streams` (:class:`autonomy.agent.streams.StreamRequests`: the telemetry
 it asks for -- a real ArduPilot sends a link only what it is asked for -- and the streams it
-turns off, each request's ACK checked, again after a reconnect or a reboot).
+turns off, each request's ACK checked, again after a reconnect or a reboot) and, when
+``on_fence`` is given, its :attr:`~VehicleLink.fence` (:class:`autonomy.agent.fence.
+FenceReader`: the vehicle's geofence, read at each new link and again whenever the vehicle
+announces a stored fence -- PARAM_VALUE ``FENCE_TOTAL`` -- with a slow poll behind).
 
 **Each frame the way ArduPilot takes it**, picked from the HEARTBEAT's vehicle type: a
 plane's guided point is ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT; ArduPlane takes only the
@@ -55,7 +58,8 @@ from protocol.messages import AgentStatus
 
 log = logging.getLogger("swarm.agent")
 
-#: what the fence reader reads (MISSION_CURRENT's fence id, then the download)
+#: what the fence reader reads (MISSION_CURRENT's fence id, then the download; PARAM_VALUE
+#: FENCE_TOTAL goes to it too)
 _FENCE_MSGS = frozenset({"MISSION_CURRENT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"})
 
 
@@ -264,7 +268,8 @@ class VehicleLink:
             silent_wall_s=cfg.position_silence_wall_s)
         #: the vehicle's geofence, followed when ``on_fence`` is given (a GCS's search area)
         self.fence = None if on_fence is None else FenceReader(
-            sysid, self.action.send, on_fence, counters.fence)
+            sysid, self.action.send, on_fence, counters.fence,
+            poll_wall_s=cfg.fence_poll_wall_s)
 
     def fileno(self) -> int | None:
         """The connection's socket for ``select`` (None without one)."""
@@ -371,6 +376,8 @@ class VehicleLink:
                 self.action.on_command_ack(m, wall)
         elif t == "PARAM_VALUE":
             self._on_param(m, wall)
+            if self.fence is not None:
+                self.fence.on_message(m, wall)  # FENCE_TOTAL: a fence was stored
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(m)
         elif t == "STATUSTEXT":
@@ -388,6 +395,8 @@ class VehicleLink:
             self.status = AgentStatus.WAITING
             self.action.status_text(f"linked to sysid {self.sysid}, waiting: armed+GUIDED")
             self.streams.restart(wall)
+            if self.fence is not None:
+                self.fence.link_up(wall)
         self._ask_params(wall)
         self._update_commanding()
 
