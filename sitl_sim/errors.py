@@ -25,3 +25,8 @@ class ArduPilotError(SimError):
 
 class ArduPilotNotFound(ArduPilotError):
     """No ArduPilot SITL binaries where ``SWARM_ARDUPILOT_DIR`` (or the folder given) points."""
+
+
+class SpeedupRefused(SitlError):
+    """The machine cannot carry the swarm at the speedup asked for (the message names the
+    speedup it would carry)."""

@@ -5,18 +5,25 @@ then wait for a core although ``top`` shows them idle-free, and every wall-clock
 measured meanwhile grows. The launcher samples the counters when the search starts and
 when it ends, so a report says how much of the machine the run actually had. Linux only:
 elsewhere (no ``/proc/stat``) :func:`read_cpu_times` returns None and so does the share.
-:func:`calibration_ms` times a fixed kernel: the reference a timing is read against.
+:func:`group_cpu_s` reads the CPU seconds of process groups (``/proc/<pid>/stat``), what
+the launcher measures its children's load by. :func:`calibration_ms` times a fixed kernel:
+the reference a timing is read against.
 """
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 PROC_STAT = Path("/proc/stat")
+PROC = Path("/proc")
+#: clock ticks per second of ``/proc``'s CPU counters
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
 @dataclass(frozen=True)
@@ -73,6 +80,51 @@ def cpu_share(a: CpuTimes | None, b: CpuTimes | None) -> dict[str, float] | None
     return {"busy_pct": round(100.0 * busy / total, 1),
             "idle_pct": round(100.0 * idle / total, 1),
             "steal_pct": round(100.0 * (b.steal - a.steal) / total, 1)}
+
+
+def parse_proc_stat(text: str) -> tuple[int, int, int] | None:
+    """``(pid, pgrp, utime + stime ticks)`` of a ``/proc/<pid>/stat`` line; None if it is not
+    one. The command name (field 2, in parentheses) may hold spaces and parentheses: the
+    fields are counted after its last ``)``."""
+    head, sep, rest = text.rpartition(")")
+    if not sep:
+        return None
+    parts = rest.split()
+    try:
+        pid = int(head.split("(", 1)[0])
+        # after the name: state, ppid, pgrp, session, tty, tpgid, flags, minflt, cminflt,
+        # majflt, cmajflt, utime, stime (fields 3..15 of proc(5))
+        return pid, int(parts[2]), int(parts[11]) + int(parts[12])
+    except (ValueError, IndexError):
+        return None
+
+
+def group_cpu_s(pgids: Iterable[int], proc: Path = PROC) -> dict[int, float]:
+    """CPU seconds (user + system) used so far by the live processes of each process
+    group in ``pgids``: ``{pgid: seconds}`` (0.0 for a group with no live process). Reaped
+    processes no longer count (their time is their parent's ``cutime``)."""
+    want = {int(g): 0.0 for g in pgids}
+    if not want:
+        return want
+    try:
+        entries = [e for e in os.listdir(proc) if e.isdigit()]
+    except OSError:
+        return want
+    for e in entries:
+        try:
+            text = (proc / e / "stat").read_text()
+        except OSError:
+            continue  # gone meanwhile
+        got = parse_proc_stat(text)
+        if got is not None and got[1] in want:
+            want[got[1]] += got[2] / CLOCK_TICKS
+    return want
+
+
+def self_cpu_s() -> float:
+    """CPU seconds (user + system) of this process, all its threads."""
+    t = os.times()
+    return t.user + t.system
 
 
 #: the calibration kernel's Python part: ``sum(range(CAL_PY_N))``

@@ -1,12 +1,17 @@
 """``swarm sitl``: a whole multi-process SITL swarm from one command.
 
-With no options it is the project's main job: the ``paper`` scenario, 3 UAVs, speedup
-100 (1000 decisions of 25 s sim each in a few minutes of wall time). It starts the world
-(clock master, ground truth), one simulated vehicle and one agent per UAV, each its own
-OS process wired to the launcher's Zenoh router, takes the vehicles through arm, takeoff
-and GUIDED with MAVSDK, shows a progress bar of the agents' decisions, then writes
-``DIR/report.json`` (+ the bench's plots) and prints a summary. Ctrl-C or SIGTERM stops
-every child cleanly (SIGTERM, then SIGKILL) and still writes the report.
+With no options it is the project's main job: the ``paper`` scenario, 3 UAVs, at the
+largest speedup up to 100 the machine carries (1000 decisions of 25 s sim each in a few
+minutes of wall time at 100). The speedup is measured (``--speedup-mode``,
+:mod:`sitl_sim.launch.pacing`): the children's CPU at start-up and over the first wall
+seconds of the search at a low speedup give the CPU per sim second; ``--speedup S`` asks
+for S and is refused, naming the speedup the machine carries, when it cannot be carried.
+It starts the world (clock master, ground truth), one simulated vehicle and one agent per
+UAV, each its own OS process wired to the launcher's Zenoh router, takes the vehicles
+through arm, takeoff and GUIDED with MAVSDK, shows a progress bar of the agents'
+decisions, then writes ``DIR/report.json`` (+ the bench's plots) and prints a summary.
+Ctrl-C or SIGTERM stops every child cleanly (SIGTERM, then SIGKILL) and still writes the
+report.
 
 Ports (ArduPilot SITL layout, moved with ``--base-port``): vehicle I serves ground
 stations on TCP ``base+10I`` (MAVProxy: ``mavproxy.py --master=tcp:127.0.0.1:5760``) and
@@ -45,7 +50,7 @@ from sitl_sim.launch.run import SitlRun
 HELP = (
     "launch a whole multi-process SITL swarm (world + a vehicle and an agent per UAV), "
     "preflight it with MAVSDK, supervise it and write DIR/report.json; with no options: "
-    "the paper scenario, 3 UAVs, speedup 100"
+    "the paper scenario, 3 UAVs, the largest speedup up to 100 the machine carries"
 )
 
 
@@ -64,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help=f"sim time / wall time [{d.speedup:g}]")
     g.add_argument("--lockstep", action="store_true",
                    help="deterministic lockstep clock (waits at decision points, bounded)")
+    a("--speedup-mode", choices=("auto", "check", "fixed"), default=None,
+      help="auto: measure the children's CPU, run at the largest speedup up to --speedup "
+           "the machine carries; check: run at --speedup or refuse, naming the one it "
+           "carries; fixed: run at --speedup unmeasured [auto without --speedup, check with "
+           "it; fixed with --lockstep or --autopilot ardupilot]")
     a("--steps", type=int, default=None, help="decisions per agent [scenario's]")
     a("--seed", type=int, default=d.seed, help="world seed, as swarm bench [%(default)s]")
     a("--view", nargs="?", type=int, const=8765, default=0, metavar="PORT",
@@ -121,6 +131,12 @@ def build_config(args: argparse.Namespace) -> SitlConfig:
         over["speedup"] = args.speedup
     elif args.autopilot == "ardupilot":
         over["speedup"] = ARDUPILOT_SPEEDUP
+    if args.speedup_mode is not None:
+        over["speedup_mode"] = args.speedup_mode
+    elif args.lockstep or args.autopilot == "ardupilot":
+        over["speedup_mode"] = "fixed"
+    else:
+        over["speedup_mode"] = "check" if args.speedup is not None else "auto"
     return load(SitlConfig, None, over)
 
 
@@ -148,6 +164,17 @@ def summary(rep: dict[str, Any]) -> str:
         f"{_fmt(d2s.get('p99'), '.2f')} ms (n {_fmt(d2s.get('n'))})",
         f"  clock hold timeouts {_fmt(rep.get('clock_hold_timeouts'))}",
     ]
+    sc = rep.get("speedup_choice") or {}
+    if sc:
+        lines.append(f"  speedup         {_fmt(rep.get('speedup'), 'g')} ({sc.get('mode')}, asked "
+                     f"{_fmt(sc.get('requested'), 'g')}); the search's CPU "
+                     f"{_fmt(sc.get('cpu_s_per_sim_s'), '.4f')} s per sim s, steal "
+                     f"{_fmt(sc.get('steal_pct'))}%")
+    zt = rep.get("zenoh_traffic") or {}
+    if zt:
+        kinds = ", ".join(f"{k} {v['bytes_per_uav_step']}" for k, v in zt["kinds"].items())
+        lines.append(f"  zenoh traffic   {_fmt(zt.get('agent_bytes_per_uav_step'))} B per UAV per "
+                     f"step from the agents (by key: {kinds})")
     ar = rep.get("area")
     if ar:
         lines.append(f"  search area     {ar['area_cells']} cells from step {ar['effective_step']} "

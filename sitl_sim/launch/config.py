@@ -16,8 +16,18 @@ class SitlConfig:
     )
     scenario: str = field(default="paper", metadata=doc("bundled scenario name or TOML file"))
     speedup: float = field(
-        default=100.0, metadata=doc("sim time / wall time of the shared clock", "", lo=0.1,
-                                    hi=10000.0)
+        default=100.0, metadata=doc("sim time / wall time of the shared clock: the run's "
+                                    "(speedup_mode check, fixed) or the most it may run at "
+                                    "(auto)", "", lo=0.1, hi=10000.0)
+    )
+    speedup_mode: str = field(
+        default="fixed",
+        metadata=doc("auto: measure the children's CPU on a probe at a low speedup and run at "
+                     "the largest speedup up to `speedup` the machine carries; check: the "
+                     "same probe, then run at `speedup` or refuse naming the one it carries; "
+                     "fixed: run at `speedup` unmeasured (swarm sitl: auto without --speedup, "
+                     "check with it; lockstep and autopilot ardupilot: fixed)",
+                     choices=("auto", "check", "fixed")),
     )
     lockstep: bool = field(
         default=False,
@@ -129,6 +139,9 @@ class SitlConfig:
     )
 
     def check(self) -> None:
+        if self.speedup_mode != "fixed" and (self.lockstep or self.autopilot == "ardupilot"):
+            raise ConfigError(f"speedup_mode: {self.speedup_mode} needs a clock the launcher "
+                              "sets: lockstep and autopilot ardupilot run fixed")
         if self.autopilot == "ardupilot":
             if self.lockstep:
                 raise ConfigError("lockstep: a real ArduPilot runs its own clock; no lockstep "

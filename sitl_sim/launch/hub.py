@@ -1,8 +1,10 @@
-"""The launcher's Zenoh router and what it learns from the agents' ``state/*`` messages.
+"""The launcher's Zenoh router and what it learns from the agents' messages.
 
 :class:`ZenohHub` is the router every child connects to (so killing a child never
 partitions the others); :class:`Progress` holds each agent's latest ``AgentState`` for the
-progress bar, the stall check and the end of the run.
+progress bar, the stall check and the end of the run; its
+:class:`~sitl_sim.launch.traffic.Traffic` counts the payload bytes of every publication on
+the agents' keys (and ``detect/*``), per key kind.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from protocol.keys import KeySpace, Kind
 from protocol.messages import AgentState, AgentStatus, decode
 from protocol.shared_clock import ClockFollower
 from protocol.zenoh_cfg import ZenohConfig, loopback_endpoint, open_session
+from sitl_sim.launch.traffic import AGENT_KINDS, OTHER_KINDS, Traffic
 
 
 @dataclass
@@ -67,6 +70,7 @@ class ZenohHub:
         self.keys = KeySpace(mission)
         self.shape = shape
         self.progress = Progress()
+        self.traffic = Traffic()
         self._session = open_session(
             ZenohConfig(config_file=config_file) if config_file else
             ZenohConfig(mode="router", listen=(self.endpoint, *also_listen),
@@ -77,11 +81,22 @@ class ZenohHub:
             self._sub = self._session.declare_subscriber(
                 self.keys.wildcard(Kind.STATE), self._on_state
             )
+            self._counters = [
+                self._session.declare_subscriber(self.keys.wildcard(k), self._counter(k))
+                for k in (*AGENT_KINDS, *OTHER_KINDS)]
             #: the swarm's shared clock as the launcher sees it (for the final drain)
             self.clock = ClockFollower(self._session, self.keys)
         except Exception:
             self._session.close()
             raise
+
+    def _counter(self, kind: Kind) -> Any:
+        def count(sample: Any) -> None:
+            try:
+                self.traffic.add(kind, len(sample.payload))
+            except Exception:  # noqa: BLE001 - never raise into zenoh's thread
+                pass
+        return count
 
     def _on_state(self, sample: Any) -> None:
         pr = self.progress
@@ -102,8 +117,9 @@ class ZenohHub:
 
     def close(self) -> None:
         self.clock.close()
-        try:
-            self._sub.undeclare()
-        except Exception:  # noqa: BLE001 - closing anyway
-            pass
+        for sub in (self._sub, *self._counters):
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
         self._session.close()

@@ -4,7 +4,10 @@
 router, starts the world and the vehicles, runs the MAVSDK preflight and starts the agents;
 ``supervise()`` waits until every agent has finished (or a world/vehicle crashed, ``stop``
 was set or ``max_wall_s`` passed); ``finish()`` stops every child and writes ``report.json``
-and the plots. Nothing here prints or exits; progress goes through callbacks.
+and the plots. The shared clock's speedup is the :class:`~sitl_sim.launch.pacing.Pacer`'s
+(``speedup_mode``: measured on the children's CPU and chosen, or fixed); the router counts
+the swarm's Zenoh bytes (:mod:`sitl_sim.launch.traffic`). Nothing here prints or exits;
+progress goes through callbacks.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from protocol.mission import (
     split_agent_set,
 )
 from sitl_sim.ardupilot import Frame, find_binaries
-from sitl_sim.errors import ArduPilotNotFound, SitlError
+from sitl_sim.errors import ArduPilotNotFound, SitlError, SpeedupRefused
 from sitl_sim.hostload import CpuTimes, calibration_ms, cpu_share, read_cpu_times
 from sitl_sim.launch.ap_vehicles import ardupilot_preflight, wait_heartbeats
 from sitl_sim.launch.area_report import add_area_and_maps
@@ -41,12 +44,15 @@ from sitl_sim.launch.files import (
 )
 from sitl_sim.launch.hub import ZenohHub
 from sitl_sim.launch.netns import LEASE_MS, Hosts, host_of
+from sitl_sim.launch.pacing import Pacer
 from sitl_sim.launch.ports import UavPorts, check_ports_free, uav_ports
 from sitl_sim.launch.preflight import PreflightResult, preflight, signed_preflight
 from sitl_sim.launch.report import build_report
 from sitl_sim.launch.report_plots import fastsim_reference, write_plots
 from sitl_sim.launch.secure import write_zenoh_files
 from sitl_sim.launch.specs import ChildSpecs, alt_m
+from sitl_sim.launch.speedup import CpuSample
+from sitl_sim.launch.speedup import sample as sample_cpu
 from sitl_sim.launch.supervisor import (
     ChildExit,
     DeadlineStop,
@@ -55,6 +61,7 @@ from sitl_sim.launch.supervisor import (
     tail_lines,
     wait_log_line,
 )
+from sitl_sim.launch.traffic import Counts, traffic_report
 from sitl_sim.truth.draw import intel_of
 from sitl_sim.world.model import WorldConfig
 
@@ -123,6 +130,13 @@ class SitlRun:
         self.report: dict[str, Any] | None = None
         #: shared-clock time at which the last agent finished its decisions
         self.search_end_sim_s: float | None = None
+        #: the shared clock's speedup: measured and chosen, or the configured one
+        self.pacer = Pacer(cfg.speedup_mode, cfg.speedup, self.n, os.cpu_count() or 1,
+                           self.scenario.step_s, self._sample_cpu, self._set_speedup,
+                           note=self._event)
+        #: the router's traffic counts when the search started and ended, and the agents'
+        #: decisions then
+        self.traffic_at: list[tuple[Counts, float]] = []
 
     @property
     def scenario(self) -> ScenarioConfig:
@@ -148,6 +162,30 @@ class SitlRun:
     def _event(self, msg: str) -> None:
         self.events.append(msg)
         self.on_event(msg)
+
+    def _sample_cpu(self) -> CpuSample:
+        """Every running child's CPU so far (its process group), at shared-clock time."""
+        sup = self.sup
+        pgids = {n: sup.pid(n) for n in sup.running()} if sup is not None else {}
+        hub = self.hub
+        if hub is None:
+            return sample_cpu(pgids, 0.0)
+        return sample_cpu(pgids, hub.clock.now_s(), sum(hub.progress.decisions().values()))
+
+    def _set_speedup(self, speedup: float) -> None:
+        """The world's clock to ``speedup``: its speedup file, then SIGUSR1."""
+        assert self.sup is not None
+        path = self.specs.speedup_path
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(f"{speedup!r}\n")
+        tmp.replace(path)
+        self.sup.signal("world", signal.SIGUSR1)
+
+    def _mark_traffic(self) -> None:
+        if self.hub is not None:
+            dec = self.hub.progress.decisions()
+            self.traffic_at.append((self.hub.traffic.snapshot(),
+                                    sum(dec.values()) / max(1, self.n)))
 
     def port_map(self) -> dict[str, int]:
         ports = {"zenoh router": self.cfg.zenoh_port}
@@ -218,9 +256,18 @@ class SitlRun:
         if c.view_port:
             self._start_all_ready([self.specs.view()])
             self._event(f"live view on http://127.0.0.1:{c.view_port}/")
-        # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup (real
-        # ArduPilots: the clock starts once they fly, below)
-        if self.specs.ardupilot is None:
+        # start-up over: the world's clock leaves START_SPEEDUP for the run's speedup, or
+        # (measured modes) the children's idle load is measured first and the clock goes to
+        # the probe's speedup (real ArduPilots: the clock starts once they fly, below)
+        if self.pacer.measured:
+            self.pacer.begin_idle()
+            time.sleep(self.pacer.idle_wall_s)
+            self.pacer.end_idle()
+            idle = self.pacer.idle
+            self._event(f"idle load {idle.cores if idle else float('nan'):.2f} cores over "
+                        f"{self.pacer.idle_wall_s:g} s; probing at speedup "
+                        f"{self.pacer.probe_speedup:g}")
+        elif self.specs.ardupilot is None:
             self.sup.signal("world", signal.SIGUSR1)
         if c.preflight:
             alts = [alt_m(c, i) for i in range(self.n)]
@@ -245,6 +292,8 @@ class SitlRun:
             self.sup.signal("world", signal.SIGUSR1)
         self.t_started = time.monotonic()
         self.cpu_at_start = read_cpu_times()
+        self.pacer.begin_search()
+        self._mark_traffic()
         self._event(f"searching: {self.steps} decisions per agent")
 
     def _start_all_ready(self, specs: Sequence[ProcSpec]) -> None:
@@ -285,6 +334,14 @@ class SitlRun:
                 else:
                     self._event(f"{ex.name} finished (rc {ex.returncode})")
             dec = self.hub.progress.decisions()
+            try:
+                choice = self.pacer.poll(time.monotonic(), sum(dec.values()))
+            except SpeedupRefused as exc:
+                self.ended_by = f"refused: {exc}"
+                self._event(self.ended_by)
+                return self.ended_by
+            if choice is not None:
+                self._event(f"speedup {choice.speedup:g}: {choice.how}")
             if on_progress is not None:
                 on_progress(dec)
             total = sum(dec.values())
@@ -333,10 +390,13 @@ class SitlRun:
         assert self.hub is not None and self.sup is not None
         clock = self.hub.clock
         self.search_end_sim_s = clock.now_s()
+        self.pacer.end_search()
+        self._mark_traffic()
         target = self.drain_target_s(self.search_end_sim_s)
         self._event(f"all agents done; draining observations until sim "
                     f"{target:.0f} s (now {clock.now_s():.0f} s)")
-        speed = max(self.cfg.speedup, 1e-3)  # lockstep too: it runs at speedup between holds
+        # lockstep too: it runs at speedup between holds
+        speed = max(self.pacer.run_speedup(), 1e-3)
         limit = time.monotonic() + 10.0 + 3.0 * (target - clock.now_s()) / speed
         while clock.now_s() < target:
             if stop.is_set():
@@ -359,6 +419,9 @@ class SitlRun:
     def finish(self) -> dict[str, Any]:
         """Stop everything, then write ``report.json`` and the plots; returns the report."""
         cpu_at_end = read_cpu_times()
+        if self.t_started is not None and self.pacer.search is None:  # ended otherwise
+            self.pacer.end_search()
+            self._mark_traffic()
         self.close()
         t0, t1 = self.os_times_at_start, os.times()  # every child reaped: their CPU is in
         exits = self.sup.exits() if self.sup is not None else []
@@ -367,7 +430,15 @@ class SitlRun:
             "scenario": self.cfg.scenario,
             "uavs": self.n,
             "steps_requested": self.steps,
-            "speedup": self.cfg.speedup,
+            "speedup": self.pacer.run_speedup(),
+            # how the speedup came about: the children's CPU measured (idle, probes, the
+            # whole search's CPU per sim second and steal share), the choice and why
+            "speedup_choice": self.pacer.to_dict(),
+            # the router's count of the agents' publications over the search
+            "zenoh_traffic": (traffic_report(self.traffic_at[0][0], self.traffic_at[-1][0],
+                                             n_uavs=self.n, steps=self.traffic_at[-1][1]
+                                             - self.traffic_at[0][1])
+                              if len(self.traffic_at) >= 2 else None),
             "lockstep": self.cfg.lockstep,
             "preflight": [r.to_dict() for r in self.preflight_results],
             "search_wall_s": (round(time.monotonic() - self.t_started, 3)

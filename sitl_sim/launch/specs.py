@@ -44,6 +44,8 @@ SIM_NICE = 15
 #: run's speedup the start-up's wall seconds would pass as many sim minutes, and the UAVs
 #: would enter later than the fast simulation's t = 0 while the targets spread on
 START_SPEEDUP = 1.0
+#: the run directory's file of the world's next speedup (``speedup_mode`` auto and check)
+SPEEDUP_FILE = "clock_speedup"
 #: the run directory's MAVLink 2 signing passphrase (``--secure``)
 KEY_FILE = "signing.key"
 
@@ -89,6 +91,11 @@ class ChildSpecs:
     @property
     def mission_path(self) -> Path:
         return self.out / MISSION_FILE
+
+    @property
+    def speedup_path(self) -> Path:
+        """The file the world reads its next speedup from on SIGUSR1 (measured modes)."""
+        return self.out / SPEEDUP_FILE
 
     @property
     def key_path(self) -> Path:
@@ -138,6 +145,9 @@ class ChildSpecs:
         if self.ardupilot is not None:  # the vehicles' own positions and time, over SERIAL2
             args += ["--truth", "mavlink", "--mavlink-base-port", str(c.base_port),
                      "--clock", "vehicles"]
+        elif c.speedup_mode != "fixed":  # the launcher measures, then sets the speedup
+            args += ["--start-speedup", str(START_SPEEDUP), "--speedup-file",
+                     str(self.speedup_path)]
         elif START_SPEEDUP < c.speedup:
             args += ["--start-speedup", str(START_SPEEDUP)]
         alarm = f"separation_alarm_m={self.mission.search.min_separation_m!r}"

@@ -91,6 +91,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-speedup", type=float, default=None,
                         help="run the clock at this speedup until SIGUSR1, then at --speedup "
                         "(the launcher: process start-up must not eat the mission's sim time)")
+    parser.add_argument("--speedup-file", default=None, metavar="FILE",
+                        help="with --start-speedup: on each SIGUSR1 run the clock at the speedup "
+                        "written in FILE (a number; the launcher's measured choice), else at "
+                        "--speedup")
     parser.add_argument("--lockstep", action="store_true",
                         help="honour vehicles' clock holds at decision points (bounded)")
     parser.add_argument("--max-hold-s", type=float, default=None,
@@ -150,6 +154,23 @@ def origin_overrides(text: str | None) -> dict[str, float]:
     return {"origin_lat_deg": lat, "origin_lon_deg": lon, "origin_alt_m": alt}
 
 
+def speedup_from_file(path: str | None, default: float) -> float:
+    """The speedup written in ``path`` (a positive number), else ``default`` (no file, or
+    one that does not hold one: logged)."""
+    if path is None:
+        return default
+    try:
+        v = float(Path(path).read_text().strip())
+    except (OSError, ValueError) as exc:
+        log.warning("--speedup-file %s: %s; speedup %g", path, exc, default)
+        return default
+    if not (v > 0 and v < float("inf")):
+        log.warning("--speedup-file %s: %r is not a positive speedup; speedup %g", path, v,
+                    default)
+        return default
+    return v
+
+
 def check_vehicle_flags(args: argparse.Namespace) -> None:
     """``--truth``, ``--mavlink-base-port`` and ``--clock vehicles`` fit together;
     ``ConfigError`` naming the flag."""
@@ -164,7 +185,7 @@ def check_vehicle_flags(args: argparse.Namespace) -> None:
     if args.lockstep:
         raise ConfigError("--clock vehicles: no --lockstep (free-running vehicles cannot be "
                           "held)")
-    if args.start_speedup is not None:
+    if args.start_speedup is not None or args.speedup_file is not None:
         raise ConfigError("--start-speedup: --clock vehicles holds the clock at 0 until "
                           "SIGUSR1, the vehicles run at their own speedup")
 
@@ -239,15 +260,17 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps({"waiting_for_start_s": round(-clock.now_s(), 3)}), flush=True)
             if not clock.sleep_until(0.0, stop):
                 return 0
-        elif start_speedup != speedup:
+        elif start_speedup != speedup or args.speedup_file is not None:
             # set the speedup from a thread, not the handler (the clock's lock may be held)
             def _go() -> None:
                 while not stop.is_set():
                     if go.wait(0.2):
-                        log.info("start-up over at sim %.1f s: speedup %g", clock.now_s(),
-                                 speedup)
-                        clock.set_speedup(speedup)
-                        return
+                        go.clear()
+                        to = speedup_from_file(args.speedup_file, speedup)
+                        log.info("at sim %.1f s: speedup %g", clock.now_s(), to)
+                        clock.set_speedup(to)
+                        if args.speedup_file is None:
+                            return
 
             threading.Thread(target=_go, name="world-go", daemon=True).start()
         proc = WorldProcess(session, keys, model, clock, lockstep=args.lockstep,
@@ -270,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
             extra = {"scenario": to_dict(scenario), "scenario_name": str(args.scenario),
                      "acceptance_radius_m": mission.agent.acceptance_radius_m,
                      "world_config": to_dict(wcfg), "mission": args.mission,
-                     "speedup": speedup}
+                     "speedup": float(getattr(proc.clock, "speedup", speedup))}
             result = proc.result(why, extra)
             try:
                 write_json(out_dir / "world.json", result)
