@@ -90,6 +90,12 @@ def decode_reason(kind: Kind, exc: MessageError) -> str:
     return "detect_" + type(exc).__name__
 
 
+def sends_map(step: int, checkpoint_steps: int, uav: int, n_uavs: int) -> bool:
+    """Whether ``uav`` sends the map with its digest of checkpoint ``step``: the agents
+    take turns, one map per checkpoint for the swarm (every agent holds the same one)."""
+    return (step // max(1, checkpoint_steps)) % max(1, n_uavs) == uav % max(1, n_uavs)
+
+
 class AgentBus:
     """UAV ``uav``'s Zenoh session (see the module docstring). It counts in ``counts``
     (messages, peers, queries) and refuses bad input into ``rejected``."""
@@ -215,11 +221,14 @@ class AgentBus:
         """Own observations (``own``, possibly several steps) as a CIM delta."""
         self.put(Kind.OBS, delta_msg(self.uav, step, now_s, own))
 
-    def publish_digest(self, cp: Checkpoint) -> None:
-        """The checkpoint's digest, with the map itself as block means (full resolution up
-        to 255 cells a side) for viewers' heatmaps."""
-        nx, ny = cp.p.shape
-        coarse = coarse_map(cp.p, (min(nx, MAX_COARSE), min(ny, MAX_COARSE)))
+    def publish_digest(self, cp: Checkpoint, map_blocks: int = 0) -> None:
+        """The checkpoint's digest; with ``map_blocks`` > 0 also the map itself as block
+        means on at most ``map_blocks`` blocks a side, for viewers' heatmaps."""
+        coarse = None
+        if map_blocks > 0:
+            nx, ny = cp.p.shape
+            side = min(map_blocks, MAX_COARSE)
+            coarse = coarse_map(cp.p, (min(nx, side), min(ny, side)))
         self.put(Kind.DIGEST, MapDigest(uav=self.uav, step=cp.step, digest=cp.wire_digest,
                                         coarse=coarse))
 

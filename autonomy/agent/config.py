@@ -34,6 +34,12 @@ class AgentConfig:
             hi=100,
         ),
     )
+    resend_steps: int = field(
+        default=2,
+        metadata=doc("own looks are re-sent with the deltas of this many later steps (within "
+                     "the late-observation window; a lost delta is repaired by the next, and "
+                     "anti-entropy repairs the rest)", "steps", lo=0, hi=100),
+    )
     checkpoint_steps: int = field(
         default=10,
         metadata=doc("keep (and publish the digest of) the finalized map every this many steps",
@@ -166,7 +172,21 @@ class AgentConfig:
                      hi=60.0),
     )
     state_hz: float = field(
-        default=2.0, metadata=doc("AgentState publish rate", "Hz (wall)", lo=0.1, hi=50.0)
+        default=2.0, metadata=doc("AgentState publish rate between decisions, at most",
+                                  "Hz (wall)", lo=0.1, hi=50.0)
+    )
+    state_min_steps: float = field(
+        default=1.0,
+        metadata=doc("between decisions an AgentState also waits this many decision steps "
+                     "of sim time since the last one (every decision and every status change "
+                     "send one at once): the state traffic per step stays bounded at a low "
+                     "speedup", "steps", lo=0.0, hi=100.0),
+    )
+    digest_map_blocks: int = field(
+        default=40,
+        metadata=doc("the digest's map for viewers: block means on at most this many blocks "
+                     "a side, sent by one agent per checkpoint in turn (the one with "
+                     "uav = checkpoint index mod n_uavs); 0: no map", "", lo=0, hi=255),
     )
     reconnect_min_wall_s: float = field(
         default=0.2, metadata=doc("first vehicle-link reconnect back-off", "s (wall)", lo=0.01)

@@ -286,9 +286,10 @@ class AgentCore:
         self.altitude.on_peer_state(st)
 
     def own_to_share(self, step: int) -> Observations:
-        """This UAV's looks of the last ``window_steps + 1`` steps up to ``step``: what it
-        publishes (a re-send repairs one lost message; the peers drop the duplicates)."""
-        w = self.cfg.window_steps + 1
+        """This UAV's looks of ``step`` and the ``min(window_steps + 1, resend_steps)``
+        steps before it: what it publishes (a re-send repairs a lost message; the peers
+        drop the duplicates; a look older than the window is final on every peer anyway)."""
+        w = min(self.cfg.window_steps + 1, self.cfg.resend_steps)
         return self.merge.recent(range(max(0, step - w), step + 1), self.uav)
 
     def _check_move(self, a: UavState, b: UavState) -> None:

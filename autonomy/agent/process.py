@@ -22,6 +22,11 @@ reads the inputs, calls the core, and sends and publishes what it returns.
 * **Latency** (``decision_to_setpoint_ms`` in the report): from the moment the agent has
   what it needs to decide to the setpoint written to the socket (the definition, and the
   precomputation that keeps it short: :mod:`autonomy.agent.report`).
+* **Publishing**: an ``AgentState`` with each decision and each status change, between
+  them at most ``state_hz`` (wall) and ``state_min_steps`` decision steps of sim time apart
+  (so the state bytes per step stay bounded at any speedup); each checkpoint's digest, the
+  map's block means with it from one agent per checkpoint in turn
+  (:func:`autonomy.agent.bus.sends_map`).
 * **Joining** (:mod:`autonomy.agent.repair`): before the loop it asks the peers for the
   swarm's history; a mission under way makes it rejoin from its vehicle's cell and course
   (:meth:`AgentCore.rejoin`).
@@ -44,7 +49,7 @@ from typing import Any
 
 from autonomy.agent.announce import TargetAnnouncer
 from autonomy.agent.area import AreaKeeper
-from autonomy.agent.bus import AgentBus, Intake, Route
+from autonomy.agent.bus import AgentBus, Intake, Route, sends_map
 from autonomy.agent.clock import AgentClock, SharedClock, VehicleClock, make_clock
 from autonomy.agent.config import AgentConfig
 from autonomy.agent.core import AgentCore, Command
@@ -169,7 +174,10 @@ class AgentProcess:
         self.decisions_before = 0  # a rejoining agent's estimate of its predecessor's decisions
         self.own_dirty = False  # own observations accepted since the last publication
         self.done = False  # ``steps`` decisions made: no more commanding
-        self.last_state_sent = -math.inf
+        self.last_state_sent = -math.inf  # wall, the last periodic AgentState
+        #: sim time and status of the last AgentState sent (periodic or not)
+        self.last_state_sim_s = -math.inf
+        self.last_state_status: AgentStatus | None = None
         self.t_start_wall = time.monotonic()
         self.collector = CollectorPolicy(self.t_start_wall)
 
@@ -366,6 +374,9 @@ class AgentProcess:
         if len(own):
             self.bus.publish_own(step, now, own)
 
+    def _status(self) -> AgentStatus:
+        return AgentStatus.DONE if self.done else self.link.status
+
     def _publish_state(self, now: float) -> None:
         tel = self.link.telemetry
         lat, lon, alt = tel.pos if tel.pos is not None else (self.frame.lat0_deg,
@@ -379,7 +390,7 @@ class AgentProcess:
                 sim_time_us=int(max(now, 0) * 1e6), lat_e7=int(round(lat * 1e7)),
                 lon_e7=int(round(lon * 1e7)), alt_m=float(self.frame.alt0_m + alt),
                 cell=(t.ix, t.iy), heading=t.heading,
-                status=AgentStatus.DONE if self.done else self.link.status, armed=tel.armed,
+                status=self._status(), armed=tel.armed,
                 guided=tel.guided, flight_mode=tel.mode,
                 targets_confirmed=min(len(self.core.merge.confirmations), 0xFFFF),
                 decisions=self.counts.loop.decisions,
@@ -390,6 +401,7 @@ class AgentProcess:
             log.error("cannot build AgentState: %s", exc)
             return
         self.bus.put(Kind.STATE, msg)
+        self.last_state_sim_s, self.last_state_status = now, msg.status
 
     # ---------------------------------------------------------------- loop
     def _wait_for_input(self, wall: float) -> None:
@@ -428,7 +440,9 @@ class AgentProcess:
                 self._publish_own(step, now)
             cps = self.core.tick(now)
             if cps:  # the latest only (a joining agent finalizes many steps at once)
-                self.bus.publish_digest(cps[-1])
+                cp = cps[-1]
+                self.bus.publish_digest(cp, self.cfg.digest_map_blocks if sends_map(
+                    cp.step, self.cfg.checkpoint_steps, self.uav, self.bus.n_uavs) else 0)
                 self.history.compare()
             self.operator.announce(now)
             if self.trigger.pending is None and not self.done:
@@ -436,7 +450,9 @@ class AgentProcess:
                 self.core.prepare(now)
             self.link.action.maybe_resend(wall, now)
             self.link.action.heartbeat(wall)
-            if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz:
+            if wall - self.last_state_sent >= 1.0 / self.cfg.state_hz and (
+                    now - self.last_state_sim_s >= self.cfg.state_min_steps * self.step_s
+                    or self._status() != self.last_state_status):
                 self._publish_state(now)
                 self.last_state_sent = wall
             made = self.counts.loop.decisions + self.decisions_before

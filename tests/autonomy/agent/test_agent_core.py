@@ -513,6 +513,14 @@ def test_rejoin_starts_from_the_vehicle_and_shares_the_recent_window() -> None:
     assert sorted(core.own_to_share(4).step.tolist()) == [2, 3, 4]
 
 
+def test_own_looks_are_re_sent_for_resend_steps_within_the_window() -> None:
+    core = _core(0, window_steps=6, resend_steps=2)  # a wide window re-sends no more
+    core.rejoin(*(float(x) for x in FRAME.ned_to_latlon(4500.0, 6500.0, 0.0)[:2]), 92.0)
+    for s in range(8):
+        core.on_own_observations(_look(0, s, (s, 1)), s * STEP_S + 1.0)
+    assert sorted(core.own_to_share(7).step.tolist()) == [5, 6, 7]
+
+
 def test_the_frame_must_be_the_maps() -> None:
     with pytest.raises(AgentError, match="frame"):
         AgentCore(0, N_UAVS, _base(), SearchConfig(), _cfg(), step_s=STEP_S,

@@ -678,3 +678,30 @@ def test_link_commands_only_while_a_fresh_heartbeat_says_armed_and_guided() -> N
     finally:
         link.close()
         veh.conn.close()
+
+
+def test_one_agent_per_checkpoint_sends_the_map_in_turn_at_most_the_blocks_asked() -> None:
+    from autonomy.agent.bus import sends_map
+    from autonomy.core.merge import Checkpoint
+    from protocol.messages import decode
+
+    # checkpoints every 10 steps, 12 agents: checkpoint k's map comes from agent k mod 12
+    senders = [[u for u in range(12) if sends_map(step, 10, u, 12)] for step in
+               range(0, 300, 10)]
+    assert senders == [[k % 12] for k in range(30)]
+    keys = KeySpace("parts")
+    c = AgentCounters()
+    bus = AgentBus(keys, ZenohConfig(), uav=0, n_uavs=3, shape=(80, 80), counts=c.bus,
+                   rejected=c.rejected)
+    sent: list[bytes] = []
+    bus.pub = {Kind.DIGEST: type("P", (), {"put": lambda _s, b: sent.append(b)})()}
+    try:
+        p = np.full((80, 80), 1.0 / 6400)
+        cp = Checkpoint(step=10, p=p, digest="", wire_digest=bytes(16))
+        bus.publish_digest(cp, 40)
+        bus.publish_digest(cp)
+        with_map, without = (decode(b) for b in sent)
+        assert with_map.coarse.shape == (40, 40) and without.coarse is None
+        assert len(sent[1]) < 64 < 6400 < len(sent[0])  # 40 x 40 float32 blocks
+    finally:
+        bus.close_pipe()
