@@ -1,9 +1,11 @@
 """``swarm sitl --hosts N``: Linux network namespaces as hosts, and faults between them.
 
 Host ``k`` (0 <= k < N) is the namespace ``swarm<tag>x<seq>h<k>`` with its loopback up and one
-veth link to the launcher's namespace: ``10.213.k.1`` on the launcher's side,
-``10.213.k.2`` inside. Each host runs its own Zenoh router (``swarm router``), listening for
-its processes on ``127.0.0.1`` and connected to the launcher's router on ``10.213.k.1``; the
+veth link to the launcher's namespace: ``10.213.(B+k).1`` on the launcher's side,
+``10.213.(B+k).2`` inside, ``B`` the first block of ``N`` subnets no interface of the
+machine uses yet (:func:`free_block`: two launches side by side get different ones). Each
+host runs its own Zenoh router (``swarm router``), listening for its processes on
+``127.0.0.1`` and connected to the launcher's router on ``10.213.(B+k).1``; the
 routers form the swarm's network, and a UAV's vehicle and agent run on the same host (the
 autopilot and its companion computer). ``tag`` is the launcher's pid, so that a later
 launcher can tell a crashed run's namespaces (pid gone) and delete them
@@ -65,6 +67,24 @@ def clean_stale() -> list[str]:
     return gone
 
 
+_ADDR = re.compile(r"\binet 10\.213\.(\d+)\.\d+/")
+
+
+def free_block(n: int, used: set[int]) -> int:
+    """The first ``B`` with subnets ``10.213.B .. 10.213.(B+n-1)`` all outside ``used``
+    (third octets); SitlError if none is left."""
+    for b in range(0, 256 - n + 1):
+        if not any(b + k in used for k in range(n)):
+            return b
+    raise SitlError(f"--hosts {n}: no {n} free subnets left in 10.213.0.0/16")
+
+
+def used_subnets() -> set[int]:
+    """The third octets of the 10.213.x.y addresses on this machine's interfaces."""
+    return {int(m.group(1)) for m in _ADDR.finditer(_run("ip", "-o", "-4", "addr", "show",
+                                                         check=False))}
+
+
 class Hosts:
     """``n`` namespaces as hosts (see the module docstring); :meth:`close` deletes them."""
 
@@ -77,6 +97,7 @@ class Hosts:
         self.names = [f"swarm{self.tag}x{self.seq}h{k}" for k in range(n)]
         self.rules: list[list[str]] = []  # installed iptables rules (to delete at close)
         clean_stale()
+        self.block = free_block(n, used_subnets())
         try:
             for k in range(n):
                 self._make(k)
@@ -89,11 +110,11 @@ class Hosts:
 
     def gateway(self, k: int) -> str:
         """The launcher's address on host ``k``'s link."""
-        return f"10.213.{k}.1"
+        return f"10.213.{self.block + k}.1"
 
     def address(self, k: int) -> str:
         """Host ``k``'s address on its link (its processes' ports are reached there)."""
-        return f"10.213.{k}.2"
+        return f"10.213.{self.block + k}.2"
 
     def _make(self, k: int) -> None:
         ns, v = self.names[k], self.veth(k)

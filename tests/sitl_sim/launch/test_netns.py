@@ -72,3 +72,13 @@ def test_bad_router_and_hosts_flags_are_refused_naming_them(capsys: pytest.Captu
     assert "not-an-endpoint" in capsys.readouterr().out
     assert main(["sitl", "--hosts", "500", "--no-progress"]) == 2
     assert "hosts" in capsys.readouterr().err
+
+
+def test_hosts_take_the_first_block_of_subnets_nobody_uses() -> None:
+    from sitl_sim.launch.netns import free_block
+
+    assert free_block(4, set()) == 0
+    assert free_block(4, {0, 1, 2}) == 3  # another launch's three hosts
+    assert free_block(2, {1, 4}) == 2
+    with pytest.raises(SitlError, match="no 3 free subnets"):
+        free_block(3, set(range(0, 256, 2)))
