@@ -3,14 +3,16 @@
 :class:`Pacer` drives :mod:`sitl_sim.launch.speedup`'s measurement on a live run. The
 launcher calls :meth:`Pacer.begin_idle` once every child is up (the shared clock at the
 start-up speedup), :meth:`Pacer.end_idle` after :data:`~sitl_sim.launch.speedup.IDLE_WALL_S`
-(the clock then goes to the probe speedup, through ``set_speedup``), :meth:`Pacer.begin_search`
-when the agents start deciding, and :meth:`Pacer.poll` from its supervision loop: after
-:data:`~sitl_sim.launch.speedup.PROBE_WALL_S` of search the probe's load gives the
-estimate, a saturated probe is repeated at half the speedup, and the choice either sets the
-run's speedup or raises :class:`~sitl_sim.errors.SpeedupRefused`. :meth:`Pacer.end_search`
-measures the whole search's CPU per sim second. In ``fixed`` mode only the search's start
-and end are sampled. The clock (wall, sim) and the CPU counters come in as callables, so
-the phases are tested without processes.
+(the clock then goes to the probe speedup, through ``set_speedup``),
+:meth:`Pacer.begin_search` when the preflight is done, and :meth:`Pacer.poll` from its
+supervision loop: once every agent has decided, each probe lasts
+:func:`~sitl_sim.launch.speedup.probe_wall_s`; a probe that did not keep up is repeated at
+half the speedup, one that did gives the estimate and the choice (verified by one more
+probe when it is much faster), which either sets the run's speedup or raises
+:class:`~sitl_sim.errors.SpeedupRefused`. :meth:`Pacer.end_search` measures the whole
+search's CPU per sim second. In ``fixed`` mode only the search's start and end are
+sampled. The CPU counters and the clock come in as callables, so the phases are tested
+without processes.
 """
 
 from __future__ import annotations

@@ -113,3 +113,30 @@ def test_keeping_up_counts_the_decisions_due_in_the_probes_sim_time() -> None:
     assert not kept_up(_load(25.0, 1.0, decisions=80, sim_s=250.0), n_uavs=12, step_s=25.0)
     assert probe_wall_s(10.0, 25.0) == 10.0
     assert probe_wall_s(1.0, 25.0) == 100.0  # four steps of sim time
+
+
+@pytest.mark.parametrize(("argv", "mode", "speedup"), [
+    ([], "auto", 100.0),
+    (["--speedup", "40"], "check", 40.0),
+    (["--speedup", "40", "--speedup-mode", "fixed"], "fixed", 40.0),
+    (["--lockstep"], "fixed", 100.0),
+    (["--autopilot", "ardupilot"], "fixed", 10.0),
+])
+def test_swarm_sitl_measures_unless_the_clock_is_not_the_launchers(
+        argv: list[str], mode: str, speedup: float) -> None:
+    import argparse
+
+    from sitl_sim.launch.cli import add_arguments, build_config
+
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    cfg = build_config(ap.parse_args(argv))
+    assert (cfg.speedup_mode, cfg.speedup) == (mode, speedup)
+
+
+def test_a_measured_mode_needs_the_launchers_clock() -> None:
+    from protocol.config import ConfigError, load
+    from sitl_sim.launch.config import SitlConfig
+
+    with pytest.raises(ConfigError, match="speedup_mode"):
+        load(SitlConfig, None, {"speedup_mode": "auto", "lockstep": True})
