@@ -331,6 +331,13 @@ class SearchConfig:
         metadata=doc("largest horizon enumerated in full; longer ones use beam search", "steps",
                      lo=1, hi=10),
     )
+    peer_locality: bool = field(
+        default=True,
+        metadata=doc("the planner weighs only the peers whose plans come within reach of its "
+                     "horizon (footprint, competition range, separation; the others' terms are "
+                     "0, so the plans are the same); False = every peer's plan is processed "
+                     "(the all-peers rule, for comparisons)", ""),
+    )
     # 243 keeps N = 10 near the decision budget with the same plans as 729 on most maps.
     beam_width: int = field(
         default=243,

@@ -59,9 +59,10 @@ keeps the plans on fresh cells (the measurements, and the variants tried and not
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -130,19 +131,42 @@ class Plan:
         i = min(n, len(self)) - 1
         return UavState(int(self.cells[i, 0]), int(self.cells[i, 1]), int(self.headings[i]))
 
+    @cached_property
+    def track(self) -> NDArray[np.int64]:
+        """(N + 1, 3) int, read-only: the start, then the state after each move, as (ix, iy,
+        heading); the state at step ``step + n`` (:meth:`state_at`) is ``track[clip(n, 0,
+        N)]``. Computed once per plan."""
+        s = self.start
+        out = np.empty((len(self) + 1, 3), dtype=np.int64)
+        out[0] = (s.ix, s.iy, s.heading)
+        out[1:, :2] = np.asarray(self.cells, dtype=np.int64).reshape(-1, 2)
+        out[1:, 2] = np.asarray(self.headings, dtype=np.int64)
+        out.setflags(write=False)
+        return out
 
+    @cached_property
+    def box(self) -> tuple[int, int, int, int]:
+        """``(ix_min, ix_max, iy_min, iy_max)`` of the start and the planned cells: every
+        state the plan gives (:meth:`state_at`, at any step) lies in it."""
+        t = self.track
+        lo, hi = t[:, :2].min(axis=0), t[:, :2].max(axis=0)
+        return int(lo[0]), int(hi[0]), int(lo[1]), int(hi[1])
+
+
+@lru_cache(maxsize=16)
 def _footprint_offsets(radius: int) -> NDArray[np.int64]:
+    """(F, 2) cell offsets of the sensor footprint, F = (2 radius + 1)^2; read-only."""
     r = np.arange(-radius, radius + 1, dtype=np.int64)
     dx, dy = np.meshgrid(r, r, indexing="ij")
-    return np.stack([dx.ravel(), dy.ravel()], axis=1)
+    out = np.stack([dx.ravel(), dy.ravel()], axis=1)
+    out.setflags(write=False)
+    return out
 
 
-def _seen_ids(ix: NDArray, iy: NDArray, offs: NDArray, shape: tuple[int, int]) -> NDArray:
-    """Flat ids of the footprint cells around (ix, iy): shape ix.shape + (F,), -1 outside."""
-    x = ix[..., None] + offs[:, 0]
-    y = iy[..., None] + offs[:, 1]
-    ok = (x >= 0) & (x < shape[0]) & (y >= 0) & (y < shape[1])
-    return np.where(ok, x * shape[1] + y, -1)
+def window_radius(n_h: int, radius: int) -> int:
+    """Half-width (cells) of the square window around the start cell that holds every cell
+    a plan of ``n_h`` moves can fly over or see with a footprint of ``radius``."""
+    return int(n_h) + int(radius)
 
 
 @dataclass(frozen=True)
@@ -152,6 +176,9 @@ class _Tables:
     moves/heads/dx/dy (S, N); first_c (S, N): the centre cell is new (not the start or an
     earlier cell); first_s (S, N, F): footprint cell is new; comp_idx (S, N) into the
     unique (depth, dx_before, dy_before, heading_before, heading_after) combos u_* (U,).
+    Window ids (:class:`_Context`'s square window of half-width ``window_radius``, C order):
+    win_c (S, N) of the centre cells, win_s (S, N, F) of the footprint cells, win_v (S, N)
+    ``win_c * 8 + heads`` into the window's viability (W, W, 8).
     """
 
     moves: NDArray[np.int64]
@@ -166,6 +193,9 @@ class _Tables:
     u_dy: NDArray[np.int64]
     u_h: NDArray[np.int64]
     u_h2: NDArray[np.int64]
+    win_c: NDArray[np.int64]
+    win_s: NDArray[np.int64]
+    win_v: NDArray[np.int64]
 
 
 def _first_mask(ids: NDArray[np.int64], n_prefix: int) -> NDArray[np.bool_]:
@@ -204,69 +234,141 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
         [np.broadcast_to(np.arange(n_h), (s, n_h)), cx[:, :-1], cy[:, :-1], hb, heads], axis=-1
     ).reshape(-1, 5)
     uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    rw = window_radius(n_h, radius)
+    w = 2 * rw + 1
+    win_c = (dx + rw) * w + dy + rw
+    win_s = (dx[:, :, None] + offs[:, 0] + rw) * w + dy[:, :, None] + offs[:, 1] + rw
     out = _Tables(
         moves, heads, dx, dy, first_c, first_s, inv.reshape(s, n_h).astype(np.int64),
         *(np.ascontiguousarray(uniq[:, i]) for i in range(5)),
+        win_c, win_s, win_c * 8 + heads,
     )
-    for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx):
+    for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
+              out.win_c, out.win_s, out.win_v):
         a.setflags(write=False)
     return out
 
 
+def peer_reach_cells(cfg: SearchConfig, n_h: int, cell_m: float) -> float:
+    """How far (cells, any norm) a peer's planned state can be from a UAV's start cell and
+    still change the UAV's plan of ``n_h`` moves: the most of the three reaches -- its
+    footprint over the UAV's window (the cells it claims), the competition force's range
+    plus both UAVs' moves over the horizon, and the separation's clearance plus the UAV's
+    moves -- and one cell of margin. A peer whose whole plan (:attr:`Plan.box`) is farther
+    than this in either axis contributes nothing (:func:`near_peer_plans`)."""
+    r = cfg.footprint_radius_cells
+    claims = window_radius(n_h, r) + r
+    apf = (cfg.apf_range_m + 2.0 * n_h * 1.5 * cell_m) / cell_m
+    clear = (cfg.min_separation_m + cfg.separation_margin_m) / cell_m
+    sep = (n_h + 1) * math.sqrt(2.0) + clear if clear > 0 else 0.0
+    return max(float(claims), apf, sep) + 1.0
+
+
+def near_peer_plans(uav: int, state: UavState, peers: Mapping[int, Plan],
+                    reach_cells: float) -> list[Plan]:
+    """The plans of ``peers`` (by UAV id, not ``uav``'s own) whose bounding box
+    (:attr:`Plan.box`, every state the plan gives) comes within ``reach_cells`` of
+    ``state``'s cell in both axes: the peers the planner weighs (the locality rule; the
+    others' terms are all 0). Cost O(len(peers)) box tests."""
+    out = []
+    x, y = state.ix, state.iy
+    for k in sorted(peers):
+        if k == uav:
+            continue
+        pp = peers[k]
+        x0, x1, y0, y1 = pp.box
+        if x0 - reach_cells <= x <= x1 + reach_cells and y0 - reach_cells <= y <= y1 + reach_cells:
+            out.append(pp)
+    return out
+
+
 class _Context:
-    """Per-call data: gain maps, peers' claimed cells and planned states."""
+    """Per-call data on the square window of half-width ``rw = window_radius(N, r)`` around
+    the start cell (side ``w = 2 rw + 1``, flat C-order window ids; cells of the window
+    outside the grid have no value and are not viable): the gain maps (``w * w``,) with
+    the peers' claimed cells folded in, the window's viability (``w * w * 8``,), and the
+    near peers' planned states for the competition and separation terms."""
 
     def __init__(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan],
-                 cfg: SearchConfig, n_h: int) -> None:
+                 cfg: SearchConfig, n_h: int, viable: NDArray[np.bool_]) -> None:
         self.cfg = cfg
         self.shape = cim.shape
         nx, ny = cim.shape
         self.cell_m = cim.cell_m
-        self.offs = _footprint_offsets(cfg.footprint_radius_cells)
-        # Gain maps only over the cells the horizon can reach.
-        reach = n_h + cfg.footprint_radius_cells
-        x0, x1 = max(0, state.ix - reach), min(nx, state.ix + reach + 1)
-        y0, y1 = max(0, state.iy - reach), min(ny, state.iy + reach + 1)
-        win = (slice(x0, x1), slice(y0, y1))
+        r = cfg.footprint_radius_cells
+        self.offs = _footprint_offsets(r)
+        rw = window_radius(n_h, r)
+        w = 2 * rw + 1
+        self.rw, self.w = rw, w
+        self.x0, self.y0 = state.ix - rw, state.iy - rw  # grid cell of window cell (0, 0)
+        gx0, gx1 = max(0, self.x0), min(nx, self.x0 + w)
+        gy0, gy1 = max(0, self.y0), min(ny, self.y0 + w)
+        win = (slice(gx0, gx1), slice(gy0, gy1))
+        loc = (slice(gx0 - self.x0, gx1 - self.x0), slice(gy0 - self.y0, gy1 - self.y0))
+        info, coop, coop_rep = (np.zeros((w, w)) for _ in range(3))
         maps = cell_gain_maps(cim.p[win], cim.s_a[win], cim.s_r[win], cfg)
-        info, coop, coop_rep = (np.zeros((nx, ny)) for _ in range(3))
         for full, part in zip((info, coop, coop_rep), maps, strict=True):
-            full[win] = part
-        self.info, self.coop, self.coop_rep = (a.ravel() for a in (info, coop, coop_rep))
+            full[loc] = part
+        vw = np.zeros((w, w, 8), dtype=bool)
+        vw[loc] = viable[win]
+        self.viable = vw.ravel()
         self.w_comp = cfg.lambda_apf
         self.terminal: NDArray[np.float64] | None = None
         if cfg.terminal_weight > 0:
-            self.terminal = cfg.terminal_weight * cim.relative_mass(
-                cfg.terminal_sigma_cells).ravel()
-        peer_plans = [peers[k] for k in sorted(peers) if k != uav]
-        self.claimed_seen = np.zeros(nx * ny, dtype=bool)
-        self.claimed_center = np.zeros(nx * ny, dtype=bool)
-        xy, hh, side = [], [], []
+            tw = np.zeros((w, w))
+            tw[loc] = cfg.terminal_weight * cim.relative_mass(cfg.terminal_sigma_cells)[win]
+            self.terminal = tw.ravel()
+        if cfg.peer_locality:
+            peer_plans = near_peer_plans(uav, state, peers, peer_reach_cells(cfg, n_h,
+                                                                             cim.cell_m))
+        else:
+            peer_plans = [peers[k] for k in sorted(peers) if k != uav]
+        self.n_peers = len(peer_plans)
+        claimed_seen = np.zeros((w, w), dtype=bool)
+        claimed_center = np.zeros((w, w), dtype=bool)
+        xy, hh, side, legs = [], [], [], []
         # A peer can only exert force if it may come within R of us during the horizon.
         near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
+        rel = np.arange(-1, n_h + 1)
         for pp in peer_plans:
-            states = [pp.state_at(cim.step + n) for n in range(n_h + 1)]
-            fut = [st for t, st in zip(range(cim.step + 1, cim.step + n_h + 1), states[1:],
-                                       strict=True) if t - pp.step <= len(pp)]
-            if fut:
-                fx = np.array([st.ix for st in fut], dtype=np.int64)
-                fy = np.array([st.iy for st in fut], dtype=np.int64)
+            # states at steps k-1 .. k+N (k = cim.step): track[clip(k + m - pp.step, 0, N)]
+            n_pp = len(pp)
+            ti = np.clip(cim.step + rel - pp.step, 0, n_pp)
+            st = pp.track[ti]  # (N + 2, 3)
+            legs.append(st[:, :2])
+            fut = st[2:][cim.step + rel[2:] - pp.step <= n_pp]  # planned states at k+1 ..
+            if fut.shape[0]:
+                fx, fy = fut[:, 0], fut[:, 1]
                 ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-                self.claimed_center[fx[ok] * ny + fy[ok]] = True
-                ids = _seen_ids(fx[ok], fy[ok], self.offs, self.shape).ravel()
-                self.claimed_seen[ids[ids >= 0]] = True
-            d0 = np.hypot(states[0].ix - state.ix, states[0].iy - state.iy) * cim.cell_m
+                cx, cy = fx[ok] - self.x0, fy[ok] - self.y0
+                inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
+                claimed_center[cx[inw], cy[inw]] = True
+                sx = (cx[:, None] + self.offs[:, 0]).ravel()
+                sy = (cy[:, None] + self.offs[:, 1]).ravel()
+                inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
+                claimed_seen[sx[inw], sy[inw]] = True
+            d0 = np.hypot(st[1, 0] - state.ix, st[1, 1] - state.iy) * cim.cell_m
             if d0 <= near:
-                xy.append([(st.ix * cim.cell_m, st.iy * cim.cell_m) for st in states[:n_h]])
-                hh.append([st.heading for st in states[:n_h]])
+                xy.append(st[1:n_h + 1, :2] * cim.cell_m)
+                hh.append(st[1:n_h + 1, 2])
                 side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
-        self.peer_legs = PeerLegs.of(
-            [[p.state_at(cim.step + m) for m in range(-1, n_h + 1)] for p in peer_plans],
+        # info counts a cell seen by no peer; a claimed cell's pheromone only repels
+        self.info = np.where(claimed_seen, 0.0, info).ravel()
+        self.coop_rep = coop_rep.ravel()
+        self.coop_new = np.where(claimed_center, coop_rep, coop).ravel()
+        self.claimed_center = claimed_center.ravel()
+        self.coop = coop.ravel()
+        self.peer_legs = PeerLegs.of_cells(
+            np.array(legs, dtype=np.int64).reshape(len(legs), n_h + 2, 2),
             (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
             / cim.cell_m)
         self.peer_xy = np.array(xy, dtype=np.float64).reshape(len(xy), n_h, 2)
         self.peer_h = np.array(hh, dtype=np.int64).reshape(len(hh), n_h)
         self.peer_side = np.array(side, dtype=np.float64).reshape(len(side), 1)
+
+    def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
+        """Window ids of grid cells (x, y) that lie in the window (any shape)."""
+        return (x - self.x0) * self.w + (y - self.y0)
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
@@ -333,7 +435,7 @@ def plan(
     viable = grid.viable_states(cim.shape, mask)
     if not viable[ix0, iy0, h0]:
         return transit_plan(cim, uav, st, n_h)
-    ctx = _Context(cim, uav, st, peers, cfg, n_h)
+    ctx = _Context(cim, uav, st, peers, cfg, n_h, viable)
     if n_h <= cfg.exhaustive_max_horizon:
         moves, cx, cy, heads, value = _exhaustive(ctx, st, n_h, viable)
     else:
@@ -370,27 +472,16 @@ def transit_plan(cim: CIM, uav: int, st: UavState, n_h: int) -> Plan:
 
 
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:
-    """All 3^N sequences at once from the cached relative tables."""
-    nx, ny = ctx.shape
+    """All 3^N sequences at once from the cached relative tables (window ids)."""
     t = _tables(n_h, st.heading, ctx.cfg.footprint_radius_cells)
-    x = st.ix + t.dx
-    y = st.iy + t.dy
-    inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny)
-    ok = inside & viable[np.clip(x, 0, nx - 1), np.clip(y, 0, ny - 1), t.heads]
-    idx = np.flatnonzero(ok.all(axis=1))
+    idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
-    x, y = x[idx], y[idx]
-    # info term: each seen cell once, not the peers' claimed ones
-    seen = _seen_ids(x, y, ctx.offs, ctx.shape)  # (S', N, F)
-    valid = seen >= 0
-    sid = np.where(valid, seen, 0)
-    first = t.first_s[idx] & valid & ~ctx.claimed_seen[sid]
-    v = np.sum(np.where(first, ctx.info[sid], 0.0), axis=2)
-    # pheromone term
-    cid = x * ny + y
-    rep = ~t.first_c[idx] | ctx.claimed_center[cid]
-    v += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
+    # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
+    v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
+    # pheromone term: a cell the plan or a peer already passes over only repels
+    cid = t.win_c[idx]
+    v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
     # competition term on the unique (depth, state, move) combos
     comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
     v += comp_u[t.comp_idx[idx]]
@@ -406,19 +497,19 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
     b = int(np.argmax(score))
     i = int(idx[b])
-    return (t.moves[i].copy(), x[b].copy(), y[b].copy(), t.heads[i].copy(), float(score[b]))
+    return (t.moves[i].copy(), st.ix + t.dx[i], st.iy + t.dy[i], t.heads[i].copy(),
+            float(score[b]))
 
 
 def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) -> tuple:
     """Depth-by-depth expansion of all partial plans at once, keeping the best ``width``."""
-    nx, ny = ctx.shape
     px = np.array([st.ix], dtype=np.int64)
     py = np.array([st.iy], dtype=np.int64)
     ph = np.array([st.heading], dtype=np.int64)
     score = np.zeros(1, dtype=np.float64)
-    hist_c = px * ny + py  # (B, n+1) centre cells so far, start included
-    hist_c = hist_c[:, None]
-    hist_s = _seen_ids(px, py, ctx.offs, ctx.shape)  # (B, (n+1) F)
+    hist_c = ctx.window_ids(px, py)[:, None]  # (B, n+1) centre cells so far, start included
+    offs = ctx.offs
+    hist_s = ctx.window_ids(px[:, None] + offs[:, 0], py[:, None] + offs[:, 1])  # (B, F)
     trail: list[tuple[NDArray, NDArray, NDArray, NDArray, NDArray]] = []
     weight = 1.0
     for n in range(n_h):
@@ -427,21 +518,17 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
         h2 = (ph[par] + mv) % 8
         x2 = px[par] + grid.DIRS[h2, 0]
         y2 = py[par] + grid.DIRS[h2, 1]
-        inside = (x2 >= 0) & (x2 < nx) & (y2 >= 0) & (y2 < ny)
-        ok = inside & viable[np.clip(x2, 0, nx - 1), np.clip(y2, 0, ny - 1), h2]
+        ok = ctx.viable[ctx.window_ids(x2, y2) * 8 + h2]
         par, mv, h2, x2, y2 = par[ok], mv[ok], h2[ok], x2[ok], y2[ok]
         if par.size == 0:  # cannot happen from a viable state; kept as a guard
             raise PlanningError(f"no admissible move at depth {n}")
-        seen = _seen_ids(x2, y2, ctx.offs, ctx.shape)  # (C, F)
+        seen = ctx.window_ids(x2[:, None] + offs[:, 0], y2[:, None] + offs[:, 1])  # (C, F)
         hs = hist_s[par]
         first = ~np.any(seen[:, :, None] == hs[:, None, :], axis=2)
-        valid = seen >= 0
-        sid = np.where(valid, seen, 0)
-        first &= valid & ~ctx.claimed_seen[sid]
-        val = np.sum(np.where(first, ctx.info[sid], 0.0), axis=1)
-        cid = x2 * ny + y2
-        rep = np.any(hist_c[par] == cid[:, None], axis=1) | ctx.claimed_center[cid]
-        val += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
+        val = np.sum(np.where(first, ctx.info[seen], 0.0), axis=1)
+        cid = ctx.window_ids(x2, y2)
+        rep = np.any(hist_c[par] == cid[:, None], axis=1)
+        val += np.where(rep, ctx.coop_rep[cid], ctx.coop_new[cid])
         val += ctx.comp_value(np.full(par.shape, n), px[par], py[par], ph[par], h2)
         if ctx.peer_legs is not None and n < ctx.cfg.separation_legs:
             val -= SEPARATION_PENALTY * ctx.peer_legs.conflicts(n, px[par], py[par], x2, y2)
@@ -457,7 +544,7 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
             hist_c, hist_s, px, py, ph = (a[keep] for a in (hist_c, hist_s, px, py, ph))
         trail.append((par, mv, x2, y2, h2))
     if ctx.terminal is not None:
-        score = score + weight * ctx.terminal[px * ny + py]
+        score = score + weight * ctx.terminal[ctx.window_ids(px, py)]
     b = int(np.argmax(score))
     out = np.zeros((4, n_h), dtype=np.int64)
     for n in range(n_h - 1, -1, -1):

@@ -44,16 +44,28 @@ class PeerLegs:
         None when there is nothing to keep clear of."""
         if clear_cells <= 0:
             return None
-        # own legs stay within n_h moves of ``at``; a move is at most sqrt 2 cells
-        reach = (n_h + 1) * math.sqrt(2.0) + clear_cells
-        q = []
-        for states in peer_states:
-            pts = [(float(p.ix), float(p.iy)) for p in states]
-            if min(math.hypot(x - at[0], y - at[1]) for x, y in pts) <= reach:
-                q.append(pts)
+        q = [[(int(p.ix), int(p.iy)) for p in states] for states in peer_states]
         if not q:
             return None
-        return cls(np.array(q, dtype=np.int64).reshape(len(q), -1, 2), clear_cells)
+        return cls.of_cells(np.array(q, dtype=np.int64).reshape(len(q), -1, 2), at, n_h,
+                            clear_cells)
+
+    @classmethod
+    def of_cells(cls, cells: NDArray[np.int64], at: tuple[int, int], n_h: int,
+                 clear_cells: float) -> PeerLegs | None:
+        """:meth:`of` from the peers' planned cells ``cells`` (P, N + 2, 2) at steps
+        k-1 .. k+N."""
+        if clear_cells <= 0 or cells.shape[0] == 0:
+            return None
+        # own legs stay within n_h moves of ``at``; a move is at most sqrt 2 cells
+        reach = (n_h + 1) * math.sqrt(2.0) + clear_cells
+        c = np.asarray(cells, dtype=np.int64)
+        d = np.hypot((c[..., 0] - at[0]).astype(np.float64), (c[..., 1] - at[1]).astype(
+            np.float64))
+        keep = d.min(axis=1) <= reach
+        if not keep.any():
+            return None
+        return cls(np.ascontiguousarray(c[keep]), clear_cells)
 
     def conflicts(self, n: NDArray | int, x0: NDArray, y0: NDArray, x1: NDArray,
                   y1: NDArray) -> NDArray[np.int64]:

@@ -1,0 +1,112 @@
+"""The planner's window-and-near-peers form against the full-grid reference
+(``planner_reference.py``): the same plans and values on random maps, states and peers, at
+the grid's edges, with the beam, the terminal value and both peer rules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import planner_reference as ref
+import pytest
+
+from autonomy.core import grid
+from autonomy.core.cim import CIM
+from autonomy.core.planner import Plan, UavState, near_peer_plans, peer_reach_cells, plan
+from protocol.search import SearchConfig
+
+
+def _cim(rng: np.random.Generator, shape: tuple[int, int], cfg: SearchConfig) -> CIM:
+    cim = CIM(shape, cfg, cell_m=1000.0, step_s=25.0, step=7)
+    cim.p = rng.uniform(1e-4, 0.9, shape) ** 2
+    cim.s_a = rng.uniform(0, 1, shape)
+    cim.s_r = rng.uniform(0, 1, shape) * (rng.random(shape) < 0.4)
+    return cim
+
+
+def _state(rng: np.random.Generator, shape: tuple[int, int]) -> UavState:
+    v = np.argwhere(grid.viable_states(shape))
+    ix, iy, h = v[rng.integers(len(v))]
+    return UavState(int(ix), int(iy), int(h))
+
+
+def _walk(rng: np.random.Generator, uav: int, step: int, start: UavState, n: int,
+          shape: tuple[int, int]) -> Plan:
+    x, y, h = start.ix, start.iy, start.heading
+    mv, cells, heads = [], [], []
+    for _ in range(n):
+        m = int(rng.choice(grid.legal_moves(x, y, h, shape)))
+        x, y, h = (int(v) for v in grid.step(x, y, h, m))
+        mv.append(m)
+        cells.append((x, y))
+        heads.append(h)
+    return Plan(uav, step, start, np.array(mv, dtype=np.int64),
+                np.array(cells, dtype=np.int64).reshape(-1, 2), np.array(heads, dtype=np.int64))
+
+
+def _peers(rng, me: UavState, shape, n_peers: int, step: int) -> dict[int, Plan]:
+    out = {}
+    for u in range(1, n_peers + 1):
+        if rng.random() < 0.6:  # near: a few cells away (forces, claims, separation)
+            for _ in range(50):
+                s = _state(rng, shape)
+                if abs(s.ix - me.ix) <= 5 and abs(s.iy - me.iy) <= 5:
+                    break
+        else:
+            s = _state(rng, shape)
+        out[u] = _walk(rng, u, step - int(rng.integers(0, 3)), s, int(rng.integers(1, 9)),
+                       shape)
+    return out
+
+
+CASES = [
+    ("exhaustive", {}),
+    ("beam", {"horizon": 9, "beam_width": 30}),
+    ("terminal", {"terminal_weight": 0.5}),
+    ("footprint", {"footprint_radius_cells": 1, "horizon": 4}),
+    ("all peers", {"peer_locality": False}),
+]
+
+
+@pytest.mark.parametrize(("name", "over"), CASES, ids=[c[0] for c in CASES])
+def test_the_fast_plan_is_the_reference_plan(name: str, over: dict) -> None:
+    cfg = dataclasses.replace(SearchConfig(), **over)
+    rng = np.random.default_rng(len(name))
+    for trial in range(12):
+        shape = (int(rng.integers(12, 30)), int(rng.integers(12, 30)))
+        cim = _cim(rng, shape, cfg)
+        me = _state(rng, shape)
+        peers = _peers(rng, me, shape, int(rng.integers(0, 5)), cim.step)
+        got = plan(cim, 0, me, peers, cfg)
+        want = ref.plan(cim, 0, me, peers, cfg)
+        assert np.array_equal(got.moves, want.moves), (name, trial)
+        assert np.array_equal(got.cells, want.cells)
+        assert np.array_equal(got.headings, want.headings)
+        assert got.value == pytest.approx(want.value, rel=1e-12, abs=1e-9)
+
+
+def test_far_peers_are_left_out_and_change_nothing() -> None:
+    cfg = SearchConfig()
+    rng = np.random.default_rng(3)
+    shape = (120, 120)
+    cim = _cim(rng, shape, cfg)
+    me = UavState(20, 20, 0)
+    far = {u: _walk(rng, u, cim.step, UavState(100, 20 + 10 * u, 0), 6, shape)
+           for u in range(1, 6)}
+    near = {9: _walk(rng, 9, cim.step, UavState(22, 21, 0), 6, shape)}
+    reach = peer_reach_cells(cfg, cfg.horizon, cim.cell_m)
+    assert [p.uav for p in near_peer_plans(0, me, {**far, **near}, reach)] == [9]
+    a = plan(cim, 0, me, {**far, **near}, cfg)
+    b = plan(cim, 0, me, near, cfg)
+    assert np.array_equal(a.moves, b.moves) and a.value == b.value
+
+
+def test_a_plans_track_and_box_hold_every_state() -> None:
+    rng = np.random.default_rng(5)
+    p = _walk(rng, 1, 10, UavState(8, 8, 2), 6, (20, 20))
+    for step in range(8, 20):
+        s = p.state_at(step)
+        t = p.track[int(np.clip(step - p.step, 0, len(p)))]
+        assert (s.ix, s.iy, s.heading) == tuple(int(v) for v in t)
+        x0, x1, y0, y1 = p.box
+        assert x0 <= s.ix <= x1 and y0 <= s.iy <= y1
