@@ -105,8 +105,11 @@ def run(
     if sensor_stream is not None:
         rng_s = np.random.default_rng([int(seed), int(sensor_stream)])
     rep = (shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
+    spreads = m.spreads(*rep)
+    # the targets belief starts from the spreads alone (the prior map would be unused)
+    prior = m.prior(*rep) if spreads is None else None
     cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s,
-              prior_p=m.prior(*rep), spreads=m.spreads(*rep))
+              prior_p=prior, spreads=spreads)
     sensor = Sensor(shape, scenario.p_d, scenario.p_f, scenario.footprint_radius_cells)
 
     entry = entry_cells(scenario)
@@ -134,7 +137,7 @@ def run(
         score.add(reading, k)
         score.close_step(k)
         # 2. fuse into the team map
-        confirmations.extend(cim.observe(reading.obs))
+        confirmations.extend(cim.observe(reading.obs, complete=True))
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k
         peers_all = {j: p.shifted() for j, p in plans.items()}
         new_plans: dict[int, Plan] = {}

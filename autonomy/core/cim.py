@@ -178,6 +178,7 @@ class CIM:
         self._smooth_cache: dict[float, tuple[str, NDArray[np.float64]]] = {}
         self._base: dict[str, object] | None = None
         self._returned: set[tuple[int, int]] = set()
+        self._complete = False  # observe(complete=True) was called this step
 
     # -- observations -----------------------------------------------------------------------
 
@@ -216,16 +217,25 @@ class CIM:
         self._tracks = list(snap["tracks"])  # type: ignore[call-overload]
         del self.confirmations[int(snap["n_conf"]) :]  # type: ignore[call-overload]
 
-    def observe(self, obs: Observations) -> list[Confirmation]:
+    def observe(self, obs: Observations, *, complete: bool = False) -> list[Confirmation]:
         """Fold in observations stamped ``self.step`` (eq. 7 Bayes, eq. 1, pheromone release).
 
         Returns the new confirmations (sorted by cell). Raises :class:`ObservationError`
         (and changes nothing) on a wrong step stamp or a cell outside the grid.
+        ``complete=True`` (the first call of a step only): these are all of the step's
+        looks, so no copy of the step's start state is kept for later calls; a later call
+        in the same step then raises :class:`ObservationError`. The map is the same.
         """
         self._check(obs)
+        if self._complete:
+            raise ObservationError(f"step {self.step}'s looks were all given already")
         if len(obs) == 0:
             return []
-        if self._base is None:
+        if complete and self._pending:
+            raise ObservationError("complete=True after other looks of the same step")
+        if complete:
+            self._complete = True
+        elif self._base is None:
             self._base = self._snapshot()
         else:
             self._restore(self._base)
@@ -433,6 +443,7 @@ class CIM:
         self._pending = []
         self._base = None
         self._returned = set()
+        self._complete = False
 
     @staticmethod
     def _spread(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:

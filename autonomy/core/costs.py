@@ -52,6 +52,8 @@ def entropy_bits(p: NDArray | float) -> NDArray[np.float64]:
     """Eq. 26: binary entropy ``H[p]`` in bits, defined as 0 at ``p`` = 0 or 1."""
     p = np.asarray(p, dtype=np.float64)
     q = 1.0 - p
+    if p.size and p.min() > 0.0 and p.max() < 1.0:  # no 0 or 1: the same values, no guards
+        return -(p * np.log2(p) + q * np.log2(q))
     with np.errstate(divide="ignore", invalid="ignore"):
         h = -(np.where(p > 0, p * np.log2(p), 0.0) + np.where(q > 0, q * np.log2(q), 0.0))
     return np.where((p <= 0) | (p >= 1), 0.0, h)
@@ -62,6 +64,8 @@ def posteriors(p: NDArray | float, p_d: float, p_f: float) -> tuple[NDArray, NDA
     p = np.asarray(p, dtype=np.float64)
     p_det = p_d * p + p_f * (1.0 - p)
     p_miss = 1.0 - p_det
+    if p_det.size and p_det.min() > 0.0 and p_miss.min() > 0.0:  # the same, no guards
+        return p_det, p_d * p / p_det, (1.0 - p_d) * p / p_miss
     with np.errstate(divide="ignore", invalid="ignore"):
         post1 = np.where(p_det > 0, p_d * p / p_det, p)
         post0 = np.where(p_miss > 0, (1.0 - p_d) * p / p_miss, p)

@@ -178,7 +178,9 @@ class _Tables:
     unique (depth, dx_before, dy_before, heading_before, heading_after) combos u_* (U,).
     Window ids (:class:`_Context`'s square window of half-width ``window_radius``, C order):
     win_c (S, N) of the centre cells, win_s (S, N, F) of the footprint cells, win_v (S, N)
-    ``win_c * 8 + heads`` into the window's viability (W, W, 8).
+    ``win_c * 8 + heads`` into the window's viability (W, W, 8); with a one-cell footprint
+    (F = 1, where the footprint is the centre) win_fc (S, N) ``first_c * W^2 + win_c`` into
+    the context's step values (:attr:`_Context.gain2`), else None.
     """
 
     moves: NDArray[np.int64]
@@ -196,6 +198,7 @@ class _Tables:
     win_c: NDArray[np.int64]
     win_s: NDArray[np.int64]
     win_v: NDArray[np.int64]
+    win_fc: NDArray[np.int64] | None
 
 
 def _first_mask(ids: NDArray[np.int64], n_prefix: int) -> NDArray[np.bool_]:
@@ -241,11 +244,12 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
     out = _Tables(
         moves, heads, dx, dy, first_c, first_s, inv.reshape(s, n_h).astype(np.int64),
         *(np.ascontiguousarray(uniq[:, i]) for i in range(5)),
-        win_c, win_s, win_c * 8 + heads,
+        win_c, win_s, win_c * 8 + heads, first_c * (w * w) + win_c if f == 1 else None,
     )
     for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
-              out.win_c, out.win_s, out.win_v):
-        a.setflags(write=False)
+              out.win_c, out.win_s, out.win_v, out.win_fc):
+        if a is not None:
+            a.setflags(write=False)
     return out
 
 
@@ -358,6 +362,9 @@ class _Context:
         self.coop_new = np.where(claimed_center, coop_rep, coop).ravel()
         self.claimed_center = claimed_center.ravel()
         self.coop = coop.ravel()
+        # a one-cell footprint's step value by (new cell?, window id): coop_rep, or info +
+        # coop_new (the same sums as the general path's)
+        self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
         self.peer_legs = PeerLegs.of_cells(
             np.array(legs, dtype=np.int64).reshape(len(legs), n_h + 2, 2),
             (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
@@ -477,14 +484,18 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
-    # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
-    v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
-    # pheromone term: a cell the plan or a peer already passes over only repels
     cid = t.win_c[idx]
-    v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
-    # competition term on the unique (depth, state, move) combos
-    comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
-    v += comp_u[t.comp_idx[idx]]
+    if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
+        v = ctx.gain2[t.win_fc[idx]]
+    else:
+        # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
+        v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
+        # pheromone term: a cell the plan or a peer already passes over only repels
+        v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
+    if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0:
+        # competition term on the unique (depth, state, move) combos
+        comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
+        v = v + comp_u[t.comp_idx[idx]]
     if ctx.peer_legs is not None:  # on the unique legs too
         ux0, uy0 = st.ix + t.u_dx, st.iy + t.u_dy
         conf_u = ctx.peer_legs.conflicts(t.u_n, ux0, uy0, ux0 + grid.DIRS[t.u_h2, 0],
