@@ -31,6 +31,7 @@ same targets, report and target motion for the same seed.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +40,7 @@ from numpy.typing import NDArray
 from autonomy.core.baselines import make_method
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import Confirmation
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
 from protocol.search import SearchConfig
@@ -88,6 +90,7 @@ def run(
     *,
     horizon: int | None = None,
     sensor_stream: int | None = None,
+    on_step: Callable[[int, Mapping[int, Plan], Observations], None] | None = None,
 ) -> RunResult:
     """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
@@ -96,6 +99,9 @@ def run(
     ``horizon`` overrides the planner horizon (not greedy's). ``sensor_stream`` draws
     another sensor-noise stream over the same world (targets, report and motion stay
     the seed's): the sensor's rng becomes ``default_rng([seed, sensor_stream])``.
+    ``on_step(k, plans, looks)``, if given, is called after the decisions of each step ``k``
+    with every UAV's new plan and the step's looks (what the agents would publish: e.g. to
+    size the messages).
     """
     t_wall = time.perf_counter()
     shape = scenario.shape
@@ -148,6 +154,8 @@ def run(
             decision_s[k * n_u + i] = time.perf_counter() - t0
             new_plans[i] = p
         plans = new_plans
+        if on_step is not None:
+            on_step(k, plans, reading.obs)
         # 4. execute the first move
         states = [
             UavState(int(p.cells[0][0]), int(p.cells[0][1]), int(p.headings[0]))

@@ -257,12 +257,13 @@ def peer_reach_cells(cfg: SearchConfig, n_h: int, cell_m: float) -> float:
     """How far (cells, any norm) a peer's planned state can be from a UAV's start cell and
     still change the UAV's plan of ``n_h`` moves: the most of the three reaches -- its
     footprint over the UAV's window (the cells it claims), the competition force's range
-    plus both UAVs' moves over the horizon, and the separation's clearance plus the UAV's
-    moves -- and one cell of margin. A peer whose whole plan (:attr:`Plan.box`) is farther
-    than this in either axis contributes nothing (:func:`near_peer_plans`)."""
+    plus the UAV's moves before its last leg (:func:`apf_peer`), and the separation's
+    clearance plus the UAV's moves -- and one cell of margin. A peer whose whole plan
+    (:attr:`Plan.box`) is farther than this in either axis contributes nothing
+    (:func:`near_peer_plans`)."""
     r = cfg.footprint_radius_cells
     claims = window_radius(n_h, r) + r
-    apf = (cfg.apf_range_m + 2.0 * n_h * 1.5 * cell_m) / cell_m
+    apf = cfg.apf_range_m / cell_m + (n_h - 1) * math.sqrt(2.0)
     clear = (cfg.min_separation_m + cfg.separation_margin_m) / cell_m
     sep = (n_h + 1) * math.sqrt(2.0) + clear if clear > 0 else 0.0
     return max(float(claims), apf, sep) + 1.0
@@ -284,6 +285,19 @@ def near_peer_plans(uav: int, state: UavState, peers: Mapping[int, Plan],
         if x0 - reach_cells <= x <= x1 + reach_cells and y0 - reach_cells <= y <= y1 + reach_cells:
             out.append(pp)
     return out
+
+
+def apf_peer(peer_xy_m: NDArray[np.float64], start_xy_m: tuple[float, float],
+             cfg: SearchConfig, cell_m: float) -> bool:
+    """Whether a peer's planned positions ``peer_xy_m`` (N, 2) at depths 0 .. N-1 can exert
+    the competition force (eq. 30: only within ``apf_range_m``) on a UAV starting at
+    ``start_xy_m``: at depth n the UAV is at most n diagonal moves (n sqrt 2 cells) from its
+    start, so a peer farther than ``apf_range_m + n sqrt 2 cell_m`` at every depth never
+    is."""
+    n = np.arange(peer_xy_m.shape[0], dtype=np.float64)
+    lim = cfg.apf_range_m + (n * math.sqrt(2.0) + 1e-6) * cell_m
+    d = np.hypot(peer_xy_m[:, 0] - start_xy_m[0], peer_xy_m[:, 1] - start_xy_m[1])
+    return bool(np.any(d <= lim))
 
 
 class _Context:
@@ -351,9 +365,15 @@ class _Context:
                 sy = (cy[:, None] + self.offs[:, 1]).ravel()
                 inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
                 claimed_seen[sx[inw], sy[inw]] = True
-            d0 = np.hypot(st[1, 0] - state.ix, st[1, 1] - state.iy) * cim.cell_m
-            if d0 <= near:
-                xy.append(st[1:n_h + 1, :2] * cim.cell_m)
+            pxy = st[1:n_h + 1, :2] * cim.cell_m
+            if cfg.peer_locality:
+                feels = apf_peer(pxy, (state.ix * cim.cell_m, state.iy * cim.cell_m), cfg,
+                                 cim.cell_m)
+            else:  # the loose test of the all-peers rule: near enough at the start
+                feels = bool(np.hypot(st[1, 0] - state.ix, st[1, 1] - state.iy) * cim.cell_m
+                             <= near)
+            if feels:
+                xy.append(pxy)
                 hh.append(st[1:n_h + 1, 2])
                 side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
         # info counts a cell seen by no peer; a claimed cell's pheromone only repels
