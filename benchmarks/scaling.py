@@ -92,6 +92,7 @@ def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
     search = dataclasses.replace(m.search, peer_locality=RULES[rule])
     sc = m.scenario
     dec: list[np.ndarray] = []
+    dec_cpu: list[np.ndarray] = []
     found: list[float] = []
     cpu_s = 0.0
     traffic = Traffic(sc.step_s, AgentConfig().checkpoint_steps)
@@ -100,13 +101,17 @@ def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
         r = fastsim.run("dmpc", sc, search, seed, on_step=traffic if i == 0 else None)
         cpu_s += time.process_time() - t0
         dec.append(r.decision_s)
+        assert r.decision_cpu_s is not None
+        dec_cpu.append(r.decision_cpu_s)
         found.append(float(r.targets_found[-1]))
     d_ms = np.concatenate(dec) * 1e3
+    c_ms = np.concatenate(dec_cpu) * 1e3
     uav_h = n_uavs * steps * sc.step_s / 3600.0
     return {
         "n_uavs": n_uavs, "rule": rule, "seeds": seeds, "grid": grid, "steps": steps,
         "decision_ms_p50": float(np.percentile(d_ms, 50)),
         "decision_ms_p90": float(np.percentile(d_ms, 90)),
+        "decision_cpu_ms_p50": float(np.percentile(c_ms, 50)),
         "cpu_ms_per_decision": 1e3 * cpu_s / d_ms.size,
         "bytes_per_uav_step": traffic.per_uav_step,
         "targets_found": found,
@@ -191,8 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             r = run_size(n, rule, seeds, a.grid, a.steps, a.scenario)
             rows.append(r)
             print(f"{n:3d} UAVs, {rule:4s} peers: decision p50 {r['decision_ms_p50']:.3f} ms "
-                  f"(p90 {r['decision_ms_p90']:.3f}), CPU {r['cpu_ms_per_decision']:.3f} ms per "
-                  f"decision, {r['bytes_per_uav_step']:.0f} B per UAV per step, "
+                  f"(p90 {r['decision_ms_p90']:.3f}; CPU p50 {r['decision_cpu_ms_p50']:.3f}), run "
+                  f"CPU {r['cpu_ms_per_decision']:.3f} ms per decision, {r['bytes_per_uav_step']:.0f} B per UAV per step, "
                   f"{r['targets_per_uav']:.3f} targets per UAV "
                   f"({r['targets_per_uav_hour']:.3f} per UAV-hour)", flush=True)
     wall = time.perf_counter() - t0
@@ -209,15 +214,19 @@ def main(argv: list[str] | None = None) -> int:
     if near:
         lo, hi = near[min(near)], near[max(near)]
         doc["p50_ratio_largest_to_smallest"] = hi["decision_ms_p50"] / lo["decision_ms_p50"]
-        print(f"decision p50 at {hi['n_uavs']} UAVs / at {lo['n_uavs']}: "
-              f"{doc['p50_ratio_largest_to_smallest']:.2f}")
+        doc["cpu_p50_ratio_largest_to_smallest"] = (hi["decision_cpu_ms_p50"]
+                                                    / lo["decision_cpu_ms_p50"])
+        print(f"decision p50 at {hi['n_uavs']} UAVs / at {lo['n_uavs']}: wall "
+              f"{doc['p50_ratio_largest_to_smallest']:.2f}, CPU "
+              f"{doc['cpu_p50_ratio_largest_to_smallest']:.2f}")
     for n, v in doc["paired_near_minus_all"].items():
         print(f"{n} UAVs: targets per UAV near - all {v['mean_diff_per_uav']:+.4f} (s.e. "
               f"{v['se']:.4f}, {v['seeds_equal']} of {v['n_seeds']} seeds equal)")
     print(f"wall {wall:.1f} s, host steal {share.get('steal_pct', 'n/a')} %, calibration "
           f"{cal0} / {cal1} ms (before / after)")
     (out / "scaling.json").write_text(json.dumps(doc, indent=1))
-    cols = ["n_uavs", "rule", "decision_ms_p50", "decision_ms_p90", "cpu_ms_per_decision",
+    cols = ["n_uavs", "rule", "decision_ms_p50", "decision_ms_p90", "decision_cpu_ms_p50",
+            "cpu_ms_per_decision",
             "bytes_per_uav_step", "targets_per_uav", "targets_per_uav_hour"]
     with (out / "scaling.csv").open("w", newline="") as fh:
         w = csv.writer(fh)

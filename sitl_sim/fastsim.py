@@ -79,6 +79,8 @@ class RunResult:
     final_p: NDArray[np.float64]
     confirmations: list[Confirmation] = field(default_factory=list)
     wall_s: float = 0.0
+    #: (steps * n_uavs,) the planner's CPU time (this thread's) of each decision, seconds
+    decision_cpu_s: NDArray[np.float64] | None = None
     cell_m: float = float("nan")  # the scenario's cell size (for scoring the claims)
 
 
@@ -126,6 +128,7 @@ def run(
     head = np.zeros((n_u, steps + 1), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
+    decision_cpu_s = np.zeros(steps * n_u, dtype=np.float64)
     score = Score(shape, n_t)
     confirmations: list[Confirmation] = []
     plans: dict[int, Plan] = {}
@@ -149,9 +152,10 @@ def run(
         new_plans: dict[int, Plan] = {}
         for i, s in enumerate(states):
             peers = {j: p for j, p in peers_all.items() if j != i}
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             p = m.decide(cim, i, s, peers)
             decision_s[k * n_u + i] = time.perf_counter() - t0
+            decision_cpu_s[k * n_u + i] = time.thread_time() - c0
             new_plans[i] = p
         plans = new_plans
         if on_step is not None:
@@ -183,5 +187,6 @@ def run(
         final_p=np.array(cim.p, dtype=np.float64, copy=True),
         confirmations=confirmations,
         wall_s=time.perf_counter() - t_wall,
+        decision_cpu_s=decision_cpu_s,
         cell_m=float(scenario.cell_m),
     )

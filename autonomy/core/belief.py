@@ -204,10 +204,14 @@ class TargetBelief:
     def predict(self, kernel: NDArray[np.float64]) -> None:
         """One prediction of target motion (eq. 24): every spread and the background, with
         a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`)."""
-        if self.q.shape[0]:
-            q = predict(self.q, kernel)
+        k = self.q.shape[0]
+        if k:  # the spreads and the background as one stack: one convolution per axis
+            out = predict(np.concatenate([self.q, self.lam[None]], axis=0), kernel)
+            q = out[:k]
             self.q = q / q.sum(axis=(1, 2), keepdims=True)
-        self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
+            self.lam = np.clip(out[k], 0.0, 1.0)
+        else:
+            self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
 
 
 def likelihood_factors(shape: tuple[int, int], ix: NDArray[np.int64], iy: NDArray[np.int64],

@@ -180,7 +180,10 @@ class _Tables:
     win_c (S, N) of the centre cells, win_s (S, N, F) of the footprint cells, win_v (S, N)
     ``win_c * 8 + heads`` into the window's viability (W, W, 8); with a one-cell footprint
     (F = 1, where the footprint is the centre) win_fc (S, N) ``first_c * W^2 + win_c`` into
-    the context's step values (:attr:`_Context.gain2`), else None.
+    the context's step values (:attr:`_Context.gain2`), else None. The combos' unique states
+    (depth, dx, dy, heading) s_* (S_u,) with u_to_s (U,) (the competition force depends on
+    the state only), and their unique legs (depth, dx, dy, heading after) l_* (L_u,) with
+    u_to_l (U,) (the separation depends on the leg only).
     """
 
     moves: NDArray[np.int64]
@@ -199,6 +202,16 @@ class _Tables:
     win_s: NDArray[np.int64]
     win_v: NDArray[np.int64]
     win_fc: NDArray[np.int64] | None
+    s_n: NDArray[np.int64]
+    s_dx: NDArray[np.int64]
+    s_dy: NDArray[np.int64]
+    s_h: NDArray[np.int64]
+    u_to_s: NDArray[np.int64]
+    l_n: NDArray[np.int64]
+    l_dx: NDArray[np.int64]
+    l_dy: NDArray[np.int64]
+    l_h2: NDArray[np.int64]
+    u_to_l: NDArray[np.int64]
 
 
 def _first_mask(ids: NDArray[np.int64], n_prefix: int) -> NDArray[np.bool_]:
@@ -241,13 +254,17 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
     w = 2 * rw + 1
     win_c = (dx + rw) * w + dy + rw
     win_s = (dx[:, :, None] + offs[:, 0] + rw) * w + dy[:, :, None] + offs[:, 1] + rw
+    su, s_inv = np.unique(uniq[:, :4], axis=0, return_inverse=True)
+    lu, l_inv = np.unique(uniq[:, [0, 1, 2, 4]], axis=0, return_inverse=True)
     out = _Tables(
         moves, heads, dx, dy, first_c, first_s, inv.reshape(s, n_h).astype(np.int64),
         *(np.ascontiguousarray(uniq[:, i]) for i in range(5)),
         win_c, win_s, win_c * 8 + heads, first_c * (w * w) + win_c if f == 1 else None,
+        *(np.ascontiguousarray(su[:, i]) for i in range(4)), s_inv.ravel().astype(np.int64),
+        *(np.ascontiguousarray(lu[:, i]) for i in range(4)), l_inv.ravel().astype(np.int64),
     )
     for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
-              out.win_c, out.win_s, out.win_v, out.win_fc):
+              out.win_c, out.win_s, out.win_v, out.win_fc, out.u_to_s, out.u_to_l):
         if a is not None:
             a.setflags(write=False)
     return out
@@ -257,7 +274,8 @@ def peer_reach_cells(cfg: SearchConfig, n_h: int, cell_m: float) -> float:
     """How far (cells, any norm) a peer's planned state can be from a UAV's start cell and
     still change the UAV's plan of ``n_h`` moves: the most of the three reaches -- its
     footprint over the UAV's window (the cells it claims), the competition force's range
-    plus the UAV's moves before its last leg (:func:`apf_peer`), and the separation's
+    plus the UAV's moves before its last leg (a peer farther than ``apf_range_m + n
+    sqrt 2`` cells at every depth n never pushes it), and the separation's
     clearance plus the UAV's moves -- and one cell of margin. A peer whose whole plan
     (:attr:`Plan.box`) is farther than this in either axis contributes nothing
     (:func:`near_peer_plans`)."""
@@ -285,19 +303,6 @@ def near_peer_plans(uav: int, state: UavState, peers: Mapping[int, Plan],
         if x0 - reach_cells <= x <= x1 + reach_cells and y0 - reach_cells <= y <= y1 + reach_cells:
             out.append(pp)
     return out
-
-
-def apf_peer(peer_xy_m: NDArray[np.float64], start_xy_m: tuple[float, float],
-             cfg: SearchConfig, cell_m: float) -> bool:
-    """Whether a peer's planned positions ``peer_xy_m`` (N, 2) at depths 0 .. N-1 can exert
-    the competition force (eq. 30: only within ``apf_range_m``) on a UAV starting at
-    ``start_xy_m``: at depth n the UAV is at most n diagonal moves (n sqrt 2 cells) from its
-    start, so a peer farther than ``apf_range_m + n sqrt 2 cell_m`` at every depth never
-    is."""
-    n = np.arange(peer_xy_m.shape[0], dtype=np.float64)
-    lim = cfg.apf_range_m + (n * math.sqrt(2.0) + 1e-6) * cell_m
-    d = np.hypot(peer_xy_m[:, 0] - start_xy_m[0], peer_xy_m[:, 1] - start_xy_m[1])
-    return bool(np.any(d <= lim))
 
 
 class _Context:
@@ -344,38 +349,49 @@ class _Context:
         self.n_peers = len(peer_plans)
         claimed_seen = np.zeros((w, w), dtype=bool)
         claimed_center = np.zeros((w, w), dtype=bool)
-        xy, hh, side, legs = [], [], [], []
-        # A peer can only exert force if it may come within R of us during the horizon.
-        near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
+        n_p = len(peer_plans)
         rel = np.arange(-1, n_h + 1)
-        for pp in peer_plans:
-            # states at steps k-1 .. k+N (k = cim.step): track[clip(k + m - pp.step, 0, N)]
-            n_pp = len(pp)
-            ti = np.clip(cim.step + rel - pp.step, 0, n_pp)
-            st = pp.track[ti]  # (N + 2, 3)
-            legs.append(st[:, :2])
-            fut = st[2:][cim.step + rel[2:] - pp.step <= n_pp]  # planned states at k+1 ..
-            if fut.shape[0]:
-                fx, fy = fut[:, 0], fut[:, 1]
-                ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-                cx, cy = fx[ok] - self.x0, fy[ok] - self.y0
-                inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
-                claimed_center[cx[inw], cy[inw]] = True
-                sx = (cx[:, None] + self.offs[:, 0]).ravel()
-                sy = (cy[:, None] + self.offs[:, 1]).ravel()
-                inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
-                claimed_seen[sx[inw], sy[inw]] = True
-            pxy = st[1:n_h + 1, :2] * cim.cell_m
-            if cfg.peer_locality:
-                feels = apf_peer(pxy, (state.ix * cim.cell_m, state.iy * cim.cell_m), cfg,
-                                 cim.cell_m)
-            else:  # the loose test of the all-peers rule: near enough at the start
-                feels = bool(np.hypot(st[1, 0] - state.ix, st[1, 1] - state.iy) * cim.cell_m
-                             <= near)
-            if feels:
-                xy.append(pxy)
-                hh.append(st[1:n_h + 1, 2])
-                side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
+        # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
+        # track[clip(k + m - pp.step, 0, N_pp)]
+        if n_p:
+            lens = np.array([len(pp) for pp in peer_plans], dtype=np.int64)
+            steps = np.array([pp.step for pp in peer_plans], dtype=np.int64)
+            after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
+            ti = np.clip(after, 0, lens[:, None])
+            st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
+        else:
+            after = np.zeros((0, n_h + 2), dtype=np.int64)
+            st = np.zeros((0, n_h + 2, 3), dtype=np.int64)
+            lens = np.zeros(0, dtype=np.int64)
+        # claimed cells: the planned states at k+1 .. k+N that the plans still hold
+        fut = st[:, 2:]
+        held = after[:, 2:] <= lens[:, None]
+        fx, fy = fut[..., 0][held], fut[..., 1][held]
+        ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        cx, cy = fx[ok] - self.x0, fy[ok] - self.y0
+        inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
+        claimed_center[cx[inw], cy[inw]] = True
+        sx = (cx[:, None] + self.offs[:, 0]).ravel()
+        sy = (cy[:, None] + self.offs[:, 1]).ravel()
+        inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
+        claimed_seen[sx[inw], sy[inw]] = True
+        # the competition term's peers: the planned positions at steps k .. k+N-1
+        pxy = st[:, 1:n_h + 1, :2] * cim.cell_m  # (P, N, 2)
+        if cfg.peer_locality:  # a peer that can come within R: at depth n the UAV is at
+            # most n diagonal moves (n sqrt 2 cells) from its start
+            lim = cfg.apf_range_m + (np.arange(n_h) * math.sqrt(2.0) + 1e-6) * cim.cell_m
+            d = np.hypot(pxy[..., 0] - state.ix * cim.cell_m, pxy[..., 1] - state.iy
+                         * cim.cell_m)
+            feels = np.any(d <= lim, axis=1)
+        else:  # the loose test of the all-peers rule: near enough at the start
+            near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
+            feels = np.hypot(st[:, 1, 0] - state.ix, st[:, 1, 1] - state.iy) * cim.cell_m <= near
+        uavs = np.array([pp.uav for pp in peer_plans], dtype=np.int64)[feels]
+        self.peer_xy = np.ascontiguousarray(pxy[feels], dtype=np.float64)
+        self.peer_h = np.ascontiguousarray(st[feels, 1:n_h + 1, 2])
+        # same-state tie-break: the lower id yields to its right
+        self.peer_side = np.where(uav < uavs, 1.0, -1.0).reshape(-1, 1)
+        legs = st[:, :, :2]
         # info counts a cell seen by no peer; a claimed cell's pheromone only repels
         self.info = np.where(claimed_seen, 0.0, info).ravel()
         self.coop_rep = coop_rep.ravel()
@@ -386,16 +402,35 @@ class _Context:
         # coop_new (the same sums as the general path's)
         self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
         self.peer_legs = PeerLegs.of_cells(
-            np.array(legs, dtype=np.int64).reshape(len(legs), n_h + 2, 2),
-            (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
+            legs, (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
             / cim.cell_m)
-        self.peer_xy = np.array(xy, dtype=np.float64).reshape(len(xy), n_h, 2)
-        self.peer_h = np.array(hh, dtype=np.int64).reshape(len(hh), n_h)
-        self.peer_side = np.array(side, dtype=np.float64).reshape(len(side), 1)
 
     def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
         """Window ids of grid cells (x, y) that lie in the window (any shape)."""
         return (x - self.x0) * self.w + (y - self.y0)
+
+    def comp_on_states(self, t: _Tables, st: UavState) -> NDArray[np.float64]:
+        """:meth:`comp_value` of the table's combos (U,), the force computed once per unique
+        state (``t.s_*``) and valued per combo's move: the same values."""
+        out = np.zeros(t.u_n.shape)
+        if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
+            return out
+        n = t.s_n
+        pos = np.stack([st.ix + t.s_dx, st.iy + t.s_dy], axis=-1).astype(np.float64) * self.cell_m
+        d = pos[None, :, :] - self.peer_xy[:, n]
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, S_u)
+        near = np.any(within, axis=0)
+        if not near.any():
+            return out
+        i = np.flatnonzero(near)
+        pk = np.flatnonzero(np.any(within, axis=1))
+        ni = n[i]
+        force = np.zeros((n.size, 2))
+        force[i] = competition_force(pos[i], t.s_h[i], self.peer_xy[pk][:, ni],
+                                     self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
+        iu = np.flatnonzero(near[t.u_to_s])
+        out[iu] = self.w_comp * competition_penalty(force[t.u_to_s[iu]], t.u_h2[iu], self.cfg)
+        return out
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
@@ -404,15 +439,18 @@ class _Context:
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
             return out
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
-        # Only states within R of some peer can feel a force (condition 1).
+        # Only states within R of some peer can feel a force (condition 1), and only from
+        # the peers within R of one of them (the others' forces are all 0).
         d = pos[None, :, :] - self.peer_xy[:, n]
-        near = np.any(d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2, axis=0)
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, C)
+        near = np.any(within, axis=0)
         if not near.any():
             return out
         i = np.flatnonzero(near)
+        pk = np.flatnonzero(np.any(within, axis=1))
         ni = n[i]
-        force = competition_force(pos[i], h[i], self.peer_xy[:, ni], self.peer_h[:, ni],
-                                  self.cfg, self.peer_side)
+        force = competition_force(pos[i], h[i], self.peer_xy[pk][:, ni],
+                                  self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
         out[i] = self.w_comp * competition_penalty(force, h2[i], self.cfg)
         return out
 
@@ -514,13 +552,13 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
     if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0:
         # competition term on the unique (depth, state, move) combos
-        comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
+        comp_u = ctx.comp_on_states(t, st)
         v = v + comp_u[t.comp_idx[idx]]
     if ctx.peer_legs is not None:  # on the unique legs too
-        ux0, uy0 = st.ix + t.u_dx, st.iy + t.u_dy
-        conf_u = ctx.peer_legs.conflicts(t.u_n, ux0, uy0, ux0 + grid.DIRS[t.u_h2, 0],
-                                         uy0 + grid.DIRS[t.u_h2, 1])
-        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_u, 0)
+        lx0, ly0 = st.ix + t.l_dx, st.iy + t.l_dy
+        conf_l = ctx.peer_legs.conflicts(t.l_n, lx0, ly0, lx0 + grid.DIRS[t.l_h2, 0],
+                                         ly0 + grid.DIRS[t.l_h2, 1])
+        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_l[t.u_to_l], 0)
         v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
