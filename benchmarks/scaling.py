@@ -196,8 +196,9 @@ def main(argv: list[str] | None = None) -> int:
             r = run_size(n, rule, seeds, a.grid, a.steps, a.scenario)
             rows.append(r)
             print(f"{n:3d} UAVs, {rule:4s} peers: decision p50 {r['decision_ms_p50']:.3f} ms "
-                  f"(p90 {r['decision_ms_p90']:.3f}; CPU p50 {r['decision_cpu_ms_p50']:.3f}), run "
-                  f"CPU {r['cpu_ms_per_decision']:.3f} ms per decision, {r['bytes_per_uav_step']:.0f} B per UAV per step, "
+                  f"(p90 {r['decision_ms_p90']:.3f}; CPU p50 {r['decision_cpu_ms_p50']:.3f}), "
+                  f"run CPU {r['cpu_ms_per_decision']:.3f} ms per decision, "
+                  f"{r['bytes_per_uav_step']:.0f} B per UAV per step, "
                   f"{r['targets_per_uav']:.3f} targets per UAV "
                   f"({r['targets_per_uav_hour']:.3f} per UAV-hour)", flush=True)
     wall = time.perf_counter() - t0
