@@ -14,6 +14,9 @@ reports
 * targets found per UAV and per UAV-hour (``steps * step_s`` of flight per UAV);
 * per size, the paired difference of targets found per UAV (near - all) over the seeds.
 
+The sizes run ``--rounds`` times, up and down in turn, and each size's decision times are
+pooled over the rounds, so a change of the host's load falls on every size alike.
+
 It writes ``scaling.json``, ``scaling.csv`` and ``scaling.png`` (decision p50 and bytes per
 UAV per step against swarm size) into ``--out``, and prints the host's steal share over the
 run and the calibration kernel's time (:func:`sitl_sim.hostload.calibration_ms`) before and
@@ -86,7 +89,8 @@ class Traffic:
 
 def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
              scenario: str) -> dict[str, Any]:
-    """One swarm size under one peer rule over ``seeds``."""
+    """One swarm size under one peer rule over ``seeds``: the decisions' times as arrays
+    (``_dec_ms``, ``_cpu_ms``, merged over rounds by :func:`merge`) and the figures."""
     m = resolve_mission(scenario, scenario_set={"n_uavs": n_uavs, "grid": [grid, grid],
                                                 "steps": steps}, search_set={})
     search = dataclasses.replace(m.search, peer_locality=RULES[rule])
@@ -109,6 +113,7 @@ def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
     uav_h = n_uavs * steps * sc.step_s / 3600.0
     return {
         "n_uavs": n_uavs, "rule": rule, "seeds": seeds, "grid": grid, "steps": steps,
+        "_dec_ms": d_ms, "_cpu_ms": c_ms, "_run_cpu_s": cpu_s,
         "decision_ms_p50": float(np.percentile(d_ms, 50)),
         "decision_ms_p90": float(np.percentile(d_ms, 90)),
         "decision_cpu_ms_p50": float(np.percentile(c_ms, 50)),
@@ -118,6 +123,19 @@ def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
         "targets_per_uav": float(np.mean(found)) / n_uavs,
         "targets_per_uav_hour": float(np.mean(found)) / uav_h,
     }
+
+
+def merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Two rounds of the same size and rule: the decisions' times pooled (the search's
+    figures are the same: the runs are deterministic)."""
+    d = np.concatenate([a["_dec_ms"], b["_dec_ms"]])
+    c = np.concatenate([a["_cpu_ms"], b["_cpu_ms"]])
+    cpu_s = a["_run_cpu_s"] + b["_run_cpu_s"]
+    return {**a, "_dec_ms": d, "_cpu_ms": c, "_run_cpu_s": cpu_s,
+            "decision_ms_p50": float(np.percentile(d, 50)),
+            "decision_ms_p90": float(np.percentile(d, 90)),
+            "decision_cpu_ms_p50": float(np.percentile(c, 50)),
+            "cpu_ms_per_decision": 1e3 * cpu_s / d.size}
 
 
 def paired(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -177,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--grid", type=int, default=160, help="grid N (N x N cells) [%(default)s]")
     ap.add_argument("--steps", type=int, default=100, help="steps per run [%(default)s]")
     ap.add_argument("--seeds", type=int, default=1, help="seeds 0..S-1 [%(default)s]")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="rounds over the sizes, alternating order [%(default)s]")
     ap.add_argument("--scenario", default="paper", help="bundled scenario [%(default)s]")
     ap.add_argument("--out", default="scaling-out", help="output directory [%(default)s]")
     a = ap.parse_args(argv)
@@ -190,17 +210,21 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cal0, h0, c0, t0 = calibration_ms(), read_cpu_times(), os.times(), time.perf_counter()
     warm_up((a.grid, a.grid), SearchConfig())  # the planner's tables before any timing
-    rows = []
-    for n in sizes:
-        for rule in rules:
-            r = run_size(n, rule, seeds, a.grid, a.steps, a.scenario)
-            rows.append(r)
-            print(f"{n:3d} UAVs, {rule:4s} peers: decision p50 {r['decision_ms_p50']:.3f} ms "
-                  f"(p90 {r['decision_ms_p90']:.3f}; CPU p50 {r['decision_cpu_ms_p50']:.3f}), "
-                  f"run CPU {r['cpu_ms_per_decision']:.3f} ms per decision, "
-                  f"{r['bytes_per_uav_step']:.0f} B per UAV per step, "
-                  f"{r['targets_per_uav']:.3f} targets per UAV "
-                  f"({r['targets_per_uav_hour']:.3f} per UAV-hour)", flush=True)
+    got: dict[tuple[int, str], dict[str, Any]] = {}
+    for k in range(a.rounds):  # sizes up, then down, ...: the host's load falls on all
+        for n in sizes if k % 2 == 0 else sizes[::-1]:
+            for rule in rules:
+                r = run_size(n, rule, seeds, a.grid, a.steps, a.scenario)
+                got[(n, rule)] = r if (n, rule) not in got else merge(got[(n, rule)], r)
+    rows = [got[(n, rule)] for n in sizes for rule in rules]
+    for r in rows:
+        n, rule = r["n_uavs"], r["rule"]
+        print(f"{n:3d} UAVs, {rule:4s} peers: decision p50 {r['decision_ms_p50']:.3f} ms "
+              f"(p90 {r['decision_ms_p90']:.3f}; CPU p50 {r['decision_cpu_ms_p50']:.3f}), "
+              f"run CPU {r['cpu_ms_per_decision']:.3f} ms per decision, "
+              f"{r['bytes_per_uav_step']:.0f} B per UAV per step, "
+              f"{r['targets_per_uav']:.3f} targets per UAV "
+              f"({r['targets_per_uav_hour']:.3f} per UAV-hour)", flush=True)
     wall = time.perf_counter() - t0
     c1, h1, cal1 = os.times(), read_cpu_times(), calibration_ms()
     share = cpu_share(h0, h1) or {}
@@ -225,6 +249,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{v['se']:.4f}, {v['seeds_equal']} of {v['n_seeds']} seeds equal)")
     print(f"wall {wall:.1f} s, host steal {share.get('steal_pct', 'n/a')} %, calibration "
           f"{cal0} / {cal1} ms (before / after)")
+    for r in rows:
+        for k in ("_dec_ms", "_cpu_ms", "_run_cpu_s"):
+            r.pop(k)
     (out / "scaling.json").write_text(json.dumps(doc, indent=1))
     cols = ["n_uavs", "rule", "decision_ms_p50", "decision_ms_p90", "decision_cpu_ms_p50",
             "cpu_ms_per_decision",

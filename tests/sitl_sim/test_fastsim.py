@@ -100,3 +100,13 @@ def test_unknown_method() -> None:
 
     with pytest.raises(ConfigError, match="unknown"):
         run("spiral", SC, CFG, seed=0)
+
+
+def test_every_step_reports_its_plans_and_looks_and_decisions_cost_cpu() -> None:
+    seen: list[tuple[int, int, int]] = []
+    r = run("dmpc", SC, CFG, seed=3,
+            on_step=lambda k, plans, looks: seen.append((k, len(plans), len(looks))))
+    assert [s[0] for s in seen] == list(range(SC.steps))
+    assert all(n == SC.n_uavs and m >= SC.n_uavs for _, n, m in seen)
+    assert r.decision_cpu_s is not None and r.decision_cpu_s.shape == r.decision_s.shape
+    assert np.all(r.decision_cpu_s >= 0) and r.decision_cpu_s.sum() > 0

@@ -375,3 +375,20 @@ def test_likelihood_ratios_are_checked_and_kept_through_concat_and_sort() -> Non
                                 obs(0, [(0, 1, 1, False)])]).canonical()
     assert both.uav.tolist() == [0, 1]
     assert np.isnan(both.lr[0]) and both.lr[1] == 7.0
+
+
+def test_complete_looks_give_the_same_map_and_refuse_later_looks() -> None:
+    looks = obs(0, [(0, 1, 1, True), (1, 2, 3, False), (2, 1, 1, False)])
+    a, b = make(), make()
+    assert a.observe(looks) == b.observe(looks, complete=True)
+    assert a.digest() == b.digest()
+    with pytest.raises(ObservationError):
+        b.observe(obs(0, [(0, 4, 4, False)]))
+    a.advance()
+    b.advance()
+    assert a.digest() == b.digest()
+    b.observe(obs(1, [(0, 4, 4, False)]))  # a new step takes looks again
+    c = make()
+    c.observe(obs(0, [(0, 0, 0, False)]))
+    with pytest.raises(ObservationError):
+        c.observe(obs(0, [(0, 4, 4, False)]), complete=True)

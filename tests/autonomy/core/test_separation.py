@@ -32,3 +32,20 @@ def test_peer_legs_skip_peers_out_of_reach() -> None:
     assert PeerLegs.of([[_s(41, 40)] * 8], (40, 40), 6, 0.0) is None  # no clearance asked
     pl = PeerLegs.of([[_s(41, 40)] * 8], (40, 40), 6, 0.35)
     assert pl is not None and pl.q.shape == (1, 8, 2)
+
+
+def test_the_peers_left_out_have_no_conflict_with_any_own_leg() -> None:
+    """of_cells keeps a peer only if one of its legs can come within the clearance of an own
+    leg; every peer it leaves out has no conflict with any own leg of any plan."""
+    rng = np.random.default_rng(11)
+    n_h, clear = 6, 1.3
+    steps = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy])
+    for _ in range(300):
+        start = rng.integers(-12, 13, size=2)
+        peer = np.cumsum(np.vstack([start, steps[rng.integers(0, 8, n_h + 1)]]), axis=0)
+        kept = PeerLegs.of_cells(peer[None], (0, 0), n_h, clear)
+        allp = PeerLegs(peer[None].astype(np.int64), clear)
+        own = np.cumsum(np.vstack([[0, 0], steps[rng.integers(0, 8, n_h)]]), axis=0)
+        c = allp.conflicts(np.arange(n_h), own[:-1, 0], own[:-1, 1], own[1:, 0], own[1:, 1])
+        if kept is None:
+            assert not c.any()
