@@ -347,22 +347,39 @@ class _Context:
         else:
             peer_plans = [peers[k] for k in sorted(peers) if k != uav]
         self.n_peers = len(peer_plans)
+        self.coop_rep = coop_rep.ravel()
+        self.coop = coop.ravel()
+        self.peer_legs: PeerLegs | None = None
+        self.peer_xy = np.zeros((0, n_h, 2))
+        self.peer_h = np.zeros((0, n_h), dtype=np.int64)
+        self.peer_side = np.zeros((0, 1))
+        if peer_plans:
+            self._peers(cim, uav, state, peer_plans, n_h, info, coop, coop_rep)
+        else:
+            self.info = info.ravel()
+            self.coop_new = self.coop
+            self.claimed_center = np.zeros(w * w, dtype=bool)
+        # a one-cell footprint's step value by (new cell?, window id): coop_rep, or info +
+        # coop_new (the same sums as the general path's)
+        self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
+
+    def _peers(self, cim: CIM, uav: int, state: UavState, peer_plans: list[Plan], n_h: int,
+               info: NDArray[np.float64], coop: NDArray[np.float64],
+               coop_rep: NDArray[np.float64]) -> None:
+        """The near peers' terms: their claimed cells folded into the gain maps (``info``,
+        ``coop``, ``coop_rep`` (w, w)), the competition term's peers, the separation's legs."""
+        cfg, w = self.cfg, self.w
+        nx, ny = self.shape
         claimed_seen = np.zeros((w, w), dtype=bool)
         claimed_center = np.zeros((w, w), dtype=bool)
-        n_p = len(peer_plans)
         rel = np.arange(-1, n_h + 1)
         # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
         # track[clip(k + m - pp.step, 0, N_pp)]
-        if n_p:
-            lens = np.array([len(pp) for pp in peer_plans], dtype=np.int64)
-            steps = np.array([pp.step for pp in peer_plans], dtype=np.int64)
-            after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
-            ti = np.clip(after, 0, lens[:, None])
-            st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
-        else:
-            after = np.zeros((0, n_h + 2), dtype=np.int64)
-            st = np.zeros((0, n_h + 2, 3), dtype=np.int64)
-            lens = np.zeros(0, dtype=np.int64)
+        lens = np.array([len(pp) for pp in peer_plans], dtype=np.int64)
+        steps = np.array([pp.step for pp in peer_plans], dtype=np.int64)
+        after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
+        ti = np.clip(after, 0, lens[:, None])
+        st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
         # claimed cells: the planned states at k+1 .. k+N that the plans still hold
         fut = st[:, 2:]
         held = after[:, 2:] <= lens[:, None]
@@ -394,16 +411,12 @@ class _Context:
         legs = st[:, :, :2]
         # info counts a cell seen by no peer; a claimed cell's pheromone only repels
         self.info = np.where(claimed_seen, 0.0, info).ravel()
-        self.coop_rep = coop_rep.ravel()
         self.coop_new = np.where(claimed_center, coop_rep, coop).ravel()
         self.claimed_center = claimed_center.ravel()
-        self.coop = coop.ravel()
-        # a one-cell footprint's step value by (new cell?, window id): coop_rep, or info +
-        # coop_new (the same sums as the general path's)
-        self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
         self.peer_legs = PeerLegs.of_cells(
             legs, (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
             / cim.cell_m)
+
 
     def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
         """Window ids of grid cells (x, y) that lie in the window (any shape)."""
