@@ -256,12 +256,20 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
     win_s = (dx[:, :, None] + offs[:, 0] + rw) * w + dy[:, :, None] + offs[:, 1] + rw
     su, s_inv = np.unique(uniq[:, :4], axis=0, return_inverse=True)
     lu, l_inv = np.unique(uniq[:, [0, 1, 2, 4]], axis=0, return_inverse=True)
+    def col(a: NDArray[np.int64], i: int) -> NDArray[np.int64]:
+        return np.ascontiguousarray(a[:, i])
+
     out = _Tables(
-        moves, heads, dx, dy, first_c, first_s, inv.reshape(s, n_h).astype(np.int64),
-        *(np.ascontiguousarray(uniq[:, i]) for i in range(5)),
-        win_c, win_s, win_c * 8 + heads, first_c * (w * w) + win_c if f == 1 else None,
-        *(np.ascontiguousarray(su[:, i]) for i in range(4)), s_inv.ravel().astype(np.int64),
-        *(np.ascontiguousarray(lu[:, i]) for i in range(4)), l_inv.ravel().astype(np.int64),
+        moves=moves, heads=heads, dx=dx, dy=dy, first_c=first_c, first_s=first_s,
+        comp_idx=inv.reshape(s, n_h).astype(np.int64),
+        u_n=col(uniq, 0), u_dx=col(uniq, 1), u_dy=col(uniq, 2), u_h=col(uniq, 3),
+        u_h2=col(uniq, 4),
+        win_c=win_c, win_s=win_s, win_v=win_c * 8 + heads,
+        win_fc=first_c * (w * w) + win_c if f == 1 else None,
+        s_n=col(su, 0), s_dx=col(su, 1), s_dy=col(su, 2), s_h=col(su, 3),
+        u_to_s=s_inv.ravel().astype(np.int64),
+        l_n=col(lu, 0), l_dx=col(lu, 1), l_dy=col(lu, 2), l_h2=col(lu, 3),
+        u_to_l=l_inv.ravel().astype(np.int64),
     )
     for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
               out.win_c, out.win_s, out.win_v, out.win_fc, out.u_to_s, out.u_to_l):
