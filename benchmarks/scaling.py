@@ -6,8 +6,9 @@ planner weighs only the peers whose plans come within reach of its horizon,
 runs dmpc in the fast simulation (:func:`sitl_sim.fastsim.run`) over ``--seeds`` seeds and
 reports
 
-* the per-agent decision time (the planner's wall time per decision: p50, p90, ms), and the
-  run's CPU time per decision (the whole step's work, the map's included, over the UAVs);
+* the per-agent decision time (the planner's wall time per decision: p50, p90, ms; its
+  thread CPU time: p50), and the run's CPU time per decision (the whole step's work, the
+  map's included, over the UAVs);
 * the Zenoh bytes one UAV would publish per step: its CIM delta (its own looks of the step),
   its plan, one ``AgentState`` and a ``MapDigest`` every ``checkpoint_steps`` steps, each
   encoded with :func:`protocol.messages.encode` from the run's real plans and looks;
@@ -17,8 +18,8 @@ reports
 The sizes run ``--rounds`` times, up and down in turn, and each size's decision times are
 pooled over the rounds, so a change of the host's load falls on every size alike.
 
-It writes ``scaling.json``, ``scaling.csv`` and ``scaling.png`` (decision p50 and bytes per
-UAV per step against swarm size) into ``--out``, and prints the host's steal share over the
+It writes ``scaling.json``, ``scaling.csv`` and ``scaling.png`` (decision CPU p50 and bytes
+per UAV per step against swarm size) into ``--out``, and prints the host's steal share over the
 run and the calibration kernel's time (:func:`sitl_sim.hostload.calibration_ms`) before and
 after: the absolute times are this machine's at that moment; the ratios between sizes are
 measured in the same run.
@@ -167,14 +168,16 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path | None:
         rs = sorted((r for r in rows if r["rule"] == rule), key=lambda r: r["n_uavs"])
         if rs:
             n = [r["n_uavs"] for r in rs]
-            ax.plot(n, [r["decision_ms_p50"] for r in rs], style, color="C0",
-                    label=f"decision p50 ({rule} peers)")
+            ax.plot(n, [r["decision_cpu_ms_p50"] for r in rs], style, color="C0",
+                    label=f"decision CPU p50 ({rule} peers)")
             if rule == "near":
                 ax2.plot(n, [r["bytes_per_uav_step"] for r in rs], ":^", color="C1",
                          label="bytes per UAV per step")
     ax.set_xscale("log", base=2)
+    sizes = sorted({r["n_uavs"] for r in rows})
+    ax.set_xticks(sizes, [str(n) for n in sizes])
     ax.set_xlabel("UAVs")
-    ax.set_ylabel("decision p50 (ms)", color="C0")
+    ax.set_ylabel("decision CPU p50 (ms)", color="C0")
     ax2.set_ylabel("Zenoh bytes per UAV per step", color="C1")
     ax.set_ylim(bottom=0)
     ax2.set_ylim(bottom=0)
