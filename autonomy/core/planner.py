@@ -48,7 +48,18 @@ Ties are broken towards the first sequence in lexicographic order over
 Peers' plans. A peer's plan made at step ``s`` gives its position at step ``t`` as
 ``cells[t - s - 1]`` (its start for ``t <= s``); past the plan's end the peer is
 assumed to stay at its last planned state. Plans of the UAV itself in ``peers`` are
-ignored.
+ignored. Only the peers that can change the plan are weighed (``cfg.peer_locality``, the
+default): those whose plan's bounding box (:attr:`Plan.box`) comes within
+:func:`peer_reach_cells` of the start -- a peer farther away claims no cell the plan can
+see, exerts no force on it and has no leg near its legs, so leaving it out gives the same
+plan, and a decision's cost follows the number of peers near the UAV, not the swarm's size.
+``peer_locality = False`` processes every peer (the all-peers rule, for comparisons).
+
+Where the work is done: on the square window of cells the horizon can reach around the
+start cell (half-width ``window_radius(N, r) = N + r``), not on the grid, with the
+sequences' geometry, their unique states and legs cached per start heading
+(:func:`_tables`); the competition force is computed once per unique state and the
+separation once per unique leg.
 
 Horizon: ``cfg.horizon = 6`` by default, the longest exhaustive horizon that keeps a
 decision well inside the 5 ms p99 budget; with the information terms leading the index it
