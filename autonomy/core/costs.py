@@ -137,6 +137,14 @@ def competition_force(
     rel = pos_i[None, ...] - pos_j  # from j to i, (P, ..., 2)
     rho = np.hypot(rel[..., 0], rel[..., 1])
     ui = UNIT_DIRS[hi % 8]
+    if rho.size and rho.min() > 0.0:  # no two in one cell: the same values, fewer steps
+        cos_sector = np.sum(-rel * ui[None, ...], axis=-1) / rho
+        cond1 = (rho < cfg.apf_range_m) & (
+            cos_sector >= math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12)
+        dh = np.abs((hi[None, ...] - hj + 4) % 8 - 4) * 45.0
+        active = cond1 & (dh <= cfg.apf_heading_deg + 1e-9)
+        mag = np.where(active, cfg.apf_k * np.exp(-cfg.apf_decay_per_m * rho), 0.0)
+        return np.sum(mag[..., None] * (rel / rho[..., None]), axis=0)
     uj = UNIT_DIRS[hj % 8]
     # condition 1: within R and j inside i's forward sector [-theta, theta]
     with np.errstate(invalid="ignore", divide="ignore"):
