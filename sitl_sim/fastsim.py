@@ -32,6 +32,7 @@ same targets, report and target motion for the same seed.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,7 @@ from autonomy.core.area import entry_states
 from autonomy.core.baselines import make_method
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import Confirmation
+from autonomy.core.observations import Observations
 from autonomy.core.planner import Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
 from protocol.search import SearchConfig
@@ -79,6 +81,8 @@ class RunResult:
     final_p: NDArray[np.float64]
     confirmations: list[Confirmation] = field(default_factory=list)
     wall_s: float = 0.0
+    #: (steps * n_uavs,) the planner's CPU time (this thread's) of each decision, seconds
+    decision_cpu_s: NDArray[np.float64] | None = None
     cell_m: float = float("nan")  # the scenario's cell size (for scoring the claims)
     #: the search area's cells (None: the whole grid; coverage is then of the area's cells)
     area_cells: int | None = None
@@ -95,6 +99,7 @@ def run(
     horizon: int | None = None,
     sensor_stream: int | None = None,
     area: NDArray[np.bool_] | None = None,
+    on_step: Callable[[int, Mapping[int, Plan], Observations], None] | None = None,
 ) -> RunResult:
     """Run one search with ``method`` (see :data:`autonomy.core.baselines.METHODS`).
 
@@ -107,6 +112,9 @@ def run(
     it (:func:`autonomy.core.area.entry_states`), the map keeps to it from step 0
     (:meth:`~autonomy.core.cim.CIM.apply_area`), the method is reset with it, and coverage
     is of its cells; looks outside it are counted in ``looks_outside_area``.
+    ``on_step(k, plans, looks)``, if given, is called after the decisions of each step ``k``
+    with every UAV's new plan and the step's looks (what the agents would publish: e.g. to
+    size the messages).
     """
     t_wall = time.perf_counter()
     shape = scenario.shape
@@ -116,8 +124,11 @@ def run(
     if sensor_stream is not None:
         rng_s = np.random.default_rng([int(seed), int(sensor_stream)])
     rep = (shape, scenario.cell_m, report, scenario.report_sigma_m, scenario.report_age_s)
+    spreads = m.spreads(*rep)
+    # the targets belief starts from the spreads alone (the prior map would be unused)
+    prior = m.prior(*rep) if spreads is None else None
     cim = CIM(shape, m.cfg, cell_m=scenario.cell_m, step_s=scenario.step_s,
-              prior_p=m.prior(*rep), spreads=m.spreads(*rep))
+              prior_p=prior, spreads=spreads)
     sensor = Sensor(shape, scenario.p_d, scenario.p_f, scenario.footprint_radius_cells)
 
     if area is None:
@@ -132,6 +143,7 @@ def run(
     head = np.zeros((n_u, steps + 1), dtype=np.int64)
     tracks = np.zeros((steps + 1, n_t, 2), dtype=np.float64)
     decision_s = np.zeros(steps * n_u, dtype=np.float64)
+    decision_cpu_s = np.zeros(steps * n_u, dtype=np.float64)
     score = Score(shape, n_t, area)
     confirmations: list[Confirmation] = []
     plans: dict[int, Plan] = {}
@@ -149,17 +161,20 @@ def run(
         score.add(reading, k)
         score.close_step(k)
         # 2. fuse into the team map
-        confirmations.extend(cim.observe(reading.obs))
+        confirmations.extend(cim.observe(reading.obs, complete=True))
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k
         peers_all = {j: p.shifted() for j, p in plans.items()}
         new_plans: dict[int, Plan] = {}
         for i, s in enumerate(states):
             peers = {j: p for j, p in peers_all.items() if j != i}
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             p = m.decide(cim, i, s, peers)
             decision_s[k * n_u + i] = time.perf_counter() - t0
+            decision_cpu_s[k * n_u + i] = time.thread_time() - c0
             new_plans[i] = p
         plans = new_plans
+        if on_step is not None:
+            on_step(k, plans, reading.obs)
         # 4. execute the first move
         states = [
             UavState(int(p.cells[0][0]), int(p.cells[0][1]), int(p.headings[0]))
@@ -187,6 +202,7 @@ def run(
         final_p=np.array(cim.p, dtype=np.float64, copy=True),
         confirmations=confirmations,
         wall_s=time.perf_counter() - t_wall,
+        decision_cpu_s=decision_cpu_s,
         cell_m=float(scenario.cell_m),
         area_cells=None if area is None else score.n_cells,
         looks_outside_area=score.looks_outside,

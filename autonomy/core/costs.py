@@ -52,6 +52,8 @@ def entropy_bits(p: NDArray | float) -> NDArray[np.float64]:
     """Eq. 26: binary entropy ``H[p]`` in bits, defined as 0 at ``p`` = 0 or 1."""
     p = np.asarray(p, dtype=np.float64)
     q = 1.0 - p
+    if p.size and p.min() > 0.0 and p.max() < 1.0:  # no 0 or 1: the same values, no guards
+        return -(p * np.log2(p) + q * np.log2(q))
     with np.errstate(divide="ignore", invalid="ignore"):
         h = -(np.where(p > 0, p * np.log2(p), 0.0) + np.where(q > 0, q * np.log2(q), 0.0))
     return np.where((p <= 0) | (p >= 1), 0.0, h)
@@ -62,6 +64,8 @@ def posteriors(p: NDArray | float, p_d: float, p_f: float) -> tuple[NDArray, NDA
     p = np.asarray(p, dtype=np.float64)
     p_det = p_d * p + p_f * (1.0 - p)
     p_miss = 1.0 - p_det
+    if p_det.size and p_det.min() > 0.0 and p_miss.min() > 0.0:  # the same, no guards
+        return p_det, p_d * p / p_det, (1.0 - p_d) * p / p_miss
     with np.errstate(divide="ignore", invalid="ignore"):
         post1 = np.where(p_det > 0, p_d * p / p_det, p)
         post0 = np.where(p_miss > 0, (1.0 - p_d) * p / p_miss, p)
@@ -133,6 +137,14 @@ def competition_force(
     rel = pos_i[None, ...] - pos_j  # from j to i, (P, ..., 2)
     rho = np.hypot(rel[..., 0], rel[..., 1])
     ui = UNIT_DIRS[hi % 8]
+    if rho.size and rho.min() > 0.0:  # no two in one cell: the same values, fewer steps
+        cos_sector = np.sum(-rel * ui[None, ...], axis=-1) / rho
+        cond1 = (rho < cfg.apf_range_m) & (
+            cos_sector >= math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12)
+        dh = np.abs((hi[None, ...] - hj + 4) % 8 - 4) * 45.0
+        active = cond1 & (dh <= cfg.apf_heading_deg + 1e-9)
+        mag = np.where(active, cfg.apf_k * np.exp(-cfg.apf_decay_per_m * rho), 0.0)
+        return np.sum(mag[..., None] * (rel / rho[..., None]), axis=0)
     uj = UNIT_DIRS[hj % 8]
     # condition 1: within R and j inside i's forward sector [-theta, theta]
     with np.errstate(invalid="ignore", divide="ignore"):

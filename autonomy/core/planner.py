@@ -48,7 +48,18 @@ Ties are broken towards the first sequence in lexicographic order over
 Peers' plans. A peer's plan made at step ``s`` gives its position at step ``t`` as
 ``cells[t - s - 1]`` (its start for ``t <= s``); past the plan's end the peer is
 assumed to stay at its last planned state. Plans of the UAV itself in ``peers`` are
-ignored.
+ignored. Only the peers that can change the plan are weighed (``cfg.peer_locality``, the
+default): those whose plan's bounding box (:attr:`Plan.box`) comes within
+:func:`peer_reach_cells` of the start -- a peer farther away claims no cell the plan can
+see, exerts no force on it and has no leg near its legs, so leaving it out gives the same
+plan, and a decision's cost follows the number of peers near the UAV, not the swarm's size.
+``peer_locality = False`` processes every peer (the all-peers rule, for comparisons).
+
+Where the work is done: on the square window of cells the horizon can reach around the
+start cell (half-width ``window_radius(N, r) = N + r``), not on the grid, with the
+sequences' geometry, their unique states and legs cached per start heading
+(:func:`_tables`); the competition force is computed once per unique state and the
+separation once per unique leg.
 
 Horizon: ``cfg.horizon = 6`` by default, the longest exhaustive horizon that keeps a
 decision well inside the 5 ms p99 budget; with the information terms leading the index it
@@ -59,9 +70,10 @@ keeps the plans on fresh cells (the measurements, and the variants tried and not
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -130,19 +142,42 @@ class Plan:
         i = min(n, len(self)) - 1
         return UavState(int(self.cells[i, 0]), int(self.cells[i, 1]), int(self.headings[i]))
 
+    @cached_property
+    def track(self) -> NDArray[np.int64]:
+        """(N + 1, 3) int, read-only: the start, then the state after each move, as (ix, iy,
+        heading); the state at step ``step + n`` (:meth:`state_at`) is ``track[clip(n, 0,
+        N)]``. Computed once per plan."""
+        s = self.start
+        out = np.empty((len(self) + 1, 3), dtype=np.int64)
+        out[0] = (s.ix, s.iy, s.heading)
+        out[1:, :2] = np.asarray(self.cells, dtype=np.int64).reshape(-1, 2)
+        out[1:, 2] = np.asarray(self.headings, dtype=np.int64)
+        out.setflags(write=False)
+        return out
 
+    @cached_property
+    def box(self) -> tuple[int, int, int, int]:
+        """``(ix_min, ix_max, iy_min, iy_max)`` of the start and the planned cells: every
+        state the plan gives (:meth:`state_at`, at any step) lies in it."""
+        t = self.track
+        lo, hi = t[:, :2].min(axis=0), t[:, :2].max(axis=0)
+        return int(lo[0]), int(hi[0]), int(lo[1]), int(hi[1])
+
+
+@lru_cache(maxsize=16)
 def _footprint_offsets(radius: int) -> NDArray[np.int64]:
+    """(F, 2) cell offsets of the sensor footprint, F = (2 radius + 1)^2; read-only."""
     r = np.arange(-radius, radius + 1, dtype=np.int64)
     dx, dy = np.meshgrid(r, r, indexing="ij")
-    return np.stack([dx.ravel(), dy.ravel()], axis=1)
+    out = np.stack([dx.ravel(), dy.ravel()], axis=1)
+    out.setflags(write=False)
+    return out
 
 
-def _seen_ids(ix: NDArray, iy: NDArray, offs: NDArray, shape: tuple[int, int]) -> NDArray:
-    """Flat ids of the footprint cells around (ix, iy): shape ix.shape + (F,), -1 outside."""
-    x = ix[..., None] + offs[:, 0]
-    y = iy[..., None] + offs[:, 1]
-    ok = (x >= 0) & (x < shape[0]) & (y >= 0) & (y < shape[1])
-    return np.where(ok, x * shape[1] + y, -1)
+def window_radius(n_h: int, radius: int) -> int:
+    """Half-width (cells) of the square window around the start cell that holds every cell
+    a plan of ``n_h`` moves can fly over or see with a footprint of ``radius``."""
+    return int(n_h) + int(radius)
 
 
 @dataclass(frozen=True)
@@ -152,6 +187,14 @@ class _Tables:
     moves/heads/dx/dy (S, N); first_c (S, N): the centre cell is new (not the start or an
     earlier cell); first_s (S, N, F): footprint cell is new; comp_idx (S, N) into the
     unique (depth, dx_before, dy_before, heading_before, heading_after) combos u_* (U,).
+    Window ids (:class:`_Context`'s square window of half-width ``window_radius``, C order):
+    win_c (S, N) of the centre cells, win_s (S, N, F) of the footprint cells, win_v (S, N)
+    ``win_c * 8 + heads`` into the window's viability (W, W, 8); with a one-cell footprint
+    (F = 1, where the footprint is the centre) win_fc (S, N) ``first_c * W^2 + win_c`` into
+    the context's step values (:attr:`_Context.gain2`), else None. The combos' unique states
+    (depth, dx, dy, heading) s_* (S_u,) with u_to_s (U,) (the competition force depends on
+    the state only), and their unique legs (depth, dx, dy, heading after) l_* (L_u,) with
+    u_to_l (U,) (the separation depends on the leg only).
     """
 
     moves: NDArray[np.int64]
@@ -166,6 +209,20 @@ class _Tables:
     u_dy: NDArray[np.int64]
     u_h: NDArray[np.int64]
     u_h2: NDArray[np.int64]
+    win_c: NDArray[np.int64]
+    win_s: NDArray[np.int64]
+    win_v: NDArray[np.int64]
+    win_fc: NDArray[np.int64] | None
+    s_n: NDArray[np.int64]
+    s_dx: NDArray[np.int64]
+    s_dy: NDArray[np.int64]
+    s_h: NDArray[np.int64]
+    u_to_s: NDArray[np.int64]
+    l_n: NDArray[np.int64]
+    l_dx: NDArray[np.int64]
+    l_dy: NDArray[np.int64]
+    l_h2: NDArray[np.int64]
+    u_to_l: NDArray[np.int64]
 
 
 def _first_mask(ids: NDArray[np.int64], n_prefix: int) -> NDArray[np.bool_]:
@@ -204,69 +261,208 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
         [np.broadcast_to(np.arange(n_h), (s, n_h)), cx[:, :-1], cy[:, :-1], hb, heads], axis=-1
     ).reshape(-1, 5)
     uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    rw = window_radius(n_h, radius)
+    w = 2 * rw + 1
+    win_c = (dx + rw) * w + dy + rw
+    win_s = (dx[:, :, None] + offs[:, 0] + rw) * w + dy[:, :, None] + offs[:, 1] + rw
+    su, s_inv = np.unique(uniq[:, :4], axis=0, return_inverse=True)
+    lu, l_inv = np.unique(uniq[:, [0, 1, 2, 4]], axis=0, return_inverse=True)
+    def col(a: NDArray[np.int64], i: int) -> NDArray[np.int64]:
+        return np.ascontiguousarray(a[:, i])
+
     out = _Tables(
-        moves, heads, dx, dy, first_c, first_s, inv.reshape(s, n_h).astype(np.int64),
-        *(np.ascontiguousarray(uniq[:, i]) for i in range(5)),
+        moves=moves, heads=heads, dx=dx, dy=dy, first_c=first_c, first_s=first_s,
+        comp_idx=inv.reshape(s, n_h).astype(np.int64),
+        u_n=col(uniq, 0), u_dx=col(uniq, 1), u_dy=col(uniq, 2), u_h=col(uniq, 3),
+        u_h2=col(uniq, 4),
+        win_c=win_c, win_s=win_s, win_v=win_c * 8 + heads,
+        win_fc=first_c * (w * w) + win_c if f == 1 else None,
+        s_n=col(su, 0), s_dx=col(su, 1), s_dy=col(su, 2), s_h=col(su, 3),
+        u_to_s=s_inv.ravel().astype(np.int64),
+        l_n=col(lu, 0), l_dx=col(lu, 1), l_dy=col(lu, 2), l_h2=col(lu, 3),
+        u_to_l=l_inv.ravel().astype(np.int64),
     )
-    for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx):
-        a.setflags(write=False)
+    for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
+              out.win_c, out.win_s, out.win_v, out.win_fc, out.u_to_s, out.u_to_l):
+        if a is not None:
+            a.setflags(write=False)
+    return out
+
+
+def peer_reach_cells(cfg: SearchConfig, n_h: int, cell_m: float) -> float:
+    """How far (cells, any norm) a peer's planned state can be from a UAV's start cell and
+    still change the UAV's plan of ``n_h`` moves: the most of the three reaches -- its
+    footprint over the UAV's window (the cells it claims), the competition force's range
+    plus the UAV's moves before its last leg (a peer farther than ``apf_range_m + n
+    sqrt 2`` cells at every depth n never pushes it), and the separation's
+    clearance plus the UAV's moves -- and one cell of margin. A peer whose whole plan
+    (:attr:`Plan.box`) is farther than this in either axis contributes nothing
+    (:func:`near_peer_plans`)."""
+    r = cfg.footprint_radius_cells
+    claims = window_radius(n_h, r) + r
+    apf = cfg.apf_range_m / cell_m + (n_h - 1) * math.sqrt(2.0)
+    clear = (cfg.min_separation_m + cfg.separation_margin_m) / cell_m
+    sep = (n_h + 1) * math.sqrt(2.0) + clear if clear > 0 else 0.0
+    return max(float(claims), apf, sep) + 1.0
+
+
+def near_peer_plans(uav: int, state: UavState, peers: Mapping[int, Plan],
+                    reach_cells: float) -> list[Plan]:
+    """The plans of ``peers`` (by UAV id, not ``uav``'s own) whose bounding box
+    (:attr:`Plan.box`, every state the plan gives) comes within ``reach_cells`` of
+    ``state``'s cell in both axes: the peers the planner weighs (the locality rule; the
+    others' terms are all 0). Cost O(len(peers)) box tests."""
+    out = []
+    x, y = state.ix, state.iy
+    for k in sorted(peers):
+        if k == uav:
+            continue
+        pp = peers[k]
+        x0, x1, y0, y1 = pp.box
+        if x0 - reach_cells <= x <= x1 + reach_cells and y0 - reach_cells <= y <= y1 + reach_cells:
+            out.append(pp)
     return out
 
 
 class _Context:
-    """Per-call data: gain maps, peers' claimed cells and planned states."""
+    """Per-call data on the square window of half-width ``rw = window_radius(N, r)`` around
+    the start cell (side ``w = 2 rw + 1``, flat C-order window ids; cells of the window
+    outside the grid have no value and are not viable): the gain maps (``w * w``,) with
+    the peers' claimed cells folded in, the window's viability (``w * w * 8``,), and the
+    near peers' planned states for the competition and separation terms."""
 
     def __init__(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan],
-                 cfg: SearchConfig, n_h: int) -> None:
+                 cfg: SearchConfig, n_h: int, viable: NDArray[np.bool_]) -> None:
         self.cfg = cfg
         self.shape = cim.shape
         nx, ny = cim.shape
         self.cell_m = cim.cell_m
-        self.offs = _footprint_offsets(cfg.footprint_radius_cells)
-        # Gain maps only over the cells the horizon can reach.
-        reach = n_h + cfg.footprint_radius_cells
-        x0, x1 = max(0, state.ix - reach), min(nx, state.ix + reach + 1)
-        y0, y1 = max(0, state.iy - reach), min(ny, state.iy + reach + 1)
-        win = (slice(x0, x1), slice(y0, y1))
+        r = cfg.footprint_radius_cells
+        self.offs = _footprint_offsets(r)
+        rw = window_radius(n_h, r)
+        w = 2 * rw + 1
+        self.rw, self.w = rw, w
+        self.x0, self.y0 = state.ix - rw, state.iy - rw  # grid cell of window cell (0, 0)
+        gx0, gx1 = max(0, self.x0), min(nx, self.x0 + w)
+        gy0, gy1 = max(0, self.y0), min(ny, self.y0 + w)
+        win = (slice(gx0, gx1), slice(gy0, gy1))
+        loc = (slice(gx0 - self.x0, gx1 - self.x0), slice(gy0 - self.y0, gy1 - self.y0))
+        info, coop, coop_rep = (np.zeros((w, w)) for _ in range(3))
         maps = cell_gain_maps(cim.p[win], cim.s_a[win], cim.s_r[win], cfg)
-        info, coop, coop_rep = (np.zeros((nx, ny)) for _ in range(3))
         for full, part in zip((info, coop, coop_rep), maps, strict=True):
-            full[win] = part
-        self.info, self.coop, self.coop_rep = (a.ravel() for a in (info, coop, coop_rep))
+            full[loc] = part
+        vw = np.zeros((w, w, 8), dtype=bool)
+        vw[loc] = viable[win]
+        self.viable = vw.ravel()
         self.w_comp = cfg.lambda_apf
         self.terminal: NDArray[np.float64] | None = None
         if cfg.terminal_weight > 0:
-            self.terminal = cfg.terminal_weight * cim.relative_mass(
-                cfg.terminal_sigma_cells).ravel()
-        peer_plans = [peers[k] for k in sorted(peers) if k != uav]
-        self.claimed_seen = np.zeros(nx * ny, dtype=bool)
-        self.claimed_center = np.zeros(nx * ny, dtype=bool)
-        xy, hh, side = [], [], []
-        # A peer can only exert force if it may come within R of us during the horizon.
-        near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
-        for pp in peer_plans:
-            states = [pp.state_at(cim.step + n) for n in range(n_h + 1)]
-            fut = [st for t, st in zip(range(cim.step + 1, cim.step + n_h + 1), states[1:],
-                                       strict=True) if t - pp.step <= len(pp)]
-            if fut:
-                fx = np.array([st.ix for st in fut], dtype=np.int64)
-                fy = np.array([st.iy for st in fut], dtype=np.int64)
-                ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-                self.claimed_center[fx[ok] * ny + fy[ok]] = True
-                ids = _seen_ids(fx[ok], fy[ok], self.offs, self.shape).ravel()
-                self.claimed_seen[ids[ids >= 0]] = True
-            d0 = np.hypot(states[0].ix - state.ix, states[0].iy - state.iy) * cim.cell_m
-            if d0 <= near:
-                xy.append([(st.ix * cim.cell_m, st.iy * cim.cell_m) for st in states[:n_h]])
-                hh.append([st.heading for st in states[:n_h]])
-                side.append(1.0 if uav < pp.uav else -1.0)  # same-state tie-break
-        self.peer_legs = PeerLegs.of(
-            [[p.state_at(cim.step + m) for m in range(-1, n_h + 1)] for p in peer_plans],
-            (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
+            tw = np.zeros((w, w))
+            tw[loc] = cfg.terminal_weight * cim.relative_mass(cfg.terminal_sigma_cells)[win]
+            self.terminal = tw.ravel()
+        if cfg.peer_locality:
+            peer_plans = near_peer_plans(uav, state, peers, peer_reach_cells(cfg, n_h,
+                                                                             cim.cell_m))
+        else:
+            peer_plans = [peers[k] for k in sorted(peers) if k != uav]
+        self.n_peers = len(peer_plans)
+        self.coop_rep = coop_rep.ravel()
+        self.coop = coop.ravel()
+        self.peer_legs: PeerLegs | None = None
+        self.peer_xy = np.zeros((0, n_h, 2))
+        self.peer_h = np.zeros((0, n_h), dtype=np.int64)
+        self.peer_side = np.zeros((0, 1))
+        if peer_plans:
+            self._peers(cim, uav, state, peer_plans, n_h, info, coop, coop_rep)
+        else:
+            self.info = info.ravel()
+            self.coop_new = self.coop
+            self.claimed_center = np.zeros(w * w, dtype=bool)
+        # a one-cell footprint's step value by (new cell?, window id): coop_rep, or info +
+        # coop_new (the same sums as the general path's)
+        self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
+
+    def _peers(self, cim: CIM, uav: int, state: UavState, peer_plans: list[Plan], n_h: int,
+               info: NDArray[np.float64], coop: NDArray[np.float64],
+               coop_rep: NDArray[np.float64]) -> None:
+        """The near peers' terms: their claimed cells folded into the gain maps (``info``,
+        ``coop``, ``coop_rep`` (w, w)), the competition term's peers, the separation's legs."""
+        cfg, w = self.cfg, self.w
+        nx, ny = self.shape
+        claimed_seen = np.zeros((w, w), dtype=bool)
+        claimed_center = np.zeros((w, w), dtype=bool)
+        rel = np.arange(-1, n_h + 1)
+        # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
+        # track[clip(k + m - pp.step, 0, N_pp)]
+        lens = np.array([len(pp) for pp in peer_plans], dtype=np.int64)
+        steps = np.array([pp.step for pp in peer_plans], dtype=np.int64)
+        after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
+        ti = np.clip(after, 0, lens[:, None])
+        st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
+        # claimed cells: the planned states at k+1 .. k+N that the plans still hold
+        fut = st[:, 2:]
+        held = after[:, 2:] <= lens[:, None]
+        fx, fy = fut[..., 0][held], fut[..., 1][held]
+        ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        cx, cy = fx[ok] - self.x0, fy[ok] - self.y0
+        inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
+        claimed_center[cx[inw], cy[inw]] = True
+        sx = (cx[:, None] + self.offs[:, 0]).ravel()
+        sy = (cy[:, None] + self.offs[:, 1]).ravel()
+        inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
+        claimed_seen[sx[inw], sy[inw]] = True
+        # the competition term's peers: the planned positions at steps k .. k+N-1
+        pxy = st[:, 1:n_h + 1, :2] * cim.cell_m  # (P, N, 2)
+        if cfg.peer_locality:  # a peer that can come within R: at depth n the UAV is at
+            # most n diagonal moves (n sqrt 2 cells) from its start
+            lim = cfg.apf_range_m + (np.arange(n_h) * math.sqrt(2.0) + 1e-6) * cim.cell_m
+            d = np.hypot(pxy[..., 0] - state.ix * cim.cell_m, pxy[..., 1] - state.iy
+                         * cim.cell_m)
+            feels = np.any(d <= lim, axis=1)
+        else:  # the loose test of the all-peers rule: near enough at the start
+            near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
+            feels = np.hypot(st[:, 1, 0] - state.ix, st[:, 1, 1] - state.iy) * cim.cell_m <= near
+        uavs = np.array([pp.uav for pp in peer_plans], dtype=np.int64)[feels]
+        self.peer_xy = np.ascontiguousarray(pxy[feels], dtype=np.float64)
+        self.peer_h = np.ascontiguousarray(st[feels, 1:n_h + 1, 2])
+        # same-state tie-break: the lower id yields to its right
+        self.peer_side = np.where(uav < uavs, 1.0, -1.0).reshape(-1, 1)
+        legs = st[:, :, :2]
+        # info counts a cell seen by no peer; a claimed cell's pheromone only repels
+        self.info = np.where(claimed_seen, 0.0, info).ravel()
+        self.coop_new = np.where(claimed_center, coop_rep, coop).ravel()
+        self.claimed_center = claimed_center.ravel()
+        self.peer_legs = PeerLegs.of_cells(
+            legs, (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
             / cim.cell_m)
-        self.peer_xy = np.array(xy, dtype=np.float64).reshape(len(xy), n_h, 2)
-        self.peer_h = np.array(hh, dtype=np.int64).reshape(len(hh), n_h)
-        self.peer_side = np.array(side, dtype=np.float64).reshape(len(side), 1)
+
+
+    def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
+        """Window ids of grid cells (x, y) that lie in the window (any shape)."""
+        return (x - self.x0) * self.w + (y - self.y0)
+
+    def comp_on_states(self, t: _Tables, st: UavState) -> NDArray[np.float64]:
+        """:meth:`comp_value` of the table's combos (U,), the force computed once per unique
+        state (``t.s_*``) and valued per combo's move: the same values."""
+        out = np.zeros(t.u_n.shape)
+        if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
+            return out
+        n = t.s_n
+        pos = np.stack([st.ix + t.s_dx, st.iy + t.s_dy], axis=-1).astype(np.float64) * self.cell_m
+        d = pos[None, :, :] - self.peer_xy[:, n]
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, S_u)
+        near = np.any(within, axis=0)
+        if not near.any():
+            return out
+        i = np.flatnonzero(near)
+        pk = np.flatnonzero(np.any(within, axis=1))
+        ni = n[i]
+        force = np.zeros((n.size, 2))
+        force[i] = competition_force(pos[i], t.s_h[i], self.peer_xy[pk][:, ni],
+                                     self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
+        iu = np.flatnonzero(near[t.u_to_s])
+        out[iu] = self.w_comp * competition_penalty(force[t.u_to_s[iu]], t.u_h2[iu], self.cfg)
+        return out
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
@@ -275,15 +471,18 @@ class _Context:
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
             return out
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
-        # Only states within R of some peer can feel a force (condition 1).
+        # Only states within R of some peer can feel a force (condition 1), and only from
+        # the peers within R of one of them (the others' forces are all 0).
         d = pos[None, :, :] - self.peer_xy[:, n]
-        near = np.any(d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2, axis=0)
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, C)
+        near = np.any(within, axis=0)
         if not near.any():
             return out
         i = np.flatnonzero(near)
+        pk = np.flatnonzero(np.any(within, axis=1))
         ni = n[i]
-        force = competition_force(pos[i], h[i], self.peer_xy[:, ni], self.peer_h[:, ni],
-                                  self.cfg, self.peer_side)
+        force = competition_force(pos[i], h[i], self.peer_xy[pk][:, ni],
+                                  self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
         out[i] = self.w_comp * competition_penalty(force, h2[i], self.cfg)
         return out
 
@@ -333,7 +532,7 @@ def plan(
     viable = grid.viable_states(cim.shape, mask)
     if not viable[ix0, iy0, h0]:
         return transit_plan(cim, uav, st, n_h)
-    ctx = _Context(cim, uav, st, peers, cfg, n_h)
+    ctx = _Context(cim, uav, st, peers, cfg, n_h, viable)
     if n_h <= cfg.exhaustive_max_horizon:
         moves, cx, cy, heads, value = _exhaustive(ctx, st, n_h, viable)
     else:
@@ -370,35 +569,28 @@ def transit_plan(cim: CIM, uav: int, st: UavState, n_h: int) -> Plan:
 
 
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:
-    """All 3^N sequences at once from the cached relative tables."""
-    nx, ny = ctx.shape
+    """All 3^N sequences at once from the cached relative tables (window ids)."""
     t = _tables(n_h, st.heading, ctx.cfg.footprint_radius_cells)
-    x = st.ix + t.dx
-    y = st.iy + t.dy
-    inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny)
-    ok = inside & viable[np.clip(x, 0, nx - 1), np.clip(y, 0, ny - 1), t.heads]
-    idx = np.flatnonzero(ok.all(axis=1))
+    idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
-    x, y = x[idx], y[idx]
-    # info term: each seen cell once, not the peers' claimed ones
-    seen = _seen_ids(x, y, ctx.offs, ctx.shape)  # (S', N, F)
-    valid = seen >= 0
-    sid = np.where(valid, seen, 0)
-    first = t.first_s[idx] & valid & ~ctx.claimed_seen[sid]
-    v = np.sum(np.where(first, ctx.info[sid], 0.0), axis=2)
-    # pheromone term
-    cid = x * ny + y
-    rep = ~t.first_c[idx] | ctx.claimed_center[cid]
-    v += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
-    # competition term on the unique (depth, state, move) combos
-    comp_u = ctx.comp_value(t.u_n, st.ix + t.u_dx, st.iy + t.u_dy, t.u_h, t.u_h2)
-    v += comp_u[t.comp_idx[idx]]
+    cid = t.win_c[idx]
+    if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
+        v = ctx.gain2[t.win_fc[idx]]
+    else:
+        # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
+        v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
+        # pheromone term: a cell the plan or a peer already passes over only repels
+        v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
+    if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0:
+        # competition term on the unique (depth, state, move) combos
+        comp_u = ctx.comp_on_states(t, st)
+        v = v + comp_u[t.comp_idx[idx]]
     if ctx.peer_legs is not None:  # on the unique legs too
-        ux0, uy0 = st.ix + t.u_dx, st.iy + t.u_dy
-        conf_u = ctx.peer_legs.conflicts(t.u_n, ux0, uy0, ux0 + grid.DIRS[t.u_h2, 0],
-                                         uy0 + grid.DIRS[t.u_h2, 1])
-        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_u, 0)
+        lx0, ly0 = st.ix + t.l_dx, st.iy + t.l_dy
+        conf_l = ctx.peer_legs.conflicts(t.l_n, lx0, ly0, lx0 + grid.DIRS[t.l_h2, 0],
+                                         ly0 + grid.DIRS[t.l_h2, 1])
+        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_l[t.u_to_l], 0)
         v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
@@ -406,19 +598,19 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
     b = int(np.argmax(score))
     i = int(idx[b])
-    return (t.moves[i].copy(), x[b].copy(), y[b].copy(), t.heads[i].copy(), float(score[b]))
+    return (t.moves[i].copy(), st.ix + t.dx[i], st.iy + t.dy[i], t.heads[i].copy(),
+            float(score[b]))
 
 
 def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) -> tuple:
     """Depth-by-depth expansion of all partial plans at once, keeping the best ``width``."""
-    nx, ny = ctx.shape
     px = np.array([st.ix], dtype=np.int64)
     py = np.array([st.iy], dtype=np.int64)
     ph = np.array([st.heading], dtype=np.int64)
     score = np.zeros(1, dtype=np.float64)
-    hist_c = px * ny + py  # (B, n+1) centre cells so far, start included
-    hist_c = hist_c[:, None]
-    hist_s = _seen_ids(px, py, ctx.offs, ctx.shape)  # (B, (n+1) F)
+    hist_c = ctx.window_ids(px, py)[:, None]  # (B, n+1) centre cells so far, start included
+    offs = ctx.offs
+    hist_s = ctx.window_ids(px[:, None] + offs[:, 0], py[:, None] + offs[:, 1])  # (B, F)
     trail: list[tuple[NDArray, NDArray, NDArray, NDArray, NDArray]] = []
     weight = 1.0
     for n in range(n_h):
@@ -427,21 +619,17 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
         h2 = (ph[par] + mv) % 8
         x2 = px[par] + grid.DIRS[h2, 0]
         y2 = py[par] + grid.DIRS[h2, 1]
-        inside = (x2 >= 0) & (x2 < nx) & (y2 >= 0) & (y2 < ny)
-        ok = inside & viable[np.clip(x2, 0, nx - 1), np.clip(y2, 0, ny - 1), h2]
+        ok = ctx.viable[ctx.window_ids(x2, y2) * 8 + h2]
         par, mv, h2, x2, y2 = par[ok], mv[ok], h2[ok], x2[ok], y2[ok]
         if par.size == 0:  # cannot happen from a viable state; kept as a guard
             raise PlanningError(f"no admissible move at depth {n}")
-        seen = _seen_ids(x2, y2, ctx.offs, ctx.shape)  # (C, F)
+        seen = ctx.window_ids(x2[:, None] + offs[:, 0], y2[:, None] + offs[:, 1])  # (C, F)
         hs = hist_s[par]
         first = ~np.any(seen[:, :, None] == hs[:, None, :], axis=2)
-        valid = seen >= 0
-        sid = np.where(valid, seen, 0)
-        first &= valid & ~ctx.claimed_seen[sid]
-        val = np.sum(np.where(first, ctx.info[sid], 0.0), axis=1)
-        cid = x2 * ny + y2
-        rep = np.any(hist_c[par] == cid[:, None], axis=1) | ctx.claimed_center[cid]
-        val += np.where(rep, ctx.coop_rep[cid], ctx.coop[cid])
+        val = np.sum(np.where(first, ctx.info[seen], 0.0), axis=1)
+        cid = ctx.window_ids(x2, y2)
+        rep = np.any(hist_c[par] == cid[:, None], axis=1)
+        val += np.where(rep, ctx.coop_rep[cid], ctx.coop_new[cid])
         val += ctx.comp_value(np.full(par.shape, n), px[par], py[par], ph[par], h2)
         if ctx.peer_legs is not None and n < ctx.cfg.separation_legs:
             val -= SEPARATION_PENALTY * ctx.peer_legs.conflicts(n, px[par], py[par], x2, y2)
@@ -457,7 +645,7 @@ def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) ->
             hist_c, hist_s, px, py, ph = (a[keep] for a in (hist_c, hist_s, px, py, ph))
         trail.append((par, mv, x2, y2, h2))
     if ctx.terminal is not None:
-        score = score + weight * ctx.terminal[px * ny + py]
+        score = score + weight * ctx.terminal[ctx.window_ids(px, py)]
     b = int(np.argmax(score))
     out = np.zeros((4, n_h), dtype=np.int64)
     for n in range(n_h - 1, -1, -1):
