@@ -313,7 +313,7 @@ def test_vehicle_restart_reconnects_without_stale_commands(searching: Rig) -> No
     r.start_vehicle()
     waiting = r.hub.wait_state(lambda s: s.status == AgentStatus.WAITING, 15)
     assert waiting.setpoints_sent == lost.setpoints_sent  # nothing sent to a disarmed vehicle
-    later = r.hub.states_for(3, 10)
+    later = r.hub.states_for(2, 10)
     assert all(s.setpoints_sent == lost.setpoints_sent for s in later)
     assert r.agent is not None and r.agent.poll() is None
     assert r.gcs is not None

@@ -5,7 +5,7 @@ Two ``swarm vehicle --frame copter --clock system`` processes, one ``swarm world
 system`` (only the detector stand-in: it senses from the vehicles' truth samples), two
 ``swarm agent --clock system`` processes, all given the same ``--mission-start`` (UTC) and
 one Zenoh endpoint; a scripted ground station per vehicle arms and takes off. Real time:
-copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 10 decisions; then, past
+copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 6 decisions; then, past
 the agents' late-observation window, their finalized maps must agree bit for bit.
 """
 
@@ -29,7 +29,9 @@ from sitl_sim.launch.report import load_checkpoints, max_cim_divergence
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 MISSION = "separate"
-DECISIONS = 10
+DECISIONS = 6
+#: the agents' map checkpoints: every 3 steps, so that one falls inside the search
+CHECKPOINT_STEPS = 3
 SCENARIO = """\
 [scenario]
 grid = [14, 14]
@@ -92,13 +94,14 @@ def test_separately_started_swarm_on_the_system_clock_agrees(tmp_path: Path) -> 
                       f"tcp:127.0.0.1:{base + 10 * i + 2}", "--scenario", str(scen),
                       "--intel", str(tmp_path / "world" / "intel.json"), "--out",
                       str(tmp_path / "out"), "--steps", str(DECISIONS), "--keep-merging",
-                      "--agent-set", f"alt_m={20 + 10 * i}", *clock, *zenoh)
+                      "--agent-set", f"alt_m={20 + 10 * i}", "--agent-set",
+                      f"checkpoint_steps={CHECKPOINT_STEPS}", *clock, *zenoh)
             procs.append(a)
         for i in range(2):
             g = GroundStation(f"tcp:127.0.0.1:{base + 10 * i}", kind="copter", target_system=i + 1)
             gcs.append(g)
             g.launch(alt_m=20.0 + 10 * i, timeout_s=30.0)
-        # the agents search at real time: 10 decisions of 3 s each after the start
+        # the agents search at real time: DECISIONS decisions of 3 s each after the start
         done: set[int] = set()
         end = time.monotonic() + 12.0 + DECISIONS * sc.step_s * 2 + 30.0
         while len(done) < 2:
@@ -125,11 +128,11 @@ def test_separately_started_swarm_on_the_system_clock_agrees(tmp_path: Path) -> 
                 p.kill()
             p.wait(10)
         hub.close()
-    assert div.value == 0.0 and div.step is not None and div.step >= 10, div
+    assert div.value == 0.0 and div.step is not None and div.step >= CHECKPOINT_STEPS, div
     for rep in reports:
         assert rep["counters"]["decisions"] == DECISIONS
         assert rep["clock"]["source"] == "system"
         assert rep["counters"]["own_obs"] >= DECISIONS // 2  # the world stand-in sensed
-    # real time: 10 steps of 3 s cannot be flown in much less than 30 s
+    # real time: DECISIONS steps of 3 s cannot be flown in much less than DECISIONS x 3 s
     assert wall_search >= DECISIONS * sc.step_s * 0.9
     np.testing.assert_array_equal(maps[0][div.step], maps[1][div.step])

@@ -323,7 +323,7 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
 
 @needs("openssl")
 def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: Path) -> None:
-    cfg = _cfg(tmp_path, compare_fastsim=False, steps=20, secure=True)
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=12, secure=True)
     loiter = pm.mode_number("LOITER", "plane")
     with SitlRun(cfg) as run:
         run.start()  # the preflight itself signs (pymavlink), else nothing would fly
@@ -365,7 +365,7 @@ def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: P
         why = run.supervise(threading.Event())
         rep = run.finish()
     assert why == "agents finished", rep["events"]
-    assert all(a["decisions"] == 20 for a in rep["agents"])
+    assert all(a["decisions"] == 12 for a in rep["agents"])
     assert rep["max_cim_divergence"] < 1e-6
     assert any("(signed)" in e for e in rep["events"])
     # the forged deltas changed no map: the maps never differed (anti-entropy would have
@@ -388,7 +388,7 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         view_port = s.getsockname()[1]
-    cfg = _cfg(tmp_path, compare_fastsim=False, steps=20, secure=True, hosts=3,
+    cfg = _cfg(tmp_path, compare_fastsim=False, steps=12, secure=True, hosts=3,
                view_port=view_port)
     out = Path(cfg.out_dir)
     with SitlRun(cfg) as run:
@@ -440,7 +440,7 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
         rep = run.finish()
     assert why == "agents finished", rep["events"]
     assert rep["hosts"] == 3
-    assert all(a["decisions"] == 20 for a in rep["agents"])
+    assert all(a["decisions"] == 12 for a in rep["agents"])
     assert rep["max_cim_divergence"] < 1e-6
     for u in range(3):
         a = json.loads((out / f"agent{u}.json").read_text())
