@@ -34,7 +34,6 @@ import signal
 import socket
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import aiohttp
@@ -47,7 +46,6 @@ from autonomy.ground.ctl import Target, command_vehicle
 from protocol import mavlink as pm
 from protocol.errors import ZenohSetupError
 from protocol.keys import KeySpace, Kind
-from protocol.mavlink.gcs import GroundStation
 from protocol.messages import CimDelta, decode, encode
 from protocol.mission import resolve_mission
 from protocol.zenoh_cfg import ZenohConfig, open_session
@@ -321,70 +319,16 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
     assert all(f"<name>UAV {u} track</name>" in kml for u in range(3))
 
 
-@needs("openssl")
-def test_secure_run_signs_every_link_and_ignores_an_unsigned_command(tmp_path: Path) -> None:
-    cfg = _cfg(tmp_path, compare_fastsim=False, steps=12, secure=True)
-    loiter = pm.mode_number("LOITER", "plane")
-    with SitlRun(cfg) as run:
-        run.start()  # the preflight itself signs (pymavlink), else nothing would fly
-        key_file = Path(cfg.out_dir) / "signing.key"
-        assert oct(key_file.stat().st_mode & 0o777) == "0o600"
-        _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 2
-                          for u in range(3)), 60, "2 decisions each", run)
-        url = f"tcp:127.0.0.1:{run.ports[0].gcs_tcp}"
-        with GroundStation(url, target_system=1) as intruder:  # no key: reads, cannot command
-            assert intruder.wait_until(lambda: intruder.hb is not None, 10)
-            assert not intruder.command_accepted(pm.mav.MAV_CMD_DO_SET_MODE, 1, loiter,
-                                                 timeout_s=2.0)
-            assert intruder.acks == []  # not even refused: ignored
-        assert _state(run, 0).guided
-        # Zenoh: a session without a certificate cannot connect at all ...
-        out = Path(cfg.out_dir)
-        plain = ZenohConfig(mode="client", connect=(run.hub.endpoint,), multicast_scouting=False,
-                            require_connect=True, connect_timeout_ms=1500)
-        with pytest.raises(ZenohSetupError):
-            open_session(plain).close()
-        # ... and a member (agent 2's certificate) may not publish agent 0's observations:
-        # a valid delta that every agent but 0 would fold, were it let through
-        forged = CimDelta(uav=0, step=1, sim_time_us=25_000_000, obs_steps=[1, 1],
-                          cells=[[3, 3], [4, 4]], detected=[True, True])
-        with open_session(ZenohConfig(config_file=str(out / "zenoh" / "agent2.json5"))) as zs:
-            keys = KeySpace(cfg.mission)
-            for _ in range(5):
-                zs.put(keys.obs(0), encode(forged))
-            zs.put(keys.obs(2), encode(forged))  # its own key, but uav 0 inside: dropped
-            # the list lets an agent ask the world again for its readings (readings/2)
-            again = [r.ok for r in zs.get(f"{keys.readings(2)}?from=0;to=100000", timeout=3.0,
-                                          consolidation=zenoh.ConsolidationMode.NONE)
-                     if r.ok is not None]
-            assert again and all(decode(r.payload.to_bytes()).uav == 2 for r in again)
-        with GroundStation(url, target_system=1,
-                           signing_key=pm.load_signing_key(key_file)) as owner:
-            assert owner.command_accepted(pm.mav.MAV_CMD_REQUEST_MESSAGE,
-                                          pm.mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=5)
-        why = run.supervise(threading.Event())
-        rep = run.finish()
-    assert why == "agents finished", rep["events"]
-    assert all(a["decisions"] == 12 for a in rep["agents"])
-    assert rep["max_cim_divergence"] < 1e-6
-    assert any("(signed)" in e for e in rep["events"])
-    # the forged deltas changed no map: the maps never differed (anti-entropy would have
-    # spread a forged look to agent 0 and hidden it from the final divergence)
-    for u in range(3):
-        a = json.loads((out / f"agent{u}.json").read_text())
-        assert a["counters"].get("digest_mismatches", 0) == 0 and a["merge"]["repairs"] == 0
-        # the delta on agent 2's own key was let through by the list, refused by the agent
-        assert a["rejected"].get("uav_mismatch", 0) == (1 if u != 2 else 0), a["rejected"]
-
-
 @needs("openssl", "ip", root=True)
 def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_sessions_out(
         tmp_path: Path) -> None:
-    """``--hosts 3 --secure``: a router per host with mutual TLS and the list; an unsigned
-    ``swarm ctl pause --uav 1`` is ignored, a signed one ACKed; the view's buttons sign and
-    reach the vehicles in their namespaces; a Zenoh session without a certificate cannot
-    join any host's router (one with a certificate can); a member may not publish another's
-    keys through its host's router; every map agrees at the end."""
+    """``--hosts 3 --secure``: every link signed (the preflight itself signs, the key file is
+    the owner's only), a router per host with mutual TLS and the list; an unsigned
+    ``swarm ctl pause --uav 1`` is ignored (not even refused), a signed one ACKed; the view's
+    buttons sign and reach the vehicles in their namespaces; a Zenoh session without a
+    certificate cannot join the launcher's router or any host's (one with a certificate
+    can); a member may not publish another's keys through its host's router, and may ask
+    the world again for its own readings; every map agrees at the end."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         view_port = s.getsockname()[1]
@@ -392,7 +336,8 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
                view_port=view_port)
     out = Path(cfg.out_dir)
     with SitlRun(cfg) as run:
-        run.start()
+        run.start()  # the preflight itself signs (pymavlink), else nothing would fly
+        assert oct((out / "signing.key").stat().st_mode & 0o777) == "0o600"
         assert run.hosts is not None
         hosts = run.hosts
         _wait(lambda: all((s := _state(run, u)) is not None and s.decisions >= 2
@@ -412,7 +357,12 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
         acks = asyncio.run(_view_commands(view_port, [("pause", 2), ("resume", 2)]))
         assert acks == [[{"uav": 2, "what": "mode LOITER", "result": "ACCEPTED"}],
                         [{"uav": 2, "what": "mode GUIDED", "result": "ACCEPTED"}]]
-        # Zenoh: no certificate, no session on any host's router; the view's certificate joins
+        # Zenoh: no certificate, no session on the launcher's router or any host's; the
+        # view's certificate joins each host's
+        with pytest.raises(ZenohSetupError):
+            open_session(ZenohConfig(mode="client", connect=(run.hub.endpoint,),
+                                     multicast_scouting=False, require_connect=True,
+                                     connect_timeout_ms=1500)).close()
         for k in range(3):
             for ep in (f"tcp/{hosts.address(k)}:7447", f"tls/{hosts.address(k)}:7447"):
                 with pytest.raises(ZenohSetupError):
@@ -435,13 +385,20 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
             for _ in range(5):
                 zs.put(keys.obs(0), encode(forged))
             zs.put(keys.obs(2), encode(forged))
-            time.sleep(1.0)
+            # the list lets an agent ask the world again for its readings (readings/2)
+            again = [r.ok for r in zs.get(f"{keys.readings(2)}?from=0;to=100000", timeout=3.0,
+                                          consolidation=zenoh.ConsolidationMode.NONE)
+                     if r.ok is not None]
+            assert again and all(decode(r.payload.to_bytes()).uav == 2 for r in again)
         why = run.supervise(threading.Event())
         rep = run.finish()
     assert why == "agents finished", rep["events"]
     assert rep["hosts"] == 3
     assert all(a["decisions"] == 12 for a in rep["agents"])
     assert rep["max_cim_divergence"] < 1e-6
+    assert any("(signed)" in e for e in rep["events"])
+    # the forged deltas changed no map: the maps never differed (anti-entropy would have
+    # spread a forged look to agent 0 and hidden it from the final divergence)
     for u in range(3):
         a = json.loads((out / f"agent{u}.json").read_text())
         assert a["counters"].get("digest_mismatches", 0) == 0 and a["merge"]["repairs"] == 0
