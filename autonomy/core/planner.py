@@ -449,17 +449,11 @@ class _Context:
             return out
         n = t.s_n
         pos = np.stack([st.ix + t.s_dx, st.iy + t.s_dy], axis=-1).astype(np.float64) * self.cell_m
-        d = pos[None, :, :] - self.peer_xy[:, n]
-        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, S_u)
-        near = np.any(within, axis=0)
-        if not near.any():
+        near, i, f = self._near_forces(pos, n, t.s_h)
+        if i.size == 0:
             return out
-        i = np.flatnonzero(near)
-        pk = np.flatnonzero(np.any(within, axis=1))
-        ni = n[i]
         force = np.zeros((n.size, 2))
-        force[i] = competition_force(pos[i], t.s_h[i], self.peer_xy[pk][:, ni],
-                                     self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
+        force[i] = f
         iu = np.flatnonzero(near[t.u_to_s])
         out[iu] = self.w_comp * competition_penalty(force[t.u_to_s[iu]], t.u_h2[iu], self.cfg)
         return out
@@ -471,20 +465,29 @@ class _Context:
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
             return out
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
-        # Only states within R of some peer can feel a force (condition 1), and only from
-        # the peers within R of one of them (the others' forces are all 0).
+        _near, i, force = self._near_forces(pos, n, h)
+        if i.size:
+            out[i] = self.w_comp * competition_penalty(force, h2[i], self.cfg)
+        return out
+
+    def _near_forces(self, pos: NDArray, n: NDArray,
+                     h: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """The competition force on the states at positions ``pos`` (S, 2, metres), depths
+        ``n`` and headings ``h`` (S,) that lie within R of some peer: ``(near`` (S,) bool,
+        ``i`` their indices, ``force`` (len(i), 2)). Only states within R of some peer can
+        feel a force (condition 1), and only from the peers within R of one of them (the
+        others' forces are all 0)."""
         d = pos[None, :, :] - self.peer_xy[:, n]
-        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, C)
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, S)
         near = np.any(within, axis=0)
-        if not near.any():
-            return out
         i = np.flatnonzero(near)
+        if i.size == 0:
+            return near, i, np.zeros((0, 2))
         pk = np.flatnonzero(np.any(within, axis=1))
         ni = n[i]
         force = competition_force(pos[i], h[i], self.peer_xy[pk][:, ni],
                                   self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
-        out[i] = self.w_comp * competition_penalty(force, h2[i], self.cfg)
-        return out
+        return near, i, force
 
 
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:
