@@ -81,31 +81,30 @@ def write_zenoh_files(out: Path, keys: KeySpace, n_uavs: int, port: int,
     routers = [common_name("router", k) for k in range(n_hosts)]
     members = [common_name("world"), common_name("view"),
                *(common_name(r, i) for r in ("vehicle", "agent") for i in range(n_uavs))]
-    ips = {"router": [hosts.gateway(k) for k in range(n_hosts)] if hosts else []}
-    ips.update({r: [hosts.address(k)] for k, r in enumerate(routers)} if hosts else {})
+    # the launcher's router is reached on every link's gateway, host k's on its address
+    gateways = [] if hosts is None else [hosts.gateway(k) for k in range(n_hosts)]
+    addresses = [] if hosts is None else [hosts.address(k) for k in range(n_hosts)]
+    ips = {"router": gateways, **{r: [a] for r, a in zip(routers, addresses, strict=True)}}
     certs = make_pki(out / "pki", ["router", *routers, *members], ips)
     ca = str(out / "pki" / "ca.pem")
     zdir = out / "zenoh"
     zdir.mkdir(parents=True, exist_ok=True)
     crt, key = certs["router"]
     hub = zdir / "router.json5"
-    hub_listen = [f"tls/127.0.0.1:{port}",
-                  *(f"tls/{hosts.gateway(k)}:{port}" for k in range(n_hosts))] if hosts else \
-        [f"tls/127.0.0.1:{port}"]
+    hub_listen = [f"tls/{a}:{port}" for a in ("127.0.0.1", *gateways)]
     hub.write_text(json.dumps(router_config(
         hub_listen, tls_link(ca, str(crt), str(key), listen=True),
         access_control(keys, n_uavs, tuple(routers)),
         lease_ms=LEASE_MS if hosts else None), indent=1))
     host_files = []
-    for k, r in enumerate(routers):
-        assert hosts is not None
+    for r, addr, gw in zip(routers, addresses, gateways, strict=True):
         crt, key = certs[r]
         f = zdir / f"{r}.json5"
         f.write_text(json.dumps(router_config(
-            [f"tls/127.0.0.1:{ZENOH_PORT}", f"tls/{hosts.address(k)}:{ZENOH_PORT}"],
+            [f"tls/127.0.0.1:{ZENOH_PORT}", f"tls/{addr}:{ZENOH_PORT}"],
             tls_link(ca, str(crt), str(key), listen=True, connect=True),
             access_control(keys, n_uavs, ("router",)),
-            connect=[f"tls/{hosts.gateway(k)}:{port}"], lease_ms=LEASE_MS), indent=1))
+            connect=[f"tls/{gw}:{port}"], lease_ms=LEASE_MS), indent=1))
         host_files.append(f)
     connect = f"tls/localhost:{port}"
     files = {}
