@@ -171,3 +171,16 @@ def test_the_view_keeps_drawing_tracks_past_the_pictures_track_length() -> None:
     assert len(tr) == 4000 and tr[-1] == snap["uavs"][0]["pos"]
     last_y = b.xy(-35.36 + 4099e-7, 149.17)[1][0]
     assert abs(tr[-1][1] - round(float(last_y), 2)) < 1e-9
+
+
+def test_the_views_commander_says_a_vehicle_it_cannot_reach_and_goes_on() -> None:
+    """A bad ``--vehicle`` URL is reported as that vehicle's FAILED command, not raised; the
+    other vehicles are still commanded."""
+    from autonomy.ground.ctl import Target
+    from autonomy.ground.view import vehicle_commander
+
+    acks = vehicle_commander([Target(0, 1, "nonsense-url"), Target(1, 2, "also-bad")],
+                             "plane", timeout_s=1.0)("pause", None)
+    assert [a["uav"] for a in acks] == [0, 1]
+    assert all(a["what"] == "connect" and a["result"].startswith("FAILED (unknown MAVLink")
+               for a in acks)

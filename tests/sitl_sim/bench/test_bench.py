@@ -81,6 +81,7 @@ def test_cli_sweep_lambda(tmp_path: Path) -> None:
     ["--scenario", "no-such-scenario"],
     ["--seeds", "0"],
     ["--scenario-set", "n_targetz=4"],
+    ["--area", "/nonexistent/area.geojson"],
 ])
 def test_cli_rejects_bad_input(argv: list[str], tmp_path: Path,
                                capsys: pytest.CaptureFixture[str]) -> None:
