@@ -208,8 +208,9 @@ class TargetBelief:
         if k:  # the spreads and the background as one stack: one convolution per axis
             out = predict(np.concatenate([self.q, self.lam[None]], axis=0), kernel)
             q = out[:k]
-            self.q = q / q.sum(axis=(1, 2), keepdims=True)
-            self.lam = np.clip(out[k], 0.0, 1.0)
+            q /= q.sum(axis=(1, 2), keepdims=True)
+            self.q = q
+            self.lam = np.clip(out[k], 0.0, 1.0, out=out[k])
         else:
             self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
 

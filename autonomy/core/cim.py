@@ -69,6 +69,7 @@ from autonomy.core import grid
 from autonomy.core.belief import TargetBelief, likelihood_factors
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
 from autonomy.core.evidence import bayes_cells, log_lr, uavs_near
+from autonomy.core.kernels import spread8
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from autonomy.errors import MapError, ObservationError
@@ -76,8 +77,6 @@ from protocol.search import SearchConfig
 
 #: ``last_visit_step`` of a cell that was never looked at
 NEVER = np.iinfo(np.int64).min // 2
-
-_NEIGHBOURS8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float64) / 8.0
 
 
 class CIM:
@@ -447,9 +446,9 @@ class CIM:
 
     @staticmethod
     def _spread(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
-        """Eqs. 4-5 after release: ``(1 - E) [(1 - G) s + G/8 sum_neighbours s]``."""
-        inflow = ndimage.convolve(s, _NEIGHBOURS8, mode="constant", cval=0.0)
-        return (1.0 - e) * ((1.0 - g) * s + g * inflow)
+        """Eqs. 4-5 after release: ``(1 - E) [(1 - G) s + G/8 sum_neighbours s]`` (zero
+        beyond the edges; compiled, :func:`autonomy.core.kernels.spread8`)."""
+        return spread8(s, g, e)
 
     # -- derived maps -----------------------------------------------------------------------
 

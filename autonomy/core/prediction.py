@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.special import erf
 
+from autonomy.core.kernels import separable_reflect
 from autonomy.errors import MapError
 from protocol.search import SearchConfig
 
@@ -229,8 +230,10 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.f
 
     ``p`` (..., nx, ny): one map or a stack of maps (the last two axes are the grid).
     ``kernel``: a 2-D kernel (:func:`transition_kernel`), or a 1-D one applied along both
-    axes (:func:`step_kernel`, separable). Edges reflect (mass crossing an edge is mirrored
-    back at the cell boundary), so with these symmetric kernels total mass is conserved.
+    axes (:func:`step_kernel`, separable; a symmetric one runs compiled,
+    :func:`autonomy.core.kernels.separable_reflect`, with scipy's very bits). Edges reflect
+    (mass crossing an edge is mirrored back at the cell boundary), so with these symmetric
+    kernels total mass is conserved.
     The result is not clamped; the CIM clamps it to ``[p_min, p_max]``.
     """
     p = np.asarray(p, dtype=np.float64)
@@ -238,6 +241,9 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.f
         raise MapError(f"predict needs a map and a 1-D or 2-D kernel, got {p.shape} and "
                        f"{kernel.shape}")
     if kernel.ndim == 1:
+        if kernel.dtype == np.float64 and np.array_equal(kernel, kernel[::-1]):
+            # compiled, bit-identical to the two correlate1d calls below
+            return separable_reflect(p.reshape(-1, *p.shape[-2:]), kernel).reshape(p.shape)
         out = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")
         return ndimage.correlate1d(out, kernel, axis=-2, mode="reflect")
     if p.ndim > 2:

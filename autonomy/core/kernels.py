@@ -1,0 +1,112 @@
+"""Compiled inner loops of the search core (numba), each bit-identical to the scipy call it
+stands in for.
+
+The map's step is a few whole-grid filters per decision step: the belief's prediction (a
+separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
+:func:`autonomy.core.prediction.predict`) and the pheromones' spread to the eight neighbours
+(:meth:`autonomy.core.cim.CIM.advance`). ``scipy.ndimage`` runs them through its generic
+line and neighbourhood buffers; the loops below do the same arithmetic in the same order --
+``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
+h[t]`` for ``t = 0 .. r-1``, and ``ndimage.convolve``'s sum over the kernel's nonzero
+weights in C order from ``0.0`` -- without those buffers, so the maps (and every plan made
+from them) are the same to the last bit (``tests/autonomy/core/test_kernels.py`` compares
+them element for element with scipy on random stacks, edges included). No ``fastmath``:
+reordering or fusing the sums would change the bits.
+
+The functions compile on first use and are cached on disk (``cache=True``) beside this
+module; ``NUMBA_DISABLE_JIT=1`` runs them as plain Python (slowly) where numba cannot
+compile.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+
+@numba.njit(inline="always")
+def _reflect(i: int, n: int) -> int:
+    """Index ``i`` folded into ``0 .. n-1`` by ``scipy.ndimage``'s ``reflect`` mode (the
+    mirror axis is the cell boundary: ``d c b a | a b c d | d c b a``)."""
+    while i < 0 or i >= n:
+        if i < 0:
+            i = -i - 1
+        if i >= n:
+            i = 2 * n - i - 1
+    return i
+
+
+@numba.njit(cache=True)
+def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
+                       out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    n_maps, nx, ny = p.shape
+    r = h.shape[0] // 2
+    tmp = np.empty((nx, ny))
+    buf = np.empty(ny + 2 * r)
+    acc = np.empty(ny)
+    for m in range(n_maps):
+        # along the last axis (scipy's first pass, axis=-1)
+        for i in range(nx):
+            for j in range(ny + 2 * r):
+                buf[j] = p[m, i, _reflect(j - r, ny)]
+            for j in range(ny):
+                a = buf[j + r] * h[r]
+                for t in range(r):
+                    a += (buf[j + t] + buf[j + 2 * r - t]) * h[t]
+                tmp[i, j] = a
+        # along the axis before it (axis=-2), a row at a time
+        for i in range(nx):
+            for j in range(ny):
+                acc[j] = tmp[i, j] * h[r]
+            for t in range(r):
+                lo = _reflect(i + t - r, nx)
+                hi = _reflect(i + r - t, nx)
+                ht = h[t]
+                for j in range(ny):
+                    acc[j] += (tmp[lo, j] + tmp[hi, j]) * ht
+            for j in range(ny):
+                out[m, i, j] = acc[j]
+
+
+def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``correlate1d(correlate1d(p, h, axis=-1), h, axis=-2)``, both ``mode="reflect"``.
+
+    ``p`` (n, nx, ny) float64, ``h`` (2r+1,) float64 and exactly symmetric (``h == h[::-1]``,
+    which the caller checks). Returns a new (n, nx, ny) array.
+    """
+    src = np.ascontiguousarray(p, dtype=np.float64)
+    out = np.empty_like(src)
+    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _spread8(s: NDArray[np.float64], g: float, e: float,
+             out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    nx, ny = s.shape
+    w = 0.125
+    for i in range(nx):
+        for j in range(ny):
+            tmp = 0.0
+            for di in (-1, 0, 1):
+                ii = i + di
+                for dj in (-1, 0, 1):
+                    if di == 0 and dj == 0:
+                        continue
+                    jj = j + dj
+                    if 0 <= ii < nx and 0 <= jj < ny:
+                        tmp += s[ii, jj] * w
+                    else:
+                        tmp += 0.0 * w
+            out[i, j] = (1.0 - e) * ((1.0 - g) * s[i, j] + g * tmp)
+
+
+def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
+    """Eqs. 4-5 after release, ``(1 - e) [(1 - g) s + g inflow]`` with ``inflow =
+    ndimage.convolve(s, N8 / 8, mode="constant", cval=0.0)`` (``N8`` the eight neighbours):
+    ``s`` (nx, ny) float64, a new array of its shape."""
+    src = np.ascontiguousarray(s, dtype=np.float64)
+    out = np.empty_like(src)
+    _spread8(src, float(g), float(e), out)
+    return out
