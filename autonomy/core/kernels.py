@@ -110,3 +110,45 @@ def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
     out = np.empty_like(src)
     _spread8(src, float(g), float(e), out)
     return out
+
+
+@numba.njit(cache=True)
+def _leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
+                   nn: NDArray[np.int64], ax0: NDArray[np.int64], ay0: NDArray[np.int64],
+                   ax1: NDArray[np.int64], ay1: NDArray[np.int64],
+                   out: NDArray[np.int64]) -> None:  # pragma: no cover - compiled
+    n_peers, n_q = q.shape[0], q.shape[1]
+    w = 2 * r + 1
+    for c in range(nn.shape[0]):
+        mv = ((ax1[c] - ax0[c] + 1) * 3 + (ay1[c] - ay0[c] + 1)) * 9
+        count = 0
+        for o in range(3):
+            m = min(max(nn[c] + o, 0), n_q - 2)
+            for p in range(n_peers):
+                bx0, by0 = q[p, m, 0], q[p, m, 1]
+                rx = ax0[c] - bx0 + r
+                ry = ay0[c] - by0 + r
+                if 0 <= rx < w and 0 <= ry < w:
+                    idx = ((mv + (q[p, m + 1, 0] - bx0 + 1) * 3 + (q[p, m + 1, 1] - by0 + 1))
+                           * w + rx) * w + ry
+                    if table[idx]:
+                        count += 1
+        out[c] = count
+
+
+def leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
+                  n: NDArray[np.int64], x0: NDArray[np.int64], y0: NDArray[np.int64],
+                  x1: NDArray[np.int64], y1: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The conflict counts of :meth:`autonomy.core.separation.PeerLegs.conflicts` (integer
+    look-ups, so exactly its numpy form's): for each own leg ``(x0, y0) -> (x1, y1)`` at
+    depth ``n`` (all (C,) int), how many of the peers' legs ``q[p, m] -> q[p, m + 1]``
+    for ``m = n .. n + 2`` (clipped to the plan; ``q`` (P, N + 2, 2)) the table ``table``
+    (flat, half-width ``r``, :func:`autonomy.core.separation._conflict_table`) marks as
+    passing within the clearance. Returns (C,) int64."""
+    def c(a: NDArray) -> NDArray[np.int64]:
+        return np.ascontiguousarray(a, dtype=np.int64)
+
+    out = np.zeros(np.shape(x0)[0], dtype=np.int64)
+    _leg_conflicts(c(q), np.ascontiguousarray(table), int(r), c(n), c(x0), c(y0), c(x1),
+                   c(y1), out)
+    return out

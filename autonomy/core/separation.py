@@ -7,7 +7,7 @@ counts, for own legs, the peer legs of the step before, the same step and the st
 that pass closer than the clearance (in cells). Legs are compared as segments (sets of
 points), not at equal times: the UAVs' decisions are not in phase (each decides when it
 reaches its cell), so a peer may be up to a step ahead of or behind its plan's clock.
-Pure numpy; the planner subtracts :data:`SEPARATION_PENALTY` per conflict, and
+Numpy, and a compiled loop for the counts; the planner subtracts :data:`SEPARATION_PENALTY` per conflict, and
 :func:`near_peers` tells the agent which peers its next legs pass near (to fly those legs
 at a vertical offset).
 """
@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from autonomy.core.kernels import leg_conflicts
+
 #: cost of one planned leg too close to a peer's (far above any sum of index terms)
 SEPARATION_PENALTY = 1e6
-#: the peer legs an own leg of depth n is compared with: n-1, n, n+1 (q index m + 1)
-_OFFSETS = np.array([[0], [1], [2]], dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -75,23 +75,12 @@ class PeerLegs:
         """Conflicts of own legs (x0, y0) -> (x1, y1) at depth ``n`` (integer cells, one
         move apart; arrays of one shape, ``n`` broadcast to it) with the peers' legs of
         depths n-1, n and n+1: a look-up of :func:`_conflict_table` by the two legs'
-        moves and their relative start."""
+        moves and their relative start (compiled: :func:`autonomy.core.kernels.leg_conflicts`)."""
         table, r = _conflict_table(round(self.clear_cells, 9))
-        q = self.q
         shape = np.shape(x0)
         nn = np.ravel(np.broadcast_to(np.asarray(n), shape))
-        ax0, ay0 = np.ravel(x0), np.ravel(y0)
-        # peer legs m = n-1, n, n+1 (rows), clipped to the plan: q[m] -> q[m + 1]
-        m = np.minimum(np.maximum(nn + _OFFSETS, 0), q.shape[1] - 2)  # (3, C)
-        b0, b1 = q[:, m], q[:, m + 1]  # (P, 3, C, 2)
-        w = 2 * r + 1
-        rx = ax0 - b0[..., 0] + r
-        ry = ay0 - b0[..., 1] + r
-        ok = (rx >= 0) & (rx < w) & (ry >= 0) & (ry < w)
-        mv = ((np.ravel(x1) - ax0 + 1) * 3 + (np.ravel(y1) - ay0 + 1)) * 9
-        idx = ((mv + (b1[..., 0] - b0[..., 0] + 1) * 3 + (b1[..., 1] - b0[..., 1] + 1)) * w
-               + np.where(ok, rx, 0)) * w + np.where(ok, ry, 0)
-        out = np.sum(ok & table[idx], axis=(0, 1))
+        out = leg_conflicts(self.q, table, r, nn, np.ravel(x0), np.ravel(y0), np.ravel(x1),
+                            np.ravel(y1))
         return out.reshape(shape)
 
 

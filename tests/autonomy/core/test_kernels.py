@@ -68,3 +68,40 @@ def test_non_contiguous_input_is_read_as_its_values() -> None:
     assert np.array_equal(separable_reflect(view[None], h)[0],
                           separable_reflect(np.ascontiguousarray(view)[None], h)[0])
     assert np.array_equal(spread8(view, 0.5, 0.1), spread8(view.copy(), 0.5, 0.1))
+
+
+def _conflicts_numpy(q: np.ndarray, table: np.ndarray, r: int, nn: np.ndarray, ax0: np.ndarray,
+                     ay0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
+    """The numpy form of ``PeerLegs.conflicts`` (the reference of the compiled loop)."""
+    m = np.minimum(np.maximum(nn + np.array([[0], [1], [2]]), 0), q.shape[1] - 2)  # (3, C)
+    b0, b1 = q[:, m], q[:, m + 1]  # (P, 3, C, 2)
+    w = 2 * r + 1
+    rx = ax0 - b0[..., 0] + r
+    ry = ay0 - b0[..., 1] + r
+    ok = (rx >= 0) & (rx < w) & (ry >= 0) & (ry < w)
+    mv = ((x1 - ax0 + 1) * 3 + (y1 - ay0 + 1)) * 9
+    idx = ((mv + (b1[..., 0] - b0[..., 0] + 1) * 3 + (b1[..., 1] - b0[..., 1] + 1)) * w
+           + np.where(ok, rx, 0)) * w + np.where(ok, ry, 0)
+    return np.sum(ok & table[idx], axis=(0, 1))
+
+
+@pytest.mark.parametrize("clear", [0.5, 1.0, 1.5, 2.3])
+def test_leg_conflicts_count_as_the_numpy_form(clear: float) -> None:
+    from autonomy.core.kernels import leg_conflicts
+    from autonomy.core.separation import _conflict_table
+
+    rng = np.random.default_rng(int(clear * 10))
+    table, r = _conflict_table(clear)
+    n_h = 6
+    for n_peers in (1, 3, 12):
+        # peers: random walks of one move a step near the origin
+        steps = rng.integers(-1, 2, size=(n_peers, n_h + 2, 2))
+        q = np.cumsum(steps, axis=1) + rng.integers(-4, 5, size=(n_peers, 1, 2))
+        c = 500
+        x0, y0 = rng.integers(-6, 7, c), rng.integers(-6, 7, c)
+        x1, y1 = x0 + rng.integers(-1, 2, c), y0 + rng.integers(-1, 2, c)
+        nn = rng.integers(0, n_h, c)
+        got = leg_conflicts(q, table, r, nn, x0, y0, x1, y1)
+        ref = _conflicts_numpy(q, table, r, nn, x0, y0, x1, y1)
+        assert np.array_equal(got, ref)
+        assert ref.sum() > 0  # the draw does meet the peers
