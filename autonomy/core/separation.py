@@ -8,8 +8,8 @@ that pass closer than the clearance (in cells). Legs are compared as segments (s
 points), not at equal times: the UAVs' decisions are not in phase (each decides when it
 reaches its cell), so a peer may be up to a step ahead of or behind its plan's clock.
 Numpy, and a compiled loop for the counts; the planner subtracts
-:data:`SEPARATION_PENALTY` per conflict, and :func:`near_peers` tells the agent which peers its next legs pass near (to fly those legs
-at a vertical offset).
+:data:`SEPARATION_PENALTY` per conflict, and :func:`near_peers` tells the agent which peers
+its next legs pass near (to fly those legs at a vertical offset).
 """
 
 from __future__ import annotations
