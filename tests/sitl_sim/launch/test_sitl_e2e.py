@@ -267,12 +267,14 @@ def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
 def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path: Path) -> None:
     """``footprint_radius_cells = 1`` in the scenario file: the world's readings carry the
     3 x 3 footprint as DetectorReadings, every agent folds all nine cells, the maps agree;
-    the swarm confirms targets (seed 4, 60 steps: 3 to 6 in 6 fast-simulation noise draws)
-    and every confirmed target reaches MAVProxy on vehicle 0's SERIAL0 as a STATUSTEXT from
-    the agents."""
+    the swarm confirms targets and every confirmed target reaches MAVProxy on vehicle 0's
+    SERIAL0 as a STATUSTEXT from the agents. 25 targets, seed 4, 60 steps: 5 to 9
+    confirmations in 8 fast-simulation noise draws (with the scenario's 10 targets, 2 to 6:
+    too few for a SITL run on a loaded host, which sometimes confirmed none)."""
     text = (SCENARIOS / "small.toml").read_text().replace(
-        "footprint_radius_cells = 0", "footprint_radius_cells = 1")
-    assert "footprint_radius_cells = 1" in text
+        "footprint_radius_cells = 0", "footprint_radius_cells = 1").replace(
+        "n_targets = 10", "n_targets = 25")
+    assert "footprint_radius_cells = 1" in text and "n_targets = 25" in text
     sc = tmp_path / "small3x3.toml"
     sc.write_text(text)
     steps = 60
