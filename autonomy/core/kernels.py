@@ -152,3 +152,14 @@ def leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
     _leg_conflicts(c(q), np.ascontiguousarray(table), int(r), c(n), c(x0), c(y0), c(x1),
                    c(y1), out)
     return out
+
+
+def warm_up() -> None:
+    """Compile (or load from the disk cache) every loop here now, on tiny arrays: the first
+    call in a process otherwise pays numba's start-up (~0.3 s from the cache, a few seconds
+    to compile) inside a decision step."""
+    h = np.array([0.25, 0.5, 0.25])
+    separable_reflect(np.ones((1, 2, 2)), h)
+    spread8(np.ones((2, 2)), 0.5, 0.1)
+    leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0,
+                  np.zeros(0, dtype=np.int64), *(np.zeros(0, dtype=np.int64),) * 4)

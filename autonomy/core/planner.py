@@ -78,7 +78,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core import grid
+from autonomy.core import grid, kernels
 from autonomy.core.cim import CIM
 from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
 from autonomy.core.separation import SEPARATION_PENALTY, PeerLegs
@@ -494,10 +494,12 @@ def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = 
     """Build the planner's cached tables (the viability kernel of ``shape`` and the
     3^N-sequence geometry of every start heading) now rather than at the first decision
     with each heading: a build costs about ten planning calls, which an agent would
-    otherwise pay inside eight of its decision-to-setpoint latencies."""
+    otherwise pay inside eight of its decision-to-setpoint latencies. The map's compiled
+    loops too (:func:`autonomy.core.kernels.warm_up`)."""
     n_h = cfg.horizon if horizon is None else int(horizon)
     if n_h < 1:
         raise PlanningError(f"horizon must be >= 1, got {n_h}")
+    kernels.warm_up()
     grid.viable_states(shape)
     if n_h <= cfg.exhaustive_max_horizon:
         for h0 in range(8):
