@@ -109,6 +109,9 @@ def run_size(n_uavs: int, rule: str, seeds: list[int], grid: int, steps: int,
         assert r.decision_cpu_s is not None
         dec_cpu.append(r.decision_cpu_s)
         found.append(float(r.targets_found[-1]))
+        print(f"scaling: {n_uavs} UAVs, {rule} peers, seed {seed}: {int(found[-1])} found, "
+              f"decision p50 {np.median(r.decision_s) * 1e3:.3f} ms ({i + 1}/{len(seeds)})",
+              file=sys.stderr, flush=True)
     d_ms = np.concatenate(dec) * 1e3
     c_ms = np.concatenate(dec_cpu) * 1e3
     uav_h = n_uavs * steps * sc.step_s / 3600.0

@@ -115,10 +115,11 @@ def _table(summary: dict[str, Any]) -> str:
            if v.get("se_paired") is not None]
     if ses and n:
         se = float(np.median(ses))
-        lines.append(
-            f"how firm: on {n} seeds a paired s.e. is about {se:.2f} targets, so only a margin "
-            f"above {2 * se:.2f} is firm (2 s.e.); 100 seeds would bring that to about "
-            f"{2 * se * math.sqrt(n / 100):.2f}")
+        line = (f"how firm: on {n} seeds a paired s.e. is about {se:.2f} targets, so only a "
+                f"margin above {2 * se:.2f} is firm (2 s.e.)")
+        if n < 100:
+            line += f"; 100 seeds would bring that to about {2 * se * math.sqrt(n / 100):.2f}"
+        lines.append(line)
     for name, frac_ in (summary.get("fraction_of_oracle") or {}).items():
         if frac_ is not None:
             lines.append(f"{name}: {100 * frac_:.0f} % of the ceiling's (oracle) mean targets")

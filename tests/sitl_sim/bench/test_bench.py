@@ -16,6 +16,7 @@ from protocol.mission import ScenarioConfig, load_scenario, resolve_mission, res
 from protocol.search import SearchConfig
 from sitl_sim import fastsim
 from sitl_sim.bench import runner, summary, sweep
+from sitl_sim.bench.cli import _table
 
 #: seeds of the small-scenario comparison (sized to run in ~15 s on 2 cores)
 SMALL_SEEDS = 12
@@ -47,6 +48,11 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
         assert (out / name).stat().st_size > 1000
     text = capsys.readouterr().out
     assert "dmpc vs lawnmower" in text and "coverage" in text
+    # how firm: on 2 seeds it says what 100 would give; on 100 it does not
+    assert "on 2 seeds a paired s.e." in text and "100 seeds would bring that" in text
+    s100 = {**s, "methods": {k: {**v, "n_runs": 100} for k, v in s["methods"].items()}}
+    firm = [x for x in _table(s100).splitlines() if x.startswith("how firm")]
+    assert firm and "on 100 seeds" in firm[0] and "would bring" not in firm[0], firm
     # the figures are the fast simulation's own, seed by seed (it is deterministic)
     sc = from_dict(ScenarioConfig, s["scenario"])
     cfg = from_dict(SearchConfig, s["search"])
