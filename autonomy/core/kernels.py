@@ -163,3 +163,111 @@ def warm_up() -> None:
     spread8(np.ones((2, 2)), 0.5, 0.1)
     leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0,
                   np.zeros(0, dtype=np.int64), *(np.zeros(0, dtype=np.int64),) * 4)
+
+
+@numba.njit(cache=True)
+def _comp_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray[np.float64],
+                r2: float, near: NDArray[np.bool_], peer_in: NDArray[np.bool_]
+                ) -> None:  # pragma: no cover - compiled
+    n_peers = peer_xy.shape[0]
+    for s in range(pos.shape[0]):
+        for p in range(n_peers):
+            dx = pos[s, 0] - peer_xy[p, n[s], 0]
+            dy = pos[s, 1] - peer_xy[p, n[s], 1]
+            if dx**2 + dy**2 < r2:
+                near[s] = True
+                peer_in[p] = True
+
+
+@numba.njit(cache=True)
+def _comp_rel(pos: NDArray[np.float64], n: NDArray[np.int64], idx: NDArray[np.int64],
+              peer_xy: NDArray[np.float64], pk: NDArray[np.int64],
+              rel: NDArray[np.float64], rho: NDArray[np.float64]
+              ) -> None:  # pragma: no cover - compiled
+    for a in range(pk.shape[0]):
+        p = pk[a]
+        for b in range(idx.shape[0]):
+            s = idx[b]
+            rx = pos[s, 0] - peer_xy[p, n[s], 0]
+            ry = pos[s, 1] - peer_xy[p, n[s], 1]
+            rel[a, b, 0] = rx
+            rel[a, b, 1] = ry
+            rho[a, b] = np.hypot(rx, ry)
+
+
+@numba.njit(cache=True)
+def _comp_sum(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
+              hi: NDArray[np.int64], hj: NDArray[np.int64], side: NDArray[np.float64],
+              units: NDArray[np.float64], range_m: float, cos_sector: float,
+              heading_deg: float, k: float, k_coll: float, out: NDArray[np.float64]
+              ) -> None:  # pragma: no cover - compiled
+    n_p, n_s = rho.shape
+    for b in range(n_s):
+        h = hi[b] % 8
+        ux, uy = units[h, 0], units[h, 1]
+        fx = 0.0
+        fy = 0.0
+        for a in range(n_p):
+            r = rho[a, b]
+            g = hj[a, b] % 8
+            dh = abs((hi[b] - hj[a, b] + 4) % 8 - 4) * 45.0
+            if r > 0.0:
+                cs = ((-rel[a, b, 0]) * ux + (-rel[a, b, 1]) * uy) / r
+                active = r < range_m and cs >= cos_sector and dh <= heading_deg
+                vx = rel[a, b, 0] / r
+                vy = rel[a, b, 1] / r
+                mag = k * e[a, b] if active else 0.0
+            else:
+                active = r < range_m and dh <= heading_deg
+                sx, sy = ux - units[g, 0], uy - units[g, 1]
+                sn = np.hypot(sx, sy)
+                if sn > 1e-9:
+                    vx, vy = sx / sn, sy / sn
+                else:
+                    rgt = (hi[b] + 2) % 8
+                    vx, vy = units[rgt, 0] * side[a], units[rgt, 1] * side[a]
+                mag = k_coll * e[a, b] if active else 0.0
+            px, py = mag * vx, mag * vy
+            if a == 0:
+                fx, fy = px, py
+            else:
+                fx += px
+                fy += py
+        out[b, 0] = fx
+        out[b, 1] = fy
+
+
+def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArray[np.int64],
+                       peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                       side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
+                       decay_per_m: float, cos_sector: float, heading_deg: float, k: float,
+                       k_coll: float) -> tuple[NDArray[np.bool_], NDArray[np.int64],
+                                               NDArray[np.float64]]:
+    """The planner's competition forces (eqs. 30-31) on states ``pos`` (S, 2) metres at
+    depths ``n`` and headings ``h`` (S,) from the peers' planned positions ``peer_xy``
+    (P, N, 2) and headings ``peer_h`` (P, N), with ``side`` (P,) the same-cell tie-break:
+    ``(near`` (S,) the states within ``range_m`` of some peer, ``i`` their indices, ``force``
+    (len(i), 2)), the very values of :func:`autonomy.core.costs.competition_force` over the
+    peers within range of any near state, summed in the peers' order. ``cos_sector`` and
+    ``heading_deg`` are its thresholds with their tolerances (``cos(theta) - 1e-12``,
+    ``alpha + 1e-9``). The exponentials are numpy's (numba's ``exp`` differs by an ulp on
+    some arguments): one ``np.exp`` between two compiled passes."""
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    n = np.ascontiguousarray(n, dtype=np.int64)
+    near = np.zeros(pos.shape[0], dtype=np.bool_)
+    peer_in = np.zeros(peer_xy.shape[0], dtype=np.bool_)
+    _comp_pairs(pos, n, peer_xy, range_m**2, near, peer_in)
+    i = np.flatnonzero(near)
+    if i.size == 0:
+        return near, i, np.zeros((0, 2))
+    pk = np.flatnonzero(peer_in)
+    rel = np.empty((pk.size, i.size, 2))
+    rho = np.empty((pk.size, i.size))
+    _comp_rel(pos, n, i, peer_xy, pk, rel, rho)
+    e = np.exp(-decay_per_m * rho)
+    hj = np.ascontiguousarray(peer_h[pk][:, n[i]], dtype=np.int64)
+    out = np.empty((i.size, 2))
+    _comp_sum(rel, rho, e, np.ascontiguousarray(h[i], dtype=np.int64), hj,
+              np.ascontiguousarray(side[pk], dtype=np.float64), units, range_m, cos_sector,
+              heading_deg, k, k_coll, out)
+    return near, i, out

@@ -80,7 +80,7 @@ from numpy.typing import NDArray
 
 from autonomy.core import grid, kernels
 from autonomy.core.cim import CIM
-from autonomy.core.costs import cell_gain_maps, competition_force, competition_penalty
+from autonomy.core.costs import UNIT_DIRS, cell_gain_maps, competition_penalty
 from autonomy.core.separation import SEPARATION_PENALTY, PeerLegs
 from autonomy.errors import PlanningError
 from protocol.search import SearchConfig
@@ -477,17 +477,12 @@ class _Context:
         ``i`` their indices, ``force`` (len(i), 2)). Only states within R of some peer can
         feel a force (condition 1), and only from the peers within R of one of them (the
         others' forces are all 0)."""
-        d = pos[None, :, :] - self.peer_xy[:, n]
-        within = d[..., 0] ** 2 + d[..., 1] ** 2 < self.cfg.apf_range_m**2  # (P, S)
-        near = np.any(within, axis=0)
-        i = np.flatnonzero(near)
-        if i.size == 0:
-            return near, i, np.zeros((0, 2))
-        pk = np.flatnonzero(np.any(within, axis=1))
-        ni = n[i]
-        force = competition_force(pos[i], h[i], self.peer_xy[pk][:, ni],
-                                  self.peer_h[pk][:, ni], self.cfg, self.peer_side[pk])
-        return near, i, force
+        cfg = self.cfg
+        return kernels.competition_forces(
+            pos, n, h, self.peer_xy, self.peer_h, self.peer_side[:, 0], UNIT_DIRS,
+            cfg.apf_range_m, cfg.apf_decay_per_m,
+            math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12, cfg.apf_heading_deg + 1e-9,
+            cfg.apf_k, cfg.apf_k_collision)
 
 
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:

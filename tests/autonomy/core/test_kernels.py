@@ -105,3 +105,42 @@ def test_leg_conflicts_count_as_the_numpy_form(clear: float) -> None:
         ref = _conflicts_numpy(q, table, r, nn, x0, y0, x1, y1)
         assert np.array_equal(got, ref)
         assert ref.sum() > 0  # the draw does meet the peers
+
+
+def test_competition_forces_are_the_numpy_forces_to_the_bit() -> None:
+    import math
+
+    from autonomy.core.costs import UNIT_DIRS, competition_force
+    from autonomy.core.kernels import competition_forces
+    from protocol.search import SearchConfig
+
+    cfg = SearchConfig()
+    rng = np.random.default_rng(11)
+    cell = 1000.0
+    n_h = 6
+    for n_peers in (1, 2, 5, 13):
+        # states and peers on cells near the origin: some share a cell (rho = 0), some are
+        # out of range
+        peer_xy = rng.integers(-4, 5, size=(n_peers, n_h, 2)).astype(float) * cell
+        peer_h = rng.integers(0, 8, size=(n_peers, n_h))
+        side = np.where(rng.random(n_peers) < 0.5, 1.0, -1.0)
+        s = 400
+        pos = rng.integers(-4, 5, size=(s, 2)).astype(float) * cell
+        n = rng.integers(0, n_h, s)
+        h = rng.integers(0, 8, s)
+        near, i, got = competition_forces(
+            pos, n, h, peer_xy, peer_h, side, UNIT_DIRS, cfg.apf_range_m,
+            cfg.apf_decay_per_m, math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12,
+            cfg.apf_heading_deg + 1e-9, cfg.apf_k, cfg.apf_k_collision)
+        # the numpy form, as the planner called it before
+        d = pos[None, :, :] - peer_xy[:, n]
+        within = d[..., 0] ** 2 + d[..., 1] ** 2 < cfg.apf_range_m**2
+        assert np.array_equal(near, np.any(within, axis=0))
+        assert np.array_equal(i, np.flatnonzero(near))
+        pk = np.flatnonzero(np.any(within, axis=1))
+        ref = competition_force(pos[i], h[i], peer_xy[pk][:, n[i]], peer_h[pk][:, n[i]], cfg,
+                                side[pk].reshape(-1, 1))
+        assert np.array_equal(got, ref), float(np.abs(got - ref).max())
+        assert np.any(got != 0.0)
+        same_cell = np.hypot(*(pos[i][None] - peer_xy[pk][:, n[i]]).transpose(2, 0, 1)) == 0
+        assert same_cell.any() or n_peers == 1
