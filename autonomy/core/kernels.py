@@ -1,21 +1,26 @@
-"""Compiled inner loops of the search core (numba), each bit-identical to the scipy call it
-stands in for.
+"""Compiled inner loops of the search core (numba), each bit-identical to the scipy or numpy
+form it stands in for.
 
 The map's step is a few whole-grid filters per decision step: the belief's prediction (a
 separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
 :func:`autonomy.core.prediction.predict`) and the pheromones' spread to the eight neighbours
-(:meth:`autonomy.core.cim.CIM.advance`). ``scipy.ndimage`` runs them through its generic
-line and neighbourhood buffers; the loops below do the same arithmetic in the same order --
-``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
-h[t]`` for ``t = 0 .. r-1``, and ``ndimage.convolve``'s sum over the kernel's nonzero
-weights in C order from ``0.0`` -- without those buffers, so the maps (and every plan made
-from them) are the same to the last bit (``tests/autonomy/core/test_kernels.py`` compares
-them element for element with scipy on random stacks, edges included). No ``fastmath``:
-reordering or fusing the sums would change the bits.
+(:meth:`autonomy.core.cim.CIM.advance`). A decision near peers adds their terms: the
+separation's conflict counts (:class:`autonomy.core.separation.PeerLegs`), the competition
+forces on the plan's states and the window cells the peers claim (the planner's
+``_Context``). ``scipy.ndimage`` and numpy run these through many small calls; the loops
+below do the same arithmetic in the same order -- ``scipy.ndimage.correlate1d``'s symmetric
+form ``x[0] h[r] + sum_t (x[t - r] + x[r - t]) h[t]`` for ``t = 0 .. r-1``,
+``ndimage.convolve``'s sum over the kernel's nonzero weights in C order from ``0.0``, the
+forces summed in the peers' order with numpy's own ``exp`` between two passes (numba's
+differs from it by an ulp on some arguments), integer look-ups and boolean marks as they
+are -- so the maps and every plan made from them are the same to the last bit
+(``tests/autonomy/core/test_kernels.py`` compares each with its reference element for
+element, edges and odd shapes included). No ``fastmath``: reordering or fusing the sums would
+change the bits.
 
 The functions compile on first use and are cached on disk (``cache=True``) beside this
-module; ``NUMBA_DISABLE_JIT=1`` runs them as plain Python (slowly) where numba cannot
-compile.
+module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
+``NUMBA_DISABLE_JIT=1`` runs them as plain Python (slowly) where numba cannot compile.
 """
 
 from __future__ import annotations
@@ -163,6 +168,13 @@ def warm_up() -> None:
     spread8(np.ones((2, 2)), 0.5, 0.1)
     leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0,
                   np.zeros(0, dtype=np.int64), *(np.zeros(0, dtype=np.int64),) * 4)
+    units = np.eye(8, 2)
+    competition_forces(np.zeros((1, 2)), np.zeros(1, dtype=np.int64),
+                       np.zeros(1, dtype=np.int64), np.ones((1, 1, 2)),
+                       np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
+                       45.0, 1.0, 2.0)
+    claimed_cells(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
+                  np.ones(1, dtype=np.int64), (2, 2), 0, 0, 2, np.zeros((1, 2), dtype=np.int64))
 
 
 @numba.njit(cache=True)
@@ -271,3 +283,42 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
               np.ascontiguousarray(side[pk], dtype=np.float64), units, range_m, cos_sector,
               heading_deg, k, k_coll, out)
     return near, i, out
+
+
+@numba.njit(cache=True)
+def _claimed(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDArray[np.int64],
+             nx: int, ny: int, x0: int, y0: int, offs: NDArray[np.int64],
+             seen: NDArray[np.bool_], center: NDArray[np.bool_]
+             ) -> None:  # pragma: no cover - compiled
+    w = seen.shape[0]
+    for p in range(st.shape[0]):
+        for m in range(2, st.shape[1]):
+            if after[p, m] > lens[p]:
+                continue
+            fx, fy = st[p, m, 0], st[p, m, 1]
+            if not (0 <= fx < nx and 0 <= fy < ny):
+                continue
+            cx, cy = fx - x0, fy - y0
+            if 0 <= cx < w and 0 <= cy < w:
+                center[cx, cy] = True
+            for f in range(offs.shape[0]):
+                sx, sy = cx + offs[f, 0], cy + offs[f, 1]
+                if 0 <= sx < w and 0 <= sy < w:
+                    seen[sx, sy] = True
+
+
+def claimed_cells(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDArray[np.int64],
+                  shape: tuple[int, int], x0: int, y0: int, w: int,
+                  offs: NDArray[np.int64]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """The window cells (w, w) the peers' plans claim: ``(seen, center)``, the cells their
+    footprints (``offs`` (F, 2)) cover and the cells they fly over, at the planned states
+    ``st[p, 2:]`` (P, N + 2, 3; states at steps k-1 .. k+N) that the plans still hold
+    (``after[p, m] <= lens[p]``) and that lie in the grid ``shape``; window cell (0, 0) is
+    grid cell ``(x0, y0)``. Boolean marks, so exactly the planner's numpy form."""
+    seen = np.zeros((w, w), dtype=np.bool_)
+    center = np.zeros((w, w), dtype=np.bool_)
+    _claimed(np.ascontiguousarray(st, dtype=np.int64),
+             np.ascontiguousarray(after, dtype=np.int64),
+             np.ascontiguousarray(lens, dtype=np.int64), int(shape[0]), int(shape[1]),
+             int(x0), int(y0), np.ascontiguousarray(offs, dtype=np.int64), seen, center)
+    return seen, center

@@ -389,8 +389,6 @@ class _Context:
         ``coop``, ``coop_rep`` (w, w)), the competition term's peers, the separation's legs."""
         cfg, w = self.cfg, self.w
         nx, ny = self.shape
-        claimed_seen = np.zeros((w, w), dtype=bool)
-        claimed_center = np.zeros((w, w), dtype=bool)
         rel = np.arange(-1, n_h + 1)
         # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
         # track[clip(k + m - pp.step, 0, N_pp)]
@@ -400,17 +398,8 @@ class _Context:
         ti = np.clip(after, 0, lens[:, None])
         st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
         # claimed cells: the planned states at k+1 .. k+N that the plans still hold
-        fut = st[:, 2:]
-        held = after[:, 2:] <= lens[:, None]
-        fx, fy = fut[..., 0][held], fut[..., 1][held]
-        ok = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-        cx, cy = fx[ok] - self.x0, fy[ok] - self.y0
-        inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
-        claimed_center[cx[inw], cy[inw]] = True
-        sx = (cx[:, None] + self.offs[:, 0]).ravel()
-        sy = (cy[:, None] + self.offs[:, 1]).ravel()
-        inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
-        claimed_seen[sx[inw], sy[inw]] = True
+        claimed_seen, claimed_center = kernels.claimed_cells(st, after, lens, (nx, ny),
+                                                             self.x0, self.y0, w, self.offs)
         # the competition term's peers: the planned positions at steps k .. k+N-1
         pxy = st[:, 1:n_h + 1, :2] * cim.cell_m  # (P, N, 2)
         if cfg.peer_locality:  # a peer that can come within R: at depth n the UAV is at

@@ -144,3 +144,36 @@ def test_competition_forces_are_the_numpy_forces_to_the_bit() -> None:
         assert np.any(got != 0.0)
         same_cell = np.hypot(*(pos[i][None] - peer_xy[pk][:, n[i]]).transpose(2, 0, 1)) == 0
         assert same_cell.any() or n_peers == 1
+
+
+def test_claimed_cells_mark_what_the_numpy_form_marks() -> None:
+    from autonomy.core.kernels import claimed_cells
+
+    rng = np.random.default_rng(21)
+    n_h, w, shape = 6, 15, (30, 25)
+    for radius in (0, 1):
+        r = np.arange(-radius, radius + 1)
+        dx, dy = np.meshgrid(r, r, indexing="ij")
+        offs = np.stack([dx.ravel(), dy.ravel()], axis=1)
+        for n_peers in (1, 4, 9):
+            st = rng.integers(-3, 33, size=(n_peers, n_h + 2, 3))
+            after = rng.integers(-2, n_h + 3, size=(n_peers, n_h + 2))
+            lens = rng.integers(0, n_h + 1, n_peers)
+            x0, y0 = int(rng.integers(-5, 20)), int(rng.integers(-5, 15))
+            seen, center = claimed_cells(st, after, lens, shape, x0, y0, w, offs)
+            # the planner's numpy form
+            ref_seen = np.zeros((w, w), dtype=bool)
+            ref_center = np.zeros((w, w), dtype=bool)
+            fut = st[:, 2:]
+            held = after[:, 2:] <= lens[:, None]
+            fx, fy = fut[..., 0][held], fut[..., 1][held]
+            ok = (fx >= 0) & (fx < shape[0]) & (fy >= 0) & (fy < shape[1])
+            cx, cy = fx[ok] - x0, fy[ok] - y0
+            inw = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < w)
+            ref_center[cx[inw], cy[inw]] = True
+            sx = (cx[:, None] + offs[:, 0]).ravel()
+            sy = (cy[:, None] + offs[:, 1]).ravel()
+            inw = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < w)
+            ref_seen[sx[inw], sy[inw]] = True
+            assert np.array_equal(seen, ref_seen) and np.array_equal(center, ref_center)
+            assert ref_seen.any() or n_peers == 1
