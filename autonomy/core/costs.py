@@ -115,6 +115,13 @@ def _unit_dirs() -> NDArray[np.float64]:
 UNIT_DIRS: NDArray[np.float64] = _unit_dirs()
 
 
+def competition_limits(cfg: SearchConfig) -> tuple[float, float]:
+    """Eqs. 30-31's two conditions as thresholds with their rounding tolerances: ``(the least
+    cos of the angle to a peer inside the forward sector, cos(theta) - 1e-12; the largest
+    heading difference in degrees, alpha_th + 1e-9)``."""
+    return (math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12, cfg.apf_heading_deg + 1e-9)
+
+
 def competition_force(
     pos_i_m: NDArray,
     heading_i: NDArray,
@@ -137,24 +144,24 @@ def competition_force(
     rel = pos_i[None, ...] - pos_j  # from j to i, (P, ..., 2)
     rho = np.hypot(rel[..., 0], rel[..., 1])
     ui = UNIT_DIRS[hi % 8]
+    cos_min, dh_max = competition_limits(cfg)
     if rho.size and rho.min() > 0.0:  # no two in one cell: the same values, fewer steps
         cos_sector = np.sum(-rel * ui[None, ...], axis=-1) / rho
         cond1 = (rho < cfg.apf_range_m) & (
-            cos_sector >= math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12)
+            cos_sector >= cos_min)
         dh = np.abs((hi[None, ...] - hj + 4) % 8 - 4) * 45.0
-        active = cond1 & (dh <= cfg.apf_heading_deg + 1e-9)
+        active = cond1 & (dh <= dh_max)
         mag = np.where(active, cfg.apf_k * np.exp(-cfg.apf_decay_per_m * rho), 0.0)
         return np.sum(mag[..., None] * (rel / rho[..., None]), axis=0)
     uj = UNIT_DIRS[hj % 8]
     # condition 1: within R and j inside i's forward sector [-theta, theta]
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_sector = np.sum(-rel * ui[None, ...], axis=-1) / rho
-    in_sector = np.where(rho > 0, cos_sector >= math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12,
-                         True)
+    in_sector = np.where(rho > 0, cos_sector >= cos_min, True)
     cond1 = (rho < cfg.apf_range_m) & in_sector
     # condition 2: heading difference within alpha_th (headings are multiples of 45 deg)
     dh = np.abs((hi[None, ...] - hj + 4) % 8 - 4) * 45.0
-    cond2 = dh <= cfg.apf_heading_deg + 1e-9
+    cond2 = dh <= dh_max
     active = cond1 & cond2
     # direction: from j to i; at rho = 0 along (u_i - u_j), else keep right
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -80,7 +80,12 @@ from numpy.typing import NDArray
 
 from autonomy.core import grid, kernels
 from autonomy.core.cim import CIM
-from autonomy.core.costs import UNIT_DIRS, cell_gain_maps, competition_penalty
+from autonomy.core.costs import (
+    UNIT_DIRS,
+    cell_gain_maps,
+    competition_limits,
+    competition_penalty,
+)
 from autonomy.core.separation import SEPARATION_PENALTY, PeerLegs
 from autonomy.errors import PlanningError
 from protocol.search import SearchConfig
@@ -469,9 +474,8 @@ class _Context:
         cfg = self.cfg
         return kernels.competition_forces(
             pos, n, h, self.peer_xy, self.peer_h, self.peer_side[:, 0], UNIT_DIRS,
-            cfg.apf_range_m, cfg.apf_decay_per_m,
-            math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12, cfg.apf_heading_deg + 1e-9,
-            cfg.apf_k, cfg.apf_k_collision)
+            cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
+            cfg.apf_k_collision)
 
 
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:

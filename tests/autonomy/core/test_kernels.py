@@ -108,9 +108,7 @@ def test_leg_conflicts_count_as_the_numpy_form(clear: float) -> None:
 
 
 def test_competition_forces_are_the_numpy_forces_to_the_bit() -> None:
-    import math
-
-    from autonomy.core.costs import UNIT_DIRS, competition_force
+    from autonomy.core.costs import UNIT_DIRS, competition_force, competition_limits
     from autonomy.core.kernels import competition_forces
     from protocol.search import SearchConfig
 
@@ -130,8 +128,7 @@ def test_competition_forces_are_the_numpy_forces_to_the_bit() -> None:
         h = rng.integers(0, 8, s)
         near, i, got = competition_forces(
             pos, n, h, peer_xy, peer_h, side, UNIT_DIRS, cfg.apf_range_m,
-            cfg.apf_decay_per_m, math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12,
-            cfg.apf_heading_deg + 1e-9, cfg.apf_k, cfg.apf_k_collision)
+            cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k, cfg.apf_k_collision)
         # the numpy form, as the planner called it before
         d = pos[None, :, :] - peer_xy[:, n]
         within = d[..., 0] ** 2 + d[..., 1] ** 2 < cfg.apf_range_m**2
