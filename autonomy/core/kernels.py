@@ -261,8 +261,9 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
     ``(near`` (S,) the states within ``range_m`` of some peer, ``i`` their indices, ``force``
     (len(i), 2)), the very values of :func:`autonomy.core.costs.competition_force` over the
     peers within range of any near state, summed in the peers' order. ``cos_sector`` and
-    ``heading_deg`` are its thresholds (:func:`autonomy.core.costs.competition_limits`). The exponentials are numpy's (numba's ``exp`` differs by an ulp on
-    some arguments): one ``np.exp`` between two compiled passes."""
+    ``heading_deg`` are its thresholds (:func:`autonomy.core.costs.competition_limits`).
+    The exponentials are numpy's (numba's ``exp`` differs by an ulp on some arguments): one
+    ``np.exp`` between two compiled passes."""
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     n = np.ascontiguousarray(n, dtype=np.int64)
     near = np.zeros(pos.shape[0], dtype=np.bool_)
