@@ -113,8 +113,9 @@ class FenceReader:
             if self.plan_ids and fid != self.known_id and not self.busy:
                 if fid == 0:
                     self.known_id = 0
-                    self.known_crc = _content_crc([])
-                    self._on_fence(0, [])
+                    if self.known_crc != _content_crc([]):  # "no fence" is said once
+                        self.known_crc = _content_crc([])
+                        self._on_fence(0, [])
                     return
                 self._start(fid, wall, by_content=False)
             return
@@ -182,11 +183,12 @@ class FenceReader:
             if self._want_id:
                 self.known_id = self._want_id  # a new id for the fence already handed on
             return
-        if not self._want_id:
-            self._want_id = crc or 1
-        self.known_id = self._want_id
+        # a fence's id is the vehicle's, else its CRC-32 (never 0); no fence is id 0, as
+        # MISSION_CURRENT's fence_id says it
+        fid = (self._want_id or crc or 1) if self._items else 0
+        self.known_id = fid
         self.known_crc = crc
-        self._on_fence(self._want_id if self._items else 0, list(self._items))
+        self._on_fence(fid, list(self._items))
 
     def tick(self, wall: float) -> None:
         """Repeat a request that went unanswered (give up after ``max_tries``); poll the

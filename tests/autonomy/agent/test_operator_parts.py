@@ -200,6 +200,29 @@ def test_fence_total_starts_a_download_at_once_and_ids_of_zero_say_nothing() -> 
     assert r.counts.fence_downloads == 6
 
 
+def test_a_cleared_fence_is_handed_on_once_when_the_vehicle_also_says_so_by_id() -> None:
+    """A vehicle with plan ids (the bundled simulator) announces a clear twice: FENCE_TOTAL
+    starts a download that finds no fence, then MISSION_CURRENT says ``fence_id`` 0."""
+    sent: list = []
+    got: list[tuple[int, list]] = []
+    r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: got.append((i, items)),
+                    FenceCounts(), poll_wall_s=0.0)
+    fence = [(5001, -353000000 + 1000 * i, 1491000000) for i in range(3)]
+    r.on_message(_fence_total(5.0), 1.0)
+    r.on_message(_rx(MissionCountWithId(255, 190, 3, M.MAV_MISSION_TYPE_FENCE, 77)), 1.1)
+    for i, (cmd, x, y) in enumerate(fence):
+        r.on_message(_rx(M.MAVLink_mission_item_int_message(
+            255, 190, i, 0, cmd, 0, 1, 3, 0, 0, 0, x, y, 0, 1)), 1.1)
+    assert [g[0] for g in got] == [77] and r.plan_ids
+    r.on_message(_rx(MissionCurrentWithIds(0, 0, 1, 0, 0, 77, 0)), 1.5)
+    r.on_message(_fence_total(0.0), 2.0)
+    r.on_message(_rx(MissionCountWithId(255, 190, 0, M.MAV_MISSION_TYPE_FENCE, 0)), 2.1)
+    assert got[-1] == (0, []) and r.known_id == 0
+    r.on_message(_rx(MissionCurrentWithIds(0, 0, 1, 0, 0, 0, 0)), 2.5)
+    r.on_message(_rx(MissionCurrentWithIds(0, 0, 1, 0, 0, 0, 0)), 3.5)
+    assert len(got) == 2, got
+
+
 def test_the_poll_is_the_fallback_and_waits_for_the_last_download() -> None:
     sent: list = []
     r = FenceReader(1, lambda m: sent.append(m) or True, lambda i, items: None, FenceCounts(),

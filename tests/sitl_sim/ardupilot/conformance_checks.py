@@ -378,7 +378,8 @@ def check_fence_announcement(b: Backend) -> None:
 
     def noticed(n: int) -> tuple[int, list[Any]]:
         t_wall, t_sim = time.monotonic(), b.now_s()  # the MISSION_ACK was just read
-        run_until(lambda: len(handed) == n, f"fence change {n} handed on")
+        run_until(lambda: len(handed) >= n, f"fence change {n} handed on")
+        assert len(handed) == n, f"fence change {n} handed on more than once: {handed}"
         delays["sim_s"].append(round(handed[-1][1] - t_sim, 3))
         delays["wall_s"].append(round(handed[-1][0] - t_wall, 4))
         return handed[-1][2], handed[-1][3]
