@@ -175,6 +175,10 @@ def warm_up() -> None:
                        45.0, 1.0, 2.0)
     claimed_cells(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
                   np.ones(1, dtype=np.int64), (2, 2), 0, 0, 2, np.zeros((1, 2), dtype=np.int64))
+    z1 = np.zeros(1, dtype=np.int64)
+    competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
+                          np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
+                          45.0, 1.0, 2.0, z1, z1, 0.5)
 
 
 @numba.njit(cache=True)
@@ -283,6 +287,112 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
               np.ascontiguousarray(side[pk], dtype=np.float64), units, range_m, cos_sector,
               heading_deg, k, k_coll, out)
     return near, i, out
+
+
+@numba.njit(cache=True)
+def _states_rel(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
+                s_n: NDArray[np.int64], cell_m: float, peer_xy: NDArray[np.float64], r2: float
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
+                           NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Pass 1 of :func:`competition_penalties`: the states ``(ix + s_dx, iy + s_dy) cell_m``
+    within range of a peer (``i``), the peers within range of one (``pk``), and their
+    offsets ``rel`` (len(pk), len(i), 2) and distances ``rho``."""
+    n_s = s_n.shape[0]
+    pos = np.empty((n_s, 2))
+    for s in range(n_s):
+        pos[s, 0] = float(ix + s_dx[s]) * cell_m
+        pos[s, 1] = float(iy + s_dy[s]) * cell_m
+    near = np.zeros(n_s, dtype=np.bool_)
+    peer_in = np.zeros(peer_xy.shape[0], dtype=np.bool_)
+    _comp_pairs(pos, s_n, peer_xy, r2, near, peer_in)
+    i = np.flatnonzero(near)
+    pk = np.flatnonzero(peer_in)
+    rel = np.empty((pk.size, i.size, 2))
+    rho = np.empty((pk.size, i.size))
+    _comp_rel(pos, s_n, i, peer_xy, pk, rel, rho)
+    return i, pk, rel, rho
+
+
+@numba.njit(cache=True)
+def _penalty_args(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
+                  i: NDArray[np.int64], pk: NDArray[np.int64], s_n: NDArray[np.int64],
+                  s_h: NDArray[np.int64], peer_h: NDArray[np.int64],
+                  side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
+                  cos_sector: float, heading_deg: float, k: float, k_coll: float,
+                  u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
+                  ) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                             NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Pass 2 of :func:`competition_penalties`: the forces on the near states (as
+    :func:`_comp_sum`), then, per combo whose state is near (``iu``), the arguments of eq.
+    32's two exponentials: ``gamma0 |F| cos(beta/2)`` (0 where ``|F| = 0``) and
+    ``gamma0 |F|``."""
+    hj = np.empty((pk.size, i.size), dtype=np.int64)
+    for a in range(pk.size):
+        for b in range(i.size):
+            hj[a, b] = peer_h[pk[a], s_n[i[b]]]
+    hi = np.empty(i.size, dtype=np.int64)
+    for b in range(i.size):
+        hi[b] = s_h[i[b]]
+    f = np.empty((i.size, 2))
+    _comp_sum(rel, rho, e, hi, hj, side[pk], units, range_m, cos_sector, heading_deg, k,
+              k_coll, f)
+    slot = np.full(s_n.shape[0], -1, dtype=np.int64)  # state -> row of f
+    for b in range(i.size):
+        slot[i[b]] = b
+    n_u = 0
+    for u in range(u_to_s.shape[0]):
+        if slot[u_to_s[u]] >= 0:
+            n_u += 1
+    iu = np.empty(n_u, dtype=np.int64)
+    a_move = np.empty(n_u)
+    a_max = np.empty(n_u)
+    c = 0
+    for u in range(u_to_s.shape[0]):
+        b = slot[u_to_s[u]]
+        if b < 0:
+            continue
+        fx, fy = f[b, 0], f[b, 1]
+        mag = np.hypot(fx, fy)
+        g = u_h2[u] % 8
+        if mag > 0.0:
+            cos_b = (fx * units[g, 0] + fy * units[g, 1]) / mag
+            x = (1.0 + cos_b) * 0.5
+            x = min(max(x, 0.0), 1.0)
+            half = np.sqrt(x)
+        else:
+            half = 0.0
+        iu[c] = u
+        a_move[c] = gamma0 * mag * half
+        a_max[c] = gamma0 * mag
+        c += 1
+    return iu, a_move, a_max
+
+
+def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
+                          s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
+                          peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                          side: NDArray[np.float64], units: NDArray[np.float64],
+                          range_m: float, decay_per_m: float, cos_sector: float,
+                          heading_deg: float, k: float, k_coll: float,
+                          u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64],
+                          gamma0: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Eq. 32's competition penalty (:func:`autonomy.core.costs.competition_penalty`) of the
+    planner's unique combos, from a start cell ``(ix, iy)``: states at cell offsets
+    ``(s_dx, s_dy)``, depths ``s_n``, headings ``s_h`` (S,); combo ``u`` moves from state
+    ``u_to_s[u]`` to heading ``u_h2[u]`` (U,). Returns ``(iu, penalty)``: the combos whose
+    state lies within ``range_m`` of a peer and their ``J_c2 - exp(gamma0 |F|)`` (the other
+    combos' are 0). The same values, to the bit, as :func:`competition_forces` followed by
+    ``competition_penalty``: two compiled passes around numpy's ``exp`` (three calls)."""
+    i, pk, rel, rho = _states_rel(int(ix), int(iy), s_dx, s_dy, s_n, float(cell_m),
+                                  np.ascontiguousarray(peer_xy, dtype=np.float64), range_m**2)
+    if i.size == 0:
+        return i, np.zeros(0)
+    e = np.exp(-decay_per_m * rho)
+    iu, a_move, a_max = _penalty_args(
+        rel, rho, e, i, pk, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
+        np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
+        heading_deg, k, k_coll, u_to_s, u_h2, gamma0)
+    return iu, np.exp(a_move) - np.exp(a_max)
 
 
 @numba.njit(cache=True)

@@ -441,15 +441,13 @@ class _Context:
         out = np.zeros(t.u_n.shape)
         if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
             return out
-        n = t.s_n
-        pos = np.stack([st.ix + t.s_dx, st.iy + t.s_dy], axis=-1).astype(np.float64) * self.cell_m
-        near, i, f = self._near_forces(pos, n, t.s_h)
-        if i.size == 0:
-            return out
-        force = np.zeros((n.size, 2))
-        force[i] = f
-        iu = np.flatnonzero(near[t.u_to_s])
-        out[iu] = self.w_comp * competition_penalty(force[t.u_to_s[iu]], t.u_h2[iu], self.cfg)
+        cfg = self.cfg
+        iu, pen = kernels.competition_penalties(
+            st.ix, st.iy, t.s_dx, t.s_dy, t.s_n, t.s_h, self.cell_m, self.peer_xy,
+            self.peer_h, self.peer_side[:, 0], UNIT_DIRS, cfg.apf_range_m,
+            cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k, cfg.apf_k_collision,
+            t.u_to_s, t.u_h2, cfg.apf_gamma0)
+        out[iu] = self.w_comp * pen
         return out
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:

@@ -174,3 +174,45 @@ def test_claimed_cells_mark_what_the_numpy_form_marks() -> None:
             ref_seen[sx[inw], sy[inw]] = True
             assert np.array_equal(seen, ref_seen) and np.array_equal(center, ref_center)
             assert ref_seen.any() or n_peers == 1
+
+
+def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> None:
+    """The planner's fused call against what it replaced: :func:`competition_forces` on the
+    unique states, scattered to the combos, then ``costs.competition_penalty``."""
+    from autonomy.core.costs import UNIT_DIRS, competition_limits, competition_penalty
+    from autonomy.core.kernels import competition_forces, competition_penalties
+    from protocol.search import SearchConfig
+
+    cfg = SearchConfig()
+    rng = np.random.default_rng(12)
+    cell = 1000.0
+    n_h = 6
+    checked = 0
+    for n_peers in (1, 3, 8):
+        for _ in range(4):
+            s = 300
+            s_dx, s_dy = rng.integers(-6, 7, s), rng.integers(-6, 7, s)
+            s_n, s_h = rng.integers(0, n_h, s), rng.integers(0, 8, s)
+            u = 900
+            u_to_s, u_h2 = rng.integers(0, s, u), rng.integers(0, 8, u)
+            ix, iy = int(rng.integers(20, 30)), int(rng.integers(20, 30))
+            peer_xy = (rng.integers(-5, 6, size=(n_peers, n_h, 2)) + [ix, iy]).astype(float) \
+                * cell
+            peer_h = rng.integers(0, 8, size=(n_peers, n_h))
+            side = np.where(rng.random(n_peers) < 0.5, 1.0, -1.0)
+            args = (cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
+                    cfg.apf_k_collision)
+            iu, pen = competition_penalties(ix, iy, s_dx, s_dy, s_n, s_h, cell, peer_xy,
+                                            peer_h, side, UNIT_DIRS, *args, u_to_s, u_h2,
+                                            cfg.apf_gamma0)
+            pos = np.stack([ix + s_dx, iy + s_dy], axis=-1).astype(np.float64) * cell
+            near, i, f = competition_forces(pos, s_n, s_h, peer_xy, peer_h, side, UNIT_DIRS,
+                                            *args)
+            force = np.zeros((s, 2))
+            force[i] = f
+            ref_iu = np.flatnonzero(near[u_to_s])
+            ref = competition_penalty(force[u_to_s[ref_iu]], u_h2[ref_iu], cfg)
+            assert np.array_equal(iu, ref_iu)
+            assert np.array_equal(pen, ref), float(np.abs(pen - ref).max())
+            checked += int(np.count_nonzero(ref))
+    assert checked > 0  # the draws do feel forces
