@@ -159,6 +159,39 @@ def leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
     return out
 
 
+@numba.njit(cache=True)
+def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix: int, iy: int,
+                     l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
+                     u_to_l: NDArray[np.int64], legs: int, out: NDArray[np.int64]
+                     ) -> None:  # pragma: no cover - compiled
+    n_l = l_n.shape[0]
+    ax0, ay0 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
+    ax1, ay1 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
+    for c in range(n_l):
+        ax0[c], ay0[c] = ix + l_dx[c], iy + l_dy[c]
+        ax1[c], ay1[c] = ax0[c] + dirs[l_h2[c], 0], ay0[c] + dirs[l_h2[c], 1]
+    per_leg = np.zeros(n_l, dtype=np.int64)
+    _leg_conflicts(q, table, r, l_n, ax0, ay0, ax1, ay1, per_leg)
+    for u in range(u_n.shape[0]):
+        out[u] = per_leg[u_to_l[u]] if u_n[u] < legs else 0
+
+
+def combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix: int, iy: int,
+                    l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+                    l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
+                    u_to_l: NDArray[np.int64], legs: int) -> NDArray[np.int64]:
+    """:func:`leg_conflicts` of the planner's unique legs from start cell ``(ix, iy)`` (leg
+    ``l`` at depth ``l_n[l]`` from cell offset ``(l_dx, l_dy)`` along heading ``l_h2``, one
+    move of ``dirs`` (8, 2)), handed to the unique combos (``u_to_l`` (U,)): a combo at depth
+    ``u_n >= legs`` counts 0. Returns (U,) int64, the planner's numpy form's counts."""
+    out = np.zeros(u_n.shape[0], dtype=np.int64)
+    _combo_conflicts(np.ascontiguousarray(q, dtype=np.int64), np.ascontiguousarray(table),
+                     int(r), int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
+                     int(legs), out)
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the disk cache) every loop here now, on tiny arrays: the first
     call in a process otherwise pays numba's start-up (~0.3 s from the cache, a few seconds
@@ -176,6 +209,8 @@ def warm_up() -> None:
     claimed_cells(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
                   np.ones(1, dtype=np.int64), (2, 2), 0, 0, 2, np.zeros((1, 2), dtype=np.int64))
     z1 = np.zeros(1, dtype=np.int64)
+    combo_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0, 0, 0, z1,
+                    z1, z1, z1, np.zeros((8, 2), dtype=np.int64), z1, z1, 1)
     competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
                           np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
                           45.0, 1.0, 2.0, z1, z1, 0.5)

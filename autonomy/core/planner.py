@@ -578,10 +578,9 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         comp_u = ctx.comp_on_states(t, st)
         v = v + comp_u[t.comp_idx[idx]]
     if ctx.peer_legs is not None:  # on the unique legs too
-        lx0, ly0 = st.ix + t.l_dx, st.iy + t.l_dy
-        conf_l = ctx.peer_legs.conflicts(t.l_n, lx0, ly0, lx0 + grid.DIRS[t.l_h2, 0],
-                                         ly0 + grid.DIRS[t.l_h2, 1])
-        conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_l[t.u_to_l], 0)
+        conf_u = ctx.peer_legs.combo_conflicts(st.ix, st.iy, t.l_n, t.l_dx, t.l_dy, t.l_h2,
+                                               grid.DIRS, t.u_n, t.u_to_l,
+                                               int(ctx.cfg.separation_legs))
         v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w

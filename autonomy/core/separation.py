@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import leg_conflicts
+from autonomy.core.kernels import combo_conflicts, leg_conflicts
 
 #: cost of one planned leg too close to a peer's (far above any sum of index terms)
 SEPARATION_PENALTY = 1e6
@@ -82,6 +82,19 @@ class PeerLegs:
         out = leg_conflicts(self.q, table, r, nn, np.ravel(x0), np.ravel(y0), np.ravel(x1),
                             np.ravel(y1))
         return out.reshape(shape)
+
+    def combo_conflicts(self, ix: int, iy: int, l_n: NDArray[np.int64],
+                        l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+                        l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
+                        u_n: NDArray[np.int64], u_to_l: NDArray[np.int64],
+                        legs: int) -> NDArray[np.int64]:
+        """:meth:`conflicts` of the planner's unique legs from start cell ``(ix, iy)`` (leg
+        ``l``: depth ``l_n``, offset ``(l_dx, l_dy)``, heading ``l_h2``, moves ``dirs``),
+        handed to its unique combos ``u_to_l`` (U,), 0 at depths ``u_n >= legs``
+        (:func:`autonomy.core.kernels.combo_conflicts`). Returns (U,) int64."""
+        table, r = _conflict_table(round(self.clear_cells, 9))
+        return combo_conflicts(self.q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n,
+                               u_to_l, legs)
 
 
 @lru_cache(maxsize=8)

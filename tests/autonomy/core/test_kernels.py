@@ -216,3 +216,28 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
             assert np.array_equal(pen, ref), float(np.abs(pen - ref).max())
             checked += int(np.count_nonzero(ref))
     assert checked > 0  # the draws do feel forces
+
+
+def test_combo_conflicts_are_the_per_leg_counts_handed_to_the_combos() -> None:
+    """The planner's fused call against what it replaced: ``PeerLegs.conflicts`` of the
+    unique legs, then ``np.where(u_n < legs, conf_l[u_to_l], 0)``."""
+    from autonomy.core.grid import DIRS
+    from autonomy.core.separation import PeerLegs
+
+    rng = np.random.default_rng(13)
+    n_h = 6
+    for n_peers in (1, 4):
+        # the peers' planned cells: walks of one move per step, near the start cell
+        q = 20 + np.cumsum(rng.integers(-1, 2, size=(n_peers, n_h + 2, 2)), axis=1) \
+            - rng.integers(-2, 3, size=(n_peers, 1, 2))
+        legs = PeerLegs(np.ascontiguousarray(q, dtype=np.int64), 1.2)
+        n_l = 200
+        l_n, l_h2 = rng.integers(0, n_h, n_l), rng.integers(0, 8, n_l)
+        l_dx, l_dy = rng.integers(-3, 4, n_l), rng.integers(-3, 4, n_l)
+        u = 500
+        u_n, u_to_l = rng.integers(0, n_h, u), rng.integers(0, n_l, u)
+        got = legs.combo_conflicts(20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3)
+        lx0, ly0 = 20 + l_dx, 20 + l_dy
+        conf_l = legs.conflicts(l_n, lx0, ly0, lx0 + DIRS[l_h2, 0], ly0 + DIRS[l_h2, 1])
+        ref = np.where(u_n < 3, conf_l[u_to_l], 0)
+        assert np.array_equal(got, ref) and ref.sum() > 0
