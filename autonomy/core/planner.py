@@ -392,7 +392,7 @@ class _Context:
                coop_rep: NDArray[np.float64]) -> None:
         """The near peers' terms: their claimed cells folded into the gain maps (``info``,
         ``coop``, ``coop_rep`` (w, w)), the competition term's peers, the separation's legs."""
-        cfg, w = self.cfg, self.w
+        cfg = self.cfg
         nx, ny = self.shape
         rel = np.arange(-1, n_h + 1)
         # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
@@ -402,34 +402,28 @@ class _Context:
         after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
         ti = np.clip(after, 0, lens[:, None])
         st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
-        # claimed cells: the planned states at k+1 .. k+N that the plans still hold
-        claimed_seen, claimed_center = kernels.claimed_cells(st, after, lens, (nx, ny),
-                                                             self.x0, self.y0, w, self.offs)
+        # in one compiled call: the cells the plans claim at k+1 .. k+N (while the plans
+        # hold them) folded into the gain maps -- info counts a cell seen by no peer, a
+        # claimed cell's pheromone only repels -- and which peers can feel the competition
+        # force (a peer that can come within R: at depth n the UAV is at most n diagonal
+        # moves, n sqrt 2 cells, from its start; the all-peers rule's loose test: near
+        # enough at the start) and which legs can come within the clearance
+        clear = (cfg.min_separation_m + cfg.separation_margin_m) / cim.cell_m
+        info_p, coop_new, claimed_center, feels, keep = kernels.near_peer_terms(
+            st, after, lens, (nx, ny), self.x0, self.y0, self.offs, info, coop, coop_rep,
+            state.ix, state.iy, cim.cell_m, n_h, cfg.apf_range_m, cfg.peer_locality, clear)
         # the competition term's peers: the planned positions at steps k .. k+N-1
-        pxy = st[:, 1:n_h + 1, :2] * cim.cell_m  # (P, N, 2)
-        if cfg.peer_locality:  # a peer that can come within R: at depth n the UAV is at
-            # most n diagonal moves (n sqrt 2 cells) from its start
-            lim = cfg.apf_range_m + (np.arange(n_h) * math.sqrt(2.0) + 1e-6) * cim.cell_m
-            d = np.hypot(pxy[..., 0] - state.ix * cim.cell_m, pxy[..., 1] - state.iy
-                         * cim.cell_m)
-            feels = np.any(d <= lim, axis=1)
-        else:  # the loose test of the all-peers rule: near enough at the start
-            near = cfg.apf_range_m + 2.0 * n_h * 1.5 * cim.cell_m
-            feels = np.hypot(st[:, 1, 0] - state.ix, st[:, 1, 1] - state.iy) * cim.cell_m <= near
         uavs = np.array([pp.uav for pp in peer_plans], dtype=np.int64)[feels]
-        self.peer_xy = np.ascontiguousarray(pxy[feels], dtype=np.float64)
+        self.peer_xy = np.ascontiguousarray(st[feels, 1:n_h + 1, :2] * cim.cell_m,
+                                            dtype=np.float64)
         self.peer_h = np.ascontiguousarray(st[feels, 1:n_h + 1, 2])
         # same-state tie-break: the lower id yields to its right
         self.peer_side = np.where(uav < uavs, 1.0, -1.0).reshape(-1, 1)
-        legs = st[:, :, :2]
-        # info counts a cell seen by no peer; a claimed cell's pheromone only repels
-        self.info = np.where(claimed_seen, 0.0, info).ravel()
-        self.coop_new = np.where(claimed_center, coop_rep, coop).ravel()
+        self.info = info_p.ravel()
+        self.coop_new = coop_new.ravel()
         self.claimed_center = claimed_center.ravel()
-        self.peer_legs = PeerLegs.of_cells(
-            legs, (state.ix, state.iy), n_h, (cfg.min_separation_m + cfg.separation_margin_m)
-            / cim.cell_m)
-
+        self.peer_legs = PeerLegs(np.ascontiguousarray(st[keep, :, :2]), clear) \
+            if clear > 0 and keep.any() else None
 
     def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
         """Window ids of grid cells (x, y) that lie in the window (any shape)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -241,3 +243,46 @@ def test_combo_conflicts_are_the_per_leg_counts_handed_to_the_combos() -> None:
         conf_l = legs.conflicts(l_n, lx0, ly0, lx0 + DIRS[l_h2, 0], ly0 + DIRS[l_h2, 1])
         ref = np.where(u_n < 3, conf_l[u_to_l], 0)
         assert np.array_equal(got, ref) and ref.sum() > 0
+
+
+@pytest.mark.parametrize("locality", [True, False])
+def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
+    """The planner's fused near-peer set-up against what it replaced: ``claimed_cells`` and
+    two ``np.where`` on the gain maps, the competition peers' distance test, and
+    ``PeerLegs.of_cells``'s choice of legs."""
+    from autonomy.core.kernels import claimed_cells, near_peer_terms
+    from autonomy.core.separation import PeerLegs
+
+    rng = np.random.default_rng(14)
+    n_h, w, cell_m, apf_m = 6, 17, 1000.0, 3000.0
+    offs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+    ix, iy = 30, 30
+    x0, y0 = ix - w // 2, iy - w // 2
+    for n_peers in (1, 5, 12):
+        walk = np.cumsum(rng.integers(-1, 2, size=(n_peers, n_h + 2, 2)), axis=1)
+        start = rng.integers(-14, 15, size=(n_peers, 1, 2))
+        st = np.concatenate([ix + start + walk, rng.integers(0, 8, (n_peers, n_h + 2, 1))],
+                            axis=2).astype(np.int64)
+        lens = rng.integers(1, n_h + 1, n_peers)
+        after = rng.integers(-1, n_h + 2, size=(n_peers, n_h + 2))
+        info, coop, coop_rep = (rng.random((w, w)) for _ in range(3))
+        for clear in (0.0, 1.5):
+            got = near_peer_terms(st, after, lens, (60, 60), x0, y0, offs, info, coop,
+                                  coop_rep, ix, iy, cell_m, n_h, apf_m, locality, clear)
+            seen, center = claimed_cells(st, after, lens, (60, 60), x0, y0, w, offs)
+            pxy = st[:, 1:n_h + 1, :2] * cell_m
+            if locality:
+                lim = apf_m + (np.arange(n_h) * math.sqrt(2.0) + 1e-6) * cell_m
+                d = np.hypot(pxy[..., 0] - ix * cell_m, pxy[..., 1] - iy * cell_m)
+                feels = np.any(d <= lim, axis=1)
+            else:
+                near = apf_m + 2.0 * n_h * 1.5 * cell_m
+                feels = np.hypot(st[:, 1, 0] - ix, st[:, 1, 1] - iy) * cell_m <= near
+            legs = PeerLegs.of_cells(st[:, :, :2], (ix, iy), n_h, clear)
+            assert np.array_equal(got[0], np.where(seen, 0.0, info))
+            assert np.array_equal(got[1], np.where(center, coop_rep, coop))
+            assert np.array_equal(got[2], center) and np.array_equal(got[3], feels)
+            if legs is None:
+                assert not got[4].any()
+            else:
+                assert np.array_equal(st[got[4], :, :2], legs.q)
