@@ -567,15 +567,17 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
         # pheromone term: a cell the plan or a peer already passes over only repels
         v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
+    ci = t.comp_idx[idx] if ctx.peer_xy.shape[0] or ctx.peer_legs is not None else None
     if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0:
         # competition term on the unique (depth, state, move) combos
         comp_u = ctx.comp_on_states(t, st)
-        v = v + comp_u[t.comp_idx[idx]]
+        v = v + comp_u[ci]
     if ctx.peer_legs is not None:  # on the unique legs too
         conf_u = ctx.peer_legs.combo_conflicts(st.ix, st.iy, t.l_n, t.l_dx, t.l_dy, t.l_h2,
                                                grid.DIRS, t.u_n, t.u_to_l,
                                                int(ctx.cfg.separation_legs))
-        v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
+        if conf_u.any():  # subtracting 0.0 would leave v as it is, to the bit
+            v -= SEPARATION_PENALTY * conf_u[ci]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
     if ctx.terminal is not None:
