@@ -29,4 +29,8 @@ class ArduPilotNotFound(ArduPilotError):
 
 class SpeedupRefused(SitlError):
     """The machine cannot carry the swarm at the speedup asked for (the message names the
-    speedup it would carry)."""
+    speedup it would carry; ``carried``, when known, is that speedup)."""
+
+    def __init__(self, message: str, carried: float | None = None) -> None:
+        super().__init__(message)
+        self.carried = carried

@@ -44,7 +44,7 @@ from sitl_sim.ardupilot import (
     free_instance,
     param_file_text,
 )
-from sitl_sim.errors import SitlError
+from sitl_sim.errors import SitlError, SpeedupRefused
 from sitl_sim.launch.files import Home
 from sitl_sim.launch.ports import UavPorts
 from sitl_sim.launch.preflight import PreflightResult
@@ -171,15 +171,16 @@ def _interval(g: GroundStation, msg_id: int,
 
 
 def check_speedup(speedup: float, achieved: Sequence[float]) -> None:
-    """:class:`SitlError` when a vehicle ran below :data:`SPEEDUP_HELD` of ``speedup``,
-    naming it, what it ran at and the speedup to ask for instead."""
+    """:class:`~sitl_sim.errors.SpeedupRefused` when a vehicle ran below
+    :data:`SPEEDUP_HELD` of ``speedup``, naming it, what it ran at and the speedup to ask for
+    instead (its ``carried``)."""
     bad = [(k, a) for k, a in enumerate(achieved) if not a >= SPEEDUP_HELD * speedup]
     if bad:
         k, a = min(bad, key=lambda x: x[1] if math.isfinite(x[1]) else -1.0)
         fit = max(1.0, math.floor(0.8 * a)) if math.isfinite(a) else 1.0
         ran = f"ran at {a:.1f}x" if math.isfinite(a) else "sent no SYSTEM_TIME"
-        raise SitlError(f"speedup {speedup:g} cannot be held on this machine: vehicle{k} "
-                        f"{ran}; try --speedup {fit:g}")
+        raise SpeedupRefused(f"speedup {speedup:g} cannot be held on this machine: "
+                             f"vehicle{k} {ran}; try --speedup {fit:g}", carried=fit)
 
 
 #: the steps of one vehicle's preflight: (name, the command sent in it) -- a plane takes off

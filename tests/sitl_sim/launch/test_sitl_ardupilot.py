@@ -12,7 +12,6 @@ before anything is armed: that check needs only the binaries' start-up.
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from typing import Any
 import pytest
 from conftest import ardupilot_or_skip
 
-from sitl_sim.errors import SitlError
+from sitl_sim.errors import SpeedupRefused
 from sitl_sim.launch.ap_vehicles import check_speedup, free_base_port
 from sitl_sim.launch.config import SitlConfig
 from sitl_sim.launch.ports import free_port_block
@@ -58,11 +57,10 @@ tries)."""
         try:
             rep = _fly(str(binaries.directory), out, speedup)
             break
-        except SitlError as e:
-            held = re.search(r"cannot be held.*try --speedup (\d+)", str(e))
-            if held is None or attempt == 2:
+        except SpeedupRefused as e:
+            if e.carried is None or attempt == 2:
                 raise
-            speedup = float(held.group(1))
+            speedup = e.carried
             out = tmp_path_factory.mktemp("ap-copter-slower") / "out"
     yield rep, out, speedup
 
@@ -105,7 +103,8 @@ def test_the_swarm_clock_follows_the_vehicles(
 
 
 def test_a_speedup_that_is_not_held_is_refused_naming_the_vehicle() -> None:
-    with pytest.raises(SitlError, match=r"speedup 40 cannot be held.*vehicle1 ran at "
-                                        r"17\.0x; try --speedup 13"):
+    with pytest.raises(SpeedupRefused, match=r"speedup 40 cannot be held.*vehicle1 ran at "
+                                             r"17\.0x; try --speedup 13") as refused:
         check_speedup(40.0, [39.0, 17.0, 38.0])
+    assert refused.value.carried == 13
     check_speedup(10.0, [9.9, 10.02, 8.6])  # 86 %: held
