@@ -197,10 +197,10 @@ def _near_peer_terms(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDAr
                      nx: int, ny: int, x0: int, y0: int, offs: NDArray[np.int64],
                      info: NDArray[np.float64], coop: NDArray[np.float64],
                      coop_rep: NDArray[np.float64], ix: int, iy: int, cell_m: float,
-                     n_h: int, apf_range_m: float, locality: bool, clear_cells: float,
+                     n_h: int, apf_range_m: float, locality: bool,
                      info_out: NDArray[np.float64], coop_new: NDArray[np.float64],
-                     center: NDArray[np.bool_], feels: NDArray[np.bool_],
-                     keep: NDArray[np.bool_]) -> None:  # pragma: no cover - compiled
+                     center: NDArray[np.bool_], feels: NDArray[np.bool_]
+                     ) -> None:  # pragma: no cover - compiled
     w = info.shape[0]
     seen = np.zeros((w, w), dtype=np.bool_)
     _claimed(st, after, lens, nx, ny, x0, y0, offs, seen, center)
@@ -223,48 +223,65 @@ def _near_peer_terms(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDAr
             near = apf_range_m + 2.0 * n_h * 1.5 * cell_m
             f = np.hypot(float(st[p, 1, 0] - ix), float(st[p, 1, 1] - iy)) * cell_m <= near
         feels[p] = f
+
+
+@numba.njit(cache=True)
+def _legs_near(cells: NDArray[np.int64], ix: int, iy: int, clear_cells: float,
+               keep: NDArray[np.bool_]) -> None:  # pragma: no cover - compiled
+    r2 = np.sqrt(2.0)
+    for p in range(cells.shape[0]):
         k = False
-        if clear_cells > 0:
-            for m in range(st.shape[1] - 1):
-                reach = (max(m, 1) + 1) * r2 + clear_cells + 1e-9
-                d0 = np.hypot(float(st[p, m, 0] - ix), float(st[p, m, 1] - iy))
-                d1 = np.hypot(float(st[p, m + 1, 0] - ix), float(st[p, m + 1, 1] - iy))
-                if min(d0, d1) <= reach:
-                    k = True
+        for m in range(cells.shape[1] - 1):
+            reach = (max(m, 1) + 1) * r2 + clear_cells + 1e-9
+            d0 = np.hypot(float(cells[p, m, 0] - ix), float(cells[p, m, 1] - iy))
+            d1 = np.hypot(float(cells[p, m + 1, 0] - ix), float(cells[p, m + 1, 1] - iy))
+            if min(d0, d1) <= reach:
+                k = True
         keep[p] = k
+
+
+def legs_near(cells: NDArray[np.int64], at: tuple[int, int],
+              clear_cells: float) -> NDArray[np.bool_]:
+    """Which peers' legs can come within ``clear_cells`` of a UAV's legs from cell ``at``
+    (``cells`` (P, N + 2, >= 2) int, the peers' planned cells at steps k-1 .. k+N): peer leg
+    ``m`` (cells m -> m + 1) meets own legs n >= max(m - 1, 0), which lie within max(m, 1)
+    moves of ``at`` (a move is at most sqrt 2 cells), so it can only come within the
+    clearance if an end of it is within ``(max(m, 1) + 1) sqrt 2 + clear_cells``. (P,)."""
+    keep = np.zeros(cells.shape[0], dtype=np.bool_)
+    _legs_near(np.ascontiguousarray(cells, dtype=np.int64), int(at[0]), int(at[1]),
+               float(clear_cells), keep)
+    return keep
 
 
 def near_peer_terms(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDArray[np.int64],
                     shape: tuple[int, int], x0: int, y0: int, offs: NDArray[np.int64],
                     info: NDArray[np.float64], coop: NDArray[np.float64],
                     coop_rep: NDArray[np.float64], ix: int, iy: int, cell_m: float, n_h: int,
-                    apf_range_m: float, locality: bool, clear_cells: float
+                    apf_range_m: float, locality: bool
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
-                               NDArray[np.bool_], NDArray[np.bool_]]:
+                               NDArray[np.bool_]]:
     """The planner's near-peer set-up in one call, from the peers' planned states ``st``
     (P, N + 2, 3; steps k-1 .. k+N) around the UAV's start cell ``(ix, iy)`` and the
     window's gain maps ``info``, ``coop``, ``coop_rep`` (w, w) whose cell (0, 0) is grid cell
-    ``(x0, y0)``: ``(info_out, coop_new, center, feels, keep)`` -- ``info`` with the cells
+    ``(x0, y0)``: ``(info_out, coop_new, center, feels)`` -- ``info`` with the cells
     the peers' footprints claim (:func:`claimed_cells`) set to 0, ``coop`` with the cells
     they fly over taking ``coop_rep``'s value, those cells (w, w), the peers that can feel
     the competition force within the horizon (``locality``: some planned position at depth
     n within ``apf_range_m + (n sqrt 2 + 1e-6) cell_m`` of the start, else the loose
-    all-peers test), and the peers whose legs can come within ``clear_cells`` of the UAV's
-    (``PeerLegs.of_cells``; none when ``clear_cells <= 0``). The planner's numpy forms'
-    values, the same expressions in the same order."""
+    all-peers test). The planner's numpy forms' values, the same expressions in the same
+    order."""
     w = info.shape[0]
     info_out, coop_new = np.empty((w, w)), np.empty((w, w))
     center = np.zeros((w, w), dtype=np.bool_)
     n_p = st.shape[0]
-    feels, keep = np.zeros(n_p, dtype=np.bool_), np.zeros(n_p, dtype=np.bool_)
+    feels = np.zeros(n_p, dtype=np.bool_)
     _near_peer_terms(np.ascontiguousarray(st, dtype=np.int64),
                      np.ascontiguousarray(after, dtype=np.int64),
                      np.ascontiguousarray(lens, dtype=np.int64), int(shape[0]), int(shape[1]),
                      int(x0), int(y0), np.ascontiguousarray(offs, dtype=np.int64), info, coop,
                      coop_rep, int(ix), int(iy), float(cell_m), int(n_h), float(apf_range_m),
-                     bool(locality), float(clear_cells), info_out, coop_new, center, feels,
-                     keep)
-    return info_out, coop_new, center, feels, keep
+                     bool(locality), info_out, coop_new, center, feels)
+    return info_out, coop_new, center, feels
 
 
 def warm_up() -> None:
@@ -289,7 +306,8 @@ def warm_up() -> None:
         near_peer_terms(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
                         np.ones(1, dtype=np.int64), (2, 2), 0, 0,
                         np.zeros((1, 2), dtype=np.int64), z2, z2, z2, 0, 0, 1.0, 1, 1.0,
-                        locality, 1.0)
+                        locality)
+    legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
     combo_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0, 0, 0, z1,
                     z1, z1, z1, np.zeros((8, 2), dtype=np.int64), z1, z1, 1)
     competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),

@@ -407,11 +407,10 @@ class _Context:
         # claimed cell's pheromone only repels -- and which peers can feel the competition
         # force (a peer that can come within R: at depth n the UAV is at most n diagonal
         # moves, n sqrt 2 cells, from its start; the all-peers rule's loose test: near
-        # enough at the start) and which legs can come within the clearance
-        clear = (cfg.min_separation_m + cfg.separation_margin_m) / cim.cell_m
-        info_p, coop_new, claimed_center, feels, keep = kernels.near_peer_terms(
+        # enough at the start)
+        info_p, coop_new, claimed_center, feels = kernels.near_peer_terms(
             st, after, lens, (nx, ny), self.x0, self.y0, self.offs, info, coop, coop_rep,
-            state.ix, state.iy, cim.cell_m, n_h, cfg.apf_range_m, cfg.peer_locality, clear)
+            state.ix, state.iy, cim.cell_m, n_h, cfg.apf_range_m, cfg.peer_locality)
         # the competition term's peers: the planned positions at steps k .. k+N-1
         uavs = np.array([pp.uav for pp in peer_plans], dtype=np.int64)[feels]
         self.peer_xy = np.ascontiguousarray(st[feels, 1:n_h + 1, :2] * cim.cell_m,
@@ -422,8 +421,9 @@ class _Context:
         self.info = info_p.ravel()
         self.coop_new = coop_new.ravel()
         self.claimed_center = claimed_center.ravel()
-        self.peer_legs = PeerLegs(np.ascontiguousarray(st[keep, :, :2]), clear) \
-            if clear > 0 and keep.any() else None
+        self.peer_legs = PeerLegs.of_cells(
+            st[:, :, :2], (state.ix, state.iy), n_h, (cfg.min_separation_m
+                                                      + cfg.separation_margin_m) / cim.cell_m)
 
     def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
         """Window ids of grid cells (x, y) that lie in the window (any shape)."""

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import combo_conflicts, leg_conflicts
+from autonomy.core.kernels import combo_conflicts, leg_conflicts, legs_near
 
 #: cost of one planned leg too close to a peer's (far above any sum of index terms)
 SEPARATION_PENALTY = 1e6
@@ -57,15 +57,8 @@ class PeerLegs:
         k-1 .. k+N."""
         if clear_cells <= 0 or cells.shape[0] == 0:
             return None
-        # Peer leg m (cells m -> m + 1) meets own legs n >= max(m - 1, 0), which lie within
-        # max(m, 1) moves of ``at`` (a move is at most sqrt 2 cells): it can only come within
-        # the clearance if an end of it is within max(m, 1) sqrt 2 + sqrt 2 + clearance.
         c = np.asarray(cells, dtype=np.int64)
-        d = np.hypot((c[..., 0] - at[0]).astype(np.float64), (c[..., 1] - at[1]).astype(
-            np.float64))
-        m = np.arange(max(c.shape[1] - 1, 0))
-        reach = (np.maximum(m, 1) + 1) * math.sqrt(2.0) + clear_cells + 1e-9
-        keep = np.any(np.minimum(d[:, :-1], d[:, 1:]) <= reach, axis=1)
+        keep = legs_near(c, at, clear_cells)  # the peers whose legs can come that close
         if not keep.any():
             return None
         return cls(np.ascontiguousarray(c[keep]), clear_cells)

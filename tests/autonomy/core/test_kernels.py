@@ -249,8 +249,8 @@ def test_combo_conflicts_are_the_per_leg_counts_handed_to_the_combos() -> None:
 def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
     """The planner's fused near-peer set-up against what it replaced: ``claimed_cells`` and
     two ``np.where`` on the gain maps, the competition peers' distance test, and
-    ``PeerLegs.of_cells``'s choice of legs."""
-    from autonomy.core.kernels import claimed_cells, near_peer_terms
+    ``PeerLegs.of_cells``'s choice of legs (:func:`legs_near`)."""
+    from autonomy.core.kernels import claimed_cells, legs_near, near_peer_terms
     from autonomy.core.separation import PeerLegs
 
     rng = np.random.default_rng(14)
@@ -268,7 +268,7 @@ def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
         info, coop, coop_rep = (rng.random((w, w)) for _ in range(3))
         for clear in (0.0, 1.5):
             got = near_peer_terms(st, after, lens, (60, 60), x0, y0, offs, info, coop,
-                                  coop_rep, ix, iy, cell_m, n_h, apf_m, locality, clear)
+                                  coop_rep, ix, iy, cell_m, n_h, apf_m, locality)
             seen, center = claimed_cells(st, after, lens, (60, 60), x0, y0, w, offs)
             pxy = st[:, 1:n_h + 1, :2] * cell_m
             if locality:
@@ -278,11 +278,18 @@ def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
             else:
                 near = apf_m + 2.0 * n_h * 1.5 * cell_m
                 feels = np.hypot(st[:, 1, 0] - ix, st[:, 1, 1] - iy) * cell_m <= near
+            # PeerLegs.of_cells's rule as numpy: an end of leg m within (max(m, 1) + 1)
+            # sqrt 2 + clear of the start
+            d = np.hypot((st[..., 0] - ix).astype(float), (st[..., 1] - iy).astype(float))
+            m = np.arange(n_h + 1)
+            reach = (np.maximum(m, 1) + 1) * math.sqrt(2.0) + clear + 1e-9
+            keep = np.any(np.minimum(d[:, :-1], d[:, 1:]) <= reach, axis=1)
+            assert np.array_equal(legs_near(st[:, :, :2], (ix, iy), clear), keep)
             legs = PeerLegs.of_cells(st[:, :, :2], (ix, iy), n_h, clear)
             assert np.array_equal(got[0], np.where(seen, 0.0, info))
             assert np.array_equal(got[1], np.where(center, coop_rep, coop))
             assert np.array_equal(got[2], center) and np.array_equal(got[3], feels)
-            if legs is None:
-                assert not got[4].any()
+            if clear <= 0 or not keep.any():
+                assert legs is None
             else:
-                assert np.array_equal(st[got[4], :, :2], legs.q)
+                assert legs is not None and np.array_equal(st[keep, :, :2], legs.q)
