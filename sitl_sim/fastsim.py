@@ -43,7 +43,7 @@ from autonomy.core.baselines import make_method
 from autonomy.core.cim import CIM
 from autonomy.core.confirmed import Confirmation
 from autonomy.core.observations import Observations
-from autonomy.core.planner import Plan, UavState
+from autonomy.core.planner import PeerTable, Plan, UavState
 from protocol.mission import ScenarioConfig, entry_cells
 from protocol.search import SearchConfig
 from sitl_sim.truth.draw import make_world
@@ -162,11 +162,11 @@ def run(
         score.close_step(k)
         # 2. fuse into the team map
         confirmations.extend(cim.observe(reading.obs, complete=True))
-        # 3. plan, Jacobi-style against the peers' previous plans shifted to step k
-        peers_all = {j: p.shifted() for j, p in plans.items()}
+        # 3. plan, Jacobi-style against the peers' previous plans shifted to step k: one
+        # table for every UAV (a UAV's own plan in it is ignored)
+        peers = PeerTable({j: p.shifted() for j, p in plans.items()})
         new_plans: dict[int, Plan] = {}
         for i, s in enumerate(states):
-            peers = {j: p for j, p in peers_all.items() if j != i}
             c0, t0 = time.thread_time(), time.perf_counter()
             p = m.decide(cim, i, s, peers)
             decision_s[k * n_u + i] = time.perf_counter() - t0

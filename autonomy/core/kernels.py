@@ -165,31 +165,100 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix:
                      l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                      u_to_l: NDArray[np.int64], legs: int, out: NDArray[np.int64]
                      ) -> None:  # pragma: no cover - compiled
-    n_l = l_n.shape[0]
+    # only the legs at depths < legs: a combo's leg is at the combo's depth, and the combos
+    # at depths >= legs count 0
+    n_l = 0
+    for c in range(l_n.shape[0]):
+        if l_n[c] < legs:
+            n_l += 1
+    sel, nn = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
     ax0, ay0 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
     ax1, ay1 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
-    for c in range(n_l):
-        ax0[c], ay0[c] = ix + l_dx[c], iy + l_dy[c]
-        ax1[c], ay1[c] = ax0[c] + dirs[l_h2[c], 0], ay0[c] + dirs[l_h2[c], 1]
-    per_leg = np.zeros(n_l, dtype=np.int64)
-    _leg_conflicts(q, table, r, l_n, ax0, ay0, ax1, ay1, per_leg)
+    a = 0
+    for c in range(l_n.shape[0]):
+        if l_n[c] >= legs:
+            continue
+        sel[a], nn[a] = c, l_n[c]
+        ax0[a], ay0[a] = ix + l_dx[c], iy + l_dy[c]
+        ax1[a], ay1[a] = ax0[a] + dirs[l_h2[c], 0], ay0[a] + dirs[l_h2[c], 1]
+        a += 1
+    counts = np.zeros(n_l, dtype=np.int64)
+    _leg_conflicts(q, table, r, nn, ax0, ay0, ax1, ay1, counts)
+    per_leg = np.zeros(l_n.shape[0], dtype=np.int64)
+    for a in range(n_l):
+        per_leg[sel[a]] = counts[a]
     for u in range(u_n.shape[0]):
         out[u] = per_leg[u_to_l[u]] if u_n[u] < legs else 0
 
 
-def combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix: int, iy: int,
+@numba.njit(cache=True)
+def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
+                    comp_idx: NDArray[np.int64], with_comp: bool, iu: NDArray[np.int64],
+                    pen: NDArray[np.float64], w_comp: float, q: NDArray[np.int64],
+                    table: NDArray[np.bool_], r: int, ix: int, iy: int,
                     l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
-                    u_to_l: NDArray[np.int64], legs: int) -> NDArray[np.int64]:
-    """:func:`leg_conflicts` of the planner's unique legs from start cell ``(ix, iy)`` (leg
-    ``l`` at depth ``l_n[l]`` from cell offset ``(l_dx, l_dy)`` along heading ``l_h2``, one
-    move of ``dirs`` (8, 2)), handed to the unique combos (``u_to_l`` (U,)): a combo at depth
-    ``u_n >= legs`` counts 0. Returns (U,) int64, the planner's numpy form's counts."""
-    out = np.zeros(u_n.shape[0], dtype=np.int64)
-    _combo_conflicts(np.ascontiguousarray(q, dtype=np.int64), np.ascontiguousarray(table),
-                     int(r), int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
-                     int(legs), out)
-    return out
+                    u_to_l: NDArray[np.int64], legs: int, penalty: float
+                    ) -> None:  # pragma: no cover - compiled
+    n_r, n_h = v.shape
+    n_u = u_n.shape[0]
+    if with_comp:
+        comp_u = np.zeros(n_u)
+        for c in range(iu.shape[0]):
+            comp_u[iu[c]] = w_comp * pen[c]
+        for a in range(n_r):
+            s = idx[a]
+            for n in range(n_h):
+                v[a, n] = v[a, n] + comp_u[comp_idx[s, n]]
+    if q.shape[0] == 0:
+        return
+    conf = np.zeros(n_u, dtype=np.int64)
+    _combo_conflicts(q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, legs, conf)
+    hit = False
+    for u in range(n_u):
+        if conf[u] != 0:
+            hit = True
+            break
+    if not hit:  # subtracting 0.0 would leave v as it is, to the bit
+        return
+    for a in range(n_r):
+        s = idx[a]
+        for n in range(n_h):
+            v[a, n] = v[a, n] - penalty * conf[comp_idx[s, n]]
+
+
+# add_peer_terms's stand-ins for "no competition" and "no legs", of the types the planner
+# hands it (the conflict table is read-only there): one compiled form serves both
+_NO_INTS = np.zeros(0, dtype=np.int64)
+_NO_FLOATS = np.zeros(0)
+_NO_LEGS = np.zeros((0, 2, 2), dtype=np.int64)
+_NO_TABLE = np.zeros(1, dtype=np.bool_)
+_NO_TABLE.setflags(write=False)
+
+
+def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
+                   comp_idx: NDArray[np.int64], comp: tuple[NDArray[np.int64],
+                                                           NDArray[np.float64], float] | None,
+                   legs: tuple[NDArray[np.int64], NDArray[np.bool_], int] | None,
+                   ix: int, iy: int, l_n: NDArray[np.int64], l_dx: NDArray[np.int64],
+                   l_dy: NDArray[np.int64], l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
+                   u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], n_legs: int,
+                   penalty: float) -> None:
+    """The planner's peer terms added to the step values ``v`` (R, N) float64, in place, of
+    the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
+    with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
+    the combos ``iu`` (:func:`competition_penalties`) and 0 elsewhere; then, with ``legs =
+    (q, table, r)`` (:class:`autonomy.core.separation.PeerLegs`'s cells and conflict
+    table), ``v - penalty * conf_u[ci]`` where ``conf_u`` (U,) counts the conflicts of the
+    unique legs from start cell ``(ix, iy)`` (leg ``l`` at depth ``l_n[l]`` from cell offset
+    ``(l_dx, l_dy)`` along heading ``l_h2``, one move of ``dirs`` (8, 2); :func:`leg_conflicts`)
+    handed to the combos (``u_to_l`` (U,)), 0 at depths ``u_n >= n_legs``; skipped when all
+    are 0. The planner's numpy form's values, to the bit."""
+    iu, pen, w = comp if comp is not None else (_NO_INTS, _NO_FLOATS, 0.0)
+    q, table, r = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0)
+    _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table, int(r),
+                    int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, int(n_legs),
+                    float(penalty))
 
 
 @numba.njit(cache=True)
@@ -253,42 +322,163 @@ def legs_near(cells: NDArray[np.int64], at: tuple[int, int],
     return keep
 
 
-def near_peer_terms(st: NDArray[np.int64], after: NDArray[np.int64], lens: NDArray[np.int64],
-                    shape: tuple[int, int], x0: int, y0: int, offs: NDArray[np.int64],
-                    info: NDArray[np.float64], coop: NDArray[np.float64],
-                    coop_rep: NDArray[np.float64], ix: int, iy: int, cell_m: float, n_h: int,
-                    apf_range_m: float, locality: bool
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
-                               NDArray[np.bool_]]:
-    """The planner's near-peer set-up in one call, from the peers' planned states ``st``
-    (P, N + 2, 3; steps k-1 .. k+N) around the UAV's start cell ``(ix, iy)`` and the
-    window's gain maps ``info``, ``coop``, ``coop_rep`` (w, w) whose cell (0, 0) is grid cell
-    ``(x0, y0)``: ``(info_out, coop_new, center, feels)`` -- ``info`` with the cells
-    the peers' footprints claim (:func:`claimed_cells`) set to 0, ``coop`` with the cells
-    they fly over taking ``coop_rep``'s value, those cells (w, w), the peers that can feel
-    the competition force within the horizon (``locality``: some planned position at depth
-    n within ``apf_range_m + (n sqrt 2 + 1e-6) cell_m`` of the start, else the loose
-    all-peers test). The planner's numpy forms' values, the same expressions in the same
-    order."""
+@numba.njit(cache=True)
+def _near_rows(ids: NDArray[np.int64], lens: NDArray[np.int64], tracks: NDArray[np.int64],
+               uav: int, ix: int, iy: int, reach: float, locality: bool,
+               rows: NDArray[np.int64]) -> int:  # pragma: no cover - compiled
+    n = 0
+    for p in range(ids.shape[0]):
+        if ids[p] == uav:
+            continue
+        if locality:
+            x0 = x1 = tracks[p, 0, 0]
+            y0 = y1 = tracks[p, 0, 1]
+            for m in range(1, lens[p] + 1):
+                x0, x1 = min(x0, tracks[p, m, 0]), max(x1, tracks[p, m, 0])
+                y0, y1 = min(y0, tracks[p, m, 1]), max(y1, tracks[p, m, 1])
+            if not (x0 - reach <= ix <= x1 + reach and y0 - reach <= iy <= y1 + reach):
+                continue
+        rows[n] = p
+        n += 1
+    return n
+
+
+def near_rows(ids: NDArray[np.int64], lens: NDArray[np.int64], tracks: NDArray[np.int64],
+              uav: int, at: tuple[int, int], reach_cells: float,
+              locality: bool) -> NDArray[np.int64]:
+    """The rows of a peer table (``ids`` (P,) UAV ids, ``lens`` (P,) moves per plan,
+    ``tracks`` (P, L + 1, 3) the plans' states, :class:`autonomy.core.planner.PeerTable`)
+    that a decision of ``uav`` at cell ``at`` weighs, in the table's order: every row but
+    ``uav``'s own, and with ``locality`` only those whose plan's bounding box (its states
+    ``tracks[p, :lens[p] + 1]``) comes within ``reach_cells`` of ``at`` in both axes -- the
+    rule of :func:`autonomy.core.planner.near_peer_plans`. (R,) int64."""
+    rows = np.empty(ids.shape[0], dtype=np.int64)
+    n = _near_rows(ids, lens, tracks, int(uav), int(at[0]), int(at[1]), float(reach_cells),
+                   bool(locality), rows)
+    return rows[:n]
+
+
+@numba.njit(cache=True)
+def _peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray[np.int64],
+                  tracks: NDArray[np.int64], rows: NDArray[np.int64], uav: int, k: int,
+                  nx: int, ny: int, x0: int, y0: int, offs: NDArray[np.int64],
+                  info: NDArray[np.float64], coop: NDArray[np.float64],
+                  coop_rep: NDArray[np.float64], ix: int, iy: int, cell_m: float, n_h: int,
+                  apf_range_m: float, locality: bool, clear_cells: float
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
+                             NDArray[np.float64], NDArray[np.int64], NDArray[np.float64],
+                             NDArray[np.int64]]:  # pragma: no cover - compiled
+    n_p = rows.shape[0]
+    st = np.empty((n_p, n_h + 2, 3), dtype=np.int64)
+    after = np.empty((n_p, n_h + 2), dtype=np.int64)
+    ln = np.empty(n_p, dtype=np.int64)
+    for a in range(n_p):
+        p = rows[a]
+        ln[a] = lens[p]
+        for m in range(n_h + 2):
+            t = k + m - 1 - steps[p]
+            after[a, m] = t
+            ti = min(max(t, 0), lens[p])
+            for c in range(3):
+                st[a, m, c] = tracks[p, ti, c]
     w = info.shape[0]
     info_out, coop_new = np.empty((w, w)), np.empty((w, w))
     center = np.zeros((w, w), dtype=np.bool_)
-    n_p = st.shape[0]
     feels = np.zeros(n_p, dtype=np.bool_)
-    _near_peer_terms(np.ascontiguousarray(st, dtype=np.int64),
-                     np.ascontiguousarray(after, dtype=np.int64),
-                     np.ascontiguousarray(lens, dtype=np.int64), int(shape[0]), int(shape[1]),
-                     int(x0), int(y0), np.ascontiguousarray(offs, dtype=np.int64), info, coop,
-                     coop_rep, int(ix), int(iy), float(cell_m), int(n_h), float(apf_range_m),
-                     bool(locality), info_out, coop_new, center, feels)
-    return info_out, coop_new, center, feels
+    _near_peer_terms(st, after, ln, nx, ny, x0, y0, offs, info, coop, coop_rep, ix, iy,
+                     cell_m, n_h, apf_range_m, locality, info_out, coop_new, center, feels)
+    n_f = 0
+    for a in range(n_p):
+        if feels[a]:
+            n_f += 1
+    peer_xy = np.empty((n_f, n_h, 2))
+    peer_h = np.empty((n_f, n_h), dtype=np.int64)
+    side = np.empty(n_f)
+    f = 0
+    for a in range(n_p):
+        if not feels[a]:
+            continue
+        for m in range(n_h):
+            peer_xy[f, m, 0] = float(st[a, m + 1, 0]) * cell_m
+            peer_xy[f, m, 1] = float(st[a, m + 1, 1]) * cell_m
+            peer_h[f, m] = st[a, m + 1, 2]
+        side[f] = 1.0 if uav < ids[rows[a]] else -1.0
+        f += 1
+    keep = np.zeros(n_p, dtype=np.bool_)
+    if clear_cells > 0:
+        _legs_near(st, ix, iy, clear_cells, keep)
+    n_q = 0
+    for a in range(n_p):
+        if keep[a]:
+            n_q += 1
+    q = np.empty((n_q, n_h + 2, 2), dtype=np.int64)
+    c = 0
+    for a in range(n_p):
+        if keep[a]:
+            for m in range(n_h + 2):
+                q[c, m, 0] = st[a, m, 0]
+                q[c, m, 1] = st[a, m, 1]
+            c += 1
+    return info_out, coop_new, center, peer_xy, peer_h, side, q
+
+
+def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray[np.int64],
+                 tracks: NDArray[np.int64], rows: NDArray[np.int64], uav: int, k: int,
+                 shape: tuple[int, int], x0: int, y0: int, offs: NDArray[np.int64],
+                 info: NDArray[np.float64], coop: NDArray[np.float64],
+                 coop_rep: NDArray[np.float64], at: tuple[int, int], cell_m: float, n_h: int,
+                 apf_range_m: float, locality: bool, clear_cells: float
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
+                            NDArray[np.float64], NDArray[np.int64], NDArray[np.float64],
+                            NDArray[np.int64]]:
+    """The planner's near-peer set-up at decision step ``k`` in one call, from the peer
+    table's ``rows`` (:func:`near_rows`; ``ids``, ``steps``, ``lens``, ``tracks`` as there)
+    around the UAV's start cell ``at``: each row's planned states at steps k-1 .. k+N,
+    ``tracks[p, clip(k + m - 1 - steps[p], 0, lens[p])]`` (``st`` (R, N + 2, 3)), and from
+    them
+
+    * ``info_out``, ``coop_new``, ``center`` (w, w): the window's gain maps ``info``,
+      ``coop``, ``coop_rep`` (w, w; cell (0, 0) is grid cell ``(x0, y0)``) with the cells the
+      peers' footprints claim (:func:`claimed_cells`) set to 0 in ``info``, the cells they fly
+      over taking ``coop_rep``'s value in ``coop``, and those cells;
+    * ``peer_xy`` (F, N, 2) metres and ``peer_h`` (F, N): the planned positions and headings
+      at steps k+1 .. k+N of the F rows that can feel the competition force (``locality``:
+      some planned position at depth n within ``apf_range_m + (n sqrt 2 + 1e-6) cell_m`` of
+      the start; else the loose all-peers test, the position at k+1 within ``apf_range_m + 3
+      N cell_m``), and ``side`` (F,) their same-cell tie-break (+1 where ``uav`` is the lower
+      id, else -1);
+    * ``q`` (Q, N + 2, 2): the planned cells of the rows whose legs can come within
+      ``clear_cells`` (:func:`legs_near`; none when ``clear_cells <= 0``).
+
+    Boolean marks, integer copies and the planner's numpy expressions in their order, so
+    the same values as its numpy forms (``tests/autonomy/core/test_kernels.py``)."""
+    def c(a: NDArray) -> NDArray[np.int64]:
+        return np.ascontiguousarray(a, dtype=np.int64)
+
+    return _peer_context(c(ids), c(steps), c(lens), c(tracks), c(rows), int(uav), int(k),
+                         int(shape[0]), int(shape[1]), int(x0), int(y0), c(offs),
+                         np.ascontiguousarray(info, dtype=np.float64),
+                         np.ascontiguousarray(coop, dtype=np.float64),
+                         np.ascontiguousarray(coop_rep, dtype=np.float64), int(at[0]),
+                         int(at[1]), float(cell_m), int(n_h), float(apf_range_m),
+                         bool(locality), float(clear_cells))
+
+
+def _read_only(a: NDArray) -> NDArray:
+    """A read-only copy of ``a``: numba compiles a separate form for read-only arrays, and
+    the planner hands its cached tables and peer tables over read-only."""
+    out = np.array(a)
+    out.setflags(write=False)
+    return out
 
 
 def warm_up() -> None:
-    """Compile (or load from the disk cache) every loop here now, on tiny arrays: the first
-    call in a process otherwise pays numba's start-up (~0.3 s from the cache, a few seconds
-    to compile) inside a decision step."""
-    h = np.array([0.25, 0.5, 0.25])
+    """Compile (or load from the disk cache) every loop here now, on tiny arrays of the types
+    the search core hands them (read-only where its cached tables are): the first call in a
+    process otherwise pays numba's start-up (~0.3 s from the cache, a few seconds to
+    compile) inside a decision step."""
+    ro = _read_only
+    h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
     spread8(np.ones((2, 2)), 0.5, 0.1)
     leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0,
@@ -302,17 +492,18 @@ def warm_up() -> None:
                   np.ones(1, dtype=np.int64), (2, 2), 0, 0, 2, np.zeros((1, 2), dtype=np.int64))
     z1 = np.zeros(1, dtype=np.int64)
     z2 = np.zeros((2, 2))
-    for locality in (True, False):
-        near_peer_terms(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
-                        np.ones(1, dtype=np.int64), (2, 2), 0, 0,
-                        np.zeros((1, 2), dtype=np.int64), z2, z2, z2, 0, 0, 1.0, 1, 1.0,
-                        locality)
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
-    combo_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0, 0, 0, z1,
-                    z1, z1, z1, np.zeros((8, 2), dtype=np.int64), z1, z1, 1)
+    for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0)):
+        add_peer_terms(np.zeros((1, 1)), z1, ro(np.zeros((1, 1), dtype=np.int64)),
+                       (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
+                       np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)
+    table = (ro(z1), ro(z1), ro(z1), ro(np.zeros((1, 2, 3), dtype=np.int64)))
+    near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
+    peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,
+                 z2, (0, 0), 1.0, 1, 1.0, True, 1.0)
     competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
                           np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
-                          45.0, 1.0, 2.0, z1, z1, 0.5)
+                          45.0, 1.0, 2.0, ro(z1), z1, 0.5)
 
 
 @numba.njit(cache=True)
@@ -454,12 +645,12 @@ def _penalty_args(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray
                   side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
                   cos_sector: float, heading_deg: float, k: float, k_coll: float,
                   u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
-                  ) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                  ) -> tuple[NDArray[np.int64],
                              NDArray[np.float64]]:  # pragma: no cover - compiled
     """Pass 2 of :func:`competition_penalties`: the forces on the near states (as
     :func:`_comp_sum`), then, per combo whose state is near (``iu``), the arguments of eq.
-    32's two exponentials: ``gamma0 |F| cos(beta/2)`` (0 where ``|F| = 0``) and
-    ``gamma0 |F|``."""
+    32's two exponentials, ``args`` (2, len(iu)): ``gamma0 |F| cos(beta/2)`` (0 where
+    ``|F| = 0``) and ``gamma0 |F|``."""
     hj = np.empty((pk.size, i.size), dtype=np.int64)
     for a in range(pk.size):
         for b in range(i.size):
@@ -478,8 +669,7 @@ def _penalty_args(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray
         if slot[u_to_s[u]] >= 0:
             n_u += 1
     iu = np.empty(n_u, dtype=np.int64)
-    a_move = np.empty(n_u)
-    a_max = np.empty(n_u)
+    args = np.empty((2, n_u))  # eq. 32's arguments: along the move, and the most
     c = 0
     for u in range(u_to_s.shape[0]):
         b = slot[u_to_s[u]]
@@ -496,10 +686,10 @@ def _penalty_args(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray
         else:
             half = 0.0
         iu[c] = u
-        a_move[c] = gamma0 * mag * half
-        a_max[c] = gamma0 * mag
+        args[0, c] = gamma0 * mag * half
+        args[1, c] = gamma0 * mag
         c += 1
-    return iu, a_move, a_max
+    return iu, args
 
 
 def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
@@ -522,11 +712,12 @@ def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArr
     if i.size == 0:
         return i, np.zeros(0)
     e = np.exp(-decay_per_m * rho)
-    iu, a_move, a_max = _penalty_args(
+    iu, args = _penalty_args(
         rel, rho, e, i, pk, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
         heading_deg, k, k_coll, u_to_s, u_h2, gamma0)
-    return iu, np.exp(a_move) - np.exp(a_max)
+    ex = np.exp(args)
+    return iu, ex[0] - ex[1]
 
 
 @numba.njit(cache=True)

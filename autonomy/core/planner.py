@@ -53,7 +53,10 @@ default): those whose plan's bounding box (:attr:`Plan.box`) comes within
 :func:`peer_reach_cells` of the start -- a peer farther away claims no cell the plan can
 see, exerts no force on it and has no leg near its legs, so leaving it out gives the same
 plan, and a decision's cost follows the number of peers near the UAV, not the swarm's size.
-``peer_locality = False`` processes every peer (the all-peers rule, for comparisons).
+``peer_locality = False`` processes every peer (the all-peers rule, for comparisons). The
+peers come as a :class:`PeerTable` (their plans' states in arrays, built once per step for
+every UAV) or any mapping, which is turned into one; the near ones are found, and their
+states read, in one compiled pass, so no Python work is done per peer.
 
 Where the work is done: on the square window of cells the horizon can reach around the
 start cell (half-width ``window_radius(N, r) = N + r``), not on the grid, with the
@@ -71,7 +74,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
@@ -167,6 +170,50 @@ class Plan:
         t = self.track
         lo, hi = t[:, :2].min(axis=0), t[:, :2].max(axis=0)
         return int(lo[0]), int(hi[0]), int(lo[1]), int(hi[1])
+
+
+class PeerTable(Mapping[int, Plan]):
+    """The peers' latest plans by UAV id, a read-only mapping, with every plan's states
+    gathered into arrays once: ``ids`` (P,) the UAV ids ascending, ``steps`` (P,) and
+    ``lens`` (P,) each plan's :attr:`Plan.step` and length, ``tracks`` (P, L + 1, 3) each
+    plan's :attr:`Plan.track` (L the longest plan; a shorter track's last state repeats
+    past its end). Built in O(P); a decision then finds its near peers and reads their
+    states in one compiled pass over the arrays (:func:`autonomy.core.kernels.near_rows`),
+    with no Python work per peer. Build one per step and hand it to every UAV's decision:
+    :func:`plan` ignores a UAV's own plan in it. Any other mapping given to :func:`plan`
+    is turned into one per call."""
+
+    def __init__(self, plans: Mapping[int, Plan]) -> None:
+        self._plans = {int(u): plans[u] for u in sorted(plans)}
+        for u, p in self._plans.items():
+            if p.uav != u:
+                raise PlanningError(f"peer table: the plan under id {u} is UAV {p.uav}'s")
+        n_p = len(self._plans)
+        longest = max((len(p) for p in self._plans.values()), default=0)
+        self.ids = np.fromiter(self._plans, dtype=np.int64, count=n_p)
+        self.steps = np.array([p.step for p in self._plans.values()], dtype=np.int64)
+        self.lens = np.array([len(p) for p in self._plans.values()], dtype=np.int64)
+        self.tracks = np.empty((n_p, longest + 1, 3), dtype=np.int64)
+        for row, p in enumerate(self._plans.values()):
+            t = p.track
+            self.tracks[row, :t.shape[0]] = t
+            self.tracks[row, t.shape[0]:] = t[-1]
+        for a in (self.ids, self.steps, self.lens, self.tracks):
+            a.setflags(write=False)
+
+    @classmethod
+    def of(cls, peers: Mapping[int, Plan]) -> PeerTable:
+        """``peers`` itself if it is a table, else a table of it."""
+        return peers if isinstance(peers, PeerTable) else cls(peers)
+
+    def __getitem__(self, uav: int) -> Plan:
+        return self._plans[uav]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._plans)
+
+    def __len__(self) -> int:
+        return len(self._plans)
 
 
 @lru_cache(maxsize=16)
@@ -316,7 +363,9 @@ def near_peer_plans(uav: int, state: UavState, peers: Mapping[int, Plan],
     """The plans of ``peers`` (by UAV id, not ``uav``'s own) whose bounding box
     (:attr:`Plan.box`, every state the plan gives) comes within ``reach_cells`` of
     ``state``'s cell in both axes: the peers the planner weighs (the locality rule; the
-    others' terms are all 0). Cost O(len(peers)) box tests."""
+    others' terms are all 0). Cost O(len(peers)) box tests in Python; the planner applies
+    the same rule to a :class:`PeerTable` in one compiled pass
+    (:func:`autonomy.core.kernels.near_rows`)."""
     out = []
     x, y = state.ix, state.iy
     for k in sorted(peers):
@@ -365,20 +414,18 @@ class _Context:
             tw = np.zeros((w, w))
             tw[loc] = cfg.terminal_weight * cim.relative_mass(cfg.terminal_sigma_cells)[win]
             self.terminal = tw.ravel()
-        if cfg.peer_locality:
-            peer_plans = near_peer_plans(uav, state, peers, peer_reach_cells(cfg, n_h,
-                                                                             cim.cell_m))
-        else:
-            peer_plans = [peers[k] for k in sorted(peers) if k != uav]
-        self.n_peers = len(peer_plans)
+        table = PeerTable.of(peers)
+        rows = kernels.near_rows(table.ids, table.lens, table.tracks, uav, (state.ix, state.iy),
+                                 peer_reach_cells(cfg, n_h, cim.cell_m), cfg.peer_locality)
+        self.n_peers = int(rows.shape[0])
         self.coop_rep = coop_rep.ravel()
         self.coop = coop.ravel()
         self.peer_legs: PeerLegs | None = None
         self.peer_xy = np.zeros((0, n_h, 2))
         self.peer_h = np.zeros((0, n_h), dtype=np.int64)
         self.peer_side = np.zeros((0, 1))
-        if peer_plans:
-            self._peers(cim, uav, state, peer_plans, n_h, info, coop, coop_rep)
+        if self.n_peers:
+            self._peers(cim, uav, state, table, rows, n_h, info, coop, coop_rep)
         else:
             self.info = info.ravel()
             self.coop_new = self.coop
@@ -387,62 +434,51 @@ class _Context:
         # coop_new (the same sums as the general path's)
         self.gain2 = np.concatenate([self.coop_rep, self.info + self.coop_new])
 
-    def _peers(self, cim: CIM, uav: int, state: UavState, peer_plans: list[Plan], n_h: int,
-               info: NDArray[np.float64], coop: NDArray[np.float64],
-               coop_rep: NDArray[np.float64]) -> None:
-        """The near peers' terms: their claimed cells folded into the gain maps (``info``,
-        ``coop``, ``coop_rep`` (w, w)), the competition term's peers, the separation's legs."""
+    def _peers(self, cim: CIM, uav: int, state: UavState, table: PeerTable,
+               rows: NDArray[np.int64], n_h: int, info: NDArray[np.float64],
+               coop: NDArray[np.float64], coop_rep: NDArray[np.float64]) -> None:
+        """The near peers' terms (the table's ``rows``), in one compiled call
+        (:func:`autonomy.core.kernels.peer_context`): their states at steps k-1 .. k+N
+        (``track[clip(k + m - pp.step, 0, N_pp)]``); the cells the plans claim at k+1 .. k+N
+        (while the plans hold them) folded into the gain maps ``info``, ``coop``,
+        ``coop_rep`` (w, w) -- info counts a cell seen by no peer, a claimed cell's
+        pheromone only repels; the competition term's peers (a peer that can come within R:
+        at depth n the UAV is at most n diagonal moves, n sqrt 2 cells, from its start; the
+        all-peers rule's loose test: near enough at the start) with their planned positions
+        at steps k .. k+N-1 and the same-state tie-break (the lower id yields to its
+        right); and the separation's legs (:meth:`PeerLegs.of_cells`'s choice)."""
         cfg = self.cfg
-        nx, ny = self.shape
-        rel = np.arange(-1, n_h + 1)
-        # every peer's states at steps k-1 .. k+N (k = cim.step), (P, N + 2, 3):
-        # track[clip(k + m - pp.step, 0, N_pp)]
-        lens = np.array([len(pp) for pp in peer_plans], dtype=np.int64)
-        steps = np.array([pp.step for pp in peer_plans], dtype=np.int64)
-        after = cim.step + rel[None, :] - steps[:, None]  # (P, N + 2) moves into each plan
-        ti = np.clip(after, 0, lens[:, None])
-        st = np.stack([pp.track[t] for pp, t in zip(peer_plans, ti, strict=True)])
-        # in one compiled call: the cells the plans claim at k+1 .. k+N (while the plans
-        # hold them) folded into the gain maps -- info counts a cell seen by no peer, a
-        # claimed cell's pheromone only repels -- and which peers can feel the competition
-        # force (a peer that can come within R: at depth n the UAV is at most n diagonal
-        # moves, n sqrt 2 cells, from its start; the all-peers rule's loose test: near
-        # enough at the start)
-        info_p, coop_new, claimed_center, feels = kernels.near_peer_terms(
-            st, after, lens, (nx, ny), self.x0, self.y0, self.offs, info, coop, coop_rep,
-            state.ix, state.iy, cim.cell_m, n_h, cfg.apf_range_m, cfg.peer_locality)
-        # the competition term's peers: the planned positions at steps k .. k+N-1
-        uavs = np.array([pp.uav for pp in peer_plans], dtype=np.int64)[feels]
-        self.peer_xy = np.ascontiguousarray(st[feels, 1:n_h + 1, :2] * cim.cell_m,
-                                            dtype=np.float64)
-        self.peer_h = np.ascontiguousarray(st[feels, 1:n_h + 1, 2])
-        # same-state tie-break: the lower id yields to its right
-        self.peer_side = np.where(uav < uavs, 1.0, -1.0).reshape(-1, 1)
+        clear = (cfg.min_separation_m + cfg.separation_margin_m) / cim.cell_m
+        info_p, coop_new, claimed_center, self.peer_xy, self.peer_h, side, q = \
+            kernels.peer_context(table.ids, table.steps, table.lens, table.tracks, rows, uav,
+                                 cim.step, self.shape, self.x0, self.y0, self.offs, info, coop,
+                                 coop_rep, (state.ix, state.iy), cim.cell_m, n_h,
+                                 cfg.apf_range_m, cfg.peer_locality, clear)
+        self.peer_side = side.reshape(-1, 1)
         self.info = info_p.ravel()
         self.coop_new = coop_new.ravel()
         self.claimed_center = claimed_center.ravel()
-        self.peer_legs = PeerLegs.of_cells(
-            st[:, :, :2], (state.ix, state.iy), n_h, (cfg.min_separation_m
-                                                      + cfg.separation_margin_m) / cim.cell_m)
+        if q.shape[0]:
+            self.peer_legs = PeerLegs(q, clear)
 
     def window_ids(self, x: NDArray, y: NDArray) -> NDArray[np.int64]:
         """Window ids of grid cells (x, y) that lie in the window (any shape)."""
         return (x - self.x0) * self.w + (y - self.y0)
 
-    def comp_on_states(self, t: _Tables, st: UavState) -> NDArray[np.float64]:
-        """:meth:`comp_value` of the table's combos (U,), the force computed once per unique
-        state (``t.s_*``) and valued per combo's move: the same values."""
-        out = np.zeros(t.u_n.shape)
-        if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
-            return out
+    def comp_on_states(self, t: _Tables,
+                       st: UavState) -> tuple[NDArray[np.int64], NDArray[np.float64], float]:
+        """The competition term of the table's unique combos as ``(iu, pen, w)``: the combos
+        ``iu`` whose state lies within R of a peer, eq. 32's penalty ``pen`` of each
+        (:func:`autonomy.core.kernels.competition_penalties`, the force computed once per
+        unique state and valued per combo's move) and the weight ``w``; the term is ``w
+        pen`` there and 0 at the other combos (:meth:`comp_value`'s values)."""
         cfg = self.cfg
         iu, pen = kernels.competition_penalties(
             st.ix, st.iy, t.s_dx, t.s_dy, t.s_n, t.s_h, self.cell_m, self.peer_xy,
             self.peer_h, self.peer_side[:, 0], UNIT_DIRS, cfg.apf_range_m,
             cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k, cfg.apf_k_collision,
             t.u_to_s, t.u_h2, cfg.apf_gamma0)
-        out[iu] = self.w_comp * pen
-        return out
+        return iu, pen, self.w_comp
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
@@ -567,17 +603,15 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
         # pheromone term: a cell the plan or a peer already passes over only repels
         v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
-    ci = t.comp_idx[idx] if ctx.peer_xy.shape[0] or ctx.peer_legs is not None else None
-    if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0:
-        # competition term on the unique (depth, state, move) combos
-        comp_u = ctx.comp_on_states(t, st)
-        v = v + comp_u[ci]
-    if ctx.peer_legs is not None:  # on the unique legs too
-        conf_u = ctx.peer_legs.combo_conflicts(st.ix, st.iy, t.l_n, t.l_dx, t.l_dy, t.l_h2,
-                                               grid.DIRS, t.u_n, t.u_to_l,
-                                               int(ctx.cfg.separation_legs))
-        if conf_u.any():  # subtracting 0.0 would leave v as it is, to the bit
-            v -= SEPARATION_PENALTY * conf_u[ci]
+    comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None
+    legs = ctx.peer_legs
+    if comp is not None or legs is not None:
+        # the competition term on the unique (depth, state, move) combos, the separation on
+        # the unique legs, added to the sequences' steps in one compiled pass
+        kernels.add_peer_terms(v, idx, t.comp_idx, comp,
+                               None if legs is None else (legs.q, *legs.table()), st.ix, st.iy,
+                               t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l,
+                               int(ctx.cfg.separation_legs), SEPARATION_PENALTY)
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
     score = v @ w
     if ctx.terminal is not None:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import combo_conflicts, leg_conflicts, legs_near
+from autonomy.core.kernels import leg_conflicts, legs_near
 
 #: cost of one planned leg too close to a peer's (far above any sum of index terms)
 SEPARATION_PENALTY = 1e6
@@ -69,25 +69,18 @@ class PeerLegs:
         move apart; arrays of one shape, ``n`` broadcast to it) with the peers' legs of
         depths n-1, n and n+1: a look-up of :func:`_conflict_table` by the two legs'
         moves and their relative start (compiled: :func:`autonomy.core.kernels.leg_conflicts`)."""
-        table, r = _conflict_table(round(self.clear_cells, 9))
+        table, r = self.table()
         shape = np.shape(x0)
         nn = np.ravel(np.broadcast_to(np.asarray(n), shape))
         out = leg_conflicts(self.q, table, r, nn, np.ravel(x0), np.ravel(y0), np.ravel(x1),
                             np.ravel(y1))
         return out.reshape(shape)
 
-    def combo_conflicts(self, ix: int, iy: int, l_n: NDArray[np.int64],
-                        l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
-                        l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
-                        u_n: NDArray[np.int64], u_to_l: NDArray[np.int64],
-                        legs: int) -> NDArray[np.int64]:
-        """:meth:`conflicts` of the planner's unique legs from start cell ``(ix, iy)`` (leg
-        ``l``: depth ``l_n``, offset ``(l_dx, l_dy)``, heading ``l_h2``, moves ``dirs``),
-        handed to its unique combos ``u_to_l`` (U,), 0 at depths ``u_n >= legs``
-        (:func:`autonomy.core.kernels.combo_conflicts`). Returns (U,) int64."""
-        table, r = _conflict_table(round(self.clear_cells, 9))
-        return combo_conflicts(self.q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n,
-                               u_to_l, legs)
+    def table(self) -> tuple[NDArray[np.bool_], int]:
+        """The conflict table of this clearance and its half-width ``r``
+        (:func:`_conflict_table`), for the planner's compiled pass
+        (:func:`autonomy.core.kernels.add_peer_terms`)."""
+        return _conflict_table(round(self.clear_cells, 9))
 
 
 @lru_cache(maxsize=8)

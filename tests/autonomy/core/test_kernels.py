@@ -9,6 +9,7 @@ import pytest
 from scipy import ndimage
 
 from autonomy.core.kernels import separable_reflect, spread8
+from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel
 from protocol.mission import resolve_mission
 
@@ -220,55 +221,104 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
     assert checked > 0  # the draws do feel forces
 
 
-def test_combo_conflicts_are_the_per_leg_counts_handed_to_the_combos() -> None:
-    """The planner's fused call against what it replaced: ``PeerLegs.conflicts`` of the
-    unique legs, then ``np.where(u_n < legs, conf_l[u_to_l], 0)``."""
+def test_add_peer_terms_is_the_planners_numpy_form() -> None:
+    """The planner's fused pass against what it replaced: the competition term scattered to
+    the combos and gathered per sequence step (``v + comp_u[comp_idx[idx]]``), then the
+    conflicts of ``PeerLegs.conflicts`` on the unique legs handed to the combos
+    (``np.where(u_n < legs, conf_l[u_to_l], 0)``) and subtracted, ``penalty`` each."""
     from autonomy.core.grid import DIRS
+    from autonomy.core.kernels import add_peer_terms
     from autonomy.core.separation import PeerLegs
 
     rng = np.random.default_rng(13)
-    n_h = 6
+    n_h, n_l, u, s = 6, 200, 500, 300
+    hits = 0
     for n_peers in (1, 4):
         # the peers' planned cells: walks of one move per step, near the start cell
         q = 20 + np.cumsum(rng.integers(-1, 2, size=(n_peers, n_h + 2, 2)), axis=1) \
             - rng.integers(-2, 3, size=(n_peers, 1, 2))
         legs = PeerLegs(np.ascontiguousarray(q, dtype=np.int64), 1.2)
-        n_l = 200
         l_n, l_h2 = rng.integers(0, n_h, n_l), rng.integers(0, 8, n_l)
         l_dx, l_dy = rng.integers(-3, 4, n_l), rng.integers(-3, 4, n_l)
-        u = 500
-        u_n, u_to_l = rng.integers(0, n_h, u), rng.integers(0, n_l, u)
-        got = legs.combo_conflicts(20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3)
+        # a combo's leg is at the combo's depth
+        u_to_l = rng.integers(0, n_l, u)
+        u_n = l_n[u_to_l]
+        comp_idx = rng.integers(0, u, size=(s, n_h))
+        idx = np.sort(rng.choice(s, 250, replace=False))
+        iu = np.sort(rng.choice(u, 90, replace=False))
+        pen = -rng.random(90)
+        v0 = rng.normal(size=(idx.size, n_h))
         lx0, ly0 = 20 + l_dx, 20 + l_dy
         conf_l = legs.conflicts(l_n, lx0, ly0, lx0 + DIRS[l_h2, 0], ly0 + DIRS[l_h2, 1])
-        ref = np.where(u_n < 3, conf_l[u_to_l], 0)
-        assert np.array_equal(got, ref) and ref.sum() > 0
+        conf_u = np.where(u_n < 3, conf_l[u_to_l], 0)
+        comp_u = np.zeros(u)
+        comp_u[iu] = 0.7 * pen
+        ci = comp_idx[idx]
+        for comp, with_legs in ((None, True), ((iu, pen, 0.7), False), ((iu, pen, 0.7), True)):
+            ref = v0 + comp_u[ci] if comp is not None else v0.copy()
+            if with_legs and conf_u.any():
+                ref -= 1e6 * conf_u[ci]
+            got = v0.copy()
+            add_peer_terms(got, idx, comp_idx, comp, (legs.q, *legs.table()) if with_legs
+                           else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6)
+            assert np.array_equal(got, ref)
+        hits += int(conf_u.sum())
+    assert hits > 0  # the draws do conflict
+
+
+def _plan_walk(rng: np.random.Generator, uav: int, step: int, start: tuple[int, int],
+               n_moves: int) -> Plan:
+    """A peer's plan: a walk of ``n_moves`` moves of one cell from ``start``."""
+    cells = np.asarray(start) + np.cumsum(rng.integers(-1, 2, size=(n_moves, 2)), axis=0)
+    return Plan(uav=uav, step=step, start=UavState(int(start[0]), int(start[1]),
+                                                    int(rng.integers(0, 8))),
+                moves=rng.integers(-1, 2, n_moves), cells=cells.astype(np.int64),
+                headings=rng.integers(0, 8, n_moves))
 
 
 @pytest.mark.parametrize("locality", [True, False])
-def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
-    """The planner's fused near-peer set-up against what it replaced: ``claimed_cells`` and
-    two ``np.where`` on the gain maps, the competition peers' distance test, and
-    ``PeerLegs.of_cells``'s choice of legs (:func:`legs_near`)."""
-    from autonomy.core.kernels import claimed_cells, legs_near, near_peer_terms
-    from autonomy.core.separation import PeerLegs
+def test_peer_context_is_the_planners_numpy_forms(locality: bool) -> None:
+    """The planner's near-peer set-up, from a :class:`PeerTable`, against the Python and
+    numpy forms it replaced: the peers chosen (:func:`near_peer_plans`, every other peer
+    without the locality rule), their states gathered from the plans
+    (``track[clip(k + m - step, 0, len)]``), ``claimed_cells`` and two ``np.where`` on the
+    gain maps, the competition peers' distance test with their positions, headings and
+    tie-break, and ``PeerLegs.of_cells``'s choice of legs (:func:`legs_near`)."""
+    from autonomy.core.kernels import claimed_cells, legs_near, near_rows, peer_context
+    from autonomy.core.planner import PeerTable, near_peer_plans
 
     rng = np.random.default_rng(14)
-    n_h, w, cell_m, apf_m = 6, 17, 1000.0, 3000.0
+    n_h, w, cell_m, apf_m, k = 6, 17, 1000.0, 3000.0, 40
     offs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
-    ix, iy = 30, 30
+    ix, iy, me = 30, 30, 5
     x0, y0 = ix - w // 2, iy - w // 2
-    for n_peers in (1, 5, 12):
-        walk = np.cumsum(rng.integers(-1, 2, size=(n_peers, n_h + 2, 2)), axis=1)
-        start = rng.integers(-14, 15, size=(n_peers, 1, 2))
-        st = np.concatenate([ix + start + walk, rng.integers(0, 8, (n_peers, n_h + 2, 1))],
-                            axis=2).astype(np.int64)
-        lens = rng.integers(1, n_h + 1, n_peers)
-        after = rng.integers(-1, n_h + 2, size=(n_peers, n_h + 2))
+    reach = 13.0
+    seen_counts = np.zeros(4, dtype=np.int64)  # left out, chosen, feeling the force, legs kept
+    for n_peers in (1, 6, 14):
+        plans = {}
+        for u in rng.choice([u for u in range(20) if u != me], n_peers, replace=False):
+            start = (ix + int(rng.integers(-22, 23)), iy + int(rng.integers(-22, 23)))
+            plans[int(u)] = _plan_walk(rng, int(u), k - int(rng.integers(0, 4)), start,
+                                       int(rng.integers(0, n_h + 1)))
+        plans[me] = _plan_walk(rng, me, k, (ix, iy), n_h)  # its own plan: left out
+        table = PeerTable(plans)
+        rows = near_rows(table.ids, table.lens, table.tracks, me, (ix, iy), reach, locality)
+        chosen = (near_peer_plans(me, UavState(ix, iy, 0), plans, reach) if locality
+                  else [plans[u] for u in sorted(plans) if u != me])
+        assert [int(table.ids[r]) for r in rows] == [p.uav for p in chosen]
+        seen_counts[:2] += (n_peers - len(chosen), len(chosen))
+        if not chosen:
+            continue
+        rel = np.arange(-1, n_h + 1)
+        after = k + rel[None, :] - np.array([p.step for p in chosen])[:, None]
+        lens = np.array([len(p) for p in chosen])
+        st = np.stack([p.track[t] for p, t in
+                       zip(chosen, np.clip(after, 0, lens[:, None]), strict=True)])
         info, coop, coop_rep = (rng.random((w, w)) for _ in range(3))
         for clear in (0.0, 1.5):
-            got = near_peer_terms(st, after, lens, (60, 60), x0, y0, offs, info, coop,
-                                  coop_rep, ix, iy, cell_m, n_h, apf_m, locality)
+            got = peer_context(table.ids, table.steps, table.lens, table.tracks, rows, me, k,
+                               (60, 60), x0, y0, offs, info, coop, coop_rep, (ix, iy), cell_m,
+                               n_h, apf_m, locality, clear)
             seen, center = claimed_cells(st, after, lens, (60, 60), x0, y0, w, offs)
             pxy = st[:, 1:n_h + 1, :2] * cell_m
             if locality:
@@ -282,14 +332,17 @@ def test_near_peer_terms_are_the_planners_numpy_forms(locality: bool) -> None:
             # sqrt 2 + clear of the start
             d = np.hypot((st[..., 0] - ix).astype(float), (st[..., 1] - iy).astype(float))
             m = np.arange(n_h + 1)
-            reach = (np.maximum(m, 1) + 1) * math.sqrt(2.0) + clear + 1e-9
-            keep = np.any(np.minimum(d[:, :-1], d[:, 1:]) <= reach, axis=1)
-            assert np.array_equal(legs_near(st[:, :, :2], (ix, iy), clear), keep)
-            legs = PeerLegs.of_cells(st[:, :, :2], (ix, iy), n_h, clear)
+            lim_l = (np.maximum(m, 1) + 1) * math.sqrt(2.0) + clear + 1e-9
+            keep = np.any(np.minimum(d[:, :-1], d[:, 1:]) <= lim_l, axis=1) & (clear > 0)
+            if clear > 0:
+                assert np.array_equal(legs_near(st[:, :, :2], (ix, iy), clear), keep)
+            uavs = np.array([p.uav for p in chosen])[feels]
             assert np.array_equal(got[0], np.where(seen, 0.0, info))
             assert np.array_equal(got[1], np.where(center, coop_rep, coop))
-            assert np.array_equal(got[2], center) and np.array_equal(got[3], feels)
-            if clear <= 0 or not keep.any():
-                assert legs is None
-            else:
-                assert legs is not None and np.array_equal(st[keep, :, :2], legs.q)
+            assert np.array_equal(got[2], center)
+            assert np.array_equal(got[3], pxy[feels])
+            assert np.array_equal(got[4], st[feels, 1:n_h + 1, 2])
+            assert np.array_equal(got[5], np.where(me < uavs, 1.0, -1.0))
+            assert np.array_equal(got[6], st[keep, :, :2])
+            seen_counts[2:] += (int(feels.sum()), int(keep.sum()))
+    assert np.all(seen_counts[1:] > 0) and (seen_counts[0] > 0) == locality
