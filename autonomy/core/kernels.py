@@ -165,28 +165,59 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix:
                      l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                      u_to_l: NDArray[np.int64], legs: int, out: NDArray[np.int64]
                      ) -> None:  # pragma: no cover - compiled
-    # only the legs at depths < legs: a combo's leg is at the combo's depth, and the combos
-    # at depths >= legs count 0
-    n_l = 0
+    n_peers, n_q = q.shape[0], q.shape[1]
+    w = 2 * r + 1
+    depths = 0
     for c in range(l_n.shape[0]):
-        if l_n[c] < legs:
-            n_l += 1
-    sel, nn = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
-    ax0, ay0 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
-    ax1, ay1 = np.empty(n_l, dtype=np.int64), np.empty(n_l, dtype=np.int64)
-    a = 0
-    for c in range(l_n.shape[0]):
-        if l_n[c] >= legs:
-            continue
-        sel[a], nn[a] = c, l_n[c]
-        ax0[a], ay0[a] = ix + l_dx[c], iy + l_dy[c]
-        ax1[a], ay1[a] = ax0[a] + dirs[l_h2[c], 0], ay0[a] + dirs[l_h2[c], 1]
-        a += 1
-    counts = np.zeros(n_l, dtype=np.int64)
-    _leg_conflicts(q, table, r, nn, ax0, ay0, ax1, ay1, counts)
+        depths = max(depths, l_n[c] + 1)
+    # per own depth n, the peer legs (m, p) that _leg_conflicts tests (m = clip(n + o, 0,
+    # n_q - 2), o = 0 .. 2) and that can pass the table's window test: an own leg at depth n
+    # starts within n cells of (ix, iy) in each axis, so a peer leg starting farther than
+    # r + n from it in an axis fails the test for every such leg
+    cand_m = np.empty((depths, 3 * n_peers), dtype=np.int64)
+    cand_p = np.empty((depths, 3 * n_peers), dtype=np.int64)
+    n_cand = np.zeros(depths, dtype=np.int64)
+    for n in range(depths):
+        for o in range(3):
+            m = min(max(n + o, 0), n_q - 2)
+            for p in range(n_peers):
+                if abs(ix - q[p, m, 0]) <= r + n and abs(iy - q[p, m, 1]) <= r + n:
+                    cand_m[n, n_cand[n]] = m
+                    cand_p[n, n_cand[n]] = p
+                    n_cand[n] += 1
+    # then per own leg start (the planner's legs come sorted by depth and start, so a start's
+    # legs follow each other), the candidates whose start is within r of it in both axes:
+    # the window test; the legs from that start only look up the table for those
+    fm = np.empty(3 * n_peers, dtype=np.int64)
+    fp = np.empty(3 * n_peers, dtype=np.int64)
+    n_f = 0
+    at_n, at_x, at_y = -1, 0, 0
     per_leg = np.zeros(l_n.shape[0], dtype=np.int64)
-    for a in range(n_l):
-        per_leg[sel[a]] = counts[a]
+    for c in range(l_n.shape[0]):
+        n = l_n[c]
+        if n >= legs:  # a combo's leg is at the combo's depth: these count 0
+            continue
+        ax0, ay0 = ix + l_dx[c], iy + l_dy[c]
+        if n != at_n or ax0 != at_x or ay0 != at_y:
+            at_n, at_x, at_y = n, ax0, ay0
+            n_f = 0
+            for j in range(n_cand[n]):
+                p, m = cand_p[n, j], cand_m[n, j]
+                rx = ax0 - q[p, m, 0] + r
+                ry = ay0 - q[p, m, 1] + r
+                if 0 <= rx < w and 0 <= ry < w:
+                    fm[n_f], fp[n_f] = m, p
+                    n_f += 1
+        mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
+        count = 0
+        for j in range(n_f):  # _leg_conflicts's look-up
+            p, m = fp[j], fm[j]
+            bx0, by0 = q[p, m, 0], q[p, m, 1]
+            i = ((mv + (q[p, m + 1, 0] - bx0 + 1) * 3 + (q[p, m + 1, 1] - by0 + 1)) * w
+                 + ax0 - bx0 + r) * w + ay0 - by0 + r
+            if table[i]:
+                count += 1
+        per_leg[c] = count
     for u in range(u_n.shape[0]):
         out[u] = per_leg[u_to_l[u]] if u_n[u] < legs else 0
 
@@ -521,43 +552,84 @@ def _comp_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
 
 
 @numba.njit(cache=True)
-def _comp_rel(pos: NDArray[np.float64], n: NDArray[np.int64], idx: NDArray[np.int64],
-              peer_xy: NDArray[np.float64], pk: NDArray[np.int64],
-              rel: NDArray[np.float64], rho: NDArray[np.float64]
-              ) -> None:  # pragma: no cover - compiled
-    for a in range(pk.shape[0]):
-        p = pk[a]
-        for b in range(idx.shape[0]):
-            s = idx[b]
-            rx = pos[s, 0] - peer_xy[p, n[s], 0]
-            ry = pos[s, 1] - peer_xy[p, n[s], 1]
-            rel[a, b, 0] = rx
-            rel[a, b, 1] = ry
-            rho[a, b] = np.hypot(rx, ry)
+def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray[np.float64],
+                r2: float, neg_decay: float
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                           NDArray[np.float64], NDArray[np.float64],
+                           NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Pass 1 of the competition force on states ``pos`` (S, 2) at depths ``n`` (S,): the
+    states within range of a peer (``i`` (B,), squared distance below ``r2``), and for each
+    the pairs with the peers within range of one of them (``peer_in``) that are not surely
+    out of range (squared distance below ``r2 (1 + 1e-12)``; the others' terms are exactly
+    0, as their distance is at least the range), in the peers' order: state ``b``'s pairs
+    are ``start[b] .. start[b + 1]`` of ``pa`` (L,) the peer, ``rel`` (L, 2) the offset
+    state - peer, ``rho`` (L,) its length and ``arg`` (L,) ``neg_decay * rho``."""
+    n_s, n_p = pos.shape[0], peer_xy.shape[0]
+    near = np.zeros(n_s, dtype=np.bool_)
+    peer_in = np.zeros(n_p, dtype=np.bool_)
+    _comp_pairs(pos, n, peer_xy, r2, near, peer_in)
+    i = np.flatnonzero(near)
+    lim = r2 * (1.0 + 1e-12)
+    n_l = 0
+    for b in range(i.size):
+        s = i[b]
+        for a in range(n_p):
+            if peer_in[a]:
+                dx = pos[s, 0] - peer_xy[a, n[s], 0]
+                dy = pos[s, 1] - peer_xy[a, n[s], 1]
+                if dx**2 + dy**2 < lim:
+                    n_l += 1
+    start = np.empty(i.size + 1, dtype=np.int64)
+    pa = np.empty(n_l, dtype=np.int64)
+    rel = np.empty((n_l, 2))
+    rho, arg = np.empty(n_l), np.empty(n_l)
+    c = 0
+    for b in range(i.size):
+        s = i[b]
+        start[b] = c
+        for a in range(n_p):
+            if peer_in[a]:
+                dx = pos[s, 0] - peer_xy[a, n[s], 0]
+                dy = pos[s, 1] - peer_xy[a, n[s], 1]
+                if dx**2 + dy**2 < lim:
+                    pa[c] = a
+                    rel[c, 0], rel[c, 1] = dx, dy
+                    rho[c] = np.hypot(dx, dy)
+                    arg[c] = neg_decay * rho[c]
+                    c += 1
+    start[i.size] = c
+    return i, start, pa, rel, rho, arg
 
 
 @numba.njit(cache=True)
-def _comp_sum(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
-              hi: NDArray[np.int64], hj: NDArray[np.int64], side: NDArray[np.float64],
-              units: NDArray[np.float64], range_m: float, cos_sector: float,
-              heading_deg: float, k: float, k_coll: float, out: NDArray[np.float64]
-              ) -> None:  # pragma: no cover - compiled
-    n_p, n_s = rho.shape
-    for b in range(n_s):
-        h = hi[b] % 8
-        ux, uy = units[h, 0], units[h, 1]
+def _pair_forces(i: NDArray[np.int64], start: NDArray[np.int64], pa: NDArray[np.int64],
+                 rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
+                 n: NDArray[np.int64], h: NDArray[np.int64], peer_h: NDArray[np.int64],
+                 side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
+                 cos_sector: float, heading_deg: float, k: float, k_coll: float
+                 ) -> NDArray[np.float64]:  # pragma: no cover - compiled
+    """Pass 2: eqs. 30-31's force (B, 2) on each near state ``i[b]`` (heading ``h[i[b]]``,
+    depth ``n[i[b]]``), summed over its pairs of :func:`_live_pairs` in the peers' order,
+    ``e`` (L,) the pairs' ``exp(-decay rho)``."""
+    out = np.zeros((i.size, 2))
+    for b in range(i.size):
+        hb, nb = h[i[b]], n[i[b]]
+        hh = hb % 8
+        ux, uy = units[hh, 0], units[hh, 1]
         fx = 0.0
         fy = 0.0
-        for a in range(n_p):
-            r = rho[a, b]
-            g = hj[a, b] % 8
-            dh = abs((hi[b] - hj[a, b] + 4) % 8 - 4) * 45.0
+        for j in range(start[b], start[b + 1]):
+            a = pa[j]
+            r = rho[j]
+            hj = peer_h[a, nb]
+            g = hj % 8
+            dh = abs((hb - hj + 4) % 8 - 4) * 45.0
             if r > 0.0:
-                cs = ((-rel[a, b, 0]) * ux + (-rel[a, b, 1]) * uy) / r
+                cs = ((-rel[j, 0]) * ux + (-rel[j, 1]) * uy) / r
                 active = r < range_m and cs >= cos_sector and dh <= heading_deg
-                vx = rel[a, b, 0] / r
-                vy = rel[a, b, 1] / r
-                mag = k * e[a, b] if active else 0.0
+                vx = rel[j, 0] / r
+                vy = rel[j, 1] / r
+                mag = k * e[j] if active else 0.0
             else:
                 active = r < range_m and dh <= heading_deg
                 sx, sy = ux - units[g, 0], uy - units[g, 1]
@@ -565,17 +637,18 @@ def _comp_sum(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.
                 if sn > 1e-9:
                     vx, vy = sx / sn, sy / sn
                 else:
-                    rgt = (hi[b] + 2) % 8
+                    rgt = (hb + 2) % 8
                     vx, vy = units[rgt, 0] * side[a], units[rgt, 1] * side[a]
-                mag = k_coll * e[a, b] if active else 0.0
+                mag = k_coll * e[j] if active else 0.0
             px, py = mag * vx, mag * vy
-            if a == 0:
+            if j == start[b]:
                 fx, fy = px, py
             else:
                 fx += px
                 fy += py
         out[b, 0] = fx
         out[b, 1] = fy
+    return out
 
 
 def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArray[np.int64],
@@ -589,78 +662,57 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
     (P, N, 2) and headings ``peer_h`` (P, N), with ``side`` (P,) the same-cell tie-break:
     ``(near`` (S,) the states within ``range_m`` of some peer, ``i`` their indices, ``force``
     (len(i), 2)), the very values of :func:`autonomy.core.costs.competition_force` over the
-    peers within range of any near state, summed in the peers' order. ``cos_sector`` and
-    ``heading_deg`` are its thresholds (:func:`autonomy.core.costs.competition_limits`).
-    The exponentials are numpy's (numba's ``exp`` differs by an ulp on some arguments): one
-    ``np.exp`` between two compiled passes."""
+    peers within range of any near state, summed in the peers' order (leaving out only the
+    pairs surely beyond ``range_m``, whose terms are 0). ``cos_sector`` and ``heading_deg``
+    are its thresholds (:func:`autonomy.core.costs.competition_limits`). The exponentials
+    are numpy's (numba's ``exp`` may differ by an ulp): one ``np.exp`` between two compiled
+    passes."""
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     n = np.ascontiguousarray(n, dtype=np.int64)
+    peer_xy = np.ascontiguousarray(peer_xy, dtype=np.float64)
+    i, start, pa, rel, rho, arg = _live_pairs(pos, n, peer_xy, range_m**2, -decay_per_m)
     near = np.zeros(pos.shape[0], dtype=np.bool_)
-    peer_in = np.zeros(peer_xy.shape[0], dtype=np.bool_)
-    _comp_pairs(pos, n, peer_xy, range_m**2, near, peer_in)
-    i = np.flatnonzero(near)
-    if i.size == 0:
-        return near, i, np.zeros((0, 2))
-    pk = np.flatnonzero(peer_in)
-    rel = np.empty((pk.size, i.size, 2))
-    rho = np.empty((pk.size, i.size))
-    _comp_rel(pos, n, i, peer_xy, pk, rel, rho)
-    e = np.exp(-decay_per_m * rho)
-    hj = np.ascontiguousarray(peer_h[pk][:, n[i]], dtype=np.int64)
-    out = np.empty((i.size, 2))
-    _comp_sum(rel, rho, e, np.ascontiguousarray(h[i], dtype=np.int64), hj,
-              np.ascontiguousarray(side[pk], dtype=np.float64), units, range_m, cos_sector,
-              heading_deg, k, k_coll, out)
+    near[i] = True
+    e = np.exp(arg)
+    out = _pair_forces(i, start, pa, rel, rho, e, n, np.ascontiguousarray(h, dtype=np.int64),
+                       np.ascontiguousarray(peer_h, dtype=np.int64),
+                       np.ascontiguousarray(side, dtype=np.float64), units, range_m,
+                       cos_sector, heading_deg, k, k_coll)
     return near, i, out
 
 
 @numba.njit(cache=True)
-def _states_rel(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
-                s_n: NDArray[np.int64], cell_m: float, peer_xy: NDArray[np.float64], r2: float
-                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
-                           NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Pass 1 of :func:`competition_penalties`: the states ``(ix + s_dx, iy + s_dy) cell_m``
-    within range of a peer (``i``), the peers within range of one (``pk``), and their
-    offsets ``rel`` (len(pk), len(i), 2) and distances ``rho``."""
+def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
+                 s_n: NDArray[np.int64], cell_m: float, peer_xy: NDArray[np.float64],
+                 r2: float, neg_decay: float
+                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                             NDArray[np.float64], NDArray[np.float64],
+                             NDArray[np.float64]]:  # pragma: no cover - compiled
+    """Pass 1 of :func:`competition_penalties`: :func:`_live_pairs` of the states
+    ``(ix + s_dx, iy + s_dy) cell_m``."""
     n_s = s_n.shape[0]
     pos = np.empty((n_s, 2))
     for s in range(n_s):
         pos[s, 0] = float(ix + s_dx[s]) * cell_m
         pos[s, 1] = float(iy + s_dy[s]) * cell_m
-    near = np.zeros(n_s, dtype=np.bool_)
-    peer_in = np.zeros(peer_xy.shape[0], dtype=np.bool_)
-    _comp_pairs(pos, s_n, peer_xy, r2, near, peer_in)
-    i = np.flatnonzero(near)
-    pk = np.flatnonzero(peer_in)
-    rel = np.empty((pk.size, i.size, 2))
-    rho = np.empty((pk.size, i.size))
-    _comp_rel(pos, s_n, i, peer_xy, pk, rel, rho)
-    return i, pk, rel, rho
+    return _live_pairs(pos, s_n, peer_xy, r2, neg_decay)
 
 
 @numba.njit(cache=True)
-def _penalty_args(rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
-                  i: NDArray[np.int64], pk: NDArray[np.int64], s_n: NDArray[np.int64],
-                  s_h: NDArray[np.int64], peer_h: NDArray[np.int64],
+def _penalty_args(i: NDArray[np.int64], start: NDArray[np.int64], pa: NDArray[np.int64],
+                  rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
+                  s_n: NDArray[np.int64], s_h: NDArray[np.int64], peer_h: NDArray[np.int64],
                   side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
                   cos_sector: float, heading_deg: float, k: float, k_coll: float,
                   u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
                   ) -> tuple[NDArray[np.int64],
                              NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Pass 2 of :func:`competition_penalties`: the forces on the near states (as
-    :func:`_comp_sum`), then, per combo whose state is near (``iu``), the arguments of eq.
-    32's two exponentials, ``args`` (2, len(iu)): ``gamma0 |F| cos(beta/2)`` (0 where
+    """Pass 2 of :func:`competition_penalties`: the forces on the near states
+    (:func:`_pair_forces`), then, per combo whose state is near (``iu``), the arguments of
+    eq. 32's two exponentials, ``args`` (2, len(iu)): ``gamma0 |F| cos(beta/2)`` (0 where
     ``|F| = 0``) and ``gamma0 |F|``."""
-    hj = np.empty((pk.size, i.size), dtype=np.int64)
-    for a in range(pk.size):
-        for b in range(i.size):
-            hj[a, b] = peer_h[pk[a], s_n[i[b]]]
-    hi = np.empty(i.size, dtype=np.int64)
-    for b in range(i.size):
-        hi[b] = s_h[i[b]]
-    f = np.empty((i.size, 2))
-    _comp_sum(rel, rho, e, hi, hj, side[pk], units, range_m, cos_sector, heading_deg, k,
-              k_coll, f)
+    f = _pair_forces(i, start, pa, rel, rho, e, s_n, s_h, peer_h, side, units, range_m,
+                     cos_sector, heading_deg, k, k_coll)
     slot = np.full(s_n.shape[0], -1, dtype=np.int64)  # state -> row of f
     for b in range(i.size):
         slot[i[b]] = b
@@ -707,13 +759,14 @@ def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArr
     state lies within ``range_m`` of a peer and their ``J_c2 - exp(gamma0 |F|)`` (the other
     combos' are 0). The same values, to the bit, as :func:`competition_forces` followed by
     ``competition_penalty``: two compiled passes around numpy's ``exp`` (three calls)."""
-    i, pk, rel, rho = _states_rel(int(ix), int(iy), s_dx, s_dy, s_n, float(cell_m),
-                                  np.ascontiguousarray(peer_xy, dtype=np.float64), range_m**2)
+    i, start, pa, rel, rho, arg = _state_pairs(
+        int(ix), int(iy), s_dx, s_dy, s_n, float(cell_m),
+        np.ascontiguousarray(peer_xy, dtype=np.float64), range_m**2, -decay_per_m)
     if i.size == 0:
         return i, np.zeros(0)
-    e = np.exp(-decay_per_m * rho)
+    e = np.exp(arg)
     iu, args = _penalty_args(
-        rel, rho, e, i, pk, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
+        i, start, pa, rel, rho, e, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
         heading_deg, k, k_coll, u_to_s, u_h2, gamma0)
     ex = np.exp(args)
