@@ -233,29 +233,39 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     ) -> None:  # pragma: no cover - compiled
     n_r, n_h = v.shape
     n_u = u_n.shape[0]
+    # per combo: the competition term (0 where it is not near) and the conflicts' penalty
+    comp_u = np.zeros(n_u)
     if with_comp:
-        comp_u = np.zeros(n_u)
         for c in range(iu.shape[0]):
             comp_u[iu[c]] = w_comp * pen[c]
+    hit = False
+    pen_u = np.zeros(n_u)
+    if q.shape[0] > 0:
+        conf = np.zeros(n_u, dtype=np.int64)
+        _combo_conflicts(q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, legs,
+                         conf)
+        for u in range(n_u):
+            if conf[u] != 0:
+                hit = True
+            pen_u[u] = penalty * conf[u]
+    # one pass, the numpy form's two operations per step in its order: + comp, then
+    # - penalty * conflicts unless there are none (subtracting 0.0 would leave v as it is)
+    if with_comp and hit:
+        for a in range(n_r):
+            s = idx[a]
+            for n in range(n_h):
+                u = comp_idx[s, n]
+                v[a, n] = (v[a, n] + comp_u[u]) - pen_u[u]
+    elif with_comp:
         for a in range(n_r):
             s = idx[a]
             for n in range(n_h):
                 v[a, n] = v[a, n] + comp_u[comp_idx[s, n]]
-    if q.shape[0] == 0:
-        return
-    conf = np.zeros(n_u, dtype=np.int64)
-    _combo_conflicts(q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, legs, conf)
-    hit = False
-    for u in range(n_u):
-        if conf[u] != 0:
-            hit = True
-            break
-    if not hit:  # subtracting 0.0 would leave v as it is, to the bit
-        return
-    for a in range(n_r):
-        s = idx[a]
-        for n in range(n_h):
-            v[a, n] = v[a, n] - penalty * conf[comp_idx[s, n]]
+    elif hit:
+        for a in range(n_r):
+            s = idx[a]
+            for n in range(n_h):
+                v[a, n] = v[a, n] - pen_u[comp_idx[s, n]]
 
 
 # add_peer_terms's stand-ins for "no competition" and "no legs", of the types the planner
@@ -570,35 +580,27 @@ def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
     _comp_pairs(pos, n, peer_xy, r2, near, peer_in)
     i = np.flatnonzero(near)
     lim = r2 * (1.0 + 1e-12)
-    n_l = 0
-    for b in range(i.size):
-        s = i[b]
-        for a in range(n_p):
-            if peer_in[a]:
-                dx = pos[s, 0] - peer_xy[a, n[s], 0]
-                dy = pos[s, 1] - peer_xy[a, n[s], 1]
-                if dx**2 + dy**2 < lim:
-                    n_l += 1
+    pk = np.flatnonzero(peer_in)
+    n_max = i.size * pk.size
     start = np.empty(i.size + 1, dtype=np.int64)
-    pa = np.empty(n_l, dtype=np.int64)
-    rel = np.empty((n_l, 2))
-    rho, arg = np.empty(n_l), np.empty(n_l)
+    pa = np.empty(n_max, dtype=np.int64)
+    rel = np.empty((n_max, 2))
+    rho, arg = np.empty(n_max), np.empty(n_max)
     c = 0
     for b in range(i.size):
         s = i[b]
         start[b] = c
-        for a in range(n_p):
-            if peer_in[a]:
-                dx = pos[s, 0] - peer_xy[a, n[s], 0]
-                dy = pos[s, 1] - peer_xy[a, n[s], 1]
-                if dx**2 + dy**2 < lim:
-                    pa[c] = a
-                    rel[c, 0], rel[c, 1] = dx, dy
-                    rho[c] = np.hypot(dx, dy)
-                    arg[c] = neg_decay * rho[c]
-                    c += 1
+        for a in pk:
+            dx = pos[s, 0] - peer_xy[a, n[s], 0]
+            dy = pos[s, 1] - peer_xy[a, n[s], 1]
+            if dx**2 + dy**2 < lim:
+                pa[c] = a
+                rel[c, 0], rel[c, 1] = dx, dy
+                rho[c] = np.hypot(dx, dy)
+                arg[c] = neg_decay * rho[c]
+                c += 1
     start[i.size] = c
-    return i, start, pa, rel, rho, arg
+    return i, start, pa[:c], rel[:c], rho[:c], arg[:c]
 
 
 @numba.njit(cache=True)
