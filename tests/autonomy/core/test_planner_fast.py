@@ -110,3 +110,32 @@ def test_a_plans_track_and_box_hold_every_state() -> None:
         assert (s.ix, s.iy, s.heading) == tuple(int(v) for v in t)
         x0, x1, y0, y1 = p.box
         assert x0 <= s.ix <= x1 and y0 <= s.iy <= y1
+
+
+def test_a_peer_table_is_its_plans_and_plans_as_they_do() -> None:
+    """A :class:`PeerTable` reads as the mapping it was built from, holds each plan's states
+    (the last one repeated past a shorter plan's end), and one table handed to every UAV --
+    its own plan in it too -- gives each the plan it makes from the others' plans alone."""
+    from autonomy.core.planner import PeerTable
+    from autonomy.errors import PlanningError
+
+    cfg = SearchConfig()
+    rng = np.random.default_rng(8)
+    shape = (40, 40)
+    cim = _cim(rng, shape, cfg)
+    starts = {u: _state(rng, shape) for u in range(5)}
+    plans = {u: _walk(rng, u, cim.step - 1, s, 3 + u, shape) for u, s in starts.items()}
+    table = PeerTable(plans)
+    assert list(table) == sorted(plans) and len(table) == 5 and table[3] is plans[3]
+    assert table.tracks.shape == (5, 8, 3) and not table.tracks.flags.writeable
+    for row, u in enumerate(table.ids):
+        t = plans[int(u)].track
+        assert np.array_equal(table.tracks[row, :len(t)], t)
+        assert np.all(table.tracks[row, len(t):] == t[-1])
+    for u, s in starts.items():
+        others = {k: p for k, p in plans.items() if k != u}
+        a, b = plan(cim, u, s, table, cfg), plan(cim, u, s, others, cfg)
+        assert np.array_equal(a.moves, b.moves) and a.value == b.value
+    assert len(PeerTable({})) == 0
+    with pytest.raises(PlanningError, match="the plan under id 7 is UAV 2's"):
+        PeerTable({7: plans[2]})
