@@ -160,64 +160,64 @@ def leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
 
 
 @numba.njit(cache=True)
-def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix: int, iy: int,
-                     l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
-                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
-                     u_to_l: NDArray[np.int64], legs: int, out: NDArray[np.int64]
+def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_near: int,
+                     ix: int, iy: int, l_n: NDArray[np.int64], l_dx: NDArray[np.int64],
+                     l_dy: NDArray[np.int64], l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
+                     u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], legs: int,
+                     out: NDArray[np.int64]
                      ) -> None:  # pragma: no cover - compiled
     n_peers, n_q = q.shape[0], q.shape[1]
+    n_l = l_n.shape[0]
     w = 2 * r + 1
     depths = 0
-    for c in range(l_n.shape[0]):
+    for c in range(n_l):
         depths = max(depths, l_n[c] + 1)
-    # per own depth n, the peer legs (m, p) that _leg_conflicts tests (m = clip(n + o, 0,
-    # n_q - 2), o = 0 .. 2) and that can pass the table's window test: an own leg at depth n
-    # starts within n cells of (ix, iy) in each axis, so a peer leg starting farther than
-    # r + n from it in an axis fails the test for every such leg
-    cand_m = np.empty((depths, 3 * n_peers), dtype=np.int64)
-    cand_p = np.empty((depths, 3 * n_peers), dtype=np.int64)
-    n_cand = np.zeros(depths, dtype=np.int64)
-    for n in range(depths):
+    # the own legs that count (depth < legs) grouped by start, key (n, dx, dy) with the
+    # start at offset (dx, dy) from (ix, iy), in CSR order; reach[n] the farthest offset in
+    # an axis at depth n (the planner's: at most n moves of one cell)
+    reach = np.zeros(depths, dtype=np.int64)
+    big = 0
+    for c in range(n_l):
+        a = max(abs(l_dx[c]), abs(l_dy[c]))
+        reach[l_n[c]] = max(reach[l_n[c]], a)
+        big = max(big, a)
+    side = 2 * big + 1
+    n_key = depths * side * side
+    ptr = np.zeros(n_key + 1, dtype=np.int64)
+    for c in range(n_l):
+        if l_n[c] < legs:
+            ptr[(l_n[c] * side + l_dx[c] + big) * side + l_dy[c] + big + 1] += 1
+    for k in range(n_key):
+        ptr[k + 1] += ptr[k]
+    fill = ptr[:-1].copy()
+    order = np.empty(ptr[n_key], dtype=np.int64)
+    for c in range(n_l):
+        if l_n[c] < legs:
+            k = (l_n[c] * side + l_dx[c] + big) * side + l_dy[c] + big
+            order[fill[k]] = c
+            fill[k] += 1
+    # each peer leg _leg_conflicts pairs with own depth n (m = clip(n + o, 0, n_q - 2),
+    # o = 0 .. 2), against the own legs whose start lies within r_near in each axis of the
+    # peer leg's (farther ones, inside the table's window or not, never conflict): the
+    # look-ups of its window test that can count
+    per_leg = np.zeros(n_l, dtype=np.int64)
+    for n in range(min(depths, legs)):
         for o in range(3):
             m = min(max(n + o, 0), n_q - 2)
             for p in range(n_peers):
-                if abs(ix - q[p, m, 0]) <= r + n and abs(iy - q[p, m, 1]) <= r + n:
-                    cand_m[n, n_cand[n]] = m
-                    cand_p[n, n_cand[n]] = p
-                    n_cand[n] += 1
-    # then per own leg start (the planner's legs come sorted by depth and start, so a start's
-    # legs follow each other), the candidates whose start is within r of it in both axes:
-    # the window test; the legs from that start only look up the table for those
-    fm = np.empty(3 * n_peers, dtype=np.int64)
-    fp = np.empty(3 * n_peers, dtype=np.int64)
-    n_f = 0
-    at_n, at_x, at_y = -1, 0, 0
-    per_leg = np.zeros(l_n.shape[0], dtype=np.int64)
-    for c in range(l_n.shape[0]):
-        n = l_n[c]
-        if n >= legs:  # a combo's leg is at the combo's depth: these count 0
-            continue
-        ax0, ay0 = ix + l_dx[c], iy + l_dy[c]
-        if n != at_n or ax0 != at_x or ay0 != at_y:
-            at_n, at_x, at_y = n, ax0, ay0
-            n_f = 0
-            for j in range(n_cand[n]):
-                p, m = cand_p[n, j], cand_m[n, j]
-                rx = ax0 - q[p, m, 0] + r
-                ry = ay0 - q[p, m, 1] + r
-                if 0 <= rx < w and 0 <= ry < w:
-                    fm[n_f], fp[n_f] = m, p
-                    n_f += 1
-        mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
-        count = 0
-        for j in range(n_f):  # _leg_conflicts's look-up
-            p, m = fp[j], fm[j]
-            bx0, by0 = q[p, m, 0], q[p, m, 1]
-            i = ((mv + (q[p, m + 1, 0] - bx0 + 1) * 3 + (q[p, m + 1, 1] - by0 + 1)) * w
-                 + ax0 - bx0 + r) * w + ay0 - by0 + r
-            if table[i]:
-                count += 1
-        per_leg[c] = count
+                bx0, by0 = q[p, m, 0], q[p, m, 1]
+                mb = (q[p, m + 1, 0] - bx0 + 1) * 3 + (q[p, m + 1, 1] - by0 + 1)
+                cx, cy = bx0 - ix, by0 - iy
+                e = reach[n]
+                for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
+                    for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
+                        k = (n * side + dx + big) * side + dy + big
+                        for j in range(ptr[k], ptr[k + 1]):
+                            c = order[j]
+                            mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
+                            i = ((mv + mb) * w + dx - cx + r) * w + dy - cy + r
+                            if table[i]:
+                                per_leg[c] += 1
     for u in range(u_n.shape[0]):
         out[u] = per_leg[u_to_l[u]] if u_n[u] < legs else 0
 
@@ -226,7 +226,7 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, ix:
 def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     comp_idx: NDArray[np.int64], with_comp: bool, iu: NDArray[np.int64],
                     pen: NDArray[np.float64], w_comp: float, q: NDArray[np.int64],
-                    table: NDArray[np.bool_], r: int, ix: int, iy: int,
+                    table: NDArray[np.bool_], r: int, r_near: int, ix: int, iy: int,
                     l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                     u_to_l: NDArray[np.int64], legs: int, penalty: float
@@ -242,8 +242,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     pen_u = np.zeros(n_u)
     if q.shape[0] > 0:
         conf = np.zeros(n_u, dtype=np.int64)
-        _combo_conflicts(q, table, r, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, legs,
-                         conf)
+        _combo_conflicts(q, table, r, r_near, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
+                         legs, conf)
         for u in range(n_u):
             if conf[u] != 0:
                 hit = True
@@ -280,7 +280,7 @@ _NO_TABLE.setflags(write=False)
 def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                    comp_idx: NDArray[np.int64], comp: tuple[NDArray[np.int64],
                                                            NDArray[np.float64], float] | None,
-                   legs: tuple[NDArray[np.int64], NDArray[np.bool_], int] | None,
+                   legs: tuple[NDArray[np.int64], NDArray[np.bool_], int, int] | None,
                    ix: int, iy: int, l_n: NDArray[np.int64], l_dx: NDArray[np.int64],
                    l_dy: NDArray[np.int64], l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
                    u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], n_legs: int,
@@ -289,17 +289,18 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
     with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
     the combos ``iu`` (:func:`competition_penalties`) and 0 elsewhere; then, with ``legs =
-    (q, table, r)`` (:class:`autonomy.core.separation.PeerLegs`'s cells and conflict
-    table), ``v - penalty * conf_u[ci]`` where ``conf_u`` (U,) counts the conflicts of the
-    unique legs from start cell ``(ix, iy)`` (leg ``l`` at depth ``l_n[l]`` from cell offset
-    ``(l_dx, l_dy)`` along heading ``l_h2``, one move of ``dirs`` (8, 2); :func:`leg_conflicts`)
-    handed to the combos (``u_to_l`` (U,)), 0 at depths ``u_n >= n_legs``; skipped when all
-    are 0. The planner's numpy form's values, to the bit."""
+    (q, table, r, r_near)`` (:class:`autonomy.core.separation.PeerLegs`'s cells and
+    :meth:`~autonomy.core.separation.PeerLegs.table`), ``v - penalty * conf_u[ci]`` where
+    ``conf_u`` (U,) counts the conflicts of the unique legs from start cell ``(ix, iy)`` (leg
+    ``l`` at depth ``l_n[l]`` from cell offset ``(l_dx, l_dy)`` along heading ``l_h2``, one
+    move of ``dirs`` (8, 2); :func:`leg_conflicts`) handed to the combos (``u_to_l`` (U,)),
+    0 at depths ``u_n >= n_legs``; skipped when all are 0. The planner's numpy form's
+    values, to the bit."""
     iu, pen, w = comp if comp is not None else (_NO_INTS, _NO_FLOATS, 0.0)
-    q, table, r = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0)
+    q, table, r, r_near = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0, 0)
     _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table, int(r),
-                    int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l, int(n_legs),
-                    float(penalty))
+                    int(r_near), int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
+                    int(n_legs), float(penalty))
 
 
 @numba.njit(cache=True)
@@ -534,7 +535,7 @@ def warm_up() -> None:
     z1 = np.zeros(1, dtype=np.int64)
     z2 = np.zeros((2, 2))
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
-    for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0)):
+    for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0, 0)):
         add_peer_terms(np.zeros((1, 1)), z1, ro(np.zeros((1, 1), dtype=np.int64)),
                        (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
                        np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)

@@ -69,18 +69,21 @@ class PeerLegs:
         move apart; arrays of one shape, ``n`` broadcast to it) with the peers' legs of
         depths n-1, n and n+1: a look-up of :func:`_conflict_table` by the two legs'
         moves and their relative start (compiled: :func:`autonomy.core.kernels.leg_conflicts`)."""
-        table, r = self.table()
+        table, r, _ = self.table()
         shape = np.shape(x0)
         nn = np.ravel(np.broadcast_to(np.asarray(n), shape))
         out = leg_conflicts(self.q, table, r, nn, np.ravel(x0), np.ravel(y0), np.ravel(x1),
                             np.ravel(y1))
         return out.reshape(shape)
 
-    def table(self) -> tuple[NDArray[np.bool_], int]:
+    def table(self) -> tuple[NDArray[np.bool_], int, int]:
         """The conflict table of this clearance and its half-width ``r``
-        (:func:`_conflict_table`), for the planner's compiled pass
-        (:func:`autonomy.core.kernels.add_peer_terms`)."""
-        return _conflict_table(round(self.clear_cells, 9))
+        (:func:`_conflict_table`), and the half-width ``floor(clear_cells + 2 sqrt 2)`` past
+        which no two legs conflict (legs start farther apart than that in an axis stay
+        farther than the clearance: each is at most sqrt 2 long), for the planner's compiled
+        pass (:func:`autonomy.core.kernels.add_peer_terms`)."""
+        table, r = _conflict_table(round(self.clear_cells, 9))
+        return table, r, min(r, int(math.floor(self.clear_cells + 2.0 * math.sqrt(2.0))))
 
 
 @lru_cache(maxsize=8)

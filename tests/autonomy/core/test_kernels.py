@@ -88,6 +88,19 @@ def _conflicts_numpy(q: np.ndarray, table: np.ndarray, r: int, nn: np.ndarray, a
     return np.sum(ok & table[idx], axis=(0, 1))
 
 
+@pytest.mark.parametrize("clear", [0.1, 0.35, 0.5, 1.0, 1.5, 2.3])
+def test_no_legs_conflict_past_the_near_half_width(clear: float) -> None:
+    """``PeerLegs.table``'s ``r_near``: the table marks no pair whose starts lie farther
+    apart than it in an axis (the compiled combo conflicts look at the nearer ones only)."""
+    from autonomy.core.separation import PeerLegs
+
+    table, r, r_near = PeerLegs(np.zeros((1, 2, 2), dtype=np.int64), clear).table()
+    t = table.reshape(3, 3, 3, 3, 2 * r + 1, 2 * r + 1)
+    off = np.abs(np.arange(-r, r + 1))
+    far = (off[:, None] > r_near) | (off[None, :] > r_near)
+    assert r_near <= r and not t[..., far].any() and t[..., ~far].any()
+
+
 @pytest.mark.parametrize("clear", [0.5, 1.0, 1.5, 2.3])
 def test_leg_conflicts_count_as_the_numpy_form(clear: float) -> None:
     from autonomy.core.kernels import leg_conflicts
