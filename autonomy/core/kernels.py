@@ -4,19 +4,20 @@ form it stands in for.
 The map's step is a few whole-grid filters per decision step: the belief's prediction (a
 separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
 :func:`autonomy.core.prediction.predict`) and the pheromones' spread to the eight neighbours
-(:meth:`autonomy.core.cim.CIM.advance`). A decision near peers adds their terms: the
-separation's conflict counts (:class:`autonomy.core.separation.PeerLegs`), the competition
-forces on the plan's states and the window cells the peers claim (the planner's
-``_Context``). ``scipy.ndimage`` and numpy run these through many small calls; the loops
-below do the same arithmetic in the same order -- ``scipy.ndimage.correlate1d``'s symmetric
-form ``x[0] h[r] + sum_t (x[t - r] + x[r - t]) h[t]`` for ``t = 0 .. r-1``,
-``ndimage.convolve``'s sum over the kernel's nonzero weights in C order from ``0.0``, the
-forces summed in the peers' order with numpy's own ``exp`` between two passes (numba's
-differs from it by an ulp on some arguments), integer look-ups and boolean marks as they
-are -- so the maps and every plan made from them are the same to the last bit
-(``tests/autonomy/core/test_kernels.py`` compares each with its reference element for
-element, edges and odd shapes included). No ``fastmath``: reordering or fusing the sums would
-change the bits.
+(:meth:`autonomy.core.cim.CIM.advance`). A decision near peers adds their terms: the near
+peers found in the planner's ``PeerTable`` and their states read, the window cells they
+claim (the planner's ``_Context``), the separation's conflict counts
+(:class:`autonomy.core.separation.PeerLegs`) and the competition forces on the plan's
+states, added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
+through many small calls; the loops below do the same arithmetic in the same order --
+``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
+h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's nonzero weights
+in C order from ``0.0``, the forces summed in the peers' order with numpy's own ``exp``
+between two passes or read from a table of its values (numba's ``exp`` may differ from it
+by an ulp), integer look-ups and boolean marks as they are -- so the maps and every plan
+made from them are the same to the last bit (``tests/autonomy/core/test_kernels.py``
+compares each with its reference element for element, edges and odd shapes included). No
+``fastmath``: reordering or fusing the sums would change the bits.
 
 The functions compile on first use and are cached on disk (``cache=True``) beside this
 module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
