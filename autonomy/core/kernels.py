@@ -526,8 +526,11 @@ def warm_up() -> None:
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
     spread8(np.ones((2, 2)), 0.5, 0.1)
-    leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), np.zeros(1, dtype=bool), 0,
-                  np.zeros(0, dtype=np.int64), *(np.zeros(0, dtype=np.int64),) * 4)
+    # the separation's table is read-only; its depths are too from an array (the agent's
+    # near peers), not from a scalar (the beam)
+    for depths in (np.zeros(0, dtype=np.int64), ro(np.zeros(0, dtype=np.int64))):
+        leg_conflicts(np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0, depths,
+                      *(np.zeros(0, dtype=np.int64),) * 4)
     units = np.eye(8, 2)
     competition_forces(np.zeros((1, 2)), np.zeros(1, dtype=np.int64),
                        np.zeros(1, dtype=np.int64), np.ones((1, 1, 2)),

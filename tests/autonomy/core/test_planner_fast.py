@@ -139,3 +139,50 @@ def test_a_peer_table_is_its_plans_and_plans_as_they_do() -> None:
     assert len(PeerTable({})) == 0
     with pytest.raises(PlanningError, match="the plan under id 7 is UAV 2's"):
         PeerTable({7: plans[2]})
+
+
+_FORMS_SCRIPT = """
+import numba, numpy as np
+from autonomy.core import kernels, separation
+from autonomy.core.cim import CIM
+from autonomy.core.planner import PeerTable, Plan, UavState, plan, warm_up
+from protocol.search import SearchConfig
+
+cfg = SearchConfig()
+shape = (40, 40)
+warm_up(shape, cfg)
+forms = {n: len(f.signatures) for n, f in vars(kernels).items()
+         if isinstance(f, numba.core.registry.CPUDispatcher)}
+rng = np.random.default_rng(2)
+cim = CIM(shape, cfg, cell_m=1000.0, step_s=25.0, step=7)
+cim.p = rng.uniform(1e-4, 0.9, shape) ** 2
+cim.s_a = rng.uniform(0, 1, shape)
+me = UavState(20, 20, 2)
+peer = Plan(1, 6, UavState(22, 21, 6), np.zeros(6, dtype=np.int64),
+            np.array([[21 - i, 21] for i in range(6)], dtype=np.int64),
+            np.full(6, 6, dtype=np.int64))
+for peers in ({1: peer}, PeerTable({1: peer})):
+    p = plan(cim, 0, me, peers, cfg)
+    plan(cim, 0, me, peers, cfg, horizon=cfg.exhaustive_max_horizon + 1)  # the beam
+states = [peer.state_at(s) for s in range(6, 10)]
+separation.near_peers(2, me, np.asarray(p.cells), {1: states}, 2, 1.5)
+grown = [n for n, f in vars(kernels).items()
+         if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) != forms[n]]
+print(",".join(grown))
+"""
+
+
+def test_warm_up_compiles_every_form_a_decision_calls() -> None:
+    """In a fresh process, decisions with a near peer (a dict and a table, the exhaustive
+    search and the beam) and the agent's near-peers check compile no kernel form that
+    ``warm_up`` did not: a form compiled inside a decision costs a real vehicle's agent
+    ~0.4 s of CPU on a fresh clone (a leg then ends late)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+    r = subprocess.run([sys.executable, "-c", _FORMS_SCRIPT], cwd=root, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "", f"compiled inside a decision: {r.stdout.strip()}"
