@@ -13,7 +13,9 @@ reports
   its plan, one ``AgentState`` and a ``MapDigest`` every ``checkpoint_steps`` steps, each
   encoded with :func:`protocol.messages.encode` from the run's real plans and looks;
 * targets found per UAV and per UAV-hour (``steps * step_s`` of flight per UAV);
-* per size, the paired difference of targets found per UAV (near - all) over the seeds.
+* per size, the paired difference of targets found per UAV (near - all) over the seeds;
+* the largest size's decision p50 over the smallest's (near peers), pooled and round by
+  round (how far the host's load moved it).
 
 The sizes run ``--rounds`` times, up and down in turn, and each size's decision times are
 pooled over the rounds, so a change of the host's load falls on every size alike.
@@ -217,10 +219,12 @@ def main(argv: list[str] | None = None) -> int:
     cal0, h0, c0, t0 = calibration_ms(), read_cpu_times(), os.times(), time.perf_counter()
     warm_up((a.grid, a.grid), SearchConfig())  # the planner's tables before any timing
     got: dict[tuple[int, str], dict[str, Any]] = {}
+    per_round: dict[tuple[int, str], list[float]] = {}  # each round's decision p50 (ms)
     for k in range(a.rounds):  # sizes up, then down, ...: the host's load falls on all
         for n in sizes if k % 2 == 0 else sizes[::-1]:
             for rule in rules:
                 r = run_size(n, rule, seeds, a.grid, a.steps, a.scenario)
+                per_round.setdefault((n, rule), []).append(r["decision_ms_p50"])
                 got[(n, rule)] = r if (n, rule) not in got else merge(got[(n, rule)], r)
     rows = [got[(n, rule)] for n in sizes for rule in rules]
     for r in rows:
@@ -247,9 +251,14 @@ def main(argv: list[str] | None = None) -> int:
         doc["p50_ratio_largest_to_smallest"] = hi["decision_ms_p50"] / lo["decision_ms_p50"]
         doc["cpu_p50_ratio_largest_to_smallest"] = (hi["decision_cpu_ms_p50"]
                                                     / lo["decision_cpu_ms_p50"])
+        # the same ratio round by round: how much the host's load moved it
+        rr = [h / lo_ for h, lo_ in zip(per_round[(hi["n_uavs"], "near")],
+                                         per_round[(lo["n_uavs"], "near")], strict=True)]
+        doc["p50_ratio_per_round"] = [round(x, 3) for x in rr]
         print(f"decision p50 at {hi['n_uavs']} UAVs / at {lo['n_uavs']}: wall "
               f"{doc['p50_ratio_largest_to_smallest']:.2f}, CPU "
-              f"{doc['cpu_p50_ratio_largest_to_smallest']:.2f}")
+              f"{doc['cpu_p50_ratio_largest_to_smallest']:.2f}; round by round "
+              f"{', '.join(f'{x:.2f}' for x in rr)} (median {float(np.median(rr)):.2f})")
     for n, v in doc["paired_near_minus_all"].items():
         print(f"{n} UAVs: targets per UAV near - all {v['mean_diff_per_uav']:+.4f} (s.e. "
               f"{v['se']:.4f}, {v['seeds_equal']} of {v['n_seeds']} seeds equal)")
