@@ -13,11 +13,11 @@ through many small calls; the loops below do the same arithmetic in the same ord
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
 h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's nonzero weights
 in C order from ``0.0``, the forces summed in the peers' order with numpy's own ``exp``
-between two passes or read from a table of its values (numba's ``exp`` may differ from it
-by an ulp), integer look-ups and boolean marks as they are -- so the maps and every plan
-made from them are the same to the last bit (``tests/autonomy/core/test_kernels.py``
-compares each with its reference element for element, edges and odd shapes included). No
-``fastmath``: reordering or fusing the sums would change the bits.
+between two passes (numba's ``exp`` may differ from it by an ulp), integer look-ups and
+boolean marks as they are -- so the maps and every plan made from them are the same to the
+last bit (``tests/autonomy/core/test_kernels.py`` compares each with its reference element
+for element, edges and odd shapes included). No ``fastmath``: reordering or fusing the sums
+would change the bits.
 
 The functions compile on first use and are cached on disk (``cache=True``) beside this
 module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
@@ -25,8 +25,6 @@ module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
 """
 
 from __future__ import annotations
-
-from functools import lru_cache
 
 import numba
 import numpy as np
@@ -253,22 +251,18 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
             pen_u[u] = penalty * conf[u]
     # one pass, the numpy form's two operations per step in its order: + comp, then
     # - penalty * conflicts unless there are none (subtracting 0.0 would leave v as it is)
-    if with_comp and hit:
-        for a in range(n_r):
-            s = idx[a]
-            for n in range(n_h):
-                u = comp_idx[s, n]
-                v[a, n] = (v[a, n] + comp_u[u]) - pen_u[u]
-    elif with_comp:
-        for a in range(n_r):
-            s = idx[a]
-            for n in range(n_h):
-                v[a, n] = v[a, n] + comp_u[comp_idx[s, n]]
-    elif hit:
-        for a in range(n_r):
-            s = idx[a]
-            for n in range(n_h):
-                v[a, n] = v[a, n] - pen_u[comp_idx[s, n]]
+    if not (with_comp or hit):
+        return
+    for a in range(n_r):
+        s = idx[a]
+        for n in range(n_h):
+            u = comp_idx[s, n]
+            x = v[a, n]
+            if with_comp:
+                x = x + comp_u[u]
+            if hit:
+                x = x - pen_u[u]
+            v[a, n] = x
 
 
 # add_peer_terms's stand-ins for "no competition" and "no legs", of the types the planner
@@ -549,10 +543,9 @@ def warm_up() -> None:
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,
                  z2, (0, 0), 1.0, 1, 1.0, True, 1.0)
-    for cell_m in (1.0, 1.5):  # with the pairs' tables, and without
-        competition_penalties(0, 0, z1, z1, z1, z1, cell_m, np.zeros((1, 1, 2)),
-                              np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1,
-                              0.5, 45.0, 1.0, 2.0, ro(z1), z1, 0.5)
+    competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
+                          np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
+                          45.0, 1.0, 2.0, ro(z1), z1, 0.5)
 
 
 @numba.njit(cache=True)
@@ -571,23 +564,18 @@ def _comp_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
 
 @numba.njit(cache=True)
 def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray[np.float64],
-                r2: float, neg_decay: float, cell_m: float, tabs: NDArray[np.float64]
+                r2: float, neg_decay: float
                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                           NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                           bool]:  # pragma: no cover - compiled
+                           NDArray[np.float64], NDArray[np.float64],
+                           NDArray[np.float64]]:  # pragma: no cover - compiled
     """Pass 1 of the competition force on states ``pos`` (S, 2) at depths ``n`` (S,): the
     states within range of a peer (``i`` (B,), squared distance below ``r2``), and for each
     the pairs with the peers within range of one of them (``peer_in``) that are not surely
     out of range (squared distance below ``r2 (1 + 1e-12)``; the others' terms are exactly
     0, as their distance is at least the range), in the peers' order: state ``b``'s pairs
     are ``start[b] .. start[b + 1]`` of ``pa`` (L,) the peer, ``rel`` (L, 2) the offset
-    state - peer, ``rho`` (L,) its length and ``x`` (L,) ``neg_decay * rho``. With tables
-    ``tabs`` (2, T, T) (:func:`_pair_tables`; (2, 0, 0) for none) every offset must be a
-    whole multiple ``(a, b) cell_m`` with ``|a|, |b| < T``: ``rho`` is then ``tabs[0,
-    |a|, |b|]`` and ``x`` already numpy's ``exp(neg_decay * rho)``, ``tabs[1, |a|, |b|]``;
-    the last value is False (and the rest empty) where an offset is not such a multiple."""
+    state - peer, ``rho`` (L,) its length and ``arg`` (L,) ``neg_decay * rho``."""
     n_s, n_p = pos.shape[0], peer_xy.shape[0]
-    n_tab = tabs.shape[1]
     near = np.zeros(n_s, dtype=np.bool_)
     peer_in = np.zeros(n_p, dtype=np.bool_)
     _comp_pairs(pos, n, peer_xy, r2, near, peer_in)
@@ -598,7 +586,7 @@ def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
     start = np.empty(i.size + 1, dtype=np.int64)
     pa = np.empty(n_max, dtype=np.int64)
     rel = np.empty((n_max, 2))
-    rho, x = np.empty(n_max), np.empty(n_max)
+    rho, arg = np.empty(n_max), np.empty(n_max)
     c = 0
     for b in range(i.size):
         s = i[b]
@@ -609,50 +597,11 @@ def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
             if dx**2 + dy**2 < lim:
                 pa[c] = a
                 rel[c, 0], rel[c, 1] = dx, dy
-                if n_tab > 0:
-                    fa, fb = abs(dx) / cell_m, abs(dy) / cell_m
-                    ta, tb = int(fa), int(fb)
-                    if ta != fa or tb != fb or ta >= n_tab or tb >= n_tab:
-                        return i[:0], start[:1], pa[:0], rel[:0], rho[:0], x[:0], False
-                    rho[c] = tabs[0, ta, tb]
-                    x[c] = tabs[1, ta, tb]
-                else:
-                    rho[c] = np.hypot(dx, dy)
-                    x[c] = neg_decay * rho[c]
+                rho[c] = np.hypot(dx, dy)
+                arg[c] = neg_decay * rho[c]
                 c += 1
     start[i.size] = c
-    return i, start, pa[:c], rel[:c], rho[:c], x[:c], True
-
-
-@numba.njit(cache=True)
-def _cell_pair_args(cell_m: float, neg_decay: float, n: int
-                    ) -> NDArray[np.float64]:  # pragma: no cover - compiled
-    """(2, n, n): :func:`_live_pairs`'s ``rho`` and ``x`` at offsets ``(a, b) cell_m``,
-    a, b = 0 .. n - 1, in its arithmetic."""
-    out = np.empty((2, n, n))
-    for a in range(n):
-        for b in range(n):
-            out[0, a, b] = np.hypot(float(a) * cell_m, float(b) * cell_m)
-            out[1, a, b] = neg_decay * out[0, a, b]
-    return out
-
-
-@lru_cache(maxsize=16)
-def _pair_tables(cell_m: float, neg_decay: float, range_m: float) -> NDArray[np.float64]:
-    """:func:`_live_pairs`'s tables for whole-metre cells: the distance of every whole-cell
-    offset within ``range_m`` and one more cell, and numpy's ``exp`` of its argument
-    (2, T, T), read-only. ``hypot`` takes its arguments' magnitudes, so an offset's signs do
-    not matter; on such cells a pair's offset between cell centres is an exact multiple of
-    the cell (integer products and their difference are exact)."""
-    t = _cell_pair_args(cell_m, neg_decay, int(range_m // cell_m) + 2)
-    t[1] = np.exp(t[1])
-    t.setflags(write=False)
-    return t
-
-
-# _live_pairs without tables
-_NO_TABS = np.zeros((2, 0, 0))
-_NO_TABS.setflags(write=False)
+    return i, start, pa[:c], rel[:c], rho[:c], arg[:c]
 
 
 @numba.njit(cache=True)
@@ -724,8 +673,7 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     n = np.ascontiguousarray(n, dtype=np.int64)
     peer_xy = np.ascontiguousarray(peer_xy, dtype=np.float64)
-    i, start, pa, rel, rho, arg, _ = _live_pairs(pos, n, peer_xy, range_m**2, -decay_per_m,
-                                                 1.0, _NO_TABS)
+    i, start, pa, rel, rho, arg = _live_pairs(pos, n, peer_xy, range_m**2, -decay_per_m)
     near = np.zeros(pos.shape[0], dtype=np.bool_)
     near[i] = True
     e = np.exp(arg)
@@ -739,10 +687,10 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
 @numba.njit(cache=True)
 def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
                  s_n: NDArray[np.int64], cell_m: float, peer_xy: NDArray[np.float64],
-                 r2: float, neg_decay: float, tabs: NDArray[np.float64]
+                 r2: float, neg_decay: float
                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                            NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                            bool]:  # pragma: no cover - compiled
+                             NDArray[np.float64], NDArray[np.float64],
+                             NDArray[np.float64]]:  # pragma: no cover - compiled
     """Pass 1 of :func:`competition_penalties`: :func:`_live_pairs` of the states
     ``(ix + s_dx, iy + s_dy) cell_m``."""
     n_s = s_n.shape[0]
@@ -750,7 +698,7 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
     for s in range(n_s):
         pos[s, 0] = float(ix + s_dx[s]) * cell_m
         pos[s, 1] = float(iy + s_dy[s]) * cell_m
-    return _live_pairs(pos, s_n, peer_xy, r2, neg_decay, cell_m, tabs)
+    return _live_pairs(pos, s_n, peer_xy, r2, neg_decay)
 
 
 @numba.njit(cache=True)
@@ -813,23 +761,13 @@ def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArr
     ``u_to_s[u]`` to heading ``u_h2[u]`` (U,). Returns ``(iu, penalty)``: the combos whose
     state lies within ``range_m`` of a peer and their ``J_c2 - exp(gamma0 |F|)`` (the other
     combos' are 0). The same values, to the bit, as :func:`competition_forces` followed by
-    ``competition_penalty``: two compiled passes around numpy's ``exp`` (three calls; on
-    whole-metre cells with the peers on cell centres the pairs' distances and exponentials
-    come from :func:`_pair_tables`, two calls)."""
-    cell_m = float(cell_m)
-    peer_xy = np.ascontiguousarray(peer_xy, dtype=np.float64)
-    ok = False
-    if cell_m > 0 and cell_m.is_integer():  # the planner's peers sit on cell centres
-        i, start, pa, rel, rho, e, ok = _state_pairs(
-            int(ix), int(iy), s_dx, s_dy, s_n, cell_m, peer_xy, range_m**2, -decay_per_m,
-            _pair_tables(cell_m, -float(decay_per_m), float(range_m)))
-    if not ok:
-        i, start, pa, rel, rho, arg, _ = _state_pairs(
-            int(ix), int(iy), s_dx, s_dy, s_n, cell_m, peer_xy, range_m**2, -decay_per_m,
-            _NO_TABS)
-        e = np.exp(arg)
+    ``competition_penalty``: two compiled passes around numpy's ``exp`` (three calls)."""
+    i, start, pa, rel, rho, arg = _state_pairs(
+        int(ix), int(iy), s_dx, s_dy, s_n, float(cell_m),
+        np.ascontiguousarray(peer_xy, dtype=np.float64), range_m**2, -decay_per_m)
     if i.size == 0:
         return i, np.zeros(0)
+    e = np.exp(arg)
     iu, args = _penalty_args(
         i, start, pa, rel, rho, e, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,

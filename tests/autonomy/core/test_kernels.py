@@ -192,20 +192,16 @@ def test_claimed_cells_mark_what_the_numpy_form_marks() -> None:
             assert ref_seen.any() or n_peers == 1
 
 
-@pytest.mark.parametrize(("cell", "off_centre"), [(1000.0, False), (1000.0, True),
-                                                 (333.3, False)])
-def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit(
-        cell: float, off_centre: bool) -> None:
+def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> None:
     """The planner's fused call against what it replaced: :func:`competition_forces` on the
-    unique states, scattered to the combos, then ``costs.competition_penalty`` -- on
-    whole-metre cells (the pairs' tables), with peers off the cell centres there, and on
-    fractional cells (no tables)."""
+    unique states, scattered to the combos, then ``costs.competition_penalty``."""
     from autonomy.core.costs import UNIT_DIRS, competition_limits, competition_penalty
     from autonomy.core.kernels import competition_forces, competition_penalties
     from protocol.search import SearchConfig
 
     cfg = SearchConfig()
     rng = np.random.default_rng(12)
+    cell = 1000.0
     n_h = 6
     checked = 0
     for n_peers in (1, 3, 8):
@@ -218,8 +214,6 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit(
             ix, iy = int(rng.integers(20, 30)), int(rng.integers(20, 30))
             peer_xy = (rng.integers(-5, 6, size=(n_peers, n_h, 2)) + [ix, iy]).astype(float) \
                 * cell
-            if off_centre:
-                peer_xy += rng.uniform(-0.4, 0.4, size=peer_xy.shape) * cell
             peer_h = rng.integers(0, 8, size=(n_peers, n_h))
             side = np.where(rng.random(n_peers) < 0.5, 1.0, -1.0)
             args = (cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
