@@ -129,18 +129,35 @@ class TargetBelief:
         f = np.asarray(f, dtype=np.float64)
         if f.shape != self.shape or not np.all(np.isfinite(f) & (f > 0)):
             raise MapError("likelihood factors must be finite, > 0 and of the map's shape")
+        flat = np.flatnonzero(f != 1.0)
+        self.observe_cells(flat, f.reshape(-1)[flat])
+
+    def observe_cells(self, flat: NDArray[np.int64], f: NDArray[np.float64]) -> None:
+        """:meth:`observe` given ``f`` at the looked-at cells only: ``flat`` (C,) their flat
+        ids (``ix * ny + iy``, sorted, distinct), ``f`` (C,) finite and > 0 (1 elsewhere).
+        The same arithmetic, so the same bits, as :meth:`observe` on the whole map."""
+        f = np.asarray(f, dtype=np.float64)
+        if not np.all(np.isfinite(f) & (f > 0)):
+            raise MapError("likelihood factors must be finite and > 0")
         g = f - 1.0
-        looked = np.nonzero(g)  # f = 1 (no look) leaves a cell's terms unchanged
+        keep = g != 0.0  # f = 1 (no look) leaves a cell's terms unchanged
+        flat, f, g = np.asarray(flat)[keep], f[keep], g[keep]
+        # the flat views below must be views: make the arrays C-contiguous first
+        self.q = np.ascontiguousarray(self.q)
+        self.lam = np.ascontiguousarray(self.lam)
         if self.q.shape[0]:
-            qx = self.q[:, looked[0], looked[1]]  # (K, L)
-            s = qx @ g[looked]  # (K,): sum_y q(y)(f(y)-1)
+            # in place: a belief owns its arrays (copy() copies them)
+            q = self.q.reshape(self.q.shape[0], -1)
+            qx = q[:, flat]  # (K, L)
+            s = qx @ g  # (K,): sum_y q(y)(f(y)-1)
             z = 1.0 + self.w * s
             self.w = np.clip(self.w * (1.0 + s) / z, 0.0, 1.0)
-            # in place: a belief owns its arrays (copy() copies them)
-            self.q[:, looked[0], looked[1]] = qx * f[looked]
+            q[:, flat] = qx * f
             self.q /= (1.0 + s)[:, None, None]  # sum_y q(y) f(y) = 1 + s
-        # background: eq. 7 on each cell's own odds
-        self.lam = self.lam * f / (1.0 + self.lam * g)
+        # background: eq. 7 on each cell's own odds (unchanged where f = 1)
+        lam = self.lam.reshape(-1)
+        lam_x = lam[flat]
+        lam[flat] = lam_x * f / (1.0 + lam_x * g)
 
     # ------------------------------------------------------------------ found targets
     def responsibilities(self, ix: int, iy: int) -> NDArray[np.float64]:

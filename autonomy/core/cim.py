@@ -66,9 +66,9 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from autonomy.core import grid
-from autonomy.core.belief import TargetBelief, likelihood_factors
+from autonomy.core.belief import TargetBelief
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
-from autonomy.core.evidence import bayes_cells, log_lr, uavs_near
+from autonomy.core.evidence import LookedCells, bayes_cells, log_lr, uavs_near
 from autonomy.core.kernels import spread8
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
@@ -247,61 +247,67 @@ class CIM:
         return new
 
     def _apply(self, obs: Observations) -> list[Confirmation]:
+        """Fold the step's canonical looks in; only the looked-at cells change (but for the
+        belief's spreads, which are renormalised)."""
         cfg = self.cfg
-        nx, ny = self.shape
-        flat = obs.ix * ny + obs.iy
-        n_det = np.bincount(flat[obs.detected], minlength=nx * ny).reshape(self.shape)
-        n_look = np.bincount(flat, minlength=nx * ny).reshape(self.shape)
-        seen = n_look > 0
+        for name in ("chi", "s_r", "last_visit_step", "visits", "det_uavs", "det_step"):
+            if not getattr(self, name).flags.c_contiguous:  # the flat views below write through
+                setattr(self, name, np.ascontiguousarray(getattr(self, name)))
+        cells = LookedCells.of(obs, self.shape)
+        at = cells.flat
         if self.belief is None:
-            self.p = bayes_cells(cfg, self.p, obs, flat, n_det, n_look, seen)
+            self.p = bayes_cells(cfg, self.p, obs, cells)
         else:
             # eq. 7 per component (autonomy.core.belief): f = product of the looks' ratios
             # (ratios clipped to e^+-30: p_d = 1 or p_f = 0 would make f 0 or infinite)
-            f = likelihood_factors(self.shape, obs.ix, obs.iy,
-                                   np.clip(log_lr(obs, cfg), -30.0, 30.0))
-            self.belief.observe(f)
+            f = np.exp(cells.sums(np.clip(log_lr(obs, cfg), -30.0, 30.0)))
+            self.belief.observe_cells(at, f)
             if self.track_q.shape[0]:
                 # a confirmed target is in the area for sure: q' = q f / sum(q f)
-                qf = self.track_q * f
+                qf = self.track_q.copy()
+                qf.reshape(qf.shape[0], -1)[:, at] *= f
                 self.track_q = qf / qf.sum(axis=(1, 2), keepdims=True)
-            self.ev = bayes_cells(cfg, self.ev, obs, flat, n_det, n_look, seen)
+            self.ev = bayes_cells(cfg, self.ev, obs, cells)
+        n_look = cells.n_look
         # eq. 1
-        self.chi[seen] *= cfg.mu ** n_look[seen].astype(np.float64)
+        self.chi.reshape(-1)[at] *= cfg.mu ** n_look.astype(np.float64)
         # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
-        self.s_r[seen] += n_look[seen] * cfg.repulse_release
-        self.last_visit_step[seen] = self.step
-        self.visits += n_look
+        self.s_r.reshape(-1)[at] += n_look * cfg.repulse_release
+        self.last_visit_step.reshape(-1)[at] = self.step
+        self.visits.reshape(-1)[at] += n_look
         det_uav = obs.uav[obs.detected]
         if det_uav.size:
+            flat = obs.ix * self.shape[1] + obs.iy
             bits = np.left_shift(np.int64(1), np.clip(det_uav, 0, 62))
             np.bitwise_or.at(self.det_uavs.reshape(-1), flat[obs.detected], bits)
             self.det_step.reshape(-1)[flat[obs.detected]] = self.step
+        det = at[cells.n_det > 0]  # the detected cells, in C order
         if self.belief is None:
-            return self._confirm_cells(n_det)
-        return self._confirm_targets(n_det)
+            return self._confirm_cells(det)
+        return self._confirm_targets(det)
 
-    def _confirm_cells(self, n_det: NDArray) -> list[Confirmation]:
-        """Confirmation and hand-over on the ``cells`` belief (module docstring)."""
+    def _confirm_cells(self, det: NDArray[np.int64]) -> list[Confirmation]:
+        """Confirmation and hand-over on the ``cells`` belief (module docstring); ``det``
+        the flat ids of the step's detected cells, in C order."""
         cfg = self.cfg
         confs: list[Confirmation] = []
-        hit = (n_det > 0) & (self.p >= cfg.confirm_p)
-        for ix, iy in zip(*np.nonzero(hit), strict=True):
+        p = self.p.reshape(-1)
+        hit = det[p[det] >= cfg.confirm_p]
+        for ix, iy in zip(*np.unravel_index(hit, self.shape), strict=True):
             uavs = uavs_near(self.det_uavs, self.det_step, self.step, int(ix), int(iy))
             confs.append(Confirmation(self.step, int(ix), int(iy), float(self.p[ix, iy]),
                                       uavs=uavs))
         if confs:
-            self.p[hit] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
+            p[hit] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
         if cfg.handover_on_detection:
             # A detection in a cell that holds a target finds it (the sensor model), so
             # whether true or false the cell holds no *unfound* target afterwards.
-            det = n_det > 0
-            self.p[det] = np.clip(np.minimum(self.p[det], cfg.handover_p), cfg.p_min,
-                                  cfg.p_max)
+            p[det] = np.clip(np.minimum(p[det], cfg.handover_p), cfg.p_min, cfg.p_max)
         return confs
 
-    def _confirm_targets(self, n_det: NDArray) -> list[Confirmation]:
-        """Confirmation on the ``targets`` belief (module docstring): a detected cell whose
+    def _confirm_targets(self, det: NDArray[np.int64]) -> list[Confirmation]:
+        """Confirmation on the ``targets`` belief (module docstring): a detected cell (``det``,
+        flat ids in C order) whose
         evidence ``ev`` (eq. 7 per cell, every detection kept) reaches ``confirm_p``, so a
         second look (one detection of a prior cell gives ~0.07). Inside a confirmed
         target's track (``track_q >= track_gate``) it is that target seen again; otherwise a
@@ -313,9 +319,8 @@ class CIM:
         b = self.belief
         assert b is not None
         confs: list[Confirmation] = []
-        det = n_det > 0
-        hit = det & (self.ev >= cfg.confirm_p)
-        for ix, iy in zip(*np.nonzero(hit), strict=True):
+        is_hit = self.ev.reshape(-1)[det] >= cfg.confirm_p
+        for ix, iy in zip(*np.unravel_index(det[is_hit], self.shape), strict=True):
             ix, iy = int(ix), int(iy)
             post = float(self.ev[ix, iy])
             uavs = uavs_near(self.det_uavs, self.det_step, self.step, ix, iy)
@@ -337,7 +342,7 @@ class CIM:
             b.hand_over(ix, iy)
             self.ev[ix, iy] = np.clip(cfg.handover_p, cfg.p_min, cfg.p_max)
         if cfg.handover_on_detection:
-            for ix, iy in zip(*np.nonzero(det & ~hit), strict=True):
+            for ix, iy in zip(*np.unravel_index(det[~is_hit], self.shape), strict=True):
                 b.hand_over(int(ix), int(iy), found=False)
         self.p = self.planner_map()
         return confs

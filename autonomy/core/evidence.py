@@ -1,8 +1,11 @@
 """Eq. 7 cell by cell, and who saw a cell: the pieces of the CIM's Bayes update that work
 on plain arrays (the ``cells`` belief's map and the ``targets`` belief's confirmation
-evidence both use them). Pure numpy; maps ``(nx, ny)``, looks ``(K,)``."""
+evidence both use them). Pure numpy; maps ``(nx, ny)``, looks ``(K,)``, and a step's
+looked-at cells ``(C,)`` (:class:`LookedCells`): the update touches those cells only."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,18 +26,40 @@ def log_lr(obs: Observations, cfg: SearchConfig) -> NDArray[np.float64]:
     return np.where(np.isnan(obs.lr), model, np.log(obs.lr))
 
 
+@dataclass(frozen=True)
+class LookedCells:
+    """The cells a step's looks fall in, in C order of the grid (the order of a boolean
+    mask's cells): ``flat`` (C,) their flat ids ``ix * ny + iy``, sorted and distinct;
+    ``n_look``, ``n_det`` (C,) int64 the looks and detections at each; ``inv`` (K,) each
+    look's index into ``flat``."""
+
+    flat: NDArray[np.int64]
+    n_look: NDArray[np.int64]
+    n_det: NDArray[np.int64]
+    inv: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, obs: Observations, shape: tuple[int, int]) -> LookedCells:
+        flat, inv = np.unique(obs.ix * int(shape[1]) + obs.iy, return_inverse=True)
+        inv = inv.reshape(-1)
+        n = flat.shape[0]
+        return cls(flat, np.bincount(inv, minlength=n), np.bincount(inv[obs.detected], minlength=n),
+                   inv)
+
+    def sums(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per cell (C,), the sum of the looks' ``w`` (K,), added in the looks' order from 0."""
+        return np.bincount(self.inv, weights=w, minlength=self.flat.shape[0])
+
+
 def bayes_cells(cfg: SearchConfig, p: NDArray[np.float64], obs: Observations,
-                flat: NDArray[np.int64], n_det: NDArray[np.int64], n_look: NDArray[np.int64],
-                seen: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """Eq. 7 per cell on ``p``: returns the posterior map (a copy), clamped to
-    ``[p_min, p_max]``. ``flat`` (K,) the looks' flat cell ids; ``n_det``, ``n_look`` (nx,
-    ny) the counts per cell; ``seen`` = ``n_look > 0``."""
-    nx, ny = p.shape
-    n_miss = n_look - n_det
-    d = n_det[seen].astype(np.float64)
-    m = n_miss[seen].astype(np.float64)
+                cells: LookedCells) -> NDArray[np.float64]:
+    """Eq. 7 per cell on ``p`` (nx, ny): returns the posterior map (a copy; only ``cells``
+    change), clamped to ``[p_min, p_max]``."""
+    d = cells.n_det.astype(np.float64)
+    m = (cells.n_look - cells.n_det).astype(np.float64)
     p = p.copy()
-    p0 = p[seen]
+    at = p.reshape(-1)
+    p0 = at[cells.flat]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         if obs.lr is None or np.all(np.isnan(obs.lr)):
             # eq. 7 applied d + m times: posterior odds = prior odds * L1 / L0
@@ -43,13 +68,12 @@ def bayes_cells(cfg: SearchConfig, p: NDArray[np.float64], obs: Observations,
         else:
             # eq. 7 with each look's own likelihood ratio (a reading's confidence):
             # posterior odds = prior odds * prod(lr); NaN looks use the sensor model
-            log_l1 = np.bincount(flat, weights=log_lr(obs, cfg), minlength=nx * ny
-                                 ).reshape(p.shape)[seen]
+            log_l1 = cells.sums(log_lr(obs, cfg))
             log_l0 = np.zeros_like(log_l1)
         ratio = np.exp(log_l0 - log_l1) * ((1.0 - p0) / p0)
         post = 1.0 / (1.0 + ratio)
     post = np.where(np.isnan(post), p0, post)  # contradictory evidence with p_d=1, p_f=0
-    p[seen] = np.clip(post, cfg.p_min, cfg.p_max)
+    at[cells.flat] = np.clip(post, cfg.p_min, cfg.p_max)
     return p
 
 

@@ -48,23 +48,28 @@ def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
                        out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     n_maps, nx, ny = p.shape
     r = h.shape[0] // 2
+    hr = h[r]
     tmp = np.empty((nx, ny))
-    buf = np.empty(ny + 2 * r)
     acc = np.empty(ny)
     for m in range(n_maps):
-        # along the last axis (scipy's first pass, axis=-1)
+        # along the last axis (scipy's first pass, axis=-1), a tap pair at a time: the pair
+        # at distance d = r - t, reflected only within d of an edge
         for i in range(nx):
-            for j in range(ny + 2 * r):
-                buf[j] = p[m, i, _reflect(j - r, ny)]
             for j in range(ny):
-                a = buf[j + r] * h[r]
-                for t in range(r):
-                    a += (buf[j + t] + buf[j + 2 * r - t]) * h[t]
-                tmp[i, j] = a
+                tmp[i, j] = p[m, i, j] * hr
+            for t in range(r):
+                ht = h[t]
+                d = r - t
+                for j in range(min(d, ny)):
+                    tmp[i, j] += (p[m, i, _reflect(j - d, ny)] + p[m, i, _reflect(j + d, ny)]) * ht
+                for j in range(d, ny - d):
+                    tmp[i, j] += (p[m, i, j - d] + p[m, i, j + d]) * ht
+                for j in range(max(d, ny - d), ny):
+                    tmp[i, j] += (p[m, i, _reflect(j - d, ny)] + p[m, i, _reflect(j + d, ny)]) * ht
         # along the axis before it (axis=-2), a row at a time
         for i in range(nx):
             for j in range(ny):
-                acc[j] = tmp[i, j] * h[r]
+                acc[j] = tmp[i, j] * hr
             for t in range(r):
                 lo = _reflect(i + t - r, nx)
                 hi = _reflect(i + r - t, nx)
@@ -116,6 +121,61 @@ def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
     out = np.empty_like(src)
     _spread8(src, float(g), float(e), out)
     return out
+
+
+@numba.njit(inline="always")
+def _entropy_bits(p: float) -> float:
+    """``costs.entropy_bits`` of one value: 0 outside (0, 1)."""
+    if p <= 0.0 or p >= 1.0:
+        return 0.0
+    q = 1.0 - p
+    return -(p * np.log2(p) + q * np.log2(q))
+
+
+@numba.njit(cache=True)
+def _gain_window(p: NDArray[np.float64], s_a: NDArray[np.float64], s_r: NDArray[np.float64],
+                 x0: int, y0: int, p_d: float, p_f: float, l_e: float, l_t: float, c: float,
+                 info: NDArray[np.float64], coop: NDArray[np.float64],
+                 coop_rep: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    nx, ny = p.shape
+    w = info.shape[0]
+    for a in range(w):
+        x = x0 + a
+        if x < 0 or x >= nx:
+            continue
+        for b in range(w):
+            y = y0 + b
+            if y < 0 or y >= ny:
+                continue
+            pv = p[x, y]
+            # costs.posteriors
+            p_det = p_d * pv + p_f * (1.0 - pv)
+            p_miss = 1.0 - p_det
+            post1 = p_d * pv / p_det if p_det > 0.0 else pv
+            post0 = (1.0 - p_d) * pv / p_miss if p_miss > 0.0 else pv
+            # costs.expected_entropy_reduction, then cell_gain_maps' sums
+            gain = _entropy_bits(pv) - p_det * _entropy_bits(post1) \
+                - (1.0 - p_det) * _entropy_bits(post0)
+            gain = max(gain, 0.0)
+            info[a, b] = l_e * gain + l_t * ((p_d - p_f) * pv + p_f)
+            cv = c * (s_a[x, y] - s_r[x, y])
+            coop[a, b] = cv
+            coop_rep[a, b] = min(cv, 0.0)
+
+
+def gain_window(p: NDArray[np.float64], s_a: NDArray[np.float64], s_r: NDArray[np.float64],
+                origin: tuple[int, int], w: int, p_d: float, p_f: float, lambda_entropy: float,
+                lambda_target: float, coop_weight: float
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`autonomy.core.costs.cell_gain_maps` on the ``w x w`` window whose cell (0, 0)
+    is grid cell ``origin`` of the maps ``p``, ``s_a``, ``s_r`` (nx, ny): ``(info, coop,
+    coop_repeat)``, each (w, w), 0 where the window leaves the grid. ``coop_weight`` is
+    ``lambda_coop * alpha_coop``. The same arithmetic in the same order, per cell."""
+    info, coop, coop_rep = np.zeros((w, w)), np.zeros((w, w)), np.zeros((w, w))
+    _gain_window(p, s_a, s_r, int(origin[0]), int(origin[1]), float(p_d), float(p_f),
+                 float(lambda_entropy), float(lambda_target), float(coop_weight), info, coop,
+                 coop_rep)
+    return info, coop, coop_rep
 
 
 @numba.njit(cache=True)
@@ -520,6 +580,8 @@ def warm_up() -> None:
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
     spread8(np.ones((2, 2)), 0.5, 0.1)
+    gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
+                1.0, 1.0, 1.0)
     # the separation's table is read-only; its depths are too from an array (the agent's
     # near peers), not from a scalar (the beam)
     for depths in (np.zeros(0, dtype=np.int64), ro(np.zeros(0, dtype=np.int64))):

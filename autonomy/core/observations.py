@@ -79,6 +79,8 @@ class Observations:
     def concat(parts: Sequence[Observations]) -> Observations:
         if not parts:
             return Observations.empty()
+        if len(parts) == 1:  # immutable: the one part is its own concatenation
+            return parts[0]
         lr = None
         if any(o.lr is not None for o in parts):
             lr = np.concatenate([o.lr if o.lr is not None else np.full(len(o), np.nan)
@@ -99,4 +101,6 @@ class Observations:
             order = np.lexsort((self.detected, self.iy, self.ix, self.uav, self.step))
         else:
             order = np.lexsort((self.lr, self.detected, self.iy, self.ix, self.uav, self.step))
+        if np.array_equal(order, np.arange(order.shape[0])):  # already in order (immutable)
+            return self
         return self.select(order)

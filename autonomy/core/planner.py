@@ -85,7 +85,6 @@ from autonomy.core import grid, kernels
 from autonomy.core.cim import CIM
 from autonomy.core.costs import (
     UNIT_DIRS,
-    cell_gain_maps,
     competition_limits,
     competition_penalty,
 )
@@ -401,10 +400,10 @@ class _Context:
         gy0, gy1 = max(0, self.y0), min(ny, self.y0 + w)
         win = (slice(gx0, gx1), slice(gy0, gy1))
         loc = (slice(gx0 - self.x0, gx1 - self.x0), slice(gy0 - self.y0, gy1 - self.y0))
-        info, coop, coop_rep = (np.zeros((w, w)) for _ in range(3))
-        maps = cell_gain_maps(cim.p[win], cim.s_a[win], cim.s_r[win], cfg)
-        for full, part in zip((info, coop, coop_rep), maps, strict=True):
-            full[loc] = part
+        # costs.cell_gain_maps on the window, compiled
+        info, coop, coop_rep = kernels.gain_window(
+            cim.p, cim.s_a, cim.s_r, (self.x0, self.y0), w, cfg.p_d, cfg.p_f,
+            cfg.lambda_entropy, cfg.lambda_target, cfg.lambda_coop * cfg.alpha_coop)
         vw = np.zeros((w, w, 8), dtype=bool)
         vw[loc] = viable[win]
         self.viable = vw.ravel()

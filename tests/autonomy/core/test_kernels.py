@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from autonomy.core.kernels import separable_reflect, spread8
+from autonomy.core.costs import cell_gain_maps
+from autonomy.core.kernels import gain_window, separable_reflect, spread8
 from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel
 from protocol.mission import resolve_mission
@@ -51,6 +52,32 @@ def test_predict_uses_it_for_maps_and_stacks_and_keeps_scipy_for_the_rest() -> N
     ref = ndimage.correlate1d(ndimage.correlate1d(one, skew, axis=-1, mode="reflect"), skew,
                               axis=-2, mode="reflect")
     assert np.array_equal(predict(one, skew), ref)
+
+
+@pytest.mark.parametrize("origin", [(3, 4), (-3, -2), (5, 8), (-20, 0)])
+def test_gain_window_is_cell_gain_maps_to_the_bit(origin: tuple[int, int]) -> None:
+    """The planner's window gains are costs.cell_gain_maps on the window's cells, also with
+    probabilities at 0 and 1 (the guarded forms) and the window leaving the grid."""
+    cfg = resolve_mission("paper").search
+    rng = np.random.default_rng(origin[0] + 50)
+    nx, ny, w = 12, 13, 9
+    p = rng.random((nx, ny)) ** 4
+    s_a, s_r = rng.random((nx, ny)), rng.random((nx, ny)) * rng.integers(0, 2, (nx, ny))
+    for edge in (None, 0.0, 1.0):
+        if edge is not None:
+            p[2, 5] = p[7, 9] = edge
+        x0, y0 = origin
+        gx0, gx1, gy0, gy1 = max(0, x0), min(nx, x0 + w), max(0, y0), min(ny, y0 + w)
+        refs = [np.zeros((w, w)) for _ in range(3)]
+        if gx1 > gx0 and gy1 > gy0:
+            win = (slice(gx0, gx1), slice(gy0, gy1))
+            for full, part in zip(refs, cell_gain_maps(p[win], s_a[win], s_r[win], cfg),
+                                  strict=True):
+                full[gx0 - x0:gx1 - x0, gy0 - y0:gy1 - y0] = part
+        got = gain_window(p, s_a, s_r, origin, w, cfg.p_d, cfg.p_f, cfg.lambda_entropy,
+                          cfg.lambda_target, cfg.lambda_coop * cfg.alpha_coop)
+        for g, r in zip(got, refs, strict=True):
+            assert np.array_equal(g, r), (origin, edge, float(np.abs(g - r).max()))
 
 
 @pytest.mark.parametrize("shape", [(80, 80), (1, 1), (1, 7), (5, 2), (33, 17)])
