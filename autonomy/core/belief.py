@@ -114,8 +114,11 @@ class TargetBelief:
     # ------------------------------------------------------------------ the planner's map
     def p_map(self, p_min: float = 0.0, p_max: float = 1.0) -> NDArray[np.float64]:
         """The one map the planner sees: ``sum_j w_j q_j + lam``, clipped."""
-        p = np.tensordot(self.w, self.q, axes=(0, 0)) + self.lam
-        return np.clip(p, p_min, p_max)
+        k = self.q.shape[0]
+        # w @ q over the flat maps: numpy's tensordot(w, q, axes=(0, 0)) without its set-up
+        p = (self.w @ self.q.reshape(k, -1)).reshape(self.shape) if k else np.zeros(self.shape)
+        p += self.lam
+        return np.clip(p, p_min, p_max, out=p)
 
     def expected_unfound(self) -> float:
         """Expected number of targets still to be found (reported ones plus background,

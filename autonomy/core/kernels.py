@@ -53,19 +53,24 @@ def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
     acc = np.empty(ny)
     for m in range(n_maps):
         # along the last axis (scipy's first pass, axis=-1), a tap pair at a time: the pair
-        # at distance d = r - t, reflected only within d of an edge
+        # at distance d = r - t, reflected only within d of an edge; the interior through
+        # slices, whose indices from 0 let the loop run in vector registers
         for i in range(nx):
+            row = p[m, i]
+            o = tmp[i]
             for j in range(ny):
-                tmp[i, j] = p[m, i, j] * hr
+                o[j] = row[j] * hr
             for t in range(r):
                 ht = h[t]
                 d = r - t
                 for j in range(min(d, ny)):
-                    tmp[i, j] += (p[m, i, _reflect(j - d, ny)] + p[m, i, _reflect(j + d, ny)]) * ht
-                for j in range(d, ny - d):
-                    tmp[i, j] += (p[m, i, j - d] + p[m, i, j + d]) * ht
+                    o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
+                if ny > 2 * d:
+                    lo_x, hi_x, mid = row[:ny - 2 * d], row[2 * d:], o[d:ny - d]
+                    for j in range(ny - 2 * d):
+                        mid[j] += (lo_x[j] + hi_x[j]) * ht
                 for j in range(max(d, ny - d), ny):
-                    tmp[i, j] += (p[m, i, _reflect(j - d, ny)] + p[m, i, _reflect(j + d, ny)]) * ht
+                    o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
         # along the axis before it (axis=-2), a row at a time
         for i in range(nx):
             for j in range(ny):
@@ -597,10 +602,12 @@ def warm_up() -> None:
     z1 = np.zeros(1, dtype=np.int64)
     z2 = np.zeros((2, 2))
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
-    for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0, 0)):
-        add_peer_terms(np.zeros((1, 1)), z1, ro(np.zeros((1, 1), dtype=np.int64)),
-                       (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
-                       np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)
+    # the sequences' rows: found (writable) or all of them (the planner's read-only range)
+    for rows in (z1, ro(z1)):
+        for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0, 0)):
+            add_peer_terms(np.zeros((1, 1)), rows, ro(np.zeros((1, 1), dtype=np.int64)),
+                           (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
+                           np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)
     table = (ro(z1), ro(z1), ro(z1), ro(np.zeros((1, 2, 3), dtype=np.int64)))
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,

@@ -588,10 +588,29 @@ def transit_plan(cim: CIM, uav: int, st: UavState, n_h: int) -> Plan:
                 headings=np.array(heads, dtype=np.int64), value=0.0)
 
 
+@lru_cache(maxsize=64)
+def _all_rows(n: int) -> NDArray[np.int64]:
+    """``arange(n)``, read-only (every sequence of a table)."""
+    out = np.arange(n, dtype=np.int64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _discounts(discount: float, n_h: int) -> NDArray[np.float64]:
+    """Eq. 38's weights ``discount ** n`` for the depths ``n = 0 .. n_h - 1``, read-only."""
+    out = discount ** np.arange(n_h, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:
     """All 3^N sequences at once from the cached relative tables (window ids)."""
     t = _tables(n_h, st.heading, ctx.cfg.footprint_radius_cells)
-    idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
+    if ctx.viable.all():  # every state of the window can be flown: so can every sequence
+        idx = _all_rows(t.win_v.shape[0])
+    else:
+        idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
     cid = t.win_c[idx]
@@ -611,8 +630,7 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
                                None if legs is None else (legs.q, *legs.table()), st.ix, st.iy,
                                t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l,
                                int(ctx.cfg.separation_legs), SEPARATION_PENALTY)
-    w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
-    score = v @ w
+    score = v @ _discounts(ctx.cfg.discount, n_h)
     if ctx.terminal is not None:
         score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
     b = int(np.argmax(score))
