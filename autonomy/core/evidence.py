@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonomy.core.confirmed import SIGHTING_STEPS
+from autonomy.core.kernels import looked_cells
 from autonomy.core.observations import Observations
 from protocol.search import SearchConfig
 
@@ -40,11 +41,8 @@ class LookedCells:
 
     @classmethod
     def of(cls, obs: Observations, shape: tuple[int, int]) -> LookedCells:
-        flat, inv = np.unique(obs.ix * int(shape[1]) + obs.iy, return_inverse=True)
-        inv = inv.reshape(-1)
-        n = flat.shape[0]
-        return cls(flat, np.bincount(inv, minlength=n), np.bincount(inv[obs.detected], minlength=n),
-                   inv)
+        flat, n_look, n_det, inv = looked_cells(obs.ix * int(shape[1]) + obs.iy, obs.detected)
+        return cls(flat, n_look, n_det, inv)
 
     def sums(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per cell (C,), the sum of the looks' ``w`` (K,), added in the looks' order from 0."""

@@ -128,6 +128,41 @@ def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
     return out
 
 
+@numba.njit(cache=True)
+def _looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
+                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                             NDArray[np.int64]]:  # pragma: no cover - compiled
+    k = flat.shape[0]
+    order = np.argsort(flat, kind="mergesort")
+    inv = np.empty(k, dtype=np.int64)
+    cells = np.empty(k, dtype=np.int64)
+    n_look = np.zeros(k, dtype=np.int64)
+    n_det = np.zeros(k, dtype=np.int64)
+    c = -1
+    for a in range(k):
+        i = order[a]
+        if c < 0 or flat[i] != cells[c]:
+            c += 1
+            cells[c] = flat[i]
+        inv[i] = c
+        n_look[c] += 1
+        if detected[i]:
+            n_det[c] += 1
+    n = c + 1
+    return cells[:n].copy(), n_look[:n].copy(), n_det[:n].copy(), inv
+
+
+def looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
+                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                            NDArray[np.int64]]:
+    """The distinct cells of looks at flat cell ids ``flat`` (K,) int64 with outcomes
+    ``detected`` (K,) bool: ``(cells, n_look, n_det, inv)`` -- ``np.unique(flat,
+    return_inverse=True)``'s sorted cells and each look's index into them, with the looks
+    and the detections counted per cell (all int64)."""
+    return _looked_cells(np.ascontiguousarray(flat, dtype=np.int64),
+                         np.ascontiguousarray(detected, dtype=np.bool_))
+
+
 @numba.njit(inline="always")
 def _entropy_bits(p: float) -> float:
     """``costs.entropy_bits`` of one value: 0 outside (0, 1)."""
@@ -585,6 +620,7 @@ def warm_up() -> None:
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
     spread8(np.ones((2, 2)), 0.5, 0.1)
+    looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)
     # the separation's table is read-only; its depths are too from an array (the agent's

@@ -607,16 +607,18 @@ def _discounts(discount: float, n_h: int) -> NDArray[np.float64]:
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:
     """All 3^N sequences at once from the cached relative tables (window ids)."""
     t = _tables(n_h, st.heading, ctx.cfg.footprint_radius_cells)
-    if ctx.viable.all():  # every state of the window can be flown: so can every sequence
+    # when every state of the window can be flown, so can every sequence
+    every = bool(ctx.viable.all())
+    if every:
         idx = _all_rows(t.win_v.shape[0])
     else:
         idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
-    cid = t.win_c[idx]
     if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
-        v = ctx.gain2[t.win_fc[idx]]
+        v = ctx.gain2[t.win_fc if every else t.win_fc[idx]]
     else:
+        cid = t.win_c[idx]
         # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
         v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
         # pheromone term: a cell the plan or a peer already passes over only repels
@@ -632,7 +634,7 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
                                int(ctx.cfg.separation_legs), SEPARATION_PENALTY)
     score = v @ _discounts(ctx.cfg.discount, n_h)
     if ctx.terminal is not None:
-        score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
+        score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]
     b = int(np.argmax(score))
     i = int(idx[b])
     return (t.moves[i].copy(), st.ix + t.dx[i], st.iy + t.dy[i], t.heads[i].copy(),

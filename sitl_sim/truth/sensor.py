@@ -79,19 +79,16 @@ class Sensor:
         owner, seen = self.footprint(uav_cells)
         ids = np.arange(len(uav_cells)) if uav_ids is None else np.asarray(uav_ids, np.int64)
         tc = np.asarray(target_cells, dtype=np.int64).reshape(-1, 2)
-        occupied = np.zeros(self.shape, dtype=bool)
-        if tc.size:
-            occupied[tc[:, 0], tc[:, 1]] = True
-        has_target = occupied[seen[:, 0], seen[:, 1]]
+        ny = self.shape[1]
+        # flat cell ids; a (K, T) comparison, as the looks and the targets are few
+        seen_flat = seen[:, 0] * ny + seen[:, 1]
+        t_flat = tc[:, 0] * ny + tc[:, 1]
+        same = seen_flat[:, None] == t_flat[None, :]  # (K, T): look k is over target t
+        has_target = same.any(axis=1)
         u = rng.random(seen.shape[0])
         detected = np.where(has_target, u < self.p_d, u < self.p_f)
-        hit = np.zeros(self.shape, dtype=bool)
-        hit[seen[detected & has_target, 0], seen[detected & has_target, 1]] = True
-        true_ids = (
-            np.flatnonzero(hit[tc[:, 0], tc[:, 1]]).astype(np.int64)
-            if tc.size
-            else np.zeros(0, dtype=np.int64)
-        )
+        # a true detection finds every target in its cell
+        true_ids = np.flatnonzero(same[detected].any(axis=0)).astype(np.int64)
         k = seen.shape[0]
         obs = Observations(
             step=np.full(k, int(step), dtype=np.int64),

@@ -9,7 +9,7 @@ import pytest
 from scipy import ndimage
 
 from autonomy.core.costs import cell_gain_maps
-from autonomy.core.kernels import gain_window, separable_reflect, spread8
+from autonomy.core.kernels import gain_window, looked_cells, separable_reflect, spread8
 from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel
 from protocol.mission import resolve_mission
@@ -52,6 +52,18 @@ def test_predict_uses_it_for_maps_and_stacks_and_keeps_scipy_for_the_rest() -> N
     ref = ndimage.correlate1d(ndimage.correlate1d(one, skew, axis=-1, mode="reflect"), skew,
                               axis=-2, mode="reflect")
     assert np.array_equal(predict(one, skew), ref)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 40])
+def test_looked_cells_is_numpys_unique_with_counts(k: int) -> None:
+    rng = np.random.default_rng(k)
+    flat = rng.integers(0, 12, k)
+    detected = rng.random(k) < 0.3
+    cells, n_look, n_det, inv = looked_cells(flat, detected)
+    ref, ref_inv = np.unique(flat, return_inverse=True)
+    assert np.array_equal(cells, ref) and np.array_equal(inv, ref_inv.reshape(-1))
+    assert np.array_equal(n_look, np.bincount(ref_inv.reshape(-1), minlength=ref.size))
+    assert np.array_equal(n_det, np.bincount(ref_inv.reshape(-1)[detected], minlength=ref.size))
 
 
 @pytest.mark.parametrize("origin", [(3, 4), (-3, -2), (5, 8), (-20, 0)])
