@@ -98,6 +98,45 @@ def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray
 
 
 @numba.njit(cache=True)
+def _correlate_reflect(p: NDArray[np.float64], k: NDArray[np.float64],
+                       out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    n_maps, nx, ny = p.shape
+    ka, kb = k.shape
+    ra, rb = ka // 2, kb // 2
+    eps = np.finfo(np.float64).eps
+    xp = np.empty((nx + 2 * ra, ny + 2 * rb))  # the map, reflect-padded
+    for m in range(n_maps):
+        for i in range(nx + 2 * ra):
+            si = _reflect(i - ra, nx)
+            for j in range(ny + 2 * rb):
+                xp[i, j] = p[m, si, _reflect(j - rb, ny)]
+        for i in range(nx):
+            o = out[m, i]
+            for j in range(ny):
+                o[j] = 0.0
+            for a in range(ka):
+                row = xp[i + a]
+                for b in range(kb):
+                    w = k[a, b]
+                    if abs(w) <= eps:  # ndimage leaves such weights out of the footprint
+                        continue
+                    src = row[b:b + ny]
+                    for j in range(ny):
+                        o[j] += src[j] * w
+
+
+def convolve_reflect(p: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``ndimage.convolve(p, k[None], mode="reflect")`` for a stack ``p`` (n, nx, ny) float64
+    and a 2-D kernel ``k`` of odd sides that is its own flip (``k == k[::-1, ::-1]``, which
+    the caller checks): each cell's sum over the weights above ``DBL_EPSILON`` in C order
+    from 0.0, as ndimage adds them, a row of cells at a time. Returns a new array."""
+    src = np.ascontiguousarray(p, dtype=np.float64)
+    out = np.empty_like(src)
+    _correlate_reflect(src, np.ascontiguousarray(k, dtype=np.float64), out)
+    return out
+
+
+@numba.njit(cache=True)
 def _spread8(s: NDArray[np.float64], g: float, e: float,
              out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     nx, ny = s.shape
@@ -620,6 +659,7 @@ def warm_up() -> None:
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
     spread8(np.ones((2, 2)), 0.5, 0.1)
+    convolve_reflect(np.ones((1, 2, 2)), ro(np.full((3, 3), 1.0 / 9.0)))
     looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)

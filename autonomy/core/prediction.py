@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.special import erf
 
-from autonomy.core.kernels import separable_reflect
+from autonomy.core.kernels import convolve_reflect, separable_reflect
 from autonomy.errors import MapError
 from protocol.search import SearchConfig
 
@@ -231,7 +231,8 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.f
     ``p`` (..., nx, ny): one map or a stack of maps (the last two axes are the grid).
     ``kernel``: a 2-D kernel (:func:`transition_kernel`), or a 1-D one applied along both
     axes (:func:`step_kernel`, separable; a symmetric one runs compiled,
-    :func:`autonomy.core.kernels.separable_reflect`, with scipy's very bits). Edges reflect
+    :func:`autonomy.core.kernels.separable_reflect`, with scipy's very bits; a 2-D one that
+    is its own flip likewise, :func:`autonomy.core.kernels.convolve_reflect`). Edges reflect
     (mass crossing an edge is mirrored back at the cell boundary), so with these symmetric
     kernels total mass is conserved.
     The result is not clamped; the CIM clamps it to ``[p_min, p_max]``.
@@ -246,6 +247,13 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.f
             return separable_reflect(p.reshape(-1, *p.shape[-2:]), kernel).reshape(p.shape)
         out = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")
         return ndimage.correlate1d(out, kernel, axis=-2, mode="reflect")
+    ra, rb = kernel.shape[0] // 2, kernel.shape[1] // 2
+    if (kernel.dtype == np.float64 and kernel.shape[0] % 2 == 1 and kernel.shape[1] % 2 == 1
+            and ra <= p.shape[-2] and rb <= p.shape[-1]
+            and np.array_equal(kernel, kernel[::-1, ::-1])):
+        # compiled, bit-identical to ndimage.convolve below (a kernel that is its own flip and
+        # reaches at most one grid side past an edge)
+        return convolve_reflect(p.reshape(-1, *p.shape[-2:]), kernel).reshape(p.shape)
     if p.ndim > 2:
         return ndimage.convolve(p, kernel.reshape((1,) * (p.ndim - 2) + kernel.shape),
                                 mode="reflect")

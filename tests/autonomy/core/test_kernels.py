@@ -9,9 +9,15 @@ import pytest
 from scipy import ndimage
 
 from autonomy.core.costs import cell_gain_maps
-from autonomy.core.kernels import gain_window, looked_cells, separable_reflect, spread8
+from autonomy.core.kernels import (
+    convolve_reflect,
+    gain_window,
+    looked_cells,
+    separable_reflect,
+    spread8,
+)
 from autonomy.core.planner import Plan, UavState
-from autonomy.core.prediction import evidence_kernel, predict, step_kernel
+from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from protocol.mission import resolve_mission
 
 N8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float64) / 8.0
@@ -52,6 +58,24 @@ def test_predict_uses_it_for_maps_and_stacks_and_keeps_scipy_for_the_rest() -> N
     ref = ndimage.correlate1d(ndimage.correlate1d(one, skew, axis=-1, mode="reflect"), skew,
                               axis=-2, mode="reflect")
     assert np.array_equal(predict(one, skew), ref)
+
+
+@pytest.mark.parametrize("shape", [(3, 80, 80), (1, 7, 5), (2, 1, 3), (1, 20, 33), (1, 2, 2)])
+def test_convolve_reflect_is_scipy_to_the_bit(shape: tuple[int, int, int]) -> None:
+    """The 2-D prediction kernels (the interval ring and shorter ones, and one with weights
+    below DBL_EPSILON, which ndimage leaves out) where they reach at most one side past an
+    edge; predict() keeps scipy for the rest."""
+    mission = resolve_mission("paper")
+    sc, se = mission.scenario, mission.search
+    ks = [transition_kernel(sc.cell_m, se.target_speed_mps, dt, se) for dt in (250.0, 50.0)]
+    ks.append(np.array([[1e-17, 0.2, 1e-17], [0.2, 0.2, 0.2], [1e-17, 0.2, 1e-17]]))
+    p = np.random.default_rng(sum(shape)).random(shape) ** 3
+    for k in ks:
+        ref = ndimage.convolve(p, k[None], mode="reflect")
+        if k.shape[0] // 2 <= shape[1] and k.shape[1] // 2 <= shape[2]:
+            got = convolve_reflect(p, k)
+            assert np.array_equal(got, ref), (k.shape, float(np.abs(got - ref).max()))
+        assert np.array_equal(predict(p, k), ref)
 
 
 @pytest.mark.parametrize("k", [0, 1, 3, 40])
