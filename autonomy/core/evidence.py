@@ -46,7 +46,8 @@ class LookedCells:
 
     def sums(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per cell (C,), the sum of the looks' ``w`` (K,), added in the looks' order from 0."""
-        return np.bincount(self.inv, weights=w, minlength=self.flat.shape[0])
+        return np.bincount(self.inv, weights=w, minlength=self.flat.shape[0]).astype(
+            np.float64, copy=False)
 
 
 def bayes_cells(cfg: SearchConfig, p: NDArray[np.float64], obs: Observations,
