@@ -225,8 +225,10 @@ class TargetBelief:
         """One prediction of target motion (eq. 24): every spread and the background, with
         a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`)."""
         k = self.q.shape[0]
-        if k:  # the spreads and the background as one stack: one convolution per axis
-            out = predict(np.concatenate([self.q, self.lam[None]], axis=0), kernel)
+        if k:  # the spreads and the background into one stack
+            out = np.empty((k + 1, *self.shape))
+            predict(self.q, kernel, out=out[:k])
+            predict(self.lam, kernel, out=out[k])
             q = out[:k]
             q /= q.sum(axis=(1, 2), keepdims=True)
             self.q = q

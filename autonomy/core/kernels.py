@@ -85,16 +85,26 @@ def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
                 out[m, i, j] = acc[j]
 
 
-def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
+def _out_for(src: NDArray[np.float64], out: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    """``out`` checked (C-contiguous float64 of ``src``'s shape), or a new array."""
+    if out is None:
+        return np.empty_like(src)
+    if out.shape != src.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float64 array of shape {src.shape}")
+    return out
+
+
+def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
+                      out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """``correlate1d(correlate1d(p, h, axis=-1), h, axis=-2)``, both ``mode="reflect"``.
 
     ``p`` (n, nx, ny) float64, ``h`` (2r+1,) float64 and exactly symmetric (``h == h[::-1]``,
-    which the caller checks). Returns a new (n, nx, ny) array.
+    which the caller checks). Returns ``out`` (C-contiguous, p's shape) or a new array.
     """
     src = np.ascontiguousarray(p, dtype=np.float64)
-    out = np.empty_like(src)
-    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), out)
-    return out
+    res = _out_for(src, out)
+    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), res)
+    return res
 
 
 @numba.njit(cache=True)
@@ -125,15 +135,17 @@ def _correlate_reflect(p: NDArray[np.float64], k: NDArray[np.float64],
                         o[j] += src[j] * w
 
 
-def convolve_reflect(p: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]:
+def convolve_reflect(p: NDArray[np.float64], k: NDArray[np.float64],
+                     out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """``ndimage.convolve(p, k[None], mode="reflect")`` for a stack ``p`` (n, nx, ny) float64
     and a 2-D kernel ``k`` of odd sides that is its own flip (``k == k[::-1, ::-1]``, which
     the caller checks): each cell's sum over the weights above ``DBL_EPSILON`` in C order
-    from 0.0, as ndimage adds them, a row of cells at a time. Returns a new array."""
+    from 0.0, as ndimage adds them, a row of cells at a time. Returns ``out`` (C-contiguous,
+    p's shape) or a new array."""
     src = np.ascontiguousarray(p, dtype=np.float64)
-    out = np.empty_like(src)
-    _correlate_reflect(src, np.ascontiguousarray(k, dtype=np.float64), out)
-    return out
+    res = _out_for(src, out)
+    _correlate_reflect(src, np.ascontiguousarray(k, dtype=np.float64), res)
+    return res
 
 
 @numba.njit(cache=True)

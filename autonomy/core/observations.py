@@ -38,7 +38,14 @@ class Observations:
     lr: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
-        arrs = [np.asarray(getattr(self, f)) for f in _FIELDS]
+        given = [getattr(self, f) for f in _FIELDS]
+        if self.lr is None and all(type(a) is np.ndarray for a in given):
+            a0 = given[0]
+            if (a0.ndim == 1 and all(a.shape == a0.shape for a in given)
+                    and all(a.dtype == np.int64 for a in given[:4])
+                    and given[4].dtype == np.bool_):
+                return  # already what the checks below would make of them
+        arrs = [np.asarray(a) for a in given]
         shapes = {a.shape for a in arrs}
         if len(shapes) != 1 or arrs[0].ndim != 1:
             raise ObservationError(f"observation arrays must share one (K,) shape, got {shapes}")

@@ -225,7 +225,8 @@ def _ring_kernel(cell_m: float, radius_m: float, delta_m: float,
     return kern
 
 
-def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.float64]:
+def predict(p: NDArray[np.float64], kernel: NDArray[np.float64],
+            out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Eq. 24 for the whole map: ``p_hat = sum_i T(i, j) p_i`` as one convolution.
 
     ``p`` (..., nx, ny): one map or a stack of maps (the last two axes are the grid).
@@ -234,30 +235,34 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64]) -> NDArray[np.f
     :func:`autonomy.core.kernels.separable_reflect`, with scipy's very bits; a 2-D one that
     is its own flip likewise, :func:`autonomy.core.kernels.convolve_reflect`). Edges reflect
     (mass crossing an edge is mirrored back at the cell boundary), so with these symmetric
-    kernels total mass is conserved.
+    kernels total mass is conserved. ``out``: a C-contiguous float64 array of ``p``'s shape
+    to write into (e.g. a slice of a larger stack), returned; else a new array.
     The result is not clamped; the CIM clamps it to ``[p_min, p_max]``.
     """
     p = np.asarray(p, dtype=np.float64)
     if p.ndim < 2 or kernel.ndim not in (1, 2):
         raise MapError(f"predict needs a map and a 1-D or 2-D kernel, got {p.shape} and "
                        f"{kernel.shape}")
+    if out is not None and (out.shape != p.shape or out.dtype != np.float64
+                            or not out.flags.c_contiguous):
+        raise MapError(f"predict's out must be a C-contiguous float64 array of shape {p.shape}")
+    stack = p.reshape(-1, *p.shape[-2:])
+    into = None if out is None else out.reshape(stack.shape)
     if kernel.ndim == 1:
         if kernel.dtype == np.float64 and np.array_equal(kernel, kernel[::-1]):
             # compiled, bit-identical to the two correlate1d calls below
-            return separable_reflect(p.reshape(-1, *p.shape[-2:]), kernel).reshape(p.shape)
-        out = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")
-        return ndimage.correlate1d(out, kernel, axis=-2, mode="reflect")
+            return separable_reflect(stack, kernel, into).reshape(p.shape)
+        tmp = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")
+        return ndimage.correlate1d(tmp, kernel, axis=-2, mode="reflect", output=out)
     ra, rb = kernel.shape[0] // 2, kernel.shape[1] // 2
     if (kernel.dtype == np.float64 and kernel.shape[0] % 2 == 1 and kernel.shape[1] % 2 == 1
             and ra <= p.shape[-2] and rb <= p.shape[-1]
             and np.array_equal(kernel, kernel[::-1, ::-1])):
         # compiled, bit-identical to ndimage.convolve below (a kernel that is its own flip and
         # reaches at most one grid side past an edge)
-        return convolve_reflect(p.reshape(-1, *p.shape[-2:]), kernel).reshape(p.shape)
-    if p.ndim > 2:
-        return ndimage.convolve(p, kernel.reshape((1,) * (p.ndim - 2) + kernel.shape),
-                                mode="reflect")
-    return ndimage.convolve(p, kernel, mode="reflect")
+        return convolve_reflect(stack, kernel, into).reshape(p.shape)
+    return ndimage.convolve(p, kernel.reshape((1,) * (p.ndim - 2) + kernel.shape),
+                            mode="reflect", output=out)
 
 
 def predict_over(

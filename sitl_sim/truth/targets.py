@@ -142,9 +142,7 @@ class Targets:
     def cells(self, cell_m: float, shape: tuple[int, int]) -> NDArray[np.int64]:
         """Grid cell ``(ix, iy)`` of each target, shape ``(T, 2)`` (the far edge -> last cell)."""
         c = np.floor(self.pos_m / cell_m).astype(np.int64)
-        c[:, 0] = np.clip(c[:, 0], 0, shape[0] - 1)
-        c[:, 1] = np.clip(c[:, 1], 0, shape[1] - 1)
-        return c
+        return np.clip(c, 0, np.array([shape[0] - 1, shape[1] - 1]), out=c)
 
 
 def intelligence_report(
