@@ -843,19 +843,69 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
 
 @numba.njit(cache=True)
 def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
-                 s_n: NDArray[np.int64], cell_m: float, peer_xy: NDArray[np.float64],
-                 r2: float, neg_decay: float
+                 s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
+                 peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                 units: NDArray[np.float64], range_m: float, cos_sector: float,
+                 heading_deg: float, neg_decay: float
                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
                              NDArray[np.float64], NDArray[np.float64],
                              NDArray[np.float64]]:  # pragma: no cover - compiled
     """Pass 1 of :func:`competition_penalties`: :func:`_live_pairs` of the states
-    ``(ix + s_dx, iy + s_dy) cell_m``."""
-    n_s = s_n.shape[0]
+    ``(ix + s_dx, iy + s_dy) cell_m`` (headings ``s_h``), keeping only the pairs that pass
+    eqs. 30-31's conditions as :func:`_pair_forces` tests them (within range, the peer in
+    the forward sector unless in the same cell, headings close enough) and the states with
+    at least one: an inactive pair adds a zero to a force, and a state with no active pair
+    has a zero force, so a zero penalty (adding it changes no sequence's value)."""
+    n_s, n_p = s_n.shape[0], peer_xy.shape[0]
     pos = np.empty((n_s, 2))
     for s in range(n_s):
         pos[s, 0] = float(ix + s_dx[s]) * cell_m
         pos[s, 1] = float(iy + s_dy[s]) * cell_m
-    return _live_pairs(pos, s_n, peer_xy, r2, neg_decay)
+    r2 = range_m**2
+    near = np.zeros(n_s, dtype=np.bool_)
+    peer_in = np.zeros(n_p, dtype=np.bool_)
+    _comp_pairs(pos, s_n, peer_xy, r2, near, peer_in)
+    cand = np.flatnonzero(near)
+    lim = r2 * (1.0 + 1e-12)
+    pk = np.flatnonzero(peer_in)
+    n_max = cand.size * pk.size
+    i = np.empty(cand.size, dtype=np.int64)
+    start = np.empty(cand.size + 1, dtype=np.int64)
+    pa = np.empty(n_max, dtype=np.int64)
+    rel = np.empty((n_max, 2))
+    rho, arg = np.empty(n_max), np.empty(n_max)
+    c = 0
+    nb_out = 0
+    for s in cand:
+        hb, nb = s_h[s], s_n[s]
+        hh = hb % 8
+        ux, uy = units[hh, 0], units[hh, 1]
+        c0 = c
+        for a in pk:
+            dx = pos[s, 0] - peer_xy[a, nb, 0]
+            dy = pos[s, 1] - peer_xy[a, nb, 1]
+            if not dx**2 + dy**2 < lim:
+                continue
+            r = np.hypot(dx, dy)
+            hj = peer_h[a, nb]
+            dh = abs((hb - hj + 4) % 8 - 4) * 45.0
+            if r > 0.0:
+                active = r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector \
+                    and dh <= heading_deg
+            else:
+                active = r < range_m and dh <= heading_deg
+            if active:
+                pa[c] = a
+                rel[c, 0], rel[c, 1] = dx, dy
+                rho[c] = r
+                arg[c] = neg_decay * r
+                c += 1
+        if c > c0:
+            i[nb_out] = s
+            start[nb_out] = c0
+            nb_out += 1
+    start[nb_out] = c
+    return i[:nb_out].copy(), start[:nb_out + 1].copy(), pa[:c], rel[:c], rho[:c], arg[:c]
 
 
 @numba.njit(cache=True)
@@ -916,17 +966,20 @@ def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArr
     planner's unique combos, from a start cell ``(ix, iy)``: states at cell offsets
     ``(s_dx, s_dy)``, depths ``s_n``, headings ``s_h`` (S,); combo ``u`` moves from state
     ``u_to_s[u]`` to heading ``u_h2[u]`` (U,). Returns ``(iu, penalty)``: the combos whose
-    state lies within ``range_m`` of a peer and their ``J_c2 - exp(gamma0 |F|)`` (the other
-    combos' are 0). The same values, to the bit, as :func:`competition_forces` followed by
-    ``competition_penalty``: two compiled passes around numpy's ``exp`` (three calls)."""
+    state feels a force (a peer within ``range_m`` that passes eqs. 30-31's conditions) and
+    their ``J_c2 - exp(gamma0 |F|)`` (the other combos' are 0). The same values, to the bit,
+    as :func:`competition_forces` followed by ``competition_penalty`` (which also gives the
+    zeros): two compiled passes around numpy's ``exp`` (three calls)."""
+    peer_h = np.ascontiguousarray(peer_h, dtype=np.int64)
     i, start, pa, rel, rho, arg = _state_pairs(
-        int(ix), int(iy), s_dx, s_dy, s_n, float(cell_m),
-        np.ascontiguousarray(peer_xy, dtype=np.float64), range_m**2, -decay_per_m)
+        int(ix), int(iy), s_dx, s_dy, s_n, s_h, float(cell_m),
+        np.ascontiguousarray(peer_xy, dtype=np.float64), peer_h, units, range_m, cos_sector,
+        heading_deg, -decay_per_m)
     if i.size == 0:
         return i, np.zeros(0)
     e = np.exp(arg)
     iu, args = _penalty_args(
-        i, start, pa, rel, rho, e, s_n, s_h, np.ascontiguousarray(peer_h, dtype=np.int64),
+        i, start, pa, rel, rho, e, s_n, s_h, peer_h,
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
         heading_deg, k, k_coll, u_to_s, u_h2, gamma0)
     ex = np.exp(args)

@@ -257,7 +257,8 @@ def test_claimed_cells_mark_what_the_numpy_form_marks() -> None:
 
 def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> None:
     """The planner's fused call against what it replaced: :func:`competition_forces` on the
-    unique states, scattered to the combos, then ``costs.competition_penalty``."""
+    unique states, scattered to the combos, then ``costs.competition_penalty``. The fused
+    call leaves out the combos whose state feels no force: their reference penalty is 0."""
     from autonomy.core.costs import UNIT_DIRS, competition_limits, competition_penalty
     from autonomy.core.kernels import competition_forces, competition_penalties
     from protocol.search import SearchConfig
@@ -266,7 +267,7 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
     rng = np.random.default_rng(12)
     cell = 1000.0
     n_h = 6
-    checked = 0
+    checked = left_out = 0
     for n_peers in (1, 3, 8):
         for _ in range(4):
             s = 300
@@ -291,10 +292,15 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
             force[i] = f
             ref_iu = np.flatnonzero(near[u_to_s])
             ref = competition_penalty(force[u_to_s[ref_iu]], u_h2[ref_iu], cfg)
-            assert np.array_equal(iu, ref_iu)
-            assert np.array_equal(pen, ref), float(np.abs(pen - ref).max())
+            full = np.zeros(u)
+            full[iu] = pen
+            full_ref = np.zeros(u)
+            full_ref[ref_iu] = ref
+            assert np.array_equal(full, full_ref), float(np.abs(full - full_ref).max())
+            assert set(iu.tolist()) <= set(ref_iu.tolist())
             checked += int(np.count_nonzero(ref))
-    assert checked > 0  # the draws do feel forces
+            left_out += int(ref_iu.size - iu.size)
+    assert checked > 0 and left_out > 0  # the draws feel forces, and some states none
 
 
 def test_add_peer_terms_is_the_planners_numpy_form() -> None:
