@@ -312,15 +312,10 @@ def leg_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int,
 
 
 @numba.njit(cache=True)
-def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_near: int,
-                     ix: int, iy: int, l_n: NDArray[np.int64], l_dx: NDArray[np.int64],
-                     l_dy: NDArray[np.int64], l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
-                     u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], legs: int,
-                     out: NDArray[np.int64]
-                     ) -> None:  # pragma: no cover - compiled
-    n_peers, n_q = q.shape[0], q.shape[1]
+def _leg_csr(l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+             legs: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                                 int]:  # pragma: no cover - compiled
     n_l = l_n.shape[0]
-    w = 2 * r + 1
     depths = 0
     for c in range(n_l):
         depths = max(depths, l_n[c] + 1)
@@ -348,6 +343,37 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_n
             k = (l_n[c] * side + l_dx[c] + big) * side + l_dy[c] + big
             order[fill[k]] = c
             fill[k] += 1
+    return ptr, order, reach, big
+
+
+def leg_csr(l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+            legs: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]:
+    """The planner's unique legs (depth ``l_n``, start offset ``(l_dx, l_dy)``, (L,)) at depths
+    below ``legs``, grouped by start for :func:`add_peer_terms`: ``(ptr, order, reach,
+    big)`` -- key ``(n * side + dx + big) * side + dy + big`` (``side = 2 big + 1``, ``big``
+    the farthest offset in an axis) holds legs ``order[ptr[key] .. ptr[key + 1]]``;
+    ``reach[n]`` the farthest offset at depth n. Depends on the sequences' table only, so
+    the planner builds it once per table (read-only arrays)."""
+    ptr, order, reach, big = _leg_csr(np.ascontiguousarray(l_n, dtype=np.int64),
+                                      np.ascontiguousarray(l_dx, dtype=np.int64),
+                                      np.ascontiguousarray(l_dy, dtype=np.int64), int(legs))
+    for a in (ptr, order, reach):
+        a.setflags(write=False)
+    return ptr, order, reach, int(big)
+
+
+@numba.njit(cache=True)
+def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_near: int,
+                     ix: int, iy: int, l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
+                     u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], legs: int,
+                     ptr: NDArray[np.int64], order: NDArray[np.int64],
+                     reach: NDArray[np.int64], big: int, out: NDArray[np.int64]
+                     ) -> None:  # pragma: no cover - compiled
+    n_peers, n_q = q.shape[0], q.shape[1]
+    n_l = l_h2.shape[0]
+    w = 2 * r + 1
+    depths = reach.shape[0]
+    side = 2 * big + 1
     # each peer leg _leg_conflicts pairs with own depth n (m = clip(n + o, 0, n_q - 2),
     # o = 0 .. 2), against the own legs whose start lies within r_near in each axis of the
     # peer leg's (farther ones, inside the table's window or not, never conflict): the
@@ -379,7 +405,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     comp_idx: NDArray[np.int64], with_comp: bool, iu: NDArray[np.int64],
                     pen: NDArray[np.float64], w_comp: float, q: NDArray[np.int64],
                     table: NDArray[np.bool_], r: int, r_near: int, ix: int, iy: int,
-                    l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.int64],
+                    ptr: NDArray[np.int64], order: NDArray[np.int64],
+                    reach: NDArray[np.int64], big: int,
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                     u_to_l: NDArray[np.int64], legs: int, penalty: float
                     ) -> None:  # pragma: no cover - compiled
@@ -394,8 +421,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     pen_u = np.zeros(n_u)
     if q.shape[0] > 0:
         conf = np.zeros(n_u, dtype=np.int64)
-        _combo_conflicts(q, table, r, r_near, ix, iy, l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
-                         legs, conf)
+        _combo_conflicts(q, table, r, r_near, ix, iy, l_h2, dirs, u_n, u_to_l, legs, ptr,
+                         order, reach, big, conf)
         for u in range(n_u):
             if conf[u] != 0:
                 hit = True
@@ -423,6 +450,10 @@ _NO_FLOATS = np.zeros(0)
 _NO_LEGS = np.zeros((0, 2, 2), dtype=np.int64)
 _NO_TABLE = np.zeros(1, dtype=np.bool_)
 _NO_TABLE.setflags(write=False)
+_NO_CSR = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
+           np.zeros(0, dtype=np.int64), 0)
+for _a in _NO_CSR[:3]:
+    _a.setflags(write=False)
 
 
 def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
@@ -432,7 +463,9 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                    ix: int, iy: int, l_n: NDArray[np.int64], l_dx: NDArray[np.int64],
                    l_dy: NDArray[np.int64], l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
                    u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], n_legs: int,
-                   penalty: float) -> None:
+                   penalty: float,
+                   csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]
+                   | None = None) -> None:
     """The planner's peer terms added to the step values ``v`` (R, N) float64, in place, of
     the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
     with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
@@ -442,13 +475,18 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     ``conf_u`` (U,) counts the conflicts of the unique legs from start cell ``(ix, iy)`` (leg
     ``l`` at depth ``l_n[l]`` from cell offset ``(l_dx, l_dy)`` along heading ``l_h2``, one
     move of ``dirs`` (8, 2); :func:`leg_conflicts`) handed to the combos (``u_to_l`` (U,)),
-    0 at depths ``u_n >= n_legs``; skipped when all are 0. The planner's numpy form's
-    values, to the bit."""
+    0 at depths ``u_n >= n_legs``; skipped when all are 0. ``csr``: :func:`leg_csr` of
+    ``(l_n, l_dx, l_dy, n_legs)`` if the caller keeps it (built here otherwise). The
+    planner's numpy form's values, to the bit."""
     iu, pen, w = comp if comp is not None else (_NO_INTS, _NO_FLOATS, 0.0)
     q, table, r, r_near = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0, 0)
+    if legs is None:
+        ptr, order, reach, big = _NO_CSR
+    else:
+        ptr, order, reach, big = csr if csr is not None else leg_csr(l_n, l_dx, l_dy, n_legs)
     _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table, int(r),
-                    int(r_near), int(ix), int(iy), l_n, l_dx, l_dy, l_h2, dirs, u_n, u_to_l,
-                    int(n_legs), float(penalty))
+                    int(r_near), int(ix), int(iy), ptr, order, reach, int(big), l_h2, dirs,
+                    u_n, u_to_l, int(n_legs), float(penalty))
 
 
 @numba.njit(cache=True)
@@ -886,14 +924,14 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
             dy = pos[s, 1] - peer_xy[a, nb, 1]
             if not dx**2 + dy**2 < lim:
                 continue
-            r = np.hypot(dx, dy)
             hj = peer_h[a, nb]
-            dh = abs((hb - hj + 4) % 8 - 4) * 45.0
+            if not abs((hb - hj + 4) % 8 - 4) * 45.0 <= heading_deg:  # headings too far apart
+                continue
+            r = np.hypot(dx, dy)
             if r > 0.0:
-                active = r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector \
-                    and dh <= heading_deg
+                active = r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector
             else:
-                active = r < range_m and dh <= heading_deg
+                active = r < range_m
             if active:
                 pa[c] = a
                 rel[c, 0], rel[c, 1] = dx, dy

@@ -589,6 +589,15 @@ def transit_plan(cim: CIM, uav: int, st: UavState, n_h: int) -> Plan:
 
 
 @lru_cache(maxsize=64)
+def _leg_csr(n_h: int, h0: int, radius: int,
+             n_legs: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]:
+    """The unique legs of :func:`_tables` ``(n_h, h0, radius)`` grouped by start for the
+    separation's compiled pass (:func:`autonomy.core.kernels.leg_csr`), built once."""
+    t = _tables(n_h, h0, radius)
+    return kernels.leg_csr(t.l_n, t.l_dx, t.l_dy, n_legs)
+
+
+@lru_cache(maxsize=64)
 def _all_rows(n: int) -> NDArray[np.int64]:
     """``arange(n)``, read-only (every sequence of a table)."""
     out = np.arange(n, dtype=np.int64)
@@ -628,10 +637,12 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     if comp is not None or legs is not None:
         # the competition term on the unique (depth, state, move) combos, the separation on
         # the unique legs, added to the sequences' steps in one compiled pass
+        n_legs = int(ctx.cfg.separation_legs)
         kernels.add_peer_terms(v, idx, t.comp_idx, comp,
                                None if legs is None else (legs.q, *legs.table()), st.ix, st.iy,
                                t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l,
-                               int(ctx.cfg.separation_legs), SEPARATION_PENALTY)
+                               n_legs, SEPARATION_PENALTY,
+                               _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs))
     score = v @ _discounts(ctx.cfg.discount, n_h)
     if ctx.terminal is not None:
         score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]

@@ -78,12 +78,12 @@ class PeerLegs:
 
     def table(self) -> tuple[NDArray[np.bool_], int, int]:
         """The conflict table of this clearance and its half-width ``r``
-        (:func:`_conflict_table`), and the half-width ``floor(clear_cells + 2 sqrt 2)`` past
-        which no two legs conflict (legs start farther apart than that in an axis stay
-        farther than the clearance: each is at most sqrt 2 long), for the planner's compiled
-        pass (:func:`autonomy.core.kernels.add_peer_terms`)."""
+        (:func:`_conflict_table`), and the half-width ``floor(clear_cells + 2)`` past which
+        no two legs conflict (each leg moves at most one cell in an axis, so legs whose starts
+        are ``d`` cells apart in an axis stay at least ``d - 2`` apart in it), for the
+        planner's compiled pass (:func:`autonomy.core.kernels.add_peer_terms`)."""
         table, r = _conflict_table(round(self.clear_cells, 9))
-        return table, r, min(r, int(math.floor(self.clear_cells + 2.0 * math.sqrt(2.0))))
+        return table, r, min(r, int(math.floor(self.clear_cells + 2.0)))
 
 
 @lru_cache(maxsize=8)
