@@ -914,7 +914,8 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
     rho, arg = np.empty(n_max), np.empty(n_max)
     c = 0
     nb_out = 0
-    for s in cand:
+    for s_c in cand:
+        s = int(s_c)
         hb, nb = s_h[s], s_n[s]
         hh = hb % 8
         ux, uy = units[hh, 0], units[hh, 1]
