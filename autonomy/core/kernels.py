@@ -912,6 +912,11 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
     pa = np.empty(n_max, dtype=np.int64)
     rel = np.empty((n_max, 2))
     rho, arg = np.empty(n_max), np.empty(n_max)
+    # condition 2 by heading pair (it depends on the headings mod 8 only)
+    close = np.empty((8, 8), dtype=np.bool_)
+    for ha in range(8):
+        for hc in range(8):
+            close[ha, hc] = abs((ha - hc + 4) % 8 - 4) * 45.0 <= heading_deg
     c = 0
     nb_out = 0
     for s_c in cand:
@@ -919,14 +924,14 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
         hb, nb = s_h[s], s_n[s]
         hh = hb % 8
         ux, uy = units[hh, 0], units[hh, 1]
+        sx, sy = pos[s, 0], pos[s, 1]
         c0 = c
         for a in pk:
-            dx = pos[s, 0] - peer_xy[a, nb, 0]
-            dy = pos[s, 1] - peer_xy[a, nb, 1]
-            if not dx**2 + dy**2 < lim:
+            if not close[hh, peer_h[a, nb] % 8]:  # headings too far apart
                 continue
-            hj = peer_h[a, nb]
-            if not abs((hb - hj + 4) % 8 - 4) * 45.0 <= heading_deg:  # headings too far apart
+            dx = sx - peer_xy[a, nb, 0]
+            dy = sy - peer_xy[a, nb, 1]
+            if not dx**2 + dy**2 < lim:
                 continue
             r = np.hypot(dx, dy)
             if r > 0.0:
