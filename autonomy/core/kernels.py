@@ -3,16 +3,19 @@ form it stands in for.
 
 The map's step is a few whole-grid filters per decision step: the belief's prediction (a
 separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
-:func:`autonomy.core.prediction.predict`) and the pheromones' spread to the eight neighbours
-(:meth:`autonomy.core.cim.CIM.advance`). A decision near peers adds their terms: the near
+:func:`autonomy.core.prediction.predict`; a 2-D one for the report's spreads) and the
+pheromones' spread to the eight neighbours (:meth:`autonomy.core.cim.CIM.advance`), and the
+step's looked-at cells counted. A decision computes its window's gains
+(``costs.cell_gain_maps``; numba's ``log2`` gave numpy's bits on each of 20 million values
+tried on the project's machine); one near peers adds their terms: the near
 peers found in the planner's ``PeerTable`` and their states read, the window cells they
 claim (the planner's ``_Context``), the separation's conflict counts
 (:class:`autonomy.core.separation.PeerLegs`) and the competition forces on the plan's
 states, added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
 through many small calls; the loops below do the same arithmetic in the same order --
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
-h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's nonzero weights
-in C order from ``0.0``, the forces summed in the peers' order with numpy's own ``exp``
+h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's weights above
+``DBL_EPSILON`` in C order from ``0.0``, the forces summed in the peers' order with numpy's own ``exp``
 between two passes (numba's ``exp`` may differ from it by an ulp), integer look-ups and
 boolean marks as they are -- so the maps and every plan made from them are the same to the
 last bit (``tests/autonomy/core/test_kernels.py`` compares each with its reference element
