@@ -7,20 +7,20 @@ separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
 pheromones' spread to the eight neighbours (:meth:`autonomy.core.cim.CIM.advance`), and the
 step's looked-at cells counted. A decision computes its window's gains
 (``costs.cell_gain_maps``; numba's ``log2`` gave numpy's bits on each of 20 million values
-tried on the project's machine); one near peers adds their terms: the near
-peers found in the planner's ``PeerTable`` and their states read, the window cells they
+tried on the project's machine); one near peers adds their terms: the near peers found
+in the planner's ``PeerTable`` and their states read, the window cells they
 claim (the planner's ``_Context``), the separation's conflict counts
 (:class:`autonomy.core.separation.PeerLegs`) and the competition forces on the plan's
 states, added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
 through many small calls; the loops below do the same arithmetic in the same order --
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
 h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's weights above
-``DBL_EPSILON`` in C order from ``0.0``, the forces summed in the peers' order with numpy's own ``exp``
-between two passes (numba's ``exp`` may differ from it by an ulp), integer look-ups and
-boolean marks as they are -- so the maps and every plan made from them are the same to the
-last bit (``tests/autonomy/core/test_kernels.py`` compares each with its reference element
-for element, edges and odd shapes included). No ``fastmath``: reordering or fusing the sums
-would change the bits.
+``DBL_EPSILON`` in C order from ``0.0``, the forces summed in the peers' order with
+numpy's own ``exp`` between two passes (numba's ``exp`` may differ from it by an ulp),
+integer look-ups and boolean marks as they are -- so the maps and every plan made from
+them are the same to the last bit (``tests/autonomy/core/test_kernels.py`` compares each
+with its reference element for element, edges and odd shapes included). No ``fastmath``:
+reordering or fusing the sums would change the bits.
 
 The functions compile on first use and are cached on disk (``cache=True``) beside this
 module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
@@ -761,6 +761,23 @@ def _comp_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
 
 
 @numba.njit(cache=True)
+def _pair_buffers(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray[np.float64],
+                  r2: float) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                                      NDArray[np.float64], NDArray[np.float64],
+                                      NDArray[np.float64]]:  # pragma: no cover - compiled
+    """The states within range of a peer (squared distance below ``r2``), the peers within
+    range of one of them, and room for their pairs: ``(states, peers, pa, rel, rho, arg)``,
+    the last four sized for every (state, peer) pair and to be cut to the pairs kept."""
+    near = np.zeros(pos.shape[0], dtype=np.bool_)
+    peer_in = np.zeros(peer_xy.shape[0], dtype=np.bool_)
+    _comp_pairs(pos, n, peer_xy, r2, near, peer_in)
+    states, peers = np.flatnonzero(near), np.flatnonzero(peer_in)
+    n_max = states.size * peers.size
+    return (states, peers, np.empty(n_max, dtype=np.int64), np.empty((n_max, 2)),
+            np.empty(n_max), np.empty(n_max))
+
+
+@numba.njit(cache=True)
 def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray[np.float64],
                 r2: float, neg_decay: float
                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
@@ -773,18 +790,9 @@ def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
     0, as their distance is at least the range), in the peers' order: state ``b``'s pairs
     are ``start[b] .. start[b + 1]`` of ``pa`` (L,) the peer, ``rel`` (L, 2) the offset
     state - peer, ``rho`` (L,) its length and ``arg`` (L,) ``neg_decay * rho``."""
-    n_s, n_p = pos.shape[0], peer_xy.shape[0]
-    near = np.zeros(n_s, dtype=np.bool_)
-    peer_in = np.zeros(n_p, dtype=np.bool_)
-    _comp_pairs(pos, n, peer_xy, r2, near, peer_in)
-    i = np.flatnonzero(near)
+    i, pk, pa, rel, rho, arg = _pair_buffers(pos, n, peer_xy, r2)
     lim = r2 * (1.0 + 1e-12)
-    pk = np.flatnonzero(peer_in)
-    n_max = i.size * pk.size
     start = np.empty(i.size + 1, dtype=np.int64)
-    pa = np.empty(n_max, dtype=np.int64)
-    rel = np.empty((n_max, 2))
-    rho, arg = np.empty(n_max), np.empty(n_max)
     c = 0
     for b in range(i.size):
         s = i[b]
@@ -897,24 +905,16 @@ def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int
     the forward sector unless in the same cell, headings close enough) and the states with
     at least one: an inactive pair adds a zero to a force, and a state with no active pair
     has a zero force, so a zero penalty (adding it changes no sequence's value)."""
-    n_s, n_p = s_n.shape[0], peer_xy.shape[0]
+    n_s = s_n.shape[0]
     pos = np.empty((n_s, 2))
     for s in range(n_s):
         pos[s, 0] = float(ix + s_dx[s]) * cell_m
         pos[s, 1] = float(iy + s_dy[s]) * cell_m
     r2 = range_m**2
-    near = np.zeros(n_s, dtype=np.bool_)
-    peer_in = np.zeros(n_p, dtype=np.bool_)
-    _comp_pairs(pos, s_n, peer_xy, r2, near, peer_in)
-    cand = np.flatnonzero(near)
+    cand, pk, pa, rel, rho, arg = _pair_buffers(pos, s_n, peer_xy, r2)
     lim = r2 * (1.0 + 1e-12)
-    pk = np.flatnonzero(peer_in)
-    n_max = cand.size * pk.size
     i = np.empty(cand.size, dtype=np.int64)
     start = np.empty(cand.size + 1, dtype=np.int64)
-    pa = np.empty(n_max, dtype=np.int64)
-    rel = np.empty((n_max, 2))
-    rho, arg = np.empty(n_max), np.empty(n_max)
     # condition 2 by heading pair (it depends on the headings mod 8 only)
     close = np.empty((8, 8), dtype=np.bool_)
     for ha in range(8):
