@@ -212,9 +212,12 @@ def looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
     """The distinct cells of looks at flat cell ids ``flat`` (K,) int64 with outcomes
     ``detected`` (K,) bool: ``(cells, n_look, n_det, inv)`` -- ``np.unique(flat,
     return_inverse=True)``'s sorted cells and each look's index into them, with the looks
-    and the detections counted per cell (all int64)."""
-    return _looked_cells(np.ascontiguousarray(flat, dtype=np.int64),
-                         np.ascontiguousarray(detected, dtype=np.bool_))
+    and the detections counted per cell (all int64). Read-only inputs (a peer's looks
+    decoded from a message) are copied, so that one compiled form serves every call."""
+    f = np.ascontiguousarray(flat, dtype=np.int64)
+    d = np.ascontiguousarray(detected, dtype=np.bool_)
+    return _looked_cells(f if f.flags.writeable else f.copy(),
+                         d if d.flags.writeable else d.copy())
 
 
 @numba.njit(inline="always")

@@ -166,6 +166,13 @@ for peers in ({1: peer}, PeerTable({1: peer})):
     plan(cim, 0, me, peers, cfg, horizon=cfg.exhaustive_max_horizon + 1)  # the beam
 states = [peer.state_at(s) for s in range(6, 10)]
 separation.near_peers(2, me, np.asarray(p.cells), {1: states}, 2, 1.5)
+# a peer's looks as the agent folds them: decoded from a message, so read-only arrays
+from autonomy.core.observations import Observations
+ro = [np.array(a) for a in ([7, 7], [1, 1], [3, 4], [5, 6])] + [np.array([True, False])]
+for a in ro:
+    a.setflags(write=False)
+cim.observe(Observations(*ro))
+cim.advance()
 grown = [n for n, f in vars(kernels).items()
          if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) != forms[n]]
 print(",".join(grown))
@@ -174,7 +181,8 @@ print(",".join(grown))
 
 def test_warm_up_compiles_every_form_a_decision_calls() -> None:
     """In a fresh process, decisions with a near peer (a dict and a table, the exhaustive
-    search and the beam) and the agent's near-peers check compile no kernel form that
+    search and the beam), the agent's near-peers check and a map step over a peer's
+    (read-only, decoded) looks compile no kernel form that
     ``warm_up`` did not: a form compiled inside a decision costs a real vehicle's agent
     ~0.4 s of CPU on a fresh clone (a leg then ends late)."""
     import subprocess
