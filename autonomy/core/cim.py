@@ -277,7 +277,7 @@ class CIM:
         self.visits.reshape(-1)[at] += n_look
         det_uav = obs.uav[obs.detected]
         if det_uav.size:
-            flat = obs.ix * self.shape[1] + obs.iy
+            flat = at[cells.inv]  # each look's cell
             bits = np.left_shift(np.int64(1), np.clip(det_uav, 0, 62))
             np.bitwise_or.at(self.det_uavs.reshape(-1), flat[obs.detected], bits)
             self.det_step.reshape(-1)[flat[obs.detected]] = self.step

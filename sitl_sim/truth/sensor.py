@@ -54,12 +54,8 @@ class Sensor:
         """Cells seen from UAV cells ``(U, 2)``: ``(owner (K,), cells (K, 2))``, clipped."""
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
         nx, ny = self.shape
-        n_f = self._offsets.shape[0]
-        if n_f == 1:  # radius 0: the cell itself
-            owner, allc = np.arange(cells.shape[0]), cells
-        else:
-            owner = np.repeat(np.arange(cells.shape[0]), n_f)
-            allc = (cells[:, None, :] + self._offsets[None, :, :]).reshape(-1, 2)  # (U F, 2)
+        owner = np.repeat(np.arange(cells.shape[0]), self._offsets.shape[0])
+        allc = (cells[:, None, :] + self._offsets[None, :, :]).reshape(-1, 2)  # (U F, 2)
         ok = (allc[:, 0] >= 0) & (allc[:, 0] < nx) & (allc[:, 1] >= 0) & (allc[:, 1] < ny)
         return owner[ok], allc[ok]
 

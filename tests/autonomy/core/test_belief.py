@@ -149,3 +149,21 @@ def test_hand_over_of_an_unconfirmed_detection_takes_only_its_cell() -> None:
     keep = np.ones(b.shape, dtype=bool)
     keep[2, 2] = False
     np.testing.assert_allclose(b.p_map()[keep], before.p_map()[keep], rtol=1e-12)
+
+
+def test_observe_cells_is_observe_and_refuses_bad_factors_unchanged() -> None:
+    """The looked-at cells' form gives the whole-map form's very bits; factors that are not
+    finite and > 0 are refused with a MapError and leave the belief as it was."""
+    a, b = _belief(3), _belief(3)
+    f = np.ones(a.shape)
+    f[1, 2], f[4, 0] = 0.3, 5.0
+    a.observe(f)
+    b.observe_cells(np.array([1 * 5 + 2, 4 * 5 + 0]), np.array([0.3, 5.0]))
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.w, b.w)
+    assert np.array_equal(a.lam, b.lam)
+    before = b.copy()
+    for bad in (np.array([np.nan]), np.array([0.0]), np.array([-1.0]), np.array([np.inf])):
+        with pytest.raises(MapError):
+            b.observe_cells(np.array([3]), bad)
+    assert np.array_equal(b.q, before.q) and np.array_equal(b.w, before.w)
+    assert np.array_equal(b.lam, before.lam)

@@ -179,3 +179,26 @@ def test_per_target_spreads_sum_to_the_prior() -> None:
     prior = pr.prior_from_report((20, 15), 1000.0, report, 1500.0, 1800.0, cfg)
     np.testing.assert_allclose(np.clip(sp.sum(axis=0) + cfg.prior_background_p, cfg.p_min,
                                        cfg.p_max), prior, rtol=1e-9, atol=1e-12)
+
+
+def test_predict_writes_into_out_and_refuses_a_wrong_one() -> None:
+    """``out`` receives the same values as a new array would (compiled 1-D and 2-D paths
+    and scipy's); one of the wrong shape, dtype or layout is a MapError, written to not at
+    all."""
+    from autonomy.errors import MapError
+
+    cfg = SearchConfig()
+    p = np.random.default_rng(4).random((2, 9, 7))
+    kernels = [pr.step_kernel(1000.0, 25.0, cfg),
+               pr.transition_kernel(1000.0, cfg.target_speed_mps, 250.0, cfg),
+               np.array([0.2, 0.5, 0.3])]
+    for k in kernels:
+        out = np.empty((3, 9, 7))
+        got = pr.predict(p, k, out=out[1:])
+        assert np.shares_memory(got, out) and np.array_equal(out[1:], pr.predict(p, k))
+    for bad in (np.empty((2, 9, 6)), np.empty((2, 9, 7), dtype=np.float32),
+                np.empty((2, 7, 9)).transpose(0, 2, 1)):
+        keep = bad.copy()
+        with pytest.raises(MapError, match="out"):
+            pr.predict(p, kernels[0], out=bad)
+        assert np.array_equal(bad, keep, equal_nan=True)
