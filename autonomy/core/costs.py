@@ -40,6 +40,7 @@
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -119,7 +120,12 @@ def competition_limits(cfg: SearchConfig) -> tuple[float, float]:
     """Eqs. 30-31's two conditions as thresholds with their rounding tolerances: ``(the least
     cos of the angle to a peer inside the forward sector, cos(theta) - 1e-12; the largest
     heading difference in degrees, alpha_th + 1e-9)``."""
-    return (math.cos(math.radians(cfg.apf_sector_deg)) - 1e-12, cfg.apf_heading_deg + 1e-9)
+    return _limits(cfg.apf_sector_deg, cfg.apf_heading_deg)
+
+
+@lru_cache(maxsize=16)
+def _limits(sector_deg: float, heading_deg: float) -> tuple[float, float]:
+    return (math.cos(math.radians(sector_deg)) - 1e-12, heading_deg + 1e-9)
 
 
 def competition_force(

@@ -894,114 +894,132 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
 
 
 @numba.njit(cache=True)
-def _state_pairs(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
-                 s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
-                 peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
-                 units: NDArray[np.float64], range_m: float, cos_sector: float,
-                 heading_deg: float, neg_decay: float
-                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                             NDArray[np.float64], NDArray[np.float64],
-                             NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Pass 1 of :func:`competition_penalties`: :func:`_live_pairs` of the states
-    ``(ix + s_dx, iy + s_dy) cell_m`` (headings ``s_h``), keeping only the pairs that pass
-    eqs. 30-31's conditions as :func:`_pair_forces` tests them (within range, the peer in
-    the forward sector unless in the same cell, headings close enough) and the states with
-    at least one: an inactive pair adds a zero to a force, and a state with no active pair
-    has a zero force, so a zero penalty (adding it changes no sequence's value)."""
-    n_s = s_n.shape[0]
-    pos = np.empty((n_s, 2))
-    for s in range(n_s):
-        pos[s, 0] = float(ix + s_dx[s]) * cell_m
-        pos[s, 1] = float(iy + s_dy[s]) * cell_m
+def _competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
+                           s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
+                           peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                           side: NDArray[np.float64], units: NDArray[np.float64],
+                           range_m: float, cos_sector: float, heading_deg: float,
+                           neg_decay: float, k: float, k_coll: float,
+                           u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
+                           ) -> tuple[NDArray[np.int64],
+                                      NDArray[np.float64]]:  # pragma: no cover - compiled
+    """:func:`competition_penalties` in one pass over the states: which states lie within
+    range of a peer and which peers within range of one of them (:func:`_live_pairs`'s
+    candidates), then per near state its pairs with those peers that pass eqs. 30-31's
+    conditions (as :func:`_pair_forces` tests them), summed in the peers' order into the
+    force; then eq. 32 per combo whose state feels a force. An inactive pair adds a zero to
+    a force and a state with none has a zero force, so a zero penalty: those are left out."""
+    n_s, n_p = s_n.shape[0], peer_xy.shape[0]
     r2 = range_m**2
-    cand, pk, pa, rel, rho, arg = _pair_buffers(pos, s_n, peer_xy, r2)
     lim = r2 * (1.0 + 1e-12)
-    i = np.empty(cand.size, dtype=np.int64)
-    start = np.empty(cand.size + 1, dtype=np.int64)
     # condition 2 by heading pair (it depends on the headings mod 8 only)
     close = np.empty((8, 8), dtype=np.bool_)
     for ha in range(8):
         for hc in range(8):
             close[ha, hc] = abs((ha - hc + 4) % 8 - 4) * 45.0 <= heading_deg
+    near = np.zeros(n_s, dtype=np.bool_)
+    peer_in = np.zeros(n_p, dtype=np.bool_)
+    # the pairs not surely out of range whose headings are close, by state in the peers'
+    # order: state s's are start[s] .. start[s + 1] of (pa, rel)
+    start = np.empty(n_s + 1, dtype=np.int64)
+    pa = np.empty(n_s * n_p, dtype=np.int64)
+    rel = np.empty((n_s * n_p, 2))
     c = 0
-    nb_out = 0
-    for s_c in cand:
-        s = int(s_c)
+    for s in range(n_s):
+        start[s] = c
+        px = float(ix + s_dx[s]) * cell_m
+        py = float(iy + s_dy[s]) * cell_m
+        nb = s_n[s]
+        hh = s_h[s] % 8
+        any_in = False
+        for p in range(n_p):  # without branches: their outcomes do not repeat
+            dx = px - peer_xy[p, nb, 0]
+            dy = py - peer_xy[p, nb, 1]
+            d2 = dx**2 + dy**2
+            inside = d2 < r2
+            any_in |= inside
+            peer_in[p] |= inside
+            pa[c] = p
+            rel[c, 0], rel[c, 1] = dx, dy
+            c += (d2 < lim) & close[hh, peer_h[p, nb] % 8]
+        near[s] = any_in
+    start[n_s] = c
+    # per near state, the force of its active pairs with the peers within range of a state
+    mag_s = np.zeros(n_s)
+    fu = np.zeros((n_s, 2))  # the force's direction (where |F| > 0)
+    e_s = np.zeros(n_s)  # exp(gamma0 |F|)
+    feels = np.zeros(n_s, dtype=np.bool_)
+    for s in range(n_s):
+        if not near[s]:
+            continue
         hb, nb = s_h[s], s_n[s]
         hh = hb % 8
         ux, uy = units[hh, 0], units[hh, 1]
-        sx, sy = pos[s, 0], pos[s, 1]
-        c0 = c
-        for a in pk:
-            if not close[hh, peer_h[a, nb] % 8]:  # headings too far apart
+        fx = 0.0
+        fy = 0.0
+        first = True
+        for j in range(start[s], start[s + 1]):
+            a = pa[j]
+            if not peer_in[a]:
                 continue
-            dx = sx - peer_xy[a, nb, 0]
-            dy = sy - peer_xy[a, nb, 1]
-            if not dx**2 + dy**2 < lim:
-                continue
+            dx, dy = rel[j, 0], rel[j, 1]
             r = np.hypot(dx, dy)
             if r > 0.0:
-                active = r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector
+                if not (r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector):
+                    continue
+                vx = dx / r
+                vy = dy / r
+                mag = k * np.exp(neg_decay * r)
             else:
-                active = r < range_m
-            if active:
-                pa[c] = a
-                rel[c, 0], rel[c, 1] = dx, dy
-                rho[c] = r
-                arg[c] = neg_decay * r
-                c += 1
-        if c > c0:
-            i[nb_out] = s
-            start[nb_out] = c0
-            nb_out += 1
-    start[nb_out] = c
-    return i[:nb_out].copy(), start[:nb_out + 1].copy(), pa[:c], rel[:c], rho[:c], arg[:c]
-
-
-@numba.njit(cache=True)
-def _penalty_args(i: NDArray[np.int64], start: NDArray[np.int64], pa: NDArray[np.int64],
-                  rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
-                  s_n: NDArray[np.int64], s_h: NDArray[np.int64], peer_h: NDArray[np.int64],
-                  side: NDArray[np.float64], units: NDArray[np.float64], range_m: float,
-                  cos_sector: float, heading_deg: float, k: float, k_coll: float,
-                  u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
-                  ) -> tuple[NDArray[np.int64],
-                             NDArray[np.float64]]:  # pragma: no cover - compiled
-    """Pass 2 of :func:`competition_penalties`: the forces on the near states
-    (:func:`_pair_forces`), then, per combo whose state is near (``iu``), the arguments of
-    eq. 32's two exponentials, ``args`` (2, len(iu)): ``gamma0 |F| cos(beta/2)`` (0 where
-    ``|F| = 0``) and ``gamma0 |F|``."""
-    f = _pair_forces(i, start, pa, rel, rho, e, s_n, s_h, peer_h, side, units, range_m,
-                     cos_sector, heading_deg, k, k_coll)
-    slot = np.full(s_n.shape[0], -1, dtype=np.int64)  # state -> row of f
-    for b in range(i.size):
-        slot[i[b]] = b
+                if not r < range_m:
+                    continue
+                g = peer_h[a, nb] % 8
+                ex, ey = ux - units[g, 0], uy - units[g, 1]
+                sn = np.hypot(ex, ey)
+                if sn > 1e-9:
+                    vx, vy = ex / sn, ey / sn
+                else:
+                    rgt = (hb + 2) % 8
+                    vx, vy = units[rgt, 0] * side[a], units[rgt, 1] * side[a]
+                mag = k_coll * np.exp(neg_decay * r)
+            qx, qy = mag * vx, mag * vy
+            if first:
+                fx, fy = qx, qy
+                first = False
+            else:
+                fx += qx
+                fy += qy
+        if not first:
+            feels[s] = True
+            m = np.hypot(fx, fy)
+            mag_s[s] = m
+            fu[s, 0], fu[s, 1] = fx, fy
+            e_s[s] = np.exp(gamma0 * m)
+    # eq. 32 per combo whose state feels a force
     n_u = 0
     for u in range(u_to_s.shape[0]):
-        if slot[u_to_s[u]] >= 0:
+        if feels[u_to_s[u]]:
             n_u += 1
     iu = np.empty(n_u, dtype=np.int64)
-    args = np.empty((2, n_u))  # eq. 32's arguments: along the move, and the most
+    pen = np.empty(n_u)
     c = 0
     for u in range(u_to_s.shape[0]):
-        b = slot[u_to_s[u]]
-        if b < 0:
+        s = u_to_s[u]
+        if not feels[s]:
             continue
-        fx, fy = f[b, 0], f[b, 1]
-        mag = np.hypot(fx, fy)
+        m = mag_s[s]
         g = u_h2[u] % 8
-        if mag > 0.0:
-            cos_b = (fx * units[g, 0] + fy * units[g, 1]) / mag
+        if m > 0.0:
+            cos_b = (fu[s, 0] * units[g, 0] + fu[s, 1] * units[g, 1]) / m
             x = (1.0 + cos_b) * 0.5
             x = min(max(x, 0.0), 1.0)
             half = np.sqrt(x)
         else:
             half = 0.0
         iu[c] = u
-        args[0, c] = gamma0 * mag * half
-        args[1, c] = gamma0 * mag
+        pen[c] = np.exp(gamma0 * m * half) - e_s[s]
         c += 1
-    return iu, args
+    return iu, pen
 
 
 def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
@@ -1019,21 +1037,14 @@ def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArr
     state feels a force (a peer within ``range_m`` that passes eqs. 30-31's conditions) and
     their ``J_c2 - exp(gamma0 |F|)`` (the other combos' are 0). The same values, to the bit,
     as :func:`competition_forces` followed by ``competition_penalty`` (which also gives the
-    zeros): two compiled passes around numpy's ``exp`` (three calls)."""
-    peer_h = np.ascontiguousarray(peer_h, dtype=np.int64)
-    i, start, pa, rel, rho, arg = _state_pairs(
+    zeros), in one compiled call. Its exponentials are numba's (libm's); they gave numpy's
+    bits on every value tried here, and the test against the numpy form checks it."""
+    return _competition_penalties(
         int(ix), int(iy), s_dx, s_dy, s_n, s_h, float(cell_m),
-        np.ascontiguousarray(peer_xy, dtype=np.float64), peer_h, units, range_m, cos_sector,
-        heading_deg, -decay_per_m)
-    if i.size == 0:
-        return i, np.zeros(0)
-    e = np.exp(arg)
-    iu, args = _penalty_args(
-        i, start, pa, rel, rho, e, s_n, s_h, peer_h,
+        np.ascontiguousarray(peer_xy, dtype=np.float64),
+        np.ascontiguousarray(peer_h, dtype=np.int64),
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
-        heading_deg, k, k_coll, u_to_s, u_h2, gamma0)
-    ex = np.exp(args)
-    return iu, ex[0] - ex[1]
+        heading_deg, -decay_per_m, k, k_coll, u_to_s, u_h2, gamma0)
 
 
 @numba.njit(cache=True)

@@ -82,8 +82,14 @@ class PeerLegs:
         no two legs conflict (each leg moves at most one cell in an axis, so legs whose starts
         are ``d`` cells apart in an axis stay at least ``d - 2`` apart in it), for the
         planner's compiled pass (:func:`autonomy.core.kernels.add_peer_terms`)."""
-        table, r = _conflict_table(round(self.clear_cells, 9))
-        return table, r, min(r, int(math.floor(self.clear_cells + 2.0)))
+        return _tables(self.clear_cells)
+
+
+@lru_cache(maxsize=8)
+def _tables(clear_cells: float) -> tuple[NDArray[np.bool_], int, int]:
+    """:meth:`PeerLegs.table` of a clearance, built once."""
+    table, r = _conflict_table(round(clear_cells, 9))
+    return table, r, min(r, int(math.floor(clear_cells + 2.0)))
 
 
 @lru_cache(maxsize=8)
