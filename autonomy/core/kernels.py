@@ -414,7 +414,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     ptr: NDArray[np.int64], order: NDArray[np.int64],
                     reach: NDArray[np.int64], big: int,
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
-                    u_to_l: NDArray[np.int64], legs: int, penalty: float
+                    u_to_l: NDArray[np.int64], legs: int, penalty: float,
+                    fill: bool, gain: NDArray[np.float64], win: NDArray[np.int64]
                     ) -> None:  # pragma: no cover - compiled
     n_r, n_h = v.shape
     n_u = u_n.shape[0]
@@ -434,14 +435,15 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                 hit = True
             pen_u[u] = penalty * conf[u]
     # one pass, the numpy form's two operations per step in its order: + comp, then
-    # - penalty * conflicts unless there are none (subtracting 0.0 would leave v as it is)
-    if not (with_comp or hit):
+    # - penalty * conflicts unless there are none (subtracting 0.0 would leave v as it is);
+    # with fill, each step's value is first read from the gains (the planner's gather)
+    if not (fill or with_comp or hit):
         return
     for a in range(n_r):
         s = idx[a]
         for n in range(n_h):
             u = comp_idx[s, n]
-            x = v[a, n]
+            x = gain[win[s, n]] if fill else v[a, n]
             if with_comp:
                 x = x + comp_u[u]
             if hit:
@@ -460,6 +462,9 @@ _NO_CSR = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
            np.zeros(0, dtype=np.int64), 0)
 for _a in _NO_CSR[:3]:
     _a.setflags(write=False)
+# and for "no fill" (the planner's sequence tables are read-only)
+_NO_FILL = (np.zeros(1), np.zeros((1, 1), dtype=np.int64))
+_NO_FILL[1].setflags(write=False)
 
 
 def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
@@ -471,7 +476,8 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                    u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], n_legs: int,
                    penalty: float,
                    csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]
-                   | None = None) -> None:
+                   | None = None,
+                   fill: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None) -> None:
     """The planner's peer terms added to the step values ``v`` (R, N) float64, in place, of
     the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
     with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
@@ -482,8 +488,10 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     ``l`` at depth ``l_n[l]`` from cell offset ``(l_dx, l_dy)`` along heading ``l_h2``, one
     move of ``dirs`` (8, 2); :func:`leg_conflicts`) handed to the combos (``u_to_l`` (U,)),
     0 at depths ``u_n >= n_legs``; skipped when all are 0. ``csr``: :func:`leg_csr` of
-    ``(l_n, l_dx, l_dy, n_legs)`` if the caller keeps it (built here otherwise). The
-    planner's numpy form's values, to the bit."""
+    ``(l_n, l_dx, l_dy, n_legs)`` if the caller keeps it (built here otherwise). ``fill =
+    (gain, win)``: ``v``'s values are first set to ``gain[win[idx]]`` (``gain`` (G,)
+    float64, ``win`` (S, N) int64 ids into it) in the same pass, so ``v`` may come
+    uninitialised (``np.empty``). The planner's numpy form's values, to the bit."""
     iu, pen, w = comp if comp is not None else (_NO_INTS, _NO_FLOATS, 0.0)
     q, table, r, r_near = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0, 0)
     if legs is None:
@@ -492,7 +500,8 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
         ptr, order, reach, big = csr if csr is not None else leg_csr(l_n, l_dx, l_dy, n_legs)
     _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table, int(r),
                     int(r_near), int(ix), int(iy), ptr, order, reach, int(big), l_h2, dirs,
-                    u_n, u_to_l, int(n_legs), float(penalty))
+                    u_n, u_to_l, int(n_legs), float(penalty), fill is not None,
+                    *(fill if fill is not None else _NO_FILL))
 
 
 @numba.njit(cache=True)

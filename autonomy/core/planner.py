@@ -624,16 +624,21 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
+    comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None
+    legs = ctx.peer_legs
+    fill = None
     if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
-        v = ctx.gain2[t.win_fc if every else t.win_fc[idx]]
+        if comp is None and legs is None:
+            v = ctx.gain2[t.win_fc if every else t.win_fc[idx]]
+        else:  # read in the peer terms' pass
+            v = np.empty((idx.size, n_h))
+            fill = (ctx.gain2, t.win_fc)
     else:
         cid = t.win_c[idx]
         # info term: each seen cell once, not the peers' claimed ones (0 in ctx.info)
         v = np.sum(np.where(t.first_s[idx], ctx.info[t.win_s[idx]], 0.0), axis=2)
         # pheromone term: a cell the plan or a peer already passes over only repels
         v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
-    comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None
-    legs = ctx.peer_legs
     if comp is not None or legs is not None:
         # the competition term on the unique (depth, state, move) combos, the separation on
         # the unique legs, added to the sequences' steps in one compiled pass
@@ -642,7 +647,8 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
                                None if legs is None else (legs.q, *legs.table()), st.ix, st.iy,
                                t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l,
                                n_legs, SEPARATION_PENALTY,
-                               _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs))
+                               _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs),
+                               fill)
     score = v @ _discounts(ctx.cfg.discount, n_h)
     if ctx.terminal is not None:
         score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]
