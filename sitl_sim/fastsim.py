@@ -163,8 +163,9 @@ def run(
         # 2. fuse into the team map
         confirmations.extend(cim.observe(reading.obs, complete=True))
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k: one
-        # table for every UAV (a UAV's own plan in it is ignored)
-        peers = PeerTable({j: p.shifted() for j, p in plans.items()})
+        # table for every UAV (a UAV's own plan in it is ignored; none for a method that
+        # reads no peers)
+        peers = PeerTable({j: p.shifted() for j, p in plans.items()} if m.uses_peers else {})
         new_plans: dict[int, Plan] = {}
         for i, s in enumerate(states):
             c0, t0 = time.thread_time(), time.perf_counter()

@@ -57,6 +57,8 @@ class Method:
     """A search method: how it builds its map and how each UAV picks its next moves."""
 
     name: str = ""
+    #: whether :meth:`decide` reads its peers' plans (a run need not gather them otherwise)
+    uses_peers: bool = True
 
     def __init__(self, cfg: SearchConfig) -> None:
         self.cfg = self.configure(cfg)
@@ -147,6 +149,7 @@ class Lawnmower(Method):
     area's viability kernel (:func:`lawnmower_route`)."""
 
     name = "lawnmower"
+    uses_peers = False
 
     def __init__(self, cfg: SearchConfig, *, horizon: int | None = None) -> None:
         super().__init__(cfg)
@@ -192,7 +195,7 @@ class Lawnmower(Method):
                                                 self._mask_key))
 
     def decide(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan]) -> Plan:
-        shape = tuple(cim.p.shape)
+        shape = cim.shape
         if self._shape != shape or uav not in self._strips:
             raise PlanningError(f"lawnmower: reset() was not called for UAV {uav} on {shape}")
         step0, route = self._routes[uav]

@@ -129,6 +129,7 @@ class CIM:
                 raise MapError(f"prior_p has shape {p.shape}, expected {self.shape}")
             if not np.all(np.isfinite(p)) or np.any(p < 0) or np.any(p > 1):
                 raise MapError("prior_p must be finite probabilities in [0, 1]")
+        self._p: NDArray[np.float64] | None = None
         self.belief: TargetBelief | None = None
         self.track_q = np.zeros((0, nx, ny), dtype=np.float64)
         self._tracks: list[Track] = []
@@ -344,8 +345,23 @@ class CIM:
         if cfg.handover_on_detection:
             for ix, iy in zip(*np.unravel_index(det[~is_hit], self.shape), strict=True):
                 b.hand_over(int(ix), int(iy), found=False)
-        self.p = self.planner_map()
+        self._p = None  # derived again when next read
         return confs
+
+    @property
+    def p(self) -> NDArray[np.float64]:
+        """The probability map the planner reads (nx, ny). On the ``cells`` belief it is the
+        map itself; on the ``targets`` belief it is :meth:`planner_map`, derived when first
+        read after the step's looks, its advance or an area changed the belief (which end
+        by marking it stale), so a map nobody reads is never computed; the values are those
+        of deriving it at once."""
+        if self._p is None:
+            self._p = self.planner_map()
+        return self._p
+
+    @p.setter
+    def p(self, value: NDArray[np.float64]) -> None:
+        self._p = value
 
     def planner_map(self) -> NDArray[np.float64]:
         """The planner's map on the ``targets`` belief: the belief's sum map, and at a cell
@@ -414,7 +430,7 @@ class CIM:
         self.ev[out] = cfg.p_min
         if self.belief is not None:
             self.belief.restrict(mask, renormalise=renormalise)
-            self.p = self.planner_map()
+            self._p = None  # derived again when next read
         else:
             self.p[out] = cfg.p_min
 
@@ -443,7 +459,7 @@ class CIM:
         if self.area_mask is not None:
             self._restrict_to_area(self.area_mask, renormalise=False)
         elif self.belief is not None:
-            self.p = self.planner_map()
+            self._p = None  # derived again when next read
         self._pending = []
         self._base = None
         self._returned = set()
