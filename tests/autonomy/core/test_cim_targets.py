@@ -195,3 +195,25 @@ def test_promising_evidence_brings_the_planner_back_until_it_confirms() -> None:
     (c,) = m.observe(obs(2, [(1, 5, 5, True)]))
     assert c.p >= cfg.confirm_p and c.uavs == (0, 1)
     assert m.p[5, 5] < 0.01  # confirmed and handed over: the planner leaves
+
+
+def test_the_planners_map_read_late_is_the_map_read_at_once() -> None:
+    """``p`` on this belief is derived when first read: a map read after every look and
+    advance, one read only at the end and one copied mid-way give the same maps, and ``p``
+    is always :meth:`CIM.planner_map` of the state it is read in."""
+    rng = np.random.default_rng(21)
+    eager, late = make(), make()
+    for k in range(12):
+        looks = [(u, int(rng.integers(0, 20)), int(rng.integers(0, 20)), bool(rng.random() < 0.3))
+                 for u in range(3)]
+        for m in (eager, late):
+            m.observe(obs(k, looks), complete=True)
+        assert np.array_equal(eager.p, eager.planner_map())
+        if k == 6:
+            mid = late.copy()  # copies the map without it having been read
+        eager.advance()
+        late.advance()
+        assert np.array_equal(eager.p, eager.planner_map())
+    assert eager.digest() == late.digest()
+    assert np.array_equal(eager.p, late.p)
+    assert mid.step == 6 and np.array_equal(mid.p, mid.planner_map())

@@ -344,6 +344,16 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
             add_peer_terms(got, idx, comp_idx, comp, (legs.q, *legs.table()) if with_legs
                            else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6)
             assert np.array_equal(got, ref)
+            # the same with the step values read from gains in the pass (fill=): v0 is
+            # gain[win[idx]] for a win whose rows idx point at v0's values
+            gain = np.concatenate([v0.ravel(), rng.normal(size=7)])
+            win = rng.integers(0, gain.size, size=(s, n_h))
+            win[idx] = np.arange(v0.size).reshape(v0.shape)
+            filled = np.full_like(v0, np.nan)
+            add_peer_terms(filled, idx, comp_idx, comp, (legs.q, *legs.table()) if with_legs
+                           else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6,
+                           fill=(gain, win))
+            assert np.array_equal(filled, ref)
         hits += int(conf_u.sum())
     assert hits > 0  # the draws do conflict
 
