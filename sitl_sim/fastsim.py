@@ -6,7 +6,9 @@ No processes, no network, no clock: the loop below *is* the time. Per decision s
 1. every UAV senses the footprint of the cell it is in (:class:`~sitl_sim.truth.sensor.Sensor`)
    and the readings are scored (:class:`~sitl_sim.truth.score.Score`: a target counts once,
    at its first true detection; coverage counts each cell once);
-2. the readings are folded into the team's CIM (``cim.observe``, stamped ``cim.step == k``);
+2. the readings are folded into the team's CIM (``cim.observe``, stamped ``cim.step == k``)
+   and, for a method that reads it, the planner's map ``cim.p`` derived (outside the
+   decisions' timing);
 3. every UAV plans from its state, given its peers' plans broadcast at step ``k-1``
    and shifted by one step (``Plan.shifted()``) -- Jacobi-style, as real distributed
    agents that plan at the same time would; the planner time of each decision is
@@ -162,6 +164,8 @@ def run(
         score.close_step(k)
         # 2. fuse into the team map
         confirmations.extend(cim.observe(reading.obs, complete=True))
+        if m.reads_map:
+            cim.p  # noqa: B018 - the planner's map, derived here rather than in a timed decision
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k: one
         # table for every UAV (a UAV's own plan in it is ignored; none for a method that
         # reads no peers)

@@ -59,6 +59,9 @@ class Method:
     name: str = ""
     #: whether :meth:`decide` reads its peers' plans (a run need not gather them otherwise)
     uses_peers: bool = True
+    #: whether :meth:`decide` reads the map's ``p`` (derived when first read on the
+    #: ``targets`` belief: a run derives it before timing the decisions)
+    reads_map: bool = True
 
     def __init__(self, cfg: SearchConfig) -> None:
         self.cfg = self.configure(cfg)
@@ -150,6 +153,7 @@ class Lawnmower(Method):
 
     name = "lawnmower"
     uses_peers = False
+    reads_map = False
 
     def __init__(self, cfg: SearchConfig, *, horizon: int | None = None) -> None:
         super().__init__(cfg)

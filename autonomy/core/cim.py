@@ -497,9 +497,10 @@ class CIM:
         """An independent copy (the arrays and the belief copied; the kernel is shared)."""
         out = CIM.__new__(CIM)
         out.__dict__.update(self.__dict__)
-        for name in ("p", "ev", "chi", "s_a", "s_r", "last_visit_step", "visits", "det_uavs",
+        for name in ("ev", "chi", "s_a", "s_r", "last_visit_step", "visits", "det_uavs",
                      "det_step", "track_q"):
             setattr(out, name, getattr(self, name).copy())
+        out._p = None if self._p is None else self._p.copy()  # a stale p stays to derive
         out.belief = None if self.belief is None else self.belief.copy()
         out._tracks = list(self._tracks)
         out.confirmations = list(self.confirmations)
