@@ -188,15 +188,20 @@ class PeerTable(Mapping[int, Plan]):
             if p.uav != u:
                 raise PlanningError(f"peer table: the plan under id {u} is UAV {p.uav}'s")
         n_p = len(self._plans)
-        longest = max((len(p) for p in self._plans.values()), default=0)
+        plans_ = self._plans.values()
         self.ids = np.fromiter(self._plans, dtype=np.int64, count=n_p)
-        self.steps = np.array([p.step for p in self._plans.values()], dtype=np.int64)
-        self.lens = np.array([len(p) for p in self._plans.values()], dtype=np.int64)
-        self.tracks = np.empty((n_p, longest + 1, 3), dtype=np.int64)
-        for row, p in enumerate(self._plans.values()):
-            t = p.track
-            self.tracks[row, :t.shape[0]] = t
-            self.tracks[row, t.shape[0]:] = t[-1]
+        lens = [len(p) for p in plans_]
+        self.steps = np.array([p.step for p in plans_], dtype=np.int64)
+        self.lens = np.array(lens, dtype=np.int64)
+        longest = max(lens, default=0)
+        tracks = [p.track for p in plans_]
+        if n_p and min(lens) == longest:  # plans of one length: one concatenation
+            self.tracks = np.concatenate(tracks).reshape(n_p, longest + 1, 3)
+        else:
+            self.tracks = np.empty((n_p, longest + 1, 3), dtype=np.int64)
+            for row, t in enumerate(tracks):
+                self.tracks[row, :t.shape[0]] = t
+                self.tracks[row, t.shape[0]:] = t[-1]
         for a in (self.ids, self.steps, self.lens, self.tracks):
             a.setflags(write=False)
 

@@ -136,6 +136,12 @@ def test_a_peer_table_is_its_plans_and_plans_as_they_do() -> None:
         others = {k: p for k, p in plans.items() if k != u}
         a, b = plan(cim, u, s, table, cfg), plan(cim, u, s, others, cfg)
         assert np.array_equal(a.moves, b.moves) and a.value == b.value
+    # plans of one length (the usual case) are stacked in one go: the same table
+    same = {u: _walk(rng, u, cim.step - 1, s, 4, shape) for u, s in starts.items()}
+    st = PeerTable(same)
+    assert st.tracks.shape == (5, 5, 3) and not st.tracks.flags.writeable
+    assert np.array_equal(st.tracks, np.stack([same[u].track for u in sorted(same)]))
+    assert st.lens.tolist() == [4] * 5 and st.steps.tolist() == [cim.step - 1] * 5
     assert len(PeerTable({})) == 0
     with pytest.raises(PlanningError, match="the plan under id 7 is UAV 2's"):
         PeerTable({7: plans[2]})
