@@ -15,9 +15,10 @@ states, added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy r
 through many small calls; the loops below do the same arithmetic in the same order --
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
 h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's weights above
-``DBL_EPSILON`` in C order from ``0.0``, the forces summed in the peers' order with
-numpy's own ``exp`` between two passes (numba's ``exp`` may differ from it by an ulp),
-integer look-ups and boolean marks as they are -- so the maps and every plan made from
+``DBL_EPSILON`` in C order from ``0.0``, the forces summed in the peers' order (the
+planner's penalties with numba's ``exp``, which gave numpy's bits on every value tried here
+and is checked against it by the tests; ``competition_forces`` with numpy's own between two
+passes), integer look-ups and boolean marks as they are -- so the maps and every plan made from
 them are the same to the last bit (``tests/autonomy/core/test_kernels.py`` compares each
 with its reference element for element, edges and odd shapes included). No ``fastmath``:
 reordering or fusing the sums would change the bits.
@@ -745,7 +746,10 @@ def warm_up() -> None:
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
     # the sequences' rows: found (writable) or all of them (the planner's read-only range)
     for rows in (z1, ro(z1)):
-        for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), _NO_TABLE, 0, 0)):
+        # a conflict table of half-width 0 (81 move pairs), so that the one leg these zeros
+        # make reads inside it
+        for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), ro(np.zeros(81, dtype=bool)),
+                            0, 0)):
             add_peer_terms(np.zeros((1, 1)), rows, ro(np.zeros((1, 1), dtype=np.int64)),
                            (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
                            np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)
