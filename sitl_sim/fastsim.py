@@ -165,7 +165,7 @@ def run(
         # 2. fuse into the team map
         confirmations.extend(cim.observe(reading.obs, complete=True))
         if m.reads_map:
-            cim.p  # noqa: B018 - the planner's map, derived here rather than in a timed decision
+            cim.derive()  # the planner's map, here rather than in a timed decision
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k: one
         # table for every UAV (a UAV's own plan in it is ignored; none for a method that
         # reads no peers)

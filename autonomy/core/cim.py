@@ -363,6 +363,11 @@ class CIM:
     def p(self, value: NDArray[np.float64]) -> None:
         self._p = value
 
+    def derive(self) -> None:
+        """Derive ``p`` now if it is stale (e.g. before timing the decisions that read it)."""
+        if self._p is None:
+            self._p = self.planner_map()
+
     def planner_map(self) -> NDArray[np.float64]:
         """The planner's map on the ``targets`` belief: the belief's sum map, and at a cell
         with promising unconfirmed evidence (``ev >= revisit_p`` after a recent detection)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
+from autonomy.core import kernels
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
@@ -211,6 +212,15 @@ class SitlRun:
         if c.secure:
             self.signing_key = write_signing_key(self.specs.key_path)
         self.mission.write(self.specs.mission_path)
+        # the search core's compiled loops built into their disk cache here, once: the agents
+        # then load them (~1 s each) rather than all compiling them at once (~14 CPU s each
+        # on a fresh install or after an update: 12 agents on 2 cores overran their start
+        # timeout)
+        t0 = time.monotonic()
+        kernels.warm_up()
+        if time.monotonic() - t0 > 2.0:
+            self._event(f"compiled the search core's loops in {time.monotonic() - t0:.1f} s "
+                        "(after an install or an update; then cached)")
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         if c.hosts:
             self.hosts = Hosts(c.hosts)
