@@ -826,6 +826,20 @@ def _live_pairs(pos: NDArray[np.float64], n: NDArray[np.int64], peer_xy: NDArray
     return i, start, pa[:c], rel[:c], rho[:c], arg[:c]
 
 
+@numba.njit(inline="always")
+def _same_cell_push(ux: float, uy: float, g: int, hb: int, side: float,
+                    units: NDArray[np.float64]) -> tuple[float, float]:  # pragma: no cover
+    """Eq. 30's direction when a peer is in the same cell: own heading's unit ``(ux, uy)``
+    minus the peer's (heading ``g``), normalised; on equal headings, to the right of own
+    heading ``hb`` (``side`` +1) or the left (-1)."""
+    ex, ey = ux - units[g, 0], uy - units[g, 1]
+    sn = np.hypot(ex, ey)
+    if sn > 1e-9:
+        return ex / sn, ey / sn
+    rgt = (hb + 2) % 8
+    return units[rgt, 0] * side, units[rgt, 1] * side
+
+
 @numba.njit(cache=True)
 def _pair_forces(i: NDArray[np.int64], start: NDArray[np.int64], pa: NDArray[np.int64],
                  rel: NDArray[np.float64], rho: NDArray[np.float64], e: NDArray[np.float64],
@@ -857,13 +871,7 @@ def _pair_forces(i: NDArray[np.int64], start: NDArray[np.int64], pa: NDArray[np.
                 mag = k * e[j] if active else 0.0
             else:
                 active = r < range_m and dh <= heading_deg
-                sx, sy = ux - units[g, 0], uy - units[g, 1]
-                sn = np.hypot(sx, sy)
-                if sn > 1e-9:
-                    vx, vy = sx / sn, sy / sn
-                else:
-                    rgt = (hb + 2) % 8
-                    vx, vy = units[rgt, 0] * side[a], units[rgt, 1] * side[a]
+                vx, vy = _same_cell_push(ux, uy, g, hb, side[a], units)
                 mag = k_coll * e[j] if active else 0.0
             px, py = mag * vx, mag * vy
             if j == start[b]:
@@ -986,14 +994,7 @@ def _competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDAr
             else:
                 if not r < range_m:
                     continue
-                g = peer_h[a, nb] % 8
-                ex, ey = ux - units[g, 0], uy - units[g, 1]
-                sn = np.hypot(ex, ey)
-                if sn > 1e-9:
-                    vx, vy = ex / sn, ey / sn
-                else:
-                    rgt = (hb + 2) % 8
-                    vx, vy = units[rgt, 0] * side[a], units[rgt, 1] * side[a]
+                vx, vy = _same_cell_push(ux, uy, peer_h[a, nb] % 8, hb, side[a], units)
                 mag = k_coll * np.exp(neg_decay * r)
             qx, qy = mag * vx, mag * vy
             if first:
