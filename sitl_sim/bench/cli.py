@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from autonomy.core import kernels
 from autonomy.core.baselines import METHODS
 from protocol.config import ConfigError, add_set_argument, set_overrides
 from protocol.mission import resolve_mission
@@ -193,6 +194,15 @@ def run(args: argparse.Namespace) -> int:
               f"{store.directory} (--fresh to run them again)", file=sys.stderr)
     cal0, cpu0, host0 = calibration_ms(), os.times(), read_cpu_times()
     watch = Stopwatch()
+    if todo:
+        # the search core's compiled loops into their disk cache once, before the workers
+        # (each would otherwise compile them after an install or an update: ~14 CPU s here)
+        t0 = watch.elapsed_s()
+        kernels.warm_up()
+        if watch.elapsed_s() - t0 > 2.0:
+            print(f"swarm bench: compiled the search core's loops in "
+                  f"{watch.elapsed_s() - t0:.1f} s (after an install or an update; then "
+                  "cached)", file=sys.stderr)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run",
                disable=args.no_progress, file=sys.stderr)
 
