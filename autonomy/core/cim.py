@@ -355,18 +355,17 @@ class CIM:
         read after the step's looks, its advance or an area changed the belief (which end
         by marking it stale), so a map nobody reads is never computed; the values are those
         of deriving it at once."""
-        if self._p is None:
-            self._p = self.planner_map()
-        return self._p
+        return self.derive()
 
     @p.setter
     def p(self, value: NDArray[np.float64]) -> None:
         self._p = value
 
-    def derive(self) -> None:
-        """Derive ``p`` now if it is stale (e.g. before timing the decisions that read it)."""
+    def derive(self) -> NDArray[np.float64]:
+        """``p``, derived now if it is stale (e.g. before timing the decisions that read it)."""
         if self._p is None:
             self._p = self.planner_map()
+        return self._p
 
     def planner_map(self) -> NDArray[np.float64]:
         """The planner's map on the ``targets`` belief: the belief's sum map, and at a cell

@@ -30,6 +30,8 @@ module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
 
 from __future__ import annotations
 
+import time
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -493,6 +495,11 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     (gain, win)``: ``v``'s values are first set to ``gain[win[idx]]`` (``gain`` (G,)
     float64, ``win`` (S, N) int64 ids into it) in the same pass, so ``v`` may come
     uninitialised (``np.empty``). The planner's numpy form's values, to the bit."""
+    if fill is not None and (fill[0].ndim != 1 or fill[1].shape != comp_idx.shape
+                             or v.shape != (idx.shape[0], comp_idx.shape[1])):
+        raise ValueError(f"add_peer_terms: fill needs gains (G,) and ids of comp_idx's shape "
+                         f"{comp_idx.shape} into v {(idx.shape[0], comp_idx.shape[1])}; got "
+                         f"{fill[0].shape}, {fill[1].shape}, v {v.shape}")
     iu, pen, w = comp if comp is not None else (_NO_INTS, _NO_FLOATS, 0.0)
     q, table, r, r_near = legs if legs is not None else (_NO_LEGS, _NO_TABLE, 0, 0)
     if legs is None:
@@ -716,11 +723,14 @@ def _read_only(a: NDArray) -> NDArray:
     return out
 
 
-def warm_up() -> None:
+def warm_up() -> float:
     """Compile (or load from the disk cache) every loop here now, on tiny arrays of the types
     the search core hands them (read-only where its cached tables are): the first call in a
-    process otherwise pays numba's start-up (~0.3 s from the cache, a few seconds to
-    compile) inside a decision step."""
+    process otherwise pays numba's start-up (~1 s from the cache; ~14 CPU s to compile
+    after an install or a change to this file, whose contents key the cache) inside a
+    decision step. Returns the wall seconds it took (a measurement), so that a launcher
+    can say when it compiled."""
+    t0 = time.perf_counter()
     ro = _read_only
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
@@ -760,6 +770,7 @@ def warm_up() -> None:
     competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
                           np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
                           45.0, 1.0, 2.0, ro(z1), z1, 0.5)
+    return time.perf_counter() - t0
 
 
 @numba.njit(cache=True)

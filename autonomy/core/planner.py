@@ -188,13 +188,13 @@ class PeerTable(Mapping[int, Plan]):
             if p.uav != u:
                 raise PlanningError(f"peer table: the plan under id {u} is UAV {p.uav}'s")
         n_p = len(self._plans)
-        plans_ = self._plans.values()
+        in_order = list(self._plans.values())
         self.ids = np.fromiter(self._plans, dtype=np.int64, count=n_p)
-        lens = [len(p) for p in plans_]
-        self.steps = np.array([p.step for p in plans_], dtype=np.int64)
+        lens = [len(p) for p in in_order]
+        self.steps = np.array([p.step for p in in_order], dtype=np.int64)
         self.lens = np.array(lens, dtype=np.int64)
         longest = max(lens, default=0)
-        tracks = [p.track for p in plans_]
+        tracks = [p.track for p in in_order]
         if n_p and min(lens) == longest:  # plans of one length: one concatenation
             self.tracks = np.concatenate(tracks).reshape(n_p, longest + 1, 3)
         else:

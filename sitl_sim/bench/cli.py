@@ -197,12 +197,10 @@ def run(args: argparse.Namespace) -> int:
     if todo:
         # the search core's compiled loops into their disk cache once, before the workers
         # (each would otherwise compile them after an install or an update: ~14 CPU s here)
-        t0 = watch.elapsed_s()
-        kernels.warm_up()
-        if watch.elapsed_s() - t0 > 2.0:
-            print(f"swarm bench: compiled the search core's loops in "
-                  f"{watch.elapsed_s() - t0:.1f} s (after an install or an update; then "
-                  "cached)", file=sys.stderr)
+        took_s = kernels.warm_up()
+        if took_s > 2.0:
+            print(f"swarm bench: compiled the search core's loops in {took_s:.1f} s (after "
+                  "an install or an update; then cached)", file=sys.stderr)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run",
                disable=args.no_progress, file=sys.stderr)
 

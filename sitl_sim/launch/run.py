@@ -216,10 +216,9 @@ class SitlRun:
         # then load them (~1 s each) rather than all compiling them at once (~14 CPU s each
         # on a fresh install or after an update: 12 agents on 2 cores overran their start
         # timeout)
-        t0 = time.monotonic()
-        kernels.warm_up()
-        if time.monotonic() - t0 > 2.0:
-            self._event(f"compiled the search core's loops in {time.monotonic() - t0:.1f} s "
+        took_s = kernels.warm_up()
+        if took_s > 2.0:
+            self._event(f"compiled the search core's loops in {took_s:.1f} s "
                         "(after an install or an update; then cached)")
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         if c.hosts:

@@ -354,6 +354,13 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
                            else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6,
                            fill=(gain, win))
             assert np.array_equal(filled, ref)
+            # fill ids of another shape than the combos' table are refused, v untouched
+            for bad in ((gain, win[:, :-1]), (gain.reshape(1, -1), win)):
+                kept = filled.copy()
+                with pytest.raises(ValueError, match="fill needs gains"):
+                    add_peer_terms(kept, idx, comp_idx, comp, None, 20, 20, l_n, l_dx, l_dy,
+                                   l_h2, DIRS, u_n, u_to_l, 3, 1e6, fill=bad)
+                assert np.array_equal(kept, filled)
         hits += int(conf_u.sum())
     assert hits > 0  # the draws do conflict
 
