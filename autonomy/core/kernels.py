@@ -30,8 +30,6 @@ module; :func:`warm_up` loads them (the planner's ``warm_up`` calls it);
 
 from __future__ import annotations
 
-import time
-
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -723,14 +721,12 @@ def _read_only(a: NDArray) -> NDArray:
     return out
 
 
-def warm_up() -> float:
+def warm_up() -> None:
     """Compile (or load from the disk cache) every loop here now, on tiny arrays of the types
     the search core hands them (read-only where its cached tables are): the first call in a
     process otherwise pays numba's start-up (~1 s from the cache; ~14 CPU s to compile
     after an install or a change to this file, whose contents key the cache) inside a
-    decision step. Returns the wall seconds it took (a measurement), so that a launcher
-    can say when it compiled."""
-    t0 = time.perf_counter()
+    decision step."""
     ro = _read_only
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
@@ -770,7 +766,6 @@ def warm_up() -> float:
     competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
                           np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
                           45.0, 1.0, 2.0, ro(z1), z1, 0.5)
-    return time.perf_counter() - t0
 
 
 @numba.njit(cache=True)

@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from autonomy.core import kernels
 from autonomy.core.baselines import METHODS
 from protocol.config import ConfigError, add_set_argument, set_overrides
 from protocol.mission import resolve_mission
@@ -20,6 +19,7 @@ from sitl_sim.bench.runner import BENCH_METHODS, Stopwatch, Task, run_tasks
 from sitl_sim.bench.store import RunStore
 from sitl_sim.bench.summary import summarize, write_outputs
 from sitl_sim.bench.sweep import summarize_sweep, sweep_tasks, sweep_weightings, write_sweep
+from sitl_sim.core_cache import build_core_cache
 from sitl_sim.errors import SimError
 from sitl_sim.hostload import calibration_ms, cpu_share, read_cpu_times
 
@@ -197,8 +197,8 @@ def run(args: argparse.Namespace) -> int:
     if todo:
         # the search core's compiled loops into their disk cache once, before the workers
         # (each would otherwise compile them after an install or an update: ~14 CPU s here)
-        took_s = kernels.warm_up()
-        if took_s > 2.0:
+        took_s = build_core_cache()
+        if took_s is not None:
             print(f"swarm bench: compiled the search core's loops in {took_s:.1f} s (after "
                   "an install or an update; then cached)", file=sys.stderr)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run",

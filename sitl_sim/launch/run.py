@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.agent.config import AgentConfig
-from autonomy.core import kernels
 from protocol.config import ConfigError, load, parse_overrides
 from protocol.jsonfile import write_json
 from protocol.keys import KeySpace
@@ -34,6 +33,7 @@ from protocol.mission import (
     split_agent_set,
 )
 from sitl_sim.ardupilot import Frame, find_binaries
+from sitl_sim.core_cache import build_core_cache
 from sitl_sim.errors import ArduPilotNotFound, SitlError, SpeedupRefused
 from sitl_sim.hostload import CpuTimes, calibration_ms, cpu_share, read_cpu_times
 from sitl_sim.launch.ap_vehicles import ardupilot_preflight, wait_heartbeats
@@ -216,8 +216,8 @@ class SitlRun:
         # then load them (~1 s each) rather than all compiling them at once (~14 CPU s each
         # on a fresh install or after an update: 12 agents on 2 cores overran their start
         # timeout)
-        took_s = kernels.warm_up()
-        if took_s > 2.0:
+        took_s = build_core_cache()
+        if took_s is not None:
             self._event(f"compiled the search core's loops in {took_s:.1f} s "
                         "(after an install or an update; then cached)")
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
