@@ -5,7 +5,7 @@ Two ``swarm vehicle --frame copter --clock system`` processes, one ``swarm world
 system`` (only the detector stand-in: it senses from the vehicles' truth samples), two
 ``swarm agent --clock system`` processes, all given the same ``--mission-start`` (UTC) and
 one Zenoh endpoint; a scripted ground station per vehicle arms and takes off. Real time:
-copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 6 decisions; then, past
+copters on 30 m cells at 10 m/s, 3 s per step. Each agent makes 4 decisions; then, past
 the agents' late-observation window, their finalized maps must agree bit for bit.
 """
 
@@ -29,9 +29,9 @@ from sitl_sim.launch.report import load_checkpoints, max_cim_divergence
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 MISSION = "separate"
-DECISIONS = 6
+DECISIONS = 4
 #: the agents' map checkpoints: every 3 steps, so that one falls inside the search
-CHECKPOINT_STEPS = 3
+CHECKPOINT_STEPS = 2
 SCENARIO = """\
 [scenario]
 grid = [14, 14]

@@ -296,8 +296,10 @@ def test_a_three_by_three_footprint_confirms_targets_and_tells_mavproxy(tmp_path
         try:
             out = LineReader(mp.stdout)
             why = run.supervise()
-            rep = run.finish()
+            # before the vehicles stop: MAVProxy then retries its link every second, never
+            # quiet (read on to collect's 10 s cap)
             lines = out.collect(2.0)
+            rep = run.finish()
         finally:
             mp.kill()
             mp.wait(5)
