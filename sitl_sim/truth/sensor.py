@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from autonomy.core.observations import Observations
 from sitl_sim.errors import SimError
+from sitl_sim.truth.loops import detected_targets, footprint_looks
 
 
 @dataclass(frozen=True)
@@ -48,16 +49,19 @@ class Sensor:
         self.radius = int(footprint_radius_cells)
         r = np.arange(-self.radius, self.radius + 1)
         dx, dy = np.meshgrid(r, r, indexing="ij")
-        self._offsets = np.stack([dx.ravel(), dy.ravel()], axis=1)  # (F, 2)
+        self._offsets = np.ascontiguousarray(np.stack([dx.ravel(), dy.ravel()], axis=1),
+                                            dtype=np.int64)  # (F, 2)
 
     def footprint(self, cells: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Cells seen from UAV cells ``(U, 2)``: ``(owner (K,), cells (K, 2))``, clipped."""
-        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-        nx, ny = self.shape
-        owner = np.repeat(np.arange(cells.shape[0]), self._offsets.shape[0])
-        allc = (cells[:, None, :] + self._offsets[None, :, :]).reshape(-1, 2)  # (U F, 2)
-        ok = (allc[:, 0] >= 0) & (allc[:, 0] < nx) & (allc[:, 1] >= 0) & (allc[:, 1] < ny)
-        return owner[ok], allc[ok]
+        owner, seen, _has = self._looks(cells, np.zeros((0, 2), dtype=np.int64))
+        return owner, seen
+
+    def _looks(self, cells: NDArray[np.int64], target_cells: NDArray[np.int64]
+               ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2)
+        tc = np.ascontiguousarray(target_cells, dtype=np.int64).reshape(-1, 2)
+        return footprint_looks(cells, self._offsets, self.shape[0], self.shape[1], tc)
 
     def sense(
         self,
@@ -71,19 +75,13 @@ class Sensor:
 
         ``uav_ids`` (U,) names the UAVs in the observations (default ``0..U-1``).
         """
-        owner, seen = self.footprint(uav_cells)
+        tc = np.ascontiguousarray(target_cells, dtype=np.int64).reshape(-1, 2)
+        owner, seen, has_target = self._looks(uav_cells, tc)  # compiled: few looks, few targets
         ids = np.arange(len(uav_cells)) if uav_ids is None else np.asarray(uav_ids, np.int64)
-        tc = np.asarray(target_cells, dtype=np.int64).reshape(-1, 2)
-        ny = self.shape[1]
-        # flat cell ids; a (K, T) comparison, as the looks and the targets are few
-        seen_flat = seen[:, 0] * ny + seen[:, 1]
-        t_flat = tc[:, 0] * ny + tc[:, 1]
-        same = seen_flat[:, None] == t_flat[None, :]  # (K, T): look k is over target t
-        has_target = same.any(axis=1)
         u = rng.random(seen.shape[0])
         detected = np.where(has_target, u < self.p_d, u < self.p_f)
         # a true detection finds every target in its cell
-        true_ids = np.flatnonzero(same[detected].any(axis=0)).astype(np.int64)
+        true_ids = detected_targets(seen, detected, tc)
         k = seen.shape[0]
         obs = Observations(
             step=np.full(k, int(step), dtype=np.int64),

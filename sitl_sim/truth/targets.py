@@ -19,17 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sitl_sim.errors import SimError
-
-
-def _reflect(x: NDArray[np.float64], w: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Fold unbounded coordinates into ``[0, w]`` (mirror walls).
-
-    Returns the folded positions and a mask of where the velocity ends up flipped.
-    """
-    period = 2.0 * w
-    m = np.mod(x, period)
-    flipped = m > w
-    return np.where(flipped, period - m, m), flipped
+from sitl_sim.truth.loops import grid_cells, move_segments
 
 
 class Targets:
@@ -101,35 +91,16 @@ class Targets:
     def __len__(self) -> int:
         return int(self.pos_m.shape[0])
 
-    def _move(self, idx: NDArray[np.int64], dt: NDArray[np.float64]) -> None:
-        """Straight motion of targets ``idx`` for ``dt`` seconds with exact reflections."""
-        vx = self.speed_mps[idx] * np.sin(self.course_rad[idx])
-        vy = self.speed_mps[idx] * np.cos(self.course_rad[idx])
-        x, fx = _reflect(self.pos_m[idx, 0] + vx * dt, self.area_m[0])
-        y, fy = _reflect(self.pos_m[idx, 1] + vy * dt, self.area_m[1])
-        self.pos_m[idx, 0] = x
-        self.pos_m[idx, 1] = y
-        vx = np.where(fx, -vx, vx)
-        vy = np.where(fy, -vy, vy)
-        moving = self.speed_mps[idx] > 0
-        self.course_rad[idx] = np.where(
-            moving, np.mod(np.arctan2(vx, vy), 2.0 * np.pi), self.course_rad[idx]
-        )
-
     def advance(self, dt_s: float, rng: np.random.Generator) -> None:
         """Move every target for ``dt_s`` seconds, applying heading changes at their times."""
         if dt_s < 0:
             raise SimError(f"dt_s must be >= 0, got {dt_s}")
         left = np.full(len(self), float(dt_s))
-        while True:
-            active = np.flatnonzero(left > 0)
-            if active.size == 0:
+        while True:  # a segment each, up to a target's next heading change (compiled)
+            moved, due = move_segments(self.pos_m, self.course_rad, self.speed_mps,
+                                       self.next_change_s, left, *self.area_m)
+            if moved == 0:
                 break
-            seg = np.minimum(left[active], self.next_change_s[active])
-            self._move(active, seg)
-            left[active] -= seg
-            self.next_change_s[active] -= seg
-            due = active[self.next_change_s[active] <= 0]
             if due.size:
                 turn = rng.uniform(
                     -self.heading_change_max_rad, self.heading_change_max_rad, size=due.size
@@ -141,8 +112,7 @@ class Targets:
 
     def cells(self, cell_m: float, shape: tuple[int, int]) -> NDArray[np.int64]:
         """Grid cell ``(ix, iy)`` of each target, shape ``(T, 2)`` (the far edge -> last cell)."""
-        c = np.floor(self.pos_m / cell_m).astype(np.int64)
-        return np.clip(c, 0, np.array([shape[0] - 1, shape[1] - 1]), out=c)
+        return grid_cells(self.pos_m, float(cell_m), int(shape[0]), int(shape[1]))
 
 
 def intelligence_report(
