@@ -24,7 +24,8 @@ reads the inputs, calls the core, and sends and publishes what it returns.
   precomputation that keeps it short: :mod:`autonomy.agent.report`).
 * **Publishing**: an ``AgentState`` with each decision and each status change, between
   them at most ``state_hz`` (wall) and ``state_min_steps`` decision steps of sim time apart
-  (so the state bytes per step stay bounded at any speedup); each checkpoint's digest, the
+  (so the state bytes per step stay bounded at any speedup); each checkpoint's digest (the
+  last ``DIGESTS_PER_PASS`` of a pass that finalizes several), the
   map's block means with it from one agent per checkpoint in turn
   (:func:`autonomy.agent.bus.sends_map`).
 * **Joining** (:mod:`autonomy.agent.repair`): before the loop it asks the peers for the
@@ -89,6 +90,11 @@ log = logging.getLogger("swarm.agent")
 
 #: the loop's longest wait for input (it also paces the state and heartbeat timers)
 LOOP_WAIT_WALL_S = 0.02
+#: the checkpoint digests one pass of the loop publishes at most: the latest ones it
+#: finalized, oldest first. A slow pass can finalize two (and a peer's comparison or a
+#: joining agent's repair may look for either); a joining agent finalizes its whole history
+#: at once and sends only these.
+DIGESTS_PER_PASS = 3
 
 
 class AgentProcess:
@@ -439,10 +445,10 @@ class AgentProcess:
                 # or after the last decision): share it now, not a step later
                 self._publish_own(step, now)
             cps = self.core.tick(now)
-            if cps:  # the latest only (a joining agent finalizes many steps at once)
-                cp = cps[-1]
-                self.bus.publish_digest(cp, self.cfg.digest_map_blocks if sends_map(
-                    cp.step, self.cfg.checkpoint_steps, self.uav, self.bus.n_uavs) else 0)
+            if cps:  # a slow pass finalizes several: the latest few, oldest first
+                for cp in cps[-DIGESTS_PER_PASS:]:
+                    self.bus.publish_digest(cp, self.cfg.digest_map_blocks if sends_map(
+                        cp.step, self.cfg.checkpoint_steps, self.uav, self.bus.n_uavs) else 0)
                 self.history.compare()
             self.operator.announce(now)
             if self.trigger.pending is None and not self.done:
