@@ -175,7 +175,7 @@ class CIM:
             self.ev_kernel = evidence_kernel(self.cell_m, self.step_s * self.pred_every_steps,
                                              cfg)
         self._pending: list[Observations] = []
-        self._smooth_cache: dict[float, tuple[str, NDArray[np.float64]]] = {}
+        self._smooth_cache: dict[float, tuple[bytes, NDArray[np.float64]]] = {}
         self._base: dict[str, object] | None = None
         self._returned: set[tuple[int, int]] = set()
         self._complete = False  # observe(complete=True) was called this step
@@ -482,10 +482,11 @@ class CIM:
         the map's mean: > 1 where more target mass than average lies within ~sigma.
 
         The planner's terminal value (see :mod:`autonomy.core.planner`). Cached until ``p``
-        changes; read-only.
+        changes (the cache keeps ``p``'s bytes and compares them whole: a few microseconds
+        a decision, where a hash of them took ~30); read-only.
         """
         key = float(sigma_cells)
-        tag = hashlib.sha1(self.p.tobytes()).hexdigest()
+        tag = self.p.tobytes()
         hit = self._smooth_cache.get(key)
         if hit is not None and hit[0] == tag:
             return hit[1]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import ndimage
 
 from autonomy.core.cim import CIM, NEVER
 from autonomy.core.confirmed import Confirmation
@@ -392,3 +393,16 @@ def test_complete_looks_give_the_same_map_and_refuse_later_looks() -> None:
     c.observe(obs(0, [(0, 0, 0, False)]))
     with pytest.raises(ObservationError):
         c.observe(obs(0, [(0, 4, 4, False)]), complete=True)
+
+
+def test_relative_mass_is_cached_until_the_map_changes_even_in_place() -> None:
+    rng = np.random.default_rng(5)
+    m = CIM((12, 9), CFG, cell_m=1000.0, step_s=25.0, prior_p=rng.uniform(0.01, 0.5, (12, 9)))
+    first = m.relative_mass(2.0)
+    assert m.relative_mass(2.0) is first  # same map: served from the cache
+    m.p[3, 4] = 0.9  # changed in place (as a hand-over does on the cells belief)
+    again = m.relative_mass(2.0)
+    assert again is not first
+    ref = ndimage.gaussian_filter(m.p, 2.0, mode="reflect", truncate=3.0) / m.p.mean()
+    np.testing.assert_array_equal(again, ref)
+    assert not again.flags.writeable
