@@ -68,8 +68,8 @@ from scipy import ndimage
 from autonomy.core import grid
 from autonomy.core.belief import TargetBelief
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
-from autonomy.core.evidence import LookedCells, bayes_cells, log_lr, uavs_near
-from autonomy.core.kernels import spread8
+from autonomy.core.evidence import LookedCells, bayes_cells, log_lr, model_constants, uavs_near
+from autonomy.core.kernels import first_bad_look, fold_looked_cells, look_factors, spread8
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from autonomy.errors import MapError, ObservationError
@@ -187,14 +187,12 @@ class CIM:
             raise ObservationError(f"expected Observations, got {type(obs).__name__}")
         if len(obs) == 0:
             return
-        bad_step = obs.step != self.step
-        if np.any(bad_step):
-            got = sorted(set(obs.step[bad_step].tolist()))[:5]
-            raise ObservationError(f"observations stamped {got} given to a map at step {self.step}")
         nx, ny = self.shape
-        out = (obs.ix < 0) | (obs.ix >= nx) | (obs.iy < 0) | (obs.iy >= ny)
-        if np.any(out):
-            i = int(np.flatnonzero(out)[0])
+        bad, i = first_bad_look(obs.step, obs.ix, obs.iy, self.step, nx, ny)  # compiled
+        if bad == 1:
+            got = sorted(set(obs.step[obs.step != self.step].tolist()))[:5]
+            raise ObservationError(f"observations stamped {got} given to a map at step {self.step}")
+        if bad == 2:
             raise ObservationError(
                 f"observation cell ({obs.ix[i]}, {obs.iy[i]}) outside the {nx}x{ny} grid"
             )
@@ -249,39 +247,65 @@ class CIM:
 
     def _apply(self, obs: Observations) -> list[Confirmation]:
         """Fold the step's canonical looks in; only the looked-at cells change (but for the
-        belief's spreads, which are renormalised)."""
+        belief's spreads, which are renormalised). Looks of the sensor model (no ``lr``) go
+        through compiled loops (:func:`autonomy.core.kernels.look_factors`,
+        :func:`~autonomy.core.kernels.fold_looked_cells`), the same arithmetic as the numpy
+        forms that fold looks with their own ratios (``tests/autonomy/core/test_cim*.py``
+        compares the two to the bit)."""
         cfg = self.cfg
         for name in ("chi", "s_r", "last_visit_step", "visits", "det_uavs", "det_step"):
             if not getattr(self, name).flags.c_contiguous:  # the flat views below write through
                 setattr(self, name, np.ascontiguousarray(getattr(self, name)))
         cells = LookedCells.of(obs, self.shape)
         at = cells.flat
-        if self.belief is None:
-            self.p = bayes_cells(cfg, self.p, obs, cells)
-        else:
+        model = obs.lr is None
+        consts = model_constants(cfg.p_d, cfg.p_f)
+        if self.belief is not None:
             # eq. 7 per component (autonomy.core.belief): f = product of the looks' ratios
             # (ratios clipped to e^+-30: p_d = 1 or p_f = 0 would make f 0 or infinite)
-            f = np.exp(cells.sums(np.clip(log_lr(obs, cfg), -30.0, 30.0)))
+            if model:
+                f = look_factors(cells.inv, obs.detected, at.shape[0], consts[0], consts[1])
+            else:
+                f = np.exp(cells.sums(np.clip(log_lr(obs, cfg), -30.0, 30.0)))
             self.belief.observe_cells(at, f)
             if self.track_q.shape[0]:
                 # a confirmed target is in the area for sure: q' = q f / sum(q f)
                 qf = self.track_q.copy()
                 qf.reshape(qf.shape[0], -1)[:, at] *= f
                 self.track_q = qf / qf.sum(axis=(1, 2), keepdims=True)
-            self.ev = bayes_cells(cfg, self.ev, obs, cells)
         n_look = cells.n_look
-        # eq. 1
-        self.chi.reshape(-1)[at] *= cfg.mu ** n_look.astype(np.float64)
-        # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
-        self.s_r.reshape(-1)[at] += n_look * cfg.repulse_release
-        self.last_visit_step.reshape(-1)[at] = self.step
-        self.visits.reshape(-1)[at] += n_look
+        if model:
+            # eq. 7 on the map it applies to (a new array, as bayes_cells makes), eq. 1, eq.
+            # 5's release, the visits: one pass over the looked-at cells
+            bayes = (self.p if self.belief is None else self.ev).copy()
+            fold_looked_cells(at, n_look, cells.n_det, bayes.reshape(-1), self.chi.reshape(-1),
+                              self.s_r.reshape(-1), self.last_visit_step.reshape(-1),
+                              self.visits.reshape(-1), self.step, *consts[2:], cfg.p_min,
+                              cfg.p_max, cfg.mu, cfg.repulse_release)
+            if self.belief is None:
+                self.p = bayes
+            else:
+                self.ev = bayes
+        else:
+            if self.belief is None:
+                self.p = bayes_cells(cfg, self.p, obs, cells)
+            else:
+                self.ev = bayes_cells(cfg, self.ev, obs, cells)
+            # eq. 1
+            self.chi.reshape(-1)[at] *= cfg.mu ** n_look.astype(np.float64)
+            # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
+            self.s_r.reshape(-1)[at] += n_look * cfg.repulse_release
+            self.last_visit_step.reshape(-1)[at] = self.step
+            self.visits.reshape(-1)[at] += n_look
         det_uav = obs.uav[obs.detected]
-        if det_uav.size:
-            flat = at[cells.inv]  # each look's cell
-            bits = np.left_shift(np.int64(1), np.clip(det_uav, 0, 62))
-            np.bitwise_or.at(self.det_uavs.reshape(-1), flat[obs.detected], bits)
-            self.det_step.reshape(-1)[flat[obs.detected]] = self.step
+        if det_uav.size == 0:  # nothing detected: nothing to confirm or hand over
+            if self.belief is not None:
+                self._p = None  # derived again when next read
+            return []
+        flat = at[cells.inv]  # each look's cell
+        bits = np.left_shift(np.int64(1), np.clip(det_uav, 0, 62))
+        np.bitwise_or.at(self.det_uavs.reshape(-1), flat[obs.detected], bits)
+        self.det_step.reshape(-1)[flat[obs.detected]] = self.step
         det = at[cells.n_det > 0]  # the detected cells, in C order
         if self.belief is None:
             return self._confirm_cells(det)

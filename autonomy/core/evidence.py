@@ -1,11 +1,15 @@
 """Eq. 7 cell by cell, and who saw a cell: the pieces of the CIM's Bayes update that work
 on plain arrays (the ``cells`` belief's map and the ``targets`` belief's confirmation
-evidence both use them). Pure numpy; maps ``(nx, ny)``, looks ``(K,)``, and a step's
-looked-at cells ``(C,)`` (:class:`LookedCells`): the update touches those cells only."""
+evidence both use them). Maps ``(nx, ny)``, looks ``(K,)``, and a step's looked-at cells
+``(C,)`` (:class:`LookedCells`): the update touches those cells only. Numpy forms; the CIM
+folds looks of the sensor model (no ``lr``) through their compiled equals
+(:func:`autonomy.core.kernels.look_factors`, :func:`~autonomy.core.kernels.fold_looked_cells`)
+with the constants below."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,6 +18,17 @@ from autonomy.core.confirmed import SIGHTING_STEPS
 from autonomy.core.kernels import looked_cells
 from autonomy.core.observations import Observations
 from protocol.search import SearchConfig
+
+
+@lru_cache(maxsize=16)
+def model_constants(p_d: float, p_f: float) -> tuple[float, float, float, float, float, float]:
+    """The sensor model's logs as :func:`log_lr` and :func:`bayes_cells` compute them:
+    ``(log(p_d) - log(p_f), log1p(-p_d) - log1p(-p_f), log(p_d), log1p(-p_d), log(p_f),
+    log1p(-p_f))`` (-inf where a probability is 0 or 1)."""
+    with np.errstate(divide="ignore"):
+        ld, lmd = np.log(p_d), np.log1p(-p_d)
+        lf, lmf = np.log(p_f), np.log1p(-p_f)
+        return (float(ld - lf), float(lmd - lmf), float(ld), float(lmd), float(lf), float(lmf))
 
 
 def log_lr(obs: Observations, cfg: SearchConfig) -> NDArray[np.float64]:

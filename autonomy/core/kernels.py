@@ -5,7 +5,9 @@ The map's step is a few whole-grid filters per decision step: the belief's predi
 separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
 :func:`autonomy.core.prediction.predict`; a 2-D one for the report's spreads) and the
 pheromones' spread to the eight neighbours (:meth:`autonomy.core.cim.CIM.advance`), and the
-step's looked-at cells counted. A decision computes its window's gains
+step's looked-at cells counted and, for looks of the sensor model, folded (the belief's
+likelihood factors, eq. 7 on the evidence, eqs. 1 and 5, the visits; the looks checked and
+their order tested). A decision computes its window's gains
 (``costs.cell_gain_maps``; numba's ``log2`` gave numpy's bits on each of 20 million values
 tried on the project's machine); one near peers adds their terms: the near peers found
 in the planner's ``PeerTable`` and their states read, the window cells they
@@ -219,6 +221,110 @@ def looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
     d = np.ascontiguousarray(detected, dtype=np.bool_)
     return _looked_cells(f if f.flags.writeable else f.copy(),
                          d if d.flags.writeable else d.copy())
+
+
+def _plain(a: NDArray, dtype: type) -> NDArray:
+    """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one): the
+    one compiled form of a loop serves looks decoded from a message (read-only) too."""
+    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=dtype, order="C")
+
+
+@numba.njit(cache=True)
+def _look_factors(inv: NDArray[np.int64], detected: NDArray[np.bool_], n_cells: int,
+                  lr_det: float, lr_miss: float) -> NDArray[np.float64]:  # pragma: no cover
+    sums = np.zeros(n_cells)
+    for i in range(inv.shape[0]):
+        v = lr_det if detected[i] else lr_miss
+        sums[inv[i]] += min(max(v, -30.0), 30.0)
+    return np.exp(sums)
+
+
+def look_factors(inv: NDArray[np.int64], detected: NDArray[np.bool_], n_cells: int,
+                 lr_det: float, lr_miss: float) -> NDArray[np.float64]:
+    """Per looked-at cell (C,), ``exp`` of the sum of its looks' sensor-model log likelihood
+    ratios (``lr_det`` for a detection, ``lr_miss`` for a miss, each clipped to
+    ``[-30, 30]``), added in the looks' order from 0 -- ``np.exp(np.bincount(inv,
+    weights=np.clip(np.where(detected, lr_det, lr_miss), -30, 30)))``; ``inv`` (K,) each
+    look's cell (:func:`looked_cells`)."""
+    return _look_factors(_plain(inv, np.int64), _plain(detected, np.bool_), int(n_cells),
+                         float(lr_det), float(lr_miss))
+
+
+@numba.njit(cache=True)
+def fold_looked_cells(flat: NDArray[np.int64], n_look: NDArray[np.int64],
+                      n_det: NDArray[np.int64], ev: NDArray[np.float64],
+                      chi: NDArray[np.float64], s_r: NDArray[np.float64],
+                      last_visit: NDArray[np.int64], visits: NDArray[np.int64], step: int,
+                      log_pd: float, log1m_pd: float, log_pf: float, log1m_pf: float,
+                      p_min: float, p_max: float, mu: float,
+                      release: float) -> None:  # pragma: no cover - compiled
+    """The CIM's per-cell step at the looked-at cells ``flat`` (C,) with ``n_look`` looks
+    and ``n_det`` detections each, on flat (C-order) maps, in place: eq. 7 on the evidence
+    ``ev`` with the sensor model (:func:`autonomy.core.evidence.bayes_cells`: posterior odds
+    = prior odds ``L1 / L0``, a NaN posterior keeps the prior, clipped to ``[p_min,
+    p_max]``), eq. 1 on ``chi`` (times ``mu ** n_look``), eq. 5's release on ``s_r``, the
+    visit step and count."""
+    for c in range(flat.shape[0]):
+        a = flat[c]
+        d = float(n_det[c])
+        m = float(n_look[c] - n_det[c])
+        log_l1 = d * log_pd + m * log1m_pd
+        log_l0 = d * log_pf + m * log1m_pf
+        p0 = ev[a]
+        ratio = np.exp(log_l0 - log_l1) * ((1.0 - p0) / p0)
+        post = 1.0 / (1.0 + ratio)
+        if np.isnan(post):  # contradictory evidence with p_d = 1, p_f = 0
+            post = p0
+        ev[a] = min(max(post, p_min), p_max)
+        chi[a] *= mu ** float(n_look[c])
+        s_r[a] += n_look[c] * release
+        last_visit[a] = step
+        visits[a] += n_look[c]
+
+
+@numba.njit(cache=True)
+def _first_bad_look(step: NDArray[np.int64], ix: NDArray[np.int64], iy: NDArray[np.int64],
+                    at_step: int, nx: int, ny: int) -> tuple[int, int]:  # pragma: no cover
+    for i in range(step.shape[0]):
+        if step[i] != at_step:
+            return 1, i
+    for i in range(ix.shape[0]):
+        if ix[i] < 0 or ix[i] >= nx or iy[i] < 0 or iy[i] >= ny:
+            return 2, i
+    return 0, -1
+
+
+def first_bad_look(step: NDArray[np.int64], ix: NDArray[np.int64], iy: NDArray[np.int64],
+                   at_step: int, nx: int, ny: int) -> tuple[int, int]:
+    """``(0, -1)`` if every look (K,) is stamped ``at_step`` and lies in the ``nx x ny``
+    grid; else ``(1, i)`` for the first look of another stamp, or (no such look) ``(2,
+    i)`` for the first outside the grid."""
+    i64 = np.int64
+    code, i = _first_bad_look(_plain(step, i64), _plain(ix, i64), _plain(iy, i64), int(at_step),
+                              int(nx), int(ny))
+    return int(code), int(i)
+
+
+@numba.njit(cache=True)
+def _in_look_order(step: NDArray[np.int64], uav: NDArray[np.int64], ix: NDArray[np.int64],
+                   iy: NDArray[np.int64], detected: NDArray[np.bool_]) -> bool:  # pragma: no cover
+    for i in range(1, step.shape[0]):
+        a = (step[i - 1], uav[i - 1], ix[i - 1], iy[i - 1], int(detected[i - 1]))
+        b = (step[i], uav[i], ix[i], iy[i], int(detected[i]))
+        if b < a:
+            return False
+    return True
+
+
+def in_look_order(step: NDArray[np.int64], uav: NDArray[np.int64], ix: NDArray[np.int64],
+                  iy: NDArray[np.int64], detected: NDArray[np.bool_]) -> bool:
+    """Whether the looks (K,) are already in ``(step, uav, ix, iy, detected)`` order (so a
+    stable sort of them is the identity)."""
+    i64 = np.int64
+    return bool(_in_look_order(_plain(step, i64), _plain(uav, i64), _plain(ix, i64),
+                               _plain(iy, i64), _plain(detected, np.bool_)))
 
 
 @numba.njit(inline="always")
@@ -733,6 +839,13 @@ def warm_up() -> None:
     spread8(np.ones((2, 2)), 0.5, 0.1)
     convolve_reflect(np.ones((1, 2, 2)), ro(np.full((3, 3), 1.0 / 9.0)))
     looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
+    z = np.zeros(1, dtype=np.int64)
+    no = np.zeros(1, dtype=np.bool_)
+    look_factors(z, no, 1, 1.0, -1.0)
+    fold_looked_cells(z, z + 1, z.copy(), np.full(1, 0.5), np.ones(1), np.zeros(1), z.copy(),
+                      z.copy(), 0, -0.1, -2.3, -3.0, -0.05, 1e-6, 1.0 - 1e-6, 0.5, 1.0)
+    first_bad_look(z, z, z, 0, 1, 1)
+    in_look_order(z, z, z, z, no)
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)
     # the separation's table is read-only; its depths are too from an array (the agent's

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autonomy.core.kernels import in_look_order
 from autonomy.errors import ObservationError
 
 _FIELDS = ("step", "uav", "ix", "iy", "detected")
@@ -105,6 +106,8 @@ class Observations:
         """Sorted by ``(step, uav, ix, iy, detected, lr)``: the order of arrival never
         matters (sums over a cell's looks then run in one order, so they are bit-exact)."""
         if self.lr is None:
+            if in_look_order(self.step, self.uav, self.ix, self.iy, self.detected):
+                return self  # already in order (immutable): the usual case, one compiled pass
             order = np.lexsort((self.detected, self.iy, self.ix, self.uav, self.step))
         else:
             order = np.lexsort((self.lr, self.detected, self.iy, self.ix, self.uav, self.step))

@@ -19,6 +19,7 @@ from autonomy.core.prediction import (
     step_kernel,
     transition_kernel,
 )
+from autonomy.errors import ObservationError
 from protocol.search import SearchConfig
 
 # the defaults (targets belief, prediction on every step), with two looks enough to confirm
@@ -217,3 +218,46 @@ def test_the_planners_map_read_late_is_the_map_read_at_once() -> None:
     assert eager.digest() == late.digest()
     assert np.array_equal(eager.p, late.p)
     assert mid.step == 6 and np.array_equal(mid.p, mid.planner_map())
+
+
+@pytest.mark.parametrize("belief", ["targets", "cells"])
+def test_looks_of_the_sensor_model_fold_as_the_numpy_form_to_the_bit(belief: str) -> None:
+    """Looks without ``lr`` go through the compiled per-cell pass; the same looks with an
+    all-NaN ``lr`` (the sensor model too) through the numpy forms: every map stays the same
+    to the bit, step after step, with detections, confirmations and hand-overs (two UAVs
+    on one cell, repeated looks)."""
+    cfg = dataclasses.replace(CFG, belief=belief, p_d=0.95, p_f=0.05)
+    a, b = make(cfg), make(cfg)
+    rng = np.random.default_rng(11)
+    hot = [(5, 5), (15, 14), (6, 5)]
+    for k in range(40):
+        n = int(rng.integers(1, 7))
+        cells = [hot[int(rng.integers(0, 3))] if rng.random() < 0.5 else
+                 (int(rng.integers(0, 20)), int(rng.integers(0, 20))) for _ in range(n)]
+        looks = [(int(rng.integers(0, 3)), x, y, bool(rng.random() < 0.4)) for x, y in cells]
+        o = obs(k, looks)
+        nan = Observations(o.step, o.uav, o.ix, o.iy, o.detected, lr=np.full(len(o), np.nan))
+        ca, cb = a.observe(o, complete=True), b.observe(nan, complete=True)
+        assert ca == cb
+        for name in ("p", "ev", "chi", "s_r", "last_visit_step", "visits", "det_uavs",
+                     "det_step", "track_q"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        if a.belief is not None:
+            np.testing.assert_array_equal(a.belief.q, b.belief.q)
+            np.testing.assert_array_equal(a.belief.w, b.belief.w)
+            np.testing.assert_array_equal(a.belief.lam, b.belief.lam)
+        a.advance()
+        b.advance()
+    assert a.confirmations and a.confirmations == b.confirmations
+    assert int(a.visits.sum()) > 100
+
+
+def test_bad_looks_are_still_named_and_change_nothing() -> None:
+    m = make()
+    before = m.digest()
+    with pytest.raises(ObservationError, match=r"stamped \[3\] given to a map at step 0"):
+        m.observe(Observations(np.array([0, 3]), np.array([0, 1]), np.array([1, 2]),
+                               np.array([1, 2]), np.array([False, True])))
+    with pytest.raises(ObservationError, match=r"cell \(20, 1\) outside the 20x20 grid"):
+        m.observe(obs(0, [(0, 1, 1, False), (1, 20, 1, True)]))
+    assert m.digest() == before
