@@ -195,11 +195,11 @@ def run(args: argparse.Namespace) -> int:
     cal0, cpu0, host0 = calibration_ms(), os.times(), read_cpu_times()
     watch = Stopwatch()
     if todo:
-        # the search core's compiled loops into their disk cache once, before the workers
+        # the compiled loops (search core, truth) into their disk cache once, before the workers
         # (each would otherwise compile them after an install or an update: ~14 CPU s here)
         took_s = build_core_cache()
         if took_s is not None:
-            print(f"swarm bench: compiled the search core's loops in {took_s:.1f} s (after "
+            print(f"swarm bench: compiled the search's loops in {took_s:.1f} s (after "
                   "an install or an update; then cached)", file=sys.stderr)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run",
                disable=args.no_progress, file=sys.stderr)

@@ -212,13 +212,13 @@ class SitlRun:
         if c.secure:
             self.signing_key = write_signing_key(self.specs.key_path)
         self.mission.write(self.specs.mission_path)
-        # the search core's compiled loops built into their disk cache here, once: the agents
+        # the compiled loops (search core, truth) built into their disk cache here, once: the agents
         # then load them (~1 s each) rather than all compiling them at once (~14 CPU s each
         # on a fresh install or after an update: 12 agents on 2 cores overran their start
         # timeout)
         took_s = build_core_cache()
         if took_s is not None:
-            self._event(f"compiled the search core's loops in {took_s:.1f} s "
+            self._event(f"compiled the search's loops in {took_s:.1f} s "
                         "(after an install or an update; then cached)")
         self.sup = Supervisor(self.out / "logs", term_timeout_s=c.stop_timeout_s)
         if c.hosts:
