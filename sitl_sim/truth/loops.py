@@ -36,6 +36,16 @@ def _np_mod(a: float, b: float) -> float:
     return m
 
 
+@numba.njit(inline="always")
+def _mirror(x: float, w: float) -> tuple[float, bool]:
+    """``x`` folded into ``[0, w]`` by mirror walls, and whether the velocity ends flipped."""
+    period = 2.0 * w
+    m = _np_mod(x, period)
+    if m > w:
+        return period - m, True
+    return m, False
+
+
 @numba.njit(cache=True)
 def move_segments(pos_m: NDArray[np.float64], course_rad: NDArray[np.float64],
                   speed_mps: NDArray[np.float64], next_change_s: NDArray[np.float64],
@@ -60,20 +70,12 @@ def move_segments(pos_m: NDArray[np.float64], course_rad: NDArray[np.float64],
         seg = min(left_s[i], next_change_s[i])
         vx = speed_mps[i] * math.sin(course_rad[i])
         vy = speed_mps[i] * math.cos(course_rad[i])
-        period = 2.0 * width_m
-        mx = _np_mod(pos_m[i, 0] + vx * seg, period)
-        if mx > width_m:
-            pos_m[i, 0] = period - mx
+        pos_m[i, 0], fx = _mirror(pos_m[i, 0] + vx * seg, width_m)
+        pos_m[i, 1], fy = _mirror(pos_m[i, 1] + vy * seg, height_m)
+        if fx:
             vx = -vx
-        else:
-            pos_m[i, 0] = mx
-        period = 2.0 * height_m
-        my = _np_mod(pos_m[i, 1] + vy * seg, period)
-        if my > height_m:
-            pos_m[i, 1] = period - my
+        if fy:
             vy = -vy
-        else:
-            pos_m[i, 1] = my
         if speed_mps[i] > 0.0:
             course_rad[i] = _np_mod(math.atan2(vx, vy), _TWO_PI)
         left_s[i] -= seg
