@@ -506,8 +506,7 @@ class CIM:
         the map's mean: > 1 where more target mass than average lies within ~sigma.
 
         The planner's terminal value (see :mod:`autonomy.core.planner`). Cached until ``p``
-        changes (the cache keeps ``p``'s bytes and compares them whole: a few microseconds
-        a decision, where a hash of them took ~30); read-only.
+        changes (the cache keeps ``p``'s bytes and compares them whole); read-only.
         """
         key = float(sigma_cells)
         tag = self.p.tobytes()
