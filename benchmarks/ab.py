@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         for t in trees.values():
             subprocess.run(["git", "worktree", "remove", "--force", str(t)], cwd=REPO,
                            capture_output=True)
-    res: dict[str, Any] = {"a": a.rev_a, "b": a.rev_b, "command": cmd, "runs": runs,
+    res: dict[str, Any] = {"a": a.rev_a, "b": a.rev_b, "a_commit": trees["A"].name,
+                           "b_commit": trees["B"].name, "command": cmd, "runs": runs,
                            "calibration_ms": cal}
     for key in ("wall_s", "cpu_s"):
         ma = statistics.median(r[key] for r in runs["A"])
