@@ -359,9 +359,9 @@ def test_replayed_detections_reach_the_agent_and_confirm_a_target(
     Lines file into the running agent: a confident detection is merged and confirmed (in
     the agent's report), a bad line is named and skipped. The adapter's ``main`` runs in
     this process (no interpreter start-up between the reading's time and its sending) and
-    the merge window is widened to 20 steps (10 s of wall time here), so that a loaded
+    the merge window is widened to 12 steps (6 s of wall time here), so that a loaded
     host cannot make the reading late."""
-    window = 20
+    window = 12
     r = new_rig(*PLANE_AGENT_FLAGS, "--agent-set", f"window_steps={window}")
     r.launch()
     adapter = runpy.run_path(str(REPO / "examples" / "replay_detections.py"),

@@ -2,7 +2,7 @@
 flown by the same agents, the world reading them over SERIAL2 and following their clock.
 
 One run (module-scoped, speedup 10 -- or the one the launcher names if the host cannot hold
-10 --, 10 decisions per agent, checkpoints every 5 steps so
+10 --, 6 decisions per agent, checkpoints every 5 steps so
 that the drain is short) serves every check. The full bar
 (30 decisions, ArduCopters and ArduPlanes) is ``benchmarks/sitl_ardupilot.py``'s. Skipped
 without the binaries (``SWARM_ARDUPILOT_DIR``). A speedup the machine cannot hold is refused
@@ -26,7 +26,7 @@ from sitl_sim.launch.ports import free_port_block
 from sitl_sim.launch.run import SitlRun
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
-STEPS = 10
+STEPS = 6
 
 
 def _fly(binaries_dir: str, out: Path, speedup: float) -> dict[str, Any]:

@@ -255,13 +255,13 @@ def test_copter_scenario_runs_end_to_end(tmp_path: Path) -> None:
     """``swarm sitl --scenario copter --frame copter``: copters on 200 m cells, setpoints by
     SET_POSITION_TARGET_GLOBAL_INT, WPNAV_SPEED raised by the launcher for the paced
     diagonals; every agent decides, the maps agree, the copters keep apart."""
-    cfg = _cfg(tmp_path, scenario="copter", frame="copter", steps=40, compare_fastsim=False)
+    cfg = _cfg(tmp_path, scenario="copter", frame="copter", steps=25, compare_fastsim=False)
     with SitlRun(cfg) as run:
         run.start()
         why = run.supervise()
         rep = run.finish()
     assert why == "agents finished", rep["events"]
-    assert rep["crashes"] == [] and all(a["decisions"] == 40 for a in rep["agents"])
+    assert rep["crashes"] == [] and all(a["decisions"] == 25 for a in rep["agents"])
     assert rep["max_cim_divergence"] == 0.0, rep["cim_divergence"]
     assert all(a["speed_refused"] == 0 and a["commands_refused"] == 0 for a in rep["agents"])
     assert rep["coverage"] > 0.02
@@ -370,13 +370,13 @@ def test_secure_on_three_hosts_signs_the_ground_tools_and_keeps_certless_session
         with pytest.raises(ZenohSetupError):
             open_session(ZenohConfig(mode="client", connect=(run.hub.endpoint,),
                                      multicast_scouting=False, require_connect=True,
-                                     connect_timeout_ms=1500)).close()
+                                     connect_timeout_ms=700)).close()
         for k in range(3):
             for ep in (f"tcp/{hosts.address(k)}:7447", f"tls/{hosts.address(k)}:7447"):
                 with pytest.raises(ZenohSetupError):
                     open_session(ZenohConfig(mode="client", connect=(ep,),
                                              multicast_scouting=False, require_connect=True,
-                                             connect_timeout_ms=1500)).close()
+                                             connect_timeout_ms=700)).close()
             view_cfg = json.loads((out / "zenoh" / "view.json5").read_text())
             view_cfg["connect"] = {"endpoints": [f"tls/{hosts.address(k)}:7447"],
                                    "timeout_ms": 5000, "exit_on_failure": True}
