@@ -1,17 +1,29 @@
 """The compiled loops (the search core's and the ground truth's) built into their disk cache,
-timed, for a process that starts others (the SITL launcher, the bench): built once there,
-the children load them (~1 s) rather than each compiling them (~16 CPU s after an install
-or an update)."""
+timed, for a process that starts others (the SITL launcher, the bench, the test session):
+built once there, the children load them (~1 s) rather than each compiling them (~21 CPU s
+after an install or an update). The build runs in two processes at once, this one and a
+helper, each compiling about half of the loops (11 and 12 s here), so that on two cores it
+takes about half the time; the helper's half is then loaded from the cache (or compiled
+here if the helper failed)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 from autonomy.core import kernels
 from sitl_sim.truth import loops
 
 #: how long a build must take to count as a compile rather than a load from the cache, s
 COMPILE_S = 2.0
+#: the helper's longest build, s (then it is stopped and this process builds its half)
+HELPER_TIMEOUT_S = 300.0
+#: what the helper builds: the peers' loops and the truth's
+_HELPER = ("from autonomy.core import kernels; kernels.warm_up(1); "
+           "from sitl_sim.truth import loops; loops.warm_up()")
 
 
 def build_core_cache() -> float | None:
@@ -19,7 +31,25 @@ def build_core_cache() -> float | None:
     :mod:`sitl_sim.truth.loops`; the wall seconds it took if that was a compile (longer than
     :data:`COMPILE_S`), else None."""
     t0 = time.perf_counter()
-    kernels.warm_up()
+    helper: subprocess.Popen[bytes] | None
+    # the helper imports this very tree (the one whose sources key the cache)
+    root = str(Path(kernels.__file__).resolve().parents[2])
+    path = os.environ.get("PYTHONPATH")
+    env = {**os.environ, "PYTHONPATH": root if not path else root + os.pathsep + path}
+    try:
+        helper = subprocess.Popen([sys.executable, "-c", _HELPER], stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  env=env)
+    except OSError:
+        helper = None  # this process builds it all
+    kernels.warm_up(0)
+    if helper is not None:
+        try:
+            helper.wait(timeout=HELPER_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            helper.kill()
+            helper.wait()
+    kernels.warm_up(1)  # from the cache the helper wrote (or compiled now)
     loops.warm_up()
     took_s = time.perf_counter() - t0
     return took_s if took_s > COMPILE_S else None

@@ -27,6 +27,7 @@ from protocol.mavlink.gcs import GroundStation, GroundStationTimeout
 from protocol.messages import AgentState, decode
 from protocol.zenoh_cfg import free_tcp_port
 from sitl_sim.ardupilot import ArduPilotBinaries, Frame, find_binaries
+from sitl_sim.core_cache import build_core_cache
 from sitl_sim.errors import ArduPilotNotFound
 from sitl_sim.launch.ports import free_port_block
 
@@ -66,6 +67,14 @@ def ardupilot_or_skip(frame: Frame | None = None) -> ArduPilotBinaries:
         pytest.skip(f"SWARM_ARDUPILOT_DIR={found.directory} has no {frame} binary and "
                     "parameter file")
     return found
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_loops() -> None:
+    """The compiled loops built into their disk cache (or loaded) before the first test, as
+    the launcher does before its children: in two processes at once, so a fresh clone
+    compiles them in about half the time (then every test and child loads them)."""
+    build_core_cache()
 
 
 @pytest.fixture(scope="session")

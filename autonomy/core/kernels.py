@@ -827,12 +827,20 @@ def _read_only(a: NDArray) -> NDArray:
     return out
 
 
-def warm_up() -> None:
+def warm_up(part: int | None = None) -> None:
     """Compile (or load from the disk cache) every loop here now, on tiny arrays of the types
     the search core hands them (read-only where its cached tables are): the first call in a
     process otherwise pays numba's start-up (~1 s from the cache; ~14 CPU s to compile
     after an install or a change to this file, whose contents key the cache) inside a
-    decision step."""
+    decision step. ``part`` 0 or 1: only the map's and the looks' loops, or only the peers'
+    (two processes can build the cache at once; None: both)."""
+    if part in (None, 0):
+        _warm_maps()
+    if part in (None, 1):
+        _warm_peers()
+
+
+def _warm_maps() -> None:
     ro = _read_only
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
@@ -860,6 +868,11 @@ def warm_up() -> None:
                        45.0, 1.0, 2.0)
     claimed_cells(np.zeros((1, 3, 3), dtype=np.int64), np.zeros((1, 3), dtype=np.int64),
                   np.ones(1, dtype=np.int64), (2, 2), 0, 0, 2, np.zeros((1, 2), dtype=np.int64))
+
+
+def _warm_peers() -> None:
+    ro = _read_only
+    units = np.eye(8, 2)
     z1 = np.zeros(1, dtype=np.int64)
     z2 = np.zeros((2, 2))
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
