@@ -274,29 +274,27 @@ class CIM:
                 qf.reshape(qf.shape[0], -1)[:, at] *= f
                 self.track_q = qf / qf.sum(axis=(1, 2), keepdims=True)
         n_look = cells.n_look
+        prior = self.p if self.belief is None else self.ev  # the map eq. 7 applies to
         if model:
-            # eq. 7 on the map it applies to (a new array, as bayes_cells makes), eq. 1, eq.
-            # 5's release, the visits: one pass over the looked-at cells
-            bayes = (self.p if self.belief is None else self.ev).copy()
+            # eq. 7 (on a new array, as bayes_cells makes), eq. 1, eq. 5's release, the
+            # visits: one pass over the looked-at cells
+            bayes = prior.copy()
             fold_looked_cells(at, n_look, cells.n_det, bayes.reshape(-1), self.chi.reshape(-1),
                               self.s_r.reshape(-1), self.last_visit_step.reshape(-1),
                               self.visits.reshape(-1), self.step, *consts[2:], cfg.p_min,
                               cfg.p_max, cfg.mu, cfg.repulse_release)
-            if self.belief is None:
-                self.p = bayes
-            else:
-                self.ev = bayes
         else:
-            if self.belief is None:
-                self.p = bayes_cells(cfg, self.p, obs, cells)
-            else:
-                self.ev = bayes_cells(cfg, self.ev, obs, cells)
+            bayes = bayes_cells(cfg, prior, obs, cells)
             # eq. 1
             self.chi.reshape(-1)[at] *= cfg.mu ** n_look.astype(np.float64)
             # eq. 5 release term n_xy d_r; eqs. 2-3 bookkeeping
             self.s_r.reshape(-1)[at] += n_look * cfg.repulse_release
             self.last_visit_step.reshape(-1)[at] = self.step
             self.visits.reshape(-1)[at] += n_look
+        if self.belief is None:
+            self.p = bayes
+        else:
+            self.ev = bayes
         det_uav = obs.uav[obs.detected]
         if det_uav.size == 0:  # nothing detected: nothing to confirm or hand over
             if self.belief is not None:

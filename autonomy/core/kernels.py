@@ -185,6 +185,14 @@ def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
     return out
 
 
+def _plain(a: NDArray, dtype: type) -> NDArray:
+    """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one): the
+    one compiled form of a loop serves looks decoded from a message (read-only) too."""
+    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=dtype, order="C")
+
+
 @numba.njit(cache=True)
 def _looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
@@ -217,18 +225,7 @@ def looked_cells(flat: NDArray[np.int64], detected: NDArray[np.bool_]
     return_inverse=True)``'s sorted cells and each look's index into them, with the looks
     and the detections counted per cell (all int64). Read-only inputs (a peer's looks
     decoded from a message) are copied, so that one compiled form serves every call."""
-    f = np.ascontiguousarray(flat, dtype=np.int64)
-    d = np.ascontiguousarray(detected, dtype=np.bool_)
-    return _looked_cells(f if f.flags.writeable else f.copy(),
-                         d if d.flags.writeable else d.copy())
-
-
-def _plain(a: NDArray, dtype: type) -> NDArray:
-    """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one): the
-    one compiled form of a loop serves looks decoded from a message (read-only) too."""
-    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.array(a, dtype=dtype, order="C")
+    return _looked_cells(_plain(flat, np.int64), _plain(detected, np.bool_))
 
 
 @numba.njit(cache=True)

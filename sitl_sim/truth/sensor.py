@@ -57,10 +57,11 @@ class Sensor:
         owner, seen, _has = self._looks(cells, np.zeros((0, 2), dtype=np.int64))
         return owner, seen
 
-    def _looks(self, cells: NDArray[np.int64], target_cells: NDArray[np.int64]
+    def _looks(self, cells: NDArray[np.int64], tc: NDArray[np.int64]
                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        """``(owner (K,), cells (K, 2), has_target (K,))`` of UAVs at ``cells`` (U, 2) over
+        targets at ``tc`` (T, 2), C-contiguous int64 (:func:`footprint_looks`)."""
         cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2)
-        tc = np.ascontiguousarray(target_cells, dtype=np.int64).reshape(-1, 2)
         return footprint_looks(cells, self._offsets, self.shape[0], self.shape[1], tc)
 
     def sense(
