@@ -197,7 +197,8 @@ class ArduPilotInstance:
         self.frame: Frame = frame
         self.instance = instance
         self.sysid = instance + 1 if sysid is None else sysid
-        self.workdir = Path(workdir)
+        # absolute: the binary runs in it, so a relative path would not name it from there
+        self.workdir = Path(workdir).resolve()
         self.home = home
         self.speedup = float(speedup)
         self.params = dict(params or {})

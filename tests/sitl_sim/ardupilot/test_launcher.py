@@ -133,3 +133,16 @@ def test_a_real_instance_boots_with_the_written_parameters_and_stops(tmp_path: P
     assert (tmp_path / "copter" / "eeprom.bin").exists()
     log = inst.log_path.read_text(errors="replace")
     assert "Starting sketch 'ArduCopter'" in log and f"{PARAM_FILE}" in log
+
+
+def test_a_relative_workdir_is_named_absolutely(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """The binary runs inside its working directory, so the parameter file's path it is
+    given must not be relative to the launcher's (``swarm sitl --out run`` once made
+    ArduPlane panic: it could not load ``run/ardupilot/vehicle0/swarm.parm``)."""
+    _exe(tmp_path / "arduplane")
+    monkeypatch.chdir(tmp_path)
+    inst = ArduPilotInstance(find_binaries(tmp_path), "plane", 3, Path("run") / "v0")
+    assert inst.workdir == tmp_path.resolve() / "run" / "v0"
+    assert f"@ROMFS/models/plane.parm,{tmp_path.resolve() / 'run' / 'v0' / PARAM_FILE}" in \
+        inst.command()
