@@ -60,7 +60,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.prediction import predict
+from autonomy.core.kernels import predict_clipped, predict_spreads
+from autonomy.core.prediction import is_symmetric_1d, predict
 from autonomy.errors import MapError
 
 
@@ -223,18 +224,24 @@ class TargetBelief:
     # ------------------------------------------------------------------ eqs. 19-24
     def predict(self, kernel: NDArray[np.float64]) -> None:
         """One prediction of target motion (eq. 24): every spread and the background, with
-        a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`)."""
+        a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`); each
+        spread renormalised, the background clipped to [0, 1]. A symmetric 1-D kernel runs
+        the compiled, fused forms (:func:`autonomy.core.kernels.predict_spreads`,
+        :func:`~autonomy.core.kernels.predict_clipped`), to the same bits."""
         k = self.q.shape[0]
-        if k:  # the spreads and the background into one stack
-            out = np.empty((k + 1, *self.shape))
-            predict(self.q, kernel, out=out[:k])
-            predict(self.lam, kernel, out=out[k])
-            q = out[:k]
-            q /= q.sum(axis=(1, 2), keepdims=True)
-            self.q = q
-            self.lam = np.clip(out[k], 0.0, 1.0, out=out[k])
+        out = np.empty((k + 1, *self.shape))  # the spreads and the background in one stack
+        if is_symmetric_1d(kernel):
+            if k:
+                predict_spreads(self.q, kernel, out=out[:k])
+            predict_clipped(self.lam, kernel, 0.0, 1.0, out=out[k])
         else:
-            self.lam = np.clip(predict(self.lam, kernel), 0.0, 1.0)
+            if k:
+                predict(self.q, kernel, out=out[:k])
+                out[:k] /= out[:k].sum(axis=(1, 2), keepdims=True)
+            predict(self.lam, kernel, out=out[k])
+            np.clip(out[k], 0.0, 1.0, out=out[k])
+        self.q = out[:k]
+        self.lam = out[k]
 
 
 def likelihood_factors(shape: tuple[int, int], ix: NDArray[np.int64], iy: NDArray[np.int64],

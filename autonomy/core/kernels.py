@@ -50,45 +50,154 @@ def _reflect(i: int, n: int) -> int:
 
 
 @numba.njit(cache=True)
+def _separable_map(row_src: NDArray[np.float64], h: NDArray[np.float64],
+                   tmp: NDArray[np.float64], acc: NDArray[np.float64],
+                   out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    """One map (nx, ny) of :func:`separable_reflect` into ``out``; ``tmp`` (nx, ny) and
+    ``acc`` (ny,) are scratch."""
+    nx, ny = row_src.shape
+    r = h.shape[0] // 2
+    hr = h[r]
+    # along the last axis (scipy's first pass, axis=-1), a tap pair at a time: the pair
+    # at distance d = r - t, reflected only within d of an edge; the interior through
+    # slices, whose indices from 0 let the loop run in vector registers
+    for i in range(nx):
+        row = row_src[i]
+        o = tmp[i]
+        for j in range(ny):
+            o[j] = row[j] * hr
+        for t in range(r):
+            ht = h[t]
+            d = r - t
+            for j in range(min(d, ny)):
+                o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
+            if ny > 2 * d:
+                lo_x, hi_x, mid = row[:ny - 2 * d], row[2 * d:], o[d:ny - d]
+                for j in range(ny - 2 * d):
+                    mid[j] += (lo_x[j] + hi_x[j]) * ht
+            for j in range(max(d, ny - d), ny):
+                o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
+    # along the axis before it (axis=-2), a row at a time
+    for i in range(nx):
+        for j in range(ny):
+            acc[j] = tmp[i, j] * hr
+        for t in range(r):
+            lo = _reflect(i + t - r, nx)
+            hi = _reflect(i + r - t, nx)
+            ht = h[t]
+            for j in range(ny):
+                acc[j] += (tmp[lo, j] + tmp[hi, j]) * ht
+        o = out[i]
+        for j in range(ny):
+            o[j] = acc[j]
+
+
+@numba.njit(cache=True)
 def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
                        out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     n_maps, nx, ny = p.shape
-    r = h.shape[0] // 2
-    hr = h[r]
     tmp = np.empty((nx, ny))
     acc = np.empty(ny)
     for m in range(n_maps):
-        # along the last axis (scipy's first pass, axis=-1), a tap pair at a time: the pair
-        # at distance d = r - t, reflected only within d of an edge; the interior through
-        # slices, whose indices from 0 let the loop run in vector registers
-        for i in range(nx):
-            row = p[m, i]
-            o = tmp[i]
-            for j in range(ny):
-                o[j] = row[j] * hr
-            for t in range(r):
-                ht = h[t]
-                d = r - t
-                for j in range(min(d, ny)):
-                    o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
-                if ny > 2 * d:
-                    lo_x, hi_x, mid = row[:ny - 2 * d], row[2 * d:], o[d:ny - d]
-                    for j in range(ny - 2 * d):
-                        mid[j] += (lo_x[j] + hi_x[j]) * ht
-                for j in range(max(d, ny - d), ny):
-                    o[j] += (row[_reflect(j - d, ny)] + row[_reflect(j + d, ny)]) * ht
-        # along the axis before it (axis=-2), a row at a time
-        for i in range(nx):
-            for j in range(ny):
-                acc[j] = tmp[i, j] * hr
-            for t in range(r):
-                lo = _reflect(i + t - r, nx)
-                hi = _reflect(i + r - t, nx)
-                ht = h[t]
-                for j in range(ny):
-                    acc[j] += (tmp[lo, j] + tmp[hi, j]) * ht
-            for j in range(ny):
-                out[m, i, j] = acc[j]
+        _separable_map(p[m], h, tmp, acc, out[m])
+
+
+@numba.njit(cache=True)
+def _block_sum(a: NDArray[np.float64], lo: int, n: int) -> float:  # pragma: no cover
+    """numpy's sum of a run of at most 128: one by one below 8, else eight running sums
+    combined pairwise and the rest one by one."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True)
+def _pairwise_sum(a: NDArray[np.float64], n: int) -> float:  # pragma: no cover - compiled
+    """``a[:n].sum()`` (``a`` 1-D) as numpy adds a contiguous run (its ``pairwise_sum``):
+    a run longer than 128 is cut in two at a multiple of 8 near its middle and the halves'
+    sums added; shorter runs by :func:`_block_sum`. Walked with explicit stacks rather
+    than by recursion (numba's disk cache does not keep recursive functions safely); the
+    tests compare it with ``np.sum``."""
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    depth = 64  # halving from 2**63 cells: more than any map
+    los = np.empty(depth, dtype=np.int64)
+    lens = np.empty(depth, dtype=np.int64)
+    stage = np.zeros(depth, dtype=np.int64)
+    vals = np.empty(depth)
+    sp, vp = 0, 0
+    los[0], lens[0] = 0, n
+    while sp >= 0:
+        lo, m = los[sp], lens[sp]
+        if m <= 128:
+            vals[vp] = _block_sum(a, lo, m)
+            vp += 1
+            sp -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if stage[sp] == 0:  # the first half next
+            stage[sp] = 1
+            sp += 1
+            los[sp], lens[sp], stage[sp] = lo, half, 0
+        elif stage[sp] == 1:  # then the second
+            stage[sp] = 2
+            sp += 1
+            los[sp], lens[sp], stage[sp] = lo + half, m - half, 0
+        else:  # both summed: add them
+            vp -= 1
+            vals[vp - 1] = vals[vp - 1] + vals[vp]
+            sp -= 1
+    return vals[0]
+
+
+@numba.njit(cache=True)
+def _predict_spreads(p: NDArray[np.float64], h: NDArray[np.float64],
+                     out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    n_maps, nx, ny = p.shape
+    tmp = np.empty((nx, ny))
+    acc = np.empty(ny)
+    for m in range(n_maps):
+        o = out[m]
+        _separable_map(p[m], h, tmp, acc, o)
+        flat = o.reshape(nx * ny)
+        tot = _pairwise_sum(flat, nx * ny)
+        for c in range(nx * ny):
+            flat[c] = flat[c] / tot
+
+
+@numba.njit(cache=True)
+def _predict_clipped(p: NDArray[np.float64], h: NDArray[np.float64], lo: float, hi: float,
+                     out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    nx, ny = p.shape
+    tmp = np.empty((nx, ny))
+    acc = np.empty(ny)
+    _separable_map(p, h, tmp, acc, out)
+    for i in range(nx):
+        o = out[i]
+        for j in range(ny):
+            o[j] = min(max(o[j], lo), hi)
 
 
 def _out_for(src: NDArray[np.float64], out: NDArray[np.float64] | None) -> NDArray[np.float64]:
@@ -110,6 +219,30 @@ def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
     src = np.ascontiguousarray(p, dtype=np.float64)
     res = _out_for(src, out)
     _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), res)
+    return res
+
+
+def predict_spreads(q: NDArray[np.float64], h: NDArray[np.float64],
+                    out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Each map of ``q`` (n, nx, ny) through :func:`separable_reflect` and divided by its
+    sum: ``r = separable_reflect(q, h); r / r.sum(axis=(1, 2), keepdims=True)``, in one
+    pass over each map and to the same bits. ``h`` as there (symmetric, checked by the
+    caller). Returns ``out`` (C-contiguous, q's shape) or a new array."""
+    src = np.ascontiguousarray(q, dtype=np.float64)
+    res = _out_for(src, out)
+    _predict_spreads(src, np.ascontiguousarray(h, dtype=np.float64), res)
+    return res
+
+
+def predict_clipped(p: NDArray[np.float64], h: NDArray[np.float64], lo: float, hi: float,
+                    out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """One map ``p`` (nx, ny) through :func:`separable_reflect` and clipped to ``[lo, hi]``:
+    ``np.clip(separable_reflect(p[None], h)[0], lo, hi)`` in one pass, to the same bits.
+    Returns ``out`` (C-contiguous, p's shape) or a new array."""
+    src = np.ascontiguousarray(p, dtype=np.float64)
+    res = _out_for(src, out)
+    _predict_clipped(src, np.ascontiguousarray(h, dtype=np.float64), float(lo), float(hi),
+                     res)
     return res
 
 
@@ -816,6 +949,57 @@ def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray
                          bool(locality), float(clear_cells))
 
 
+@numba.njit(cache=True)
+def _best_sequence(v: NDArray[np.float64], d: NDArray[np.float64]
+                   ) -> tuple[int, float]:  # pragma: no cover - compiled
+    n_seq, n_h = v.shape
+    b, best = 0, 0.0
+    for i in range(n_seq):
+        acc = 0.0 + d[0] * v[i, 0]
+        for j in range(1, n_h):
+            acc = acc + d[j] * v[i, j]
+        if i == 0 or acc > best:
+            b, best = i, acc
+    return b, best
+
+
+def best_sequence(v: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[int, float]:
+    """The best of the sequences' discounted sums: ``score = d[0] v[:, 0] + d[1] v[:, 1] +
+    ...`` added in depth order (as the beam adds them), ``(b, score[b])`` with ``b`` the first
+    maximum (``np.argmax``). ``v`` (S, N) float64, S >= 1; ``d`` (N,) the discounts (the
+    planner's, read-only, or any)."""
+    b, best = _best_sequence(np.ascontiguousarray(v, dtype=np.float64),
+                             np.ascontiguousarray(d, dtype=np.float64))
+    return int(b), float(best)
+
+
+@numba.njit(cache=True)
+def _best_gathered(gain: NDArray[np.float64], fc: NDArray[np.int64], rows: NDArray[np.int64],
+                   d: NDArray[np.float64]) -> tuple[int, float]:  # pragma: no cover
+    n_h = fc.shape[1]
+    b, best = 0, 0.0
+    for i in range(rows.shape[0]):
+        r = fc[rows[i]]
+        acc = 0.0 + d[0] * gain[r[0]]
+        for j in range(1, n_h):
+            acc = acc + d[j] * gain[r[j]]
+        if i == 0 or acc > best:
+            b, best = i, acc
+    return b, best
+
+
+def best_gathered(gain: NDArray[np.float64], fc: NDArray[np.int64], rows: NDArray[np.int64],
+                  d: NDArray[np.float64]) -> tuple[int, float]:
+    """:func:`best_sequence` of ``v = gain[fc[rows]]`` without making ``v``: ``gain`` (G,)
+    the step values, ``fc`` (S, N) each sequence's value ids, ``rows`` (R,) the sequences to
+    weigh (R >= 1). ``b`` indexes ``rows``."""
+    b, best = _best_gathered(np.ascontiguousarray(gain, dtype=np.float64),
+                             np.ascontiguousarray(fc, dtype=np.int64),
+                             np.ascontiguousarray(rows, dtype=np.int64),
+                             np.ascontiguousarray(d, dtype=np.float64))
+    return int(b), float(best)
+
+
 def _read_only(a: NDArray) -> NDArray:
     """A read-only copy of ``a``: numba compiles a separate form for read-only arrays, and
     the planner hands its cached tables and peer tables over read-only."""
@@ -841,6 +1025,8 @@ def _warm_maps() -> None:
     ro = _read_only
     h = ro(np.array([0.25, 0.5, 0.25]))
     separable_reflect(np.ones((1, 2, 2)), h)
+    predict_spreads(np.ones((1, 2, 2)), h)
+    predict_clipped(np.ones((2, 2)), h, 0.0, 1.0)
     spread8(np.ones((2, 2)), 0.5, 0.1)
     convolve_reflect(np.ones((1, 2, 2)), ro(np.full((3, 3), 1.0 / 9.0)))
     looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
@@ -853,6 +1039,12 @@ def _warm_maps() -> None:
     in_look_order(z, z, z, z, no)
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)
+    # the planner's discounts and tables are read-only; its rows are found (writable) or all
+    # of them (read-only)
+    disc = ro(np.ones(1))
+    best_sequence(np.zeros((1, 1)), disc)
+    for rows in (np.zeros(1, dtype=np.int64), ro(np.zeros(1, dtype=np.int64))):
+        best_gathered(np.zeros(1), ro(np.zeros((1, 1), dtype=np.int64)), rows, disc)
     # the separation's table is read-only; its depths are too from an array (the agent's
     # near peers), not from a scalar (the beam)
     for depths in (np.zeros(0, dtype=np.int64), ro(np.zeros(0, dtype=np.int64))):

@@ -632,8 +632,12 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None
     legs = ctx.peer_legs
     fill = None
+    d = _discounts(ctx.cfg.discount, n_h)
     if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
         if comp is None and legs is None:
+            if ctx.terminal is None:  # the best sequence straight from the look-up
+                b, value = kernels.best_gathered(ctx.gain2, t.win_fc, idx, d)
+                return _sequence(t, st, int(idx[b]), value)
             v = ctx.gain2[t.win_fc if every else t.win_fc[idx]]
         else:  # read in the peer terms' pass
             v = np.empty((idx.size, n_h))
@@ -654,13 +658,22 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
                                n_legs, SEPARATION_PENALTY,
                                _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs),
                                fill)
-    score = v @ _discounts(ctx.cfg.discount, n_h)
-    if ctx.terminal is not None:
-        score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]
+    if ctx.terminal is None:
+        b, value = kernels.best_sequence(v, d)
+        return _sequence(t, st, int(idx[b]), value)
+    # the steps added in depth order, as the beam adds them, then the terminal value
+    score = 0.0 + d[0] * v[:, 0]
+    for n in range(1, n_h):
+        score = score + d[n] * v[:, n]
+    score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]
     b = int(np.argmax(score))
-    i = int(idx[b])
-    return (t.moves[i].copy(), st.ix + t.dx[i], st.iy + t.dy[i], t.heads[i].copy(),
-            float(score[b]))
+    return _sequence(t, st, int(idx[b]), float(score[b]))
+
+
+def _sequence(t: _Tables, st: UavState, i: int, value: float) -> tuple:
+    """Row ``i`` of the tables from ``st``: its moves, cells x and y, headings, and
+    ``value``."""
+    return (t.moves[i].copy(), st.ix + t.dx[i], st.iy + t.dy[i], t.heads[i].copy(), value)
 
 
 def _beam(ctx: _Context, st: UavState, n_h: int, viable: NDArray, width: int) -> tuple:

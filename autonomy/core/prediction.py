@@ -225,6 +225,14 @@ def _ring_kernel(cell_m: float, radius_m: float, delta_m: float,
     return kern
 
 
+def is_symmetric_1d(kernel: NDArray[np.float64]) -> bool:
+    """Whether ``kernel`` is a float64 1-D kernel equal to its reverse: the form whose
+    prediction runs compiled (:func:`autonomy.core.kernels.separable_reflect` and its
+    fused forms)."""
+    return (kernel.ndim == 1 and kernel.dtype == np.float64
+            and bool(np.array_equal(kernel, kernel[::-1])))
+
+
 def predict(p: NDArray[np.float64], kernel: NDArray[np.float64],
             out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Eq. 24 for the whole map: ``p_hat = sum_i T(i, j) p_i`` as one convolution.
@@ -249,7 +257,7 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64],
     stack = p.reshape(-1, *p.shape[-2:])
     into = None if out is None else out.reshape(stack.shape)
     if kernel.ndim == 1:
-        if kernel.dtype == np.float64 and np.array_equal(kernel, kernel[::-1]):
+        if is_symmetric_1d(kernel):
             # compiled, bit-identical to the two correlate1d calls below
             return separable_reflect(stack, kernel, into).reshape(p.shape)
         tmp = ndimage.correlate1d(p, kernel, axis=-1, mode="reflect")

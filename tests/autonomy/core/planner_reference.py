@@ -282,7 +282,9 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         conf_u = np.where(t.u_n < ctx.cfg.separation_legs, conf_u, 0)
         v -= SEPARATION_PENALTY * conf_u[t.comp_idx[idx]]
     w = ctx.cfg.discount ** np.arange(n_h, dtype=np.float64)
-    score = v @ w
+    score = 0.0 + w[0] * v[:, 0]  # the steps added in depth order, as the beam adds them
+    for n in range(1, n_h):
+        score = score + w[n] * v[:, n]
     if ctx.terminal is not None:
         score = score + ctx.cfg.discount**n_h * ctx.terminal[cid[:, -1]]
     b = int(np.argmax(score))

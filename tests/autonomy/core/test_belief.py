@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from autonomy.core.belief import TargetBelief, likelihood_factors
-from autonomy.core.prediction import transition_kernel
+from autonomy.core.prediction import predict, step_kernel, transition_kernel
 from autonomy.errors import MapError
 from protocol.search import SearchConfig
 
@@ -112,6 +112,22 @@ def test_prediction_keeps_every_spread_whole() -> None:
         b.predict(kernel)
     assert np.allclose(b.q.sum(axis=(1, 2)), 1.0)
     assert np.all(b.lam <= 1.0) and np.all(b.lam >= 0.0)
+
+
+@pytest.mark.parametrize("n_targets", [0, 1, 3])
+def test_prediction_is_the_plain_numpy_steps_for_either_kernel(n_targets: int) -> None:
+    """The fused compiled prediction (a symmetric 1-D kernel) and the 2-D kernel's path give
+    what predicting, renormalising and clipping one after the other gives, to the bit."""
+    for kernel in (step_kernel(1000.0, 25.0, CFG),
+                   transition_kernel(1000.0, CFG.target_speed_mps, 25.0, CFG)):
+        b = _belief(n_targets, k=n_targets, shape=(20, 17))
+        b.lam = b.lam * 40.0  # some background above 1 before the clip
+        q = predict(b.q, kernel)
+        q = q / q.sum(axis=(1, 2), keepdims=True)
+        lam = np.clip(predict(b.lam, kernel), 0.0, 1.0)
+        b.predict(kernel)
+        assert np.array_equal(b.q, q) and np.array_equal(b.lam, lam), kernel.shape
+        assert b.q.shape == (n_targets, 20, 17)
 
 
 def test_factors_from_canonical_looks_are_bit_identical_in_any_arrival_order() -> None:

@@ -10,9 +10,14 @@ from scipy import ndimage
 
 from autonomy.core.costs import cell_gain_maps
 from autonomy.core.kernels import (
+    _pairwise_sum,
+    best_gathered,
+    best_sequence,
     convolve_reflect,
     gain_window,
     looked_cells,
+    predict_clipped,
+    predict_spreads,
     separable_reflect,
     spread8,
 )
@@ -58,6 +63,59 @@ def test_predict_uses_it_for_maps_and_stacks_and_keeps_scipy_for_the_rest() -> N
     ref = ndimage.correlate1d(ndimage.correlate1d(one, skew, axis=-1, mode="reflect"), skew,
                               axis=-2, mode="reflect")
     assert np.array_equal(predict(one, skew), ref)
+
+
+def test_pairwise_sum_is_numpys_sum_to_the_bit() -> None:
+    rng = np.random.default_rng(11)
+    for n in [*range(0, 300), 6400, 25600, 7777, 100_003]:
+        a = rng.random(n) ** int(rng.integers(1, 30))  # a wide range of magnitudes
+        assert _pairwise_sum(a, n) == np.sum(a), n
+
+
+@pytest.mark.parametrize("shape", [(10, 80, 80), (1, 160, 160), (3, 7, 5), (1, 1, 1),
+                                   (0, 4, 4), (2, 1, 9)])
+def test_fused_predictions_are_the_numpy_forms_to_the_bit(shape: tuple[int, int, int]) -> None:
+    rng = np.random.default_rng(sum(shape) + 1)
+    q = rng.random(shape) ** 3
+    q /= np.maximum(q.sum(axis=(1, 2), keepdims=True), 1e-300)
+    for h in _kernels():
+        r = separable_reflect(q, h)
+        ref = r / r.sum(axis=(1, 2), keepdims=True)
+        assert np.array_equal(predict_spreads(q, h), ref), (shape, h.shape)
+        # into a slice of a larger stack, as the belief does
+        out = np.empty((shape[0] + 1, *shape[1:]))
+        predict_spreads(q, h, out=out[:shape[0]])
+        assert np.array_equal(out[:shape[0]], ref)
+        m = rng.random(shape[1:]) * 1.5 - 0.1  # some values beyond the bounds
+        ref_c = np.clip(separable_reflect(m[None], h)[0], 0.0, 1.0)
+        assert np.array_equal(predict_clipped(m, h, 0.0, 1.0), ref_c), (shape, h.shape)
+        assert np.array_equal(predict_clipped(m, h, 1e-3, 0.9),
+                              np.clip(separable_reflect(m[None], h)[0], 1e-3, 0.9))
+
+
+def test_best_sequence_is_the_depth_ordered_sum_and_first_maximum() -> None:
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n_seq, n_h = int(rng.integers(1, 800)), int(rng.integers(1, 9))
+        v = rng.standard_normal((n_seq, n_h)) * 10.0 ** rng.integers(-3, 3)
+        if trial % 3 == 0:  # ties: repeated rows, the first one wins
+            v[rng.integers(n_seq, size=n_seq // 2)] = v[0]
+        d = (0.9 if trial % 2 else 1.0) ** np.arange(n_h, dtype=np.float64)
+        score = 0.0 + d[0] * v[:, 0]
+        for n in range(1, n_h):
+            score = score + d[n] * v[:, n]
+        assert best_sequence(v, d) == (int(np.argmax(score)), float(score.max()))
+        # the same from a look-up table, over some of its rows
+        gain = rng.standard_normal(50)
+        fc = rng.integers(0, 50, size=(n_seq, n_h))
+        rows = np.flatnonzero(rng.random(n_seq) < 0.7)
+        if rows.size == 0:
+            rows = np.array([0])
+        vg = gain[fc[rows]]
+        sg = 0.0 + d[0] * vg[:, 0]
+        for n in range(1, n_h):
+            sg = sg + d[n] * vg[:, n]
+        assert best_gathered(gain, fc, rows, d) == (int(np.argmax(sg)), float(sg.max()))
 
 
 @pytest.mark.parametrize("shape", [(3, 80, 80), (1, 7, 5), (2, 1, 3), (1, 20, 33), (1, 2, 2)])
