@@ -4,7 +4,8 @@ built once there, the children load them (~1 s) rather than each compiling them 
 after an install or an update). The build runs in two processes at once, this one and a
 helper, each compiling about half of the loops (11 and 12 s here), so that on two cores it
 takes about half the time; the helper's half is then loaded from the cache (or compiled
-here if the helper failed)."""
+here if the helper failed). When this process's half loads from the cache, it loads the
+other half too and stops the helper, rather than wait for its start-up."""
 
 from __future__ import annotations
 
@@ -43,13 +44,29 @@ def build_core_cache() -> float | None:
     except OSError:
         helper = None  # this process builds it all
     kernels.warm_up(0)
+    if helper is not None and time.perf_counter() - t0 < COMPILE_S:
+        # this half came from the cache, so the rest likely does too: load it here (a
+        # fraction of a second) rather than wait for the helper's start-up (about a second)
+        t1 = time.perf_counter()
+        kernels.warm_up(1)
+        loops.warm_up()
+        if time.perf_counter() - t1 < COMPILE_S:
+            _stop(helper)
+            return None
     if helper is not None:
         try:
             helper.wait(timeout=HELPER_TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            helper.kill()
-            helper.wait()
+            _stop(helper)
     kernels.warm_up(1)  # from the cache the helper wrote (or compiled now)
     loops.warm_up()
     took_s = time.perf_counter() - t0
     return took_s if took_s > COMPILE_S else None
+
+
+def _stop(helper: subprocess.Popen[bytes]) -> None:
+    """End the helper and reap it (numba writes each cache entry whole, so a stopped helper
+    leaves none half-written)."""
+    if helper.poll() is None:
+        helper.kill()
+    helper.wait()
