@@ -10,8 +10,9 @@ No processes, no network, no clock: the loop below *is* the time. Per decision s
    and, for a method that reads it, the planner's map ``cim.p`` derived (outside the
    decisions' timing);
 3. every UAV plans from its state, given its peers' plans broadcast at step ``k-1``
-   and shifted by one step (``Plan.shifted()``) -- Jacobi-style, as real distributed
-   agents that plan at the same time would; the planner time of each decision is
+   and shifted by one step (``PeerTable(plans, shift=1)``: as ``Plan.shifted()``) --
+   Jacobi-style, as real distributed agents that plan at the same time would; the
+   planner time of each decision is
    measured with ``time.perf_counter`` (a measurement, not simulation time);
 4. each UAV executes its plan's first move;
 5. ``cim.advance()`` (pheromones, prediction, ``step += 1``) and the targets move ``step_s``.
@@ -169,7 +170,7 @@ def run(
         # 3. plan, Jacobi-style against the peers' previous plans shifted to step k: one
         # table for every UAV (a UAV's own plan in it is ignored; none for a method that
         # reads no peers)
-        peers = PeerTable({j: p.shifted() for j, p in plans.items()} if m.uses_peers else {})
+        peers = PeerTable(plans if m.uses_peers else {}, shift=1)
         new_plans: dict[int, Plan] = {}
         for i, s in enumerate(states):
             c0, t0 = time.thread_time(), time.perf_counter()

@@ -182,19 +182,29 @@ class PeerTable(Mapping[int, Plan]):
     :func:`plan` ignores a UAV's own plan in it. Any other mapping given to :func:`plan`
     is turned into one per call."""
 
-    def __init__(self, plans: Mapping[int, Plan]) -> None:
-        self._plans = {int(u): plans[u] for u in sorted(plans)}
-        for u, p in self._plans.items():
+    def __init__(self, plans: Mapping[int, Plan], *, shift: int = 0) -> None:
+        """``shift`` 1: the table of every plan one step later (:meth:`Plan.shifted`, as a
+        peer's plan broadcast at the previous step is read), built from the plans' own
+        tracks; the shifted plans themselves are made only if read (0: the plans as they
+        are)."""
+        if shift not in (0, 1):
+            raise PlanningError(f"peer table: shift {shift} must be 0 or 1")
+        self._source = {int(u): plans[u] for u in sorted(plans)}
+        self._shift = shift
+        self._plans: dict[int, Plan] = {} if shift else self._source
+        for u, p in self._source.items():
             if p.uav != u:
                 raise PlanningError(f"peer table: the plan under id {u} is UAV {p.uav}'s")
-        n_p = len(self._plans)
-        in_order = list(self._plans.values())
-        self.ids = np.fromiter(self._plans, dtype=np.int64, count=n_p)
-        lens = [len(p) for p in in_order]
-        self.steps = np.array([p.step for p in in_order], dtype=np.int64)
+            if shift and len(p) == 0:
+                raise PlanningError("cannot shift an empty plan")
+        n_p = len(self._source)
+        in_order = list(self._source.values())
+        self.ids = np.fromiter(self._source, dtype=np.int64, count=n_p)
+        lens = [len(p) - shift for p in in_order]
+        self.steps = np.array([p.step + shift for p in in_order], dtype=np.int64)
         self.lens = np.array(lens, dtype=np.int64)
         longest = max(lens, default=0)
-        tracks = [p.track for p in in_order]
+        tracks = [p.track[shift:] for p in in_order]
         if n_p and min(lens) == longest:  # plans of one length: one concatenation
             self.tracks = np.concatenate(tracks).reshape(n_p, longest + 1, 3)
         else:
@@ -211,13 +221,17 @@ class PeerTable(Mapping[int, Plan]):
         return peers if isinstance(peers, PeerTable) else cls(peers)
 
     def __getitem__(self, uav: int) -> Plan:
-        return self._plans[uav]
+        got = self._plans.get(uav)
+        if got is None:
+            got = self._source[uav].shifted()  # KeyError as a dict's for an unknown id
+            self._plans[uav] = got
+        return got
 
     def __iter__(self) -> Iterator[int]:
-        return iter(self._plans)
+        return iter(self._source)
 
     def __len__(self) -> int:
-        return len(self._plans)
+        return len(self._source)
 
 
 @lru_cache(maxsize=16)

@@ -147,6 +147,43 @@ def test_a_peer_table_is_its_plans_and_plans_as_they_do() -> None:
         PeerTable({7: plans[2]})
 
 
+def test_a_shifted_peer_table_is_the_table_of_the_shifted_plans() -> None:
+    """``PeerTable(plans, shift=1)`` holds what a table of every ``Plan.shifted()`` holds,
+    reads as those plans, and plans the same; an empty plan cannot be shifted."""
+    from autonomy.core.planner import PeerTable
+    from autonomy.errors import PlanningError
+
+    cfg = SearchConfig()
+    rng = np.random.default_rng(9)
+    shape = (40, 40)
+    cim = _cim(rng, shape, cfg)
+    starts = {u: _state(rng, shape) for u in range(4)}
+    for lens in ([3, 4, 5, 6], [5] * 4):  # unequal lengths (padded) and one length
+        plans = {u: _walk(rng, u, cim.step - 1, s, n, shape)
+                 for (u, s), n in zip(starts.items(), lens, strict=True)}
+        want = PeerTable({u: p.shifted() for u, p in plans.items()})
+        got = PeerTable(plans, shift=1)
+        for name in ("ids", "steps", "lens", "tracks"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert np.array_equal(a, b) and not a.flags.writeable, name
+        assert list(got) == list(want) and len(got) == len(want)
+        for u in plans:
+            g, w = got[u], want[u]
+            assert (g.step, g.start) == (w.step, w.start) and got[u] is g  # made once
+            assert np.array_equal(g.cells, w.cells) and np.array_equal(g.moves, w.moves)
+        me = _state(rng, shape)
+        a, b = plan(cim, 9, me, got, cfg), plan(cim, 9, me, want, cfg)
+        assert np.array_equal(a.moves, b.moves) and a.value == b.value
+    empty = Plan(1, 0, starts[1], np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
+                 np.zeros(0, dtype=np.int64))
+    with pytest.raises(PlanningError, match="cannot shift an empty plan"):
+        PeerTable({1: empty}, shift=1)
+    with pytest.raises(PlanningError, match="shift 2 must be 0 or 1"):
+        PeerTable({}, shift=2)
+    with pytest.raises(KeyError):
+        PeerTable({}, shift=1)[3]
+
+
 _FORMS_SCRIPT = """
 import numba, numpy as np
 from autonomy.core import kernels, separation
