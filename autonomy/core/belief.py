@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import predict_clipped, predict_spreads
+from autonomy.core.kernels import fold_spreads, looked_factors, predict_clipped, predict_spreads
 from autonomy.core.prediction import is_symmetric_1d, predict
 from autonomy.errors import MapError
 
@@ -140,28 +140,19 @@ class TargetBelief:
         """:meth:`observe` given ``f`` at the looked-at cells only: ``flat`` (C,) their flat
         ids (``ix * ny + iy``, sorted, distinct), ``f`` (C,) finite and > 0 (1 elsewhere).
         The same arithmetic, so the same bits, as :meth:`observe` on the whole map."""
-        f = np.asarray(f, dtype=np.float64)
-        if not np.all(np.isfinite(f) & (f > 0)):
+        ok, flat, f, g = looked_factors(np.asarray(flat), np.asarray(f, dtype=np.float64))
+        if not ok:
             raise MapError("likelihood factors must be finite and > 0")
-        g = f - 1.0
-        keep = g != 0.0  # f = 1 (no look) leaves a cell's terms unchanged
-        flat, f, g = np.asarray(flat)[keep], f[keep], g[keep]
-        # the flat views below must be views: make the arrays C-contiguous first
-        self.q = np.ascontiguousarray(self.q)
+        # f = 1 (no look) leaves a cell's terms unchanged: those cells are left out above
+        self.q = np.ascontiguousarray(self.q)  # folded in place: a belief owns its arrays
         self.lam = np.ascontiguousarray(self.lam)
-        if self.q.shape[0]:
-            # in place: a belief owns its arrays (copy() copies them)
-            q = self.q.reshape(self.q.shape[0], -1)
-            qx = q[:, flat]  # (K, L)
-            s = qx @ g  # (K,): sum_y q(y)(f(y)-1)
-            z = 1.0 + self.w * s
-            self.w = np.clip(self.w * (1.0 + s) / z, 0.0, 1.0)
-            q[:, flat] = qx * f
-            self.q /= (1.0 + s)[:, None, None]  # sum_y q(y) f(y) = 1 + s
-        # background: eq. 7 on each cell's own odds (unchanged where f = 1)
-        lam = self.lam.reshape(-1)
-        lam_x = lam[flat]
-        lam[flat] = lam_x * f / (1.0 + lam_x * g)
+        self.w = np.array(self.w, dtype=np.float64)
+        q = self.q.reshape(self.q.shape[0], self.lam.size)
+        qx = q[:, flat]  # (K, L)
+        s = qx @ g  # (K,): sum_y q(y)(f(y)-1), numpy's (BLAS's) sum
+        # w <- w (1 + s) / (1 + w s), clipped; q <- q f / (1 + s); the background's eq. 7 on
+        # each looked cell's own odds (compiled, the same arithmetic in the same order)
+        fold_spreads(q, self.w, self.lam.reshape(-1), flat, f, g, qx, s)
 
     # ------------------------------------------------------------------ found targets
     def responsibilities(self, ix: int, iy: int) -> NDArray[np.float64]:

@@ -415,6 +415,72 @@ def fold_looked_cells(flat: NDArray[np.int64], n_look: NDArray[np.int64],
 
 
 @numba.njit(cache=True)
+def _looked_factors(flat: NDArray[np.int64], f: NDArray[np.float64]
+                    ) -> tuple[bool, NDArray[np.int64], NDArray[np.float64],
+                               NDArray[np.float64]]:  # pragma: no cover - compiled
+    n = f.shape[0]
+    ok = True
+    keep = 0
+    for c in range(n):
+        fc = f[c]
+        if not (np.isfinite(fc) and fc > 0.0):
+            ok = False
+        if fc - 1.0 != 0.0:
+            keep += 1
+    k_flat = np.empty(keep, dtype=np.int64)
+    k_f = np.empty(keep)
+    k_g = np.empty(keep)
+    j = 0
+    for c in range(n):
+        g = f[c] - 1.0
+        if g != 0.0:
+            k_flat[j], k_f[j], k_g[j] = flat[c], f[c], g
+            j += 1
+    return ok, k_flat, k_f, k_g
+
+
+def looked_factors(flat: NDArray[np.int64], f: NDArray[np.float64]
+                   ) -> tuple[bool, NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """The belief's looks checked and kept where they change something: ``(ok, flat', f',
+    g')`` with ``ok`` whether every ``f`` (C,) is finite and > 0, and the cells whose
+    ``g = f - 1`` is not 0, in their order (``flat`` (C,) their flat ids)."""
+    return _looked_factors(_plain(flat, np.int64), _plain(f, np.float64))
+
+
+@numba.njit(cache=True)
+def _fold_spreads(q: NDArray[np.float64], w: NDArray[np.float64], lam: NDArray[np.float64],
+                  flat: NDArray[np.int64], f: NDArray[np.float64], g: NDArray[np.float64],
+                  qx: NDArray[np.float64], s: NDArray[np.float64]
+                  ) -> None:  # pragma: no cover - compiled
+    n_k = q.shape[0]
+    n_c = flat.shape[0]
+    for m in range(n_k):
+        wm = w[m]
+        z = 1.0 + wm * s[m]
+        w[m] = min(max(wm * (1.0 + s[m]) / z, 0.0), 1.0)
+        qm = q[m]
+        for c in range(n_c):
+            qm[flat[c]] = qx[m, c] * f[c]
+        tot = 1.0 + s[m]
+        for c in range(qm.shape[0]):
+            qm[c] = qm[c] / tot
+    for c in range(n_c):
+        lx = lam[flat[c]]
+        lam[flat[c]] = lx * f[c] / (1.0 + lx * g[c])
+
+
+def fold_spreads(q: NDArray[np.float64], w: NDArray[np.float64], lam: NDArray[np.float64],
+                 flat: NDArray[np.int64], f: NDArray[np.float64], g: NDArray[np.float64],
+                 qx: NDArray[np.float64], s: NDArray[np.float64]) -> None:
+    """Eq. 7 on the belief's components, in place (:meth:`autonomy.core.belief.TargetBelief
+    .observe_cells`'s arithmetic, in its order): ``q`` (K, C_all) the spreads over the flat
+    cells, ``w`` (K,) the weights, ``lam`` (C_all,) the background, all writable and
+    C-contiguous; ``flat``, ``f``, ``g`` (C,) the looked cells (``g = f - 1 != 0``); ``qx``
+    (K, C) the spreads there and ``s = qx @ g`` (K,), numpy's."""
+    _fold_spreads(q, w, lam, flat, f, g, qx, s)
+
+
+@numba.njit(cache=True)
 def _first_bad_look(step: NDArray[np.int64], ix: NDArray[np.int64], iy: NDArray[np.int64],
                     at_step: int, nx: int, ny: int) -> tuple[int, int]:  # pragma: no cover
     for i in range(step.shape[0]):
@@ -1036,6 +1102,9 @@ def _warm_maps() -> None:
     fold_looked_cells(z, z + 1, z.copy(), np.full(1, 0.5), np.ones(1), np.zeros(1), z.copy(),
                       z.copy(), 0, -0.1, -2.3, -3.0, -0.05, 1e-6, 1.0 - 1e-6, 0.5, 1.0)
     first_bad_look(z, z, z, 0, 1, 1)
+    _, kf, ff, gf = looked_factors(z, np.full(1, 0.5))
+    fold_spreads(np.ones((1, 1)), np.ones(1), np.ones(1), kf, ff, gf, np.ones((1, 1)),
+                 np.zeros(1))
     in_look_order(z, z, z, z, no)
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)

@@ -130,6 +130,48 @@ def test_prediction_is_the_plain_numpy_steps_for_either_kernel(n_targets: int) -
         assert b.q.shape == (n_targets, 20, 17)
 
 
+def _observe_numpy(b: TargetBelief, flat: np.ndarray, f: np.ndarray) -> None:
+    """:meth:`TargetBelief.observe_cells` as plain numpy steps (the compiled fold's
+    reference)."""
+    g = f - 1.0
+    keep = g != 0.0
+    flat, f, g = flat[keep], f[keep], g[keep]
+    q = b.q.reshape(b.q.shape[0], b.lam.size)
+    qx = q[:, flat]
+    s = qx @ g
+    z = 1.0 + b.w * s
+    b.w = np.clip(b.w * (1.0 + s) / z, 0.0, 1.0)
+    q[:, flat] = qx * f
+    b.q /= (1.0 + s)[:, None, None]
+    lam = b.lam.reshape(-1)
+    lam_x = lam[flat]
+    lam[flat] = lam_x * f / (1.0 + lam_x * g)
+
+
+@pytest.mark.parametrize("k", [0, 1, 4])
+def test_the_compiled_fold_is_the_numpy_steps_to_the_bit(k: int) -> None:
+    rng = np.random.default_rng(20 + k)
+    b = _belief(k, k=k, shape=(12, 9))
+    ref = b.copy()
+    for _ in range(30):
+        flat = np.sort(rng.choice(b.lam.size, int(rng.integers(1, 20)), replace=False))
+        f = rng.choice([L_MISS, L_DET, 1.0, 40.0, 0.3], flat.size)  # 1.0: no change there
+        b.observe_cells(flat, f)
+        _observe_numpy(ref, flat, f)
+        assert np.array_equal(b.q, ref.q) and np.array_equal(b.w, ref.w)
+        assert np.array_equal(b.lam, ref.lam)
+
+
+def test_bad_factors_are_refused_before_anything_changes() -> None:
+    b = _belief(3, shape=(6, 5))
+    before = b.copy()
+    for bad in (np.nan, np.inf, 0.0, -1.0):
+        with pytest.raises(MapError, match="finite and > 0"):
+            b.observe_cells(np.array([0, 3, 7]), np.array([L_MISS, bad, L_DET]))
+        assert np.array_equal(b.q, before.q) and np.array_equal(b.w, before.w)
+        assert np.array_equal(b.lam, before.lam)
+
+
 def test_factors_from_canonical_looks_are_bit_identical_in_any_arrival_order() -> None:
     rng = np.random.default_rng(4)
     ix = rng.integers(0, 6, 50)
