@@ -75,6 +75,7 @@ from autonomy.core.kernels import (
     look_factors,
     predict_clipped,
     predict_spreads,
+    release_spread8,
     spread8,
 )
 from autonomy.core.observations import Observations
@@ -479,10 +480,10 @@ class CIM:
         """End the step: pheromone release/propagation/evaporation (eqs. 2-6); motion
         prediction (eqs. 19-24) if ``cfg.use_prediction`` and due; ``step += 1``."""
         cfg = self.cfg
-        k = (self.step - self.last_visit_step) > cfg.revisit_steps  # eq. 2
-        self.s_a = self._spread(
-            self.s_a + k * cfg.attract_release, cfg.attract_propagation, cfg.attract_evaporation
-        )
+        # eq. 2's release where a cell was not looked at for revisit_steps, then eqs. 4-5
+        self.s_a = release_spread8(self.s_a, self.last_visit_step, self.step, cfg.revisit_steps,
+                                   cfg.attract_release, cfg.attract_propagation,
+                                   cfg.attract_evaporation)
         self.s_r = self._spread(self.s_r, cfg.repulse_propagation, cfg.repulse_evaporation)
         if self.kernel is not None and (self.step + 1) % self.pred_every_steps == 0:
             if self.belief is None:

@@ -318,6 +318,33 @@ def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
     return out
 
 
+@numba.njit(cache=True)
+def _release_spread8(s: NDArray[np.float64], last_visit: NDArray[np.int64], step: int,
+                     revisit: int, release: float, g: float, e: float,
+                     out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    nx, ny = s.shape
+    src = np.empty((nx, ny))
+    for i in range(nx):
+        for j in range(ny):
+            k = 1.0 if step - last_visit[i, j] > revisit else 0.0
+            src[i, j] = s[i, j] + k * release
+    _spread8(src, g, e, out)
+
+
+def release_spread8(s: NDArray[np.float64], last_visit: NDArray[np.int64], step: int,
+                    revisit_steps: int, release: float, g: float,
+                    e: float) -> NDArray[np.float64]:
+    """Eq. 2's release then :func:`spread8`: ``spread8(s + ((step - last_visit) >
+    revisit_steps) * release, g, e)`` in one call, to the same bits. ``s`` (nx, ny) float64,
+    ``last_visit`` (nx, ny) int64 (steps, far below any step where never visited); a new
+    array."""
+    src = np.ascontiguousarray(s, dtype=np.float64)
+    out = np.empty_like(src)
+    _release_spread8(src, np.ascontiguousarray(last_visit, dtype=np.int64), int(step),
+                     int(revisit_steps), float(release), float(g), float(e), out)
+    return out
+
+
 def _plain(a: NDArray, dtype: type) -> NDArray:
     """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one): the
     one compiled form of a loop serves looks decoded from a message (read-only) too."""
@@ -1094,6 +1121,7 @@ def _warm_maps() -> None:
     predict_spreads(np.ones((1, 2, 2)), h)
     predict_clipped(np.ones((2, 2)), h, 0.0, 1.0)
     spread8(np.ones((2, 2)), 0.5, 0.1)
+    release_spread8(np.ones((2, 2)), np.zeros((2, 2), dtype=np.int64), 1, 0, 0.5, 0.5, 0.1)
     convolve_reflect(np.ones((1, 2, 2)), ro(np.full((3, 3), 1.0 / 9.0)))
     looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
     z = np.zeros(1, dtype=np.int64)

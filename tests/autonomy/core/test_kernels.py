@@ -18,6 +18,7 @@ from autonomy.core.kernels import (
     looked_cells,
     predict_clipped,
     predict_spreads,
+    release_spread8,
     separable_reflect,
     spread8,
 )
@@ -182,6 +183,19 @@ def test_spread8_is_scipy_to_the_bit(shape: tuple[int, int]) -> None:
         inflow = ndimage.convolve(s, N8, mode="constant", cval=0.0)
         ref = (1.0 - e) * ((1.0 - g) * s + g * inflow)
         assert np.array_equal(spread8(s, g, e), ref), (shape, g, e)
+
+
+def test_release_spread8_is_the_release_then_spread8_to_the_bit() -> None:
+    rng = np.random.default_rng(17)
+    never = np.iinfo(np.int64).min // 2  # the CIM's "never looked at"
+    for shape in ((80, 80), (5, 7), (1, 1)):
+        s = rng.random(shape) * rng.integers(0, 2, shape)
+        last = np.where(rng.random(shape) < 0.3, never, rng.integers(0, 50, shape))
+        for step, revisit, release in ((60, 20, 0.3), (60, 1_000_000, 0.3), (5, 0, 0.0)):
+            k = (step - last) > revisit
+            ref = spread8(s + k * release, 0.5, 0.1)
+            assert np.array_equal(release_spread8(s, last, step, revisit, release, 0.5, 0.1),
+                                  ref), (shape, step, revisit)
 
 
 def test_non_contiguous_input_is_read_as_its_values() -> None:
