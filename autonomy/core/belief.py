@@ -60,7 +60,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import fold_spreads, looked_factors, predict_clipped, predict_spreads
+from autonomy.core.kernels import (
+    finish_planner_map,
+    fold_spreads,
+    looked_factors,
+    predict_clipped,
+    predict_spreads,
+)
 from autonomy.core.prediction import is_symmetric_1d, predict
 from autonomy.errors import MapError
 
@@ -114,12 +120,16 @@ class TargetBelief:
 
     # ------------------------------------------------------------------ the planner's map
     def p_map(self, p_min: float = 0.0, p_max: float = 1.0) -> NDArray[np.float64]:
-        """The one map the planner sees: ``sum_j w_j q_j + lam``, clipped."""
+        """The one map the planner sees: ``sum_j w_j q_j + lam``, clipped (a new array)."""
+        return finish_planner_map(self.weighted_spreads(), self.lam, p_min, p_max)
+
+    def weighted_spreads(self) -> NDArray[np.float64]:
+        """``sum_j w_j q_j`` (nx, ny), a new array: numpy's ``w @ q`` over the flat maps
+        (its ``tensordot(w, q, axes=(0, 0))`` without the set-up); zeros with no target."""
         k = self.q.shape[0]
-        # w @ q over the flat maps: numpy's tensordot(w, q, axes=(0, 0)) without its set-up
-        p = (self.w @ self.q.reshape(k, -1)).reshape(self.shape) if k else np.zeros(self.shape)
-        p += self.lam
-        return np.clip(p, p_min, p_max, out=p)
+        if not k:
+            return np.zeros(self.shape)
+        return (self.w @ self.q.reshape(k, -1)).reshape(self.shape)
 
     def expected_unfound(self) -> float:
         """Expected number of targets still to be found (reported ones plus background,

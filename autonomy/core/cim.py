@@ -70,6 +70,7 @@ from autonomy.core.belief import TargetBelief
 from autonomy.core.confirmed import SIGHTING_STEPS, Confirmation, TargetEstimate, Track, estimate
 from autonomy.core.evidence import LookedCells, bayes_cells, log_lr, model_constants, uavs_near
 from autonomy.core.kernels import (
+    finish_planner_map,
     first_bad_look,
     fold_looked_cells,
     look_factors,
@@ -409,12 +410,13 @@ class CIM:
         at least that evidence, so that the planner comes back for the confirming look."""
         cfg = self.cfg
         assert self.belief is not None
-        p = self.belief.p_map(cfg.p_min, cfg.p_max)
-        if cfg.handover_on_detection:
-            promising = (self.ev >= cfg.revisit_p) & (
-                self.det_step >= self.step - SIGHTING_STEPS)
-            p[promising] = np.maximum(p[promising], self.ev[promising])
-        return p
+        if not cfg.handover_on_detection:
+            return self.belief.p_map(cfg.p_min, cfg.p_max)
+        # the belief's clipped sum map, raised to ev where ev >= revisit_p and det_step >=
+        # step - SIGHTING_STEPS, in one compiled pass
+        return finish_planner_map(self.belief.weighted_spreads(), self.belief.lam, cfg.p_min,
+                                  cfg.p_max, self.ev, self.det_step, cfg.revisit_p,
+                                  self.step - SIGHTING_STEPS)
 
     def confirmed(self) -> list[TargetEstimate]:
         """The confirmed targets as now believed (``targets`` belief; empty on ``cells``):

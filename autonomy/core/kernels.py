@@ -345,6 +345,42 @@ def release_spread8(s: NDArray[np.float64], last_visit: NDArray[np.int64], step:
     return out
 
 
+@numba.njit(cache=True)
+def _finish_planner_map(p: NDArray[np.float64], lam: NDArray[np.float64], p_min: float,
+                        p_max: float, ev: NDArray[np.float64], det_step: NDArray[np.int64],
+                        revisit_p: float, since: int,
+                        promote: bool) -> None:  # pragma: no cover - compiled
+    for c in range(p.shape[0]):
+        v = min(max(p[c] + lam[c], p_min), p_max)
+        if promote and ev[c] >= revisit_p and det_step[c] >= since and ev[c] > v:
+            v = ev[c]
+        p[c] = v
+
+
+def finish_planner_map(p: NDArray[np.float64], lam: NDArray[np.float64], p_min: float,
+                       p_max: float, ev: NDArray[np.float64] | None = None,
+                       det_step: NDArray[np.int64] | None = None, revisit_p: float = 0.0,
+                       since: int = 0) -> NDArray[np.float64]:
+    """The planner's map from the belief's weighted spreads, in place: ``p = clip(p + lam,
+    p_min, p_max)``, then, given ``ev``, at the cells with ``ev >= revisit_p`` and
+    ``det_step >= since`` at least ``ev`` (:meth:`autonomy.core.cim.CIM.planner_map`'s
+    steps, to the same bits). ``p`` (nx, ny) float64 C-contiguous and writable, the others
+    of its shape. Returns ``p``."""
+    if not (p.dtype == np.float64 and p.flags.c_contiguous and p.flags.writeable):
+        raise ValueError("p must be a writable C-contiguous float64 array")
+    flat = p.reshape(-1)
+    lam_f = np.ascontiguousarray(lam, dtype=np.float64).reshape(-1)
+    if ev is None or det_step is None:
+        _finish_planner_map(flat, lam_f, float(p_min), float(p_max), lam_f,
+                            np.zeros(1, dtype=np.int64), 0.0, 0, False)
+    else:
+        _finish_planner_map(flat, lam_f, float(p_min), float(p_max),
+                            np.ascontiguousarray(ev, dtype=np.float64).reshape(-1),
+                            np.ascontiguousarray(det_step, dtype=np.int64).reshape(-1),
+                            float(revisit_p), int(since), True)
+    return p
+
+
 def _plain(a: NDArray, dtype: type) -> NDArray:
     """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one): the
     one compiled form of a loop serves looks decoded from a message (read-only) too."""
@@ -1121,6 +1157,9 @@ def _warm_maps() -> None:
     predict_spreads(np.ones((1, 2, 2)), h)
     predict_clipped(np.ones((2, 2)), h, 0.0, 1.0)
     spread8(np.ones((2, 2)), 0.5, 0.1)
+    finish_planner_map(np.ones((2, 2)), np.ones((2, 2)), 0.0, 1.0)
+    finish_planner_map(np.ones((2, 2)), np.ones((2, 2)), 0.0, 1.0, np.ones((2, 2)),
+                       np.zeros((2, 2), dtype=np.int64), 0.5, 0)
     release_spread8(np.ones((2, 2)), np.zeros((2, 2), dtype=np.int64), 1, 0, 0.5, 0.5, 0.1)
     convolve_reflect(np.ones((1, 2, 2)), ro(np.full((3, 3), 1.0 / 9.0)))
     looked_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))

@@ -14,6 +14,7 @@ from autonomy.core.kernels import (
     best_gathered,
     best_sequence,
     convolve_reflect,
+    finish_planner_map,
     gain_window,
     looked_cells,
     predict_clipped,
@@ -196,6 +197,23 @@ def test_release_spread8_is_the_release_then_spread8_to_the_bit() -> None:
             ref = spread8(s + k * release, 0.5, 0.1)
             assert np.array_equal(release_spread8(s, last, step, revisit, release, 0.5, 0.1),
                                   ref), (shape, step, revisit)
+
+
+def test_finish_planner_map_is_the_cims_numpy_steps_to_the_bit() -> None:
+    rng = np.random.default_rng(19)
+    for shape in ((80, 80), (3, 5)):
+        raw = rng.random(shape) ** 2 * 0.8
+        lam = rng.random(shape) * 0.3
+        ev = rng.random(shape)
+        det = rng.integers(-5, 40, shape)
+        ref = np.clip(raw + lam, 0.01, 0.95)
+        assert np.array_equal(finish_planner_map(raw.copy(), lam, 0.01, 0.95), ref)
+        promising = (ev >= 0.5) & (det >= 30)
+        ref[promising] = np.maximum(ref[promising], ev[promising])
+        got = finish_planner_map(raw.copy(), lam, 0.01, 0.95, ev, det, 0.5, 30)
+        assert np.array_equal(got, ref) and promising.any()
+    with pytest.raises(ValueError, match="writable C-contiguous"):
+        finish_planner_map(np.ones((4, 4))[:, ::2], np.ones((4, 2)), 0.0, 1.0)
 
 
 def test_non_contiguous_input_is_read_as_its_values() -> None:
