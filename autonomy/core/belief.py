@@ -160,8 +160,8 @@ class TargetBelief:
         q = self.q.reshape(self.q.shape[0], self.lam.size)
         qx = q[:, flat]  # (K, L)
         s = qx @ g  # (K,): sum_y q(y)(f(y)-1), numpy's (BLAS's) sum
-        # w <- w (1 + s) / (1 + w s), clipped; q <- q f / (1 + s); the background's eq. 7 on
-        # each looked cell's own odds (compiled, the same arithmetic in the same order)
+        # w <- w (1 + s) / (1 + w s), clipped; q <- q f * (1 / (1 + s)); the background's
+        # eq. 7 on each looked cell's own odds (compiled, in one pass)
         fold_spreads(q, self.w, self.lam.reshape(-1), flat, f, g, qx, s)
 
     # ------------------------------------------------------------------ found targets
@@ -226,8 +226,9 @@ class TargetBelief:
     def predict(self, kernel: NDArray[np.float64]) -> None:
         """One prediction of target motion (eq. 24): every spread and the background, with
         a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`); each
-        spread renormalised, the background clipped to [0, 1]. A symmetric 1-D kernel runs
-        the compiled, fused forms (:func:`autonomy.core.kernels.predict_spreads`,
+        spread renormalised (times the reciprocal of its sum), the background clipped to
+        [0, 1]. A symmetric 1-D kernel runs the compiled, fused forms
+        (:func:`autonomy.core.kernels.predict_spreads`,
         :func:`~autonomy.core.kernels.predict_clipped`), to the same bits."""
         k = self.q.shape[0]
         out = np.empty((k + 1, *self.shape))  # the spreads and the background in one stack
@@ -238,7 +239,7 @@ class TargetBelief:
         else:
             if k:
                 predict(self.q, kernel, out=out[:k])
-                out[:k] /= out[:k].sum(axis=(1, 2), keepdims=True)
+                out[:k] *= 1.0 / out[:k].sum(axis=(1, 2), keepdims=True)
             predict(self.lam, kernel, out=out[k])
             np.clip(out[k], 0.0, 1.0, out=out[k])
         self.q = out[:k]

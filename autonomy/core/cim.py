@@ -523,7 +523,7 @@ class CIM:
         if is_symmetric_1d(kernel):
             return predict_spreads(q, kernel)
         qt = predict(q, kernel)
-        return qt / qt.sum(axis=(1, 2), keepdims=True)
+        return qt * (1.0 / qt.sum(axis=(1, 2), keepdims=True))
 
     @staticmethod
     def _spread(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:

@@ -182,9 +182,9 @@ def _predict_spreads(p: NDArray[np.float64], h: NDArray[np.float64],
         o = out[m]
         _separable_map(p[m], h, tmp, acc, o)
         flat = o.reshape(nx * ny)
-        tot = _pairwise_sum(flat, nx * ny)
+        inv = 1.0 / _pairwise_sum(flat, nx * ny)
         for c in range(nx * ny):
-            flat[c] = flat[c] / tot
+            flat[c] = flat[c] * inv
 
 
 @numba.njit(cache=True)
@@ -224,9 +224,10 @@ def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
 
 def predict_spreads(q: NDArray[np.float64], h: NDArray[np.float64],
                     out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """Each map of ``q`` (n, nx, ny) through :func:`separable_reflect` and divided by its
-    sum: ``r = separable_reflect(q, h); r / r.sum(axis=(1, 2), keepdims=True)``, in one
-    pass over each map and to the same bits. ``h`` as there (symmetric, checked by the
+    """Each map of ``q`` (n, nx, ny) through :func:`separable_reflect` and renormalised by
+    the reciprocal of its sum: ``r = separable_reflect(q, h); r * (1.0 / r.sum(axis=(1, 2),
+    keepdims=True))`` (numpy's pairwise sum; a product, a third of a division's time here),
+    in one pass over each map and to the same bits. ``h`` as there (symmetric, checked by the
     caller). Returns ``out`` (C-contiguous, q's shape) or a new array."""
     src = np.ascontiguousarray(q, dtype=np.float64)
     res = _out_for(src, out)
@@ -524,9 +525,9 @@ def _fold_spreads(q: NDArray[np.float64], w: NDArray[np.float64], lam: NDArray[n
         qm = q[m]
         for c in range(n_c):
             qm[flat[c]] = qx[m, c] * f[c]
-        tot = 1.0 + s[m]
+        inv = 1.0 / (1.0 + s[m])
         for c in range(qm.shape[0]):
-            qm[c] = qm[c] / tot
+            qm[c] = qm[c] * inv
     for c in range(n_c):
         lx = lam[flat[c]]
         lam[flat[c]] = lx * f[c] / (1.0 + lx * g[c])
@@ -535,11 +536,12 @@ def _fold_spreads(q: NDArray[np.float64], w: NDArray[np.float64], lam: NDArray[n
 def fold_spreads(q: NDArray[np.float64], w: NDArray[np.float64], lam: NDArray[np.float64],
                  flat: NDArray[np.int64], f: NDArray[np.float64], g: NDArray[np.float64],
                  qx: NDArray[np.float64], s: NDArray[np.float64]) -> None:
-    """Eq. 7 on the belief's components, in place (:meth:`autonomy.core.belief.TargetBelief
-    .observe_cells`'s arithmetic, in its order): ``q`` (K, C_all) the spreads over the flat
-    cells, ``w`` (K,) the weights, ``lam`` (C_all,) the background, all writable and
-    C-contiguous; ``flat``, ``f``, ``g`` (C,) the looked cells (``g = f - 1 != 0``); ``qx``
-    (K, C) the spreads there and ``s = qx @ g`` (K,), numpy's."""
+    """Eq. 7 on the belief's components, in place: ``w <- clip(w (1 + s) / (1 + w s), 0,
+    1)``; ``q <- q f`` at the looked cells, then ``q <- q * (1 / (1 + s))`` everywhere; the
+    background's ``lam <- lam f / (1 + lam g)`` at the looked cells. ``q`` (K, C_all) the
+    spreads over the flat cells, ``w`` (K,) the weights, ``lam`` (C_all,) the background,
+    all writable and C-contiguous; ``flat``, ``f``, ``g`` (C,) the looked cells (``g = f - 1
+    != 0``); ``qx`` (K, C) the spreads there and ``s = qx @ g`` (K,), numpy's."""
     _fold_spreads(q, w, lam, flat, f, g, qx, s)
 
 

@@ -123,7 +123,7 @@ def test_prediction_is_the_plain_numpy_steps_for_either_kernel(n_targets: int) -
         b = _belief(n_targets, k=n_targets, shape=(20, 17))
         b.lam = b.lam * 40.0  # some background above 1 before the clip
         q = predict(b.q, kernel)
-        q = q / q.sum(axis=(1, 2), keepdims=True)
+        q = q * (1.0 / q.sum(axis=(1, 2), keepdims=True))
         lam = np.clip(predict(b.lam, kernel), 0.0, 1.0)
         b.predict(kernel)
         assert np.array_equal(b.q, q) and np.array_equal(b.lam, lam), kernel.shape
@@ -142,7 +142,7 @@ def _observe_numpy(b: TargetBelief, flat: np.ndarray, f: np.ndarray) -> None:
     z = 1.0 + b.w * s
     b.w = np.clip(b.w * (1.0 + s) / z, 0.0, 1.0)
     q[:, flat] = qx * f
-    b.q /= (1.0 + s)[:, None, None]
+    b.q *= (1.0 / (1.0 + s))[:, None, None]
     lam = b.lam.reshape(-1)
     lam_x = lam[flat]
     lam[flat] = lam_x * f / (1.0 + lam_x * g)

@@ -82,7 +82,7 @@ def test_fused_predictions_are_the_numpy_forms_to_the_bit(shape: tuple[int, int,
     q /= np.maximum(q.sum(axis=(1, 2), keepdims=True), 1e-300)
     for h in _kernels():
         r = separable_reflect(q, h)
-        ref = r / r.sum(axis=(1, 2), keepdims=True)
+        ref = r * (1.0 / r.sum(axis=(1, 2), keepdims=True))
         assert np.array_equal(predict_spreads(q, h), ref), (shape, h.shape)
         # into a slice of a larger stack, as the belief does
         out = np.empty((shape[0] + 1, *shape[1:]))
