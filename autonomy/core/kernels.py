@@ -49,15 +49,58 @@ def _reflect(i: int, n: int) -> int:
     return i
 
 
+@numba.njit(inline="always")
+def _taps(x: NDArray[np.float64], i: int, n: int, h: NDArray[np.float64], r: int) -> float:
+    """``x[i] h[r] + sum_t (x[i - d] + x[i + d]) h[t]`` (``d = r - t``, reflected indices),
+    added in scipy's order: one cell of a row near an edge."""
+    acc = x[i] * h[r]
+    for t in range(r):
+        d = r - t
+        acc += (x[_reflect(i - d, n)] + x[_reflect(i + d, n)]) * h[t]
+    return acc
+
+
 @numba.njit(cache=True)
 def _separable_map(row_src: NDArray[np.float64], h: NDArray[np.float64],
                    tmp: NDArray[np.float64], acc: NDArray[np.float64],
                    out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     """One map (nx, ny) of :func:`separable_reflect` into ``out``; ``tmp`` (nx, ny) and
-    ``acc`` (ny,) are scratch."""
+    ``acc`` (ny,) are scratch. Kernels of 3 and 5 taps (the evidence's and the step's) add
+    each cell's terms in one expression, in the order of the general loop below, so in
+    vector registers without a store between the terms."""
     nx, ny = row_src.shape
     r = h.shape[0] // 2
     hr = h[r]
+    if r in (1, 2) and ny > 2 * r:
+        h0, h1 = h[0], h[1]
+        for i in range(nx):
+            row = row_src[i]
+            o = tmp[i]
+            for j in range(r):
+                o[j] = _taps(row, j, ny, h, r)
+                o[ny - 1 - j] = _taps(row, ny - 1 - j, ny, h, r)
+            if r == 1:
+                a, c, e, mid = row[:ny - 2], row[1:ny - 1], row[2:], o[1:ny - 1]
+                for j in range(ny - 2):
+                    mid[j] = c[j] * hr + (a[j] + e[j]) * h0
+            else:
+                a, b, c, d, e = row[:ny - 4], row[1:ny - 3], row[2:ny - 2], row[3:ny - 1], row[4:]
+                mid = o[2:ny - 2]
+                for j in range(ny - 4):
+                    mid[j] = (c[j] * hr + (a[j] + e[j]) * h0) + (b[j] + d[j]) * h1
+        for i in range(nx):
+            o = out[i]
+            tc = tmp[i]
+            if r == 1:
+                ta, te = tmp[_reflect(i - 1, nx)], tmp[_reflect(i + 1, nx)]
+                for j in range(ny):
+                    o[j] = tc[j] * hr + (ta[j] + te[j]) * h0
+            else:
+                ta, tb = tmp[_reflect(i - 2, nx)], tmp[_reflect(i - 1, nx)]
+                td, te = tmp[_reflect(i + 1, nx)], tmp[_reflect(i + 2, nx)]
+                for j in range(ny):
+                    o[j] = (tc[j] * hr + (ta[j] + te[j]) * h0) + (tb[j] + td[j]) * h1
+        return
     # along the last axis (scipy's first pass, axis=-1), a tap pair at a time: the pair
     # at distance d = r - t, reflected only within d of an edge; the interior through
     # slices, whose indices from 0 let the loop run in vector registers
