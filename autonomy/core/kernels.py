@@ -336,8 +336,13 @@ def _spread8(s: NDArray[np.float64], g: float, e: float,
              out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     nx, ny = s.shape
     w = 0.125
+    keep, stay = 1.0 - e, 1.0 - g
+    # the edge cells: the neighbours in C order from 0.0, a missing one adding 0.0 (as
+    # ndimage's constant mode does)
     for i in range(nx):
         for j in range(ny):
+            if 0 < i < nx - 1 and 0 < j < ny - 1:
+                continue
             tmp = 0.0
             for di in (-1, 0, 1):
                 ii = i + di
@@ -349,7 +354,15 @@ def _spread8(s: NDArray[np.float64], g: float, e: float,
                         tmp += s[ii, jj] * w
                     else:
                         tmp += 0.0 * w
-            out[i, j] = (1.0 - e) * ((1.0 - g) * s[i, j] + g * tmp)
+            out[i, j] = keep * (stay * s[i, j] + g * tmp)
+    # the inner cells: the same sum in one expression, in vector registers
+    for i in range(1, nx - 1):
+        up, mid, down = s[i - 1], s[i], s[i + 1]
+        o = out[i]
+        for j in range(1, ny - 1):
+            tmp = (((((((0.0 + up[j - 1] * w) + up[j] * w) + up[j + 1] * w) + mid[j - 1] * w)
+                     + mid[j + 1] * w) + down[j - 1] * w) + down[j] * w) + down[j + 1] * w
+            o[j] = keep * (stay * mid[j] + g * tmp)
 
 
 def spread8(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:
