@@ -839,8 +839,9 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     reach: NDArray[np.int64], big: int,
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                     u_to_l: NDArray[np.int64], legs: int, penalty: float,
-                    fill: bool, gain: NDArray[np.float64], win: NDArray[np.int64]
-                    ) -> None:  # pragma: no cover - compiled
+                    fill: bool, gain: NDArray[np.float64], win: NDArray[np.int64],
+                    want_best: bool, d: NDArray[np.float64]
+                    ) -> tuple[int, float]:  # pragma: no cover - compiled
     n_r, n_h = v.shape
     n_u = u_n.shape[0]
     # per combo: the competition term (0 where it is not near) and the conflicts' penalty
@@ -862,9 +863,12 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     # - penalty * conflicts unless there are none (subtracting 0.0 would leave v as it is);
     # with fill, each step's value is first read from the gains (the planner's gather)
     if not (fill or with_comp or hit):
-        return
+        return _best_sequence(v, d) if want_best else (-1, 0.0)
+    # and with want_best, each sequence's discounted sum as _best_sequence adds it
+    b, best = -1, 0.0
     for a in range(n_r):
         s = idx[a]
+        acc = 0.0
         for n in range(n_h):
             u = comp_idx[s, n]
             x = gain[win[s, n]] if fill else v[a, n]
@@ -873,6 +877,11 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
             if hit:
                 x = x - pen_u[u]
             v[a, n] = x
+            if want_best:
+                acc = 0.0 + d[0] * x if n == 0 else acc + d[n] * x
+        if want_best and (a == 0 or acc > best):
+            b, best = a, acc
+    return b, best
 
 
 # add_peer_terms's stand-ins for "no competition" and "no legs", of the types the planner
@@ -886,6 +895,9 @@ _NO_CSR = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
            np.zeros(0, dtype=np.int64), 0)
 for _a in _NO_CSR[:3]:
     _a.setflags(write=False)
+# "no discounts" read-only, as the planner's are
+_NO_DISCOUNTS = np.zeros(0)
+_NO_DISCOUNTS.setflags(write=False)
 # and for "no fill" (the planner's sequence tables are read-only)
 _NO_FILL = (np.zeros(1), np.zeros((1, 1), dtype=np.int64))
 _NO_FILL[1].setflags(write=False)
@@ -901,7 +913,8 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                    penalty: float,
                    csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]
                    | None = None,
-                   fill: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None) -> None:
+                   fill: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None,
+                   discounts: NDArray[np.float64] | None = None) -> tuple[int, float] | None:
     """The planner's peer terms added to the step values ``v`` (R, N) float64, in place, of
     the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
     with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
@@ -915,7 +928,9 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     ``(l_n, l_dx, l_dy, n_legs)`` if the caller keeps it (built here otherwise). ``fill =
     (gain, win)``: ``v``'s values are first set to ``gain[win[idx]]`` (``gain`` (G,)
     float64, ``win`` (S, N) int64 ids into it) in the same pass, so ``v`` may come
-    uninitialised (``np.empty``). The planner's numpy form's values, to the bit."""
+    uninitialised (``np.empty``). The planner's numpy form's values, to the bit.
+    ``discounts`` (N,): also the best sequence of the new ``v``, ``(b, value)`` as
+    :func:`best_sequence` gives it, from the same pass (None otherwise)."""
     if fill is not None and (fill[0].ndim != 1 or fill[1].shape != comp_idx.shape
                              or v.shape != (idx.shape[0], comp_idx.shape[1])):
         raise ValueError(f"add_peer_terms: fill needs gains (G,) and ids of comp_idx's shape "
@@ -927,10 +942,15 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
         ptr, order, reach, big = _NO_CSR
     else:
         ptr, order, reach, big = csr if csr is not None else leg_csr(l_n, l_dx, l_dy, n_legs)
-    _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table, int(r),
-                    int(r_near), int(ix), int(iy), ptr, order, reach, int(big), l_h2, dirs,
-                    u_n, u_to_l, int(n_legs), float(penalty), fill is not None,
-                    *(fill if fill is not None else _NO_FILL))
+    if v.shape[0] == 0 and discounts is not None:
+        raise ValueError("add_peer_terms: no sequence to choose from")
+    b, best = _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table,
+                              int(r), int(r_near), int(ix), int(iy), ptr, order, reach,
+                              int(big), l_h2, dirs, u_n, u_to_l, int(n_legs), float(penalty),
+                              fill is not None, *(fill if fill is not None else _NO_FILL),
+                              discounts is not None,
+                              _NO_DISCOUNTS if discounts is None else discounts)
+    return None if discounts is None else (int(b), float(best))
 
 
 @numba.njit(cache=True)
@@ -1267,7 +1287,8 @@ def _warm_peers() -> None:
                             0, 0)):
             add_peer_terms(np.zeros((1, 1)), rows, ro(np.zeros((1, 1), dtype=np.int64)),
                            (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
-                           np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6)
+                           np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6,
+                           discounts=ro(np.ones(1)))
     table = (ro(z1), ro(z1), ro(z1), ro(np.zeros((1, 2, 3), dtype=np.int64)))
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,

@@ -664,14 +664,17 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
         v += np.where(t.first_c[idx], ctx.coop_new[cid], ctx.coop_rep[cid])
     if comp is not None or legs is not None:
         # the competition term on the unique (depth, state, move) combos, the separation on
-        # the unique legs, added to the sequences' steps in one compiled pass
+        # the unique legs, added to the sequences' steps in one compiled pass (and, without a
+        # terminal value, the best sequence chosen in it)
         n_legs = int(ctx.cfg.separation_legs)
-        kernels.add_peer_terms(v, idx, t.comp_idx, comp,
-                               None if legs is None else (legs.q, *legs.table()), st.ix, st.iy,
-                               t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l,
-                               n_legs, SEPARATION_PENALTY,
-                               _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs),
-                               fill)
+        got = kernels.add_peer_terms(
+            v, idx, t.comp_idx, comp, None if legs is None else (legs.q, *legs.table()), st.ix,
+            st.iy, t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l, n_legs,
+            SEPARATION_PENALTY,
+            _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs), fill,
+            None if ctx.terminal is not None else d)
+        if got is not None:  # the best sequence from the same pass
+            return _sequence(t, st, int(idx[got[0]]), got[1])
     if ctx.terminal is None:
         b, value = kernels.best_sequence(v, d)
         return _sequence(t, st, int(idx[b]), value)

@@ -444,6 +444,14 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
                            else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6,
                            fill=(gain, win))
             assert np.array_equal(filled, ref)
+            # and the best sequence chosen in the same pass, as best_sequence chooses it
+            d = 0.9 ** np.arange(n_h, dtype=np.float64)
+            for fill in (None, (gain, win)):
+                both = v0.copy()
+                got_b = add_peer_terms(both, idx, comp_idx, comp, (legs.q, *legs.table())
+                                       if with_legs else None, 20, 20, l_n, l_dx, l_dy, l_h2,
+                                       DIRS, u_n, u_to_l, 3, 1e6, fill=fill, discounts=d)
+                assert np.array_equal(both, ref) and got_b == best_sequence(ref, d)
             # fill ids of another shape than the combos' table are refused, v untouched
             for bad in ((gain, win[:, :-1]), (gain.reshape(1, -1), win)):
                 kept = filled.copy()
