@@ -793,11 +793,79 @@ def leg_csr(l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.in
 
 
 @numba.njit(cache=True)
+def _conflict_lists(table: NDArray[np.bool_], r: int, r_near: int, l_h2: NDArray[np.int64],
+                    dirs: NDArray[np.int64], ptr: NDArray[np.int64], order: NDArray[np.int64],
+                    reach: NDArray[np.int64], big: int, legs: int
+                    ) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                               int]:  # pragma: no cover - compiled
+    depths = min(reach.shape[0], legs)
+    w = 2 * r + 1
+    side = 2 * big + 1
+    ext = 0
+    for n in range(depths):
+        ext = max(ext, reach[n] + r_near)
+    span = 2 * ext + 1
+    n_keys = depths * span * span * 9
+    lptr = np.zeros(n_keys + 1, dtype=np.int64)
+    lorder = np.empty(0, dtype=np.int64)
+    for fill in range(2):  # count, then fill
+        if fill:
+            for k in range(n_keys):
+                lptr[k + 1] += lptr[k]
+            lorder = np.empty(lptr[n_keys], dtype=np.int64)
+        at = lptr[:-1].copy()
+        for n in range(depths):
+            e = reach[n]
+            for cx in range(-ext, ext + 1):
+                for cy in range(-ext, ext + 1):
+                    for mb in range(9):
+                        key = ((n * span + cx + ext) * span + cy + ext) * 9 + mb
+                        # _combo_conflicts's window scan for a peer leg at (cx, cy) moving mb
+                        for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
+                            for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
+                                k = (n * side + dx + big) * side + dy + big
+                                for j in range(ptr[k], ptr[k + 1]):
+                                    c = order[j]
+                                    mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
+                                    i = ((mv + mb) * w + dx - cx + r) * w + dy - cy + r
+                                    if table[i]:
+                                        if fill:
+                                            lorder[at[key]] = c
+                                            at[key] += 1
+                                        else:
+                                            lptr[key + 1] += 1
+    return lptr, lorder, ext
+
+
+def conflict_lists(table: NDArray[np.bool_], r: int, r_near: int, l_h2: NDArray[np.int64],
+                   dirs: NDArray[np.int64],
+                   csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int],
+                   legs: int) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """For :func:`add_peer_terms`: which own legs (of :func:`leg_csr`'s ``csr``, headings
+    after the move ``l_h2``) each peer leg conflicts with, by the peer leg's depth ``n``,
+    start ``(cx, cy)`` relative to the UAV's cell and move ``mb`` (``3 (dx + 1) + dy + 1``):
+    ``(lptr, lorder, ext)``, key ``((n * span + cx + ext) * span + cy + ext) * 9 + mb``
+    (``span = 2 ext + 1``; farther starts conflict with none) holding the legs
+    ``lorder[lptr[key] .. lptr[key + 1]]`` -- the window scan of the conflict ``table`` (half-
+    width ``r``; no conflict past ``r_near``) done once per table, not per decision. Read-only
+    arrays."""
+    ptr, order, reach, big = csr
+    lptr, lorder, ext = _conflict_lists(table, int(r), int(r_near),
+                                        np.ascontiguousarray(l_h2, dtype=np.int64),
+                                        np.ascontiguousarray(dirs, dtype=np.int64), ptr, order,
+                                        reach, int(big), int(legs))
+    for a in (lptr, lorder):
+        a.setflags(write=False)
+    return lptr, lorder, int(ext)
+
+
+@numba.njit(cache=True)
 def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_near: int,
                      ix: int, iy: int, l_h2: NDArray[np.int64], dirs: NDArray[np.int64],
                      u_n: NDArray[np.int64], u_to_l: NDArray[np.int64], legs: int,
                      ptr: NDArray[np.int64], order: NDArray[np.int64],
-                     reach: NDArray[np.int64], big: int, out: NDArray[np.int64]
+                     reach: NDArray[np.int64], big: int, lptr: NDArray[np.int64],
+                     lorder: NDArray[np.int64], ext: int, out: NDArray[np.int64]
                      ) -> None:  # pragma: no cover - compiled
     n_peers, n_q = q.shape[0], q.shape[1]
     n_l = l_h2.shape[0]
@@ -809,13 +877,23 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_n
     # peer leg's (farther ones, inside the table's window or not, never conflict): the
     # look-ups of its window test that can count
     per_leg = np.zeros(n_l, dtype=np.int64)
+    # with the lists (ext >= 0): the legs each peer leg conflicts with, looked up
+    span = 2 * ext + 1
     for n in range(min(depths, legs)):
         for o in range(3):
             m = min(max(n + o, 0), n_q - 2)
             for p in range(n_peers):
                 bx0, by0 = q[p, m, 0], q[p, m, 1]
-                mb = (q[p, m + 1, 0] - bx0 + 1) * 3 + (q[p, m + 1, 1] - by0 + 1)
+                mx, my = q[p, m + 1, 0] - bx0, q[p, m + 1, 1] - by0
+                mb = (mx + 1) * 3 + (my + 1)
                 cx, cy = bx0 - ix, by0 - iy
+                if ext >= 0 and abs(mx) <= 1 and abs(my) <= 1:
+                    if abs(cx) > ext or abs(cy) > ext:
+                        continue  # farther than every own leg's reach: no conflict
+                    key = ((n * span + cx + ext) * span + cy + ext) * 9 + mb
+                    for j in range(lptr[key], lptr[key + 1]):
+                        per_leg[lorder[j]] += 1
+                    continue
                 e = reach[n]
                 for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
                     for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
@@ -840,7 +918,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
                     u_to_l: NDArray[np.int64], legs: int, penalty: float,
                     fill: bool, gain: NDArray[np.float64], win: NDArray[np.int64],
-                    want_best: bool, d: NDArray[np.float64]
+                    want_best: bool, d: NDArray[np.float64], lptr: NDArray[np.int64],
+                    lorder: NDArray[np.int64], ext: int
                     ) -> tuple[int, float]:  # pragma: no cover - compiled
     n_r, n_h = v.shape
     n_u = u_n.shape[0]
@@ -854,7 +933,7 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     if q.shape[0] > 0:
         conf = np.zeros(n_u, dtype=np.int64)
         _combo_conflicts(q, table, r, r_near, ix, iy, l_h2, dirs, u_n, u_to_l, legs, ptr,
-                         order, reach, big, conf)
+                         order, reach, big, lptr, lorder, ext, conf)
         for u in range(n_u):
             if conf[u] != 0:
                 hit = True
@@ -895,9 +974,12 @@ _NO_CSR = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
            np.zeros(0, dtype=np.int64), 0)
 for _a in _NO_CSR[:3]:
     _a.setflags(write=False)
-# "no discounts" read-only, as the planner's are
+# "no discounts" read-only, as the planner's are; "no conflict lists" likewise
 _NO_DISCOUNTS = np.zeros(0)
 _NO_DISCOUNTS.setflags(write=False)
+_NO_LISTS = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), -1)
+for _a in _NO_LISTS[:2]:
+    _a.setflags(write=False)
 # and for "no fill" (the planner's sequence tables are read-only)
 _NO_FILL = (np.zeros(1), np.zeros((1, 1), dtype=np.int64))
 _NO_FILL[1].setflags(write=False)
@@ -914,7 +996,9 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                    csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]
                    | None = None,
                    fill: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None,
-                   discounts: NDArray[np.float64] | None = None) -> tuple[int, float] | None:
+                   discounts: NDArray[np.float64] | None = None,
+                   lists: tuple[NDArray[np.int64], NDArray[np.int64], int] | None = None
+                   ) -> tuple[int, float] | None:
     """The planner's peer terms added to the step values ``v`` (R, N) float64, in place, of
     the sequences ``idx`` (R,) whose steps are the unique combos ``comp_idx[idx]`` (S, N):
     with ``comp = (iu, pen, w)``, ``v + comp_u[ci]`` where ``comp_u`` (U,) is ``w * pen`` at
@@ -930,7 +1014,9 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     float64, ``win`` (S, N) int64 ids into it) in the same pass, so ``v`` may come
     uninitialised (``np.empty``). The planner's numpy form's values, to the bit.
     ``discounts`` (N,): also the best sequence of the new ``v``, ``(b, value)`` as
-    :func:`best_sequence` gives it, from the same pass (None otherwise)."""
+    :func:`best_sequence` gives it, from the same pass (None otherwise). ``lists``:
+    :func:`conflict_lists` of ``legs``'s table and ``csr`` if the caller keeps them (the
+    conflicts are then looked up rather than scanned for; the same counts)."""
     if fill is not None and (fill[0].ndim != 1 or fill[1].shape != comp_idx.shape
                              or v.shape != (idx.shape[0], comp_idx.shape[1])):
         raise ValueError(f"add_peer_terms: fill needs gains (G,) and ids of comp_idx's shape "
@@ -949,7 +1035,9 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                               int(big), l_h2, dirs, u_n, u_to_l, int(n_legs), float(penalty),
                               fill is not None, *(fill if fill is not None else _NO_FILL),
                               discounts is not None,
-                              _NO_DISCOUNTS if discounts is None else discounts)
+                              _NO_DISCOUNTS if discounts is None else discounts,
+                              *(lists if lists is not None and legs is not None
+                                else _NO_LISTS))
     return None if discounts is None else (int(b), float(best))
 
 
@@ -1289,6 +1377,8 @@ def _warm_peers() -> None:
                            (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
                            np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6,
                            discounts=ro(np.ones(1)))
+    conflict_lists(ro(np.zeros(81, dtype=bool)), 0, 0, z1, np.zeros((8, 2), dtype=np.int64),
+                   leg_csr(z1, z1, z1, 1), 1)
     table = (ro(z1), ro(z1), ro(z1), ro(np.zeros((1, 2, 3), dtype=np.int64)))
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,

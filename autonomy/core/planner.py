@@ -617,6 +617,17 @@ def _leg_csr(n_h: int, h0: int, radius: int,
 
 
 @lru_cache(maxsize=64)
+def _conflict_lists(n_h: int, h0: int, radius: int, n_legs: int,
+                    clear_cells: float) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """Which unique legs of :func:`_tables` ``(n_h, h0, radius)`` each peer leg conflicts
+    with at this clearance (:func:`autonomy.core.kernels.conflict_lists`), built once."""
+    t = _tables(n_h, h0, radius)
+    table, r, r_near = PeerLegs.tables_of(clear_cells)
+    return kernels.conflict_lists(table, r, r_near, t.l_h2, grid.DIRS,
+                                  _leg_csr(n_h, h0, radius, n_legs), n_legs)
+
+
+@lru_cache(maxsize=64)
 def _all_rows(n: int) -> NDArray[np.int64]:
     """``arange(n)``, read-only (every sequence of a table)."""
     out = np.arange(n, dtype=np.int64)
@@ -672,7 +683,10 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
             st.iy, t.l_n, t.l_dx, t.l_dy, t.l_h2, grid.DIRS, t.u_n, t.u_to_l, n_legs,
             SEPARATION_PENALTY,
             _leg_csr(n_h, st.heading, ctx.cfg.footprint_radius_cells, n_legs), fill,
-            None if ctx.terminal is not None else d)
+            None if ctx.terminal is not None else d,
+            None if legs is None else _conflict_lists(n_h, st.heading,
+                                                      ctx.cfg.footprint_radius_cells, n_legs,
+                                                      legs.clear_cells))
         if got is not None:  # the best sequence from the same pass
             return _sequence(t, st, int(idx[got[0]]), got[1])
     if ctx.terminal is None:

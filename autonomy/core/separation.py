@@ -84,6 +84,11 @@ class PeerLegs:
         planner's compiled pass (:func:`autonomy.core.kernels.add_peer_terms`)."""
         return _tables(self.clear_cells)
 
+    @staticmethod
+    def tables_of(clear_cells: float) -> tuple[NDArray[np.bool_], int, int]:
+        """:meth:`table` of a clearance, without the legs (built once per clearance)."""
+        return _tables(clear_cells)
+
 
 @lru_cache(maxsize=8)
 def _tables(clear_cells: float) -> tuple[NDArray[np.bool_], int, int]:

@@ -399,7 +399,7 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
     conflicts of ``PeerLegs.conflicts`` on the unique legs handed to the combos
     (``np.where(u_n < legs, conf_l[u_to_l], 0)``) and subtracted, ``penalty`` each."""
     from autonomy.core.grid import DIRS
-    from autonomy.core.kernels import add_peer_terms
+    from autonomy.core.kernels import add_peer_terms, conflict_lists, leg_csr
     from autonomy.core.separation import PeerLegs
 
     rng = np.random.default_rng(13)
@@ -434,6 +434,25 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
             add_peer_terms(got, idx, comp_idx, comp, (legs.q, *legs.table()) if with_legs
                            else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6)
             assert np.array_equal(got, ref)
+            if with_legs:  # the conflicts looked up in the table's lists: the same counts
+                table, r, r_near = legs.table()
+                csr = leg_csr(l_n, l_dx, l_dy, 3)
+                lists = conflict_lists(table, r, r_near, l_h2, DIRS, csr, 3)
+                looked = v0.copy()
+                add_peer_terms(looked, idx, comp_idx, comp, (legs.q, table, r, r_near), 20, 20,
+                               l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6, csr=csr,
+                               lists=lists)
+                assert np.array_equal(looked, ref)
+                # a plan that jumps two cells in a step (no planner makes one) is scanned for
+                # as without the lists
+                jumpy = legs.q.copy()
+                jumpy[0, 3:] += 2
+                a_v, b_v = v0.copy(), v0.copy()
+                for vv, li in ((a_v, None), (b_v, lists)):
+                    add_peer_terms(vv, idx, comp_idx, comp, (jumpy, table, r, r_near), 20, 20,
+                                   l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6, csr=csr,
+                                   lists=li)
+                assert np.array_equal(a_v, b_v)
             # the same with the step values read from gains in the pass (fill=): v0 is
             # gain[win[idx]] for a win whose rows idx point at v0's values
             gain = np.concatenate([v0.ravel(), rng.normal(size=7)])
