@@ -1245,6 +1245,39 @@ def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray
 
 
 @numba.njit(cache=True)
+def _viable_rows(viable: NDArray[np.bool_], win_v: NDArray[np.int64],
+                 out: NDArray[np.int64]) -> int:  # pragma: no cover - compiled
+    every = True
+    for c in range(viable.shape[0]):
+        if not viable[c]:
+            every = False
+            break
+    if every:
+        return -1
+    n = 0
+    for s in range(win_v.shape[0]):
+        ok = True
+        for j in range(win_v.shape[1]):
+            if not viable[win_v[s, j]]:
+                ok = False
+                break
+        if ok:
+            out[n] = s
+            n += 1
+    return n
+
+
+def viable_rows(viable: NDArray[np.bool_], win_v: NDArray[np.int64]) -> NDArray[np.int64] | None:
+    """The sequences whose every state is viable: ``np.flatnonzero(viable[win_v].all(axis=1))``
+    (``viable`` (W,) bool, ``win_v`` (S, N) ids into it), or None when every entry of
+    ``viable`` is true (then every sequence is)."""
+    out = np.empty(win_v.shape[0], dtype=np.int64)
+    n = _viable_rows(np.ascontiguousarray(viable, dtype=np.bool_),
+                     np.ascontiguousarray(win_v, dtype=np.int64), out)
+    return None if n < 0 else out[:n]
+
+
+@numba.njit(cache=True)
 def _best_sequence(v: NDArray[np.float64], d: NDArray[np.float64]
                    ) -> tuple[int, float]:  # pragma: no cover - compiled
     n_seq, n_h = v.shape
@@ -1344,6 +1377,7 @@ def _warm_maps() -> None:
     # the planner's discounts and tables are read-only; its rows are found (writable) or all
     # of them (read-only)
     disc = ro(np.ones(1))
+    viable_rows(np.ones(1, dtype=np.bool_), ro(np.zeros((1, 1), dtype=np.int64)))
     best_sequence(np.zeros((1, 1)), disc)
     for rows in (np.zeros(1, dtype=np.int64), ro(np.zeros(1, dtype=np.int64))):
         best_gathered(np.zeros(1), ro(np.zeros((1, 1), dtype=np.int64)), rows, disc)

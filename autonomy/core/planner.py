@@ -646,12 +646,10 @@ def _discounts(discount: float, n_h: int) -> NDArray[np.float64]:
 def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple:
     """All 3^N sequences at once from the cached relative tables (window ids)."""
     t = _tables(n_h, st.heading, ctx.cfg.footprint_radius_cells)
-    # when every state of the window can be flown, so can every sequence
-    every = bool(ctx.viable.all())
-    if every:
-        idx = _all_rows(t.win_v.shape[0])
-    else:
-        idx = np.flatnonzero(ctx.viable[t.win_v].all(axis=1))
+    # the sequences whose every state can be flown (None: every state of the window can)
+    found = kernels.viable_rows(ctx.viable, t.win_v)
+    every = found is None
+    idx = _all_rows(t.win_v.shape[0]) if found is None else found
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
     comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None

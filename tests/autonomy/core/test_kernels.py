@@ -22,6 +22,7 @@ from autonomy.core.kernels import (
     release_spread8,
     separable_reflect,
     spread8,
+    viable_rows,
 )
 from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
@@ -93,6 +94,18 @@ def test_fused_predictions_are_the_numpy_forms_to_the_bit(shape: tuple[int, int,
         assert np.array_equal(predict_clipped(m, h, 0.0, 1.0), ref_c), (shape, h.shape)
         assert np.array_equal(predict_clipped(m, h, 1e-3, 0.9),
                               np.clip(separable_reflect(m[None], h)[0], 1e-3, 0.9))
+
+
+def test_viable_rows_are_numpys_rows_of_viable_states() -> None:
+    rng = np.random.default_rng(23)
+    for trial in range(50):
+        viable = rng.random(400) < (1.0 if trial % 5 == 0 else 0.97)
+        win_v = rng.integers(0, 400, size=(int(rng.integers(1, 800)), 6))
+        got = viable_rows(viable, win_v)
+        if viable.all():
+            assert got is None
+        else:
+            assert np.array_equal(got, np.flatnonzero(viable[win_v].all(axis=1)))
 
 
 def test_best_sequence_is_the_depth_ordered_sum_and_first_maximum() -> None:
