@@ -792,6 +792,28 @@ def leg_csr(l_n: NDArray[np.int64], l_dx: NDArray[np.int64], l_dy: NDArray[np.in
     return ptr, order, reach, int(big)
 
 
+@numba.njit(inline="always")
+def _window_hits(n: int, cx: int, cy: int, mb: int, e: int, r_near: int,
+                 ptr: NDArray[np.int64], order: NDArray[np.int64], l_h2: NDArray[np.int64],
+                 dirs: NDArray[np.int64], table: NDArray[np.bool_], r: int, side: int,
+                 big: int, hits: NDArray[np.int64]) -> int:
+    """The own legs at depth ``n`` (of :func:`leg_csr`'s ``ptr``, ``order``; reach ``e``)
+    that a peer leg from ``(cx, cy)`` moving ``mb`` conflicts with, by the conflict ``table``
+    (half-width ``r``) over the starts within ``r_near`` of it, into ``hits``; their number."""
+    w = 2 * r + 1
+    n_hit = 0
+    for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
+        for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
+            k = (n * side + dx + big) * side + dy + big
+            for j in range(ptr[k], ptr[k + 1]):
+                c = order[j]
+                mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
+                if table[((mv + mb) * w + dx - cx + r) * w + dy - cy + r]:
+                    hits[n_hit] = c
+                    n_hit += 1
+    return n_hit
+
+
 @numba.njit(cache=True)
 def _conflict_lists(table: NDArray[np.bool_], r: int, r_near: int, l_h2: NDArray[np.int64],
                     dirs: NDArray[np.int64], ptr: NDArray[np.int64], order: NDArray[np.int64],
@@ -799,7 +821,6 @@ def _conflict_lists(table: NDArray[np.bool_], r: int, r_near: int, l_h2: NDArray
                     ) -> tuple[NDArray[np.int64], NDArray[np.int64],
                                int]:  # pragma: no cover - compiled
     depths = min(reach.shape[0], legs)
-    w = 2 * r + 1
     side = 2 * big + 1
     ext = 0
     for n in range(depths):
@@ -807,33 +828,25 @@ def _conflict_lists(table: NDArray[np.bool_], r: int, r_near: int, l_h2: NDArray
     span = 2 * ext + 1
     n_keys = depths * span * span * 9
     lptr = np.zeros(n_keys + 1, dtype=np.int64)
-    lorder = np.empty(0, dtype=np.int64)
-    for fill in range(2):  # count, then fill
-        if fill:
-            for k in range(n_keys):
-                lptr[k + 1] += lptr[k]
-            lorder = np.empty(lptr[n_keys], dtype=np.int64)
-        at = lptr[:-1].copy()
-        for n in range(depths):
-            e = reach[n]
-            for cx in range(-ext, ext + 1):
-                for cy in range(-ext, ext + 1):
-                    for mb in range(9):
-                        key = ((n * span + cx + ext) * span + cy + ext) * 9 + mb
-                        # _combo_conflicts's window scan for a peer leg at (cx, cy) moving mb
-                        for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
-                            for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
-                                k = (n * side + dx + big) * side + dy + big
-                                for j in range(ptr[k], ptr[k + 1]):
-                                    c = order[j]
-                                    mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
-                                    i = ((mv + mb) * w + dx - cx + r) * w + dy - cy + r
-                                    if table[i]:
-                                        if fill:
-                                            lorder[at[key]] = c
-                                            at[key] += 1
-                                        else:
-                                            lptr[key + 1] += 1
+    hits = np.empty(order.shape[0], dtype=np.int64)
+    for n in range(depths):
+        for cx in range(-ext, ext + 1):
+            for cy in range(-ext, ext + 1):
+                for mb in range(9):
+                    key = ((n * span + cx + ext) * span + cy + ext) * 9 + mb
+                    lptr[key + 1] = _window_hits(n, cx, cy, mb, reach[n], r_near, ptr, order,
+                                                 l_h2, dirs, table, r, side, big, hits)
+    for k in range(n_keys):
+        lptr[k + 1] += lptr[k]
+    lorder = np.empty(lptr[n_keys], dtype=np.int64)
+    for n in range(depths):
+        for cx in range(-ext, ext + 1):
+            for cy in range(-ext, ext + 1):
+                for mb in range(9):
+                    key = ((n * span + cx + ext) * span + cy + ext) * 9 + mb
+                    got = _window_hits(n, cx, cy, mb, reach[n], r_near, ptr, order, l_h2, dirs,
+                                       table, r, side, big, hits)
+                    lorder[lptr[key]:lptr[key] + got] = hits[:got]
     return lptr, lorder, ext
 
 
@@ -869,9 +882,9 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_n
                      ) -> None:  # pragma: no cover - compiled
     n_peers, n_q = q.shape[0], q.shape[1]
     n_l = l_h2.shape[0]
-    w = 2 * r + 1
     depths = reach.shape[0]
     side = 2 * big + 1
+    hits = np.empty(order.shape[0], dtype=np.int64)
     # each peer leg _leg_conflicts pairs with own depth n (m = clip(n + o, 0, n_q - 2),
     # o = 0 .. 2), against the own legs whose start lies within r_near in each axis of the
     # peer leg's (farther ones, inside the table's window or not, never conflict): the
@@ -894,16 +907,10 @@ def _combo_conflicts(q: NDArray[np.int64], table: NDArray[np.bool_], r: int, r_n
                     for j in range(lptr[key], lptr[key + 1]):
                         per_leg[lorder[j]] += 1
                     continue
-                e = reach[n]
-                for dx in range(max(-e, cx - r_near), min(e, cx + r_near) + 1):
-                    for dy in range(max(-e, cy - r_near), min(e, cy + r_near) + 1):
-                        k = (n * side + dx + big) * side + dy + big
-                        for j in range(ptr[k], ptr[k + 1]):
-                            c = order[j]
-                            mv = ((dirs[l_h2[c], 0] + 1) * 3 + (dirs[l_h2[c], 1] + 1)) * 9
-                            i = ((mv + mb) * w + dx - cx + r) * w + dy - cy + r
-                            if table[i]:
-                                per_leg[c] += 1
+                got = _window_hits(n, cx, cy, mb, reach[n], r_near, ptr, order, l_h2, dirs,
+                                   table, r, side, big, hits)
+                for j in range(got):
+                    per_leg[hits[j]] += 1
     for u in range(u_n.shape[0]):
         out[u] = per_leg[u_to_l[u]] if u_n[u] < legs else 0
 
