@@ -1037,14 +1037,14 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
         ptr, order, reach, big = csr if csr is not None else leg_csr(l_n, l_dx, l_dy, n_legs)
     if v.shape[0] == 0 and discounts is not None:
         raise ValueError("add_peer_terms: no sequence to choose from")
+    lptr, lorder, ext = lists if lists is not None and legs is not None else _NO_LISTS
     b, best = _add_peer_terms(v, idx, comp_idx, comp is not None, iu, pen, float(w), q, table,
                               int(r), int(r_near), int(ix), int(iy), ptr, order, reach,
                               int(big), l_h2, dirs, u_n, u_to_l, int(n_legs), float(penalty),
                               fill is not None, *(fill if fill is not None else _NO_FILL),
                               discounts is not None,
-                              _NO_DISCOUNTS if discounts is None else discounts,
-                              *(lists if lists is not None and legs is not None
-                                else _NO_LISTS))
+                              _NO_DISCOUNTS if discounts is None else discounts, lptr,
+                              lorder, int(ext))
     return None if discounts is None else (int(b), float(best))
 
 
