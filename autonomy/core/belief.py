@@ -48,7 +48,8 @@ Prediction (eqs. 19-24): each spread, and the background, is convolved with the 
 transition kernel (:meth:`TargetBelief.predict`; by default on every step, with the
 one-step kernel :func:`autonomy.core.prediction.step_kernel`).
 
-Determinism: every update is a fixed sequence of numpy operations on the whole arrays,
+Determinism: every update is a fixed sequence of numpy operations and compiled loops
+(:mod:`autonomy.core.kernels`, each the same bits as its numpy form) on the whole arrays,
 with no dependence on arrival order (``f`` is built from a step's canonical looks), so
 agents that fold the same looks hold bit-identical beliefs.
 """
