@@ -3,17 +3,19 @@ form it stands in for.
 
 The map's step is a few whole-grid filters per decision step: the belief's prediction (a
 separable symmetric kernel with reflecting edges over a stack of ``K + 1`` maps,
-:func:`autonomy.core.prediction.predict`; a 2-D one for the report's spreads) and the
-pheromones' spread to the eight neighbours (:meth:`autonomy.core.cim.CIM.advance`), and the
-step's looked-at cells counted and, for looks of the sensor model, folded (the belief's
-likelihood factors, eq. 7 on the evidence, eqs. 1 and 5, the visits; the looks checked and
-their order tested). A decision computes its window's gains
-(``costs.cell_gain_maps``; numba's ``log2`` gave numpy's bits on each of 20 million values
-tried on the project's machine); one near peers adds their terms: the near peers found
-in the planner's ``PeerTable`` and their states read, the window cells they
-claim (the planner's ``_Context``), the separation's conflict counts
-(:class:`autonomy.core.separation.PeerLegs`) and the competition forces on the plan's
-states, added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
+:func:`autonomy.core.prediction.predict`, fused with the spreads' renormalisation and the
+background's clip; a 2-D one for the report's spreads) and the pheromones' spread to the
+eight neighbours with eq. 2's release (:meth:`autonomy.core.cim.CIM.advance`), the step's
+looked-at cells counted and, for looks of the sensor model, folded (the belief's likelihood
+factors and its components' eq. 7, eq. 7 on the evidence, eqs. 1 and 5, the visits; the
+looks checked and their order tested), and the planner's map finished from ``w @ q``. A
+decision computes its window's gains (``costs.cell_gain_maps``; numba's ``log2`` gave
+numpy's bits on each of 20 million values tried on the project's machine), the sequences it
+can fly and the best of them; one near peers adds their terms: the near peers found in the
+planner's ``PeerTable`` and their states read, the window cells they claim (the planner's
+``_Context``), the separation's conflict counts (:class:`autonomy.core.separation.PeerLegs`,
+looked up in lists built once per table) and the competition forces on the plan's states,
+added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
 through many small calls; the loops below do the same arithmetic in the same order --
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
 h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's weights above
