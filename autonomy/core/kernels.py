@@ -138,13 +138,21 @@ def _separable_map(row_src: NDArray[np.float64], h: NDArray[np.float64],
 
 
 @numba.njit(cache=True)
-def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
-                       out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+def _separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64], out: NDArray[np.float64],
+                       renormalise: bool) -> None:  # pragma: no cover - compiled
+    """Each map of ``p`` (n, nx, ny) by :func:`_separable_map` into ``out``; with
+    ``renormalise``, then times the reciprocal of its sum (numpy's pairwise sum)."""
     n_maps, nx, ny = p.shape
     tmp = np.empty((nx, ny))
     acc = np.empty(ny)
     for m in range(n_maps):
-        _separable_map(p[m], h, tmp, acc, out[m])
+        o = out[m]
+        _separable_map(p[m], h, tmp, acc, o)
+        if renormalise:
+            flat = o.reshape(nx * ny)
+            inv = 1.0 / _pairwise_sum(flat, nx * ny)
+            for c in range(nx * ny):
+                flat[c] = flat[c] * inv
 
 
 @numba.njit(cache=True)
@@ -218,21 +226,6 @@ def _pairwise_sum(a: NDArray[np.float64], n: int) -> float:  # pragma: no cover 
 
 
 @numba.njit(cache=True)
-def _predict_spreads(p: NDArray[np.float64], h: NDArray[np.float64],
-                     out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
-    n_maps, nx, ny = p.shape
-    tmp = np.empty((nx, ny))
-    acc = np.empty(ny)
-    for m in range(n_maps):
-        o = out[m]
-        _separable_map(p[m], h, tmp, acc, o)
-        flat = o.reshape(nx * ny)
-        inv = 1.0 / _pairwise_sum(flat, nx * ny)
-        for c in range(nx * ny):
-            flat[c] = flat[c] * inv
-
-
-@numba.njit(cache=True)
 def _predict_clipped(p: NDArray[np.float64], h: NDArray[np.float64], lo: float, hi: float,
                      out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     nx, ny = p.shape
@@ -263,7 +256,7 @@ def separable_reflect(p: NDArray[np.float64], h: NDArray[np.float64],
     """
     src = np.ascontiguousarray(p, dtype=np.float64)
     res = _out_for(src, out)
-    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), res)
+    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), res, False)
     return res
 
 
@@ -276,7 +269,7 @@ def predict_spreads(q: NDArray[np.float64], h: NDArray[np.float64],
     caller). Returns ``out`` (C-contiguous, q's shape) or a new array."""
     src = np.ascontiguousarray(q, dtype=np.float64)
     res = _out_for(src, out)
-    _predict_spreads(src, np.ascontiguousarray(h, dtype=np.float64), res)
+    _separable_reflect(src, np.ascontiguousarray(h, dtype=np.float64), res, True)
     return res
 
 
