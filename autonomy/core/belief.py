@@ -61,14 +61,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autonomy.core.kernels import (
-    finish_planner_map,
-    fold_spreads,
-    looked_factors,
-    predict_clipped,
-    predict_spreads,
-)
-from autonomy.core.prediction import is_symmetric_1d, predict
+from autonomy.core.kernels import finish_planner_map, fold_spreads, looked_factors
+from autonomy.core.prediction import predict_clipped, predict_spreads
 from autonomy.errors import MapError
 
 
@@ -228,21 +222,13 @@ class TargetBelief:
         """One prediction of target motion (eq. 24): every spread and the background, with
         a 2-D or a separable 1-D kernel (:func:`autonomy.core.prediction.predict`); each
         spread renormalised (times the reciprocal of its sum), the background clipped to
-        [0, 1]. A symmetric 1-D kernel runs the compiled, fused forms
-        (:func:`autonomy.core.kernels.predict_spreads`,
-        :func:`~autonomy.core.kernels.predict_clipped`), to the same bits."""
+        [0, 1] (:func:`autonomy.core.prediction.predict_spreads`,
+        :func:`~autonomy.core.prediction.predict_clipped`)."""
         k = self.q.shape[0]
         out = np.empty((k + 1, *self.shape))  # the spreads and the background in one stack
-        if is_symmetric_1d(kernel):
-            if k:
-                predict_spreads(self.q, kernel, out=out[:k])
-            predict_clipped(self.lam, kernel, 0.0, 1.0, out=out[k])
-        else:
-            if k:
-                predict(self.q, kernel, out=out[:k])
-                out[:k] *= 1.0 / out[:k].sum(axis=(1, 2), keepdims=True)
-            predict(self.lam, kernel, out=out[k])
-            np.clip(out[k], 0.0, 1.0, out=out[k])
+        if k:
+            predict_spreads(self.q, kernel, out=out[:k])
+        predict_clipped(self.lam, kernel, 0.0, 1.0, out=out[k])
         self.q = out[:k]
         self.lam = out[k]
 

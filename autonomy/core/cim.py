@@ -74,16 +74,14 @@ from autonomy.core.kernels import (
     first_bad_look,
     fold_looked_cells,
     look_factors,
-    predict_clipped,
-    predict_spreads,
     release_spread8,
     spread8,
 )
 from autonomy.core.observations import Observations
 from autonomy.core.prediction import (
     evidence_kernel,
-    is_symmetric_1d,
-    predict,
+    predict_clipped,
+    predict_spreads,
     step_kernel,
     transition_kernel,
 )
@@ -489,13 +487,13 @@ class CIM:
         self.s_r = self._spread(self.s_r, cfg.repulse_propagation, cfg.repulse_evaporation)
         if self.kernel is not None and (self.step + 1) % self.pred_every_steps == 0:
             if self.belief is None:
-                self.p = self._predict_clipped(self.p, self.kernel)
+                self.p = predict_clipped(self.p, self.kernel, cfg.p_min, cfg.p_max)
             else:
                 self.belief.predict(self.kernel)
                 if self.ev_kernel is not None:
-                    self.ev = self._predict_clipped(self.ev, self.ev_kernel)
+                    self.ev = predict_clipped(self.ev, self.ev_kernel, cfg.p_min, cfg.p_max)
                 if self.track_q.shape[0]:
-                    self.track_q = self._predict_spreads(self.track_q, self.kernel)
+                    self.track_q = predict_spreads(self.track_q, self.kernel)
         self.step += 1
         if self.area_mask is not None:
             self._restrict_to_area(self.area_mask, renormalise=False)
@@ -505,25 +503,6 @@ class CIM:
         self._base = None
         self._returned = set()
         self._complete = False
-
-    def _predict_clipped(self, p: NDArray[np.float64],
-                         kernel: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``clip(predict(p, kernel), p_min, p_max)`` (compiled in one pass for a symmetric
-        1-D kernel, to the same bits)."""
-        lo, hi = self.cfg.p_min, self.cfg.p_max
-        if is_symmetric_1d(kernel):
-            return predict_clipped(p, kernel, lo, hi)
-        return np.clip(predict(p, kernel), lo, hi)
-
-    @staticmethod
-    def _predict_spreads(q: NDArray[np.float64],
-                         kernel: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Each spread of ``q`` (n, nx, ny) predicted and renormalised (compiled in one
-        pass for a symmetric 1-D kernel, to the same bits)."""
-        if is_symmetric_1d(kernel):
-            return predict_spreads(q, kernel)
-        qt = predict(q, kernel)
-        return qt * (1.0 / qt.sum(axis=(1, 2), keepdims=True))
 
     @staticmethod
     def _spread(s: NDArray[np.float64], g: float, e: float) -> NDArray[np.float64]:

@@ -190,7 +190,6 @@ class PeerTable(Mapping[int, Plan]):
         if shift not in (0, 1):
             raise PlanningError(f"peer table: shift {shift} must be 0 or 1")
         self._source = {int(u): plans[u] for u in sorted(plans)}
-        self._shift = shift
         self._plans: dict[int, Plan] = {} if shift else self._source
         for u, p in self._source.items():
             if p.uav != u:

@@ -59,6 +59,8 @@ from scipy import ndimage
 from scipy.special import erf
 
 from autonomy.core.kernels import convolve_reflect, separable_reflect
+from autonomy.core.kernels import predict_clipped as _fused_clipped
+from autonomy.core.kernels import predict_spreads as _fused_spreads
 from autonomy.errors import MapError
 from protocol.search import SearchConfig
 
@@ -271,6 +273,30 @@ def predict(p: NDArray[np.float64], kernel: NDArray[np.float64],
         return convolve_reflect(stack, kernel, into).reshape(p.shape)
     return ndimage.convolve(p, kernel.reshape((1,) * (p.ndim - 2) + kernel.shape),
                             mode="reflect", output=out)
+
+
+def predict_spreads(q: NDArray[np.float64], kernel: NDArray[np.float64],
+                    out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Each spread of ``q`` (n, nx, ny) predicted (:func:`predict`) and renormalised, times
+    the reciprocal of its sum; a symmetric 1-D kernel in one compiled pass per map
+    (:func:`autonomy.core.kernels.predict_spreads`, the same bits). ``out`` as
+    :func:`predict`'s."""
+    if is_symmetric_1d(kernel) and q.ndim == 3:
+        return _fused_spreads(q, kernel, out=out)
+    r = predict(q, kernel, out=out)
+    r *= 1.0 / r.sum(axis=(-2, -1), keepdims=True)
+    return r
+
+
+def predict_clipped(p: NDArray[np.float64], kernel: NDArray[np.float64], lo: float, hi: float,
+                    out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """One map ``p`` (nx, ny) predicted (:func:`predict`) and clipped to ``[lo, hi]``; a
+    symmetric 1-D kernel in one compiled pass (:func:`autonomy.core.kernels.predict_clipped`,
+    the same bits). ``out`` as :func:`predict`'s."""
+    if is_symmetric_1d(kernel) and p.ndim == 2:
+        return _fused_clipped(p, kernel, lo, hi, out=out)
+    r = predict(p, kernel, out=out)
+    return np.clip(r, lo, hi, out=r)
 
 
 def predict_over(
