@@ -1148,7 +1148,7 @@ def _peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArra
                   coop_rep: NDArray[np.float64], ix: int, iy: int, cell_m: float, n_h: int,
                   apf_range_m: float, locality: bool, clear_cells: float
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
-                             NDArray[np.float64], NDArray[np.int64], NDArray[np.float64],
+                             NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
                              NDArray[np.int64]]:  # pragma: no cover - compiled
     n_p = rows.shape[0]
     st = np.empty((n_p, n_h + 2, 3), dtype=np.int64)
@@ -1173,7 +1173,7 @@ def _peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArra
     for a in range(n_p):
         if feels[a]:
             n_f += 1
-    peer_xy = np.empty((n_f, n_h, 2))
+    peer_cells = np.empty((n_f, n_h, 2), dtype=np.int64)
     peer_h = np.empty((n_f, n_h), dtype=np.int64)
     side = np.empty(n_f)
     f = 0
@@ -1181,8 +1181,8 @@ def _peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArra
         if not feels[a]:
             continue
         for m in range(n_h):
-            peer_xy[f, m, 0] = float(st[a, m + 1, 0]) * cell_m
-            peer_xy[f, m, 1] = float(st[a, m + 1, 1]) * cell_m
+            peer_cells[f, m, 0] = st[a, m + 1, 0]
+            peer_cells[f, m, 1] = st[a, m + 1, 1]
             peer_h[f, m] = st[a, m + 1, 2]
         side[f] = 1.0 if uav < ids[rows[a]] else -1.0
         f += 1
@@ -1201,7 +1201,7 @@ def _peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArra
                 q[c, m, 0] = st[a, m, 0]
                 q[c, m, 1] = st[a, m, 1]
             c += 1
-    return info_out, coop_new, center, peer_xy, peer_h, side, q
+    return info_out, coop_new, center, peer_cells, peer_h, side, q
 
 
 def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray[np.int64],
@@ -1211,7 +1211,7 @@ def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray
                  coop_rep: NDArray[np.float64], at: tuple[int, int], cell_m: float, n_h: int,
                  apf_range_m: float, locality: bool, clear_cells: float
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
-                            NDArray[np.float64], NDArray[np.int64], NDArray[np.float64],
+                            NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
                             NDArray[np.int64]]:
     """The planner's near-peer set-up at decision step ``k`` in one call, from the peer
     table's ``rows`` (:func:`near_rows`; ``ids``, ``steps``, ``lens``, ``tracks`` as there)
@@ -1223,7 +1223,7 @@ def peer_context(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray
       ``coop``, ``coop_rep`` (w, w; cell (0, 0) is grid cell ``(x0, y0)``) with the cells the
       peers' footprints claim (:func:`claimed_cells`) set to 0 in ``info``, the cells they fly
       over taking ``coop_rep``'s value in ``coop``, and those cells;
-    * ``peer_xy`` (F, N, 2) metres and ``peer_h`` (F, N): the planned positions and headings
+    * ``peer_cells`` (F, N, 2) int and ``peer_h`` (F, N): the planned cells and headings
       at steps k+1 .. k+N of the F rows that can feel the competition force (``locality``:
       some planned position at depth n within ``apf_range_m + (n sqrt 2 + 1e-6) cell_m`` of
       the start; else the loose all-peers test, the position at k+1 within ``apf_range_m + 3
@@ -1419,9 +1419,25 @@ def _warm_peers() -> None:
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,
                  z2, (0, 0), 1.0, 1, 1.0, True, 1.0)
-    competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2)),
-                          np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1, 0.5,
-                          45.0, 1.0, 2.0, ro(z1), z1, 0.5)
+    # a near-peer decision in one call: the sequences' rows found (writable) or all of them
+    # (read-only); the separation's tables or their stand-ins are read-only alike
+    ro1 = ro(z1)
+    statics = PeerStatics(
+        offs=ro(np.zeros((1, 2), dtype=np.int64)), cell_m=1.0, n_h=1, apf_range_m=1.0,
+        locality=True, w_comp=1.0, cos_sector=0.5, heading_deg=45.0, decay_per_m=0.1, k=1.0,
+        k_coll=2.0, gamma0=0.5, pairs=pair_table(1.0, 1.0, 0.1, 1.0, 2.0, 0.5, units),
+        clear_cells=0.0, legs=None, csr=None, lists=None, n_legs=1, penalty=1e6,
+        seq=(ro1,) * 9 + (ro(np.zeros((1, 1), dtype=np.int64)),) * 2, units=units,
+        dirs=np.zeros((8, 2), dtype=np.int64), discounts=ro(np.ones(1)))
+    for rows in (z1, ro1):
+        peer_decision(table, z1.copy(), 1, 0, (2, 2), 0, 0, z2, z2.copy(), z2.copy(), (0, 0),
+                      rows, statics)
+    # the planner's pair tables are read-only, and cover the range or not
+    for max_half in (0, MAX_PAIR_HALF):
+        competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2), dtype=np.int64),
+                              np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1,
+                              0.5, 45.0, 1.0, 2.0, ro(z1), z1, 0.5,
+                              pair_table(1.0, 10.0, 0.1, 1.0, 2.0, 0.5, units, max_half))
 
 
 @numba.njit(cache=True)
@@ -1576,96 +1592,224 @@ def competition_forces(pos: NDArray[np.float64], n: NDArray[np.int64], h: NDArra
     return near, i, out
 
 
+@numba.njit(inline="always")
+def _pair_of(ox: int, oy: int, cell_m: float, r2: float, lim: float, range_m: float,
+             neg_decay: float, k: float, k_coll: float, cos_sector: float,
+             units: NDArray[np.float64], out: NDArray[np.float64],
+             sector: NDArray[np.bool_]) -> None:  # pragma: no cover - compiled
+    """One peer pair's terms at cell offset ``(ox, oy)`` (state - peer) into ``out`` (6,):
+    inside (``d2 < r2``), candidate (``d2 < lim``), ``k exp(-decay rho)`` (``k_coll`` in the
+    same cell), the unit offset ``(dx, dy) / rho``, and ``sector`` (8,): by own heading,
+    eqs. 30-31's range and sector conditions (the same cell: in range). The offset in metres
+    is ``ox cell_m``, which is the difference of the two positions' products whenever they
+    are exact (an integer ``cell_m``, as every bundled scenario's)."""
+    dx = float(ox) * cell_m
+    dy = float(oy) * cell_m
+    d2 = dx**2 + dy**2
+    out[0] = 1.0 if d2 < r2 else 0.0
+    out[1] = 1.0 if d2 < lim else 0.0
+    r = np.hypot(dx, dy)
+    if r > 0.0:
+        out[2] = k * np.exp(neg_decay * r)
+        out[3], out[4] = dx / r, dy / r
+        for h in range(8):
+            sector[h] = r < range_m and ((-dx) * units[h, 0] + (-dy) * units[h, 1]) / r \
+                >= cos_sector
+    else:
+        out[2] = k_coll * np.exp(neg_decay * r)
+        out[3], out[4] = 0.0, 0.0
+        for h in range(8):
+            sector[h] = r < range_m
+
+
+@numba.njit(cache=True)
+def _pair_table(half: int, cell_m: float, range_m: float, neg_decay: float, k: float,
+                k_coll: float, cos_sector: float, units: NDArray[np.float64]
+                ) -> tuple[NDArray[np.bool_], NDArray[np.bool_],
+                           NDArray[np.float64]]:  # pragma: no cover - compiled
+    side = 2 * half + 1
+    r2 = range_m**2
+    lim = r2 * (1.0 + 1e-12)
+    inside = np.zeros(side * side, dtype=np.bool_)
+    act = np.zeros((side * side, 8), dtype=np.bool_)
+    mv = np.zeros((side * side, 3))
+    out = np.zeros(6)
+    sector = np.zeros(8, dtype=np.bool_)
+    for a in range(side):
+        for b in range(side):
+            _pair_of(a - half, b - half, cell_m, r2, lim, range_m, neg_decay, k, k_coll,
+                     cos_sector, units, out, sector)
+            j = a * side + b
+            inside[j] = out[0] != 0.0
+            for h in range(8):
+                act[j, h] = out[1] != 0.0 and sector[h]
+            mv[j, 0], mv[j, 1], mv[j, 2] = out[2], out[3], out[4]
+    return inside, act, mv
+
+
+# the widest pair table (offsets -MAX_PAIR_HALF .. MAX_PAIR_HALF cells); pairs farther off
+# than it, on grids of cells much smaller than the competition's range, are computed as met
+MAX_PAIR_HALF = 48
+
+PairTable = tuple[int, bool, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]
+
+
+def pair_table(cell_m: float, range_m: float, decay_per_m: float, k: float, k_coll: float,
+               cos_sector: float, units: NDArray[np.float64],
+               max_half: int = MAX_PAIR_HALF) -> PairTable:
+    """The competition's peer-pair terms by integer cell offset ``(ox, oy)`` (state - peer),
+    for :func:`competition_penalties`: ``(half, covers, inside, act, mv)`` over the offsets
+    ``-half .. half`` in each axis, flat index ``j = (ox + half) (2 half + 1) + oy + half``,
+    as :func:`_pair_of` gives them: ``inside`` (J,) within ``range_m``, ``act`` (J, 8) by own
+    heading a candidate that passes eqs. 30-31's range and sector conditions, ``mv`` (J, 3)
+    the pair's ``k exp(-decay rho)`` (``k_coll`` in the same cell) and unit offset
+    (``units`` (8, 2) the headings' unit vectors); ``covers``: every pair within range lies
+    in the table (``half`` reaches ``ceil(range_m / cell_m) + 1`` within ``max_half``).
+    Read-only; a caller builds it once per set of parameters."""
+    if not (cell_m > 0 and range_m >= 0 and max_half >= 0):
+        raise ValueError(f"pair_table: needs cell_m > 0, range_m >= 0, max_half >= 0; got "
+                         f"{cell_m}, {range_m}, {max_half}")
+    need = int(np.ceil(range_m / cell_m)) + 1
+    half = min(need, int(max_half))
+    inside, act, mv = _pair_table(half, float(cell_m), float(range_m), -float(decay_per_m),
+                                  float(k), float(k_coll), float(cos_sector),
+                                  np.ascontiguousarray(units, dtype=np.float64))
+    for a in (inside, act, mv):
+        a.setflags(write=False)
+    return half, half >= need, inside, act, mv
+
+
+@numba.njit(cache=True)
+def _state_force(cx: int, cy: int, hb: int, nb: int, peer_cells: NDArray[np.int64],
+                 peer_h: NDArray[np.int64], side: NDArray[np.float64],
+                 units: NDArray[np.float64], gate: NDArray[np.bool_], cell_m: float,
+                 range_m: float, neg_decay: float, k: float, k_coll: float, cos_sector: float,
+                 half: int, inside_t: NDArray[np.bool_], act_t: NDArray[np.bool_],
+                 mv_t: NDArray[np.float64]
+                 ) -> tuple[bool, bool, float, float]:  # pragma: no cover - compiled
+    """One state's competition force in full (cell ``(cx, cy)``, heading ``hb``, depth
+    ``nb``): its pairs in the peers' order, each from the table or, beyond it, computed
+    (:func:`_pair_of`), a same-cell pair pushed by eq. 30's rule (:func:`_same_cell_push`).
+    ``(near, active, fx, fy)``: a peer within range, an active pair, the force."""
+    r2 = range_m**2
+    lim = r2 * (1.0 + 1e-12)
+    out = np.zeros(6)
+    sector = np.zeros(8, dtype=np.bool_)
+    w = 2 * half + 1
+    hh = hb % 8
+    fx = 0.0
+    fy = 0.0
+    near = False
+    active = False
+    for p in range(peer_cells.shape[0]):
+        ox, oy = cx - peer_cells[p, nb, 0], cy - peer_cells[p, nb, 1]
+        if abs(ox) <= half and abs(oy) <= half:
+            j = (ox + half) * w + oy + half
+            inside, ok = inside_t[j], act_t[j, hh]
+            mag, vx, vy = mv_t[j, 0], mv_t[j, 1], mv_t[j, 2]
+        else:
+            _pair_of(ox, oy, cell_m, r2, lim, range_m, neg_decay, k, k_coll, cos_sector,
+                     units, out, sector)
+            inside, ok = out[0] != 0.0, out[1] != 0.0 and sector[hh]
+            mag, vx, vy = out[2], out[3], out[4]
+        near |= inside
+        if not (ok and gate[p, nb, hh]):
+            continue
+        if ox == 0 and oy == 0:
+            vx, vy = _same_cell_push(units[hh, 0], units[hh, 1], peer_h[p, nb] % 8, hb,
+                                     side[p], units)
+        active = True
+        fx += mag * vx
+        fy += mag * vy
+    return near, active, fx, fy
+
+
 @numba.njit(cache=True)
 def _competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
                            s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
-                           peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                           peer_cells: NDArray[np.int64], peer_h: NDArray[np.int64],
                            side: NDArray[np.float64], units: NDArray[np.float64],
                            range_m: float, cos_sector: float, heading_deg: float,
                            neg_decay: float, k: float, k_coll: float,
-                           u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float
+                           u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float,
+                           half: int, covers: bool, inside_t: NDArray[np.bool_],
+                           act_t: NDArray[np.bool_], mv_t: NDArray[np.float64]
                            ) -> tuple[NDArray[np.int64],
                                       NDArray[np.float64]]:  # pragma: no cover - compiled
-    """:func:`competition_penalties` in one pass over the states: which states lie within
-    range of a peer and which peers within range of one of them (:func:`_live_pairs`'s
-    candidates), then per near state its pairs with those peers that pass eqs. 30-31's
-    conditions (as :func:`_pair_forces` tests them), summed in the peers' order into the
-    force; then eq. 32 per combo whose state feels a force. An inactive pair adds a zero to
-    a force and a state with none has a zero force, so a zero penalty: those are left out."""
-    n_s, n_p = s_n.shape[0], peer_xy.shape[0]
+    """:func:`competition_penalties`: which peers lie within range of some state, then per
+    state its pairs with those peers that pass eqs. 30-31's conditions, summed in the peers'
+    order into the force, kept where the state lies within range of a peer; then eq. 32 per
+    combo whose state feels a force. A pair's terms are read from the table by its cell
+    offset; a state with a pair beyond the table or an active one in its own cell is done in
+    full by :func:`_state_force`. An inactive pair adds a signed zero (0.0 times its unit
+    offset), which changes no force but the sign of a zero one, and so neither ``|F|`` nor
+    eq. 32's cos of a force that is not zero; the tests' outcomes do not repeat, so they
+    select rather than branch. A state with no active pair has a zero force, so a zero
+    penalty: those are left out."""
+    n_s, n_p, n_d = s_n.shape[0], peer_cells.shape[0], peer_cells.shape[1]
+    w = 2 * half + 1
+    center = half * w + half
+    # the peers within range of some state (their pairs alone make the forces)
     r2 = range_m**2
     lim = r2 * (1.0 + 1e-12)
-    # condition 2 by heading pair (it depends on the headings mod 8 only)
-    close = np.empty((8, 8), dtype=np.bool_)
-    for ha in range(8):
-        for hc in range(8):
-            close[ha, hc] = abs((ha - hc + 4) % 8 - 4) * 45.0 <= heading_deg
-    near = np.zeros(n_s, dtype=np.bool_)
+    out = np.zeros(6)
+    sector = np.zeros(8, dtype=np.bool_)
     peer_in = np.zeros(n_p, dtype=np.bool_)
-    # the pairs not surely out of range whose headings are close, by state in the peers'
-    # order: state s's are start[s] .. start[s + 1] of (pa, rel)
-    start = np.empty(n_s + 1, dtype=np.int64)
-    pa = np.empty(n_s * n_p, dtype=np.int64)
-    rel = np.empty((n_s * n_p, 2))
-    c = 0
-    for s in range(n_s):
-        start[s] = c
-        px = float(ix + s_dx[s]) * cell_m
-        py = float(iy + s_dy[s]) * cell_m
-        nb = s_n[s]
-        hh = s_h[s] % 8
-        any_in = False
-        for p in range(n_p):  # without branches: their outcomes do not repeat
-            dx = px - peer_xy[p, nb, 0]
-            dy = py - peer_xy[p, nb, 1]
-            d2 = dx**2 + dy**2
-            inside = d2 < r2
-            any_in |= inside
-            peer_in[p] |= inside
-            pa[c] = p
-            rel[c, 0], rel[c, 1] = dx, dy
-            c += (d2 < lim) & close[hh, peer_h[p, nb] % 8]
-        near[s] = any_in
-    start[n_s] = c
-    # per near state, the force of its active pairs with the peers within range of a state
+    for p in range(n_p):
+        for s in range(n_s):
+            ox = ix + s_dx[s] - peer_cells[p, s_n[s], 0]
+            oy = iy + s_dy[s] - peer_cells[p, s_n[s], 1]
+            if abs(ox) <= half and abs(oy) <= half:
+                inside = inside_t[(ox + half) * w + oy + half]
+            elif covers:
+                continue
+            else:
+                _pair_of(ox, oy, cell_m, r2, lim, range_m, neg_decay, k, k_coll, cos_sector,
+                         units, out, sector)
+                inside = out[0] != 0.0
+            if inside:
+                peer_in[p] = True
+                break
+    # gate[p, n, h]: peer p's pairs at depth n can act on a state of heading h (mod 8): the
+    # peer is within range of some state and the headings are close (condition 2)
+    gate = np.zeros((n_p, n_d, 8), dtype=np.bool_)
+    for p in range(n_p):
+        if peer_in[p]:
+            for n in range(n_d):
+                g = peer_h[p, n] % 8
+                for h in range(8):
+                    gate[p, n, h] = abs((h - g + 4) % 8 - 4) * 45.0 <= heading_deg
     mag_s = np.zeros(n_s)
     fu = np.zeros((n_s, 2))  # the force's direction (where |F| > 0)
     e_s = np.zeros(n_s)  # exp(gamma0 |F|)
     feels = np.zeros(n_s, dtype=np.bool_)
     for s in range(n_s):
-        if not near[s]:
-            continue
+        cx, cy = ix + s_dx[s], iy + s_dy[s]
         hb, nb = s_h[s], s_n[s]
         hh = hb % 8
-        ux, uy = units[hh, 0], units[hh, 1]
         fx = 0.0
         fy = 0.0
-        first = True
-        for j in range(start[s], start[s + 1]):
-            a = pa[j]
-            if not peer_in[a]:
-                continue
-            dx, dy = rel[j, 0], rel[j, 1]
-            r = np.hypot(dx, dy)
-            if r > 0.0:
-                if not (r < range_m and ((-dx) * ux + (-dy) * uy) / r >= cos_sector):
-                    continue
-                vx = dx / r
-                vy = dy / r
-                mag = k * np.exp(neg_decay * r)
+        near = False
+        active = False
+        full = False
+        for p in range(n_p):
+            ox, oy = cx - peer_cells[p, nb, 0], cy - peer_cells[p, nb, 1]
+            if abs(ox) <= half and abs(oy) <= half:
+                j = (ox + half) * w + oy + half
+                near |= inside_t[j]
+                ok = act_t[j, hh] & gate[p, nb, hh]
+                mag = mv_t[j, 0] if ok else 0.0
+                fx += mag * mv_t[j, 1]
+                fy += mag * mv_t[j, 2]
+                active |= ok
+                full |= ok & (j == center)
             else:
-                if not r < range_m:
-                    continue
-                vx, vy = _same_cell_push(ux, uy, peer_h[a, nb] % 8, hb, side[a], units)
-                mag = k_coll * np.exp(neg_decay * r)
-            qx, qy = mag * vx, mag * vy
-            if first:
-                fx, fy = qx, qy
-                first = False
-            else:
-                fx += qx
-                fy += qy
-        if not first:
+                full |= not covers
+        if full:
+            near, active, fx, fy = _state_force(cx, cy, hb, nb, peer_cells, peer_h, side, units,
+                                                gate, cell_m, range_m, neg_decay, k, k_coll,
+                                                cos_sector, half, inside_t, act_t, mv_t)
+        if near and active:
             feels[s] = True
             m = np.hypot(fx, fy)
             mag_s[s] = m
@@ -1689,38 +1833,190 @@ def _competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDAr
             cos_b = (fu[s, 0] * units[g, 0] + fu[s, 1] * units[g, 1]) / m
             x = (1.0 + cos_b) * 0.5
             x = min(max(x, 0.0), 1.0)
-            half = np.sqrt(x)
+            root = np.sqrt(x)
         else:
-            half = 0.0
+            root = 0.0
         iu[c] = u
-        pen[c] = np.exp(gamma0 * m * half) - e_s[s]
+        pen[c] = np.exp(gamma0 * m * root) - e_s[s]
         c += 1
     return iu, pen
 
 
 def competition_penalties(ix: int, iy: int, s_dx: NDArray[np.int64], s_dy: NDArray[np.int64],
                           s_n: NDArray[np.int64], s_h: NDArray[np.int64], cell_m: float,
-                          peer_xy: NDArray[np.float64], peer_h: NDArray[np.int64],
+                          peer_cells: NDArray[np.int64], peer_h: NDArray[np.int64],
                           side: NDArray[np.float64], units: NDArray[np.float64],
                           range_m: float, decay_per_m: float, cos_sector: float,
                           heading_deg: float, k: float, k_coll: float,
                           u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64],
-                          gamma0: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+                          gamma0: float,
+                          pairs: PairTable | None = None
+                          ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Eq. 32's competition penalty (:func:`autonomy.core.costs.competition_penalty`) of the
     planner's unique combos, from a start cell ``(ix, iy)``: states at cell offsets
     ``(s_dx, s_dy)``, depths ``s_n``, headings ``s_h`` (S,); combo ``u`` moves from state
-    ``u_to_s[u]`` to heading ``u_h2[u]`` (U,). Returns ``(iu, penalty)``: the combos whose
-    state feels a force (a peer within ``range_m`` that passes eqs. 30-31's conditions) and
-    their ``J_c2 - exp(gamma0 |F|)`` (the other combos' are 0). The same values, to the bit,
-    as :func:`competition_forces` followed by ``competition_penalty`` (which also gives the
-    zeros), in one compiled call. Its exponentials are numba's (libm's); they gave numpy's
-    bits on every value tried here, and the test against the numpy form checks it."""
+    ``u_to_s[u]`` to heading ``u_h2[u]`` (U,); the peers' planned cells ``peer_cells`` (P, N,
+    2) int and headings ``peer_h`` (P, N), ``side`` (P,) their same-cell tie-break. Returns
+    ``(iu, penalty)``: the combos whose state feels a force (a peer within ``range_m`` that
+    passes eqs. 30-31's conditions) and their ``J_c2 - exp(gamma0 |F|)`` (the other combos'
+    are 0). A pair's terms depend on its cell offset alone, and are read from ``pairs``
+    (:func:`pair_table` of these parameters, built here if not given). The same values, to
+    the bit, as :func:`competition_forces` on the positions ``cells * cell_m`` followed by
+    ``competition_penalty`` (which also gives the zeros) wherever those products are exact
+    (an integer ``cell_m``); otherwise the offsets' own products. Its exponentials are
+    numba's (libm's); they gave numpy's bits on every value tried here, and the test against
+    the numpy form checks it."""
+    if pairs is None:
+        pairs = pair_table(cell_m, range_m, decay_per_m, k, k_coll, cos_sector, units)
+    half, covers, inside, act, mv = pairs
     return _competition_penalties(
         int(ix), int(iy), s_dx, s_dy, s_n, s_h, float(cell_m),
-        np.ascontiguousarray(peer_xy, dtype=np.float64),
+        np.ascontiguousarray(peer_cells, dtype=np.int64),
         np.ascontiguousarray(peer_h, dtype=np.int64),
         np.ascontiguousarray(side, dtype=np.float64), units, range_m, cos_sector,
-        heading_deg, -decay_per_m, k, k_coll, u_to_s, u_h2, gamma0)
+        heading_deg, -decay_per_m, k, k_coll, u_to_s, u_h2, gamma0, int(half), bool(covers),
+        inside, act, mv)
+
+
+@numba.njit(cache=True)
+def _peer_decision(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArray[np.int64],
+                   tracks: NDArray[np.int64], rows: NDArray[np.int64], uav: int, k: int,
+                   nx: int, ny: int, x0: int, y0: int, info: NDArray[np.float64],
+                   coop: NDArray[np.float64], coop_rep: NDArray[np.float64], ix: int, iy: int,
+                   idx: NDArray[np.int64],
+                   # the statics (PeerStatics.packed)
+                   offs: NDArray[np.int64], cell_m: float, n_h: int, apf_range_m: float,
+                   locality: bool, clear_cells: float, w_comp: float,
+                   s_dx: NDArray[np.int64], s_dy: NDArray[np.int64], s_n: NDArray[np.int64],
+                   s_h: NDArray[np.int64], units: NDArray[np.float64], cos_sector: float,
+                   heading_deg: float, neg_decay: float, k_apf: float, k_coll: float,
+                   u_to_s: NDArray[np.int64], u_h2: NDArray[np.int64], gamma0: float,
+                   half: int, covers: bool, inside_t: NDArray[np.bool_],
+                   act_t: NDArray[np.bool_], mv_t: NDArray[np.float64],
+                   leg_table: NDArray[np.bool_], r: int, r_near: int, ptr: NDArray[np.int64],
+                   order: NDArray[np.int64], reach: NDArray[np.int64], big: int,
+                   l_h2: NDArray[np.int64], dirs: NDArray[np.int64], u_n: NDArray[np.int64],
+                   u_to_l: NDArray[np.int64], n_legs: int, penalty: float,
+                   lptr: NDArray[np.int64], lorder: NDArray[np.int64], ext: int,
+                   comp_idx: NDArray[np.int64], win_fc: NDArray[np.int64],
+                   d: NDArray[np.float64]) -> tuple[int, float]:  # pragma: no cover - compiled
+    info_p, coop_new, _center, peer_cells, peer_h, side, q = _peer_context(
+        ids, steps, lens, tracks, rows, uav, k, nx, ny, x0, y0, offs, info, coop, coop_rep,
+        ix, iy, cell_m, n_h, apf_range_m, locality, clear_cells)
+    # the planner's one-cell step values: coop_rep, or info + coop_new (its gain2)
+    w = info.shape[0]
+    gain = np.empty(2 * w * w)
+    for a in range(w):
+        for b in range(w):
+            gain[a * w + b] = coop_rep[a, b]
+            gain[w * w + a * w + b] = info_p[a, b] + coop_new[a, b]
+    with_comp = peer_cells.shape[0] > 0 and w_comp != 0.0
+    if with_comp:
+        iu, pen = _competition_penalties(ix, iy, s_dx, s_dy, s_n, s_h, cell_m, peer_cells,
+                                         peer_h, side, units, apf_range_m, cos_sector,
+                                         heading_deg, neg_decay, k_apf, k_coll, u_to_s, u_h2,
+                                         gamma0, half, covers, inside_t, act_t, mv_t)
+    else:
+        iu, pen = np.zeros(0, dtype=np.int64), np.zeros(0)
+    v = np.empty((idx.shape[0], n_h))
+    return _add_peer_terms(v, idx, comp_idx, with_comp, iu, pen, w_comp, q, leg_table, r,
+                           r_near, ix, iy, ptr, order, reach, big, l_h2, dirs, u_n, u_to_l,
+                           n_legs, penalty, True, gain, win_fc, True, d, lptr, lorder, ext)
+
+
+class PeerStatics:
+    """What a decision with near peers reads besides the peers' plans and the window, fixed
+    per configuration, cell size, horizon and start heading, for :func:`peer_decision`,
+    checked and packed once:
+
+    * ``offs`` (F, 2) the footprint's cell offsets (F = 1, the centre), ``cell_m``, the
+      horizon ``n_h``, ``apf_range_m`` and ``locality`` as :func:`peer_context` takes them;
+    * the competition's weight ``w_comp`` (``lambda_3 (1 - alpha)``; 0: no competition
+      term) and its parameters as :func:`competition_penalties` takes them (``cos_sector``,
+      ``heading_deg``, ``decay_per_m``, ``k``, ``k_coll``, ``gamma0``), with its
+      :func:`pair_table` ``pairs``;
+    * the separation's clearance ``clear_cells`` and, where it is positive (else None), its
+      conflict table ``legs = (table, r, r_near)``
+      (:meth:`autonomy.core.separation.PeerLegs.table`), :func:`leg_csr` ``csr`` and
+      :func:`conflict_lists` ``lists``; ``n_legs`` and ``penalty`` as :func:`add_peer_terms`
+      takes them;
+    * ``seq = (s_dx, s_dy, s_n, s_h, u_to_s, u_h2, l_h2, u_n, u_to_l, comp_idx, win_fc)``:
+      the sequence table's states, combos, legs, steps and one-cell ids (the planner's
+      ``_Tables``); ``units`` (8, 2) and ``dirs`` (8, 2) the headings' unit vectors and
+      moves; ``discounts`` (N,) eq. 38's weights."""
+
+    __slots__ = ("packed",)
+
+    def __init__(self, *, offs: NDArray[np.int64], cell_m: float, n_h: int,
+                 apf_range_m: float, locality: bool, w_comp: float, cos_sector: float,
+                 heading_deg: float, decay_per_m: float, k: float, k_coll: float,
+                 gamma0: float, pairs: PairTable, clear_cells: float,
+                 legs: tuple[NDArray[np.bool_], int, int] | None,
+                 csr: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], int]
+                 | None,
+                 lists: tuple[NDArray[np.int64], NDArray[np.int64], int] | None,
+                 n_legs: int, penalty: float, seq: tuple[NDArray[np.int64], ...],
+                 units: NDArray[np.float64], dirs: NDArray[np.int64],
+                 discounts: NDArray[np.float64]) -> None:
+        i64, f64 = np.int64, np.float64
+
+        def fixed(a: NDArray, dtype: type) -> NDArray:  # one compiled form: C order, read-only
+            out: NDArray = np.ascontiguousarray(a, dtype=dtype).view()
+            out.setflags(write=False)
+            return out
+
+        s_dx, s_dy, s_n, s_h, u_to_s, u_h2, l_h2, u_n, u_to_l, comp_idx, win_fc = (
+            fixed(a, i64) for a in seq)
+        if offs.shape != (1, 2) or win_fc.shape != comp_idx.shape \
+                or discounts.shape != (comp_idx.shape[1],) or comp_idx.shape[1] != n_h:
+            raise ValueError(f"PeerStatics: needs a one-cell footprint (offs {offs.shape}) "
+                             f"and sequence tables of N = {n_h} steps with N discounts; got "
+                             f"{comp_idx.shape}, {win_fc.shape}, {discounts.shape}")
+        half, covers, inside, act, mv = pairs
+        if legs is None or csr is None or lists is None or not clear_cells > 0:
+            leg_table, r, r_near = _NO_TABLE, 0, 0
+            ptr, order, reach, big = _NO_CSR
+            lptr, lorder, ext = _NO_LISTS
+            clear_cells = 0.0
+        else:
+            leg_table, r, r_near = legs
+            ptr, order, reach, big = csr
+            lptr, lorder, ext = lists
+        self.packed = (
+            fixed(offs, i64), float(cell_m), int(n_h), float(apf_range_m), bool(locality),
+            float(clear_cells), float(w_comp), s_dx, s_dy, s_n, s_h, fixed(units, f64),
+            float(cos_sector), float(heading_deg), -float(decay_per_m), float(k),
+            float(k_coll), u_to_s, u_h2, float(gamma0), int(half), bool(covers),
+            fixed(inside, np.bool_), fixed(act, np.bool_), fixed(mv, f64),
+            fixed(leg_table, np.bool_), int(r), int(r_near), fixed(ptr, i64),
+            fixed(order, i64), fixed(reach, i64), int(big), l_h2, fixed(dirs, i64), u_n,
+            u_to_l, int(n_legs), float(penalty), fixed(lptr, i64), fixed(lorder, i64),
+            int(ext), comp_idx, win_fc, fixed(discounts, f64))
+
+
+def peer_decision(table: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                               NDArray[np.int64]],
+                  rows: NDArray[np.int64], uav: int, k: int, shape: tuple[int, int], x0: int,
+                  y0: int, info: NDArray[np.float64], coop: NDArray[np.float64],
+                  coop_rep: NDArray[np.float64], at: tuple[int, int], idx: NDArray[np.int64],
+                  statics: PeerStatics) -> tuple[int, float]:
+    """A one-cell-footprint decision with near peers in one compiled call, for the
+    planner's exhaustive search without a terminal value: :func:`peer_context` from the peer
+    table ``table = (ids, steps, lens, tracks)``'s ``rows`` (int64, C order, as the
+    planner's ``PeerTable`` keeps them; the other arguments as there, ``info``, ``coop``,
+    ``coop_rep`` (w, w) float64), the step values ``coop_rep`` or ``info + coop_new`` of
+    its gain maps, the competition's penalties on the states (:func:`competition_penalties`,
+    if any peer feels it and the weight is not 0) and the separation's conflicts, added to
+    the sequences' steps read from those values and the best sequence of ``idx`` (int64)
+    chosen (:func:`add_peer_terms` with ``fill`` and ``discounts``), the rest from
+    ``statics``. ``(b, value)``: the row of ``idx`` and its discounted sum, those of the
+    three calls in turn (the same bits; the test runs both)."""
+    if idx.shape[0] == 0:
+        raise ValueError("peer_decision: no sequence to choose from")
+    ids, steps, lens, tracks = table
+    b, best = _peer_decision(ids, steps, lens, tracks, rows, uav, k, shape[0], shape[1], x0,
+                             y0, info, coop, coop_rep, at[0], at[1], idx, *statics.packed)
+    return int(b), float(best)
 
 
 @numba.njit(cache=True)

@@ -403,8 +403,10 @@ class _Context:
     near peers' planned states for the competition and separation terms."""
 
     def __init__(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan],
-                 cfg: SearchConfig, n_h: int, viable: NDArray[np.bool_]) -> None:
+                 cfg: SearchConfig, n_h: int, viable: NDArray[np.bool_],
+                 fuse: bool = False) -> None:
         self.cfg = cfg
+        self.uav = int(uav)
         self.shape = cim.shape
         nx, ny = cim.shape
         self.cell_m = cim.cell_m
@@ -438,9 +440,15 @@ class _Context:
         self.coop_rep = coop_rep.ravel()
         self.coop = coop.ravel()
         self.peer_legs: PeerLegs | None = None
-        self.peer_xy = np.zeros((0, n_h, 2))
+        self.peer_cells = np.zeros((0, n_h, 2), dtype=np.int64)
         self.peer_h = np.zeros((0, n_h), dtype=np.int64)
         self.peer_side = np.zeros((0, 1))
+        # with a one-cell footprint and no terminal value, the exhaustive search does the
+        # near peers' set-up in its compiled call (kernels.peer_decision): kept for it here
+        self.fused: tuple | None = None
+        if self.n_peers and fuse and self.terminal is None and r == 0:
+            self.fused = (table, rows, cim.step, cim.shape, info, coop, coop_rep)
+            return
         if self.n_peers:
             self._peers(cim, uav, state, table, rows, n_h, info, coop, coop_rep)
         else:
@@ -466,7 +474,7 @@ class _Context:
         right); and the separation's legs (:meth:`PeerLegs.of_cells`'s choice)."""
         cfg = self.cfg
         clear = (cfg.min_separation_m + cfg.separation_margin_m) / cim.cell_m
-        info_p, coop_new, claimed_center, self.peer_xy, self.peer_h, side, q = \
+        info_p, coop_new, claimed_center, self.peer_cells, self.peer_h, side, q = \
             kernels.peer_context(table.ids, table.steps, table.lens, table.tracks, rows, uav,
                                  cim.step, self.shape, self.x0, self.y0, self.offs, info, coop,
                                  coop_rep, (state.ix, state.iy), cim.cell_m, n_h,
@@ -490,18 +498,21 @@ class _Context:
         unique state and valued per combo's move) and the weight ``w``; the term is ``w
         pen`` there and 0 at the other combos (:meth:`comp_value`'s values)."""
         cfg = self.cfg
+        cos_sector, heading_deg = competition_limits(cfg)
         iu, pen = kernels.competition_penalties(
-            st.ix, st.iy, t.s_dx, t.s_dy, t.s_n, t.s_h, self.cell_m, self.peer_xy,
+            st.ix, st.iy, t.s_dx, t.s_dy, t.s_n, t.s_h, self.cell_m, self.peer_cells,
             self.peer_h, self.peer_side[:, 0], UNIT_DIRS, cfg.apf_range_m,
-            cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k, cfg.apf_k_collision,
-            t.u_to_s, t.u_h2, cfg.apf_gamma0)
+            cfg.apf_decay_per_m, cos_sector, heading_deg, cfg.apf_k, cfg.apf_k_collision,
+            t.u_to_s, t.u_h2, cfg.apf_gamma0,
+            _pair_table(self.cell_m, cfg.apf_range_m, cfg.apf_decay_per_m, cfg.apf_k,
+                        cfg.apf_k_collision, cos_sector))
         return iu, pen, self.w_comp
 
     def comp_value(self, n: NDArray, x: NDArray, y: NDArray, h: NDArray, h2: NDArray) -> NDArray:
         """``lambda_3 (1-alpha) J_c2`` for moves to heading ``h2`` from states (x, y, h) at
         depths ``n`` (all arrays (C,))."""
         out = np.zeros(x.shape)
-        if self.peer_xy.shape[0] == 0 or self.w_comp == 0.0:
+        if self.peer_cells.shape[0] == 0 or self.w_comp == 0.0:
             return out
         pos = np.stack([x, y], axis=-1).astype(np.float64) * self.cell_m
         _near, i, force = self._near_forces(pos, n, h)
@@ -518,9 +529,9 @@ class _Context:
         others' forces are all 0)."""
         cfg = self.cfg
         return kernels.competition_forces(
-            pos, n, h, self.peer_xy, self.peer_h, self.peer_side[:, 0], UNIT_DIRS,
-            cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
-            cfg.apf_k_collision)
+            pos, n, h, self.peer_cells.astype(np.float64) * self.cell_m, self.peer_h,
+            self.peer_side[:, 0], UNIT_DIRS, cfg.apf_range_m, cfg.apf_decay_per_m,
+            *competition_limits(cfg), cfg.apf_k, cfg.apf_k_collision)
 
 
 def warm_up(shape: tuple[int, int], cfg: SearchConfig, *, horizon: int | None = None) -> None:
@@ -570,8 +581,9 @@ def plan(
     viable = grid.viable_states(cim.shape, mask)
     if not viable[ix0, iy0, h0]:
         return transit_plan(cim, uav, st, n_h)
-    ctx = _Context(cim, uav, st, peers, cfg, n_h, viable)
-    if n_h <= cfg.exhaustive_max_horizon:
+    exhaustive = n_h <= cfg.exhaustive_max_horizon
+    ctx = _Context(cim, uav, st, peers, cfg, n_h, viable, fuse=exhaustive)
+    if exhaustive:
         moves, cx, cy, heads, value = _exhaustive(ctx, st, n_h, viable)
     else:
         moves, cx, cy, heads, value = _beam(ctx, st, n_h, viable, int(cfg.beam_width))
@@ -626,6 +638,14 @@ def _conflict_lists(n_h: int, h0: int, radius: int, n_legs: int,
                                   _leg_csr(n_h, h0, radius, n_legs), n_legs)
 
 
+@lru_cache(maxsize=16)
+def _pair_table(cell_m: float, range_m: float, decay_per_m: float, k: float, k_coll: float,
+                cos_sector: float) -> kernels.PairTable:
+    """The competition's pair terms by cell offset
+    (:func:`autonomy.core.kernels.pair_table`), built once per set of parameters."""
+    return kernels.pair_table(cell_m, range_m, decay_per_m, k, k_coll, cos_sector, UNIT_DIRS)
+
+
 @lru_cache(maxsize=64)
 def _all_rows(n: int) -> NDArray[np.int64]:
     """``arange(n)``, read-only (every sequence of a table)."""
@@ -651,7 +671,10 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     idx = _all_rows(t.win_v.shape[0]) if found is None else found
     if idx.size == 0:  # cannot happen from a viable state; kept as a guard
         raise PlanningError("no admissible sequence")
-    comp = ctx.comp_on_states(t, st) if ctx.peer_xy.shape[0] and ctx.w_comp != 0.0 else None
+    if ctx.fused is not None:  # near peers, a one-cell footprint: one compiled call
+        b, value = _peer_decision(ctx, t, st, n_h, idx)
+        return _sequence(t, st, int(idx[b]), value)
+    comp = ctx.comp_on_states(t, st) if ctx.peer_cells.shape[0] and ctx.w_comp != 0.0 else None
     legs = ctx.peer_legs
     fill = None
     d = _discounts(ctx.cfg.discount, n_h)
@@ -696,6 +719,68 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     score = score + ctx.cfg.discount**n_h * ctx.terminal[t.win_c[idx, -1]]
     b = int(np.argmax(score))
     return _sequence(t, st, int(idx[b]), float(score[b]))
+
+
+def _peer_decision(ctx: _Context, t: _Tables, st: UavState, n_h: int,
+                   idx: NDArray[np.int64]) -> tuple[int, float]:
+    """The best of the sequences ``idx`` with the near peers' terms
+    (:func:`autonomy.core.kernels.peer_decision`: the same set-up, terms and choice as
+    :meth:`_Context._peers` and the general path of :func:`_exhaustive`, in one call)."""
+    assert ctx.fused is not None
+    table, rows, k, shape, info, coop, coop_rep = ctx.fused
+    return kernels.peer_decision(
+        (table.ids, table.steps, table.lens, table.tracks), rows, ctx.uav, k, shape, ctx.x0,
+        ctx.y0, info, coop, coop_rep, (st.ix, st.iy), idx,
+        _peer_statics(ctx.cfg, ctx.cell_m, n_h, st.heading))
+
+
+# _peer_statics's entries by (id(cfg), cell_m, n_h, h0), each with its cfg: a decision
+# finds its own by the configuration object it holds, without hashing the configuration's
+# fields (an entry whose cfg is another object of the same id is rebuilt)
+_STATICS: dict[tuple[int, float, int, int], tuple[SearchConfig, kernels.PeerStatics]] = {}
+
+
+def _peer_statics(cfg: SearchConfig, cell_m: float, n_h: int, h0: int) -> kernels.PeerStatics:
+    """:class:`autonomy.core.kernels.PeerStatics` of a configuration, cell size, horizon
+    and start heading, built once per configuration object."""
+    key = (id(cfg), cell_m, n_h, h0)
+    got = _STATICS.get(key)
+    if got is not None and got[0] is cfg:
+        return got[1]
+    if len(_STATICS) >= 256:
+        _STATICS.clear()
+    out = _build_peer_statics(cfg, cell_m, n_h, h0)
+    _STATICS[key] = (cfg, out)
+    return out
+
+
+def _build_peer_statics(cfg: SearchConfig, cell_m: float, n_h: int,
+                        h0: int) -> kernels.PeerStatics:
+    cos_sector, heading_deg = competition_limits(cfg)
+    clear = (cfg.min_separation_m + cfg.separation_margin_m) / cell_m
+    radius = cfg.footprint_radius_cells
+    n_legs = int(cfg.separation_legs)
+    legs = csr = lists = None
+    if clear > 0:
+        legs = PeerLegs.tables_of(clear)
+        csr = _leg_csr(n_h, h0, radius, n_legs)
+        lists = _conflict_lists(n_h, h0, radius, n_legs, clear)
+    t = _tables(n_h, h0, radius)
+    if t.win_fc is None:
+        raise PlanningError(f"the near peers' one-call decision needs a one-cell footprint; "
+                            f"footprint_radius_cells is {radius}")
+    return kernels.PeerStatics(
+        offs=_footprint_offsets(radius), cell_m=cell_m, n_h=n_h, apf_range_m=cfg.apf_range_m,
+        locality=cfg.peer_locality, w_comp=cfg.lambda_apf, cos_sector=cos_sector,
+        heading_deg=heading_deg, decay_per_m=cfg.apf_decay_per_m, k=cfg.apf_k,
+        k_coll=cfg.apf_k_collision, gamma0=cfg.apf_gamma0,
+        pairs=_pair_table(cell_m, cfg.apf_range_m, cfg.apf_decay_per_m, cfg.apf_k,
+                          cfg.apf_k_collision, cos_sector),
+        clear_cells=clear, legs=legs, csr=csr, lists=lists, n_legs=n_legs,
+        penalty=SEPARATION_PENALTY,
+        seq=(t.s_dx, t.s_dy, t.s_n, t.s_h, t.u_to_s, t.u_h2, t.l_h2, t.u_n, t.u_to_l,
+             t.comp_idx, t.win_fc),
+        units=UNIT_DIRS, dirs=grid.DIRS, discounts=_discounts(cfg.discount, n_h))
 
 
 def _sequence(t: _Tables, st: UavState, i: int, value: float) -> tuple:

@@ -26,4 +26,5 @@ def test_every_loop_is_built_with_or_without_the_helper(
     assert took is None
     names = {f.py_func.__name__ for f in _dispatchers()}
     assert {"_separable_reflect", "fold_looked_cells", "_peer_context",
-            "_competition_penalties", "move_segments", "footprint_looks"} <= names, names
+            "_competition_penalties", "_peer_decision", "move_segments",
+            "footprint_looks"} <= names, names

@@ -361,49 +361,64 @@ def test_claimed_cells_mark_what_the_numpy_form_marks() -> None:
 def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> None:
     """The planner's fused call against what it replaced: :func:`competition_forces` on the
     unique states, scattered to the combos, then ``costs.competition_penalty``. The fused
-    call leaves out the combos whose state feels no force: their reference penalty is 0."""
+    call leaves out the combos whose state feels no force: their reference penalty is 0. Its
+    pair terms come from a table by cell offset: one that covers the range, one cut short
+    (the farther pairs computed as met), and cells small against the range."""
     from autonomy.core.costs import UNIT_DIRS, competition_limits, competition_penalty
-    from autonomy.core.kernels import competition_forces, competition_penalties
+    from autonomy.core.kernels import competition_forces, competition_penalties, pair_table
     from protocol.search import SearchConfig
 
     cfg = SearchConfig()
     rng = np.random.default_rng(12)
-    cell = 1000.0
     n_h = 6
-    checked = left_out = 0
-    for n_peers in (1, 3, 8):
-        for _ in range(4):
-            s = 300
-            s_dx, s_dy = rng.integers(-6, 7, s), rng.integers(-6, 7, s)
-            s_n, s_h = rng.integers(0, n_h, s), rng.integers(0, 8, s)
-            u = 900
-            u_to_s, u_h2 = rng.integers(0, s, u), rng.integers(0, 8, u)
-            ix, iy = int(rng.integers(20, 30)), int(rng.integers(20, 30))
-            peer_xy = (rng.integers(-5, 6, size=(n_peers, n_h, 2)) + [ix, iy]).astype(float) \
-                * cell
-            peer_h = rng.integers(0, 8, size=(n_peers, n_h))
-            side = np.where(rng.random(n_peers) < 0.5, 1.0, -1.0)
-            args = (cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
-                    cfg.apf_k_collision)
-            iu, pen = competition_penalties(ix, iy, s_dx, s_dy, s_n, s_h, cell, peer_xy,
-                                            peer_h, side, UNIT_DIRS, *args, u_to_s, u_h2,
-                                            cfg.apf_gamma0)
-            pos = np.stack([ix + s_dx, iy + s_dy], axis=-1).astype(np.float64) * cell
-            near, i, f = competition_forces(pos, s_n, s_h, peer_xy, peer_h, side, UNIT_DIRS,
-                                            *args)
-            force = np.zeros((s, 2))
-            force[i] = f
-            ref_iu = np.flatnonzero(near[u_to_s])
-            ref = competition_penalty(force[u_to_s[ref_iu]], u_h2[ref_iu], cfg)
-            full = np.zeros(u)
-            full[iu] = pen
-            full_ref = np.zeros(u)
-            full_ref[ref_iu] = ref
-            assert np.array_equal(full, full_ref), float(np.abs(full - full_ref).max())
-            assert set(iu.tolist()) <= set(ref_iu.tolist())
-            checked += int(np.count_nonzero(ref))
-            left_out += int(ref_iu.size - iu.size)
-    assert checked > 0 and left_out > 0  # the draws feel forces, and some states none
+    args = (cfg.apf_range_m, cfg.apf_decay_per_m, *competition_limits(cfg), cfg.apf_k,
+            cfg.apf_k_collision)
+    for cell, max_half in ((1000.0, None), (1000.0, 2), (140.0, None), (50.0, None)):
+        checked = left_out = 0
+        pairs = None if max_half is None else pair_table(cell, *args[:2], *args[4:], args[2],
+                                                         UNIT_DIRS, max_half)
+        assert pairs is None or not pairs[1]
+        for n_peers in (1, 3, 8):
+            for _ in range(4):
+                s = 300
+                s_dx, s_dy = rng.integers(-6, 7, s), rng.integers(-6, 7, s)
+                s_n, s_h = rng.integers(0, n_h, s), rng.integers(0, 8, s)
+                u = 900
+                u_to_s, u_h2 = rng.integers(0, s, u), rng.integers(0, 8, u)
+                ix, iy = int(rng.integers(20, 30)), int(rng.integers(20, 30))
+                peer_cells = rng.integers(-5, 6, size=(n_peers, n_h, 2)) + [ix, iy]
+                peer_xy = peer_cells.astype(float) * cell
+                peer_h = rng.integers(0, 8, size=(n_peers, n_h))
+                side = np.where(rng.random(n_peers) < 0.5, 1.0, -1.0)
+                iu, pen = competition_penalties(ix, iy, s_dx, s_dy, s_n, s_h, cell, peer_cells,
+                                                peer_h, side, UNIT_DIRS, *args, u_to_s, u_h2,
+                                                cfg.apf_gamma0, pairs)
+                pos = np.stack([ix + s_dx, iy + s_dy], axis=-1).astype(np.float64) * cell
+                near, i, f = competition_forces(pos, s_n, s_h, peer_xy, peer_h, side,
+                                                UNIT_DIRS, *args)
+                force = np.zeros((s, 2))
+                force[i] = f
+                ref_iu = np.flatnonzero(near[u_to_s])
+                ref = competition_penalty(force[u_to_s[ref_iu]], u_h2[ref_iu], cfg)
+                full = np.zeros(u)
+                full[iu] = pen
+                full_ref = np.zeros(u)
+                full_ref[ref_iu] = ref
+                assert np.array_equal(full, full_ref), float(np.abs(full - full_ref).max())
+                assert set(iu.tolist()) <= set(ref_iu.tolist())
+                checked += int(np.count_nonzero(ref))
+                left_out += int(ref_iu.size - iu.size)
+        assert checked > 0  # the draws feel forces
+        assert left_out > 0 or cell < 1000.0  # and some states none (all are near on small cells)
+
+
+def test_pair_table_refuses_bad_parameters() -> None:
+    from autonomy.core.costs import UNIT_DIRS
+    from autonomy.core.kernels import pair_table
+
+    for bad in ((0.0, 5000.0, 0), (1000.0, -1.0, 0), (1000.0, 5000.0, -1)):
+        with pytest.raises(ValueError, match="pair_table"):
+            pair_table(bad[0], bad[1], 1e-4, 1.0, 2.0, 0.5, UNIT_DIRS, bad[2])
 
 
 def test_add_peer_terms_is_the_planners_numpy_form() -> None:
@@ -569,7 +584,8 @@ def test_peer_context_is_the_planners_numpy_forms(locality: bool) -> None:
             assert np.array_equal(got[0], np.where(seen, 0.0, info))
             assert np.array_equal(got[1], np.where(center, coop_rep, coop))
             assert np.array_equal(got[2], center)
-            assert np.array_equal(got[3], pxy[feels])
+            assert np.array_equal(got[3], st[feels, 1:n_h + 1, :2])
+            assert got[3].dtype == np.int64
             assert np.array_equal(got[4], st[feels, 1:n_h + 1, 2])
             assert np.array_equal(got[5], np.where(me < uavs, 1.0, -1.0))
             assert np.array_equal(got[6], st[keep, :, :2])
