@@ -921,7 +921,7 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                     u_to_l: NDArray[np.int64], legs: int, penalty: float,
                     fill: bool, gain: NDArray[np.float64], win: NDArray[np.int64],
                     want_best: bool, d: NDArray[np.float64], lptr: NDArray[np.int64],
-                    lorder: NDArray[np.int64], ext: int
+                    lorder: NDArray[np.int64], ext: int, tree: bool
                     ) -> tuple[int, float]:  # pragma: no cover - compiled
     n_r, n_h = v.shape
     n_u = u_n.shape[0]
@@ -945,6 +945,8 @@ def _add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
     # with fill, each step's value is first read from the gains (the planner's gather)
     if not (fill or with_comp or hit):
         return _best_sequence(v, d) if want_best else (-1, 0.0)
+    if tree:  # the best from the prefixes' shared sums (v is left as it is)
+        return _prefix_best(gain, win, comp_idx, with_comp, comp_u, hit, pen_u, idx, d)
     # and with want_best, each sequence's discounted sum as _best_sequence adds it
     b, best = -1, 0.0
     for a in range(n_r):
@@ -1039,7 +1041,7 @@ def add_peer_terms(v: NDArray[np.float64], idx: NDArray[np.int64],
                               fill is not None, *(fill if fill is not None else _NO_FILL),
                               discounts is not None,
                               _NO_DISCOUNTS if discounts is None else discounts, lptr,
-                              lorder, int(ext))
+                              lorder, int(ext), False)
     return None if discounts is None else (int(b), float(best))
 
 
@@ -1304,8 +1306,50 @@ def best_sequence(v: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[int, 
 
 
 @numba.njit(cache=True)
+def _prefix_best(gain: NDArray[np.float64], win: NDArray[np.int64], comp_idx: NDArray[np.int64],
+                 with_comp: bool, comp_u: NDArray[np.float64], hit: bool,
+                 pen_u: NDArray[np.float64], idx: NDArray[np.int64], d: NDArray[np.float64]
+                 ) -> tuple[int, float]:  # pragma: no cover - compiled
+    """The best of the sequences ``idx`` whose step values are ``gain[win[s, n]]`` (``+
+    comp_u[comp_idx[s, n]]`` with ``with_comp``, ``- pen_u[..]`` with ``hit``) when ``win``
+    and ``comp_idx`` (S, N) are a prefix table: all S = 3^N sequences in the order of their
+    moves (the last varies fastest), step n's ids set by the first n + 1 moves (the
+    planner's sequence tables). The discounted sum of each prefix of n + 1 moves (block ``j``
+    of 3^(N-1-n) rows, read at its first row ``j 3^(N-1-n)``) is then added once and shared
+    by its rows: 3 + 9 + .. + 3^N steps instead of N 3^N, each sum by the same operations
+    in the same order as the row-by-row pass (``0.0 + d[0] x``, then ``+ d[n] x``), so the
+    same bits, and the first of the best in ``idx``'s order. ``(b, value)``, ``b`` indexing
+    ``idx``."""
+    n_s, n_h = win.shape
+    prev = np.zeros(1)
+    block = n_s
+    width = 1
+    for n in range(n_h):
+        block //= 3
+        width *= 3
+        cur = np.empty(width)
+        for j in range(width):
+            s = j * block
+            x = gain[win[s, n]]
+            if with_comp:
+                x = x + comp_u[comp_idx[s, n]]
+            if hit:
+                x = x - pen_u[comp_idx[s, n]]
+            cur[j] = 0.0 + d[0] * x if n == 0 else prev[j // 3] + d[n] * x
+        prev = cur
+    b, best = -1, 0.0
+    for a in range(idx.shape[0]):
+        val = prev[idx[a]]
+        if a == 0 or val > best:
+            b, best = a, val
+    return b, best
+
+
+@numba.njit(cache=True)
 def _best_gathered(gain: NDArray[np.float64], fc: NDArray[np.int64], rows: NDArray[np.int64],
-                   d: NDArray[np.float64]) -> tuple[int, float]:  # pragma: no cover
+                   d: NDArray[np.float64], tree: bool) -> tuple[int, float]:  # pragma: no cover
+    if tree:
+        return _prefix_best(gain, fc, fc, False, gain, False, gain, rows, d)
     n_h = fc.shape[1]
     b, best = 0, 0.0
     for i in range(rows.shape[0]):
@@ -1319,14 +1363,18 @@ def _best_gathered(gain: NDArray[np.float64], fc: NDArray[np.int64], rows: NDArr
 
 
 def best_gathered(gain: NDArray[np.float64], fc: NDArray[np.int64], rows: NDArray[np.int64],
-                  d: NDArray[np.float64]) -> tuple[int, float]:
+                  d: NDArray[np.float64], tree: bool = False) -> tuple[int, float]:
     """:func:`best_sequence` of ``v = gain[fc[rows]]`` without making ``v``: ``gain`` (G,)
     the step values, ``fc`` (S, N) each sequence's value ids, ``rows`` (R,) the sequences to
-    weigh (R >= 1). ``b`` indexes ``rows``."""
-    b, best = _best_gathered(np.ascontiguousarray(gain, dtype=np.float64),
-                             np.ascontiguousarray(fc, dtype=np.int64),
+    weigh (R >= 1). ``b`` indexes ``rows``. ``tree``: ``fc`` is a prefix table of all 3^N
+    sequences (the planner's; :func:`_prefix_best`), whose prefixes' sums are shared (the
+    same result)."""
+    fc = np.ascontiguousarray(fc, dtype=np.int64)
+    if tree and fc.shape[0] != 3 ** fc.shape[1]:
+        raise ValueError(f"best_gathered: a prefix table has 3^N rows; got {fc.shape}")
+    b, best = _best_gathered(np.ascontiguousarray(gain, dtype=np.float64), fc,
                              np.ascontiguousarray(rows, dtype=np.int64),
-                             np.ascontiguousarray(d, dtype=np.float64))
+                             np.ascontiguousarray(d, dtype=np.float64), bool(tree))
     return int(b), float(best)
 
 
@@ -1427,7 +1475,7 @@ def _warm_peers() -> None:
         locality=True, w_comp=1.0, cos_sector=0.5, heading_deg=45.0, decay_per_m=0.1, k=1.0,
         k_coll=2.0, gamma0=0.5, pairs=pair_table(1.0, 1.0, 0.1, 1.0, 2.0, 0.5, units),
         clear_cells=0.0, legs=None, csr=None, lists=None, n_legs=1, penalty=1e6,
-        seq=(ro1,) * 9 + (ro(np.zeros((1, 1), dtype=np.int64)),) * 2, units=units,
+        seq=(ro1,) * 9 + (ro(np.zeros((3, 1), dtype=np.int64)),) * 2, units=units,
         dirs=np.zeros((8, 2), dtype=np.int64), discounts=ro(np.ones(1)))
     for rows in (z1, ro1):
         peer_decision(table, z1.copy(), 1, 0, (2, 2), 0, 0, z2, z2.copy(), z2.copy(), (0, 0),
@@ -1921,7 +1969,8 @@ def _peer_decision(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArr
     v = np.empty((idx.shape[0], n_h))
     return _add_peer_terms(v, idx, comp_idx, with_comp, iu, pen, w_comp, q, leg_table, r,
                            r_near, ix, iy, ptr, order, reach, big, l_h2, dirs, u_n, u_to_l,
-                           n_legs, penalty, True, gain, win_fc, True, d, lptr, lorder, ext)
+                           n_legs, penalty, True, gain, win_fc, True, d, lptr, lorder, ext,
+                           True)
 
 
 class PeerStatics:
@@ -1968,10 +2017,11 @@ class PeerStatics:
         s_dx, s_dy, s_n, s_h, u_to_s, u_h2, l_h2, u_n, u_to_l, comp_idx, win_fc = (
             fixed(a, i64) for a in seq)
         if offs.shape != (1, 2) or win_fc.shape != comp_idx.shape \
-                or discounts.shape != (comp_idx.shape[1],) or comp_idx.shape[1] != n_h:
+                or comp_idx.shape != (3**n_h, n_h) or discounts.shape != (n_h,):
             raise ValueError(f"PeerStatics: needs a one-cell footprint (offs {offs.shape}) "
-                             f"and sequence tables of N = {n_h} steps with N discounts; got "
-                             f"{comp_idx.shape}, {win_fc.shape}, {discounts.shape}")
+                             f"and prefix tables of all 3^N sequences of N = {n_h} steps "
+                             f"with N discounts; got {comp_idx.shape}, {win_fc.shape}, "
+                             f"{discounts.shape}")
         half, covers, inside, act, mv = pairs
         if legs is None or csr is None or lists is None or not clear_cells > 0:
             leg_table, r, r_near = _NO_TABLE, 0, 0

@@ -681,7 +681,7 @@ def _exhaustive(ctx: _Context, st: UavState, n_h: int, viable: NDArray) -> tuple
     if t.win_fc is not None:  # one-cell footprint: info and pheromone in one look-up
         if comp is None and legs is None:
             if ctx.terminal is None:  # the best sequence straight from the look-up
-                b, value = kernels.best_gathered(ctx.gain2, t.win_fc, idx, d)
+                b, value = kernels.best_gathered(ctx.gain2, t.win_fc, idx, d, tree=True)
                 return _sequence(t, st, int(idx[b]), value)
             v = ctx.gain2[t.win_fc if every else t.win_fc[idx]]
         else:  # read in the peer terms' pass

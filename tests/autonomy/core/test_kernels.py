@@ -133,6 +133,46 @@ def test_best_sequence_is_the_depth_ordered_sum_and_first_maximum() -> None:
         assert best_gathered(gain, fc, rows, d) == (int(np.argmax(sg)), float(sg.max()))
 
 
+def test_prefix_tables_share_their_prefixes_sums_to_the_bit() -> None:
+    """On a prefix table (each step's id set by the moves so far, all 3^N sequences in move
+    order: the planner's, and random ones built so), the prefixes' shared sums give the
+    row-by-row pass's best and value, ties to the first; with the peers' per-combo terms
+    likewise (as the planner's one-call decision adds them)."""
+    import itertools
+
+    from autonomy.core.kernels import _prefix_best
+    from autonomy.core.planner import _tables
+
+    rng = np.random.default_rng(8)
+    for trial in range(60):
+        n_h = int(rng.integers(1, 7))
+        if trial % 2:  # the planner's own table
+            fc = np.array(_tables(n_h, int(rng.integers(0, 8)), 0).win_fc)
+        else:  # random ids, each a function of the prefix
+            ids: dict[tuple[int, ...], int] = {}
+            fc = np.array([[ids.setdefault(m[:n + 1], int(rng.integers(0, 40)))
+                            for n in range(n_h)]
+                           for m in itertools.product(range(3), repeat=n_h)], dtype=np.int64)
+        gain = rng.standard_normal(int(fc.max()) + 1)
+        if trial % 3 == 0:
+            gain = np.round(gain)  # ties
+        d = (0.9 if trial % 4 < 2 else 1.0) ** np.arange(n_h, dtype=np.float64)
+        rows = np.flatnonzero(rng.random(fc.shape[0]) < 0.7)
+        if rows.size == 0:
+            rows = np.array([0])
+        assert best_gathered(gain, fc, rows, d, tree=True) == best_gathered(gain, fc, rows, d)
+        # with the competition's and the conflicts' per-combo terms on the combos = ids
+        comp_u, pen_u = rng.standard_normal(gain.size), rng.integers(0, 2, gain.size) * 1e3
+        for with_comp, hit in ((True, False), (False, True), (True, True)):
+            got = _prefix_best(gain, fc, fc, with_comp, comp_u, hit, pen_u, rows, d)
+            v = gain[fc[rows]] + (comp_u[fc[rows]] if with_comp else 0.0)
+            v = v - pen_u[fc[rows]] if hit else v
+            assert got == best_sequence(v, d)
+    with pytest.raises(ValueError, match="prefix table"):
+        best_gathered(np.zeros(3), np.zeros((4, 1), dtype=np.int64), np.array([0]), np.ones(1),
+                      tree=True)
+
+
 @pytest.mark.parametrize("shape", [(3, 80, 80), (1, 7, 5), (2, 1, 3), (1, 20, 33), (1, 2, 2)])
 def test_convolve_reflect_is_scipy_to_the_bit(shape: tuple[int, int, int]) -> None:
     """The 2-D prediction kernels (the interval ring and shorter ones, and one with weights
