@@ -11,11 +11,13 @@ factors and its components' eq. 7, eq. 7 on the evidence, eqs. 1 and 5, the visi
 looks checked and their order tested), and the planner's map finished from ``w @ q``. A
 decision computes its window's gains (``costs.cell_gain_maps``; numba's ``log2`` gave
 numpy's bits on each of 20 million values tried on the project's machine), the sequences it
-can fly and the best of them; one near peers adds their terms: the near peers found in the
-planner's ``PeerTable`` and their states read, the window cells they claim (the planner's
-``_Context``), the separation's conflict counts (:class:`autonomy.core.separation.PeerLegs`,
-looked up in lists built once per table) and the competition forces on the plan's states,
-added to the sequences' steps in one pass. ``scipy.ndimage`` and numpy run these
+can fly and the best of them (each prefix of the sequence table summed once); one with near
+peers adds their terms: the near peers found in the planner's ``PeerTable`` and their states
+read, the window cells they claim (the planner's ``_Context``), the separation's conflict
+counts (:class:`autonomy.core.separation.PeerLegs`, looked up in lists built once per table)
+and the competition forces on the plan's states (each peer pair's terms read by its cell
+offset), added to the sequences' steps in one pass -- for the planner's exhaustive search,
+all in one call (:func:`peer_decision`). ``scipy.ndimage`` and numpy run these
 through many small calls; the loops below do the same arithmetic in the same order --
 ``scipy.ndimage.correlate1d``'s symmetric form ``x[0] h[r] + sum_t (x[t - r] + x[r - t])
 h[t]`` for ``t = 0 .. r-1``, ``ndimage.convolve``'s sum over the kernel's weights above

@@ -400,7 +400,10 @@ class _Context:
     the start cell (side ``w = 2 rw + 1``, flat C-order window ids; cells of the window
     outside the grid have no value and are not viable): the gain maps (``w * w``,) with
     the peers' claimed cells folded in, the window's viability (``w * w * 8``,), and the
-    near peers' planned states for the competition and separation terms."""
+    near peers' planned states for the competition and separation terms -- or, with
+    ``fuse`` (the exhaustive search), a one-cell footprint, no terminal value and near
+    peers, what the one-call decision reads instead (``fused``: the peer table, its near
+    rows, the step, the grid's shape and the gain maps (w, w))."""
 
     def __init__(self, cim: CIM, uav: int, state: UavState, peers: Mapping[int, Plan],
                  cfg: SearchConfig, n_h: int, viable: NDArray[np.bool_],
