@@ -1280,7 +1280,11 @@ def viable_rows(viable: NDArray[np.bool_], win_v: NDArray[np.int64]) -> NDArray[
     out = np.empty(win_v.shape[0], dtype=np.int64)
     n = _viable_rows(np.ascontiguousarray(viable, dtype=np.bool_),
                      np.ascontiguousarray(win_v, dtype=np.int64), out)
-    return None if n < 0 else out[:n]
+    if n < 0:
+        return None
+    rows = out[:n]
+    rows.setflags(write=False)  # as the planner's "every row": one compiled form downstream
+    return rows
 
 
 @numba.njit(cache=True)
@@ -1426,13 +1430,12 @@ def _warm_maps() -> None:
     in_look_order(z, z, z, z, no)
     gain_window(np.full((2, 2), 0.5), np.ones((2, 2)), np.ones((2, 2)), (0, 0), 3, 0.9, 0.1,
                 1.0, 1.0, 1.0)
-    # the planner's discounts and tables are read-only; its rows are found (writable) or all
-    # of them (read-only)
+    # the planner's discounts, tables and rows (viable_rows's, or all of them) are read-only
     disc = ro(np.ones(1))
     viable_rows(np.ones(1, dtype=np.bool_), ro(np.zeros((1, 1), dtype=np.int64)))
     best_sequence(np.zeros((1, 1)), disc)
-    for rows in (np.zeros(1, dtype=np.int64), ro(np.zeros(1, dtype=np.int64))):
-        best_gathered(np.zeros(1), ro(np.zeros((1, 1), dtype=np.int64)), rows, disc)
+    best_gathered(np.zeros(1), ro(np.zeros((1, 1), dtype=np.int64)),
+                  ro(np.zeros(1, dtype=np.int64)), disc)
     # the separation's table is read-only; its depths are too from an array (the agent's
     # near peers), not from a scalar (the beam)
     for depths in (np.zeros(0, dtype=np.int64), ro(np.zeros(0, dtype=np.int64))):
@@ -1452,26 +1455,24 @@ def _warm_peers() -> None:
     units = np.eye(8, 2)
     z1 = np.zeros(1, dtype=np.int64)
     z2 = np.zeros((2, 2))
+    ro1 = ro(z1)
     legs_near(np.zeros((1, 3, 2), dtype=np.int64), (0, 0), 1.0)
-    # the sequences' rows: found (writable) or all of them (the planner's read-only range)
-    for rows in (z1, ro(z1)):
-        # a conflict table of half-width 0 (81 move pairs), so that the one leg these zeros
-        # make reads inside it
-        for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), ro(np.zeros(81, dtype=bool)),
-                            0, 0)):
-            add_peer_terms(np.zeros((1, 1)), rows, ro(np.zeros((1, 1), dtype=np.int64)),
-                           (z1, np.zeros(1), 1.0), legs, 0, 0, z1, z1, z1, z1,
-                           np.zeros((8, 2), dtype=np.int64), z1, ro(z1), 1, 1e6,
-                           discounts=ro(np.ones(1)))
-    conflict_lists(ro(np.zeros(81, dtype=bool)), 0, 0, z1, np.zeros((8, 2), dtype=np.int64),
-                   leg_csr(z1, z1, z1, 1), 1)
+    # the planner's sequence tables and rows are read-only; a conflict table of half-width 0
+    # (81 move pairs), so that the one leg these zeros make reads inside it
+    for legs in (None, (np.zeros((1, 3, 2), dtype=np.int64), ro(np.zeros(81, dtype=bool)), 0,
+                        0)):
+        add_peer_terms(np.zeros((1, 1)), ro1, ro(np.zeros((1, 1), dtype=np.int64)),
+                       (z1, np.zeros(1), 1.0), legs, 0, 0, ro1, ro1, ro1, ro1,
+                       np.zeros((8, 2), dtype=np.int64), ro1, ro1, 1, 1e6,
+                       discounts=ro(np.ones(1)))
+    conflict_lists(ro(np.zeros(81, dtype=bool)), 0, 0, ro1, np.zeros((8, 2), dtype=np.int64),
+                   leg_csr(ro1, ro1, ro1, 1), 1)
     table = (ro(z1), ro(z1), ro(z1), ro(np.zeros((1, 2, 3), dtype=np.int64)))
     near_rows(table[0], table[2], table[3], 1, (0, 0), 1.0, True)
     peer_context(*table, z1, 1, 0, (2, 2), 0, 0, ro(np.zeros((1, 2), dtype=np.int64)), z2, z2,
                  z2, (0, 0), 1.0, 1, 1.0, True, 1.0)
-    # a near-peer decision in one call: the sequences' rows found (writable) or all of them
-    # (read-only); the separation's tables or their stand-ins are read-only alike
-    ro1 = ro(z1)
+    # a near-peer decision in one call (the separation's tables or their stand-ins are
+    # read-only alike)
     statics = PeerStatics(
         offs=ro(np.zeros((1, 2), dtype=np.int64)), cell_m=1.0, n_h=1, apf_range_m=1.0,
         locality=True, w_comp=1.0, cos_sector=0.5, heading_deg=45.0, decay_per_m=0.1, k=1.0,
@@ -1479,14 +1480,14 @@ def _warm_peers() -> None:
         clear_cells=0.0, legs=None, csr=None, lists=None, n_legs=1, penalty=1e6,
         seq=(ro1,) * 9 + (ro(np.zeros((3, 1), dtype=np.int64)),) * 2, units=units,
         dirs=np.zeros((8, 2), dtype=np.int64), discounts=ro(np.ones(1)))
-    for rows in (z1, ro1):
-        peer_decision(table, z1.copy(), 1, 0, (2, 2), 0, 0, z2, z2.copy(), z2.copy(), (0, 0),
-                      rows, statics)
+    peer_decision(table, z1.copy(), 1, 0, (2, 2), 0, 0, z2, z2.copy(), z2.copy(), (0, 0), ro1,
+                  statics)
     # the planner's pair tables are read-only, and cover the range or not
     for max_half in (0, MAX_PAIR_HALF):
-        competition_penalties(0, 0, z1, z1, z1, z1, 1.0, np.zeros((1, 1, 2), dtype=np.int64),
+        competition_penalties(0, 0, ro1, ro1, ro1, ro1, 1.0,
+                              np.zeros((1, 1, 2), dtype=np.int64),
                               np.zeros((1, 1), dtype=np.int64), np.ones(1), units, 10.0, 0.1,
-                              0.5, 45.0, 1.0, 2.0, ro(z1), z1, 0.5,
+                              0.5, 45.0, 1.0, 2.0, ro1, ro1, 0.5,
                               pair_table(1.0, 10.0, 0.1, 1.0, 2.0, 0.5, units, max_half))
 
 
@@ -1969,10 +1970,12 @@ def _peer_decision(ids: NDArray[np.int64], steps: NDArray[np.int64], lens: NDArr
     else:
         iu, pen = np.zeros(0, dtype=np.int64), np.zeros(0)
     v = np.empty((idx.shape[0], n_h))
+    # fill, want_best, tree: true, as runtime values (a literal True would compile another
+    # form of the callee than the planner's call-by-call path uses)
+    on = idx.shape[0] > 0
     return _add_peer_terms(v, idx, comp_idx, with_comp, iu, pen, w_comp, q, leg_table, r,
                            r_near, ix, iy, ptr, order, reach, big, l_h2, dirs, u_n, u_to_l,
-                           n_legs, penalty, True, gain, win_fc, True, d, lptr, lorder, ext,
-                           True)
+                           n_legs, penalty, on, gain, win_fc, on, d, lptr, lorder, ext, on)
 
 
 class PeerStatics:
@@ -2011,10 +2014,15 @@ class PeerStatics:
                  discounts: NDArray[np.float64]) -> None:
         i64, f64 = np.int64, np.float64
 
-        def fixed(a: NDArray, dtype: type) -> NDArray:  # one compiled form: C order, read-only
+        # the planner's tables are read-only, its unit vectors and moves not: so the compiled
+        # bodies this call chains are the forms its call-by-call path compiles
+        def fixed(a: NDArray, dtype: type) -> NDArray:  # C order, read-only
             out: NDArray = np.ascontiguousarray(a, dtype=dtype).view()
             out.setflags(write=False)
             return out
+
+        def plain(a: NDArray, dtype: type) -> NDArray:  # as given, in C order
+            return np.ascontiguousarray(a, dtype=dtype)
 
         s_dx, s_dy, s_n, s_h, u_to_s, u_h2, l_h2, u_n, u_to_l, comp_idx, win_fc = (
             fixed(a, i64) for a in seq)
@@ -2036,12 +2044,12 @@ class PeerStatics:
             lptr, lorder, ext = lists
         self.packed = (
             fixed(offs, i64), float(cell_m), int(n_h), float(apf_range_m), bool(locality),
-            float(clear_cells), float(w_comp), s_dx, s_dy, s_n, s_h, fixed(units, f64),
+            float(clear_cells), float(w_comp), s_dx, s_dy, s_n, s_h, plain(units, f64),
             float(cos_sector), float(heading_deg), -float(decay_per_m), float(k),
             float(k_coll), u_to_s, u_h2, float(gamma0), int(half), bool(covers),
             fixed(inside, np.bool_), fixed(act, np.bool_), fixed(mv, f64),
             fixed(leg_table, np.bool_), int(r), int(r_near), fixed(ptr, i64),
-            fixed(order, i64), fixed(reach, i64), int(big), l_h2, fixed(dirs, i64), u_n,
+            fixed(order, i64), fixed(reach, i64), int(big), l_h2, plain(dirs, i64), u_n,
             u_to_l, int(n_legs), float(penalty), fixed(lptr, i64), fixed(lorder, i64),
             int(ext), comp_idx, win_fc, fixed(discounts, f64))
 

@@ -351,8 +351,7 @@ def _tables(n_h: int, h0: int, radius: int) -> _Tables:
         l_n=col(lu, 0), l_dx=col(lu, 1), l_dy=col(lu, 2), l_h2=col(lu, 3),
         u_to_l=l_inv.ravel().astype(np.int64),
     )
-    for a in (out.moves, out.heads, out.dx, out.dy, out.first_c, out.first_s, out.comp_idx,
-              out.win_c, out.win_s, out.win_v, out.win_fc, out.u_to_s, out.u_to_l):
+    for a in vars(out).values():  # cached: read-only, one compiled form each
         if a is not None:
             a.setflags(write=False)
     return out
