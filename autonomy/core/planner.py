@@ -758,6 +758,8 @@ def _peer_statics(cfg: SearchConfig, cell_m: float, n_h: int, h0: int) -> kernel
 
 def _build_peer_statics(cfg: SearchConfig, cell_m: float, n_h: int,
                         h0: int) -> kernels.PeerStatics:
+    """:func:`_peer_statics`'s build: the configuration's terms, its cached tables (the
+    sequences', the pair table, the separation's conflict tables and lists) and discounts."""
     cos_sector, heading_deg = competition_limits(cfg)
     clear = (cfg.min_separation_m + cfg.separation_margin_m) / cell_m
     radius = cfg.footprint_radius_cells
