@@ -28,6 +28,17 @@ from autonomy.core.planner import Plan, UavState
 from autonomy.core.prediction import evidence_kernel, predict, step_kernel, transition_kernel
 from protocol.mission import resolve_mission
 
+
+def _ro(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Read-only views, as the planner's cached tables and rows are: a kernel then runs the
+    compiled form a decision uses (loaded from the cache) instead of compiling another."""
+    out = []
+    for a in arrays:
+        v = np.asarray(a).view()
+        v.setflags(write=False)
+        out.append(v)
+    return tuple(out)
+
 N8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.float64) / 8.0
 
 
@@ -160,6 +171,7 @@ def test_prefix_tables_share_their_prefixes_sums_to_the_bit() -> None:
         rows = np.flatnonzero(rng.random(fc.shape[0]) < 0.7)
         if rows.size == 0:
             rows = np.array([0])
+        fc, rows, d = _ro(fc, rows, d)
         assert best_gathered(gain, fc, rows, d, tree=True) == best_gathered(gain, fc, rows, d)
         # with the competition's and the conflicts' per-combo terms on the combos = ids
         comp_u, pen_u = rng.standard_normal(gain.size), rng.integers(0, 2, gain.size) * 1e3
@@ -425,6 +437,7 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
                 s_n, s_h = rng.integers(0, n_h, s), rng.integers(0, 8, s)
                 u = 900
                 u_to_s, u_h2 = rng.integers(0, s, u), rng.integers(0, 8, u)
+                s_dx, s_dy, s_n, s_h, u_to_s, u_h2 = _ro(s_dx, s_dy, s_n, s_h, u_to_s, u_h2)
                 ix, iy = int(rng.integers(20, 30)), int(rng.integers(20, 30))
                 peer_cells = rng.integers(-5, 6, size=(n_peers, n_h, 2)) + [ix, iy]
                 peer_xy = peer_cells.astype(float) * cell
@@ -485,6 +498,9 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
         u_n = l_n[u_to_l]
         comp_idx = rng.integers(0, u, size=(s, n_h))
         idx = np.sort(rng.choice(s, 250, replace=False))
+        # the planner's sequence tables and rows are read-only
+        l_n, l_dx, l_dy, l_h2, u_to_l, u_n, comp_idx, idx = _ro(l_n, l_dx, l_dy, l_h2, u_to_l,
+                                                                u_n, comp_idx, idx)
         iu = np.sort(rng.choice(u, 90, replace=False))
         pen = -rng.random(90)
         v0 = rng.normal(size=(idx.size, n_h))
@@ -526,13 +542,14 @@ def test_add_peer_terms_is_the_planners_numpy_form() -> None:
             gain = np.concatenate([v0.ravel(), rng.normal(size=7)])
             win = rng.integers(0, gain.size, size=(s, n_h))
             win[idx] = np.arange(v0.size).reshape(v0.shape)
+            (win,) = _ro(win)
             filled = np.full_like(v0, np.nan)
             add_peer_terms(filled, idx, comp_idx, comp, (legs.q, *legs.table()) if with_legs
                            else None, 20, 20, l_n, l_dx, l_dy, l_h2, DIRS, u_n, u_to_l, 3, 1e6,
                            fill=(gain, win))
             assert np.array_equal(filled, ref)
             # and the best sequence chosen in the same pass, as best_sequence chooses it
-            d = 0.9 ** np.arange(n_h, dtype=np.float64)
+            (d,) = _ro(0.9 ** np.arange(n_h, dtype=np.float64))
             for fill in (None, (gain, win)):
                 both = v0.copy()
                 got_b = add_peer_terms(both, idx, comp_idx, comp, (legs.q, *legs.table())
