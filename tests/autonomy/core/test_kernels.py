@@ -465,6 +465,36 @@ def test_competition_penalties_are_forces_then_numpy_penalty_to_the_bit() -> Non
         assert left_out > 0 or cell < 1000.0  # and some states none (all are near on small cells)
 
 
+def test_peer_statics_and_peer_decision_refuse_what_they_cannot_read() -> None:
+    """A footprint of more than one cell, tables that are not all 3^N sequences of N
+    steps, or discounts of another length are refused when the statics are built; a
+    decision with no sequence to choose from is refused before the compiled call."""
+    from autonomy.core.costs import UNIT_DIRS
+    from autonomy.core.grid import DIRS
+    from autonomy.core.kernels import PeerStatics, pair_table, peer_decision
+    from autonomy.core.planner import _footprint_offsets, _tables
+
+    t = _tables(2, 0, 0)
+    seq = (t.s_dx, t.s_dy, t.s_n, t.s_h, t.u_to_s, t.u_h2, t.l_h2, t.u_n, t.u_to_l,
+           t.comp_idx, t.win_fc)
+    good = dict(offs=_footprint_offsets(0), cell_m=1000.0, n_h=2, apf_range_m=5000.0,
+                locality=True, w_comp=1.0, cos_sector=0.5, heading_deg=45.0,
+                decay_per_m=1e-4, k=1.0, k_coll=2.0, gamma0=0.5,
+                pairs=pair_table(1000.0, 5000.0, 1e-4, 1.0, 2.0, 0.5, UNIT_DIRS),
+                clear_cells=0.0, legs=None, csr=None, lists=None, n_legs=2, penalty=1e6,
+                seq=seq, units=UNIT_DIRS, dirs=DIRS, discounts=np.ones(2))
+    statics = PeerStatics(**good)
+    for bad in ({"offs": _footprint_offsets(1)}, {"n_h": 3},
+                {"discounts": np.ones(3)}, {"seq": seq[:9] + (seq[9][:4], seq[10][:4])}):
+        with pytest.raises(ValueError, match="PeerStatics"):
+            PeerStatics(**{**good, **bad})
+    z = np.zeros(1, dtype=np.int64)
+    with pytest.raises(ValueError, match="no sequence"):
+        peer_decision((z, z, z, np.zeros((1, 2, 3), dtype=np.int64)), z, 1, 0, (9, 9), 0, 0,
+                      np.zeros((5, 5)), np.zeros((5, 5)), np.zeros((5, 5)), (2, 2),
+                      np.zeros(0, dtype=np.int64), statics)
+
+
 def test_pair_table_refuses_bad_parameters() -> None:
     from autonomy.core.costs import UNIT_DIRS
     from autonomy.core.kernels import pair_table
